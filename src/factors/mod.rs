@@ -1,0 +1,10 @@
+//! Built-in factors: relative-pose (between) and prior factors on SE(2)/SE(3), under a
+//! selectable residual convention, and SE-Sync's chordal relative-pose factors.
+
+mod between;
+mod chordal;
+mod convention;
+
+pub use between::{BetweenSE2, BetweenSE3, PriorSE2, PriorSE3};
+pub use chordal::{ChordalSE2, ChordalSE3, sesync_weights_se2, sesync_weights_se3};
+pub use convention::{ResidualConvention, se2_error, se3_error};

@@ -1,0 +1,107 @@
+//! The [`Factor`] trait: a soft constraint `½ r(x)ᵀ Ω r(x)` over a few variables.
+
+use thiserror::Error;
+
+use super::values::{Key, Variable, VariableKind};
+
+/// Why a factor could not be evaluated.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FactorError {
+    #[error("variable {slot} of the factor must be a {expected:?}, found a {found:?}")]
+    WrongVariable { slot: usize, expected: VariableKind, found: VariableKind },
+    #[error("the residual or Jacobian is not finite")]
+    NonFinite,
+}
+
+/// A soft constraint: residual `r(x) ∈ ℝᴰ` with information `Ω` (D×D), cost `rᵀ Ω r`.
+///
+/// Implement `residual` (and, for speed, `linearize` with analytic Jacobians) for your own
+/// measurement; the default `linearize` differentiates `residual` numerically.
+/// [`check_jacobians`] compares an analytic `linearize` with finite differences.
+///
+/// Layouts: `vars` are the variables named by `keys()`, in that order. The Jacobian is
+/// column-major, D rows by `Σ vars[k].dim()` columns: `[∂r/∂δ₁ | ∂r/∂δ₂ | …]`, each block
+/// taken with respect to the right perturbation `x ⊞ δ` of [`Variable::retract`].
+pub trait Factor: Send + Sync + 'static {
+    /// The variables this factor connects.
+    fn keys(&self) -> &[Key];
+
+    /// Number of residual rows D.
+    fn residual_dim(&self) -> usize;
+
+    /// `Ω`, column-major D×D, symmetric positive definite.
+    fn information(&self) -> &[f64];
+
+    /// Writes `r(x)` (length D).
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError>;
+
+    /// Writes `r(x)` and its Jacobian. The default uses central differences.
+    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+        numeric_jacobian(self, vars, r, jacobian)
+    }
+}
+
+/// Step of the central differences (in tangent coordinates).
+const STEP: f64 = 1e-6;
+
+/// Residual and central-difference Jacobian `(r(x ⊞ h eₖ) − r(x ⊞ −h eₖ)) / 2h` of any factor.
+pub fn numeric_jacobian<F: Factor + ?Sized>(factor: &F, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    factor.residual(vars, r)?;
+    let d = factor.residual_dim();
+    let mut local: Vec<Variable> = vars.to_vec();
+    let mut plus = vec![0.0; d];
+    let mut minus = vec![0.0; d];
+    let mut col = 0;
+    for (slot, var) in vars.iter().enumerate() {
+        let mut delta = vec![0.0; var.dim()];
+        for k in 0..var.dim() {
+            delta[k] = STEP;
+            local[slot] = var.retract(&delta);
+            factor.residual(&local, &mut plus)?;
+            delta[k] = -STEP;
+            local[slot] = var.retract(&delta);
+            factor.residual(&local, &mut minus)?;
+            delta[k] = 0.0;
+            for row in 0..d {
+                jacobian[col * d + row] = (plus[row] - minus[row]) / (2.0 * STEP);
+            }
+            col += 1;
+        }
+        local[slot] = *var;
+    }
+    Ok(())
+}
+
+/// Result of comparing a factor's `linearize` with finite differences.
+#[derive(Debug, Clone)]
+pub struct JacobianCheck {
+    /// Largest `|J_analytic − J_numeric|` entry.
+    pub max_abs_error: f64,
+    /// `max_abs_error / max(1, max |J_numeric|)`.
+    pub relative_error: f64,
+    pub analytic: Vec<f64>,
+    pub numeric: Vec<f64>,
+}
+
+impl JacobianCheck {
+    pub fn passes(&self, tolerance: f64) -> bool {
+        self.relative_error <= tolerance
+    }
+}
+
+/// Checks `factor.linearize` at `vars` against central differences of `factor.residual`,
+/// and that both report the same residual. Use it to test your own factors.
+pub fn check_jacobians<F: Factor + ?Sized>(factor: &F, vars: &[Variable]) -> Result<JacobianCheck, FactorError> {
+    let d = factor.residual_dim();
+    let cols: usize = vars.iter().map(Variable::dim).sum();
+    let (mut r_a, mut r_n) = (vec![0.0; d], vec![0.0; d]);
+    let (mut analytic, mut numeric) = (vec![0.0; d * cols], vec![0.0; d * cols]);
+    factor.linearize(vars, &mut r_a, &mut analytic)?;
+    numeric_jacobian(factor, vars, &mut r_n, &mut numeric)?;
+    let mut max_abs_error = r_a.iter().zip(&r_n).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let scale = numeric.iter().map(|v| v.abs()).fold(1.0, f64::max);
+    for (a, n) in analytic.iter().zip(&numeric) {
+        max_abs_error = max_abs_error.max((a - n).abs());
+    }
+    Ok(JacobianCheck { max_abs_error, relative_error: max_abs_error / scale, analytic, numeric })
+}

@@ -1,0 +1,161 @@
+//! Typed storage of the variables of a problem, addressed by [`Key`].
+
+use std::collections::HashMap;
+use std::fmt;
+
+use nalgebra::{Vector2, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{SE2, SE3};
+
+/// The identifier of a variable (a g2o vertex id).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Key(pub u64);
+
+impl fmt::Display for Key {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+/// What a variable is; decides its tangent dimension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum VariableKind {
+    Pose2,
+    Pose3,
+    Point2,
+    Point3,
+}
+
+impl VariableKind {
+    /// Dimension of the tangent space (the variable's block size in the linear system).
+    pub fn dim(self) -> usize {
+        match self {
+            VariableKind::Pose2 => 3,
+            VariableKind::Pose3 => 6,
+            VariableKind::Point2 => 2,
+            VariableKind::Point3 => 3,
+        }
+    }
+}
+
+/// One variable's value.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Variable {
+    Pose2(SE2),
+    Pose3(SE3),
+    Point2(Vector2<f64>),
+    Point3(Vector3<f64>),
+}
+
+impl Variable {
+    pub fn kind(&self) -> VariableKind {
+        match self {
+            Variable::Pose2(_) => VariableKind::Pose2,
+            Variable::Pose3(_) => VariableKind::Pose3,
+            Variable::Point2(_) => VariableKind::Point2,
+            Variable::Point3(_) => VariableKind::Point3,
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.kind().dim()
+    }
+
+    /// `x ⊞ δ`: `x · Exp(δ)` for poses, `x + δ` for points. `delta.len()` must be `self.dim()`.
+    pub fn retract(&self, delta: &[f64]) -> Variable {
+        match self {
+            Variable::Pose2(p) => Variable::Pose2(p.retract(&Vector3::from_column_slice(delta))),
+            Variable::Pose3(p) => Variable::Pose3(p.retract(&Vector6::from_column_slice(delta))),
+            Variable::Point2(p) => Variable::Point2(p + Vector2::from_column_slice(delta)),
+            Variable::Point3(p) => Variable::Point3(p + Vector3::from_column_slice(delta)),
+        }
+    }
+
+    pub fn as_pose2(&self) -> Option<&SE2> {
+        if let Variable::Pose2(p) = self { Some(p) } else { None }
+    }
+
+    pub fn as_pose3(&self) -> Option<&SE3> {
+        if let Variable::Pose3(p) = self { Some(p) } else { None }
+    }
+
+    pub fn as_point2(&self) -> Option<&Vector2<f64>> {
+        if let Variable::Point2(p) = self { Some(p) } else { None }
+    }
+
+    pub fn as_point3(&self) -> Option<&Vector3<f64>> {
+        if let Variable::Point3(p) = self { Some(p) } else { None }
+    }
+}
+
+/// The values of all variables, in insertion order, with O(1) lookup by key.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Values {
+    keys: Vec<Key>,
+    variables: Vec<Variable>,
+    #[serde(skip)]
+    index: HashMap<Key, usize>,
+}
+
+impl Values {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Inserts or replaces the value of `key`; returns its dense index.
+    pub fn insert(&mut self, key: Key, value: Variable) -> usize {
+        if let Some(&i) = self.index.get(&key) {
+            self.variables[i] = value;
+            return i;
+        }
+        let i = self.keys.len();
+        self.keys.push(key);
+        self.variables.push(value);
+        self.index.insert(key, i);
+        i
+    }
+
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    pub fn contains(&self, key: Key) -> bool {
+        self.index.contains_key(&key)
+    }
+
+    /// Dense index of `key` (stable while no variable is removed).
+    pub fn index_of(&self, key: Key) -> Option<usize> {
+        self.index.get(&key).copied()
+    }
+
+    pub fn get(&self, key: Key) -> Option<&Variable> {
+        self.index_of(key).map(|i| &self.variables[i])
+    }
+
+    pub fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+
+    /// All values, indexed by dense index.
+    pub fn variables(&self) -> &[Variable] {
+        &self.variables
+    }
+
+    pub fn variables_mut(&mut self) -> &mut [Variable] {
+        &mut self.variables
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (Key, &Variable)> {
+        self.keys.iter().copied().zip(self.variables.iter())
+    }
+
+    /// Rebuilds the key index after deserialisation.
+    pub fn reindex(&mut self) {
+        self.index = self.keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    }
+}

@@ -1,0 +1,7 @@
+//! tether: full SLAM as sparse nonlinear least squares on a factor graph.
+pub mod factors;
+pub mod geometry;
+pub mod graph;
+
+#[cfg(test)]
+mod test_support;
