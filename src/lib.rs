@@ -2,6 +2,7 @@
 pub mod factors;
 pub mod geometry;
 pub mod graph;
+pub mod linear;
 
 #[cfg(test)]
 mod test_support;

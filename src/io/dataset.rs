@@ -1,0 +1,169 @@
+//! The content of a pose-graph file, as read: vertices, edges, fixed ids, and a load report.
+//!
+//! Numbers are kept exactly as they were read (quaternions unnormalised, information as its
+//! upper triangle in g2o order), so that read → write → read is lossless.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Matrix3, Matrix6};
+use serde::{Deserialize, Serialize};
+
+/// File syntax.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    /// g2o tags: `VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`, `FIX`.
+    G2o,
+    /// TORO / HOG-Man tags: `VERTEX2`, `EDGE2`, `VERTEX3`, `EDGE3`.
+    Toro,
+}
+
+/// A vertex's value as written in the file.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum VertexValue {
+    /// `x y θ`.
+    SE2([f64; 3]),
+    /// `x y z qx qy qz qw` (TORO's `x y z roll pitch yaw` is converted on reading).
+    SE3([f64; 7]),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Vertex {
+    pub id: u64,
+    pub value: VertexValue,
+    /// 1-based line in the file (0 if not read from a file).
+    pub line: usize,
+}
+
+/// A relative-pose measurement with its information matrix (upper triangle, row-major, g2o order).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Measurement {
+    /// `dx dy dθ`; information over `[x, y, θ]`.
+    SE2 { pose: [f64; 3], information: [f64; 6] },
+    /// `x y z qx qy qz qw`; information over `[x, y, z, qx, qy, qz]`.
+    SE3 {
+        pose: [f64; 7],
+        #[serde(with = "serde_big_array_21")]
+        information: [f64; 21],
+    },
+}
+
+mod serde_big_array_21 {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64; 21], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 21], D::Error> {
+        let v = Vec::<f64>::deserialize(d)?;
+        v.try_into().map_err(|_| serde::de::Error::custom("expected 21 information entries"))
+    }
+}
+
+/// Expands a row-major upper triangle of an N×N symmetric matrix.
+pub(crate) fn symmetric_from_upper<const N: usize>(upper: &[f64]) -> nalgebra::SMatrix<f64, N, N> {
+    let mut m = nalgebra::SMatrix::<f64, N, N>::zeros();
+    let mut k = 0;
+    for r in 0..N {
+        for c in r..N {
+            m[(r, c)] = upper[k];
+            m[(c, r)] = upper[k];
+            k += 1;
+        }
+    }
+    m
+}
+
+/// Row-major upper triangle of a symmetric matrix.
+pub(crate) fn upper_from_symmetric<const N: usize>(m: &nalgebra::SMatrix<f64, N, N>, out: &mut [f64]) {
+    let mut k = 0;
+    for r in 0..N {
+        for c in r..N {
+            out[k] = m[(r, c)];
+            k += 1;
+        }
+    }
+}
+
+impl Measurement {
+    pub fn information3(&self) -> Option<Matrix3<f64>> {
+        match self {
+            Measurement::SE2 { information, .. } => Some(symmetric_from_upper::<3>(information)),
+            Measurement::SE3 { .. } => None,
+        }
+    }
+
+    pub fn information6(&self) -> Option<Matrix6<f64>> {
+        match self {
+            Measurement::SE3 { information, .. } => Some(symmetric_from_upper::<6>(information)),
+            Measurement::SE2 { .. } => None,
+        }
+    }
+
+    pub fn is_3d(&self) -> bool {
+        matches!(self, Measurement::SE3 { .. })
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Edge {
+    pub from: u64,
+    pub to: u64,
+    pub measurement: Measurement,
+    /// 1-based line in the file (0 if not read from a file).
+    pub line: usize,
+}
+
+/// Everything a pose-graph file said.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Dataset {
+    pub format: Format,
+    pub vertices: Vec<Vertex>,
+    pub edges: Vec<Edge>,
+    /// Ids named by `FIX` lines, in file order.
+    pub fixed: Vec<u64>,
+}
+
+impl Dataset {
+    pub fn is_3d(&self) -> bool {
+        self.edges.first().map(|e| e.measurement.is_3d()).unwrap_or_else(|| matches!(self.vertices.first(), Some(Vertex { value: VertexValue::SE3(_), .. })))
+    }
+}
+
+/// What to do with an information matrix that is not positive definite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum InformationPolicy {
+    /// Refuse to load the file (the default: such a matrix means the file is not what it claims).
+    #[default]
+    Reject,
+    /// Replace it by the nearest positive-definite matrix (eigenvalues clamped to ≥ 1e-9·λmax).
+    Repair,
+    /// Drop the edge.
+    Drop,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct LoadOptions {
+    pub information_policy: InformationPolicy,
+}
+
+/// What happened while loading a file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LoadReport {
+    pub path: String,
+    pub format: Format,
+    /// Lines per known tag.
+    pub tag_counts: BTreeMap<String, usize>,
+    /// Lines per unknown tag (skipped, with a warning).
+    pub unknown_tags: BTreeMap<String, usize>,
+    /// Information matrices that were not positive definite.
+    pub non_positive_definite: usize,
+    pub information_policy: InformationPolicy,
+    /// Edges left out, with the reason.
+    pub dropped_edges: Vec<String>,
+    /// True when the file had no vertex lines (initial values come from odometry).
+    pub vertices_from_odometry: bool,
+    pub warnings: Vec<String>,
+}

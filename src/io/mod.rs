@@ -1,0 +1,20 @@
+//! Reading and writing pose graphs: g2o (`VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`,
+//! `EDGE_SE3:QUAT`, `FIX`) and TORO/HOG-Man (`VERTEX2`, `EDGE2`, `VERTEX3`, `EDGE3`).
+//!
+//! [`load`] detects the format from the tags in the content (never from the file name),
+//! validates everything, and returns the [`Dataset`] with a [`LoadReport`]. [`save`] writes
+//! through a temporary file that is renamed into place, so an output is never half written.
+
+mod atomic;
+mod dataset;
+mod error;
+mod problem;
+mod reader;
+mod writer;
+
+pub use atomic::write_atomically;
+pub use dataset::{Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex, VertexValue};
+pub use error::LoadError;
+pub use problem::{Problem, ProblemError, build_problem, initial_values_from_vertices};
+pub use reader::{load, parse};
+pub use writer::{save, write_dataset};

@@ -1,0 +1,89 @@
+//! From a [`Dataset`] to a [`Problem`]: factors under a residual convention, initial values,
+//! and the relative measurements that the initialisers use.
+
+use nalgebra::Vector3;
+use thiserror::Error;
+
+use super::dataset::{Dataset, Measurement, VertexValue};
+use crate::factors::{BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, ResidualConvention, sesync_weights_se2, sesync_weights_se3};
+use crate::geometry::{SE2, SE3, so3};
+use crate::graph::{FactorGraph, Key, Values, Variable};
+use crate::init::{RelativePose, odometry_initialisation};
+
+/// A pose-graph optimisation problem.
+pub struct Problem {
+    pub graph: FactorGraph,
+    /// Initial values (from the file, or from odometry when the file has no vertices).
+    pub values: Values,
+    /// Variables named by `FIX`.
+    pub fixed: Vec<Key>,
+    /// The edges as relative poses with SE-Sync weights, for the initialisers.
+    pub relative_poses: Vec<RelativePose>,
+}
+
+#[derive(Debug, Error)]
+pub enum ProblemError {
+    #[error("line {line}: the translational or rotational block of the information matrix is singular, so SE-Sync's weights are undefined")]
+    SingularWeights { line: usize },
+}
+
+fn se2_of(p: &[f64; 3]) -> SE2 {
+    SE2::new(p[0], p[1], p[2])
+}
+
+fn se3_of(p: &[f64; 7]) -> SE3 {
+    // The reader rejected zero-norm quaternions.
+    let q = so3::quaternion_from_xyzw(p[3], p[4], p[5], p[6]).expect("reader guarantees a non-zero quaternion");
+    SE3::new(q, Vector3::new(p[0], p[1], p[2]))
+}
+
+/// The vertices' values as the file gives them (SE(2) angles wrapped, quaternions normalised).
+pub fn initial_values_from_vertices(dataset: &Dataset) -> Values {
+    let mut values = Values::new();
+    for v in &dataset.vertices {
+        let var = match &v.value {
+            VertexValue::SE2(p) => Variable::Pose2(se2_of(p)),
+            VertexValue::SE3(p) => Variable::Pose3(se3_of(p)),
+        };
+        values.insert(Key(v.id), var);
+    }
+    values
+}
+
+/// Builds the factor graph of `dataset` under `convention`.
+pub fn build_problem(dataset: &Dataset, convention: ResidualConvention) -> Result<Problem, ProblemError> {
+    let mut graph = FactorGraph::new();
+    let mut relative_poses = Vec::with_capacity(dataset.edges.len());
+    for e in &dataset.edges {
+        let (i, j) = (Key(e.from), Key(e.to));
+        match &e.measurement {
+            Measurement::SE2 { pose, .. } => {
+                let z = se2_of(pose);
+                let info = e.measurement.information3().expect("SE2 measurement");
+                let (kappa, tau) = sesync_weights_se2(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
+                match convention {
+                    ResidualConvention::Chordal => graph.add(ChordalSE2::new(i, j, z, kappa, tau)),
+                    _ => graph.add(BetweenSE2::new(i, j, z, info, convention)),
+                }
+                relative_poses.push(RelativePose { from: i, to: j, measurement: Variable::Pose2(z), kappa, tau });
+            }
+            Measurement::SE3 { pose, .. } => {
+                let z = se3_of(pose);
+                let info = e.measurement.information6().expect("SE3 measurement");
+                let (kappa, tau) = sesync_weights_se3(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
+                match convention {
+                    ResidualConvention::Chordal => graph.add(ChordalSE3::new(i, j, z, kappa, tau)),
+                    _ => graph.add(BetweenSE3::new(i, j, z, info, convention)),
+                }
+                relative_poses.push(RelativePose { from: i, to: j, measurement: Variable::Pose3(z), kappa, tau });
+            }
+        }
+    }
+    let fixed: Vec<Key> = dataset.fixed.iter().map(|&id| Key(id)).collect();
+    let values = if dataset.vertices.is_empty() {
+        odometry_initialisation(&relative_poses, &Values::new(), &fixed)
+    } else {
+        initial_values_from_vertices(dataset)
+    };
+    Ok(Problem { graph, values, fixed, relative_poses })
+}

@@ -1,0 +1,316 @@
+//! The line parser for g2o and TORO/HOG-Man files.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use nalgebra::{SMatrix, SymmetricEigen, UnitQuaternion};
+
+use super::dataset::{Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex, VertexValue, symmetric_from_upper, upper_from_symmetric};
+use super::error::LoadError;
+
+/// Reads and parses a pose-graph file.
+pub fn load(path: &Path, options: &LoadOptions) -> Result<(Dataset, LoadReport), LoadError> {
+    let bytes = std::fs::read(path).map_err(|source| LoadError::Io { path: path.to_owned(), source })?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let line = e.as_bytes()[..e.utf8_error().valid_up_to()].iter().filter(|&&b| b == b'\n').count() + 1;
+        LoadError::Parse { path: path.to_owned(), line, column: 1, message: "expected UTF-8 text".into() }
+    })?;
+    parse(&text, path, options)
+}
+
+/// The tags this reader understands.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Tag {
+    VertexSe2,
+    EdgeSe2,
+    VertexSe3Quat,
+    EdgeSe3Quat,
+    Fix,
+    Vertex2,
+    Edge2,
+    Vertex3,
+    Edge3,
+}
+
+impl Tag {
+    fn from_str(s: &str) -> Option<Tag> {
+        Some(match s {
+            "VERTEX_SE2" => Tag::VertexSe2,
+            "EDGE_SE2" => Tag::EdgeSe2,
+            "VERTEX_SE3:QUAT" => Tag::VertexSe3Quat,
+            "EDGE_SE3:QUAT" => Tag::EdgeSe3Quat,
+            "FIX" => Tag::Fix,
+            "VERTEX2" => Tag::Vertex2,
+            "EDGE2" => Tag::Edge2,
+            "VERTEX3" => Tag::Vertex3,
+            "EDGE3" => Tag::Edge3,
+            _ => return None,
+        })
+    }
+
+    fn is_toro(self) -> bool {
+        matches!(self, Tag::Vertex2 | Tag::Edge2 | Tag::Vertex3 | Tag::Edge3)
+    }
+
+    /// Number of fields after the tag, and what they are.
+    fn arity(self) -> (usize, &'static str) {
+        match self {
+            Tag::VertexSe2 | Tag::Vertex2 => (4, "id x y theta"),
+            Tag::EdgeSe2 => (11, "i j dx dy dtheta and 6 information entries I11 I12 I13 I22 I23 I33"),
+            Tag::Edge2 => (11, "i j dx dy dtheta and 6 information entries Ixx Ixy Iyy Itt Ixt Iyt"),
+            Tag::VertexSe3Quat => (8, "id x y z qx qy qz qw"),
+            Tag::EdgeSe3Quat => (30, "i j x y z qx qy qz qw and 21 upper-triangle information entries"),
+            Tag::Vertex3 => (7, "id x y z roll pitch yaw"),
+            Tag::Edge3 => (29, "i j x y z roll pitch yaw and 21 upper-triangle information entries"),
+            Tag::Fix => (1, "one or more vertex ids"),
+        }
+    }
+}
+
+/// One line being parsed: its tokens and enough context for error messages.
+struct Line<'a> {
+    text: &'a str,
+    number: usize,
+    tokens: &'a [&'a str],
+    path: &'a Path,
+}
+
+impl Line<'_> {
+    fn column_of(&self, k: usize) -> usize {
+        self.tokens.get(k).map(|t| t.as_ptr() as usize - self.text.as_ptr() as usize + 1).unwrap_or(self.text.len() + 1)
+    }
+
+    fn error(&self, k: usize, message: String) -> LoadError {
+        LoadError::Parse { path: self.path.to_owned(), line: self.number, column: self.column_of(k), message }
+    }
+
+    fn number(&self, k: usize, what: &str) -> Result<f64, LoadError> {
+        let tok = self.tokens[k];
+        match tok.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            Ok(_) => Err(self.error(k, format!("expected a finite number for {what}, found `{tok}`"))),
+            Err(_) => Err(self.error(k, format!("expected a number for {what}, found `{tok}`"))),
+        }
+    }
+
+    fn id(&self, k: usize) -> Result<u64, LoadError> {
+        let tok = self.tokens[k];
+        tok.parse::<u64>().map_err(|_| self.error(k, format!("expected a vertex id (a non-negative integer below 2^64), found `{tok}`")))
+    }
+
+    fn numbers<const N: usize>(&self, first: usize, what: &str) -> Result<[f64; N], LoadError> {
+        let mut out = [0.0; N];
+        for (i, v) in out.iter_mut().enumerate() {
+            *v = self.number(first + i, what)?;
+        }
+        Ok(out)
+    }
+}
+
+/// `x y z roll pitch yaw` → `x y z qx qy qz qw` with `R = Rz(yaw) Ry(pitch) Rx(roll)`.
+fn euler_pose_to_quaternion(p: &[f64; 6]) -> [f64; 7] {
+    let q = UnitQuaternion::from_euler_angles(p[3], p[4], p[5]);
+    [p[0], p[1], p[2], q.i, q.j, q.k, q.w]
+}
+
+fn quaternion_norm(p: &[f64; 7]) -> f64 {
+    (p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6]).sqrt()
+}
+
+/// Whether the symmetric matrix given by its row-major upper triangle is positive definite.
+fn is_positive_definite<const N: usize>(upper: &[f64]) -> bool {
+    symmetric_from_upper::<N>(upper).cholesky().is_some()
+}
+
+/// Nearest positive-definite matrix in the Frobenius norm (eigenvalues clamped).
+fn repair_information<const N: usize>(upper: &mut [f64]) {
+    let eig = SymmetricEigen::new(symmetric_from_upper::<N>(upper));
+    let max = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b.abs())).max(1.0);
+    let clamped = eig.eigenvalues.map(|l| l.max(1e-9 * max));
+    let repaired = eig.eigenvectors * SMatrix::<f64, N, N>::from_diagonal(&clamped) * eig.eigenvectors.transpose();
+    upper_from_symmetric::<N>(&repaired, upper);
+}
+
+/// Parses the text of a g2o or TORO file. `path` is used in messages only.
+pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset, LoadReport), LoadError> {
+    let mut vertices: Vec<Vertex> = Vec::new();
+    let mut edges: Vec<Edge> = Vec::new();
+    let mut fixed: Vec<u64> = Vec::new();
+    let mut tag_counts: BTreeMap<String, usize> = BTreeMap::new();
+    let mut unknown_tags: BTreeMap<String, usize> = BTreeMap::new();
+    let mut first_unknown_line: BTreeMap<String, usize> = BTreeMap::new();
+    let (mut toro_lines, mut g2o_lines) = (0usize, 0usize);
+    let mut tokens: Vec<&str> = Vec::with_capacity(32);
+
+    for (idx, raw) in text.lines().enumerate() {
+        let number = idx + 1;
+        let content = raw.trim();
+        if content.is_empty() || content.starts_with('#') {
+            continue;
+        }
+        tokens.clear();
+        tokens.extend(raw.split_ascii_whitespace());
+        let Some(tag) = Tag::from_str(tokens[0]) else {
+            *unknown_tags.entry(tokens[0].to_owned()).or_default() += 1;
+            first_unknown_line.entry(tokens[0].to_owned()).or_insert(number);
+            continue;
+        };
+        *tag_counts.entry(tokens[0].to_owned()).or_default() += 1;
+        if tag.is_toro() { toro_lines += 1 } else { g2o_lines += 1 }
+        let line = Line { text: raw, number, tokens: &tokens, path };
+        let (arity, what) = tag.arity();
+        let fields = tokens.len() - 1;
+        if (tag == Tag::Fix && fields == 0) || (tag != Tag::Fix && fields != arity) {
+            let found = if fields < arity { format!("the line ends after {fields}") } else { format!("found {fields}") };
+            return Err(line.error(tokens.len().min(arity + 1), format!("{} expects {arity} fields ({what}); {found}", tokens[0])));
+        }
+        match tag {
+            Tag::VertexSe2 | Tag::Vertex2 => {
+                vertices.push(Vertex { id: line.id(1)?, value: VertexValue::SE2(line.numbers::<3>(2, "the pose")?), line: number });
+            }
+            Tag::VertexSe3Quat => {
+                let p = line.numbers::<7>(2, "the pose")?;
+                if quaternion_norm(&p) < 1e-12 {
+                    return Err(line.error(5, "expected a unit quaternion qx qy qz qw, found one of zero norm".into()));
+                }
+                vertices.push(Vertex { id: line.id(1)?, value: VertexValue::SE3(p), line: number });
+            }
+            Tag::Vertex3 => {
+                let p = line.numbers::<6>(2, "the pose")?;
+                vertices.push(Vertex { id: line.id(1)?, value: VertexValue::SE3(euler_pose_to_quaternion(&p)), line: number });
+            }
+            Tag::EdgeSe2 | Tag::Edge2 => {
+                let pose = line.numbers::<3>(3, "the measurement")?;
+                let i = line.numbers::<6>(6, "an information entry")?;
+                // TORO lists xx xy yy tt xt yt; g2o lists xx xy xt yy yt tt.
+                let information = if tag == Tag::Edge2 { [i[0], i[1], i[4], i[2], i[5], i[3]] } else { i };
+                edges.push(Edge { from: line.id(1)?, to: line.id(2)?, measurement: Measurement::SE2 { pose, information }, line: number });
+            }
+            Tag::EdgeSe3Quat => {
+                let pose = line.numbers::<7>(3, "the measurement")?;
+                if quaternion_norm(&pose) < 1e-12 {
+                    return Err(line.error(6, "expected a unit quaternion qx qy qz qw, found one of zero norm".into()));
+                }
+                let information = line.numbers::<21>(10, "an information entry")?;
+                edges.push(Edge { from: line.id(1)?, to: line.id(2)?, measurement: Measurement::SE3 { pose, information }, line: number });
+            }
+            Tag::Edge3 => {
+                let p = line.numbers::<6>(3, "the measurement")?;
+                let information = line.numbers::<21>(9, "an information entry")?;
+                let pose = euler_pose_to_quaternion(&p);
+                edges.push(Edge { from: line.id(1)?, to: line.id(2)?, measurement: Measurement::SE3 { pose, information }, line: number });
+            }
+            Tag::Fix => {
+                for k in 1..tokens.len() {
+                    fixed.push(line.id(k)?);
+                }
+            }
+        }
+    }
+
+    let invalid = |message: String| LoadError::Invalid { path: path.to_owned(), message };
+    if vertices.is_empty() && edges.is_empty() {
+        return Err(invalid("expected g2o or TORO vertex or edge lines (VERTEX_SE2, EDGE_SE2, VERTEX_SE3:QUAT, EDGE_SE3:QUAT, VERTEX2, EDGE2, ...), found none".into()));
+    }
+    let mut warnings = Vec::new();
+    for (tag, count) in &unknown_tags {
+        warnings.push(format!("skipped {count} line(s) with unknown tag {tag} (first at line {})", first_unknown_line[tag]));
+    }
+    let format = if toro_lines > g2o_lines { Format::Toro } else { Format::G2o };
+    if toro_lines > 0 && g2o_lines > 0 {
+        warnings.push(format!("the file mixes TORO tags ({toro_lines} lines) and g2o tags ({g2o_lines} lines)"));
+    }
+    let extension = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if format == Format::Toro && extension == "g2o" {
+        warnings.push("the file is named .g2o but holds TORO tags (VERTEX2/EDGE2): read as TORO, with TORO's information order".into());
+    }
+
+    // Vertices: unique ids, one kind.
+    let mut vertex_line: HashMap<u64, (usize, bool)> = HashMap::with_capacity(vertices.len());
+    for v in &vertices {
+        let is_3d = matches!(v.value, VertexValue::SE3(_));
+        if let Some((first, _)) = vertex_line.insert(v.id, (v.line, is_3d)) {
+            return Err(LoadError::Parse { path: path.to_owned(), line: v.line, column: 1, message: format!("duplicate vertex id {} (first defined at line {first})", v.id) });
+        }
+    }
+    for &id in &fixed {
+        if !vertices.is_empty() && !vertex_line.contains_key(&id) {
+            return Err(invalid(format!("FIX names vertex {id}, which is not defined")));
+        }
+    }
+
+    // Edges: endpoints exist and match the edge's dimension; information finite and PD.
+    let mut non_pd = 0usize;
+    let mut first_non_pd = 0usize;
+    let mut dropped_edges = Vec::new();
+    let mut kept = Vec::with_capacity(edges.len());
+    for mut e in edges {
+        let is_3d = e.measurement.is_3d();
+        if !vertices.is_empty() {
+            for id in [e.from, e.to] {
+                match vertex_line.get(&id) {
+                    None => return Err(LoadError::Parse { path: path.to_owned(), line: e.line, column: 1, message: format!("edge refers to vertex {id}, which is not defined") }),
+                    Some(&(_, v3)) if v3 != is_3d => {
+                        return Err(LoadError::Parse { path: path.to_owned(), line: e.line, column: 1, message: format!("a {}D edge refers to vertex {id}, which is {}D", if is_3d { 3 } else { 2 }, if v3 { 3 } else { 2 }) });
+                    }
+                    _ => {}
+                }
+            }
+        }
+        if e.from == e.to {
+            return Err(LoadError::Parse { path: path.to_owned(), line: e.line, column: 1, message: format!("edge connects vertex {} to itself", e.from) });
+        }
+        let pd = match &e.measurement {
+            Measurement::SE2 { information, .. } => is_positive_definite::<3>(information),
+            Measurement::SE3 { information, .. } => is_positive_definite::<6>(information),
+        };
+        if !pd {
+            non_pd += 1;
+            if first_non_pd == 0 {
+                first_non_pd = e.line;
+            }
+            match options.information_policy {
+                InformationPolicy::Reject => {}
+                InformationPolicy::Repair => match &mut e.measurement {
+                    Measurement::SE2 { information, .. } => repair_information::<3>(information),
+                    Measurement::SE3 { information, .. } => repair_information::<6>(information),
+                },
+                InformationPolicy::Drop => {
+                    dropped_edges.push(format!("line {}: information matrix not positive definite", e.line));
+                    continue;
+                }
+            }
+        }
+        kept.push(e);
+    }
+    if non_pd > 0 {
+        if options.information_policy == InformationPolicy::Reject {
+            return Err(LoadError::Parse {
+                path: path.to_owned(),
+                line: first_non_pd,
+                column: 1,
+                message: format!(
+                    "expected a positive-definite information matrix; {non_pd} of the file's edges have one that is not (first here). \
+                     If the file stores square-root information (iSAM format) it is not a TORO/g2o file. \
+                     To load it anyway choose a policy: --information repair (nearest PD matrix) or --information drop"
+                ),
+            });
+        }
+        warnings.push(format!("{non_pd} information matrices were not positive definite (first at line {first_non_pd}); policy: {:?}", options.information_policy));
+    }
+    if kept.is_empty() && vertices.is_empty() {
+        return Err(invalid("no edges left after dropping".into()));
+    }
+    let report = LoadReport {
+        path: path.display().to_string(),
+        format,
+        tag_counts,
+        unknown_tags,
+        non_positive_definite: non_pd,
+        information_policy: options.information_policy,
+        dropped_edges,
+        vertices_from_odometry: vertices.is_empty(),
+        warnings,
+    };
+    Ok((Dataset { format, vertices, edges: kept, fixed }, report))
+}

@@ -1,0 +1,90 @@
+//! Writing g2o and TORO files: the vertices (with new values if given) and every edge.
+
+use std::io::{self, Write};
+use std::path::Path;
+
+use nalgebra::{Quaternion, UnitQuaternion};
+
+use super::atomic::write_atomically;
+use super::dataset::{Dataset, Format, Measurement, VertexValue};
+use crate::graph::{Key, Values, Variable};
+
+/// Shortest text that reads back to the same f64 (exponent form for very small/large magnitudes).
+fn num(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && !(1e-5..1e16).contains(&a) { format!("{v:e}") } else { format!("{v}") }
+}
+
+fn join(values: &[f64]) -> String {
+    values.iter().map(|&v| num(v)).collect::<Vec<_>>().join(" ")
+}
+
+fn variable_value(v: &Variable) -> Option<VertexValue> {
+    match v {
+        Variable::Pose2(p) => Some(VertexValue::SE2([p.t.x, p.t.y, p.theta])),
+        Variable::Pose3(p) => {
+            let q = p.rotation;
+            Some(VertexValue::SE3([p.translation.x, p.translation.y, p.translation.z, q.i, q.j, q.k, q.w]))
+        }
+        _ => None,
+    }
+}
+
+/// `x y z qx qy qz qw` → `x y z roll pitch yaw`.
+fn quaternion_pose_to_euler(p: &[f64; 7]) -> [f64; 6] {
+    let q = UnitQuaternion::new_normalize(Quaternion::new(p[6], p[3], p[4], p[5]));
+    let (r, pi, y) = q.euler_angles();
+    [p[0], p[1], p[2], r, pi, y]
+}
+
+fn write_vertex(w: &mut dyn Write, format: Format, id: u64, value: &VertexValue) -> io::Result<()> {
+    match (format, value) {
+        (Format::G2o, VertexValue::SE2(p)) => writeln!(w, "VERTEX_SE2 {id} {}", join(p)),
+        (Format::G2o, VertexValue::SE3(p)) => writeln!(w, "VERTEX_SE3:QUAT {id} {}", join(p)),
+        (Format::Toro, VertexValue::SE2(p)) => writeln!(w, "VERTEX2 {id} {}", join(p)),
+        (Format::Toro, VertexValue::SE3(p)) => writeln!(w, "VERTEX3 {id} {}", join(&quaternion_pose_to_euler(p))),
+    }
+}
+
+/// Writes `dataset` in `format`; vertices take their value from `values` where it has them.
+/// A dataset without vertex lines gets one vertex per variable of `values`.
+pub fn write_dataset(w: &mut dyn Write, dataset: &Dataset, values: Option<&Values>, format: Format) -> io::Result<()> {
+    if dataset.vertices.is_empty() {
+        if let Some(values) = values {
+            let mut keys: Vec<Key> = values.keys().to_vec();
+            keys.sort();
+            for k in keys {
+                if let Some(v) = values.get(k).and_then(variable_value) {
+                    write_vertex(w, format, k.0, &v)?;
+                }
+            }
+        }
+    }
+    for v in &dataset.vertices {
+        let value = values.and_then(|vals| vals.get(Key(v.id))).and_then(variable_value).unwrap_or(v.value);
+        write_vertex(w, format, v.id, &value)?;
+    }
+    for e in &dataset.edges {
+        let (a, b) = (e.from, e.to);
+        match (format, &e.measurement) {
+            (Format::G2o, Measurement::SE2 { pose, information }) => writeln!(w, "EDGE_SE2 {a} {b} {} {}", join(pose), join(information))?,
+            (Format::G2o, Measurement::SE3 { pose, information }) => writeln!(w, "EDGE_SE3:QUAT {a} {b} {} {}", join(pose), join(information))?,
+            (Format::Toro, Measurement::SE2 { pose, information: i }) => {
+                writeln!(w, "EDGE2 {a} {b} {} {}", join(pose), join(&[i[0], i[1], i[3], i[5], i[2], i[4]]))?
+            }
+            (Format::Toro, Measurement::SE3 { pose, information }) => {
+                writeln!(w, "EDGE3 {a} {b} {} {}", join(&quaternion_pose_to_euler(pose)), join(information))?
+            }
+        }
+    }
+    if !dataset.fixed.is_empty() && format == Format::G2o {
+        let ids: Vec<String> = dataset.fixed.iter().map(|id| id.to_string()).collect();
+        writeln!(w, "FIX {}", ids.join(" "))?;
+    }
+    Ok(())
+}
+
+/// Writes the dataset to `path` atomically (temporary file + rename).
+pub fn save(path: &Path, dataset: &Dataset, values: Option<&Values>, format: Format) -> io::Result<()> {
+    write_atomically(path, |w| write_dataset(w, dataset, values, format))
+}

@@ -1,0 +1,159 @@
+//! faer's supernodal sparse Cholesky `P H Pᵀ = L Lᵀ` with the symbolic analysis done once.
+//!
+//! The fill-reducing ordering is AMD on the *block* graph (one node per free variable),
+//! expanded to scalars: a smaller graph than the scalar one and blocks kept contiguous.
+
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::perm::PermRef;
+use faer::sparse::SymbolicSparseColMat;
+use faer::sparse::linalg::amd;
+use faer::sparse::linalg::cholesky::{CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky};
+use faer::{Conj, MatMut, Par, Side, Spec};
+use thiserror::Error;
+
+use super::normal_equations::NormalEquations;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum LinearError {
+    #[error("the system matrix is not positive definite (pivot at scalar column {column})")]
+    NotPositiveDefinite { column: usize },
+    #[error("symbolic analysis failed: {0}")]
+    Symbolic(String),
+}
+
+/// A sparse Cholesky factorisation whose symbolic part is reused for every refactorisation.
+pub struct SparseCholesky {
+    symbolic: SymbolicCholesky<usize>,
+    l_values: Vec<f64>,
+    mem: MemBuffer,
+    par: Par,
+    factored: bool,
+}
+
+/// AMD on the block graph of `ne`, expanded to a scalar permutation `(forward, inverse)`.
+fn block_amd(ne: &NormalEquations) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
+    // Number the free variables 0..nb and build the lower block pattern.
+    let dims = ne.dims();
+    let mut block_of = vec![usize::MAX; dims.len()];
+    let mut free_vars = Vec::new();
+    for (v, _) in ne.block_neighbours() {
+        block_of[v] = free_vars.len();
+        free_vars.push(v);
+    }
+    let nb = free_vars.len();
+    let mut col_ptr = Vec::with_capacity(nb + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0usize);
+    for (_, neighbours) in ne.block_neighbours() {
+        for &i in neighbours {
+            row_idx.push(block_of[i]);
+        }
+        col_ptr.push(row_idx.len());
+    }
+    let nnz = row_idx.len();
+    let pattern = SymbolicSparseColMat::new_checked(nb, nb, col_ptr, None, row_idx);
+    let mut perm = vec![0usize; nb];
+    let mut perm_inv = vec![0usize; nb];
+    let mut mem = MemBuffer::new(amd::order_scratch::<usize>(nb, nnz));
+    amd::order(&mut perm, &mut perm_inv, pattern.as_ref(), amd::Control::default(), MemStack::new(&mut mem))
+        .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
+    // Expand: the k-th pivot block contributes its scalars in order.
+    let mut forward = Vec::with_capacity(ne.dim());
+    for &b in &perm {
+        let v = free_vars[b];
+        let o = ne.offset(v).expect("free");
+        forward.extend(o..o + dims[v]);
+    }
+    let mut inverse = vec![0usize; forward.len()];
+    for (k, &s) in forward.iter().enumerate() {
+        inverse[s] = k;
+    }
+    Ok((forward, inverse))
+}
+
+impl SparseCholesky {
+    /// Symbolic analysis of the pattern of `ne`'s Hessian (block AMD, supernodal when it pays).
+    pub fn analyse(ne: &NormalEquations) -> Result<Self, LinearError> {
+        let (forward, inverse) = block_amd(ne)?;
+        let perm = PermRef::new_checked(&forward, &inverse, forward.len());
+        let symbolic = factorize_symbolic_cholesky(ne.hessian().symbolic(), Side::Lower, SymmetricOrdering::Custom(perm), CholeskySymbolicParams::default())
+            .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
+        let par = Par::Seq;
+        let mem = MemBuffer::new(StackReq::any_of(&[
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Spec::default()),
+            symbolic.solve_in_place_scratch::<f64>(1, par),
+        ]));
+        let l_values = vec![0.0; symbolic.len_val()];
+        Ok(Self { symbolic, l_values, mem, par, factored: false })
+    }
+
+    /// Numeric factorisation of the current values of `ne`'s Hessian.
+    pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
+        self.factored = false;
+        self.symbolic
+            .factorize_numeric_llt::<f64>(&mut self.l_values, ne.hessian().as_ref(), Side::Lower, LltRegularization::default(), self.par, MemStack::new(&mut self.mem), Spec::default())
+            .map_err(|e| match e {
+                faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => LinearError::NotPositiveDefinite { column: index },
+            })?;
+        self.factored = true;
+        Ok(())
+    }
+
+    /// Solves `H x = b` in place (`rhs` holds `b` on entry, `x` on exit).
+    pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
+        assert!(self.factored, "solve_in_place called before a successful factorize");
+        let n = rhs.len();
+        let llt = LltRef::<'_, usize, f64>::new(&self.symbolic, &self.l_values);
+        llt.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(rhs, n, 1), self.par, MemStack::new(&mut self.mem));
+    }
+
+    /// Stored entries of the factor `L` (supernodal storage counts explicit zeros).
+    pub fn factor_len(&self) -> usize {
+        self.l_values.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solves_a_block_tridiagonal_system_and_reports_indefinite() {
+        let dims = vec![3; 6];
+        let free = vec![true; 6];
+        let factors: Vec<Vec<usize>> = (0..5).map(|i| vec![i, i + 1]).chain([vec![0], vec![0, 5]]).collect();
+        let (mut ne, plan) = NormalEquations::new(&dims, &free, factors.iter().map(|f| f.as_slice()));
+        let mut w = vec![0.0; 18];
+        let omega: Vec<f64> = nalgebra::Matrix3::<f64>::identity().as_slice().to_vec();
+        for (k, f) in factors.iter().enumerate() {
+            let cols = 3 * f.len();
+            let j: Vec<f64> = (0..3 * cols).map(|x| ((x * 37 + k * 11) % 17) as f64 / 17.0 - 0.3 + if x % 4 == 0 { 1.0 } else { 0.0 }).collect();
+            let r = [1.0, -2.0, 0.5];
+            ne.accumulate(&plan, k, &r, &j, &omega, &mut w);
+        }
+        let n = ne.dim();
+        let mut dense = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let h = ne.hessian();
+        for c in 0..n {
+            for p in h.symbolic().col_ptr()[c]..h.symbolic().col_ptr()[c + 1] {
+                let r = h.symbolic().row_idx()[p];
+                dense[(r, c)] = h.val()[p];
+                dense[(c, r)] = h.val()[p];
+            }
+        }
+        let mut chol = SparseCholesky::analyse(&ne).unwrap();
+        chol.factorize(&ne).unwrap();
+        let b: Vec<f64> = ne.gradient().to_vec();
+        let mut x = b.clone();
+        chol.solve_in_place(&mut x);
+        let residual = &dense * nalgebra::DVector::from_column_slice(&x) - nalgebra::DVector::from_column_slice(&b);
+        assert!(residual.norm() < 1e-9 * (1.0 + nalgebra::DVector::from_column_slice(&b).norm()));
+        // Make it indefinite: a negative diagonal entry must be reported, not turned into NaN.
+        let mut diag = vec![0.0; n];
+        ne.diagonal(&mut diag);
+        diag[4] = -1.0;
+        ne.set_diagonal(&diag);
+        assert!(matches!(chol.factorize(&ne), Err(LinearError::NotPositiveDefinite { .. })));
+    }
+}

@@ -1,0 +1,9 @@
+//! The linear algebra of one Gauss-Newton step: the block-sparse normal equations
+//! `H δ = −g` with a pattern fixed once per problem, and faer's sparse Cholesky with the
+//! symbolic analysis (block AMD ordering) done once and a numeric refactorisation per step.
+
+mod cholesky;
+mod normal_equations;
+
+pub use cholesky::{LinearError, SparseCholesky};
+pub use normal_equations::{AssemblyPlan, NormalEquations};

@@ -1,0 +1,291 @@
+//! Block-sparse normal equations `H = Σ Jᵀ Ω J`, `g = Σ Jᵀ Ω r`, stored as the lower triangle
+//! of a CSC matrix whose pattern never changes. Every factor gets, once, the slot of each of
+//! its blocks' columns in the value array, so assembly is a scatter-add with no search.
+
+use faer::sparse::{SparseColMat, SymbolicSparseColMat};
+
+/// Block structure of the free variables and the CSC storage of the lower triangle of `H`.
+pub struct NormalEquations {
+    /// Scalar offset of each variable, `None` for a fixed one.
+    offsets: Vec<Option<usize>>,
+    dims: Vec<usize>,
+    /// For each variable `j`, the free variables `i > j` that share a factor with it (sorted).
+    neighbours: Vec<Vec<usize>>,
+    h: SparseColMat<usize, f64>,
+    g: Vec<f64>,
+    /// Index into `h`'s values of every diagonal entry, in scalar order.
+    diagonal_slots: Vec<usize>,
+}
+
+/// One stored block of a factor's contribution: `H[row var, col var] += J_rowᵀ Ω J_col`.
+#[derive(Clone, Copy, Debug)]
+struct PlannedBlock {
+    /// First Jacobian column of the row / column variable within the factor's Jacobian.
+    row_jcol: usize,
+    col_jcol: usize,
+    row_dim: usize,
+    col_dim: usize,
+    diagonal: bool,
+    /// Where this block's column slots start in `AssemblyPlan::slots`.
+    slots: usize,
+}
+
+/// Where each factor's blocks and gradient entries go, computed once per pattern.
+#[derive(Default)]
+pub struct AssemblyPlan {
+    blocks: Vec<PlannedBlock>,
+    factor_blocks: Vec<usize>,
+    /// For column `c` of a block: index in `h.val` of the entry in row 0 of the block.
+    slots: Vec<usize>,
+    /// `(first Jacobian column, scalar offset, dim)` of each free variable of each factor.
+    gradient: Vec<(usize, usize, usize)>,
+    factor_gradient: Vec<usize>,
+}
+
+impl NormalEquations {
+    /// The pattern of `H` for variables of the given tangent `dims`, with `free[v] == false`
+    /// for fixed variables, and factors connecting `factor_vars` (dense variable indices).
+    /// Returns the structure and the assembly plan of the factors, in order.
+    pub fn new<'a>(dims: &[usize], free: &[bool], factor_vars: impl Iterator<Item = &'a [usize]> + Clone) -> (Self, AssemblyPlan) {
+        let nv = dims.len();
+        let mut offsets = vec![None; nv];
+        let mut n = 0;
+        for v in 0..nv {
+            if free[v] {
+                offsets[v] = Some(n);
+                n += dims[v];
+            }
+        }
+        let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); nv];
+        for vars in factor_vars.clone() {
+            for &a in vars {
+                for &b in vars {
+                    if a > b && free[a] && free[b] {
+                        neighbours[b].push(a);
+                    }
+                }
+            }
+        }
+        for list in &mut neighbours {
+            list.sort_unstable();
+            list.dedup();
+        }
+        // Column pointers and row indices of the lower triangle, variable by variable.
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        let mut diagonal_slots = Vec::with_capacity(n);
+        col_ptr.push(0usize);
+        for j in 0..nv {
+            let Some(oj) = offsets[j] else { continue };
+            for c in 0..dims[j] {
+                diagonal_slots.push(row_idx.len());
+                row_idx.extend(oj + c..oj + dims[j]);
+                for &i in &neighbours[j] {
+                    let oi = offsets[i].expect("neighbours are free");
+                    row_idx.extend(oi..oi + dims[i]);
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        let nnz = row_idx.len();
+        let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+        let h = SparseColMat::new(symbolic, vec![0.0; nnz]);
+        let this = Self { offsets, dims: dims.to_vec(), neighbours, h, g: vec![0.0; n], diagonal_slots };
+        let plan = this.plan(factor_vars);
+        (this, plan)
+    }
+
+    /// The value index of entry (row 0 of variable `i`, column `c` of variable `j`), `i ≥ j`.
+    /// For `i == j` this points `c` entries before the diagonal, so that row `r ≥ c` is at `+ r`.
+    fn column_slot(&self, i: usize, j: usize, c: usize) -> usize {
+        let oj = self.offsets[j].expect("free variable");
+        let start = self.h.symbolic().col_ptr()[oj + c];
+        if i == j {
+            return start - c;
+        }
+        let pos = self.neighbours[j].binary_search(&i).expect("block is in the pattern");
+        let before: usize = self.neighbours[j][..pos].iter().map(|&k| self.dims[k]).sum();
+        start + (self.dims[j] - c) + before
+    }
+
+    fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]>) -> AssemblyPlan {
+        let mut plan = AssemblyPlan::default();
+        for vars in factor_vars {
+            plan.factor_blocks.push(plan.blocks.len());
+            plan.factor_gradient.push(plan.gradient.len());
+            let jcols: Vec<usize> = vars.iter().scan(0, |acc, &v| { let c = *acc; *acc += self.dims[v]; Some(c) }).collect();
+            for (p, &a) in vars.iter().enumerate() {
+                let Some(oa) = self.offsets[a] else { continue };
+                plan.gradient.push((jcols[p], oa, self.dims[a]));
+                for (q, &b) in vars.iter().enumerate() {
+                    // Store each unordered pair once, as the lower block (row var index ≥ col var index).
+                    if self.offsets[b].is_none() || a < b || (a == b && p != q) || (a != b && p == q) {
+                        continue;
+                    }
+                    let slots = plan.slots.len();
+                    for c in 0..self.dims[b] {
+                        plan.slots.push(self.column_slot(a, b, c));
+                    }
+                    plan.blocks.push(PlannedBlock {
+                        row_jcol: jcols[p],
+                        col_jcol: jcols[q],
+                        row_dim: self.dims[a],
+                        col_dim: self.dims[b],
+                        diagonal: a == b,
+                        slots,
+                    });
+                }
+            }
+        }
+        plan.factor_blocks.push(plan.blocks.len());
+        plan.factor_gradient.push(plan.gradient.len());
+        plan
+    }
+
+    /// Number of scalar unknowns.
+    pub fn dim(&self) -> usize {
+        self.g.len()
+    }
+
+    /// Scalar offset of variable `v` in `δ`, `None` if it is fixed.
+    pub fn offset(&self, v: usize) -> Option<usize> {
+        self.offsets[v]
+    }
+
+    pub fn hessian(&self) -> &SparseColMat<usize, f64> {
+        &self.h
+    }
+
+    pub fn gradient(&self) -> &[f64] {
+        &self.g
+    }
+
+    /// Free variables `i > j` sharing a factor with `j` (the block graph's lower pattern).
+    pub fn block_neighbours(&self) -> impl Iterator<Item = (usize, &[usize])> {
+        self.neighbours.iter().enumerate().filter(|(v, _)| self.offsets[*v].is_some()).map(|(v, n)| (v, n.as_slice()))
+    }
+
+    pub fn dims(&self) -> &[usize] {
+        &self.dims
+    }
+
+    /// Zeroes `H` and `g`, keeping the pattern.
+    pub fn clear(&mut self) {
+        self.h.val_mut().fill(0.0);
+        self.g.fill(0.0);
+    }
+
+    /// Adds factor `k`'s `Jᵀ Ω J` and `Jᵀ Ω r`. `jacobian` is D×C column-major, `information`
+    /// D×D column-major, `weighted` a scratch of length D·C that receives `Ω J`.
+    pub fn accumulate(&mut self, plan: &AssemblyPlan, k: usize, residual: &[f64], jacobian: &[f64], information: &[f64], weighted: &mut [f64]) {
+        let d = residual.len();
+        let cols = jacobian.len() / d;
+        // W = Ω J.
+        for c in 0..cols {
+            let jc = &jacobian[c * d..(c + 1) * d];
+            let wc = &mut weighted[c * d..(c + 1) * d];
+            wc.fill(0.0);
+            for (kk, &jv) in jc.iter().enumerate() {
+                if jv != 0.0 {
+                    let ic = &information[kk * d..(kk + 1) * d];
+                    for (w, &iv) in wc.iter_mut().zip(ic) {
+                        *w += iv * jv;
+                    }
+                }
+            }
+        }
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let val = self.h.val_mut();
+        for block in &plan.blocks[plan.factor_blocks[k]..plan.factor_blocks[k + 1]] {
+            for cc in 0..block.col_dim {
+                let s = plan.slots[block.slots + cc];
+                let wcol = &weighted[(block.col_jcol + cc) * d..(block.col_jcol + cc + 1) * d];
+                let first = if block.diagonal { cc } else { 0 };
+                for rr in first..block.row_dim {
+                    let jrow = &jacobian[(block.row_jcol + rr) * d..(block.row_jcol + rr + 1) * d];
+                    val[s + rr] += dot(jrow, wcol);
+                }
+            }
+        }
+        for &(jcol, offset, dim) in &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]] {
+            for rr in 0..dim {
+                self.g[offset + rr] += dot(&weighted[(jcol + rr) * d..(jcol + rr + 1) * d], residual);
+            }
+        }
+    }
+
+    /// The diagonal of `H`, in scalar order.
+    pub fn diagonal(&self, out: &mut [f64]) {
+        let val = self.h.val();
+        for (o, &s) in out.iter_mut().zip(&self.diagonal_slots) {
+            *o = val[s];
+        }
+    }
+
+    /// Overwrites the diagonal of `H` (used for the LM damping `H + λ D`).
+    pub fn set_diagonal(&mut self, diagonal: &[f64]) {
+        let slots = &self.diagonal_slots;
+        let val = self.h.val_mut();
+        for (&s, &d) in slots.iter().zip(diagonal) {
+            val[s] = d;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Dense reference: H = Σ JᵀΩJ over the free variables.
+    #[test]
+    fn scatter_matches_dense_assembly() {
+        let dims = [3, 2, 3, 3];
+        let free = [true, true, false, true];
+        let factors: Vec<Vec<usize>> = vec![vec![0, 1], vec![3, 0], vec![2, 3], vec![1, 3, 0], vec![1]];
+        let (mut ne, plan) = NormalEquations::new(&dims, &free, factors.iter().map(|f| f.as_slice()));
+        let n = ne.dim();
+        assert_eq!(n, 8);
+        let mut dense_h = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let mut dense_g = nalgebra::DVector::<f64>::zeros(n);
+        let mut seed = 1.0f64;
+        let mut next = || {
+            seed = (seed * 7919.0 + 0.12345).fract();
+            seed - 0.5
+        };
+        for (k, vars) in factors.iter().enumerate() {
+            let d = 4;
+            let cols: usize = vars.iter().map(|&v| dims[v]).sum();
+            let j = nalgebra::DMatrix::<f64>::from_fn(d, cols, |_, _| next());
+            let a = nalgebra::DMatrix::<f64>::from_fn(d, d, |_, _| next());
+            let omega = &a * a.transpose() + nalgebra::DMatrix::identity(d, d);
+            let r = nalgebra::DVector::<f64>::from_fn(d, |_, _| next());
+            let mut w = vec![0.0; d * cols];
+            ne.accumulate(&plan, k, r.as_slice(), j.as_slice(), omega.as_slice(), &mut w);
+            // Dense: select the free columns into global positions.
+            let mut jg = nalgebra::DMatrix::<f64>::zeros(d, n);
+            let mut col = 0;
+            for &v in vars {
+                if let Some(o) = ne.offset(v) {
+                    jg.columns_mut(o, dims[v]).copy_from(&j.columns(col, dims[v]));
+                }
+                col += dims[v];
+            }
+            dense_h += jg.transpose() * &omega * &jg;
+            dense_g += jg.transpose() * &omega * &r;
+        }
+        let h = ne.hessian();
+        let mut sparse_lower = nalgebra::DMatrix::<f64>::zeros(n, n);
+        for c in 0..n {
+            let range = h.symbolic().col_ptr()[c]..h.symbolic().col_ptr()[c + 1];
+            for p in range {
+                sparse_lower[(h.symbolic().row_idx()[p], c)] += h.val()[p];
+            }
+        }
+        for r in 0..n {
+            for c in 0..=r {
+                assert!((sparse_lower[(r, c)] - dense_h[(r, c)]).abs() < 1e-12, "({r},{c})");
+            }
+        }
+        assert!((nalgebra::DVector::from_column_slice(ne.gradient()) - dense_g).norm() < 1e-12);
+    }
+}
