@@ -2,7 +2,11 @@
 pub mod factors;
 pub mod geometry;
 pub mod graph;
+pub mod init;
+pub mod io;
 pub mod linear;
+pub mod sim;
+pub mod solve;
 
 #[cfg(test)]
 mod test_support;

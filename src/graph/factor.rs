@@ -11,6 +11,8 @@ pub enum FactorError {
     WrongVariable { slot: usize, expected: VariableKind, found: VariableKind },
     #[error("the residual or Jacobian is not finite")]
     NonFinite,
+    #[error("variable {key} has no value")]
+    MissingVariable { key: Key },
 }
 
 /// A soft constraint: residual `r(x) ∈ ℝᴰ` with information `Ω` (D×D), cost `rᵀ Ω r`.

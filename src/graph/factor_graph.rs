@@ -6,7 +6,7 @@
 use std::any::{Any, TypeId};
 
 use super::factor::{Factor, FactorError};
-use super::values::Variable;
+use super::values::{Values, Variable};
 
 /// A homogeneous block of factors, evaluated as a whole.
 pub trait FactorBlock: Send + Sync {
@@ -150,5 +150,28 @@ impl FactorGraph {
     /// Every factor, block after block (the order the solver uses).
     pub fn factors(&self) -> impl Iterator<Item = &dyn Factor> {
         self.blocks().flat_map(|b| (0..b.len()).map(move |i| b.factor(i)))
+    }
+}
+
+impl FactorGraph {
+    /// `Σ rᵀ Ω r` at `values` (keys looked up by hash: for reports, not the hot path).
+    pub fn chi2(&self, values: &Values) -> Result<f64, FactorError> {
+        let mut total = 0.0;
+        let mut vars = Vec::new();
+        let mut r = Vec::new();
+        for f in self.factors() {
+            vars.clear();
+            for k in f.keys() {
+                vars.push(*values.get(*k).ok_or(FactorError::MissingVariable { key: *k })?);
+            }
+            let d = f.residual_dim();
+            r.resize(d, 0.0);
+            f.residual(&vars, &mut r)?;
+            let omega = f.information();
+            for c in 0..d {
+                total += r[c] * (0..d).map(|k| omega[c * d + k] * r[k]).sum::<f64>();
+            }
+        }
+        Ok(total)
     }
 }

@@ -25,6 +25,8 @@ pub struct Problem {
 pub enum ProblemError {
     #[error("line {line}: the translational or rotational block of the information matrix is singular, so SE-Sync's weights are undefined")]
     SingularWeights { line: usize },
+    #[error("cannot evaluate the objective: {0}")]
+    Evaluation(crate::graph::FactorError),
 }
 
 fn se2_of(p: &[f64; 3]) -> SE2 {
@@ -86,4 +88,21 @@ pub fn build_problem(dataset: &Dataset, convention: ResidualConvention) -> Resul
         initial_values_from_vertices(dataset)
     };
     Ok(Problem { graph, values, fixed, relative_poses })
+}
+
+/// The cost of `values` under each convention, so results compare with any peer or paper.
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
+pub struct Objectives {
+    /// `Σ eᵀ Ω e` with g2o's error.
+    pub chi2_g2o: f64,
+    /// `Σ eᵀ Ω e` with the log-map error (GTSAM 4.3); GTSAM's `error()` is half of it.
+    pub chi2_lie: f64,
+    /// SE-Sync's objective `F` (no ½).
+    pub sesync_f: f64,
+}
+
+/// Evaluates [`Objectives`] of `values` for the edges of `dataset`.
+pub fn objectives(dataset: &Dataset, values: &Values) -> Result<Objectives, ProblemError> {
+    let cost = |c| -> Result<f64, ProblemError> { build_problem(dataset, c)?.graph.chi2(values).map_err(ProblemError::Evaluation) };
+    Ok(Objectives { chi2_g2o: cost(ResidualConvention::G2o)?, chi2_lie: cost(ResidualConvention::Lie)?, sesync_f: cost(ResidualConvention::Chordal)? })
 }

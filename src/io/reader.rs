@@ -3,7 +3,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-use nalgebra::{SMatrix, SymmetricEigen, UnitQuaternion};
+use nalgebra::{DMatrix, SMatrix, SymmetricEigen, UnitQuaternion};
 
 use super::dataset::{Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex, VertexValue, symmetric_from_upper, upper_from_symmetric};
 use super::error::LoadError;
@@ -124,11 +124,12 @@ fn is_positive_definite<const N: usize>(upper: &[f64]) -> bool {
 
 /// Nearest positive-definite matrix in the Frobenius norm (eigenvalues clamped).
 fn repair_information<const N: usize>(upper: &mut [f64]) {
-    let eig = SymmetricEigen::new(symmetric_from_upper::<N>(upper));
+    let m = symmetric_from_upper::<N>(upper);
+    let eig = SymmetricEigen::new(DMatrix::from_fn(N, N, |r, c| m[(r, c)]));
     let max = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b.abs())).max(1.0);
     let clamped = eig.eigenvalues.map(|l| l.max(1e-9 * max));
-    let repaired = eig.eigenvectors * SMatrix::<f64, N, N>::from_diagonal(&clamped) * eig.eigenvectors.transpose();
-    upper_from_symmetric::<N>(&repaired, upper);
+    let repaired = &eig.eigenvectors * DMatrix::from_diagonal(&clamped) * eig.eigenvectors.transpose();
+    upper_from_symmetric::<N>(&SMatrix::<f64, N, N>::from_fn(|r, c| repaired[(r, c)]), upper);
 }
 
 /// Parses the text of a g2o or TORO file. `path` is used in messages only.

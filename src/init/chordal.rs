@@ -1,0 +1,245 @@
+//! Chordal initialisation (Carlone et al. 2015; Martinec & Pajdla 2007).
+//!
+//! 1. Rotations: minimise `Σ κ ‖Rⱼ − Rᵢ R̃ᵢⱼ‖²_F` over unconstrained matrices, which is linear
+//!    least squares (in 2D over `(cos θ, sin θ)`, in 3D over `vec(R)`), with each
+//!    component's root held at its value; project every result back to SO(d).
+//! 2. Translations: with the rotations fixed, minimise `Σ τ ‖tⱼ − tᵢ − Rᵢ t̃ᵢⱼ‖²`.
+//!
+//! Both are solved with the crate's sparse normal equations and Cholesky.
+
+use std::collections::HashMap;
+
+use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector3};
+use thiserror::Error;
+
+use super::RelativePose;
+use super::odometry::{component_roots, ordered_keys};
+use crate::geometry::{SE2, SE3};
+use crate::graph::{Key, Values, Variable};
+use crate::linear::{LinearError, NormalEquations, SparseCholesky};
+
+#[derive(Debug, Error)]
+pub enum InitError {
+    #[error("chordal initialisation: {0}")]
+    Linear(#[from] LinearError),
+    #[error("chordal initialisation needs SE(2) or SE(3) relative poses of one kind")]
+    MixedKinds,
+}
+
+/// A linear residual `r(x) = Σ Aₖ x_{vₖ} + b` with weight `w` (Ω = w I).
+struct LinearTerm {
+    vars: [usize; 2],
+    /// Column-major D × (2·dim): `[A_i | A_j]`.
+    jacobian: Vec<f64>,
+    /// Residual at the starting point.
+    residual: Vec<f64>,
+    weight: f64,
+}
+
+/// Solves `min Σ w‖r‖²` for the free variables, returning the step δ for every variable
+/// (zero for fixed ones), in scalar blocks of `dim`.
+fn solve_linear(n_vars: usize, dim: usize, free: &[bool], terms: &[LinearTerm]) -> Result<Vec<f64>, LinearError> {
+    let dims = vec![dim; n_vars];
+    let (mut ne, plan) = NormalEquations::new(&dims, free, terms.iter().map(|t| t.vars.as_slice()));
+    let d = terms.first().map(|t| t.residual.len()).unwrap_or(dim);
+    let mut information = DMatrix::<f64>::zeros(d, d);
+    let mut scratch = vec![0.0; d * 2 * dim];
+    for (k, t) in terms.iter().enumerate() {
+        information.fill_diagonal(t.weight);
+        ne.accumulate(&plan, k, &t.residual, &t.jacobian, information.as_slice(), &mut scratch);
+    }
+    let mut chol = SparseCholesky::analyse(&ne)?;
+    chol.factorize(&ne)?;
+    let mut step: Vec<f64> = ne.gradient().iter().map(|g| -g).collect();
+    chol.solve_in_place(&mut step);
+    let mut out = vec![0.0; n_vars * dim];
+    for v in 0..n_vars {
+        if let Some(o) = ne.offset(v) {
+            out[v * dim..(v + 1) * dim].copy_from_slice(&step[o..o + dim]);
+        }
+    }
+    Ok(out)
+}
+
+/// Nearest rotation to `m` in the Frobenius norm: `U diag(1, 1, det(U Vᵀ)) Vᵀ`.
+fn project_to_so3(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    let (u, v_t) = (svd.u.expect("requested"), svd.v_t.expect("requested"));
+    let mut s = Matrix3::identity();
+    s[(2, 2)] = (u * v_t).determinant().signum();
+    u * s * v_t
+}
+
+/// Chordal initial values for every pose of `edges`; each component's root keeps its value
+/// in `existing` (or the identity).
+pub fn chordal_initialisation(edges: &[RelativePose], existing: &Values, fixed: &[Key]) -> Result<Values, InitError> {
+    let (order, index) = ordered_keys(edges, existing);
+    let n = order.len();
+    let roots = component_roots(edges, existing, fixed);
+    let mut free = vec![true; n];
+    for r in &roots {
+        free[index[r]] = false;
+    }
+    let three_d = matches!(edges.first().map(|e| e.measurement), Some(Variable::Pose3(_)));
+    if edges.iter().any(|e| matches!(e.measurement, Variable::Pose3(_)) != three_d) {
+        return Err(InitError::MixedKinds);
+    }
+    if three_d { chordal_3d(edges, existing, &order, &index, &free) } else { chordal_2d(edges, existing, &order, &index, &free) }
+}
+
+fn chordal_2d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &HashMap<Key, usize>, free: &[bool]) -> Result<Values, InitError> {
+    let n = order.len();
+    let root_pose = |v: usize| existing.get(order[v]).and_then(|x| x.as_pose2().copied()).unwrap_or_else(SE2::identity);
+    // Rotations as (c, s): x_j − A(θ̃) x_i = 0 with A = [[c̃, −s̃], [s̃, c̃]].
+    let mut x0 = vec![0.0; 2 * n];
+    for v in (0..n).filter(|&v| !free[v]) {
+        let th = root_pose(v).theta;
+        x0[2 * v] = th.cos();
+        x0[2 * v + 1] = th.sin();
+    }
+    let mut terms = Vec::with_capacity(edges.len());
+    for e in edges {
+        let z = e.measurement.as_pose2().expect("checked kind");
+        let (i, j) = (index[&e.from], index[&e.to]);
+        let (s, c) = z.theta.sin_cos();
+        let (ci, si, cj, sj) = (x0[2 * i], x0[2 * i + 1], x0[2 * j], x0[2 * j + 1]);
+        let residual = vec![cj - (c * ci - s * si), sj - (s * ci + c * si)];
+        // Column-major 2×4: [−A | I].
+        let jacobian = vec![-c, -s, s, -c, 1.0, 0.0, 0.0, 1.0];
+        terms.push(LinearTerm { vars: [i, j], jacobian, residual, weight: e.kappa });
+    }
+    let step = solve_linear(n, 2, free, &terms)?;
+    let theta: Vec<f64> = (0..n).map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v])).collect();
+    // Translations: t_j − t_i − R_i t̃ = 0.
+    let mut t0 = vec![0.0; 2 * n];
+    for v in (0..n).filter(|&v| !free[v]) {
+        let p = root_pose(v);
+        t0[2 * v] = p.t.x;
+        t0[2 * v + 1] = p.t.y;
+    }
+    terms.clear();
+    for e in edges {
+        let z = e.measurement.as_pose2().expect("checked kind");
+        let (i, j) = (index[&e.from], index[&e.to]);
+        let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * z.t;
+        let residual = vec![t0[2 * j] - t0[2 * i] - rt.x, t0[2 * j + 1] - t0[2 * i + 1] - rt.y];
+        let jacobian = vec![-1.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 1.0];
+        terms.push(LinearTerm { vars: [i, j], jacobian, residual, weight: e.tau });
+    }
+    let step = solve_linear(n, 2, free, &terms)?;
+    let mut values = Values::new();
+    for v in 0..n {
+        let pose = if free[v] { SE2::new(t0[2 * v] + step[2 * v], t0[2 * v + 1] + step[2 * v + 1], theta[v]) } else { root_pose(v) };
+        values.insert(order[v], Variable::Pose2(pose));
+    }
+    Ok(values)
+}
+
+fn chordal_3d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &HashMap<Key, usize>, free: &[bool]) -> Result<Values, InitError> {
+    let n = order.len();
+    let root_pose = |v: usize| existing.get(order[v]).and_then(|x| x.as_pose3().copied()).unwrap_or_else(SE3::identity);
+    // Rotations as vec(R) (column-major): vec(R_j) − (R̃ᵀ ⊗ I₃) vec(R_i) = 0.
+    let mut x0 = vec![0.0; 9 * n];
+    for v in (0..n).filter(|&v| !free[v]) {
+        x0[9 * v..9 * v + 9].copy_from_slice(root_pose(v).rotation_matrix().as_slice());
+    }
+    let mut terms = Vec::with_capacity(edges.len());
+    for e in edges {
+        let z = e.measurement.as_pose3().expect("checked kind").rotation_matrix();
+        let (i, j) = (index[&e.from], index[&e.to]);
+        let ri = Matrix3::from_column_slice(&x0[9 * i..9 * i + 9]);
+        let rj = Matrix3::from_column_slice(&x0[9 * j..9 * j + 9]);
+        let residual = (rj - ri * z).as_slice().to_vec();
+        let mut jac = DMatrix::<f64>::zeros(9, 18);
+        for a in 0..3 {
+            for b in 0..3 {
+                for r in 0..3 {
+                    jac[(3 * a + r, 3 * b + r)] = -z[(b, a)];
+                }
+            }
+        }
+        for k in 0..9 {
+            jac[(k, 9 + k)] = 1.0;
+        }
+        terms.push(LinearTerm { vars: [i, j], jacobian: jac.as_slice().to_vec(), residual, weight: e.kappa });
+    }
+    let step = solve_linear(n, 9, free, &terms)?;
+    let rotations: Vec<Matrix3<f64>> = (0..n)
+        .map(|v| if free[v] { project_to_so3(&Matrix3::from_iterator((0..9).map(|k| x0[9 * v + k] + step[9 * v + k]))) } else { root_pose(v).rotation_matrix() })
+        .collect();
+    let mut t0 = vec![0.0; 3 * n];
+    for v in (0..n).filter(|&v| !free[v]) {
+        t0[3 * v..3 * v + 3].copy_from_slice(root_pose(v).translation.as_slice());
+    }
+    terms.clear();
+    for e in edges {
+        let z = e.measurement.as_pose3().expect("checked kind");
+        let (i, j) = (index[&e.from], index[&e.to]);
+        let rt = rotations[i] * z.translation;
+        let residual = (0..3).map(|k| t0[3 * j + k] - t0[3 * i + k] - rt[k]).collect();
+        let mut jac = vec![0.0; 18];
+        for k in 0..3 {
+            jac[k * 3 + k] = -1.0;
+            jac[9 + k * 3 + k] = 1.0;
+        }
+        terms.push(LinearTerm { vars: [i, j], jacobian: jac, residual, weight: e.tau });
+    }
+    let step = solve_linear(n, 3, free, &terms)?;
+    let mut values = Values::new();
+    for v in 0..n {
+        let pose = if free[v] {
+            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotations[v]));
+            SE3::new(q, Vector3::new(t0[3 * v] + step[3 * v], t0[3 * v + 1] + step[3 * v + 1], t0[3 * v + 2] + step[3 * v + 2]))
+        } else {
+            root_pose(v)
+        };
+        values.insert(order[v], Variable::Pose3(pose));
+    }
+    Ok(values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::so3;
+
+    #[test]
+    fn recovers_noise_free_3d_loop() {
+        // Poses on a ring; measurements exact, including a loop closure.
+        let truth: Vec<SE3> = (0..8)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 8.0;
+                SE3::new(so3::exp(&Vector3::new(0.1, 0.2, a)), Vector3::new(3.0 * a.cos(), 3.0 * a.sin(), 0.1 * k as f64))
+            })
+            .collect();
+        let mut edges = Vec::new();
+        for k in 0..8 {
+            let (i, j) = (k, (k + 1) % 8);
+            edges.push(RelativePose { from: Key(i as u64), to: Key(j as u64), measurement: Variable::Pose3(truth[i].between(&truth[j])), kappa: 1.0, tau: 1.0 });
+        }
+        let mut existing = Values::new();
+        existing.insert(Key(0), Variable::Pose3(truth[0]));
+        let v = chordal_initialisation(&edges, &existing, &[]).unwrap();
+        for (k, t) in truth.iter().enumerate() {
+            let p = v.get(Key(k as u64)).unwrap().as_pose3().unwrap();
+            assert!(p.rotation.angle_to(&t.rotation) < 1e-9, "pose {k}");
+            assert!((p.translation - t.translation).norm() < 1e-9, "pose {k}");
+        }
+    }
+
+    #[test]
+    fn recovers_noise_free_2d_loop() {
+        let truth: Vec<SE2> = (0..6).map(|k| SE2::new(k as f64, (k * k) as f64 * 0.1, 0.9 * k as f64)).collect();
+        let edges: Vec<RelativePose> = (0..6)
+            .map(|k| (k, (k + 1) % 6))
+            .map(|(i, j)| RelativePose { from: Key(i as u64), to: Key(j as u64), measurement: Variable::Pose2(truth[i].between(&truth[j])), kappa: 2.0, tau: 3.0 })
+            .collect();
+        let mut existing = Values::new();
+        existing.insert(Key(0), Variable::Pose2(truth[0]));
+        let v = chordal_initialisation(&edges, &existing, &[]).unwrap();
+        for (k, t) in truth.iter().enumerate() {
+            let p = v.get(Key(k as u64)).unwrap().as_pose2().unwrap();
+            assert!((p.to_vector() - t.to_vector()).norm() < 1e-9, "pose {k}");
+        }
+    }
+}

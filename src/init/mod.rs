@@ -1,0 +1,39 @@
+//! Initial guesses for pose graphs: odometry along a spanning tree, and chordal
+//! initialisation (rotations by linear least squares on the chordal cost, projected back to
+//! SO(d), then translations by linear least squares).
+
+mod chordal;
+mod odometry;
+
+pub use chordal::{InitError, chordal_initialisation};
+pub use odometry::{component_roots, odometry_initialisation};
+
+use serde::{Deserialize, Serialize};
+
+use crate::graph::{Key, Variable};
+
+/// A relative-pose measurement `Z` from `from` to `to`, with SE-Sync's isotropic weights.
+#[derive(Clone, Copy, Debug)]
+pub struct RelativePose {
+    pub from: Key,
+    pub to: Key,
+    /// `Variable::Pose2` or `Variable::Pose3`.
+    pub measurement: Variable,
+    /// Rotational weight κ.
+    pub kappa: f64,
+    /// Translational weight τ.
+    pub tau: f64,
+}
+
+/// Which initial guess to start from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Initialisation {
+    /// The values in the file.
+    #[default]
+    None,
+    /// Compose measurements along a breadth-first spanning tree from each component's root.
+    Odometry,
+    /// Chordal rotation initialisation, then translations.
+    Chordal,
+}

@@ -1,0 +1,63 @@
+//! Gauge choice: a pose graph of relative measurements fixes nothing absolutely, so each
+//! connected component needs one variable held fixed (unless it has a prior factor).
+
+use crate::graph::{FactorGraph, Key, Values};
+
+fn find(parent: &mut [usize], mut x: usize) -> usize {
+    while parent[x] != x {
+        parent[x] = parent[parent[x]];
+        x = parent[x];
+    }
+    x
+}
+
+/// The gauge: returns `(variables held fixed, those added automatically, components)`.
+/// `fixed` are kept; every component with neither a fixed variable nor a unary factor gets
+/// its first variable (in `values` order) fixed.
+pub fn choose_gauge(graph: &FactorGraph, values: &Values, fixed: &[Key]) -> (Vec<Key>, Vec<Key>, usize) {
+    let n = values.len();
+    let mut parent: Vec<usize> = (0..n).collect();
+    let mut anchored = vec![false; n];
+    for f in graph.factors() {
+        let idx: Vec<usize> = f.keys().iter().filter_map(|k| values.index_of(*k)).collect();
+        if idx.len() == 1 {
+            anchored[idx[0]] = true;
+        }
+        for w in idx.windows(2) {
+            let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
+            if a != b {
+                parent[a] = b;
+            }
+        }
+    }
+    for k in fixed {
+        if let Some(i) = values.index_of(*k) {
+            anchored[i] = true;
+        }
+    }
+    let mut root_anchored = vec![false; n];
+    for i in 0..n {
+        if anchored[i] {
+            let r = find(&mut parent, i);
+            root_anchored[r] = true;
+        }
+    }
+    let mut all: Vec<Key> = fixed.iter().copied().filter(|k| values.contains(*k)).collect();
+    let mut added = Vec::new();
+    let mut seen_root = vec![false; n];
+    let mut components = 0;
+    for i in 0..n {
+        let r = find(&mut parent, i);
+        if seen_root[r] {
+            continue;
+        }
+        seen_root[r] = true;
+        components += 1;
+        if !root_anchored[r] {
+            let k = values.keys()[i];
+            all.push(k);
+            added.push(k);
+        }
+    }
+    (all, added, components)
+}

@@ -1,0 +1,13 @@
+//! Gauss-Newton and Levenberg-Marquardt over a [`FactorGraph`](crate::graph::FactorGraph):
+//! linearise every factor, assemble `H δ = −g`, factor with the reused symbolic Cholesky,
+//! retract `x ⊞ δ`, and repeat until a stopping rule holds.
+
+mod gauge;
+mod optimizer;
+mod options;
+mod summary;
+
+pub use gauge::choose_gauge;
+pub use optimizer::{SolveError, optimize, optimize_with};
+pub use options::{Algorithm, Options};
+pub use summary::{IterationRecord, StopReason, Summary, Timings};

@@ -1,0 +1,385 @@
+//! The iteration loop shared by Gauss-Newton and Levenberg-Marquardt.
+//!
+//! Cost: `χ² = Σ rᵀ Ω r`. Step: `(H + λ D) δ = −g` with `H = Σ JᵀΩJ`, `g = Σ JᵀΩr`,
+//! `D = diag(H)` clamped to [1e-6, 1e32] (λ = 0 for Gauss-Newton). The quadratic model
+//! predicts the decrease `χ²(x) − χ²(x ⊞ δ) ≈ δᵀ(λ D δ − g)`; LM accepts a step only if χ²
+//! falls, and moves λ by Nielsen's rule on the gain ratio ρ = actual / predicted.
+
+use std::time::Instant;
+
+use thiserror::Error;
+
+use super::gauge::choose_gauge;
+use super::options::{Algorithm, Options};
+use super::summary::{IterationRecord, StopReason, Summary, Timings};
+use crate::graph::{FactorError, FactorGraph, Key, Values, Variable};
+use crate::linear::{AssemblyPlan, LinearError, NormalEquations, SparseCholesky};
+
+#[derive(Debug, Error)]
+pub enum SolveError {
+    #[error("factor {factor} ({kind}) refers to variable {key}, which has no value")]
+    MissingVariable { factor: usize, kind: &'static str, key: Key },
+    #[error("factor {factor} ({kind}) names variable {key} twice")]
+    RepeatedVariable { factor: usize, kind: &'static str, key: Key },
+    #[error("factor {factor} ({kind}, keys {keys:?}): {source}")]
+    Factor { factor: usize, kind: &'static str, keys: Vec<Key>, source: FactorError },
+    #[error("the residual of factor {factor} ({kind}, keys {keys:?}) is not finite at the initial values")]
+    NonFiniteInitialCost { factor: usize, kind: &'static str, keys: Vec<Key> },
+    #[error("every variable is fixed: nothing to optimise")]
+    NothingToOptimise,
+    #[error(transparent)]
+    Linear(#[from] LinearError),
+}
+
+/// Per-factor layout of the linearisation buffers.
+#[derive(Clone, Copy)]
+struct Slot {
+    residual: usize,
+    dim: usize,
+    jacobian: usize,
+}
+
+/// Everything allocated once per problem.
+struct Workspace {
+    var_indices: Vec<usize>,
+    /// Per block: start in `var_indices`, first factor index.
+    block_starts: Vec<(usize, usize)>,
+    slots: Vec<Slot>,
+    kinds: Vec<&'static str>,
+    residuals: Vec<f64>,
+    jacobians: Vec<f64>,
+    weighted: Vec<f64>,
+    scratch: Vec<Variable>,
+    normal: NormalEquations,
+    plan: AssemblyPlan,
+}
+
+impl Workspace {
+    fn new(graph: &FactorGraph, values: &Values, fixed: &[Key]) -> Result<Self, SolveError> {
+        let mut var_indices = Vec::new();
+        let mut block_starts = Vec::new();
+        let mut slots = Vec::with_capacity(graph.len());
+        let mut kinds = Vec::with_capacity(graph.len());
+        let (mut r, mut j, mut max_w) = (0, 0, 0);
+        let mut factor = 0;
+        for block in graph.blocks() {
+            block_starts.push((var_indices.len(), factor));
+            for i in 0..block.len() {
+                let f = block.factor(i);
+                let first = var_indices.len();
+                for &key in f.keys() {
+                    let idx = values.index_of(key).ok_or(SolveError::MissingVariable { factor, kind: block.type_name(), key })?;
+                    if var_indices[first..].contains(&idx) {
+                        return Err(SolveError::RepeatedVariable { factor, kind: block.type_name(), key });
+                    }
+                    var_indices.push(idx);
+                }
+                let cols: usize = var_indices[first..].iter().map(|&v| values.variables()[v].dim()).sum();
+                let d = f.residual_dim();
+                slots.push(Slot { residual: r, dim: d, jacobian: j });
+                kinds.push(block.type_name());
+                r += d;
+                j += d * cols;
+                max_w = max_w.max(d * cols);
+                factor += 1;
+            }
+        }
+        let dims: Vec<usize> = values.variables().iter().map(Variable::dim).collect();
+        let mut free = vec![true; values.len()];
+        for k in fixed {
+            if let Some(i) = values.index_of(*k) {
+                free[i] = false;
+            }
+        }
+        let factor_vars = FactorVars { indices: &var_indices, graph };
+        let (normal, plan) = NormalEquations::new(&dims, &free, factor_vars.iter());
+        if normal.dim() == 0 {
+            return Err(SolveError::NothingToOptimise);
+        }
+        Ok(Self {
+            var_indices,
+            block_starts,
+            slots,
+            kinds,
+            residuals: vec![0.0; r],
+            jacobians: vec![0.0; j],
+            weighted: vec![0.0; max_w],
+            scratch: Vec::with_capacity(8),
+            normal,
+            plan,
+        })
+    }
+
+    fn keys_of(&self, graph: &FactorGraph, factor: usize) -> Vec<Key> {
+        graph.factors().nth(factor).map(|f| f.keys().to_vec()).unwrap_or_default()
+    }
+
+    fn factor_error(&self, graph: &FactorGraph, block: usize, (i, source): (usize, FactorError)) -> SolveError {
+        let factor = self.block_starts[block].1 + i;
+        SolveError::Factor { factor, kind: self.kinds[factor], keys: self.keys_of(graph, factor), source }
+    }
+
+    /// Residuals at `vars` into the buffer.
+    fn evaluate_residuals(&mut self, graph: &FactorGraph, vars: &[Variable]) -> Result<(), SolveError> {
+        for (b, block) in graph.blocks().enumerate() {
+            let (vi, first) = self.block_starts[b];
+            let last = first + block.len();
+            if first == last {
+                continue;
+            }
+            let (r0, r1) = (self.slots[first].residual, self.slots[last - 1].residual + self.slots[last - 1].dim);
+            block.residual_all(vars, &self.var_indices[vi..], &mut self.residuals[r0..r1], &mut self.scratch).map_err(|e| self.factor_error(graph, b, e))?;
+        }
+        Ok(())
+    }
+
+    /// `Σ rᵀ Ω r` of the buffered residuals; `Err(factor)` names the first non-finite term.
+    fn chi2(&self, graph: &FactorGraph) -> Result<f64, usize> {
+        let mut total = 0.0;
+        for (k, f) in graph.factors().enumerate() {
+            let s = self.slots[k];
+            let r = &self.residuals[s.residual..s.residual + s.dim];
+            let omega = f.information();
+            let mut term = 0.0;
+            for c in 0..s.dim {
+                let oc = &omega[c * s.dim..(c + 1) * s.dim];
+                term += r[c] * oc.iter().zip(r).map(|(o, x)| o * x).sum::<f64>();
+            }
+            if !term.is_finite() {
+                return Err(k);
+            }
+            total += term;
+        }
+        Ok(total)
+    }
+
+    fn linearize(&mut self, graph: &FactorGraph, vars: &[Variable]) -> Result<(), SolveError> {
+        for (b, block) in graph.blocks().enumerate() {
+            let (vi, first) = self.block_starts[b];
+            let last = first + block.len();
+            if first == last {
+                continue;
+            }
+            let (r0, r1) = (self.slots[first].residual, self.slots[last - 1].residual + self.slots[last - 1].dim);
+            let j0 = self.slots[first].jacobian;
+            let j1 = if last < self.slots.len() { self.slots[last].jacobian } else { self.jacobians.len() };
+            block
+                .linearize_all(vars, &self.var_indices[vi..], &mut self.residuals[r0..r1], &mut self.jacobians[j0..j1], &mut self.scratch)
+                .map_err(|e| self.factor_error(graph, b, e))?;
+        }
+        Ok(())
+    }
+
+    fn assemble(&mut self, graph: &FactorGraph) -> Result<(), SolveError> {
+        self.normal.clear();
+        let n = self.slots.len();
+        for (k, f) in graph.factors().enumerate() {
+            let s = self.slots[k];
+            let jend = if k + 1 < n { self.slots[k + 1].jacobian } else { self.jacobians.len() };
+            let jac = &self.jacobians[s.jacobian..jend];
+            if jac.iter().any(|v| !v.is_finite()) {
+                return Err(SolveError::Factor { factor: k, kind: self.kinds[k], keys: f.keys().to_vec(), source: FactorError::NonFinite });
+            }
+            let w = &mut self.weighted[..jac.len()];
+            self.normal.accumulate(&self.plan, k, &self.residuals[s.residual..s.residual + s.dim], jac, f.information(), w);
+        }
+        Ok(())
+    }
+}
+
+/// Iterates the dense variable indices of each factor (block order), for the pattern.
+struct FactorVars<'a> {
+    indices: &'a [usize],
+    graph: &'a FactorGraph,
+}
+
+impl<'a> FactorVars<'a> {
+    fn iter(&self) -> impl Iterator<Item = &'a [usize]> + Clone + 'a {
+        let indices = self.indices;
+        let arities: Vec<usize> = self.graph.factors().map(|f| f.keys().len()).collect();
+        let mut starts = Vec::with_capacity(arities.len());
+        let mut acc = 0;
+        for a in &arities {
+            starts.push(acc);
+            acc += a;
+        }
+        starts.into_iter().zip(arities).map(move |(s, a)| &indices[s..s + a])
+    }
+}
+
+/// `x ⊞ δ` for every free variable.
+fn retract(normal: &NormalEquations, current: &[Variable], step: &[f64], out: &mut [Variable]) {
+    for (v, (x, o)) in current.iter().zip(out.iter_mut()).enumerate() {
+        *o = match normal.offset(v) {
+            Some(off) => x.retract(&step[off..off + x.dim()]),
+            None => *x,
+        };
+    }
+}
+
+/// Minimises `Σ rᵀΩr` over `values` (updated in place), holding `fixed` and a gauge fixed.
+pub fn optimize(graph: &FactorGraph, values: &mut Values, fixed: &[Key], options: &Options) -> Result<Summary, SolveError> {
+    optimize_with(graph, values, fixed, options, &mut |_| {})
+}
+
+/// As [`optimize`], calling `on_iteration` after every linear solve (for progress logs).
+pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], options: &Options, on_iteration: &mut dyn FnMut(&IterationRecord)) -> Result<Summary, SolveError> {
+    let start = Instant::now();
+    let (all_fixed, gauge_fixed, components) = choose_gauge(graph, values, fixed);
+    let mut ws = Workspace::new(graph, values, &all_fixed)?;
+    let mut chol = SparseCholesky::analyse(&ws.normal)?;
+    let symbolic_s = start.elapsed().as_secs_f64();
+
+    let mut current: Vec<Variable> = values.variables().to_vec();
+    let mut candidate = current.clone();
+    let n = ws.normal.dim();
+    let (mut step, mut diag0, mut damped) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+
+    ws.evaluate_residuals(graph, &current)?;
+    let mut chi2 = ws.chi2(graph).map_err(|k| SolveError::NonFiniteInitialCost { factor: k, kind: ws.kinds[k], keys: ws.keys_of(graph, k) })?;
+    let initial_chi2 = chi2;
+    let lm = options.algorithm == Algorithm::LevenbergMarquardt;
+    let (mut lambda, mut nu) = (options.initial_lambda, 2.0);
+    let mut records: Vec<IterationRecord> = Vec::new();
+    let mut total = Timings::default();
+    let mut stale = true; // H and g need a new linearisation
+    let mut accepted_iterations = 0;
+    let mut stop = StopReason::MaxIterations;
+
+    for iteration in 1..=options.max_iterations {
+        if let Some(limit) = options.time_limit_s {
+            if start.elapsed().as_secs_f64() > limit {
+                stop = StopReason::TimeLimit;
+                break;
+            }
+        }
+        if chi2 == 0.0 {
+            stop = StopReason::ZeroCost;
+            break;
+        }
+        let mut t = Timings::default();
+        if stale {
+            let t0 = Instant::now();
+            ws.linearize(graph, &current)?;
+            let t1 = Instant::now();
+            ws.assemble(graph)?;
+            t.linearize = (t1 - t0).as_secs_f64();
+            t.assemble = t1.elapsed().as_secs_f64();
+            ws.normal.diagonal(&mut diag0);
+            stale = false;
+            if ws.normal.gradient().iter().fold(0.0f64, |m, g| m.max(g.abs())) < options.gradient_tolerance {
+                stop = StopReason::GradientTolerance;
+                break;
+            }
+        }
+        // Damping on the diagonal only: the pattern, and so the symbolic analysis, stays.
+        let t0 = Instant::now();
+        let applied_lambda = if lm { lambda } else { 0.0 };
+        for (d, &h) in damped.iter_mut().zip(&diag0) {
+            *d = h + applied_lambda * h.clamp(1e-6, 1e32);
+        }
+        ws.normal.set_diagonal(&damped);
+        let factored = chol.factorize(&ws.normal);
+        t.factor = t0.elapsed().as_secs_f64();
+        let mut record = IterationRecord { iteration, chi2, lambda: lm.then_some(lambda), step_norm: 0.0, accepted: false, gain_ratio: None, time: t, cumulative_time_s: 0.0 };
+        if factored.is_err() {
+            if !lm {
+                stop = StopReason::IndefiniteSystem;
+                break;
+            }
+            lambda *= nu;
+            nu *= 2.0;
+        } else {
+            let t0 = Instant::now();
+            for (s, g) in step.iter_mut().zip(ws.normal.gradient()) {
+                *s = -g;
+            }
+            chol.solve_in_place(&mut step);
+            record.time.solve = t0.elapsed().as_secs_f64();
+            let t0 = Instant::now();
+            retract(&ws.normal, &current, &step, &mut candidate);
+            ws.evaluate_residuals(graph, &candidate)?;
+            let new_chi2 = ws.chi2(graph).unwrap_or(f64::INFINITY);
+            record.time.retract = t0.elapsed().as_secs_f64();
+            let step_norm = step.iter().map(|s| s * s).sum::<f64>().sqrt();
+            // Predicted decrease of the quadratic model: δᵀ(λ D δ − g).
+            let predicted: f64 = step.iter().zip(ws.normal.gradient()).zip(&diag0).map(|((s, g), h)| s * (applied_lambda * h.clamp(1e-6, 1e32) * s - g)).sum();
+            let gain = (chi2 - new_chi2) / predicted;
+            record.step_norm = step_norm;
+            record.gain_ratio = lm.then_some(gain);
+            let accept = if lm { new_chi2 < chi2 } else { new_chi2.is_finite() };
+            if !new_chi2.is_finite() && !lm {
+                stop = StopReason::NonFiniteCost;
+                total.add(&record.time);
+                record.cumulative_time_s = start.elapsed().as_secs_f64();
+                on_iteration(&record);
+                records.push(record);
+                break;
+            }
+            let old_chi2 = chi2;
+            if accept {
+                std::mem::swap(&mut current, &mut candidate);
+                chi2 = new_chi2;
+                stale = true;
+                accepted_iterations += 1;
+                if lm {
+                    lambda *= (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
+                    nu = 2.0;
+                }
+            } else {
+                lambda *= nu;
+                nu *= 2.0;
+            }
+            record.accepted = accept;
+            record.chi2 = chi2;
+            total.add(&record.time);
+            record.cumulative_time_s = start.elapsed().as_secs_f64();
+            on_iteration(&record);
+            records.push(record);
+            let decrease = old_chi2 - new_chi2;
+            if step_norm < options.step_tolerance {
+                stop = StopReason::StepTolerance;
+                break;
+            }
+            if (accept && decrease >= 0.0 && decrease <= options.function_tolerance * old_chi2) || predicted <= options.function_tolerance * old_chi2 * 1e-3 {
+                stop = StopReason::FunctionTolerance;
+                break;
+            }
+            if lm && lambda > options.max_lambda {
+                stop = StopReason::DampingLimit;
+                break;
+            }
+            continue;
+        }
+        total.add(&record.time);
+        record.cumulative_time_s = start.elapsed().as_secs_f64();
+        on_iteration(&record);
+        records.push(record);
+        if lm && lambda > options.max_lambda {
+            stop = StopReason::DampingLimit;
+            break;
+        }
+    }
+    values.variables_mut().copy_from_slice(&current);
+    Ok(Summary {
+        algorithm: options.algorithm,
+        variables: values.len(),
+        factors: graph.len(),
+        unknowns: n,
+        hessian_nonzeros: ws.normal.hessian().val().len(),
+        factor_nonzeros: chol.factor_len(),
+        fixed: all_fixed,
+        gauge_fixed,
+        components,
+        initial_chi2,
+        final_chi2: chi2,
+        iterations: records.len(),
+        accepted_iterations,
+        converged: stop.converged(),
+        stop_reason: stop,
+        records,
+        symbolic_s,
+        time: total,
+        total_s: start.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,124 @@
+//! What a solve did: a one-screen report in the spirit of Ceres' summary, as serde data.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use super::options::Algorithm;
+use crate::graph::Key;
+
+/// Seconds spent in each stage.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct Timings {
+    /// Evaluating residuals and Jacobians.
+    pub linearize: f64,
+    /// Scattering `JᵀΩJ` and `JᵀΩr` into the normal equations.
+    pub assemble: f64,
+    /// Numeric Cholesky factorisations.
+    pub factor: f64,
+    /// Triangular solves.
+    pub solve: f64,
+    /// Retraction `x ⊞ δ` and the cost at the new point.
+    pub retract: f64,
+}
+
+impl Timings {
+    pub fn add(&mut self, other: &Timings) {
+        self.linearize += other.linearize;
+        self.assemble += other.assemble;
+        self.factor += other.factor;
+        self.solve += other.solve;
+        self.retract += other.retract;
+    }
+
+    pub fn total(&self) -> f64 {
+        self.linearize + self.assemble + self.factor + self.solve + self.retract
+    }
+}
+
+/// One linear solve and the step it proposed.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct IterationRecord {
+    pub iteration: usize,
+    /// chi2 after this iteration (the new point if accepted, the old one if not).
+    pub chi2: f64,
+    /// LM damping used for the step (absent for Gauss-Newton).
+    pub lambda: Option<f64>,
+    pub step_norm: f64,
+    pub accepted: bool,
+    /// LM gain ratio: actual over predicted decrease.
+    pub gain_ratio: Option<f64>,
+    pub time: Timings,
+    pub cumulative_time_s: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// chi2 fell by less than `function_tolerance` (relative).
+    FunctionTolerance,
+    GradientTolerance,
+    StepTolerance,
+    /// chi2 is zero.
+    ZeroCost,
+    MaxIterations,
+    TimeLimit,
+    /// LM: λ grew beyond `max_lambda` without finding a better point.
+    DampingLimit,
+    /// Gauss-Newton met a matrix that is not positive definite.
+    IndefiniteSystem,
+    /// Gauss-Newton reached a point where a residual is not finite.
+    NonFiniteCost,
+}
+
+impl StopReason {
+    pub fn converged(self) -> bool {
+        matches!(self, StopReason::FunctionTolerance | StopReason::GradientTolerance | StopReason::StepTolerance | StopReason::ZeroCost)
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Summary {
+    pub algorithm: Algorithm,
+    pub variables: usize,
+    pub factors: usize,
+    /// Scalar unknowns in the linear system.
+    pub unknowns: usize,
+    /// Nonzeros stored in the lower triangle of `H`, and in the Cholesky factor.
+    pub hessian_nonzeros: usize,
+    pub factor_nonzeros: usize,
+    /// Variables held fixed: the ones asked for, plus one per component otherwise free (gauge).
+    pub fixed: Vec<Key>,
+    pub gauge_fixed: Vec<Key>,
+    pub components: usize,
+    pub initial_chi2: f64,
+    pub final_chi2: f64,
+    pub iterations: usize,
+    pub accepted_iterations: usize,
+    pub converged: bool,
+    pub stop_reason: StopReason,
+    pub records: Vec<IterationRecord>,
+    /// Pattern, ordering and symbolic factorisation (once per problem).
+    pub symbolic_s: f64,
+    pub time: Timings,
+    pub total_s: f64,
+}
+
+impl fmt::Display for Summary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let t = &self.time;
+        writeln!(f, "algorithm          {:?}", self.algorithm)?;
+        writeln!(f, "variables          {} ({} unknowns, {} fixed, {} component(s))", self.variables, self.unknowns, self.fixed.len(), self.components)?;
+        writeln!(f, "factors            {}", self.factors)?;
+        writeln!(f, "nonzeros           H {} / L {}", self.hessian_nonzeros, self.factor_nonzeros)?;
+        writeln!(f, "initial chi2       {:.10e}", self.initial_chi2)?;
+        writeln!(f, "final chi2         {:.10e}", self.final_chi2)?;
+        writeln!(f, "iterations         {} ({} accepted)", self.iterations, self.accepted_iterations)?;
+        writeln!(f, "stop reason        {:?} (converged: {})", self.stop_reason, self.converged)?;
+        writeln!(
+            f,
+            "time [s]           total {:.4} = symbolic {:.4} + linearize {:.4} + assemble {:.4} + factor {:.4} + solve {:.4} + retract {:.4}",
+            self.total_s, self.symbolic_s, t.linearize, t.assemble, t.factor, t.solve, t.retract
+        )
+    }
+}
