@@ -42,7 +42,7 @@ impl Default for Options {
             function_tolerance: 1e-6,
             gradient_tolerance: 1e-9,
             step_tolerance: 1e-10,
-            initial_lambda: 1e-5,
+            initial_lambda: 1e-10,
             max_lambda: 1e16,
             time_limit_s: None,
         }
