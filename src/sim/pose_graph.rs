@@ -34,7 +34,7 @@ fn se2_edge(i: usize, j: usize, truth: &[SE2], rng: &mut StdRng, noise: &Normal<
 fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
     let (noise, noise_r) = (Normal::new(0.0, SIGMA_T).expect("valid sigma"), Normal::new(0.0, SIGMA_R).expect("valid sigma"));
     // Grid walk: one metre per step, turning left/right at random, kept inside a square.
-    let half = ((poses as f64).sqrt() / 2.0).ceil().max(3.0);
+    let half = ((poses as f64).sqrt() / 4.0).ceil().max(3.0);
     let mut truth = vec![SE2::identity()];
     while truth.len() < poses {
         let last = *truth.last().expect("non-empty");
