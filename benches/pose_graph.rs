@@ -1,1 +1,118 @@
-fn main(){}
+//! Pose-graph optimisation benches: reading a file and a full Gauss-Newton / LM solve from the
+//! file's guess, on the generated datasets in datasets/ and (when present) the public ones in
+//! ../shared/datasets. Run with `cargo bench --bench pose_graph`.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use tether::factors::ResidualConvention;
+use tether::io::{self, LoadOptions};
+use tether::solve::{Algorithm, Options, optimize};
+
+/// (name, path relative to the repository, residual convention).
+const DATASETS: &[(&str, &str, ResidualConvention)] = &[
+    (
+        "manhattan1000",
+        "datasets/manhattan1000.g2o",
+        ResidualConvention::G2o,
+    ),
+    (
+        "sphere400",
+        "datasets/sphere400.g2o",
+        ResidualConvention::G2o,
+    ),
+    (
+        "intel_sesync",
+        "../shared/datasets/se-sync/intel.g2o",
+        ResidualConvention::G2o,
+    ),
+    (
+        "M3500",
+        "../shared/datasets/carlone/input_M3500_g2o.g2o",
+        ResidualConvention::G2o,
+    ),
+    (
+        "city10000",
+        "../shared/datasets/se-sync/city10000.g2o",
+        ResidualConvention::G2o,
+    ),
+    (
+        "sphere2500_g2o",
+        "../shared/datasets/se-sync/sphere2500.g2o",
+        ResidualConvention::G2o,
+    ),
+    (
+        "sphere2500_lie",
+        "../shared/datasets/se-sync/sphere2500.g2o",
+        ResidualConvention::Lie,
+    ),
+];
+
+fn available() -> Vec<(&'static str, PathBuf, ResidualConvention)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    DATASETS
+        .iter()
+        .filter_map(|&(name, rel, conv)| {
+            let path = root.join(rel);
+            if path.exists() {
+                Some((name, path, conv))
+            } else {
+                eprintln!("skipping {name}: {} is absent", path.display());
+                None
+            }
+        })
+        .collect()
+}
+
+fn bench_load(c: &mut Criterion) {
+    let mut group = c.benchmark_group("load");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(3));
+    for (name, path, _) in available() {
+        group.bench_function(name, |b| {
+            b.iter(|| io::load(&path, &LoadOptions::default()).expect("load"))
+        });
+    }
+    group.finish();
+}
+
+fn bench_optimize(c: &mut Criterion) {
+    let mut group = c.benchmark_group("optimize");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(5));
+    for (name, path, conv) in available() {
+        let (dataset, _) = io::load(&path, &LoadOptions::default()).expect("load");
+        let problem = io::build_problem(&dataset, conv).expect("problem");
+        for algorithm in [Algorithm::GaussNewton, Algorithm::LevenbergMarquardt] {
+            let options = Options {
+                algorithm,
+                ..Options::default()
+            };
+            let label = format!(
+                "{name}/{}",
+                if algorithm == Algorithm::GaussNewton {
+                    "gn"
+                } else {
+                    "lm"
+                }
+            );
+            group.bench_function(label, |b| {
+                b.iter_batched(
+                    || problem.values.clone(),
+                    |mut values| {
+                        optimize(&problem.graph, &mut values, &problem.fixed, &options)
+                            .expect("solve")
+                    },
+                    BatchSize::LargeInput,
+                )
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_load, bench_optimize);
+criterion_main!(benches);

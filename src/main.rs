@@ -14,7 +14,11 @@ use tether::sim::{PoseGraphWorld, generate_pose_graph};
 use tether::solve::{Algorithm, Options, StopReason, Summary, optimize_with};
 
 #[derive(Parser)]
-#[command(name = "tether", version, about = "Pose-graph SLAM: optimise g2o/TORO graphs with sparse Gauss-Newton / Levenberg-Marquardt")]
+#[command(
+    name = "tether",
+    version,
+    about = "Pose-graph SLAM: optimise g2o/TORO graphs with sparse Gauss-Newton / Levenberg-Marquardt"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -118,8 +122,17 @@ fn format_for(path: &Path, fallback: Format) -> Format {
     }
 }
 
-fn load(input: &Path, information: InformationPolicy) -> Result<(io::Dataset, io::LoadReport), String> {
-    let (dataset, report) = io::load(input, &LoadOptions { information_policy: information }).map_err(|e| e.to_string())?;
+fn load(
+    input: &Path,
+    information: InformationPolicy,
+) -> Result<(io::Dataset, io::LoadReport), String> {
+    let (dataset, report) = io::load(
+        input,
+        &LoadOptions {
+            information_policy: information,
+        },
+    )
+    .map_err(|e| e.to_string())?;
     for w in &report.warnings {
         eprintln!("warning: {}: {w}", input.display());
     }
@@ -141,7 +154,8 @@ fn run_optimize(
 ) -> Result<(), String> {
     let start = Instant::now();
     let (dataset, load_report) = load(input, information)?;
-    let mut problem = io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
+    let mut problem =
+        io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
     let load_s = start.elapsed().as_secs_f64();
     println!(
         "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
@@ -149,45 +163,99 @@ fn run_optimize(
         dataset.format,
         problem.values.len(),
         dataset.edges.len(),
-        if load_report.vertices_from_odometry { ", no vertex lines: initial values from odometry" } else { "" },
+        if load_report.vertices_from_odometry {
+            ", no vertex lines: initial values from odometry"
+        } else {
+            ""
+        },
         load_s
     );
     let t_init = Instant::now();
     match init {
         Initialisation::None => {}
-        Initialisation::Odometry => problem.values = odometry_initialisation(&problem.relative_poses, &problem.values, &problem.fixed),
+        Initialisation::Odometry => {
+            problem.values =
+                odometry_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
+        }
         Initialisation::Chordal => {
-            problem.values = chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed).map_err(|e| format!("{}: {e}", input.display()))?
+            problem.values =
+                chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
+                    .map_err(|e| format!("{}: {e}", input.display()))?
         }
     }
     let init_s = t_init.elapsed().as_secs_f64();
     if init != Initialisation::None {
         println!("initialisation: {init:?} in {init_s:.3} s");
     }
-    let options = Options { algorithm: solver, max_iterations, time_limit_s: time_limit, ..Options::default() };
+    let options = Options {
+        algorithm: solver,
+        max_iterations,
+        time_limit_s: time_limit,
+        ..Options::default()
+    };
     let edges = problem.graph.len();
     let mut log = |r: &tether::solve::IterationRecord| {
-        let lambda = r.lambda.map(|l| format!(" lambda= {l:.6e}")).unwrap_or_default();
+        let lambda = r
+            .lambda
+            .map(|l| format!(" lambda= {l:.6e}"))
+            .unwrap_or_default();
         let rejected = if r.accepted { "" } else { " (step rejected)" };
-        println!("iteration= {} chi2= {:.6} time= {:.6} cumTime= {:.6} edges= {edges} schur= 0{lambda}{rejected}", r.iteration, r.chi2, r.time.total(), r.cumulative_time_s);
+        println!(
+            "iteration= {} chi2= {:.6} time= {:.6} cumTime= {:.6} edges= {edges} schur= 0{lambda}{rejected}",
+            r.iteration,
+            r.chi2,
+            r.time.total(),
+            r.cumulative_time_s
+        );
         if verbose {
             let t = &r.time;
-            println!("    linearize {:.6} assemble {:.6} factor {:.6} solve {:.6} retract {:.6} |step| {:.3e}", t.linearize, t.assemble, t.factor, t.solve, t.retract, r.step_norm);
+            println!(
+                "    linearize {:.6} assemble {:.6} factor {:.6} solve {:.6} retract {:.6} |step| {:.3e}",
+                t.linearize, t.assemble, t.factor, t.solve, t.retract, r.step_norm
+            );
         }
     };
-    let summary = optimize_with(&problem.graph, &mut problem.values, &problem.fixed, &options, &mut log).map_err(|e| format!("{}: {e}", input.display()))?;
+    let summary = optimize_with(
+        &problem.graph,
+        &mut problem.values,
+        &problem.fixed,
+        &options,
+        &mut log,
+    )
+    .map_err(|e| format!("{}: {e}", input.display()))?;
     if !summary.gauge_fixed.is_empty() {
         let keys: Vec<String> = summary.gauge_fixed.iter().map(|k| k.to_string()).collect();
-        println!("gauge: held vertex {} fixed (first vertex of each of {} component(s) without FIX)", keys.join(", "), summary.components);
+        println!(
+            "gauge: held vertex {} fixed (first vertex of each of {} component(s) without FIX)",
+            keys.join(", "),
+            summary.components
+        );
         if summary.components > 1 {
-            eprintln!("warning: {}: the graph has {} disconnected components; each is held fixed at one vertex", input.display(), summary.components);
+            eprintln!(
+                "warning: {}: the graph has {} disconnected components; each is held fixed at one vertex",
+                input.display(),
+                summary.components
+            );
         }
     }
-    let objectives = io::objectives(&dataset, &problem.values).map_err(|e| format!("{}: {e}", input.display()))?;
+    let objectives = io::objectives(&dataset, &problem.values)
+        .map_err(|e| format!("{}: {e}", input.display()))?;
     print!("{summary}");
-    println!("objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}", objectives.chi2_g2o, objectives.chi2_lie, objectives.chi2_lie / 2.0, objectives.sesync_f);
+    println!(
+        "objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}",
+        objectives.chi2_g2o,
+        objectives.chi2_lie,
+        objectives.chi2_lie / 2.0,
+        objectives.sesync_f
+    );
     if let Some(out) = output {
-        io::save(out, &dataset, Some(&problem.values), format_for(out, dataset.format)).map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
+        io::save(
+            out,
+            &dataset,
+            Some(&problem.values),
+            format_for(out, dataset.format),
+        )
+        .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
         println!("wrote {}", out.display());
     }
     if let Some(path) = report_path {
@@ -222,72 +290,166 @@ fn run_optimize(
             summary: &summary,
         };
         let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        io::write_atomically(path, |w| w.write_all(json.as_bytes())).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        io::write_atomically(path, |w| w.write_all(json.as_bytes()))
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
     }
     if !summary.converged {
-        eprintln!("warning: {}: stopped without converging ({:?})", input.display(), summary.stop_reason);
+        eprintln!(
+            "warning: {}: stopped without converging ({:?})",
+            input.display(),
+            summary.stop_reason
+        );
     }
     Ok(())
 }
 
 fn run_info(input: &Path, information: InformationPolicy) -> Result<(), String> {
     let (dataset, report) = load(input, information)?;
-    let problem = io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
-    let (fixed, gauge, components) = tether::solve::choose_gauge(&problem.graph, &problem.values, &problem.fixed);
+    let problem =
+        io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
+    let (fixed, gauge, components) =
+        tether::solve::choose_gauge(&problem.graph, &problem.values, &problem.fixed);
     println!("file        {}", input.display());
-    println!("format      {:?}{}", report.format, if dataset.is_3d() { " (3D)" } else { " (2D)" });
+    println!(
+        "format      {:?}{}",
+        report.format,
+        if dataset.is_3d() { " (3D)" } else { " (2D)" }
+    );
     for (tag, count) in &report.tag_counts {
         println!("  {tag:<18} {count}");
     }
     for (tag, count) in &report.unknown_tags {
         println!("  {tag:<18} {count} (unknown, skipped)");
     }
-    println!("vertices    {}{}", problem.values.len(), if report.vertices_from_odometry { " (from edges; initial values by odometry)" } else { "" });
+    println!(
+        "vertices    {}{}",
+        problem.values.len(),
+        if report.vertices_from_odometry {
+            " (from edges; initial values by odometry)"
+        } else {
+            ""
+        }
+    );
     println!("edges       {}", dataset.edges.len());
     println!("components  {components}");
     let fixed_by_file: Vec<String> = dataset.fixed.iter().map(|k| k.to_string()).collect();
-    println!("fixed       {}", if fixed_by_file.is_empty() { "none in the file".to_string() } else { fixed_by_file.join(" ") });
+    println!(
+        "fixed       {}",
+        if fixed_by_file.is_empty() {
+            "none in the file".to_string()
+        } else {
+            fixed_by_file.join(" ")
+        }
+    );
     let gauge: Vec<String> = gauge.iter().map(|k| k.to_string()).collect();
     if !gauge.is_empty() {
-        println!("gauge       {} (held fixed by the optimiser)", gauge.join(" "));
+        println!(
+            "gauge       {} (held fixed by the optimiser)",
+            gauge.join(" ")
+        );
     }
     let _ = fixed;
     let o = io::objectives(&dataset, &problem.values).map_err(|e| e.to_string())?;
-    println!("chi2        g2o {:.10e}  lie {:.10e}  SE-Sync F {:.10e}", o.chi2_g2o, o.chi2_lie, o.sesync_f);
+    println!(
+        "chi2        g2o {:.10e}  lie {:.10e}  SE-Sync F {:.10e}",
+        o.chi2_g2o, o.chi2_lie, o.sesync_f
+    );
     if report.non_positive_definite > 0 {
-        println!("information {} not positive definite (policy {:?})", report.non_positive_definite, report.information_policy);
+        println!(
+            "information {} not positive definite (policy {:?})",
+            report.non_positive_definite, report.information_policy
+        );
     }
     Ok(())
 }
 
 fn run_convert(input: &Path, output: &Path, information: InformationPolicy) -> Result<(), String> {
     let (dataset, _) = load(input, information)?;
-    let values = if dataset.vertices.is_empty() { Some(io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?.values) } else { None };
-    let format = format_for(output, if dataset.format == Format::G2o { Format::Toro } else { Format::G2o });
+    let values = if dataset.vertices.is_empty() {
+        Some(
+            io::build_problem(&dataset, ResidualConvention::G2o)
+                .map_err(|e| e.to_string())?
+                .values,
+        )
+    } else {
+        None
+    };
+    let format = format_for(
+        output,
+        if dataset.format == Format::G2o {
+            Format::Toro
+        } else {
+            Format::G2o
+        },
+    );
     if format == Format::Toro && !dataset.fixed.is_empty() {
-        eprintln!("warning: TORO has no FIX line: the {} fixed vertex id(s) are not written", dataset.fixed.len());
+        eprintln!(
+            "warning: TORO has no FIX line: the {} fixed vertex id(s) are not written",
+            dataset.fixed.len()
+        );
     }
-    io::save(output, &dataset, values.as_ref(), format).map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+    io::save(output, &dataset, values.as_ref(), format)
+        .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
     println!("wrote {} ({format:?})", output.display());
     Ok(())
 }
 
-fn run_generate(world: PoseGraphWorld, poses: usize, seed: u64, output: &Path) -> Result<(), String> {
+fn run_generate(
+    world: PoseGraphWorld,
+    poses: usize,
+    seed: u64,
+    output: &Path,
+) -> Result<(), String> {
     let dataset = generate_pose_graph(world, poses, seed);
-    io::save(output, &dataset, None, Format::G2o).map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
-    println!("wrote {} ({} vertices, {} edges, seed {seed})", output.display(), dataset.vertices.len(), dataset.edges.len());
+    io::save(output, &dataset, None, Format::G2o)
+        .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+    println!(
+        "wrote {} ({} vertices, {} edges, seed {seed})",
+        output.display(),
+        dataset.vertices.len(),
+        dataset.edges.len()
+    );
     Ok(())
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Optimize { input, output, solver, max_iterations, init, residual, information, report, time_limit, verbose } => {
-            run_optimize(input, output.as_deref(), *solver, *max_iterations, *init, *residual, *information, report.as_deref(), *time_limit, *verbose)
-        }
+        Command::Optimize {
+            input,
+            output,
+            solver,
+            max_iterations,
+            init,
+            residual,
+            information,
+            report,
+            time_limit,
+            verbose,
+        } => run_optimize(
+            input,
+            output.as_deref(),
+            *solver,
+            *max_iterations,
+            *init,
+            *residual,
+            *information,
+            report.as_deref(),
+            *time_limit,
+            *verbose,
+        ),
         Command::Info { input, information } => run_info(input, *information),
-        Command::Convert { input, output, information } => run_convert(input, output, *information),
-        Command::Generate { world, poses, seed, output } => run_generate(*world, *poses, *seed, output),
+        Command::Convert {
+            input,
+            output,
+            information,
+        } => run_convert(input, output, *information),
+        Command::Generate {
+            world,
+            poses,
+            seed,
+            output,
+        } => run_generate(*world, *poses, *seed, output),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -18,9 +18,13 @@ pub fn random_se2() -> impl Strategy<Value = SE2> {
 
 pub fn random_rotation() -> impl Strategy<Value = UnitQuaternion<f64>> {
     let axis = (-1.0..1.0f64, -1.0..1.0f64, -1.0..1.0f64)
-        .prop_filter("axis must not vanish", |(x, y, z)| x * x + y * y + z * z > 1e-3);
+        .prop_filter("axis must not vanish", |(x, y, z)| {
+            x * x + y * y + z * z > 1e-3
+        });
     let angle = prop_oneof![0.0..PI, 0.0..1e-7f64, (PI - 1e-7)..PI];
-    (axis, angle).prop_map(|((x, y, z), a)| UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(x, y, z)), a))
+    (axis, angle).prop_map(|((x, y, z), a)| {
+        UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::new(x, y, z)), a)
+    })
 }
 
 pub fn random_se3() -> impl Strategy<Value = SE3> {
@@ -43,7 +47,10 @@ pub fn numeric_right_derivative_se2(t: &SE2, f: impl Fn(&SE2) -> Vector3<f64>) -
     j
 }
 
-pub fn numeric_right_derivative_so3(q: &UnitQuaternion<f64>, f: impl Fn(&UnitQuaternion<f64>) -> Vector3<f64>) -> Matrix3<f64> {
+pub fn numeric_right_derivative_so3(
+    q: &UnitQuaternion<f64>,
+    f: impl Fn(&UnitQuaternion<f64>) -> Vector3<f64>,
+) -> Matrix3<f64> {
     numeric_columns::<3, 3>(|d| f(&(q * crate::geometry::so3::exp(&d))))
 }
 
@@ -51,7 +58,9 @@ pub fn numeric_right_derivative_se3(t: &SE3, f: impl Fn(&SE3) -> Vector6<f64>) -
     numeric_columns::<6, 6>(|d| f(&t.retract(&d)))
 }
 
-fn numeric_columns<const R: usize, const C: usize>(f: impl Fn(SVector<f64, C>) -> SVector<f64, R>) -> SMatrix<f64, R, C> {
+fn numeric_columns<const R: usize, const C: usize>(
+    f: impl Fn(SVector<f64, C>) -> SVector<f64, R>,
+) -> SMatrix<f64, R, C> {
     let mut j = SMatrix::<f64, R, C>::zeros();
     for k in 0..C {
         let mut d = SVector::<f64, C>::zeros();

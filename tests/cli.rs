@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn tether(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tether")).args(args).output().expect("run tether")
+    Command::new(env!("CARGO_BIN_EXE_tether"))
+        .args(args)
+        .output()
+        .expect("run tether")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -15,33 +18,72 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn repo(rel: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel).display().to_string()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(rel)
+        .display()
+        .to_string()
 }
 
 #[test]
 fn optimize_writes_graph_and_report_with_the_documented_fields() {
     let dir = temp_dir("optimize");
     let (out, report) = (dir.join("out.g2o"), dir.join("report.json"));
-    let run = tether(&["optimize", &repo("datasets/manhattan1000.g2o"), "-o", out.to_str().unwrap(), "--report", report.to_str().unwrap()]);
+    let run = tether(&[
+        "optimize",
+        &repo("datasets/manhattan1000.g2o"),
+        "-o",
+        out.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     assert!(stdout.contains("iteration= 1 chi2= "), "{stdout}");
     assert!(stdout.contains("gauge: held vertex 0 fixed"), "{stdout}");
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    for key in ["vertices", "edges", "initial_chi2", "final_chi2", "iterations", "converged", "stop_reason", "sesync_f"] {
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    for key in [
+        "vertices",
+        "edges",
+        "initial_chi2",
+        "final_chi2",
+        "iterations",
+        "converged",
+        "stop_reason",
+        "sesync_f",
+    ] {
         assert!(json.get(key).is_some(), "report lacks {key}");
     }
     for key in ["load", "linearize", "assemble", "factor", "solve", "total"] {
-        assert!(json["time_s"].get(key).and_then(|v| v.as_f64()).is_some(), "report lacks time_s.{key}");
+        assert!(
+            json["time_s"].get(key).and_then(|v| v.as_f64()).is_some(),
+            "report lacks time_s.{key}"
+        );
     }
     assert_eq!(json["converged"], true);
     assert!(json["final_chi2"].as_f64().unwrap() < json["initial_chi2"].as_f64().unwrap());
     // The written graph holds the optimum: optimising it again starts at the final chi2.
-    let again = tether(&["optimize", out.to_str().unwrap(), "--report", report.to_str().unwrap()]);
+    let again = tether(&[
+        "optimize",
+        out.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+    ]);
     assert!(again.status.success());
-    let json2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    let (before, after) = (json["final_chi2"].as_f64().unwrap(), json2["initial_chi2"].as_f64().unwrap());
-    assert!((before - after).abs() <= 1e-9 * before, "{before} vs {after}");
+    let json2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let (before, after) = (
+        json["final_chi2"].as_f64().unwrap(),
+        json2["initial_chi2"].as_f64().unwrap(),
+    );
+    assert!(
+        (before - after).abs() <= 1e-9 * before,
+        "{before} vs {after}"
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -49,15 +91,28 @@ fn optimize_writes_graph_and_report_with_the_documented_fields() {
 fn bad_input_exits_non_zero_names_the_line_and_writes_nothing() {
     let dir = temp_dir("bad");
     let input = dir.join("broken.g2o");
-    std::fs::write(&input, "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n").unwrap();
+    std::fs::write(
+        &input,
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n",
+    )
+    .unwrap();
     let out = dir.join("out.g2o");
-    let run = tether(&["optimize", input.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+    let run = tether(&[
+        "optimize",
+        input.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("broken.g2o:3:"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(!out.exists());
-    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "no temporary file may be left");
+    assert_eq!(
+        std::fs::read_dir(&dir).unwrap().count(),
+        1,
+        "no temporary file may be left"
+    );
     let missing = tether(&["info", dir.join("absent.g2o").to_str().unwrap()]);
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("absent.g2o: cannot read"));
@@ -75,7 +130,11 @@ fn disconnected_graph_warns_and_fixes_one_vertex_per_component() {
     )
     .unwrap();
     let run = tether(&["optimize", input.to_str().unwrap()]);
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     assert!(String::from_utf8_lossy(&run.stdout).contains("held vertex 0, 5 fixed"));
     assert!(String::from_utf8_lossy(&run.stderr).contains("2 disconnected components"));
     std::fs::remove_dir_all(dir).unwrap();
@@ -85,13 +144,35 @@ fn disconnected_graph_warns_and_fixes_one_vertex_per_component() {
 fn convert_g2o_to_toro_and_back_preserves_the_graph() {
     let dir = temp_dir("convert");
     let (toro, g2o) = (dir.join("m.graph"), dir.join("m.g2o"));
-    assert!(tether(&["convert", &repo("datasets/manhattan1000.g2o"), toro.to_str().unwrap()]).status.success());
-    assert!(std::fs::read_to_string(&toro).unwrap().starts_with("VERTEX2 0 "));
-    assert!(tether(&["convert", toro.to_str().unwrap(), g2o.to_str().unwrap()]).status.success());
-    assert_eq!(std::fs::read_to_string(&g2o).unwrap(), std::fs::read_to_string(repo("datasets/manhattan1000.g2o")).unwrap());
+    assert!(
+        tether(&[
+            "convert",
+            &repo("datasets/manhattan1000.g2o"),
+            toro.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
+    assert!(
+        std::fs::read_to_string(&toro)
+            .unwrap()
+            .starts_with("VERTEX2 0 ")
+    );
+    assert!(
+        tether(&["convert", toro.to_str().unwrap(), g2o.to_str().unwrap()])
+            .status
+            .success()
+    );
+    assert_eq!(
+        std::fs::read_to_string(&g2o).unwrap(),
+        std::fs::read_to_string(repo("datasets/manhattan1000.g2o")).unwrap()
+    );
     let info = tether(&["info", toro.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&info.stdout);
-    assert!(text.contains("EDGE2") && text.contains("components  1"), "{text}");
+    assert!(
+        text.contains("EDGE2") && text.contains("components  1"),
+        "{text}"
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -100,12 +181,41 @@ fn generate_is_reproducible_from_its_seed() {
     let dir = temp_dir("generate");
     let (a, b) = (dir.join("a.g2o"), dir.join("b.g2o"));
     for p in [&a, &b] {
-        assert!(tether(&["generate", "sphere", "--poses", "60", "--seed", "7", "-o", p.to_str().unwrap()]).status.success());
+        assert!(
+            tether(&[
+                "generate",
+                "sphere",
+                "--poses",
+                "60",
+                "--seed",
+                "7",
+                "-o",
+                p.to_str().unwrap()
+            ])
+            .status
+            .success()
+        );
     }
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     // The shipped datasets are exactly what the generator writes.
     let shipped = dir.join("m.g2o");
-    assert!(tether(&["generate", "manhattan", "--poses", "1000", "--seed", "1", "-o", shipped.to_str().unwrap()]).status.success());
-    assert_eq!(std::fs::read(&shipped).unwrap(), std::fs::read(repo("datasets/manhattan1000.g2o")).unwrap());
+    assert!(
+        tether(&[
+            "generate",
+            "manhattan",
+            "--poses",
+            "1000",
+            "--seed",
+            "1",
+            "-o",
+            shipped.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
+    assert_eq!(
+        std::fs::read(&shipped).unwrap(),
+        std::fs::read(repo("datasets/manhattan1000.g2o")).unwrap()
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }

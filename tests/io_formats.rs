@@ -36,7 +36,11 @@ fn g2o_round_trip_is_lossless_2d_and_3d() {
             d.edges.iter_mut().for_each(|e| e.line = 0);
             d
         };
-        assert_eq!(strip(first.clone()), strip(second.clone()), "numbers must survive exactly");
+        assert_eq!(
+            strip(first.clone()),
+            strip(second.clone()),
+            "numbers must survive exactly"
+        );
         // And the text is a fixed point: writing again gives the same bytes.
         assert_eq!(write(&second, Format::G2o), written);
     }
@@ -45,9 +49,16 @@ fn g2o_round_trip_is_lossless_2d_and_3d() {
 #[test]
 fn toro_information_order_maps_to_g2o_order() {
     // TORO: Ixx Ixy Iyy Itt Ixt Iyt; g2o: Ixx Ixy Ixt Iyy Iyt Itt.
-    let (d, report) = io::parse("VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 11 12 22 33 13 23\n", Path::new("x.graph"), &LoadOptions::default()).unwrap();
+    let (d, report) = io::parse(
+        "VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 11 12 22 33 13 23\n",
+        Path::new("x.graph"),
+        &LoadOptions::default(),
+    )
+    .unwrap();
     assert_eq!(report.format, Format::Toro);
-    let Measurement::SE2 { information, .. } = d.edges[0].measurement else { panic!("2D") };
+    let Measurement::SE2 { information, .. } = d.edges[0].measurement else {
+        panic!("2D")
+    };
     assert_eq!(information, [11.0, 12.0, 13.0, 22.0, 23.0, 33.0]);
     // Writing TORO restores TORO's order; the round trip g2o -> TORO -> g2o is exact.
     let toro = write(&d, Format::Toro);
@@ -58,21 +69,55 @@ fn toro_information_order_maps_to_g2o_order() {
 
 #[test]
 fn toro_content_in_a_g2o_file_is_detected_with_a_warning() {
-    let (_, report) = io::parse("VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 1 0 1 1 0 0\n", Path::new("M3500a.g2o"), &LoadOptions::default()).unwrap();
+    let (_, report) = io::parse(
+        "VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 1 0 1 1 0 0\n",
+        Path::new("M3500a.g2o"),
+        &LoadOptions::default(),
+    )
+    .unwrap();
     assert_eq!(report.format, Format::Toro);
-    assert!(report.warnings.iter().any(|w| w.contains("named .g2o but holds TORO tags")), "{:?}", report.warnings);
+    assert!(
+        report
+            .warnings
+            .iter()
+            .any(|w| w.contains("named .g2o but holds TORO tags")),
+        "{:?}",
+        report.warnings
+    );
 }
 
 #[test]
 fn toro_3d_round_trip_through_euler_angles() {
     let (d, _) = parse(SMALL_3D).unwrap();
-    let (back, _) = io::parse(&write(&d, Format::Toro), Path::new("x.graph"), &LoadOptions::default()).unwrap();
-    let (Measurement::SE3 { pose: a, information: ia }, Measurement::SE3 { pose: b, information: ib }) = (d.edges[0].measurement, back.edges[0].measurement) else { panic!("3D") };
+    let (back, _) = io::parse(
+        &write(&d, Format::Toro),
+        Path::new("x.graph"),
+        &LoadOptions::default(),
+    )
+    .unwrap();
+    let (
+        Measurement::SE3 {
+            pose: a,
+            information: ia,
+        },
+        Measurement::SE3 {
+            pose: b,
+            information: ib,
+        },
+    ) = (d.edges[0].measurement, back.edges[0].measurement)
+    else {
+        panic!("3D")
+    };
     assert_eq!(ia, ib);
     let sign = if a[6] * b[6] < 0.0 { -1.0 } else { 1.0 };
     for k in 0..7 {
         let bk = if k >= 3 { sign * b[k] } else { b[k] };
-        assert!((a[k] - bk).abs() < 1e-12, "component {k}: {} vs {}", a[k], b[k]);
+        assert!(
+            (a[k] - bk).abs() < 1e-12,
+            "component {k}: {} vs {}",
+            a[k],
+            b[k]
+        );
     }
 }
 
@@ -80,15 +125,29 @@ fn toro_3d_round_trip_through_euler_angles() {
 fn unknown_tags_are_counted_and_reported() {
     let (_, report) = parse("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEQUIV 0 1\nEQUIV 1 0\n# comment\n\n").unwrap();
     assert_eq!(report.unknown_tags.get("EQUIV"), Some(&2));
-    assert!(report.warnings.iter().any(|w| w.contains("EQUIV") && w.contains("line 4")), "{:?}", report.warnings);
+    assert!(
+        report
+            .warnings
+            .iter()
+            .any(|w| w.contains("EQUIV") && w.contains("line 4")),
+        "{:?}",
+        report.warnings
+    );
 }
 
 #[test]
 fn edges_without_vertices_are_initialised_from_odometry() {
-    let (d, report) = parse("EDGE_SE2 0 1 1 0 1.5707963267948966 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n").unwrap();
+    let (d, report) =
+        parse("EDGE_SE2 0 1 1 0 1.5707963267948966 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n")
+            .unwrap();
     assert!(report.vertices_from_odometry);
     let p = io::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
-    let x2 = p.values.get(tether::graph::Key(2)).unwrap().as_pose2().unwrap();
+    let x2 = p
+        .values
+        .get(tether::graph::Key(2))
+        .unwrap()
+        .as_pose2()
+        .unwrap();
     assert!((x2.t - nalgebra::Vector2::new(1.0, 1.0)).norm() < 1e-12);
 }
 
@@ -97,43 +156,89 @@ fn bad_input_names_file_line_and_expectation() {
     let cases: &[(&str, &str)] = &[
         ("", "found none"),
         ("# only a comment\n", "found none"),
-        ("VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n", "input.g2o:2:"),
-        ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 zero 0\n", "input.g2o:2:16: expected a number for the pose, found `zero`"),
-        ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 0 0\nEDGE_SE2 0 7 1 0 0 1 0 0 1 0 1\n", "input.g2o:3:1: edge refers to vertex 7, which is not defined"),
-        ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 0 1 0 0\n", "input.g2o:2:1: duplicate vertex id 0 (first defined at line 1)"),
-        ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\n", "input.g2o:3:1: expected a positive-definite information matrix"),
-        ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 nan 0 1\n", "input.g2o:3:26: expected a finite number for an information entry, found `nan`"),
-        ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 inf 0 1\n", "expected a finite number"),
+        (
+            "VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n",
+            "input.g2o:2:",
+        ),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 zero 0\n",
+            "input.g2o:2:16: expected a number for the pose, found `zero`",
+        ),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 0 0\nEDGE_SE2 0 7 1 0 0 1 0 0 1 0 1\n",
+            "input.g2o:3:1: edge refers to vertex 7, which is not defined",
+        ),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 0 1 0 0\n",
+            "input.g2o:2:1: duplicate vertex id 0 (first defined at line 1)",
+        ),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\n",
+            "input.g2o:3:1: expected a positive-definite information matrix",
+        ),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 nan 0 1\n",
+            "input.g2o:3:26: expected a finite number for an information entry, found `nan`",
+        ),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 inf 0 1\n",
+            "expected a finite number",
+        ),
         ("VERTEX_SE3:QUAT 0 0 0 0 0 0 0 0\n", "input.g2o:1:"),
         ("VERTEX_SE3:QUAT 0 0 0 0 0 0 0 0\n", "zero norm"),
         ("VERTEX_SE2 -1 0 0 0\n", "expected a vertex id"),
-        ("VERTEX_SE2 18446744073709551616 0 0 0\n", "expected a vertex id"),
+        (
+            "VERTEX_SE2 18446744073709551616 0 0 0\n",
+            "expected a vertex id",
+        ),
         ("VERTEX_SE2 0 0 0 0 9\n", "VERTEX_SE2 expects 4 fields"),
-        ("VERTEX_SE2 0 0 0 0\nVERTEX_SE3:QUAT 1 0 0 0 0 0 0 1\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n", "which is 3D"),
+        (
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE3:QUAT 1 0 0 0 0 0 0 1\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n",
+            "which is 3D",
+        ),
         ("VERTEX_SE2 0 0 0 0\nFIX 3\n", "FIX names vertex 3"),
     ];
     for (text, expected) in cases {
         let message = parse_err(text);
         assert!(message.contains("input.g2o"), "no file name in `{message}`");
-        assert!(message.contains(expected), "`{message}` does not contain `{expected}` for input {text:?}");
+        assert!(
+            message.contains(expected),
+            "`{message}` does not contain `{expected}` for input {text:?}"
+        );
     }
 }
 
 #[test]
 fn non_positive_definite_policies_repair_or_drop() {
     let text = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n";
-    let options = |p| LoadOptions { information_policy: p };
-    let (repaired, report) = io::parse(text, Path::new("x.g2o"), &options(InformationPolicy::Repair)).unwrap();
+    let options = |p| LoadOptions {
+        information_policy: p,
+    };
+    let (repaired, report) = io::parse(
+        text,
+        Path::new("x.g2o"),
+        &options(InformationPolicy::Repair),
+    )
+    .unwrap();
     assert_eq!(report.non_positive_definite, 1);
-    assert!(repaired.edges[0].measurement.information3().unwrap().cholesky().is_some());
-    let (dropped, report) = io::parse(text, Path::new("x.g2o"), &options(InformationPolicy::Drop)).unwrap();
+    assert!(
+        repaired.edges[0]
+            .measurement
+            .information3()
+            .unwrap()
+            .cholesky()
+            .is_some()
+    );
+    let (dropped, report) =
+        io::parse(text, Path::new("x.g2o"), &options(InformationPolicy::Drop)).unwrap();
     assert_eq!(dropped.edges.len(), 1);
     assert_eq!(report.dropped_edges.len(), 1);
 }
 
 #[test]
 fn reads_city10000_with_its_published_counts() {
-    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/se-sync/city10000.g2o");
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/datasets/se-sync/city10000.g2o");
     if !path.exists() {
         eprintln!("skipped: {} is absent", path.display());
         return;

@@ -5,7 +5,9 @@
 use nalgebra::{Matrix3, Vector2};
 use tether::factors::{BetweenSE2, PriorSE2, ResidualConvention};
 use tether::geometry::SE2;
-use tether::graph::{Factor, FactorError, FactorGraph, Key, Values, Variable, VariableKind, check_jacobians};
+use tether::graph::{
+    Factor, FactorError, FactorGraph, Key, Values, Variable, VariableKind, check_jacobians,
+};
 use tether::solve::{Options, optimize};
 
 /// `r = ‖tⱼ − tᵢ‖ − z`.
@@ -17,7 +19,14 @@ struct Range {
 }
 
 fn pose(vars: &[Variable], slot: usize) -> Result<SE2, FactorError> {
-    vars[slot].as_pose2().copied().ok_or(FactorError::WrongVariable { slot, expected: VariableKind::Pose2, found: vars[slot].kind() })
+    vars[slot]
+        .as_pose2()
+        .copied()
+        .ok_or(FactorError::WrongVariable {
+            slot,
+            expected: VariableKind::Pose2,
+            found: vars[slot].kind(),
+        })
 }
 
 impl Factor for Range {
@@ -34,7 +43,12 @@ impl Factor for Range {
         r[0] = (pose(vars, 1)?.t - pose(vars, 0)?.t).norm() - self.z;
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], j: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        j: &mut [f64],
+    ) -> Result<(), FactorError> {
         if !self.analytic {
             return tether::graph::numeric_jacobian(self, vars, r, j);
         }
@@ -44,7 +58,10 @@ impl Factor for Range {
         r[0] = n - self.z;
         let u = d / n;
         // t ⊞ δ moves the translation by R δ_xy: ∂r/∂δ = ±uᵀ R.
-        let (ga, gb) = (-(u.transpose() * a.rotation()), u.transpose() * b.rotation());
+        let (ga, gb) = (
+            -(u.transpose() * a.rotation()),
+            u.transpose() * b.rotation(),
+        );
         j.copy_from_slice(&[ga[0], ga[1], 0.0, gb[0], gb[1], 0.0]);
         Ok(())
     }
@@ -52,8 +69,16 @@ impl Factor for Range {
 
 #[test]
 fn user_factor_jacobians_pass_the_public_checker() {
-    let vars = [Variable::Pose2(SE2::new(0.3, -1.0, 2.0)), Variable::Pose2(SE2::new(2.0, 1.5, -0.4))];
-    let analytic = Range { keys: [Key(0), Key(1)], z: 2.0, information: [4.0], analytic: true };
+    let vars = [
+        Variable::Pose2(SE2::new(0.3, -1.0, 2.0)),
+        Variable::Pose2(SE2::new(2.0, 1.5, -0.4)),
+    ];
+    let analytic = Range {
+        keys: [Key(0), Key(1)],
+        z: 2.0,
+        information: [4.0],
+        analytic: true,
+    };
     assert!(check_jacobians(&analytic, &vars).unwrap().passes(1e-7));
     // A deliberately wrong Jacobian is caught.
     struct Wrong(Range);
@@ -70,13 +95,28 @@ fn user_factor_jacobians_pass_the_public_checker() {
         fn residual(&self, v: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
             self.0.residual(v, r)
         }
-        fn linearize(&self, v: &[Variable], r: &mut [f64], j: &mut [f64]) -> Result<(), FactorError> {
+        fn linearize(
+            &self,
+            v: &[Variable],
+            r: &mut [f64],
+            j: &mut [f64],
+        ) -> Result<(), FactorError> {
             self.0.linearize(v, r, j)?;
             j[0] *= -1.0;
             Ok(())
         }
     }
-    assert!(!check_jacobians(&Wrong(Range { analytic: true, ..analytic }), &vars).unwrap().passes(1e-4));
+    assert!(
+        !check_jacobians(
+            &Wrong(Range {
+                analytic: true,
+                ..analytic
+            }),
+            &vars
+        )
+        .unwrap()
+        .passes(1e-4)
+    );
 }
 
 #[test]
@@ -85,19 +125,51 @@ fn user_factors_optimise_with_built_in_ones() {
     for analytic in [true, false] {
         let info = Matrix3::identity() * 100.0;
         let mut graph = FactorGraph::new();
-        graph.add(PriorSE2::new(Key(0), SE2::identity(), info, ResidualConvention::G2o));
-        graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.0), info, ResidualConvention::G2o));
-        graph.add(BetweenSE2::new(Key(1), Key(2), SE2::new(1.0, 0.0, 0.0), Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, 100.0)), ResidualConvention::G2o));
-        graph.add(Range { keys: [Key(0), Key(2)], z: 2.5, information: [100.0], analytic });
+        graph.add(PriorSE2::new(
+            Key(0),
+            SE2::identity(),
+            info,
+            ResidualConvention::G2o,
+        ));
+        graph.add(BetweenSE2::new(
+            Key(0),
+            Key(1),
+            SE2::new(1.0, 0.0, 0.0),
+            info,
+            ResidualConvention::G2o,
+        ));
+        graph.add(BetweenSE2::new(
+            Key(1),
+            Key(2),
+            SE2::new(1.0, 0.0, 0.0),
+            Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, 100.0)),
+            ResidualConvention::G2o,
+        ));
+        graph.add(Range {
+            keys: [Key(0), Key(2)],
+            z: 2.5,
+            information: [100.0],
+            analytic,
+        });
         let mut values = Values::new();
         for k in 0..3u64 {
             values.insert(Key(k), Variable::Pose2(SE2::new(k as f64 * 0.9, 0.1, 0.05)));
         }
         let summary = optimize(&graph, &mut values, &[], &Options::default()).unwrap();
-        assert!(summary.converged && summary.gauge_fixed.is_empty(), "the prior anchors the graph: {summary}");
+        assert!(
+            summary.converged && summary.gauge_fixed.is_empty(),
+            "the prior anchors the graph: {summary}"
+        );
         let x2 = values.get(Key(2)).unwrap().as_pose2().unwrap();
         // The weak second odometry edge gives way to the strong range.
-        assert!((x2.t.norm() - 2.5).abs() < 0.05, "analytic={analytic}: {x2:?}");
-        assert_eq!(graph.blocks().count(), 3, "one homogeneous block per factor type");
+        assert!(
+            (x2.t.norm() - 2.5).abs() < 0.05,
+            "analytic={analytic}: {x2:?}"
+        );
+        assert_eq!(
+            graph.blocks().count(),
+            3,
+            "one homogeneous block per factor type"
+        );
     }
 }

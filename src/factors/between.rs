@@ -12,11 +12,19 @@ use crate::geometry::{SE2, SE3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 
 pub(crate) fn expect_pose2(vars: &[Variable], slot: usize) -> Result<&SE2, FactorError> {
-    vars[slot].as_pose2().ok_or(FactorError::WrongVariable { slot, expected: VariableKind::Pose2, found: vars[slot].kind() })
+    vars[slot].as_pose2().ok_or(FactorError::WrongVariable {
+        slot,
+        expected: VariableKind::Pose2,
+        found: vars[slot].kind(),
+    })
 }
 
 pub(crate) fn expect_pose3(vars: &[Variable], slot: usize) -> Result<&SE3, FactorError> {
-    vars[slot].as_pose3().ok_or(FactorError::WrongVariable { slot, expected: VariableKind::Pose3, found: vars[slot].kind() })
+    vars[slot].as_pose3().ok_or(FactorError::WrongVariable {
+        slot,
+        expected: VariableKind::Pose3,
+        found: vars[slot].kind(),
+    })
 }
 
 /// Relative SE(2) measurement `Z` between poses `i` and `j` (g2o `EDGE_SE2`).
@@ -29,8 +37,19 @@ pub struct BetweenSE2 {
 }
 
 impl BetweenSE2 {
-    pub fn new(i: Key, j: Key, measurement: SE2, information: Matrix3<f64>, convention: ResidualConvention) -> Self {
-        Self { keys: [i, j], measurement_inverse: measurement.inverse(), information, convention }
+    pub fn new(
+        i: Key,
+        j: Key,
+        measurement: SE2,
+        information: Matrix3<f64>,
+        convention: ResidualConvention,
+    ) -> Self {
+        Self {
+            keys: [i, j],
+            measurement_inverse: measurement.inverse(),
+            information,
+            convention,
+        }
     }
 }
 
@@ -45,16 +64,24 @@ impl Factor for BetweenSE2 {
         self.information.as_slice()
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let e = self.measurement_inverse.compose(&expect_pose2(vars, 0)?.between(expect_pose2(vars, 1)?));
+        let e = self
+            .measurement_inverse
+            .compose(&expect_pose2(vars, 0)?.between(expect_pose2(vars, 1)?));
         r.copy_from_slice(se2_error(self.convention, &e).0.as_slice());
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
         let t = expect_pose2(vars, 0)?.between(expect_pose2(vars, 1)?);
         let (err, jf) = se2_error(self.convention, &self.measurement_inverse.compose(&t));
         r.copy_from_slice(err.as_slice());
         let mut j = SMatrix::<f64, 3, 6>::zeros();
-        j.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-(jf * t.inverse().adjoint())));
+        j.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(-(jf * t.inverse().adjoint())));
         j.fixed_view_mut::<3, 3>(0, 3).copy_from(&jf);
         jacobian.copy_from_slice(j.as_slice());
         Ok(())
@@ -72,8 +99,19 @@ pub struct BetweenSE3 {
 
 impl BetweenSE3 {
     /// `information` in the `[t, r]` order of the tangent (g2o's order).
-    pub fn new(i: Key, j: Key, measurement: SE3, information: Matrix6<f64>, convention: ResidualConvention) -> Self {
-        Self { keys: [i, j], measurement_inverse: measurement.inverse(), information, convention }
+    pub fn new(
+        i: Key,
+        j: Key,
+        measurement: SE3,
+        information: Matrix6<f64>,
+        convention: ResidualConvention,
+    ) -> Self {
+        Self {
+            keys: [i, j],
+            measurement_inverse: measurement.inverse(),
+            information,
+            convention,
+        }
     }
 }
 
@@ -88,16 +126,24 @@ impl Factor for BetweenSE3 {
         self.information.as_slice()
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let e = self.measurement_inverse.compose(&expect_pose3(vars, 0)?.between(expect_pose3(vars, 1)?));
+        let e = self
+            .measurement_inverse
+            .compose(&expect_pose3(vars, 0)?.between(expect_pose3(vars, 1)?));
         r.copy_from_slice(se3_error(self.convention, &e).0.as_slice());
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
         let t = expect_pose3(vars, 0)?.between(expect_pose3(vars, 1)?);
         let (err, jf) = se3_error(self.convention, &self.measurement_inverse.compose(&t));
         r.copy_from_slice(err.as_slice());
         let mut j = SMatrix::<f64, 6, 12>::zeros();
-        j.fixed_view_mut::<6, 6>(0, 0).copy_from(&(-(jf * t.inverse().adjoint())));
+        j.fixed_view_mut::<6, 6>(0, 0)
+            .copy_from(&(-(jf * t.inverse().adjoint())));
         j.fixed_view_mut::<6, 6>(0, 6).copy_from(&jf);
         jacobian.copy_from_slice(j.as_slice());
         Ok(())
@@ -114,8 +160,18 @@ pub struct PriorSE2 {
 }
 
 impl PriorSE2 {
-    pub fn new(key: Key, measurement: SE2, information: Matrix3<f64>, convention: ResidualConvention) -> Self {
-        Self { keys: [key], measurement_inverse: measurement.inverse(), information, convention }
+    pub fn new(
+        key: Key,
+        measurement: SE2,
+        information: Matrix3<f64>,
+        convention: ResidualConvention,
+    ) -> Self {
+        Self {
+            keys: [key],
+            measurement_inverse: measurement.inverse(),
+            information,
+            convention,
+        }
     }
 }
 
@@ -134,8 +190,16 @@ impl Factor for PriorSE2 {
         r.copy_from_slice(se2_error(self.convention, &e).0.as_slice());
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
-        let (err, jf) = se2_error(self.convention, &self.measurement_inverse.compose(expect_pose2(vars, 0)?));
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
+        let (err, jf) = se2_error(
+            self.convention,
+            &self.measurement_inverse.compose(expect_pose2(vars, 0)?),
+        );
         r.copy_from_slice(err.as_slice());
         jacobian.copy_from_slice(jf.as_slice());
         Ok(())
@@ -152,8 +216,18 @@ pub struct PriorSE3 {
 }
 
 impl PriorSE3 {
-    pub fn new(key: Key, measurement: SE3, information: Matrix6<f64>, convention: ResidualConvention) -> Self {
-        Self { keys: [key], measurement_inverse: measurement.inverse(), information, convention }
+    pub fn new(
+        key: Key,
+        measurement: SE3,
+        information: Matrix6<f64>,
+        convention: ResidualConvention,
+    ) -> Self {
+        Self {
+            keys: [key],
+            measurement_inverse: measurement.inverse(),
+            information,
+            convention,
+        }
     }
 }
 
@@ -172,14 +246,21 @@ impl Factor for PriorSE3 {
         r.copy_from_slice(se3_error(self.convention, &e).0.as_slice());
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
-        let (err, jf) = se3_error(self.convention, &self.measurement_inverse.compose(expect_pose3(vars, 0)?));
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
+        let (err, jf) = se3_error(
+            self.convention,
+            &self.measurement_inverse.compose(expect_pose3(vars, 0)?),
+        );
         r.copy_from_slice(err.as_slice());
         jacobian.copy_from_slice(jf.as_slice());
         Ok(())
     }
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -225,9 +306,21 @@ mod tests {
 
     #[test]
     fn wrong_variable_kind_is_an_error() {
-        let f = BetweenSE2::new(Key(0), Key(1), SE2::identity(), info3(), ResidualConvention::G2o);
-        let vars = [Variable::Pose2(SE2::identity()), Variable::Pose3(SE3::identity())];
+        let f = BetweenSE2::new(
+            Key(0),
+            Key(1),
+            SE2::identity(),
+            info3(),
+            ResidualConvention::G2o,
+        );
+        let vars = [
+            Variable::Pose2(SE2::identity()),
+            Variable::Pose3(SE3::identity()),
+        ];
         let mut r = [0.0; 3];
-        assert!(matches!(f.residual(&vars, &mut r), Err(FactorError::WrongVariable { slot: 1, .. })));
+        assert!(matches!(
+            f.residual(&vars, &mut r),
+            Err(FactorError::WrongVariable { slot: 1, .. })
+        ));
     }
 }

@@ -15,14 +15,23 @@ use crate::graph::{Factor, FactorError, Key, Variable};
 
 /// `(κ, τ)` from a 2D information matrix `[x, y, θ]`; `None` if `Ω_tt` is singular.
 pub fn sesync_weights_se2(information: &Matrix3<f64>) -> Option<(f64, f64)> {
-    let tt = information.fixed_view::<2, 2>(0, 0).into_owned().try_inverse()?;
+    let tt = information
+        .fixed_view::<2, 2>(0, 0)
+        .into_owned()
+        .try_inverse()?;
     Some((information[(2, 2)], 2.0 / tt.trace()))
 }
 
 /// `(κ, τ)` from a 3D information matrix `[t, r]`; `None` if a diagonal block is singular.
 pub fn sesync_weights_se3(information: &Matrix6<f64>) -> Option<(f64, f64)> {
-    let tt = information.fixed_view::<3, 3>(0, 0).into_owned().try_inverse()?;
-    let rr = information.fixed_view::<3, 3>(3, 3).into_owned().try_inverse()?;
+    let tt = information
+        .fixed_view::<3, 3>(0, 0)
+        .into_owned()
+        .try_inverse()?;
+    let rr = information
+        .fixed_view::<3, 3>(3, 3)
+        .into_owned()
+        .try_inverse()?;
     Some((3.0 / (2.0 * rr.trace()), 3.0 / tt.trace()))
 }
 
@@ -58,7 +67,13 @@ pub struct ChordalSE2 {
 
 impl ChordalSE2 {
     pub fn new(i: Key, j: Key, measurement: SE2, kappa: f64, tau: f64) -> Self {
-        Self { keys: [i, j], rotation: measurement.rotation(), translation: measurement.t, sqrt_kappa: kappa.sqrt(), sqrt_tau: tau.sqrt() }
+        Self {
+            keys: [i, j],
+            rotation: measurement.rotation(),
+            translation: measurement.t,
+            sqrt_kappa: kappa.sqrt(),
+            sqrt_tau: tau.sqrt(),
+        }
     }
 }
 
@@ -81,18 +96,28 @@ impl Factor for ChordalSE2 {
         r[4..].copy_from_slice(dt.as_slice());
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
         self.residual(vars, r)?;
         let (xi, xj) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
         let (ri, rj, g) = (xi.rotation(), xj.rotation(), so2::generator());
         let mut j = SMatrix::<f64, 6, 6>::zeros();
         let d_rot_i = -(ri * g * self.rotation) * self.sqrt_kappa;
         let d_rot_j = rj * g * self.sqrt_kappa;
-        j.fixed_view_mut::<4, 1>(0, 2).copy_from_slice(d_rot_i.as_slice());
-        j.fixed_view_mut::<4, 1>(0, 5).copy_from_slice(d_rot_j.as_slice());
-        j.fixed_view_mut::<2, 2>(4, 0).copy_from(&(-ri * self.sqrt_tau));
-        j.fixed_view_mut::<2, 1>(4, 2).copy_from(&(-(ri * g * self.translation) * self.sqrt_tau));
-        j.fixed_view_mut::<2, 2>(4, 3).copy_from(&(rj * self.sqrt_tau));
+        j.fixed_view_mut::<4, 1>(0, 2)
+            .copy_from_slice(d_rot_i.as_slice());
+        j.fixed_view_mut::<4, 1>(0, 5)
+            .copy_from_slice(d_rot_j.as_slice());
+        j.fixed_view_mut::<2, 2>(4, 0)
+            .copy_from(&(-ri * self.sqrt_tau));
+        j.fixed_view_mut::<2, 1>(4, 2)
+            .copy_from(&(-(ri * g * self.translation) * self.sqrt_tau));
+        j.fixed_view_mut::<2, 2>(4, 3)
+            .copy_from(&(rj * self.sqrt_tau));
         jacobian.copy_from_slice(j.as_slice());
         Ok(())
     }
@@ -139,7 +164,12 @@ impl Factor for ChordalSE3 {
         r[9..].copy_from_slice(dt.as_slice());
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
         self.residual(vars, r)?;
         let (xi, xj) = (expect_pose3(vars, 0)?, expect_pose3(vars, 1)?);
         let (ri, rj) = (xi.rotation_matrix(), xj.rotation_matrix());
@@ -148,12 +178,17 @@ impl Factor for ChordalSE3 {
             let gk = so3::hat(&Vector3::ith(k, 1.0));
             let d_rot_i = -(ri * gk * self.rotation) * self.sqrt_kappa;
             let d_rot_j = rj * gk * self.sqrt_kappa;
-            j.fixed_view_mut::<9, 1>(0, 3 + k).copy_from_slice(d_rot_i.as_slice());
-            j.fixed_view_mut::<9, 1>(0, 9 + k).copy_from_slice(d_rot_j.as_slice());
-            j.fixed_view_mut::<3, 1>(9, 3 + k).copy_from(&(-(ri * gk * self.translation) * self.sqrt_tau));
+            j.fixed_view_mut::<9, 1>(0, 3 + k)
+                .copy_from_slice(d_rot_i.as_slice());
+            j.fixed_view_mut::<9, 1>(0, 9 + k)
+                .copy_from_slice(d_rot_j.as_slice());
+            j.fixed_view_mut::<3, 1>(9, 3 + k)
+                .copy_from(&(-(ri * gk * self.translation) * self.sqrt_tau));
         }
-        j.fixed_view_mut::<3, 3>(9, 0).copy_from(&(-ri * self.sqrt_tau));
-        j.fixed_view_mut::<3, 3>(9, 6).copy_from(&(rj * self.sqrt_tau));
+        j.fixed_view_mut::<3, 3>(9, 0)
+            .copy_from(&(-ri * self.sqrt_tau));
+        j.fixed_view_mut::<3, 3>(9, 6)
+            .copy_from(&(rj * self.sqrt_tau));
         jacobian.copy_from_slice(j.as_slice());
         Ok(())
     }

@@ -30,7 +30,17 @@ pub fn se2_error(convention: ResidualConvention, e: &SE2) -> (Vector3<f64>, Matr
         ResidualConvention::G2o | ResidualConvention::Chordal => {
             // (t, θ) of E · Exp(ξ) ≈ (t + R ρ, θ + φ).
             let r = e.rotation();
-            let j = Matrix3::new(r[(0, 0)], r[(0, 1)], 0.0, r[(1, 0)], r[(1, 1)], 0.0, 0.0, 0.0, 1.0);
+            let j = Matrix3::new(
+                r[(0, 0)],
+                r[(0, 1)],
+                0.0,
+                r[(1, 0)],
+                r[(1, 1)],
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+            );
             (e.to_vector(), j)
         }
     }
@@ -49,8 +59,10 @@ pub fn se3_error(convention: ResidualConvention, e: &SE3) -> (Vector6<f64>, Matr
             let v = q.imag();
             let t = e.translation;
             let mut j = Matrix6::zeros();
-            j.fixed_view_mut::<3, 3>(0, 0).copy_from(&e.rotation_matrix());
-            j.fixed_view_mut::<3, 3>(3, 3).copy_from(&((Matrix3::identity() * q.w + so3::hat(&v)) * 0.5));
+            j.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&e.rotation_matrix());
+            j.fixed_view_mut::<3, 3>(3, 3)
+                .copy_from(&((Matrix3::identity() * q.w + so3::hat(&v)) * 0.5));
             (Vector6::new(t.x, t.y, t.z, v.x, v.y, v.z), j)
         }
     }

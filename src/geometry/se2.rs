@@ -30,7 +30,10 @@ fn v_coefficients(theta: f64) -> (f64, f64) {
 
 impl SE2 {
     pub fn new(x: f64, y: f64, theta: f64) -> Self {
-        Self { t: Vector2::new(x, y), theta: wrap_angle(theta) }
+        Self {
+            t: Vector2::new(x, y),
+            theta: wrap_angle(theta),
+        }
     }
 
     pub fn identity() -> Self {
@@ -53,19 +56,28 @@ impl SE2 {
 
     /// `self · other`.
     pub fn compose(&self, other: &SE2) -> SE2 {
-        SE2 { t: self.t + self.rotation() * other.t, theta: wrap_angle(self.theta + other.theta) }
+        SE2 {
+            t: self.t + self.rotation() * other.t,
+            theta: wrap_angle(self.theta + other.theta),
+        }
     }
 
     /// `self⁻¹ = (Rᵀ, -Rᵀ t)`.
     pub fn inverse(&self) -> SE2 {
         let rt = self.rotation().transpose();
-        SE2 { t: -(rt * self.t), theta: wrap_angle(-self.theta) }
+        SE2 {
+            t: -(rt * self.t),
+            theta: wrap_angle(-self.theta),
+        }
     }
 
     /// `self⁻¹ · other`: `other` expressed in the frame of `self`.
     pub fn between(&self, other: &SE2) -> SE2 {
         let rt = self.rotation().transpose();
-        SE2 { t: rt * (other.t - self.t), theta: wrap_angle(other.theta - self.theta) }
+        SE2 {
+            t: rt * (other.t - self.t),
+            theta: wrap_angle(other.theta - self.theta),
+        }
     }
 
     /// `T p = R p + t`.
@@ -77,7 +89,10 @@ impl SE2 {
     pub fn exp(xi: &Vector3<f64>) -> SE2 {
         let (a, b) = v_coefficients(xi.z);
         let v = Matrix2::new(a, -b, b, a);
-        SE2 { t: v * xi.xy(), theta: wrap_angle(xi.z) }
+        SE2 {
+            t: v * xi.xy(),
+            theta: wrap_angle(xi.z),
+        }
     }
 
     /// `Log(T) = [V(θ)⁻¹ t, θ]`.
@@ -97,7 +112,17 @@ impl SE2 {
     /// The adjoint `Ad(T)`, with `T Exp(ξ) T⁻¹ = Exp(Ad(T) ξ)`: `[[R, (ty, -tx)ᵀ], [0, 1]]`.
     pub fn adjoint(&self) -> Matrix3<f64> {
         let r = self.rotation();
-        Matrix3::new(r[(0, 0)], r[(0, 1)], self.t.y, r[(1, 0)], r[(1, 1)], -self.t.x, 0.0, 0.0, 1.0)
+        Matrix3::new(
+            r[(0, 0)],
+            r[(0, 1)],
+            self.t.y,
+            r[(1, 0)],
+            r[(1, 1)],
+            -self.t.x,
+            0.0,
+            0.0,
+            1.0,
+        )
     }
 
     /// Right Jacobian `Jr(ξ)`: `Exp(ξ + δ) ≈ Exp(ξ) Exp(Jr(ξ) δ)`.
@@ -106,10 +131,16 @@ impl SE2 {
         let (a, b) = v_coefficients(th);
         // Third column: ((θ ρ1 − ρ2 + ρ2 cos θ − ρ1 sin θ)/θ², (ρ1 + θ ρ2 − ρ1 cos θ − ρ2 sin θ)/θ²).
         let (c1, c2) = if th.abs() < SMALL_ANGLE {
-            (r1 * th / 6.0 - r2 / 2.0 + r2 * th * th / 24.0, r1 / 2.0 - r1 * th * th / 24.0 + r2 * th / 6.0)
+            (
+                r1 * th / 6.0 - r2 / 2.0 + r2 * th * th / 24.0,
+                r1 / 2.0 - r1 * th * th / 24.0 + r2 * th / 6.0,
+            )
         } else {
             let (s, c) = th.sin_cos();
-            ((th * r1 - r2 + r2 * c - r1 * s) / (th * th), (r1 + th * r2 - r1 * c - r2 * s) / (th * th))
+            (
+                (th * r1 - r2 + r2 * c - r1 * s) / (th * th),
+                (r1 + th * r2 - r1 * c - r2 * s) / (th * th),
+            )
         };
         Matrix3::new(a, b, c1, -b, a, c2, 0.0, 0.0, 1.0)
     }
@@ -122,7 +153,17 @@ impl SE2 {
         let det = a[(0, 0)] * a[(0, 0)] + a[(0, 1)] * a[(0, 1)];
         let a_inv = a.transpose() / det;
         let c = a_inv * jr.fixed_view::<2, 1>(0, 2);
-        Matrix3::new(a_inv[(0, 0)], a_inv[(0, 1)], -c.x, a_inv[(1, 0)], a_inv[(1, 1)], -c.y, 0.0, 0.0, 1.0)
+        Matrix3::new(
+            a_inv[(0, 0)],
+            a_inv[(0, 1)],
+            -c.x,
+            a_inv[(1, 0)],
+            a_inv[(1, 1)],
+            -c.y,
+            0.0,
+            0.0,
+            1.0,
+        )
     }
 }
 
@@ -134,7 +175,11 @@ mod tests {
 
     #[test]
     fn exp_log_round_trip_and_inverse() {
-        for xi in [Vector3::new(1.0, -2.0, 0.3), Vector3::new(0.1, 0.2, 1e-9), Vector3::new(-3.0, 1.0, 3.1)] {
+        for xi in [
+            Vector3::new(1.0, -2.0, 0.3),
+            Vector3::new(0.1, 0.2, 1e-9),
+            Vector3::new(-3.0, 1.0, 3.1),
+        ] {
             let t = SE2::exp(&xi);
             assert!((t.log() - xi).norm() < 1e-12, "{xi:?}");
             let id = t.compose(&t.inverse());

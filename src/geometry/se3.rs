@@ -21,7 +21,10 @@ const SMALL_ANGLE: f64 = 1e-5;
 
 /// Splits a tangent vector into `(ρ, φ)`.
 fn split(xi: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    (xi.fixed_rows::<3>(0).into_owned(), xi.fixed_rows::<3>(3).into_owned())
+    (
+        xi.fixed_rows::<3>(0).into_owned(),
+        xi.fixed_rows::<3>(3).into_owned(),
+    )
 }
 
 fn join(rho: &Vector3<f64>, phi: &Vector3<f64>) -> Vector6<f64> {
@@ -36,20 +39,34 @@ fn q_block(rho: &Vector3<f64>, phi: &Vector3<f64>) -> Matrix3<f64> {
     let t2 = phi.norm_squared();
     let th = t2.sqrt();
     let (c1, c2, c3) = if th < SMALL_ANGLE {
-        (1.0 / 6.0 - t2 / 120.0, 1.0 / 24.0 - t2 / 720.0, 1.0 / 120.0 - t2 / 2520.0)
+        (
+            1.0 / 6.0 - t2 / 120.0,
+            1.0 / 24.0 - t2 / 720.0,
+            1.0 / 120.0 - t2 / 2520.0,
+        )
     } else {
         let (s, c) = th.sin_cos();
-        ((th - s) / (t2 * th), (t2 + 2.0 * c - 2.0) / (2.0 * t2 * t2), (2.0 * th - 3.0 * s + th * c) / (2.0 * t2 * t2 * th))
+        (
+            (th - s) / (t2 * th),
+            (t2 + 2.0 * c - 2.0) / (2.0 * t2 * t2),
+            (2.0 * th - 3.0 * s + th * c) / (2.0 * t2 * t2 * th),
+        )
     };
     let p = hat(phi);
     let r = hat(rho);
     let prp = p * r * p;
-    r * 0.5 + (p * r + r * p + prp) * c1 + (p * p * r + r * p * p - prp * 3.0) * c2 + (prp * p + p * prp) * c3
+    r * 0.5
+        + (p * r + r * p + prp) * c1
+        + (p * p * r + r * p * p - prp * 3.0) * c2
+        + (prp * p + p * prp) * c3
 }
 
 impl SE3 {
     pub fn new(rotation: UnitQuaternion<f64>, translation: Vector3<f64>) -> Self {
-        Self { rotation, translation }
+        Self {
+            rotation,
+            translation,
+        }
     }
 
     pub fn identity() -> Self {
@@ -62,7 +79,10 @@ impl SE3 {
 
     /// `self · other`.
     pub fn compose(&self, other: &SE3) -> SE3 {
-        SE3::new(self.rotation * other.rotation, self.translation + self.rotation * other.translation)
+        SE3::new(
+            self.rotation * other.rotation,
+            self.translation + self.rotation * other.translation,
+        )
     }
 
     /// `self⁻¹ = (Rᵀ, -Rᵀ t)`.
@@ -74,7 +94,10 @@ impl SE3 {
     /// `self⁻¹ · other`.
     pub fn between(&self, other: &SE3) -> SE3 {
         let r = self.rotation.inverse();
-        SE3::new(r * other.rotation, r * (other.translation - self.translation))
+        SE3::new(
+            r * other.rotation,
+            r * (other.translation - self.translation),
+        )
     }
 
     /// `T p = R p + t`.
@@ -92,7 +115,10 @@ impl SE3 {
     /// `Log(T) = [V(φ)⁻¹ t, φ]` with `φ = Log(R)`.
     pub fn log(&self) -> Vector6<f64> {
         let phi = so3::log(&self.rotation);
-        join(&(so3::right_jacobian_inverse(&-phi) * self.translation), &phi)
+        join(
+            &(so3::right_jacobian_inverse(&-phi) * self.translation),
+            &phi,
+        )
     }
 
     /// `x ⊞ δ = x · Exp(δ)`.
@@ -105,7 +131,8 @@ impl SE3 {
         let r = self.rotation_matrix();
         let mut ad = Matrix6::zeros();
         ad.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-        ad.fixed_view_mut::<3, 3>(0, 3).copy_from(&(hat(&self.translation) * r));
+        ad.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(hat(&self.translation) * r));
         ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
         ad
     }
@@ -116,7 +143,8 @@ impl SE3 {
         let jr = so3::right_jacobian(&phi);
         let mut j = Matrix6::zeros();
         j.fixed_view_mut::<3, 3>(0, 0).copy_from(&jr);
-        j.fixed_view_mut::<3, 3>(0, 3).copy_from(&q_block(&-rho, &-phi));
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&q_block(&-rho, &-phi));
         j.fixed_view_mut::<3, 3>(3, 3).copy_from(&jr);
         j
     }
@@ -127,7 +155,8 @@ impl SE3 {
         let jr_inv = so3::right_jacobian_inverse(&phi);
         let mut j = Matrix6::zeros();
         j.fixed_view_mut::<3, 3>(0, 0).copy_from(&jr_inv);
-        j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-(jr_inv * q_block(&-rho, &-phi) * jr_inv)));
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(-(jr_inv * q_block(&-rho, &-phi) * jr_inv)));
         j.fixed_view_mut::<3, 3>(3, 3).copy_from(&jr_inv);
         j
     }

@@ -13,7 +13,9 @@ pub struct SO2 {
 impl SO2 {
     /// Rotation by `angle` radians (wrapped).
     pub fn new(angle: f64) -> Self {
-        Self { angle: wrap_angle(angle) }
+        Self {
+            angle: wrap_angle(angle),
+        }
     }
 
     /// `Exp(θ)`: the same as [`SO2::new`]; the tangent space is the angle itself.

@@ -24,13 +24,21 @@ pub fn log(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     let n = v.norm();
     let w = q.w;
     // θ = 2 atan2(|v|, w); φ = θ v/|v|.  Near θ = 0, 2 atan2(n, w)/n ≈ (2/w)(1 - n²/(3w²)).
-    let scale = if n < SMALL_ANGLE { 2.0 / w * (1.0 - n * n / (3.0 * w * w)) } else { 2.0 * n.atan2(w) / n };
+    let scale = if n < SMALL_ANGLE {
+        2.0 / w * (1.0 - n * n / (3.0 * w * w))
+    } else {
+        2.0 * n.atan2(w) / n
+    };
     v * scale
 }
 
 /// The representative of `±q` with non-negative scalar part (g2o's convention).
 pub fn canonical(q: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
-    if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { *q }
+    if q.w < 0.0 {
+        UnitQuaternion::new_unchecked(-q.into_inner())
+    } else {
+        *q
+    }
 }
 
 /// Right Jacobian `Jr(φ) = I - (1 - cos θ)/θ² [φ]ₓ + (θ - sin θ)/θ³ [φ]ₓ²`.
@@ -64,7 +72,11 @@ pub fn right_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
 pub fn quaternion_from_xyzw(x: f64, y: f64, z: f64, w: f64) -> Option<UnitQuaternion<f64>> {
     let q = Quaternion::new(w, x, y, z);
     let n = q.norm();
-    if !n.is_finite() || n < 1e-12 { None } else { Some(UnitQuaternion::new_normalize(q)) }
+    if !n.is_finite() || n < 1e-12 {
+        None
+    } else {
+        Some(UnitQuaternion::new_normalize(q))
+    }
 }
 
 #[cfg(test)]
@@ -84,7 +96,7 @@ mod tests {
         fn log_jacobian_matches_finite_differences(q in random_rotation()) {
             prop_assume!(q.angle() < std::f64::consts::PI - 1e-3); // Log is not smooth at θ = π
             let analytic = right_jacobian_inverse(&log(&q));
-            let numeric = numeric_right_derivative_so3(&q, |r| log(r));
+            let numeric = numeric_right_derivative_so3(&q, log);
             prop_assert!((analytic - numeric).norm() < 1e-6, "{analytic} vs {numeric}");
         }
 

@@ -8,7 +8,11 @@ use super::values::{Key, Variable, VariableKind};
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum FactorError {
     #[error("variable {slot} of the factor must be a {expected:?}, found a {found:?}")]
-    WrongVariable { slot: usize, expected: VariableKind, found: VariableKind },
+    WrongVariable {
+        slot: usize,
+        expected: VariableKind,
+        found: VariableKind,
+    },
     #[error("the residual or Jacobian is not finite")]
     NonFinite,
     #[error("variable {key} has no value")]
@@ -38,7 +42,12 @@ pub trait Factor: Send + Sync + 'static {
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError>;
 
     /// Writes `r(x)` and its Jacobian. The default uses central differences.
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
         numeric_jacobian(self, vars, r, jacobian)
     }
 }
@@ -47,7 +56,12 @@ pub trait Factor: Send + Sync + 'static {
 const STEP: f64 = 1e-6;
 
 /// Residual and central-difference Jacobian `(r(x ⊞ h eₖ) − r(x ⊞ −h eₖ)) / 2h` of any factor.
-pub fn numeric_jacobian<F: Factor + ?Sized>(factor: &F, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+pub fn numeric_jacobian<F: Factor + ?Sized>(
+    factor: &F,
+    vars: &[Variable],
+    r: &mut [f64],
+    jacobian: &mut [f64],
+) -> Result<(), FactorError> {
     factor.residual(vars, r)?;
     let d = factor.residual_dim();
     let mut local: Vec<Variable> = vars.to_vec();
@@ -93,17 +107,29 @@ impl JacobianCheck {
 
 /// Checks `factor.linearize` at `vars` against central differences of `factor.residual`,
 /// and that both report the same residual. Use it to test your own factors.
-pub fn check_jacobians<F: Factor + ?Sized>(factor: &F, vars: &[Variable]) -> Result<JacobianCheck, FactorError> {
+pub fn check_jacobians<F: Factor + ?Sized>(
+    factor: &F,
+    vars: &[Variable],
+) -> Result<JacobianCheck, FactorError> {
     let d = factor.residual_dim();
     let cols: usize = vars.iter().map(Variable::dim).sum();
     let (mut r_a, mut r_n) = (vec![0.0; d], vec![0.0; d]);
     let (mut analytic, mut numeric) = (vec![0.0; d * cols], vec![0.0; d * cols]);
     factor.linearize(vars, &mut r_a, &mut analytic)?;
     numeric_jacobian(factor, vars, &mut r_n, &mut numeric)?;
-    let mut max_abs_error = r_a.iter().zip(&r_n).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let mut max_abs_error = r_a
+        .iter()
+        .zip(&r_n)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
     let scale = numeric.iter().map(|v| v.abs()).fold(1.0, f64::max);
     for (a, n) in analytic.iter().zip(&numeric) {
         max_abs_error = max_abs_error.max((a - n).abs());
     }
-    Ok(JacobianCheck { max_abs_error, relative_error: max_abs_error / scale, analytic, numeric })
+    Ok(JacobianCheck {
+        max_abs_error,
+        relative_error: max_abs_error / scale,
+        analytic,
+        numeric,
+    })
 }

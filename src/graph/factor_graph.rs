@@ -43,7 +43,11 @@ pub trait FactorBlock: Send + Sync {
 
 struct Block<F: Factor>(Vec<F>);
 
-fn gather<'a>(variables: &[Variable], indices: &[usize], scratch: &'a mut Vec<Variable>) -> &'a [Variable] {
+fn gather<'a>(
+    variables: &[Variable],
+    indices: &[usize],
+    scratch: &'a mut Vec<Variable>,
+) -> &'a [Variable] {
     scratch.clear();
     scratch.extend(indices.iter().map(|&i| variables[i]));
     scratch
@@ -81,7 +85,12 @@ impl<F: Factor> FactorBlock for Block<F> {
             let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
             let d = f.residual_dim();
             let cols: usize = vars.iter().map(Variable::dim).sum();
-            f.linearize(vars, &mut residuals[ri..ri + d], &mut jacobians[ji..ji + d * cols]).map_err(|e| (i, e))?;
+            f.linearize(
+                vars,
+                &mut residuals[ri..ri + d],
+                &mut jacobians[ji..ji + d * cols],
+            )
+            .map_err(|e| (i, e))?;
             vi += arity;
             ri += d;
             ji += d * cols;
@@ -101,7 +110,8 @@ impl<F: Factor> FactorBlock for Block<F> {
             let arity = f.keys().len();
             let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
             let d = f.residual_dim();
-            f.residual(vars, &mut residuals[ri..ri + d]).map_err(|e| (i, e))?;
+            f.residual(vars, &mut residuals[ri..ri + d])
+                .map_err(|e| (i, e))?;
             vi += arity;
             ri += d;
         }
@@ -130,7 +140,11 @@ impl FactorGraph {
                 self.blocks.len() - 1
             }
         };
-        let vec = self.blocks[pos].1.as_any_mut().downcast_mut::<Vec<F>>().expect("block type matches its TypeId");
+        let vec = self.blocks[pos]
+            .1
+            .as_any_mut()
+            .downcast_mut::<Vec<F>>()
+            .expect("block type matches its TypeId");
         vec.push(factor);
     }
 
@@ -149,7 +163,8 @@ impl FactorGraph {
 
     /// Every factor, block after block (the order the solver uses).
     pub fn factors(&self) -> impl Iterator<Item = &dyn Factor> {
-        self.blocks().flat_map(|b| (0..b.len()).map(move |i| b.factor(i)))
+        self.blocks()
+            .flat_map(|b| (0..b.len()).map(move |i| b.factor(i)))
     }
 }
 
@@ -162,7 +177,11 @@ impl FactorGraph {
         for f in self.factors() {
             vars.clear();
             for k in f.keys() {
-                vars.push(*values.get(*k).ok_or(FactorError::MissingVariable { key: *k })?);
+                vars.push(
+                    *values
+                        .get(*k)
+                        .ok_or(FactorError::MissingVariable { key: *k })?,
+                );
             }
             let d = f.residual_dim();
             r.resize(d, 0.0);

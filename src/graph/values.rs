@@ -73,19 +73,35 @@ impl Variable {
     }
 
     pub fn as_pose2(&self) -> Option<&SE2> {
-        if let Variable::Pose2(p) = self { Some(p) } else { None }
+        if let Variable::Pose2(p) = self {
+            Some(p)
+        } else {
+            None
+        }
     }
 
     pub fn as_pose3(&self) -> Option<&SE3> {
-        if let Variable::Pose3(p) = self { Some(p) } else { None }
+        if let Variable::Pose3(p) = self {
+            Some(p)
+        } else {
+            None
+        }
     }
 
     pub fn as_point2(&self) -> Option<&Vector2<f64>> {
-        if let Variable::Point2(p) = self { Some(p) } else { None }
+        if let Variable::Point2(p) = self {
+            Some(p)
+        } else {
+            None
+        }
     }
 
     pub fn as_point3(&self) -> Option<&Vector3<f64>> {
-        if let Variable::Point3(p) = self { Some(p) } else { None }
+        if let Variable::Point3(p) = self {
+            Some(p)
+        } else {
+            None
+        }
     }
 }
 

@@ -38,7 +38,12 @@ struct LinearTerm {
 
 /// Solves `min Σ w‖r‖²` for the free variables, returning the step δ for every variable
 /// (zero for fixed ones), in scalar blocks of `dim`.
-fn solve_linear(n_vars: usize, dim: usize, free: &[bool], terms: &[LinearTerm]) -> Result<Vec<f64>, LinearError> {
+fn solve_linear(
+    n_vars: usize,
+    dim: usize,
+    free: &[bool],
+    terms: &[LinearTerm],
+) -> Result<Vec<f64>, LinearError> {
     let dims = vec![dim; n_vars];
     let (mut ne, plan) = NormalEquations::new(&dims, free, terms.iter().map(|t| t.vars.as_slice()));
     let d = terms.first().map(|t| t.residual.len()).unwrap_or(dim);
@@ -46,7 +51,14 @@ fn solve_linear(n_vars: usize, dim: usize, free: &[bool], terms: &[LinearTerm]) 
     let mut scratch = vec![0.0; d * 2 * dim];
     for (k, t) in terms.iter().enumerate() {
         information.fill_diagonal(t.weight);
-        ne.accumulate(&plan, k, &t.residual, &t.jacobian, information.as_slice(), &mut scratch);
+        ne.accumulate(
+            &plan,
+            k,
+            &t.residual,
+            &t.jacobian,
+            information.as_slice(),
+            &mut scratch,
+        );
     }
     let mut chol = SparseCholesky::analyse(&ne)?;
     chol.factorize(&ne)?;
@@ -72,7 +84,11 @@ fn project_to_so3(m: &Matrix3<f64>) -> Matrix3<f64> {
 
 /// Chordal initial values for every pose of `edges`; each component's root keeps its value
 /// in `existing` (or the identity).
-pub fn chordal_initialisation(edges: &[RelativePose], existing: &Values, fixed: &[Key]) -> Result<Values, InitError> {
+pub fn chordal_initialisation(
+    edges: &[RelativePose],
+    existing: &Values,
+    fixed: &[Key],
+) -> Result<Values, InitError> {
     let (order, index) = ordered_keys(edges, existing);
     let n = order.len();
     let roots = component_roots(edges, existing, fixed);
@@ -80,16 +96,37 @@ pub fn chordal_initialisation(edges: &[RelativePose], existing: &Values, fixed: 
     for r in &roots {
         free[index[r]] = false;
     }
-    let three_d = matches!(edges.first().map(|e| e.measurement), Some(Variable::Pose3(_)));
-    if edges.iter().any(|e| matches!(e.measurement, Variable::Pose3(_)) != three_d) {
+    let three_d = matches!(
+        edges.first().map(|e| e.measurement),
+        Some(Variable::Pose3(_))
+    );
+    if edges
+        .iter()
+        .any(|e| matches!(e.measurement, Variable::Pose3(_)) != three_d)
+    {
         return Err(InitError::MixedKinds);
     }
-    if three_d { chordal_3d(edges, existing, &order, &index, &free) } else { chordal_2d(edges, existing, &order, &index, &free) }
+    if three_d {
+        chordal_3d(edges, existing, &order, &index, &free)
+    } else {
+        chordal_2d(edges, existing, &order, &index, &free)
+    }
 }
 
-fn chordal_2d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &HashMap<Key, usize>, free: &[bool]) -> Result<Values, InitError> {
+fn chordal_2d(
+    edges: &[RelativePose],
+    existing: &Values,
+    order: &[Key],
+    index: &HashMap<Key, usize>,
+    free: &[bool],
+) -> Result<Values, InitError> {
     let n = order.len();
-    let root_pose = |v: usize| existing.get(order[v]).and_then(|x| x.as_pose2().copied()).unwrap_or_else(SE2::identity);
+    let root_pose = |v: usize| {
+        existing
+            .get(order[v])
+            .and_then(|x| x.as_pose2().copied())
+            .unwrap_or_else(SE2::identity)
+    };
     // Rotations as (c, s): x_j − A(θ̃) x_i = 0 with A = [[c̃, −s̃], [s̃, c̃]].
     let mut x0 = vec![0.0; 2 * n];
     for v in (0..n).filter(|&v| !free[v]) {
@@ -106,10 +143,17 @@ fn chordal_2d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &
         let residual = vec![cj - (c * ci - s * si), sj - (s * ci + c * si)];
         // Column-major 2×4: [−A | I].
         let jacobian = vec![-c, -s, s, -c, 1.0, 0.0, 0.0, 1.0];
-        terms.push(LinearTerm { vars: [i, j], jacobian, residual, weight: e.kappa });
+        terms.push(LinearTerm {
+            vars: [i, j],
+            jacobian,
+            residual,
+            weight: e.kappa,
+        });
     }
     let step = solve_linear(n, 2, free, &terms)?;
-    let theta: Vec<f64> = (0..n).map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v])).collect();
+    let theta: Vec<f64> = (0..n)
+        .map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v]))
+        .collect();
     // Translations: t_j − t_i − R_i t̃ = 0.
     let mut t0 = vec![0.0; 2 * n];
     for v in (0..n).filter(|&v| !free[v]) {
@@ -122,22 +166,49 @@ fn chordal_2d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &
         let z = e.measurement.as_pose2().expect("checked kind");
         let (i, j) = (index[&e.from], index[&e.to]);
         let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * z.t;
-        let residual = vec![t0[2 * j] - t0[2 * i] - rt.x, t0[2 * j + 1] - t0[2 * i + 1] - rt.y];
+        let residual = vec![
+            t0[2 * j] - t0[2 * i] - rt.x,
+            t0[2 * j + 1] - t0[2 * i + 1] - rt.y,
+        ];
         let jacobian = vec![-1.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 1.0];
-        terms.push(LinearTerm { vars: [i, j], jacobian, residual, weight: e.tau });
+        terms.push(LinearTerm {
+            vars: [i, j],
+            jacobian,
+            residual,
+            weight: e.tau,
+        });
     }
     let step = solve_linear(n, 2, free, &terms)?;
     let mut values = Values::new();
     for v in 0..n {
-        let pose = if free[v] { SE2::new(t0[2 * v] + step[2 * v], t0[2 * v + 1] + step[2 * v + 1], theta[v]) } else { root_pose(v) };
+        let pose = if free[v] {
+            SE2::new(
+                t0[2 * v] + step[2 * v],
+                t0[2 * v + 1] + step[2 * v + 1],
+                theta[v],
+            )
+        } else {
+            root_pose(v)
+        };
         values.insert(order[v], Variable::Pose2(pose));
     }
     Ok(values)
 }
 
-fn chordal_3d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &HashMap<Key, usize>, free: &[bool]) -> Result<Values, InitError> {
+fn chordal_3d(
+    edges: &[RelativePose],
+    existing: &Values,
+    order: &[Key],
+    index: &HashMap<Key, usize>,
+    free: &[bool],
+) -> Result<Values, InitError> {
     let n = order.len();
-    let root_pose = |v: usize| existing.get(order[v]).and_then(|x| x.as_pose3().copied()).unwrap_or_else(SE3::identity);
+    let root_pose = |v: usize| {
+        existing
+            .get(order[v])
+            .and_then(|x| x.as_pose3().copied())
+            .unwrap_or_else(SE3::identity)
+    };
     // Rotations as vec(R) (column-major): vec(R_j) − (R̃ᵀ ⊗ I₃) vec(R_i) = 0.
     let mut x0 = vec![0.0; 9 * n];
     for v in (0..n).filter(|&v| !free[v]) {
@@ -145,7 +216,11 @@ fn chordal_3d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &
     }
     let mut terms = Vec::with_capacity(edges.len());
     for e in edges {
-        let z = e.measurement.as_pose3().expect("checked kind").rotation_matrix();
+        let z = e
+            .measurement
+            .as_pose3()
+            .expect("checked kind")
+            .rotation_matrix();
         let (i, j) = (index[&e.from], index[&e.to]);
         let ri = Matrix3::from_column_slice(&x0[9 * i..9 * i + 9]);
         let rj = Matrix3::from_column_slice(&x0[9 * j..9 * j + 9]);
@@ -161,11 +236,24 @@ fn chordal_3d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &
         for k in 0..9 {
             jac[(k, 9 + k)] = 1.0;
         }
-        terms.push(LinearTerm { vars: [i, j], jacobian: jac.as_slice().to_vec(), residual, weight: e.kappa });
+        terms.push(LinearTerm {
+            vars: [i, j],
+            jacobian: jac.as_slice().to_vec(),
+            residual,
+            weight: e.kappa,
+        });
     }
     let step = solve_linear(n, 9, free, &terms)?;
     let rotations: Vec<Matrix3<f64>> = (0..n)
-        .map(|v| if free[v] { project_to_so3(&Matrix3::from_iterator((0..9).map(|k| x0[9 * v + k] + step[9 * v + k]))) } else { root_pose(v).rotation_matrix() })
+        .map(|v| {
+            if free[v] {
+                project_to_so3(&Matrix3::from_iterator(
+                    (0..9).map(|k| x0[9 * v + k] + step[9 * v + k]),
+                ))
+            } else {
+                root_pose(v).rotation_matrix()
+            }
+        })
         .collect();
     let mut t0 = vec![0.0; 3 * n];
     for v in (0..n).filter(|&v| !free[v]) {
@@ -176,20 +264,36 @@ fn chordal_3d(edges: &[RelativePose], existing: &Values, order: &[Key], index: &
         let z = e.measurement.as_pose3().expect("checked kind");
         let (i, j) = (index[&e.from], index[&e.to]);
         let rt = rotations[i] * z.translation;
-        let residual = (0..3).map(|k| t0[3 * j + k] - t0[3 * i + k] - rt[k]).collect();
+        let residual = (0..3)
+            .map(|k| t0[3 * j + k] - t0[3 * i + k] - rt[k])
+            .collect();
         let mut jac = vec![0.0; 18];
         for k in 0..3 {
             jac[k * 3 + k] = -1.0;
             jac[9 + k * 3 + k] = 1.0;
         }
-        terms.push(LinearTerm { vars: [i, j], jacobian: jac, residual, weight: e.tau });
+        terms.push(LinearTerm {
+            vars: [i, j],
+            jacobian: jac,
+            residual,
+            weight: e.tau,
+        });
     }
     let step = solve_linear(n, 3, free, &terms)?;
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {
-            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotations[v]));
-            SE3::new(q, Vector3::new(t0[3 * v] + step[3 * v], t0[3 * v + 1] + step[3 * v + 1], t0[3 * v + 2] + step[3 * v + 2]))
+            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                rotations[v],
+            ));
+            SE3::new(
+                q,
+                Vector3::new(
+                    t0[3 * v] + step[3 * v],
+                    t0[3 * v + 1] + step[3 * v + 1],
+                    t0[3 * v + 2] + step[3 * v + 2],
+                ),
+            )
         } else {
             root_pose(v)
         };
@@ -209,13 +313,22 @@ mod tests {
         let truth: Vec<SE3> = (0..8)
             .map(|k| {
                 let a = k as f64 * std::f64::consts::TAU / 8.0;
-                SE3::new(so3::exp(&Vector3::new(0.1, 0.2, a)), Vector3::new(3.0 * a.cos(), 3.0 * a.sin(), 0.1 * k as f64))
+                SE3::new(
+                    so3::exp(&Vector3::new(0.1, 0.2, a)),
+                    Vector3::new(3.0 * a.cos(), 3.0 * a.sin(), 0.1 * k as f64),
+                )
             })
             .collect();
         let mut edges = Vec::new();
         for k in 0..8 {
             let (i, j) = (k, (k + 1) % 8);
-            edges.push(RelativePose { from: Key(i as u64), to: Key(j as u64), measurement: Variable::Pose3(truth[i].between(&truth[j])), kappa: 1.0, tau: 1.0 });
+            edges.push(RelativePose {
+                from: Key(i as u64),
+                to: Key(j as u64),
+                measurement: Variable::Pose3(truth[i].between(&truth[j])),
+                kappa: 1.0,
+                tau: 1.0,
+            });
         }
         let mut existing = Values::new();
         existing.insert(Key(0), Variable::Pose3(truth[0]));
@@ -229,10 +342,18 @@ mod tests {
 
     #[test]
     fn recovers_noise_free_2d_loop() {
-        let truth: Vec<SE2> = (0..6).map(|k| SE2::new(k as f64, (k * k) as f64 * 0.1, 0.9 * k as f64)).collect();
+        let truth: Vec<SE2> = (0..6)
+            .map(|k| SE2::new(k as f64, (k * k) as f64 * 0.1, 0.9 * k as f64))
+            .collect();
         let edges: Vec<RelativePose> = (0..6)
             .map(|k| (k, (k + 1) % 6))
-            .map(|(i, j)| RelativePose { from: Key(i as u64), to: Key(j as u64), measurement: Variable::Pose2(truth[i].between(&truth[j])), kappa: 2.0, tau: 3.0 })
+            .map(|(i, j)| RelativePose {
+                from: Key(i as u64),
+                to: Key(j as u64),
+                measurement: Variable::Pose2(truth[i].between(&truth[j])),
+                kappa: 2.0,
+                tau: 3.0,
+            })
             .collect();
         let mut existing = Values::new();
         existing.insert(Key(0), Variable::Pose2(truth[0]));

@@ -6,7 +6,10 @@ use super::RelativePose;
 use crate::graph::{Key, Values, Variable};
 
 /// Keys in order of first appearance: those of `existing` first, then those of the edges.
-pub(super) fn ordered_keys(edges: &[RelativePose], existing: &Values) -> (Vec<Key>, HashMap<Key, usize>) {
+pub(super) fn ordered_keys(
+    edges: &[RelativePose],
+    existing: &Values,
+) -> (Vec<Key>, HashMap<Key, usize>) {
     let mut order: Vec<Key> = existing.keys().to_vec();
     let mut index: HashMap<Key, usize> = order.iter().enumerate().map(|(i, k)| (*k, i)).collect();
     for e in edges {
@@ -20,7 +23,11 @@ pub(super) fn ordered_keys(edges: &[RelativePose], existing: &Values) -> (Vec<Ke
     (order, index)
 }
 
-fn adjacency(edges: &[RelativePose], index: &HashMap<Key, usize>, n: usize) -> Vec<Vec<(usize, usize, bool)>> {
+fn adjacency(
+    edges: &[RelativePose],
+    index: &HashMap<Key, usize>,
+    n: usize,
+) -> Vec<Vec<(usize, usize, bool)>> {
     let mut adj = vec![Vec::new(); n];
     for (k, e) in edges.iter().enumerate() {
         let (a, b) = (index[&e.from], index[&e.to]);
@@ -53,15 +60,29 @@ pub fn component_roots(edges: &[RelativePose], existing: &Values, fixed: &[Key])
                 }
             }
         }
-        roots[c] = Some(fixed.iter().copied().find(|k| index.get(k).map(|&i| component[i] == c).unwrap_or(false)).unwrap_or(order[start]));
+        roots[c] = Some(
+            fixed
+                .iter()
+                .copied()
+                .find(|k| index.get(k).map(|&i| component[i] == c).unwrap_or(false))
+                .unwrap_or(order[start]),
+        );
     }
     roots.into_iter().flatten().collect()
 }
 
 fn compose(a: &Variable, z: &Variable, forward: bool) -> Variable {
     match (a, z) {
-        (Variable::Pose2(a), Variable::Pose2(z)) => Variable::Pose2(if forward { a.compose(z) } else { a.compose(&z.inverse()) }),
-        (Variable::Pose3(a), Variable::Pose3(z)) => Variable::Pose3(if forward { a.compose(z) } else { a.compose(&z.inverse()) }),
+        (Variable::Pose2(a), Variable::Pose2(z)) => Variable::Pose2(if forward {
+            a.compose(z)
+        } else {
+            a.compose(&z.inverse())
+        }),
+        (Variable::Pose3(a), Variable::Pose3(z)) => Variable::Pose3(if forward {
+            a.compose(z)
+        } else {
+            a.compose(&z.inverse())
+        }),
         _ => *a,
     }
 }
@@ -82,7 +103,10 @@ pub fn odometry_initialisation(edges: &[RelativePose], existing: &Values, fixed:
     let mut value: Vec<Option<Variable>> = vec![None; order.len()];
     for root in component_roots(edges, existing, fixed) {
         let r = index[&root];
-        let fallback = edges.first().map(|e| identity_like(&e.measurement)).unwrap_or(Variable::Pose2(crate::geometry::SE2::identity()));
+        let fallback = edges
+            .first()
+            .map(|e| identity_like(&e.measurement))
+            .unwrap_or(Variable::Pose2(crate::geometry::SE2::identity()));
         value[r] = Some(existing.get(root).copied().unwrap_or(fallback));
         let mut queue = VecDeque::from([r]);
         while let Some(u) = queue.pop_front() {
@@ -110,7 +134,13 @@ mod tests {
     #[test]
     fn composes_chain_backwards_edges_and_separate_components() {
         let z = SE2::new(1.0, 0.0, std::f64::consts::FRAC_PI_2);
-        let rel = |a, b| RelativePose { from: Key(a), to: Key(b), measurement: Variable::Pose2(z), kappa: 1.0, tau: 1.0 };
+        let rel = |a, b| RelativePose {
+            from: Key(a),
+            to: Key(b),
+            measurement: Variable::Pose2(z),
+            kappa: 1.0,
+            tau: 1.0,
+        };
         // 0 -> 1 -> 2, and 3 -> 2 given backwards; 10 -> 11 is its own component.
         let edges = [rel(0, 1), rel(1, 2), rel(3, 2), rel(10, 11)];
         let v = odometry_initialisation(&edges, &Values::new(), &[]);
@@ -118,6 +148,9 @@ mod tests {
         assert!((p(2).t - nalgebra::Vector2::new(1.0, 1.0)).norm() < 1e-12);
         assert!((p(3).compose(&z).to_vector() - p(2).to_vector()).norm() < 1e-12);
         assert_eq!(p(10), SE2::identity());
-        assert_eq!(component_roots(&edges, &Values::new(), &[Key(1)]), vec![Key(1), Key(10)]);
+        assert_eq!(
+            component_roots(&edges, &Values::new(), &[Key(1)]),
+            vec![Key(1), Key(10)]
+        );
     }
 }

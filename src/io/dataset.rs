@@ -39,7 +39,10 @@ pub struct Vertex {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Measurement {
     /// `dx dy dθ`; information over `[x, y, θ]`.
-    SE2 { pose: [f64; 3], information: [f64; 6] },
+    SE2 {
+        pose: [f64; 3],
+        information: [f64; 6],
+    },
     /// `x y z qx qy qz qw`; information over `[x, y, z, qx, qy, qz]`.
     SE3 {
         pose: [f64; 7],
@@ -57,7 +60,8 @@ mod serde_big_array_21 {
 
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 21], D::Error> {
         let v = Vec::<f64>::deserialize(d)?;
-        v.try_into().map_err(|_| serde::de::Error::custom("expected 21 information entries"))
+        v.try_into()
+            .map_err(|_| serde::de::Error::custom("expected 21 information entries"))
     }
 }
 
@@ -76,7 +80,10 @@ pub(crate) fn symmetric_from_upper<const N: usize>(upper: &[f64]) -> nalgebra::S
 }
 
 /// Row-major upper triangle of a symmetric matrix.
-pub(crate) fn upper_from_symmetric<const N: usize>(m: &nalgebra::SMatrix<f64, N, N>, out: &mut [f64]) {
+pub(crate) fn upper_from_symmetric<const N: usize>(
+    m: &nalgebra::SMatrix<f64, N, N>,
+    out: &mut [f64],
+) {
     let mut k = 0;
     for r in 0..N {
         for c in r..N {
@@ -127,7 +134,18 @@ pub struct Dataset {
 
 impl Dataset {
     pub fn is_3d(&self) -> bool {
-        self.edges.first().map(|e| e.measurement.is_3d()).unwrap_or_else(|| matches!(self.vertices.first(), Some(Vertex { value: VertexValue::SE3(_), .. })))
+        self.edges
+            .first()
+            .map(|e| e.measurement.is_3d())
+            .unwrap_or_else(|| {
+                matches!(
+                    self.vertices.first(),
+                    Some(Vertex {
+                        value: VertexValue::SE3(_),
+                        ..
+                    })
+                )
+            })
     }
 }
 

@@ -13,8 +13,13 @@ mod reader;
 mod writer;
 
 pub use atomic::write_atomically;
-pub use dataset::{Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex, VertexValue};
+pub use dataset::{
+    Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex,
+    VertexValue,
+};
 pub use error::LoadError;
-pub use problem::{Objectives, Problem, ProblemError, build_problem, initial_values_from_vertices, objectives};
+pub use problem::{
+    Objectives, Problem, ProblemError, build_problem, initial_values_from_vertices, objectives,
+};
 pub use reader::{load, parse};
 pub use writer::{save, write_dataset};

@@ -5,7 +5,10 @@ use nalgebra::Vector3;
 use thiserror::Error;
 
 use super::dataset::{Dataset, Measurement, VertexValue};
-use crate::factors::{BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, ResidualConvention, sesync_weights_se2, sesync_weights_se3};
+use crate::factors::{
+    BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, ResidualConvention, sesync_weights_se2,
+    sesync_weights_se3,
+};
 use crate::geometry::{SE2, SE3, so3};
 use crate::graph::{FactorGraph, Key, Values, Variable};
 use crate::init::{RelativePose, odometry_initialisation};
@@ -23,7 +26,9 @@ pub struct Problem {
 
 #[derive(Debug, Error)]
 pub enum ProblemError {
-    #[error("line {line}: the translational or rotational block of the information matrix is singular, so SE-Sync's weights are undefined")]
+    #[error(
+        "line {line}: the translational or rotational block of the information matrix is singular, so SE-Sync's weights are undefined"
+    )]
     SingularWeights { line: usize },
     #[error("cannot evaluate the objective: {0}")]
     Evaluation(crate::graph::FactorError),
@@ -35,7 +40,8 @@ fn se2_of(p: &[f64; 3]) -> SE2 {
 
 fn se3_of(p: &[f64; 7]) -> SE3 {
     // The reader rejected zero-norm quaternions.
-    let q = so3::quaternion_from_xyzw(p[3], p[4], p[5], p[6]).expect("reader guarantees a non-zero quaternion");
+    let q = so3::quaternion_from_xyzw(p[3], p[4], p[5], p[6])
+        .expect("reader guarantees a non-zero quaternion");
     SE3::new(q, Vector3::new(p[0], p[1], p[2]))
 }
 
@@ -53,7 +59,10 @@ pub fn initial_values_from_vertices(dataset: &Dataset) -> Values {
 }
 
 /// Builds the factor graph of `dataset` under `convention`.
-pub fn build_problem(dataset: &Dataset, convention: ResidualConvention) -> Result<Problem, ProblemError> {
+pub fn build_problem(
+    dataset: &Dataset,
+    convention: ResidualConvention,
+) -> Result<Problem, ProblemError> {
     let mut graph = FactorGraph::new();
     let mut relative_poses = Vec::with_capacity(dataset.edges.len());
     for e in &dataset.edges {
@@ -62,22 +71,36 @@ pub fn build_problem(dataset: &Dataset, convention: ResidualConvention) -> Resul
             Measurement::SE2 { pose, .. } => {
                 let z = se2_of(pose);
                 let info = e.measurement.information3().expect("SE2 measurement");
-                let (kappa, tau) = sesync_weights_se2(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
+                let (kappa, tau) = sesync_weights_se2(&info)
+                    .ok_or(ProblemError::SingularWeights { line: e.line })?;
                 match convention {
                     ResidualConvention::Chordal => graph.add(ChordalSE2::new(i, j, z, kappa, tau)),
                     _ => graph.add(BetweenSE2::new(i, j, z, info, convention)),
                 }
-                relative_poses.push(RelativePose { from: i, to: j, measurement: Variable::Pose2(z), kappa, tau });
+                relative_poses.push(RelativePose {
+                    from: i,
+                    to: j,
+                    measurement: Variable::Pose2(z),
+                    kappa,
+                    tau,
+                });
             }
             Measurement::SE3 { pose, .. } => {
                 let z = se3_of(pose);
                 let info = e.measurement.information6().expect("SE3 measurement");
-                let (kappa, tau) = sesync_weights_se3(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
+                let (kappa, tau) = sesync_weights_se3(&info)
+                    .ok_or(ProblemError::SingularWeights { line: e.line })?;
                 match convention {
                     ResidualConvention::Chordal => graph.add(ChordalSE3::new(i, j, z, kappa, tau)),
                     _ => graph.add(BetweenSE3::new(i, j, z, info, convention)),
                 }
-                relative_poses.push(RelativePose { from: i, to: j, measurement: Variable::Pose3(z), kappa, tau });
+                relative_poses.push(RelativePose {
+                    from: i,
+                    to: j,
+                    measurement: Variable::Pose3(z),
+                    kappa,
+                    tau,
+                });
             }
         }
     }
@@ -87,7 +110,12 @@ pub fn build_problem(dataset: &Dataset, convention: ResidualConvention) -> Resul
     } else {
         initial_values_from_vertices(dataset)
     };
-    Ok(Problem { graph, values, fixed, relative_poses })
+    Ok(Problem {
+        graph,
+        values,
+        fixed,
+        relative_poses,
+    })
 }
 
 /// The cost of `values` under each convention, so results compare with any peer or paper.
@@ -103,6 +131,15 @@ pub struct Objectives {
 
 /// Evaluates [`Objectives`] of `values` for the edges of `dataset`.
 pub fn objectives(dataset: &Dataset, values: &Values) -> Result<Objectives, ProblemError> {
-    let cost = |c| -> Result<f64, ProblemError> { build_problem(dataset, c)?.graph.chi2(values).map_err(ProblemError::Evaluation) };
-    Ok(Objectives { chi2_g2o: cost(ResidualConvention::G2o)?, chi2_lie: cost(ResidualConvention::Lie)?, sesync_f: cost(ResidualConvention::Chordal)? })
+    let cost = |c| -> Result<f64, ProblemError> {
+        build_problem(dataset, c)?
+            .graph
+            .chi2(values)
+            .map_err(ProblemError::Evaluation)
+    };
+    Ok(Objectives {
+        chi2_g2o: cost(ResidualConvention::G2o)?,
+        chi2_lie: cost(ResidualConvention::Lie)?,
+        sesync_f: cost(ResidualConvention::Chordal)?,
+    })
 }

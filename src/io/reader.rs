@@ -5,15 +5,30 @@ use std::path::Path;
 
 use nalgebra::{DMatrix, SMatrix, SymmetricEigen, UnitQuaternion};
 
-use super::dataset::{Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex, VertexValue, symmetric_from_upper, upper_from_symmetric};
+use super::dataset::{
+    Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex,
+    VertexValue, symmetric_from_upper, upper_from_symmetric,
+};
 use super::error::LoadError;
 
 /// Reads and parses a pose-graph file.
 pub fn load(path: &Path, options: &LoadOptions) -> Result<(Dataset, LoadReport), LoadError> {
-    let bytes = std::fs::read(path).map_err(|source| LoadError::Io { path: path.to_owned(), source })?;
+    let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
     let text = String::from_utf8(bytes).map_err(|e| {
-        let line = e.as_bytes()[..e.utf8_error().valid_up_to()].iter().filter(|&&b| b == b'\n').count() + 1;
-        LoadError::Parse { path: path.to_owned(), line, column: 1, message: "expected UTF-8 text".into() }
+        let line = e.as_bytes()[..e.utf8_error().valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count()
+            + 1;
+        LoadError::Parse {
+            path: path.to_owned(),
+            line,
+            column: 1,
+            message: "expected UTF-8 text".into(),
+        }
     })?;
     parse(&text, path, options)
 }
@@ -56,12 +71,24 @@ impl Tag {
     fn arity(self) -> (usize, &'static str) {
         match self {
             Tag::VertexSe2 | Tag::Vertex2 => (4, "id x y theta"),
-            Tag::EdgeSe2 => (11, "i j dx dy dtheta and 6 information entries I11 I12 I13 I22 I23 I33"),
-            Tag::Edge2 => (11, "i j dx dy dtheta and 6 information entries Ixx Ixy Iyy Itt Ixt Iyt"),
+            Tag::EdgeSe2 => (
+                11,
+                "i j dx dy dtheta and 6 information entries I11 I12 I13 I22 I23 I33",
+            ),
+            Tag::Edge2 => (
+                11,
+                "i j dx dy dtheta and 6 information entries Ixx Ixy Iyy Itt Ixt Iyt",
+            ),
             Tag::VertexSe3Quat => (8, "id x y z qx qy qz qw"),
-            Tag::EdgeSe3Quat => (30, "i j x y z qx qy qz qw and 21 upper-triangle information entries"),
+            Tag::EdgeSe3Quat => (
+                30,
+                "i j x y z qx qy qz qw and 21 upper-triangle information entries",
+            ),
             Tag::Vertex3 => (7, "id x y z roll pitch yaw"),
-            Tag::Edge3 => (29, "i j x y z roll pitch yaw and 21 upper-triangle information entries"),
+            Tag::Edge3 => (
+                29,
+                "i j x y z roll pitch yaw and 21 upper-triangle information entries",
+            ),
             Tag::Fix => (1, "one or more vertex ids"),
         }
     }
@@ -77,25 +104,41 @@ struct Line<'a> {
 
 impl Line<'_> {
     fn column_of(&self, k: usize) -> usize {
-        self.tokens.get(k).map(|t| t.as_ptr() as usize - self.text.as_ptr() as usize + 1).unwrap_or(self.text.len() + 1)
+        self.tokens
+            .get(k)
+            .map(|t| t.as_ptr() as usize - self.text.as_ptr() as usize + 1)
+            .unwrap_or(self.text.len() + 1)
     }
 
     fn error(&self, k: usize, message: String) -> LoadError {
-        LoadError::Parse { path: self.path.to_owned(), line: self.number, column: self.column_of(k), message }
+        LoadError::Parse {
+            path: self.path.to_owned(),
+            line: self.number,
+            column: self.column_of(k),
+            message,
+        }
     }
 
     fn number(&self, k: usize, what: &str) -> Result<f64, LoadError> {
         let tok = self.tokens[k];
         match tok.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
-            Ok(_) => Err(self.error(k, format!("expected a finite number for {what}, found `{tok}`"))),
+            Ok(_) => Err(self.error(
+                k,
+                format!("expected a finite number for {what}, found `{tok}`"),
+            )),
             Err(_) => Err(self.error(k, format!("expected a number for {what}, found `{tok}`"))),
         }
     }
 
     fn id(&self, k: usize) -> Result<u64, LoadError> {
         let tok = self.tokens[k];
-        tok.parse::<u64>().map_err(|_| self.error(k, format!("expected a vertex id (a non-negative integer below 2^64), found `{tok}`")))
+        tok.parse::<u64>().map_err(|_| {
+            self.error(
+                k,
+                format!("expected a vertex id (a non-negative integer below 2^64), found `{tok}`"),
+            )
+        })
     }
 
     fn numbers<const N: usize>(&self, first: usize, what: &str) -> Result<[f64; N], LoadError> {
@@ -126,14 +169,26 @@ fn is_positive_definite<const N: usize>(upper: &[f64]) -> bool {
 fn repair_information<const N: usize>(upper: &mut [f64]) {
     let m = symmetric_from_upper::<N>(upper);
     let eig = SymmetricEigen::new(DMatrix::from_fn(N, N, |r, c| m[(r, c)]));
-    let max = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b.abs())).max(1.0);
+    let max = eig
+        .eigenvalues
+        .iter()
+        .fold(0.0f64, |a, &b| a.max(b.abs()))
+        .max(1.0);
     let clamped = eig.eigenvalues.map(|l| l.max(1e-9 * max));
-    let repaired = &eig.eigenvectors * DMatrix::from_diagonal(&clamped) * eig.eigenvectors.transpose();
-    upper_from_symmetric::<N>(&SMatrix::<f64, N, N>::from_fn(|r, c| repaired[(r, c)]), upper);
+    let repaired =
+        &eig.eigenvectors * DMatrix::from_diagonal(&clamped) * eig.eigenvectors.transpose();
+    upper_from_symmetric::<N>(
+        &SMatrix::<f64, N, N>::from_fn(|r, c| repaired[(r, c)]),
+        upper,
+    );
 }
 
 /// Parses the text of a g2o or TORO file. `path` is used in messages only.
-pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset, LoadReport), LoadError> {
+pub fn parse(
+    text: &str,
+    path: &Path,
+    options: &LoadOptions,
+) -> Result<(Dataset, LoadReport), LoadError> {
     let mut vertices: Vec<Vertex> = Vec::new();
     let mut edges: Vec<Edge> = Vec::new();
     let mut fixed: Vec<u64> = Vec::new();
@@ -153,53 +208,108 @@ pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset,
         tokens.extend(raw.split_ascii_whitespace());
         let Some(tag) = Tag::from_str(tokens[0]) else {
             *unknown_tags.entry(tokens[0].to_owned()).or_default() += 1;
-            first_unknown_line.entry(tokens[0].to_owned()).or_insert(number);
+            first_unknown_line
+                .entry(tokens[0].to_owned())
+                .or_insert(number);
             continue;
         };
         *tag_counts.entry(tokens[0].to_owned()).or_default() += 1;
-        if tag.is_toro() { toro_lines += 1 } else { g2o_lines += 1 }
-        let line = Line { text: raw, number, tokens: &tokens, path };
+        if tag.is_toro() {
+            toro_lines += 1
+        } else {
+            g2o_lines += 1
+        }
+        let line = Line {
+            text: raw,
+            number,
+            tokens: &tokens,
+            path,
+        };
         let (arity, what) = tag.arity();
         let fields = tokens.len() - 1;
         if (tag == Tag::Fix && fields == 0) || (tag != Tag::Fix && fields != arity) {
-            let found = if fields < arity { format!("the line ends after {fields}") } else { format!("found {fields}") };
-            return Err(line.error(tokens.len().min(arity + 1), format!("{} expects {arity} fields ({what}); {found}", tokens[0])));
+            let found = if fields < arity {
+                format!("the line ends after {fields}")
+            } else {
+                format!("found {fields}")
+            };
+            return Err(line.error(
+                tokens.len().min(arity + 1),
+                format!("{} expects {arity} fields ({what}); {found}", tokens[0]),
+            ));
         }
         match tag {
             Tag::VertexSe2 | Tag::Vertex2 => {
-                vertices.push(Vertex { id: line.id(1)?, value: VertexValue::SE2(line.numbers::<3>(2, "the pose")?), line: number });
+                vertices.push(Vertex {
+                    id: line.id(1)?,
+                    value: VertexValue::SE2(line.numbers::<3>(2, "the pose")?),
+                    line: number,
+                });
             }
             Tag::VertexSe3Quat => {
                 let p = line.numbers::<7>(2, "the pose")?;
                 if quaternion_norm(&p) < 1e-12 {
-                    return Err(line.error(5, "expected a unit quaternion qx qy qz qw, found one of zero norm".into()));
+                    return Err(line.error(
+                        5,
+                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                    ));
                 }
-                vertices.push(Vertex { id: line.id(1)?, value: VertexValue::SE3(p), line: number });
+                vertices.push(Vertex {
+                    id: line.id(1)?,
+                    value: VertexValue::SE3(p),
+                    line: number,
+                });
             }
             Tag::Vertex3 => {
                 let p = line.numbers::<6>(2, "the pose")?;
-                vertices.push(Vertex { id: line.id(1)?, value: VertexValue::SE3(euler_pose_to_quaternion(&p)), line: number });
+                vertices.push(Vertex {
+                    id: line.id(1)?,
+                    value: VertexValue::SE3(euler_pose_to_quaternion(&p)),
+                    line: number,
+                });
             }
             Tag::EdgeSe2 | Tag::Edge2 => {
                 let pose = line.numbers::<3>(3, "the measurement")?;
                 let i = line.numbers::<6>(6, "an information entry")?;
                 // TORO lists xx xy yy tt xt yt; g2o lists xx xy xt yy yt tt.
-                let information = if tag == Tag::Edge2 { [i[0], i[1], i[4], i[2], i[5], i[3]] } else { i };
-                edges.push(Edge { from: line.id(1)?, to: line.id(2)?, measurement: Measurement::SE2 { pose, information }, line: number });
+                let information = if tag == Tag::Edge2 {
+                    [i[0], i[1], i[4], i[2], i[5], i[3]]
+                } else {
+                    i
+                };
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE2 { pose, information },
+                    line: number,
+                });
             }
             Tag::EdgeSe3Quat => {
                 let pose = line.numbers::<7>(3, "the measurement")?;
                 if quaternion_norm(&pose) < 1e-12 {
-                    return Err(line.error(6, "expected a unit quaternion qx qy qz qw, found one of zero norm".into()));
+                    return Err(line.error(
+                        6,
+                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                    ));
                 }
                 let information = line.numbers::<21>(10, "an information entry")?;
-                edges.push(Edge { from: line.id(1)?, to: line.id(2)?, measurement: Measurement::SE3 { pose, information }, line: number });
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE3 { pose, information },
+                    line: number,
+                });
             }
             Tag::Edge3 => {
                 let p = line.numbers::<6>(3, "the measurement")?;
                 let information = line.numbers::<21>(9, "an information entry")?;
                 let pose = euler_pose_to_quaternion(&p);
-                edges.push(Edge { from: line.id(1)?, to: line.id(2)?, measurement: Measurement::SE3 { pose, information }, line: number });
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE3 { pose, information },
+                    line: number,
+                });
             }
             Tag::Fix => {
                 for k in 1..tokens.len() {
@@ -209,17 +319,29 @@ pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset,
         }
     }
 
-    let invalid = |message: String| LoadError::Invalid { path: path.to_owned(), message };
+    let invalid = |message: String| LoadError::Invalid {
+        path: path.to_owned(),
+        message,
+    };
     if vertices.is_empty() && edges.is_empty() {
         return Err(invalid("expected g2o or TORO vertex or edge lines (VERTEX_SE2, EDGE_SE2, VERTEX_SE3:QUAT, EDGE_SE3:QUAT, VERTEX2, EDGE2, ...), found none".into()));
     }
     let mut warnings = Vec::new();
     for (tag, count) in &unknown_tags {
-        warnings.push(format!("skipped {count} line(s) with unknown tag {tag} (first at line {})", first_unknown_line[tag]));
+        warnings.push(format!(
+            "skipped {count} line(s) with unknown tag {tag} (first at line {})",
+            first_unknown_line[tag]
+        ));
     }
-    let format = if toro_lines > g2o_lines { Format::Toro } else { Format::G2o };
+    let format = if toro_lines > g2o_lines {
+        Format::Toro
+    } else {
+        Format::G2o
+    };
     if toro_lines > 0 && g2o_lines > 0 {
-        warnings.push(format!("the file mixes TORO tags ({toro_lines} lines) and g2o tags ({g2o_lines} lines)"));
+        warnings.push(format!(
+            "the file mixes TORO tags ({toro_lines} lines) and g2o tags ({g2o_lines} lines)"
+        ));
     }
     let extension = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     if format == Format::Toro && extension == "g2o" {
@@ -231,12 +353,22 @@ pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset,
     for v in &vertices {
         let is_3d = matches!(v.value, VertexValue::SE3(_));
         if let Some((first, _)) = vertex_line.insert(v.id, (v.line, is_3d)) {
-            return Err(LoadError::Parse { path: path.to_owned(), line: v.line, column: 1, message: format!("duplicate vertex id {} (first defined at line {first})", v.id) });
+            return Err(LoadError::Parse {
+                path: path.to_owned(),
+                line: v.line,
+                column: 1,
+                message: format!(
+                    "duplicate vertex id {} (first defined at line {first})",
+                    v.id
+                ),
+            });
         }
     }
     for &id in &fixed {
         if !vertices.is_empty() && !vertex_line.contains_key(&id) {
-            return Err(invalid(format!("FIX names vertex {id}, which is not defined")));
+            return Err(invalid(format!(
+                "FIX names vertex {id}, which is not defined"
+            )));
         }
     }
 
@@ -250,16 +382,37 @@ pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset,
         if !vertices.is_empty() {
             for id in [e.from, e.to] {
                 match vertex_line.get(&id) {
-                    None => return Err(LoadError::Parse { path: path.to_owned(), line: e.line, column: 1, message: format!("edge refers to vertex {id}, which is not defined") }),
+                    None => {
+                        return Err(LoadError::Parse {
+                            path: path.to_owned(),
+                            line: e.line,
+                            column: 1,
+                            message: format!("edge refers to vertex {id}, which is not defined"),
+                        });
+                    }
                     Some(&(_, v3)) if v3 != is_3d => {
-                        return Err(LoadError::Parse { path: path.to_owned(), line: e.line, column: 1, message: format!("a {}D edge refers to vertex {id}, which is {}D", if is_3d { 3 } else { 2 }, if v3 { 3 } else { 2 }) });
+                        return Err(LoadError::Parse {
+                            path: path.to_owned(),
+                            line: e.line,
+                            column: 1,
+                            message: format!(
+                                "a {}D edge refers to vertex {id}, which is {}D",
+                                if is_3d { 3 } else { 2 },
+                                if v3 { 3 } else { 2 }
+                            ),
+                        });
                     }
                     _ => {}
                 }
             }
         }
         if e.from == e.to {
-            return Err(LoadError::Parse { path: path.to_owned(), line: e.line, column: 1, message: format!("edge connects vertex {} to itself", e.from) });
+            return Err(LoadError::Parse {
+                path: path.to_owned(),
+                line: e.line,
+                column: 1,
+                message: format!("edge connects vertex {} to itself", e.from),
+            });
         }
         let pd = match &e.measurement {
             Measurement::SE2 { information, .. } => is_positive_definite::<3>(information),
@@ -277,7 +430,10 @@ pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset,
                     Measurement::SE3 { information, .. } => repair_information::<6>(information),
                 },
                 InformationPolicy::Drop => {
-                    dropped_edges.push(format!("line {}: information matrix not positive definite", e.line));
+                    dropped_edges.push(format!(
+                        "line {}: information matrix not positive definite",
+                        e.line
+                    ));
                     continue;
                 }
             }
@@ -313,5 +469,13 @@ pub fn parse(text: &str, path: &Path, options: &LoadOptions) -> Result<(Dataset,
         vertices_from_odometry: vertices.is_empty(),
         warnings,
     };
-    Ok((Dataset { format, vertices, edges: kept, fixed }, report))
+    Ok((
+        Dataset {
+            format,
+            vertices,
+            edges: kept,
+            fixed,
+        },
+        report,
+    ))
 }

@@ -12,7 +12,11 @@ use crate::graph::{Key, Values, Variable};
 /// Shortest text that reads back to the same f64 (exponent form for very small/large magnitudes).
 fn num(v: f64) -> String {
     let a = v.abs();
-    if a != 0.0 && !(1e-5..1e16).contains(&a) { format!("{v:e}") } else { format!("{v}") }
+    if a != 0.0 && !(1e-5..1e16).contains(&a) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
 }
 
 fn join(values: &[f64]) -> String {
@@ -24,7 +28,15 @@ fn variable_value(v: &Variable) -> Option<VertexValue> {
         Variable::Pose2(p) => Some(VertexValue::SE2([p.t.x, p.t.y, p.theta])),
         Variable::Pose3(p) => {
             let q = p.rotation;
-            Some(VertexValue::SE3([p.translation.x, p.translation.y, p.translation.z, q.i, q.j, q.k, q.w]))
+            Some(VertexValue::SE3([
+                p.translation.x,
+                p.translation.y,
+                p.translation.z,
+                q.i,
+                q.j,
+                q.k,
+                q.w,
+            ]))
         }
         _ => None,
     }
@@ -42,39 +54,68 @@ fn write_vertex(w: &mut dyn Write, format: Format, id: u64, value: &VertexValue)
         (Format::G2o, VertexValue::SE2(p)) => writeln!(w, "VERTEX_SE2 {id} {}", join(p)),
         (Format::G2o, VertexValue::SE3(p)) => writeln!(w, "VERTEX_SE3:QUAT {id} {}", join(p)),
         (Format::Toro, VertexValue::SE2(p)) => writeln!(w, "VERTEX2 {id} {}", join(p)),
-        (Format::Toro, VertexValue::SE3(p)) => writeln!(w, "VERTEX3 {id} {}", join(&quaternion_pose_to_euler(p))),
+        (Format::Toro, VertexValue::SE3(p)) => {
+            writeln!(w, "VERTEX3 {id} {}", join(&quaternion_pose_to_euler(p)))
+        }
     }
 }
 
 /// Writes `dataset` in `format`; vertices take their value from `values` where it has them.
 /// A dataset without vertex lines gets one vertex per variable of `values`.
-pub fn write_dataset(w: &mut dyn Write, dataset: &Dataset, values: Option<&Values>, format: Format) -> io::Result<()> {
-    if dataset.vertices.is_empty() {
-        if let Some(values) = values {
-            let mut keys: Vec<Key> = values.keys().to_vec();
-            keys.sort();
-            for k in keys {
-                if let Some(v) = values.get(k).and_then(variable_value) {
-                    write_vertex(w, format, k.0, &v)?;
-                }
+pub fn write_dataset(
+    w: &mut dyn Write,
+    dataset: &Dataset,
+    values: Option<&Values>,
+    format: Format,
+) -> io::Result<()> {
+    if dataset.vertices.is_empty()
+        && let Some(values) = values
+    {
+        let mut keys: Vec<Key> = values.keys().to_vec();
+        keys.sort();
+        for k in keys {
+            if let Some(v) = values.get(k).and_then(variable_value) {
+                write_vertex(w, format, k.0, &v)?;
             }
         }
     }
     for v in &dataset.vertices {
-        let value = values.and_then(|vals| vals.get(Key(v.id))).and_then(variable_value).unwrap_or(v.value);
+        let value = values
+            .and_then(|vals| vals.get(Key(v.id)))
+            .and_then(variable_value)
+            .unwrap_or(v.value);
         write_vertex(w, format, v.id, &value)?;
     }
     for e in &dataset.edges {
         let (a, b) = (e.from, e.to);
         match (format, &e.measurement) {
-            (Format::G2o, Measurement::SE2 { pose, information }) => writeln!(w, "EDGE_SE2 {a} {b} {} {}", join(pose), join(information))?,
-            (Format::G2o, Measurement::SE3 { pose, information }) => writeln!(w, "EDGE_SE3:QUAT {a} {b} {} {}", join(pose), join(information))?,
-            (Format::Toro, Measurement::SE2 { pose, information: i }) => {
-                writeln!(w, "EDGE2 {a} {b} {} {}", join(pose), join(&[i[0], i[1], i[3], i[5], i[2], i[4]]))?
+            (Format::G2o, Measurement::SE2 { pose, information }) => {
+                writeln!(w, "EDGE_SE2 {a} {b} {} {}", join(pose), join(information))?
             }
-            (Format::Toro, Measurement::SE3 { pose, information }) => {
-                writeln!(w, "EDGE3 {a} {b} {} {}", join(&quaternion_pose_to_euler(pose)), join(information))?
-            }
+            (Format::G2o, Measurement::SE3 { pose, information }) => writeln!(
+                w,
+                "EDGE_SE3:QUAT {a} {b} {} {}",
+                join(pose),
+                join(information)
+            )?,
+            (
+                Format::Toro,
+                Measurement::SE2 {
+                    pose,
+                    information: i,
+                },
+            ) => writeln!(
+                w,
+                "EDGE2 {a} {b} {} {}",
+                join(pose),
+                join(&[i[0], i[1], i[3], i[5], i[2], i[4]])
+            )?,
+            (Format::Toro, Measurement::SE3 { pose, information }) => writeln!(
+                w,
+                "EDGE3 {a} {b} {} {}",
+                join(&quaternion_pose_to_euler(pose)),
+                join(information)
+            )?,
         }
     }
     if !dataset.fixed.is_empty() && format == Format::G2o {
@@ -85,6 +126,11 @@ pub fn write_dataset(w: &mut dyn Write, dataset: &Dataset, values: Option<&Value
 }
 
 /// Writes the dataset to `path` atomically (temporary file + rename).
-pub fn save(path: &Path, dataset: &Dataset, values: Option<&Values>, format: Format) -> io::Result<()> {
+pub fn save(
+    path: &Path,
+    dataset: &Dataset,
+    values: Option<&Values>,
+    format: Format,
+) -> io::Result<()> {
     write_atomically(path, |w| write_dataset(w, dataset, values, format))
 }

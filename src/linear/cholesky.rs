@@ -8,7 +8,10 @@ use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::perm::PermRef;
 use faer::sparse::SymbolicSparseColMat;
 use faer::sparse::linalg::amd;
-use faer::sparse::linalg::cholesky::{CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
+};
 use faer::{Conj, MatMut, Par, Side, Spec};
 use thiserror::Error;
 
@@ -56,8 +59,14 @@ fn block_amd(ne: &NormalEquations) -> Result<(Vec<usize>, Vec<usize>), LinearErr
     let mut perm = vec![0usize; nb];
     let mut perm_inv = vec![0usize; nb];
     let mut mem = MemBuffer::new(amd::order_scratch::<usize>(nb, nnz));
-    amd::order(&mut perm, &mut perm_inv, pattern.as_ref(), amd::Control::default(), MemStack::new(&mut mem))
-        .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
+    amd::order(
+        &mut perm,
+        &mut perm_inv,
+        pattern.as_ref(),
+        amd::Control::default(),
+        MemStack::new(&mut mem),
+    )
+    .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
     // Expand: the k-th pivot block contributes its scalars in order.
     let mut forward = Vec::with_capacity(ne.dim());
     for &b in &perm {
@@ -77,24 +86,45 @@ impl SparseCholesky {
     pub fn analyse(ne: &NormalEquations) -> Result<Self, LinearError> {
         let (forward, inverse) = block_amd(ne)?;
         let perm = PermRef::new_checked(&forward, &inverse, forward.len());
-        let symbolic = factorize_symbolic_cholesky(ne.hessian().symbolic(), Side::Lower, SymmetricOrdering::Custom(perm), CholeskySymbolicParams::default())
-            .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
+        let symbolic = factorize_symbolic_cholesky(
+            ne.hessian().symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Custom(perm),
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
         let par = Par::Seq;
         let mem = MemBuffer::new(StackReq::any_of(&[
             symbolic.factorize_numeric_llt_scratch::<f64>(par, Spec::default()),
             symbolic.solve_in_place_scratch::<f64>(1, par),
         ]));
         let l_values = vec![0.0; symbolic.len_val()];
-        Ok(Self { symbolic, l_values, mem, par, factored: false })
+        Ok(Self {
+            symbolic,
+            l_values,
+            mem,
+            par,
+            factored: false,
+        })
     }
 
     /// Numeric factorisation of the current values of `ne`'s Hessian.
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
         self.factored = false;
         self.symbolic
-            .factorize_numeric_llt::<f64>(&mut self.l_values, ne.hessian().as_ref(), Side::Lower, LltRegularization::default(), self.par, MemStack::new(&mut self.mem), Spec::default())
+            .factorize_numeric_llt::<f64>(
+                &mut self.l_values,
+                ne.hessian().as_ref(),
+                Side::Lower,
+                LltRegularization::default(),
+                self.par,
+                MemStack::new(&mut self.mem),
+                Spec::default(),
+            )
             .map_err(|e| match e {
-                faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => LinearError::NotPositiveDefinite { column: index },
+                faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
+                    LinearError::NotPositiveDefinite { column: index }
+                }
             })?;
         self.factored = true;
         Ok(())
@@ -102,10 +132,18 @@ impl SparseCholesky {
 
     /// Solves `H x = b` in place (`rhs` holds `b` on entry, `x` on exit).
     pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
-        assert!(self.factored, "solve_in_place called before a successful factorize");
+        assert!(
+            self.factored,
+            "solve_in_place called before a successful factorize"
+        );
         let n = rhs.len();
         let llt = LltRef::<'_, usize, f64>::new(&self.symbolic, &self.l_values);
-        llt.solve_in_place_with_conj(Conj::No, MatMut::from_column_major_slice_mut(rhs, n, 1), self.par, MemStack::new(&mut self.mem));
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            self.par,
+            MemStack::new(&mut self.mem),
+        );
     }
 
     /// Stored entries of the factor `L` (supernodal storage counts explicit zeros).
@@ -122,13 +160,22 @@ mod tests {
     fn solves_a_block_tridiagonal_system_and_reports_indefinite() {
         let dims = vec![3; 6];
         let free = vec![true; 6];
-        let factors: Vec<Vec<usize>> = (0..5).map(|i| vec![i, i + 1]).chain([vec![0], vec![0, 5]]).collect();
-        let (mut ne, plan) = NormalEquations::new(&dims, &free, factors.iter().map(|f| f.as_slice()));
+        let factors: Vec<Vec<usize>> = (0..5)
+            .map(|i| vec![i, i + 1])
+            .chain([vec![0], vec![0, 5]])
+            .collect();
+        let (mut ne, plan) =
+            NormalEquations::new(&dims, &free, factors.iter().map(|f| f.as_slice()));
         let mut w = vec![0.0; 18];
         let omega: Vec<f64> = nalgebra::Matrix3::<f64>::identity().as_slice().to_vec();
         for (k, f) in factors.iter().enumerate() {
             let cols = 3 * f.len();
-            let j: Vec<f64> = (0..3 * cols).map(|x| ((x * 37 + k * 11) % 17) as f64 / 17.0 - 0.3 + if x % 4 == 0 { 1.0 } else { 0.0 }).collect();
+            let j: Vec<f64> = (0..3 * cols)
+                .map(|x| {
+                    ((x * 37 + k * 11) % 17) as f64 / 17.0 - 0.3
+                        + if x % 4 == 0 { 1.0 } else { 0.0 }
+                })
+                .collect();
             let r = [1.0, -2.0, 0.5];
             ne.accumulate(&plan, k, &r, &j, &omega, &mut w);
         }
@@ -147,13 +194,17 @@ mod tests {
         let b: Vec<f64> = ne.gradient().to_vec();
         let mut x = b.clone();
         chol.solve_in_place(&mut x);
-        let residual = &dense * nalgebra::DVector::from_column_slice(&x) - nalgebra::DVector::from_column_slice(&b);
+        let residual = &dense * nalgebra::DVector::from_column_slice(&x)
+            - nalgebra::DVector::from_column_slice(&b);
         assert!(residual.norm() < 1e-9 * (1.0 + nalgebra::DVector::from_column_slice(&b).norm()));
         // Make it indefinite: a negative diagonal entry must be reported, not turned into NaN.
         let mut diag = vec![0.0; n];
         ne.diagonal(&mut diag);
         diag[4] = -1.0;
         ne.set_diagonal(&diag);
-        assert!(matches!(chol.factorize(&ne), Err(LinearError::NotPositiveDefinite { .. })));
+        assert!(matches!(
+            chol.factorize(&ne),
+            Err(LinearError::NotPositiveDefinite { .. })
+        ));
     }
 }

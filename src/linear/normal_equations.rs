@@ -46,7 +46,11 @@ impl NormalEquations {
     /// The pattern of `H` for variables of the given tangent `dims`, with `free[v] == false`
     /// for fixed variables, and factors connecting `factor_vars` (dense variable indices).
     /// Returns the structure and the assembly plan of the factors, in order.
-    pub fn new<'a>(dims: &[usize], free: &[bool], factor_vars: impl Iterator<Item = &'a [usize]> + Clone) -> (Self, AssemblyPlan) {
+    pub fn new<'a>(
+        dims: &[usize],
+        free: &[bool],
+        factor_vars: impl Iterator<Item = &'a [usize]> + Clone,
+    ) -> (Self, AssemblyPlan) {
         let nv = dims.len();
         let mut offsets = vec![None; nv];
         let mut n = 0;
@@ -90,7 +94,14 @@ impl NormalEquations {
         let nnz = row_idx.len();
         let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         let h = SparseColMat::new(symbolic, vec![0.0; nnz]);
-        let this = Self { offsets, dims: dims.to_vec(), neighbours, h, g: vec![0.0; n], diagonal_slots };
+        let this = Self {
+            offsets,
+            dims: dims.to_vec(),
+            neighbours,
+            h,
+            g: vec![0.0; n],
+            diagonal_slots,
+        };
         let plan = this.plan(factor_vars);
         (this, plan)
     }
@@ -103,8 +114,13 @@ impl NormalEquations {
         if i == j {
             return start - c;
         }
-        let pos = self.neighbours[j].binary_search(&i).expect("block is in the pattern");
-        let before: usize = self.neighbours[j][..pos].iter().map(|&k| self.dims[k]).sum();
+        let pos = self.neighbours[j]
+            .binary_search(&i)
+            .expect("block is in the pattern");
+        let before: usize = self.neighbours[j][..pos]
+            .iter()
+            .map(|&k| self.dims[k])
+            .sum();
         start + (self.dims[j] - c) + before
     }
 
@@ -113,13 +129,24 @@ impl NormalEquations {
         for vars in factor_vars {
             plan.factor_blocks.push(plan.blocks.len());
             plan.factor_gradient.push(plan.gradient.len());
-            let jcols: Vec<usize> = vars.iter().scan(0, |acc, &v| { let c = *acc; *acc += self.dims[v]; Some(c) }).collect();
+            let jcols: Vec<usize> = vars
+                .iter()
+                .scan(0, |acc, &v| {
+                    let c = *acc;
+                    *acc += self.dims[v];
+                    Some(c)
+                })
+                .collect();
             for (p, &a) in vars.iter().enumerate() {
                 let Some(oa) = self.offsets[a] else { continue };
                 plan.gradient.push((jcols[p], oa, self.dims[a]));
                 for (q, &b) in vars.iter().enumerate() {
                     // Store each unordered pair once, as the lower block (row var index ≥ col var index).
-                    if self.offsets[b].is_none() || a < b || (a == b && p != q) || (a != b && p == q) {
+                    if self.offsets[b].is_none()
+                        || a < b
+                        || (a == b && p != q)
+                        || (a != b && p == q)
+                    {
                         continue;
                     }
                     let slots = plan.slots.len();
@@ -162,7 +189,11 @@ impl NormalEquations {
 
     /// Free variables `i > j` sharing a factor with `j` (the block graph's lower pattern).
     pub fn block_neighbours(&self) -> impl Iterator<Item = (usize, &[usize])> {
-        self.neighbours.iter().enumerate().filter(|(v, _)| self.offsets[*v].is_some()).map(|(v, n)| (v, n.as_slice()))
+        self.neighbours
+            .iter()
+            .enumerate()
+            .filter(|(v, _)| self.offsets[*v].is_some())
+            .map(|(v, n)| (v, n.as_slice()))
     }
 
     pub fn dims(&self) -> &[usize] {
@@ -177,7 +208,15 @@ impl NormalEquations {
 
     /// Adds factor `k`'s `Jᵀ Ω J` and `Jᵀ Ω r`. `jacobian` is D×C column-major, `information`
     /// D×D column-major, `weighted` a scratch of length D·C that receives `Ω J`.
-    pub fn accumulate(&mut self, plan: &AssemblyPlan, k: usize, residual: &[f64], jacobian: &[f64], information: &[f64], weighted: &mut [f64]) {
+    pub fn accumulate(
+        &mut self,
+        plan: &AssemblyPlan,
+        k: usize,
+        residual: &[f64],
+        jacobian: &[f64],
+        information: &[f64],
+        weighted: &mut [f64],
+    ) {
         let d = residual.len();
         let cols = jacobian.len() / d;
         // W = Ω J.
@@ -207,9 +246,12 @@ impl NormalEquations {
                 }
             }
         }
-        for &(jcol, offset, dim) in &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]] {
+        for &(jcol, offset, dim) in
+            &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]]
+        {
             for rr in 0..dim {
-                self.g[offset + rr] += dot(&weighted[(jcol + rr) * d..(jcol + rr + 1) * d], residual);
+                self.g[offset + rr] +=
+                    dot(&weighted[(jcol + rr) * d..(jcol + rr + 1) * d], residual);
             }
         }
     }
@@ -241,8 +283,10 @@ mod tests {
     fn scatter_matches_dense_assembly() {
         let dims = [3, 2, 3, 3];
         let free = [true, true, false, true];
-        let factors: Vec<Vec<usize>> = vec![vec![0, 1], vec![3, 0], vec![2, 3], vec![1, 3, 0], vec![1]];
-        let (mut ne, plan) = NormalEquations::new(&dims, &free, factors.iter().map(|f| f.as_slice()));
+        let factors: Vec<Vec<usize>> =
+            vec![vec![0, 1], vec![3, 0], vec![2, 3], vec![1, 3, 0], vec![1]];
+        let (mut ne, plan) =
+            NormalEquations::new(&dims, &free, factors.iter().map(|f| f.as_slice()));
         let n = ne.dim();
         assert_eq!(n, 8);
         let mut dense_h = nalgebra::DMatrix::<f64>::zeros(n, n);
@@ -260,13 +304,21 @@ mod tests {
             let omega = &a * a.transpose() + nalgebra::DMatrix::identity(d, d);
             let r = nalgebra::DVector::<f64>::from_fn(d, |_, _| next());
             let mut w = vec![0.0; d * cols];
-            ne.accumulate(&plan, k, r.as_slice(), j.as_slice(), omega.as_slice(), &mut w);
+            ne.accumulate(
+                &plan,
+                k,
+                r.as_slice(),
+                j.as_slice(),
+                omega.as_slice(),
+                &mut w,
+            );
             // Dense: select the free columns into global positions.
             let mut jg = nalgebra::DMatrix::<f64>::zeros(d, n);
             let mut col = 0;
             for &v in vars {
                 if let Some(o) = ne.offset(v) {
-                    jg.columns_mut(o, dims[v]).copy_from(&j.columns(col, dims[v]));
+                    jg.columns_mut(o, dims[v])
+                        .copy_from(&j.columns(col, dims[v]));
                 }
                 col += dims[v];
             }
@@ -283,7 +335,10 @@ mod tests {
         }
         for r in 0..n {
             for c in 0..=r {
-                assert!((sparse_lower[(r, c)] - dense_h[(r, c)]).abs() < 1e-12, "({r},{c})");
+                assert!(
+                    (sparse_lower[(r, c)] - dense_h[(r, c)]).abs() < 1e-12,
+                    "({r},{c})"
+                );
             }
         }
         assert!((nalgebra::DVector::from_column_slice(ne.gradient()) - dense_g).norm() < 1e-12);

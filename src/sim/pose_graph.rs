@@ -25,14 +25,36 @@ pub enum PoseGraphWorld {
 const SIGMA_T: f64 = 0.05;
 const SIGMA_R: f64 = 0.01;
 
-fn se2_edge(i: usize, j: usize, truth: &[SE2], rng: &mut StdRng, noise: &Normal<f64>, noise_r: &Normal<f64>) -> Edge {
-    let z = truth[i].between(&truth[j]).compose(&SE2::exp(&Vector3::new(noise.sample(rng), noise.sample(rng), noise_r.sample(rng))));
+fn se2_edge(
+    i: usize,
+    j: usize,
+    truth: &[SE2],
+    rng: &mut StdRng,
+    noise: &Normal<f64>,
+    noise_r: &Normal<f64>,
+) -> Edge {
+    let z = truth[i].between(&truth[j]).compose(&SE2::exp(&Vector3::new(
+        noise.sample(rng),
+        noise.sample(rng),
+        noise_r.sample(rng),
+    )));
     let (it, ir) = (1.0 / (SIGMA_T * SIGMA_T), 1.0 / (SIGMA_R * SIGMA_R));
-    Edge { from: i as u64, to: j as u64, measurement: Measurement::SE2 { pose: [z.t.x, z.t.y, z.theta], information: [it, 0.0, 0.0, it, 0.0, ir] }, line: 0 }
+    Edge {
+        from: i as u64,
+        to: j as u64,
+        measurement: Measurement::SE2 {
+            pose: [z.t.x, z.t.y, z.theta],
+            information: [it, 0.0, 0.0, it, 0.0, ir],
+        },
+        line: 0,
+    }
 }
 
 fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
-    let (noise, noise_r) = (Normal::new(0.0, SIGMA_T).expect("valid sigma"), Normal::new(0.0, SIGMA_R).expect("valid sigma"));
+    let (noise, noise_r) = (
+        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
+        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
+    );
     // Grid walk: one metre per step, turning left/right at random, kept inside a square.
     let half = ((poses as f64).sqrt() / 4.0).ceil().max(3.0);
     let mut truth = vec![SE2::identity()];
@@ -47,31 +69,64 @@ fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
         if ahead.t.x.abs() > half || ahead.t.y.abs() > half {
             turn = std::f64::consts::FRAC_PI_2;
         }
-        let mut next = last.compose(&SE2::new(0.0, 0.0, turn)).compose(&SE2::new(1.0, 0.0, 0.0));
+        let mut next = last
+            .compose(&SE2::new(0.0, 0.0, turn))
+            .compose(&SE2::new(1.0, 0.0, 0.0));
         next.t = next.t.map(f64::round);
         truth.push(next);
     }
-    let mut edges: Vec<Edge> = (1..poses).map(|j| se2_edge(j - 1, j, &truth, rng, &noise, &noise_r)).collect();
+    let mut edges: Vec<Edge> = (1..poses)
+        .map(|j| se2_edge(j - 1, j, &truth, rng, &noise, &noise_r))
+        .collect();
     // Loop closures: revisits of a grid cell, at most one per pose, with probability ½.
     for j in 0..poses {
-        if let Some(i) = (0..j.saturating_sub(5)).find(|&i| (truth[i].t - truth[j].t).norm() < 0.5) {
-            if rng.random_bool(0.5) {
-                edges.push(se2_edge(i, j, &truth, rng, &noise, &noise_r));
-            }
+        if let Some(i) = (0..j.saturating_sub(5)).find(|&i| (truth[i].t - truth[j].t).norm() < 0.5)
+            && rng.random_bool(0.5)
+        {
+            edges.push(se2_edge(i, j, &truth, rng, &noise, &noise_r));
         }
     }
     let mut values = vec![SE2::identity()];
     for e in edges.iter().take(poses - 1) {
-        let Measurement::SE2 { pose, .. } = e.measurement else { unreachable!("2D edges") };
+        let Measurement::SE2 { pose, .. } = e.measurement else {
+            unreachable!("2D edges")
+        };
         let last = *values.last().expect("non-empty");
         values.push(last.compose(&SE2::new(pose[0], pose[1], pose[2])));
     }
-    let vertices = values.iter().enumerate().map(|(id, p)| Vertex { id: id as u64, value: VertexValue::SE2([p.t.x, p.t.y, p.theta]), line: 0 }).collect();
-    Dataset { format: Format::G2o, vertices, edges, fixed: Vec::new() }
+    let vertices = values
+        .iter()
+        .enumerate()
+        .map(|(id, p)| Vertex {
+            id: id as u64,
+            value: VertexValue::SE2([p.t.x, p.t.y, p.theta]),
+            line: 0,
+        })
+        .collect();
+    Dataset {
+        format: Format::G2o,
+        vertices,
+        edges,
+        fixed: Vec::new(),
+    }
 }
 
-fn se3_edge(i: usize, j: usize, truth: &[SE3], rng: &mut StdRng, noise: &Normal<f64>, noise_r: &Normal<f64>) -> Edge {
-    let n = Vector6::new(noise.sample(rng), noise.sample(rng), noise.sample(rng), noise_r.sample(rng), noise_r.sample(rng), noise_r.sample(rng));
+fn se3_edge(
+    i: usize,
+    j: usize,
+    truth: &[SE3],
+    rng: &mut StdRng,
+    noise: &Normal<f64>,
+    noise_r: &Normal<f64>,
+) -> Edge {
+    let n = Vector6::new(
+        noise.sample(rng),
+        noise.sample(rng),
+        noise.sample(rng),
+        noise_r.sample(rng),
+        noise_r.sample(rng),
+        noise_r.sample(rng),
+    );
     let z = truth[i].between(&truth[j]).compose(&SE3::exp(&n));
     let q = so3::canonical(&z.rotation);
     let (it, ir) = (1.0 / (SIGMA_T * SIGMA_T), 4.0 / (SIGMA_R * SIGMA_R));
@@ -80,33 +135,65 @@ fn se3_edge(i: usize, j: usize, truth: &[SE3], rng: &mut StdRng, noise: &Normal<
     for (k, idx) in [0, 6, 11, 15, 18, 20].into_iter().enumerate() {
         information[idx] = if k < 3 { it } else { ir };
     }
-    let pose = [z.translation.x, z.translation.y, z.translation.z, q.i, q.j, q.k, q.w];
-    Edge { from: i as u64, to: j as u64, measurement: Measurement::SE3 { pose, information }, line: 0 }
+    let pose = [
+        z.translation.x,
+        z.translation.y,
+        z.translation.z,
+        q.i,
+        q.j,
+        q.k,
+        q.w,
+    ];
+    Edge {
+        from: i as u64,
+        to: j as u64,
+        measurement: Measurement::SE3 { pose, information },
+        line: 0,
+    }
 }
 
 fn sphere(poses: usize, rng: &mut StdRng) -> Dataset {
-    let (noise, noise_r) = (Normal::new(0.0, SIGMA_T).expect("valid sigma"), Normal::new(0.0, SIGMA_R).expect("valid sigma"));
+    let (noise, noise_r) = (
+        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
+        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
+    );
     let per_ring = ((poses as f64).sqrt().round() as usize).max(4);
     let rings = poses.div_ceil(per_ring);
     let radius = per_ring as f64 / std::f64::consts::TAU * 1.5;
     let truth: Vec<SE3> = (0..poses)
         .map(|k| {
             let (ring, slot) = (k / per_ring, k % per_ring);
-            let lat = -std::f64::consts::FRAC_PI_2 * 0.9 + std::f64::consts::PI * 0.9 * (ring as f64 + 0.5) / rings as f64;
+            let lat = -std::f64::consts::FRAC_PI_2 * 0.9
+                + std::f64::consts::PI * 0.9 * (ring as f64 + 0.5) / rings as f64;
             let lon = std::f64::consts::TAU * slot as f64 / per_ring as f64;
-            let p = Vector3::new(radius * lat.cos() * lon.cos(), radius * lat.cos() * lon.sin(), radius * lat.sin());
+            let p = Vector3::new(
+                radius * lat.cos() * lon.cos(),
+                radius * lat.cos() * lon.sin(),
+                radius * lat.sin(),
+            );
             // Heading along the ring (east), body z pointing away from the centre.
-            SE3::new(so3::exp(&Vector3::new(0.0, 0.0, lon + std::f64::consts::FRAC_PI_2)) * so3::exp(&Vector3::new(-lat, 0.0, 0.0)), p)
+            SE3::new(
+                so3::exp(&Vector3::new(0.0, 0.0, lon + std::f64::consts::FRAC_PI_2))
+                    * so3::exp(&Vector3::new(-lat, 0.0, 0.0)),
+                p,
+            )
         })
         .collect();
-    let mut edges: Vec<Edge> = (1..poses).map(|j| se3_edge(j - 1, j, &truth, rng, &noise, &noise_r)).collect();
+    let mut edges: Vec<Edge> = (1..poses)
+        .map(|j| se3_edge(j - 1, j, &truth, rng, &noise, &noise_r))
+        .collect();
     for j in per_ring..poses {
         edges.push(se3_edge(j - per_ring, j, &truth, rng, &noise, &noise_r));
     }
     let mut values = vec![truth[0]];
     for e in edges.iter().take(poses - 1) {
-        let Measurement::SE3 { pose, .. } = e.measurement else { unreachable!("3D edges") };
-        let z = SE3::new(so3::quaternion_from_xyzw(pose[3], pose[4], pose[5], pose[6]).expect("unit quaternion"), Vector3::new(pose[0], pose[1], pose[2]));
+        let Measurement::SE3 { pose, .. } = e.measurement else {
+            unreachable!("3D edges")
+        };
+        let z = SE3::new(
+            so3::quaternion_from_xyzw(pose[3], pose[4], pose[5], pose[6]).expect("unit quaternion"),
+            Vector3::new(pose[0], pose[1], pose[2]),
+        );
         let last = *values.last().expect("non-empty");
         values.push(last.compose(&z));
     }
@@ -115,10 +202,27 @@ fn sphere(poses: usize, rng: &mut StdRng) -> Dataset {
         .enumerate()
         .map(|(id, p)| {
             let q = p.rotation;
-            Vertex { id: id as u64, value: VertexValue::SE3([p.translation.x, p.translation.y, p.translation.z, q.i, q.j, q.k, q.w]), line: 0 }
+            Vertex {
+                id: id as u64,
+                value: VertexValue::SE3([
+                    p.translation.x,
+                    p.translation.y,
+                    p.translation.z,
+                    q.i,
+                    q.j,
+                    q.k,
+                    q.w,
+                ]),
+                line: 0,
+            }
         })
         .collect();
-    Dataset { format: Format::G2o, vertices, edges, fixed: Vec::new() }
+    Dataset {
+        format: Format::G2o,
+        vertices,
+        edges,
+        fixed: Vec::new(),
+    }
 }
 
 /// A synthetic pose graph of `poses` vertices (at least 2), reproducible from `seed`.

@@ -14,12 +14,20 @@ fn find(parent: &mut [usize], mut x: usize) -> usize {
 /// The gauge: returns `(variables held fixed, those added automatically, components)`.
 /// `fixed` are kept; every component with neither a fixed variable nor a unary factor gets
 /// its first variable (in `values` order) fixed.
-pub fn choose_gauge(graph: &FactorGraph, values: &Values, fixed: &[Key]) -> (Vec<Key>, Vec<Key>, usize) {
+pub fn choose_gauge(
+    graph: &FactorGraph,
+    values: &Values,
+    fixed: &[Key],
+) -> (Vec<Key>, Vec<Key>, usize) {
     let n = values.len();
     let mut parent: Vec<usize> = (0..n).collect();
     let mut anchored = vec![false; n];
     for f in graph.factors() {
-        let idx: Vec<usize> = f.keys().iter().filter_map(|k| values.index_of(*k)).collect();
+        let idx: Vec<usize> = f
+            .keys()
+            .iter()
+            .filter_map(|k| values.index_of(*k))
+            .collect();
         if idx.len() == 1 {
             anchored[idx[0]] = true;
         }
@@ -36,13 +44,15 @@ pub fn choose_gauge(graph: &FactorGraph, values: &Values, fixed: &[Key]) -> (Vec
         }
     }
     let mut root_anchored = vec![false; n];
-    for i in 0..n {
-        if anchored[i] {
-            let r = find(&mut parent, i);
-            root_anchored[r] = true;
-        }
+    for (i, _) in anchored.iter().enumerate().filter(|(_, a)| **a) {
+        let r = find(&mut parent, i);
+        root_anchored[r] = true;
     }
-    let mut all: Vec<Key> = fixed.iter().copied().filter(|k| values.contains(*k)).collect();
+    let mut all: Vec<Key> = fixed
+        .iter()
+        .copied()
+        .filter(|k| values.contains(*k))
+        .collect();
     let mut added = Vec::new();
     let mut seen_root = vec![false; n];
     let mut components = 0;

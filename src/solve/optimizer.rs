@@ -18,13 +18,32 @@ use crate::linear::{AssemblyPlan, LinearError, NormalEquations, SparseCholesky};
 #[derive(Debug, Error)]
 pub enum SolveError {
     #[error("factor {factor} ({kind}) refers to variable {key}, which has no value")]
-    MissingVariable { factor: usize, kind: &'static str, key: Key },
+    MissingVariable {
+        factor: usize,
+        kind: &'static str,
+        key: Key,
+    },
     #[error("factor {factor} ({kind}) names variable {key} twice")]
-    RepeatedVariable { factor: usize, kind: &'static str, key: Key },
+    RepeatedVariable {
+        factor: usize,
+        kind: &'static str,
+        key: Key,
+    },
     #[error("factor {factor} ({kind}, keys {keys:?}): {source}")]
-    Factor { factor: usize, kind: &'static str, keys: Vec<Key>, source: FactorError },
-    #[error("the residual of factor {factor} ({kind}, keys {keys:?}) is not finite at the initial values")]
-    NonFiniteInitialCost { factor: usize, kind: &'static str, keys: Vec<Key> },
+    Factor {
+        factor: usize,
+        kind: &'static str,
+        keys: Vec<Key>,
+        source: FactorError,
+    },
+    #[error(
+        "the residual of factor {factor} ({kind}, keys {keys:?}) is not finite at the initial values"
+    )]
+    NonFiniteInitialCost {
+        factor: usize,
+        kind: &'static str,
+        keys: Vec<Key>,
+    },
     #[error("every variable is fixed: nothing to optimise")]
     NothingToOptimise,
     #[error(transparent)]
@@ -68,15 +87,30 @@ impl Workspace {
                 let f = block.factor(i);
                 let first = var_indices.len();
                 for &key in f.keys() {
-                    let idx = values.index_of(key).ok_or(SolveError::MissingVariable { factor, kind: block.type_name(), key })?;
+                    let idx = values.index_of(key).ok_or(SolveError::MissingVariable {
+                        factor,
+                        kind: block.type_name(),
+                        key,
+                    })?;
                     if var_indices[first..].contains(&idx) {
-                        return Err(SolveError::RepeatedVariable { factor, kind: block.type_name(), key });
+                        return Err(SolveError::RepeatedVariable {
+                            factor,
+                            kind: block.type_name(),
+                            key,
+                        });
                     }
                     var_indices.push(idx);
                 }
-                let cols: usize = var_indices[first..].iter().map(|&v| values.variables()[v].dim()).sum();
+                let cols: usize = var_indices[first..]
+                    .iter()
+                    .map(|&v| values.variables()[v].dim())
+                    .sum();
                 let d = f.residual_dim();
-                slots.push(Slot { residual: r, dim: d, jacobian: j });
+                slots.push(Slot {
+                    residual: r,
+                    dim: d,
+                    jacobian: j,
+                });
                 kinds.push(block.type_name());
                 r += d;
                 j += d * cols;
@@ -91,7 +125,10 @@ impl Workspace {
                 free[i] = false;
             }
         }
-        let factor_vars = FactorVars { indices: &var_indices, graph };
+        let factor_vars = FactorVars {
+            indices: &var_indices,
+            graph,
+        };
         let (normal, plan) = NormalEquations::new(&dims, &free, factor_vars.iter());
         if normal.dim() == 0 {
             return Err(SolveError::NothingToOptimise);
@@ -111,24 +148,52 @@ impl Workspace {
     }
 
     fn keys_of(&self, graph: &FactorGraph, factor: usize) -> Vec<Key> {
-        graph.factors().nth(factor).map(|f| f.keys().to_vec()).unwrap_or_default()
+        graph
+            .factors()
+            .nth(factor)
+            .map(|f| f.keys().to_vec())
+            .unwrap_or_default()
     }
 
-    fn factor_error(&self, graph: &FactorGraph, block: usize, (i, source): (usize, FactorError)) -> SolveError {
+    fn factor_error(
+        &self,
+        graph: &FactorGraph,
+        block: usize,
+        (i, source): (usize, FactorError),
+    ) -> SolveError {
         let factor = self.block_starts[block].1 + i;
-        SolveError::Factor { factor, kind: self.kinds[factor], keys: self.keys_of(graph, factor), source }
+        SolveError::Factor {
+            factor,
+            kind: self.kinds[factor],
+            keys: self.keys_of(graph, factor),
+            source,
+        }
     }
 
     /// Residuals at `vars` into the buffer.
-    fn evaluate_residuals(&mut self, graph: &FactorGraph, vars: &[Variable]) -> Result<(), SolveError> {
+    fn evaluate_residuals(
+        &mut self,
+        graph: &FactorGraph,
+        vars: &[Variable],
+    ) -> Result<(), SolveError> {
         for (b, block) in graph.blocks().enumerate() {
             let (vi, first) = self.block_starts[b];
             let last = first + block.len();
             if first == last {
                 continue;
             }
-            let (r0, r1) = (self.slots[first].residual, self.slots[last - 1].residual + self.slots[last - 1].dim);
-            block.residual_all(vars, &self.var_indices[vi..], &mut self.residuals[r0..r1], &mut self.scratch).map_err(|e| self.factor_error(graph, b, e))?;
+            let (r0, r1) = (
+                self.slots[first].residual,
+                self.slots[last - 1].residual + self.slots[last - 1].dim,
+            );
+            block
+                .residual_all(
+                    vars,
+                    &self.var_indices[vi..],
+                    &mut self.residuals[r0..r1],
+                    &mut self.scratch,
+                )
+                .map_err(|e| self.factor_error(graph, b, e))?;
         }
         Ok(())
     }
@@ -160,11 +225,24 @@ impl Workspace {
             if first == last {
                 continue;
             }
-            let (r0, r1) = (self.slots[first].residual, self.slots[last - 1].residual + self.slots[last - 1].dim);
+            let (r0, r1) = (
+                self.slots[first].residual,
+                self.slots[last - 1].residual + self.slots[last - 1].dim,
+            );
             let j0 = self.slots[first].jacobian;
-            let j1 = if last < self.slots.len() { self.slots[last].jacobian } else { self.jacobians.len() };
+            let j1 = if last < self.slots.len() {
+                self.slots[last].jacobian
+            } else {
+                self.jacobians.len()
+            };
             block
-                .linearize_all(vars, &self.var_indices[vi..], &mut self.residuals[r0..r1], &mut self.jacobians[j0..j1], &mut self.scratch)
+                .linearize_all(
+                    vars,
+                    &self.var_indices[vi..],
+                    &mut self.residuals[r0..r1],
+                    &mut self.jacobians[j0..j1],
+                    &mut self.scratch,
+                )
                 .map_err(|e| self.factor_error(graph, b, e))?;
         }
         Ok(())
@@ -175,13 +253,29 @@ impl Workspace {
         let n = self.slots.len();
         for (k, f) in graph.factors().enumerate() {
             let s = self.slots[k];
-            let jend = if k + 1 < n { self.slots[k + 1].jacobian } else { self.jacobians.len() };
+            let jend = if k + 1 < n {
+                self.slots[k + 1].jacobian
+            } else {
+                self.jacobians.len()
+            };
             let jac = &self.jacobians[s.jacobian..jend];
             if jac.iter().any(|v| !v.is_finite()) {
-                return Err(SolveError::Factor { factor: k, kind: self.kinds[k], keys: f.keys().to_vec(), source: FactorError::NonFinite });
+                return Err(SolveError::Factor {
+                    factor: k,
+                    kind: self.kinds[k],
+                    keys: f.keys().to_vec(),
+                    source: FactorError::NonFinite,
+                });
             }
             let w = &mut self.weighted[..jac.len()];
-            self.normal.accumulate(&self.plan, k, &self.residuals[s.residual..s.residual + s.dim], jac, f.information(), w);
+            self.normal.accumulate(
+                &self.plan,
+                k,
+                &self.residuals[s.residual..s.residual + s.dim],
+                jac,
+                f.information(),
+                w,
+            );
         }
         Ok(())
     }
@@ -203,7 +297,10 @@ impl<'a> FactorVars<'a> {
             starts.push(acc);
             acc += a;
         }
-        starts.into_iter().zip(arities).map(move |(s, a)| &indices[s..s + a])
+        starts
+            .into_iter()
+            .zip(arities)
+            .map(move |(s, a)| &indices[s..s + a])
     }
 }
 
@@ -218,12 +315,23 @@ fn retract(normal: &NormalEquations, current: &[Variable], step: &[f64], out: &m
 }
 
 /// Minimises `Σ rᵀΩr` over `values` (updated in place), holding `fixed` and a gauge fixed.
-pub fn optimize(graph: &FactorGraph, values: &mut Values, fixed: &[Key], options: &Options) -> Result<Summary, SolveError> {
+pub fn optimize(
+    graph: &FactorGraph,
+    values: &mut Values,
+    fixed: &[Key],
+    options: &Options,
+) -> Result<Summary, SolveError> {
     optimize_with(graph, values, fixed, options, &mut |_| {})
 }
 
 /// As [`optimize`], calling `on_iteration` after every linear solve (for progress logs).
-pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], options: &Options, on_iteration: &mut dyn FnMut(&IterationRecord)) -> Result<Summary, SolveError> {
+pub fn optimize_with(
+    graph: &FactorGraph,
+    values: &mut Values,
+    fixed: &[Key],
+    options: &Options,
+    on_iteration: &mut dyn FnMut(&IterationRecord),
+) -> Result<Summary, SolveError> {
     let start = Instant::now();
     let (all_fixed, gauge_fixed, components) = choose_gauge(graph, values, fixed);
     let mut ws = Workspace::new(graph, values, &all_fixed)?;
@@ -236,7 +344,13 @@ pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], op
     let (mut step, mut diag0, mut damped) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
 
     ws.evaluate_residuals(graph, &current)?;
-    let mut chi2 = ws.chi2(graph).map_err(|k| SolveError::NonFiniteInitialCost { factor: k, kind: ws.kinds[k], keys: ws.keys_of(graph, k) })?;
+    let mut chi2 = ws
+        .chi2(graph)
+        .map_err(|k| SolveError::NonFiniteInitialCost {
+            factor: k,
+            kind: ws.kinds[k],
+            keys: ws.keys_of(graph, k),
+        })?;
     let initial_chi2 = chi2;
     let lm = options.algorithm == Algorithm::LevenbergMarquardt;
     let (mut lambda, mut nu) = (options.initial_lambda, 2.0);
@@ -247,11 +361,11 @@ pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], op
     let mut stop = StopReason::MaxIterations;
 
     for iteration in 1..=options.max_iterations {
-        if let Some(limit) = options.time_limit_s {
-            if start.elapsed().as_secs_f64() > limit {
-                stop = StopReason::TimeLimit;
-                break;
-            }
+        if let Some(limit) = options.time_limit_s
+            && start.elapsed().as_secs_f64() > limit
+        {
+            stop = StopReason::TimeLimit;
+            break;
         }
         if chi2 == 0.0 {
             stop = StopReason::ZeroCost;
@@ -267,7 +381,13 @@ pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], op
             t.assemble = t1.elapsed().as_secs_f64();
             ws.normal.diagonal(&mut diag0);
             stale = false;
-            if ws.normal.gradient().iter().fold(0.0f64, |m, g| m.max(g.abs())) < options.gradient_tolerance {
+            if ws
+                .normal
+                .gradient()
+                .iter()
+                .fold(0.0f64, |m, g| m.max(g.abs()))
+                < options.gradient_tolerance
+            {
                 stop = StopReason::GradientTolerance;
                 break;
             }
@@ -281,13 +401,22 @@ pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], op
         ws.normal.set_diagonal(&damped);
         let factored = chol.factorize(&ws.normal);
         t.factor = t0.elapsed().as_secs_f64();
-        let mut record = IterationRecord { iteration, chi2, lambda: lm.then_some(lambda), step_norm: 0.0, accepted: false, gain_ratio: None, time: t, cumulative_time_s: 0.0 };
+        let mut record = IterationRecord {
+            iteration,
+            chi2,
+            lambda: lm.then_some(lambda),
+            step_norm: 0.0,
+            accepted: false,
+            gain_ratio: None,
+            time: t,
+            cumulative_time_s: 0.0,
+        };
         if factored.is_err() {
             if !lm {
                 stop = StopReason::IndefiniteSystem;
                 break;
             }
-            lambda *= nu;
+            lambda = (lambda * nu).max(options.retry_lambda);
             nu *= 2.0;
         } else {
             let t0 = Instant::now();
@@ -303,11 +432,20 @@ pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], op
             record.time.retract = t0.elapsed().as_secs_f64();
             let step_norm = step.iter().map(|s| s * s).sum::<f64>().sqrt();
             // Predicted decrease of the quadratic model: δᵀ(λ D δ − g).
-            let predicted: f64 = step.iter().zip(ws.normal.gradient()).zip(&diag0).map(|((s, g), h)| s * (applied_lambda * h.clamp(1e-6, 1e32) * s - g)).sum();
+            let predicted: f64 = step
+                .iter()
+                .zip(ws.normal.gradient())
+                .zip(&diag0)
+                .map(|((s, g), h)| s * (applied_lambda * h.clamp(1e-6, 1e32) * s - g))
+                .sum();
             let gain = (chi2 - new_chi2) / predicted;
             record.step_norm = step_norm;
             record.gain_ratio = lm.then_some(gain);
-            let accept = if lm { new_chi2 < chi2 } else { new_chi2.is_finite() };
+            let accept = if lm {
+                new_chi2 < chi2
+            } else {
+                new_chi2.is_finite()
+            };
             if !new_chi2.is_finite() && !lm {
                 stop = StopReason::NonFiniteCost;
                 total.add(&record.time);
@@ -327,7 +465,7 @@ pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], op
                     nu = 2.0;
                 }
             } else {
-                lambda *= nu;
+                lambda = (lambda * nu).max(options.retry_lambda);
                 nu *= 2.0;
             }
             record.accepted = accept;
@@ -341,7 +479,9 @@ pub fn optimize_with(graph: &FactorGraph, values: &mut Values, fixed: &[Key], op
                 stop = StopReason::StepTolerance;
                 break;
             }
-            if (accept && decrease >= 0.0 && decrease <= options.function_tolerance * old_chi2) || predicted <= options.function_tolerance * old_chi2 * 1e-3 {
+            if (accept && decrease >= 0.0 && decrease <= options.function_tolerance * old_chi2)
+                || predicted <= options.function_tolerance * old_chi2 * 1e-3
+            {
                 stop = StopReason::FunctionTolerance;
                 break;
             }

@@ -28,6 +28,11 @@ pub struct Options {
     pub step_tolerance: f64,
     /// LM: the starting λ (relative to `diag(H)`); small, so good guesses take Gauss-Newton steps.
     pub initial_lambda: f64,
+    /// LM: a rejected step is retried with at least this λ. Accepted steps may shrink λ far
+    /// below it (pose graphs have eigenvalues many orders below their diagonal, so only a
+    /// tiny λ gives Gauss-Newton's step), but after a failure climbing back by doubling from
+    /// there would waste iterations.
+    pub retry_lambda: f64,
     /// LM: give up when λ exceeds this.
     pub max_lambda: f64,
     /// Wall-clock limit in seconds for the iterations (none if `None`).
@@ -43,6 +48,7 @@ impl Default for Options {
             gradient_tolerance: 1e-9,
             step_tolerance: 1e-10,
             initial_lambda: 1e-10,
+            retry_lambda: 1e-8,
             max_lambda: 1e16,
             time_limit_s: None,
         }

@@ -73,7 +73,13 @@ pub enum StopReason {
 
 impl StopReason {
     pub fn converged(self) -> bool {
-        matches!(self, StopReason::FunctionTolerance | StopReason::GradientTolerance | StopReason::StepTolerance | StopReason::ZeroCost)
+        matches!(
+            self,
+            StopReason::FunctionTolerance
+                | StopReason::GradientTolerance
+                | StopReason::StepTolerance
+                | StopReason::ZeroCost
+        )
     }
 }
 
@@ -108,13 +114,32 @@ impl fmt::Display for Summary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let t = &self.time;
         writeln!(f, "algorithm          {:?}", self.algorithm)?;
-        writeln!(f, "variables          {} ({} unknowns, {} fixed, {} component(s))", self.variables, self.unknowns, self.fixed.len(), self.components)?;
+        writeln!(
+            f,
+            "variables          {} ({} unknowns, {} fixed, {} component(s))",
+            self.variables,
+            self.unknowns,
+            self.fixed.len(),
+            self.components
+        )?;
         writeln!(f, "factors            {}", self.factors)?;
-        writeln!(f, "nonzeros           H {} / L {}", self.hessian_nonzeros, self.factor_nonzeros)?;
+        writeln!(
+            f,
+            "nonzeros           H {} / L {}",
+            self.hessian_nonzeros, self.factor_nonzeros
+        )?;
         writeln!(f, "initial chi2       {:.10e}", self.initial_chi2)?;
         writeln!(f, "final chi2         {:.10e}", self.final_chi2)?;
-        writeln!(f, "iterations         {} ({} accepted)", self.iterations, self.accepted_iterations)?;
-        writeln!(f, "stop reason        {:?} (converged: {})", self.stop_reason, self.converged)?;
+        writeln!(
+            f,
+            "iterations         {} ({} accepted)",
+            self.iterations, self.accepted_iterations
+        )?;
+        writeln!(
+            f,
+            "stop reason        {:?} (converged: {})",
+            self.stop_reason, self.converged
+        )?;
         writeln!(
             f,
             "time [s]           total {:.4} = symbolic {:.4} + linearize {:.4} + assemble {:.4} + factor {:.4} + solve {:.4} + retract {:.4}",

@@ -9,17 +9,24 @@ use tether::io::{self, Dataset, LoadOptions, Problem};
 /// `../shared/datasets/<rel>` if the shared folder is present; otherwise prints why the test
 /// is skipped and returns `None`.
 pub fn shared_dataset(rel: &str) -> Option<PathBuf> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets").join(rel);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/datasets")
+        .join(rel);
     if path.exists() {
         Some(path)
     } else {
-        eprintln!("skipped: {} is absent (the shared datasets folder is not next to the repository)", path.display());
+        eprintln!(
+            "skipped: {} is absent (the shared datasets folder is not next to the repository)",
+            path.display()
+        );
         None
     }
 }
 
 pub fn load(path: &std::path::Path) -> Dataset {
-    io::load(path, &LoadOptions::default()).unwrap_or_else(|e| panic!("{e}")).0
+    io::load(path, &LoadOptions::default())
+        .unwrap_or_else(|e| panic!("{e}"))
+        .0
 }
 
 pub fn problem(dataset: &Dataset, convention: ResidualConvention) -> Problem {

@@ -1,0 +1,227 @@
+//! Solver behaviour on generated graphs: both algorithms agree, LM never raises the cost,
+//! fixed variables stay put, bad systems are reported rather than turned into NaN.
+
+mod common;
+
+use std::path::Path;
+
+use nalgebra::Matrix3;
+use tether::factors::{BetweenSE2, ResidualConvention};
+use tether::geometry::SE2;
+use tether::graph::{FactorGraph, Key, Values, Variable};
+use tether::io::{self, LoadOptions};
+use tether::sim::{PoseGraphWorld, generate_pose_graph};
+use tether::solve::{Algorithm, Options, SolveError, StopReason, optimize, optimize_with};
+
+fn generated(world: PoseGraphWorld, poses: usize, conv: ResidualConvention) -> io::Problem {
+    io::build_problem(&generate_pose_graph(world, poses, 3), conv).unwrap()
+}
+
+#[test]
+fn gauss_newton_and_levenberg_marquardt_agree_in_2d_and_3d() {
+    for (world, conv) in [
+        (PoseGraphWorld::Manhattan, ResidualConvention::G2o),
+        (PoseGraphWorld::Manhattan, ResidualConvention::Lie),
+        (PoseGraphWorld::Sphere, ResidualConvention::G2o),
+        (PoseGraphWorld::Sphere, ResidualConvention::Lie),
+    ] {
+        let p = generated(world, 300, conv);
+        let mut results = Vec::new();
+        for algorithm in [Algorithm::GaussNewton, Algorithm::LevenbergMarquardt] {
+            let mut values = p.values.clone();
+            let s = optimize(
+                &p.graph,
+                &mut values,
+                &p.fixed,
+                &Options {
+                    algorithm,
+                    ..Options::default()
+                },
+            )
+            .unwrap();
+            assert!(s.converged, "{world:?} {conv:?} {algorithm:?}: {s}");
+            assert!(s.final_chi2 < s.initial_chi2);
+            results.push((s.final_chi2, s.iterations));
+        }
+        let ((gn, gn_it), (lm, lm_it)) = (results[0], results[1]);
+        assert!(
+            (gn - lm).abs() <= 1e-6 * gn,
+            "{world:?} {conv:?}: GN {gn} LM {lm}"
+        );
+        assert!(
+            lm_it <= gn_it + 2,
+            "{world:?} {conv:?}: LM {lm_it} GN {gn_it}"
+        );
+        // chi2 at the optimum is near its expectation, (residual rows − unknowns).
+        let dof = (p.graph.factors().map(|f| f.residual_dim()).sum::<usize>()
+            - (p.values.len() - 1) * p.values.variables()[0].dim()) as f64;
+        if conv == ResidualConvention::G2o {
+            assert!(
+                (gn / dof - 1.0).abs() < 0.3,
+                "{world:?}: chi2 {gn} for {dof} degrees of freedom"
+            );
+        }
+    }
+}
+
+#[test]
+fn levenberg_marquardt_never_accepts_a_step_that_raises_the_cost() {
+    // A poor start: odometry angles badly corrupted.
+    let mut p = generated(PoseGraphWorld::Manhattan, 200, ResidualConvention::G2o);
+    for (k, v) in p.values.variables_mut().iter_mut().enumerate() {
+        if let Variable::Pose2(x) = v {
+            *x = SE2::new(
+                x.t.x + 10.0 * (k as f64 * 0.3).cos(),
+                x.t.y,
+                x.theta + 3.0 * (k as f64 * 1.7).sin(),
+            );
+        }
+    }
+    let mut costs = Vec::new();
+    let mut log = |r: &tether::solve::IterationRecord| costs.push((r.chi2, r.accepted));
+    let s = optimize_with(
+        &p.graph,
+        &mut p.values,
+        &p.fixed,
+        &Options::default(),
+        &mut log,
+    )
+    .unwrap();
+    let mut last = s.initial_chi2;
+    for (chi2, _) in &costs {
+        assert!(*chi2 <= last, "cost rose from {last} to {chi2}");
+        last = *chi2;
+    }
+    assert!(
+        costs.iter().any(|(_, accepted)| !accepted),
+        "this start should make LM reject some steps"
+    );
+    assert_eq!(s.final_chi2, last);
+}
+
+#[test]
+fn fixed_vertices_stay_put_and_the_gauge_is_reported() {
+    let mut p = generated(PoseGraphWorld::Manhattan, 100, ResidualConvention::G2o);
+    let before = *p.values.get(Key(42)).unwrap();
+    let s = optimize(&p.graph, &mut p.values, &[Key(42)], &Options::default()).unwrap();
+    assert_eq!(*p.values.get(Key(42)).unwrap(), before);
+    assert!(
+        s.gauge_fixed.is_empty(),
+        "a fixed vertex already fixes the gauge"
+    );
+    let s = optimize(&p.graph, &mut p.values.clone(), &[], &Options::default()).unwrap();
+    assert_eq!(s.gauge_fixed, vec![Key(0)]);
+}
+
+fn two_pose_graph() -> (FactorGraph, Values) {
+    let mut graph = FactorGraph::new();
+    graph.add(BetweenSE2::new(
+        Key(0),
+        Key(1),
+        SE2::new(1.0, 0.0, 0.0),
+        Matrix3::identity(),
+        ResidualConvention::G2o,
+    ));
+    let mut values = Values::new();
+    values.insert(Key(0), Variable::Pose2(SE2::identity()));
+    values.insert(Key(1), Variable::Pose2(SE2::new(0.5, 0.2, 0.1)));
+    (graph, values)
+}
+
+#[test]
+fn problems_that_cannot_be_solved_are_errors_not_nan() {
+    // A factor naming a variable without a value.
+    let (mut graph, mut values) = two_pose_graph();
+    graph.add(BetweenSE2::new(
+        Key(1),
+        Key(9),
+        SE2::identity(),
+        Matrix3::identity(),
+        ResidualConvention::G2o,
+    ));
+    assert!(matches!(
+        optimize(&graph, &mut values, &[], &Options::default()),
+        Err(SolveError::MissingVariable { key: Key(9), .. })
+    ));
+    // Everything fixed.
+    let (graph, mut values) = two_pose_graph();
+    assert!(matches!(
+        optimize(&graph, &mut values, &[Key(0), Key(1)], &Options::default()),
+        Err(SolveError::NothingToOptimise)
+    ));
+    // A variable of the wrong kind.
+    let (graph, mut values) = two_pose_graph();
+    values.insert(Key(1), Variable::Point2(nalgebra::Vector2::zeros()));
+    let err = optimize(&graph, &mut values, &[], &Options::default()).unwrap_err();
+    assert!(err.to_string().contains("must be a Pose2"), "{err}");
+    // A rank-deficient system: a zero information matrix on the only edge.
+    let mut graph = FactorGraph::new();
+    graph.add(BetweenSE2::new(
+        Key(0),
+        Key(1),
+        SE2::new(1.0, 0.0, 0.0),
+        Matrix3::zeros(),
+        ResidualConvention::G2o,
+    ));
+    let (_, mut values) = two_pose_graph();
+    let gn = optimize(
+        &graph,
+        &mut values,
+        &[],
+        &Options {
+            algorithm: Algorithm::GaussNewton,
+            ..Options::default()
+        },
+    );
+    match gn {
+        Ok(s) => assert!(
+            matches!(
+                s.stop_reason,
+                StopReason::IndefiniteSystem | StopReason::ZeroCost
+            ),
+            "{s}"
+        ),
+        Err(e) => panic!("{e}"),
+    }
+    assert!(values.variables().iter().all(|v| {
+        v.as_pose2()
+            .unwrap()
+            .to_vector()
+            .iter()
+            .all(|c| c.is_finite())
+    }));
+}
+
+#[test]
+fn iteration_limit_is_honoured() {
+    let mut p = generated(PoseGraphWorld::Manhattan, 200, ResidualConvention::G2o);
+    let s = optimize(
+        &p.graph,
+        &mut p.values,
+        &p.fixed,
+        &Options {
+            max_iterations: 2,
+            ..Options::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(s.iterations, 2);
+    assert_eq!(s.stop_reason, StopReason::MaxIterations);
+}
+
+#[test]
+fn shipped_datasets_optimise() {
+    for file in ["datasets/manhattan1000.g2o", "datasets/sphere400.g2o"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+        let (d, _) = io::load(&path, &LoadOptions::default()).unwrap();
+        let mut p = io::build_problem(&d, ResidualConvention::G2o).unwrap();
+        let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+        let rows: usize = p.graph.factors().map(|f| f.residual_dim()).sum();
+        let dof = (rows - s.unknowns) as f64;
+        assert!(
+            s.converged && (s.final_chi2 / dof - 1.0).abs() < 0.2,
+            "{file}: chi2 {} for {dof} degrees of freedom: {s}",
+            s.final_chi2
+        );
+    }
+}
