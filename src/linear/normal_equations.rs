@@ -217,41 +217,61 @@ impl NormalEquations {
         information: &[f64],
         weighted: &mut [f64],
     ) {
-        let d = residual.len();
-        let cols = jacobian.len() / d;
-        // W = Ω J.
-        for c in 0..cols {
-            let jc = &jacobian[c * d..(c + 1) * d];
-            let wc = &mut weighted[c * d..(c + 1) * d];
-            wc.fill(0.0);
-            for (kk, &jv) in jc.iter().enumerate() {
-                if jv != 0.0 {
-                    let ic = &information[kk * d..(kk + 1) * d];
-                    for (w, &iv) in wc.iter_mut().zip(ic) {
-                        *w += iv * jv;
-                    }
-                }
+        let args = (plan, k, residual, jacobian, information, weighted);
+        match residual.len() {
+            1 => self.accumulate_rows::<1>(args),
+            2 => self.accumulate_rows::<2>(args),
+            3 => self.accumulate_rows::<3>(args),
+            6 => self.accumulate_rows::<6>(args),
+            12 => self.accumulate_rows::<12>(args),
+            _ => self.accumulate_rows::<0>(args),
+        }
+    }
+
+    /// [`NormalEquations::accumulate`] with `D` residual rows known at compile time, so the
+    /// short dot products unroll (`D == 0`: any number of rows).
+    #[allow(clippy::type_complexity)]
+    fn accumulate_rows<const D: usize>(
+        &mut self,
+        (plan, k, residual, jacobian, information, weighted): (
+            &AssemblyPlan,
+            usize,
+            &[f64],
+            &[f64],
+            &[f64],
+            &mut [f64],
+        ),
+    ) {
+        let d = if D == 0 { residual.len() } else { D };
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        // W = Ω J, column by column (Ω is symmetric, so its columns are its rows).
+        for (jc, wc) in jacobian.chunks_exact(d).zip(weighted.chunks_exact_mut(d)) {
+            for (w, oc) in wc.iter_mut().zip(information.chunks_exact(d)) {
+                *w = dot(oc, jc);
             }
         }
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let val = self.h.val_mut();
         for block in &plan.blocks[plan.factor_blocks[k]..plan.factor_blocks[k + 1]] {
-            for cc in 0..block.col_dim {
-                let s = plan.slots[block.slots + cc];
-                let wcol = &weighted[(block.col_jcol + cc) * d..(block.col_jcol + cc + 1) * d];
+            let rows = &jacobian[block.row_jcol * d..(block.row_jcol + block.row_dim) * d];
+            let cols = &weighted[block.col_jcol * d..(block.col_jcol + block.col_dim) * d];
+            let slots = &plan.slots[block.slots..block.slots + block.col_dim];
+            for (cc, (wcol, &s)) in cols.chunks_exact(d).zip(slots).enumerate() {
                 let first = if block.diagonal { cc } else { 0 };
-                for rr in first..block.row_dim {
-                    let jrow = &jacobian[(block.row_jcol + rr) * d..(block.row_jcol + rr + 1) * d];
-                    val[s + rr] += dot(jrow, wcol);
+                let out = &mut val[s + first..s + block.row_dim];
+                for (o, jrow) in out.iter_mut().zip(rows.chunks_exact(d).skip(first)) {
+                    *o += dot(jrow, wcol);
                 }
             }
         }
         for &(jcol, offset, dim) in
             &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]]
         {
-            for rr in 0..dim {
-                self.g[offset + rr] +=
-                    dot(&weighted[(jcol + rr) * d..(jcol + rr + 1) * d], residual);
+            let w = &weighted[jcol * d..(jcol + dim) * d];
+            for (g, wc) in self.g[offset..offset + dim]
+                .iter_mut()
+                .zip(w.chunks_exact(d))
+            {
+                *g += dot(wc, residual);
             }
         }
     }

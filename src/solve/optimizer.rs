@@ -83,6 +83,7 @@ impl Workspace {
         let mut factor = 0;
         for block in graph.blocks() {
             block_starts.push((var_indices.len(), factor));
+            let kind = block.type_name();
             for i in 0..block.len() {
                 let f = block.factor(i);
                 let first = var_indices.len();
@@ -111,7 +112,7 @@ impl Workspace {
                     dim: d,
                     jacobian: j,
                 });
-                kinds.push(block.type_name());
+                kinds.push(kind);
                 r += d;
                 j += d * cols;
                 max_w = max_w.max(d * cols);
