@@ -13,6 +13,14 @@ use tether::io::{self, Format, InformationPolicy, LoadOptions, Objectives};
 use tether::sim::{PoseGraphWorld, generate_pose_graph};
 use tether::solve::{Algorithm, Options, StopReason, Summary, optimize_with};
 
+/// `println!` that ignores a closed stdout (e.g. `tether ... | head`) instead of panicking.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 #[derive(Parser)]
 #[command(
     name = "tether",
@@ -134,7 +142,7 @@ fn load(
     )
     .map_err(|e| e.to_string())?;
     for w in &report.warnings {
-        eprintln!("warning: {}: {w}", input.display());
+        esay!("warning: {}: {w}", input.display());
     }
     Ok((dataset, report))
 }
@@ -157,7 +165,7 @@ fn run_optimize(
     let mut problem =
         io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
     let load_s = start.elapsed().as_secs_f64();
-    println!(
+    say!(
         "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
         input.display(),
         dataset.format,
@@ -185,7 +193,7 @@ fn run_optimize(
     }
     let init_s = t_init.elapsed().as_secs_f64();
     if init != Initialisation::None {
-        println!("initialisation: {init:?} in {init_s:.3} s");
+        say!("initialisation: {init:?} in {init_s:.3} s");
     }
     let options = Options {
         algorithm: solver,
@@ -200,7 +208,7 @@ fn run_optimize(
             .map(|l| format!(" lambda= {l:.6e}"))
             .unwrap_or_default();
         let rejected = if r.accepted { "" } else { " (step rejected)" };
-        println!(
+        say!(
             "iteration= {} chi2= {:.6} time= {:.6} cumTime= {:.6} edges= {edges} schur= 0{lambda}{rejected}",
             r.iteration,
             r.chi2,
@@ -209,9 +217,14 @@ fn run_optimize(
         );
         if verbose {
             let t = &r.time;
-            println!(
+            say!(
                 "    linearize {:.6} assemble {:.6} factor {:.6} solve {:.6} retract {:.6} |step| {:.3e}",
-                t.linearize, t.assemble, t.factor, t.solve, t.retract, r.step_norm
+                t.linearize,
+                t.assemble,
+                t.factor,
+                t.solve,
+                t.retract,
+                r.step_norm
             );
         }
     };
@@ -225,13 +238,13 @@ fn run_optimize(
     .map_err(|e| format!("{}: {e}", input.display()))?;
     if !summary.gauge_fixed.is_empty() {
         let keys: Vec<String> = summary.gauge_fixed.iter().map(|k| k.to_string()).collect();
-        println!(
+        say!(
             "gauge: held vertex {} fixed (first vertex of each of {} component(s) without FIX)",
             keys.join(", "),
             summary.components
         );
         if summary.components > 1 {
-            eprintln!(
+            esay!(
                 "warning: {}: the graph has {} disconnected components; each is held fixed at one vertex",
                 input.display(),
                 summary.components
@@ -240,8 +253,8 @@ fn run_optimize(
     }
     let objectives = io::objectives(&dataset, &problem.values)
         .map_err(|e| format!("{}: {e}", input.display()))?;
-    print!("{summary}");
-    println!(
+    say!("{}", summary.to_string().trim_end());
+    say!(
         "objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}",
         objectives.chi2_g2o,
         objectives.chi2_lie,
@@ -256,7 +269,7 @@ fn run_optimize(
             format_for(out, dataset.format),
         )
         .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
-        println!("wrote {}", out.display());
+        say!("wrote {}", out.display());
     }
     if let Some(path) = report_path {
         let t = &summary.time;
@@ -294,7 +307,7 @@ fn run_optimize(
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
     }
     if !summary.converged {
-        eprintln!(
+        esay!(
             "warning: {}: stopped without converging ({:?})",
             input.display(),
             summary.stop_reason
@@ -309,19 +322,19 @@ fn run_info(input: &Path, information: InformationPolicy) -> Result<(), String> 
         io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
     let (fixed, gauge, components) =
         tether::solve::choose_gauge(&problem.graph, &problem.values, &problem.fixed);
-    println!("file        {}", input.display());
-    println!(
+    say!("file        {}", input.display());
+    say!(
         "format      {:?}{}",
         report.format,
         if dataset.is_3d() { " (3D)" } else { " (2D)" }
     );
     for (tag, count) in &report.tag_counts {
-        println!("  {tag:<18} {count}");
+        say!("  {tag:<18} {count}");
     }
     for (tag, count) in &report.unknown_tags {
-        println!("  {tag:<18} {count} (unknown, skipped)");
+        say!("  {tag:<18} {count} (unknown, skipped)");
     }
-    println!(
+    say!(
         "vertices    {}{}",
         problem.values.len(),
         if report.vertices_from_odometry {
@@ -330,10 +343,10 @@ fn run_info(input: &Path, information: InformationPolicy) -> Result<(), String> 
             ""
         }
     );
-    println!("edges       {}", dataset.edges.len());
-    println!("components  {components}");
+    say!("edges       {}", dataset.edges.len());
+    say!("components  {components}");
     let fixed_by_file: Vec<String> = dataset.fixed.iter().map(|k| k.to_string()).collect();
-    println!(
+    say!(
         "fixed       {}",
         if fixed_by_file.is_empty() {
             "none in the file".to_string()
@@ -343,21 +356,24 @@ fn run_info(input: &Path, information: InformationPolicy) -> Result<(), String> 
     );
     let gauge: Vec<String> = gauge.iter().map(|k| k.to_string()).collect();
     if !gauge.is_empty() {
-        println!(
+        say!(
             "gauge       {} (held fixed by the optimiser)",
             gauge.join(" ")
         );
     }
     let _ = fixed;
     let o = io::objectives(&dataset, &problem.values).map_err(|e| e.to_string())?;
-    println!(
+    say!(
         "chi2        g2o {:.10e}  lie {:.10e}  SE-Sync F {:.10e}",
-        o.chi2_g2o, o.chi2_lie, o.sesync_f
+        o.chi2_g2o,
+        o.chi2_lie,
+        o.sesync_f
     );
     if report.non_positive_definite > 0 {
-        println!(
+        say!(
             "information {} not positive definite (policy {:?})",
-            report.non_positive_definite, report.information_policy
+            report.non_positive_definite,
+            report.information_policy
         );
     }
     Ok(())
@@ -383,14 +399,14 @@ fn run_convert(input: &Path, output: &Path, information: InformationPolicy) -> R
         },
     );
     if format == Format::Toro && !dataset.fixed.is_empty() {
-        eprintln!(
+        esay!(
             "warning: TORO has no FIX line: the {} fixed vertex id(s) are not written",
             dataset.fixed.len()
         );
     }
     io::save(output, &dataset, values.as_ref(), format)
         .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
-    println!("wrote {} ({format:?})", output.display());
+    say!("wrote {} ({format:?})", output.display());
     Ok(())
 }
 
@@ -403,7 +419,7 @@ fn run_generate(
     let dataset = generate_pose_graph(world, poses, seed);
     io::save(output, &dataset, None, Format::G2o)
         .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
-    println!(
+    say!(
         "wrote {} ({} vertices, {} edges, seed {seed})",
         output.display(),
         dataset.vertices.len(),
@@ -454,7 +470,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
-            eprintln!("error: {message}");
+            esay!("error: {message}");
             ExitCode::FAILURE
         }
     }
