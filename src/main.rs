@@ -142,7 +142,7 @@ fn load(
     )
     .map_err(|e| e.to_string())?;
     for w in &report.warnings {
-        esay!("warning: {}: {w}", input.display());
+        eprintln!("warning: {}: {w}", input.display());
     }
     Ok((dataset, report))
 }
@@ -244,7 +244,7 @@ fn run_optimize(
             summary.components
         );
         if summary.components > 1 {
-            esay!(
+            eprintln!(
                 "warning: {}: the graph has {} disconnected components; each is held fixed at one vertex",
                 input.display(),
                 summary.components
@@ -307,7 +307,7 @@ fn run_optimize(
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
     }
     if !summary.converged {
-        esay!(
+        eprintln!(
             "warning: {}: stopped without converging ({:?})",
             input.display(),
             summary.stop_reason
@@ -399,7 +399,7 @@ fn run_convert(input: &Path, output: &Path, information: InformationPolicy) -> R
         },
     );
     if format == Format::Toro && !dataset.fixed.is_empty() {
-        esay!(
+        eprintln!(
             "warning: TORO has no FIX line: the {} fixed vertex id(s) are not written",
             dataset.fixed.len()
         );
@@ -470,7 +470,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
-            esay!("error: {message}");
+            eprintln!("error: {message}");
             ExitCode::FAILURE
         }
     }
