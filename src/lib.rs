@@ -5,6 +5,7 @@ pub mod graph;
 pub mod init;
 pub mod io;
 pub mod linear;
+pub mod models;
 pub mod sim;
 pub mod solve;
 

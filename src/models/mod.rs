@@ -1,0 +1,21 @@
+//! Robot models, the one place their formulas live: motion models (velocity, odometry,
+//! differential drive) and the range-bearing measurement model, with analytic Jacobians and
+//! noise. The graph factors, EKF-SLAM and (later) SEIF all call these functions.
+//!
+//! States are planar poses `x = (x, y, θ)` in world coordinates; Jacobians here are with
+//! respect to those coordinates (factors convert to their tangent perturbations).
+
+mod measurement;
+mod motion;
+
+pub use measurement::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
+pub use motion::{DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise, differential_drive, odometry_motion, velocity_motion};
+
+use nalgebra::Vector3;
+
+use crate::geometry::SE2;
+
+/// `(x, y, θ)` of a pose.
+pub fn pose_vector(p: &SE2) -> Vector3<f64> {
+    p.to_vector()
+}
