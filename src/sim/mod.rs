@@ -1,5 +1,7 @@
 //! Seeded simulators: same seed, bit-identical output.
 
 mod pose_graph;
+mod slam_run;
 
 pub use pose_graph::{PoseGraphWorld, generate_pose_graph};
+pub use slam_run::{LandmarkLayout, Sighting, SimConfig, SimRun, Step, TrajectoryShape, simulate};

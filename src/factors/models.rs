@@ -1,0 +1,125 @@
+//! Factors built on `models/`: the same formulas the filters use.
+//!
+//! Model Jacobians are in world coordinates `(x, y, θ)`; a pose's right perturbation
+//! `x ⊞ δ` moves them by `blockdiag(R(θ), 1) δ`, so every pose block is multiplied by it.
+
+use nalgebra::{Matrix2, Matrix3, Vector2};
+
+use super::between::expect_pose2;
+use crate::geometry::{SE2, wrap_angle};
+use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
+use crate::models::{RangeBearing, VelocityControl, range_bearing, velocity_motion};
+
+/// `∂(x, y, θ)/∂δ` for `x ⊞ δ`.
+fn tangent_to_world(p: &SE2) -> Matrix3<f64> {
+    let r = p.rotation();
+    Matrix3::new(r[(0, 0)], r[(0, 1)], 0.0, r[(1, 0)], r[(1, 1)], 0.0, 0.0, 0.0, 1.0)
+}
+
+fn expect_point2(vars: &[Variable], slot: usize) -> Result<Vector2<f64>, FactorError> {
+    vars[slot].as_point2().copied().ok_or(FactorError::WrongVariable { slot, expected: VariableKind::Point2, found: vars[slot].kind() })
+}
+
+/// A velocity command between consecutive poses: `r = xⱼ − g(u, xᵢ)` (angle wrapped), with
+/// information `(V M Vᵀ + R_min)⁻¹` given by the caller.
+#[derive(Clone, Debug)]
+pub struct VelocityFactor {
+    keys: [Key; 2],
+    control: VelocityControl,
+    information: Matrix3<f64>,
+}
+
+impl VelocityFactor {
+    pub fn new(i: Key, j: Key, control: VelocityControl, information: Matrix3<f64>) -> Self {
+        Self { keys: [i, j], control, information }
+    }
+}
+
+impl Factor for VelocityFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        3
+    }
+    fn information(&self) -> &[f64] {
+        self.information.as_slice()
+    }
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+        let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
+        let (pred, _, _) = velocity_motion(&a.to_vector(), &self.control);
+        r.copy_from_slice(&[b.t.x - pred.x, b.t.y - pred.y, wrap_angle(b.theta - pred.z)]);
+        Ok(())
+    }
+    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+        self.residual(vars, r)?;
+        let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
+        let (_, g, _) = velocity_motion(&a.to_vector(), &self.control);
+        let ji = -(g * tangent_to_world(a));
+        let jj = tangent_to_world(b);
+        jacobian[..9].copy_from_slice(ji.as_slice());
+        jacobian[9..].copy_from_slice(jj.as_slice());
+        Ok(())
+    }
+}
+
+/// A range-bearing sighting of landmark `m` from pose `x`: `r = h(x, m) − z` (bearing wrapped).
+#[derive(Clone, Debug)]
+pub struct RangeBearingFactor {
+    keys: [Key; 2],
+    measurement: RangeBearing,
+    information: Matrix2<f64>,
+}
+
+impl RangeBearingFactor {
+    pub fn new(pose: Key, landmark: Key, measurement: RangeBearing, information: Matrix2<f64>) -> Self {
+        Self { keys: [pose, landmark], measurement, information }
+    }
+}
+
+impl Factor for RangeBearingFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        2
+    }
+    fn information(&self) -> &[f64] {
+        self.information.as_slice()
+    }
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
+        let (z, _, _) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
+        r.copy_from_slice(&[z.range - self.measurement.range, wrap_angle(z.bearing - self.measurement.bearing)]);
+        Ok(())
+    }
+    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
+        let (z, hx, hm) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
+        r.copy_from_slice(&[z.range - self.measurement.range, wrap_angle(z.bearing - self.measurement.bearing)]);
+        let jx = hx * tangent_to_world(x);
+        jacobian[..6].copy_from_slice(jx.as_slice());
+        jacobian[6..].copy_from_slice(hm.as_slice());
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::check_jacobians;
+    use crate::test_support::random_se2;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn model_factor_jacobians(a in random_se2(), b in random_se2(), mx in -20.0..20.0f64, my in -20.0..20.0f64, v in -1.0..1.0f64, w in -1.0..1.0f64) {
+            let f = VelocityFactor::new(Key(0), Key(1), VelocityControl { v, omega: w, dt: 0.5 }, Matrix3::identity());
+            prop_assert!(check_jacobians(&f, &[Variable::Pose2(a), Variable::Pose2(b)]).unwrap().passes(1e-6));
+            let m = Vector2::new(mx, my);
+            prop_assume!((m - a.t).norm() > 0.5);
+            let f = RangeBearingFactor::new(Key(0), Key(1), RangeBearing { range: 3.0, bearing: 0.2 }, Matrix2::identity());
+            prop_assert!(check_jacobians(&f, &[Variable::Pose2(a), Variable::Point2(m)]).unwrap().passes(1e-6));
+        }
+    }
+}
