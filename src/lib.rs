@@ -1,5 +1,7 @@
 //! tether: full SLAM as sparse nonlinear least squares on a factor graph.
+pub mod eval;
 pub mod factors;
+pub mod filter;
 pub mod geometry;
 pub mod graph;
 pub mod init;

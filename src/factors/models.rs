@@ -13,11 +13,28 @@ use crate::models::{RangeBearing, VelocityControl, range_bearing, velocity_motio
 /// `∂(x, y, θ)/∂δ` for `x ⊞ δ`.
 fn tangent_to_world(p: &SE2) -> Matrix3<f64> {
     let r = p.rotation();
-    Matrix3::new(r[(0, 0)], r[(0, 1)], 0.0, r[(1, 0)], r[(1, 1)], 0.0, 0.0, 0.0, 1.0)
+    Matrix3::new(
+        r[(0, 0)],
+        r[(0, 1)],
+        0.0,
+        r[(1, 0)],
+        r[(1, 1)],
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    )
 }
 
 fn expect_point2(vars: &[Variable], slot: usize) -> Result<Vector2<f64>, FactorError> {
-    vars[slot].as_point2().copied().ok_or(FactorError::WrongVariable { slot, expected: VariableKind::Point2, found: vars[slot].kind() })
+    vars[slot]
+        .as_point2()
+        .copied()
+        .ok_or(FactorError::WrongVariable {
+            slot,
+            expected: VariableKind::Point2,
+            found: vars[slot].kind(),
+        })
 }
 
 /// A velocity command between consecutive poses: `r = xⱼ − g(u, xᵢ)` (angle wrapped), with
@@ -31,7 +48,11 @@ pub struct VelocityFactor {
 
 impl VelocityFactor {
     pub fn new(i: Key, j: Key, control: VelocityControl, information: Matrix3<f64>) -> Self {
-        Self { keys: [i, j], control, information }
+        Self {
+            keys: [i, j],
+            control,
+            information,
+        }
     }
 }
 
@@ -51,7 +72,12 @@ impl Factor for VelocityFactor {
         r.copy_from_slice(&[b.t.x - pred.x, b.t.y - pred.y, wrap_angle(b.theta - pred.z)]);
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
         self.residual(vars, r)?;
         let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
         let (_, g, _) = velocity_motion(&a.to_vector(), &self.control);
@@ -72,8 +98,17 @@ pub struct RangeBearingFactor {
 }
 
 impl RangeBearingFactor {
-    pub fn new(pose: Key, landmark: Key, measurement: RangeBearing, information: Matrix2<f64>) -> Self {
-        Self { keys: [pose, landmark], measurement, information }
+    pub fn new(
+        pose: Key,
+        landmark: Key,
+        measurement: RangeBearing,
+        information: Matrix2<f64>,
+    ) -> Self {
+        Self {
+            keys: [pose, landmark],
+            measurement,
+            information,
+        }
     }
 }
 
@@ -90,13 +125,24 @@ impl Factor for RangeBearingFactor {
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
         let (z, _, _) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
-        r.copy_from_slice(&[z.range - self.measurement.range, wrap_angle(z.bearing - self.measurement.bearing)]);
+        r.copy_from_slice(&[
+            z.range - self.measurement.range,
+            wrap_angle(z.bearing - self.measurement.bearing),
+        ]);
         Ok(())
     }
-    fn linearize(&self, vars: &[Variable], r: &mut [f64], jacobian: &mut [f64]) -> Result<(), FactorError> {
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
         let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
         let (z, hx, hm) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
-        r.copy_from_slice(&[z.range - self.measurement.range, wrap_angle(z.bearing - self.measurement.bearing)]);
+        r.copy_from_slice(&[
+            z.range - self.measurement.range,
+            wrap_angle(z.bearing - self.measurement.bearing),
+        ]);
         let jx = hx * tangent_to_world(x);
         jacobian[..6].copy_from_slice(jx.as_slice());
         jacobian[6..].copy_from_slice(hm.as_slice());

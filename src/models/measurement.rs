@@ -28,20 +28,31 @@ pub struct RangeBearingNoise {
 
 impl RangeBearingNoise {
     pub fn covariance(&self) -> Matrix2<f64> {
-        Matrix2::new(self.sigma_range.powi(2), 0.0, 0.0, self.sigma_bearing.powi(2))
+        Matrix2::new(
+            self.sigma_range.powi(2),
+            0.0,
+            0.0,
+            self.sigma_bearing.powi(2),
+        )
     }
 }
 
 /// `h(x, m)` with `H_x = ∂h/∂x = [[−δx/r, −δy/r, 0], [δy/q, −δx/q, −1]]` and
 /// `H_m = ∂h/∂m = [[δx/r, δy/r], [−δy/q, δx/q]]`. `None` when the landmark sits on the robot.
-pub fn range_bearing(x: &Vector3<f64>, m: &Vector2<f64>) -> Option<(RangeBearing, Matrix2x3<f64>, Matrix2<f64>)> {
+pub fn range_bearing(
+    x: &Vector3<f64>,
+    m: &Vector2<f64>,
+) -> Option<(RangeBearing, Matrix2x3<f64>, Matrix2<f64>)> {
     let (dx, dy) = (m.x - x.x, m.y - x.y);
     let q = dx * dx + dy * dy;
     if q < 1e-18 {
         return None;
     }
     let r = q.sqrt();
-    let z = RangeBearing { range: r, bearing: wrap_angle(dy.atan2(dx) - x.z) };
+    let z = RangeBearing {
+        range: r,
+        bearing: wrap_angle(dy.atan2(dx) - x.z),
+    };
     let hx = Matrix2x3::new(-dx / r, -dy / r, 0.0, dy / q, -dx / q, -1.0);
     let hm = Matrix2::new(dx / r, dy / r, -dy / q, dx / q);
     Some((z, hx, hm))
@@ -49,7 +60,10 @@ pub fn range_bearing(x: &Vector3<f64>, m: &Vector2<f64>) -> Option<(RangeBearing
 
 /// The landmark position that explains `z` from `x`: `m = t + r (cos(θ + φ), sin(θ + φ))`,
 /// with `∂m/∂x` and `∂m/∂z` (for initialising a new landmark and its covariance).
-pub fn inverse_range_bearing(x: &Vector3<f64>, z: &RangeBearing) -> (Vector2<f64>, Matrix2x3<f64>, Matrix2<f64>) {
+pub fn inverse_range_bearing(
+    x: &Vector3<f64>,
+    z: &RangeBearing,
+) -> (Vector2<f64>, Matrix2x3<f64>, Matrix2<f64>) {
     let (s, c) = (x.z + z.bearing).sin_cos();
     let m = Vector2::new(x.x + z.range * c, x.y + z.range * s);
     let jx = Matrix2x3::new(1.0, 0.0, -z.range * s, 0.0, 1.0, z.range * c);

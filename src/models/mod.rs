@@ -9,7 +9,10 @@ mod measurement;
 mod motion;
 
 pub use measurement::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
-pub use motion::{DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise, differential_drive, odometry_motion, velocity_motion};
+pub use motion::{
+    DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise,
+    differential_drive, odometry_motion, velocity_motion,
+};
 
 use nalgebra::Vector3;
 

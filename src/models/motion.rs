@@ -45,7 +45,10 @@ fn sinc(h: f64) -> (f64, f64) {
 /// written as `Δx = vΔt cos(θ + ωΔt/2) sinc(ωΔt/2)` (and `sin` for Δy), which is exact and
 /// has the straight-line limit `ω → 0` without a division by zero.
 /// Returns `(x', G = ∂x'/∂x, V = ∂x'/∂(v, ω))`.
-pub fn velocity_motion(x: &Vector3<f64>, u: &VelocityControl) -> (Vector3<f64>, Matrix3<f64>, Matrix3x2<f64>) {
+pub fn velocity_motion(
+    x: &Vector3<f64>,
+    u: &VelocityControl,
+) -> (Vector3<f64>, Matrix3<f64>, Matrix3x2<f64>) {
     let h = u.omega * u.dt / 2.0;
     let (s, ds) = sinc(h);
     let (sn, c) = (x.z + h).sin_cos();
@@ -55,7 +58,14 @@ pub fn velocity_motion(x: &Vector3<f64>, u: &VelocityControl) -> (Vector3<f64>, 
     let g = Matrix3::new(1.0, 0.0, -dy, 0.0, 1.0, dx, 0.0, 0.0, 1.0);
     // ∂/∂ω: h' = Δt/2 moves both the angle θ + h and sinc(h).
     let half = u.dt / 2.0;
-    let v = Matrix3x2::new(u.dt * c * s, d * (-sn * half * s + c * ds * half), u.dt * sn * s, d * (c * half * s + sn * ds * half), 0.0, u.dt);
+    let v = Matrix3x2::new(
+        u.dt * c * s,
+        d * (-sn * half * s + c * ds * half),
+        u.dt * sn * s,
+        d * (c * half * s + sn * ds * half),
+        0.0,
+        u.dt,
+    );
     (next, g, v)
 }
 
@@ -82,21 +92,55 @@ impl OdometryMotion {
     pub fn between(from: &Vector3<f64>, to: &Vector3<f64>) -> Self {
         let (dx, dy) = (to.x - from.x, to.y - from.y);
         let trans = (dx * dx + dy * dy).sqrt();
-        let rot1 = if trans < MIN_TRANSLATION { 0.0 } else { wrap_angle(dy.atan2(dx) - from.z) };
-        OdometryMotion { rot1, trans, rot2: wrap_angle(to.z - from.z - rot1) }
+        let rot1 = if trans < MIN_TRANSLATION {
+            0.0
+        } else {
+            wrap_angle(dy.atan2(dx) - from.z)
+        };
+        OdometryMotion {
+            rot1,
+            trans,
+            rot2: wrap_angle(to.z - from.z - rot1),
+        }
     }
 
     /// Jacobians of [`OdometryMotion::between`] with respect to `from` and `to` (rows: rot1,
     /// trans, rot2). At zero translation the rot1 row is zero, like the value.
-    pub fn between_jacobians(from: &Vector3<f64>, to: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>) {
+    pub fn between_jacobians(
+        from: &Vector3<f64>,
+        to: &Vector3<f64>,
+    ) -> (Matrix3<f64>, Matrix3<f64>) {
         let (dx, dy) = (to.x - from.x, to.y - from.y);
         let q = dx * dx + dy * dy;
         let r = q.sqrt();
         if r < MIN_TRANSLATION {
-            return (Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0), Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0));
+            return (
+                Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0),
+                Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+            );
         }
-        let j_from = Matrix3::new(dy / q, -dx / q, -1.0, -dx / r, -dy / r, 0.0, -dy / q, dx / q, 0.0);
-        let j_to = Matrix3::new(-dy / q, dx / q, 0.0, dx / r, dy / r, 0.0, dy / q, -dx / q, 1.0);
+        let j_from = Matrix3::new(
+            dy / q,
+            -dx / q,
+            -1.0,
+            -dx / r,
+            -dy / r,
+            0.0,
+            -dy / q,
+            dx / q,
+            0.0,
+        );
+        let j_to = Matrix3::new(
+            -dy / q,
+            dx / q,
+            0.0,
+            dx / r,
+            dy / r,
+            0.0,
+            dy / q,
+            -dx / q,
+            1.0,
+        );
         (j_from, j_to)
     }
 
@@ -110,15 +154,26 @@ impl OdometryNoise {
     pub fn covariance(&self, u: &OdometryMotion) -> Matrix3<f64> {
         let a = self.alpha;
         let (r1, t, r2) = (u.rot1 * u.rot1, u.trans * u.trans, u.rot2 * u.rot2);
-        Matrix3::from_diagonal(&Vector3::new(a[0] * r1 + a[1] * t, a[2] * t + a[3] * (r1 + r2), a[0] * r2 + a[1] * t))
+        Matrix3::from_diagonal(&Vector3::new(
+            a[0] * r1 + a[1] * t,
+            a[2] * t + a[3] * (r1 + r2),
+            a[0] * r2 + a[1] * t,
+        ))
     }
 }
 
 /// The odometry motion model: `x' = x + δtrans cos(θ + δrot1)`, `y' = y + δtrans sin(θ + δrot1)`,
 /// `θ' = θ + δrot1 + δrot2`. Returns `(x', G = ∂x'/∂x, V = ∂x'/∂u)`.
-pub fn odometry_motion(x: &Vector3<f64>, u: &OdometryMotion) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+pub fn odometry_motion(
+    x: &Vector3<f64>,
+    u: &OdometryMotion,
+) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
     let (s, c) = (x.z + u.rot1).sin_cos();
-    let next = Vector3::new(x.x + u.trans * c, x.y + u.trans * s, wrap_angle(x.z + u.rot1 + u.rot2));
+    let next = Vector3::new(
+        x.x + u.trans * c,
+        x.y + u.trans * s,
+        wrap_angle(x.z + u.rot1 + u.rot2),
+    );
     let g = Matrix3::new(1.0, 0.0, -u.trans * s, 0.0, 1.0, u.trans * c, 0.0, 0.0, 1.0);
     let v = Matrix3::new(-u.trans * s, c, 0.0, u.trans * c, s, 0.0, 1.0, 0.0, 1.0);
     (next, g, v)
@@ -137,7 +192,13 @@ pub struct DifferentialDrive {
 /// `Δθ = (Δs_r − Δs_l)/b`, `x' = x + Δs cos(θ + Δθ/2)`, `y' = y + Δs sin(θ + Δθ/2)`, `θ' = θ + Δθ`,
 /// and the covariance by the error propagation law
 /// `Σ' = F_p Σ F_pᵀ + F_Δ diag(k_r|Δs_r|, k_l|Δs_l|) F_Δᵀ`.
-pub fn differential_drive(robot: &DifferentialDrive, x: &Vector3<f64>, covariance: &Matrix3<f64>, ds_right: f64, ds_left: f64) -> (Vector3<f64>, Matrix3<f64>) {
+pub fn differential_drive(
+    robot: &DifferentialDrive,
+    x: &Vector3<f64>,
+    covariance: &Matrix3<f64>,
+    ds_right: f64,
+    ds_left: f64,
+) -> (Vector3<f64>, Matrix3<f64>) {
     let b = robot.wheel_base;
     let ds = (ds_right + ds_left) / 2.0;
     let dth = (ds_right - ds_left) / b;
@@ -145,9 +206,24 @@ pub fn differential_drive(robot: &DifferentialDrive, x: &Vector3<f64>, covarianc
     let next = Vector3::new(x.x + ds * c, x.y + ds * s, wrap_angle(x.z + dth));
     let f_p = Matrix3::new(1.0, 0.0, -ds * s, 0.0, 1.0, ds * c, 0.0, 0.0, 1.0);
     let k = ds / (2.0 * b);
-    let f_d = Matrix3x2::new(0.5 * c - k * s, 0.5 * c + k * s, 0.5 * s + k * c, 0.5 * s - k * c, 1.0 / b, -1.0 / b);
-    let wheel = Matrix2::new(robot.k_right * ds_right.abs(), 0.0, 0.0, robot.k_left * ds_left.abs());
-    (next, f_p * covariance * f_p.transpose() + f_d * wheel * f_d.transpose())
+    let f_d = Matrix3x2::new(
+        0.5 * c - k * s,
+        0.5 * c + k * s,
+        0.5 * s + k * c,
+        0.5 * s - k * c,
+        1.0 / b,
+        -1.0 / b,
+    );
+    let wheel = Matrix2::new(
+        robot.k_right * ds_right.abs(),
+        0.0,
+        0.0,
+        robot.k_left * ds_left.abs(),
+    );
+    (
+        next,
+        f_p * covariance * f_p.transpose() + f_d * wheel * f_d.transpose(),
+    )
 }
 
 #[cfg(test)]
@@ -157,7 +233,10 @@ mod tests {
 
     const H: f64 = 1e-6;
 
-    fn fd_columns<const C: usize>(f: impl Fn(&nalgebra::SVector<f64, C>) -> Vector3<f64>, at: &nalgebra::SVector<f64, C>) -> nalgebra::SMatrix<f64, 3, C> {
+    fn fd_columns<const C: usize>(
+        f: impl Fn(&nalgebra::SVector<f64, C>) -> Vector3<f64>,
+        at: &nalgebra::SVector<f64, C>,
+    ) -> nalgebra::SMatrix<f64, 3, C> {
         let mut j = nalgebra::SMatrix::<f64, 3, C>::zeros();
         for k in 0..C {
             let mut d = nalgebra::SVector::<f64, C>::zeros();
@@ -201,21 +280,42 @@ mod tests {
 
     #[test]
     fn straight_line_limit_and_full_circle() {
-        let (p, _, _) = velocity_motion(&Vector3::zeros(), &VelocityControl { v: 1.0, omega: 0.0, dt: 2.0 });
+        let (p, _, _) = velocity_motion(
+            &Vector3::zeros(),
+            &VelocityControl {
+                v: 1.0,
+                omega: 0.0,
+                dt: 2.0,
+            },
+        );
         assert!((p - Vector3::new(2.0, 0.0, 0.0)).norm() < 1e-15);
         // Quarter circle of radius 1: v = 1, ω = 1, t = π/2 ends at (1, 1, π/2).
-        let (p, _, _) = velocity_motion(&Vector3::zeros(), &VelocityControl { v: 1.0, omega: 1.0, dt: std::f64::consts::FRAC_PI_2 });
+        let (p, _, _) = velocity_motion(
+            &Vector3::zeros(),
+            &VelocityControl {
+                v: 1.0,
+                omega: 1.0,
+                dt: std::f64::consts::FRAC_PI_2,
+            },
+        );
         assert!((p - Vector3::new(1.0, 1.0, std::f64::consts::FRAC_PI_2)).norm() < 1e-12);
     }
 
     #[test]
     fn differential_drive_propagates_wheel_noise() {
-        let robot = DifferentialDrive { wheel_base: 0.5, k_right: 0.01, k_left: 0.01 };
+        let robot = DifferentialDrive {
+            wheel_base: 0.5,
+            k_right: 0.01,
+            k_left: 0.01,
+        };
         let (p, cov) = differential_drive(&robot, &Vector3::zeros(), &Matrix3::zeros(), 1.0, 1.0);
         assert!((p - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-15);
         // Equal wheel noise on a straight line: along-track variance (k/4)(|Δs_r|+|Δs_l|) = 0.005,
         // heading variance (k_r + k_l)/b² = 0.08.
-        assert!((cov[(0, 0)] - 0.005).abs() < 1e-15 && (cov[(2, 2)] - 0.08).abs() < 1e-12, "{cov}");
+        assert!(
+            (cov[(0, 0)] - 0.005).abs() < 1e-15 && (cov[(2, 2)] - 0.08).abs() < 1e-12,
+            "{cov}"
+        );
         assert!(cov.symmetric_eigenvalues().iter().all(|&l| l >= -1e-15));
     }
 }

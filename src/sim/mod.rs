@@ -1,7 +1,9 @@
 //! Seeded simulators: same seed, bit-identical output.
 
+mod graph;
 mod pose_graph;
 mod slam_run;
 
+pub use graph::{RunGraph, factor_graph_from_run};
 pub use pose_graph::{PoseGraphWorld, generate_pose_graph};
 pub use slam_run::{LandmarkLayout, Sighting, SimConfig, SimRun, Step, TrajectoryShape, simulate};

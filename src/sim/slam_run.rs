@@ -10,7 +10,9 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{SE2, wrap_angle};
-use crate::models::{RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoise, range_bearing, velocity_motion};
+use crate::models::{
+    RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoise, range_bearing, velocity_motion,
+};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -74,9 +76,14 @@ impl Default for SimConfig {
             size: 10.0,
             max_range: 6.0,
             field_of_view: std::f64::consts::PI,
-            motion_noise: VelocityNoise { alpha: [0.05, 0.01, 0.01, 0.05] },
+            motion_noise: VelocityNoise {
+                alpha: [0.05, 0.01, 0.01, 0.05],
+            },
             motion_floor: 0.002,
-            measurement_noise: RangeBearingNoise { sigma_range: 0.1, sigma_bearing: 0.02 },
+            measurement_noise: RangeBearingNoise {
+                sigma_range: 0.1,
+                sigma_bearing: 0.02,
+            },
             detection_probability: 1.0,
             clutter: 0.0,
         }
@@ -85,9 +92,14 @@ impl Default for SimConfig {
 
 impl SimConfig {
     /// The motion covariance `R = V M Vᵀ + σ² I` of a command at a pose, as the estimators use it.
-    pub fn motion_covariance(&self, pose: &Vector3<f64>, control: &VelocityControl) -> Matrix3<f64> {
+    pub fn motion_covariance(
+        &self,
+        pose: &Vector3<f64>,
+        control: &VelocityControl,
+    ) -> Matrix3<f64> {
         let (_, _, v) = velocity_motion(pose, control);
-        v * self.motion_noise.covariance(control) * v.transpose() + Matrix3::identity() * self.motion_floor.powi(2)
+        v * self.motion_noise.covariance(control) * v.transpose()
+            + Matrix3::identity() * self.motion_floor.powi(2)
     }
 }
 
@@ -125,7 +137,11 @@ fn command(config: &SimConfig, k: usize) -> VelocityControl {
         TrajectoryShape::Loop => v / r,
         TrajectoryShape::FigureEight => {
             let circle = std::f64::consts::TAU * r / v;
-            if ((t / circle) as usize).is_multiple_of(2) { v / r } else { -v / r }
+            if ((t / circle) as usize).is_multiple_of(2) {
+                v / r
+            } else {
+                -v / r
+            }
         }
         TrajectoryShape::LawnMower => {
             // Legs of length `size`, U-turns of radius w/2 with w = max_range (rows a sensor
@@ -135,7 +151,13 @@ fn command(config: &SimConfig, k: usize) -> VelocityControl {
             let period = leg + turn;
             let n = (t / period) as usize;
             let in_leg = t - n as f64 * period < leg;
-            let sign = if (n % 8) < 4 { if n % 2 == 0 { 1.0 } else { -1.0 } } else if n % 2 == 0 { -1.0 } else { 1.0 };
+            let sign = if (n % 8) < 4 {
+                if n % 2 == 0 { 1.0 } else { -1.0 }
+            } else if n % 2 == 0 {
+                -1.0
+            } else {
+                1.0
+            };
             if in_leg { 0.0 } else { sign * 2.0 * v / w }
         }
     };
@@ -145,7 +167,10 @@ fn command(config: &SimConfig, k: usize) -> VelocityControl {
 fn landmarks(config: &SimConfig, path: &[SE2], rng: &mut StdRng) -> Vec<[f64; 2]> {
     let n = config.landmarks;
     let margin = config.max_range / 2.0;
-    let (mut lo, mut hi) = (Vector2::repeat(f64::INFINITY), Vector2::repeat(f64::NEG_INFINITY));
+    let (mut lo, mut hi) = (
+        Vector2::repeat(f64::INFINITY),
+        Vector2::repeat(f64::NEG_INFINITY),
+    );
     for p in path {
         lo = lo.inf(&p.t);
         hi = hi.sup(&p.t);
@@ -153,13 +178,16 @@ fn landmarks(config: &SimConfig, path: &[SE2], rng: &mut StdRng) -> Vec<[f64; 2]
     lo -= Vector2::repeat(margin);
     hi += Vector2::repeat(margin);
     match config.layout {
-        LandmarkLayout::Random => (0..n).map(|_| [rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y)]).collect(),
+        LandmarkLayout::Random => (0..n)
+            .map(|_| [rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y)])
+            .collect(),
         LandmarkLayout::Grid => {
             let side = (n as f64).sqrt().ceil() as usize;
             (0..n)
                 .map(|k| {
                     let (i, j) = (k % side, k / side);
-                    let f = |a: f64, b: f64, idx: usize| a + (b - a) * (idx as f64 + 0.5) / side as f64;
+                    let f =
+                        |a: f64, b: f64, idx: usize| a + (b - a) * (idx as f64 + 0.5) / side as f64;
                     [f(lo.x, hi.x, i), f(lo.y, hi.y, j)]
                 })
                 .collect()
@@ -172,7 +200,8 @@ fn landmarks(config: &SimConfig, path: &[SE2], rng: &mut StdRng) -> Vec<[f64; 2]
                     let p = path[(k * path.len()) / n.max(1)];
                     let side = if k % 2 == 0 { 1.0 } else { -1.0 };
                     let normal = Vector2::new(-p.theta.sin(), p.theta.cos()) * side * half_width;
-                    let jitter = Vector2::new(rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2));
+                    let jitter =
+                        Vector2::new(rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2));
                     let m = p.t + normal + jitter;
                     [m.x, m.y]
                 })
@@ -191,11 +220,19 @@ pub fn simulate(config: &SimConfig) -> SimRun {
     for k in 0..config.steps {
         let u = command(config, k);
         let m = config.motion_noise.covariance(&u);
-        let actual = VelocityControl { v: u.v + m[(0, 0)].sqrt() * unit.sample(&mut rng), omega: u.omega + m[(1, 1)].sqrt() * unit.sample(&mut rng), dt: u.dt };
+        let actual = VelocityControl {
+            v: u.v + m[(0, 0)].sqrt() * unit.sample(&mut rng),
+            omega: u.omega + m[(1, 1)].sqrt() * unit.sample(&mut rng),
+            dt: u.dt,
+        };
         let last = true_poses[k].to_vector();
         let (next, _, _) = velocity_motion(&last, &actual);
         let f = config.motion_floor;
-        true_poses.push(SE2::new(next.x + f * unit.sample(&mut rng), next.y + f * unit.sample(&mut rng), next.z + f * unit.sample(&mut rng)));
+        true_poses.push(SE2::new(
+            next.x + f * unit.sample(&mut rng),
+            next.y + f * unit.sample(&mut rng),
+            next.z + f * unit.sample(&mut rng),
+        ));
         controls.push(u);
     }
     let world = landmarks(config, &true_poses, &mut rng);
@@ -205,23 +242,43 @@ pub fn simulate(config: &SimConfig) -> SimRun {
         let x = true_poses[k + 1].to_vector();
         let mut sightings = Vec::new();
         for (id, m) in world.iter().enumerate() {
-            let Some((z, _, _)) = range_bearing(&x, &Vector2::new(m[0], m[1])) else { continue };
+            let Some((z, _, _)) = range_bearing(&x, &Vector2::new(m[0], m[1])) else {
+                continue;
+            };
             if z.range > config.max_range || z.bearing.abs() > config.field_of_view / 2.0 {
                 continue;
             }
             if rng.random::<f64>() >= config.detection_probability {
                 continue;
             }
-            let noisy = RangeBearing { range: (z.range + noise.sigma_range * unit.sample(&mut rng)).max(0.0), bearing: wrap_angle(z.bearing + noise.sigma_bearing * unit.sample(&mut rng)) };
-            sightings.push(Sighting { landmark: Some(id), z: noisy });
+            let noisy = RangeBearing {
+                range: (z.range + noise.sigma_range * unit.sample(&mut rng)).max(0.0),
+                bearing: wrap_angle(z.bearing + noise.sigma_bearing * unit.sample(&mut rng)),
+            };
+            sightings.push(Sighting {
+                landmark: Some(id),
+                z: noisy,
+            });
             if rng.random::<f64>() < config.clutter {
-                let z = RangeBearing { range: rng.random_range(0.0..config.max_range), bearing: rng.random_range(-config.field_of_view / 2.0..=config.field_of_view / 2.0) };
+                let z = RangeBearing {
+                    range: rng.random_range(0.0..config.max_range),
+                    bearing: rng
+                        .random_range(-config.field_of_view / 2.0..=config.field_of_view / 2.0),
+                };
                 sightings.push(Sighting { landmark: None, z });
             }
         }
-        steps.push(Step { control: u, sightings });
+        steps.push(Step {
+            control: u,
+            sightings,
+        });
     }
-    SimRun { config: config.clone(), landmarks: world, true_poses, steps }
+    SimRun {
+        config: config.clone(),
+        landmarks: world,
+        true_poses,
+        steps,
+    }
 }
 
 #[cfg(test)]
@@ -230,22 +287,48 @@ mod tests {
 
     #[test]
     fn same_seed_same_run_and_sightings_respect_the_sensor() {
-        for trajectory in [TrajectoryShape::Loop, TrajectoryShape::FigureEight, TrajectoryShape::LawnMower] {
-            for layout in [LandmarkLayout::Random, LandmarkLayout::Grid, LandmarkLayout::Corridor] {
-                let config = SimConfig { trajectory, layout, steps: 300, clutter: 0.1, detection_probability: 0.9, ..SimConfig::default() };
+        for trajectory in [
+            TrajectoryShape::Loop,
+            TrajectoryShape::FigureEight,
+            TrajectoryShape::LawnMower,
+        ] {
+            for layout in [
+                LandmarkLayout::Random,
+                LandmarkLayout::Grid,
+                LandmarkLayout::Corridor,
+            ] {
+                let config = SimConfig {
+                    trajectory,
+                    layout,
+                    steps: 300,
+                    clutter: 0.1,
+                    detection_probability: 0.9,
+                    ..SimConfig::default()
+                };
                 let run = simulate(&config);
                 assert_eq!(run, simulate(&config));
                 assert_eq!(run.true_poses.len(), 301);
                 assert_eq!(run.landmarks.len(), config.landmarks);
-                let (real, clutter): (Vec<&Sighting>, Vec<&Sighting>) = run.steps.iter().flat_map(|s| &s.sightings).partition(|s| s.landmark.is_some());
+                let (real, clutter): (Vec<&Sighting>, Vec<&Sighting>) = run
+                    .steps
+                    .iter()
+                    .flat_map(|s| &s.sightings)
+                    .partition(|s| s.landmark.is_some());
                 assert!(!real.is_empty(), "{trajectory:?} {layout:?} sees nothing");
                 assert!(!clutter.is_empty());
                 for s in run.steps.iter().flat_map(|s| &s.sightings) {
-                    assert!(s.z.range >= 0.0 && s.z.range <= config.max_range + 1.0 && s.z.bearing.abs() <= config.field_of_view / 2.0 + 0.2);
+                    assert!(
+                        s.z.range >= 0.0
+                            && s.z.range <= config.max_range + 1.0
+                            && s.z.bearing.abs() <= config.field_of_view / 2.0 + 0.2
+                    );
                 }
             }
         }
-        let other = simulate(&SimConfig { seed: 2, ..SimConfig::default() });
+        let other = simulate(&SimConfig {
+            seed: 2,
+            ..SimConfig::default()
+        });
         assert_ne!(other, simulate(&SimConfig::default()));
     }
 }

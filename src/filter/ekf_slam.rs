@@ -1,0 +1,600 @@
+//! EKF-SLAM (Probabilistic Robotics ch. 10): the joint Gaussian over the robot pose and all
+//! landmarks, `μ = (x, y, θ, m₁ₓ, m₁ᵧ, …)`, `Σ` dense.
+//!
+//! - Motion (`EKF_SLAM` lines 2–5): only the robot block and the robot–landmark cross terms
+//!   change, `Σ_rr ← G Σ_rr Gᵀ + R`, `Σ_rm ← G Σ_rm`: O(N).
+//! - Correction: `S = H Σ Hᵀ + Q`, `K = Σ Hᵀ S⁻¹`, `μ ← μ + K (z − ẑ)`, and the Joseph form
+//!   `Σ ← (I − K H) Σ (I − K H)ᵀ + K Q Kᵀ`, evaluated in O(N²) through `P = H Σ` (H has five
+//!   non-zero columns): `Σ − K P − Pᵀ Kᵀ + K S Kᵀ`, then symmetrised.
+//! - New landmarks are initialised with the inverse measurement model and its full
+//!   cross-covariance (`Σ_mm = Jₓ Σ_rr Jₓᵀ + J_z Q J_zᵀ`, `Σ_m· = Jₓ Σ_r·`).
+//! - `Correspondence::Known` is `EKF_SLAM_known_correspondences` (Table 10.1);
+//!   `Correspondence::MaximumLikelihood` is `EKF_SLAM` with unknown correspondences (Table 10.2):
+//!   nearest neighbour in Mahalanobis distance with a gate, plus a provisional landmark list
+//!   and a landmark existence counter against spurious sightings (the lecture notes' remedies).
+
+use nalgebra::{DMatrix, DVector, Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{SE2, wrap_angle};
+use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
+
+/// Data association settings for unknown correspondences.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AssociationOptions {
+    /// Mahalanobis gate for accepting an association (chi-square, 2 dof; 9.21 = 99 %).
+    pub gate: f64,
+    /// A sighting farther than this from every landmark starts a provisional landmark.
+    pub new_landmark: f64,
+    /// Consistent sightings before a provisional landmark joins the map.
+    pub confirmations: usize,
+    /// A provisional landmark not seen again for this many steps is forgotten.
+    pub provisional_timeout: usize,
+    /// Existence counter cap; the counter drops by one each step a mapped landmark should have
+    /// been seen but was not, and the landmark is removed below zero.
+    pub max_existence: i32,
+    /// The sensor's range and full field of view, to tell when a landmark should be seen.
+    pub max_range: f64,
+    pub field_of_view: f64,
+}
+
+impl Default for AssociationOptions {
+    fn default() -> Self {
+        Self {
+            gate: 9.21,
+            new_landmark: 25.0,
+            confirmations: 3,
+            provisional_timeout: 20,
+            max_existence: 6,
+            max_range: 6.0,
+            field_of_view: std::f64::consts::PI,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Correspondence {
+    Known,
+    MaximumLikelihood(AssociationOptions),
+}
+
+/// One sighting given to the filter; `landmark` is the correspondence when it is known.
+#[derive(Clone, Copy, Debug)]
+pub struct Observation {
+    pub z: RangeBearing,
+    pub landmark: Option<usize>,
+}
+
+/// A landmark in the state.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct MapLandmark {
+    /// The external id (known correspondences) or a running number (unknown).
+    pub id: usize,
+    existence: i32,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Provisional {
+    position: Vector2<f64>,
+    covariance: Matrix2<f64>,
+    sightings: usize,
+    last_seen: usize,
+    id: usize,
+}
+
+/// What the filter did with one sighting; landmarks are named by their id (a provisional
+/// landmark keeps its id when it joins the map).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Association {
+    /// Used to correct the state with this mapped landmark.
+    Mapped(usize),
+    /// Matched this provisional landmark.
+    Provisional(usize),
+    /// Started this landmark (provisional with unknown correspondences, mapped with known ones).
+    New(usize),
+    /// Ambiguous or unusable: ignored.
+    Ignored,
+}
+
+/// Association quality against the ground truth. Each landmark is labelled with the true
+/// landmark behind most of the sightings it was given; an association is correct when the
+/// sighting's truth is that label.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct AssociationStats {
+    pub real_sightings: usize,
+    pub clutter_sightings: usize,
+    pub associations: usize,
+    pub correct_associations: usize,
+    pub clutter_associated: usize,
+    pub landmarks_created: usize,
+    pub landmarks_removed: usize,
+}
+
+impl AssociationStats {
+    /// Correct associations over all associations.
+    pub fn precision(&self) -> f64 {
+        if self.associations == 0 {
+            1.0
+        } else {
+            self.correct_associations as f64 / self.associations as f64
+        }
+    }
+
+    /// Correct associations over real sightings.
+    pub fn recall(&self) -> f64 {
+        if self.real_sightings == 0 {
+            1.0
+        } else {
+            self.correct_associations as f64 / self.real_sightings as f64
+        }
+    }
+}
+
+/// Majority truth label of every landmark id that the decisions name.
+pub fn landmark_labels(
+    decisions: &[(Option<usize>, Association)],
+) -> std::collections::HashMap<usize, Option<usize>> {
+    let mut votes: std::collections::HashMap<
+        usize,
+        std::collections::HashMap<Option<usize>, usize>,
+    > = Default::default();
+    for (truth, d) in decisions {
+        if let Association::Mapped(id) | Association::Provisional(id) | Association::New(id) = d {
+            *votes.entry(*id).or_default().entry(*truth).or_default() += 1;
+        }
+    }
+    votes
+        .into_iter()
+        .map(|(id, v)| {
+            (
+                id,
+                v.into_iter()
+                    .max_by_key(|(label, n)| (*n, label.is_some()))
+                    .map(|(l, _)| l)
+                    .flatten(),
+            )
+        })
+        .collect()
+}
+
+/// Scores `(truth, decision)` pairs.
+pub fn score_associations(
+    decisions: &[(Option<usize>, Association)],
+    created: usize,
+    removed: usize,
+) -> AssociationStats {
+    let labels = landmark_labels(decisions);
+    let mut stats = AssociationStats {
+        landmarks_created: created,
+        landmarks_removed: removed,
+        ..Default::default()
+    };
+    for (truth, d) in decisions {
+        if truth.is_some() {
+            stats.real_sightings += 1
+        } else {
+            stats.clutter_sightings += 1
+        }
+        if let Association::Mapped(id) | Association::Provisional(id) = d {
+            stats.associations += 1;
+            if truth.is_none() {
+                stats.clutter_associated += 1;
+            } else if labels.get(id).copied().flatten() == *truth {
+                stats.correct_associations += 1;
+            }
+        }
+    }
+    stats
+}
+
+/// The EKF-SLAM estimator.
+pub struct EkfSlam {
+    mean: DVector<f64>,
+    covariance: DMatrix<f64>,
+    landmarks: Vec<MapLandmark>,
+    provisional: Vec<Provisional>,
+    noise: RangeBearingNoise,
+    correspondence: Correspondence,
+    step: usize,
+    next_id: usize,
+    created: usize,
+    removed: usize,
+}
+
+/// The 2×2 innovation covariance and the blocks needed for landmark `j` (robot + landmark only).
+struct Prediction {
+    z: RangeBearing,
+    hx: Matrix2x3<f64>,
+    hm: Matrix2<f64>,
+    s: Matrix2<f64>,
+}
+
+fn innovation(z: &RangeBearing, predicted: &RangeBearing) -> Vector2<f64> {
+    Vector2::new(
+        z.range - predicted.range,
+        wrap_angle(z.bearing - predicted.bearing),
+    )
+}
+
+impl EkfSlam {
+    /// Starts at a known pose with covariance `initial_covariance` and no landmarks.
+    pub fn new(
+        initial: &SE2,
+        initial_covariance: Matrix3<f64>,
+        noise: RangeBearingNoise,
+        correspondence: Correspondence,
+    ) -> Self {
+        let mut covariance = DMatrix::zeros(3, 3);
+        covariance.copy_from(&initial_covariance);
+        Self {
+            mean: DVector::from_column_slice(initial.to_vector().as_slice()),
+            covariance,
+            landmarks: Vec::new(),
+            provisional: Vec::new(),
+            noise,
+            correspondence,
+            step: 0,
+            next_id: 0,
+            created: 0,
+            removed: 0,
+        }
+    }
+
+    pub fn pose(&self) -> SE2 {
+        SE2::new(self.mean[0], self.mean[1], self.mean[2])
+    }
+
+    pub fn pose_covariance(&self) -> Matrix3<f64> {
+        self.covariance.fixed_view::<3, 3>(0, 0).into_owned()
+    }
+
+    pub fn mean(&self) -> &DVector<f64> {
+        &self.mean
+    }
+
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        &self.covariance
+    }
+
+    pub fn landmarks(&self) -> &[MapLandmark] {
+        &self.landmarks
+    }
+
+    /// Position and covariance of the k-th mapped landmark.
+    pub fn landmark(&self, k: usize) -> (Vector2<f64>, Matrix2<f64>) {
+        let o = 3 + 2 * k;
+        (
+            Vector2::new(self.mean[o], self.mean[o + 1]),
+            self.covariance.fixed_view::<2, 2>(o, o).into_owned(),
+        )
+    }
+
+    /// Landmarks added to and removed from the map so far.
+    pub fn landmark_counts(&self) -> (usize, usize) {
+        (self.created, self.removed)
+    }
+
+    /// The motion update given the model's output: new robot mean `g(u, μ)`, `G = ∂g/∂x` and
+    /// the motion covariance `R` in state space (`V M Vᵀ` plus any floor).
+    pub fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>) {
+        let n = self.mean.len();
+        self.mean[0] = robot.x;
+        self.mean[1] = robot.y;
+        self.mean[2] = wrap_angle(robot.z);
+        let rr = self.pose_covariance();
+        self.covariance
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(g * rr * g.transpose() + r));
+        if n > 3 {
+            let cross = g * self.covariance.view((0, 3), (3, n - 3));
+            self.covariance
+                .view_mut((0, 3), (3, n - 3))
+                .copy_from(&cross);
+            self.covariance
+                .view_mut((3, 0), (n - 3, 3))
+                .copy_from(&cross.transpose());
+        }
+        self.step += 1;
+    }
+
+    fn predict_sighting(&self, k: usize) -> Option<Prediction> {
+        let o = 3 + 2 * k;
+        let x = Vector3::new(self.mean[0], self.mean[1], self.mean[2]);
+        let (z, hx, hm) = range_bearing(&x, &Vector2::new(self.mean[o], self.mean[o + 1]))?;
+        let rr = self.pose_covariance();
+        let rm: nalgebra::Matrix3x2<f64> = self.covariance.fixed_view::<3, 2>(0, o).into_owned();
+        let mm: Matrix2<f64> = self.covariance.fixed_view::<2, 2>(o, o).into_owned();
+        let s = hx * rr * hx.transpose()
+            + hx * rm * hm.transpose()
+            + hm * rm.transpose() * hx.transpose()
+            + hm * mm * hm.transpose()
+            + self.noise.covariance();
+        Some(Prediction { z, hx, hm, s })
+    }
+
+    /// The EKF correction with the sighting of mapped landmark `k`.
+    fn correct_with(&mut self, k: usize, z: &RangeBearing, p: &Prediction) -> bool {
+        let q = self.noise.covariance();
+        self.update(k, &p.hx, &p.hm, &innovation(z, &p.z), &q)
+    }
+
+    /// The EKF correction for a 2D measurement whose Jacobian touches only the robot (`hx`) and
+    /// mapped landmark `k` (`hm`), with innovation `nu` and noise `q`. Returns false (and changes
+    /// nothing) if the innovation covariance is singular.
+    pub fn update(
+        &mut self,
+        k: usize,
+        hx: &Matrix2x3<f64>,
+        hm: &Matrix2<f64>,
+        nu: &Vector2<f64>,
+        q: &Matrix2<f64>,
+    ) -> bool {
+        let n = self.mean.len();
+        let o = 3 + 2 * k;
+        // P = H Σ (2 × n), S = P Hᵀ + Q, K = Pᵀ S⁻¹ (n × 2).
+        let ph: DMatrix<f64> = DMatrix::from_fn(2, n, |r, c| {
+            (0..3)
+                .map(|i| hx[(r, i)] * self.covariance[(i, c)])
+                .sum::<f64>()
+                + (0..2)
+                    .map(|i| hm[(r, i)] * self.covariance[(o + i, c)])
+                    .sum::<f64>()
+        });
+        let s = Matrix2::from_fn(|r, c| {
+            (0..3).map(|i| ph[(r, i)] * hx[(c, i)]).sum::<f64>()
+                + (0..2).map(|i| ph[(r, o + i)] * hm[(c, i)]).sum::<f64>()
+        }) + q;
+        let Some(s_inv) = s.try_inverse() else {
+            return false;
+        };
+        let k_gain = ph.transpose() * s_inv;
+        self.mean += &k_gain * nu;
+        self.mean[2] = wrap_angle(self.mean[2]);
+        // Joseph form: Σ − K P − Pᵀ Kᵀ + K S Kᵀ.
+        let ks = &k_gain * s;
+        for i in 0..2 {
+            let (kc, pr, ksc) = (
+                k_gain.column(i).into_owned(),
+                ph.row(i).transpose(),
+                ks.column(i).into_owned(),
+            );
+            self.covariance.ger(-1.0, &kc, &pr, 1.0);
+            self.covariance.ger(-1.0, &pr, &kc, 1.0);
+            self.covariance.ger(1.0, &ksc, &kc, 1.0);
+        }
+        true
+    }
+
+    /// A filter over a given Gaussian whose state already holds landmarks with external ids `ids`.
+    pub fn from_gaussian(
+        mean: DVector<f64>,
+        covariance: DMatrix<f64>,
+        ids: &[usize],
+        noise: RangeBearingNoise,
+        correspondence: Correspondence,
+    ) -> Self {
+        assert_eq!(
+            mean.len(),
+            3 + 2 * ids.len(),
+            "state is the pose and two entries per landmark"
+        );
+        let landmarks = ids
+            .iter()
+            .map(|&id| MapLandmark { id, existence: 1 })
+            .collect();
+        let next_id = ids.iter().max().map_or(0, |m| m + 1);
+        Self {
+            mean,
+            covariance,
+            landmarks,
+            provisional: Vec::new(),
+            noise,
+            correspondence,
+            step: 0,
+            next_id,
+            created: 0,
+            removed: 0,
+        }
+    }
+
+    /// Appends a landmark initialised from `z` with the full cross-covariance.
+    fn add_landmark(&mut self, z: &RangeBearing, id: usize) {
+        let n = self.mean.len();
+        let x = Vector3::new(self.mean[0], self.mean[1], self.mean[2]);
+        let (m, jx, jz) = inverse_range_bearing(&x, z);
+        let mut mean = self.mean.clone().resize_vertically(n + 2, 0.0);
+        mean[n] = m.x;
+        mean[n + 1] = m.y;
+        let mut cov = self.covariance.clone().resize(n + 2, n + 2, 0.0);
+        let cross: DMatrix<f64> = DMatrix::from_fn(2, n, |r, c| {
+            (0..3).map(|i| jx[(r, i)] * self.covariance[(i, c)]).sum()
+        });
+        cov.view_mut((n, 0), (2, n)).copy_from(&cross);
+        cov.view_mut((0, n), (n, 2)).copy_from(&cross.transpose());
+        let rr = self.pose_covariance();
+        cov.fixed_view_mut::<2, 2>(n, n)
+            .copy_from(&(jx * rr * jx.transpose() + jz * self.noise.covariance() * jz.transpose()));
+        self.mean = mean;
+        self.covariance = cov;
+        self.landmarks.push(MapLandmark { id, existence: 1 });
+        self.created += 1;
+    }
+
+    fn remove_landmark(&mut self, k: usize) {
+        let o = 3 + 2 * k;
+        self.mean = self.mean.clone().remove_rows(o, 2);
+        self.covariance = self
+            .covariance
+            .clone()
+            .remove_rows(o, 2)
+            .remove_columns(o, 2);
+        self.landmarks.remove(k);
+        self.removed += 1;
+    }
+
+    /// Processes the sightings of one step; returns what was done with each.
+    pub fn correct(&mut self, observations: &[Observation]) -> Vec<Association> {
+        let decisions: Vec<Association> = match self.correspondence {
+            Correspondence::Known => observations.iter().map(|o| self.correct_known(o)).collect(),
+            Correspondence::MaximumLikelihood(options) => {
+                self.correct_unknown(observations, &options)
+            }
+        };
+        // Keep Σ exactly symmetric.
+        let sym = (&self.covariance + self.covariance.transpose()) * 0.5;
+        self.covariance = sym;
+        decisions
+    }
+
+    fn correct_known(&mut self, o: &Observation) -> Association {
+        let Some(id) = o.landmark else {
+            return Association::Ignored;
+        };
+        match self.landmarks.iter().position(|l| l.id == id) {
+            None => {
+                self.add_landmark(&o.z, id);
+                Association::New(id)
+            }
+            Some(k) => match self.predict_sighting(k) {
+                Some(p) if self.correct_with(k, &o.z, &p) => Association::Mapped(id),
+                _ => Association::Ignored,
+            },
+        }
+    }
+
+    fn correct_unknown(
+        &mut self,
+        observations: &[Observation],
+        options: &AssociationOptions,
+    ) -> Vec<Association> {
+        let mut seen = vec![false; self.landmarks.len()];
+        let mut decisions = Vec::with_capacity(observations.len());
+        for o in observations {
+            // Nearest mapped landmark in Mahalanobis distance.
+            let mut best: Option<(usize, f64, Prediction)> = None;
+            for k in 0..self.landmarks.len() {
+                let Some(p) = self.predict_sighting(k) else {
+                    continue;
+                };
+                let Some(s_inv) = p.s.try_inverse() else {
+                    continue;
+                };
+                let nu = innovation(&o.z, &p.z);
+                let d2 = (nu.transpose() * s_inv * nu)[(0, 0)];
+                if best.as_ref().is_none_or(|(_, b, _)| d2 < *b) {
+                    best = Some((k, d2, p));
+                }
+            }
+            let best_d2 = best.as_ref().map(|(_, d, _)| *d).unwrap_or(f64::INFINITY);
+            if let Some((k, d2, p)) = best {
+                if d2 < options.gate {
+                    let label = self.landmarks[k].id;
+                    if self.correct_with(k, &o.z, &p) {
+                        seen.resize(self.landmarks.len(), true); // landmarks promoted this step count as seen
+                        seen[k] = true;
+                        let l = &mut self.landmarks[k];
+                        l.existence = (l.existence + 1).min(options.max_existence);
+                        decisions.push(Association::Mapped(label));
+                    } else {
+                        decisions.push(Association::Ignored);
+                    }
+                    continue;
+                }
+            }
+            if best_d2 < options.new_landmark {
+                decisions.push(Association::Ignored);
+                continue;
+            }
+            decisions.push(self.match_provisional(o, options));
+        }
+        seen.resize(self.landmarks.len(), true);
+        self.forget(&seen, options);
+        decisions
+    }
+
+    /// Matches a sighting against the provisional list, promoting or creating as needed.
+    fn match_provisional(&mut self, o: &Observation, options: &AssociationOptions) -> Association {
+        let x = Vector3::new(self.mean[0], self.mean[1], self.mean[2]);
+        let rr = self.pose_covariance();
+        let q = self.noise.covariance();
+        let mut best: Option<(usize, f64)> = None;
+        for (i, p) in self.provisional.iter().enumerate() {
+            let Some((zp, hx, hm)) = range_bearing(&x, &p.position) else {
+                continue;
+            };
+            let s = hx * rr * hx.transpose() + hm * p.covariance * hm.transpose() + q;
+            let Some(s_inv) = s.try_inverse() else {
+                continue;
+            };
+            let nu = innovation(&o.z, &zp);
+            let d2 = (nu.transpose() * s_inv * nu)[(0, 0)];
+            if d2 < options.gate && best.is_none_or(|(_, b)| d2 < b) {
+                best = Some((i, d2));
+            }
+        }
+        match best {
+            Some((i, _)) => {
+                let label = self.provisional[i].id;
+                // Refine the provisional position as a 2D Kalman update (robot taken as known).
+                let p = &mut self.provisional[i];
+                if let Some((zp, hx, hm)) = range_bearing(&x, &p.position) {
+                    let s = hm * p.covariance * hm.transpose() + hx * rr * hx.transpose() + q;
+                    if let Some(s_inv) = s.try_inverse() {
+                        let k = p.covariance * hm.transpose() * s_inv;
+                        p.position += k * innovation(&o.z, &zp);
+                        p.covariance = (Matrix2::identity() - k * hm) * p.covariance;
+                    }
+                }
+                p.sightings += 1;
+                p.last_seen = self.step;
+                if p.sightings >= options.confirmations {
+                    let id = p.id;
+                    self.provisional.remove(i);
+                    self.add_landmark(&o.z, id);
+                }
+                Association::Provisional(label)
+            }
+            None => {
+                let (m, jx, jz) = inverse_range_bearing(&x, &o.z);
+                let covariance = jx * rr * jx.transpose() + jz * q * jz.transpose();
+                let id = self.next_id;
+                self.next_id += 1;
+                self.provisional.push(Provisional {
+                    position: m,
+                    covariance,
+                    sightings: 1,
+                    last_seen: self.step,
+                    id,
+                });
+                Association::New(id)
+            }
+        }
+    }
+
+    /// Existence counters and the provisional timeout.
+    fn forget(&mut self, seen: &[bool], options: &AssociationOptions) {
+        let step = self.step;
+        self.provisional
+            .retain(|p| step - p.last_seen <= options.provisional_timeout);
+        for k in (0..seen.len()).rev() {
+            if seen[k] {
+                continue;
+            }
+            let in_view = self.predict_sighting(k).is_some_and(|p| {
+                p.z.range < options.max_range * 0.9
+                    && p.z.bearing.abs() < options.field_of_view / 2.0 * 0.9
+            });
+            if in_view {
+                self.landmarks[k].existence -= 1;
+                if self.landmarks[k].existence < 0 {
+                    self.remove_landmark(k);
+                }
+            }
+        }
+    }
+
+    /// Innovation covariance `H Σ Hᵀ + Q` of a hypothetical sighting of mapped landmark `k`.
+    pub fn innovation_covariance(&self, k: usize) -> Option<Matrix2<f64>> {
+        self.predict_sighting(k).map(|p| p.s)
+    }
+}

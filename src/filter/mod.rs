@@ -1,0 +1,10 @@
+//! Online ("proactive") SLAM estimators over the same `models/` as the graph factors.
+
+mod ekf_slam;
+mod runner;
+
+pub use ekf_slam::{
+    Association, AssociationOptions, AssociationStats, Correspondence, EkfSlam, MapLandmark,
+    Observation, landmark_labels, score_associations,
+};
+pub use runner::{FilterTrace, run_ekf};
