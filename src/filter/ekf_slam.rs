@@ -150,8 +150,7 @@ pub fn landmark_labels(
                 id,
                 v.into_iter()
                     .max_by_key(|(label, n)| (*n, label.is_some()))
-                    .map(|(l, _)| l)
-                    .flatten(),
+                    .and_then(|(l, _)| l),
             )
         })
         .collect()
@@ -486,20 +485,20 @@ impl EkfSlam {
                 }
             }
             let best_d2 = best.as_ref().map(|(_, d, _)| *d).unwrap_or(f64::INFINITY);
-            if let Some((k, d2, p)) = best {
-                if d2 < options.gate {
-                    let label = self.landmarks[k].id;
-                    if self.correct_with(k, &o.z, &p) {
-                        seen.resize(self.landmarks.len(), true); // landmarks promoted this step count as seen
-                        seen[k] = true;
-                        let l = &mut self.landmarks[k];
-                        l.existence = (l.existence + 1).min(options.max_existence);
-                        decisions.push(Association::Mapped(label));
-                    } else {
-                        decisions.push(Association::Ignored);
-                    }
-                    continue;
+            if let Some((k, d2, p)) = best
+                && d2 < options.gate
+            {
+                let label = self.landmarks[k].id;
+                if self.correct_with(k, &o.z, &p) {
+                    seen.resize(self.landmarks.len(), true); // landmarks promoted this step count as seen
+                    seen[k] = true;
+                    let l = &mut self.landmarks[k];
+                    l.existence = (l.existence + 1).min(options.max_existence);
+                    decisions.push(Association::Mapped(label));
+                } else {
+                    decisions.push(Association::Ignored);
                 }
+                continue;
             }
             if best_d2 < options.new_landmark {
                 decisions.push(Association::Ignored);

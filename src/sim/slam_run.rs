@@ -152,8 +152,8 @@ fn command(config: &SimConfig, k: usize) -> VelocityControl {
             let n = (t / period) as usize;
             let in_leg = t - n as f64 * period < leg;
             let sign = if (n % 8) < 4 {
-                if n % 2 == 0 { 1.0 } else { -1.0 }
-            } else if n % 2 == 0 {
+                if n.is_multiple_of(2) { 1.0 } else { -1.0 }
+            } else if n.is_multiple_of(2) {
                 -1.0
             } else {
                 1.0
