@@ -239,7 +239,7 @@ fn run_optimize(
     if !summary.gauge_fixed.is_empty() {
         let keys: Vec<String> = summary.gauge_fixed.iter().map(|k| k.to_string()).collect();
         say!(
-            "gauge: held vertex {} fixed (first vertex of each of {} component(s) without FIX)",
+            "gauge: held vertex {} fixed (the first pose of each of {} component(s) without FIX)",
             keys.join(", "),
             summary.components
         );

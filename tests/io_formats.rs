@@ -194,7 +194,7 @@ fn bad_input_names_file_line_and_expectation() {
         ("VERTEX_SE2 0 0 0 0 9\n", "VERTEX_SE2 expects 4 fields"),
         (
             "VERTEX_SE2 0 0 0 0\nVERTEX_SE3:QUAT 1 0 0 0 0 0 0 1\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n",
-            "which is 3D",
+            "expected vertex 1 to be a SE2 vertex, but it is a SE3 vertex",
         ),
         ("VERTEX_SE2 0 0 0 0\nFIX 3\n", "FIX names vertex 3"),
     ];

@@ -329,3 +329,34 @@ fn heavy_files_reach_published_optima() {
         );
     }
 }
+
+/// Poses and landmarks (VERTEX_XY, EDGE_SE2_XY): the initial chi2 that RustRobotics' tests assert
+/// (3030.31) and g2o's optimum (474.1, GTSAM 474.104).
+#[test]
+fn pose_landmark_graph_reaches_the_g2o_optimum() {
+    let Some(path) = shared_dataset("slam-course/simulation-pose-landmark.g2o") else {
+        return;
+    };
+    let dataset = load(&path);
+    let mut p = problem(&dataset, ResidualConvention::G2o);
+    let summary = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+    assert!(
+        relative_difference(summary.initial_chi2, 3030.31) < 2e-6,
+        "{}",
+        summary.initial_chi2
+    );
+    assert!(
+        relative_difference(summary.final_chi2, 474.1) < 1e-4,
+        "{}",
+        summary.final_chi2
+    );
+    assert_eq!(summary.gauge_fixed.len(), 1);
+    assert!(
+        p.values
+            .get(summary.gauge_fixed[0])
+            .unwrap()
+            .as_pose2()
+            .is_some(),
+        "the gauge is a pose, not a landmark"
+    );
+}

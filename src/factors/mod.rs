@@ -5,8 +5,10 @@ mod between;
 mod chordal;
 mod convention;
 mod models;
+mod point;
 
 pub use between::{BetweenSE2, BetweenSE3, PriorSE2, PriorSE3};
 pub use chordal::{ChordalSE2, ChordalSE3, sesync_weights_se2, sesync_weights_se3};
 pub use convention::{ResidualConvention, se2_error, se3_error};
 pub use models::{RangeBearingFactor, VelocityFactor};
+pub use point::PointInPoseSE2;

@@ -25,6 +25,18 @@ pub enum VertexValue {
     SE2([f64; 3]),
     /// `x y z qx qy qz qw` (TORO's `x y z roll pitch yaw` is converted on reading).
     SE3([f64; 7]),
+    /// A 2D point `x y` (g2o `VERTEX_XY`).
+    XY([f64; 2]),
+}
+
+impl VertexValue {
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            VertexValue::SE2(_) => "SE2",
+            VertexValue::SE3(_) => "SE3",
+            VertexValue::XY(_) => "XY",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -48,6 +60,11 @@ pub enum Measurement {
         pose: [f64; 7],
         #[serde(with = "serde_big_array_21")]
         information: [f64; 21],
+    },
+    /// A point `x y` in the frame of the `from` pose (g2o `EDGE_SE2_XY`); information over `[x, y]`.
+    SE2XY {
+        point: [f64; 2],
+        information: [f64; 3],
     },
 }
 
@@ -97,19 +114,35 @@ impl Measurement {
     pub fn information3(&self) -> Option<Matrix3<f64>> {
         match self {
             Measurement::SE2 { information, .. } => Some(symmetric_from_upper::<3>(information)),
-            Measurement::SE3 { .. } => None,
+            _ => None,
         }
     }
 
     pub fn information6(&self) -> Option<Matrix6<f64>> {
         match self {
             Measurement::SE3 { information, .. } => Some(symmetric_from_upper::<6>(information)),
-            Measurement::SE2 { .. } => None,
+            _ => None,
+        }
+    }
+
+    pub fn information2(&self) -> Option<nalgebra::Matrix2<f64>> {
+        match self {
+            Measurement::SE2XY { information, .. } => Some(symmetric_from_upper::<2>(information)),
+            _ => None,
         }
     }
 
     pub fn is_3d(&self) -> bool {
         matches!(self, Measurement::SE3 { .. })
+    }
+
+    /// The vertex kinds the edge connects (`from`, `to`), as [`VertexValue::kind_name`] names them.
+    pub fn endpoint_kinds(&self) -> (&'static str, &'static str) {
+        match self {
+            Measurement::SE2 { .. } => ("SE2", "SE2"),
+            Measurement::SE3 { .. } => ("SE3", "SE3"),
+            Measurement::SE2XY { .. } => ("SE2", "XY"),
+        }
     }
 }
 

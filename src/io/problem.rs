@@ -6,8 +6,8 @@ use thiserror::Error;
 
 use super::dataset::{Dataset, Measurement, VertexValue};
 use crate::factors::{
-    BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, ResidualConvention, sesync_weights_se2,
-    sesync_weights_se3,
+    BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, ResidualConvention,
+    sesync_weights_se2, sesync_weights_se3,
 };
 use crate::geometry::{SE2, SE3, so3};
 use crate::graph::{FactorGraph, Key, Values, Variable};
@@ -52,6 +52,7 @@ pub fn initial_values_from_vertices(dataset: &Dataset) -> Values {
         let var = match &v.value {
             VertexValue::SE2(p) => Variable::Pose2(se2_of(p)),
             VertexValue::SE3(p) => Variable::Pose3(se3_of(p)),
+            VertexValue::XY(p) => Variable::Point2(nalgebra::Vector2::new(p[0], p[1])),
         };
         values.insert(Key(v.id), var);
     }
@@ -84,6 +85,15 @@ pub fn build_problem(
                     kappa,
                     tau,
                 });
+            }
+            Measurement::SE2XY { point, .. } => {
+                let info = e.measurement.information2().expect("SE2XY measurement");
+                graph.add(PointInPoseSE2::new(
+                    i,
+                    j,
+                    nalgebra::Vector2::new(point[0], point[1]),
+                    info,
+                ));
             }
             Measurement::SE3 { pose, .. } => {
                 let z = se3_of(pose);

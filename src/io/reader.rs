@@ -41,6 +41,8 @@ enum Tag {
     VertexSe3Quat,
     EdgeSe3Quat,
     Fix,
+    VertexXy,
+    EdgeSe2Xy,
     Vertex2,
     Edge2,
     Vertex3,
@@ -55,6 +57,8 @@ impl Tag {
             "VERTEX_SE3:QUAT" => Tag::VertexSe3Quat,
             "EDGE_SE3:QUAT" => Tag::EdgeSe3Quat,
             "FIX" => Tag::Fix,
+            "VERTEX_XY" => Tag::VertexXy,
+            "EDGE_SE2_XY" => Tag::EdgeSe2Xy,
             "VERTEX2" => Tag::Vertex2,
             "EDGE2" => Tag::Edge2,
             "VERTEX3" => Tag::Vertex3,
@@ -90,6 +94,8 @@ impl Tag {
                 "i j x y z roll pitch yaw and 21 upper-triangle information entries",
             ),
             Tag::Fix => (1, "one or more vertex ids"),
+            Tag::VertexXy => (3, "id x y"),
+            Tag::EdgeSe2Xy => (7, "i j x y and 3 information entries I11 I12 I22"),
         }
     }
 }
@@ -311,6 +317,23 @@ pub fn parse(
                     line: number,
                 });
             }
+            Tag::VertexXy => {
+                vertices.push(Vertex {
+                    id: line.id(1)?,
+                    value: VertexValue::XY(line.numbers::<2>(2, "the point")?),
+                    line: number,
+                });
+            }
+            Tag::EdgeSe2Xy => {
+                let point = line.numbers::<2>(3, "the measurement")?;
+                let information = line.numbers::<3>(5, "an information entry")?;
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE2XY { point, information },
+                    line: number,
+                });
+            }
             Tag::Fix => {
                 for k in 1..tokens.len() {
                     fixed.push(line.id(k)?);
@@ -349,10 +372,10 @@ pub fn parse(
     }
 
     // Vertices: unique ids, one kind.
-    let mut vertex_line: HashMap<u64, (usize, bool)> = HashMap::with_capacity(vertices.len());
+    let mut vertex_line: HashMap<u64, (usize, &'static str)> =
+        HashMap::with_capacity(vertices.len());
     for v in &vertices {
-        let is_3d = matches!(v.value, VertexValue::SE3(_));
-        if let Some((first, _)) = vertex_line.insert(v.id, (v.line, is_3d)) {
+        if let Some((first, _)) = vertex_line.insert(v.id, (v.line, v.value.kind_name())) {
             return Err(LoadError::Parse {
                 path: path.to_owned(),
                 line: v.line,
@@ -378,9 +401,9 @@ pub fn parse(
     let mut dropped_edges = Vec::new();
     let mut kept = Vec::with_capacity(edges.len());
     for mut e in edges {
-        let is_3d = e.measurement.is_3d();
+        let expected = e.measurement.endpoint_kinds();
         if !vertices.is_empty() {
-            for id in [e.from, e.to] {
+            for (id, want) in [(e.from, expected.0), (e.to, expected.1)] {
                 match vertex_line.get(&id) {
                     None => {
                         return Err(LoadError::Parse {
@@ -390,15 +413,13 @@ pub fn parse(
                             message: format!("edge refers to vertex {id}, which is not defined"),
                         });
                     }
-                    Some(&(_, v3)) if v3 != is_3d => {
+                    Some(&(_, kind)) if kind != want => {
                         return Err(LoadError::Parse {
                             path: path.to_owned(),
                             line: e.line,
                             column: 1,
                             message: format!(
-                                "a {}D edge refers to vertex {id}, which is {}D",
-                                if is_3d { 3 } else { 2 },
-                                if v3 { 3 } else { 2 }
+                                "expected vertex {id} to be a {want} vertex, but it is a {kind} vertex"
                             ),
                         });
                     }
@@ -417,6 +438,7 @@ pub fn parse(
         let pd = match &e.measurement {
             Measurement::SE2 { information, .. } => is_positive_definite::<3>(information),
             Measurement::SE3 { information, .. } => is_positive_definite::<6>(information),
+            Measurement::SE2XY { information, .. } => is_positive_definite::<2>(information),
         };
         if !pd {
             non_pd += 1;
@@ -428,6 +450,7 @@ pub fn parse(
                 InformationPolicy::Repair => match &mut e.measurement {
                     Measurement::SE2 { information, .. } => repair_information::<3>(information),
                     Measurement::SE3 { information, .. } => repair_information::<6>(information),
+                    Measurement::SE2XY { information, .. } => repair_information::<2>(information),
                 },
                 InformationPolicy::Drop => {
                     dropped_edges.push(format!(

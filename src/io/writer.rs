@@ -26,6 +26,7 @@ fn join(values: &[f64]) -> String {
 fn variable_value(v: &Variable) -> Option<VertexValue> {
     match v {
         Variable::Pose2(p) => Some(VertexValue::SE2([p.t.x, p.t.y, p.theta])),
+        Variable::Point2(p) => Some(VertexValue::XY([p.x, p.y])),
         Variable::Pose3(p) => {
             let q = p.rotation;
             Some(VertexValue::SE3([
@@ -53,6 +54,11 @@ fn write_vertex(w: &mut dyn Write, format: Format, id: u64, value: &VertexValue)
     match (format, value) {
         (Format::G2o, VertexValue::SE2(p)) => writeln!(w, "VERTEX_SE2 {id} {}", join(p)),
         (Format::G2o, VertexValue::SE3(p)) => writeln!(w, "VERTEX_SE3:QUAT {id} {}", join(p)),
+        (Format::G2o, VertexValue::XY(p)) => writeln!(w, "VERTEX_XY {id} {}", join(p)),
+        (Format::Toro, VertexValue::XY(_)) => Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            "TORO has no landmark vertices (VERTEX_XY): write g2o instead",
+        )),
         (Format::Toro, VertexValue::SE2(p)) => writeln!(w, "VERTEX2 {id} {}", join(p)),
         (Format::Toro, VertexValue::SE3(p)) => {
             writeln!(w, "VERTEX3 {id} {}", join(&quaternion_pose_to_euler(p)))
@@ -116,6 +122,18 @@ pub fn write_dataset(
                 join(&quaternion_pose_to_euler(pose)),
                 join(information)
             )?,
+            (Format::G2o, Measurement::SE2XY { point, information }) => writeln!(
+                w,
+                "EDGE_SE2_XY {a} {b} {} {}",
+                join(point),
+                join(information)
+            )?,
+            (Format::Toro, Measurement::SE2XY { .. }) => {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "TORO has no landmark edges (EDGE_SE2_XY): write g2o instead",
+                ));
+            }
         }
     }
     if !dataset.fixed.is_empty() && format == Format::G2o {

@@ -13,7 +13,8 @@ fn find(parent: &mut [usize], mut x: usize) -> usize {
 
 /// The gauge: returns `(variables held fixed, those added automatically, components)`.
 /// `fixed` are kept; every component with neither a fixed variable nor a unary factor gets
-/// its first variable (in `values` order) fixed.
+/// its first variable of the largest dimension (in `values` order: a pose rather than a
+/// landmark) fixed.
 pub fn choose_gauge(
     graph: &FactorGraph,
     values: &Values,
@@ -54,17 +55,26 @@ pub fn choose_gauge(
         .filter(|k| values.contains(*k))
         .collect();
     let mut added = Vec::new();
-    let mut seen_root = vec![false; n];
-    let mut components = 0;
+    // Per component, the first variable of the largest dimension (a pose, not a landmark).
+    let mut choice: Vec<Option<usize>> = vec![None; n];
+    let mut order = Vec::new();
     for i in 0..n {
         let r = find(&mut parent, i);
-        if seen_root[r] {
-            continue;
+        match choice[r] {
+            None => {
+                choice[r] = Some(i);
+                order.push(r);
+            }
+            Some(c) if values.variables()[i].dim() > values.variables()[c].dim() => {
+                choice[r] = Some(i)
+            }
+            _ => {}
         }
-        seen_root[r] = true;
-        components += 1;
+    }
+    let components = order.len();
+    for r in order {
         if !root_anchored[r] {
-            let k = values.keys()[i];
+            let k = values.keys()[choice[r].expect("every root has a choice")];
             all.push(k);
             added.push(k);
         }
