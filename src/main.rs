@@ -7,10 +7,20 @@ use std::time::Instant;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 
+use tether::eval::{Accuracy, accuracy, align_se2, average_chi_square_band, pose_nees};
 use tether::factors::ResidualConvention;
+use tether::filter::{
+    AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
+    run_ekf_steps, simulated_steps,
+};
+use tether::geometry::SE2;
 use tether::init::{Initialisation, chordal_initialisation, odometry_initialisation};
 use tether::io::{self, Format, InformationPolicy, LoadOptions, Objectives};
-use tether::sim::{PoseGraphWorld, generate_pose_graph};
+use tether::models::{OdometryNoise, RangeBearingNoise};
+use tether::sim::{
+    LandmarkLayout, PoseGraphWorld, SimConfig, SimRun, TrajectoryShape, generate_pose_graph,
+    simulate,
+};
 use tether::solve::{Algorithm, Options, StopReason, Summary, optimize_with};
 
 /// `println!` that ignores a closed stdout (e.g. `tether ... | head`) instead of panicking.
@@ -74,6 +84,47 @@ enum Command {
         #[arg(long, value_enum, default_value_t = InformationPolicy::Reject)]
         information: InformationPolicy,
     },
+    /// Simulate a landmark-SLAM run (seeded) and write it as JSON (.json) or as a g2o graph (.g2o).
+    Simulate {
+        #[arg(long, default_value_t = 50)]
+        landmarks: usize,
+        #[arg(long, default_value_t = 500)]
+        steps: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value_t = LandmarkLayout::Random)]
+        layout: LandmarkLayout,
+        #[arg(long, value_enum, default_value_t = TrajectoryShape::Loop)]
+        trajectory: TrajectoryShape,
+        /// Spurious sightings as a fraction of the real ones.
+        #[arg(long, default_value_t = 0.0)]
+        clutter: f64,
+        /// Probability of detecting a landmark in view.
+        #[arg(long, default_value_t = 1.0)]
+        detection: f64,
+        /// Radius of the loop / figure-eight, size of the lawn-mower field (m).
+        #[arg(long, default_value_t = 10.0)]
+        size: f64,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Run an online SLAM filter over a simulated run (.json) or a SLAM-course log (sensor_data.dat).
+    Filter {
+        #[arg(value_enum)]
+        method: FilterMethod,
+        input: PathBuf,
+        /// Landmark ground truth for a course log (world.dat).
+        #[arg(long)]
+        world: Option<PathBuf>,
+        /// Associate sightings by maximum likelihood instead of using the given landmark ids.
+        #[arg(long)]
+        unknown_correspondences: bool,
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Draw the estimate, the truth and 95 % landmark ellipses.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
     /// Generate a synthetic pose graph with a seeded random generator.
     Generate {
         #[arg(value_enum)]
@@ -85,6 +136,12 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum FilterMethod {
+    /// EKF-SLAM (Probabilistic Robotics ch. 10).
+    Ekf,
 }
 
 #[derive(Serialize)]
@@ -428,6 +485,284 @@ fn run_generate(
     Ok(())
 }
 
+fn run_simulate(config: &SimConfig, output: &Path) -> Result<(), String> {
+    if !(0.0..=1.0).contains(&config.clutter)
+        || !(0.0..=1.0).contains(&config.detection_probability)
+    {
+        return Err("--clutter and --detection must lie in [0, 1]".into());
+    }
+    let run = simulate(config);
+    let write = if output.extension().and_then(|e| e.to_str()) == Some("g2o") {
+        io::save(output, &io::run_to_dataset(&run), None, Format::G2o)
+    } else {
+        io::save_run(output, &run)
+    };
+    write.map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+    let sightings: usize = run.steps.iter().map(|s| s.sightings.len()).sum();
+    let clutter = run
+        .steps
+        .iter()
+        .flat_map(|s| &s.sightings)
+        .filter(|s| s.landmark.is_none())
+        .count();
+    say!(
+        "wrote {} ({} landmarks, {} steps, {sightings} sightings of which {clutter} clutter, seed {})",
+        output.display(),
+        run.landmarks.len(),
+        run.steps.len(),
+        config.seed
+    );
+    Ok(())
+}
+
+/// Noise assumed for the SLAM-course log (its robot is not documented): odometry α and floor,
+/// and range-bearing noise.
+const COURSE_ODOMETRY_NOISE: OdometryNoise = OdometryNoise {
+    alpha: [0.05, 0.01, 0.01, 0.05],
+};
+const COURSE_MOTION_FLOOR: f64 = 0.02;
+const COURSE_MEASUREMENT_NOISE: RangeBearingNoise = RangeBearingNoise {
+    sigma_range: 0.1,
+    sigma_bearing: 0.05,
+};
+
+#[derive(Serialize)]
+struct FilterReport {
+    input: String,
+    method: &'static str,
+    correspondences: &'static str,
+    steps: usize,
+    accuracy: Option<Accuracy>,
+    /// Time-averaged robot-pose NEES and its 95 % band (simulated runs).
+    average_nees: Option<f64>,
+    nees_band: Option<(f64, f64)>,
+    /// Landmark RMSE against world.dat after aligning the map (course logs).
+    world_landmark_rmse: Option<f64>,
+    associations: AssociationStats,
+    precision: f64,
+    recall: f64,
+    median_step_s: f64,
+    max_step_s: f64,
+    total_s: f64,
+}
+
+fn run_filter(
+    input: &Path,
+    world: Option<&Path>,
+    unknown: bool,
+    report_path: Option<&Path>,
+    plot_path: Option<&Path>,
+) -> Result<(), String> {
+    let is_json = input.extension().and_then(|e| e.to_str()) == Some("json");
+    let (run, steps, noise): (Option<SimRun>, Vec<FilterStep>, RangeBearingNoise) = if is_json {
+        let run = io::load_run(input).map_err(|e| e.to_string())?;
+        let steps = simulated_steps(&run);
+        let noise = run.config.measurement_noise;
+        (Some(run), steps, noise)
+    } else {
+        let (log, warnings) = io::load_course_log(input).map_err(|e| e.to_string())?;
+        for w in warnings {
+            eprintln!("warning: {w}");
+        }
+        let steps = log
+            .into_iter()
+            .map(|s| FilterStep {
+                motion: Motion::Odometry {
+                    reading: s.odometry,
+                    noise: COURSE_ODOMETRY_NOISE,
+                    floor: COURSE_MOTION_FLOOR,
+                },
+                sightings: s
+                    .sightings
+                    .into_iter()
+                    .map(|(id, z)| (Some(id), z))
+                    .collect(),
+            })
+            .collect();
+        (None, steps, COURSE_MEASUREMENT_NOISE)
+    };
+    let correspondence = if unknown {
+        // A course log does not state its sensor: take its longest sighting and all-round view.
+        let longest = steps
+            .iter()
+            .flat_map(|s| &s.sightings)
+            .map(|(_, z)| z.range)
+            .fold(0.0, f64::max);
+        let (max_range, field_of_view) =
+            run.as_ref().map_or((longest, std::f64::consts::TAU), |r| {
+                (r.config.max_range, r.config.field_of_view)
+            });
+        Correspondence::MaximumLikelihood(AssociationOptions {
+            max_range,
+            field_of_view,
+            ..AssociationOptions::default()
+        })
+    } else {
+        Correspondence::Known
+    };
+    let start = Instant::now();
+    let initial = run.as_ref().map_or_else(SE2::identity, |r| r.true_poses[0]);
+    let trace: FilterTrace = run_ekf_steps(&initial, noise, correspondence, &steps);
+    let total_s = start.elapsed().as_secs_f64();
+    let mapped: Vec<(usize, nalgebra::Vector2<f64>)> = trace
+        .landmarks
+        .iter()
+        .filter_map(|(t, m, _)| t.map(|t| (t, *m)))
+        .collect();
+    let mut times = trace.step_times.clone();
+    times.sort_by(f64::total_cmp);
+    let (median, max) = (
+        times.get(times.len() / 2).copied().unwrap_or(0.0),
+        times.last().copied().unwrap_or(0.0),
+    );
+    let label = if unknown {
+        "unknown (maximum likelihood)"
+    } else {
+        "known"
+    };
+    say!(
+        "EKF-SLAM, {label} correspondences, {} steps: {} landmarks mapped",
+        steps.len(),
+        trace.landmarks.len()
+    );
+    let (mut acc, mut nees, mut band, mut world_rmse) = (None, None, None, None);
+    if let Some(run) = &run {
+        let a = accuracy(&trace.poses, &run.true_poses, &mapped, &run.landmarks);
+        let values: Vec<f64> = trace
+            .poses
+            .iter()
+            .zip(&trace.pose_covariances)
+            .zip(&run.true_poses)
+            .skip(1)
+            .filter_map(|((p, c), t)| pose_nees(p, c, t))
+            .collect();
+        let avg = values.iter().sum::<f64>() / values.len().max(1) as f64;
+        let b = average_chi_square_band(3.0, values.len().max(1));
+        say!(
+            "pose     ATE {:.4} m, RPE {:.4} m / {:.5} rad, final position error {:.4} m",
+            a.ate,
+            a.rpe_translation,
+            a.rpe_rotation,
+            a.final_position_error
+        );
+        say!(
+            "map      landmark RMSE {:.4} m over {} of {} landmarks",
+            a.landmark_rmse,
+            a.landmarks_mapped,
+            run.landmarks.len()
+        );
+        say!(
+            "NEES     robot pose, time average {avg:.3} (95 % band for {} independent steps [{:.3}, {:.3}])",
+            values.len(),
+            b.0,
+            b.1
+        );
+        (acc, nees, band) = (Some(a), Some(avg), Some(b));
+    }
+    if let Some(world) = world {
+        let truth = io::load_world(world).map_err(|e| e.to_string())?;
+        let pairs: Vec<(nalgebra::Vector2<f64>, nalgebra::Vector2<f64>)> = mapped
+            .iter()
+            .filter_map(|(id, m)| {
+                truth
+                    .iter()
+                    .find(|(t, _)| t == id)
+                    .map(|(_, p)| (*m, nalgebra::Vector2::new(p[0], p[1])))
+            })
+            .collect();
+        let (est, gt): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
+        let t = align_se2(&est, &gt);
+        let rmse = (pairs
+            .iter()
+            .map(|(m, p)| (t.act(m) - p).norm_squared())
+            .sum::<f64>()
+            / pairs.len().max(1) as f64)
+            .sqrt();
+        say!(
+            "map      landmark RMSE against {} after alignment: {rmse:.4} m over {} of {} landmarks",
+            world.display(),
+            pairs.len(),
+            truth.len()
+        );
+        world_rmse = Some(rmse);
+    }
+    let s = trace.stats;
+    if unknown {
+        say!(
+            "assoc    precision {:.4}, recall {:.4} ({} sightings, {} clutter, {} associated clutter, {} landmarks created, {} removed)",
+            s.precision(),
+            s.recall(),
+            s.real_sightings + s.clutter_sightings,
+            s.clutter_sightings,
+            s.clutter_associated,
+            s.landmarks_created,
+            s.landmarks_removed
+        );
+    }
+    say!(
+        "time     {total_s:.3} s in all, per step median {:.1} µs, max {:.1} µs",
+        median * 1e6,
+        max * 1e6
+    );
+    if let Some(path) = plot_path {
+        let mut plot = io::SvgPlot {
+            title: format!("EKF-SLAM ({label} correspondences): {}", input.display()),
+            ..Default::default()
+        };
+        if let Some(run) = &run {
+            plot.paths.push((
+                "true path".into(),
+                "#999999".into(),
+                run.true_poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
+            ));
+            plot.points.push((
+                "true landmarks".into(),
+                "#000000".into(),
+                run.landmarks.clone(),
+            ));
+        }
+        plot.paths.push((
+            "EKF path".into(),
+            "#1f77b4".into(),
+            trace.poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
+        ));
+        plot.points.push((
+            "EKF landmarks".into(),
+            "#d62728".into(),
+            trace.landmarks.iter().map(|(_, m, _)| [m.x, m.y]).collect(),
+        ));
+        plot.ellipses = trace
+            .landmarks
+            .iter()
+            .map(|(_, m, c)| ([m.x, m.y], *c, "#d62728".to_string()))
+            .collect();
+        io::write_svg(path, &plot).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        say!("wrote {}", path.display());
+    }
+    if let Some(path) = report_path {
+        let report = FilterReport {
+            input: input.display().to_string(),
+            method: "ekf",
+            correspondences: if unknown { "unknown" } else { "known" },
+            steps: steps.len(),
+            accuracy: acc,
+            average_nees: nees,
+            nees_band: band,
+            world_landmark_rmse: world_rmse,
+            associations: s,
+            precision: s.precision(),
+            recall: s.recall(),
+            median_step_s: median,
+            max_step_s: max,
+            total_s,
+        };
+        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        io::write_atomically(path, |w| w.write_all(json.as_bytes()))
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -466,6 +801,44 @@ fn main() -> ExitCode {
             seed,
             output,
         } => run_generate(*world, *poses, *seed, output),
+        Command::Simulate {
+            landmarks,
+            steps,
+            seed,
+            layout,
+            trajectory,
+            clutter,
+            detection,
+            size,
+            output,
+        } => {
+            let config = SimConfig {
+                landmarks: *landmarks,
+                steps: *steps,
+                seed: *seed,
+                layout: *layout,
+                trajectory: *trajectory,
+                clutter: *clutter,
+                detection_probability: *detection,
+                size: *size,
+                ..SimConfig::default()
+            };
+            run_simulate(&config, output)
+        }
+        Command::Filter {
+            method: FilterMethod::Ekf,
+            input,
+            world,
+            unknown_correspondences,
+            report,
+            plot,
+        } => run_filter(
+            input,
+            world.as_deref(),
+            *unknown_correspondences,
+            report.as_deref(),
+            plot.as_deref(),
+        ),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -219,3 +219,152 @@ fn generate_is_reproducible_from_its_seed() {
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn simulate_and_filter_end_to_end_and_bad_run_files() {
+    let dir = temp_dir("filter");
+    let run = dir.join("run.json");
+    assert!(
+        tether(&[
+            "simulate",
+            "--landmarks",
+            "15",
+            "--steps",
+            "150",
+            "--seed",
+            "4",
+            "--size",
+            "5",
+            "-o",
+            run.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
+    let (report, plot) = (dir.join("r.json"), dir.join("p.svg"));
+    let out = tether(&[
+        "filter",
+        "ekf",
+        run.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert!(json["accuracy"]["ate"].as_f64().unwrap() < 0.5);
+    assert!(std::fs::read_to_string(&plot).unwrap().contains("<ellipse"));
+    // The same run as a g2o graph optimises.
+    let graph = dir.join("run.g2o");
+    assert!(
+        tether(&[
+            "simulate",
+            "--landmarks",
+            "15",
+            "--steps",
+            "150",
+            "--seed",
+            "4",
+            "--size",
+            "5",
+            "-o",
+            graph.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
+    assert!(
+        tether(&["optimize", graph.to_str().unwrap()])
+            .status
+            .success()
+    );
+    // Broken run files: a landmark that does not exist, a NaN control (JSON null), a negative range.
+    let text = std::fs::read_to_string(&run).unwrap();
+    let first_id = text.find("\"landmark\":").expect("a sighting");
+    let value_end = first_id + text[first_id..].find([',', '}']).unwrap();
+    let cases = [
+        (
+            format!(
+                "{}\"landmark\":999{}",
+                &text[..first_id],
+                &text[value_end..]
+            ),
+            "landmark 999 does not exist",
+        ),
+        (
+            text.replacen("\"omega\":", "\"omega\":null,\"x\":", 1),
+            "run.json:1:",
+        ),
+        (
+            text.replacen("\"range\":", "\"range\":-", 1),
+            "expected a finite non-negative range",
+        ),
+    ];
+    for (k, (broken, expected)) in cases.iter().enumerate() {
+        let path = dir.join("run.json");
+        std::fs::write(&path, broken).unwrap();
+        let out = tether(&["filter", "ekf", path.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && stderr.contains(expected) && !stderr.contains("panicked"),
+            "case {k}: {stderr}"
+        );
+    }
+    // A course log with a SENSOR line before any ODOMETRY.
+    let log = dir.join("sensor_data.dat");
+    std::fs::write(&log, "SENSOR 1 1.0 0.1\nODOMETRY 0.1 0.2 0.0\n").unwrap();
+    let out = tether(&["filter", "ekf", log.to_str().unwrap()]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr)
+            .contains("sensor_data.dat:1:1: a SENSOR line before the first ODOMETRY line")
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn ekf_on_the_recorded_course_log_maps_all_landmarks() {
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/slam-course");
+    if !base.exists() {
+        eprintln!("skipped: {} is absent", base.display());
+        return;
+    }
+    let (log, world) = (base.join("sensor_data.dat"), base.join("world.dat"));
+    for unknown in [false, true] {
+        let mut args = vec![
+            "filter",
+            "ekf",
+            log.to_str().unwrap(),
+            "--world",
+            world.to_str().unwrap(),
+        ];
+        if unknown {
+            args.push("--unknown-correspondences");
+        }
+        let out = tether(&args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && stdout.contains("over 9 of 9 landmarks"),
+            "{stdout}"
+        );
+        let rmse: f64 = stdout
+            .split("after alignment: ")
+            .nth(1)
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(rmse < 0.05, "landmark RMSE {rmse}");
+        assert!(
+            String::from_utf8_lossy(&out.stderr)
+                .contains("sensor_data.dat:1541: skipped a sighting")
+        );
+    }
+}

@@ -183,3 +183,95 @@ fn graph_slam_beats_ekf_slam_on_the_same_run() {
     eprintln!("ATE: graph {:.4} m, EKF {:.4} m", graph.ate, ekf.ate);
     assert!(graph.ate < ekf.ate, "graph {graph:?} vs EKF {ekf:?}");
 }
+
+/// The figures of the issue: 200 landmarks, 2000 steps, known correspondences; the same world
+/// with 5 % clutter and unknown correspondences; and the graph solution of the clean run.
+/// `cargo test --release --test ekf_slam -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn large_run_figures() {
+    for seed in 1..=3 {
+        let config = SimConfig {
+            landmarks: 200,
+            steps: 2000,
+            seed,
+            size: 20.0,
+            ..SimConfig::default()
+        };
+        let run = simulate(&config);
+        let labelled = |t: &tether::filter::FilterTrace| {
+            t.landmarks
+                .iter()
+                .filter_map(|(l, m, _)| l.map(|l| (l, *m)))
+                .collect::<Vec<_>>()
+        };
+        let known = run_ekf(&run, Correspondence::Known);
+        let k = accuracy(
+            &known.poses,
+            &run.true_poses,
+            &labelled(&known),
+            &run.landmarks,
+        );
+        let mut g = factor_graph_from_run(&run);
+        let s = optimize(&g.graph, &mut g.values, &g.fixed, &Options::default()).unwrap();
+        let poses: Vec<_> = (0..g.poses)
+            .map(|i| {
+                *g.values
+                    .get(tether::graph::Key(i as u64))
+                    .unwrap()
+                    .as_pose2()
+                    .unwrap()
+            })
+            .collect();
+        let landmarks: Vec<_> = (0..run.landmarks.len())
+            .filter_map(|id| {
+                g.values
+                    .get(g.landmark_key(id))
+                    .and_then(|v| v.as_point2())
+                    .map(|m| (id, *m))
+            })
+            .collect();
+        let gr = accuracy(&poses, &run.true_poses, &landmarks, &run.landmarks);
+        let cluttered = simulate(&SimConfig {
+            clutter: 0.05,
+            ..config.clone()
+        });
+        let options = AssociationOptions {
+            max_range: config.max_range,
+            field_of_view: config.field_of_view,
+            ..AssociationOptions::default()
+        };
+        let unknown = run_ekf(&cluttered, Correspondence::MaximumLikelihood(options));
+        let u = accuracy(
+            &unknown.poses,
+            &cluttered.true_poses,
+            &labelled(&unknown),
+            &cluttered.landmarks,
+        );
+        let known_c = run_ekf(&cluttered, Correspondence::Known);
+        let kc = accuracy(
+            &known_c.poses,
+            &cluttered.true_poses,
+            &labelled(&known_c),
+            &cluttered.landmarks,
+        );
+        println!(
+            "seed {seed}: known EKF ATE {:.3} m final {:.3} m landmark RMSE {:.3} m ({} mapped) | graph ATE {:.3} m landmark RMSE {:.3} m ({} its, {:.3} s) | \
+             5% clutter: known EKF ATE {:.3} m; unknown EKF ATE {:.3} m final {:.3} m landmark RMSE {:.3} m, precision {:.4} recall {:.4}",
+            k.ate,
+            k.final_position_error,
+            k.landmark_rmse,
+            k.landmarks_mapped,
+            gr.ate,
+            gr.landmark_rmse,
+            s.iterations,
+            s.total_s,
+            kc.ate,
+            u.ate,
+            u.final_position_error,
+            u.landmark_rmse,
+            unknown.stats.precision(),
+            unknown.stats.recall()
+        );
+    }
+}

@@ -7,4 +7,4 @@ pub use ekf_slam::{
     Association, AssociationOptions, AssociationStats, Correspondence, EkfSlam, MapLandmark,
     Observation, landmark_labels, score_associations,
 };
-pub use runner::{FilterTrace, run_ekf};
+pub use runner::{FilterStep, FilterTrace, Motion, run_ekf, run_ekf_steps, simulated_steps};

@@ -1,9 +1,10 @@
-//! Running an estimator over a simulated run, step by step, with the outputs the evaluation
-//! needs (pose estimates and covariances after every step, the map, timings).
+//! Running an estimator over a sequence of steps (a simulated run or a recorded log), with the
+//! outputs the evaluation needs: the pose estimate and covariance after every step, the final
+//! map, association scores and timings.
 
 use std::time::Instant;
 
-use nalgebra::{Matrix3, Vector2};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::ekf_slam::{
@@ -11,53 +12,107 @@ use super::ekf_slam::{
     score_associations,
 };
 use crate::geometry::SE2;
-use crate::models::velocity_motion;
+use crate::models::{
+    OdometryMotion, OdometryNoise, RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoise,
+    odometry_motion, state_noise, velocity_motion,
+};
 use crate::sim::SimRun;
 
-/// What an online estimator produced over a run.
+/// One step's motion input and its model.
+#[derive(Clone, Copy, Debug)]
+pub enum Motion {
+    /// Velocity command with `R = V M Vᵀ + floor² I`.
+    Velocity {
+        control: VelocityControl,
+        noise: VelocityNoise,
+        floor: f64,
+    },
+    /// Odometry reading with `R = V M Vᵀ + floor² I`.
+    Odometry {
+        reading: OdometryMotion,
+        noise: OdometryNoise,
+        floor: f64,
+    },
+}
+
+impl Motion {
+    /// `(g(u, x), G, R)`.
+    pub fn apply(&self, x: &Vector3<f64>) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+        match self {
+            Motion::Velocity {
+                control,
+                noise,
+                floor,
+            } => {
+                let (next, g, v) = velocity_motion(x, control);
+                (next, g, state_noise(&v, &noise.covariance(control), *floor))
+            }
+            Motion::Odometry {
+                reading,
+                noise,
+                floor,
+            } => {
+                let (next, g, v) = odometry_motion(x, reading);
+                (next, g, state_noise(&v, &noise.covariance(reading), *floor))
+            }
+        }
+    }
+}
+
+/// One step for the filter: the motion, then the sightings `(true landmark if known, z)`.
+pub struct FilterStep {
+    pub motion: Motion,
+    pub sightings: Vec<(Option<usize>, RangeBearing)>,
+}
+
+/// What an online estimator produced.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FilterTrace {
     /// Pose estimate after each step, `x₀` first.
     pub poses: Vec<SE2>,
     pub pose_covariances: Vec<Matrix3<f64>>,
     /// Mapped landmarks at the end: (ground-truth label, position, covariance).
-    pub landmarks: Vec<(Option<usize>, Vector2<f64>, nalgebra::Matrix2<f64>)>,
+    pub landmarks: Vec<(Option<usize>, Vector2<f64>, Matrix2<f64>)>,
     pub stats: AssociationStats,
     /// Seconds per step (motion + correction).
     pub step_times: Vec<f64>,
 }
 
-/// Runs EKF-SLAM over `run`. With known correspondences the true landmark ids are given to
-/// the filter (clutter carries none and is skipped); otherwise only the measurements are.
-pub fn run_ekf(run: &SimRun, correspondence: Correspondence) -> FilterTrace {
-    let config = &run.config;
-    let mut ekf = EkfSlam::new(
-        &run.true_poses[0],
-        Matrix3::zeros(),
-        config.measurement_noise,
-        correspondence,
-    );
+/// Runs EKF-SLAM from `initial` (known exactly). With known correspondences the landmark labels
+/// are given to the filter (unlabelled sightings, clutter, are skipped); otherwise only the
+/// measurements are, and the labels serve to score the associations.
+pub fn run_ekf_steps(
+    initial: &SE2,
+    noise: RangeBearingNoise,
+    correspondence: Correspondence,
+    steps: &[FilterStep],
+) -> FilterTrace {
+    let mut ekf = EkfSlam::new(initial, Matrix3::zeros(), noise, correspondence);
     let mut poses = vec![ekf.pose()];
     let mut covs = vec![ekf.pose_covariance()];
-    let mut step_times = Vec::with_capacity(run.steps.len());
+    let mut step_times = Vec::with_capacity(steps.len());
     let known = correspondence == Correspondence::Known;
     let mut scored: Vec<(Option<usize>, Association)> = Vec::new();
-    for step in &run.steps {
+    for step in steps {
         let t0 = Instant::now();
-        let x = ekf.pose().to_vector();
-        let (next, g, _) = velocity_motion(&x, &step.control);
-        ekf.predict(&next, &g, &config.motion_covariance(&x, &step.control));
+        let (next, g, r) = step.motion.apply(&ekf.pose().to_vector());
+        ekf.predict(&next, &g, &r);
         let observations: Vec<Observation> = step
             .sightings
             .iter()
-            .map(|s| Observation {
-                z: s.z,
-                landmark: if known { s.landmark } else { None },
+            .map(|(truth, z)| Observation {
+                z: *z,
+                landmark: if known { *truth } else { None },
             })
             .collect();
         let decisions = ekf.correct(&observations);
-        scored.extend(step.sightings.iter().map(|s| s.landmark).zip(decisions));
         step_times.push(t0.elapsed().as_secs_f64());
+        scored.extend(
+            step.sightings
+                .iter()
+                .map(|(truth, _)| *truth)
+                .zip(decisions),
+        );
         poses.push(ekf.pose());
         covs.push(ekf.pose_covariance());
     }
@@ -76,4 +131,30 @@ pub fn run_ekf(run: &SimRun, correspondence: Correspondence) -> FilterTrace {
         stats: score_associations(&scored, created, removed),
         step_times,
     }
+}
+
+/// The steps of a simulated run, with the run's own noise models.
+pub fn simulated_steps(run: &SimRun) -> Vec<FilterStep> {
+    let c = &run.config;
+    run.steps
+        .iter()
+        .map(|s| FilterStep {
+            motion: Motion::Velocity {
+                control: s.control,
+                noise: c.motion_noise,
+                floor: c.motion_floor,
+            },
+            sightings: s.sightings.iter().map(|x| (x.landmark, x.z)).collect(),
+        })
+        .collect()
+}
+
+/// Runs EKF-SLAM over a simulated run.
+pub fn run_ekf(run: &SimRun, correspondence: Correspondence) -> FilterTrace {
+    run_ekf_steps(
+        &run.true_poses[0],
+        run.config.measurement_noise,
+        correspondence,
+        &simulated_steps(run),
+    )
 }

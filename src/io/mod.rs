@@ -1,4 +1,5 @@
-//! Reading and writing pose graphs: g2o (`VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`,
+//! Reading and writing pose graphs, simulated runs (JSON), the SLAM-course logs and SVG plots.
+//! Pose graphs: g2o (`VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`,
 //! `EDGE_SE3:QUAT`, `FIX`) and TORO/HOG-Man (`VERTEX2`, `EDGE2`, `VERTEX3`, `EDGE3`).
 //!
 //! [`load`] detects the format from the tags in the content (never from the file name),
@@ -6,13 +7,17 @@
 //! through a temporary file that is renamed into place, so an output is never half written.
 
 mod atomic;
+mod course_log;
 mod dataset;
 mod error;
 mod problem;
 mod reader;
+mod run_file;
+mod svg;
 mod writer;
 
 pub use atomic::write_atomically;
+pub use course_log::{CourseStep, load_course_log, load_world};
 pub use dataset::{
     Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex,
     VertexValue,
@@ -22,4 +27,6 @@ pub use problem::{
     Objectives, Problem, ProblemError, build_problem, initial_values_from_vertices, objectives,
 };
 pub use reader::{load, parse};
+pub use run_file::{load_run, run_to_dataset, save_run, validate_run};
+pub use svg::{SvgPlot, write_svg};
 pub use writer::{save, write_dataset};

@@ -11,14 +11,5 @@ mod motion;
 pub use measurement::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
 pub use motion::{
     DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise,
-    differential_drive, odometry_motion, velocity_motion,
+    differential_drive, odometry_motion, state_noise, velocity_motion,
 };
-
-use nalgebra::Vector3;
-
-use crate::geometry::SE2;
-
-/// `(x, y, θ)` of a pose.
-pub fn pose_vector(p: &SE2) -> Vector3<f64> {
-    p.to_vector()
-}

@@ -29,6 +29,16 @@ impl VelocityNoise {
     }
 }
 
+/// Motion noise in state space, `R = V M Vᵀ + σ² I`: the control noise `M` mapped through the
+/// control Jacobian `V`, plus an isotropic floor `σ` that keeps `R` positive definite.
+pub fn state_noise<const C: usize>(
+    v: &nalgebra::SMatrix<f64, 3, C>,
+    m: &nalgebra::SMatrix<f64, C, C>,
+    floor: f64,
+) -> Matrix3<f64> {
+    v * m * v.transpose() + Matrix3::identity() * (floor * floor)
+}
+
 /// `sin(h)/h` and its derivative, stable at h = 0.
 fn sinc(h: f64) -> (f64, f64) {
     if h.abs() < 1e-4 {

@@ -1,0 +1,208 @@
+//! Simulated runs on disk: JSON (serde) read with validation, and export as a g2o pose +
+//! landmark graph (`VERTEX_SE2`, `VERTEX_XY`, `EDGE_SE2`, `EDGE_SE2_XY`) so the graph optimiser
+//! can solve the very same data.
+
+use std::path::Path;
+
+use nalgebra::{Matrix2, Matrix3, Vector3};
+
+use super::atomic::write_atomically;
+use super::dataset::{
+    Dataset, Edge, Format, Measurement, Vertex, VertexValue, upper_from_symmetric,
+};
+use super::error::LoadError;
+use crate::geometry::SE2;
+use crate::models::{inverse_range_bearing, velocity_motion};
+use crate::sim::SimRun;
+
+/// Reads a run written by `tether simulate` and checks it: every sighting names an existing
+/// landmark, controls and measurements are finite, ranges non-negative, time steps positive.
+pub fn load_run(path: &Path) -> Result<SimRun, LoadError> {
+    let text = std::fs::read_to_string(path).map_err(|source| LoadError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let run: SimRun = serde_json::from_str(&text).map_err(|e| LoadError::Parse {
+        path: path.to_owned(),
+        line: e.line(),
+        column: e.column(),
+        message: format!("expected a tether run file (JSON): {e}"),
+    })?;
+    validate_run(&run).map_err(|message| LoadError::Invalid {
+        path: path.to_owned(),
+        message,
+    })?;
+    Ok(run)
+}
+
+/// The checks of [`load_run`], with a message naming the offending element.
+pub fn validate_run(run: &SimRun) -> Result<(), String> {
+    let c = &run.config;
+    let finite_non_negative = |v: f64| v.is_finite() && v >= 0.0;
+    if !(c.motion_noise.alpha.iter().all(|&a| finite_non_negative(a))
+        && finite_non_negative(c.motion_floor)
+        && c.motion_floor > 0.0)
+    {
+        return Err(
+            "config: motion noise must be finite and non-negative, with a positive motion_floor"
+                .into(),
+        );
+    }
+    if !(c.measurement_noise.sigma_range > 0.0
+        && c.measurement_noise.sigma_bearing > 0.0
+        && c.measurement_noise.sigma_range.is_finite()
+        && c.measurement_noise.sigma_bearing.is_finite())
+    {
+        return Err(
+            "config: measurement noise standard deviations must be positive and finite".into(),
+        );
+    }
+    if run.true_poses.len() != run.steps.len() + 1 {
+        return Err(format!(
+            "expected {} true poses (one more than the {} steps), found {}",
+            run.steps.len() + 1,
+            run.steps.len(),
+            run.true_poses.len()
+        ));
+    }
+    for (i, m) in run.landmarks.iter().enumerate() {
+        if !m.iter().all(|v| v.is_finite()) {
+            return Err(format!("landmarks[{i}]: expected finite coordinates"));
+        }
+    }
+    for (k, step) in run.steps.iter().enumerate() {
+        let u = &step.control;
+        if !(u.v.is_finite() && u.omega.is_finite()) {
+            return Err(format!(
+                "steps[{k}].control: expected finite v and omega, found v = {}, omega = {}",
+                u.v, u.omega
+            ));
+        }
+        if !(u.dt.is_finite() && u.dt > 0.0) {
+            return Err(format!(
+                "steps[{k}].control.dt: expected a positive time step, found {}",
+                u.dt
+            ));
+        }
+        for (j, s) in step.sightings.iter().enumerate() {
+            if !(s.z.range.is_finite() && s.z.range >= 0.0) {
+                return Err(format!(
+                    "steps[{k}].sightings[{j}].z.range: expected a finite non-negative range, found {}",
+                    s.z.range
+                ));
+            }
+            if !s.z.bearing.is_finite() {
+                return Err(format!(
+                    "steps[{k}].sightings[{j}].z.bearing: expected a finite bearing, found {}",
+                    s.z.bearing
+                ));
+            }
+            if let Some(id) = s.landmark.filter(|&id| id >= run.landmarks.len()) {
+                return Err(format!(
+                    "steps[{k}].sightings[{j}]: landmark {id} does not exist (the run has {} landmarks)",
+                    run.landmarks.len()
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Writes a run as JSON, atomically.
+pub fn save_run(path: &Path, run: &SimRun) -> std::io::Result<()> {
+    let json = serde_json::to_string(run).map_err(std::io::Error::other)?;
+    write_atomically(path, |w| w.write_all(json.as_bytes()))
+}
+
+/// The run as a g2o pose + landmark graph. Poses are vertices `0..=T` initialised by dead
+/// reckoning; landmark `id` is vertex `T + 1 + id`, initialised from its first sighting.
+/// Odometry edges carry the commanded motion with the motion covariance expressed in the
+/// frame of the first pose; landmark edges carry `(r cos φ, r sin φ)` with `J Q Jᵀ`.
+pub fn run_to_dataset(run: &SimRun) -> Dataset {
+    let config = &run.config;
+    let poses = run.steps.len() + 1;
+    let mut vertices = Vec::new();
+    let mut edges = Vec::new();
+    let mut landmark_seen = vec![false; run.landmarks.len()];
+    let mut landmark_vertices = Vec::new();
+    let mut x = run.true_poses[0].to_vector();
+    vertices.push(Vertex {
+        id: 0,
+        value: VertexValue::SE2([x.x, x.y, x.z]),
+        line: 0,
+    });
+    let q = config.measurement_noise.covariance();
+    for (k, step) in run.steps.iter().enumerate() {
+        let (next, _, _) = velocity_motion(&x, &step.control);
+        let (a, b) = (SE2::new(x.x, x.y, x.z), SE2::new(next.x, next.y, next.z));
+        let z = a.between(&b);
+        // Σ in the frame of pose k: J R Jᵀ with J = blockdiag(R(θ)ᵀ, 1).
+        let rot = a.rotation().transpose();
+        let j = Matrix3::new(
+            rot[(0, 0)],
+            rot[(0, 1)],
+            0.0,
+            rot[(1, 0)],
+            rot[(1, 1)],
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let info = (j * config.motion_covariance(&x, &step.control) * j.transpose())
+            .try_inverse()
+            .expect("motion covariance is positive definite");
+        let mut information = [0.0; 6];
+        upper_from_symmetric::<3>(&info, &mut information);
+        edges.push(Edge {
+            from: k as u64,
+            to: k as u64 + 1,
+            measurement: Measurement::SE2 {
+                pose: [z.t.x, z.t.y, z.theta],
+                information,
+            },
+            line: 0,
+        });
+        vertices.push(Vertex {
+            id: k as u64 + 1,
+            value: VertexValue::SE2([next.x, next.y, next.z]),
+            line: 0,
+        });
+        for s in &step.sightings {
+            let Some(id) = s.landmark else { continue };
+            let (s_phi, c_phi) = s.z.bearing.sin_cos();
+            let point = [s.z.range * c_phi, s.z.range * s_phi];
+            let jz = Matrix2::new(c_phi, -s.z.range * s_phi, s_phi, s.z.range * c_phi);
+            let cov = jz * q * jz.transpose();
+            let Some(info) = cov.try_inverse() else {
+                continue;
+            }; // a zero range has no direction
+            let mut information = [0.0; 3];
+            upper_from_symmetric::<2>(&info, &mut information);
+            let vid = (poses + id) as u64;
+            if !landmark_seen[id] {
+                landmark_seen[id] = true;
+                let (m, _, _) = inverse_range_bearing(&next, &s.z);
+                landmark_vertices.push(Vertex {
+                    id: vid,
+                    value: VertexValue::XY([m.x, m.y]),
+                    line: 0,
+                });
+            }
+            edges.push(Edge {
+                from: k as u64 + 1,
+                to: vid,
+                measurement: Measurement::SE2XY { point, information },
+                line: 0,
+            });
+        }
+        x = Vector3::new(next.x, next.y, next.z);
+    }
+    vertices.extend(landmark_vertices);
+    Dataset {
+        format: Format::G2o,
+        vertices,
+        edges,
+        fixed: vec![0],
+    }
+}

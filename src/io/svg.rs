@@ -1,0 +1,125 @@
+//! A small SVG plotter for trajectories, landmarks and 95 % covariance ellipses.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use nalgebra::Matrix2;
+
+use super::atomic::write_atomically;
+
+/// What to draw, in world coordinates (metres, y up).
+#[derive(Default)]
+pub struct SvgPlot {
+    pub title: String,
+    /// Polylines: (label, colour, points).
+    pub paths: Vec<(String, String, Vec<[f64; 2]>)>,
+    /// Point sets: (label, colour, points), drawn as small crosses.
+    pub points: Vec<(String, String, Vec<[f64; 2]>)>,
+    /// 95 % ellipses: (centre, covariance, colour).
+    pub ellipses: Vec<([f64; 2], Matrix2<f64>, String)>,
+}
+
+const SIZE: f64 = 800.0;
+const MARGIN: f64 = 40.0;
+/// The 95 % quantile of chi-square with 2 degrees of freedom.
+const CHI2_95_2DOF: f64 = 5.991;
+
+/// Writes `plot` to `path` (atomically).
+pub fn write_svg(path: &Path, plot: &SvgPlot) -> std::io::Result<()> {
+    let all = plot
+        .paths
+        .iter()
+        .flat_map(|p| p.2.iter())
+        .chain(plot.points.iter().flat_map(|p| p.2.iter()))
+        .chain(plot.ellipses.iter().map(|e| &e.0));
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in all {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    if !lo[0].is_finite() {
+        lo = [0.0, 0.0];
+        hi = [1.0, 1.0];
+    }
+    let scale = (SIZE - 2.0 * MARGIN) / (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1e-9);
+    let sx = |x: f64| MARGIN + (x - lo[0]) * scale;
+    let sy = |y: f64| SIZE - MARGIN - (y - lo[1]) * scale;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{SIZE}" height="{SIZE}" viewBox="0 0 {SIZE} {SIZE}">"#
+    );
+    let _ = writeln!(
+        s,
+        r#"<rect width="100%" height="100%" fill="white"/><text x="{MARGIN}" y="24" font-family="sans-serif" font-size="16">{}</text>"#,
+        plot.title
+    );
+    for (e, (centre, cov, colour)) in plot.ellipses.iter().enumerate() {
+        let eig = cov.symmetric_eigen();
+        let (l0, l1) = (eig.eigenvalues[0].max(0.0), eig.eigenvalues[1].max(0.0));
+        let v = eig.eigenvectors.column(0);
+        let angle = -v[1].atan2(v[0]).to_degrees();
+        let (rx, ry) = (
+            (CHI2_95_2DOF * l0).sqrt() * scale,
+            (CHI2_95_2DOF * l1).sqrt() * scale,
+        );
+        let (cx, cy) = (sx(centre[0]), sy(centre[1]));
+        let _ = writeln!(
+            s,
+            r#"<ellipse id="e{e}" cx="{cx:.2}" cy="{cy:.2}" rx="{rx:.2}" ry="{ry:.2}" transform="rotate({angle:.2} {cx:.2} {cy:.2})" fill="none" stroke="{colour}" stroke-width="0.8"/>"#
+        );
+    }
+    for (label, colour, pts) in &plot.paths {
+        let d: Vec<String> = pts
+            .iter()
+            .map(|p| format!("{:.2},{:.2}", sx(p[0]), sy(p[1])))
+            .collect();
+        let _ = writeln!(
+            s,
+            r#"<polyline fill="none" stroke="{colour}" stroke-width="1.5" points="{}"><title>{label}</title></polyline>"#,
+            d.join(" ")
+        );
+    }
+    for (label, colour, pts) in &plot.points {
+        let _ = writeln!(
+            s,
+            r#"<g stroke="{colour}" stroke-width="1.5"><title>{label}</title>"#
+        );
+        for p in pts {
+            let (x, y) = (sx(p[0]), sy(p[1]));
+            let _ = writeln!(
+                s,
+                r#"<path d="M{:.2},{:.2}L{:.2},{:.2}M{:.2},{:.2}L{:.2},{:.2}"/>"#,
+                x - 4.0,
+                y - 4.0,
+                x + 4.0,
+                y + 4.0,
+                x - 4.0,
+                y + 4.0,
+                x + 4.0,
+                y - 4.0
+            );
+        }
+        let _ = writeln!(s, "</g>");
+    }
+    let legend = plot
+        .paths
+        .iter()
+        .map(|p| (&p.0, &p.1))
+        .chain(plot.points.iter().map(|p| (&p.0, &p.1)));
+    for (k, (label, colour)) in legend.enumerate() {
+        let y = 44.0 + 18.0 * k as f64;
+        let _ = writeln!(
+            s,
+            r#"<rect x="{}" y="{}" width="12" height="12" fill="{colour}"/><text x="{}" y="{}" font-family="sans-serif" font-size="13">{label}</text>"#,
+            SIZE - 220.0,
+            y - 10.0,
+            SIZE - 202.0,
+            y
+        );
+    }
+    s.push_str("</svg>\n");
+    write_atomically(path, |w| w.write_all(s.as_bytes()))
+}
