@@ -657,6 +657,14 @@ fn run_filter(
             b.0,
             b.1
         );
+        let nis = trace.nis.iter().sum::<f64>() / trace.nis.len().max(1) as f64;
+        let nb = average_chi_square_band(2.0, trace.nis.len().max(1));
+        say!(
+            "NIS      average over {} corrections {nis:.3} (95 % band [{:.3}, {:.3}])",
+            trace.nis.len(),
+            nb.0,
+            nb.1
+        );
         (acc, nees, band) = (Some(a), Some(avg), Some(b));
     }
     if let Some(world) = world {

@@ -275,3 +275,17 @@ fn large_run_figures() {
         );
     }
 }
+
+/// The innovations are consistent too: the average NIS of a short run is inside its band.
+#[test]
+fn normalised_innovations_are_consistent() {
+    let run = simulate(&small_world(3));
+    let trace = run_ekf(&run, Correspondence::Known);
+    let avg = trace.nis.iter().sum::<f64>() / trace.nis.len() as f64;
+    let (lo, hi) = average_chi_square_band(2.0, trace.nis.len());
+    assert!(
+        avg > lo && avg < hi,
+        "average NIS {avg} outside [{lo}, {hi}] over {} corrections",
+        trace.nis.len()
+    );
+}

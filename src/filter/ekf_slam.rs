@@ -198,6 +198,8 @@ pub struct EkfSlam {
     next_id: usize,
     created: usize,
     removed: usize,
+    /// Normalised innovation squared `νᵀ S⁻¹ ν` of every correction so far.
+    nis: Vec<f64>,
 }
 
 /// The 2×2 innovation covariance and the blocks needed for landmark `j` (robot + landmark only).
@@ -236,6 +238,7 @@ impl EkfSlam {
             next_id: 0,
             created: 0,
             removed: 0,
+            nis: Vec::new(),
         }
     }
 
@@ -314,7 +317,16 @@ impl EkfSlam {
     /// The EKF correction with the sighting of mapped landmark `k`.
     fn correct_with(&mut self, k: usize, z: &RangeBearing, p: &Prediction) -> bool {
         let q = self.noise.covariance();
-        self.update(k, &p.hx, &p.hm, &innovation(z, &p.z), &q)
+        let nu = innovation(z, &p.z);
+        if let Some(s_inv) = p.s.try_inverse() {
+            self.nis.push((nu.transpose() * s_inv * nu)[(0, 0)]);
+        }
+        self.update(k, &p.hx, &p.hm, &nu, &q)
+    }
+
+    /// `νᵀ S⁻¹ ν` of every range-bearing correction so far (chi-square with 2 dof if consistent).
+    pub fn nis(&self) -> &[f64] {
+        &self.nis
     }
 
     /// The EKF correction for a 2D measurement whose Jacobian touches only the robot (`hx`) and
@@ -393,6 +405,7 @@ impl EkfSlam {
             next_id,
             created: 0,
             removed: 0,
+            nis: Vec::new(),
         }
     }
 

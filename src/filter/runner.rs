@@ -74,6 +74,8 @@ pub struct FilterTrace {
     /// Mapped landmarks at the end: (ground-truth label, position, covariance).
     pub landmarks: Vec<(Option<usize>, Vector2<f64>, Matrix2<f64>)>,
     pub stats: AssociationStats,
+    /// Normalised innovation squared of every correction.
+    pub nis: Vec<f64>,
     /// Seconds per step (motion + correction).
     pub step_times: Vec<f64>,
 }
@@ -129,6 +131,7 @@ pub fn run_ekf_steps(
         pose_covariances: covs,
         landmarks,
         stats: score_associations(&scored, created, removed),
+        nis: ekf.nis().to_vec(),
         step_times,
     }
 }
