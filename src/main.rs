@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use serde::Serialize;
 
 use tether::eval::{Accuracy, accuracy, align_se2, average_chi_square_band, pose_nees};
-use tether::factors::ResidualConvention;
+use tether::factors::{ResidualConvention, RobustKernel};
 use tether::filter::{
     AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
     run_ekf_steps, simulated_steps,
@@ -45,31 +45,16 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Optimise a pose graph and optionally write the result.
-    Optimize {
+    Optimize(OptimizeArgs),
+    /// Add random false loop closures (the standard test of robust back ends).
+    Corrupt {
         input: PathBuf,
-        /// Output graph (same format as the input unless the extension says otherwise).
-        #[arg(short, long)]
-        output: Option<PathBuf>,
-        #[arg(long, value_enum, default_value_t = Algorithm::LevenbergMarquardt)]
-        solver: Algorithm,
-        #[arg(long, default_value_t = 100)]
-        max_iterations: usize,
-        #[arg(long, value_enum, default_value_t = Initialisation::None)]
-        init: Initialisation,
-        #[arg(long, value_enum, default_value_t = ResidualConvention::G2o)]
-        residual: ResidualConvention,
-        /// What to do with information matrices that are not positive definite.
-        #[arg(long, value_enum, default_value_t = InformationPolicy::Reject)]
-        information: InformationPolicy,
-        /// Write a JSON report (counts, costs, iterations, timings).
-        #[arg(long)]
-        report: Option<PathBuf>,
-        /// Wall-clock limit for the iterations, in seconds.
-        #[arg(long)]
-        time_limit: Option<f64>,
-        /// Print the time split of every iteration.
-        #[arg(short, long)]
-        verbose: bool,
+        output: PathBuf,
+        /// False closures as a fraction of the existing edges.
+        #[arg(long, default_value_t = 0.1)]
+        outliers: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Counts per tag, connected components and fixed vertices.
     Info {
@@ -138,6 +123,38 @@ enum Command {
     },
 }
 
+#[derive(clap::Args)]
+struct OptimizeArgs {
+    input: PathBuf,
+    /// Output graph (same format as the input unless the extension says otherwise).
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = Algorithm::LevenbergMarquardt)]
+    solver: Algorithm,
+    #[arg(long, default_value_t = 100)]
+    max_iterations: usize,
+    #[arg(long, value_enum, default_value_t = Initialisation::None)]
+    init: Initialisation,
+    #[arg(long, value_enum, default_value_t = ResidualConvention::G2o)]
+    residual: ResidualConvention,
+    /// What to do with information matrices that are not positive definite.
+    #[arg(long, value_enum, default_value_t = InformationPolicy::Reject)]
+    information: InformationPolicy,
+    /// Write a JSON report (counts, costs, iterations, timings).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Wall-clock limit for the iterations, in seconds.
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Print the time split of every iteration.
+    #[arg(short, long)]
+    verbose: bool,
+    /// Robust kernel for every edge: huber, cauchy, tukey, geman-mcclure or dcs, with an
+    /// optional width (`huber:1.345`); widths apply to the Mahalanobis distance.
+    #[arg(long)]
+    robust: Option<RobustKernel>,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum FilterMethod {
     /// EKF-SLAM (Probabilistic Robotics ch. 10).
@@ -204,23 +221,35 @@ fn load(
     Ok((dataset, report))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn run_optimize(
-    input: &Path,
-    output: Option<&Path>,
-    solver: Algorithm,
-    max_iterations: usize,
-    init: Initialisation,
-    residual: ResidualConvention,
-    information: InformationPolicy,
-    report_path: Option<&Path>,
-    time_limit: Option<f64>,
-    verbose: bool,
-) -> Result<(), String> {
+fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
+    let OptimizeArgs {
+        input,
+        output,
+        solver,
+        max_iterations,
+        init,
+        residual,
+        information,
+        report: report_path,
+        time_limit,
+        verbose,
+        robust,
+    } = args;
+    let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
+    let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
+        *solver,
+        *max_iterations,
+        *init,
+        *residual,
+        *information,
+        *time_limit,
+        *verbose,
+    );
     let start = Instant::now();
     let (dataset, load_report) = load(input, information)?;
     let mut problem =
         io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
+    problem.graph.set_robust_kernel_all(*robust);
     let load_s = start.elapsed().as_secs_f64();
     say!(
         "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
@@ -236,17 +265,21 @@ fn run_optimize(
         load_s
     );
     let t_init = Instant::now();
-    match init {
-        Initialisation::None => {}
-        Initialisation::Odometry => {
-            problem.values =
-                odometry_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
-        }
-        Initialisation::Chordal => {
-            problem.values =
-                chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
-                    .map_err(|e| format!("{}: {e}", input.display()))?
-        }
+    // The initialisers give poses; landmarks keep their values from the file.
+    let poses = match init {
+        Initialisation::None => None,
+        Initialisation::Odometry => Some(odometry_initialisation(
+            &problem.relative_poses,
+            &problem.values,
+            &problem.fixed,
+        )),
+        Initialisation::Chordal => Some(
+            chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
+                .map_err(|e| format!("{}: {e}", input.display()))?,
+        ),
+    };
+    for (key, value) in poses.iter().flat_map(|p| p.iter()) {
+        problem.values.insert(key, *value);
     }
     let init_s = t_init.elapsed().as_secs_f64();
     if init != Initialisation::None {
@@ -370,6 +403,23 @@ fn run_optimize(
             summary.stop_reason
         );
     }
+    Ok(())
+}
+
+fn run_corrupt(input: &Path, output: &Path, fraction: f64, seed: u64) -> Result<(), String> {
+    if !(fraction.is_finite() && fraction >= 0.0) {
+        return Err("--outliers must be a non-negative fraction".into());
+    }
+    let (mut dataset, _) = load(input, InformationPolicy::Reject)?;
+    let added = io::add_false_loop_closures(&mut dataset, fraction, seed);
+    let format = format_for(output, dataset.format);
+    io::save(output, &dataset, None, format)
+        .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+    say!(
+        "wrote {} with {added} false loop closures added to {} edges (seed {seed})",
+        output.display(),
+        dataset.edges.len() - added
+    );
     Ok(())
 }
 
@@ -774,29 +824,13 @@ fn run_filter(
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Optimize {
+        Command::Optimize(args) => run_optimize(args),
+        Command::Corrupt {
             input,
             output,
-            solver,
-            max_iterations,
-            init,
-            residual,
-            information,
-            report,
-            time_limit,
-            verbose,
-        } => run_optimize(
-            input,
-            output.as_deref(),
-            *solver,
-            *max_iterations,
-            *init,
-            *residual,
-            *information,
-            report.as_deref(),
-            *time_limit,
-            *verbose,
-        ),
+            outliers,
+            seed,
+        } => run_corrupt(input, output, *outliers, *seed),
         Command::Info { input, information } => run_info(input, *information),
         Command::Convert {
             input,

@@ -6,6 +6,7 @@
 use std::any::{Any, TypeId};
 
 use super::factor::{Factor, FactorError};
+use super::robust::RobustKernel;
 use super::values::{Values, Variable};
 
 /// A homogeneous block of factors, evaluated as a whole.
@@ -18,6 +19,9 @@ pub trait FactorBlock: Send + Sync {
     }
     fn factor(&self, i: usize) -> &dyn Factor;
     fn as_any_mut(&mut self) -> &mut dyn Any;
+    /// The robust kernel applied to every factor of the block (none: plain least squares).
+    fn robust_kernel(&self) -> Option<RobustKernel>;
+    fn set_robust_kernel(&mut self, kernel: Option<RobustKernel>);
 
     /// Linearises every factor in order. `var_indices` holds, factor after factor, the dense
     /// indices into `variables` of each factor's keys; `residuals` and `jacobians` receive
@@ -41,7 +45,10 @@ pub trait FactorBlock: Send + Sync {
     ) -> Result<(), (usize, FactorError)>;
 }
 
-struct Block<F: Factor>(Vec<F>);
+struct Block<F: Factor> {
+    factors: Vec<F>,
+    kernel: Option<RobustKernel>,
+}
 
 fn gather<'a>(
     variables: &[Variable],
@@ -60,15 +67,23 @@ impl<F: Factor> FactorBlock for Block<F> {
     }
 
     fn len(&self) -> usize {
-        self.0.len()
+        self.factors.len()
     }
 
     fn factor(&self, i: usize) -> &dyn Factor {
-        &self.0[i]
+        &self.factors[i]
     }
 
     fn as_any_mut(&mut self) -> &mut dyn Any {
-        &mut self.0
+        &mut self.factors
+    }
+
+    fn robust_kernel(&self) -> Option<RobustKernel> {
+        self.kernel
+    }
+
+    fn set_robust_kernel(&mut self, kernel: Option<RobustKernel>) {
+        self.kernel = kernel;
     }
 
     fn linearize_all(
@@ -80,7 +95,7 @@ impl<F: Factor> FactorBlock for Block<F> {
         scratch: &mut Vec<Variable>,
     ) -> Result<(), (usize, FactorError)> {
         let (mut vi, mut ri, mut ji) = (0, 0, 0);
-        for (i, f) in self.0.iter().enumerate() {
+        for (i, f) in self.factors.iter().enumerate() {
             let arity = f.keys().len();
             let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
             let d = f.residual_dim();
@@ -106,7 +121,7 @@ impl<F: Factor> FactorBlock for Block<F> {
         scratch: &mut Vec<Variable>,
     ) -> Result<(), (usize, FactorError)> {
         let (mut vi, mut ri) = (0, 0);
-        for (i, f) in self.0.iter().enumerate() {
+        for (i, f) in self.factors.iter().enumerate() {
             let arity = f.keys().len();
             let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
             let d = f.residual_dim();
@@ -136,7 +151,13 @@ impl FactorGraph {
         let pos = match self.blocks.iter().position(|(t, _)| *t == id) {
             Some(p) => p,
             None => {
-                self.blocks.push((id, Box::new(Block::<F>(Vec::new()))));
+                self.blocks.push((
+                    id,
+                    Box::new(Block::<F> {
+                        factors: Vec::new(),
+                        kernel: None,
+                    }),
+                ));
                 self.blocks.len() - 1
             }
         };
@@ -146,6 +167,25 @@ impl FactorGraph {
             .downcast_mut::<Vec<F>>()
             .expect("block type matches its TypeId");
         vec.push(factor);
+    }
+
+    /// Applies `kernel` to every factor of type `F`; returns false if the graph has none.
+    pub fn set_robust_kernel<F: Factor>(&mut self, kernel: Option<RobustKernel>) -> bool {
+        let id = TypeId::of::<F>();
+        match self.blocks.iter_mut().find(|(t, _)| *t == id) {
+            Some((_, block)) => {
+                block.set_robust_kernel(kernel);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Applies `kernel` to every factor of the graph.
+    pub fn set_robust_kernel_all(&mut self, kernel: Option<RobustKernel>) {
+        for (_, block) in &mut self.blocks {
+            block.set_robust_kernel(kernel);
+        }
     }
 
     pub fn blocks(&self) -> impl Iterator<Item = &dyn FactorBlock> {

@@ -2,8 +2,10 @@
 
 mod factor;
 mod factor_graph;
+mod robust;
 mod values;
 
 pub use factor::{Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian};
 pub use factor_graph::{FactorBlock, FactorGraph};
+pub use robust::RobustKernel;
 pub use values::{Key, Values, Variable, VariableKind};

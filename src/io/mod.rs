@@ -10,6 +10,7 @@ mod atomic;
 mod course_log;
 mod dataset;
 mod error;
+mod outliers;
 mod problem;
 mod reader;
 mod run_file;
@@ -23,6 +24,7 @@ pub use dataset::{
     VertexValue,
 };
 pub use error::LoadError;
+pub use outliers::add_false_loop_closures;
 pub use problem::{
     Objectives, Problem, ProblemError, build_problem, initial_values_from_vertices, objectives,
 };

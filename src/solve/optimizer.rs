@@ -1,6 +1,6 @@
 //! The iteration loop shared by Gauss-Newton and Levenberg-Marquardt.
 //!
-//! Cost: `χ² = Σ rᵀ Ω r`. Step: `(H + λ D) δ = −g` with `H = Σ JᵀΩJ`, `g = Σ JᵀΩr`,
+//! Cost: `χ² = Σ rᵀ Ω r`, or `Σ ρ(rᵀ Ω r)` for factors with a robust kernel (IRLS weights). Step: `(H + λ D) δ = −g` with `H = Σ JᵀΩJ`, `g = Σ JᵀΩr`,
 //! `D = diag(H)` clamped to [1e-6, 1e32] (λ = 0 for Gauss-Newton). The quadratic model
 //! predicts the decrease `χ²(x) − χ²(x ⊞ δ) ≈ δᵀ(λ D δ − g)`; LM accepts a step only if χ²
 //! falls, and moves λ by Nielsen's rule on the gain ratio ρ = actual / predicted.
@@ -12,7 +12,7 @@ use thiserror::Error;
 use super::gauge::choose_gauge;
 use super::options::{Algorithm, Options};
 use super::summary::{IterationRecord, StopReason, Summary, Timings};
-use crate::graph::{FactorError, FactorGraph, Key, Values, Variable};
+use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable};
 use crate::linear::{AssemblyPlan, LinearError, NormalEquations, SparseCholesky};
 
 #[derive(Debug, Error)]
@@ -65,6 +65,9 @@ struct Workspace {
     block_starts: Vec<(usize, usize)>,
     slots: Vec<Slot>,
     kinds: Vec<&'static str>,
+    kernels: Vec<Option<RobustKernel>>,
+    /// Scratch for `ρ′(s) Ω`.
+    scaled_information: Vec<f64>,
     residuals: Vec<f64>,
     jacobians: Vec<f64>,
     weighted: Vec<f64>,
@@ -79,6 +82,8 @@ impl Workspace {
         let mut block_starts = Vec::new();
         let mut slots = Vec::with_capacity(graph.len());
         let mut kinds = Vec::with_capacity(graph.len());
+        let mut kernels = Vec::with_capacity(graph.len());
+        let mut max_d = 0;
         let (mut r, mut j, mut max_w) = (0, 0, 0);
         let mut factor = 0;
         for block in graph.blocks() {
@@ -113,6 +118,8 @@ impl Workspace {
                     jacobian: j,
                 });
                 kinds.push(kind);
+                kernels.push(block.robust_kernel());
+                max_d = max_d.max(d);
                 r += d;
                 j += d * cols;
                 max_w = max_w.max(d * cols);
@@ -139,6 +146,8 @@ impl Workspace {
             block_starts,
             slots,
             kinds,
+            kernels,
+            scaled_information: vec![0.0; max_d * max_d],
             residuals: vec![0.0; r],
             jacobians: vec![0.0; j],
             weighted: vec![0.0; max_w],
@@ -199,24 +208,29 @@ impl Workspace {
         Ok(())
     }
 
-    /// `Σ rᵀ Ω r` of the buffered residuals; `Err(factor)` names the first non-finite term.
-    fn chi2(&self, graph: &FactorGraph) -> Result<f64, usize> {
-        let mut total = 0.0;
+    /// `sₖ = rᵀ Ω r` of factor `k`'s buffered residual.
+    fn squared_error(&self, k: usize, omega: &[f64]) -> f64 {
+        let s = self.slots[k];
+        let r = &self.residuals[s.residual..s.residual + s.dim];
+        r.iter()
+            .zip(omega.chunks_exact(s.dim))
+            .map(|(rc, oc)| rc * oc.iter().zip(r).map(|(o, x)| o * x).sum::<f64>())
+            .sum()
+    }
+
+    /// `(Σ ρ(sₖ), Σ sₖ)` of the buffered residuals (the two agree without robust kernels);
+    /// `Err(factor)` names the first non-finite term.
+    fn cost(&self, graph: &FactorGraph) -> Result<(f64, f64), usize> {
+        let (mut cost, mut chi2) = (0.0, 0.0);
         for (k, f) in graph.factors().enumerate() {
-            let s = self.slots[k];
-            let r = &self.residuals[s.residual..s.residual + s.dim];
-            let omega = f.information();
-            let mut term = 0.0;
-            for c in 0..s.dim {
-                let oc = &omega[c * s.dim..(c + 1) * s.dim];
-                term += r[c] * oc.iter().zip(r).map(|(o, x)| o * x).sum::<f64>();
-            }
+            let term = self.squared_error(k, f.information());
             if !term.is_finite() {
                 return Err(k);
             }
-            total += term;
+            chi2 += term;
+            cost += self.kernels[k].map_or(term, |kernel| kernel.evaluate(term).0);
         }
-        Ok(total)
+        Ok((cost, chi2))
     }
 
     fn linearize(&mut self, graph: &FactorGraph, vars: &[Variable]) -> Result<(), SolveError> {
@@ -268,13 +282,23 @@ impl Workspace {
                     source: FactorError::NonFinite,
                 });
             }
+            // Iteratively reweighted least squares: Ω scaled by ρ′(s).
+            let mut information = f.information();
+            if let Some(kernel) = self.kernels[k] {
+                let weight = kernel.evaluate(self.squared_error(k, information)).1;
+                let scaled = &mut self.scaled_information[..information.len()];
+                for (o, i) in scaled.iter_mut().zip(information) {
+                    *o = weight * i;
+                }
+                information = scaled;
+            }
             let w = &mut self.weighted[..jac.len()];
             self.normal.accumulate(
                 &self.plan,
                 k,
                 &self.residuals[s.residual..s.residual + s.dim],
                 jac,
-                f.information(),
+                information,
                 w,
             );
         }
@@ -345,14 +369,14 @@ pub fn optimize_with(
     let (mut step, mut diag0, mut damped) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
 
     ws.evaluate_residuals(graph, &current)?;
-    let mut chi2 = ws
-        .chi2(graph)
-        .map_err(|k| SolveError::NonFiniteInitialCost {
-            factor: k,
-            kind: ws.kinds[k],
-            keys: ws.keys_of(graph, k),
-        })?;
-    let initial_chi2 = chi2;
+    let (mut chi2, mut plain_chi2) =
+        ws.cost(graph)
+            .map_err(|k| SolveError::NonFiniteInitialCost {
+                factor: k,
+                kind: ws.kinds[k],
+                keys: ws.keys_of(graph, k),
+            })?;
+    let (initial_chi2, initial_plain_chi2) = (chi2, plain_chi2);
     let lm = options.algorithm == Algorithm::LevenbergMarquardt;
     let (mut lambda, mut nu) = (options.initial_lambda, 2.0);
     let mut records: Vec<IterationRecord> = Vec::new();
@@ -429,7 +453,8 @@ pub fn optimize_with(
             let t0 = Instant::now();
             retract(&ws.normal, &current, &step, &mut candidate);
             ws.evaluate_residuals(graph, &candidate)?;
-            let new_chi2 = ws.chi2(graph).unwrap_or(f64::INFINITY);
+            let (new_chi2, new_plain_chi2) =
+                ws.cost(graph).unwrap_or((f64::INFINITY, f64::INFINITY));
             record.time.retract = t0.elapsed().as_secs_f64();
             let step_norm = step.iter().map(|s| s * s).sum::<f64>().sqrt();
             // Predicted decrease of the quadratic model: δᵀ(λ D δ − g).
@@ -459,6 +484,7 @@ pub fn optimize_with(
             if accept {
                 std::mem::swap(&mut current, &mut candidate);
                 chi2 = new_chi2;
+                plain_chi2 = new_plain_chi2;
                 stale = true;
                 accepted_iterations += 1;
                 if lm {
@@ -512,8 +538,10 @@ pub fn optimize_with(
         fixed: all_fixed,
         gauge_fixed,
         components,
-        initial_chi2,
-        final_chi2: chi2,
+        initial_chi2: initial_plain_chi2,
+        final_chi2: plain_chi2,
+        initial_cost: initial_chi2,
+        final_cost: chi2,
         iterations: records.len(),
         accepted_iterations,
         converged: stop.converged(),

@@ -40,7 +40,8 @@ impl Timings {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct IterationRecord {
     pub iteration: usize,
-    /// chi2 after this iteration (the new point if accepted, the old one if not).
+    /// The objective after this iteration (the new point if accepted, the old one if not):
+    /// chi2, or the robust cost when factors have kernels.
     pub chi2: f64,
     /// LM damping used for the step (absent for Gauss-Newton).
     pub lambda: Option<f64>,
@@ -97,8 +98,12 @@ pub struct Summary {
     pub fixed: Vec<Key>,
     pub gauge_fixed: Vec<Key>,
     pub components: usize,
+    /// `Σ rᵀ Ω r` (without robust kernels) at the start and at the end.
     pub initial_chi2: f64,
     pub final_chi2: f64,
+    /// The objective minimised: `Σ ρ(rᵀ Ω r)` with robust kernels, else equal to the chi2.
+    pub initial_cost: f64,
+    pub final_cost: f64,
     pub iterations: usize,
     pub accepted_iterations: usize,
     pub converged: bool,
@@ -130,6 +135,13 @@ impl fmt::Display for Summary {
         )?;
         writeln!(f, "initial chi2       {:.10e}", self.initial_chi2)?;
         writeln!(f, "final chi2         {:.10e}", self.final_chi2)?;
+        if self.final_cost != self.final_chi2 {
+            writeln!(
+                f,
+                "robust cost        {:.10e} -> {:.10e}",
+                self.initial_cost, self.final_cost
+            )?;
+        }
         writeln!(
             f,
             "iterations         {} ({} accepted)",
