@@ -105,10 +105,10 @@ impl FromStr for RobustKernel {
             ),
             None => (text, None),
         };
-        if let Some(w) = width {
-            if !(w.is_finite() && w > 0.0) {
-                return Err(format!("the kernel width must be positive, found {w}"));
-            }
+        if let Some(w) = width
+            && !(w.is_finite() && w > 0.0)
+        {
+            return Err(format!("the kernel width must be positive, found {w}"));
         }
         Ok(match name {
             "huber" => RobustKernel::Huber(width.unwrap_or(1.345)),
