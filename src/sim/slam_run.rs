@@ -210,6 +210,9 @@ fn landmarks(config: &SimConfig, path: &[SE2], rng: &mut StdRng) -> Vec<[f64; 2]
     }
 }
 
+/// Sightings closer than this are not reported (a range sensor's blind zone).
+const MIN_RANGE: f64 = 0.1;
+
 /// Simulates a run.
 pub fn simulate(config: &SimConfig) -> SimRun {
     let mut rng = StdRng::seed_from_u64(config.seed);
@@ -252,9 +255,12 @@ pub fn simulate(config: &SimConfig) -> SimRun {
                 continue;
             }
             let noisy = RangeBearing {
-                range: (z.range + noise.sigma_range * unit.sample(&mut rng)).max(0.0),
+                range: z.range + noise.sigma_range * unit.sample(&mut rng),
                 bearing: wrap_angle(z.bearing + noise.sigma_bearing * unit.sample(&mut rng)),
             };
+            if noisy.range <= MIN_RANGE {
+                continue; // a range sensor reports nothing this close
+            }
             sightings.push(Sighting {
                 landmark: Some(id),
                 z: noisy,

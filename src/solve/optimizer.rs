@@ -452,9 +452,13 @@ pub fn optimize_with(
             record.time.solve = t0.elapsed().as_secs_f64();
             let t0 = Instant::now();
             retract(&ws.normal, &current, &step, &mut candidate);
-            ws.evaluate_residuals(graph, &candidate)?;
-            let (new_chi2, new_plain_chi2) =
-                ws.cost(graph).unwrap_or((f64::INFINITY, f64::INFINITY));
+            // A factor that cannot be evaluated at the trial point makes its cost infinite: LM
+            // rejects the step, Gauss-Newton stops with NonFiniteCost.
+            let evaluated = ws.evaluate_residuals(graph, &candidate).is_ok();
+            let (new_chi2, new_plain_chi2) = match evaluated {
+                true => ws.cost(graph).unwrap_or((f64::INFINITY, f64::INFINITY)),
+                false => (f64::INFINITY, f64::INFINITY),
+            };
             record.time.retract = t0.elapsed().as_secs_f64();
             let step_norm = step.iter().map(|s| s * s).sum::<f64>().sqrt();
             // Predicted decrease of the quadratic model: δᵀ(λ D δ − g).
