@@ -173,3 +173,62 @@ fn user_factors_optimise_with_built_in_ones() {
         );
     }
 }
+
+/// The same range measurement written once, generically, and differentiated automatically.
+struct AutoRange {
+    keys: [Key; 2],
+    z: f64,
+    information: [f64; 1],
+}
+
+impl tether::graph::AutoDiffFactor for AutoRange {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        1
+    }
+    fn information(&self) -> &[f64] {
+        &self.information
+    }
+    fn residual<T: tether::graph::Real>(&self, x: &[&[T]], r: &mut [T]) {
+        let (dx, dy) = (x[1][0] - x[0][0], x[1][1] - x[0][1]);
+        r[0] = (dx * dx + dy * dy).sqrt() - T::constant(self.z);
+    }
+}
+
+#[test]
+fn automatic_differentiation_matches_the_analytic_jacobian() {
+    use tether::graph::AutoDiff;
+    let vars = [
+        Variable::Pose2(SE2::new(0.3, -1.0, 2.0)),
+        Variable::Pose2(SE2::new(2.0, 1.5, -0.4)),
+    ];
+    let auto = AutoDiff(AutoRange {
+        keys: [Key(0), Key(1)],
+        z: 2.0,
+        information: [4.0],
+    });
+    let analytic = Range {
+        keys: [Key(0), Key(1)],
+        z: 2.0,
+        information: [4.0],
+        analytic: true,
+    };
+    let (mut ra, mut ja, mut rb, mut jb) = ([0.0; 1], [0.0; 6], [0.0; 1], [0.0; 6]);
+    auto.linearize(&vars, &mut ra, &mut ja).unwrap();
+    analytic.linearize(&vars, &mut rb, &mut jb).unwrap();
+    assert_eq!(ra, rb);
+    for (a, b) in ja.iter().zip(&jb) {
+        assert!((a - b).abs() < 1e-14, "{ja:?} vs {jb:?}");
+    }
+    assert!(check_jacobians(&auto, &vars).unwrap().passes(1e-8));
+    // Pose3 variables are refused with a clear error, not a wrong Jacobian.
+    let pose3 = [Variable::Pose3(tether::geometry::SE3::identity()), vars[1]];
+    assert!(
+        auto.linearize(&pose3, &mut ra, &mut ja)
+            .unwrap_err()
+            .to_string()
+            .contains("not supported")
+    );
+}

@@ -17,6 +17,8 @@ pub enum FactorError {
     NonFinite,
     #[error("variable {key} has no value")]
     MissingVariable { key: Key },
+    #[error("variable {slot} of the factor: {what} is not supported")]
+    Unsupported { slot: usize, what: &'static str },
 }
 
 /// A soft constraint: residual `r(x) ∈ ℝᴰ` with information `Ω` (D×D), cost `rᵀ Ω r`.

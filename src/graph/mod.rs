@@ -1,10 +1,12 @@
 //! The factor-graph vocabulary: [`Key`], [`Values`], the [`Factor`] trait and [`FactorGraph`].
 
+mod autodiff;
 mod factor;
 mod factor_graph;
 mod robust;
 mod values;
 
+pub use autodiff::{AutoDiff, AutoDiffFactor, Dual, MAX_DERIVATIVES, Real};
 pub use factor::{Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian};
 pub use factor_graph::{FactorBlock, FactorGraph};
 pub use robust::RobustKernel;
