@@ -368,3 +368,72 @@ fn ekf_on_the_recorded_course_log_maps_all_landmarks() {
         );
     }
 }
+
+/// SIGKILL at 50 moments spread over a run: OUT is either absent or complete, never partial.
+#[test]
+fn killing_optimize_never_leaves_a_partial_output() {
+    let dir = temp_dir("kill");
+    let input = dir.join("big.g2o");
+    assert!(
+        tether(&[
+            "generate",
+            "manhattan",
+            "--poses",
+            "3000",
+            "--seed",
+            "9",
+            "-o",
+            input.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
+    let out = dir.join("out.g2o");
+    let start = std::time::Instant::now();
+    assert!(
+        tether(&[
+            "optimize",
+            input.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
+    let full = start.elapsed();
+    let reference = std::fs::read(&out).unwrap();
+    let (mut absent, mut complete) = (0, 0);
+    for k in 0..50u32 {
+        std::fs::remove_file(&out).ok();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_tether"))
+            .args([
+                "optimize",
+                input.to_str().unwrap(),
+                "-o",
+                out.to_str().unwrap(),
+            ])
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        // Moments spread over [0, 1.5 × the full run], in a scrambled order.
+        std::thread::sleep(full.mul_f64(((k * 37) % 50) as f64 / 33.0));
+        child.kill().ok();
+        child.wait().unwrap();
+        match std::fs::read(&out) {
+            Ok(bytes) => {
+                assert_eq!(
+                    bytes, reference,
+                    "kill {k}: the output exists but differs from a complete run"
+                );
+                complete += 1;
+            }
+            Err(_) => absent += 1,
+        }
+    }
+    eprintln!("50 kills: {absent} left no output, {complete} a complete one");
+    assert!(
+        absent > 0 && complete > 0,
+        "the kills should land both before and after the output is written"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}

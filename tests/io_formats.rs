@@ -246,3 +246,37 @@ fn reads_city10000_with_its_published_counts() {
     let (d, _) = io::load(&path, &LoadOptions::default()).unwrap();
     assert_eq!((d.vertices.len(), d.edges.len()), (10000, 20687));
 }
+
+#[test]
+fn absurd_lines_give_clear_errors() {
+    let dir = std::env::temp_dir().join(format!("tether-absurd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let load = |name: &str, text: &[u8]| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        io::load(&path, &LoadOptions::default())
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    };
+    // A 2 MB line is refused without reading it whole.
+    let mut long = b"VERTEX_SE2 0 0 0 0\nEDGE_SE2 ".to_vec();
+    long.extend(std::iter::repeat_n(b'1', 2_000_000));
+    assert!(
+        load("long.g2o", &long)
+            .contains("long.g2o:2:65537: expected a line of at most 65536 bytes")
+    );
+    // Not UTF-8.
+    assert!(
+        load("binary.g2o", b"VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 \xff 0 0\n")
+            .contains("binary.g2o:2:14: expected UTF-8 text")
+    );
+    // The largest id is fine; one above it is not.
+    assert!(parse("VERTEX_SE2 18446744073709551615 0 0 0\n").is_ok());
+    // An information entry of 1e308 overflows the PD check and is reported, not turned into NaN.
+    let huge = parse_err(
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1e308 1e308 0 1e308 0 1e308\n",
+    );
+    assert!(huge.contains("positive-definite"), "{huge}");
+    std::fs::remove_dir_all(dir).unwrap();
+}

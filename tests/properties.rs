@@ -12,8 +12,14 @@ use tether::sim::{PoseGraphWorld, generate_pose_graph};
 use tether::solve::{Options, optimize};
 
 fn parse(text: &str, format: Format) -> Dataset {
-    let name = if format == Format::G2o { "x.g2o" } else { "x.graph" };
-    io::parse(text, Path::new(name), &LoadOptions::default()).unwrap().0
+    let name = if format == Format::G2o {
+        "x.g2o"
+    } else {
+        "x.graph"
+    };
+    io::parse(text, Path::new(name), &LoadOptions::default())
+        .unwrap()
+        .0
 }
 
 fn write(d: &Dataset, values: Option<&Values>, format: Format) -> String {
@@ -30,21 +36,63 @@ fn without_lines(mut d: Dataset) -> Dataset {
 
 /// A random 2D graph: a chain plus random closures, random PD information, arbitrary numbers.
 fn random_graph() -> impl Strategy<Value = Dataset> {
-    (3usize..12, proptest::collection::vec((any::<u8>(), any::<u8>(), -1e3..1e3f64, -1e3..1e3f64, -3.14..3.14f64, 1e-3..1e4f64, -0.9..0.9f64), 1..20), proptest::collection::vec(-1e6..1e6f64, 36))
+    (
+        3usize..12,
+        proptest::collection::vec(
+            (
+                any::<u8>(),
+                any::<u8>(),
+                -1e3..1e3f64,
+                -1e3..1e3f64,
+                -3.14..3.14f64,
+                1e-3..1e4f64,
+                -0.9..0.9f64,
+            ),
+            1..20,
+        ),
+        proptest::collection::vec(-1e6..1e6f64, 36),
+    )
         .prop_map(|(n, closures, numbers)| {
-            let vertices = (0..n).map(|k| Vertex { id: k as u64 * 7, value: VertexValue::SE2([numbers[k], numbers[k + 12], numbers[k + 24] * 1e-6]), line: 0 }).collect();
+            let vertices = (0..n)
+                .map(|k| Vertex {
+                    id: k as u64 * 7,
+                    value: VertexValue::SE2([numbers[k], numbers[k + 12], numbers[k + 24] * 1e-6]),
+                    line: 0,
+                })
+                .collect();
             let mut edges: Vec<Edge> = Vec::new();
             let info = |d: f64, c: f64| [d, c * d * 0.5, 0.0, d * 2.0, 0.0, d * 0.5]; // PD for |c| < 1
             for k in 1..n {
-                edges.push(Edge { from: (k as u64 - 1) * 7, to: k as u64 * 7, measurement: Measurement::SE2 { pose: [1.0, 0.1 * k as f64, 0.05], information: info(10.0, 0.1) }, line: 0 });
+                edges.push(Edge {
+                    from: (k as u64 - 1) * 7,
+                    to: k as u64 * 7,
+                    measurement: Measurement::SE2 {
+                        pose: [1.0, 0.1 * k as f64, 0.05],
+                        information: info(10.0, 0.1),
+                    },
+                    line: 0,
+                });
             }
             for (a, b, x, y, th, d, c) in closures {
                 let (a, b) = (a as usize % n, b as usize % n);
                 if a != b {
-                    edges.push(Edge { from: a as u64 * 7, to: b as u64 * 7, measurement: Measurement::SE2 { pose: [x, y, th], information: info(d, c) }, line: 0 });
+                    edges.push(Edge {
+                        from: a as u64 * 7,
+                        to: b as u64 * 7,
+                        measurement: Measurement::SE2 {
+                            pose: [x, y, th],
+                            information: info(d, c),
+                        },
+                        line: 0,
+                    });
                 }
             }
-            Dataset { format: Format::G2o, vertices, edges, fixed: vec![0] }
+            Dataset {
+                format: Format::G2o,
+                vertices,
+                edges,
+                fixed: vec![0],
+            }
         })
 }
 

@@ -11,26 +11,68 @@ use super::dataset::{
 };
 use super::error::LoadError;
 
-/// Reads and parses a pose-graph file.
+/// The longest line accepted. A g2o `EDGE_SE3:QUAT` line takes about 300 bytes; a longer line
+/// is an error rather than an unbounded allocation.
+pub const MAX_LINE_BYTES: usize = 1 << 16;
+
+/// Reads and parses a pose-graph file, line by line: memory grows with the graph, not the file.
 pub fn load(path: &Path, options: &LoadOptions) -> Result<(Dataset, LoadReport), LoadError> {
-    let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
+    let file = std::fs::File::open(path).map_err(|source| LoadError::Io {
         path: path.to_owned(),
         source,
     })?;
-    let text = String::from_utf8(bytes).map_err(|e| {
-        let line = e.as_bytes()[..e.utf8_error().valid_up_to()]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count()
-            + 1;
-        LoadError::Parse {
-            path: path.to_owned(),
-            line,
-            column: 1,
-            message: "expected UTF-8 text".into(),
+    let mut reader = std::io::BufReader::new(file);
+    let mut buf = Vec::new();
+    let mut number = 0;
+    let lines = std::iter::from_fn(move || {
+        use std::io::{BufRead, Read};
+        buf.clear();
+        number += 1;
+        let read = (&mut reader)
+            .take(MAX_LINE_BYTES as u64 + 1)
+            .read_until(b'\n', &mut buf);
+        match read {
+            Err(source) => Some(Err(LoadError::Io {
+                path: path.to_owned(),
+                source,
+            })),
+            Ok(0) => None,
+            Ok(_) if buf.len() > MAX_LINE_BYTES && buf.last() != Some(&b'\n') => {
+                Some(Err(LoadError::Parse {
+                    path: path.to_owned(),
+                    line: number,
+                    column: MAX_LINE_BYTES + 1,
+                    message: format!("expected a line of at most {MAX_LINE_BYTES} bytes"),
+                }))
+            }
+            Ok(_) => Some(
+                String::from_utf8(std::mem::take(&mut buf))
+                    .map(|text| (number, text))
+                    .map_err(|e| LoadError::Parse {
+                        path: path.to_owned(),
+                        line: number,
+                        column: e.utf8_error().valid_up_to() + 1,
+                        message: "expected UTF-8 text".into(),
+                    }),
+            ),
         }
-    })?;
-    parse(&text, path, options)
+    });
+    parse_lines(lines, path, options)
+}
+
+/// Parses the text of a g2o or TORO file. `path` is used in messages only.
+pub fn parse(
+    text: &str,
+    path: &Path,
+    options: &LoadOptions,
+) -> Result<(Dataset, LoadReport), LoadError> {
+    parse_lines(
+        text.lines()
+            .enumerate()
+            .map(|(i, l)| Ok((i + 1, l.to_owned()))),
+        path,
+        options,
+    )
 }
 
 /// The tags this reader understands.
@@ -189,9 +231,9 @@ fn repair_information<const N: usize>(upper: &mut [f64]) {
     );
 }
 
-/// Parses the text of a g2o or TORO file. `path` is used in messages only.
-pub fn parse(
-    text: &str,
+/// The parser over numbered lines.
+fn parse_lines(
+    lines: impl Iterator<Item = Result<(usize, String), LoadError>>,
     path: &Path,
     options: &LoadOptions,
 ) -> Result<(Dataset, LoadReport), LoadError> {
@@ -202,16 +244,14 @@ pub fn parse(
     let mut unknown_tags: BTreeMap<String, usize> = BTreeMap::new();
     let mut first_unknown_line: BTreeMap<String, usize> = BTreeMap::new();
     let (mut toro_lines, mut g2o_lines) = (0usize, 0usize);
-    let mut tokens: Vec<&str> = Vec::with_capacity(32);
-
-    for (idx, raw) in text.lines().enumerate() {
-        let number = idx + 1;
+    for item in lines {
+        let (number, raw) = item?;
+        let raw = raw.trim_end_matches(['\n', '\r']);
         let content = raw.trim();
         if content.is_empty() || content.starts_with('#') {
             continue;
         }
-        tokens.clear();
-        tokens.extend(raw.split_ascii_whitespace());
+        let tokens: Vec<&str> = raw.split_ascii_whitespace().collect();
         let Some(tag) = Tag::from_str(tokens[0]) else {
             *unknown_tags.entry(tokens[0].to_owned()).or_default() += 1;
             first_unknown_line
