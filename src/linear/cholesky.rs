@@ -19,6 +19,7 @@ use super::normal_equations::NormalEquations;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum LinearError {
+    /// `column` is the scalar unknown (in the normal equations' order) whose pivot failed.
     #[error("the system matrix is not positive definite (pivot at scalar column {column})")]
     NotPositiveDefinite { column: usize },
     #[error("symbolic analysis failed: {0}")]
@@ -28,6 +29,8 @@ pub enum LinearError {
 /// A sparse Cholesky factorisation whose symbolic part is reused for every refactorisation.
 pub struct SparseCholesky {
     symbolic: SymbolicCholesky<usize>,
+    /// The fill-reducing order: pivot k eliminates scalar unknown `forward[k]`.
+    forward: Vec<usize>,
     l_values: Vec<f64>,
     mem: MemBuffer,
     par: Par,
@@ -101,6 +104,7 @@ impl SparseCholesky {
         let l_values = vec![0.0; symbolic.len_val()];
         Ok(Self {
             symbolic,
+            forward,
             l_values,
             mem,
             par,
@@ -123,7 +127,9 @@ impl SparseCholesky {
             )
             .map_err(|e| match e {
                 faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
-                    LinearError::NotPositiveDefinite { column: index }
+                    LinearError::NotPositiveDefinite {
+                        column: self.forward.get(index).copied().unwrap_or(index),
+                    }
                 }
             })?;
         self.factored = true;

@@ -174,6 +174,12 @@ impl NormalEquations {
         self.g.len()
     }
 
+    /// The variable that scalar unknown `column` belongs to.
+    pub fn variable_of(&self, column: usize) -> Option<usize> {
+        (0..self.offsets.len())
+            .find(|&v| self.offsets[v].is_some_and(|o| column >= o && column < o + self.dims[v]))
+    }
+
     /// Scalar offset of variable `v` in `δ`, `None` if it is fixed.
     pub fn offset(&self, v: usize) -> Option<usize> {
         self.offsets[v]

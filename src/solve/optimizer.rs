@@ -383,6 +383,7 @@ pub fn optimize_with(
     let mut total = Timings::default();
     let mut stale = true; // H and g need a new linearisation
     let mut accepted_iterations = 0;
+    let mut indefinite_at: Option<Key> = None;
     let mut stop = StopReason::MaxIterations;
 
     for iteration in 1..=options.max_iterations {
@@ -436,8 +437,11 @@ pub fn optimize_with(
             time: t,
             cumulative_time_s: 0.0,
         };
-        if factored.is_err() {
+        if let Err(e) = &factored {
             if !lm {
+                if let LinearError::NotPositiveDefinite { column } = e {
+                    indefinite_at = ws.normal.variable_of(*column).map(|v| values.keys()[v]);
+                }
                 stop = StopReason::IndefiniteSystem;
                 break;
             }
@@ -546,6 +550,7 @@ pub fn optimize_with(
         final_chi2: plain_chi2,
         initial_cost: initial_chi2,
         final_cost: chi2,
+        indefinite_at,
         iterations: records.len(),
         accepted_iterations,
         converged: stop.converged(),

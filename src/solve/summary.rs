@@ -104,6 +104,9 @@ pub struct Summary {
     /// The objective minimised: `Σ ρ(rᵀ Ω r)` with robust kernels, else equal to the chi2.
     pub initial_cost: f64,
     pub final_cost: f64,
+    /// Gauss-Newton: the variable whose pivot made the system indefinite (unconstrained or
+    /// under-constrained directions show up there).
+    pub indefinite_at: Option<Key>,
     pub iterations: usize,
     pub accepted_iterations: usize,
     pub converged: bool,
@@ -152,6 +155,12 @@ impl fmt::Display for Summary {
             "stop reason        {:?} (converged: {})",
             self.stop_reason, self.converged
         )?;
+        if let Some(key) = self.indefinite_at {
+            writeln!(
+                f,
+                "indefinite at      variable {key}: is it constrained in every direction?"
+            )?;
+        }
         writeln!(
             f,
             "time [s]           total {:.4} = symbolic {:.4} + linearize {:.4} + assemble {:.4} + factor {:.4} + solve {:.4} + retract {:.4}",

@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod fuzz_checks;
+
 use std::path::PathBuf;
 
 use tether::factors::ResidualConvention;
