@@ -61,6 +61,9 @@ enum Command {
         input: PathBuf,
         #[arg(long, value_enum, default_value_t = InformationPolicy::Reject)]
         information: InformationPolicy,
+        /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
+        #[arg(long, value_enum)]
+        format: Option<Format>,
     },
     /// Convert between g2o (.g2o) and TORO (.graph), chosen by the output extension.
     Convert {
@@ -68,6 +71,9 @@ enum Command {
         output: PathBuf,
         #[arg(long, value_enum, default_value_t = InformationPolicy::Reject)]
         information: InformationPolicy,
+        /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
+        #[arg(long, value_enum)]
+        format: Option<Format>,
     },
     /// Simulate a landmark-SLAM run (seeded) and write it as JSON (.json) or as a g2o graph (.g2o).
     Simulate {
@@ -149,6 +155,9 @@ struct OptimizeArgs {
     /// Print the time split of every iteration.
     #[arg(short, long)]
     verbose: bool,
+    /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
+    #[arg(long, value_enum)]
+    format: Option<Format>,
     /// Robust kernel for every edge: huber, cauchy, tukey, geman-mcclure or dcs, with an
     /// optional width (`huber:1.345`); widths apply to the Mahalanobis distance.
     #[arg(long)]
@@ -196,10 +205,13 @@ struct Report<'a> {
     summary: &'a Summary,
 }
 
+/// The output format: by extension (`.g2o`, `.graph`), else the input's — except that iSAM files
+/// hold no vertex values, so optimised iSAM input is written as g2o.
 fn format_for(path: &Path, fallback: Format) -> Format {
     match path.extension().and_then(|e| e.to_str()) {
         Some("graph") => Format::Toro,
         Some("g2o") => Format::G2o,
+        _ if fallback == Format::Isam => Format::G2o,
         _ => fallback,
     }
 }
@@ -207,11 +219,13 @@ fn format_for(path: &Path, fallback: Format) -> Format {
 fn load(
     input: &Path,
     information: InformationPolicy,
+    format: Option<Format>,
 ) -> Result<(io::Dataset, io::LoadReport), String> {
     let (dataset, report) = io::load(
         input,
         &LoadOptions {
             information_policy: information,
+            format,
         },
     )
     .map_err(|e| e.to_string())?;
@@ -234,6 +248,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         time_limit,
         verbose,
         robust,
+        format,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
@@ -246,7 +261,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         *verbose,
     );
     let start = Instant::now();
-    let (dataset, load_report) = load(input, information)?;
+    let (dataset, load_report) = load(input, information, *format)?;
     let mut problem =
         io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
     problem.graph.set_robust_kernel_all(*robust);
@@ -410,7 +425,7 @@ fn run_corrupt(input: &Path, output: &Path, fraction: f64, seed: u64) -> Result<
     if !(fraction.is_finite() && fraction >= 0.0) {
         return Err("--outliers must be a non-negative fraction".into());
     }
-    let (mut dataset, _) = load(input, InformationPolicy::Reject)?;
+    let (mut dataset, _) = load(input, InformationPolicy::Reject, None)?;
     let added = io::add_false_loop_closures(&mut dataset, fraction, seed);
     let format = format_for(output, dataset.format);
     io::save(output, &dataset, None, format)
@@ -423,8 +438,12 @@ fn run_corrupt(input: &Path, output: &Path, fraction: f64, seed: u64) -> Result<
     Ok(())
 }
 
-fn run_info(input: &Path, information: InformationPolicy) -> Result<(), String> {
-    let (dataset, report) = load(input, information)?;
+fn run_info(
+    input: &Path,
+    information: InformationPolicy,
+    format: Option<Format>,
+) -> Result<(), String> {
+    let (dataset, report) = load(input, information, format)?;
     let problem =
         io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
     let (fixed, gauge, components) =
@@ -486,8 +505,13 @@ fn run_info(input: &Path, information: InformationPolicy) -> Result<(), String> 
     Ok(())
 }
 
-fn run_convert(input: &Path, output: &Path, information: InformationPolicy) -> Result<(), String> {
-    let (dataset, _) = load(input, information)?;
+fn run_convert(
+    input: &Path,
+    output: &Path,
+    information: InformationPolicy,
+    format: Option<Format>,
+) -> Result<(), String> {
+    let (dataset, _) = load(input, information, format)?;
     let values = if dataset.vertices.is_empty() {
         Some(
             io::build_problem(&dataset, ResidualConvention::G2o)
@@ -831,12 +855,17 @@ fn main() -> ExitCode {
             outliers,
             seed,
         } => run_corrupt(input, output, *outliers, *seed),
-        Command::Info { input, information } => run_info(input, *information),
+        Command::Info {
+            input,
+            information,
+            format,
+        } => run_info(input, *information, *format),
         Command::Convert {
             input,
             output,
             information,
-        } => run_convert(input, output, *information),
+            format,
+        } => run_convert(input, output, *information, *format),
         Command::Generate {
             world,
             poses,

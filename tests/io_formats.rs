@@ -213,6 +213,7 @@ fn non_positive_definite_policies_repair_or_drop() {
     let text = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n";
     let options = |p| LoadOptions {
         information_policy: p,
+        format: None,
     };
     let (repaired, report) = io::parse(
         text,
@@ -279,4 +280,70 @@ fn absurd_lines_give_clear_errors() {
     );
     assert!(huge.contains("positive-definite"), "{huge}");
     std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn isam_square_root_information_and_landmarks() {
+    // ODOMETRY's entries are the upper-triangular R with Ω = RᵀR (row-first sxx sxy sxt syy syt stt).
+    let text = "ODOMETRY 0 1 1 0 0 2 1 0 3 0 4\nLANDMARK 1 7 2 0.5 1.5 0.5 2\n";
+    let (d, report) = io::parse(text, Path::new("x.txt"), &LoadOptions::default()).unwrap();
+    assert_eq!(report.format, Format::Isam);
+    let Measurement::SE2 { information, .. } = d.edges[0].measurement else {
+        panic!("2D")
+    };
+    // R = [[2,1,0],[0,3,0],[0,0,4]]: RᵀR = [[4,2,0],[2,10,0],[0,0,16]].
+    assert_eq!(information, [4.0, 2.0, 0.0, 10.0, 0.0, 16.0]);
+    let Measurement::SE2XY { information, .. } = d.edges[1].measurement else {
+        panic!("landmark")
+    };
+    assert_eq!(information, [2.25, 0.75, 4.25]);
+    // Landmarks are initialised from their first sighting: pose 1 is at (1, 0), so l = (3, 0.5).
+    let p = io::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
+    assert_eq!(
+        p.values
+            .get(tether::graph::Key(7))
+            .unwrap()
+            .as_point2()
+            .unwrap(),
+        &nalgebra::Vector2::new(3.0, 0.5)
+    );
+    // Writing iSAM recovers the square roots.
+    let written = write(&d, Format::Isam);
+    assert_eq!(
+        written,
+        "ODOMETRY 0 1 1 0 0 2 1 0 3 0 4\nLANDMARK 1 7 2 0.5 1.5 0.5 2\n"
+    );
+}
+
+#[test]
+fn edge2_alone_is_ambiguous_until_the_format_is_given() {
+    let text = "EDGE2 0 1 1 0 0 4 0 3 5 0 0.1\n"; // PD read either way
+    let err = io::parse(text, Path::new("w.txt"), &LoadOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("may be TORO") && err.contains("--format"),
+        "{err}"
+    );
+    let isam = io::parse(
+        text,
+        Path::new("w.txt"),
+        &LoadOptions {
+            format: Some(Format::Isam),
+            ..LoadOptions::default()
+        },
+    )
+    .unwrap()
+    .0;
+    let toro = io::parse(
+        text,
+        Path::new("w.txt"),
+        &LoadOptions {
+            format: Some(Format::Toro),
+            ..LoadOptions::default()
+        },
+    )
+    .unwrap()
+    .0;
+    assert_ne!(isam.edges[0].measurement, toro.edges[0].measurement);
 }

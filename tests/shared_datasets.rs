@@ -360,3 +360,26 @@ fn pose_landmark_graph_reaches_the_g2o_optimum() {
         "the gauge is a pose, not a landmark"
     );
 }
+
+/// iSAM's M3500 holds g2o's numbers as square-root information, so its information is 44.72×
+/// g2o's: the same optimum, with chi2 scaled by exactly 44.72135955.
+#[test]
+fn isam_manhattan_is_the_g2o_manhattan_with_squared_information() {
+    let Some(isam) = shared_dataset("isam/manhattanOlson3500.txt") else {
+        return;
+    };
+    let g2o = shared_dataset("g2o/manhattanOlson3500.g2o").unwrap();
+    let (a, _) = optimised_chi2_from(&isam);
+    let (b, _) = optimised_chi2_from(&g2o);
+    assert!(
+        relative_difference(a / 44.72135955, b) < 1e-6,
+        "{a} / 44.72 vs {b}"
+    );
+}
+
+fn optimised_chi2_from(path: &std::path::Path) -> (f64, usize) {
+    let dataset = load(path);
+    let mut p = problem(&dataset, ResidualConvention::G2o);
+    let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+    (s.final_chi2, s.iterations)
+}

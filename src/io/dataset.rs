@@ -9,13 +9,16 @@ use nalgebra::{Matrix3, Matrix6};
 use serde::{Deserialize, Serialize};
 
 /// File syntax.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Format {
     /// g2o tags: `VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`, `FIX`.
     G2o,
     /// TORO / HOG-Man tags: `VERTEX2`, `EDGE2`, `VERTEX3`, `EDGE3`.
     Toro,
+    /// iSAM's text format: `ODOMETRY`/`EDGE2`, `LANDMARK`, `EDGE3` with square-root information
+    /// and no vertex lines.
+    Isam,
 }
 
 /// A vertex's value as written in the file.
@@ -198,6 +201,8 @@ pub enum InformationPolicy {
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct LoadOptions {
     pub information_policy: InformationPolicy,
+    /// The format, when the content cannot tell (EDGE2 lines alone are TORO or iSAM).
+    pub format: Option<Format>,
 }
 
 /// What happened while loading a file.

@@ -116,7 +116,20 @@ pub fn build_problem(
     }
     let fixed: Vec<Key> = dataset.fixed.iter().map(|&id| Key(id)).collect();
     let values = if dataset.vertices.is_empty() {
-        odometry_initialisation(&relative_poses, &Values::new(), &fixed)
+        let mut values = odometry_initialisation(&relative_poses, &Values::new(), &fixed);
+        // Landmarks from their first sighting: l = Xᵢ · z.
+        for e in &dataset.edges {
+            if let Measurement::SE2XY { point, .. } = e.measurement {
+                let pose = values.get(Key(e.from)).and_then(|v| v.as_pose2()).copied();
+                if let (Some(x), false) = (pose, values.contains(Key(e.to))) {
+                    values.insert(
+                        Key(e.to),
+                        Variable::Point2(x.act(&nalgebra::Vector2::new(point[0], point[1]))),
+                    );
+                }
+            }
+        }
+        values
     } else {
         initial_values_from_vertices(dataset)
     };

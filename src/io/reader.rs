@@ -85,6 +85,8 @@ enum Tag {
     Fix,
     VertexXy,
     EdgeSe2Xy,
+    Odometry,
+    Landmark,
     Vertex2,
     Edge2,
     Vertex3,
@@ -101,6 +103,8 @@ impl Tag {
             "FIX" => Tag::Fix,
             "VERTEX_XY" => Tag::VertexXy,
             "EDGE_SE2_XY" => Tag::EdgeSe2Xy,
+            "ODOMETRY" => Tag::Odometry,
+            "LANDMARK" => Tag::Landmark,
             "VERTEX2" => Tag::Vertex2,
             "EDGE2" => Tag::Edge2,
             "VERTEX3" => Tag::Vertex3,
@@ -111,6 +115,15 @@ impl Tag {
 
     fn is_toro(self) -> bool {
         matches!(self, Tag::Vertex2 | Tag::Edge2 | Tag::Vertex3 | Tag::Edge3)
+    }
+
+    /// `EDGE2`/`EDGE3` mean information in TORO and square-root information in iSAM.
+    fn is_ambiguous(self) -> bool {
+        matches!(self, Tag::Edge2 | Tag::Edge3)
+    }
+
+    fn is_isam(self) -> bool {
+        matches!(self, Tag::Odometry | Tag::Landmark)
     }
 
     /// Number of fields after the tag, and what they are.
@@ -137,6 +150,14 @@ impl Tag {
             ),
             Tag::Fix => (1, "one or more vertex ids"),
             Tag::VertexXy => (3, "id x y"),
+            Tag::Odometry => (
+                11,
+                "i j dx dy dtheta and 6 square-root information entries sxx sxy sxt syy syt stt",
+            ),
+            Tag::Landmark => (
+                7,
+                "i l x y and 3 square-root information entries sxx sxy syy",
+            ),
             Tag::EdgeSe2Xy => (7, "i j x y and 3 information entries I11 I12 I22"),
         }
     }
@@ -208,6 +229,22 @@ fn quaternion_norm(p: &[f64; 7]) -> f64 {
     (p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6]).sqrt()
 }
 
+/// `Ω = Rᵀ R` from the row-major upper triangle of the square-root information `R` (iSAM),
+/// returned as the row-major upper triangle of `Ω`.
+fn information_from_sqrt<const N: usize, const U: usize>(upper: &[f64; U]) -> [f64; U] {
+    let mut r = SMatrix::<f64, N, N>::zeros();
+    let mut k = 0;
+    for row in 0..N {
+        for col in row..N {
+            r[(row, col)] = upper[k];
+            k += 1;
+        }
+    }
+    let mut out = [0.0; U];
+    upper_from_symmetric::<N>(&(r.transpose() * r), &mut out);
+    out
+}
+
 /// Whether the symmetric matrix given by its row-major upper triangle is positive definite.
 fn is_positive_definite<const N: usize>(upper: &[f64]) -> bool {
     symmetric_from_upper::<N>(upper).cholesky().is_some()
@@ -243,7 +280,11 @@ fn parse_lines(
     let mut tag_counts: BTreeMap<String, usize> = BTreeMap::new();
     let mut unknown_tags: BTreeMap<String, usize> = BTreeMap::new();
     let mut first_unknown_line: BTreeMap<String, usize> = BTreeMap::new();
-    let (mut toro_lines, mut g2o_lines) = (0usize, 0usize);
+    let (mut toro_lines, mut g2o_lines, mut isam_lines, mut ambiguous_lines) =
+        (0usize, 0usize, 0usize, 0usize);
+    // EDGE2/EDGE3 information entries, interpreted once the file's format is known.
+    let mut pending2: Vec<(usize, [f64; 6])> = Vec::new();
+    let mut pending3: Vec<(usize, [f64; 21])> = Vec::new();
     for item in lines {
         let (number, raw) = item?;
         let raw = raw.trim_end_matches(['\n', '\r']);
@@ -260,7 +301,11 @@ fn parse_lines(
             continue;
         };
         *tag_counts.entry(tokens[0].to_owned()).or_default() += 1;
-        if tag.is_toro() {
+        if tag.is_isam() {
+            isam_lines += 1
+        } else if tag.is_ambiguous() {
+            ambiguous_lines += 1
+        } else if tag.is_toro() {
             toro_lines += 1
         } else {
             g2o_lines += 1
@@ -314,14 +359,16 @@ fn parse_lines(
                     line: number,
                 });
             }
-            Tag::EdgeSe2 | Tag::Edge2 => {
+            Tag::EdgeSe2 | Tag::Edge2 | Tag::Odometry => {
                 let pose = line.numbers::<3>(3, "the measurement")?;
-                let i = line.numbers::<6>(6, "an information entry")?;
-                // TORO lists xx xy yy tt xt yt; g2o lists xx xy xt yy yt tt.
-                let information = if tag == Tag::Edge2 {
-                    [i[0], i[1], i[4], i[2], i[5], i[3]]
+                let information = line.numbers::<6>(6, "an information entry")?;
+                if tag == Tag::Edge2 {
+                    pending2.push((edges.len(), information)); // TORO or iSAM: decided below
+                }
+                let information = if tag == Tag::Odometry {
+                    information_from_sqrt::<3, 6>(&information)
                 } else {
-                    i
+                    information
                 };
                 edges.push(Edge {
                     from: line.id(1)?,
@@ -349,6 +396,7 @@ fn parse_lines(
             Tag::Edge3 => {
                 let p = line.numbers::<6>(3, "the measurement")?;
                 let information = line.numbers::<21>(9, "an information entry")?;
+                pending3.push((edges.len(), information));
                 let pose = euler_pose_to_quaternion(&p);
                 edges.push(Edge {
                     from: line.id(1)?,
@@ -364,9 +412,14 @@ fn parse_lines(
                     line: number,
                 });
             }
-            Tag::EdgeSe2Xy => {
+            Tag::EdgeSe2Xy | Tag::Landmark => {
                 let point = line.numbers::<2>(3, "the measurement")?;
                 let information = line.numbers::<3>(5, "an information entry")?;
+                let information = if tag == Tag::Landmark {
+                    information_from_sqrt::<2, 3>(&information)
+                } else {
+                    information
+                };
                 edges.push(Edge {
                     from: line.id(1)?,
                     to: line.id(2)?,
@@ -396,11 +449,34 @@ fn parse_lines(
             first_unknown_line[tag]
         ));
     }
-    let format = if toro_lines > g2o_lines {
-        Format::Toro
-    } else {
-        Format::G2o
+    let format = match options.format {
+        Some(f) => f,
+        None if isam_lines > 0 => Format::Isam,
+        None if toro_lines > 0 => Format::Toro,
+        None if ambiguous_lines > 0 => {
+            return Err(invalid(format!(
+                "{ambiguous_lines} EDGE2/EDGE3 line(s) and no VERTEX2/VERTEX3 or ODOMETRY/LANDMARK lines: the file may be TORO \
+                 (information entries) or iSAM (square-root information entries); say which with --format toro or --format isam"
+            )));
+        }
+        None => Format::G2o,
     };
+    for (k, raw) in pending2 {
+        if let Measurement::SE2 { information, .. } = &mut edges[k].measurement {
+            // TORO lists xx xy yy tt xt yt; g2o lists xx xy xt yy yt tt; iSAM the square root in g2o's order.
+            *information = match format {
+                Format::Isam => information_from_sqrt::<3, 6>(&raw),
+                _ => [raw[0], raw[1], raw[4], raw[2], raw[5], raw[3]],
+            };
+        }
+    }
+    for (k, raw) in pending3 {
+        if let (Format::Isam, Measurement::SE3 { information, .. }) =
+            (format, &mut edges[k].measurement)
+        {
+            *information = information_from_sqrt::<6, 21>(&raw);
+        }
+    }
     if toro_lines > 0 && g2o_lines > 0 {
         warnings.push(format!(
             "the file mixes TORO tags ({toro_lines} lines) and g2o tags ({g2o_lines} lines)"

@@ -60,10 +60,43 @@ fn write_vertex(w: &mut dyn Write, format: Format, id: u64, value: &VertexValue)
             "TORO has no landmark vertices (VERTEX_XY): write g2o instead",
         )),
         (Format::Toro, VertexValue::SE2(p)) => writeln!(w, "VERTEX2 {id} {}", join(p)),
+        (Format::Isam, _) => Ok(()), // iSAM files carry measurements only
         (Format::Toro, VertexValue::SE3(p)) => {
             writeln!(w, "VERTEX3 {id} {}", join(&quaternion_pose_to_euler(p)))
         }
     }
+}
+
+/// The row-major upper triangle of `R` with `Ω = Rᵀ R` (iSAM's square-root information).
+fn sqrt_information<const N: usize, const U: usize>(upper: &[f64; U]) -> io::Result<[f64; U]> {
+    let mut m = nalgebra::SMatrix::<f64, N, N>::zeros();
+    let mut k = 0;
+    for r in 0..N {
+        for c in r..N {
+            m[(r, c)] = upper[k];
+            m[(c, r)] = upper[k];
+            k += 1;
+        }
+    }
+    let l = m
+        .cholesky()
+        .ok_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::InvalidData,
+                "an information matrix is not positive definite",
+            )
+        })?
+        .l();
+    let r = l.transpose();
+    let mut out = [0.0; U];
+    let mut k = 0;
+    for row in 0..N {
+        for col in row..N {
+            out[k] = r[(row, col)];
+            k += 1;
+        }
+    }
+    Ok(out)
 }
 
 /// Writes `dataset` in `format`; vertices take their value from `values` where it has them.
@@ -127,6 +160,24 @@ pub fn write_dataset(
                 "EDGE_SE2_XY {a} {b} {} {}",
                 join(point),
                 join(information)
+            )?,
+            (Format::Isam, Measurement::SE2 { pose, information }) => writeln!(
+                w,
+                "ODOMETRY {a} {b} {} {}",
+                join(pose),
+                join(&sqrt_information::<3, 6>(information)?)
+            )?,
+            (Format::Isam, Measurement::SE2XY { point, information }) => writeln!(
+                w,
+                "LANDMARK {a} {b} {} {}",
+                join(point),
+                join(&sqrt_information::<2, 3>(information)?)
+            )?,
+            (Format::Isam, Measurement::SE3 { pose, information }) => writeln!(
+                w,
+                "EDGE3 {a} {b} {} {}",
+                join(&quaternion_pose_to_euler(pose)),
+                join(&sqrt_information::<6, 21>(information)?)
             )?,
             (Format::Toro, Measurement::SE2XY { .. }) => {
                 return Err(io::Error::new(
