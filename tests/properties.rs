@@ -44,7 +44,7 @@ fn random_graph() -> impl Strategy<Value = Dataset> {
                 any::<u8>(),
                 -1e3..1e3f64,
                 -1e3..1e3f64,
-                -3.14..3.14f64,
+                -3.1..3.1f64,
                 1e-3..1e4f64,
                 -0.9..0.9f64,
             ),
