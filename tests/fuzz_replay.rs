@@ -26,9 +26,12 @@ fn inputs(target: &str) -> Vec<(String, Vec<u8>)> {
     out
 }
 
+/// A fuzz target's name and its check.
+type Target = (&'static str, fn(&[u8]));
+
 #[test]
 fn replay_fuzz_corpora() {
-    let targets: [(&str, fn(&[u8])); 4] = [
+    let targets: [Target; 4] = [
         ("g2o_reader", |b| check_pose_graph_reader(b, "fuzz.g2o")),
         ("toro_reader", |b| check_pose_graph_reader(b, "fuzz.graph")),
         ("run_reader", check_run_reader),
