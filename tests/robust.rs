@@ -79,3 +79,43 @@ fn a_robust_kernel_recovers_the_trajectory_from_ten_percent_false_closures() {
         "no kernel recovered the trajectory: best ATE {best} m of {extent} m"
     );
 }
+
+/// The figures for the public graphs (`cargo test --release --test robust -- --ignored --nocapture`):
+/// M3500 and sphere2500 with 10 % false closures. Both solves hold vertex 0 at the same value,
+/// so positions compare without alignment.
+#[test]
+#[ignore]
+fn corrupted_public_graph_figures() {
+    for rel in ["carlone/input_M3500_g2o.g2o", "se-sync/sphere2500.g2o"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets").join(rel);
+        if !path.exists() {
+            eprintln!("skipped: {} is absent", path.display());
+            return;
+        }
+        let (clean, _) = io::load(&path, &LoadOptions::default()).unwrap();
+        let position = |v: &tether::graph::Variable| match v {
+            tether::graph::Variable::Pose2(p) => nalgebra::Vector3::new(p.t.x, p.t.y, 0.0),
+            tether::graph::Variable::Pose3(p) => p.translation,
+            _ => nalgebra::Vector3::zeros(),
+        };
+        let solve = |d: &io::Dataset, kernel: Option<RobustKernel>| {
+            let mut p = io::build_problem(d, ResidualConvention::G2o).unwrap();
+            p.graph.set_robust_kernel_all(kernel);
+            let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+            (p.values.variables().iter().map(position).collect::<Vec<_>>(), s.iterations, s.total_s)
+        };
+        let (truth, _, _) = solve(&clean, None);
+        let (lo, hi) = truth.iter().fold((nalgebra::Vector3::repeat(f64::INFINITY), nalgebra::Vector3::repeat(f64::NEG_INFINITY)), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        let extent = (hi - lo).norm();
+        let mut corrupted = clean.clone();
+        let added = io::add_false_loop_closures(&mut corrupted, 0.1, 1);
+        let rmse = |a: &[nalgebra::Vector3<f64>]| (a.iter().zip(&truth).map(|(p, q)| (p - q).norm_squared()).sum::<f64>() / a.len() as f64).sqrt();
+        let mut line = format!("{rel}: {added} false closures, extent {extent:.1} m;");
+        for kernel in [None, Some("huber"), Some("cauchy"), Some("dcs"), Some("geman-mcclure")] {
+            let (est, its, secs) = solve(&corrupted, kernel.map(|k| k.parse().unwrap()));
+            let e = rmse(&est);
+            line += &format!(" {}: ATE {e:.3} m ({:.2} %, {its} its, {secs:.2} s);", kernel.unwrap_or("plain"), 100.0 * e / extent);
+        }
+        println!("{line}");
+    }
+}
