@@ -158,6 +158,9 @@ struct OptimizeArgs {
     /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
     #[arg(long, value_enum)]
     format: Option<Format>,
+    /// Write the marginal covariance of every free pose (JSON), from the selected inverse.
+    #[arg(long)]
+    covariances: Option<PathBuf>,
     /// Robust kernel for every edge: huber, cauchy, tukey, geman-mcclure or dcs, with an
     /// optional width (`huber:1.345`); widths apply to the Mahalanobis distance.
     #[arg(long)]
@@ -249,6 +252,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         verbose,
         robust,
         format,
+        covariances,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
@@ -375,6 +379,45 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         )
         .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
         say!("wrote {}", out.display());
+    }
+    if let Some(path) = covariances {
+        let t0 = Instant::now();
+        let keys: Vec<tether::graph::Key> = problem
+            .values
+            .keys()
+            .iter()
+            .copied()
+            .filter(|k| !summary.fixed.contains(k))
+            .collect();
+        let blocks = tether::solve::marginal_covariances(
+            &problem.graph,
+            &problem.values,
+            &summary.fixed,
+            &keys,
+        )
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+        #[derive(Serialize)]
+        struct Marginal {
+            key: u64,
+            covariance: Vec<Vec<f64>>,
+        }
+        let out: Vec<Marginal> = keys
+            .iter()
+            .zip(&blocks)
+            .map(|(k, m)| Marginal {
+                key: k.0,
+                covariance: m.row_iter().map(|r| r.iter().copied().collect()).collect(),
+            })
+            .collect();
+        let json = serde_json::to_string(&out).map_err(|e| e.to_string())?;
+        io::write_atomically(path, |w| w.write_all(json.as_bytes()))
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        say!(
+            "wrote {} marginal covariances to {} in {:.3} s (selected inverse)",
+            out.len(),
+            path.display(),
+            t0.elapsed().as_secs_f64()
+        );
     }
     if let Some(path) = report_path {
         let t = &summary.time;

@@ -87,7 +87,9 @@ fn a_robust_kernel_recovers_the_trajectory_from_ten_percent_false_closures() {
 #[ignore]
 fn corrupted_public_graph_figures() {
     for rel in ["carlone/input_M3500_g2o.g2o", "se-sync/sphere2500.g2o"] {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets").join(rel);
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/datasets")
+            .join(rel);
         if !path.exists() {
             eprintln!("skipped: {} is absent", path.display());
             return;
@@ -102,19 +104,50 @@ fn corrupted_public_graph_figures() {
             let mut p = io::build_problem(d, ResidualConvention::G2o).unwrap();
             p.graph.set_robust_kernel_all(kernel);
             let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
-            (p.values.variables().iter().map(position).collect::<Vec<_>>(), s.iterations, s.total_s)
+            (
+                p.values
+                    .variables()
+                    .iter()
+                    .map(position)
+                    .collect::<Vec<_>>(),
+                s.iterations,
+                s.total_s,
+            )
         };
         let (truth, _, _) = solve(&clean, None);
-        let (lo, hi) = truth.iter().fold((nalgebra::Vector3::repeat(f64::INFINITY), nalgebra::Vector3::repeat(f64::NEG_INFINITY)), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        let (lo, hi) = truth.iter().fold(
+            (
+                nalgebra::Vector3::repeat(f64::INFINITY),
+                nalgebra::Vector3::repeat(f64::NEG_INFINITY),
+            ),
+            |(lo, hi), p| (lo.inf(p), hi.sup(p)),
+        );
         let extent = (hi - lo).norm();
         let mut corrupted = clean.clone();
         let added = io::add_false_loop_closures(&mut corrupted, 0.1, 1);
-        let rmse = |a: &[nalgebra::Vector3<f64>]| (a.iter().zip(&truth).map(|(p, q)| (p - q).norm_squared()).sum::<f64>() / a.len() as f64).sqrt();
+        let rmse = |a: &[nalgebra::Vector3<f64>]| {
+            (a.iter()
+                .zip(&truth)
+                .map(|(p, q)| (p - q).norm_squared())
+                .sum::<f64>()
+                / a.len() as f64)
+                .sqrt()
+        };
         let mut line = format!("{rel}: {added} false closures, extent {extent:.1} m;");
-        for kernel in [None, Some("huber"), Some("cauchy"), Some("dcs"), Some("geman-mcclure")] {
+        for kernel in [
+            None,
+            Some("huber"),
+            Some("cauchy"),
+            Some("dcs"),
+            Some("geman-mcclure"),
+        ] {
             let (est, its, secs) = solve(&corrupted, kernel.map(|k| k.parse().unwrap()));
             let e = rmse(&est);
-            line += &format!(" {}: ATE {e:.3} m ({:.2} %, {its} its, {secs:.2} s);", kernel.unwrap_or("plain"), 100.0 * e / extent);
+            line += &format!(
+                " {}: ATE {e:.3} m ({:.2} %, {its} its, {secs:.2} s);",
+                kernel.unwrap_or("plain"),
+                100.0 * e / extent
+            );
         }
         println!("{line}");
     }

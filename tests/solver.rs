@@ -225,3 +225,62 @@ fn shipped_datasets_optimise() {
         );
     }
 }
+
+/// The selected inverse equals the dense inverse of H on small 2D and 3D graphs.
+#[test]
+fn marginal_covariances_match_the_dense_inverse() {
+    for world in [PoseGraphWorld::Manhattan, PoseGraphWorld::Sphere] {
+        let mut p = generated(world, 60, ResidualConvention::G2o);
+        optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+        let keys: Vec<Key> = p
+            .values
+            .keys()
+            .iter()
+            .copied()
+            .filter(|k| k.0 != 0)
+            .collect();
+        let marginals =
+            tether::solve::marginal_covariances(&p.graph, &p.values, &p.fixed, &keys).unwrap();
+        // Dense reference: H from the same factors by finite assembly of JᵀΩJ, fixed vertex 0 removed.
+        let d = p.values.variables()[0].dim();
+        let n = (p.values.len() - 1) * d;
+        let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let mut vars = Vec::new();
+        for f in p.graph.factors() {
+            vars.clear();
+            vars.extend(f.keys().iter().map(|k| *p.values.get(*k).unwrap()));
+            let rows = f.residual_dim();
+            let cols = vars.len() * d;
+            let (mut r, mut j) = (vec![0.0; rows], vec![0.0; rows * cols]);
+            f.linearize(&vars, &mut r, &mut j).unwrap();
+            let jm = nalgebra::DMatrix::from_column_slice(rows, cols, &j);
+            let omega = nalgebra::DMatrix::from_column_slice(rows, rows, f.information());
+            let local = jm.transpose() * omega * &jm;
+            for (a, ka) in f.keys().iter().enumerate() {
+                for (b, kb) in f.keys().iter().enumerate() {
+                    if ka.0 == 0 || kb.0 == 0 {
+                        continue;
+                    }
+                    let (oa, ob) = ((ka.0 as usize - 1) * d, (kb.0 as usize - 1) * d);
+                    let block = local.view((a * d, b * d), (d, d)).into_owned();
+                    let mut target = h.view_mut((oa, ob), (d, d));
+                    target += block;
+                }
+            }
+        }
+        let inv = h.try_inverse().unwrap();
+        for (k, m) in keys.iter().zip(&marginals) {
+            let o = (k.0 as usize - 1) * d;
+            let dense = inv.view((o, o), (d, d));
+            let scale = dense.amax().max(1e-12);
+            assert!(
+                (m - dense).amax() <= 1e-9 * scale,
+                "{world:?} variable {k}: {m} vs {dense}"
+            );
+        }
+        // The gauge has no marginal.
+        assert!(
+            tether::solve::marginal_covariances(&p.graph, &p.values, &p.fixed, &[Key(0)]).is_err()
+        );
+    }
+}

@@ -38,7 +38,7 @@ pub struct SparseCholesky {
 }
 
 /// AMD on the block graph of `ne`, expanded to a scalar permutation `(forward, inverse)`.
-fn block_amd(ne: &NormalEquations) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
+pub(super) fn block_amd(ne: &NormalEquations) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
     // Number the free variables 0..nb and build the lower block pattern.
     let dims = ne.dims();
     let mut block_of = vec![usize::MAX; dims.len()];

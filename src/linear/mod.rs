@@ -3,7 +3,9 @@
 //! symbolic analysis (block AMD ordering) done once and a numeric refactorisation per step.
 
 mod cholesky;
+mod marginals;
 mod normal_equations;
 
 pub use cholesky::{LinearError, SparseCholesky};
+pub use marginals::marginal_blocks;
 pub use normal_equations::{AssemblyPlan, NormalEquations};

@@ -8,6 +8,6 @@ mod options;
 mod summary;
 
 pub use gauge::choose_gauge;
-pub use optimizer::{SolveError, optimize, optimize_with};
+pub use optimizer::{SolveError, marginal_covariances, optimize, optimize_with};
 pub use options::{Algorithm, Options};
 pub use summary::{IterationRecord, StopReason, Summary, Timings};

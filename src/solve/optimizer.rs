@@ -46,6 +46,8 @@ pub enum SolveError {
     },
     #[error("every variable is fixed: nothing to optimise")]
     NothingToOptimise,
+    #[error("variable {key} is held fixed (or is the gauge), so it has no marginal covariance")]
+    FixedVariable { key: Key },
     #[error(transparent)]
     Linear(#[from] LinearError),
 }
@@ -560,4 +562,32 @@ pub fn optimize_with(
         time: total,
         total_s: start.elapsed().as_secs_f64(),
     })
+}
+
+/// Marginal covariances `(H⁻¹)ᵥᵥ` of the variables `keys` at `values` (normally the optimum),
+/// with `H = Σ JᵀΩJ` and the same gauge the solver uses; fixed variables have none. Computed by
+/// the selected inverse of the sparse Cholesky factor ([`crate::linear::marginal_blocks`]).
+pub fn marginal_covariances(
+    graph: &FactorGraph,
+    values: &Values,
+    fixed: &[Key],
+    keys: &[Key],
+) -> Result<Vec<nalgebra::DMatrix<f64>>, SolveError> {
+    let (all_fixed, _, _) = choose_gauge(graph, values, fixed);
+    let mut ws = Workspace::new(graph, values, &all_fixed)?;
+    ws.linearize(graph, values.variables())?;
+    ws.assemble(graph)?;
+    let mut indices = Vec::with_capacity(keys.len());
+    for &key in keys {
+        let v = values.index_of(key).ok_or(SolveError::MissingVariable {
+            factor: 0,
+            kind: "marginal",
+            key,
+        })?;
+        if ws.normal.offset(v).is_none() {
+            return Err(SolveError::FixedVariable { key });
+        }
+        indices.push(v);
+    }
+    Ok(crate::linear::marginal_blocks(&ws.normal, &indices)?)
 }
