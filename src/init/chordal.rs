@@ -26,35 +26,39 @@ pub enum InitError {
     MixedKinds,
 }
 
-/// A linear residual `r(x) = Σ Aₖ x_{vₖ} + b` with weight `w` (Ω = w I).
+/// A linear residual `r(x) = Σ Aₖ x_{vₖ} + b` with weight `w` (Ω = w I), for one or more
+/// right-hand sides that share the Jacobian.
 struct LinearTerm {
     vars: [usize; 2],
     /// Column-major D × (2·dim): `[A_i | A_j]`.
     jacobian: Vec<f64>,
-    /// Residual at the starting point.
+    /// Residuals at the starting point, one D-vector per right-hand side, back to back.
     residual: Vec<f64>,
     weight: f64,
 }
 
-/// Solves `min Σ w‖r‖²` for the free variables, returning the step δ for every variable
-/// (zero for fixed ones), in scalar blocks of `dim`.
+/// Solves `min Σ w‖r‖²` for the free variables, for each of `rhs` right-hand sides with one
+/// factorisation. Returns the steps δ for every variable (zero for fixed ones) in scalar blocks
+/// of `dim`, right-hand side after right-hand side.
 fn solve_linear(
     n_vars: usize,
     dim: usize,
     free: &[bool],
     terms: &[LinearTerm],
+    rhs: usize,
 ) -> Result<Vec<f64>, LinearError> {
     let dims = vec![dim; n_vars];
     let (mut ne, plan) = NormalEquations::new(&dims, free, terms.iter().map(|t| t.vars.as_slice()));
-    let d = terms.first().map(|t| t.residual.len()).unwrap_or(dim);
+    let d = terms.first().map(|t| t.residual.len() / rhs).unwrap_or(dim);
     let mut information = DMatrix::<f64>::zeros(d, d);
     let mut scratch = vec![0.0; d * 2 * dim];
+    let zero = vec![0.0; d];
     for (k, t) in terms.iter().enumerate() {
         information.fill_diagonal(t.weight);
         ne.accumulate(
             &plan,
             k,
-            &t.residual,
+            &zero,
             &t.jacobian,
             information.as_slice(),
             &mut scratch,
@@ -62,12 +66,27 @@ fn solve_linear(
     }
     let mut chol = SparseCholesky::analyse(&ne)?;
     chol.factorize(&ne)?;
-    let mut step: Vec<f64> = ne.gradient().iter().map(|g| -g).collect();
-    chol.solve_in_place(&mut step);
-    let mut out = vec![0.0; n_vars * dim];
-    for v in 0..n_vars {
-        if let Some(o) = ne.offset(v) {
-            out[v * dim..(v + 1) * dim].copy_from_slice(&step[o..o + dim]);
+    let mut out = vec![0.0; n_vars * dim * rhs];
+    let mut step = vec![0.0; ne.dim()];
+    for r in 0..rhs {
+        // −g = −Σ Jᵀ w r, per variable block.
+        step.fill(0.0);
+        for t in terms {
+            let res = &t.residual[r * d..(r + 1) * d];
+            for (slot, &v) in t.vars.iter().enumerate() {
+                let Some(o) = ne.offset(v) else { continue };
+                for c in 0..dim {
+                    let col = &t.jacobian[(slot * dim + c) * d..(slot * dim + c + 1) * d];
+                    step[o + c] -= t.weight * col.iter().zip(res).map(|(a, b)| a * b).sum::<f64>();
+                }
+            }
+        }
+        chol.solve_in_place(&mut step);
+        for v in 0..n_vars {
+            if let Some(o) = ne.offset(v) {
+                let base = r * n_vars * dim + v * dim;
+                out[base..base + dim].copy_from_slice(&step[o..o + dim]);
+            }
         }
     }
     Ok(out)
@@ -150,7 +169,7 @@ fn chordal_2d(
             weight: e.kappa,
         });
     }
-    let step = solve_linear(n, 2, free, &terms)?;
+    let step = solve_linear(n, 2, free, &terms, 1)?;
     let theta: Vec<f64> = (0..n)
         .map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v]))
         .collect();
@@ -178,7 +197,7 @@ fn chordal_2d(
             weight: e.tau,
         });
     }
-    let step = solve_linear(n, 2, free, &terms)?;
+    let step = solve_linear(n, 2, free, &terms, 1)?;
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {
@@ -209,10 +228,11 @@ fn chordal_3d(
             .and_then(|x| x.as_pose3().copied())
             .unwrap_or_else(SE3::identity)
     };
-    // Rotations as vec(R) (column-major): vec(R_j) − (R̃ᵀ ⊗ I₃) vec(R_i) = 0.
-    let mut x0 = vec![0.0; 9 * n];
+    // Rotations row by row: row ρ of R_j = R_i R̃ gives ρ_j = R̃ᵀ ρ_i, the same 3×3 system for
+    // each of the three rows (three right-hand sides of one factorisation).
+    let mut x0 = vec![Matrix3::zeros(); n];
     for v in (0..n).filter(|&v| !free[v]) {
-        x0[9 * v..9 * v + 9].copy_from_slice(root_pose(v).rotation_matrix().as_slice());
+        x0[v] = root_pose(v).rotation_matrix();
     }
     let mut terms = Vec::with_capacity(edges.len());
     for e in edges {
@@ -222,37 +242,38 @@ fn chordal_3d(
             .expect("checked kind")
             .rotation_matrix();
         let (i, j) = (index[&e.from], index[&e.to]);
-        let ri = Matrix3::from_column_slice(&x0[9 * i..9 * i + 9]);
-        let rj = Matrix3::from_column_slice(&x0[9 * j..9 * j + 9]);
-        let residual = (rj - ri * z).as_slice().to_vec();
-        let mut jac = DMatrix::<f64>::zeros(9, 18);
-        for a in 0..3 {
-            for b in 0..3 {
-                for r in 0..3 {
-                    jac[(3 * a + r, 3 * b + r)] = -z[(b, a)];
-                }
-            }
+        let zt = z.transpose();
+        // r_row = ρ_j − R̃ᵀ ρ_i at the starting point, for rows 0, 1, 2.
+        let mut residual = Vec::with_capacity(9);
+        for row in 0..3 {
+            let (ri, rj) = (x0[i].row(row).transpose(), x0[j].row(row).transpose());
+            residual.extend((rj - zt * ri).iter());
         }
-        for k in 0..9 {
-            jac[(k, 9 + k)] = 1.0;
-        }
+        // Column-major 3×6: [−R̃ᵀ | I].
+        let mut jacobian = Vec::with_capacity(18);
+        jacobian.extend((-zt).iter());
+        jacobian.extend(Matrix3::<f64>::identity().iter());
         terms.push(LinearTerm {
             vars: [i, j],
-            jacobian: jac.as_slice().to_vec(),
+            jacobian,
             residual,
             weight: e.kappa,
         });
     }
-    let step = solve_linear(n, 9, free, &terms)?;
+    let step = solve_linear(n, 3, free, &terms, 3)?;
     let rotations: Vec<Matrix3<f64>> = (0..n)
         .map(|v| {
-            if free[v] {
-                project_to_so3(&Matrix3::from_iterator(
-                    (0..9).map(|k| x0[9 * v + k] + step[9 * v + k]),
-                ))
-            } else {
-                root_pose(v).rotation_matrix()
+            if !free[v] {
+                return root_pose(v).rotation_matrix();
             }
+            let mut m = x0[v];
+            for row in 0..3 {
+                let base = row * n * 3 + v * 3;
+                for c in 0..3 {
+                    m[(row, c)] += step[base + c];
+                }
+            }
+            project_to_so3(&m)
         })
         .collect();
     let mut t0 = vec![0.0; 3 * n];
@@ -279,7 +300,7 @@ fn chordal_3d(
             weight: e.tau,
         });
     }
-    let step = solve_linear(n, 3, free, &terms)?;
+    let step = solve_linear(n, 3, free, &terms, 1)?;
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {
