@@ -29,19 +29,7 @@ pub fn se2_error(convention: ResidualConvention, e: &SE2) -> (Vector3<f64>, Matr
         }
         ResidualConvention::G2o | ResidualConvention::Chordal => {
             // (t, θ) of E · Exp(ξ) ≈ (t + R ρ, θ + φ).
-            let r = e.rotation();
-            let j = Matrix3::new(
-                r[(0, 0)],
-                r[(0, 1)],
-                0.0,
-                r[(1, 0)],
-                r[(1, 1)],
-                0.0,
-                0.0,
-                0.0,
-                1.0,
-            );
-            (e.to_vector(), j)
+            (e.to_vector(), e.coordinates_jacobian())
         }
     }
 }

@@ -6,25 +6,9 @@
 use nalgebra::{Matrix2, Matrix3, Vector2};
 
 use super::between::expect_pose2;
-use crate::geometry::{SE2, wrap_angle};
+use crate::geometry::wrap_angle;
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 use crate::models::{RangeBearing, VelocityControl, range_bearing, velocity_motion};
-
-/// `∂(x, y, θ)/∂δ` for `x ⊞ δ`.
-fn tangent_to_world(p: &SE2) -> Matrix3<f64> {
-    let r = p.rotation();
-    Matrix3::new(
-        r[(0, 0)],
-        r[(0, 1)],
-        0.0,
-        r[(1, 0)],
-        r[(1, 1)],
-        0.0,
-        0.0,
-        0.0,
-        1.0,
-    )
-}
 
 fn expect_point2(vars: &[Variable], slot: usize) -> Result<Vector2<f64>, FactorError> {
     vars[slot]
@@ -81,8 +65,8 @@ impl Factor for VelocityFactor {
         self.residual(vars, r)?;
         let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
         let (_, g, _) = velocity_motion(&a.to_vector(), &self.control);
-        let ji = -(g * tangent_to_world(a));
-        let jj = tangent_to_world(b);
+        let ji = -(g * a.coordinates_jacobian());
+        let jj = b.coordinates_jacobian();
         jacobian[..9].copy_from_slice(ji.as_slice());
         jacobian[9..].copy_from_slice(jj.as_slice());
         Ok(())
@@ -143,7 +127,7 @@ impl Factor for RangeBearingFactor {
             z.range - self.measurement.range,
             wrap_angle(z.bearing - self.measurement.bearing),
         ]);
-        let jx = hx * tangent_to_world(x);
+        let jx = hx * x.coordinates_jacobian();
         jacobian[..6].copy_from_slice(jx.as_slice());
         jacobian[6..].copy_from_slice(hm.as_slice());
         Ok(())

@@ -109,6 +109,23 @@ impl SE2 {
         self.compose(&SE2::exp(delta))
     }
 
+    /// `∂(x, y, θ)/∂δ` of `T ⊞ δ` at δ = 0: `blockdiag(R(θ), 1)` — how a tangent perturbation
+    /// moves the pose's coordinates.
+    pub fn coordinates_jacobian(&self) -> Matrix3<f64> {
+        let r = self.rotation();
+        Matrix3::new(
+            r[(0, 0)],
+            r[(0, 1)],
+            0.0,
+            r[(1, 0)],
+            r[(1, 1)],
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        )
+    }
+
     /// The adjoint `Ad(T)`, with `T Exp(ξ) T⁻¹ = Exp(Ad(T) ξ)`: `[[R, (ty, -tx)ᵀ], [0, 1]]`.
     pub fn adjoint(&self) -> Matrix3<f64> {
         let r = self.rotation();
