@@ -8,7 +8,9 @@ use nalgebra::{Matrix2, Matrix3, Vector2};
 use super::between::expect_pose2;
 use crate::geometry::wrap_angle;
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
-use crate::models::{RangeBearing, VelocityControl, range_bearing, velocity_motion};
+use crate::models::{
+    OdometryMotion, RangeBearing, VelocityControl, range_bearing, velocity_motion,
+};
 
 fn expect_point2(vars: &[Variable], slot: usize) -> Result<Vector2<f64>, FactorError> {
     vars[slot]
@@ -69,6 +71,61 @@ impl Factor for VelocityFactor {
         let jj = b.coordinates_jacobian();
         jacobian[..9].copy_from_slice(ji.as_slice());
         jacobian[9..].copy_from_slice(jj.as_slice());
+        Ok(())
+    }
+}
+
+/// An odometry reading between consecutive poses: `r = u(xᵢ, xⱼ) − u` with `u = (δrot1, δtrans,
+/// δrot2)` from [`OdometryMotion::between`] (angles wrapped) and information `M⁻¹` given by the
+/// caller (the odometry model's noise).
+#[derive(Clone, Debug)]
+pub struct OdometryFactor {
+    keys: [Key; 2],
+    reading: OdometryMotion,
+    information: Matrix3<f64>,
+}
+
+impl OdometryFactor {
+    pub fn new(i: Key, j: Key, reading: OdometryMotion, information: Matrix3<f64>) -> Self {
+        Self {
+            keys: [i, j],
+            reading,
+            information,
+        }
+    }
+}
+
+impl Factor for OdometryFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        3
+    }
+    fn information(&self) -> &[f64] {
+        self.information.as_slice()
+    }
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+        let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
+        let u = OdometryMotion::between(&a.to_vector(), &b.to_vector());
+        r.copy_from_slice(&[
+            wrap_angle(u.rot1 - self.reading.rot1),
+            u.trans - self.reading.trans,
+            wrap_angle(u.rot2 - self.reading.rot2),
+        ]);
+        Ok(())
+    }
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
+        self.residual(vars, r)?;
+        let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
+        let (j_from, j_to) = OdometryMotion::between_jacobians(&a.to_vector(), &b.to_vector());
+        jacobian[..9].copy_from_slice((j_from * a.coordinates_jacobian()).as_slice());
+        jacobian[9..].copy_from_slice((j_to * b.coordinates_jacobian()).as_slice());
         Ok(())
     }
 }
@@ -146,6 +203,9 @@ mod tests {
         fn model_factor_jacobians(a in random_se2(), b in random_se2(), mx in -20.0..20.0f64, my in -20.0..20.0f64, v in -1.0..1.0f64, w in -1.0..1.0f64) {
             let f = VelocityFactor::new(Key(0), Key(1), VelocityControl { v, omega: w, dt: 0.5 }, Matrix3::identity());
             prop_assert!(check_jacobians(&f, &[Variable::Pose2(a), Variable::Pose2(b)]).unwrap().passes(1e-6));
+            prop_assume!((a.t - b.t).norm() > 0.1);
+            let odo = OdometryFactor::new(Key(0), Key(1), OdometryMotion { rot1: 0.1, trans: 1.0, rot2: -0.2 }, Matrix3::identity());
+            prop_assert!(check_jacobians(&odo, &[Variable::Pose2(a), Variable::Pose2(b)]).unwrap().passes(1e-6));
             let m = Vector2::new(mx, my);
             prop_assume!((m - a.t).norm() > 0.5);
             let f = RangeBearingFactor::new(Key(0), Key(1), RangeBearing { range: 3.0, bearing: 0.2 }, Matrix2::identity());
