@@ -489,7 +489,7 @@ fn run_info(
     let (dataset, report) = load(input, information, format)?;
     let problem =
         io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
-    let (fixed, gauge, components) =
+    let (_, gauge, components) =
         tether::solve::choose_gauge(&problem.graph, &problem.values, &problem.fixed);
     say!("file        {}", input.display());
     say!(
@@ -530,7 +530,6 @@ fn run_info(
             gauge.join(" ")
         );
     }
-    let _ = fixed;
     let o = io::objectives(&dataset, &problem.values).map_err(|e| e.to_string())?;
     say!(
         "chi2        g2o {:.10e}  lie {:.10e}  SE-Sync F {:.10e}",

@@ -275,13 +275,13 @@ impl<F: AutoDiffFactor> Factor for AutoDiff<F> {
                 }
             }
             if let Variable::Pose2(p) = var {
-                // [∂/∂x ∂/∂y] · R(θ): the tangent (ρx, ρy) moves the position by R ρ.
-                let (s, cth) = p.theta.sin_cos();
-                for row in 0..d {
-                    let (gx, gy) = (jacobian[col * d + row], jacobian[(col + 1) * d + row]);
-                    jacobian[col * d + row] = gx * cth + gy * s;
-                    jacobian[(col + 1) * d + row] = -gx * s + gy * cth;
-                }
+                let mut block = nalgebra::DMatrixViewMut::from_slice(
+                    &mut jacobian[col * d..(col + 3) * d],
+                    d,
+                    3,
+                );
+                let tangent = &block * p.coordinates_jacobian();
+                block.copy_from(&tangent);
             }
             col += c.len();
         }

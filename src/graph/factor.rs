@@ -54,6 +54,14 @@ pub trait Factor: Send + Sync + 'static {
     }
 }
 
+/// The squared Mahalanobis error `rᵀ Ω r` (`Ω` column-major, `r.len()` rows).
+pub fn squared_error(r: &[f64], information: &[f64]) -> f64 {
+    r.iter()
+        .zip(information.chunks_exact(r.len()))
+        .map(|(rc, oc)| rc * oc.iter().zip(r).map(|(o, x)| o * x).sum::<f64>())
+        .sum()
+}
+
 /// Step of the central differences (in tangent coordinates).
 const STEP: f64 = 1e-6;
 

@@ -5,7 +5,7 @@
 
 use std::any::{Any, TypeId};
 
-use super::factor::{Factor, FactorError};
+use super::factor::{Factor, FactorError, squared_error};
 use super::robust::RobustKernel;
 use super::values::{Values, Variable};
 
@@ -226,10 +226,7 @@ impl FactorGraph {
             let d = f.residual_dim();
             r.resize(d, 0.0);
             f.residual(&vars, &mut r)?;
-            let omega = f.information();
-            for c in 0..d {
-                total += r[c] * (0..d).map(|k| omega[c * d + k] * r[k]).sum::<f64>();
-            }
+            total += squared_error(&r, f.information());
         }
         Ok(total)
     }

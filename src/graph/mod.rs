@@ -7,7 +7,9 @@ mod robust;
 mod values;
 
 pub use autodiff::{AutoDiff, AutoDiffFactor, Dual, MAX_DERIVATIVES, Real};
-pub use factor::{Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian};
+pub use factor::{
+    Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian, squared_error,
+};
 pub use factor_graph::{FactorBlock, FactorGraph};
 pub use robust::RobustKernel;
 pub use values::{Key, Values, Variable, VariableKind};

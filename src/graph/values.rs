@@ -106,11 +106,10 @@ impl Variable {
 }
 
 /// The values of all variables, in insertion order, with O(1) lookup by key.
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default)]
 pub struct Values {
     keys: Vec<Key>,
     variables: Vec<Variable>,
-    #[serde(skip)]
     index: HashMap<Key, usize>,
 }
 
@@ -168,10 +167,5 @@ impl Values {
 
     pub fn iter(&self) -> impl Iterator<Item = (Key, &Variable)> {
         self.keys.iter().copied().zip(self.variables.iter())
-    }
-
-    /// Rebuilds the key index after deserialisation.
-    pub fn reindex(&mut self) {
-        self.index = self.keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
     }
 }

@@ -232,14 +232,7 @@ fn quaternion_norm(p: &[f64; 7]) -> f64 {
 /// `Ω = Rᵀ R` from the row-major upper triangle of the square-root information `R` (iSAM),
 /// returned as the row-major upper triangle of `Ω`.
 fn information_from_sqrt<const N: usize, const U: usize>(upper: &[f64; U]) -> [f64; U] {
-    let mut r = SMatrix::<f64, N, N>::zeros();
-    let mut k = 0;
-    for row in 0..N {
-        for col in row..N {
-            r[(row, col)] = upper[k];
-            k += 1;
-        }
-    }
+    let r = symmetric_from_upper::<N>(upper).upper_triangle();
     let mut out = [0.0; U];
     upper_from_symmetric::<N>(&(r.transpose() * r), &mut out);
     out

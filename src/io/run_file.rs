@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Matrix2, Matrix3, Vector3};
+use nalgebra::{Matrix2, Vector3};
 
 use super::atomic::write_atomically;
 use super::dataset::{
@@ -137,18 +137,7 @@ pub fn run_to_dataset(run: &SimRun) -> Dataset {
         let (a, b) = (SE2::new(x.x, x.y, x.z), SE2::new(next.x, next.y, next.z));
         let z = a.between(&b);
         // Σ in the frame of pose k: J R Jᵀ with J = blockdiag(R(θ)ᵀ, 1).
-        let rot = a.rotation().transpose();
-        let j = Matrix3::new(
-            rot[(0, 0)],
-            rot[(0, 1)],
-            0.0,
-            rot[(1, 0)],
-            rot[(1, 1)],
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        );
+        let j = a.coordinates_jacobian().transpose();
         let info = (j * config.motion_covariance(&x, &step.control) * j.transpose())
             .try_inverse()
             .expect("motion covariance is positive definite");

@@ -6,7 +6,9 @@ use std::path::Path;
 use nalgebra::{Quaternion, UnitQuaternion};
 
 use super::atomic::write_atomically;
-use super::dataset::{Dataset, Format, Measurement, VertexValue};
+use super::dataset::{
+    Dataset, Format, Measurement, VertexValue, symmetric_from_upper, upper_from_symmetric,
+};
 use crate::graph::{Key, Values, Variable};
 
 /// Shortest text that reads back to the same f64 (exponent form for very small/large magnitudes).
@@ -69,16 +71,7 @@ fn write_vertex(w: &mut dyn Write, format: Format, id: u64, value: &VertexValue)
 
 /// The row-major upper triangle of `R` with `Ω = Rᵀ R` (iSAM's square-root information).
 fn sqrt_information<const N: usize, const U: usize>(upper: &[f64; U]) -> io::Result<[f64; U]> {
-    let mut m = nalgebra::SMatrix::<f64, N, N>::zeros();
-    let mut k = 0;
-    for r in 0..N {
-        for c in r..N {
-            m[(r, c)] = upper[k];
-            m[(c, r)] = upper[k];
-            k += 1;
-        }
-    }
-    let l = m
+    let l = symmetric_from_upper::<N>(upper)
         .cholesky()
         .ok_or_else(|| {
             io::Error::new(
@@ -87,15 +80,8 @@ fn sqrt_information<const N: usize, const U: usize>(upper: &[f64; U]) -> io::Res
             )
         })?
         .l();
-    let r = l.transpose();
     let mut out = [0.0; U];
-    let mut k = 0;
-    for row in 0..N {
-        for col in row..N {
-            out[k] = r[(row, col)];
-            k += 1;
-        }
-    }
+    upper_from_symmetric::<N>(&l.transpose(), &mut out); // reads the upper triangle only
     Ok(out)
 }
 

@@ -12,7 +12,7 @@ use thiserror::Error;
 use super::gauge::choose_gauge;
 use super::options::{Algorithm, Options};
 use super::summary::{IterationRecord, StopReason, Summary, Timings};
-use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable};
+use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
 use crate::linear::{AssemblyPlan, LinearError, NormalEquations, SparseCholesky};
 
 #[derive(Debug, Error)]
@@ -213,11 +213,7 @@ impl Workspace {
     /// `sₖ = rᵀ Ω r` of factor `k`'s buffered residual.
     fn squared_error(&self, k: usize, omega: &[f64]) -> f64 {
         let s = self.slots[k];
-        let r = &self.residuals[s.residual..s.residual + s.dim];
-        r.iter()
-            .zip(omega.chunks_exact(s.dim))
-            .map(|(rc, oc)| rc * oc.iter().zip(r).map(|(o, x)| o * x).sum::<f64>())
-            .sum()
+        squared_error(&self.residuals[s.residual..s.residual + s.dim], omega)
     }
 
     /// `(Σ ρ(sₖ), Σ sₖ)` of the buffered residuals (the two agree without robust kernels);
@@ -331,6 +327,26 @@ impl<'a> FactorVars<'a> {
     }
 }
 
+/// Closes an iteration: adds its time to the total, stamps it, reports it and keeps it.
+fn finish_iteration(
+    mut record: IterationRecord,
+    start: Instant,
+    total: &mut Timings,
+    records: &mut Vec<IterationRecord>,
+    on_iteration: &mut dyn FnMut(&IterationRecord),
+) {
+    total.add(&record.time);
+    record.cumulative_time_s = start.elapsed().as_secs_f64();
+    on_iteration(&record);
+    records.push(record);
+}
+
+/// LM after a failed step: `λ ← max(λ ν, λ_retry)`, `ν ← 2ν`.
+fn raise_damping(lambda: &mut f64, nu: &mut f64, retry_lambda: f64) {
+    *lambda = (*lambda * *nu).max(retry_lambda);
+    *nu *= 2.0;
+}
+
 /// `x ⊞ δ` for every free variable.
 fn retract(normal: &NormalEquations, current: &[Variable], step: &[f64], out: &mut [Variable]) {
     for (v, (x, o)) in current.iter().zip(out.iter_mut()).enumerate() {
@@ -368,7 +384,9 @@ pub fn optimize_with(
     let mut current: Vec<Variable> = values.variables().to_vec();
     let mut candidate = current.clone();
     let n = ws.normal.dim();
-    let (mut step, mut diag0, mut damped) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    // diag(H) at the last linearisation, the LM scaling D = clamp(diag(H)), and H + λD's diagonal.
+    let (mut step, mut diag0, mut scaling, mut damped) =
+        (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
 
     ws.evaluate_residuals(graph, &current)?;
     let (mut chi2, mut plain_chi2) =
@@ -408,6 +426,9 @@ pub fn optimize_with(
             t.linearize = (t1 - t0).as_secs_f64();
             t.assemble = t1.elapsed().as_secs_f64();
             ws.normal.diagonal(&mut diag0);
+            for (d, &h) in scaling.iter_mut().zip(&diag0) {
+                *d = h.clamp(1e-6, 1e32);
+            }
             stale = false;
             if ws
                 .normal
@@ -423,8 +444,8 @@ pub fn optimize_with(
         // Damping on the diagonal only: the pattern, and so the symbolic analysis, stays.
         let t0 = Instant::now();
         let applied_lambda = if lm { lambda } else { 0.0 };
-        for (d, &h) in damped.iter_mut().zip(&diag0) {
-            *d = h + applied_lambda * h.clamp(1e-6, 1e32);
+        for ((d, &h), &sc) in damped.iter_mut().zip(&diag0).zip(&scaling) {
+            *d = h + applied_lambda * sc;
         }
         ws.normal.set_diagonal(&damped);
         let factored = chol.factorize(&ws.normal);
@@ -447,8 +468,8 @@ pub fn optimize_with(
                 stop = StopReason::IndefiniteSystem;
                 break;
             }
-            lambda = (lambda * nu).max(options.retry_lambda);
-            nu *= 2.0;
+            raise_damping(&mut lambda, &mut nu, options.retry_lambda);
+            finish_iteration(record, start, &mut total, &mut records, on_iteration);
         } else {
             let t0 = Instant::now();
             for (s, g) in step.iter_mut().zip(ws.normal.gradient()) {
@@ -471,8 +492,8 @@ pub fn optimize_with(
             let predicted: f64 = step
                 .iter()
                 .zip(ws.normal.gradient())
-                .zip(&diag0)
-                .map(|((s, g), h)| s * (applied_lambda * h.clamp(1e-6, 1e32) * s - g))
+                .zip(&scaling)
+                .map(|((s, g), sc)| s * (applied_lambda * sc * s - g))
                 .sum();
             let gain = (chi2 - new_chi2) / predicted;
             record.step_norm = step_norm;
@@ -484,10 +505,7 @@ pub fn optimize_with(
             };
             if !new_chi2.is_finite() && !lm {
                 stop = StopReason::NonFiniteCost;
-                total.add(&record.time);
-                record.cumulative_time_s = start.elapsed().as_secs_f64();
-                on_iteration(&record);
-                records.push(record);
+                finish_iteration(record, start, &mut total, &mut records, on_iteration);
                 break;
             }
             let old_chi2 = chi2;
@@ -502,15 +520,11 @@ pub fn optimize_with(
                     nu = 2.0;
                 }
             } else {
-                lambda = (lambda * nu).max(options.retry_lambda);
-                nu *= 2.0;
+                raise_damping(&mut lambda, &mut nu, options.retry_lambda);
             }
             record.accepted = accept;
             record.chi2 = chi2;
-            total.add(&record.time);
-            record.cumulative_time_s = start.elapsed().as_secs_f64();
-            on_iteration(&record);
-            records.push(record);
+            finish_iteration(record, start, &mut total, &mut records, on_iteration);
             let decrease = old_chi2 - new_chi2;
             if step_norm < options.step_tolerance {
                 stop = StopReason::StepTolerance;
@@ -522,16 +536,7 @@ pub fn optimize_with(
                 stop = StopReason::FunctionTolerance;
                 break;
             }
-            if lm && lambda > options.max_lambda {
-                stop = StopReason::DampingLimit;
-                break;
-            }
-            continue;
         }
-        total.add(&record.time);
-        record.cumulative_time_s = start.elapsed().as_secs_f64();
-        on_iteration(&record);
-        records.push(record);
         if lm && lambda > options.max_lambda {
             stop = StopReason::DampingLimit;
             break;
