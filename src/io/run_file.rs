@@ -4,15 +4,14 @@
 
 use std::path::Path;
 
-use nalgebra::{Matrix2, Vector3};
+use nalgebra::Vector3;
 
 use super::atomic::write_atomically;
 use super::dataset::{
     Dataset, Edge, Format, Measurement, Vertex, VertexValue, upper_from_symmetric,
 };
 use super::error::LoadError;
-use crate::geometry::SE2;
-use crate::models::{inverse_range_bearing, velocity_motion};
+use crate::models::inverse_range_bearing;
 use crate::sim::SimRun;
 
 /// Reads a run written by `tether simulate` and checks it: every sighting names an existing
@@ -121,24 +120,31 @@ pub fn save_run(path: &Path, run: &SimRun) -> std::io::Result<()> {
 pub fn run_to_dataset(run: &SimRun) -> Dataset {
     let config = &run.config;
     let poses = run.steps.len() + 1;
-    let mut vertices = Vec::new();
+    let (guess, first_sightings) = run.dead_reckoning();
+    let mut vertices: Vec<Vertex> = guess
+        .iter()
+        .enumerate()
+        .map(|(k, p)| Vertex {
+            id: k as u64,
+            value: VertexValue::SE2([p.t.x, p.t.y, p.theta]),
+            line: 0,
+        })
+        .collect();
+    vertices.extend(first_sightings.iter().enumerate().filter_map(|(id, m)| {
+        m.map(|m| Vertex {
+            id: (poses + id) as u64,
+            value: VertexValue::XY([m.x, m.y]),
+            line: 0,
+        })
+    }));
     let mut edges = Vec::new();
-    let mut landmark_seen = vec![false; run.landmarks.len()];
-    let mut landmark_vertices = Vec::new();
-    let mut x = run.true_poses[0].to_vector();
-    vertices.push(Vertex {
-        id: 0,
-        value: VertexValue::SE2([x.x, x.y, x.z]),
-        line: 0,
-    });
     let q = config.measurement_noise.covariance();
     for (k, step) in run.steps.iter().enumerate() {
-        let (next, _, _) = velocity_motion(&x, &step.control);
-        let (a, b) = (SE2::new(x.x, x.y, x.z), SE2::new(next.x, next.y, next.z));
+        let (a, b) = (guess[k], guess[k + 1]);
         let z = a.between(&b);
         // Σ in the frame of pose k: J R Jᵀ with J = blockdiag(R(θ)ᵀ, 1).
         let j = a.coordinates_jacobian().transpose();
-        let info = (j * config.motion_covariance(&x, &step.control) * j.transpose())
+        let info = (j * config.motion_covariance(&a.to_vector(), &step.control) * j.transpose())
             .try_inverse()
             .expect("motion covariance is positive definite");
         let mut information = [0.0; 6];
@@ -152,42 +158,26 @@ pub fn run_to_dataset(run: &SimRun) -> Dataset {
             },
             line: 0,
         });
-        vertices.push(Vertex {
-            id: k as u64 + 1,
-            value: VertexValue::SE2([next.x, next.y, next.z]),
-            line: 0,
-        });
         for s in &step.sightings {
             let Some(id) = s.landmark else { continue };
-            let (s_phi, c_phi) = s.z.bearing.sin_cos();
-            let point = [s.z.range * c_phi, s.z.range * s_phi];
-            let jz = Matrix2::new(c_phi, -s.z.range * s_phi, s_phi, s.z.range * c_phi);
-            let cov = jz * q * jz.transpose();
-            let Some(info) = cov.try_inverse() else {
+            // The point in the robot frame is the inverse model at the origin, with J_z Q J_zᵀ.
+            let (point, _, jz) = inverse_range_bearing(&Vector3::zeros(), &s.z);
+            let Some(info) = (jz * q * jz.transpose()).try_inverse() else {
                 continue;
             }; // a zero range has no direction
             let mut information = [0.0; 3];
             upper_from_symmetric::<2>(&info, &mut information);
-            let vid = (poses + id) as u64;
-            if !landmark_seen[id] {
-                landmark_seen[id] = true;
-                let (m, _, _) = inverse_range_bearing(&next, &s.z);
-                landmark_vertices.push(Vertex {
-                    id: vid,
-                    value: VertexValue::XY([m.x, m.y]),
-                    line: 0,
-                });
-            }
             edges.push(Edge {
                 from: k as u64 + 1,
-                to: vid,
-                measurement: Measurement::SE2XY { point, information },
+                to: (poses + id) as u64,
+                measurement: Measurement::SE2XY {
+                    point: [point.x, point.y],
+                    information,
+                },
                 line: 0,
             });
         }
-        x = Vector3::new(next.x, next.y, next.z);
     }
-    vertices.extend(landmark_vertices);
     Dataset {
         format: Format::G2o,
         vertices,

@@ -2,12 +2,9 @@
 //! step and one range-bearing factor per sighting with a known correspondence, initialised by
 //! dead reckoning, with the known first pose held fixed.
 
-use nalgebra::Vector2;
-
 use super::slam_run::SimRun;
 use crate::factors::{RangeBearingFactor, VelocityFactor};
 use crate::graph::{FactorGraph, Key, Values, Variable};
-use crate::models::{inverse_range_bearing, velocity_motion};
 
 /// The graph of a run and where its variables are.
 pub struct RunGraph {
@@ -29,17 +26,24 @@ impl RunGraph {
 pub fn factor_graph_from_run(run: &SimRun) -> RunGraph {
     let config = &run.config;
     let poses = run.steps.len() + 1;
+    let (guess, first_sightings) = run.dead_reckoning();
     let mut graph = FactorGraph::new();
     let mut values = Values::new();
-    let mut x = run.true_poses[0].to_vector();
-    values.insert(Key(0), Variable::Pose2(run.true_poses[0]));
+    for (k, p) in guess.iter().enumerate() {
+        values.insert(Key(k as u64), Variable::Pose2(*p));
+    }
+    for (id, m) in first_sightings.iter().enumerate() {
+        if let Some(m) = m {
+            values.insert(Key((poses + id) as u64), Variable::Point2(*m));
+        }
+    }
     let info_q = config
         .measurement_noise
         .covariance()
         .try_inverse()
         .expect("measurement noise is positive");
     for (k, step) in run.steps.iter().enumerate() {
-        let r = config.motion_covariance(&x, &step.control);
+        let r = config.motion_covariance(&guess[k].to_vector(), &step.control);
         let info = r
             .try_inverse()
             .expect("the motion floor keeps R positive definite");
@@ -49,19 +53,14 @@ pub fn factor_graph_from_run(run: &SimRun) -> RunGraph {
             step.control,
             info,
         ));
-        x = velocity_motion(&x, &step.control).0;
-        values.insert(
-            Key(k as u64 + 1),
-            Variable::Pose2(crate::geometry::SE2::new(x.x, x.y, x.z)),
-        );
         for s in &step.sightings {
             let Some(id) = s.landmark else { continue };
-            let key = Key((poses + id) as u64);
-            if !values.contains(key) {
-                let (m, _, _) = inverse_range_bearing(&x, &s.z);
-                values.insert(key, Variable::Point2(Vector2::new(m.x, m.y)));
-            }
-            graph.add(RangeBearingFactor::new(Key(k as u64 + 1), key, s.z, info_q));
+            graph.add(RangeBearingFactor::new(
+                Key(k as u64 + 1),
+                Key((poses + id) as u64),
+                s.z,
+                info_q,
+            ));
         }
     }
     RunGraph {

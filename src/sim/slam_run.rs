@@ -11,7 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{
-    RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoise, range_bearing, velocity_motion,
+    RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoise, inverse_range_bearing,
+    range_bearing, state_noise, velocity_motion,
 };
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -98,8 +99,11 @@ impl SimConfig {
         control: &VelocityControl,
     ) -> Matrix3<f64> {
         let (_, _, v) = velocity_motion(pose, control);
-        v * self.motion_noise.covariance(control) * v.transpose()
-            + Matrix3::identity() * self.motion_floor.powi(2)
+        state_noise(
+            &v,
+            &self.motion_noise.covariance(control),
+            self.motion_floor,
+        )
     }
 }
 
@@ -127,6 +131,31 @@ pub struct SimRun {
     /// True poses `x₀ … x_T` (`x₀` is known to the estimators).
     pub true_poses: Vec<SE2>,
     pub steps: Vec<Step>,
+}
+
+impl SimRun {
+    /// The initial guess the estimators start from: poses by dead reckoning from the known `x₀`
+    /// with the commanded controls, and each landmark at its first sighting (inverse
+    /// range-bearing model from the dead-reckoned pose), `None` for a landmark never seen.
+    pub fn dead_reckoning(&self) -> (Vec<SE2>, Vec<Option<Vector2<f64>>>) {
+        let mut poses = vec![self.true_poses[0]];
+        let mut landmarks = vec![None; self.landmarks.len()];
+        let mut x = self.true_poses[0].to_vector();
+        for step in &self.steps {
+            x = velocity_motion(&x, &step.control).0;
+            poses.push(SE2::new(x.x, x.y, x.z));
+            for s in &step.sightings {
+                if let Some(slot) = s
+                    .landmark
+                    .and_then(|id| landmarks.get_mut(id))
+                    .filter(|l| l.is_none())
+                {
+                    *slot = Some(inverse_range_bearing(&x, &s.z).0);
+                }
+            }
+        }
+        (poses, landmarks)
+    }
 }
 
 /// The commanded `(v, ω)` at step `k`.
