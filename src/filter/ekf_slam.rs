@@ -414,16 +414,16 @@ impl EkfSlam {
         let n = self.mean.len();
         let x = Vector3::new(self.mean[0], self.mean[1], self.mean[2]);
         let (m, jx, jz) = inverse_range_bearing(&x, z);
-        let mut mean = self.mean.clone().resize_vertically(n + 2, 0.0);
-        mean[n] = m.x;
-        mean[n + 1] = m.y;
-        let mut cov = self.covariance.clone().resize(n + 2, n + 2, 0.0);
         let cross: DMatrix<f64> = DMatrix::from_fn(2, n, |r, c| {
             (0..3).map(|i| jx[(r, i)] * self.covariance[(i, c)]).sum()
         });
+        let rr = self.pose_covariance();
+        let mut mean = std::mem::take(&mut self.mean).resize_vertically(n + 2, 0.0);
+        mean[n] = m.x;
+        mean[n + 1] = m.y;
+        let mut cov = std::mem::take(&mut self.covariance).resize(n + 2, n + 2, 0.0);
         cov.view_mut((n, 0), (2, n)).copy_from(&cross);
         cov.view_mut((0, n), (n, 2)).copy_from(&cross.transpose());
-        let rr = self.pose_covariance();
         cov.fixed_view_mut::<2, 2>(n, n)
             .copy_from(&(jx * rr * jx.transpose() + jz * self.noise.covariance() * jz.transpose()));
         self.mean = mean;
@@ -434,10 +434,8 @@ impl EkfSlam {
 
     fn remove_landmark(&mut self, k: usize) {
         let o = 3 + 2 * k;
-        self.mean = self.mean.clone().remove_rows(o, 2);
-        self.covariance = self
-            .covariance
-            .clone()
+        self.mean = std::mem::take(&mut self.mean).remove_rows(o, 2);
+        self.covariance = std::mem::take(&mut self.covariance)
             .remove_rows(o, 2)
             .remove_columns(o, 2);
         self.landmarks.remove(k);
@@ -453,8 +451,14 @@ impl EkfSlam {
             }
         };
         // Keep Σ exactly symmetric.
-        let sym = (&self.covariance + self.covariance.transpose()) * 0.5;
-        self.covariance = sym;
+        let n = self.covariance.nrows();
+        for c in 0..n {
+            for r in c + 1..n {
+                let v = 0.5 * (self.covariance[(r, c)] + self.covariance[(c, r)]);
+                self.covariance[(r, c)] = v;
+                self.covariance[(c, r)] = v;
+            }
+        }
         decisions
     }
 
