@@ -16,6 +16,7 @@ use tether::filter::{
 use tether::geometry::SE2;
 use tether::init::{Initialisation, chordal_initialisation, odometry_initialisation};
 use tether::io::{self, Format, InformationPolicy, LoadOptions, Objectives};
+use tether::linear::Elimination;
 use tether::models::{OdometryNoise, RangeBearingNoise};
 use tether::sim::{
     LandmarkLayout, PoseGraphWorld, SimConfig, SimRun, TrajectoryShape, generate_pose_graph,
@@ -165,6 +166,10 @@ struct OptimizeArgs {
     /// optional width (`huber:1.345`); widths apply to the Mahalanobis distance.
     #[arg(long)]
     robust: Option<RobustKernel>,
+    /// Eliminate landmarks by Schur complement before factoring: auto decides from the
+    /// symbolic analysis (the summary says which solver ran).
+    #[arg(long, value_enum, default_value_t = Elimination::Auto)]
+    schur: Elimination,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -253,6 +258,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         robust,
         format,
         covariances,
+        schur,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
@@ -308,6 +314,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         algorithm: solver,
         max_iterations,
         time_limit_s: time_limit,
+        elimination: *schur,
         ..Options::default()
     };
     let edges = problem.graph.len();
@@ -318,11 +325,12 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             .unwrap_or_default();
         let rejected = if r.accepted { "" } else { " (step rejected)" };
         say!(
-            "iteration= {} chi2= {:.6} time= {:.6} cumTime= {:.6} edges= {edges} schur= 0{lambda}{rejected}",
+            "iteration= {} chi2= {:.6} time= {:.6} cumTime= {:.6} edges= {edges} schur= {}{lambda}{rejected}",
             r.iteration,
             r.chi2,
             r.time.total(),
-            r.cumulative_time_s
+            r.cumulative_time_s,
+            u8::from(r.schur)
         );
         if verbose {
             let t = &r.time;

@@ -5,7 +5,9 @@ mod common;
 
 use std::path::Path;
 
-use common::fuzz_checks::{check_optimizer, check_pose_graph_reader, check_run_reader};
+use common::fuzz_checks::{
+    check_course_log_reader, check_optimizer, check_pose_graph_reader, check_run_reader,
+};
 
 fn inputs(target: &str) -> Vec<(String, Vec<u8>)> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz");
@@ -31,11 +33,12 @@ type Target = (&'static str, fn(&[u8]));
 
 #[test]
 fn replay_fuzz_corpora() {
-    let targets: [Target; 4] = [
+    let targets: [Target; 5] = [
         ("g2o_reader", |b| check_pose_graph_reader(b, "fuzz.g2o")),
         ("toro_reader", |b| check_pose_graph_reader(b, "fuzz.graph")),
         ("run_reader", check_run_reader),
         ("optimizer", check_optimizer),
+        ("course_log_reader", check_course_log_reader),
     ];
     for (target, check) in targets {
         let inputs = inputs(target);

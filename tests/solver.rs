@@ -284,3 +284,50 @@ fn marginal_covariances_match_the_dense_inverse() {
         );
     }
 }
+
+/// GraphSLAM's reduce/solve: eliminating the landmarks by Schur complement gives the solution
+/// of the full system to 1e-9, for Gauss-Newton and for LM (whose damping enters `H_ll` too).
+#[test]
+fn landmark_elimination_gives_the_full_solution() {
+    use tether::linear::Elimination;
+    let run = tether::sim::simulate(&tether::sim::SimConfig {
+        landmarks: 80,
+        steps: 300,
+        seed: 11,
+        ..tether::sim::SimConfig::default()
+    });
+    let problem = tether::sim::factor_graph_from_run(&run);
+    for algorithm in [Algorithm::GaussNewton, Algorithm::LevenbergMarquardt] {
+        let solve = |elimination| {
+            let mut values = problem.values.clone();
+            let options = Options {
+                algorithm,
+                elimination,
+                ..Options::default()
+            };
+            let s = optimize(&problem.graph, &mut values, &problem.fixed, &options).unwrap();
+            (s, values)
+        };
+        let (full, full_values) = solve(Elimination::Off);
+        let (schur, schur_values) = solve(Elimination::On);
+        assert!(full.schur.is_none());
+        let report = schur.schur.expect("landmarks were eliminated");
+        assert_eq!(
+            report.eliminated_variables,
+            problem.values.len() - problem.poses
+        );
+        assert_eq!(full.iterations, schur.iterations);
+        assert!(full.converged && schur.converged);
+        assert!((full.final_chi2 - schur.final_chi2).abs() <= 1e-9 * full.final_chi2);
+        let mut worst = 0.0f64;
+        for (a, b) in full_values.variables().iter().zip(schur_values.variables()) {
+            let difference = match (a, b) {
+                (Variable::Pose2(a), Variable::Pose2(b)) => (a.to_vector() - b.to_vector()).amax(),
+                (Variable::Point2(a), Variable::Point2(b)) => (a - b).amax(),
+                _ => unreachable!("a run graph has 2D poses and points"),
+            };
+            worst = worst.max(difference);
+        }
+        assert!(worst < 1e-9, "{algorithm:?}: largest difference {worst:e}");
+    }
+}

@@ -47,7 +47,14 @@ fn landmark_id(path: &Path, line: usize, field: &str) -> Result<usize, LoadError
 /// Reads `sensor_data.dat`. A sighting with a negative range (the published log has one, a
 /// noisy reading of a landmark next to the robot) is left out with a warning naming its line.
 pub fn load_course_log(path: &Path) -> Result<(Vec<CourseStep>, Vec<String>), LoadError> {
-    let text = read(path)?;
+    parse_course_log(&read(path)?, path)
+}
+
+/// Parses the text of a `sensor_data.dat`; `path` only names the file in errors and warnings.
+pub fn parse_course_log(
+    text: &str,
+    path: &Path,
+) -> Result<(Vec<CourseStep>, Vec<String>), LoadError> {
     let mut steps: Vec<CourseStep> = Vec::new();
     let mut warnings = Vec::new();
     for (idx, raw) in text.lines().enumerate() {

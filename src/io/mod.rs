@@ -18,7 +18,7 @@ mod svg;
 mod writer;
 
 pub use atomic::write_atomically;
-pub use course_log::{CourseStep, load_course_log, load_world};
+pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
 pub use dataset::{
     Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex,
     VertexValue,

@@ -1,11 +1,16 @@
 //! The linear algebra of one Gauss-Newton step: the block-sparse normal equations
-//! `H δ = −g` with a pattern fixed once per problem, and faer's sparse Cholesky with the
-//! symbolic analysis (block AMD ordering) done once and a numeric refactorisation per step.
+//! `H δ = −g` with a pattern fixed once per problem, faer's sparse Cholesky with the
+//! symbolic analysis (block AMD ordering) done once and a numeric refactorisation per step,
+//! and the Schur elimination of landmarks in front of it.
 
 mod cholesky;
 mod marginals;
 mod normal_equations;
+mod schur;
+mod solver;
 
 pub use cholesky::{LinearError, SparseCholesky};
 pub use marginals::marginal_blocks;
 pub use normal_equations::{AssemblyPlan, NormalEquations};
+pub use schur::{SchurComplement, SchurReport};
+pub use solver::{Elimination, LinearSolver};

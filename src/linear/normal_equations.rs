@@ -108,7 +108,7 @@ impl NormalEquations {
 
     /// The value index of entry (row 0 of variable `i`, column `c` of variable `j`), `i ≥ j`.
     /// For `i == j` this points `c` entries before the diagonal, so that row `r ≥ c` is at `+ r`.
-    fn column_slot(&self, i: usize, j: usize, c: usize) -> usize {
+    pub(super) fn column_slot(&self, i: usize, j: usize, c: usize) -> usize {
         let oj = self.offsets[j].expect("free variable");
         let start = self.h.symbolic().col_ptr()[oj + c];
         if i == j {
@@ -204,6 +204,11 @@ impl NormalEquations {
 
     pub fn dims(&self) -> &[usize] {
         &self.dims
+    }
+
+    /// The values of `H`'s lower triangle, for the Schur reduction that writes them directly.
+    pub(super) fn values_mut(&mut self) -> &mut [f64] {
+        self.h.val_mut()
     }
 
     /// Zeroes `H` and `g`, keeping the pattern.

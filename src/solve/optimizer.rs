@@ -13,7 +13,7 @@ use super::gauge::choose_gauge;
 use super::options::{Algorithm, Options};
 use super::summary::{IterationRecord, StopReason, Summary, Timings};
 use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
-use crate::linear::{AssemblyPlan, LinearError, NormalEquations, SparseCholesky};
+use crate::linear::{AssemblyPlan, LinearError, LinearSolver, NormalEquations};
 
 #[derive(Debug, Error)]
 pub enum SolveError {
@@ -378,7 +378,12 @@ pub fn optimize_with(
     let start = Instant::now();
     let (all_fixed, gauge_fixed, components) = choose_gauge(graph, values, fixed);
     let mut ws = Workspace::new(graph, values, &all_fixed)?;
-    let mut chol = SparseCholesky::analyse(&ws.normal)?;
+    let eliminable: Vec<bool> = values
+        .variables()
+        .iter()
+        .map(|v| matches!(v, Variable::Point2(_) | Variable::Point3(_)))
+        .collect();
+    let mut chol = LinearSolver::analyse(&ws.normal, &eliminable, options.elimination)?;
     let symbolic_s = start.elapsed().as_secs_f64();
 
     let mut current: Vec<Variable> = values.variables().to_vec();
@@ -457,6 +462,7 @@ pub fn optimize_with(
             step_norm: 0.0,
             accepted: false,
             gain_ratio: None,
+            schur: matches!(chol, LinearSolver::Schur(_)),
             time: t,
             cumulative_time_s: 0.0,
         };
@@ -550,6 +556,7 @@ pub fn optimize_with(
         unknowns: n,
         hessian_nonzeros: ws.normal.hessian().val().len(),
         factor_nonzeros: chol.factor_len(),
+        schur: chol.schur_report(),
         fixed: all_fixed,
         gauge_fixed,
         components,

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::linear::Elimination;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Algorithm {
@@ -37,6 +39,8 @@ pub struct Options {
     pub max_lambda: f64,
     /// Wall-clock limit in seconds for the iterations (none if `None`).
     pub time_limit_s: Option<f64>,
+    /// Whether landmarks are eliminated (Schur complement) before each factorisation.
+    pub elimination: Elimination,
 }
 
 impl Default for Options {
@@ -51,6 +55,7 @@ impl Default for Options {
             retry_lambda: 1e-8,
             max_lambda: 1e16,
             time_limit_s: None,
+            elimination: Elimination::Auto,
         }
     }
 }

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::options::Algorithm;
 use crate::graph::Key;
+use crate::linear::SchurReport;
 
 /// Seconds spent in each stage.
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
@@ -49,6 +50,8 @@ pub struct IterationRecord {
     pub accepted: bool,
     /// LM gain ratio: actual over predicted decrease.
     pub gain_ratio: Option<f64>,
+    /// Whether the step was solved through the Schur complement (g2o's `schur=` column).
+    pub schur: bool,
     pub time: Timings,
     pub cumulative_time_s: f64,
 }
@@ -94,6 +97,8 @@ pub struct Summary {
     /// Nonzeros stored in the lower triangle of `H`, and in the Cholesky factor.
     pub hessian_nonzeros: usize,
     pub factor_nonzeros: usize,
+    /// Landmark elimination, when the solver used it (`L` is then the reduced system's factor).
+    pub schur: Option<SchurReport>,
     /// Variables held fixed: the ones asked for, plus one per component otherwise free (gauge).
     pub fixed: Vec<Key>,
     pub gauge_fixed: Vec<Key>,
@@ -136,6 +141,14 @@ impl fmt::Display for Summary {
             "nonzeros           H {} / L {}",
             self.hessian_nonzeros, self.factor_nonzeros
         )?;
+        match self.schur {
+            Some(s) => writeln!(
+                f,
+                "linear solver      Schur complement: {} landmarks ({} unknowns) eliminated, sparse Cholesky of the {} left",
+                s.eliminated_variables, s.eliminated_unknowns, s.reduced_unknowns
+            )?,
+            None => writeln!(f, "linear solver      sparse Cholesky of the full system")?,
+        }
         writeln!(f, "initial chi2       {:.10e}", self.initial_chi2)?;
         writeln!(f, "final chi2         {:.10e}", self.final_chi2)?;
         if self.final_cost != self.final_chi2 {

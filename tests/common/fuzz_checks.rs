@@ -100,3 +100,23 @@ pub fn check_optimizer(bytes: &[u8]) {
         );
     }
 }
+
+/// Any bytes as a course `sensor_data.dat`: an error, or steps whose every number is finite and
+/// whose ranges and translations are non-negative, which the EKF localiser then runs through.
+pub fn check_course_log_reader(bytes: &[u8]) {
+    let Ok(text) = std::str::from_utf8(bytes) else {
+        return;
+    };
+    let Ok((steps, _)) = io::parse_course_log(text, Path::new("fuzz.dat")) else {
+        return;
+    };
+    assert!(!steps.is_empty());
+    for step in &steps {
+        let o = step.odometry;
+        assert!(o.rot1.is_finite() && o.trans >= 0.0 && o.trans.is_finite() && o.rot2.is_finite());
+        for (_, z) in &step.sightings {
+            assert!(z.range >= 0.0 && z.range.is_finite());
+            assert!((-std::f64::consts::PI..=std::f64::consts::PI).contains(&z.bearing));
+        }
+    }
+}

@@ -1,0 +1,423 @@
+//! Landmark elimination by Schur complement: GraphSLAM's "reduce" and "solve" steps.
+//!
+//! With the unknowns split into kept variables `p` (poses) and eliminated ones `l` (landmarks
+//! that share no factor with each other, so `H_ll` is block diagonal),
+//! `[H_pp H_pl; H_lp H_ll] [x_p; x_l] = [b_p; b_l]` is solved as
+//!
+//! * reduce: `S = H_pp − Σ_l H_pl H_ll⁻¹ H_lp` and `b̃ = b_p − Σ_l H_pl H_ll⁻¹ b_l`;
+//! * factor `S` (sparse Cholesky, symbolic analysis once) and solve `S x_p = b̃`;
+//! * back-substitute `x_l = H_ll⁻¹ (b_l − H_lp x_p)`, one landmark at a time.
+//!
+//! `S` is the information matrix of the poses with the landmarks marginalised out, so its
+//! inverse blocks are the pose covariances. Every slot (where an entry of `H` is read, where a
+//! product is subtracted in `S`) is computed once; a factorisation only does arithmetic.
+
+use super::cholesky::{LinearError, SparseCholesky};
+use super::normal_equations::NormalEquations;
+
+/// What the elimination removed, for reports.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SchurReport {
+    pub eliminated_variables: usize,
+    pub eliminated_unknowns: usize,
+    /// Size of the reduced (pose) system that is factored.
+    pub reduced_unknowns: usize,
+}
+
+/// One eliminated variable.
+struct Eliminated {
+    offset: usize,
+    dim: usize,
+    /// `dim²` value slots of `H_ll` in the full `H` (column-major) start here in `diag_slots`.
+    diag_slots: usize,
+    /// Its edges are `edges[edges.0..edges.1]`, its edge pairs `pairs[pairs.0..pairs.1]`.
+    edges: (usize, usize),
+    pairs: (usize, usize),
+    /// Start of `H_ll⁻¹` in `inverses`.
+    inverse: usize,
+}
+
+/// A block `H_pl` between an eliminated variable and a kept one.
+struct Edge {
+    reduced_offset: usize,
+    dim: usize,
+    /// `dim × dim_l` value slots of `H_pl` in the full `H` (column-major) start here.
+    slots: usize,
+    /// Start of `W = H_pl H_ll⁻¹` in `products`.
+    product: usize,
+}
+
+/// `S[a, b] −= W_a H_bᵀ` for two edges of one landmark, stored as the lower block.
+struct EdgePair {
+    a: usize,
+    b: usize,
+    /// Per column of the block, the value index in `S` of its row 0.
+    slots: usize,
+    diagonal: bool,
+}
+
+pub struct SchurComplement {
+    reduced: NormalEquations,
+    cholesky: SparseCholesky,
+    /// `(full value index, reduced value index)` of every kept–kept entry of `H`.
+    copy: Vec<(usize, usize)>,
+    /// `(full offset, reduced offset, dim)` of every kept variable.
+    kept: Vec<(usize, usize, usize)>,
+    eliminated: Vec<Eliminated>,
+    edges: Vec<Edge>,
+    pairs: Vec<EdgePair>,
+    diag_slots: Vec<usize>,
+    edge_slots: Vec<usize>,
+    pair_slots: Vec<usize>,
+    inverses: Vec<f64>,
+    products: Vec<f64>,
+    reduced_rhs: Vec<f64>,
+}
+
+/// The largest block eliminated (points are 2 or 3; a 6 leaves room for oriented landmarks).
+const MAX_ELIMINATED_DIM: usize = 6;
+
+/// Value indices of the `dim_a × dim_b` block `H[a, b]` (column-major), from the lower storage.
+fn block_slots(ne: &NormalEquations, a: usize, b: usize, out: &mut Vec<usize>) {
+    let (da, db) = (ne.dims()[a], ne.dims()[b]);
+    for c in 0..db {
+        for r in 0..da {
+            out.push(if a > b || (a == b && r >= c) {
+                ne.column_slot(a, b, c) + r
+            } else {
+                ne.column_slot(b, a, r) + c
+            });
+        }
+    }
+}
+
+/// `a⁻¹` in place for a symmetric positive definite `n × n` column-major `a`, by Cholesky;
+/// `false` (and `a` unspecified) if `a` is not positive definite.
+fn invert_spd(a: &mut [f64], n: usize) -> bool {
+    let mut l = [0.0f64; MAX_ELIMINATED_DIM * MAX_ELIMINATED_DIM];
+    for j in 0..n {
+        let d = a[j * n + j] - (0..j).map(|k| l[j + k * n].powi(2)).sum::<f64>();
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        l[j + j * n] = d.sqrt();
+        for i in j + 1..n {
+            let s = a[i + j * n] - (0..j).map(|k| l[i + k * n] * l[j + k * n]).sum::<f64>();
+            l[i + j * n] = s / l[j + j * n];
+        }
+    }
+    for col in 0..n {
+        // L y = e_col, then Lᵀ x = y.
+        let mut x = [0.0; MAX_ELIMINATED_DIM];
+        for i in 0..n {
+            let e = if i == col { 1.0 } else { 0.0 };
+            x[i] = (e - (0..i).map(|k| l[i + k * n] * x[k]).sum::<f64>()) / l[i + i * n];
+        }
+        for i in (0..n).rev() {
+            x[i] = (x[i] - (i + 1..n).map(|k| l[k + i * n] * x[k]).sum::<f64>()) / l[i + i * n];
+        }
+        a[col * n..col * n + n].copy_from_slice(&x[..n]);
+    }
+    true
+}
+
+impl SchurComplement {
+    /// The elimination plan for `ne`: the free variables with `eliminable[v]` that share no
+    /// factor with another eliminated one (chosen greedily in index order) are eliminated.
+    /// `None` when nothing can be eliminated or nothing would be left to factor.
+    pub fn analyse(ne: &NormalEquations, eliminable: &[bool]) -> Result<Option<Self>, LinearError> {
+        let nv = ne.dims().len();
+        let mut adjacent: Vec<Vec<usize>> = vec![Vec::new(); nv];
+        for (j, neighbours) in ne.block_neighbours() {
+            for &i in neighbours {
+                adjacent[j].push(i);
+                adjacent[i].push(j);
+            }
+        }
+        let mut eliminate = vec![false; nv];
+        for v in 0..nv {
+            let free = ne.offset(v).is_some();
+            if free && eliminable[v] && adjacent[v].iter().all(|&u| !eliminate[u]) {
+                eliminate[v] = true;
+            }
+        }
+        let mut reduced_index = vec![usize::MAX; nv];
+        let mut reduced_dims = Vec::new();
+        for v in 0..nv {
+            if ne.offset(v).is_some() && !eliminate[v] {
+                reduced_index[v] = reduced_dims.len();
+                reduced_dims.push(ne.dims()[v]);
+            }
+        }
+        if reduced_dims.is_empty() || !eliminate.iter().any(|&e| e) {
+            return Ok(None);
+        }
+        // The reduced pattern: kept–kept blocks of H plus every pair of a landmark's neighbours.
+        let mut connections: Vec<Vec<usize>> = Vec::new();
+        for (j, neighbours) in ne.block_neighbours() {
+            if eliminate[j] {
+                let kept: Vec<usize> = adjacent[j].iter().map(|&u| reduced_index[u]).collect();
+                connections.push(kept);
+            } else {
+                for &i in neighbours.iter().filter(|&&i| !eliminate[i]) {
+                    connections.push(vec![reduced_index[j], reduced_index[i]]);
+                }
+            }
+        }
+        let all_free = vec![true; reduced_dims.len()];
+        let (reduced, _) = NormalEquations::new(
+            &reduced_dims,
+            &all_free,
+            connections.iter().map(Vec::as_slice),
+        );
+        let cholesky = SparseCholesky::analyse(&reduced)?;
+
+        let mut this = Self {
+            copy: Vec::new(),
+            kept: Vec::new(),
+            eliminated: Vec::new(),
+            edges: Vec::new(),
+            pairs: Vec::new(),
+            diag_slots: Vec::new(),
+            edge_slots: Vec::new(),
+            pair_slots: Vec::new(),
+            inverses: Vec::new(),
+            products: Vec::new(),
+            reduced_rhs: vec![0.0; reduced.dim()],
+            reduced,
+            cholesky,
+        };
+        for v in 0..nv {
+            let Some(offset) = ne.offset(v) else { continue };
+            let dim = ne.dims()[v];
+            if !eliminate[v] {
+                let ro = this.reduced.offset(reduced_index[v]).expect("kept is free");
+                this.kept.push((offset, ro, dim));
+                continue;
+            }
+            if dim > MAX_ELIMINATED_DIM {
+                return Ok(None);
+            }
+            let edge_start = this.edges.len();
+            let mut kept_neighbours = adjacent[v].clone();
+            kept_neighbours.sort_unstable();
+            for &p in &kept_neighbours {
+                let slots = this.edge_slots.len();
+                block_slots(ne, p, v, &mut this.edge_slots);
+                this.edges.push(Edge {
+                    reduced_offset: this.reduced.offset(reduced_index[p]).expect("kept"),
+                    dim: ne.dims()[p],
+                    slots,
+                    product: this.products.len(),
+                });
+                this.products
+                    .resize(this.products.len() + ne.dims()[p] * dim, 0.0);
+            }
+            let pair_start = this.pairs.len();
+            for (ia, &pa) in kept_neighbours.iter().enumerate() {
+                for (ib, &pb) in kept_neighbours.iter().enumerate().take(ia + 1) {
+                    let (ra, rb) = (reduced_index[pa], reduced_index[pb]);
+                    let slots = this.pair_slots.len();
+                    for c in 0..ne.dims()[pb] {
+                        this.pair_slots.push(this.reduced.column_slot(ra, rb, c));
+                    }
+                    this.pairs.push(EdgePair {
+                        a: edge_start + ia,
+                        b: edge_start + ib,
+                        slots,
+                        diagonal: ia == ib,
+                    });
+                }
+            }
+            let diag_slots = this.diag_slots.len();
+            block_slots(ne, v, v, &mut this.diag_slots);
+            this.eliminated.push(Eliminated {
+                offset,
+                dim,
+                diag_slots,
+                edges: (edge_start, this.edges.len()),
+                pairs: (pair_start, this.pairs.len()),
+                inverse: this.inverses.len(),
+            });
+            this.inverses.resize(this.inverses.len() + dim * dim, 0.0);
+        }
+        // Kept–kept entries of H, column by column of the full lower storage.
+        let h = ne.hessian();
+        let mut var_of = vec![usize::MAX; ne.dim()];
+        for v in 0..nv {
+            if let Some(o) = ne.offset(v) {
+                var_of[o..o + ne.dims()[v]].fill(v);
+            }
+        }
+        for col in 0..ne.dim() {
+            let j = var_of[col];
+            if eliminate[j] {
+                continue;
+            }
+            let c = col - ne.offset(j).expect("free");
+            for p in h.symbolic().col_ptr()[col]..h.symbolic().col_ptr()[col + 1] {
+                let row = h.symbolic().row_idx()[p];
+                let i = var_of[row];
+                if eliminate[i] {
+                    continue;
+                }
+                let r = row - ne.offset(i).expect("free");
+                let dst = this
+                    .reduced
+                    .column_slot(reduced_index[i], reduced_index[j], c)
+                    + r;
+                this.copy.push((p, dst));
+            }
+        }
+        Ok(Some(this))
+    }
+
+    pub fn report(&self) -> SchurReport {
+        SchurReport {
+            eliminated_variables: self.eliminated.len(),
+            eliminated_unknowns: self.eliminated.iter().map(|e| e.dim).sum(),
+            reduced_unknowns: self.reduced.dim(),
+        }
+    }
+
+    /// A work estimate for choosing between this and the full factorisation: the reduced
+    /// factor's size plus the entries the reduction writes.
+    pub fn cost_estimate(&self) -> usize {
+        self.cholesky.factor_len()
+            + self
+                .pairs
+                .iter()
+                .map(|p| self.edges[p.a].dim * self.edges[p.b].dim)
+                .sum::<usize>()
+    }
+
+    /// The reduced system `S` (pose information with the landmarks marginalised out), as
+    /// assembled by the last [`SchurComplement::factorize`].
+    pub fn reduced(&self) -> &NormalEquations {
+        &self.reduced
+    }
+
+    pub fn factor_len(&self) -> usize {
+        self.cholesky.factor_len()
+    }
+
+    /// Forms `S` from the current values of `ne`'s `H` and factors it. A failed pivot is
+    /// reported at its scalar column in `ne`'s order.
+    pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
+        let hv = ne.hessian().val();
+        self.reduced.clear();
+        let sv = self.reduced.values_mut();
+        for &(src, dst) in &self.copy {
+            sv[dst] = hv[src];
+        }
+        for lm in &self.eliminated {
+            let dl = lm.dim;
+            let inverse = &mut self.inverses[lm.inverse..lm.inverse + dl * dl];
+            for (a, &s) in inverse
+                .iter_mut()
+                .zip(&self.diag_slots[lm.diag_slots..lm.diag_slots + dl * dl])
+            {
+                *a = hv[s];
+            }
+            if !invert_spd(inverse, dl) {
+                return Err(LinearError::NotPositiveDefinite { column: lm.offset });
+            }
+            // W = H_pl H_ll⁻¹ for every edge.
+            for e in &self.edges[lm.edges.0..lm.edges.1] {
+                let dp = e.dim;
+                let slots = &self.edge_slots[e.slots..e.slots + dp * dl];
+                let w = &mut self.products[e.product..e.product + dp * dl];
+                for k in 0..dl {
+                    for r in 0..dp {
+                        w[r + k * dp] = (0..dl)
+                            .map(|m| hv[slots[r + m * dp]] * inverse[m + k * dl])
+                            .sum();
+                    }
+                }
+            }
+            // S[a, b] −= W_a H_bᵀ.
+            for pair in &self.pairs[lm.pairs.0..lm.pairs.1] {
+                let (ea, eb) = (&self.edges[pair.a], &self.edges[pair.b]);
+                let w = &self.products[ea.product..ea.product + ea.dim * dl];
+                let hb = &self.edge_slots[eb.slots..eb.slots + eb.dim * dl];
+                for c in 0..eb.dim {
+                    let base = self.pair_slots[pair.slots + c];
+                    let first = if pair.diagonal { c } else { 0 };
+                    for r in first..ea.dim {
+                        let dot: f64 = (0..dl)
+                            .map(|k| w[r + k * ea.dim] * hv[hb[c + k * eb.dim]])
+                            .sum();
+                        sv[base + r] -= dot;
+                    }
+                }
+            }
+        }
+        self.cholesky.factorize(&self.reduced).map_err(|e| match e {
+            LinearError::NotPositiveDefinite { column } => {
+                let full = self
+                    .kept
+                    .iter()
+                    .find(|(_, ro, d)| column >= *ro && column < ro + d)
+                    .map_or(column, |(fo, ro, _)| fo + (column - ro));
+                LinearError::NotPositiveDefinite { column: full }
+            }
+            other => other,
+        })
+    }
+
+    /// Solves `H x = b` in place (`rhs` in `ne`'s scalar order) with the last factorisation.
+    pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
+        let b = &mut self.reduced_rhs;
+        for &(fo, ro, d) in &self.kept {
+            b[ro..ro + d].copy_from_slice(&rhs[fo..fo + d]);
+        }
+        for lm in &self.eliminated {
+            let bl = &rhs[lm.offset..lm.offset + lm.dim];
+            for e in &self.edges[lm.edges.0..lm.edges.1] {
+                let w = &self.products[e.product..e.product + e.dim * lm.dim];
+                for r in 0..e.dim {
+                    b[e.reduced_offset + r] -=
+                        (0..lm.dim).map(|k| w[r + k * e.dim] * bl[k]).sum::<f64>();
+                }
+            }
+        }
+        self.cholesky.solve_in_place(b);
+        for &(fo, ro, d) in &self.kept {
+            rhs[fo..fo + d].copy_from_slice(&b[ro..ro + d]);
+        }
+        // x_l = H_ll⁻¹ b_l − Σ_p Wᵀ x_p.
+        for lm in &self.eliminated {
+            let dl = lm.dim;
+            let inverse = &self.inverses[lm.inverse..lm.inverse + dl * dl];
+            let bl = &rhs[lm.offset..lm.offset + dl];
+            let mut x = [0.0; MAX_ELIMINATED_DIM];
+            for (k, xk) in x.iter_mut().enumerate().take(dl) {
+                *xk = (0..dl).map(|m| inverse[k + m * dl] * bl[m]).sum();
+            }
+            for e in &self.edges[lm.edges.0..lm.edges.1] {
+                let w = &self.products[e.product..e.product + e.dim * dl];
+                let xp = &b[e.reduced_offset..e.reduced_offset + e.dim];
+                for (k, xk) in x.iter_mut().enumerate().take(dl) {
+                    *xk -= (0..e.dim).map(|r| w[r + k * e.dim] * xp[r]).sum::<f64>();
+                }
+            }
+            rhs[lm.offset..lm.offset + dl].copy_from_slice(&x[..dl]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_inverse_is_exact_and_indefinite_is_refused() {
+        let mut a = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0];
+        let m = nalgebra::Matrix3::from_column_slice(&a);
+        assert!(invert_spd(&mut a, 3));
+        let product = m * nalgebra::Matrix3::from_column_slice(&a);
+        assert!((product - nalgebra::Matrix3::identity()).norm() < 1e-14);
+        let mut b = [1.0, 2.0, 2.0, 1.0];
+        assert!(!invert_spd(&mut b, 2));
+    }
+}

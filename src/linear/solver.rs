@@ -1,0 +1,87 @@
+//! The linear solver of a Gauss-Newton step: a sparse Cholesky of the whole system, or of the
+//! pose system left after eliminating the landmarks ([`SchurComplement`]), chosen once per
+//! problem.
+
+use serde::{Deserialize, Serialize};
+
+use super::cholesky::{LinearError, SparseCholesky};
+use super::normal_equations::NormalEquations;
+use super::schur::{SchurComplement, SchurReport};
+
+/// Whether to eliminate landmarks (point variables) before factoring.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Elimination {
+    /// Eliminate when the symbolic analysis says it is cheaper than the full factorisation.
+    #[default]
+    Auto,
+    /// Always factor the full system.
+    Off,
+    /// Eliminate whenever there are landmarks to eliminate.
+    On,
+}
+
+pub enum LinearSolver {
+    Cholesky(SparseCholesky),
+    Schur(Box<SchurComplement>),
+}
+
+impl LinearSolver {
+    /// Symbolic analysis of `ne`'s pattern; `eliminable[v]` marks the variables (landmarks)
+    /// that may be eliminated. With [`Elimination::Auto`] both factorisations are analysed and
+    /// the one with the smaller work estimate (factor entries plus reduction writes) is kept.
+    pub fn analyse(
+        ne: &NormalEquations,
+        eliminable: &[bool],
+        elimination: Elimination,
+    ) -> Result<Self, LinearError> {
+        let schur = match elimination {
+            Elimination::Off => None,
+            Elimination::Auto | Elimination::On => SchurComplement::analyse(ne, eliminable)?,
+        };
+        let Some(schur) = schur else {
+            return Ok(Self::Cholesky(SparseCholesky::analyse(ne)?));
+        };
+        if elimination == Elimination::On {
+            return Ok(Self::Schur(Box::new(schur)));
+        }
+        let full = SparseCholesky::analyse(ne)?;
+        Ok(if schur.cost_estimate() < full.factor_len() {
+            Self::Schur(Box::new(schur))
+        } else {
+            Self::Cholesky(full)
+        })
+    }
+
+    /// Numeric factorisation of the current values of `ne`'s Hessian.
+    pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
+        match self {
+            Self::Cholesky(c) => c.factorize(ne),
+            Self::Schur(s) => s.factorize(ne),
+        }
+    }
+
+    /// Solves `H x = b` in place with the last factorisation.
+    pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
+        match self {
+            Self::Cholesky(c) => c.solve_in_place(rhs),
+            Self::Schur(s) => s.solve_in_place(rhs),
+        }
+    }
+
+    /// Entries stored in the Cholesky factor (of the reduced system under elimination).
+    pub fn factor_len(&self) -> usize {
+        match self {
+            Self::Cholesky(c) => c.factor_len(),
+            Self::Schur(s) => s.factor_len(),
+        }
+    }
+
+    /// What was eliminated, if anything.
+    pub fn schur_report(&self) -> Option<SchurReport> {
+        match self {
+            Self::Cholesky(_) => None,
+            Self::Schur(s) => Some(s.report()),
+        }
+    }
+}
