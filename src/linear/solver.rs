@@ -21,9 +21,11 @@ pub enum Elimination {
     On,
 }
 
+// One per solve, never in a collection: the size difference of the variants costs nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum LinearSolver {
     Cholesky(SparseCholesky),
-    Schur(Box<SchurComplement>),
+    Schur(SchurComplement),
 }
 
 impl LinearSolver {
@@ -43,11 +45,11 @@ impl LinearSolver {
             return Ok(Self::Cholesky(SparseCholesky::analyse(ne)?));
         };
         if elimination == Elimination::On {
-            return Ok(Self::Schur(Box::new(schur)));
+            return Ok(Self::Schur(schur));
         }
         let full = SparseCholesky::analyse(ne)?;
         Ok(if schur.cost_estimate() < full.factor_len() {
-            Self::Schur(Box::new(schur))
+            Self::Schur(schur)
         } else {
             Self::Cholesky(full)
         })
