@@ -614,3 +614,44 @@ impl EkfSlam {
         self.predict_sighting(k).map(|p| p.s)
     }
 }
+
+impl super::runner::OnlineSlam for EkfSlam {
+    fn pose(&self) -> SE2 {
+        EkfSlam::pose(self)
+    }
+
+    fn pose_covariance(&self) -> Matrix3<f64> {
+        EkfSlam::pose_covariance(self)
+    }
+
+    fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>) {
+        EkfSlam::predict(self, robot, g, r)
+    }
+
+    fn correct(&mut self, observations: &[Observation]) -> Vec<Association> {
+        EkfSlam::correct(self, observations)
+    }
+
+    fn map(&self) -> Vec<(usize, Vector2<f64>, Matrix2<f64>)> {
+        (0..self.landmarks.len())
+            .map(|k| {
+                let (m, c) = self.landmark(k);
+                (self.landmarks[k].id, m, c)
+            })
+            .collect()
+    }
+
+    fn landmark_counts(&self) -> (usize, usize) {
+        EkfSlam::landmark_counts(self)
+    }
+
+    fn nis(&self) -> &[f64] {
+        EkfSlam::nis(self)
+    }
+
+    /// The mean and the dense covariance.
+    fn state_bytes(&self) -> usize {
+        let n = self.mean.len();
+        std::mem::size_of::<f64>() * (n + n * n)
+    }
+}

@@ -2,9 +2,14 @@
 
 mod ekf_slam;
 mod runner;
+mod seif;
 
 pub use ekf_slam::{
     Association, AssociationOptions, AssociationStats, Correspondence, EkfSlam, MapLandmark,
     Observation, landmark_labels, score_associations,
 };
-pub use runner::{FilterStep, FilterTrace, Motion, run_ekf, run_ekf_steps, simulated_steps};
+pub use runner::{
+    FilterStep, FilterTrace, Motion, OnlineSlam, SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps,
+    run_seif, run_seif_steps, run_steps, simulated_steps,
+};
+pub use seif::{MeanRecovery, Seif, SeifOptions};

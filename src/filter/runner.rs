@@ -11,6 +11,7 @@ use super::ekf_slam::{
     Association, AssociationStats, Correspondence, EkfSlam, Observation, landmark_labels,
     score_associations,
 };
+use super::seif::{Seif, SeifOptions};
 use crate::geometry::SE2;
 use crate::models::{
     OdometryMotion, OdometryNoise, RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoise,
@@ -78,27 +79,37 @@ pub struct FilterTrace {
     pub nis: Vec<f64>,
     /// Seconds per step (motion + correction).
     pub step_times: Vec<f64>,
+    /// The largest size of the estimator's state over the run, in bytes.
+    pub peak_state_bytes: usize,
 }
 
-/// Runs EKF-SLAM from `initial` (known exactly). With known correspondences the landmark labels
-/// are given to the filter (unlabelled sightings, clutter, are skipped); otherwise only the
-/// measurements are, and the labels serve to score the associations.
-pub fn run_ekf_steps(
-    initial: &SE2,
-    noise: RangeBearingNoise,
-    correspondence: Correspondence,
-    steps: &[FilterStep],
-) -> FilterTrace {
-    let mut ekf = EkfSlam::new(initial, Matrix3::zeros(), noise, correspondence);
-    let mut poses = vec![ekf.pose()];
-    let mut covs = vec![ekf.pose_covariance()];
+/// An online SLAM estimator as the runner drives it: a motion update from the model's output,
+/// then the corrections of one step.
+pub trait OnlineSlam {
+    fn pose(&self) -> SE2;
+    /// The robot's covariance (for NEES; computed outside the timed step).
+    fn pose_covariance(&self) -> Matrix3<f64>;
+    /// `g(u, μ)`, `G` and `R` from [`Motion::apply`].
+    fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>);
+    fn correct(&mut self, observations: &[Observation]) -> Vec<Association>;
+    /// The map: (landmark id, position, covariance).
+    fn map(&self) -> Vec<(usize, Vector2<f64>, Matrix2<f64>)>;
+    /// Landmarks added to and removed from the map so far.
+    fn landmark_counts(&self) -> (usize, usize);
+    fn nis(&self) -> &[f64];
+    fn state_bytes(&self) -> usize;
+}
+
+/// Runs `estimator` over `steps`. With `known` correspondences the landmark labels are given to
+/// it (unlabelled sightings, clutter, are skipped); otherwise only the measurements are, and
+/// the labels serve to score the associations.
+pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterStep]) -> FilterTrace {
+    let mut poses = vec![estimator.pose()];
+    let mut covs = vec![estimator.pose_covariance()];
     let mut step_times = Vec::with_capacity(steps.len());
-    let known = correspondence == Correspondence::Known;
+    let mut peak_state_bytes = estimator.state_bytes();
     let mut scored: Vec<(Option<usize>, Association)> = Vec::new();
     for step in steps {
-        let t0 = Instant::now();
-        let (next, g, r) = step.motion.apply(&ekf.pose().to_vector());
-        ekf.predict(&next, &g, &r);
         let observations: Vec<Observation> = step
             .sightings
             .iter()
@@ -107,7 +118,10 @@ pub fn run_ekf_steps(
                 landmark: if known { *truth } else { None },
             })
             .collect();
-        let decisions = ekf.correct(&observations);
+        let t0 = Instant::now();
+        let (next, g, r) = step.motion.apply(&estimator.pose().to_vector());
+        estimator.predict(&next, &g, &r);
+        let decisions = estimator.correct(&observations);
         step_times.push(t0.elapsed().as_secs_f64());
         scored.extend(
             step.sightings
@@ -115,25 +129,53 @@ pub fn run_ekf_steps(
                 .map(|(truth, _)| *truth)
                 .zip(decisions),
         );
-        poses.push(ekf.pose());
-        covs.push(ekf.pose_covariance());
+        poses.push(estimator.pose());
+        covs.push(estimator.pose_covariance());
+        peak_state_bytes = peak_state_bytes.max(estimator.state_bytes());
     }
     let labels = landmark_labels(&scored);
-    let landmarks = (0..ekf.landmarks().len())
-        .map(|k| {
-            let (m, c) = ekf.landmark(k);
-            (labels.get(&ekf.landmarks()[k].id).copied().flatten(), m, c)
-        })
+    let landmarks = estimator
+        .map()
+        .into_iter()
+        .map(|(id, m, c)| (labels.get(&id).copied().flatten(), m, c))
         .collect();
-    let (created, removed) = ekf.landmark_counts();
+    let (created, removed) = estimator.landmark_counts();
     FilterTrace {
         poses,
         pose_covariances: covs,
         landmarks,
         stats: score_associations(&scored, created, removed),
-        nis: ekf.nis().to_vec(),
+        nis: estimator.nis().to_vec(),
         step_times,
+        peak_state_bytes,
     }
+}
+
+/// Runs EKF-SLAM from `initial` (known exactly) over `steps`.
+pub fn run_ekf_steps(
+    initial: &SE2,
+    noise: RangeBearingNoise,
+    correspondence: Correspondence,
+    steps: &[FilterStep],
+) -> FilterTrace {
+    let mut ekf = EkfSlam::new(initial, Matrix3::zeros(), noise, correspondence);
+    run_steps(&mut ekf, correspondence == Correspondence::Known, steps)
+}
+
+/// The prior of SEIF's first pose: the information form cannot hold the EKF's exact zero
+/// covariance, so the known start gets a standard deviation of 1 µm / 1 µrad.
+pub const SEIF_INITIAL_VARIANCE: f64 = 1e-12;
+
+/// Runs SEIF (known correspondences) from `initial` over `steps`.
+pub fn run_seif_steps(
+    initial: &SE2,
+    noise: RangeBearingNoise,
+    options: SeifOptions,
+    steps: &[FilterStep],
+) -> FilterTrace {
+    let prior = Matrix3::identity() * SEIF_INITIAL_VARIANCE;
+    let mut seif = Seif::new(initial, &prior, noise, options).expect("the prior is invertible");
+    run_steps(&mut seif, true, steps)
 }
 
 /// The steps of a simulated run, with the run's own noise models.
@@ -150,6 +192,16 @@ pub fn simulated_steps(run: &SimRun) -> Vec<FilterStep> {
             sightings: s.sightings.iter().map(|x| (x.landmark, x.z)).collect(),
         })
         .collect()
+}
+
+/// Runs SEIF over a simulated run (known correspondences).
+pub fn run_seif(run: &SimRun, options: SeifOptions) -> FilterTrace {
+    run_seif_steps(
+        &run.true_poses[0],
+        run.config.measurement_noise,
+        options,
+        &simulated_steps(run),
+    )
 }
 
 /// Runs EKF-SLAM over a simulated run.

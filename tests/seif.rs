@@ -1,0 +1,73 @@
+//! SEIF against EKF-SLAM on the same simulated runs: without sparsification and with exact
+//! mean recovery the information form is the moment form, to 1e-9; with a bounded active set
+//! its error stays within a small factor of the EKF's.
+
+use nalgebra::Matrix3;
+use tether::eval::accuracy;
+use tether::filter::{
+    Correspondence, EkfSlam, MeanRecovery, Seif, SeifOptions, run_ekf, run_seif, run_steps,
+    simulated_steps,
+};
+use tether::sim::{SimConfig, simulate};
+
+fn world(landmarks: usize, steps: usize, seed: u64) -> tether::sim::SimRun {
+    simulate(&SimConfig {
+        landmarks,
+        steps,
+        seed,
+        ..SimConfig::default()
+    })
+}
+
+#[test]
+fn seif_without_sparsification_equals_ekf_slam() {
+    let run = world(15, 120, 4);
+    let steps = simulated_steps(&run);
+    let noise = run.config.measurement_noise;
+    let prior = Matrix3::from_diagonal_element(1e-4);
+    let mut ekf = EkfSlam::new(&run.true_poses[0], prior, noise, Correspondence::Known);
+    let options = SeifOptions {
+        active_landmarks: None,
+        recovery: MeanRecovery::Exact,
+    };
+    let mut seif = Seif::new(&run.true_poses[0], &prior, noise, options).unwrap();
+    let ekf_trace = run_steps(&mut ekf, true, &steps);
+    let seif_trace = run_steps(&mut seif, true, &steps);
+    let mut worst_pose = 0.0f64;
+    for (a, b) in ekf_trace.poses.iter().zip(&seif_trace.poses) {
+        worst_pose = worst_pose.max((a.to_vector() - b.to_vector()).amax());
+    }
+    assert!(worst_pose < 1e-9, "poses differ by {worst_pose:e}");
+    let (mean, covariance) = seif.dense_moments().unwrap();
+    assert_eq!(mean.len(), ekf.mean().len());
+    assert!(ekf.landmarks().len() >= 8, "most landmarks were mapped");
+    let mean_gap = (&mean - ekf.mean()).amax();
+    let cov_gap = (&covariance - ekf.covariance()).amax() / ekf.covariance().amax();
+    assert!(mean_gap < 1e-9, "means differ by {mean_gap:e}");
+    assert!(
+        cov_gap < 1e-9,
+        "covariances differ by {cov_gap:e} (relative)"
+    );
+}
+
+#[test]
+fn sparse_seif_stays_close_to_ekf_slam() {
+    let mut ratios = Vec::new();
+    for seed in 1..=3 {
+        let run = world(60, 600, seed);
+        let ekf = accuracy_of(&run, &run_ekf(&run, Correspondence::Known));
+        let seif_trace = run_seif(&run, SeifOptions::default());
+        let seif = accuracy_of(&run, &seif_trace);
+        ratios.push(seif / ekf);
+    }
+    let mean_ratio = ratios.iter().sum::<f64>() / ratios.len() as f64;
+    assert!(
+        mean_ratio < 2.0,
+        "SEIF/EKF trajectory error ratios {ratios:?}"
+    );
+}
+
+fn accuracy_of(run: &tether::sim::SimRun, trace: &tether::filter::FilterTrace) -> f64 {
+    let truth: Vec<_> = run.true_poses.clone();
+    accuracy(&trace.poses, &truth, &[], &[]).ate
+}
