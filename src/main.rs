@@ -24,6 +24,10 @@ use tether::sim::{
 };
 use tether::solve::{Algorithm, Options, StopReason, Summary, optimize_with};
 
+mod cli {
+    pub mod compare;
+}
+
 /// `println!` that ignores a closed stdout (e.g. `tether ... | head`) instead of panicking.
 macro_rules! say {
     ($($arg:tt)*) => {{
@@ -117,6 +121,8 @@ enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+    /// EKF-SLAM, SEIF and GraphSLAM on the same simulated run: accuracy, consistency, time, memory.
+    Compare(cli::compare::CompareArgs),
     /// Generate a synthetic pose graph with a seeded random generator.
     Generate {
         #[arg(value_enum)]
@@ -458,8 +464,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             load_warnings: &load_report.warnings,
             summary: &summary,
         };
-        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        io::write_atomically(path, |w| w.write_all(json.as_bytes()))
+        io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
     }
     if !summary.converged {
@@ -888,8 +893,7 @@ fn run_filter(
             max_step_s: max,
             total_s,
         };
-        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        io::write_atomically(path, |w| w.write_all(json.as_bytes()))
+        io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
     }
     Ok(())
@@ -899,6 +903,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Optimize(args) => run_optimize(args),
+        Command::Compare(args) => cli::compare::run(args),
         Command::Corrupt {
             input,
             output,

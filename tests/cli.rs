@@ -437,3 +437,51 @@ fn killing_optimize_never_leaves_a_partial_output() {
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn compare_prints_one_row_per_method_and_writes_report_and_plot() {
+    let dir = temp_dir("compare");
+    let (report, plot) = (dir.join("compare.json"), dir.join("compare.svg"));
+    let run = tether(&[
+        "compare",
+        "--landmarks",
+        "30",
+        "--steps",
+        "200",
+        "--seed",
+        "3",
+        "--every",
+        "50",
+        "--report",
+        report.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    for method in ["EKF-SLAM", "SEIF", "GraphSLAM"] {
+        assert!(
+            stdout.lines().any(|l| l.starts_with(method)),
+            "no {method} row in\n{stdout}"
+        );
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let results = json["results"].as_array().unwrap();
+    assert_eq!(results.len(), 3);
+    for r in results {
+        assert!(r["accuracy"]["ate"].as_f64().unwrap() > 0.0);
+        assert_eq!(r["position_errors"].as_array().unwrap().len(), 201);
+        assert!(r["step_median_s"].as_f64().unwrap() <= r["step_max_s"].as_f64().unwrap());
+    }
+    let svg = std::fs::read_to_string(&plot).unwrap();
+    assert!(svg.contains("position error over time") && svg.ends_with("</svg>\n"));
+    // A method the tool does not know is refused before any work.
+    let bad = tether(&["compare", "--methods", "ekf,fastslam"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("fastslam"));
+}

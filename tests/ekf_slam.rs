@@ -158,32 +158,6 @@ fn unknown_correspondences_with_clutter_associate_reliably() {
     assert!(a.ate < 2.0 * b.ate + 0.05, "unknown {a:?} known {b:?}");
 }
 
-/// The full-SLAM MAP estimate (graph, solved in batch) is more accurate than the filter's.
-#[test]
-fn graph_slam_beats_ekf_slam_on_the_same_run() {
-    let run = simulate(&SimConfig {
-        steps: 300,
-        ..small_world(11)
-    });
-    let trace = run_ekf(&run, Correspondence::Known);
-    let ekf = accuracy(&trace.poses, &run.true_poses, &[], &run.landmarks);
-    let mut g = factor_graph_from_run(&run);
-    let summary = optimize(&g.graph, &mut g.values, &g.fixed, &Options::default()).unwrap();
-    assert!(summary.converged, "{summary}");
-    let poses: Vec<_> = (0..g.poses)
-        .map(|k| {
-            *g.values
-                .get(tether::graph::Key(k as u64))
-                .unwrap()
-                .as_pose2()
-                .unwrap()
-        })
-        .collect();
-    let graph = accuracy(&poses, &run.true_poses, &[], &run.landmarks);
-    eprintln!("ATE: graph {:.4} m, EKF {:.4} m", graph.ate, ekf.ate);
-    assert!(graph.ate < ekf.ate, "graph {graph:?} vs EKF {ekf:?}");
-}
-
 /// The figures of the issue: 200 landmarks, 2000 steps, known correspondences; the same world
 /// with 5 % clutter and unknown correspondences; and the graph solution of the clean run.
 /// `cargo test --release --test ekf_slam -- --ignored --nocapture`

@@ -23,8 +23,14 @@ fn expect_point2(vars: &[Variable], slot: usize) -> Result<Vector2<f64>, FactorE
         })
 }
 
-/// A velocity command between consecutive poses: `r = xⱼ − g(u, xᵢ)` (angle wrapped), with
-/// information `(V M Vᵀ + R_min)⁻¹` given by the caller.
+/// A velocity command between consecutive poses: `r = T(θᵢ)ᵀ (xⱼ − g(u, xᵢ))` (angle wrapped),
+/// the prediction error expressed in the frame of `xᵢ`'s heading (`T(θ) = blockdiag(R(θ), 1)`),
+/// with the information `R₀⁻¹` of the motion noise at heading 0 given by the caller.
+///
+/// The velocity model's `V = ∂g/∂u` rotates with the heading, `V(θ) = T(θ) V(0)`, so the
+/// state-space covariance is `R(θ) = T(θ) R₀ T(θ)ᵀ` (an isotropic floor is unchanged) and
+/// `rᵀ R₀⁻¹ r = eᵀ R(θᵢ)⁻¹ e`: the EKF's Mahalanobis distance at the current estimate, with an
+/// information matrix that does not depend on where the graph was linearised.
 #[derive(Clone, Debug)]
 pub struct VelocityFactor {
     keys: [Key; 2],
@@ -40,6 +46,24 @@ impl VelocityFactor {
             information,
         }
     }
+
+    /// `e = xⱼ − g(u, xᵢ)` in world coordinates, and `G`.
+    fn prediction_error(
+        &self,
+        vars: &[Variable],
+    ) -> Result<(nalgebra::Vector3<f64>, Matrix3<f64>, f64), FactorError> {
+        let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
+        let (pred, g, _) = velocity_motion(&a.to_vector(), &self.control);
+        let e =
+            nalgebra::Vector3::new(b.t.x - pred.x, b.t.y - pred.y, wrap_angle(b.theta - pred.z));
+        Ok((e, g, a.theta))
+    }
+}
+
+/// `T(θ)ᵀ e`.
+fn to_heading_frame(theta: f64, e: &nalgebra::Vector3<f64>) -> [f64; 3] {
+    let (s, c) = theta.sin_cos();
+    [c * e.x + s * e.y, -s * e.x + c * e.y, e.z]
 }
 
 impl Factor for VelocityFactor {
@@ -53,9 +77,8 @@ impl Factor for VelocityFactor {
         self.information.as_slice()
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
-        let (pred, _, _) = velocity_motion(&a.to_vector(), &self.control);
-        r.copy_from_slice(&[b.t.x - pred.x, b.t.y - pred.y, wrap_angle(b.theta - pred.z)]);
+        let (e, _, theta) = self.prediction_error(vars)?;
+        r.copy_from_slice(&to_heading_frame(theta, &e));
         Ok(())
     }
     fn linearize(
@@ -64,11 +87,17 @@ impl Factor for VelocityFactor {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
-        self.residual(vars, r)?;
+        let (e, g, theta) = self.prediction_error(vars)?;
+        r.copy_from_slice(&to_heading_frame(theta, &e));
         let (a, b) = (expect_pose2(vars, 0)?, expect_pose2(vars, 1)?);
-        let (_, g, _) = velocity_motion(&a.to_vector(), &self.control);
-        let ji = -(g * a.coordinates_jacobian());
-        let jj = b.coordinates_jacobian();
+        let (s, c) = theta.sin_cos();
+        let tt = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
+        // ∂r/∂xᵢ = −Tᵀ G + (∂Tᵀ/∂θ) e in the θ column; ∂r/∂xⱼ = Tᵀ (world coordinates).
+        let mut d_i = -(tt * g);
+        d_i[(0, 2)] += -s * e.x + c * e.y;
+        d_i[(1, 2)] += -c * e.x - s * e.y;
+        let ji = d_i * a.coordinates_jacobian();
+        let jj = tt * b.coordinates_jacobian();
         jacobian[..9].copy_from_slice(ji.as_slice());
         jacobian[9..].copy_from_slice(jj.as_slice());
         Ok(())

@@ -36,6 +36,12 @@ pub fn write_atomically(
     result
 }
 
+/// Writes `value` as pretty-printed JSON to `path`, atomically.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> io::Result<()> {
+    let json = serde_json::to_string_pretty(value).map_err(io::Error::other)?;
+    write_atomically(path, |w| w.write_all(json.as_bytes()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

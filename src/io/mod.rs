@@ -17,7 +17,7 @@ mod run_file;
 mod svg;
 mod writer;
 
-pub use atomic::write_atomically;
+pub use atomic::{write_atomically, write_json};
 pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
 pub use dataset::{
     Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex,
@@ -30,5 +30,5 @@ pub use problem::{
 };
 pub use reader::{load, parse};
 pub use run_file::{load_run, run_to_dataset, save_run, validate_run};
-pub use svg::{SvgPlot, write_svg};
+pub use svg::{Chart, SvgPlot, write_chart, write_svg};
 pub use writer::{save, write_dataset};

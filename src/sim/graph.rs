@@ -1,72 +1,106 @@
 //! A simulated run as a factor graph (GraphSLAM's soft constraints): one velocity factor per
-//! step and one range-bearing factor per sighting with a known correspondence, initialised by
-//! dead reckoning, with the known first pose held fixed.
+//! step and one range-bearing factor per sighting with a known correspondence, with the known
+//! first pose held fixed. The graph grows a step at a time, so the same code builds the batch
+//! problem and the incremental one; each new pose is predicted by the motion model from the
+//! current estimate of the previous one, and each new landmark is placed by the inverse
+//! measurement model — from unoptimised values that is dead reckoning.
+
+use nalgebra::{Matrix2, Vector3};
 
 use super::slam_run::SimRun;
 use crate::factors::{RangeBearingFactor, VelocityFactor};
+use crate::geometry::SE2;
 use crate::graph::{FactorGraph, Key, Values, Variable};
+use crate::models::{inverse_range_bearing, velocity_motion};
 
-/// The graph of a run and where its variables are.
+/// The graph of (a prefix of) a run and where its variables are.
 pub struct RunGraph {
     pub graph: FactorGraph,
     pub values: Values,
     /// The first pose (known, as for the filters).
     pub fixed: Vec<Key>,
-    /// Pose `k` is `Key(k)`; landmark `id` is `Key(poses + id)`.
+    /// Poses in the whole run: pose `k` is `Key(k)`; landmark `id` is `Key(poses + id)`.
     pub poses: usize,
+    /// Steps added so far.
+    pub steps: usize,
+    measurement_information: Matrix2<f64>,
 }
 
 impl RunGraph {
+    /// The graph before the first step: the known first pose alone.
+    pub fn start(run: &SimRun) -> Self {
+        let mut values = Values::new();
+        values.insert(Key(0), Variable::Pose2(run.true_poses[0]));
+        Self {
+            graph: FactorGraph::new(),
+            values,
+            fixed: vec![Key(0)],
+            poses: run.steps.len() + 1,
+            steps: 0,
+            measurement_information: run
+                .config
+                .measurement_noise
+                .covariance()
+                .try_inverse()
+                .expect("measurement noise is positive"),
+        }
+    }
+
     pub fn landmark_key(&self, id: usize) -> Key {
         Key((self.poses + id) as u64)
     }
-}
 
-/// Builds the graph of `run` (clutter is left out: correspondences are known).
-pub fn factor_graph_from_run(run: &SimRun) -> RunGraph {
-    let config = &run.config;
-    let poses = run.steps.len() + 1;
-    let (guess, first_sightings) = run.dead_reckoning();
-    let mut graph = FactorGraph::new();
-    let mut values = Values::new();
-    for (k, p) in guess.iter().enumerate() {
-        values.insert(Key(k as u64), Variable::Pose2(*p));
+    /// The current estimate of pose `k` (added already).
+    pub fn pose(&self, k: usize) -> SE2 {
+        *self
+            .values
+            .get(Key(k as u64))
+            .and_then(Variable::as_pose2)
+            .expect("pose k was added")
     }
-    for (id, m) in first_sightings.iter().enumerate() {
-        if let Some(m) = m {
-            values.insert(Key((poses + id) as u64), Variable::Point2(*m));
-        }
-    }
-    let info_q = config
-        .measurement_noise
-        .covariance()
-        .try_inverse()
-        .expect("measurement noise is positive");
-    for (k, step) in run.steps.iter().enumerate() {
-        let r = config.motion_covariance(&guess[k].to_vector(), &step.control);
+
+    /// Adds the next step of `run`: its velocity factor, its pose and its sightings.
+    pub fn add_step(&mut self, run: &SimRun) {
+        let k = self.steps;
+        let step = &run.steps[k];
+        let from = self.pose(k).to_vector();
+        // The motion noise at heading 0: VelocityFactor rotates its residual instead.
+        let r = run
+            .config
+            .motion_covariance(&Vector3::zeros(), &step.control);
         let info = r
             .try_inverse()
             .expect("the motion floor keeps R positive definite");
-        graph.add(VelocityFactor::new(
-            Key(k as u64),
-            Key(k as u64 + 1),
-            step.control,
-            info,
-        ));
+        let next: Vector3<f64> = velocity_motion(&from, &step.control).0;
+        let (pose, next_key) = (Key(k as u64), Key(k as u64 + 1));
+        self.values
+            .insert(next_key, Variable::Pose2(SE2::new(next.x, next.y, next.z)));
+        self.graph
+            .add(VelocityFactor::new(pose, next_key, step.control, info));
         for s in &step.sightings {
             let Some(id) = s.landmark else { continue };
-            graph.add(RangeBearingFactor::new(
-                Key(k as u64 + 1),
-                Key((poses + id) as u64),
+            let key = self.landmark_key(id);
+            if !self.values.contains(key) {
+                let m = inverse_range_bearing(&next, &s.z).0;
+                self.values.insert(key, Variable::Point2(m));
+            }
+            self.graph.add(RangeBearingFactor::new(
+                next_key,
+                key,
                 s.z,
-                info_q,
+                self.measurement_information,
             ));
         }
+        self.steps += 1;
     }
-    RunGraph {
-        graph,
-        values,
-        fixed: vec![Key(0)],
-        poses,
+}
+
+/// Builds the graph of the whole `run` (clutter is left out: correspondences are known),
+/// initialised by dead reckoning.
+pub fn factor_graph_from_run(run: &SimRun) -> RunGraph {
+    let mut graph = RunGraph::start(run);
+    for _ in 0..run.steps.len() {
+        graph.add_step(run);
     }
+    graph
 }

@@ -1,0 +1,173 @@
+//! `tether compare`: EKF-SLAM, SEIF and GraphSLAM on one simulated run, one table.
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+use tether::compare::{CompareOptions, Method, MethodResult, compare};
+use tether::filter::SeifOptions;
+use tether::graph_slam::GraphSlamOptions;
+use tether::io::{self, Chart, SvgPlot};
+use tether::sim::{LandmarkLayout, SimConfig, TrajectoryShape, simulate};
+
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    #[arg(long, default_value_t = 100)]
+    landmarks: usize,
+    #[arg(long, default_value_t = 1000)]
+    steps: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, value_delimiter = ',', default_value = "ekf,seif,graph")]
+    methods: Vec<Method>,
+    #[arg(long, value_enum, default_value_t = LandmarkLayout::Random)]
+    layout: LandmarkLayout,
+    #[arg(long, value_enum, default_value_t = TrajectoryShape::Loop)]
+    trajectory: TrajectoryShape,
+    /// Radius of the loop / figure-eight, size of the lawn-mower field (m).
+    #[arg(long, default_value_t = 10.0)]
+    size: f64,
+    /// SEIF: the largest number of active landmarks.
+    #[arg(long, default_value_t = 8)]
+    active: usize,
+    /// GraphSLAM: re-optimise every K steps (incremental) instead of once at the end.
+    #[arg(long)]
+    every: Option<usize>,
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Ground truth, each method's trajectory and landmarks, and the position error over time.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    config: &'a SimConfig,
+    options: &'a CompareOptions,
+    results: &'a [MethodResult],
+}
+
+const COLOURS: [&str; 3] = ["#1f77b4", "#d62728", "#2ca02c"];
+
+pub fn run(args: &CompareArgs) -> Result<(), String> {
+    let config = SimConfig {
+        landmarks: args.landmarks,
+        steps: args.steps,
+        seed: args.seed,
+        layout: args.layout,
+        trajectory: args.trajectory,
+        size: args.size,
+        ..SimConfig::default()
+    };
+    let run = simulate(&config);
+    let options = CompareOptions {
+        seif: SeifOptions {
+            active_landmarks: Some(args.active),
+            ..SeifOptions::default()
+        },
+        graph: GraphSlamOptions {
+            reoptimise_every: args.every,
+            ..GraphSlamOptions::default()
+        },
+    };
+    let results = compare(&run, &args.methods, &options).map_err(|e| e.to_string())?;
+    println!(
+        "{} landmarks, {} steps, seed {} (known correspondences; SEIF active set {}; GraphSLAM {})",
+        config.landmarks,
+        config.steps,
+        config.seed,
+        args.active,
+        args.every.map_or("batch".to_string(), |k| format!(
+            "re-optimised every {k} steps"
+        ))
+    );
+    println!(
+        "{:<10} {:>9} {:>9} {:>10} {:>10} {:>8} {:>9} {:>11} {:>11} {:>11}",
+        "method",
+        "ATE [m]",
+        "RPE [m]",
+        "RPE [rad]",
+        "map [m]",
+        "NEES",
+        "total [s]",
+        "median [ms]",
+        "max [ms]",
+        "state [KiB]"
+    );
+    for r in &results {
+        let a = &r.accuracy;
+        println!(
+            "{:<10} {:>9.4} {:>9.4} {:>10.5} {:>10.4} {:>8} {:>9.3} {:>11.4} {:>11.3} {:>11.1}",
+            r.method.label(),
+            a.ate,
+            a.rpe_translation,
+            a.rpe_rotation,
+            a.landmark_rmse,
+            r.average_nees.map_or("-".into(), |n| format!("{n:.2}")),
+            r.total_s,
+            r.step_median_s * 1e3,
+            r.step_max_s * 1e3,
+            r.peak_state_bytes as f64 / 1024.0
+        );
+    }
+    println!(
+        "NEES: time average of the robot pose's (3 dof; 3 if consistent); filters use their online covariance (SEIF: conditioned on its Markov blanket), GraphSLAM its smoothed marginals"
+    );
+    if let Some(path) = &args.report {
+        let report = Report {
+            config: &config,
+            options: &options,
+            results: &results,
+        };
+        io::write_json(path, &report).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        let mut plot = SvgPlot {
+            title: format!(
+                "{} landmarks, {} steps, seed {}",
+                config.landmarks, config.steps, config.seed
+            ),
+            ..Default::default()
+        };
+        plot.paths.push((
+            "truth".into(),
+            "#999999".into(),
+            run.true_poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
+        ));
+        plot.points.push((
+            "true landmarks".into(),
+            "#000000".into(),
+            run.landmarks.clone(),
+        ));
+        let mut chart = Chart {
+            title: "position error over time".into(),
+            x_label: "step".into(),
+            y_label: "error [m]".into(),
+            ..Default::default()
+        };
+        for (r, colour) in results.iter().zip(COLOURS) {
+            let label = r.method.label();
+            plot.paths.push((
+                label.into(),
+                colour.into(),
+                r.poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
+            ));
+            plot.points.push((
+                format!("{label} landmarks"),
+                colour.into(),
+                r.landmarks.iter().map(|(_, m)| [m.x, m.y]).collect(),
+            ));
+            chart.lines.push((
+                label.into(),
+                colour.into(),
+                r.position_errors
+                    .iter()
+                    .enumerate()
+                    .map(|(k, e)| [k as f64, *e])
+                    .collect(),
+            ));
+        }
+        plot.chart = Some(chart);
+        io::write_svg(path, &plot).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}

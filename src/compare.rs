@@ -1,0 +1,150 @@
+//! Lazy against proactive SLAM on one simulated run: EKF-SLAM, SEIF and GraphSLAM get the
+//! same controls and sightings (known correspondences) and the same models, and are scored
+//! against the same ground truth.
+
+use nalgebra::{Matrix3, Vector2};
+use serde::{Deserialize, Serialize};
+
+use crate::eval::{Accuracy, accuracy, pose_nees};
+use crate::filter::{Correspondence, FilterTrace, SeifOptions, run_ekf, run_seif};
+use crate::geometry::SE2;
+use crate::graph_slam::{GraphSlamOptions, graph_slam};
+use crate::sim::SimRun;
+use crate::solve::SolveError;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// EKF-SLAM: dense moment form, every sighting resolved at once.
+    Ekf,
+    /// SEIF: sparse information form with a bounded active set.
+    Seif,
+    /// GraphSLAM: all constraints kept, solved by the pose-graph optimiser.
+    Graph,
+}
+
+impl Method {
+    pub fn label(self) -> &'static str {
+        match self {
+            Method::Ekf => "EKF-SLAM",
+            Method::Seif => "SEIF",
+            Method::Graph => "GraphSLAM",
+        }
+    }
+}
+
+/// One method's scores on the run.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MethodResult {
+    pub method: Method,
+    pub accuracy: Accuracy,
+    /// Time-averaged robot-pose NEES (filters: online covariance; GraphSLAM: smoothed marginals).
+    pub average_nees: Option<f64>,
+    pub total_s: f64,
+    pub step_median_s: f64,
+    pub step_max_s: f64,
+    pub peak_state_bytes: usize,
+    /// The trajectory scored (filters: online estimates; GraphSLAM: the final smoothed one).
+    pub poses: Vec<SE2>,
+    pub landmarks: Vec<(usize, Vector2<f64>)>,
+    /// Position error of each pose against the truth (same frame: the first pose is known).
+    pub position_errors: Vec<f64>,
+}
+
+/// What the comparison needs beyond the run.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct CompareOptions {
+    pub seif: SeifOptions,
+    pub graph: GraphSlamOptions,
+}
+
+fn median_and_max(times: &[f64]) -> (f64, f64) {
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    (
+        sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
+        sorted.last().copied().unwrap_or(0.0),
+    )
+}
+
+/// What every method hands to the scoring.
+struct Estimate {
+    poses: Vec<SE2>,
+    covariances: Vec<Matrix3<f64>>,
+    landmarks: Vec<(usize, Vector2<f64>)>,
+    step_times: Vec<f64>,
+    peak_state_bytes: usize,
+}
+
+impl From<FilterTrace> for Estimate {
+    fn from(trace: FilterTrace) -> Self {
+        Self {
+            landmarks: trace
+                .landmarks
+                .iter()
+                .filter_map(|(t, m, _)| t.map(|t| (t, *m)))
+                .collect(),
+            poses: trace.poses,
+            covariances: trace.pose_covariances,
+            step_times: trace.step_times,
+            peak_state_bytes: trace.peak_state_bytes,
+        }
+    }
+}
+
+fn score(run: &SimRun, method: Method, e: Estimate) -> MethodResult {
+    let nees: Vec<f64> = e
+        .poses
+        .iter()
+        .zip(&e.covariances)
+        .zip(&run.true_poses)
+        .skip(1)
+        .filter_map(|((p, c), t)| pose_nees(p, c, t))
+        .collect();
+    let (step_median_s, step_max_s) = median_and_max(&e.step_times);
+    MethodResult {
+        method,
+        accuracy: accuracy(&e.poses, &run.true_poses, &e.landmarks, &run.landmarks),
+        average_nees: (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64),
+        total_s: e.step_times.iter().sum(),
+        step_median_s,
+        step_max_s,
+        peak_state_bytes: e.peak_state_bytes,
+        position_errors: e
+            .poses
+            .iter()
+            .zip(&run.true_poses)
+            .map(|(p, t)| (p.t - t.t).norm())
+            .collect(),
+        poses: e.poses,
+        landmarks: e.landmarks,
+    }
+}
+
+/// Runs each of `methods` on `run`.
+pub fn compare(
+    run: &SimRun,
+    methods: &[Method],
+    options: &CompareOptions,
+) -> Result<Vec<MethodResult>, SolveError> {
+    methods
+        .iter()
+        .map(|&method| {
+            let estimate = match method {
+                Method::Ekf => run_ekf(run, Correspondence::Known).into(),
+                Method::Seif => run_seif(run, options.seif).into(),
+                Method::Graph => {
+                    let trace = graph_slam(run, &options.graph)?;
+                    Estimate {
+                        poses: trace.poses,
+                        covariances: trace.pose_covariances,
+                        landmarks: trace.landmarks,
+                        step_times: trace.step_times,
+                        peak_state_bytes: trace.peak_state_bytes,
+                    }
+                }
+            };
+            Ok(score(run, method, estimate))
+        })
+        .collect()
+}

@@ -1,0 +1,120 @@
+//! GraphSLAM over a simulated run (Probabilistic Robotics ch. 11), the "lazy" member of the
+//! comparison: every control and sighting is kept as a soft constraint ([`RunGraph`]) and the
+//! full-SLAM posterior's mode is found by the pose-graph solver. `GraphSLAM_reduce` and
+//! `GraphSLAM_solve` are the solver's Schur elimination of the landmarks
+//! ([`crate::linear::SchurComplement`]); the pose covariances are the marginals of the
+//! optimum ([`marginal_covariances`]), i.e. the blocks of `Ω̃⁻¹` of the reduced system.
+//!
+//! Incremental mode: the graph grows one step at a time (new poses predicted from the current
+//! estimate, new landmarks from the inverse model) and is re-optimised, warm-started from the
+//! previous optimum, every `K` steps, so that it can be compared per step with the filters.
+
+use std::time::Instant;
+
+use nalgebra::{Matrix3, Vector2};
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::SE2;
+use crate::graph::{Key, Variable};
+use crate::sim::{RunGraph, SimRun};
+use crate::solve::{Options, SolveError, Summary, marginal_covariances, optimize};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GraphSlamOptions {
+    pub solver: Options,
+    /// Re-optimise every this many steps (incremental); `None`: once, after the last step.
+    pub reoptimise_every: Option<usize>,
+    /// Compute the marginal covariance of every pose at the end.
+    pub pose_covariances: bool,
+}
+
+impl Default for GraphSlamOptions {
+    fn default() -> Self {
+        Self {
+            solver: Options::default(),
+            reoptimise_every: None,
+            pose_covariances: true,
+        }
+    }
+}
+
+/// What GraphSLAM produced on a run.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GraphSlamTrace {
+    /// The final estimate of every pose (smoothed), `x₀` first.
+    pub poses: Vec<SE2>,
+    /// The estimate of pose `t` available right after step `t` (online view; equal to the
+    /// dead-reckoned prediction between re-optimisations).
+    pub online_poses: Vec<SE2>,
+    /// Marginal covariances of the final poses in world coordinates `(x, y, θ)` (the solver's
+    /// are in the tangent space of `x ⊞ δ`; with `J = ∂(x ⊞ δ)/∂δ = blockdiag(R(θ), 1)` they are
+    /// `J Σ Jᵀ`), zero for the fixed first pose; empty unless asked for.
+    pub pose_covariances: Vec<Matrix3<f64>>,
+    /// Mapped landmarks: (id, position).
+    pub landmarks: Vec<(usize, Vector2<f64>)>,
+    /// Seconds per step: adding the step's factors plus any re-optimisation.
+    pub step_times: Vec<f64>,
+    /// The last solve's summary.
+    pub summary: Option<Summary>,
+    pub solves: usize,
+    /// Seconds for the marginal covariances (not part of the step times).
+    pub covariance_s: f64,
+    /// The largest estimator state over the run: values plus `H` and `L` (bytes).
+    pub peak_state_bytes: usize,
+}
+
+/// Runs GraphSLAM over `run` with known correspondences.
+pub fn graph_slam(run: &SimRun, options: &GraphSlamOptions) -> Result<GraphSlamTrace, SolveError> {
+    let mut g = RunGraph::start(run);
+    let mut online_poses = vec![g.pose(0)];
+    let mut step_times = Vec::with_capacity(run.steps.len());
+    let (mut summary, mut solves, mut peak) = (None, 0, 0);
+    let every = options.reoptimise_every.unwrap_or(run.steps.len()).max(1);
+    for t in 1..=run.steps.len() {
+        let t0 = Instant::now();
+        g.add_step(run);
+        if t % every == 0 || t == run.steps.len() {
+            let s = optimize(&g.graph, &mut g.values, &g.fixed, &options.solver)?;
+            let f = std::mem::size_of::<f64>();
+            let bytes = g.values.len() * std::mem::size_of::<Variable>()
+                + f * (s.hessian_nonzeros + s.factor_nonzeros);
+            peak = usize::max(peak, bytes);
+            summary = Some(s);
+            solves += 1;
+        }
+        step_times.push(t0.elapsed().as_secs_f64());
+        online_poses.push(g.pose(t));
+    }
+    let poses: Vec<SE2> = (0..g.poses).map(|k| g.pose(k)).collect();
+    let landmarks = (0..run.landmarks.len())
+        .filter_map(|id| {
+            g.values
+                .get(g.landmark_key(id))
+                .and_then(Variable::as_point2)
+                .map(|m| (id, *m))
+        })
+        .collect();
+    let t0 = Instant::now();
+    let pose_covariances = if options.pose_covariances {
+        let keys: Vec<Key> = (1..g.poses).map(|k| Key(k as u64)).collect();
+        let blocks = marginal_covariances(&g.graph, &g.values, &g.fixed, &keys)?;
+        let world = blocks.iter().zip(&poses[1..]).map(|(b, p)| {
+            let j = p.coordinates_jacobian();
+            j * b.fixed_view::<3, 3>(0, 0) * j.transpose()
+        });
+        std::iter::once(Matrix3::zeros()).chain(world).collect()
+    } else {
+        Vec::new()
+    };
+    Ok(GraphSlamTrace {
+        poses,
+        online_poses,
+        pose_covariances,
+        landmarks,
+        step_times,
+        summary,
+        solves,
+        covariance_s: t0.elapsed().as_secs_f64(),
+        peak_state_bytes: peak,
+    })
+}
