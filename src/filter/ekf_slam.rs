@@ -187,6 +187,7 @@ pub fn score_associations(
 }
 
 /// The EKF-SLAM estimator.
+#[derive(Clone)]
 pub struct EkfSlam {
     mean: DVector<f64>,
     covariance: DMatrix<f64>,

@@ -9,7 +9,7 @@ pub use ekf_slam::{
     Observation, landmark_labels, score_associations,
 };
 pub use runner::{
-    FilterStep, FilterTrace, Motion, OnlineSlam, SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps,
-    run_seif, run_seif_steps, run_steps, simulated_steps,
+    FilterStep, FilterTrace, Motion, OnlineSlam, SEIF_INITIAL_VARIANCE, advance, observations,
+    run_ekf, run_ekf_steps, run_seif, run_seif_steps, run_steps, simulated_steps,
 };
 pub use seif::{MeanRecovery, Seif, SeifOptions};

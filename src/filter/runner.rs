@@ -100,6 +100,30 @@ pub trait OnlineSlam {
     fn state_bytes(&self) -> usize;
 }
 
+/// The sightings of `step` as the estimator gets them: with the labels when correspondences
+/// are `known`, without otherwise.
+pub fn observations(step: &FilterStep, known: bool) -> Vec<Observation> {
+    step.sightings
+        .iter()
+        .map(|(truth, z)| Observation {
+            z: *z,
+            landmark: if known { *truth } else { None },
+        })
+        .collect()
+}
+
+/// One step of an online estimator: the motion update from the model at the current pose
+/// estimate, then the corrections.
+pub fn advance(
+    estimator: &mut dyn OnlineSlam,
+    motion: &Motion,
+    observations: &[Observation],
+) -> Vec<Association> {
+    let (next, g, r) = motion.apply(&estimator.pose().to_vector());
+    estimator.predict(&next, &g, &r);
+    estimator.correct(observations)
+}
+
 /// Runs `estimator` over `steps`. With `known` correspondences the landmark labels are given to
 /// it (unlabelled sightings, clutter, are skipped); otherwise only the measurements are, and
 /// the labels serve to score the associations.
@@ -110,18 +134,9 @@ pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterSte
     let mut peak_state_bytes = estimator.state_bytes();
     let mut scored: Vec<(Option<usize>, Association)> = Vec::new();
     for step in steps {
-        let observations: Vec<Observation> = step
-            .sightings
-            .iter()
-            .map(|(truth, z)| Observation {
-                z: *z,
-                landmark: if known { *truth } else { None },
-            })
-            .collect();
+        let observations = observations(step, known);
         let t0 = Instant::now();
-        let (next, g, r) = step.motion.apply(&estimator.pose().to_vector());
-        estimator.predict(&next, &g, &r);
-        let decisions = estimator.correct(&observations);
+        let decisions = advance(estimator, &step.motion, &observations);
         step_times.push(t0.elapsed().as_secs_f64());
         scored.extend(
             step.sightings

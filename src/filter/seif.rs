@@ -19,7 +19,7 @@
 //!   `μᵢ ← Ω_ii⁻¹ (ξᵢ − Σ_{j≠i} Ω_ij μⱼ)` over the robot, the active landmarks and a round-robin
 //!   share of the passive ones; or the exact `μ = Ω⁻¹ ξ` (dense, a reference for tests).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -74,6 +74,8 @@ pub struct Seif {
     mu_x: Vector3<f64>,
     mu_m: Vec<Vector2<f64>>,
     ids: Vec<usize>,
+    /// State index of each landmark id.
+    index_of: HashMap<usize, usize>,
     last_seen: Vec<usize>,
     noise: RangeBearingNoise,
     options: SeifOptions,
@@ -123,6 +125,7 @@ impl Seif {
             mu_x,
             mu_m: Vec::new(),
             ids: Vec::new(),
+            index_of: HashMap::new(),
             last_seen: Vec::new(),
             noise,
             options,
@@ -308,7 +311,7 @@ impl Seif {
                 let Some(id) = o.landmark else {
                     return Association::Ignored;
                 };
-                match self.ids.iter().position(|&i| i == id) {
+                match self.index_of.get(&id).copied() {
                     None if self.add_landmark(&o.z, id) => Association::New(id),
                     Some(k) if self.update(k, &o.z) => Association::Mapped(id),
                     _ => Association::Ignored,
@@ -336,6 +339,7 @@ impl Seif {
         self.xi_m.push(p * c);
         self.mu_m.push(m);
         self.ids.push(id);
+        self.index_of.insert(id, k);
         self.last_seen.push(self.step);
         self.recover_after_update();
         true

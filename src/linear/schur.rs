@@ -35,6 +35,10 @@ struct Eliminated {
     pairs: (usize, usize),
     /// Start of `H_ll⁻¹` in `inverses`.
     inverse: usize,
+    /// Scalar size `D` of its kept neighbours, and the start of `W = H_{·l} H_ll⁻¹`
+    /// (`D × dim`, column-major, the edges' rows stacked) in `products`.
+    rows: usize,
+    product: usize,
 }
 
 /// A block `H_pl` between an eliminated variable and a kept one.
@@ -43,8 +47,8 @@ struct Edge {
     dim: usize,
     /// `dim × dim_l` value slots of `H_pl` in the full `H` (column-major) start here.
     slots: usize,
-    /// Start of `W = H_pl H_ll⁻¹` in `products`.
-    product: usize,
+    /// First row of this edge in its landmark's stacked `H_{·l}` and `W`.
+    row: usize,
 }
 
 /// `S[a, b] −= W_a H_bᵀ` for two edges of one landmark, stored as the lower block.
@@ -71,6 +75,8 @@ pub struct SchurComplement {
     pair_slots: Vec<usize>,
     inverses: Vec<f64>,
     products: Vec<f64>,
+    /// Scratch for one landmark's stacked `H_{·l}`.
+    stacked: Vec<f64>,
     reduced_rhs: Vec<f64>,
 }
 
@@ -183,6 +189,7 @@ impl SchurComplement {
             pair_slots: Vec::new(),
             inverses: Vec::new(),
             products: Vec::new(),
+            stacked: Vec::new(),
             reduced_rhs: vec![0.0; reduced.dim()],
             reduced,
             cholesky,
@@ -201,6 +208,7 @@ impl SchurComplement {
             let edge_start = this.edges.len();
             let mut kept_neighbours = adjacent[v].clone();
             kept_neighbours.sort_unstable();
+            let mut rows = 0;
             for &p in &kept_neighbours {
                 let slots = this.edge_slots.len();
                 block_slots(ne, p, v, &mut this.edge_slots);
@@ -208,11 +216,13 @@ impl SchurComplement {
                     reduced_offset: this.reduced.offset(reduced_index[p]).expect("kept"),
                     dim: ne.dims()[p],
                     slots,
-                    product: this.products.len(),
+                    row: rows,
                 });
-                this.products
-                    .resize(this.products.len() + ne.dims()[p] * dim, 0.0);
+                rows += ne.dims()[p];
             }
+            let product = this.products.len();
+            this.products.resize(product + rows * dim, 0.0);
+            this.stacked.resize(this.stacked.len().max(rows * dim), 0.0);
             let pair_start = this.pairs.len();
             for (ia, &pa) in kept_neighbours.iter().enumerate() {
                 for (ib, &pb) in kept_neighbours.iter().enumerate().take(ia + 1) {
@@ -238,6 +248,8 @@ impl SchurComplement {
                 edges: (edge_start, this.edges.len()),
                 pairs: (pair_start, this.pairs.len()),
                 inverse: this.inverses.len(),
+                rows,
+                product,
             });
             this.inverses.resize(this.inverses.len() + dim * dim, 0.0);
         }
@@ -270,6 +282,23 @@ impl SchurComplement {
             }
         }
         Ok(Some(this))
+    }
+
+    /// A lower bound of [`SchurComplement::cost_estimate`] that needs no plan: the entries
+    /// `H_pl H_ll⁻¹ H_lp` writes, `Σ_l D_l (D_l + 1) / 2` with `D_l` the scalar size of the
+    /// free neighbours of each free `eliminable` variable.
+    pub fn reduction_writes_bound(ne: &NormalEquations, eliminable: &[bool]) -> usize {
+        let mut neighbour_dims = vec![0usize; ne.dims().len()];
+        for (j, neighbours) in ne.block_neighbours() {
+            for &i in neighbours {
+                neighbour_dims[j] += ne.dims()[i];
+                neighbour_dims[i] += ne.dims()[j];
+            }
+        }
+        (0..ne.dims().len())
+            .filter(|&v| eliminable[v] && ne.offset(v).is_some())
+            .map(|v| neighbour_dims[v] * (neighbour_dims[v] + 1) / 2)
+            .sum()
     }
 
     pub fn report(&self) -> SchurReport {
@@ -322,31 +351,35 @@ impl SchurComplement {
             if !invert_spd(inverse, dl) {
                 return Err(LinearError::NotPositiveDefinite { column: lm.offset });
             }
-            // W = H_pl H_ll⁻¹ for every edge.
+            // Stack H_{·l} (D × dl), then W = H_{·l} H_ll⁻¹.
+            let d = lm.rows;
+            let stacked = &mut self.stacked[..d * dl];
             for e in &self.edges[lm.edges.0..lm.edges.1] {
-                let dp = e.dim;
-                let slots = &self.edge_slots[e.slots..e.slots + dp * dl];
-                let w = &mut self.products[e.product..e.product + dp * dl];
+                let slots = &self.edge_slots[e.slots..e.slots + e.dim * dl];
                 for k in 0..dl {
-                    for r in 0..dp {
-                        w[r + k * dp] = (0..dl)
-                            .map(|m| hv[slots[r + m * dp]] * inverse[m + k * dl])
-                            .sum();
+                    for r in 0..e.dim {
+                        stacked[e.row + r + k * d] = hv[slots[r + k * e.dim]];
                     }
+                }
+            }
+            let w = &mut self.products[lm.product..lm.product + d * dl];
+            for k in 0..dl {
+                for r in 0..d {
+                    w[r + k * d] = (0..dl)
+                        .map(|m| stacked[r + m * d] * inverse[m + k * dl])
+                        .sum();
                 }
             }
             // S[a, b] −= W_a H_bᵀ.
             for pair in &self.pairs[lm.pairs.0..lm.pairs.1] {
                 let (ea, eb) = (&self.edges[pair.a], &self.edges[pair.b]);
-                let w = &self.products[ea.product..ea.product + ea.dim * dl];
-                let hb = &self.edge_slots[eb.slots..eb.slots + eb.dim * dl];
                 for c in 0..eb.dim {
                     let base = self.pair_slots[pair.slots + c];
                     let first = if pair.diagonal { c } else { 0 };
+                    let h = eb.row + c;
                     for r in first..ea.dim {
-                        let dot: f64 = (0..dl)
-                            .map(|k| w[r + k * ea.dim] * hv[hb[c + k * eb.dim]])
-                            .sum();
+                        let wr = ea.row + r;
+                        let dot: f64 = (0..dl).map(|k| w[wr + k * d] * stacked[h + k * d]).sum();
                         sv[base + r] -= dot;
                     }
                 }
@@ -373,11 +406,12 @@ impl SchurComplement {
         }
         for lm in &self.eliminated {
             let bl = &rhs[lm.offset..lm.offset + lm.dim];
+            let (d, w) = (lm.rows, &self.products[lm.product..]);
             for e in &self.edges[lm.edges.0..lm.edges.1] {
-                let w = &self.products[e.product..e.product + e.dim * lm.dim];
                 for r in 0..e.dim {
-                    b[e.reduced_offset + r] -=
-                        (0..lm.dim).map(|k| w[r + k * e.dim] * bl[k]).sum::<f64>();
+                    b[e.reduced_offset + r] -= (0..lm.dim)
+                        .map(|k| w[e.row + r + k * d] * bl[k])
+                        .sum::<f64>();
                 }
             }
         }
@@ -394,11 +428,13 @@ impl SchurComplement {
             for (k, xk) in x.iter_mut().enumerate().take(dl) {
                 *xk = (0..dl).map(|m| inverse[k + m * dl] * bl[m]).sum();
             }
+            let (d, w) = (lm.rows, &self.products[lm.product..]);
             for e in &self.edges[lm.edges.0..lm.edges.1] {
-                let w = &self.products[e.product..e.product + e.dim * dl];
                 let xp = &b[e.reduced_offset..e.reduced_offset + e.dim];
                 for (k, xk) in x.iter_mut().enumerate().take(dl) {
-                    *xk -= (0..e.dim).map(|r| w[r + k * e.dim] * xp[r]).sum::<f64>();
+                    *xk -= (0..e.dim)
+                        .map(|r| w[e.row + r + k * d] * xp[r])
+                        .sum::<f64>();
                 }
             }
             rhs[lm.offset..lm.offset + dl].copy_from_slice(&x[..dl]);

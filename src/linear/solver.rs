@@ -37,22 +37,27 @@ impl LinearSolver {
         eliminable: &[bool],
         elimination: Elimination,
     ) -> Result<Self, LinearError> {
-        let schur = match elimination {
-            Elimination::Off => None,
-            Elimination::Auto | Elimination::On => SchurComplement::analyse(ne, eliminable)?,
-        };
-        let Some(schur) = schur else {
-            return Ok(Self::Cholesky(SparseCholesky::analyse(ne)?));
-        };
-        if elimination == Elimination::On {
-            return Ok(Self::Schur(schur));
+        let full = || SparseCholesky::analyse(ne).map(Self::Cholesky);
+        match elimination {
+            Elimination::Off => full(),
+            Elimination::On => match SchurComplement::analyse(ne, eliminable)? {
+                Some(schur) => Ok(Self::Schur(schur)),
+                None => full(),
+            },
+            Elimination::Auto => {
+                let direct = SparseCholesky::analyse(ne)?;
+                // Skip planning the reduction when its writes alone outweigh the full factor.
+                if SchurComplement::reduction_writes_bound(ne, eliminable) >= direct.factor_len() {
+                    return Ok(Self::Cholesky(direct));
+                }
+                Ok(match SchurComplement::analyse(ne, eliminable)? {
+                    Some(schur) if schur.cost_estimate() < direct.factor_len() => {
+                        Self::Schur(schur)
+                    }
+                    _ => Self::Cholesky(direct),
+                })
+            }
         }
-        let full = SparseCholesky::analyse(ne)?;
-        Ok(if schur.cost_estimate() < full.factor_len() {
-            Self::Schur(schur)
-        } else {
-            Self::Cholesky(full)
-        })
     }
 
     /// Numeric factorisation of the current values of `ne`'s Hessian.
