@@ -22,7 +22,7 @@ use tether::sim::{
     LandmarkLayout, PoseGraphWorld, SimConfig, SimRun, TrajectoryShape, generate_pose_graph,
     simulate,
 };
-use tether::solve::{Algorithm, Options, StopReason, Summary, optimize_with};
+use tether::solve::{Algorithm, NonFinitePolicy, Options, StopReason, Summary, optimize_with};
 
 mod cli {
     pub mod compare;
@@ -176,6 +176,10 @@ struct OptimizeArgs {
     /// symbolic analysis (the summary says which solver ran).
     #[arg(long, value_enum, default_value_t = Elimination::Auto)]
     schur: Elimination,
+    /// An edge whose residual or Jacobian is not finite: stop with an error naming it, or drop
+    /// it with a warning and go on.
+    #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
+    non_finite: NonFinitePolicy,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -265,6 +269,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         format,
         covariances,
         schur,
+        non_finite,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
@@ -321,6 +326,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         max_iterations,
         time_limit_s: time_limit,
         elimination: *schur,
+        non_finite: *non_finite,
         ..Options::default()
     };
     let edges = problem.graph.len();
@@ -359,6 +365,16 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         &mut log,
     )
     .map_err(|e| format!("{}: {e}", input.display()))?;
+    for d in &summary.dropped {
+        let keys: Vec<String> = d.keys.iter().map(|k| k.to_string()).collect();
+        eprintln!(
+            "warning: {}: dropped the {} edge between vertices {} at iteration {}: its residual or Jacobian is not finite",
+            input.display(),
+            d.kind,
+            keys.join(", "),
+            d.iteration
+        );
+    }
     if !summary.gauge_fixed.is_empty() {
         let keys: Vec<String> = summary.gauge_fixed.iter().map(|k| k.to_string()).collect();
         say!(

@@ -485,3 +485,49 @@ fn compare_prints_one_row_per_method_and_writes_report_and_plot() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("fastslam"));
 }
+
+#[test]
+fn a_non_finite_edge_is_an_error_or_dropped_with_a_warning() {
+    let dir = temp_dir("non-finite");
+    let input = dir.join("overflow.g2o");
+    std::fs::write(
+        &input,
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n\
+         EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n\
+         EDGE_SE2 0 2 1e308 1e308 0 1e300 0 0 1e300 0 1\n",
+    )
+    .unwrap();
+    let out = dir.join("out.g2o");
+    let strict = tether(&[
+        "optimize",
+        input.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!strict.status.success());
+    let stderr = String::from_utf8_lossy(&strict.stderr);
+    assert!(
+        stderr.contains("factor 2") && stderr.contains("not finite"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "a failed run writes nothing");
+    let lenient = tether(&[
+        "optimize",
+        input.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--non-finite",
+        "drop",
+    ]);
+    assert!(lenient.status.success());
+    let stderr = String::from_utf8_lossy(&lenient.stderr);
+    assert!(
+        stderr.contains("dropped the BetweenSE2 edge between vertices 0, 2"),
+        "{stderr}"
+    );
+    assert!(
+        std::fs::read_to_string(&out)
+            .unwrap()
+            .contains("VERTEX_SE2 2")
+    );
+}

@@ -331,3 +331,91 @@ fn landmark_elimination_gives_the_full_solution() {
         assert!(worst < 1e-9, "{algorithm:?}: largest difference {worst:e}");
     }
 }
+
+/// A prior on a 2D pose whose Jacobian is not finite (a broken user factor).
+struct BrokenJacobian {
+    keys: [Key; 1],
+    information: [f64; 9],
+}
+
+impl tether::graph::Factor for BrokenJacobian {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        3
+    }
+    fn information(&self) -> &[f64] {
+        &self.information
+    }
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), tether::graph::FactorError> {
+        r.copy_from_slice(vars[0].as_pose2().unwrap().to_vector().as_slice());
+        Ok(())
+    }
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), tether::graph::FactorError> {
+        self.residual(vars, r)?;
+        jacobian.fill(f64::NAN);
+        Ok(())
+    }
+}
+
+/// A factor that is not finite stops the solve with its name, or, with the drop policy, is
+/// left out with a record in the summary: the solve then equals the one without it.
+#[test]
+fn non_finite_factors_are_errors_or_dropped_on_request() {
+    use tether::solve::NonFinitePolicy;
+    let p = generated(PoseGraphWorld::Manhattan, 100, ResidualConvention::G2o);
+    let mut reference_values = p.values.clone();
+    let reference = optimize(
+        &p.graph,
+        &mut reference_values,
+        &p.fixed,
+        &Options::default(),
+    )
+    .unwrap();
+    let keys: Vec<Key> = p.values.keys().to_vec();
+    for broken in ["residual", "jacobian"] {
+        let mut graph = generated(PoseGraphWorld::Manhattan, 100, ResidualConvention::G2o).graph;
+        if broken == "residual" {
+            graph.add(BetweenSE2::new(
+                keys[3],
+                keys[7],
+                SE2::new(f64::NAN, 0.0, 0.0),
+                Matrix3::identity(),
+                ResidualConvention::G2o,
+            ));
+        } else {
+            graph.add(BrokenJacobian {
+                keys: [keys[5]],
+                information: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            });
+        }
+        let broken_index = graph.len() - 1;
+        let mut values = p.values.clone();
+        let err = optimize(&graph, &mut values, &p.fixed, &Options::default()).unwrap_err();
+        assert!(
+            err.to_string().contains(&format!("factor {broken_index}")),
+            "{err}"
+        );
+        let options = Options {
+            non_finite: NonFinitePolicy::Drop,
+            ..Options::default()
+        };
+        let s = optimize(&graph, &mut values, &p.fixed, &options).unwrap();
+        assert_eq!(s.dropped.len(), 1, "{broken}: {s}");
+        assert_eq!(s.dropped[0].factor, broken_index);
+        assert!(s.to_string().contains("dropped"), "{s}");
+        assert!(s.converged);
+        assert!(
+            (s.final_chi2 - reference.final_chi2).abs() < 1e-9 * reference.final_chi2,
+            "{broken}: {} vs {}",
+            s.final_chi2,
+            reference.final_chi2
+        );
+    }
+}

@@ -9,5 +9,5 @@ mod summary;
 
 pub use gauge::choose_gauge;
 pub use optimizer::{SolveError, marginal_covariances, optimize, optimize_with};
-pub use options::{Algorithm, Options};
-pub use summary::{IterationRecord, StopReason, Summary, Timings};
+pub use options::{Algorithm, NonFinitePolicy, Options};
+pub use summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};

@@ -10,8 +10,9 @@ use std::time::Instant;
 use thiserror::Error;
 
 use super::gauge::choose_gauge;
+use super::options::NonFinitePolicy;
 use super::options::{Algorithm, Options};
-use super::summary::{IterationRecord, StopReason, Summary, Timings};
+use super::summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};
 use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
 use crate::linear::{AssemblyPlan, LinearError, LinearSolver, NormalEquations};
 
@@ -76,6 +77,8 @@ struct Workspace {
     scratch: Vec<Variable>,
     normal: NormalEquations,
     plan: AssemblyPlan,
+    /// Factors left out (non-finite under the drop policy).
+    dropped: Vec<bool>,
 }
 
 impl Workspace {
@@ -156,7 +159,17 @@ impl Workspace {
             scratch: Vec::with_capacity(8),
             normal,
             plan,
+            dropped: vec![false; graph.len()],
         })
+    }
+
+    fn dropped_factor(&self, graph: &FactorGraph, k: usize, iteration: usize) -> DroppedFactor {
+        DroppedFactor {
+            factor: k,
+            kind: self.kinds[k].to_string(),
+            keys: self.keys_of(graph, k),
+            iteration,
+        }
     }
 
     fn keys_of(&self, graph: &FactorGraph, factor: usize) -> Vec<Key> {
@@ -221,6 +234,9 @@ impl Workspace {
     fn cost(&self, graph: &FactorGraph) -> Result<(f64, f64), usize> {
         let (mut cost, mut chi2) = (0.0, 0.0);
         for (k, f) in graph.factors().enumerate() {
+            if self.dropped[k] {
+                continue;
+            }
             let term = self.squared_error(k, f.information());
             if !term.is_finite() {
                 return Err(k);
@@ -229,6 +245,33 @@ impl Workspace {
             cost += self.kernels[k].map_or(term, |kernel| kernel.evaluate(term).0);
         }
         Ok((cost, chi2))
+    }
+
+    /// [`Workspace::cost`] of the buffered residuals at the current point; a non-finite term
+    /// is an error, or with `drop` its factor is left out (and recorded) and the sum retried.
+    fn finite_cost(
+        &mut self,
+        graph: &FactorGraph,
+        drop: bool,
+        iteration: usize,
+        dropped: &mut Vec<DroppedFactor>,
+    ) -> Result<(f64, f64), SolveError> {
+        loop {
+            match self.cost(graph) {
+                Ok(costs) => return Ok(costs),
+                Err(k) if drop => {
+                    self.dropped[k] = true;
+                    dropped.push(self.dropped_factor(graph, k, iteration));
+                }
+                Err(k) => {
+                    return Err(SolveError::NonFiniteInitialCost {
+                        factor: k,
+                        kind: self.kinds[k],
+                        keys: self.keys_of(graph, k),
+                    });
+                }
+            }
+        }
     }
 
     fn linearize(&mut self, graph: &FactorGraph, vars: &[Variable]) -> Result<(), SolveError> {
@@ -261,10 +304,16 @@ impl Workspace {
         Ok(())
     }
 
-    fn assemble(&mut self, graph: &FactorGraph) -> Result<(), SolveError> {
+    /// Assembles `H` and `g` from the buffered linearisation. A factor with a non-finite
+    /// Jacobian is an error, or with `drop` is left out from now on and returned.
+    fn assemble(&mut self, graph: &FactorGraph, drop: bool) -> Result<Vec<usize>, SolveError> {
         self.normal.clear();
         let n = self.slots.len();
+        let mut newly_dropped = Vec::new();
         for (k, f) in graph.factors().enumerate() {
+            if self.dropped[k] {
+                continue;
+            }
             let s = self.slots[k];
             let jend = if k + 1 < n {
                 self.slots[k + 1].jacobian
@@ -273,6 +322,11 @@ impl Workspace {
             };
             let jac = &self.jacobians[s.jacobian..jend];
             if jac.iter().any(|v| !v.is_finite()) {
+                if drop {
+                    self.dropped[k] = true;
+                    newly_dropped.push(k);
+                    continue;
+                }
                 return Err(SolveError::Factor {
                     factor: k,
                     kind: self.kinds[k],
@@ -300,7 +354,7 @@ impl Workspace {
                 w,
             );
         }
-        Ok(())
+        Ok(newly_dropped)
     }
 }
 
@@ -393,14 +447,10 @@ pub fn optimize_with(
     let (mut step, mut diag0, mut scaling, mut damped) =
         (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
 
+    let drop = options.non_finite == NonFinitePolicy::Drop;
+    let mut dropped: Vec<DroppedFactor> = Vec::new();
     ws.evaluate_residuals(graph, &current)?;
-    let (mut chi2, mut plain_chi2) =
-        ws.cost(graph)
-            .map_err(|k| SolveError::NonFiniteInitialCost {
-                factor: k,
-                kind: ws.kinds[k],
-                keys: ws.keys_of(graph, k),
-            })?;
+    let (mut chi2, mut plain_chi2) = ws.finite_cost(graph, drop, 0, &mut dropped)?;
     let (initial_chi2, initial_plain_chi2) = (chi2, plain_chi2);
     let lm = options.algorithm == Algorithm::LevenbergMarquardt;
     let (mut lambda, mut nu) = (options.initial_lambda, 2.0);
@@ -427,7 +477,14 @@ pub fn optimize_with(
             let t0 = Instant::now();
             ws.linearize(graph, &current)?;
             let t1 = Instant::now();
-            ws.assemble(graph)?;
+            let newly_dropped = ws.assemble(graph, drop)?;
+            if !newly_dropped.is_empty() {
+                // The objective lost terms: its value at the current point changes.
+                for &k in &newly_dropped {
+                    dropped.push(ws.dropped_factor(graph, k, iteration));
+                }
+                (chi2, plain_chi2) = ws.finite_cost(graph, drop, iteration, &mut dropped)?;
+            }
             t.linearize = (t1 - t0).as_secs_f64();
             t.assemble = t1.elapsed().as_secs_f64();
             ws.normal.diagonal(&mut diag0);
@@ -565,6 +622,7 @@ pub fn optimize_with(
         initial_cost: initial_chi2,
         final_cost: chi2,
         indefinite_at,
+        dropped,
         iterations: records.len(),
         accepted_iterations,
         converged: stop.converged(),
@@ -588,7 +646,7 @@ pub fn marginal_covariances(
     let (all_fixed, _, _) = choose_gauge(graph, values, fixed);
     let mut ws = Workspace::new(graph, values, &all_fixed)?;
     ws.linearize(graph, values.variables())?;
-    ws.assemble(graph)?;
+    ws.assemble(graph, false)?;
     let mut indices = Vec::with_capacity(keys.len());
     for &key in keys {
         let v = values.index_of(key).ok_or(SolveError::MissingVariable {

@@ -16,6 +16,17 @@ pub enum Algorithm {
     LevenbergMarquardt,
 }
 
+/// What to do with a factor whose residual or Jacobian is not finite at the current values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum NonFinitePolicy {
+    /// Stop with an error naming the factor.
+    #[default]
+    Error,
+    /// Leave the factor out of the rest of the solve and name it in the summary.
+    Drop,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Options {
@@ -41,6 +52,7 @@ pub struct Options {
     pub time_limit_s: Option<f64>,
     /// Whether landmarks are eliminated (Schur complement) before each factorisation.
     pub elimination: Elimination,
+    pub non_finite: NonFinitePolicy,
 }
 
 impl Default for Options {
@@ -56,6 +68,7 @@ impl Default for Options {
             max_lambda: 1e16,
             time_limit_s: None,
             elimination: Elimination::Auto,
+            non_finite: NonFinitePolicy::Error,
         }
     }
 }

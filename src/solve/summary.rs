@@ -87,6 +87,17 @@ impl StopReason {
     }
 }
 
+/// A factor left out of the solve because its residual or Jacobian was not finite.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DroppedFactor {
+    /// Its index in the graph (block order), its type and its keys.
+    pub factor: usize,
+    pub kind: String,
+    pub keys: Vec<Key>,
+    /// The iteration at which it was dropped (0: at the initial values).
+    pub iteration: usize,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Summary {
     pub algorithm: Algorithm,
@@ -112,6 +123,9 @@ pub struct Summary {
     /// Gauss-Newton: the variable whose pivot made the system indefinite (unconstrained or
     /// under-constrained directions show up there).
     pub indefinite_at: Option<Key>,
+    /// Factors dropped under [`NonFinitePolicy::Drop`](super::NonFinitePolicy::Drop); the
+    /// costs above leave them out.
+    pub dropped: Vec<DroppedFactor>,
     pub iterations: usize,
     pub accepted_iterations: usize,
     pub converged: bool,
@@ -156,6 +170,17 @@ impl fmt::Display for Summary {
                 f,
                 "robust cost        {:.10e} -> {:.10e}",
                 self.initial_cost, self.final_cost
+            )?;
+        }
+        for d in &self.dropped {
+            let keys: Vec<String> = d.keys.iter().map(Key::to_string).collect();
+            writeln!(
+                f,
+                "dropped            factor {} ({}, keys {}) at iteration {}: not finite",
+                d.factor,
+                d.kind,
+                keys.join(", "),
+                d.iteration
             )?;
         }
         writeln!(
