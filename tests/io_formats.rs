@@ -347,3 +347,53 @@ fn edge2_alone_is_ambiguous_until_the_format_is_given() {
     .0;
     assert_ne!(isam.edges[0].measurement, toro.edges[0].measurement);
 }
+
+/// GTSAM's `BR` lines in a TORO file: landmarks need no vertex lines, bad deviations are errors
+/// naming the line and column, an id that is a pose cannot be a landmark, and the optimised
+/// landmarks are written back as VERTEX_XY in g2o.
+#[test]
+fn gtsam_bearing_range_lines() {
+    let text = "VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nEDGE2 0 1 1 0 0 100 0 100 100 0 0\n\
+                BR 0 7 0.7853981633974483 1.4142135623730951 0.01 0.05\nBR 1 7 1.5707963267948966 1 0.01 0.05\n";
+    let (dataset, report) = parse(text).unwrap();
+    assert_eq!(dataset.format, Format::Toro);
+    assert_eq!(report.tag_counts["BR"], 2);
+    let mut p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    let start = p
+        .values
+        .get(tether::graph::Key(7))
+        .unwrap()
+        .as_point2()
+        .copied()
+        .unwrap();
+    assert!(
+        (start - nalgebra::Vector2::new(1.0, 1.0)).norm() < 1e-12,
+        "first sighting: {start}"
+    );
+    tether::solve::optimize(&p.graph, &mut p.values, &p.fixed, &Default::default()).unwrap();
+    let mut out = Vec::new();
+    io::write_dataset(&mut out, &dataset, Some(&p.values), Format::G2o).unwrap();
+    let written = String::from_utf8(out).unwrap();
+    assert!(written.contains("VERTEX_XY 7 "), "{written}");
+    assert!(written.contains("BR 0 7 0.7853981633974483 1.4142135623730951 0.01 0.05"));
+    let (again, _) = parse(&written).unwrap();
+    let content = |d: &io::Dataset| -> Vec<(u64, u64, io::Measurement)> {
+        d.edges
+            .iter()
+            .map(|e| (e.from, e.to, e.measurement))
+            .collect()
+    };
+    assert_eq!(content(&again), content(&dataset));
+
+    let e = parse_err("VERTEX2 0 0 0 0\nBR 0 7 0.1 2 0 0.05\n");
+    assert!(
+        e.contains(":2:") && e.contains("positive standard deviation"),
+        "{e}"
+    );
+    let e = parse_err("VERTEX2 0 0 0 0\nBR 0 7 0.1 -2 0.01 0.05\n");
+    assert!(e.contains("non-negative range"), "{e}");
+    let e = parse_err("VERTEX2 0 0 0 0\nVERTEX2 1 1 0 0\nBR 0 1 0.1 2 0.01 0.05\n");
+    assert!(e.contains("expected vertex 1 to be a XY vertex"), "{e}");
+    let e = parse_err("VERTEX2 0 0 0 0\nBR 0 7 0.1 2 0.01\n");
+    assert!(e.contains("BR expects 6 fields"), "{e}");
+}

@@ -383,3 +383,61 @@ fn optimised_chi2_from(path: &std::path::Path) -> (f64, usize) {
     let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
     (s.final_chi2, s.iterations)
 }
+
+/// GTSAM's example.graph (TORO poses plus `BR` bearing-range lines to 24 landmarks without
+/// vertex lines): tether starts where GTSAM 4.3's `load2D` starts (2·error 4478.145489542775)
+/// and, under the log-map residual GTSAM uses, ends at GTSAM's LM optimum 559.0483261186 (the
+/// figures from ../shared/peers' venv, GTSAM 4.3.0); with and without landmark elimination.
+#[test]
+fn gtsam_bearing_range_example_reaches_gtsam_optimum() {
+    let Some(path) = shared_dataset("gtsam/example.graph") else {
+        return;
+    };
+    let dataset = load(&path);
+    assert_eq!(dataset.format, io::Format::Toro);
+    for elimination in [
+        tether::linear::Elimination::Off,
+        tether::linear::Elimination::On,
+    ] {
+        let mut p = problem(&dataset, ResidualConvention::Lie);
+        assert_eq!(
+            p.values.len(),
+            95 + 24,
+            "landmarks start at their first sighting"
+        );
+        let options = Options {
+            elimination,
+            ..Options::default()
+        };
+        let s = optimize(&p.graph, &mut p.values, &p.fixed, &options).unwrap();
+        assert!(
+            relative_difference(s.initial_chi2, 4478.145489542775) < 1e-9,
+            "{}",
+            s.initial_chi2
+        );
+        assert!(
+            relative_difference(s.final_chi2, 559.0483261186) < 1e-9,
+            "{}",
+            s.final_chi2
+        );
+        assert_eq!(
+            s.schur.is_some(),
+            elimination == tether::linear::Elimination::On
+        );
+    }
+    // Written back as TORO (BR lines kept) and as g2o (landmarks as VERTEX_XY), then read again.
+    for format in [io::Format::Toro, io::Format::G2o] {
+        let mut text = Vec::new();
+        io::write_dataset(&mut text, &dataset, None, format).unwrap();
+        let (again, _) = io::parse(
+            std::str::from_utf8(&text).unwrap(),
+            std::path::Path::new("again"),
+            &io::LoadOptions::default(),
+        )
+        .unwrap();
+        assert_eq!(again.edges.len(), dataset.edges.len());
+        for (a, b) in again.edges.iter().zip(&dataset.edges) {
+            assert_eq!(a.measurement, b.measurement);
+        }
+    }
+}

@@ -69,6 +69,14 @@ pub enum Measurement {
         point: [f64; 2],
         information: [f64; 3],
     },
+    /// GTSAM's `BR i l bearing range σ_bearing σ_range`: a range-bearing sighting of point `l`
+    /// from pose `i`, with independent noise.
+    BearingRange {
+        bearing: f64,
+        range: f64,
+        sigma_bearing: f64,
+        sigma_range: f64,
+    },
 }
 
 mod serde_big_array_21 {
@@ -128,11 +136,31 @@ impl Measurement {
         }
     }
 
+    /// The information of a 2D point measurement: over `[x, y]` for `SE2XY`, over
+    /// `[range, bearing]` (the order of [`crate::models::RangeBearing`]) for `BearingRange`.
     pub fn information2(&self) -> Option<nalgebra::Matrix2<f64>> {
         match self {
             Measurement::SE2XY { information, .. } => Some(symmetric_from_upper::<2>(information)),
+            Measurement::BearingRange {
+                sigma_bearing,
+                sigma_range,
+                ..
+            } => Some(nalgebra::Matrix2::new(
+                1.0 / (sigma_range * sigma_range),
+                0.0,
+                0.0,
+                1.0 / (sigma_bearing * sigma_bearing),
+            )),
             _ => None,
         }
+    }
+
+    /// A sighting of a landmark (a point), rather than a relative pose.
+    pub fn is_landmark(&self) -> bool {
+        matches!(
+            self,
+            Measurement::SE2XY { .. } | Measurement::BearingRange { .. }
+        )
     }
 
     pub fn is_3d(&self) -> bool {
@@ -144,7 +172,7 @@ impl Measurement {
         match self {
             Measurement::SE2 { .. } => ("SE2", "SE2"),
             Measurement::SE3 { .. } => ("SE3", "SE3"),
-            Measurement::SE2XY { .. } => ("SE2", "XY"),
+            Measurement::SE2XY { .. } | Measurement::BearingRange { .. } => ("SE2", "XY"),
         }
     }
 }

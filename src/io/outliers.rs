@@ -23,7 +23,7 @@ pub fn add_false_loop_closures(dataset: &mut Dataset, fraction: f64, seed: u64) 
         let mut ids: Vec<u64> = dataset
             .edges
             .iter()
-            .filter(|e| !matches!(e.measurement, Measurement::SE2XY { .. }))
+            .filter(|e| !e.measurement.is_landmark())
             .flat_map(|e| [e.from, e.to])
             .collect();
         ids.sort_unstable();
@@ -34,16 +34,14 @@ pub fn add_false_loop_closures(dataset: &mut Dataset, fraction: f64, seed: u64) 
         let closures: Vec<Measurement> = dataset
             .edges
             .iter()
-            .filter(|e| {
-                e.from.abs_diff(e.to) > 1 && !matches!(e.measurement, Measurement::SE2XY { .. })
-            })
+            .filter(|e| e.from.abs_diff(e.to) > 1 && !e.measurement.is_landmark())
             .map(|e| e.measurement)
             .collect();
         if closures.is_empty() {
             dataset
                 .edges
                 .iter()
-                .filter(|e| !matches!(e.measurement, Measurement::SE2XY { .. }))
+                .filter(|e| !e.measurement.is_landmark())
                 .map(|e| e.measurement)
                 .collect()
         } else {
@@ -88,7 +86,9 @@ pub fn add_false_loop_closures(dataset: &mut Dataset, fraction: f64, seed: u64) 
                 ];
                 Measurement::SE3 { pose, information }
             }
-            Measurement::SE2XY { .. } => unreachable!("templates are pose edges"),
+            Measurement::SE2XY { .. } | Measurement::BearingRange { .. } => {
+                unreachable!("templates are pose edges")
+            }
         };
         dataset.edges.push(Edge {
             from: a,

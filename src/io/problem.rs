@@ -6,12 +6,13 @@ use thiserror::Error;
 
 use super::dataset::{Dataset, Measurement, VertexValue};
 use crate::factors::{
-    BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, ResidualConvention,
-    sesync_weights_se2, sesync_weights_se3,
+    BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, RangeBearingFactor,
+    ResidualConvention, sesync_weights_se2, sesync_weights_se3,
 };
 use crate::geometry::{SE2, SE3, so3};
 use crate::graph::{FactorGraph, Key, Values, Variable};
 use crate::init::{RelativePose, odometry_initialisation};
+use crate::models::{RangeBearing, inverse_range_bearing};
 
 /// A pose-graph optimisation problem.
 pub struct Problem {
@@ -95,6 +96,14 @@ pub fn build_problem(
                     info,
                 ));
             }
+            Measurement::BearingRange { bearing, range, .. } => {
+                let info = e.measurement.information2().expect("BR measurement");
+                let z = RangeBearing {
+                    range: *range,
+                    bearing: *bearing,
+                };
+                graph.add(RangeBearingFactor::new(i, j, z, info));
+            }
             Measurement::SE3 { pose, .. } => {
                 let z = se3_of(pose);
                 let info = e.measurement.information6().expect("SE3 measurement");
@@ -115,30 +124,39 @@ pub fn build_problem(
         }
     }
     let fixed: Vec<Key> = dataset.fixed.iter().map(|&id| Key(id)).collect();
-    let values = if dataset.vertices.is_empty() {
-        let mut values = odometry_initialisation(&relative_poses, &Values::new(), &fixed);
-        // Landmarks from their first sighting: l = Xᵢ · z.
-        for e in &dataset.edges {
-            if let Measurement::SE2XY { point, .. } = e.measurement {
-                let pose = values.get(Key(e.from)).and_then(|v| v.as_pose2()).copied();
-                if let (Some(x), false) = (pose, values.contains(Key(e.to))) {
-                    values.insert(
-                        Key(e.to),
-                        Variable::Point2(x.act(&nalgebra::Vector2::new(point[0], point[1]))),
-                    );
-                }
-            }
-        }
-        values
+    let mut values = if dataset.vertices.is_empty() {
+        odometry_initialisation(&relative_poses, &Values::new(), &fixed)
     } else {
         initial_values_from_vertices(dataset)
     };
+    initialise_landmarks(dataset, &mut values);
     Ok(Problem {
         graph,
         values,
         fixed,
         relative_poses,
     })
+}
+
+/// Landmarks without a value start at their first sighting: `l = Xᵢ · z` for a point in the
+/// pose's frame, the inverse range-bearing model for a bearing-range sighting.
+fn initialise_landmarks(dataset: &Dataset, values: &mut Values) {
+    for e in &dataset.edges {
+        if values.contains(Key(e.to)) {
+            continue;
+        }
+        let Some(x) = values.get(Key(e.from)).and_then(|v| v.as_pose2()).copied() else {
+            continue;
+        };
+        let l = match e.measurement {
+            Measurement::SE2XY { point, .. } => x.act(&nalgebra::Vector2::new(point[0], point[1])),
+            Measurement::BearingRange { bearing, range, .. } => {
+                inverse_range_bearing(&x.to_vector(), &RangeBearing { range, bearing }).0
+            }
+            _ => continue,
+        };
+        values.insert(Key(e.to), Variable::Point2(l));
+    }
 }
 
 /// The cost of `values` under each convention, so results compare with any peer or paper.

@@ -91,6 +91,7 @@ enum Tag {
     Edge2,
     Vertex3,
     Edge3,
+    BearingRange,
 }
 
 impl Tag {
@@ -109,6 +110,7 @@ impl Tag {
             "EDGE2" => Tag::Edge2,
             "VERTEX3" => Tag::Vertex3,
             "EDGE3" => Tag::Edge3,
+            "BR" => Tag::BearingRange,
             _ => return None,
         })
     }
@@ -159,6 +161,7 @@ impl Tag {
                 "i l x y and 3 square-root information entries sxx sxy syy",
             ),
             Tag::EdgeSe2Xy => (7, "i j x y and 3 information entries I11 I12 I22"),
+            Tag::BearingRange => (6, "i l bearing range sigma_bearing sigma_range"),
         }
     }
 }
@@ -294,7 +297,9 @@ fn parse_lines(
             continue;
         };
         *tag_counts.entry(tokens[0].to_owned()).or_default() += 1;
-        if tag.is_isam() {
+        if tag == Tag::BearingRange {
+            // GTSAM's addition to TORO files: says nothing about the format.
+        } else if tag.is_isam() {
             isam_lines += 1
         } else if tag.is_ambiguous() {
             ambiguous_lines += 1
@@ -420,6 +425,34 @@ fn parse_lines(
                     line: number,
                 });
             }
+            Tag::BearingRange => {
+                let [bearing, range, sigma_bearing, sigma_range] =
+                    line.numbers::<4>(3, "the sighting")?;
+                for (k, sigma) in [(5, sigma_bearing), (6, sigma_range)] {
+                    if sigma <= 0.0 {
+                        return Err(line.error(
+                            k,
+                            format!("expected a positive standard deviation, found {sigma}"),
+                        ));
+                    }
+                }
+                if range < 0.0 {
+                    return Err(
+                        line.error(4, format!("expected a non-negative range, found {range}"))
+                    );
+                }
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::BearingRange {
+                        bearing,
+                        range,
+                        sigma_bearing,
+                        sigma_range,
+                    },
+                    line: number,
+                });
+            }
             Tag::Fix => {
                 for k in 1..tokens.len() {
                     fixed.push(line.id(k)?);
@@ -514,6 +547,8 @@ fn parse_lines(
         if !vertices.is_empty() {
             for (id, want) in [(e.from, expected.0), (e.to, expected.1)] {
                 match vertex_line.get(&id) {
+                    // A landmark without a vertex line starts at its first sighting.
+                    None if want == "XY" => {}
                     None => {
                         return Err(LoadError::Parse {
                             path: path.to_owned(),
@@ -548,6 +583,7 @@ fn parse_lines(
             Measurement::SE2 { information, .. } => is_positive_definite::<3>(information),
             Measurement::SE3 { information, .. } => is_positive_definite::<6>(information),
             Measurement::SE2XY { information, .. } => is_positive_definite::<2>(information),
+            Measurement::BearingRange { .. } => true, // positive deviations, checked on reading
         };
         if !pd {
             non_pd += 1;
@@ -560,6 +596,7 @@ fn parse_lines(
                     Measurement::SE2 { information, .. } => repair_information::<3>(information),
                     Measurement::SE3 { information, .. } => repair_information::<6>(information),
                     Measurement::SE2XY { information, .. } => repair_information::<2>(information),
+                    Measurement::BearingRange { .. } => {}
                 },
                 InformationPolicy::Drop => {
                     dropped_edges.push(format!(

@@ -111,6 +111,28 @@ pub fn write_dataset(
             .unwrap_or(v.value);
         write_vertex(w, format, v.id, &value)?;
     }
+    // Landmarks the file left to their first sighting: g2o gets their values as VERTEX_XY;
+    // TORO has no point vertex (readers start them from the sightings again).
+    if !dataset.vertices.is_empty()
+        && format == Format::G2o
+        && let Some(values) = values
+    {
+        let listed: std::collections::HashSet<u64> =
+            dataset.vertices.iter().map(|v| v.id).collect();
+        let mut extra: Vec<u64> = dataset
+            .edges
+            .iter()
+            .filter(|e| e.measurement.is_landmark() && !listed.contains(&e.to))
+            .map(|e| e.to)
+            .collect();
+        extra.sort_unstable();
+        extra.dedup();
+        for id in extra {
+            if let Some(v) = values.get(Key(id)).and_then(variable_value) {
+                write_vertex(w, format, id, &v)?;
+            }
+        }
+    }
     for e in &dataset.edges {
         let (a, b) = (e.from, e.to);
         match (format, &e.measurement) {
@@ -165,6 +187,25 @@ pub fn write_dataset(
                 join(&quaternion_pose_to_euler(pose)),
                 join(&sqrt_information::<6, 21>(information)?)
             )?,
+            (
+                Format::G2o | Format::Toro,
+                Measurement::BearingRange {
+                    bearing,
+                    range,
+                    sigma_bearing,
+                    sigma_range,
+                },
+            ) => writeln!(
+                w,
+                "BR {a} {b} {}",
+                join(&[*bearing, *range, *sigma_bearing, *sigma_range])
+            )?,
+            (Format::Isam, Measurement::BearingRange { .. }) => {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "iSAM has no bearing-range lines (BR): write g2o or TORO instead",
+                ));
+            }
             (Format::Toro, Measurement::SE2XY { .. }) => {
                 return Err(io::Error::new(
                     io::ErrorKind::InvalidInput,
