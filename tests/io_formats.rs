@@ -397,3 +397,40 @@ fn gtsam_bearing_range_lines() {
     let e = parse_err("VERTEX2 0 0 0 0\nBR 0 7 0.1 2 0.01\n");
     assert!(e.contains("BR expects 6 fields"), "{e}");
 }
+
+/// g2o's 2D prior and bearing-only edges: read, written back byte for byte, and solved — the
+/// priors anchor the graph (no gauge vertex is added), bearings from three poses triangulate
+/// the landmark.
+#[test]
+fn g2o_prior_and_bearing_edges() {
+    let text = "VERTEX_SE2 0 0.1 -0.1 0.05\nVERTEX_SE2 1 2 0 0\nVERTEX_SE2 2 4 0.5 0\nVERTEX_XY 9 1 1\n\
+EDGE_SE2 0 1 2 0 0 100 0 0 100 0 100\nEDGE_SE2 1 2 2 0 0 100 0 0 100 0 100\n\
+EDGE_PRIOR_SE2 0 0 0 0 1000 0 0 1000 0 1000\nEDGE_PRIOR_SE2_XY 2 4 0 50 0 50\n\
+EDGE_BEARING_SE2_XY 0 9 0.7853981633974483 400\nEDGE_BEARING_SE2_XY 1 9 1.5707963267948966 400\n\
+EDGE_BEARING_SE2_XY 2 9 2.356194490161863 400\n";
+    let (dataset, report) = parse(text).unwrap();
+    assert_eq!(report.tag_counts["EDGE_PRIOR_SE2"], 1);
+    assert_eq!(report.tag_counts["EDGE_BEARING_SE2_XY"], 3);
+    assert_eq!(
+        write(&dataset, Format::G2o),
+        text,
+        "round trip byte for byte"
+    );
+    let mut p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    let s =
+        tether::solve::optimize(&p.graph, &mut p.values, &p.fixed, &Default::default()).unwrap();
+    assert!(s.gauge_fixed.is_empty(), "the prior is the gauge: {s}");
+    assert!(s.converged && s.final_chi2 < 1e-12, "{s}");
+    let l = p
+        .values
+        .get(tether::graph::Key(9))
+        .unwrap()
+        .as_point2()
+        .copied()
+        .unwrap();
+    assert!((l - nalgebra::Vector2::new(2.0, 2.0)).norm() < 1e-6, "{l}");
+    let e = parse_err("VERTEX_SE2 0 0 0 0\nEDGE_PRIOR_SE2 0 0 0 0 1 0 0 1 0\n");
+    assert!(e.contains("EDGE_PRIOR_SE2 expects 10 fields"), "{e}");
+    let e = parse_err("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 0 0\nEDGE_BEARING_SE2_XY 0 1 0.2 4\n");
+    assert!(e.contains("expected vertex 1 to be a XY vertex"), "{e}");
+}

@@ -220,6 +220,57 @@ impl Factor for RangeBearingFactor {
     }
 }
 
+/// A bearing-only sighting of landmark `m` from pose `x` (g2o `EDGE_BEARING_SE2_XY`): the
+/// bearing row of the range-bearing model, `r = h_φ(x, m) − z` (wrapped), information `1 × 1`.
+#[derive(Clone, Debug)]
+pub struct BearingFactor {
+    keys: [Key; 2],
+    bearing: f64,
+    information: [f64; 1],
+}
+
+impl BearingFactor {
+    pub fn new(pose: Key, landmark: Key, bearing: f64, information: f64) -> Self {
+        Self {
+            keys: [pose, landmark],
+            bearing,
+            information: [information],
+        }
+    }
+}
+
+impl Factor for BearingFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        1
+    }
+    fn information(&self) -> &[f64] {
+        &self.information
+    }
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
+        let (z, _, _) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
+        r[0] = wrap_angle(z.bearing - self.bearing);
+        Ok(())
+    }
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
+        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
+        let (z, hx, hm) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
+        r[0] = wrap_angle(z.bearing - self.bearing);
+        let jx = hx.row(1) * x.coordinates_jacobian();
+        jacobian[..3].copy_from_slice(jx.as_slice());
+        jacobian[3..].copy_from_slice(hm.row(1).transpose().as_slice());
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,6 +289,8 @@ mod tests {
             let m = Vector2::new(mx, my);
             prop_assume!((m - a.t).norm() > 0.5);
             let f = RangeBearingFactor::new(Key(0), Key(1), RangeBearing { range: 3.0, bearing: 0.2 }, Matrix2::identity());
+            prop_assert!(check_jacobians(&f, &[Variable::Pose2(a), Variable::Point2(m)]).unwrap().passes(1e-6));
+            let f = BearingFactor::new(Key(0), Key(1), -0.4, 2.0);
             prop_assert!(check_jacobians(&f, &[Variable::Pose2(a), Variable::Point2(m)]).unwrap().passes(1e-6));
         }
     }

@@ -75,6 +75,54 @@ impl Factor for PointInPoseSE2 {
     }
 }
 
+/// A prior on the position of a 2D pose (g2o `EDGE_PRIOR_SE2_XY`): `r = t − z`, so with the
+/// right perturbation `∂r/∂ρ = R`, `∂r/∂φ = 0`.
+#[derive(Clone, Debug)]
+pub struct PositionPriorSE2 {
+    keys: [Key; 1],
+    measurement: Vector2<f64>,
+    information: Matrix2<f64>,
+}
+
+impl PositionPriorSE2 {
+    pub fn new(pose: Key, measurement: Vector2<f64>, information: Matrix2<f64>) -> Self {
+        Self {
+            keys: [pose],
+            measurement,
+            information,
+        }
+    }
+}
+
+impl Factor for PositionPriorSE2 {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        2
+    }
+    fn information(&self) -> &[f64] {
+        self.information.as_slice()
+    }
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+        let x = expect_pose2(vars, 0)?;
+        r.copy_from_slice((x.t - self.measurement).as_slice());
+        Ok(())
+    }
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
+        self.residual(vars, r)?;
+        let rot = expect_pose2(vars, 0)?.rotation();
+        jacobian[..4].copy_from_slice(rot.as_slice());
+        jacobian[4..].fill(0.0);
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -87,6 +135,8 @@ mod tests {
         fn jacobians_match_finite_differences(x in random_se2(), lx in -10.0..10.0f64, ly in -10.0..10.0f64) {
             let f = PointInPoseSE2::new(Key(0), Key(1), Vector2::new(1.0, -2.0), Matrix2::identity());
             prop_assert!(check_jacobians(&f, &[Variable::Pose2(x), Variable::Point2(Vector2::new(lx, ly))]).unwrap().passes(1e-7));
+            let prior = PositionPriorSE2::new(Key(0), Vector2::new(lx, ly), Matrix2::identity());
+            prop_assert!(check_jacobians(&prior, &[Variable::Pose2(x)]).unwrap().passes(1e-7));
         }
     }
 }

@@ -69,6 +69,18 @@ pub enum Measurement {
         point: [f64; 2],
         information: [f64; 3],
     },
+    /// g2o `EDGE_PRIOR_SE2 id x y θ I(6)`: an absolute pose (unary: `from == to`).
+    PriorSE2 {
+        pose: [f64; 3],
+        information: [f64; 6],
+    },
+    /// g2o `EDGE_PRIOR_SE2_XY id x y I(3)`: an absolute position of a pose (unary).
+    PriorSE2XY {
+        point: [f64; 2],
+        information: [f64; 3],
+    },
+    /// g2o `EDGE_BEARING_SE2_XY i l bearing I`: the bearing of point `l` from pose `i`.
+    BearingSE2XY { bearing: f64, information: f64 },
     /// GTSAM's `BR i l bearing range σ_bearing σ_range`: a range-bearing sighting of point `l`
     /// from pose `i`, with independent noise.
     BearingRange {
@@ -124,7 +136,9 @@ pub(crate) fn upper_from_symmetric<const N: usize>(
 impl Measurement {
     pub fn information3(&self) -> Option<Matrix3<f64>> {
         match self {
-            Measurement::SE2 { information, .. } => Some(symmetric_from_upper::<3>(information)),
+            Measurement::SE2 { information, .. } | Measurement::PriorSE2 { information, .. } => {
+                Some(symmetric_from_upper::<3>(information))
+            }
             _ => None,
         }
     }
@@ -140,7 +154,10 @@ impl Measurement {
     /// `[range, bearing]` (the order of [`crate::models::RangeBearing`]) for `BearingRange`.
     pub fn information2(&self) -> Option<nalgebra::Matrix2<f64>> {
         match self {
-            Measurement::SE2XY { information, .. } => Some(symmetric_from_upper::<2>(information)),
+            Measurement::SE2XY { information, .. }
+            | Measurement::PriorSE2XY { information, .. } => {
+                Some(symmetric_from_upper::<2>(information))
+            }
             Measurement::BearingRange {
                 sigma_bearing,
                 sigma_range,
@@ -159,7 +176,17 @@ impl Measurement {
     pub fn is_landmark(&self) -> bool {
         matches!(
             self,
-            Measurement::SE2XY { .. } | Measurement::BearingRange { .. }
+            Measurement::SE2XY { .. }
+                | Measurement::BearingRange { .. }
+                | Measurement::BearingSE2XY { .. }
+        )
+    }
+
+    /// A unary edge: a prior on the `from` vertex (`to` repeats it).
+    pub fn is_prior(&self) -> bool {
+        matches!(
+            self,
+            Measurement::PriorSE2 { .. } | Measurement::PriorSE2XY { .. }
         )
     }
 
@@ -172,7 +199,10 @@ impl Measurement {
         match self {
             Measurement::SE2 { .. } => ("SE2", "SE2"),
             Measurement::SE3 { .. } => ("SE3", "SE3"),
-            Measurement::SE2XY { .. } | Measurement::BearingRange { .. } => ("SE2", "XY"),
+            Measurement::SE2XY { .. }
+            | Measurement::BearingRange { .. }
+            | Measurement::BearingSE2XY { .. } => ("SE2", "XY"),
+            Measurement::PriorSE2 { .. } | Measurement::PriorSE2XY { .. } => ("SE2", "SE2"),
         }
     }
 }

@@ -23,7 +23,7 @@ pub fn add_false_loop_closures(dataset: &mut Dataset, fraction: f64, seed: u64) 
         let mut ids: Vec<u64> = dataset
             .edges
             .iter()
-            .filter(|e| !e.measurement.is_landmark())
+            .filter(|e| !e.measurement.is_landmark() && !e.measurement.is_prior())
             .flat_map(|e| [e.from, e.to])
             .collect();
         ids.sort_unstable();
@@ -34,14 +34,18 @@ pub fn add_false_loop_closures(dataset: &mut Dataset, fraction: f64, seed: u64) 
         let closures: Vec<Measurement> = dataset
             .edges
             .iter()
-            .filter(|e| e.from.abs_diff(e.to) > 1 && !e.measurement.is_landmark())
+            .filter(|e| {
+                e.from.abs_diff(e.to) > 1
+                    && !e.measurement.is_landmark()
+                    && !e.measurement.is_prior()
+            })
             .map(|e| e.measurement)
             .collect();
         if closures.is_empty() {
             dataset
                 .edges
                 .iter()
-                .filter(|e| !e.measurement.is_landmark())
+                .filter(|e| !e.measurement.is_landmark() && !e.measurement.is_prior())
                 .map(|e| e.measurement)
                 .collect()
         } else {
@@ -86,9 +90,7 @@ pub fn add_false_loop_closures(dataset: &mut Dataset, fraction: f64, seed: u64) 
                 ];
                 Measurement::SE3 { pose, information }
             }
-            Measurement::SE2XY { .. } | Measurement::BearingRange { .. } => {
-                unreachable!("templates are pose edges")
-            }
+            _ => unreachable!("templates are relative-pose edges"),
         };
         dataset.edges.push(Edge {
             from: a,

@@ -6,8 +6,9 @@ use thiserror::Error;
 
 use super::dataset::{Dataset, Measurement, VertexValue};
 use crate::factors::{
-    BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, RangeBearingFactor,
-    ResidualConvention, sesync_weights_se2, sesync_weights_se3,
+    BearingFactor, BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2,
+    PositionPriorSE2, PriorSE2, RangeBearingFactor, ResidualConvention, sesync_weights_se2,
+    sesync_weights_se3,
 };
 use crate::geometry::{SE2, SE3, so3};
 use crate::graph::{FactorGraph, Key, Values, Variable};
@@ -96,6 +97,22 @@ pub fn build_problem(
                     info,
                 ));
             }
+            Measurement::PriorSE2 { pose, .. } => {
+                let info = e.measurement.information3().expect("SE2 prior");
+                graph.add(PriorSE2::new(i, se2_of(pose), info, convention));
+            }
+            Measurement::PriorSE2XY { point, .. } => {
+                let info = e.measurement.information2().expect("SE2 position prior");
+                graph.add(PositionPriorSE2::new(
+                    i,
+                    nalgebra::Vector2::new(point[0], point[1]),
+                    info,
+                ));
+            }
+            Measurement::BearingSE2XY {
+                bearing,
+                information,
+            } => graph.add(BearingFactor::new(i, j, *bearing, *information)),
             Measurement::BearingRange { bearing, range, .. } => {
                 let info = e.measurement.information2().expect("BR measurement");
                 let z = RangeBearing {
@@ -139,7 +156,8 @@ pub fn build_problem(
 }
 
 /// Landmarks without a value start at their first sighting: `l = Xᵢ · z` for a point in the
-/// pose's frame, the inverse range-bearing model for a bearing-range sighting.
+/// pose's frame, the inverse range-bearing model for a bearing-range sighting (at 2 m for a
+/// bearing alone, as g2o does).
 fn initialise_landmarks(dataset: &Dataset, values: &mut Values) {
     for e in &dataset.edges {
         if values.contains(Key(e.to)) {
@@ -150,6 +168,17 @@ fn initialise_landmarks(dataset: &Dataset, values: &mut Values) {
         };
         let l = match e.measurement {
             Measurement::SE2XY { point, .. } => x.act(&nalgebra::Vector2::new(point[0], point[1])),
+            // As g2o's initialEstimate: two metres along the bearing.
+            Measurement::BearingSE2XY { bearing, .. } => {
+                inverse_range_bearing(
+                    &x.to_vector(),
+                    &RangeBearing {
+                        range: 2.0,
+                        bearing,
+                    },
+                )
+                .0
+            }
             Measurement::BearingRange { bearing, range, .. } => {
                 inverse_range_bearing(&x.to_vector(), &RangeBearing { range, bearing }).0
             }

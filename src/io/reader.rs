@@ -92,6 +92,9 @@ enum Tag {
     Vertex3,
     Edge3,
     BearingRange,
+    PriorSe2,
+    PriorSe2Xy,
+    BearingSe2Xy,
 }
 
 impl Tag {
@@ -111,6 +114,9 @@ impl Tag {
             "VERTEX3" => Tag::Vertex3,
             "EDGE3" => Tag::Edge3,
             "BR" => Tag::BearingRange,
+            "EDGE_PRIOR_SE2" => Tag::PriorSe2,
+            "EDGE_PRIOR_SE2_XY" => Tag::PriorSe2Xy,
+            "EDGE_BEARING_SE2_XY" => Tag::BearingSe2Xy,
             _ => return None,
         })
     }
@@ -162,6 +168,12 @@ impl Tag {
             ),
             Tag::EdgeSe2Xy => (7, "i j x y and 3 information entries I11 I12 I22"),
             Tag::BearingRange => (6, "i l bearing range sigma_bearing sigma_range"),
+            Tag::PriorSe2 => (
+                10,
+                "id x y theta and 6 information entries I11 I12 I13 I22 I23 I33",
+            ),
+            Tag::PriorSe2Xy => (6, "id x y and 3 information entries I11 I12 I22"),
+            Tag::BearingSe2Xy => (4, "i l bearing and its information"),
         }
     }
 }
@@ -425,6 +437,42 @@ fn parse_lines(
                     line: number,
                 });
             }
+            Tag::PriorSe2 => {
+                let id = line.id(1)?;
+                edges.push(Edge {
+                    from: id,
+                    to: id,
+                    measurement: Measurement::PriorSE2 {
+                        pose: line.numbers::<3>(2, "the pose")?,
+                        information: line.numbers::<6>(5, "an information entry")?,
+                    },
+                    line: number,
+                });
+            }
+            Tag::PriorSe2Xy => {
+                let id = line.id(1)?;
+                edges.push(Edge {
+                    from: id,
+                    to: id,
+                    measurement: Measurement::PriorSE2XY {
+                        point: line.numbers::<2>(2, "the position")?,
+                        information: line.numbers::<3>(4, "an information entry")?,
+                    },
+                    line: number,
+                });
+            }
+            Tag::BearingSe2Xy => {
+                let [bearing, information] = line.numbers::<2>(3, "the bearing and information")?;
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::BearingSE2XY {
+                        bearing,
+                        information,
+                    },
+                    line: number,
+                });
+            }
             Tag::BearingRange => {
                 let [bearing, range, sigma_bearing, sigma_range] =
                     line.numbers::<4>(3, "the sighting")?;
@@ -571,7 +619,7 @@ fn parse_lines(
                 }
             }
         }
-        if e.from == e.to {
+        if e.from == e.to && !e.measurement.is_prior() {
             return Err(LoadError::Parse {
                 path: path.to_owned(),
                 line: e.line,
@@ -583,6 +631,9 @@ fn parse_lines(
             Measurement::SE2 { information, .. } => is_positive_definite::<3>(information),
             Measurement::SE3 { information, .. } => is_positive_definite::<6>(information),
             Measurement::SE2XY { information, .. } => is_positive_definite::<2>(information),
+            Measurement::PriorSE2 { information, .. } => is_positive_definite::<3>(information),
+            Measurement::PriorSE2XY { information, .. } => is_positive_definite::<2>(information),
+            Measurement::BearingSE2XY { information, .. } => *information > 0.0,
             Measurement::BearingRange { .. } => true, // positive deviations, checked on reading
         };
         if !pd {
@@ -596,6 +647,13 @@ fn parse_lines(
                     Measurement::SE2 { information, .. } => repair_information::<3>(information),
                     Measurement::SE3 { information, .. } => repair_information::<6>(information),
                     Measurement::SE2XY { information, .. } => repair_information::<2>(information),
+                    Measurement::PriorSE2 { information, .. } => {
+                        repair_information::<3>(information)
+                    }
+                    Measurement::PriorSE2XY { information, .. } => {
+                        repair_information::<2>(information)
+                    }
+                    Measurement::BearingSE2XY { information, .. } => *information = 1e-9,
                     Measurement::BearingRange { .. } => {}
                 },
                 InformationPolicy::Drop => {

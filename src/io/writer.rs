@@ -200,6 +200,37 @@ pub fn write_dataset(
                 "BR {a} {b} {}",
                 join(&[*bearing, *range, *sigma_bearing, *sigma_range])
             )?,
+            (Format::G2o, Measurement::PriorSE2 { pose, information }) => {
+                writeln!(w, "EDGE_PRIOR_SE2 {a} {} {}", join(pose), join(information))?
+            }
+            (Format::G2o, Measurement::PriorSE2XY { point, information }) => writeln!(
+                w,
+                "EDGE_PRIOR_SE2_XY {a} {} {}",
+                join(point),
+                join(information)
+            )?,
+            (
+                Format::G2o,
+                Measurement::BearingSE2XY {
+                    bearing,
+                    information,
+                },
+            ) => writeln!(
+                w,
+                "EDGE_BEARING_SE2_XY {a} {b} {}",
+                join(&[*bearing, *information])
+            )?,
+            (
+                Format::Toro | Format::Isam,
+                Measurement::PriorSE2 { .. }
+                | Measurement::PriorSE2XY { .. }
+                | Measurement::BearingSE2XY { .. },
+            ) => {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "TORO and iSAM have no prior or bearing-only edges: write g2o instead",
+                ));
+            }
             (Format::Isam, Measurement::BearingRange { .. }) => {
                 return Err(io::Error::new(
                     io::ErrorKind::InvalidInput,

@@ -12,7 +12,7 @@ fn find(parent: &mut [usize], mut x: usize) -> usize {
 }
 
 /// The gauge: returns `(variables held fixed, those added automatically, components)`.
-/// `fixed` are kept; every component with neither a fixed variable nor a unary factor gets
+/// `fixed` are kept; every component with neither a fixed variable nor a full-rank unary factor gets
 /// its first variable of the largest dimension (in `values` order: a pose rather than a
 /// landmark) fixed.
 pub fn choose_gauge(
@@ -29,7 +29,9 @@ pub fn choose_gauge(
             .iter()
             .filter_map(|k| values.index_of(*k))
             .collect();
-        if idx.len() == 1 {
+        // A unary factor that constrains every direction of its variable anchors it (a
+        // position-only prior leaves the heading free).
+        if idx.len() == 1 && f.residual_dim() >= values.variables()[idx[0]].dim() {
             anchored[idx[0]] = true;
         }
         for w in idx.windows(2) {
