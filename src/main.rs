@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use serde::Serialize;
 
 use tether::eval::{Accuracy, accuracy, align_se2, average_chi_square_band, pose_nees};
-use tether::factors::{ResidualConvention, RobustKernel};
+use tether::factors::ResidualConvention;
 use tether::filter::{
     AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
     run_ekf_steps, simulated_steps,
@@ -26,6 +26,7 @@ use tether::solve::{Algorithm, NonFinitePolicy, Options, StopReason, Summary, op
 
 mod cli {
     pub mod compare;
+    pub mod robust;
 }
 
 /// `println!` that ignores a closed stdout (e.g. `tether ... | head`) instead of panicking.
@@ -168,10 +169,11 @@ struct OptimizeArgs {
     /// Write the marginal covariance of every free pose (JSON), from the selected inverse.
     #[arg(long)]
     covariances: Option<PathBuf>,
-    /// Robust kernel for every edge: huber, cauchy, tukey, geman-mcclure or dcs, with an
-    /// optional width (`huber:1.345`); widths apply to the Mahalanobis distance.
+    /// Robust kernel: huber, cauchy, tukey, geman-mcclure or dcs, with an optional width
+    /// (`huber:1.345`; widths apply to the Mahalanobis distance), for every edge or, as
+    /// `TYPE=KERNEL`, for one factor type (`BetweenSE2=dcs`); repeatable, later ones win.
     #[arg(long)]
-    robust: Option<RobustKernel>,
+    robust: Vec<cli::robust::RobustSpec>,
     /// Eliminate landmarks by Schur complement before factoring: auto decides from the
     /// symbolic analysis (the summary says which solver ran).
     #[arg(long, value_enum, default_value_t = Elimination::Auto)]
@@ -285,7 +287,8 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     let (dataset, load_report) = load(input, information, *format)?;
     let mut problem =
         io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
-    problem.graph.set_robust_kernel_all(*robust);
+    cli::robust::apply(&mut problem.graph, robust)
+        .map_err(|e| format!("{}: {e}", input.display()))?;
     let load_s = start.elapsed().as_secs_f64();
     say!(
         "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",

@@ -531,3 +531,34 @@ fn a_non_finite_edge_is_an_error_or_dropped_with_a_warning() {
             .contains("VERTEX_SE2 2")
     );
 }
+
+#[test]
+fn robust_kernels_apply_to_all_edges_or_to_one_factor_type() {
+    let input = repo("datasets/manhattan1000.g2o");
+    let plain = tether(&["optimize", &input]);
+    let all = tether(&["optimize", &input, "--robust", "cauchy"]);
+    let one = tether(&["optimize", &input, "--robust", "BetweenSE2=huber:1"]);
+    for run in [&plain, &all, &one] {
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    }
+    let robust_line = |o: &Output| {
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .find(|l| l.starts_with("robust cost"))
+            .map(str::to_owned)
+    };
+    assert!(robust_line(&plain).is_none());
+    let (a, b) = (robust_line(&all).unwrap(), robust_line(&one).unwrap());
+    assert_ne!(a, b, "different kernels, different robust costs");
+    let bad = tether(&["optimize", &input, "--robust", "PointInPoseSE2=huber"]);
+    assert!(!bad.status.success());
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        stderr.contains("no factor of type PointInPoseSE2") && stderr.contains("BetweenSE2"),
+        "{stderr}"
+    );
+}

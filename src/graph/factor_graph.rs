@@ -181,6 +181,28 @@ impl FactorGraph {
         }
     }
 
+    /// Applies `kernel` to every factor whose type is named `type_name` (as
+    /// [`FactorBlock::type_name`] and the summary's kinds name it); false if there is none.
+    pub fn set_robust_kernel_by_name(
+        &mut self,
+        type_name: &str,
+        kernel: Option<RobustKernel>,
+    ) -> bool {
+        let mut found = false;
+        for (_, block) in &mut self.blocks {
+            if block.type_name() == type_name {
+                block.set_robust_kernel(kernel);
+                found = true;
+            }
+        }
+        found
+    }
+
+    /// The names of the factor types in the graph, in block order.
+    pub fn type_names(&self) -> Vec<&'static str> {
+        self.blocks.iter().map(|(_, b)| b.type_name()).collect()
+    }
+
     /// Applies `kernel` to every factor of the graph.
     pub fn set_robust_kernel_all(&mut self, kernel: Option<RobustKernel>) {
         for (_, block) in &mut self.blocks {
