@@ -24,7 +24,7 @@ impl FromStr for RobustSpec {
         };
         Ok(Self {
             factor_type,
-            kernel: kernel.parse().map_err(|e| format!("{e}"))?,
+            kernel: kernel.parse()?,
         })
     }
 }
