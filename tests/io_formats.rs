@@ -434,3 +434,104 @@ EDGE_BEARING_SE2_XY 2 9 2.356194490161863 400\n";
     let e = parse_err("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 0 0 0\nEDGE_BEARING_SE2_XY 0 1 0.2 4\n");
     assert!(e.contains("expected vertex 1 to be a XY vertex"), "{e}");
 }
+
+/// g2o's 3D landmark tags with a sensor offset: `PARAMS_SE3OFFSET`, `VERTEX_TRACKXYZ`,
+/// `EDGE_SE3_TRACKXYZ` and `EDGE_SE3_PRIOR`, from measurements made at known poses: read,
+/// written back byte for byte, and solved from perturbed vertices back to the truth.
+#[test]
+fn g2o_3d_points_priors_and_sensor_offsets() {
+    use nalgebra::{UnitQuaternion, Vector3, Vector6};
+    use tether::geometry::SE3;
+    let q = |p: &SE3| {
+        let r = p.rotation;
+        format!(
+            "{} {} {} {} {} {} {}",
+            p.translation.x, p.translation.y, p.translation.z, r.i, r.j, r.k, r.w
+        )
+    };
+    let truth: Vec<SE3> = (0..3)
+        .map(|k| {
+            SE3::exp(&Vector6::new(
+                k as f64,
+                0.2 * k as f64,
+                0.1,
+                0.1 * k as f64,
+                -0.2,
+                0.3,
+            ))
+        })
+        .collect();
+    let offset = SE3::new(
+        UnitQuaternion::from_euler_angles(0.0, 0.2, 0.1),
+        Vector3::new(0.1, 0.0, 0.2),
+    );
+    let landmark = Vector3::new(1.5, 2.0, 0.5);
+    let nudge = SE3::exp(&Vector6::new(0.05, -0.03, 0.02, 0.01, 0.02, -0.01));
+    let info6 = "100 0 0 0 0 0 100 0 0 0 0 100 0 0 0 400 0 0 400 0 400";
+    let mut text = format!("PARAMS_SE3OFFSET 3 {}\n", q(&offset));
+    for (k, x) in truth.iter().enumerate() {
+        text += &format!("VERTEX_SE3:QUAT {k} {}\n", q(&x.compose(&nudge)));
+    }
+    text += "VERTEX_TRACKXYZ 10 1.2 2.3 0.4\n";
+    for k in 0..2 {
+        text += &format!(
+            "EDGE_SE3:QUAT {k} {} {} {info6}\n",
+            k + 1,
+            q(&truth[k].between(&truth[k + 1]))
+        );
+    }
+    for (k, x) in truth.iter().enumerate() {
+        let z = x.compose(&offset).inverse().act(&landmark);
+        text += &format!(
+            "EDGE_SE3_TRACKXYZ {k} 10 3 {} {} {} 50 0 0 50 0 50\n",
+            z.x, z.y, z.z
+        );
+    }
+    text += &format!(
+        "EDGE_SE3_PRIOR 0 3 {} {info6}\n",
+        q(&truth[0].compose(&offset))
+    );
+    let (dataset, report) = parse(&text).unwrap();
+    assert_eq!(report.tag_counts["EDGE_SE3_TRACKXYZ"], 3);
+    assert_eq!(dataset.offsets.len(), 1);
+    assert_eq!(
+        write(&dataset, Format::G2o),
+        text,
+        "round trip byte for byte"
+    );
+    for conv in [
+        tether::factors::ResidualConvention::G2o,
+        tether::factors::ResidualConvention::Lie,
+    ] {
+        let mut p = io::build_problem(&dataset, conv).unwrap();
+        let s = tether::solve::optimize(&p.graph, &mut p.values, &p.fixed, &Default::default())
+            .unwrap();
+        assert!(s.gauge_fixed.is_empty(), "the prior anchors the graph");
+        assert!(s.initial_chi2 > 1.0 && s.final_chi2 < 1e-12, "{s}");
+        let l = p
+            .values
+            .get(tether::graph::Key(10))
+            .unwrap()
+            .as_point3()
+            .copied()
+            .unwrap();
+        assert!((l - landmark).norm() < 1e-6, "{l}");
+        let x2 = p
+            .values
+            .get(tether::graph::Key(2))
+            .unwrap()
+            .as_pose3()
+            .copied()
+            .unwrap();
+        assert!(x2.between(&truth[2]).log().norm() < 1e-6);
+    }
+    let e = parse_err(
+        "VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1\nVERTEX_TRACKXYZ 1 0 0 1\nEDGE_SE3_TRACKXYZ 0 1 7 0 0 1 1 0 0 1 0 1\n",
+    );
+    assert!(
+        e.contains(":3:") && e.contains("no PARAMS_SE3OFFSET line defines it"),
+        "{e}"
+    );
+    let e = parse_err("PARAMS_SE3OFFSET 0 0 0 0 0 0 0 0\nVERTEX_SE3:QUAT 0 0 0 0 0 0 0 1\n");
+    assert!(e.contains("zero norm"), "{e}");
+}

@@ -206,11 +206,15 @@ impl Factor for PriorSE2 {
     }
 }
 
-/// Absolute SE(3) measurement `Z` of one pose.
+/// Absolute SE(3) measurement `Z` of one pose, or of a sensor at offset `O` on it (g2o
+/// `EDGE_SE3_PRIOR` with `PARAMS_SE3OFFSET`): the error is that of `Z⁻¹ X O`, and since
+/// `X Exp(δ) O = X O Exp(Ad(O⁻¹) δ)` its Jacobian is the error's times `Ad(O⁻¹)`.
 #[derive(Clone, Debug)]
 pub struct PriorSE3 {
     keys: [Key; 1],
     measurement_inverse: SE3,
+    offset: SE3,
+    offset_adjoint_inverse: Matrix6<f64>,
     information: Matrix6<f64>,
     convention: ResidualConvention,
 }
@@ -222,12 +226,30 @@ impl PriorSE3 {
         information: Matrix6<f64>,
         convention: ResidualConvention,
     ) -> Self {
+        Self::with_offset(key, measurement, SE3::identity(), information, convention)
+    }
+
+    pub fn with_offset(
+        key: Key,
+        measurement: SE3,
+        offset: SE3,
+        information: Matrix6<f64>,
+        convention: ResidualConvention,
+    ) -> Self {
         Self {
             keys: [key],
             measurement_inverse: measurement.inverse(),
+            offset_adjoint_inverse: offset.inverse().adjoint(),
+            offset,
             information,
             convention,
         }
+    }
+
+    fn error_of(&self, vars: &[Variable]) -> Result<SE3, FactorError> {
+        Ok(self
+            .measurement_inverse
+            .compose(&expect_pose3(vars, 0)?.compose(&self.offset)))
     }
 }
 
@@ -242,8 +264,11 @@ impl Factor for PriorSE3 {
         self.information.as_slice()
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let e = self.measurement_inverse.compose(expect_pose3(vars, 0)?);
-        r.copy_from_slice(se3_error(self.convention, &e).0.as_slice());
+        r.copy_from_slice(
+            se3_error(self.convention, &self.error_of(vars)?)
+                .0
+                .as_slice(),
+        );
         Ok(())
     }
     fn linearize(
@@ -252,12 +277,9 @@ impl Factor for PriorSE3 {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
-        let (err, jf) = se3_error(
-            self.convention,
-            &self.measurement_inverse.compose(expect_pose3(vars, 0)?),
-        );
+        let (err, jf) = se3_error(self.convention, &self.error_of(vars)?);
         r.copy_from_slice(err.as_slice());
-        jacobian.copy_from_slice(jf.as_slice());
+        jacobian.copy_from_slice((jf * self.offset_adjoint_inverse).as_slice());
         Ok(())
     }
 }
@@ -300,6 +322,9 @@ mod tests {
             prop_assert!(check_jacobians(&p2, &[Variable::Pose2(x2)]).unwrap().passes(1e-6));
             let z3 = x3.compose(&SE3::exp(&nalgebra::Vector6::new(0.1, 0.2, -0.1, 0.05, -0.02, 0.1)));
             let p3 = PriorSE3::new(Key(0), z3, Matrix6::identity(), conv);
+            prop_assert!(check_jacobians(&p3, &[Variable::Pose3(x3)]).unwrap().passes(1e-6));
+            let offset = SE3::exp(&nalgebra::Vector6::new(0.3, -0.1, 0.2, 0.4, 0.1, -0.3));
+            let p3 = PriorSE3::with_offset(Key(0), z3.compose(&offset), offset, Matrix6::identity(), conv);
             prop_assert!(check_jacobians(&p3, &[Variable::Pose3(x3)]).unwrap().passes(1e-6));
         }
     }

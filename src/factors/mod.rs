@@ -12,4 +12,4 @@ pub use between::{BetweenSE2, BetweenSE3, PriorSE2, PriorSE3};
 pub use chordal::{ChordalSE2, ChordalSE3, sesync_weights_se2, sesync_weights_se3};
 pub use convention::{ResidualConvention, se2_error, se3_error};
 pub use models::{BearingFactor, OdometryFactor, RangeBearingFactor, VelocityFactor};
-pub use point::{PointInPoseSE2, PositionPriorSE2};
+pub use point::{PointInPoseSE2, PointInPoseSE3, PositionPriorSE2};

@@ -4,9 +4,10 @@
 //! With `p = Rᵀ(l − t)` and the right perturbation `(ρ, φ)` of the pose,
 //! `∂r/∂ρ = −I`, `∂r/∂φ = (p_y, −p_x)`, `∂r/∂l = Rᵀ`.
 
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::{Matrix2, Matrix3, Matrix3x6, Matrix6, Vector2, Vector3};
 
 use super::between::expect_pose2;
+use crate::geometry::{SE3, so3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 
 #[derive(Clone, Debug)]
@@ -123,11 +124,93 @@ impl Factor for PositionPriorSE2 {
     }
 }
 
+/// A 3D point observed by a sensor at offset `O` on an SE(3) pose (g2o `EDGE_SE3_TRACKXYZ`
+/// with `PARAMS_SE3OFFSET`): `r = (X O)⁻¹ p − z`. With `T = X O`, `q = T⁻¹ p` and the right
+/// perturbation `ε = (ρ, φ)` of `T`, `∂q/∂ρ = −I`, `∂q/∂φ = [q]ₓ`; the pose's perturbation
+/// maps to `ε = Ad(O⁻¹) δ`, and `∂r/∂p = R_Tᵀ`.
+#[derive(Clone, Debug)]
+pub struct PointInPoseSE3 {
+    keys: [Key; 2],
+    measurement: Vector3<f64>,
+    offset: SE3,
+    offset_adjoint_inverse: Matrix6<f64>,
+    information: Matrix3<f64>,
+}
+
+impl PointInPoseSE3 {
+    pub fn new(
+        pose: Key,
+        point: Key,
+        measurement: Vector3<f64>,
+        offset: SE3,
+        information: Matrix3<f64>,
+    ) -> Self {
+        Self {
+            keys: [pose, point],
+            measurement,
+            offset_adjoint_inverse: offset.inverse().adjoint(),
+            offset,
+            information,
+        }
+    }
+
+    /// `(T = X O, q = T⁻¹ p)`.
+    fn local(&self, vars: &[Variable]) -> Result<(SE3, Vector3<f64>), FactorError> {
+        let x = vars[0].as_pose3().ok_or(FactorError::WrongVariable {
+            slot: 0,
+            expected: VariableKind::Pose3,
+            found: vars[0].kind(),
+        })?;
+        let p = vars[1].as_point3().ok_or(FactorError::WrongVariable {
+            slot: 1,
+            expected: VariableKind::Point3,
+            found: vars[1].kind(),
+        })?;
+        let t = x.compose(&self.offset);
+        let q = t.inverse().act(p);
+        Ok((t, q))
+    }
+}
+
+impl Factor for PointInPoseSE3 {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn residual_dim(&self) -> usize {
+        3
+    }
+    fn information(&self) -> &[f64] {
+        self.information.as_slice()
+    }
+    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+        let (_, q) = self.local(vars)?;
+        r.copy_from_slice((q - self.measurement).as_slice());
+        Ok(())
+    }
+    fn linearize(
+        &self,
+        vars: &[Variable],
+        r: &mut [f64],
+        jacobian: &mut [f64],
+    ) -> Result<(), FactorError> {
+        let (t, q) = self.local(vars)?;
+        r.copy_from_slice((q - self.measurement).as_slice());
+        let mut local = Matrix3x6::zeros();
+        local
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(-Matrix3::identity()));
+        local.fixed_view_mut::<3, 3>(0, 3).copy_from(&so3::hat(&q));
+        jacobian[..18].copy_from_slice((local * self.offset_adjoint_inverse).as_slice());
+        jacobian[18..].copy_from_slice(t.rotation_matrix().transpose().as_slice());
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::graph::check_jacobians;
-    use crate::test_support::random_se2;
+    use crate::test_support::{random_se2, random_se3};
     use proptest::prelude::*;
 
     proptest! {
@@ -137,6 +220,13 @@ mod tests {
             prop_assert!(check_jacobians(&f, &[Variable::Pose2(x), Variable::Point2(Vector2::new(lx, ly))]).unwrap().passes(1e-7));
             let prior = PositionPriorSE2::new(Key(0), Vector2::new(lx, ly), Matrix2::identity());
             prop_assert!(check_jacobians(&prior, &[Variable::Pose2(x)]).unwrap().passes(1e-7));
+        }
+
+        #[test]
+        fn point_in_se3_jacobians(x in random_se3(), px in -10.0..10.0f64, py in -10.0..10.0f64, pz in -10.0..10.0f64) {
+            let offset = SE3::exp(&nalgebra::Vector6::new(0.3, -0.1, 0.2, 0.4, 0.1, -0.3));
+            let f = PointInPoseSE3::new(Key(0), Key(1), Vector3::new(1.0, 2.0, -1.0), offset, Matrix3::identity());
+            prop_assert!(check_jacobians(&f, &[Variable::Pose3(x), Variable::Point3(Vector3::new(px, py, pz))]).unwrap().passes(1e-6));
         }
     }
 }

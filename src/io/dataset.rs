@@ -30,6 +30,8 @@ pub enum VertexValue {
     SE3([f64; 7]),
     /// A 2D point `x y` (g2o `VERTEX_XY`).
     XY([f64; 2]),
+    /// A 3D point `x y z` (g2o `VERTEX_TRACKXYZ`).
+    XYZ([f64; 3]),
 }
 
 impl VertexValue {
@@ -38,6 +40,7 @@ impl VertexValue {
             VertexValue::SE2(_) => "SE2",
             VertexValue::SE3(_) => "SE3",
             VertexValue::XY(_) => "XY",
+            VertexValue::XYZ(_) => "XYZ",
         }
     }
 }
@@ -81,6 +84,22 @@ pub enum Measurement {
     },
     /// g2o `EDGE_BEARING_SE2_XY i l bearing I`: the bearing of point `l` from pose `i`.
     BearingSE2XY { bearing: f64, information: f64 },
+    /// g2o `EDGE_SE3_TRACKXYZ i l offset x y z I(6)`: a 3D point in the frame of the sensor at
+    /// offset `offset` (a `PARAMS_SE3OFFSET` id) on pose `i`; information over `[x, y, z]`.
+    SE3XYZ {
+        offset: u64,
+        point: [f64; 3],
+        information: [f64; 6],
+    },
+    /// g2o `EDGE_SE3_PRIOR id offset x y z qx qy qz qw I(21)`: an absolute pose of the sensor at
+    /// offset `offset` on the pose (unary).
+    PriorSE3 {
+        offset: u64,
+        #[serde(with = "serde_array_7")]
+        pose: [f64; 7],
+        #[serde(with = "serde_big_array_21")]
+        information: [f64; 21],
+    },
     /// GTSAM's `BR i l bearing range σ_bearing σ_range`: a range-bearing sighting of point `l`
     /// from pose `i`, with independent noise.
     BearingRange {
@@ -89,6 +108,20 @@ pub enum Measurement {
         sigma_bearing: f64,
         sigma_range: f64,
     },
+}
+
+mod serde_array_7 {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64; 7], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 7], D::Error> {
+        let v = Vec::<f64>::deserialize(d)?;
+        v.try_into()
+            .map_err(|_| serde::de::Error::custom("expected 7 pose entries"))
+    }
 }
 
 mod serde_big_array_21 {
@@ -136,7 +169,9 @@ pub(crate) fn upper_from_symmetric<const N: usize>(
 impl Measurement {
     pub fn information3(&self) -> Option<Matrix3<f64>> {
         match self {
-            Measurement::SE2 { information, .. } | Measurement::PriorSE2 { information, .. } => {
+            Measurement::SE2 { information, .. }
+            | Measurement::PriorSE2 { information, .. }
+            | Measurement::SE3XYZ { information, .. } => {
                 Some(symmetric_from_upper::<3>(information))
             }
             _ => None,
@@ -145,7 +180,9 @@ impl Measurement {
 
     pub fn information6(&self) -> Option<Matrix6<f64>> {
         match self {
-            Measurement::SE3 { information, .. } => Some(symmetric_from_upper::<6>(information)),
+            Measurement::SE3 { information, .. } | Measurement::PriorSE3 { information, .. } => {
+                Some(symmetric_from_upper::<6>(information))
+            }
             _ => None,
         }
     }
@@ -179,6 +216,7 @@ impl Measurement {
             Measurement::SE2XY { .. }
                 | Measurement::BearingRange { .. }
                 | Measurement::BearingSE2XY { .. }
+                | Measurement::SE3XYZ { .. }
         )
     }
 
@@ -186,12 +224,27 @@ impl Measurement {
     pub fn is_prior(&self) -> bool {
         matches!(
             self,
-            Measurement::PriorSE2 { .. } | Measurement::PriorSE2XY { .. }
+            Measurement::PriorSE2 { .. }
+                | Measurement::PriorSE2XY { .. }
+                | Measurement::PriorSE3 { .. }
         )
     }
 
     pub fn is_3d(&self) -> bool {
-        matches!(self, Measurement::SE3 { .. })
+        matches!(
+            self,
+            Measurement::SE3 { .. } | Measurement::SE3XYZ { .. } | Measurement::PriorSE3 { .. }
+        )
+    }
+
+    /// The `PARAMS_SE3OFFSET` id the edge refers to.
+    pub fn offset_parameter(&self) -> Option<u64> {
+        match self {
+            Measurement::SE3XYZ { offset, .. } | Measurement::PriorSE3 { offset, .. } => {
+                Some(*offset)
+            }
+            _ => None,
+        }
     }
 
     /// The vertex kinds the edge connects (`from`, `to`), as [`VertexValue::kind_name`] names them.
@@ -203,6 +256,8 @@ impl Measurement {
             | Measurement::BearingRange { .. }
             | Measurement::BearingSE2XY { .. } => ("SE2", "XY"),
             Measurement::PriorSE2 { .. } | Measurement::PriorSE2XY { .. } => ("SE2", "SE2"),
+            Measurement::SE3XYZ { .. } => ("SE3", "XYZ"),
+            Measurement::PriorSE3 { .. } => ("SE3", "SE3"),
         }
     }
 }
@@ -216,10 +271,21 @@ pub struct Edge {
     pub line: usize,
 }
 
+/// A g2o `PARAMS_SE3OFFSET id x y z qx qy qz qw`: a sensor's pose on the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SensorOffset {
+    pub id: u64,
+    pub pose: [f64; 7],
+    pub line: usize,
+}
+
 /// Everything a pose-graph file said.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Dataset {
     pub format: Format,
+    /// `PARAMS_SE3OFFSET` lines, in file order.
+    #[serde(default)]
+    pub offsets: Vec<SensorOffset>,
     pub vertices: Vec<Vertex>,
     pub edges: Vec<Edge>,
     /// Ids named by `FIX` lines, in file order.

@@ -20,8 +20,8 @@ mod writer;
 pub use atomic::{write_atomically, write_json};
 pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
 pub use dataset::{
-    Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex,
-    VertexValue,
+    Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, SensorOffset,
+    Vertex, VertexValue,
 };
 pub use error::LoadError;
 pub use outliers::add_false_loop_closures;

@@ -1,14 +1,16 @@
 //! From a [`Dataset`] to a [`Problem`]: factors under a residual convention, initial values,
 //! and the relative measurements that the initialisers use.
 
+use std::collections::HashMap;
+
 use nalgebra::Vector3;
 use thiserror::Error;
 
 use super::dataset::{Dataset, Measurement, VertexValue};
 use crate::factors::{
-    BearingFactor, BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2,
-    PositionPriorSE2, PriorSE2, RangeBearingFactor, ResidualConvention, sesync_weights_se2,
-    sesync_weights_se3,
+    BearingFactor, BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, PointInPoseSE3,
+    PositionPriorSE2, PriorSE2, PriorSE3, RangeBearingFactor, ResidualConvention,
+    sesync_weights_se2, sesync_weights_se3,
 };
 use crate::geometry::{SE2, SE3, so3};
 use crate::graph::{FactorGraph, Key, Values, Variable};
@@ -55,6 +57,7 @@ pub fn initial_values_from_vertices(dataset: &Dataset) -> Values {
             VertexValue::SE2(p) => Variable::Pose2(se2_of(p)),
             VertexValue::SE3(p) => Variable::Pose3(se3_of(p)),
             VertexValue::XY(p) => Variable::Point2(nalgebra::Vector2::new(p[0], p[1])),
+            VertexValue::XYZ(p) => Variable::Point3(Vector3::new(p[0], p[1], p[2])),
         };
         values.insert(Key(v.id), var);
     }
@@ -68,6 +71,13 @@ pub fn build_problem(
 ) -> Result<Problem, ProblemError> {
     let mut graph = FactorGraph::new();
     let mut relative_poses = Vec::with_capacity(dataset.edges.len());
+    let offsets: HashMap<u64, SE3> = dataset
+        .offsets
+        .iter()
+        .map(|o| (o.id, se3_of(&o.pose)))
+        .collect();
+    // The reader checked that every referenced offset is defined.
+    let offset_of = |id: u64| offsets.get(&id).copied().unwrap_or_else(SE3::identity);
     for e in &dataset.edges {
         let (i, j) = (Key(e.from), Key(e.to));
         match &e.measurement {
@@ -100,6 +110,26 @@ pub fn build_problem(
             Measurement::PriorSE2 { pose, .. } => {
                 let info = e.measurement.information3().expect("SE2 prior");
                 graph.add(PriorSE2::new(i, se2_of(pose), info, convention));
+            }
+            Measurement::SE3XYZ { offset, point, .. } => {
+                let info = e.measurement.information3().expect("SE3 point measurement");
+                graph.add(PointInPoseSE3::new(
+                    i,
+                    j,
+                    Vector3::new(point[0], point[1], point[2]),
+                    offset_of(*offset),
+                    info,
+                ));
+            }
+            Measurement::PriorSE3 { offset, pose, .. } => {
+                let info = e.measurement.information6().expect("SE3 prior");
+                graph.add(PriorSE3::with_offset(
+                    i,
+                    se3_of(pose),
+                    offset_of(*offset),
+                    info,
+                    convention,
+                ));
             }
             Measurement::PriorSE2XY { point, .. } => {
                 let info = e.measurement.information2().expect("SE2 position prior");
@@ -146,7 +176,7 @@ pub fn build_problem(
     } else {
         initial_values_from_vertices(dataset)
     };
-    initialise_landmarks(dataset, &mut values);
+    initialise_landmarks(dataset, &offset_of, &mut values);
     Ok(Problem {
         graph,
         values,
@@ -156,11 +186,19 @@ pub fn build_problem(
 }
 
 /// Landmarks without a value start at their first sighting: `l = Xᵢ · z` for a point in the
-/// pose's frame, the inverse range-bearing model for a bearing-range sighting (at 2 m for a
-/// bearing alone, as g2o does).
-fn initialise_landmarks(dataset: &Dataset, values: &mut Values) {
+/// pose's frame (`l = X O z` in 3D, with the sensor offset), the inverse range-bearing model for
+/// a bearing-range sighting (at 2 m for a bearing alone, as g2o does).
+fn initialise_landmarks(dataset: &Dataset, offset_of: &dyn Fn(u64) -> SE3, values: &mut Values) {
     for e in &dataset.edges {
         if values.contains(Key(e.to)) {
+            continue;
+        }
+        if let Measurement::SE3XYZ { offset, point, .. } = e.measurement {
+            if let Some(x) = values.get(Key(e.from)).and_then(|v| v.as_pose3()).copied() {
+                let z = Vector3::new(point[0], point[1], point[2]);
+                let l = x.compose(&offset_of(offset)).act(&z);
+                values.insert(Key(e.to), Variable::Point3(l));
+            }
             continue;
         }
         let Some(x) = values.get(Key(e.from)).and_then(|v| v.as_pose2()).copied() else {

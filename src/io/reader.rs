@@ -6,8 +6,8 @@ use std::path::Path;
 use nalgebra::{DMatrix, SMatrix, SymmetricEigen, UnitQuaternion};
 
 use super::dataset::{
-    Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, Vertex,
-    VertexValue, symmetric_from_upper, upper_from_symmetric,
+    Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, SensorOffset,
+    Vertex, VertexValue, symmetric_from_upper, upper_from_symmetric,
 };
 use super::error::LoadError;
 
@@ -95,6 +95,10 @@ enum Tag {
     PriorSe2,
     PriorSe2Xy,
     BearingSe2Xy,
+    ParamsSe3Offset,
+    VertexTrackXyz,
+    EdgeSe3TrackXyz,
+    EdgeSe3Prior,
 }
 
 impl Tag {
@@ -117,6 +121,10 @@ impl Tag {
             "EDGE_PRIOR_SE2" => Tag::PriorSe2,
             "EDGE_PRIOR_SE2_XY" => Tag::PriorSe2Xy,
             "EDGE_BEARING_SE2_XY" => Tag::BearingSe2Xy,
+            "PARAMS_SE3OFFSET" => Tag::ParamsSe3Offset,
+            "VERTEX_TRACKXYZ" => Tag::VertexTrackXyz,
+            "EDGE_SE3_TRACKXYZ" => Tag::EdgeSe3TrackXyz,
+            "EDGE_SE3_PRIOR" => Tag::EdgeSe3Prior,
             _ => return None,
         })
     }
@@ -174,6 +182,16 @@ impl Tag {
             ),
             Tag::PriorSe2Xy => (6, "id x y and 3 information entries I11 I12 I22"),
             Tag::BearingSe2Xy => (4, "i l bearing and its information"),
+            Tag::ParamsSe3Offset => (8, "id x y z qx qy qz qw"),
+            Tag::VertexTrackXyz => (4, "id x y z"),
+            Tag::EdgeSe3TrackXyz => (
+                12,
+                "i l offset_id x y z and 6 information entries I11 I12 I13 I22 I23 I33",
+            ),
+            Tag::EdgeSe3Prior => (
+                30,
+                "id offset_id x y z qx qy qz qw and 21 upper-triangle information entries",
+            ),
         }
     }
 }
@@ -285,6 +303,7 @@ fn parse_lines(
     let mut vertices: Vec<Vertex> = Vec::new();
     let mut edges: Vec<Edge> = Vec::new();
     let mut fixed: Vec<u64> = Vec::new();
+    let mut offsets: Vec<SensorOffset> = Vec::new();
     let mut tag_counts: BTreeMap<String, usize> = BTreeMap::new();
     let mut unknown_tags: BTreeMap<String, usize> = BTreeMap::new();
     let mut first_unknown_line: BTreeMap<String, usize> = BTreeMap::new();
@@ -473,6 +492,69 @@ fn parse_lines(
                     line: number,
                 });
             }
+            Tag::ParamsSe3Offset => {
+                let pose = line.numbers::<7>(2, "the offset")?;
+                if quaternion_norm(&pose) < 1e-12 {
+                    return Err(line.error(
+                        6,
+                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                    ));
+                }
+                let id = line.id(1)?;
+                if let Some(first) = offsets.iter().find(|o| o.id == id) {
+                    return Err(line.error(
+                        2,
+                        format!(
+                            "duplicate PARAMS_SE3OFFSET id {id} (first defined at line {})",
+                            first.line
+                        ),
+                    ));
+                }
+                offsets.push(SensorOffset {
+                    id,
+                    pose,
+                    line: number,
+                });
+            }
+            Tag::VertexTrackXyz => {
+                vertices.push(Vertex {
+                    id: line.id(1)?,
+                    value: VertexValue::XYZ(line.numbers::<3>(2, "the point")?),
+                    line: number,
+                });
+            }
+            Tag::EdgeSe3TrackXyz => {
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE3XYZ {
+                        offset: line.id(3)?,
+                        point: line.numbers::<3>(4, "the point")?,
+                        information: line.numbers::<6>(7, "an information entry")?,
+                    },
+                    line: number,
+                });
+            }
+            Tag::EdgeSe3Prior => {
+                let pose = line.numbers::<7>(3, "the pose")?;
+                if quaternion_norm(&pose) < 1e-12 {
+                    return Err(line.error(
+                        7,
+                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                    ));
+                }
+                let id = line.id(1)?;
+                edges.push(Edge {
+                    from: id,
+                    to: id,
+                    measurement: Measurement::PriorSE3 {
+                        offset: line.id(2)?,
+                        pose,
+                        information: line.numbers::<21>(10, "an information entry")?,
+                    },
+                    line: number,
+                });
+            }
             Tag::BearingRange => {
                 let [bearing, range, sigma_bearing, sigma_range] =
                     line.numbers::<4>(3, "the sighting")?;
@@ -596,7 +678,7 @@ fn parse_lines(
             for (id, want) in [(e.from, expected.0), (e.to, expected.1)] {
                 match vertex_line.get(&id) {
                     // A landmark without a vertex line starts at its first sighting.
-                    None if want == "XY" => {}
+                    None if want == "XY" || want == "XYZ" => {}
                     None => {
                         return Err(LoadError::Parse {
                             path: path.to_owned(),
@@ -619,6 +701,18 @@ fn parse_lines(
                 }
             }
         }
+        if let Some(offset) = e.measurement.offset_parameter()
+            && !offsets.iter().any(|o| o.id == offset)
+        {
+            return Err(LoadError::Parse {
+                path: path.to_owned(),
+                line: e.line,
+                column: 1,
+                message: format!(
+                    "the edge refers to sensor offset {offset}, but no PARAMS_SE3OFFSET line defines it"
+                ),
+            });
+        }
         if e.from == e.to && !e.measurement.is_prior() {
             return Err(LoadError::Parse {
                 path: path.to_owned(),
@@ -631,7 +725,10 @@ fn parse_lines(
             Measurement::SE2 { information, .. } => is_positive_definite::<3>(information),
             Measurement::SE3 { information, .. } => is_positive_definite::<6>(information),
             Measurement::SE2XY { information, .. } => is_positive_definite::<2>(information),
-            Measurement::PriorSE2 { information, .. } => is_positive_definite::<3>(information),
+            Measurement::PriorSE2 { information, .. } | Measurement::SE3XYZ { information, .. } => {
+                is_positive_definite::<3>(information)
+            }
+            Measurement::PriorSE3 { information, .. } => is_positive_definite::<6>(information),
             Measurement::PriorSE2XY { information, .. } => is_positive_definite::<2>(information),
             Measurement::BearingSE2XY { information, .. } => *information > 0.0,
             Measurement::BearingRange { .. } => true, // positive deviations, checked on reading
@@ -647,8 +744,12 @@ fn parse_lines(
                     Measurement::SE2 { information, .. } => repair_information::<3>(information),
                     Measurement::SE3 { information, .. } => repair_information::<6>(information),
                     Measurement::SE2XY { information, .. } => repair_information::<2>(information),
-                    Measurement::PriorSE2 { information, .. } => {
+                    Measurement::PriorSE2 { information, .. }
+                    | Measurement::SE3XYZ { information, .. } => {
                         repair_information::<3>(information)
+                    }
+                    Measurement::PriorSE3 { information, .. } => {
+                        repair_information::<6>(information)
                     }
                     Measurement::PriorSE2XY { information, .. } => {
                         repair_information::<2>(information)
@@ -699,6 +800,7 @@ fn parse_lines(
     Ok((
         Dataset {
             format,
+            offsets,
             vertices,
             edges: kept,
             fixed,

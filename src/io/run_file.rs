@@ -179,6 +179,7 @@ pub fn run_to_dataset(run: &SimRun) -> Dataset {
         }
     }
     Dataset {
+        offsets: Vec::new(),
         format: Format::G2o,
         vertices,
         edges,

@@ -29,6 +29,7 @@ fn variable_value(v: &Variable) -> Option<VertexValue> {
     match v {
         Variable::Pose2(p) => Some(VertexValue::SE2([p.t.x, p.t.y, p.theta])),
         Variable::Point2(p) => Some(VertexValue::XY([p.x, p.y])),
+        Variable::Point3(p) => Some(VertexValue::XYZ([p.x, p.y, p.z])),
         Variable::Pose3(p) => {
             let q = p.rotation;
             Some(VertexValue::SE3([
@@ -41,7 +42,6 @@ fn variable_value(v: &Variable) -> Option<VertexValue> {
                 q.w,
             ]))
         }
-        _ => None,
     }
 }
 
@@ -57,6 +57,11 @@ fn write_vertex(w: &mut dyn Write, format: Format, id: u64, value: &VertexValue)
         (Format::G2o, VertexValue::SE2(p)) => writeln!(w, "VERTEX_SE2 {id} {}", join(p)),
         (Format::G2o, VertexValue::SE3(p)) => writeln!(w, "VERTEX_SE3:QUAT {id} {}", join(p)),
         (Format::G2o, VertexValue::XY(p)) => writeln!(w, "VERTEX_XY {id} {}", join(p)),
+        (Format::G2o, VertexValue::XYZ(p)) => writeln!(w, "VERTEX_TRACKXYZ {id} {}", join(p)),
+        (Format::Toro, VertexValue::XYZ(_)) => Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            "TORO has no 3D point vertices (VERTEX_TRACKXYZ): write g2o instead",
+        )),
         (Format::Toro, VertexValue::XY(_)) => Err(io::Error::new(
             io::ErrorKind::InvalidInput,
             "TORO has no landmark vertices (VERTEX_XY): write g2o instead",
@@ -93,6 +98,17 @@ pub fn write_dataset(
     values: Option<&Values>,
     format: Format,
 ) -> io::Result<()> {
+    if !dataset.offsets.is_empty() {
+        if format != Format::G2o {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "only g2o has sensor offsets (PARAMS_SE3OFFSET): write g2o instead",
+            ));
+        }
+        for o in &dataset.offsets {
+            writeln!(w, "PARAMS_SE3OFFSET {} {}", o.id, join(&o.pose))?;
+        }
+    }
     if dataset.vertices.is_empty()
         && let Some(values) = values
     {
@@ -221,10 +237,38 @@ pub fn write_dataset(
                 join(&[*bearing, *information])
             )?,
             (
+                Format::G2o,
+                Measurement::SE3XYZ {
+                    offset,
+                    point,
+                    information,
+                },
+            ) => writeln!(
+                w,
+                "EDGE_SE3_TRACKXYZ {a} {b} {offset} {} {}",
+                join(point),
+                join(information)
+            )?,
+            (
+                Format::G2o,
+                Measurement::PriorSE3 {
+                    offset,
+                    pose,
+                    information,
+                },
+            ) => writeln!(
+                w,
+                "EDGE_SE3_PRIOR {a} {offset} {} {}",
+                join(pose),
+                join(information)
+            )?,
+            (
                 Format::Toro | Format::Isam,
                 Measurement::PriorSE2 { .. }
                 | Measurement::PriorSE2XY { .. }
-                | Measurement::BearingSE2XY { .. },
+                | Measurement::BearingSE2XY { .. }
+                | Measurement::SE3XYZ { .. }
+                | Measurement::PriorSE3 { .. },
             ) => {
                 return Err(io::Error::new(
                     io::ErrorKind::InvalidInput,

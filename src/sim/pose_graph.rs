@@ -104,6 +104,7 @@ fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
         })
         .collect();
     Dataset {
+        offsets: Vec::new(),
         format: Format::G2o,
         vertices,
         edges,
@@ -218,6 +219,7 @@ fn sphere(poses: usize, rng: &mut StdRng) -> Dataset {
         })
         .collect();
     Dataset {
+        offsets: Vec::new(),
         format: Format::G2o,
         vertices,
         edges,
