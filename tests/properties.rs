@@ -89,6 +89,7 @@ fn random_graph() -> impl Strategy<Value = Dataset> {
             }
             Dataset {
                 format: Format::G2o,
+                offsets: Vec::new(),
                 vertices,
                 edges,
                 fixed: vec![0],
