@@ -50,19 +50,21 @@ fn seif_without_sparsification_equals_ekf_slam() {
     );
 }
 
+/// With the default bounded active set (8 landmarks, while about 10 are in view per step),
+/// SEIF's trajectory error stays within 2.5× EKF-SLAM's on every one of ten runs, and about
+/// equal on average.
 #[test]
 fn sparse_seif_stays_close_to_ekf_slam() {
     let mut ratios = Vec::new();
-    for seed in 1..=3 {
-        let run = world(60, 600, seed);
+    for seed in 1..=10 {
+        let run = world(100, 1000, seed);
         let ekf = accuracy_of(&run, &run_ekf(&run, Correspondence::Known));
-        let seif_trace = run_seif(&run, SeifOptions::default());
-        let seif = accuracy_of(&run, &seif_trace);
+        let seif = accuracy_of(&run, &run_seif(&run, SeifOptions::default()));
         ratios.push(seif / ekf);
     }
     let mean_ratio = ratios.iter().sum::<f64>() / ratios.len() as f64;
     assert!(
-        mean_ratio < 2.0,
+        ratios.iter().all(|&r| r < 2.5) && mean_ratio < 1.25,
         "SEIF/EKF trajectory error ratios {ratios:?}"
     );
 }

@@ -316,7 +316,12 @@ impl EkfSlam {
     }
 
     /// The EKF correction with the sighting of mapped landmark `k`.
+    /// Skipped (false) when the landmark is predicted too close to linearise
+    /// ([`RangeBearingNoise::linearisable`]).
     fn correct_with(&mut self, k: usize, z: &RangeBearing, p: &Prediction) -> bool {
+        if !self.noise.linearisable(&p.z) {
+            return false;
+        }
         let q = self.noise.covariance();
         let nu = innovation(z, &p.z);
         if let Some(s_inv) = p.s.try_inverse() {

@@ -305,6 +305,7 @@ impl Seif {
     /// The measurement updates of one step (known correspondences), then sparsification and
     /// mean recovery. Returns what was done with each sighting.
     pub fn correct(&mut self, observations: &[Observation]) -> Vec<Association> {
+        self.relax_observed(observations);
         let decisions = observations
             .iter()
             .map(|o| {
@@ -353,6 +354,9 @@ impl Seif {
         let Some(q_inv) = self.noise.covariance().try_inverse() else {
             return false;
         };
+        if !self.noise.linearisable(&predicted) {
+            return false;
+        }
         let nu = Vector2::new(
             z.range - predicted.range,
             wrap_angle(z.bearing - predicted.bearing),
@@ -462,6 +466,24 @@ impl Seif {
                     self.relax_robot();
                 }
             }
+        }
+    }
+
+    /// Relaxes the landmarks about to be observed, and the robot, so that a landmark seen again
+    /// after a passive spell is linearised at a current mean rather than a stale one.
+    fn relax_observed(&mut self, observations: &[Observation]) {
+        let MeanRecovery::Relaxation { sweeps, .. } = self.options.recovery else {
+            return;
+        };
+        let seen: Vec<usize> = observations
+            .iter()
+            .filter_map(|o| o.landmark.and_then(|id| self.index_of.get(&id).copied()))
+            .collect();
+        for _ in 0..sweeps {
+            for &k in &seen {
+                self.relax_landmark(k);
+            }
+            self.relax_robot();
         }
     }
 

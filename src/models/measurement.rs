@@ -26,7 +26,18 @@ pub struct RangeBearingNoise {
     pub sigma_bearing: f64,
 }
 
+/// Predicted ranges below this many range deviations are not linearised by the filters: the
+/// bearing's Jacobian grows as `1/r`, so a landmark the robot (nearly) stands on gives an
+/// information of order `1/(σ_φ r)²` along a direction its linearisation gets wrong.
+pub const MIN_LINEARISED_RANGE_SIGMAS: f64 = 3.0;
+
 impl RangeBearingNoise {
+    /// Whether a sighting predicted at `predicted` is far enough to be linearised
+    /// (range above [`MIN_LINEARISED_RANGE_SIGMAS`] range deviations).
+    pub fn linearisable(&self, predicted: &RangeBearing) -> bool {
+        predicted.range > MIN_LINEARISED_RANGE_SIGMAS * self.sigma_range
+    }
+
     pub fn covariance(&self) -> Matrix2<f64> {
         Matrix2::new(
             self.sigma_range.powi(2),
