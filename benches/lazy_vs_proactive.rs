@@ -61,7 +61,11 @@ fn bench(c: &mut Criterion) {
         group.bench_function(BenchmarkId::new("seif_step", n), |b| {
             b.iter_batched(
                 || seif.clone(),
-                |mut s| advance(&mut s, &last.motion, &observed),
+                // Returned, so that criterion drops the state outside the timed region.
+                |mut s| {
+                    advance(&mut s, &last.motion, &observed);
+                    s
+                },
                 BatchSize::LargeInput,
             )
         });
@@ -85,7 +89,10 @@ fn bench(c: &mut Criterion) {
         group.bench_function(BenchmarkId::new("ekf_step", n), |b| {
             b.iter_batched(
                 || ekf.clone(),
-                |mut e| advance(&mut e, &last.motion, &observed),
+                |mut e| {
+                    advance(&mut e, &last.motion, &observed);
+                    e
+                },
                 BatchSize::LargeInput,
             )
         });

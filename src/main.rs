@@ -147,6 +147,10 @@ struct OptimizeArgs {
     solver: Algorithm,
     #[arg(long, default_value_t = 100)]
     max_iterations: usize,
+    /// LM's starting damping, relative to diag(H): tiny (Gauss-Newton steps) suits a good
+    /// guess; larger (g2o starts near 1e-5) takes shorter first steps from a poor one.
+    #[arg(long, default_value_t = Options::default().initial_lambda)]
+    initial_lambda: f64,
     #[arg(long, value_enum, default_value_t = Initialisation::None)]
     init: Initialisation,
     #[arg(long, value_enum, default_value_t = ResidualConvention::G2o)]
@@ -272,6 +276,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         covariances,
         schur,
         non_finite,
+        initial_lambda,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
@@ -329,6 +334,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         max_iterations,
         time_limit_s: time_limit,
         elimination: *schur,
+        initial_lambda: *initial_lambda,
         non_finite: *non_finite,
         ..Options::default()
     };

@@ -535,3 +535,45 @@ fn g2o_3d_points_priors_and_sensor_offsets() {
     let e = parse_err("PARAMS_SE3OFFSET 0 0 0 0 0 0 0 0\nVERTEX_SE3:QUAT 0 0 0 0 0 0 0 1\n");
     assert!(e.contains("zero norm"), "{e}");
 }
+
+/// iSAM's `POINT3`: points are numbered apart from poses (here point 1 and pose 1 both exist),
+/// so point `p` becomes vertex `1 + max pose id + p`; written back as iSAM the numbers return,
+/// and as g2o the points are seen through an identity `PARAMS_SE3OFFSET`.
+#[test]
+fn isam_point3_has_its_own_numbering() {
+    let text = "EDGE3 0 1 1 0 0 0 0 0.1 10 0 0 0 0 0 10 0 0 0 0 10 0 0 0 20 0 0 20 0 20\n\
+                POINT3 1 1 2 0.5 -1 3 0 0 3 0 3\nPOINT3 0 1 3 0.5 -1 3 0 0 3 0 3\n";
+    let (dataset, _) = parse(text).unwrap();
+    assert_eq!(dataset.format, Format::Isam);
+    assert_eq!(dataset.isam_point_base(), 2);
+    assert!(
+        dataset.edges[1..].iter().all(|e| e.to == 3),
+        "point 1 is vertex 3"
+    );
+    let mut p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    assert_eq!(p.values.len(), 3);
+    tether::solve::optimize(&p.graph, &mut p.values, &p.fixed, &Default::default()).unwrap();
+    let isam = write(&dataset, Format::Isam);
+    assert!(isam.contains("POINT3 1 1 2 0.5 -1 3 0 0 3 0 3"), "{isam}");
+    let (again, _) = parse(&isam).unwrap();
+    assert_eq!(again.edges[1..], dataset.edges[1..]);
+    let mut g2o = Vec::new();
+    io::write_dataset(&mut g2o, &dataset, Some(&p.values), Format::G2o).unwrap();
+    let g2o = String::from_utf8(g2o).unwrap();
+    assert!(
+        g2o.starts_with("PARAMS_SE3OFFSET 0 0 0 0 0 0 0 1\n"),
+        "{g2o}"
+    );
+    assert!(
+        g2o.contains("VERTEX_TRACKXYZ 3 ")
+            && g2o.contains("EDGE_SE3_TRACKXYZ 1 3 0 2 0.5 -1 9 0 0 9 0 9"),
+        "{g2o}"
+    );
+    let (from_g2o, _) = parse(&g2o).unwrap();
+    let q = io::build_problem(&from_g2o, tether::factors::ResidualConvention::G2o).unwrap();
+    let (a, b) = (
+        p.graph.chi2(&p.values).unwrap(),
+        q.graph.chi2(&p.values).unwrap(),
+    );
+    assert!((a - b).abs() <= 1e-12 * a.max(1.0), "{a} vs {b}");
+}

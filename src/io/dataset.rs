@@ -91,6 +91,13 @@ pub enum Measurement {
         point: [f64; 3],
         information: [f64; 6],
     },
+    /// iSAM's `POINT3 i p x y z` + square-root information: a 3D point in the frame of pose `i`
+    /// (no sensor offset). iSAM numbers points apart from poses, so the reader gives point `p`
+    /// the id [`Dataset::isam_point_base`] `+ p`; information over `[x, y, z]`.
+    PointInPose3 {
+        point: [f64; 3],
+        information: [f64; 6],
+    },
     /// g2o `EDGE_SE3_PRIOR id offset x y z qx qy qz qw I(21)`: an absolute pose of the sensor at
     /// offset `offset` on the pose (unary).
     PriorSE3 {
@@ -171,7 +178,8 @@ impl Measurement {
         match self {
             Measurement::SE2 { information, .. }
             | Measurement::PriorSE2 { information, .. }
-            | Measurement::SE3XYZ { information, .. } => {
+            | Measurement::SE3XYZ { information, .. }
+            | Measurement::PointInPose3 { information, .. } => {
                 Some(symmetric_from_upper::<3>(information))
             }
             _ => None,
@@ -217,6 +225,7 @@ impl Measurement {
                 | Measurement::BearingRange { .. }
                 | Measurement::BearingSE2XY { .. }
                 | Measurement::SE3XYZ { .. }
+                | Measurement::PointInPose3 { .. }
         )
     }
 
@@ -233,7 +242,10 @@ impl Measurement {
     pub fn is_3d(&self) -> bool {
         matches!(
             self,
-            Measurement::SE3 { .. } | Measurement::SE3XYZ { .. } | Measurement::PriorSE3 { .. }
+            Measurement::SE3 { .. }
+                | Measurement::SE3XYZ { .. }
+                | Measurement::PriorSE3 { .. }
+                | Measurement::PointInPose3 { .. }
         )
     }
 
@@ -256,7 +268,7 @@ impl Measurement {
             | Measurement::BearingRange { .. }
             | Measurement::BearingSE2XY { .. } => ("SE2", "XY"),
             Measurement::PriorSE2 { .. } | Measurement::PriorSE2XY { .. } => ("SE2", "SE2"),
-            Measurement::SE3XYZ { .. } => ("SE3", "XYZ"),
+            Measurement::SE3XYZ { .. } | Measurement::PointInPose3 { .. } => ("SE3", "XYZ"),
             Measurement::PriorSE3 { .. } => ("SE3", "SE3"),
         }
     }
@@ -293,6 +305,11 @@ pub struct Dataset {
 }
 
 impl Dataset {
+    /// The id of iSAM point 0: one past the largest pose id of the relative-pose edges.
+    pub fn isam_point_base(&self) -> u64 {
+        isam_point_base(&self.edges)
+    }
+
     pub fn is_3d(&self) -> bool {
         self.edges
             .first()
@@ -307,6 +324,20 @@ impl Dataset {
                 )
             })
     }
+}
+
+pub(crate) fn isam_point_base(edges: &[Edge]) -> u64 {
+    edges
+        .iter()
+        .filter(|e| {
+            matches!(
+                e.measurement,
+                Measurement::SE2 { .. } | Measurement::SE3 { .. }
+            )
+        })
+        .map(|e| e.from.max(e.to) + 1)
+        .max()
+        .unwrap_or(0)
 }
 
 /// What to do with an information matrix that is not positive definite.

@@ -121,6 +121,16 @@ pub fn build_problem(
                     info,
                 ));
             }
+            Measurement::PointInPose3 { point, .. } => {
+                let info = e.measurement.information3().expect("3D point measurement");
+                graph.add(PointInPoseSE3::new(
+                    i,
+                    j,
+                    Vector3::new(point[0], point[1], point[2]),
+                    SE3::identity(),
+                    info,
+                ));
+            }
             Measurement::PriorSE3 { offset, pose, .. } => {
                 let info = e.measurement.information6().expect("SE3 prior");
                 graph.add(PriorSE3::with_offset(
@@ -193,10 +203,15 @@ fn initialise_landmarks(dataset: &Dataset, offset_of: &dyn Fn(u64) -> SE3, value
         if values.contains(Key(e.to)) {
             continue;
         }
-        if let Measurement::SE3XYZ { offset, point, .. } = e.measurement {
+        let point3 = match e.measurement {
+            Measurement::SE3XYZ { offset, point, .. } => Some((offset_of(offset), point)),
+            Measurement::PointInPose3 { point, .. } => Some((SE3::identity(), point)),
+            _ => None,
+        };
+        if let Some((offset, point)) = point3 {
             if let Some(x) = values.get(Key(e.from)).and_then(|v| v.as_pose3()).copied() {
                 let z = Vector3::new(point[0], point[1], point[2]);
-                let l = x.compose(&offset_of(offset)).act(&z);
+                let l = x.compose(&offset).act(&z);
                 values.insert(Key(e.to), Variable::Point3(l));
             }
             continue;

@@ -99,6 +99,7 @@ enum Tag {
     VertexTrackXyz,
     EdgeSe3TrackXyz,
     EdgeSe3Prior,
+    Point3,
 }
 
 impl Tag {
@@ -125,6 +126,7 @@ impl Tag {
             "VERTEX_TRACKXYZ" => Tag::VertexTrackXyz,
             "EDGE_SE3_TRACKXYZ" => Tag::EdgeSe3TrackXyz,
             "EDGE_SE3_PRIOR" => Tag::EdgeSe3Prior,
+            "POINT3" => Tag::Point3,
             _ => return None,
         })
     }
@@ -139,7 +141,7 @@ impl Tag {
     }
 
     fn is_isam(self) -> bool {
-        matches!(self, Tag::Odometry | Tag::Landmark)
+        matches!(self, Tag::Odometry | Tag::Landmark | Tag::Point3)
     }
 
     /// Number of fields after the tag, and what they are.
@@ -187,6 +189,10 @@ impl Tag {
             Tag::EdgeSe3TrackXyz => (
                 12,
                 "i l offset_id x y z and 6 information entries I11 I12 I13 I22 I23 I33",
+            ),
+            Tag::Point3 => (
+                11,
+                "i p x y z and 6 square-root information entries sxx sxy sxz syy syz szz",
             ),
             Tag::EdgeSe3Prior => (
                 30,
@@ -312,6 +318,8 @@ fn parse_lines(
     // EDGE2/EDGE3 information entries, interpreted once the file's format is known.
     let mut pending2: Vec<(usize, [f64; 6])> = Vec::new();
     let mut pending3: Vec<(usize, [f64; 21])> = Vec::new();
+    // POINT3 edges, whose point numbers get their own id range once the poses are known.
+    let mut isam_points: Vec<usize> = Vec::new();
     for item in lines {
         let (number, raw) = item?;
         let raw = raw.trim_end_matches(['\n', '\r']);
@@ -535,6 +543,19 @@ fn parse_lines(
                     line: number,
                 });
             }
+            Tag::Point3 => {
+                let raw = line.numbers::<6>(6, "a square-root information entry")?;
+                isam_points.push(edges.len());
+                edges.push(Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?, // iSAM's point number, moved past the poses below
+                    measurement: Measurement::PointInPose3 {
+                        point: line.numbers::<3>(3, "the point")?,
+                        information: information_from_sqrt::<3, 6>(&raw),
+                    },
+                    line: number,
+                });
+            }
             Tag::EdgeSe3Prior => {
                 let pose = line.numbers::<7>(3, "the pose")?;
                 if quaternion_norm(&pose) < 1e-12 {
@@ -625,6 +646,18 @@ fn parse_lines(
                 _ => [raw[0], raw[1], raw[4], raw[2], raw[5], raw[3]],
             };
         }
+    }
+    let point_base = super::dataset::isam_point_base(&edges);
+    for k in isam_points {
+        edges[k].to = edges[k]
+            .to
+            .checked_add(point_base)
+            .ok_or_else(|| LoadError::Parse {
+                path: path.to_owned(),
+                line: edges[k].line,
+                column: 3,
+                message: "the point number does not fit beside the pose ids".into(),
+            })?;
     }
     for (k, raw) in pending3 {
         if let (Format::Isam, Measurement::SE3 { information, .. }) =
@@ -725,7 +758,9 @@ fn parse_lines(
             Measurement::SE2 { information, .. } => is_positive_definite::<3>(information),
             Measurement::SE3 { information, .. } => is_positive_definite::<6>(information),
             Measurement::SE2XY { information, .. } => is_positive_definite::<2>(information),
-            Measurement::PriorSE2 { information, .. } | Measurement::SE3XYZ { information, .. } => {
+            Measurement::PriorSE2 { information, .. }
+            | Measurement::SE3XYZ { information, .. }
+            | Measurement::PointInPose3 { information, .. } => {
                 is_positive_definite::<3>(information)
             }
             Measurement::PriorSE3 { information, .. } => is_positive_definite::<6>(information),
@@ -745,7 +780,8 @@ fn parse_lines(
                     Measurement::SE3 { information, .. } => repair_information::<6>(information),
                     Measurement::SE2XY { information, .. } => repair_information::<2>(information),
                     Measurement::PriorSE2 { information, .. }
-                    | Measurement::SE3XYZ { information, .. } => {
+                    | Measurement::SE3XYZ { information, .. }
+                    | Measurement::PointInPose3 { information, .. } => {
                         repair_information::<3>(information)
                     }
                     Measurement::PriorSE3 { information, .. } => {

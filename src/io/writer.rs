@@ -98,6 +98,17 @@ pub fn write_dataset(
     values: Option<&Values>,
     format: Format,
 ) -> io::Result<()> {
+    // iSAM's offset-free points become g2o points seen through an identity sensor offset.
+    let identity_offset = (format == Format::G2o
+        && dataset
+            .edges
+            .iter()
+            .any(|e| matches!(e.measurement, Measurement::PointInPose3 { .. })))
+    .then(|| dataset.offsets.iter().map(|o| o.id + 1).max().unwrap_or(0));
+    if let Some(id) = identity_offset {
+        writeln!(w, "PARAMS_SE3OFFSET {id} 0 0 0 0 0 0 1")?;
+    }
+    let point_base = dataset.isam_point_base();
     if !dataset.offsets.is_empty() {
         if format != Format::G2o {
             return Err(io::Error::new(
@@ -262,6 +273,26 @@ pub fn write_dataset(
                 join(pose),
                 join(information)
             )?,
+            (Format::Isam, Measurement::PointInPose3 { point, information }) => writeln!(
+                w,
+                "POINT3 {a} {} {} {}",
+                b - point_base,
+                join(point),
+                join(&sqrt_information::<3, 6>(information)?)
+            )?,
+            (Format::G2o, Measurement::PointInPose3 { point, information }) => writeln!(
+                w,
+                "EDGE_SE3_TRACKXYZ {a} {b} {} {} {}",
+                identity_offset.expect("set when the dataset has such points"),
+                join(point),
+                join(information)
+            )?,
+            (Format::Toro, Measurement::PointInPose3 { .. }) => {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "TORO has no 3D point edges (POINT3): write g2o or iSAM instead",
+                ));
+            }
             (
                 Format::Toro | Format::Isam,
                 Measurement::PriorSE2 { .. }
