@@ -29,6 +29,7 @@ fn seif_without_sparsification_equals_ekf_slam() {
     let options = SeifOptions {
         active_landmarks: None,
         recovery: MeanRecovery::Exact,
+        ..SeifOptions::default()
     };
     let mut seif = Seif::new(&run.true_poses[0], &prior, noise, options).unwrap();
     let ekf_trace = run_steps(&mut ekf, true, &steps);
@@ -72,4 +73,43 @@ fn sparse_seif_stays_close_to_ekf_slam() {
 fn accuracy_of(run: &tether::sim::SimRun, trace: &tether::filter::FilterTrace) -> f64 {
     let truth: Vec<_> = run.true_poses.clone();
     accuracy(&trace.poses, &truth, &[], &[]).ate
+}
+
+/// With unknown correspondences and 5 % clutter, SEIF's maximum-likelihood association (the
+/// EKF's gate and provisional list, with `S` from SEIF's local information) stays precise, uses
+/// most sightings, and keeps the trajectory close to SEIF with known correspondences.
+#[test]
+fn seif_with_unknown_correspondences_associates_reliably() {
+    use tether::filter::AssociationOptions;
+    let config = SimConfig {
+        landmarks: 40,
+        steps: 400,
+        seed: 7,
+        clutter: 0.05,
+        ..SimConfig::default()
+    };
+    let run = simulate(&config);
+    let association = AssociationOptions {
+        max_range: config.max_range,
+        field_of_view: config.field_of_view,
+        ..AssociationOptions::default()
+    };
+    let unknown = run_seif(
+        &run,
+        SeifOptions {
+            correspondence: Correspondence::MaximumLikelihood(association),
+            ..SeifOptions::default()
+        },
+    );
+    let known = run_seif(&run, SeifOptions::default());
+    let s = unknown.stats;
+    assert!(s.clutter_sightings > 0);
+    assert!(s.precision() > 0.97 && s.recall() > 0.8, "{s:?}");
+    let (a, b) = (accuracy_of(&run, &unknown), accuracy_of(&run, &known));
+    eprintln!(
+        "precision {:.4} recall {:.4}, ATE unknown {a:.4} m, known {b:.4} m",
+        s.precision(),
+        s.recall()
+    );
+    assert!(a < 2.0 * b, "ATE unknown {a} vs known {b}");
 }

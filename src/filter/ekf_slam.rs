@@ -16,6 +16,7 @@
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
+use super::association::{ProvisionalList, ProvisionalOutcome, innovation, nearest};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
 
@@ -71,15 +72,6 @@ pub struct MapLandmark {
     /// The external id (known correspondences) or a running number (unknown).
     pub id: usize,
     existence: i32,
-}
-
-#[derive(Clone, Copy, Debug)]
-struct Provisional {
-    position: Vector2<f64>,
-    covariance: Matrix2<f64>,
-    sightings: usize,
-    last_seen: usize,
-    id: usize,
 }
 
 /// What the filter did with one sighting; landmarks are named by their id (a provisional
@@ -192,11 +184,10 @@ pub struct EkfSlam {
     mean: DVector<f64>,
     covariance: DMatrix<f64>,
     landmarks: Vec<MapLandmark>,
-    provisional: Vec<Provisional>,
+    provisional: ProvisionalList,
     noise: RangeBearingNoise,
     correspondence: Correspondence,
     step: usize,
-    next_id: usize,
     created: usize,
     removed: usize,
     /// Normalised innovation squared `νᵀ S⁻¹ ν` of every correction so far.
@@ -209,13 +200,6 @@ struct Prediction {
     hx: Matrix2x3<f64>,
     hm: Matrix2<f64>,
     s: Matrix2<f64>,
-}
-
-fn innovation(z: &RangeBearing, predicted: &RangeBearing) -> Vector2<f64> {
-    Vector2::new(
-        z.range - predicted.range,
-        wrap_angle(z.bearing - predicted.bearing),
-    )
 }
 
 impl EkfSlam {
@@ -232,11 +216,10 @@ impl EkfSlam {
             mean: DVector::from_column_slice(initial.to_vector().as_slice()),
             covariance,
             landmarks: Vec::new(),
-            provisional: Vec::new(),
+            provisional: ProvisionalList::default(),
             noise,
             correspondence,
             step: 0,
-            next_id: 0,
             created: 0,
             removed: 0,
             nis: Vec::new(),
@@ -400,15 +383,15 @@ impl EkfSlam {
             .map(|&id| MapLandmark { id, existence: 1 })
             .collect();
         let next_id = ids.iter().max().map_or(0, |m| m + 1);
+        let provisional = ProvisionalList::numbered_from(next_id);
         Self {
             mean,
             covariance,
             landmarks,
-            provisional: Vec::new(),
+            provisional,
             noise,
             correspondence,
             step: 0,
-            next_id,
             created: 0,
             removed: 0,
             nis: Vec::new(),
@@ -493,20 +476,14 @@ impl EkfSlam {
         let mut decisions = Vec::with_capacity(observations.len());
         for o in observations {
             // Nearest mapped landmark in Mahalanobis distance.
-            let mut best: Option<(usize, f64, Prediction)> = None;
-            for k in 0..self.landmarks.len() {
-                let Some(p) = self.predict_sighting(k) else {
-                    continue;
-                };
-                let Some(s_inv) = p.s.try_inverse() else {
-                    continue;
-                };
-                let nu = innovation(&o.z, &p.z);
-                let d2 = (nu.transpose() * s_inv * nu)[(0, 0)];
-                if best.as_ref().is_none_or(|(_, b, _)| d2 < *b) {
-                    best = Some((k, d2, p));
-                }
-            }
+            let best = nearest(
+                &o.z,
+                (0..self.landmarks.len()).filter_map(|k| {
+                    self.predict_sighting(k)
+                        .map(|p| (k, p.z, p.s, p))
+                        .map(|(k, z, s, p)| (k, p, z, s))
+                }),
+            );
             let best_d2 = best.as_ref().map(|(_, d, _)| *d).unwrap_or(f64::INFINITY);
             if let Some((k, d2, p)) = best
                 && d2 < options.gate
@@ -534,70 +511,26 @@ impl EkfSlam {
         decisions
     }
 
-    /// Matches a sighting against the provisional list, promoting or creating as needed.
+    /// Matches a sighting against the provisional list, mapping a confirmed landmark.
     fn match_provisional(&mut self, o: &Observation, options: &AssociationOptions) -> Association {
         let x = Vector3::new(self.mean[0], self.mean[1], self.mean[2]);
-        let rr = self.pose_covariance();
-        let q = self.noise.covariance();
-        let mut best: Option<(usize, f64)> = None;
-        for (i, p) in self.provisional.iter().enumerate() {
-            let Some((zp, hx, hm)) = range_bearing(&x, &p.position) else {
-                continue;
-            };
-            let s = hx * rr * hx.transpose() + hm * p.covariance * hm.transpose() + q;
-            let Some(s_inv) = s.try_inverse() else {
-                continue;
-            };
-            let nu = innovation(&o.z, &zp);
-            let d2 = (nu.transpose() * s_inv * nu)[(0, 0)];
-            if d2 < options.gate && best.is_none_or(|(_, b)| d2 < b) {
-                best = Some((i, d2));
+        let (rr, q) = (self.pose_covariance(), self.noise.covariance());
+        match self
+            .provisional
+            .observe(&o.z, &x, &rr, &q, self.step, options)
+        {
+            ProvisionalOutcome::Matched(id) => Association::Provisional(id),
+            ProvisionalOutcome::Confirmed(id) => {
+                self.add_landmark(&o.z, id);
+                Association::Provisional(id)
             }
-        }
-        match best {
-            Some((i, _)) => {
-                let label = self.provisional[i].id;
-                // Refine the provisional position as a 2D Kalman update (robot taken as known).
-                let p = &mut self.provisional[i];
-                if let Some((zp, hx, hm)) = range_bearing(&x, &p.position) {
-                    let s = hm * p.covariance * hm.transpose() + hx * rr * hx.transpose() + q;
-                    if let Some(s_inv) = s.try_inverse() {
-                        let k = p.covariance * hm.transpose() * s_inv;
-                        p.position += k * innovation(&o.z, &zp);
-                        p.covariance = (Matrix2::identity() - k * hm) * p.covariance;
-                    }
-                }
-                p.sightings += 1;
-                p.last_seen = self.step;
-                if p.sightings >= options.confirmations {
-                    let id = p.id;
-                    self.provisional.remove(i);
-                    self.add_landmark(&o.z, id);
-                }
-                Association::Provisional(label)
-            }
-            None => {
-                let (m, jx, jz) = inverse_range_bearing(&x, &o.z);
-                let covariance = jx * rr * jx.transpose() + jz * q * jz.transpose();
-                let id = self.next_id;
-                self.next_id += 1;
-                self.provisional.push(Provisional {
-                    position: m,
-                    covariance,
-                    sightings: 1,
-                    last_seen: self.step,
-                    id,
-                });
-                Association::New(id)
-            }
+            ProvisionalOutcome::Started(id) => Association::New(id),
         }
     }
 
     /// Existence counters and the provisional timeout.
     fn forget(&mut self, seen: &[bool], options: &AssociationOptions) {
-        let step = self.step;
-        self.provisional
-            .retain(|p| step - p.last_seen <= options.provisional_timeout);
+        self.provisional.forget(self.step, options);
         for k in (0..seen.len()).rev() {
             if seen[k] {
                 continue;

@@ -1,5 +1,6 @@
 //! Online ("proactive") SLAM estimators over the same `models/` as the graph factors.
 
+mod association;
 mod ekf_slam;
 mod runner;
 mod seif;

@@ -181,7 +181,7 @@ pub fn run_ekf_steps(
 /// covariance, so the known start gets a standard deviation of 1 µm / 1 µrad.
 pub const SEIF_INITIAL_VARIANCE: f64 = 1e-12;
 
-/// Runs SEIF (known correspondences) from `initial` over `steps`.
+/// Runs SEIF from `initial` over `steps`.
 pub fn run_seif_steps(
     initial: &SE2,
     noise: RangeBearingNoise,
@@ -190,7 +190,11 @@ pub fn run_seif_steps(
 ) -> FilterTrace {
     let prior = Matrix3::identity() * SEIF_INITIAL_VARIANCE;
     let mut seif = Seif::new(initial, &prior, noise, options).expect("the prior is invertible");
-    run_steps(&mut seif, true, steps)
+    run_steps(
+        &mut seif,
+        options.correspondence == Correspondence::Known,
+        steps,
+    )
 }
 
 /// The steps of a simulated run, with the run's own noise models.
@@ -209,7 +213,7 @@ pub fn simulated_steps(run: &SimRun) -> Vec<FilterStep> {
         .collect()
 }
 
-/// Runs SEIF over a simulated run (known correspondences).
+/// Runs SEIF over a simulated run.
 pub fn run_seif(run: &SimRun, options: SeifOptions) -> FilterTrace {
     run_seif_steps(
         &run.true_poses[0],

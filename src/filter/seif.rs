@@ -24,7 +24,8 @@ use std::collections::{BTreeMap, HashMap};
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::ekf_slam::{Association, Observation};
+use super::association::{ProvisionalList, ProvisionalOutcome, nearest};
+use super::ekf_slam::{Association, AssociationOptions, Correspondence, Observation};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
 
@@ -46,11 +47,15 @@ pub struct SeifOptions {
     /// The largest number of active landmarks (`None`: no sparsification).
     pub active_landmarks: Option<usize>,
     pub recovery: MeanRecovery,
+    /// Known landmark ids, or maximum-likelihood association (`SEIF_correspondence_test`) with
+    /// the EKF's gate and provisional list.
+    pub correspondence: Correspondence,
 }
 
 impl Default for SeifOptions {
     fn default() -> Self {
         Self {
+            correspondence: Correspondence::Known,
             active_landmarks: Some(8),
             recovery: MeanRecovery::Relaxation {
                 sweeps: 2,
@@ -81,6 +86,7 @@ pub struct Seif {
     options: SeifOptions,
     step: usize,
     next_passive: usize,
+    provisional: ProvisionalList,
 }
 
 /// `0.5 (M + Mᵀ)`.
@@ -131,6 +137,7 @@ impl Seif {
             options,
             step: 0,
             next_passive: 0,
+            provisional: ProvisionalList::default(),
         })
     }
 
@@ -203,6 +210,30 @@ impl Seif {
         Some((chol.solve(&xi), chol.inverse()))
     }
 
+    /// `(Ω_SS)⁻¹` for `S` = the robot and `landmarks` (sorted, distinct): the covariance of
+    /// those variables conditioned on all the others at their means.
+    fn conditional_covariance(&self, landmarks: &[usize]) -> Option<DMatrix<f64>> {
+        let n = 3 + 2 * landmarks.len();
+        let mut omega = DMatrix::zeros(n, n);
+        omega.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.omega_xx);
+        for (a, &k) in landmarks.iter().enumerate() {
+            let o = 3 + 2 * a;
+            if let Some(l) = self.robot_links.get(&k) {
+                omega.fixed_view_mut::<3, 2>(0, o).copy_from(l);
+                omega.fixed_view_mut::<2, 3>(o, 0).copy_from(&l.transpose());
+            }
+            omega
+                .fixed_view_mut::<2, 2>(o, o)
+                .copy_from(&self.omega_mm[k]);
+            for (b, &j) in landmarks.iter().enumerate() {
+                if let Some(l) = self.landmark_links[k].get(&j) {
+                    omega.fixed_view_mut::<2, 2>(o, 3 + 2 * b).copy_from(l);
+                }
+            }
+        }
+        omega.cholesky().map(|c| c.inverse())
+    }
+
     /// The robot's covariance conditioned on the landmarks outside its Markov blanket (the
     /// active landmarks and their neighbours), as the chapter's local covariance recovery
     /// does: `[(Ω_BB)⁻¹]_xx`. Smaller than the true marginal when the map is correlated.
@@ -213,27 +244,31 @@ impl Seif {
         }
         blanket.sort_unstable();
         blanket.dedup();
-        let n = 3 + 2 * blanket.len();
-        let mut omega = DMatrix::zeros(n, n);
-        omega.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.omega_xx);
-        for (a, &k) in blanket.iter().enumerate() {
-            let o = 3 + 2 * a;
-            if let Some(l) = self.robot_links.get(&k) {
-                omega.fixed_view_mut::<3, 2>(0, o).copy_from(l);
-                omega.fixed_view_mut::<2, 3>(o, 0).copy_from(&l.transpose());
-            }
-            omega
-                .fixed_view_mut::<2, 2>(o, o)
-                .copy_from(&self.omega_mm[k]);
-            for (b, &j) in blanket.iter().enumerate() {
-                if let Some(l) = self.landmark_links[k].get(&j) {
-                    omega.fixed_view_mut::<2, 2>(o, 3 + 2 * b).copy_from(l);
-                }
-            }
+        self.conditional_covariance(&blanket)
+            .map_or_else(Matrix3::zeros, |c| c.fixed_view::<3, 3>(0, 0).into_owned())
+    }
+
+    /// `SEIF_correspondence_test`'s prediction of a sighting of landmark `k`: `ẑ` and
+    /// `S = H Σ Hᵀ + Q` with `Σ` over the robot and `k` conditioned outside the robot's and
+    /// `k`'s blanket (the active landmarks).
+    fn predicted_sighting(&self, k: usize) -> Option<(RangeBearing, Matrix2<f64>)> {
+        let (z, hx, hm) = range_bearing(&self.mu_x, &self.mu_m[k])?;
+        let mut set: Vec<usize> = self.robot_links.keys().copied().collect();
+        if !set.contains(&k) {
+            set.push(k);
         }
-        omega.cholesky().map_or_else(Matrix3::zeros, |c| {
-            c.inverse().fixed_view::<3, 3>(0, 0).into_owned()
-        })
+        set.sort_unstable();
+        let sigma = self.conditional_covariance(&set)?;
+        let o = 3 + 2 * set.iter().position(|&j| j == k).expect("k is in the set");
+        let rr: Matrix3<f64> = sigma.fixed_view::<3, 3>(0, 0).into_owned();
+        let rk: Matrix3x2<f64> = sigma.fixed_view::<3, 2>(0, o).into_owned();
+        let kk: Matrix2<f64> = sigma.fixed_view::<2, 2>(o, o).into_owned();
+        let s = hx * rr * hx.transpose()
+            + hx * rk * hm.transpose()
+            + hm * rk.transpose() * hx.transpose()
+            + hm * kk * hm.transpose()
+            + self.noise.covariance();
+        Some((z, s))
     }
 
     fn add_landmark_link(&mut self, k: usize, j: usize, block: &Matrix2<f64>) {
@@ -305,8 +340,20 @@ impl Seif {
     /// The measurement updates of one step (known correspondences), then sparsification and
     /// mean recovery. Returns what was done with each sighting.
     pub fn correct(&mut self, observations: &[Observation]) -> Vec<Association> {
+        let decisions = match self.options.correspondence {
+            Correspondence::Known => self.correct_known(observations),
+            Correspondence::MaximumLikelihood(options) => {
+                self.correct_unknown(observations, &options)
+            }
+        };
+        self.sparsify();
+        self.recover_mean();
+        decisions
+    }
+
+    fn correct_known(&mut self, observations: &[Observation]) -> Vec<Association> {
         self.relax_observed(observations);
-        let decisions = observations
+        observations
             .iter()
             .map(|o| {
                 let Some(id) = o.landmark else {
@@ -318,9 +365,49 @@ impl Seif {
                     _ => Association::Ignored,
                 }
             })
-            .collect();
-        self.sparsify();
-        self.recover_mean();
+            .collect()
+    }
+
+    /// Maximum-likelihood association: the nearest landmark within the sensor's reach (in
+    /// Mahalanobis distance, gated), else the provisional list shared with EKF-SLAM.
+    fn correct_unknown(
+        &mut self,
+        observations: &[Observation],
+        options: &AssociationOptions,
+    ) -> Vec<Association> {
+        let reach = options.max_range + 2.0;
+        let mut decisions = Vec::with_capacity(observations.len());
+        for o in observations {
+            let candidates = (0..self.mu_m.len())
+                .filter(|&k| (self.mu_m[k] - self.mu_x.xy()).norm() < reach)
+                .filter_map(|k| self.predicted_sighting(k).map(|(z, s)| (k, (), z, s)));
+            let best = nearest(&o.z, candidates);
+            let d2 = best.as_ref().map_or(f64::INFINITY, |b| b.1);
+            let decision = match best {
+                Some((k, d2, ())) if d2 < options.gate => match self.update(k, &o.z) {
+                    true => Association::Mapped(self.ids[k]),
+                    false => Association::Ignored,
+                },
+                _ if d2 < options.new_landmark => Association::Ignored,
+                _ => {
+                    let (rr, q) = (self.pose_covariance(), self.noise.covariance());
+                    let x = self.mu_x;
+                    match self
+                        .provisional
+                        .observe(&o.z, &x, &rr, &q, self.step, options)
+                    {
+                        ProvisionalOutcome::Matched(id) => Association::Provisional(id),
+                        ProvisionalOutcome::Confirmed(id) => {
+                            self.add_landmark(&o.z, id);
+                            Association::Provisional(id)
+                        }
+                        ProvisionalOutcome::Started(id) => Association::New(id),
+                    }
+                }
+            };
+            decisions.push(decision);
+        }
+        self.provisional.forget(self.step, options);
         decisions
     }
 
