@@ -1,6 +1,7 @@
 //! Lazy against proactive SLAM on one simulated run: EKF-SLAM, SEIF and GraphSLAM get the
-//! same controls and sightings (known correspondences) and the same models, and are scored
-//! against the same ground truth.
+//! same controls and sightings and the same models, and are scored against the same ground
+//! truth. The filters associate by the known ids or by maximum likelihood; GraphSLAM's graph is
+//! built from the known ids.
 
 use nalgebra::{Matrix3, Vector2};
 use serde::{Deserialize, Serialize};
@@ -52,10 +53,22 @@ pub struct MethodResult {
 }
 
 /// What the comparison needs beyond the run.
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CompareOptions {
     pub seif: SeifOptions,
     pub graph: GraphSlamOptions,
+    /// How the filters associate sightings (GraphSLAM's graph always uses the known ids).
+    pub correspondence: Correspondence,
+}
+
+impl Default for CompareOptions {
+    fn default() -> Self {
+        Self {
+            seif: SeifOptions::default(),
+            graph: GraphSlamOptions::default(),
+            correspondence: Correspondence::Known,
+        }
+    }
 }
 
 fn median_and_max(times: &[f64]) -> (f64, f64) {
@@ -131,8 +144,15 @@ pub fn compare(
         .iter()
         .map(|&method| {
             let estimate = match method {
-                Method::Ekf => run_ekf(run, Correspondence::Known).into(),
-                Method::Seif => run_seif(run, options.seif).into(),
+                Method::Ekf => run_ekf(run, options.correspondence).into(),
+                Method::Seif => run_seif(
+                    run,
+                    SeifOptions {
+                        correspondence: options.correspondence,
+                        ..options.seif
+                    },
+                )
+                .into(),
                 Method::Graph => {
                     let trace = graph_slam(run, &options.graph)?;
                     Estimate {

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 use tether::compare::{CompareOptions, Method, MethodResult, compare};
-use tether::filter::SeifOptions;
+use tether::filter::{AssociationOptions, Correspondence, SeifOptions};
 use tether::graph_slam::GraphSlamOptions;
 use tether::io::{self, Chart, SvgPlot};
 use tether::sim::{LandmarkLayout, SimConfig, TrajectoryShape, simulate};
@@ -32,6 +32,13 @@ pub struct CompareArgs {
     /// GraphSLAM: re-optimise every K steps (incremental) instead of once at the end.
     #[arg(long)]
     every: Option<usize>,
+    /// Spurious sightings as a fraction of the real ones.
+    #[arg(long, default_value_t = 0.0)]
+    clutter: f64,
+    /// The filters associate by maximum likelihood instead of the known ids (GraphSLAM keeps
+    /// the ids).
+    #[arg(long)]
+    unknown_correspondences: bool,
     #[arg(long)]
     report: Option<PathBuf>,
     /// Ground truth, each method's trajectory and landmarks, and the position error over time.
@@ -56,6 +63,7 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
         layout: args.layout,
         trajectory: args.trajectory,
         size: args.size,
+        clutter: args.clutter,
         ..SimConfig::default()
     };
     let run = simulate(&config);
@@ -68,13 +76,27 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
             reoptimise_every: args.every,
             ..GraphSlamOptions::default()
         },
+        correspondence: if args.unknown_correspondences {
+            Correspondence::MaximumLikelihood(AssociationOptions {
+                max_range: config.max_range,
+                field_of_view: config.field_of_view,
+                ..AssociationOptions::default()
+            })
+        } else {
+            Correspondence::Known
+        },
     };
     let results = compare(&run, &args.methods, &options).map_err(|e| e.to_string())?;
     println!(
-        "{} landmarks, {} steps, seed {} (known correspondences; SEIF active set {}; GraphSLAM {})",
+        "{} landmarks, {} steps, seed {} ({} correspondences for the filters; SEIF active set {}; GraphSLAM {})",
         config.landmarks,
         config.steps,
         config.seed,
+        if args.unknown_correspondences {
+            "unknown"
+        } else {
+            "known"
+        },
         args.active,
         args.every.map_or("batch".to_string(), |k| format!(
             "re-optimised every {k} steps"
