@@ -153,6 +153,9 @@ struct OptimizeArgs {
     initial_lambda: f64,
     #[arg(long, value_enum, default_value_t = Initialisation::None)]
     init: Initialisation,
+    /// `--init incremental`: poses added between re-optimisations.
+    #[arg(long, default_value_t = 200)]
+    init_every: usize,
     #[arg(long, value_enum, default_value_t = ResidualConvention::G2o)]
     residual: ResidualConvention,
     /// What to do with information matrices that are not positive definite.
@@ -277,6 +280,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         schur,
         non_finite,
         initial_lambda,
+        init_every,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
@@ -321,6 +325,22 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
                 .map_err(|e| format!("{}: {e}", input.display()))?,
         ),
+        Initialisation::Incremental => {
+            let stage_options = Options {
+                algorithm: solver,
+                ..Options::default()
+            };
+            let (values, report) =
+                io::incremental_initialisation(&dataset, residual, &stage_options, *init_every)
+                    .map_err(|e| format!("{}: {e}", input.display()))?;
+            say!(
+                "incremental initialisation: {} stages of {} poses, {} iterations",
+                report.stages,
+                init_every,
+                report.iterations
+            );
+            Some(values)
+        }
     };
     for (key, value) in poses.iter().flat_map(|p| p.iter()) {
         problem.values.insert(key, *value);

@@ -441,3 +441,28 @@ fn gtsam_bearing_range_example_reaches_gtsam_optimum() {
         }
     }
 }
+
+/// Victoria Park from iSAM's odometry is non-convex: plain LM ends in a poor minimum (g2o's LM
+/// too: 503459 on the same file), while growing the graph in pose order and re-optimising every
+/// 500 poses reaches the minimum g2o 2.3 then confirms, 6184.120626 (g2o started from tether's
+/// result moves by 2e-12), at a fraction of plain LM's cost.
+#[test]
+fn victoria_park_from_the_incremental_initialisation() {
+    let Some(path) = shared_dataset("isam/victoriaPark.txt") else {
+        return;
+    };
+    let dataset = load(&path);
+    let options = Options::default();
+    let (values, report) =
+        io::incremental_initialisation(&dataset, ResidualConvention::G2o, &options, 500).unwrap();
+    assert_eq!(report.stages, 13);
+    let mut p = problem(&dataset, ResidualConvention::G2o);
+    p.values = values;
+    let s = optimize(&p.graph, &mut p.values, &p.fixed, &options).unwrap();
+    assert!(s.converged && s.iterations <= 6, "{s}");
+    assert!(
+        relative_difference(s.final_chi2, 6184.120626) < 1e-8,
+        "{}",
+        s.final_chi2
+    );
+}

@@ -419,3 +419,47 @@ fn non_finite_factors_are_errors_or_dropped_on_request() {
         );
     }
 }
+
+/// The incremental initialisation of a recorded graph (a simulated run written as a g2o pose +
+/// landmark graph) ends, after the final batch solve, at the batch optimum, whatever the stage
+/// length.
+#[test]
+fn incremental_initialisation_reaches_the_batch_optimum() {
+    let run = tether::sim::simulate(&tether::sim::SimConfig {
+        landmarks: 30,
+        steps: 300,
+        seed: 2,
+        ..tether::sim::SimConfig::default()
+    });
+    let dataset = io::run_to_dataset(&run);
+    let batch = {
+        let mut p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+        optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap()
+    };
+    for every in [25, 100, 1000] {
+        let (values, report) = io::incremental_initialisation(
+            &dataset,
+            ResidualConvention::G2o,
+            &Options::default(),
+            every,
+        )
+        .unwrap();
+        // Stages end at every, 2·every, … before the last of the 301 poses.
+        assert_eq!(report.stages, 300 / every, "every {every}");
+        let mut p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+        p.values = values;
+        let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+        assert!(
+            (s.final_chi2 - batch.final_chi2).abs() < 1e-6 * batch.final_chi2,
+            "every {every}: {} vs {}",
+            s.final_chi2,
+            batch.final_chi2
+        );
+        assert!(
+            s.initial_chi2 <= batch.initial_chi2,
+            "every {every}: start {} vs dead reckoning {}",
+            s.initial_chi2,
+            batch.initial_chi2
+        );
+    }
+}

@@ -36,4 +36,7 @@ pub enum Initialisation {
     Odometry,
     /// Chordal rotation initialisation, then translations.
     Chordal,
+    /// Grow the graph in pose-id order and re-optimise every `--init-every` poses
+    /// ([`crate::io::incremental_initialisation`]); for recorded runs with landmarks.
+    Incremental,
 }

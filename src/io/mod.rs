@@ -10,6 +10,7 @@ mod atomic;
 mod course_log;
 mod dataset;
 mod error;
+mod incremental;
 mod outliers;
 mod problem;
 mod reader;
@@ -24,6 +25,7 @@ pub use dataset::{
     Vertex, VertexValue,
 };
 pub use error::LoadError;
+pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use outliers::add_false_loop_closures;
 pub use problem::{
     Objectives, Problem, ProblemError, build_problem, initial_values_from_vertices, objectives,
