@@ -463,3 +463,46 @@ fn incremental_initialisation_reaches_the_batch_optimum() {
         );
     }
 }
+
+/// A `Solver` keeps its symbolic analysis across solves on the same structure: a second solve
+/// from other values costs no analysis and reaches the same optimum as a fresh `optimize`; a graph
+/// of another structure is refused.
+#[test]
+fn solver_reuses_its_analysis_while_the_structure_stays() {
+    use tether::solve::Solver;
+    let p = generated(PoseGraphWorld::Manhattan, 300, ResidualConvention::G2o);
+    let options = Options::default();
+    let mut solver = Solver::new(&p.graph, &p.values, &p.fixed, &options).unwrap();
+    let mut first = p.values.clone();
+    let a = solver
+        .solve(&p.graph, &mut first, &options, &mut |_| {})
+        .unwrap();
+    assert!(a.symbolic_s > 0.0 && a.converged);
+    // Start again from a perturbed copy of the optimum.
+    let mut second = first.clone();
+    for v in second.variables_mut() {
+        *v = v.retract(&[0.05, -0.03, 0.02]);
+    }
+    let b = solver
+        .solve(&p.graph, &mut second, &options, &mut |_| {})
+        .unwrap();
+    assert_eq!(b.symbolic_s, 0.0, "the analysis is reused");
+    let mut fresh = second.clone();
+    let c = optimize(&p.graph, &mut fresh, &p.fixed, &options).unwrap();
+    assert!(b.converged && (b.final_chi2 - c.final_chi2).abs() < 1e-9 * c.final_chi2);
+    assert!((b.final_chi2 - a.final_chi2).abs() < 1e-6 * a.final_chi2);
+    // Another structure: one more edge.
+    let mut grown = generated(PoseGraphWorld::Manhattan, 300, ResidualConvention::G2o).graph;
+    let keys = p.values.keys().to_vec();
+    grown.add(BetweenSE2::new(
+        keys[0],
+        keys[9],
+        SE2::identity(),
+        Matrix3::identity(),
+        ResidualConvention::G2o,
+    ));
+    assert!(matches!(
+        solver.solve(&grown, &mut second, &options, &mut |_| {}),
+        Err(SolveError::StructureChanged)
+    ));
+}

@@ -49,6 +49,10 @@ pub enum SolveError {
     NothingToOptimise,
     #[error("variable {key} is held fixed (or is the gauge), so it has no marginal covariance")]
     FixedVariable { key: Key },
+    #[error(
+        "the graph's structure (factors, their variables or the variables) is not the one the solver was built for"
+    )]
+    StructureChanged,
     #[error(transparent)]
     Linear(#[from] LinearError),
 }
@@ -160,6 +164,29 @@ impl Workspace {
             normal,
             plan,
             dropped: vec![false; graph.len()],
+        })
+    }
+
+    /// Whether `graph` and `values` have the structure this workspace was built for: the same
+    /// variables (count and kinds) and factors naming the same variables in the same order.
+    fn matches(&self, graph: &FactorGraph, values: &Values) -> bool {
+        if graph.len() != self.slots.len()
+            || values.len() != self.normal.dims().len()
+            || values
+                .variables()
+                .iter()
+                .zip(self.normal.dims())
+                .any(|(v, &d)| v.dim() != d)
+        {
+            return false;
+        }
+        let mut indices = self.var_indices.iter();
+        graph.factors().all(|f| {
+            f.keys().iter().all(|&k| {
+                values
+                    .index_of(k)
+                    .is_some_and(|i| indices.next() == Some(&i))
+            })
         })
     }
 
@@ -429,16 +456,112 @@ pub fn optimize_with(
     options: &Options,
     on_iteration: &mut dyn FnMut(&IterationRecord),
 ) -> Result<Summary, SolveError> {
+    Solver::new(graph, values, fixed, options)?.solve(graph, values, options, on_iteration)
+}
+
+/// A solver bound to one graph's structure — its factors, the variables each one names, the
+/// fixed set and the gauge. [`Solver::new`] builds the pattern of `H`, the ordering and the
+/// symbolic factorisation once; every [`Solver::solve`] on a graph of that structure (new
+/// values, new measurements or information, other robust kernels) reuses them and does only
+/// numeric work.
+pub struct Solver {
+    ws: Workspace,
+    chol: LinearSolver,
+    all_fixed: Vec<Key>,
+    gauge_fixed: Vec<Key>,
+    components: usize,
+    /// The analysis time, reported by the first solve.
+    symbolic_s: Option<f64>,
+}
+
+impl Solver {
+    pub fn new(
+        graph: &FactorGraph,
+        values: &Values,
+        fixed: &[Key],
+        options: &Options,
+    ) -> Result<Self, SolveError> {
+        let start = Instant::now();
+        let (all_fixed, gauge_fixed, components) = choose_gauge(graph, values, fixed);
+        let ws = Workspace::new(graph, values, &all_fixed)?;
+        let eliminable: Vec<bool> = values
+            .variables()
+            .iter()
+            .map(|v| matches!(v, Variable::Point2(_) | Variable::Point3(_)))
+            .collect();
+        let chol = LinearSolver::analyse(&ws.normal, &eliminable, options.elimination)?;
+        Ok(Self {
+            ws,
+            chol,
+            all_fixed,
+            gauge_fixed,
+            components,
+            symbolic_s: Some(start.elapsed().as_secs_f64()),
+        })
+    }
+
+    /// Minimises over `values` (updated in place) on a graph of the structure the solver was
+    /// built for; [`SolveError::StructureChanged`] otherwise.
+    pub fn solve(
+        &mut self,
+        graph: &FactorGraph,
+        values: &mut Values,
+        options: &Options,
+        on_iteration: &mut dyn FnMut(&IterationRecord),
+    ) -> Result<Summary, SolveError> {
+        if !self.ws.matches(graph, values) {
+            return Err(SolveError::StructureChanged);
+        }
+        let symbolic_s = self.symbolic_s.take().unwrap_or(0.0);
+        let (ws, chol) = (&mut self.ws, &mut self.chol);
+        ws.dropped.fill(false);
+        let (all_fixed, gauge_fixed, components) = (
+            self.all_fixed.clone(),
+            self.gauge_fixed.clone(),
+            self.components,
+        );
+        iterate(
+            graph,
+            values,
+            options,
+            on_iteration,
+            ws,
+            chol,
+            Analysis {
+                all_fixed,
+                gauge_fixed,
+                components,
+                symbolic_s,
+            },
+        )
+    }
+}
+
+/// What the analysis decided, for the summary.
+struct Analysis {
+    all_fixed: Vec<Key>,
+    gauge_fixed: Vec<Key>,
+    components: usize,
+    symbolic_s: f64,
+}
+
+/// The GN / LM iterations on an analysed workspace.
+fn iterate(
+    graph: &FactorGraph,
+    values: &mut Values,
+    options: &Options,
+    on_iteration: &mut dyn FnMut(&IterationRecord),
+    ws: &mut Workspace,
+    chol: &mut LinearSolver,
+    analysis: Analysis,
+) -> Result<Summary, SolveError> {
     let start = Instant::now();
-    let (all_fixed, gauge_fixed, components) = choose_gauge(graph, values, fixed);
-    let mut ws = Workspace::new(graph, values, &all_fixed)?;
-    let eliminable: Vec<bool> = values
-        .variables()
-        .iter()
-        .map(|v| matches!(v, Variable::Point2(_) | Variable::Point3(_)))
-        .collect();
-    let mut chol = LinearSolver::analyse(&ws.normal, &eliminable, options.elimination)?;
-    let symbolic_s = start.elapsed().as_secs_f64();
+    let Analysis {
+        all_fixed,
+        gauge_fixed,
+        components,
+        symbolic_s,
+    } = analysis;
 
     let mut current: Vec<Variable> = values.variables().to_vec();
     let mut candidate = current.clone();
@@ -630,7 +753,7 @@ pub fn optimize_with(
         records,
         symbolic_s,
         time: total,
-        total_s: start.elapsed().as_secs_f64(),
+        total_s: symbolic_s + start.elapsed().as_secs_f64(),
     })
 }
 
