@@ -6,7 +6,7 @@
 use nalgebra::{Matrix3, Vector2};
 use serde::{Deserialize, Serialize};
 
-use crate::eval::{Accuracy, accuracy, pose_nees};
+use crate::eval::{Accuracy, accuracy, median_and_max, pose_nees_series};
 use crate::filter::{Correspondence, FilterTrace, SeifOptions, run_ekf, run_seif};
 use crate::geometry::SE2;
 use crate::graph_slam::{GraphSlamOptions, graph_slam};
@@ -71,15 +71,6 @@ impl Default for CompareOptions {
     }
 }
 
-fn median_and_max(times: &[f64]) -> (f64, f64) {
-    let mut sorted = times.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    (
-        sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
-        sorted.last().copied().unwrap_or(0.0),
-    )
-}
-
 /// What every method hands to the scoring.
 struct Estimate {
     poses: Vec<SE2>,
@@ -106,14 +97,7 @@ impl From<FilterTrace> for Estimate {
 }
 
 fn score(run: &SimRun, method: Method, e: Estimate) -> MethodResult {
-    let nees: Vec<f64> = e
-        .poses
-        .iter()
-        .zip(&e.covariances)
-        .zip(&run.true_poses)
-        .skip(1)
-        .filter_map(|((p, c), t)| pose_nees(p, c, t))
-        .collect();
+    let nees = pose_nees_series(&e.poses, &e.covariances, &run.true_poses);
     let (step_median_s, step_max_s) = median_and_max(&e.step_times);
     MethodResult {
         method,

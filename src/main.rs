@@ -7,7 +7,9 @@ use std::time::Instant;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 
-use tether::eval::{Accuracy, accuracy, align_se2, average_chi_square_band, pose_nees};
+use tether::eval::{
+    Accuracy, accuracy, align_se2, average_chi_square_band, median_and_max, pose_nees_series,
+};
 use tether::factors::ResidualConvention;
 use tether::filter::{
     AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
@@ -783,12 +785,7 @@ fn run_filter(
         .iter()
         .filter_map(|(t, m, _)| t.map(|t| (t, *m)))
         .collect();
-    let mut times = trace.step_times.clone();
-    times.sort_by(f64::total_cmp);
-    let (median, max) = (
-        times.get(times.len() / 2).copied().unwrap_or(0.0),
-        times.last().copied().unwrap_or(0.0),
-    );
+    let (median, max) = median_and_max(&trace.step_times);
     let label = if unknown {
         "unknown (maximum likelihood)"
     } else {
@@ -802,14 +799,7 @@ fn run_filter(
     let (mut acc, mut nees, mut band, mut world_rmse) = (None, None, None, None);
     if let Some(run) = &run {
         let a = accuracy(&trace.poses, &run.true_poses, &mapped, &run.landmarks);
-        let values: Vec<f64> = trace
-            .poses
-            .iter()
-            .zip(&trace.pose_covariances)
-            .zip(&run.true_poses)
-            .skip(1)
-            .filter_map(|((p, c), t)| pose_nees(p, c, t))
-            .collect();
+        let values = pose_nees_series(&trace.poses, &trace.pose_covariances, &run.true_poses);
         let avg = values.iter().sum::<f64>() / values.len().max(1) as f64;
         let b = average_chi_square_band(3.0, values.len().max(1));
         say!(

@@ -170,6 +170,32 @@ pub fn pose_nees(estimate: &SE2, covariance: &nalgebra::Matrix3<f64>, truth: &SE
         .map(|inv| (e.transpose() * inv * e)[(0, 0)])
 }
 
+/// The pose NEES of every step after the first (the first pose is known), skipping steps whose
+/// covariance cannot be inverted.
+pub fn pose_nees_series(
+    poses: &[SE2],
+    covariances: &[nalgebra::Matrix3<f64>],
+    truth: &[SE2],
+) -> Vec<f64> {
+    poses
+        .iter()
+        .zip(covariances)
+        .zip(truth)
+        .skip(1)
+        .filter_map(|((p, c), t)| pose_nees(p, c, t))
+        .collect()
+}
+
+/// `(median, max)` of a set of durations (0 for an empty one).
+pub fn median_and_max(times: &[f64]) -> (f64, f64) {
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    (
+        sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
+        sorted.last().copied().unwrap_or(0.0),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
