@@ -156,6 +156,13 @@ impl SparseCholesky {
     pub fn factor_len(&self) -> usize {
         self.l_values.len()
     }
+
+    /// A flop estimate of one numeric factorisation, `Σ_j c_j² ≈ nnz(L)² / n` (the column counts
+    /// `c_j` replaced by their mean): what the choice of elimination compares.
+    pub fn flop_estimate(&self) -> f64 {
+        let n = self.forward.len().max(1) as f64;
+        (self.l_values.len() as f64).powi(2) / n
+    }
 }
 
 #[cfg(test)]

@@ -284,10 +284,10 @@ impl SchurComplement {
         Ok(Some(this))
     }
 
-    /// A lower bound of [`SchurComplement::cost_estimate`] that needs no plan: the entries
-    /// `H_pl H_ll⁻¹ H_lp` writes, `Σ_l D_l (D_l + 1) / 2` with `D_l` the scalar size of the
-    /// free neighbours of each free `eliminable` variable.
-    pub fn reduction_writes_bound(ne: &NormalEquations, eliminable: &[bool]) -> usize {
+    /// A lower bound of [`SchurComplement::cost_estimate`] that needs no plan: the flops of
+    /// `H_pl H_ll⁻¹ H_lp`, `Σ_l d_l D_l (D_l + 1) / 2` with `D_l` the scalar size of the free
+    /// neighbours of each free `eliminable` variable and `d_l` its own.
+    pub fn reduction_flops_bound(ne: &NormalEquations, eliminable: &[bool]) -> f64 {
         let mut neighbour_dims = vec![0usize; ne.dims().len()];
         for (j, neighbours) in ne.block_neighbours() {
             for &i in neighbours {
@@ -297,7 +297,7 @@ impl SchurComplement {
         }
         (0..ne.dims().len())
             .filter(|&v| eliminable[v] && ne.offset(v).is_some())
-            .map(|v| neighbour_dims[v] * (neighbour_dims[v] + 1) / 2)
+            .map(|v| (ne.dims()[v] * neighbour_dims[v] * (neighbour_dims[v] + 1) / 2) as f64)
             .sum()
     }
 
@@ -309,15 +309,21 @@ impl SchurComplement {
         }
     }
 
-    /// A work estimate for choosing between this and the full factorisation: the reduced
-    /// factor's size plus the entries the reduction writes.
-    pub fn cost_estimate(&self) -> usize {
-        self.cholesky.factor_len()
-            + self
-                .pairs
-                .iter()
-                .map(|p| self.edges[p.a].dim * self.edges[p.b].dim)
-                .sum::<usize>()
+    /// A flop estimate of one factorisation through the reduction, to compare with
+    /// [`SparseCholesky::flop_estimate`] of the full system: the reduced factor's plus the
+    /// reduction's `Σ_pairs d_a d_b d_l`.
+    pub fn cost_estimate(&self) -> f64 {
+        let reduction: usize = self
+            .eliminated
+            .iter()
+            .map(|l| {
+                self.pairs[l.pairs.0..l.pairs.1]
+                    .iter()
+                    .map(|p| self.edges[p.a].dim * self.edges[p.b].dim * l.dim)
+                    .sum::<usize>()
+            })
+            .sum();
+        self.cholesky.flop_estimate() + reduction as f64
     }
 
     /// The reduced system `S` (pose information with the landmarks marginalised out), as

@@ -31,7 +31,8 @@ pub enum LinearSolver {
 impl LinearSolver {
     /// Symbolic analysis of `ne`'s pattern; `eliminable[v]` marks the variables (landmarks)
     /// that may be eliminated. With [`Elimination::Auto`] both factorisations are analysed and
-    /// the one with the smaller work estimate (factor entries plus reduction writes) is kept.
+    /// the one with the smaller flop estimate (factorisation, plus the reduction's products) is
+    /// kept; the reduction is not even planned when its products alone cost more.
     pub fn analyse(
         ne: &NormalEquations,
         eliminable: &[bool],
@@ -47,11 +48,12 @@ impl LinearSolver {
             Elimination::Auto => {
                 let direct = SparseCholesky::analyse(ne)?;
                 // Skip planning the reduction when its writes alone outweigh the full factor.
-                if SchurComplement::reduction_writes_bound(ne, eliminable) >= direct.factor_len() {
+                if SchurComplement::reduction_flops_bound(ne, eliminable) >= direct.flop_estimate()
+                {
                     return Ok(Self::Cholesky(direct));
                 }
                 Ok(match SchurComplement::analyse(ne, eliminable)? {
-                    Some(schur) if schur.cost_estimate() < direct.factor_len() => {
+                    Some(schur) if schur.cost_estimate() < direct.flop_estimate() => {
                         Self::Schur(schur)
                     }
                     _ => Self::Cholesky(direct),
