@@ -567,8 +567,8 @@ fn automatic_elimination_picks_the_cheaper_factorisation() {
         let l = truth[first].act(&Vector3::new(wobble(p) * 20.0, wobble(p + 5) * 40.0, 3.0));
         let key = Key((poses + p) as u64);
         values.insert(key, Variable::Point3(l + Vector3::repeat(wobble(p + 9))));
-        for k in first..first + 3 {
-            let z = truth[k].inverse().act(&l);
+        for (k, x) in truth.iter().enumerate().skip(first).take(3) {
+            let z = x.inverse().act(&l);
             graph.add(PointInPoseSE3::new(
                 Key(k as u64),
                 key,
