@@ -113,3 +113,31 @@ fn seif_with_unknown_correspondences_associates_reliably() {
     );
     assert!(a < 2.0 * b, "ATE unknown {a} vs known {b}");
 }
+
+/// Sparsification bounds the active set after every step, whatever the number in view.
+#[test]
+fn sparsification_bounds_the_active_landmarks() {
+    let run = world(60, 300, 2);
+    let steps = simulated_steps(&run);
+    let prior = Matrix3::from_diagonal_element(tether::filter::SEIF_INITIAL_VARIANCE);
+    let options = SeifOptions::default();
+    let limit = options.active_landmarks.unwrap();
+    let mut seif = Seif::new(
+        &run.true_poses[0],
+        &prior,
+        run.config.measurement_noise,
+        options,
+    )
+    .unwrap();
+    let mut most_in_view = 0;
+    for step in &steps {
+        let observed = tether::filter::observations(step, true);
+        most_in_view = most_in_view.max(observed.len());
+        tether::filter::advance(&mut seif, &step.motion, &observed);
+        assert!(seif.active_landmarks() <= limit);
+    }
+    assert!(
+        most_in_view > limit,
+        "the bound was exercised ({most_in_view} in view)"
+    );
+}

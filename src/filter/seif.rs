@@ -155,13 +155,6 @@ impl Seif {
         self.robot_links.len()
     }
 
-    /// Stored blocks: robot block, robot links, landmark diagonals and links (each direction).
-    pub fn stored_blocks(&self) -> usize {
-        1 + self.robot_links.len()
-            + self.omega_mm.len()
-            + self.landmark_links.iter().map(BTreeMap::len).sum::<usize>()
-    }
-
     /// Bytes held by the estimator's state (information blocks, ξ, μ), not counting map overhead.
     pub fn state_bytes(&self) -> usize {
         let f = std::mem::size_of::<f64>();

@@ -326,12 +326,6 @@ impl SchurComplement {
         self.cholesky.flop_estimate() + reduction as f64
     }
 
-    /// The reduced system `S` (pose information with the landmarks marginalised out), as
-    /// assembled by the last [`SchurComplement::factorize`].
-    pub fn reduced(&self) -> &NormalEquations {
-        &self.reduced
-    }
-
     pub fn factor_len(&self) -> usize {
         self.cholesky.factor_len()
     }
