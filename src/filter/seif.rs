@@ -16,8 +16,12 @@
 //!   `Ω̃ = Ω − Ω⁰_{·m₀}(Ω⁰_{m₀m₀})⁻¹Ω⁰_{m₀·} + Ω⁰_{·xm₀}(Ω⁰_{xm₀,xm₀})⁻¹Ω⁰_{xm₀·} − Ω_{·x}(Ω_xx)⁻¹Ω_{x·}`,
 //!   `ξ̃ = ξ + (Ω̃ − Ω) μ`, after which the robot–`m₀` links are zero and are dropped.
 //! - Mean recovery (`SEIF_update_state_estimate`): Gauss-Seidel relaxation
-//!   `μᵢ ← Ω_ii⁻¹ (ξᵢ − Σ_{j≠i} Ω_ij μⱼ)` over the robot, the active landmarks and a round-robin
-//!   share of the passive ones; or the exact `μ = Ω⁻¹ ξ` (dense, a reference for tests).
+//!   `μᵢ ← Ω_ii⁻¹ (ξᵢ − Σ_{j≠i} Ω_ij μⱼ)` over the robot, the active landmarks, the landmarks
+//!   about to be observed and a round-robin share of the passive ones; or the exact `μ = Ω⁻¹ ξ`
+//!   (dense, a reference for tests).
+//! - Unknown correspondences (`SEIF_correspondence_test`): `ẑ` and `S = H Σ Hᵀ + Q` with `Σ` the
+//!   covariance of the robot and the candidate conditioned outside the active set, then the
+//!   gate and provisional list shared with EKF-SLAM (`filter/association.rs`).
 
 use std::collections::{BTreeMap, HashMap};
 
