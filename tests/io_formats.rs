@@ -358,7 +358,11 @@ fn gtsam_bearing_range_lines() {
     let (dataset, report) = parse(text).unwrap();
     assert_eq!(dataset.format, Format::Toro);
     assert_eq!(report.tag_counts["BR"], 2);
-    assert_eq!(write(&dataset, Format::Toro), text, "round trip byte for byte");
+    assert_eq!(
+        write(&dataset, Format::Toro),
+        text,
+        "round trip byte for byte"
+    );
     let mut p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
     let start = p
         .values
