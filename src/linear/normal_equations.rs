@@ -51,6 +51,18 @@ impl NormalEquations {
         free: &[bool],
         factor_vars: impl Iterator<Item = &'a [usize]> + Clone,
     ) -> (Self, AssemblyPlan) {
+        let this = Self::pattern(dims, free, factor_vars.clone());
+        let plan = this.plan(factor_vars);
+        (this, plan)
+    }
+
+    /// The pattern alone, for a system whose values are written directly (the Schur
+    /// complement's reduced system) rather than assembled from factors.
+    pub(super) fn pattern<'a>(
+        dims: &[usize],
+        free: &[bool],
+        factor_vars: impl Iterator<Item = &'a [usize]>,
+    ) -> Self {
         let nv = dims.len();
         let mut offsets = vec![None; nv];
         let mut n = 0;
@@ -61,7 +73,7 @@ impl NormalEquations {
             }
         }
         let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); nv];
-        for vars in factor_vars.clone() {
+        for vars in factor_vars {
             for &a in vars {
                 for &b in vars {
                     if a > b && free[a] && free[b] {
@@ -94,16 +106,14 @@ impl NormalEquations {
         let nnz = row_idx.len();
         let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         let h = SparseColMat::new(symbolic, vec![0.0; nnz]);
-        let this = Self {
+        Self {
             offsets,
             dims: dims.to_vec(),
             neighbours,
             h,
             g: vec![0.0; n],
             diagonal_slots,
-        };
-        let plan = this.plan(factor_vars);
-        (this, plan)
+        }
     }
 
     /// The value index of entry (row 0 of variable `i`, column `c` of variable `j`), `i ≥ j`.

@@ -171,7 +171,7 @@ impl SchurComplement {
             }
         }
         let all_free = vec![true; reduced_dims.len()];
-        let (reduced, _) = NormalEquations::new(
+        let reduced = NormalEquations::pattern(
             &reduced_dims,
             &all_free,
             connections.iter().map(Vec::as_slice),
