@@ -3,7 +3,7 @@
 //! Model Jacobians are in world coordinates `(x, y, θ)`; a pose's right perturbation
 //! `x ⊞ δ` moves them by `blockdiag(R(θ), 1) δ`, so every pose block is multiplied by it.
 
-use nalgebra::{Matrix2, Matrix3, Vector2};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector2};
 
 use super::between::expect_pose2;
 use crate::geometry::wrap_angle;
@@ -159,6 +159,16 @@ impl Factor for OdometryFactor {
     }
 }
 
+/// `h(x, m)` of the pose in slot 0 and the point in slot 1, with `∂h/∂δ` for the pose's right
+/// perturbation and `∂h/∂m`: the one evaluation the range-bearing and bearing factors share.
+fn predicted_sighting(
+    vars: &[Variable],
+) -> Result<(RangeBearing, Matrix2x3<f64>, Matrix2<f64>), FactorError> {
+    let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
+    let (z, hx, hm) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
+    Ok((z, hx * x.coordinates_jacobian(), hm))
+}
+
 /// A range-bearing sighting of landmark `m` from pose `x`: `r = h(x, m) − z` (bearing wrapped).
 #[derive(Clone, Debug)]
 pub struct RangeBearingFactor {
@@ -180,6 +190,14 @@ impl RangeBearingFactor {
             information,
         }
     }
+
+    /// `h − z` with the bearing wrapped.
+    fn error(&self, predicted: &RangeBearing) -> [f64; 2] {
+        [
+            predicted.range - self.measurement.range,
+            wrap_angle(predicted.bearing - self.measurement.bearing),
+        ]
+    }
 }
 
 impl Factor for RangeBearingFactor {
@@ -193,12 +211,8 @@ impl Factor for RangeBearingFactor {
         self.information.as_slice()
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
-        let (z, _, _) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
-        r.copy_from_slice(&[
-            z.range - self.measurement.range,
-            wrap_angle(z.bearing - self.measurement.bearing),
-        ]);
+        let (z, _, _) = predicted_sighting(vars)?;
+        r.copy_from_slice(&self.error(&z));
         Ok(())
     }
     fn linearize(
@@ -207,13 +221,8 @@ impl Factor for RangeBearingFactor {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
-        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
-        let (z, hx, hm) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
-        r.copy_from_slice(&[
-            z.range - self.measurement.range,
-            wrap_angle(z.bearing - self.measurement.bearing),
-        ]);
-        let jx = hx * x.coordinates_jacobian();
+        let (z, jx, hm) = predicted_sighting(vars)?;
+        r.copy_from_slice(&self.error(&z));
         jacobian[..6].copy_from_slice(jx.as_slice());
         jacobian[6..].copy_from_slice(hm.as_slice());
         Ok(())
@@ -250,8 +259,7 @@ impl Factor for BearingFactor {
         &self.information
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
-        let (z, _, _) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
+        let (z, _, _) = predicted_sighting(vars)?;
         r[0] = wrap_angle(z.bearing - self.bearing);
         Ok(())
     }
@@ -261,11 +269,9 @@ impl Factor for BearingFactor {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
-        let (x, m) = (expect_pose2(vars, 0)?, expect_point2(vars, 1)?);
-        let (z, hx, hm) = range_bearing(&x.to_vector(), &m).ok_or(FactorError::NonFinite)?;
+        let (z, jx, hm) = predicted_sighting(vars)?;
         r[0] = wrap_angle(z.bearing - self.bearing);
-        let jx = hx.row(1) * x.coordinates_jacobian();
-        jacobian[..3].copy_from_slice(jx.as_slice());
+        jacobian[..3].copy_from_slice(jx.row(1).transpose().as_slice());
         jacobian[3..].copy_from_slice(hm.row(1).transpose().as_slice());
         Ok(())
     }
