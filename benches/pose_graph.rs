@@ -1,6 +1,7 @@
 //! Pose-graph optimisation benches: reading a file and a full Gauss-Newton / LM solve from the
 //! file's guess, on the generated datasets in datasets/ and (when present) the public ones in
-//! ../shared/datasets. Run with `cargo bench --bench pose_graph`.
+//! ../shared/datasets, and landmark elimination against the full factorisation on generated
+//! landmark graphs. Run with `cargo bench --bench pose_graph` (`-- elimination` for the last).
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -8,6 +9,7 @@ use std::time::Duration;
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use tether::factors::ResidualConvention;
 use tether::io::{self, LoadOptions};
+use tether::linear::Elimination;
 use tether::solve::{Algorithm, Options, optimize};
 
 /// (name, path relative to the repository, residual convention).
@@ -114,5 +116,54 @@ fn bench_optimize(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_load, bench_optimize);
+/// Landmark elimination against the full factorisation, LM from the initial guess: a
+/// bundle-adjustment-like graph (300 SE(3) poses, 20 000 points seen three times each), where
+/// elimination shrinks the factor 44×, and a 2D simulated run with many landmarks seen from few
+/// poses (3000 landmarks, 300 steps, 2 m range), where the two are close.
+fn bench_elimination(c: &mut Criterion) {
+    let mut group = c.benchmark_group("elimination");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(8));
+    let tracks = io::build_problem(
+        &tether::sim::generate_point_tracks(300, 20_000, 3, 1),
+        ResidualConvention::G2o,
+    )
+    .expect("problem");
+    let run = tether::sim::simulate(&tether::sim::SimConfig {
+        landmarks: 3000,
+        steps: 300,
+        max_range: 2.0,
+        seed: 7,
+        ..tether::sim::SimConfig::default()
+    });
+    let sim = tether::sim::factor_graph_from_run(&run);
+    let problems = [
+        (
+            "point_tracks_300x20000",
+            &tracks.graph,
+            &tracks.values,
+            &tracks.fixed,
+        ),
+        ("sim2d_3000_landmarks", &sim.graph, &sim.values, &sim.fixed),
+    ];
+    for (name, graph, values, fixed) in problems {
+        for (label, elimination) in [("full", Elimination::Off), ("schur", Elimination::On)] {
+            let options = Options {
+                elimination,
+                ..Options::default()
+            };
+            group.bench_function(format!("{name}/{label}"), |b| {
+                b.iter_batched(
+                    || values.clone(),
+                    |mut v| optimize(graph, &mut v, fixed, &options).expect("solve"),
+                    BatchSize::LargeInput,
+                )
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_load, bench_optimize, bench_elimination);
 criterion_main!(benches);

@@ -513,9 +513,6 @@ fn solver_reuses_its_analysis_while_the_structure_stays() {
 /// consecutive poses keeps the full factorisation. Both reach the optimum the other way does.
 #[test]
 fn automatic_elimination_picks_the_cheaper_factorisation() {
-    use nalgebra::{Matrix6, Vector3, Vector6};
-    use tether::factors::{BetweenSE3, PointInPoseSE3};
-    use tether::geometry::SE3;
     use tether::linear::Elimination;
     let solve = |graph: &FactorGraph, values: &Values, fixed: &[Key], elimination| {
         let mut v = values.clone();
@@ -526,61 +523,16 @@ fn automatic_elimination_picks_the_cheaper_factorisation() {
         optimize(graph, &mut v, fixed, &options).unwrap()
     };
     // Bundle-adjustment-like: short tracks of 3D points along a chain of poses.
-    let (poses, points) = (100, 3000);
-    let truth: Vec<SE3> = (0..poses)
-        .map(|k| {
-            SE3::exp(&Vector6::new(
-                0.5 * k as f64,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.01 * k as f64,
-            ))
-        })
-        .collect();
-    let mut graph = FactorGraph::new();
-    let mut values = Values::new();
-    let wobble = |k: usize| ((k * 7919 % 1000) as f64 / 1000.0 - 0.5) * 0.1;
-    for (k, x) in truth.iter().enumerate() {
-        let nudge = SE3::exp(&Vector6::new(
-            wobble(k),
-            wobble(k + 1),
-            wobble(k + 2),
-            0.0,
-            0.0,
-            0.1 * wobble(k + 3),
-        ));
-        values.insert(Key(k as u64), Variable::Pose3(x.compose(&nudge)));
-        if k > 0 {
-            graph.add(BetweenSE3::new(
-                Key(k as u64 - 1),
-                Key(k as u64),
-                truth[k - 1].between(x),
-                Matrix6::identity() * 100.0,
-                ResidualConvention::G2o,
-            ));
-        }
-    }
-    for p in 0..points {
-        let first = p * (poses - 3) / points;
-        let l = truth[first].act(&Vector3::new(wobble(p) * 20.0, wobble(p + 5) * 40.0, 3.0));
-        let key = Key((poses + p) as u64);
-        values.insert(key, Variable::Point3(l + Vector3::repeat(wobble(p + 9))));
-        for (k, x) in truth.iter().enumerate().skip(first).take(3) {
-            let z = x.inverse().act(&l);
-            graph.add(PointInPoseSE3::new(
-                Key(k as u64),
-                key,
-                z,
-                SE3::identity(),
-                Matrix3::identity() * 100.0,
-            ));
-        }
-    }
+    let points = 3000;
+    let tracks = io::build_problem(
+        &tether::sim::generate_point_tracks(100, points, 3, 1),
+        ResidualConvention::G2o,
+    )
+    .unwrap();
+    let (graph, values) = (&tracks.graph, &tracks.values);
     let (auto, full) = (
-        solve(&graph, &values, &[Key(0)], Elimination::Auto),
-        solve(&graph, &values, &[Key(0)], Elimination::Off),
+        solve(graph, values, &tracks.fixed, Elimination::Auto),
+        solve(graph, values, &tracks.fixed, Elimination::Off),
     );
     let report = auto.schur.expect("the points are eliminated");
     assert_eq!(report.eliminated_variables, points);

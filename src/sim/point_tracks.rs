@@ -1,0 +1,117 @@
+//! A bundle-adjustment-like graph: a chain of SE(3) poses, each 3D point seen by `track`
+//! consecutive poses (`EDGE_SE3_TRACKXYZ` through an identity `PARAMS_SE3OFFSET`), the
+//! structure where eliminating the points pays. Measurements are exact; the initial values
+//! are the truth perturbed (poses by about 5 cm and 0.6°, points by about 5 cm), so the
+//! optimum has chi2 0.
+
+use nalgebra::{Vector3, Vector6};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use crate::geometry::SE3;
+use crate::io::{Dataset, Edge, Format, Measurement, SensorOffset, Vertex, VertexValue};
+
+/// Information of the odometry edges (upper triangle, 6×6) and of the point sightings (3×3).
+const POSE_INFORMATION: f64 = 100.0;
+const POINT_INFORMATION: f64 = 100.0;
+
+fn pose_value(p: &SE3) -> [f64; 7] {
+    let (t, q) = (p.translation, p.rotation);
+    [t.x, t.y, t.z, q.i, q.j, q.k, q.w]
+}
+
+fn diagonal_upper<const U: usize>(n: usize, value: f64) -> [f64; U] {
+    let mut out = [0.0; U];
+    let mut k = 0;
+    for r in 0..n {
+        for c in r..n {
+            out[k] = if r == c { value } else { 0.0 };
+            k += 1;
+        }
+    }
+    out
+}
+
+/// `poses` poses 0.5 m apart along a gently turning path (vertices `0..poses`) and `points`
+/// points (vertices `poses..`), point `p` seen by poses `first..first + track`, spread evenly.
+pub fn generate_point_tracks(poses: usize, points: usize, track: usize, seed: u64) -> Dataset {
+    let poses = poses.max(track.max(2));
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut jitter = |scale: f64| scale * (rng.random::<f64>() - 0.5);
+    let truth: Vec<SE3> = (0..poses)
+        .map(|k| {
+            SE3::exp(&Vector6::new(
+                0.5 * k as f64,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.01 * k as f64,
+            ))
+        })
+        .collect();
+    let mut vertices = Vec::with_capacity(poses + points);
+    let mut edges = Vec::with_capacity(poses + points * track);
+    for (k, x) in truth.iter().enumerate() {
+        let nudge = Vector6::new(
+            jitter(0.1),
+            jitter(0.1),
+            jitter(0.1),
+            jitter(0.02),
+            jitter(0.02),
+            jitter(0.02),
+        );
+        vertices.push(Vertex {
+            id: k as u64,
+            value: VertexValue::SE3(pose_value(&x.compose(&SE3::exp(&nudge)))),
+            line: 0,
+        });
+        if k > 0 {
+            edges.push(Edge {
+                from: k as u64 - 1,
+                to: k as u64,
+                measurement: Measurement::SE3 {
+                    pose: pose_value(&truth[k - 1].between(x)),
+                    information: diagonal_upper::<21>(6, POSE_INFORMATION),
+                },
+                line: 0,
+            });
+        }
+    }
+    for p in 0..points {
+        let first = p * (poses - track) / points.max(1);
+        let local = Vector3::new(jitter(4.0), jitter(8.0), 3.0 + jitter(2.0));
+        let point = truth[first].act(&local);
+        let id = (poses + p) as u64;
+        let guess = point + Vector3::new(jitter(0.1), jitter(0.1), jitter(0.1));
+        vertices.push(Vertex {
+            id,
+            value: VertexValue::XYZ([guess.x, guess.y, guess.z]),
+            line: 0,
+        });
+        for (k, x) in truth.iter().enumerate().skip(first).take(track) {
+            let z = x.inverse().act(&point);
+            edges.push(Edge {
+                from: k as u64,
+                to: id,
+                measurement: Measurement::SE3XYZ {
+                    offset: 0,
+                    point: [z.x, z.y, z.z],
+                    information: diagonal_upper::<6>(3, POINT_INFORMATION),
+                },
+                line: 0,
+            });
+        }
+    }
+    Dataset {
+        format: Format::G2o,
+        offsets: vec![SensorOffset {
+            id: 0,
+            pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            line: 0,
+        }],
+        vertices,
+        edges,
+        fixed: vec![0],
+    }
+}
