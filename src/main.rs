@@ -406,6 +406,17 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             d.iteration
         );
     }
+    for p in &summary.pinned {
+        eprintln!(
+            "warning: {}: the priors of the component of vertex {} leave {} of its {} rigid-motion directions free; held tangent coordinate(s) {:?} of vertex {} (is a prior missing?)",
+            input.display(),
+            p.key,
+            p.directions.len(),
+            p.motion_dim,
+            p.directions,
+            p.key
+        );
+    }
     if !summary.gauge_fixed.is_empty() {
         let keys: Vec<String> = summary.gauge_fixed.iter().map(|k| k.to_string()).collect();
         say!(
@@ -549,8 +560,13 @@ fn run_info(
     let (dataset, report) = load(input, information, format)?;
     let problem =
         io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
-    let (_, gauge, components) =
-        tether::solve::choose_gauge(&problem.graph, &problem.values, &problem.fixed);
+    let choice = tether::solve::choose_gauge(
+        &problem.graph,
+        &problem.values,
+        &problem.fixed,
+        &tether::solve::Gauge::Auto,
+    );
+    let (gauge, components) = (&choice.added, choice.components);
     say!("file        {}", input.display());
     say!(
         "format      {:?}{}",

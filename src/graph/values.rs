@@ -72,6 +72,18 @@ impl Variable {
         }
     }
 
+    /// `other ⊟ self`: the tangent vector `δ` with `self ⊞ δ = other` (`Log(x⁻¹ y)` for poses,
+    /// `y − x` for points); `None` when the two are of different kinds.
+    pub fn local(&self, other: &Variable) -> Option<Vec<f64>> {
+        Some(match (self, other) {
+            (Variable::Pose2(x), Variable::Pose2(y)) => x.between(y).log().as_slice().to_vec(),
+            (Variable::Pose3(x), Variable::Pose3(y)) => x.between(y).log().as_slice().to_vec(),
+            (Variable::Point2(x), Variable::Point2(y)) => (y - x).as_slice().to_vec(),
+            (Variable::Point3(x), Variable::Point3(y)) => (y - x).as_slice().to_vec(),
+            _ => return None,
+        })
+    }
+
     pub fn as_pose2(&self) -> Option<&SE2> {
         if let Variable::Pose2(p) = self {
             Some(p)

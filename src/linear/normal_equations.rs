@@ -15,6 +15,10 @@ pub struct NormalEquations {
     g: Vec<f64>,
     /// Index into `h`'s values of every diagonal entry, in scalar order.
     diagonal_slots: Vec<usize>,
+    /// Scalar unknowns held at a zero step (partial gauge), and the value indices of every
+    /// stored entry in their rows and columns.
+    pinned: Vec<usize>,
+    pinned_slots: Vec<usize>,
 }
 
 /// One stored block of a factor's contribution: `H[row var, col var] += J_rowᵀ Ω J_col`.
@@ -113,6 +117,47 @@ impl NormalEquations {
             h,
             g: vec![0.0; n],
             diagonal_slots,
+            pinned: Vec::new(),
+            pinned_slots: Vec::new(),
+        }
+    }
+
+    /// Holds the scalar unknowns `scalars` at a zero step: after every assembly
+    /// ([`NormalEquations::apply_pins`]) their rows and columns of `H` become those of the
+    /// identity and their gradient entries zero, so `δ` is zero there and the rest of the
+    /// system is solved exactly as if they were fixed. The pattern does not change.
+    pub fn pin(&mut self, scalars: &[usize]) {
+        self.pinned = scalars.to_vec();
+        self.pinned.sort_unstable();
+        self.pinned.dedup();
+        let sym = self.h.symbolic();
+        let (col_ptr, row_idx) = (sym.col_ptr(), sym.row_idx());
+        self.pinned_slots.clear();
+        for col in 0..self.g.len() {
+            let col_pinned = self.pinned.binary_search(&col).is_ok();
+            let (start, end) = (col_ptr[col], col_ptr[col + 1]);
+            for (slot, row) in (start..end).zip(&row_idx[start..end]) {
+                if col_pinned || self.pinned.binary_search(row).is_ok() {
+                    self.pinned_slots.push(slot);
+                }
+            }
+        }
+    }
+
+    /// The scalar unknowns held at a zero step.
+    pub fn pinned(&self) -> &[usize] {
+        &self.pinned
+    }
+
+    /// Makes the pinned rows and columns those of the identity (call after assembling).
+    pub fn apply_pins(&mut self) {
+        let val = self.h.val_mut();
+        for &s in &self.pinned_slots {
+            val[s] = 0.0;
+        }
+        for &c in &self.pinned {
+            val[self.diagonal_slots[c]] = 1.0;
+            self.g[c] = 0.0;
         }
     }
 

@@ -7,7 +7,7 @@ mod optimizer;
 mod options;
 mod summary;
 
-pub use gauge::choose_gauge;
+pub use gauge::{Gauge, GaugeChoice, PinnedDirections, choose_gauge};
 pub use optimizer::{SolveError, Solver, marginal_covariances, optimize, optimize_with};
 pub use options::{Algorithm, NonFinitePolicy, Options};
 pub use summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use thiserror::Error;
 
-use super::gauge::choose_gauge;
+use super::gauge::{GaugeChoice, PinnedDirections, choose_gauge};
 use super::options::NonFinitePolicy;
 use super::options::{Algorithm, Options};
 use super::summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};
@@ -86,7 +86,8 @@ struct Workspace {
 }
 
 impl Workspace {
-    fn new(graph: &FactorGraph, values: &Values, fixed: &[Key]) -> Result<Self, SolveError> {
+    fn new(graph: &FactorGraph, values: &Values, gauge: &GaugeChoice) -> Result<Self, SolveError> {
+        let fixed = &gauge.fixed;
         let mut var_indices = Vec::new();
         let mut block_starts = Vec::new();
         let mut slots = Vec::with_capacity(graph.len());
@@ -146,10 +147,20 @@ impl Workspace {
             indices: &var_indices,
             graph,
         };
-        let (normal, plan) = NormalEquations::new(&dims, &free, factor_vars.iter());
+        let (mut normal, plan) = NormalEquations::new(&dims, &free, factor_vars.iter());
         if normal.dim() == 0 {
             return Err(SolveError::NothingToOptimise);
         }
+        let pinned: Vec<usize> = gauge
+            .pinned
+            .iter()
+            .filter_map(|p| {
+                let offset = normal.offset(values.index_of(p.key)?)?;
+                Some(p.directions.iter().map(move |d| offset + d))
+            })
+            .flatten()
+            .collect();
+        normal.pin(&pinned);
         Ok(Self {
             var_indices,
             block_starts,
@@ -381,6 +392,7 @@ impl Workspace {
                 w,
             );
         }
+        self.normal.apply_pins();
         Ok(newly_dropped)
     }
 }
@@ -467,9 +479,7 @@ pub fn optimize_with(
 pub struct Solver {
     ws: Workspace,
     chol: LinearSolver,
-    all_fixed: Vec<Key>,
-    gauge_fixed: Vec<Key>,
-    components: usize,
+    gauge: GaugeChoice,
     /// The analysis time, reported by the first solve.
     symbolic_s: Option<f64>,
 }
@@ -482,8 +492,8 @@ impl Solver {
         options: &Options,
     ) -> Result<Self, SolveError> {
         let start = Instant::now();
-        let (all_fixed, gauge_fixed, components) = choose_gauge(graph, values, fixed);
-        let ws = Workspace::new(graph, values, &all_fixed)?;
+        let gauge = choose_gauge(graph, values, fixed, &options.gauge);
+        let ws = Workspace::new(graph, values, &gauge)?;
         let eliminable: Vec<bool> = values
             .variables()
             .iter()
@@ -493,9 +503,7 @@ impl Solver {
         Ok(Self {
             ws,
             chol,
-            all_fixed,
-            gauge_fixed,
-            components,
+            gauge,
             symbolic_s: Some(start.elapsed().as_secs_f64()),
         })
     }
@@ -515,11 +523,6 @@ impl Solver {
         let symbolic_s = self.symbolic_s.take().unwrap_or(0.0);
         let (ws, chol) = (&mut self.ws, &mut self.chol);
         ws.dropped.fill(false);
-        let (all_fixed, gauge_fixed, components) = (
-            self.all_fixed.clone(),
-            self.gauge_fixed.clone(),
-            self.components,
-        );
         iterate(
             graph,
             values,
@@ -528,9 +531,7 @@ impl Solver {
             ws,
             chol,
             Analysis {
-                all_fixed,
-                gauge_fixed,
-                components,
+                gauge: self.gauge.clone(),
                 symbolic_s,
             },
         )
@@ -539,9 +540,7 @@ impl Solver {
 
 /// What the analysis decided, for the summary.
 struct Analysis {
-    all_fixed: Vec<Key>,
-    gauge_fixed: Vec<Key>,
-    components: usize,
+    gauge: GaugeChoice,
     symbolic_s: f64,
 }
 
@@ -556,12 +555,7 @@ fn iterate(
     analysis: Analysis,
 ) -> Result<Summary, SolveError> {
     let start = Instant::now();
-    let Analysis {
-        all_fixed,
-        gauge_fixed,
-        components,
-        symbolic_s,
-    } = analysis;
+    let Analysis { gauge, symbolic_s } = analysis;
 
     let mut current: Vec<Variable> = values.variables().to_vec();
     let mut candidate = current.clone();
@@ -737,9 +731,10 @@ fn iterate(
         hessian_nonzeros: ws.normal.hessian().val().len(),
         factor_nonzeros: chol.factor_len(),
         schur: chol.schur_report(),
-        fixed: all_fixed,
-        gauge_fixed,
-        components,
+        fixed: gauge.fixed,
+        gauge_fixed: gauge.added,
+        pinned: gauge.pinned,
+        components: gauge.components,
         initial_chi2: initial_plain_chi2,
         final_chi2: plain_chi2,
         initial_cost: initial_chi2,
@@ -766,8 +761,8 @@ pub fn marginal_covariances(
     fixed: &[Key],
     keys: &[Key],
 ) -> Result<Vec<nalgebra::DMatrix<f64>>, SolveError> {
-    let (all_fixed, _, _) = choose_gauge(graph, values, fixed);
-    let mut ws = Workspace::new(graph, values, &all_fixed)?;
+    let gauge = choose_gauge(graph, values, fixed, &super::Gauge::Auto);
+    let mut ws = Workspace::new(graph, values, &gauge)?;
     ws.linearize(graph, values.variables())?;
     ws.assemble(graph, false)?;
     let mut indices = Vec::with_capacity(keys.len());
@@ -782,5 +777,21 @@ pub fn marginal_covariances(
         }
         indices.push(v);
     }
-    Ok(crate::linear::marginal_blocks(&ws.normal, &indices)?)
+    let mut blocks = crate::linear::marginal_blocks(&ws.normal, &indices)?;
+    // A pinned direction has no variance (its identity row in H would report 1).
+    for (block, &key) in blocks.iter_mut().zip(keys) {
+        for d in pinned_directions(&gauge.pinned, key) {
+            block.row_mut(d).fill(0.0);
+            block.column_mut(d).fill(0.0);
+        }
+    }
+    Ok(blocks)
+}
+
+/// The pinned tangent coordinates of `key`.
+fn pinned_directions(pinned: &[PinnedDirections], key: Key) -> impl Iterator<Item = usize> + '_ {
+    pinned
+        .iter()
+        .filter(move |p| p.key == key)
+        .flat_map(|p| p.directions.iter().copied())
 }

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::gauge::Gauge;
 use crate::linear::Elimination;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -53,6 +54,8 @@ pub struct Options {
     /// Whether landmarks are eliminated (Schur complement) before each factorisation.
     pub elimination: Elimination,
     pub non_finite: NonFinitePolicy,
+    /// How the gauge freedom is removed (see [`Gauge`]).
+    pub gauge: Gauge,
 }
 
 impl Default for Options {
@@ -69,6 +72,7 @@ impl Default for Options {
             time_limit_s: None,
             elimination: Elimination::Auto,
             non_finite: NonFinitePolicy::Error,
+            gauge: Gauge::Auto,
         }
     }
 }

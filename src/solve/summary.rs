@@ -4,6 +4,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
+use super::gauge::PinnedDirections;
 use super::options::Algorithm;
 use crate::graph::Key;
 use crate::linear::SchurReport;
@@ -113,6 +114,8 @@ pub struct Summary {
     /// Variables held fixed: the ones asked for, plus one per component otherwise free (gauge).
     pub fixed: Vec<Key>,
     pub gauge_fixed: Vec<Key>,
+    /// Tangent coordinates held by the gauge where priors anchor only some directions.
+    pub pinned: Vec<PinnedDirections>,
     pub components: usize,
     /// `Σ rᵀ Ω r` (without robust kernels) at the start and at the end.
     pub initial_chi2: f64,
@@ -150,6 +153,16 @@ impl fmt::Display for Summary {
             self.components
         )?;
         writeln!(f, "factors            {}", self.factors)?;
+        for p in &self.pinned {
+            writeln!(
+                f,
+                "gauge              {} of {} directions free under the priors: pinned coordinate(s) {:?} of variable {}",
+                p.directions.len(),
+                p.motion_dim,
+                p.directions,
+                p.key
+            )?;
+        }
         writeln!(
             f,
             "nonzeros           H {} / L {}",
