@@ -180,7 +180,9 @@ struct OptimizeArgs {
     covariances: Option<PathBuf>,
     /// Robust kernel: huber, cauchy, tukey, geman-mcclure or dcs, with an optional width
     /// (`huber:1.345`; widths apply to the Mahalanobis distance), for every edge or, as
-    /// `TYPE=KERNEL`, for one factor type (`BetweenSE2=dcs`); repeatable, later ones win.
+    /// `TYPE=KERNEL`, for one factor type (`BetweenSE2=dcs`), or as `loop-closures=KERNEL`
+    /// for every relative-pose edge between non-consecutive pose ids; repeatable, later ones
+    /// win, and a loop-closure kernel wins over the others.
     #[arg(long)]
     robust: Vec<cli::robust::RobustSpec>,
     /// Eliminate landmarks by Schur complement before factoring: auto decides from the
@@ -298,8 +300,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     let (dataset, load_report) = load(input, information, *format)?;
     let mut problem =
         io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
-    cli::robust::apply(&mut problem.graph, robust)
-        .map_err(|e| format!("{}: {e}", input.display()))?;
+    cli::robust::apply(&mut problem, robust).map_err(|e| format!("{}: {e}", input.display()))?;
     let load_s = start.elapsed().as_secs_f64();
     say!(
         "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",

@@ -554,11 +554,42 @@ fn robust_kernels_apply_to_all_edges_or_to_one_factor_type() {
     assert!(robust_line(&plain).is_none());
     let (a, b) = (robust_line(&all).unwrap(), robust_line(&one).unwrap());
     assert_ne!(a, b, "different kernels, different robust costs");
+    // DCS on the loop closures only: odometry keeps least squares, so the cost differs from
+    // DCS on every edge, and a later kernel for all edges does not override it.
+    let closures = tether(&["optimize", &input, "--robust", "loop-closures=dcs:1"]);
+    let every = tether(&["optimize", &input, "--robust", "dcs:1"]);
+    let both = tether(&[
+        "optimize",
+        &input,
+        "--robust",
+        "loop-closures=dcs:1",
+        "--robust",
+        "huber:1",
+    ]);
+    let mixed = tether(&[
+        "optimize",
+        &input,
+        "--robust",
+        "BetweenSE2=huber:1",
+        "--robust",
+        "loop-closures=dcs:1",
+    ]);
+    let lines: Vec<String> = [&closures, &every, &both, &mixed]
+        .iter()
+        .map(|o| robust_line(o).unwrap())
+        .collect();
+    assert_ne!(lines[0], lines[1]);
+    assert_eq!(
+        lines[2], lines[3],
+        "the loop-closure kernel wins in either order"
+    );
     let bad = tether(&["optimize", &input, "--robust", "PointInPoseSE2=huber"]);
     assert!(!bad.status.success());
     let stderr = String::from_utf8_lossy(&bad.stderr);
     assert!(
-        stderr.contains("no factor of type PointInPoseSE2") && stderr.contains("BetweenSE2"),
+        stderr.contains("no factor of type PointInPoseSE2")
+            && stderr.contains("BetweenSE2")
+            && stderr.contains("loop-closures"),
         "{stderr}"
     );
 }

@@ -1,10 +1,16 @@
-//! `--robust` values: a kernel for every edge (`huber:1.345`) or for one factor type
-//! (`PointInPoseSE2=cauchy`, with the type names the summary prints).
+//! `--robust` values: a kernel for every edge (`huber:1.345`), for one factor type
+//! (`PointInPoseSE2=cauchy`, with the type names the summary prints), or for the loop closures
+//! (`loop-closures=dcs:1`: every relative-pose edge between non-consecutive pose ids, so that
+//! odometry of the same type keeps plain least squares).
 
 use std::str::FromStr;
 
 use tether::factors::RobustKernel;
 use tether::graph::FactorGraph;
+use tether::io::Problem;
+
+/// The selector of the loop closures.
+const LOOP_CLOSURES: &str = "loop-closures";
 
 #[derive(Clone, Debug)]
 pub struct RobustSpec {
@@ -30,14 +36,22 @@ impl FromStr for RobustSpec {
 }
 
 /// Applies the specs in order (a later one overrides an earlier one on the same factors).
-pub fn apply(graph: &mut FactorGraph, specs: &[RobustSpec]) -> Result<(), String> {
+pub fn apply(problem: &mut Problem, specs: &[RobustSpec]) -> Result<(), String> {
+    let graph: &mut FactorGraph = &mut problem.graph;
     for spec in specs {
         match &spec.factor_type {
             None => graph.set_robust_kernel_all(Some(spec.kernel)),
+            Some(name) if name == LOOP_CLOSURES => {
+                for &id in &problem.loop_closures {
+                    graph
+                        .set_factor_kernel(id, Some(spec.kernel))
+                        .expect("the problem's loop closures are in its graph");
+                }
+            }
             Some(name) => {
                 if !graph.set_robust_kernel_by_name(name, Some(spec.kernel)) {
                     return Err(format!(
-                        "--robust {name}=…: the graph has no factor of type {name} (its types: {})",
+                        "--robust {name}=…: the graph has no factor of type {name} (its types: {}, or {LOOP_CLOSURES})",
                         graph.type_names().join(", ")
                     ));
                 }

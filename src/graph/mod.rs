@@ -10,6 +10,6 @@ pub use autodiff::{AutoDiff, AutoDiffFactor, Dual, MAX_DERIVATIVES, Real};
 pub use factor::{
     Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian, squared_error,
 };
-pub use factor_graph::{FactorBlock, FactorGraph};
+pub use factor_graph::{FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError};
 pub use robust::RobustKernel;
 pub use values::{Key, Values, Variable, VariableKind};

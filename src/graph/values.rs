@@ -143,6 +143,17 @@ impl Values {
         i
     }
 
+    /// Removes `key`'s value; returns it. The dense indices of later variables drop by one.
+    pub fn remove(&mut self, key: Key) -> Option<Variable> {
+        let i = self.index.remove(&key)?;
+        self.keys.remove(i);
+        let value = self.variables.remove(i);
+        for k in &self.keys[i..] {
+            *self.index.get_mut(k).expect("every key is indexed") -= 1;
+        }
+        Some(value)
+    }
+
     pub fn len(&self) -> usize {
         self.keys.len()
     }

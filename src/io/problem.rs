@@ -13,7 +13,7 @@ use crate::factors::{
     sesync_weights_se2, sesync_weights_se3,
 };
 use crate::geometry::{SE2, SE3, so3};
-use crate::graph::{FactorGraph, Key, Values, Variable};
+use crate::graph::{FactorGraph, FactorId, Key, Values, Variable};
 use crate::init::{RelativePose, odometry_initialisation};
 use crate::models::{RangeBearing, inverse_range_bearing};
 
@@ -26,6 +26,11 @@ pub struct Problem {
     pub fixed: Vec<Key>,
     /// The edges as relative poses with SE-Sync weights, for the initialisers.
     pub relative_poses: Vec<RelativePose>,
+    /// The factor of every edge of the file, in file order.
+    pub edge_factors: Vec<FactorId>,
+    /// The loop closures: relative-pose edges (SE2, SE3) between poses whose ids are not
+    /// consecutive, i.e. every between-edge that is not sequential odometry.
+    pub loop_closures: Vec<FactorId>,
 }
 
 #[derive(Debug, Error)]
@@ -71,6 +76,8 @@ pub fn build_problem(
 ) -> Result<Problem, ProblemError> {
     let mut graph = FactorGraph::new();
     let mut relative_poses = Vec::with_capacity(dataset.edges.len());
+    let mut edge_factors = Vec::with_capacity(dataset.edges.len());
+    let mut loop_closures = Vec::new();
     let offsets: HashMap<u64, SE3> = dataset
         .offsets
         .iter()
@@ -80,16 +87,12 @@ pub fn build_problem(
     let offset_of = |id: u64| offsets.get(&id).copied().unwrap_or_else(SE3::identity);
     for e in &dataset.edges {
         let (i, j) = (Key(e.from), Key(e.to));
-        match &e.measurement {
+        let id = match &e.measurement {
             Measurement::SE2 { pose, .. } => {
                 let z = se2_of(pose);
                 let info = e.measurement.information3().expect("SE2 measurement");
                 let (kappa, tau) = sesync_weights_se2(&info)
                     .ok_or(ProblemError::SingularWeights { line: e.line })?;
-                match convention {
-                    ResidualConvention::Chordal => graph.add(ChordalSE2::new(i, j, z, kappa, tau)),
-                    _ => graph.add(BetweenSE2::new(i, j, z, info, convention)),
-                }
                 relative_poses.push(RelativePose {
                     from: i,
                     to: j,
@@ -97,6 +100,10 @@ pub fn build_problem(
                     kappa,
                     tau,
                 });
+                match convention {
+                    ResidualConvention::Chordal => graph.add(ChordalSE2::new(i, j, z, kappa, tau)),
+                    _ => graph.add(BetweenSE2::new(i, j, z, info, convention)),
+                }
             }
             Measurement::SE2XY { point, .. } => {
                 let info = e.measurement.information2().expect("SE2XY measurement");
@@ -105,11 +112,11 @@ pub fn build_problem(
                     j,
                     nalgebra::Vector2::new(point[0], point[1]),
                     info,
-                ));
+                ))
             }
             Measurement::PriorSE2 { pose, .. } => {
                 let info = e.measurement.information3().expect("SE2 prior");
-                graph.add(PriorSE2::new(i, se2_of(pose), info, convention));
+                graph.add(PriorSE2::new(i, se2_of(pose), info, convention))
             }
             Measurement::SE3XYZ { offset, point, .. } => {
                 let info = e.measurement.information3().expect("SE3 point measurement");
@@ -119,7 +126,7 @@ pub fn build_problem(
                     Vector3::new(point[0], point[1], point[2]),
                     offset_of(*offset),
                     info,
-                ));
+                ))
             }
             Measurement::PointInPose3 { point, .. } => {
                 let info = e.measurement.information3().expect("3D point measurement");
@@ -129,7 +136,7 @@ pub fn build_problem(
                     Vector3::new(point[0], point[1], point[2]),
                     SE3::identity(),
                     info,
-                ));
+                ))
             }
             Measurement::PriorSE3 { offset, pose, .. } => {
                 let info = e.measurement.information6().expect("SE3 prior");
@@ -139,7 +146,7 @@ pub fn build_problem(
                     offset_of(*offset),
                     info,
                     convention,
-                ));
+                ))
             }
             Measurement::PriorSE2XY { point, .. } => {
                 let info = e.measurement.information2().expect("SE2 position prior");
@@ -147,7 +154,7 @@ pub fn build_problem(
                     i,
                     nalgebra::Vector2::new(point[0], point[1]),
                     info,
-                ));
+                ))
             }
             Measurement::BearingSE2XY {
                 bearing,
@@ -159,17 +166,13 @@ pub fn build_problem(
                     range: *range,
                     bearing: *bearing,
                 };
-                graph.add(RangeBearingFactor::new(i, j, z, info));
+                graph.add(RangeBearingFactor::new(i, j, z, info))
             }
             Measurement::SE3 { pose, .. } => {
                 let z = se3_of(pose);
                 let info = e.measurement.information6().expect("SE3 measurement");
                 let (kappa, tau) = sesync_weights_se3(&info)
                     .ok_or(ProblemError::SingularWeights { line: e.line })?;
-                match convention {
-                    ResidualConvention::Chordal => graph.add(ChordalSE3::new(i, j, z, kappa, tau)),
-                    _ => graph.add(BetweenSE3::new(i, j, z, info, convention)),
-                }
                 relative_poses.push(RelativePose {
                     from: i,
                     to: j,
@@ -177,7 +180,19 @@ pub fn build_problem(
                     kappa,
                     tau,
                 });
+                match convention {
+                    ResidualConvention::Chordal => graph.add(ChordalSE3::new(i, j, z, kappa, tau)),
+                    _ => graph.add(BetweenSE3::new(i, j, z, info, convention)),
+                }
             }
+        };
+        edge_factors.push(id);
+        let relative_pose = matches!(
+            e.measurement,
+            Measurement::SE2 { .. } | Measurement::SE3 { .. }
+        );
+        if relative_pose && e.from.abs_diff(e.to) != 1 {
+            loop_closures.push(id);
         }
     }
     let fixed: Vec<Key> = dataset.fixed.iter().map(|&id| Key(id)).collect();
@@ -192,6 +207,8 @@ pub fn build_problem(
         values,
         fixed,
         relative_poses,
+        edge_factors,
+        loop_closures,
     })
 }
 

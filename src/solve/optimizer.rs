@@ -96,6 +96,7 @@ impl Workspace {
         let mut max_d = 0;
         let (mut r, mut j, mut max_w) = (0, 0, 0);
         let mut factor = 0;
+        let mut factor_kernels = graph.robust_kernels();
         for block in graph.blocks() {
             block_starts.push((var_indices.len(), factor));
             let kind = block.type_name();
@@ -128,7 +129,7 @@ impl Workspace {
                     jacobian: j,
                 });
                 kinds.push(kind);
-                kernels.push(block.robust_kernel());
+                kernels.push(factor_kernels.next().expect("one kernel per factor"));
                 max_d = max_d.max(d);
                 r += d;
                 j += d * cols;

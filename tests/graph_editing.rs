@@ -1,0 +1,216 @@
+//! The editable graph: factor ids, removal, per-factor and per-type kernels, per-factor errors.
+
+mod common;
+
+use std::path::PathBuf;
+
+use common::{load, problem};
+use nalgebra::Matrix3;
+use tether::factors::{BetweenSE2, ResidualConvention};
+use tether::geometry::SE2;
+use tether::graph::{FactorId, GraphError, Key, RobustKernel};
+use tether::io::{self, Dataset};
+use tether::solve::{Options, SolveError, optimize};
+
+fn manhattan() -> Dataset {
+    load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o"))
+}
+
+#[test]
+fn removing_a_factor_gives_the_optimum_of_the_graph_built_without_it() {
+    let dataset = manhattan();
+    let mut edited = problem(&dataset, ResidualConvention::G2o);
+    // Take out three loop closures, and compare with the file without those edges.
+    let removed: Vec<usize> = [3usize, 40, 200]
+        .iter()
+        .map(|&k| {
+            let id = edited.loop_closures[k];
+            edited.edge_factors.iter().position(|&e| e == id).unwrap()
+        })
+        .collect();
+    for &e in &removed {
+        edited.graph.remove(edited.edge_factors[e]).unwrap();
+    }
+    let mut without = dataset.clone();
+    for &e in removed.iter().rev() {
+        without.edges.remove(e);
+    }
+    let mut reference = problem(&without, ResidualConvention::G2o);
+    assert_eq!(edited.graph.len(), reference.graph.len());
+    let options = Options::default();
+    let a = optimize(&edited.graph, &mut edited.values, &edited.fixed, &options).unwrap();
+    let b = optimize(
+        &reference.graph,
+        &mut reference.values,
+        &reference.fixed,
+        &options,
+    )
+    .unwrap();
+    assert_eq!(a.final_chi2, b.final_chi2);
+    assert_eq!(a.iterations, b.iterations);
+    assert_eq!(edited.values.variables(), reference.values.variables());
+    let full = optimize(
+        &problem(&dataset, ResidualConvention::G2o).graph,
+        &mut problem(&dataset, ResidualConvention::G2o).values,
+        &[],
+        &options,
+    )
+    .unwrap();
+    assert_ne!(
+        full.final_chi2, a.final_chi2,
+        "the removal changed the problem"
+    );
+}
+
+#[test]
+fn removing_an_unknown_or_removed_factor_is_an_error_and_changes_nothing() {
+    let mut p = problem(&manhattan(), ResidualConvention::G2o);
+    let (len, chi2) = (p.graph.len(), p.graph.chi2(&p.values).unwrap());
+    let id = p.loop_closures[10];
+    let errors = p.graph.factor_errors(&p.values).unwrap();
+    let error = errors.iter().find(|e| e.id == id).unwrap().squared_error;
+    assert!(error > 0.0);
+    p.graph.remove(id).unwrap();
+    assert_eq!(p.graph.remove(id), Err(GraphError::UnknownFactor(id)));
+    let never = FactorId(u64::MAX);
+    assert_eq!(p.graph.remove(never), Err(GraphError::UnknownFactor(never)));
+    assert_eq!(p.graph.len(), len - 1);
+    assert!(!p.graph.contains(id) && p.graph.get(id).is_none());
+    let after = p.graph.chi2(&p.values).unwrap();
+    assert!(
+        (after - (chi2 - error)).abs() <= 1e-9 * chi2,
+        "{after} vs {chi2} - {error}"
+    );
+}
+
+#[test]
+fn a_variable_is_removed_with_the_factors_that_use_it() {
+    let mut p = problem(&manhattan(), ResidualConvention::G2o);
+    let key = Key(999);
+    let users = p
+        .graph
+        .iter()
+        .filter(|(_, f)| f.keys().contains(&key))
+        .count();
+    assert!(users > 0);
+    let removed = p.graph.remove_variable(&mut p.values, key).unwrap();
+    assert_eq!(removed.len(), users);
+    assert!(!p.values.contains(key));
+    assert!(p.graph.factors().all(|f| !f.keys().contains(&key)));
+    // The other variables keep their values and lookups.
+    assert!(p.values.get(Key(998)).is_some() && p.values.index_of(Key(0)) == Some(0));
+    optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+    assert_eq!(
+        p.graph.remove_variable(&mut p.values, key),
+        Err(GraphError::UnknownVariable(key))
+    );
+}
+
+#[test]
+fn a_factor_on_a_key_without_value_is_an_error_naming_the_key() {
+    let mut p = problem(&manhattan(), ResidualConvention::G2o);
+    p.graph.add(BetweenSE2::new(
+        Key(0),
+        Key(5000),
+        SE2::identity(),
+        Matrix3::identity(),
+        ResidualConvention::G2o,
+    ));
+    let err = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap_err();
+    assert!(matches!(
+        err,
+        SolveError::MissingVariable { key: Key(5000), .. }
+    ));
+    assert!(err.to_string().contains("variable 5000"), "{err}");
+}
+
+#[test]
+fn kernels_per_factor_win_over_per_type_settings_that_also_cover_later_factors() {
+    let mut p = problem(&manhattan(), ResidualConvention::G2o);
+    let dcs = RobustKernel::Dcs(1.0);
+    let huber = RobustKernel::Huber(1.0);
+    // A type setting made before any factor of that type exists still applies to it.
+    let mut graph = tether::graph::FactorGraph::new();
+    assert!(!graph.set_robust_kernel::<BetweenSE2>(Some(huber)));
+    let id = graph.add(BetweenSE2::new(
+        Key(0),
+        Key(1),
+        SE2::identity(),
+        Matrix3::identity(),
+        ResidualConvention::G2o,
+    ));
+    assert_eq!(graph.robust_kernel_of(id), Ok(Some(huber)));
+    // On the file: DCS on the loop closures only, odometry untouched.
+    for &id in &p.loop_closures {
+        p.graph.set_factor_kernel(id, Some(dcs)).unwrap();
+    }
+    p.graph.set_robust_kernel_by_name("BetweenSE2", Some(huber));
+    let odometry = p
+        .edge_factors
+        .iter()
+        .find(|id| !p.loop_closures.contains(id))
+        .copied()
+        .unwrap();
+    assert_eq!(p.graph.robust_kernel_of(odometry), Ok(Some(huber)));
+    assert_eq!(p.graph.robust_kernel_of(p.loop_closures[0]), Ok(Some(dcs)));
+    p.graph.set_robust_kernel_all(None);
+    assert_eq!(p.graph.robust_kernel_of(odometry), Ok(None));
+    assert_eq!(p.graph.robust_kernel_of(p.loop_closures[0]), Ok(Some(dcs)));
+}
+
+/// With DCS on the loop closures only, the false closures injected into the file end with
+/// small weights and the true ones near 1; the per-factor errors add up to the chi2.
+#[test]
+fn factor_errors_report_the_weights_of_a_robust_solve() {
+    let mut dataset = manhattan();
+    let clean_edges = dataset.edges.len();
+    let added = io::add_false_loop_closures(&mut dataset, 0.02, 7);
+    assert!(added > 10);
+    let mut p = problem(&dataset, ResidualConvention::G2o);
+    for &id in &p.loop_closures {
+        p.graph
+            .set_factor_kernel(id, Some(RobustKernel::Dcs(1.0)))
+            .unwrap();
+    }
+    let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
+    let errors = p.graph.factor_errors(&p.values).unwrap();
+    assert_eq!(errors.len(), p.graph.len());
+    let total: f64 = errors.iter().map(|e| e.squared_error).sum();
+    assert!((total - s.final_chi2).abs() <= 1e-9 * s.final_chi2);
+    let weight_of = |id: FactorId| errors.iter().find(|e| e.id == id).unwrap().weight;
+    let false_ids = &p.edge_factors[clean_edges..];
+    let rejected = false_ids.iter().filter(|&&id| weight_of(id) < 0.1).count();
+    assert_eq!(rejected, added, "every false closure down-weighted");
+    // And the estimate stays near the clean graph's optimum, unlike least squares.
+    let mut clean = problem(&manhattan(), ResidualConvention::G2o);
+    optimize(
+        &clean.graph,
+        &mut clean.values,
+        &clean.fixed,
+        &Options::default(),
+    )
+    .unwrap();
+    let distance = |values: &tether::graph::Values| {
+        clean
+            .values
+            .iter()
+            .map(|(k, v)| {
+                (v.as_pose2().unwrap().t - values.get(k).unwrap().as_pose2().unwrap().t).norm()
+            })
+            .fold(0.0f64, f64::max)
+    };
+    let mut plain = problem(&dataset, ResidualConvention::G2o);
+    optimize(
+        &plain.graph,
+        &mut plain.values,
+        &plain.fixed,
+        &Options::default(),
+    )
+    .unwrap();
+    let (robust, least_squares) = (distance(&p.values), distance(&plain.values));
+    assert!(
+        robust < 0.1 * least_squares,
+        "{robust} m from the clean optimum, least squares {least_squares} m"
+    );
+    assert!(errors.iter().all(|e| e.kind == "BetweenSE2"));
+}
