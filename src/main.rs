@@ -153,6 +153,9 @@ struct OptimizeArgs {
     /// guess; larger (g2o starts near 1e-5) takes shorter first steps from a poor one.
     #[arg(long, default_value_t = Options::default().initial_lambda)]
     initial_lambda: f64,
+    /// The dogleg's first trust radius (tangent units).
+    #[arg(long, default_value_t = Options::default().initial_trust_radius)]
+    initial_trust_radius: f64,
     #[arg(long, value_enum, default_value_t = Initialisation::None)]
     init: Initialisation,
     /// `--init incremental`: poses added between re-optimisations.
@@ -284,6 +287,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         schur,
         non_finite,
         initial_lambda,
+        initial_trust_radius,
         init_every,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
@@ -358,6 +362,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         time_limit_s: time_limit,
         elimination: *schur,
         initial_lambda: *initial_lambda,
+        initial_trust_radius: *initial_trust_radius,
         non_finite: *non_finite,
         ..Options::default()
     };
@@ -366,6 +371,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         let lambda = r
             .lambda
             .map(|l| format!(" lambda= {l:.6e}"))
+            .or(r.trust_radius.map(|d| format!(" delta= {d:.6e}")))
             .unwrap_or_default();
         let rejected = if r.accepted { "" } else { " (step rejected)" };
         say!(
@@ -388,6 +394,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
                 r.step_norm
             );
         }
+        std::ops::ControlFlow::Continue(())
     };
     let summary = optimize_with(
         &problem.graph,

@@ -6,11 +6,13 @@ mod common;
 use std::path::Path;
 
 use nalgebra::Matrix3;
+use std::ops::ControlFlow;
 use tether::factors::{BetweenSE2, ResidualConvention};
 use tether::geometry::SE2;
 use tether::graph::{FactorGraph, Key, Values, Variable};
 use tether::io::{self, LoadOptions};
 use tether::sim::{PoseGraphWorld, generate_pose_graph};
+
 use tether::solve::{Algorithm, Options, SolveError, StopReason, optimize, optimize_with};
 
 fn generated(world: PoseGraphWorld, poses: usize, conv: ResidualConvention) -> io::Problem {
@@ -78,7 +80,10 @@ fn levenberg_marquardt_never_accepts_a_step_that_raises_the_cost() {
         }
     }
     let mut costs = Vec::new();
-    let mut log = |r: &tether::solve::IterationRecord| costs.push((r.chi2, r.accepted));
+    let mut log = |r: &tether::solve::IterationRecord| {
+        costs.push((r.chi2, r.accepted));
+        ControlFlow::Continue(())
+    };
     let s = optimize_with(
         &p.graph,
         &mut p.values,
@@ -475,7 +480,9 @@ fn solver_reuses_its_analysis_while_the_structure_stays() {
     let mut solver = Solver::new(&p.graph, &p.values, &p.fixed, &options).unwrap();
     let mut first = p.values.clone();
     let a = solver
-        .solve(&p.graph, &mut first, &options, &mut |_| {})
+        .solve(&p.graph, &mut first, &options, &mut |_| {
+            ControlFlow::Continue(())
+        })
         .unwrap();
     assert!(a.symbolic_s > 0.0 && a.converged);
     // Start again from a perturbed copy of the optimum.
@@ -484,7 +491,9 @@ fn solver_reuses_its_analysis_while_the_structure_stays() {
         *v = v.retract(&[0.05, -0.03, 0.02]);
     }
     let b = solver
-        .solve(&p.graph, &mut second, &options, &mut |_| {})
+        .solve(&p.graph, &mut second, &options, &mut |_| {
+            ControlFlow::Continue(())
+        })
         .unwrap();
     assert_eq!(b.symbolic_s, 0.0, "the analysis is reused");
     let mut fresh = second.clone();
@@ -502,7 +511,9 @@ fn solver_reuses_its_analysis_while_the_structure_stays() {
         ResidualConvention::G2o,
     ));
     assert!(matches!(
-        solver.solve(&grown, &mut second, &options, &mut |_| {}),
+        solver.solve(&grown, &mut second, &options, &mut |_| {
+            ControlFlow::Continue(())
+        }),
         Err(SolveError::StructureChanged)
     ));
 }

@@ -342,6 +342,21 @@ impl NormalEquations {
         }
     }
 
+    /// `xᵀ H x` from the stored lower triangle (off-diagonal entries count twice).
+    pub fn quadratic_form(&self, x: &[f64]) -> f64 {
+        let sym = self.h.symbolic();
+        let (col_ptr, row_idx, val) = (sym.col_ptr(), sym.row_idx(), self.h.val());
+        let mut total = 0.0;
+        for (col, &xc) in x.iter().enumerate() {
+            let (start, end) = (col_ptr[col], col_ptr[col + 1]);
+            for (&row, &v) in row_idx[start..end].iter().zip(&val[start..end]) {
+                let term = v * x[row] * xc;
+                total += if row == col { term } else { 2.0 * term };
+            }
+        }
+        total
+    }
+
     /// The diagonal of `H`, in scalar order.
     pub fn diagonal(&self, out: &mut [f64]) {
         let val = self.h.val();

@@ -5,9 +5,10 @@
 mod gauge;
 mod optimizer;
 mod options;
+mod step;
 mod summary;
 
 pub use gauge::{Gauge, GaugeChoice, PinnedDirections, choose_gauge};
 pub use optimizer::{SolveError, Solver, marginal_covariances, optimize, optimize_with};
-pub use options::{Algorithm, NonFinitePolicy, Options};
+pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError};
 pub use summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};

@@ -5,13 +5,15 @@
 //! predicts the decrease `χ²(x) − χ²(x ⊞ δ) ≈ δᵀ(λ D δ − g)`; LM accepts a step only if χ²
 //! falls, and moves λ by Nielsen's rule on the gain ratio ρ = actual / predicted.
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use thiserror::Error;
 
 use super::gauge::{GaugeChoice, PinnedDirections, choose_gauge};
 use super::options::NonFinitePolicy;
-use super::options::{Algorithm, Options};
+use super::options::Options;
+use super::step::StepStrategy;
 use super::summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};
 use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
 use crate::linear::{AssemblyPlan, LinearError, LinearSolver, NormalEquations};
@@ -53,6 +55,8 @@ pub enum SolveError {
         "the graph's structure (factors, their variables or the variables) is not the one the solver was built for"
     )]
     StructureChanged,
+    #[error("invalid options: {0}")]
+    InvalidOptions(#[from] super::OptionsError),
     #[error(transparent)]
     Linear(#[from] LinearError),
 }
@@ -421,24 +425,20 @@ impl<'a> FactorVars<'a> {
     }
 }
 
-/// Closes an iteration: adds its time to the total, stamps it, reports it and keeps it.
+/// Closes an iteration: adds its time to the total, stamps it, reports it and keeps it;
+/// returns what the callback said.
 fn finish_iteration(
     mut record: IterationRecord,
     start: Instant,
     total: &mut Timings,
     records: &mut Vec<IterationRecord>,
-    on_iteration: &mut dyn FnMut(&IterationRecord),
-) {
+    on_iteration: &mut dyn FnMut(&IterationRecord) -> ControlFlow<()>,
+) -> ControlFlow<()> {
     total.add(&record.time);
     record.cumulative_time_s = start.elapsed().as_secs_f64();
-    on_iteration(&record);
+    let flow = on_iteration(&record);
     records.push(record);
-}
-
-/// LM after a failed step: `λ ← max(λ ν, λ_retry)`, `ν ← 2ν`.
-fn raise_damping(lambda: &mut f64, nu: &mut f64, retry_lambda: f64) {
-    *lambda = (*lambda * *nu).max(retry_lambda);
-    *nu *= 2.0;
+    flow
 }
 
 /// `x ⊞ δ` for every free variable.
@@ -458,7 +458,9 @@ pub fn optimize(
     fixed: &[Key],
     options: &Options,
 ) -> Result<Summary, SolveError> {
-    optimize_with(graph, values, fixed, options, &mut |_| {})
+    optimize_with(graph, values, fixed, options, &mut |_| {
+        ControlFlow::Continue(())
+    })
 }
 
 /// As [`optimize`], calling `on_iteration` after every linear solve (for progress logs).
@@ -467,7 +469,7 @@ pub fn optimize_with(
     values: &mut Values,
     fixed: &[Key],
     options: &Options,
-    on_iteration: &mut dyn FnMut(&IterationRecord),
+    on_iteration: &mut dyn FnMut(&IterationRecord) -> ControlFlow<()>,
 ) -> Result<Summary, SolveError> {
     Solver::new(graph, values, fixed, options)?.solve(graph, values, options, on_iteration)
 }
@@ -492,6 +494,7 @@ impl Solver {
         fixed: &[Key],
         options: &Options,
     ) -> Result<Self, SolveError> {
+        options.validate()?;
         let start = Instant::now();
         let gauge = choose_gauge(graph, values, fixed, &options.gauge);
         let ws = Workspace::new(graph, values, &gauge)?;
@@ -516,8 +519,9 @@ impl Solver {
         graph: &FactorGraph,
         values: &mut Values,
         options: &Options,
-        on_iteration: &mut dyn FnMut(&IterationRecord),
+        on_iteration: &mut dyn FnMut(&IterationRecord) -> ControlFlow<()>,
     ) -> Result<Summary, SolveError> {
+        options.validate()?;
         if !self.ws.matches(graph, values) {
             return Err(SolveError::StructureChanged);
         }
@@ -545,12 +549,12 @@ struct Analysis {
     symbolic_s: f64,
 }
 
-/// The GN / LM iterations on an analysed workspace.
+/// The iterations of the step strategy (see [`super::step`]) on an analysed workspace.
 fn iterate(
     graph: &FactorGraph,
     values: &mut Values,
     options: &Options,
-    on_iteration: &mut dyn FnMut(&IterationRecord),
+    on_iteration: &mut dyn FnMut(&IterationRecord) -> ControlFlow<()>,
     ws: &mut Workspace,
     chol: &mut LinearSolver,
     analysis: Analysis,
@@ -561,20 +565,26 @@ fn iterate(
     let mut current: Vec<Variable> = values.variables().to_vec();
     let mut candidate = current.clone();
     let n = ws.normal.dim();
-    // diag(H) at the last linearisation, the LM scaling D = clamp(diag(H)), and H + λD's diagonal.
-    let (mut step, mut diag0, mut scaling, mut damped) =
-        (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    // diag(H) at the last linearisation, the LM scaling D = clamp(diag(H)), and H + λD's diagonal;
+    // the solution of the factored system and the step taken from it.
+    let (mut newton, mut step, mut diag0, mut scaling, mut damped) = (
+        vec![0.0; n],
+        vec![0.0; n],
+        vec![0.0; n],
+        vec![0.0; n],
+        vec![0.0; n],
+    );
 
     let drop = options.non_finite == NonFinitePolicy::Drop;
     let mut dropped: Vec<DroppedFactor> = Vec::new();
     ws.evaluate_residuals(graph, &current)?;
     let (mut chi2, mut plain_chi2) = ws.finite_cost(graph, drop, 0, &mut dropped)?;
     let (initial_chi2, initial_plain_chi2) = (chi2, plain_chi2);
-    let lm = options.algorithm == Algorithm::LevenbergMarquardt;
-    let (mut lambda, mut nu) = (options.initial_lambda, 2.0);
+    let mut strategy = StepStrategy::new(options);
     let mut records: Vec<IterationRecord> = Vec::new();
     let mut total = Timings::default();
     let mut stale = true; // H and g need a new linearisation
+    let mut factored = false; // `newton` solves the current system
     let mut accepted_iterations = 0;
     let mut indefinite_at: Option<Key> = None;
     let mut stop = StopReason::MaxIterations;
@@ -610,6 +620,7 @@ fn iterate(
                 *d = h.clamp(1e-6, 1e32);
             }
             stale = false;
+            factored = false;
             if ws
                 .normal
                 .gradient()
@@ -621,19 +632,11 @@ fn iterate(
                 break;
             }
         }
-        // Damping on the diagonal only: the pattern, and so the symbolic analysis, stays.
-        let t0 = Instant::now();
-        let applied_lambda = if lm { lambda } else { 0.0 };
-        for ((d, &h), &sc) in damped.iter_mut().zip(&diag0).zip(&scaling) {
-            *d = h + applied_lambda * sc;
-        }
-        ws.normal.set_diagonal(&damped);
-        let factored = chol.factorize(&ws.normal);
-        t.factor = t0.elapsed().as_secs_f64();
         let mut record = IterationRecord {
             iteration,
             chi2,
-            lambda: lm.then_some(lambda),
+            lambda: strategy.lambda(),
+            trust_radius: strategy.trust_radius(),
             step_norm: 0.0,
             accepted: false,
             gain_ratio: None,
@@ -641,85 +644,95 @@ fn iterate(
             time: t,
             cumulative_time_s: 0.0,
         };
-        if let Err(e) = &factored {
-            if !lm {
-                if let LinearError::NotPositiveDefinite { column } = e {
-                    indefinite_at = ws.normal.variable_of(*column).map(|v| values.keys()[v]);
-                }
-                stop = StopReason::IndefiniteSystem;
-                break;
-            }
-            raise_damping(&mut lambda, &mut nu, options.retry_lambda);
-            finish_iteration(record, start, &mut total, &mut records, on_iteration);
-        } else {
+        if !factored || strategy.refactors_on_retry() {
+            // Damping on the diagonal only: the pattern, and so the symbolic analysis, stays.
             let t0 = Instant::now();
-            for (s, g) in step.iter_mut().zip(ws.normal.gradient()) {
+            let lambda = strategy.damping();
+            for ((d, &h), &sc) in damped.iter_mut().zip(&diag0).zip(&scaling) {
+                *d = h + lambda * sc;
+            }
+            ws.normal.set_diagonal(&damped);
+            let result = chol.factorize(&ws.normal);
+            record.time.factor = t0.elapsed().as_secs_f64();
+            if let Err(e) = result {
+                if !strategy.recover_from_indefinite(options) {
+                    if let LinearError::NotPositiveDefinite { column } = e {
+                        indefinite_at = ws.normal.variable_of(column).map(|v| values.keys()[v]);
+                    }
+                    stop = StopReason::IndefiniteSystem;
+                    break;
+                }
+                let flow = finish_iteration(record, start, &mut total, &mut records, on_iteration);
+                if flow.is_break() {
+                    stop = StopReason::UserRequested;
+                    break;
+                }
+                if let Some(reason) = strategy.exhausted(options) {
+                    stop = reason;
+                    break;
+                }
+                continue;
+            }
+            let t0 = Instant::now();
+            for (s, g) in newton.iter_mut().zip(ws.normal.gradient()) {
                 *s = -g;
             }
-            chol.solve_in_place(&mut step);
+            chol.solve_in_place(&mut newton);
+            factored = true;
             record.time.solve = t0.elapsed().as_secs_f64();
-            let t0 = Instant::now();
-            retract(&ws.normal, &current, &step, &mut candidate);
-            // A factor that cannot be evaluated at the trial point makes its cost infinite: LM
-            // rejects the step, Gauss-Newton stops with NonFiniteCost.
-            let evaluated = ws.evaluate_residuals(graph, &candidate).is_ok();
-            let (new_chi2, new_plain_chi2) = match evaluated {
-                true => ws.cost(graph).unwrap_or((f64::INFINITY, f64::INFINITY)),
-                false => (f64::INFINITY, f64::INFINITY),
-            };
-            record.time.retract = t0.elapsed().as_secs_f64();
-            let step_norm = step.iter().map(|s| s * s).sum::<f64>().sqrt();
-            // Predicted decrease of the quadratic model: δᵀ(λ D δ − g).
-            let predicted: f64 = step
-                .iter()
-                .zip(ws.normal.gradient())
-                .zip(&scaling)
-                .map(|((s, g), sc)| s * (applied_lambda * sc * s - g))
-                .sum();
-            let gain = (chi2 - new_chi2) / predicted;
-            record.step_norm = step_norm;
-            record.gain_ratio = lm.then_some(gain);
-            let accept = if lm {
-                new_chi2 < chi2
-            } else {
-                new_chi2.is_finite()
-            };
-            if !new_chi2.is_finite() && !lm {
-                stop = StopReason::NonFiniteCost;
-                finish_iteration(record, start, &mut total, &mut records, on_iteration);
-                break;
-            }
-            let old_chi2 = chi2;
-            if accept {
-                std::mem::swap(&mut current, &mut candidate);
-                chi2 = new_chi2;
-                plain_chi2 = new_plain_chi2;
-                stale = true;
-                accepted_iterations += 1;
-                if lm {
-                    lambda *= (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
-                    nu = 2.0;
-                }
-            } else {
-                raise_damping(&mut lambda, &mut nu, options.retry_lambda);
-            }
-            record.accepted = accept;
-            record.chi2 = chi2;
-            finish_iteration(record, start, &mut total, &mut records, on_iteration);
-            let decrease = old_chi2 - new_chi2;
-            if step_norm < options.step_tolerance {
-                stop = StopReason::StepTolerance;
-                break;
-            }
-            if (accept && decrease >= 0.0 && decrease <= options.function_tolerance * old_chi2)
-                || predicted <= options.function_tolerance * old_chi2 * 1e-3
-            {
-                stop = StopReason::FunctionTolerance;
-                break;
-            }
         }
-        if lm && lambda > options.max_lambda {
-            stop = StopReason::DampingLimit;
+        strategy.shape(&newton, &ws.normal, &mut step);
+        let t0 = Instant::now();
+        retract(&ws.normal, &current, &step, &mut candidate);
+        // A factor that cannot be evaluated at the trial point makes its cost infinite: LM and
+        // the dogleg reject the step, Gauss-Newton stops with NonFiniteCost.
+        let evaluated = ws.evaluate_residuals(graph, &candidate).is_ok();
+        let (new_chi2, new_plain_chi2) = match evaluated {
+            true => ws.cost(graph).unwrap_or((f64::INFINITY, f64::INFINITY)),
+            false => (f64::INFINITY, f64::INFINITY),
+        };
+        record.time.retract = t0.elapsed().as_secs_f64();
+        let step_norm = step.iter().map(|s| s * s).sum::<f64>().sqrt();
+        let predicted = strategy.predicted_decrease(&step, &ws.normal, &scaling);
+        let gain = (chi2 - new_chi2) / predicted;
+        record.step_norm = step_norm;
+        record.gain_ratio = strategy.adaptive().then_some(gain);
+        let accept = strategy.accepts(chi2, new_chi2);
+        if !new_chi2.is_finite() && !strategy.adaptive() {
+            stop = StopReason::NonFiniteCost;
+            // The solve ends here whatever the callback says.
+            let _ = finish_iteration(record, start, &mut total, &mut records, on_iteration);
+            break;
+        }
+        let old_chi2 = chi2;
+        if accept {
+            std::mem::swap(&mut current, &mut candidate);
+            chi2 = new_chi2;
+            plain_chi2 = new_plain_chi2;
+            stale = true;
+            accepted_iterations += 1;
+        }
+        strategy.update(accept, gain, step_norm, options);
+        record.accepted = accept;
+        record.chi2 = chi2;
+        let flow = finish_iteration(record, start, &mut total, &mut records, on_iteration);
+        if flow.is_break() {
+            stop = StopReason::UserRequested;
+            break;
+        }
+        let decrease = old_chi2 - new_chi2;
+        if step_norm < options.step_tolerance {
+            stop = StopReason::StepTolerance;
+            break;
+        }
+        if (accept && decrease >= 0.0 && decrease <= options.function_tolerance * old_chi2)
+            || predicted <= options.function_tolerance * old_chi2 * 1e-3
+        {
+            stop = StopReason::FunctionTolerance;
+            break;
+        }
+        if let Some(reason) = strategy.exhausted(options) {
+            stop = reason;
             break;
         }
     }

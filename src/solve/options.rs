@@ -15,6 +15,10 @@ pub enum Algorithm {
     #[default]
     #[value(name = "lm")]
     LevenbergMarquardt,
+    /// Powell's dogleg: the Gauss-Newton step inside a trust region, blended with the
+    /// steepest-descent (Cauchy) step where it reaches outside.
+    #[value(name = "dogleg")]
+    Dogleg,
 }
 
 /// What to do with a factor whose residual or Jacobian is not finite at the current values.
@@ -49,6 +53,10 @@ pub struct Options {
     pub retry_lambda: f64,
     /// LM: give up when λ exceeds this.
     pub max_lambda: f64,
+    /// Dogleg: the first trust radius Δ (tangent units). Ceres' default 1e4: the first step is
+    /// Gauss-Newton's unless it fails, which suits good guesses and did best from poor ones
+    /// (MIT, M3500b) against GTSAM's 1.
+    pub initial_trust_radius: f64,
     /// Wall-clock limit in seconds for the iterations (none if `None`).
     pub time_limit_s: Option<f64>,
     /// Whether landmarks are eliminated (Schur complement) before each factorisation.
@@ -69,10 +77,90 @@ impl Default for Options {
             initial_lambda: 1e-10,
             retry_lambda: 1e-8,
             max_lambda: 1e16,
+            initial_trust_radius: 1e4,
             time_limit_s: None,
             elimination: Elimination::Auto,
             non_finite: NonFinitePolicy::Error,
             gauge: Gauge::Auto,
         }
+    }
+}
+
+/// An option out of its range, found by [`Options::validate`] before any work.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum OptionsError {
+    /// `max_iterations` is zero.
+    #[error("max_iterations must be at least 1")]
+    NoIterations,
+    /// A tolerance, damping or radius that must be a finite number ≥ 0 (or > 0) is not.
+    #[error("{name} must be a finite number {bound}, found {value}")]
+    OutOfRange {
+        /// The option's field name.
+        name: &'static str,
+        /// What it must be (`≥ 0`, `> 0`).
+        bound: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// `retry_lambda` above `max_lambda`: LM would give up at its first rejected step.
+    #[error("retry_lambda ({retry}) must not exceed max_lambda ({max})")]
+    RetryAboveMaximum {
+        /// `retry_lambda`.
+        retry: f64,
+        /// `max_lambda`.
+        max: f64,
+    },
+}
+
+impl Options {
+    /// Checks every option's range; the solver calls it before any work.
+    ///
+    /// ```
+    /// use tether::solve::{Options, OptionsError};
+    /// assert!(Options::default().validate().is_ok());
+    /// let bad = Options { function_tolerance: -1.0, ..Options::default() };
+    /// assert!(matches!(bad.validate(), Err(OptionsError::OutOfRange { name: "function_tolerance", .. })));
+    /// ```
+    pub fn validate(&self) -> Result<(), OptionsError> {
+        if self.max_iterations == 0 {
+            return Err(OptionsError::NoIterations);
+        }
+        let non_negative = [
+            ("function_tolerance", self.function_tolerance),
+            ("gradient_tolerance", self.gradient_tolerance),
+            ("step_tolerance", self.step_tolerance),
+        ];
+        for (name, value) in non_negative {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(OptionsError::OutOfRange {
+                    name,
+                    bound: "≥ 0",
+                    value,
+                });
+            }
+        }
+        let positive = [
+            ("initial_lambda", self.initial_lambda),
+            ("retry_lambda", self.retry_lambda),
+            ("max_lambda", self.max_lambda),
+            ("initial_trust_radius", self.initial_trust_radius),
+            ("time_limit_s", self.time_limit_s.unwrap_or(1.0)),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(OptionsError::OutOfRange {
+                    name,
+                    bound: "> 0",
+                    value,
+                });
+            }
+        }
+        if self.retry_lambda > self.max_lambda {
+            return Err(OptionsError::RetryAboveMaximum {
+                retry: self.retry_lambda,
+                max: self.max_lambda,
+            });
+        }
+        Ok(())
     }
 }

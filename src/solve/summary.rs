@@ -45,11 +45,14 @@ pub struct IterationRecord {
     /// The objective after this iteration (the new point if accepted, the old one if not):
     /// chi2, or the robust cost when factors have kernels.
     pub chi2: f64,
-    /// LM damping used for the step (absent for Gauss-Newton).
+    /// LM damping used for the step (absent for Gauss-Newton and the dogleg).
     pub lambda: Option<f64>,
+    /// Dogleg: the trust radius the step was taken within.
+    #[serde(default)]
+    pub trust_radius: Option<f64>,
     pub step_norm: f64,
     pub accepted: bool,
-    /// LM gain ratio: actual over predicted decrease.
+    /// LM / dogleg gain ratio: actual over predicted decrease.
     pub gain_ratio: Option<f64>,
     /// Whether the step was solved through the Schur complement (g2o's `schur=` column).
     pub schur: bool,
@@ -74,6 +77,8 @@ pub enum StopReason {
     IndefiniteSystem,
     /// Gauss-Newton reached a point where a residual is not finite.
     NonFiniteCost,
+    /// The iteration callback returned `ControlFlow::Break`.
+    UserRequested,
 }
 
 impl StopReason {
