@@ -1,6 +1,10 @@
 //! Accuracy and consistency: ATE and RPE after SE(2) alignment, landmark RMSE, NEES/NIS with
 //! chi-square bounds.
 
+mod chi_square;
+
+pub use chi_square::{chi_square_cdf, chi_square_quantile, ln_gamma, regularized_lower_gamma};
+
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
 
@@ -92,14 +96,6 @@ pub fn accuracy(
         landmark_rmse: rms(lm, landmarks.len()),
         landmarks_mapped: landmarks.len(),
     }
-}
-
-/// The `p`-quantile of the chi-square distribution with `k` degrees of freedom
-/// (Wilson–Hilferty: `k (1 − 2/(9k) + z_p √(2/(9k)))³`, accurate to ~1 % for k ≥ 3).
-pub fn chi_square_quantile(p: f64, k: f64) -> f64 {
-    let z = standard_normal_quantile(p);
-    let a = 2.0 / (9.0 * k);
-    k * (1.0 - a + z * a.sqrt()).powi(3)
 }
 
 /// Inverse of the standard normal CDF (Acklam's rational approximation, |error| < 1.2e-9).
@@ -216,8 +212,5 @@ mod tests {
     #[test]
     fn quantiles_match_tables() {
         assert!((standard_normal_quantile(0.975) - 1.959964).abs() < 1e-6);
-        // chi2(3): 0.216 and 9.348 at 2.5 % / 97.5 %; chi2(90) at 97.5 %: 118.136.
-        assert!((chi_square_quantile(0.975, 3.0) - 9.348).abs() < 0.1);
-        assert!((chi_square_quantile(0.975, 90.0) - 118.136).abs() < 0.1);
     }
 }
