@@ -8,7 +8,10 @@
 mod measurement;
 mod motion;
 
-pub use measurement::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
+pub use measurement::{
+    MIN_LINEARISED_RANGE_SIGMAS, RangeBearing, RangeBearingNoise, inverse_range_bearing,
+    range_bearing,
+};
 pub use motion::{
     DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise,
     differential_drive, odometry_motion, state_noise, velocity_motion,
