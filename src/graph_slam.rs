@@ -3,7 +3,7 @@
 //! full-SLAM posterior's mode is found by the pose-graph solver. `GraphSLAM_reduce` and
 //! `GraphSLAM_solve` are the solver's Schur elimination of the landmarks
 //! ([`crate::linear::SchurComplement`]); the pose covariances are the marginals of the
-//! optimum ([`marginal_covariances`]), i.e. the blocks of `Ω̃⁻¹` of the reduced system.
+//! optimum ([`Marginals::pose2_world`]), i.e. the blocks of `Ω̃⁻¹` of the reduced system.
 //!
 //! Incremental mode: the graph grows one step at a time (new poses predicted from the current
 //! estimate, new landmarks from the inverse model) and is re-optimised, warm-started from the
@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::SE2;
 use crate::graph::{Key, Variable};
 use crate::sim::{RunGraph, SimRun};
-use crate::solve::{Options, SolveError, Summary, marginal_covariances, optimize};
+use crate::solve::{Marginals, Options, SolveError, Summary, optimize};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GraphSlamOptions {
@@ -96,12 +96,10 @@ pub fn graph_slam(run: &SimRun, options: &GraphSlamOptions) -> Result<GraphSlamT
         .collect();
     let t0 = Instant::now();
     let pose_covariances = if options.pose_covariances {
-        let keys: Vec<Key> = (1..g.poses).map(|k| Key(k as u64)).collect();
-        let blocks = marginal_covariances(&g.graph, &g.values, &g.fixed, &keys)?;
-        let world = blocks.iter().zip(&poses[1..]).map(|(b, p)| {
-            let j = p.coordinates_jacobian();
-            j * b.fixed_view::<3, 3>(0, 0) * j.transpose()
-        });
+        let marginals = Marginals::new(&g.graph, &g.values, &g.fixed)?;
+        let world = (1..g.poses)
+            .map(|k| marginals.pose2_world(Key(k as u64)))
+            .collect::<Result<Vec<_>, _>>()?;
         std::iter::once(Matrix3::zeros()).chain(world).collect()
     } else {
         Vec::new()

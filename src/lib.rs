@@ -1,4 +1,7 @@
 //! tether: full SLAM as sparse nonlinear least squares on a factor graph.
+pub use nalgebra;
+pub use sprs;
+
 pub mod compare;
 pub mod eval;
 pub mod factors;
@@ -15,3 +18,8 @@ pub mod solve;
 
 #[cfg(test)]
 mod test_support;
+
+/// The README's Rust examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

@@ -593,3 +593,64 @@ fn robust_kernels_apply_to_all_edges_or_to_one_factor_type() {
         "{stderr}"
     );
 }
+
+#[test]
+fn linearize_writes_matrix_market_files_at_the_optimum_and_nothing_for_a_bad_file() {
+    let dir = temp_dir("linearize");
+    let input = repo("datasets/manhattan1000.g2o");
+    let (h, j, g) = (dir.join("H.mtx"), dir.join("J.mtx"), dir.join("g.mtx"));
+    let run = tether(&[
+        "linearize",
+        &input,
+        "--at-optimum",
+        "--hessian",
+        h.to_str().unwrap(),
+        "--jacobian",
+        j.to_str().unwrap(),
+        "--gradient",
+        g.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        stdout.contains("optimised: chi2") && stdout.contains("wrote H (2997 × 2997"),
+        "{stdout}"
+    );
+    let h_text = std::fs::read_to_string(&h).unwrap();
+    assert!(h_text.starts_with("%%MatrixMarket matrix coordinate real general"));
+    // At the optimum the gradient is (nearly) zero.
+    let g_max = std::fs::read_to_string(&g)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('%'))
+        .skip(1)
+        .map(|l| {
+            l.split_whitespace()
+                .nth(2)
+                .unwrap()
+                .parse::<f64>()
+                .unwrap()
+                .abs()
+        })
+        .fold(0.0f64, f64::max);
+    assert!(g_max < 1e-3, "{g_max}");
+    // A file that does not load: the loader's file:line error, and no output.
+    let broken = dir.join("broken.g2o");
+    std::fs::write(&broken, "VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 1 x\n").unwrap();
+    let out = dir.join("H2.mtx");
+    let bad = tether(&[
+        "linearize",
+        broken.to_str().unwrap(),
+        "--hessian",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(stderr.contains("broken.g2o:2:"), "{stderr}");
+    assert!(!out.exists());
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -10,7 +10,7 @@ mod schur;
 mod solver;
 
 pub use cholesky::{LinearError, SparseCholesky};
-pub use marginals::marginal_blocks;
+pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, NormalEquations};
 pub use schur::{SchurComplement, SchurReport};
 pub use solver::{Elimination, LinearSolver};

@@ -2,13 +2,17 @@
 //! linearise every factor, assemble `H δ = −g`, factor with the reused symbolic Cholesky,
 //! retract `x ⊞ δ`, and repeat until a stopping rule holds.
 
+mod export;
 mod gauge;
+mod marginals;
 mod optimizer;
 mod options;
 mod step;
 mod summary;
 
+pub use export::{LinearSystem, column_matrix, write_matrix_market};
 pub use gauge::{Gauge, GaugeChoice, PinnedDirections, choose_gauge};
-pub use optimizer::{SolveError, Solver, marginal_covariances, optimize, optimize_with};
+pub use marginals::{Marginals, marginal_covariances};
+pub use optimizer::{SolveError, Solver, optimize, optimize_with};
 pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError};
 pub use summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use thiserror::Error;
 
-use super::gauge::{GaugeChoice, PinnedDirections, choose_gauge};
+use super::gauge::{GaugeChoice, choose_gauge};
 use super::options::NonFinitePolicy;
 use super::options::Options;
 use super::step::StepStrategy;
@@ -51,6 +51,12 @@ pub enum SolveError {
     NothingToOptimise,
     #[error("variable {key} is held fixed (or is the gauge), so it has no marginal covariance")]
     FixedVariable { key: Key },
+    #[error("variable {key} is a {found:?}, not a {expected:?}")]
+    WrongKind {
+        key: Key,
+        expected: crate::graph::VariableKind,
+        found: crate::graph::VariableKind,
+    },
     #[error(
         "the graph's structure (factors, their variables or the variables) is not the one the solver was built for"
     )]
@@ -70,11 +76,13 @@ struct Slot {
 }
 
 /// Everything allocated once per problem.
-struct Workspace {
+pub(super) struct Workspace {
     var_indices: Vec<usize>,
     /// Per block: start in `var_indices`, first factor index.
     block_starts: Vec<(usize, usize)>,
     slots: Vec<Slot>,
+    /// Number of variables of each factor.
+    arities: Vec<usize>,
     kinds: Vec<&'static str>,
     kernels: Vec<Option<RobustKernel>>,
     /// Scratch for `ρ′(s) Ω`.
@@ -83,18 +91,23 @@ struct Workspace {
     jacobians: Vec<f64>,
     weighted: Vec<f64>,
     scratch: Vec<Variable>,
-    normal: NormalEquations,
+    pub(super) normal: NormalEquations,
     plan: AssemblyPlan,
     /// Factors left out (non-finite under the drop policy).
     dropped: Vec<bool>,
 }
 
 impl Workspace {
-    fn new(graph: &FactorGraph, values: &Values, gauge: &GaugeChoice) -> Result<Self, SolveError> {
+    pub(super) fn new(
+        graph: &FactorGraph,
+        values: &Values,
+        gauge: &GaugeChoice,
+    ) -> Result<Self, SolveError> {
         let fixed = &gauge.fixed;
         let mut var_indices = Vec::new();
         let mut block_starts = Vec::new();
         let mut slots = Vec::with_capacity(graph.len());
+        let mut arities = Vec::with_capacity(graph.len());
         let mut kinds = Vec::with_capacity(graph.len());
         let mut kernels = Vec::with_capacity(graph.len());
         let mut max_d = 0;
@@ -127,6 +140,7 @@ impl Workspace {
                     .map(|&v| values.variables()[v].dim())
                     .sum();
                 let d = f.residual_dim();
+                arities.push(f.keys().len());
                 slots.push(Slot {
                     residual: r,
                     dim: d,
@@ -170,6 +184,7 @@ impl Workspace {
             var_indices,
             block_starts,
             slots,
+            arities,
             kinds,
             kernels,
             scaled_information: vec![0.0; max_d * max_d],
@@ -317,7 +332,11 @@ impl Workspace {
         }
     }
 
-    fn linearize(&mut self, graph: &FactorGraph, vars: &[Variable]) -> Result<(), SolveError> {
+    pub(super) fn linearize(
+        &mut self,
+        graph: &FactorGraph,
+        vars: &[Variable],
+    ) -> Result<(), SolveError> {
         for (b, block) in graph.blocks().enumerate() {
             let (vi, first) = self.block_starts[b];
             let last = first + block.len();
@@ -347,9 +366,45 @@ impl Workspace {
         Ok(())
     }
 
+    /// The buffered Jacobian as `(row, column, value)` entries: rows are the factors' residual
+    /// rows back to back (factor order), columns the free scalar unknowns.
+    pub(super) fn jacobian_entries(&self, dims: &[usize]) -> Vec<(usize, usize, f64)> {
+        let mut out = Vec::new();
+        let mut vi = 0;
+        for (k, s) in self.slots.iter().enumerate() {
+            let arity = self.arities[k];
+            let mut col = 0;
+            for &v in &self.var_indices[vi..vi + arity] {
+                let offset = self.normal.offset(v);
+                for c in 0..dims[v] {
+                    if let Some(o) = offset {
+                        let jac = &self.jacobians[s.jacobian + (col + c) * s.dim..];
+                        for (r, &value) in jac[..s.dim].iter().enumerate() {
+                            if value != 0.0 {
+                                out.push((s.residual + r, o + c, value));
+                            }
+                        }
+                    }
+                }
+                col += dims[v];
+            }
+            vi += arity;
+        }
+        out
+    }
+
+    /// The buffered residuals, factor after factor.
+    pub(super) fn residuals(&self) -> &[f64] {
+        &self.residuals
+    }
+
     /// Assembles `H` and `g` from the buffered linearisation. A factor with a non-finite
     /// Jacobian is an error, or with `drop` is left out from now on and returned.
-    fn assemble(&mut self, graph: &FactorGraph, drop: bool) -> Result<Vec<usize>, SolveError> {
+    pub(super) fn assemble(
+        &mut self,
+        graph: &FactorGraph,
+        drop: bool,
+    ) -> Result<Vec<usize>, SolveError> {
         self.normal.clear();
         let n = self.slots.len();
         let mut newly_dropped = Vec::new();
@@ -764,48 +819,4 @@ fn iterate(
         time: total,
         total_s: symbolic_s + start.elapsed().as_secs_f64(),
     })
-}
-
-/// Marginal covariances `(H⁻¹)ᵥᵥ` of the variables `keys` at `values` (normally the optimum),
-/// with `H = Σ JᵀΩJ` and the same gauge the solver uses; fixed variables have none. Computed by
-/// the selected inverse of the sparse Cholesky factor ([`crate::linear::marginal_blocks`]).
-pub fn marginal_covariances(
-    graph: &FactorGraph,
-    values: &Values,
-    fixed: &[Key],
-    keys: &[Key],
-) -> Result<Vec<nalgebra::DMatrix<f64>>, SolveError> {
-    let gauge = choose_gauge(graph, values, fixed, &super::Gauge::Auto);
-    let mut ws = Workspace::new(graph, values, &gauge)?;
-    ws.linearize(graph, values.variables())?;
-    ws.assemble(graph, false)?;
-    let mut indices = Vec::with_capacity(keys.len());
-    for &key in keys {
-        let v = values.index_of(key).ok_or(SolveError::MissingVariable {
-            factor: 0,
-            kind: "marginal",
-            key,
-        })?;
-        if ws.normal.offset(v).is_none() {
-            return Err(SolveError::FixedVariable { key });
-        }
-        indices.push(v);
-    }
-    let mut blocks = crate::linear::marginal_blocks(&ws.normal, &indices)?;
-    // A pinned direction has no variance (its identity row in H would report 1).
-    for (block, &key) in blocks.iter_mut().zip(keys) {
-        for d in pinned_directions(&gauge.pinned, key) {
-            block.row_mut(d).fill(0.0);
-            block.column_mut(d).fill(0.0);
-        }
-    }
-    Ok(blocks)
-}
-
-/// The pinned tangent coordinates of `key`.
-fn pinned_directions(pinned: &[PinnedDirections], key: Key) -> impl Iterator<Item = usize> + '_ {
-    pinned
-        .iter()
-        .filter(move |p| p.key == key)
-        .flat_map(|p| p.directions.iter().copied())
 }

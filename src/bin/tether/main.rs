@@ -26,11 +26,6 @@ use tether::sim::{
 };
 use tether::solve::{Algorithm, NonFinitePolicy, Options, StopReason, Summary, optimize_with};
 
-mod cli {
-    pub mod compare;
-    pub mod robust;
-}
-
 /// `println!` that ignores a closed stdout (e.g. `tether ... | head`) instead of panicking.
 macro_rules! say {
     ($($arg:tt)*) => {{
@@ -38,6 +33,10 @@ macro_rules! say {
         let _ = writeln!(std::io::stdout(), $($arg)*);
     }};
 }
+
+mod compare;
+mod linearize;
+mod robust;
 
 #[derive(Parser)]
 #[command(
@@ -54,6 +53,8 @@ struct Cli {
 enum Command {
     /// Optimise a pose graph and optionally write the result.
     Optimize(OptimizeArgs),
+    /// Write the linear system (H, J, g, Ω) at the file's values or the optimum, as Matrix Market.
+    Linearize(linearize::LinearizeArgs),
     /// Add random false loop closures (the standard test of robust back ends).
     Corrupt {
         input: PathBuf,
@@ -125,7 +126,7 @@ enum Command {
         plot: Option<PathBuf>,
     },
     /// EKF-SLAM, SEIF and GraphSLAM on the same simulated run: accuracy, consistency, time, memory.
-    Compare(cli::compare::CompareArgs),
+    Compare(compare::CompareArgs),
     /// Generate a synthetic pose graph with a seeded random generator.
     Generate {
         #[arg(value_enum)]
@@ -187,7 +188,7 @@ struct OptimizeArgs {
     /// for every relative-pose edge between non-consecutive pose ids; repeatable, later ones
     /// win, and a loop-closure kernel wins over the others.
     #[arg(long)]
-    robust: Vec<cli::robust::RobustSpec>,
+    robust: Vec<robust::RobustSpec>,
     /// Eliminate landmarks by Schur complement before factoring: auto decides from the
     /// symbolic analysis (the summary says which solver ran).
     #[arg(long, value_enum, default_value_t = Elimination::Auto)]
@@ -304,7 +305,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     let (dataset, load_report) = load(input, information, *format)?;
     let mut problem =
         io::build_problem(&dataset, residual).map_err(|e| format!("{}: {e}", input.display()))?;
-    cli::robust::apply(&mut problem, robust).map_err(|e| format!("{}: {e}", input.display()))?;
+    robust::apply(&mut problem, robust).map_err(|e| format!("{}: {e}", input.display()))?;
     let load_s = start.elapsed().as_secs_f64();
     say!(
         "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
@@ -962,7 +963,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Optimize(args) => run_optimize(args),
-        Command::Compare(args) => cli::compare::run(args),
+        Command::Linearize(args) => linearize::run(args),
+        Command::Compare(args) => compare::run(args),
         Command::Corrupt {
             input,
             output,
