@@ -174,41 +174,28 @@ fn user_factors_optimise_with_built_in_ones() {
     }
 }
 
-/// The same range measurement written once, generically, and differentiated automatically.
+/// The same range measurement written once, generically, and differentiated automatically;
+/// keys and information live in the `Measured` wrapper.
 struct AutoRange {
-    keys: [Key; 2],
     z: f64,
-    information: [f64; 1],
 }
 
-impl tether::graph::AutoDiffFactor for AutoRange {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-    fn residual_dim(&self) -> usize {
-        1
-    }
-    fn information(&self) -> &[f64] {
-        &self.information
-    }
-    fn residual<T: tether::graph::Real>(&self, x: &[&[T]], r: &mut [T]) {
+impl tether::graph::AutoDiffResidual for AutoRange {
+    const DIM: usize = 1;
+    fn evaluate<T: tether::graph::Real>(&self, x: &[&[T]], r: &mut [T]) {
         let (dx, dy) = (x[1][0] - x[0][0], x[1][1] - x[0][1]);
-        r[0] = (dx * dx + dy * dy).sqrt() - T::constant(self.z);
+        r[0] = (dx * dx + dy * dy).sqrt() - self.z;
     }
 }
 
 #[test]
 fn automatic_differentiation_matches_the_analytic_jacobian() {
-    use tether::graph::AutoDiff;
+    use tether::graph::Measured;
     let vars = [
         Variable::Pose2(SE2::new(0.3, -1.0, 2.0)),
         Variable::Pose2(SE2::new(2.0, 1.5, -0.4)),
     ];
-    let auto = AutoDiff(AutoRange {
-        keys: [Key(0), Key(1)],
-        z: 2.0,
-        information: [4.0],
-    });
+    let auto = Measured::new(AutoRange { z: 2.0 }, [Key(0), Key(1)], &[4.0]);
     let analytic = Range {
         keys: [Key(0), Key(1)],
         z: 2.0,
@@ -223,12 +210,62 @@ fn automatic_differentiation_matches_the_analytic_jacobian() {
         assert!((a - b).abs() < 1e-14, "{ja:?} vs {jb:?}");
     }
     assert!(check_jacobians(&auto, &vars).unwrap().passes(1e-8));
-    // Pose3 variables are refused with a clear error, not a wrong Jacobian.
-    let pose3 = [Variable::Pose3(tether::geometry::SE3::identity()), vars[1]];
-    assert!(
-        auto.linearize(&pose3, &mut ra, &mut ja)
-            .unwrap_err()
-            .to_string()
-            .contains("not supported")
+    assert_eq!(auto.type_name(), "AutoRange");
+}
+
+/// A point seen in a Pose3's frame, `r = R⁻¹(p − t) − z`, through the quaternion helper:
+/// Pose3 and Point3 together, checked against finite differences at random poses.
+struct PointInFrame {
+    z: [f64; 3],
+}
+
+impl tether::graph::AutoDiffResidual for PointInFrame {
+    const DIM: usize = 3;
+    fn evaluate<T: tether::graph::Real>(&self, x: &[&[T]], r: &mut [T]) {
+        let (pose, point) = (x[0], x[1]);
+        let d = [point[0] - pose[0], point[1] - pose[1], point[2] - pose[2]];
+        let inverse = [-pose[3], -pose[4], -pose[5], pose[6]];
+        let local = tether::graph::rotate(&inverse, d);
+        for k in 0..3 {
+            r[k] = local[k] - self.z[k];
+        }
+    }
+}
+
+#[test]
+fn automatic_differentiation_covers_pose3() {
+    use nalgebra::{Vector3, Vector6};
+    use tether::geometry::SE3;
+    use tether::graph::Measured;
+    let info = nalgebra::Matrix3::identity();
+    let f = Measured::new(
+        PointInFrame {
+            z: [0.5, -1.0, 2.0],
+        },
+        [Key(0), Key(1)],
+        info.as_slice(),
     );
+    for k in 0..20 {
+        let a = k as f64 * 0.37;
+        let pose = SE3::exp(&Vector6::new(
+            a.sin(),
+            2.0 * a.cos(),
+            -a,
+            1.3 * a.sin(),
+            0.4 - a,
+            2.0 * a.cos(),
+        ));
+        let vars = [
+            Variable::Pose3(pose),
+            Variable::Point3(Vector3::new(1.0 + a, -2.0, 0.5 * a)),
+        ];
+        let check = check_jacobians(&f, &vars).unwrap();
+        assert!(check.passes(1e-7), "{check:?}");
+        // The residual agrees with the library's own transform.
+        let mut r = [0.0; 3];
+        f.residual(&vars, &mut r).unwrap();
+        let expected = pose.inverse().act(&Vector3::new(1.0 + a, -2.0, 0.5 * a))
+            - Vector3::new(0.5, -1.0, 2.0);
+        assert!((Vector3::from(r) - expected).norm() < 1e-12);
+    }
 }

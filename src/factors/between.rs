@@ -1,47 +1,94 @@
-//! Relative-pose ("between") and prior factors on SE(2) and SE(3).
+//! Relative-pose ("between") and prior factors, written once over a [`PoseGroup`] (SE(2),
+//! SE(3)).
 //!
 //! Between: `E = Z⁻¹ · (Xᵢ⁻¹ Xⱼ)`, `r = f(E)` for the chosen [`ResidualConvention`].
 //! With `T = Xᵢ⁻¹ Xⱼ`, perturbing `Xⱼ ⊞ δⱼ` gives `E Exp(δⱼ)` and perturbing `Xᵢ ⊞ δᵢ` gives
 //! `E Exp(−Ad(T⁻¹) δᵢ)`, so `Jⱼ = J_f(E)` and `Jᵢ = −J_f(E) Ad(T⁻¹)`.
-//! Prior: `E = Z⁻¹ X`, `J = J_f(E)`.
+//! Prior: `E = Z⁻¹ X O` with a sensor offset `O` (identity unless given); since
+//! `X Exp(δ) O = X O Exp(Ad(O⁻¹) δ)`, `J = J_f(E) Ad(O⁻¹)`.
 
-use nalgebra::{Matrix3, Matrix6, SMatrix};
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
 use super::convention::{ResidualConvention, se2_error, se3_error};
-use crate::geometry::{SE2, SE3};
+use crate::geometry::{LieGroup, SE2, SE3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 
 pub(crate) fn expect_pose2(vars: &[Variable], slot: usize) -> Result<&SE2, FactorError> {
-    vars[slot].as_pose2().ok_or(FactorError::WrongVariable {
-        slot,
-        expected: VariableKind::Pose2,
-        found: vars[slot].kind(),
-    })
+    SE2::expect(vars, slot)
 }
 
 pub(crate) fn expect_pose3(vars: &[Variable], slot: usize) -> Result<&SE3, FactorError> {
-    vars[slot].as_pose3().ok_or(FactorError::WrongVariable {
-        slot,
-        expected: VariableKind::Pose3,
-        found: vars[slot].kind(),
-    })
+    SE3::expect(vars, slot)
 }
 
-/// Relative SE(2) measurement `Z` between poses `i` and `j` (g2o `EDGE_SE2`).
+/// A pose group the graph stores as a variable, with its residual conventions.
+pub trait PoseGroup: LieGroup {
+    /// The variable kind holding it.
+    const KIND: VariableKind;
+    /// The type names of its factors, as reports and `--robust TYPE=` name them.
+    const BETWEEN_NAME: &'static str;
+    /// See [`PoseGroup::BETWEEN_NAME`].
+    const PRIOR_NAME: &'static str;
+    /// The group element a variable holds, if it is of this kind.
+    fn of(var: &Variable) -> Option<&Self>;
+    /// `f(E)` and `∂f(E Exp ξ)/∂ξ` under `convention`.
+    fn error(convention: ResidualConvention, e: &Self) -> (Self::Tangent, Self::Matrix);
+
+    /// `vars[slot]` as this group, or the error naming what was found.
+    fn expect(vars: &[Variable], slot: usize) -> Result<&Self, FactorError> {
+        Self::of(&vars[slot]).ok_or(FactorError::WrongVariable {
+            slot,
+            expected: Self::KIND,
+            found: vars[slot].kind(),
+        })
+    }
+}
+
+impl PoseGroup for SE2 {
+    const KIND: VariableKind = VariableKind::Pose2;
+    const BETWEEN_NAME: &'static str = "BetweenSE2";
+    const PRIOR_NAME: &'static str = "PriorSE2";
+    fn of(var: &Variable) -> Option<&Self> {
+        var.as_pose2()
+    }
+    fn error(convention: ResidualConvention, e: &Self) -> (Vector3<f64>, Matrix3<f64>) {
+        se2_error(convention, e)
+    }
+}
+
+impl PoseGroup for SE3 {
+    const KIND: VariableKind = VariableKind::Pose3;
+    const BETWEEN_NAME: &'static str = "BetweenSE3";
+    const PRIOR_NAME: &'static str = "PriorSE3";
+    fn of(var: &Variable) -> Option<&Self> {
+        var.as_pose3()
+    }
+    fn error(convention: ResidualConvention, e: &Self) -> (Vector6<f64>, Matrix6<f64>) {
+        se3_error(convention, e)
+    }
+}
+
+/// Relative measurement `Z` between poses `i` and `j` (g2o `EDGE_SE2`, `EDGE_SE3:QUAT`).
 #[derive(Clone, Debug)]
-pub struct BetweenSE2 {
+pub struct Between<G: PoseGroup> {
     keys: [Key; 2],
-    measurement_inverse: SE2,
-    information: Matrix3<f64>,
+    measurement_inverse: G,
+    information: G::Matrix,
     convention: ResidualConvention,
 }
 
-impl BetweenSE2 {
+/// [`Between`] on SE(2) poses.
+pub type BetweenSE2 = Between<SE2>;
+/// [`Between`] on SE(3) poses (information in the tangent order `[t, r]`, g2o's).
+pub type BetweenSE3 = Between<SE3>;
+
+impl<G: PoseGroup> Between<G> {
+    /// The factor of measurement `Z` of `j` in the frame of `i`.
     pub fn new(
         i: Key,
         j: Key,
-        measurement: SE2,
-        information: Matrix3<f64>,
+        measurement: G,
+        information: G::Matrix,
         convention: ResidualConvention,
     ) -> Self {
         Self {
@@ -53,21 +100,23 @@ impl BetweenSE2 {
     }
 }
 
-impl Factor for BetweenSE2 {
+impl<G: PoseGroup> Factor for Between<G> {
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn residual_dim(&self) -> usize {
-        3
+        G::DIM
     }
     fn information(&self) -> &[f64] {
-        self.information.as_slice()
+        G::matrix_slice(&self.information)
+    }
+    fn type_name(&self) -> &'static str {
+        G::BETWEEN_NAME
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let e = self
-            .measurement_inverse
-            .compose(&expect_pose2(vars, 0)?.between(expect_pose2(vars, 1)?));
-        r.copy_from_slice(se2_error(self.convention, &e).0.as_slice());
+        let t = G::expect(vars, 0)?.between(G::expect(vars, 1)?);
+        let e = self.measurement_inverse.compose(&t);
+        r.copy_from_slice(G::tangent_slice(&G::error(self.convention, &e).0));
         Ok(())
     }
     fn linearize(
@@ -76,164 +125,50 @@ impl Factor for BetweenSE2 {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
-        let t = expect_pose2(vars, 0)?.between(expect_pose2(vars, 1)?);
-        let (err, jf) = se2_error(self.convention, &self.measurement_inverse.compose(&t));
-        r.copy_from_slice(err.as_slice());
-        let mut j = SMatrix::<f64, 3, 6>::zeros();
-        j.fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(-(jf * t.inverse().adjoint())));
-        j.fixed_view_mut::<3, 3>(0, 3).copy_from(&jf);
-        jacobian.copy_from_slice(j.as_slice());
+        let t = G::expect(vars, 0)?.between(G::expect(vars, 1)?);
+        let (err, jf) = G::error(self.convention, &self.measurement_inverse.compose(&t));
+        r.copy_from_slice(G::tangent_slice(&err));
+        let (ji, jj) = jacobian.split_at_mut(G::DIM * G::DIM);
+        ji.copy_from_slice(G::matrix_slice(&(-(jf * t.inverse().adjoint()))));
+        jj.copy_from_slice(G::matrix_slice(&jf));
         Ok(())
     }
 }
 
-/// Relative SE(3) measurement `Z` between poses `i` and `j` (g2o `EDGE_SE3:QUAT`).
+/// Absolute measurement `Z` of one pose, or of a sensor at offset `O` on it (g2o
+/// `EDGE_PRIOR_SE2`, `EDGE_SE3_PRIOR` with `PARAMS_SE3OFFSET`).
 #[derive(Clone, Debug)]
-pub struct BetweenSE3 {
-    keys: [Key; 2],
-    measurement_inverse: SE3,
-    information: Matrix6<f64>,
-    convention: ResidualConvention,
-}
-
-impl BetweenSE3 {
-    /// `information` in the `[t, r]` order of the tangent (g2o's order).
-    pub fn new(
-        i: Key,
-        j: Key,
-        measurement: SE3,
-        information: Matrix6<f64>,
-        convention: ResidualConvention,
-    ) -> Self {
-        Self {
-            keys: [i, j],
-            measurement_inverse: measurement.inverse(),
-            information,
-            convention,
-        }
-    }
-}
-
-impl Factor for BetweenSE3 {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-    fn residual_dim(&self) -> usize {
-        6
-    }
-    fn information(&self) -> &[f64] {
-        self.information.as_slice()
-    }
-    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let e = self
-            .measurement_inverse
-            .compose(&expect_pose3(vars, 0)?.between(expect_pose3(vars, 1)?));
-        r.copy_from_slice(se3_error(self.convention, &e).0.as_slice());
-        Ok(())
-    }
-    fn linearize(
-        &self,
-        vars: &[Variable],
-        r: &mut [f64],
-        jacobian: &mut [f64],
-    ) -> Result<(), FactorError> {
-        let t = expect_pose3(vars, 0)?.between(expect_pose3(vars, 1)?);
-        let (err, jf) = se3_error(self.convention, &self.measurement_inverse.compose(&t));
-        r.copy_from_slice(err.as_slice());
-        let mut j = SMatrix::<f64, 6, 12>::zeros();
-        j.fixed_view_mut::<6, 6>(0, 0)
-            .copy_from(&(-(jf * t.inverse().adjoint())));
-        j.fixed_view_mut::<6, 6>(0, 6).copy_from(&jf);
-        jacobian.copy_from_slice(j.as_slice());
-        Ok(())
-    }
-}
-
-/// Absolute SE(2) measurement `Z` of one pose.
-#[derive(Clone, Debug)]
-pub struct PriorSE2 {
+pub struct Prior<G: PoseGroup> {
     keys: [Key; 1],
-    measurement_inverse: SE2,
-    information: Matrix3<f64>,
+    measurement_inverse: G,
+    offset: G,
+    offset_adjoint_inverse: G::Matrix,
+    information: G::Matrix,
     convention: ResidualConvention,
 }
 
-impl PriorSE2 {
+/// [`Prior`] on an SE(2) pose.
+pub type PriorSE2 = Prior<SE2>;
+/// [`Prior`] on an SE(3) pose.
+pub type PriorSE3 = Prior<SE3>;
+
+impl<G: PoseGroup> Prior<G> {
+    /// The prior `Z` on the pose itself.
     pub fn new(
         key: Key,
-        measurement: SE2,
-        information: Matrix3<f64>,
+        measurement: G,
+        information: G::Matrix,
         convention: ResidualConvention,
     ) -> Self {
-        Self {
-            keys: [key],
-            measurement_inverse: measurement.inverse(),
-            information,
-            convention,
-        }
-    }
-}
-
-impl Factor for PriorSE2 {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-    fn residual_dim(&self) -> usize {
-        3
-    }
-    fn information(&self) -> &[f64] {
-        self.information.as_slice()
-    }
-    fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let e = self.measurement_inverse.compose(expect_pose2(vars, 0)?);
-        r.copy_from_slice(se2_error(self.convention, &e).0.as_slice());
-        Ok(())
-    }
-    fn linearize(
-        &self,
-        vars: &[Variable],
-        r: &mut [f64],
-        jacobian: &mut [f64],
-    ) -> Result<(), FactorError> {
-        let (err, jf) = se2_error(
-            self.convention,
-            &self.measurement_inverse.compose(expect_pose2(vars, 0)?),
-        );
-        r.copy_from_slice(err.as_slice());
-        jacobian.copy_from_slice(jf.as_slice());
-        Ok(())
-    }
-}
-
-/// Absolute SE(3) measurement `Z` of one pose, or of a sensor at offset `O` on it (g2o
-/// `EDGE_SE3_PRIOR` with `PARAMS_SE3OFFSET`): the error is that of `Z⁻¹ X O`, and since
-/// `X Exp(δ) O = X O Exp(Ad(O⁻¹) δ)` its Jacobian is the error's times `Ad(O⁻¹)`.
-#[derive(Clone, Debug)]
-pub struct PriorSE3 {
-    keys: [Key; 1],
-    measurement_inverse: SE3,
-    offset: SE3,
-    offset_adjoint_inverse: Matrix6<f64>,
-    information: Matrix6<f64>,
-    convention: ResidualConvention,
-}
-
-impl PriorSE3 {
-    pub fn new(
-        key: Key,
-        measurement: SE3,
-        information: Matrix6<f64>,
-        convention: ResidualConvention,
-    ) -> Self {
-        Self::with_offset(key, measurement, SE3::identity(), information, convention)
+        Self::with_offset(key, measurement, G::identity(), information, convention)
     }
 
+    /// The prior `Z` on a sensor at `offset` from the pose.
     pub fn with_offset(
         key: Key,
-        measurement: SE3,
-        offset: SE3,
-        information: Matrix6<f64>,
+        measurement: G,
+        offset: G,
+        information: G::Matrix,
         convention: ResidualConvention,
     ) -> Self {
         Self {
@@ -246,29 +181,29 @@ impl PriorSE3 {
         }
     }
 
-    fn error_of(&self, vars: &[Variable]) -> Result<SE3, FactorError> {
+    fn error_of(&self, vars: &[Variable]) -> Result<G, FactorError> {
         Ok(self
             .measurement_inverse
-            .compose(&expect_pose3(vars, 0)?.compose(&self.offset)))
+            .compose(&G::expect(vars, 0)?.compose(&self.offset)))
     }
 }
 
-impl Factor for PriorSE3 {
+impl<G: PoseGroup> Factor for Prior<G> {
     fn keys(&self) -> &[Key] {
         &self.keys
     }
     fn residual_dim(&self) -> usize {
-        6
+        G::DIM
     }
     fn information(&self) -> &[f64] {
-        self.information.as_slice()
+        G::matrix_slice(&self.information)
+    }
+    fn type_name(&self) -> &'static str {
+        G::PRIOR_NAME
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        r.copy_from_slice(
-            se3_error(self.convention, &self.error_of(vars)?)
-                .0
-                .as_slice(),
-        );
+        let e = self.error_of(vars)?;
+        r.copy_from_slice(G::tangent_slice(&G::error(self.convention, &e).0));
         Ok(())
     }
     fn linearize(
@@ -277,9 +212,9 @@ impl Factor for PriorSE3 {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
-        let (err, jf) = se3_error(self.convention, &self.error_of(vars)?);
-        r.copy_from_slice(err.as_slice());
-        jacobian.copy_from_slice((jf * self.offset_adjoint_inverse).as_slice());
+        let (err, jf) = G::error(self.convention, &self.error_of(vars)?);
+        r.copy_from_slice(G::tangent_slice(&err));
+        jacobian.copy_from_slice(G::matrix_slice(&(jf * self.offset_adjoint_inverse)));
         Ok(())
     }
 }

@@ -8,7 +8,7 @@ mod models;
 mod point;
 
 pub use crate::graph::RobustKernel;
-pub use between::{BetweenSE2, BetweenSE3, PriorSE2, PriorSE3};
+pub use between::{Between, BetweenSE2, BetweenSE3, PoseGroup, Prior, PriorSE2, PriorSE3};
 pub use chordal::{ChordalSE2, ChordalSE3, sesync_weights_se2, sesync_weights_se3};
 pub use convention::{ResidualConvention, se2_error, se3_error};
 pub use models::{BearingFactor, OdometryFactor, RangeBearingFactor, VelocityFactor};

@@ -1,14 +1,17 @@
-//! Lie groups of rigid motion on nalgebra: SO(2), SE(2), SO(3), SE(3).
+//! Lie groups of rigid motion on nalgebra: SO(2), SE(2), SO(3), SE(3), behind one
+//! [`LieGroup`] trait (with ℝ² and ℝ³) for generic factors.
 //!
 //! Conventions (see DESIGN.md): perturbations act on the right, `x ⊞ δ = x · Exp(δ)`.
 //! SE(2) tangent order is `[x, y, θ]`; SE(3) tangent order is `[ρ, φ]` (translation part
 //! first, rotation second), which is the order of g2o's `(t, q_xyz)` information matrices.
 
+mod lie;
 pub mod se2;
 pub mod se3;
 pub mod so2;
 pub mod so3;
 
+pub use lie::LieGroup;
 pub use se2::SE2;
 pub use se3::SE3;
 pub use so2::SO2;

@@ -1,14 +1,13 @@
 //! Forward-mode automatic differentiation for user factors.
 //!
-//! Implement [`AutoDiffFactor`] — the residual written once, generic over a [`Real`] scalar —
-//! and add `AutoDiff(your_factor)` to the graph: its Jacobians come from [`Dual`] numbers,
-//! exact to round-off. The residual sees each variable through its coordinates: a `Pose2` as
-//! `(x, y, θ)`, a `Point2` as `(x, y)`, a `Point3` as `(x, y, z)`; the chain rule to the
-//! right perturbation `x ⊞ δ` (`∂(x, y, θ)/∂δ = blockdiag(R(θ), 1)` for a pose) is applied here.
+//! Implement [`AutoDiffResidual`] — the residual written once, generic over a [`Real`] scalar —
+//! and add `Measured::new(residual, keys, information)` to the graph: its Jacobians come from
+//! [`Dual`] numbers, exact to round-off, for every variable kind.
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 use super::factor::{Factor, FactorError};
+use super::robust::RobustKernel;
 use super::values::{Key, Variable};
 
 /// Partial derivatives a [`Dual`] carries: the total coordinates of one factor's variables.
@@ -52,6 +51,10 @@ pub trait Real:
     + Mul<Output = Self>
     + Div<Output = Self>
     + Neg<Output = Self>
+    + Add<f64, Output = Self>
+    + Sub<f64, Output = Self>
+    + Mul<f64, Output = Self>
+    + Div<f64, Output = Self>
     + Send
     + Sync
     + 'static
@@ -144,6 +147,38 @@ impl Div for Dual {
     }
 }
 
+// `Dual ∘ f64`: the constant has no derivatives, so a sum moves only the value and a product
+// or quotient scales the derivatives too.
+impl Add<f64> for Dual {
+    type Output = Dual;
+    fn add(mut self, o: f64) -> Dual {
+        self.value += o;
+        self
+    }
+}
+
+impl Sub<f64> for Dual {
+    type Output = Dual;
+    fn sub(mut self, o: f64) -> Dual {
+        self.value -= o;
+        self
+    }
+}
+
+impl Mul<f64> for Dual {
+    type Output = Dual;
+    fn mul(self, o: f64) -> Dual {
+        self.chain(self.value * o, o)
+    }
+}
+
+impl Div<f64> for Dual {
+    type Output = Dual;
+    fn div(self, o: f64) -> Dual {
+        self.chain(self.value / o, 1.0 / o)
+    }
+}
+
 impl Neg for Dual {
     type Output = Dual;
     fn neg(self) -> Dual {
@@ -185,50 +220,176 @@ impl Real for Dual {
     }
 }
 
-/// A factor whose residual is written once, generically; wrap it in [`AutoDiff`] to use it.
-pub trait AutoDiffFactor: Send + Sync + 'static {
-    fn keys(&self) -> &[Key];
-    fn residual_dim(&self) -> usize;
-    /// `Ω`, column-major D×D.
-    fn information(&self) -> &[f64];
-    /// `r` from the variables' coordinates (`coordinates[k]` belongs to `keys()[k]`).
-    fn residual<T: Real>(&self, coordinates: &[&[T]], r: &mut [T]);
+/// A residual written once over a generic [`Real`] scalar; [`Measured`] adds the noise model
+/// (keys, information, kernel) and differentiates it exactly.
+///
+/// The residual sees each variable through its coordinates: a `Pose2` as `[x, y, θ]`, a
+/// `Pose3` as `[x, y, z, qx, qy, qz, qw]` (not normalised inside a derivative: use
+/// [`rotate`] or divide by the norm), points as their coordinates. Derivatives are taken with
+/// respect to the right perturbation `x ⊞ δ` directly: the coordinates handed over are those of
+/// `x ⊞ δ` to first order, with `δ` the dual parts.
+///
+/// A GPS-like position prior on a `Pose2` or a `Pose3` (their first 2 or 3 coordinates),
+/// in nine lines:
+///
+/// ```
+/// use tether::graph::{AutoDiffResidual, Real};
+///
+/// struct Gps<const N: usize>([f64; N]);
+/// impl<const N: usize> AutoDiffResidual for Gps<N> {
+///     const DIM: usize = N;
+///     fn evaluate<T: Real>(&self, x: &[&[T]], r: &mut [T]) {
+///         for k in 0..N {
+///             r[k] = x[0][k] - self.0[k];
+///         }
+///     }
+/// }
+/// # use nalgebra::{Matrix2, Matrix3, Vector6};
+/// # use tether::geometry::{SE2, SE3};
+/// # use tether::graph::{FactorGraph, Key, Measured, RobustKernel, Variable, check_jacobians};
+/// let on_pose2 = Measured::new(Gps([1.0, 2.0]), [Key(3)], Matrix2::identity().as_slice());
+/// let on_pose3 = Measured::new(Gps([1.0, 2.0, 3.0]), [Key(7)], Matrix3::identity().as_slice())
+///     .with_kernel(RobustKernel::Huber(1.0));
+/// let pose3 = SE3::exp(&Vector6::new(0.5, 1.5, 2.0, 0.3, -0.2, 0.9));
+/// assert!(check_jacobians(&on_pose3, &[Variable::Pose3(pose3)]).unwrap().passes(1e-8));
+/// assert!(check_jacobians(&on_pose2, &[Variable::Pose2(SE2::new(0.5, 1.0, 2.0))]).unwrap().passes(1e-8));
+/// let mut graph = FactorGraph::new();
+/// let id = graph.add(on_pose3);
+/// assert_eq!(graph.robust_kernel_of(id), Ok(Some(RobustKernel::Huber(1.0))));
+/// ```
+pub trait AutoDiffResidual: Send + Sync + 'static {
+    /// Number of residual rows.
+    const DIM: usize;
+    /// `r` from the variables' coordinates (`x[k]` belongs to the factor's `k`-th key).
+    fn evaluate<T: Real>(&self, x: &[&[T]], r: &mut [T]);
 }
 
-/// Adapts an [`AutoDiffFactor`] to [`Factor`] with Jacobians by forward-mode differentiation.
-pub struct AutoDiff<F>(pub F);
+/// `q ⊗ p ⊗ q⁻¹` for a quaternion `q = [qx, qy, qz, qw]` (normalised here) and a vector `p`:
+/// the rotation a `Pose3`'s coordinates describe, for auto-differentiated residuals.
+pub fn rotate<T: Real>(q: &[T], p: [T; 3]) -> [T; 3] {
+    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let (x, y, z, w) = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm);
+    // p + 2 w (v × p) + 2 v × (v × p), v = (x, y, z).
+    let c = [
+        y * p[2] - z * p[1],
+        z * p[0] - x * p[2],
+        x * p[1] - y * p[0],
+    ];
+    let cc = [
+        y * c[2] - z * c[1],
+        z * c[0] - x * c[2],
+        x * c[1] - y * c[0],
+    ];
+    [
+        p[0] + (w * c[0] + cc[0]) * 2.0,
+        p[1] + (w * c[1] + cc[1]) * 2.0,
+        p[2] + (w * c[2] + cc[2]) * 2.0,
+    ]
+}
 
-/// The coordinates of a variable that an auto-differentiated residual sees.
-fn coordinates(var: &Variable, slot: usize) -> Result<Vec<f64>, FactorError> {
-    match var {
-        Variable::Pose2(p) => Ok(vec![p.t.x, p.t.y, p.theta]),
-        Variable::Point2(p) => Ok(vec![p.x, p.y]),
-        Variable::Point3(p) => Ok(vec![p.x, p.y, p.z]),
-        Variable::Pose3(_) => Err(FactorError::Unsupported {
-            slot,
-            what: "automatic differentiation of Pose3 variables",
-        }),
+/// A factor from an [`AutoDiffResidual`] and its noise model: the keys, the information `Ω`
+/// (column-major D×D) and an optional robust kernel, held here once.
+pub struct Measured<R> {
+    residual: R,
+    keys: Vec<Key>,
+    information: Vec<f64>,
+    kernel: Option<RobustKernel>,
+}
+
+impl<R: AutoDiffResidual> Measured<R> {
+    /// # Panics
+    /// If `information` does not have `R::DIM²` entries (a programming error).
+    pub fn new(residual: R, keys: impl Into<Vec<Key>>, information: &[f64]) -> Self {
+        assert_eq!(
+            information.len(),
+            R::DIM * R::DIM,
+            "the information of a {}-row residual has {} entries",
+            R::DIM,
+            R::DIM * R::DIM
+        );
+        Self {
+            residual,
+            keys: keys.into(),
+            information: information.to_vec(),
+            kernel: None,
+        }
+    }
+
+    /// The same factor with a robust kernel of its own.
+    pub fn with_kernel(mut self, kernel: RobustKernel) -> Self {
+        self.kernel = Some(kernel);
+        self
+    }
+
+    /// The residual.
+    pub fn residual_function(&self) -> &R {
+        &self.residual
     }
 }
 
-impl<F: AutoDiffFactor> Factor for AutoDiff<F> {
+/// The coordinates of `x ⊞ δ` to first order in `δ`, with `δ` the dual parts from index
+/// `first` (module docs of [`AutoDiffResidual`]).
+fn perturbed<T: Real>(x: &Variable, delta: impl Fn(usize) -> T) -> Vec<T> {
+    let c = T::constant;
+    match x {
+        Variable::Pose2(p) => {
+            let (s, co) = p.theta.sin_cos();
+            let (dx, dy) = (delta(0), delta(1));
+            vec![
+                c(p.t.x) + dx * co - dy * s,
+                c(p.t.y) + dx * s + dy * co,
+                c(p.theta) + delta(2),
+            ]
+        }
+        Variable::Pose3(p) => {
+            let r = p.rotation_matrix();
+            let t = p.translation;
+            let q = p.rotation;
+            let (rho, phi) = (
+                [delta(0), delta(1), delta(2)],
+                [delta(3), delta(4), delta(5)],
+            );
+            let moved =
+                |k: usize| c(t[k]) + rho[0] * r[(k, 0)] + rho[1] * r[(k, 1)] + rho[2] * r[(k, 2)];
+            // q ⊗ (1, φ/2): v' = v + ½(w φ + v × φ), w' = w − ½ v·φ.
+            let (qx, qy, qz, qw) = (q.i, q.j, q.k, q.w);
+            let half = |v: T| v * 0.5;
+            vec![
+                moved(0),
+                moved(1),
+                moved(2),
+                c(qx) + half(phi[0] * qw + phi[2] * qy - phi[1] * qz),
+                c(qy) + half(phi[1] * qw + phi[0] * qz - phi[2] * qx),
+                c(qz) + half(phi[2] * qw + phi[1] * qx - phi[0] * qy),
+                c(qw) - half(phi[0] * qx + phi[1] * qy + phi[2] * qz),
+            ]
+        }
+        Variable::Point2(p) => vec![c(p.x) + delta(0), c(p.y) + delta(1)],
+        Variable::Point3(p) => vec![c(p.x) + delta(0), c(p.y) + delta(1), c(p.z) + delta(2)],
+    }
+}
+
+impl<R: AutoDiffResidual> Factor for Measured<R> {
     fn keys(&self) -> &[Key] {
-        self.0.keys()
+        &self.keys
     }
     fn residual_dim(&self) -> usize {
-        self.0.residual_dim()
+        R::DIM
     }
     fn information(&self) -> &[f64] {
-        self.0.information()
+        &self.information
+    }
+    fn type_name(&self) -> &'static str {
+        let full = std::any::type_name::<R>();
+        full.rsplit("::").next().unwrap_or(full)
+    }
+    fn robust_kernel(&self) -> Option<RobustKernel> {
+        self.kernel
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
-        let coords = vars
-            .iter()
-            .enumerate()
-            .map(|(k, v)| coordinates(v, k))
-            .collect::<Result<Vec<_>, _>>()?;
+        let coords: Vec<Vec<f64>> = vars.iter().map(|v| perturbed(v, |_| 0.0)).collect();
         let views: Vec<&[f64]> = coords.iter().map(Vec::as_slice).collect();
-        self.0.residual(&views, r);
+        self.residual.evaluate(&views, r);
         Ok(())
     }
     fn linearize(
@@ -237,53 +398,30 @@ impl<F: AutoDiffFactor> Factor for AutoDiff<F> {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
-        let coords = vars
-            .iter()
-            .enumerate()
-            .map(|(k, v)| coordinates(v, k))
-            .collect::<Result<Vec<_>, _>>()?;
-        let total: usize = coords.iter().map(Vec::len).sum();
+        let total: usize = vars.iter().map(Variable::dim).sum();
         if total > MAX_DERIVATIVES {
             return Err(FactorError::Unsupported {
                 slot: 0,
-                what: "more than 16 coordinates in one auto-differentiated factor",
+                what: "more than 16 tangent coordinates in one auto-differentiated factor",
             });
         }
-        let mut k = 0;
-        let duals: Vec<Vec<Dual>> = coords
+        let mut first = 0;
+        let duals: Vec<Vec<Dual>> = vars
             .iter()
-            .map(|c| {
-                c.iter()
-                    .map(|&v| {
-                        k += 1;
-                        Dual::variable(v, k - 1)
-                    })
-                    .collect()
+            .map(|v| {
+                let coords = perturbed(v, |k| Dual::variable(0.0, first + k));
+                first += v.dim();
+                coords
             })
             .collect();
         let views: Vec<&[Dual]> = duals.iter().map(Vec::as_slice).collect();
-        let d = self.0.residual_dim();
-        let mut out = vec![Dual::constant(0.0); d];
-        self.0.residual(&views, &mut out);
-        // ∂r/∂coordinates, then the chain rule to the tangent perturbation (column-major D × C).
-        let mut col = 0;
-        for (var, c) in vars.iter().zip(&coords) {
-            let base = col;
-            for j in 0..c.len() {
-                for (row, o) in out.iter().enumerate() {
-                    jacobian[(col + j) * d + row] = o.derivatives[base + j];
-                }
+        let mut out = vec![Dual::constant(0.0); R::DIM];
+        self.residual.evaluate(&views, &mut out);
+        // Column-major D × total: ∂r/∂δ directly.
+        for col in 0..total {
+            for (row, o) in out.iter().enumerate() {
+                jacobian[col * R::DIM + row] = o.derivatives[col];
             }
-            if let Variable::Pose2(p) = var {
-                let mut block = nalgebra::DMatrixViewMut::from_slice(
-                    &mut jacobian[col * d..(col + 3) * d],
-                    d,
-                    3,
-                );
-                let tangent = &block * p.coordinates_jacobian();
-                block.copy_from(&tangent);
-            }
-            col += c.len();
         }
         for (ri, o) in r.iter_mut().zip(&out) {
             *ri = o.value;

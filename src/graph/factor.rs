@@ -40,6 +40,20 @@ pub trait Factor: Send + Sync + 'static {
     /// `Ω`, column-major D×D, symmetric positive definite.
     fn information(&self) -> &[f64];
 
+    /// The factor type's short name, for reports and `--robust TYPE=…` (default: the type's
+    /// name without its module path).
+    fn type_name(&self) -> &'static str {
+        let full = std::any::type_name::<Self>();
+        full.rsplit("::").next().unwrap_or(full)
+    }
+
+    /// A robust kernel the factor carries from its construction (e.g.
+    /// [`Measured::with_kernel`](super::Measured::with_kernel)); it counts as the factor's own
+    /// setting in [`FactorGraph`](super::FactorGraph).
+    fn robust_kernel(&self) -> Option<super::RobustKernel> {
+        None
+    }
+
     /// Writes `r(x)` (length D).
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError>;
 

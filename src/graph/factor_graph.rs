@@ -95,6 +95,8 @@ trait EditableBlock: FactorBlock {
 }
 
 struct Block<F: Factor> {
+    /// The type's name, from its first factor.
+    name: &'static str,
     factors: Vec<F>,
     ids: Vec<FactorId>,
     kernels: Vec<KernelChoice>,
@@ -110,15 +112,9 @@ fn gather<'a>(
     scratch
 }
 
-/// The short name of a factor type (its path's last segment).
-fn short_type_name<F>() -> &'static str {
-    let full = std::any::type_name::<F>();
-    full.rsplit("::").next().unwrap_or(full)
-}
-
 impl<F: Factor> FactorBlock for Block<F> {
     fn type_name(&self) -> &'static str {
-        short_type_name::<F>()
+        self.name
     }
 
     fn len(&self) -> usize {
@@ -285,6 +281,7 @@ impl FactorGraph {
                 self.blocks.push(TypedBlock {
                     type_id,
                     block: Box::new(Block::<F> {
+                        name: factor.type_name(),
                         factors: Vec::new(),
                         ids: Vec::new(),
                         kernels: Vec::new(),
@@ -300,9 +297,12 @@ impl FactorGraph {
             .as_any_mut()
             .downcast_mut::<Block<F>>()
             .expect("block type matches its TypeId");
+        block.kernels.push(match factor.robust_kernel() {
+            Some(kernel) => KernelChoice::Set(Some(kernel)),
+            None => KernelChoice::Inherit,
+        });
         block.factors.push(factor);
         block.ids.push(id);
-        block.kernels.push(KernelChoice::Inherit);
         self.locations.insert(id, pos);
         id
     }

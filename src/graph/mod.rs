@@ -6,7 +6,7 @@ mod factor_graph;
 mod robust;
 mod values;
 
-pub use autodiff::{AutoDiff, AutoDiffFactor, Dual, MAX_DERIVATIVES, Real};
+pub use autodiff::{AutoDiffResidual, Dual, MAX_DERIVATIVES, Measured, Real, rotate};
 pub use factor::{
     Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian, squared_error,
 };
