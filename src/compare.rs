@@ -13,7 +13,8 @@ use crate::graph_slam::{GraphSlamOptions, graph_slam};
 use crate::sim::SimRun;
 use crate::solve::SolveError;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// EKF-SLAM: dense moment form, every sighting resolved at once.

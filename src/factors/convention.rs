@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::{SE2, SE3, so3};
 
 /// How a pose discrepancy becomes a residual vector.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ResidualConvention {
     /// g2o: SE2 `(x, y, θ)` of `E`; SE3 `(t, q_xyz)` of `E` with `q_w ≥ 0`. A g2o file's

@@ -9,7 +9,8 @@ use nalgebra::{Matrix3, Matrix6};
 use serde::{Deserialize, Serialize};
 
 /// File syntax.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Format {
     /// g2o tags: `VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`, `EDGE_SE3:QUAT`, `FIX`.
@@ -341,7 +342,8 @@ pub(crate) fn isam_point_base(edges: &[Edge]) -> u64 {
 }
 
 /// What to do with an information matrix that is not positive definite.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum InformationPolicy {
     /// Refuse to load the file (the default: such a matrix means the file is not what it claims).

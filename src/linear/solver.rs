@@ -9,7 +9,8 @@ use super::normal_equations::NormalEquations;
 use super::schur::{SchurComplement, SchurReport};
 
 /// Whether to eliminate landmarks (point variables) before factoring.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Elimination {
     /// Eliminate when the symbolic analysis says it is cheaper than the full factorisation.

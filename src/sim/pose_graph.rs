@@ -14,7 +14,8 @@ use rand_distr::{Distribution, Normal};
 use crate::geometry::{SE2, SE3, so3};
 use crate::io::{Dataset, Edge, Format, Measurement, Vertex, VertexValue};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum PoseGraphWorld {
     /// 2D grid walk with loop closures where the path revisits a grid cell.
     Manhattan,

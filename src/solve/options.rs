@@ -5,24 +5,26 @@ use serde::{Deserialize, Serialize};
 use super::gauge::Gauge;
 use crate::linear::Elimination;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Algorithm {
     /// Undamped steps `H δ = −g`; fast from a good guess, may diverge from a poor one.
-    #[value(name = "gn")]
+    #[cfg_attr(feature = "cli", value(name = "gn"))]
     GaussNewton,
     /// Steps `(H + λ D) δ = −g` with `D = diag(H)` and a gain-ratio rule for λ.
     #[default]
-    #[value(name = "lm")]
+    #[cfg_attr(feature = "cli", value(name = "lm"))]
     LevenbergMarquardt,
     /// Powell's dogleg: the Gauss-Newton step inside a trust region, blended with the
     /// steepest-descent (Cauchy) step where it reaches outside.
-    #[value(name = "dogleg")]
+    #[cfg_attr(feature = "cli", value(name = "dogleg"))]
     Dogleg,
 }
 
 /// What to do with a factor whose residual or Jacobian is not finite at the current values.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum NonFinitePolicy {
     /// Stop with an error naming the factor.
