@@ -297,11 +297,14 @@ fn isam_square_root_information_and_landmarks() {
         panic!("landmark")
     };
     assert_eq!(information, [2.25, 0.75, 4.25]);
+    // Landmarks are numbered apart from poses, as iSAM's loader keeps them: landmark 7 is the
+    // vertex one past the poses (0, 1) plus 7.
+    assert_eq!((d.edges[1].from, d.edges[1].to), (1, 2 + 7));
     // Landmarks are initialised from their first sighting: pose 1 is at (1, 0), so l = (3, 0.5).
     let p = io::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
     assert_eq!(
         p.values
-            .get(tether::graph::Key(7))
+            .get(tether::graph::Key(9))
             .unwrap()
             .as_point2()
             .unwrap(),
@@ -313,6 +316,28 @@ fn isam_square_root_information_and_landmarks() {
         written,
         "ODOMETRY 0 1 1 0 0 2 1 0 3 0 4\nLANDMARK 1 7 2 0.5 1.5 0.5 2\n"
     );
+    // A landmark whose number equals a pose id is its own variable (was: "edge connects
+    // vertex 1 to itself"), and the file round-trips byte for byte.
+    let same =
+        "ODOMETRY 0 1 1 0 0 2 1 0 3 0 4\nLANDMARK 1 1 2 0.5 1.5 0.5 2\nLANDMARK 0 0 1 1 1 0 1\n";
+    let (d, _) = io::parse(same, Path::new("s.txt"), &LoadOptions::default()).unwrap();
+    let p = io::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
+    assert_eq!(p.values.len(), 4, "two poses and two landmarks");
+    assert!(
+        p.values
+            .get(tether::graph::Key(1))
+            .unwrap()
+            .as_pose2()
+            .is_some()
+    );
+    assert!(
+        p.values
+            .get(tether::graph::Key(3))
+            .unwrap()
+            .as_point2()
+            .is_some()
+    );
+    assert_eq!(write(&d, Format::Isam), same);
 }
 
 #[test]

@@ -68,7 +68,9 @@ pub enum Measurement {
         #[serde(with = "serde_big_array_21")]
         information: [f64; 21],
     },
-    /// A point `x y` in the frame of the `from` pose (g2o `EDGE_SE2_XY`); information over `[x, y]`.
+    /// A point `x y` in the frame of the `from` pose (g2o `EDGE_SE2_XY`, iSAM `LANDMARK`);
+    /// information over `[x, y]`. iSAM numbers landmarks apart from poses, so the reader gives
+    /// iSAM landmark `l` the id [`Dataset::isam_point_base`] `+ l`.
     SE2XY {
         point: [f64; 2],
         information: [f64; 3],

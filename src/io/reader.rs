@@ -318,7 +318,8 @@ fn parse_lines(
     // EDGE2/EDGE3 information entries, interpreted once the file's format is known.
     let mut pending2: Vec<(usize, [f64; 6])> = Vec::new();
     let mut pending3: Vec<(usize, [f64; 21])> = Vec::new();
-    // POINT3 edges, whose point numbers get their own id range once the poses are known.
+    // LANDMARK and POINT3 edges, whose landmark numbers get their own id range (as iSAM's
+    // loader keeps poses and landmarks in two maps) once the poses are known.
     let mut isam_points: Vec<usize> = Vec::new();
     for item in lines {
         let (number, raw) = item?;
@@ -453,6 +454,8 @@ fn parse_lines(
                 let point = line.numbers::<2>(3, "the measurement")?;
                 let information = line.numbers::<3>(5, "an information entry")?;
                 let information = if tag == Tag::Landmark {
+                    // iSAM numbers landmarks apart from poses: moved past the poses below.
+                    isam_points.push(edges.len());
                     information_from_sqrt::<2, 3>(&information)
                 } else {
                     information

@@ -109,6 +109,21 @@ pub fn write_dataset(
         writeln!(w, "PARAMS_SE3OFFSET {id} 0 0 0 0 0 0 1")?;
     }
     let point_base = dataset.isam_point_base();
+    // iSAM numbers landmarks apart from poses: a dataset read from iSAM has them past the
+    // poses (id = base + number) and gets its numbers back; one whose landmarks have ids
+    // among the poses' (a g2o file) keeps those ids as the numbers.
+    let landmarks_past_poses = dataset
+        .edges
+        .iter()
+        .filter(|e| matches!(e.measurement, Measurement::SE2XY { .. }))
+        .all(|e| e.to >= point_base);
+    let landmark_number = |id: u64| {
+        if landmarks_past_poses {
+            id - point_base
+        } else {
+            id
+        }
+    };
     if !dataset.offsets.is_empty() {
         if format != Format::G2o {
             return Err(io::Error::new(
@@ -204,7 +219,8 @@ pub fn write_dataset(
             )?,
             (Format::Isam, Measurement::SE2XY { point, information }) => writeln!(
                 w,
-                "LANDMARK {a} {b} {} {}",
+                "LANDMARK {a} {} {} {}",
+                landmark_number(b),
                 join(point),
                 join(&sqrt_information::<2, 3>(information)?)
             )?,
