@@ -3,6 +3,7 @@ pub use nalgebra;
 pub use sprs;
 
 pub mod compare;
+pub mod dataset;
 pub mod eval;
 pub mod factors;
 pub mod filter;

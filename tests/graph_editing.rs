@@ -214,3 +214,67 @@ fn factor_errors_report_the_weights_of_a_robust_solve() {
     );
     assert!(errors.iter().all(|e| e.kind == "BetweenSE2"));
 }
+
+/// A graph built from a file and written back through its factors' records is the file: in
+/// 2D the same text as writing the file model itself, byte for byte; in 3D (quaternions are
+/// normalised when the graph is built) a file with the same objective.
+#[test]
+fn a_graph_built_in_code_is_written_through_its_factors_records() {
+    let text = |d: &Dataset| {
+        let mut out = Vec::new();
+        io::write_dataset(&mut out, d, None, io::Format::G2o).unwrap();
+        String::from_utf8(out).unwrap()
+    };
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let dataset = load(&root.join("datasets/manhattan1000.g2o"));
+    let p = problem(&dataset, ResidualConvention::G2o);
+    let written = text(&io::graph_dataset(&p.graph, &p.values).unwrap());
+    assert!(written == text(&dataset), "2D text differs");
+    let dataset = load(&root.join("datasets/sphere400.g2o"));
+    let p = problem(&dataset, ResidualConvention::G2o);
+    let written = text(&io::graph_dataset(&p.graph, &p.values).unwrap());
+    let (back, _) = io::parse(
+        &written,
+        std::path::Path::new("back.g2o"),
+        &Default::default(),
+    )
+    .unwrap();
+    let q = problem(&back, ResidualConvention::G2o);
+    let (a, b) = (
+        p.graph.chi2(&p.values).unwrap(),
+        q.graph.chi2(&q.values).unwrap(),
+    );
+    assert!((a - b).abs() <= 1e-12 * a, "{a} vs {b}");
+    assert_eq!(
+        (back.vertices.len(), back.edges.len()),
+        (dataset.vertices.len(), dataset.edges.len())
+    );
+}
+
+/// A user factor without a record is named, and nothing is written.
+#[test]
+fn a_graph_with_factors_that_have_no_record_is_refused_by_type() {
+    struct Gps([f64; 2]);
+    impl tether::graph::AutoDiffResidual for Gps {
+        const DIM: usize = 2;
+        fn evaluate<T: tether::graph::Real>(&self, x: &[&[T]], r: &mut [T]) {
+            r[0] = x[0][0] - self.0[0];
+            r[1] = x[0][1] - self.0[1];
+        }
+    }
+    let mut p = problem(&manhattan(), ResidualConvention::G2o);
+    for k in [3u64, 30] {
+        p.graph.add(tether::graph::Measured::new(
+            Gps([1.0, 2.0]),
+            [Key(k)],
+            &[1.0, 0.0, 0.0, 1.0],
+        ));
+    }
+    let path = std::env::temp_dir().join(format!("tether-unwritable-{}.g2o", std::process::id()));
+    let err = io::save_graph(&path, &p.graph, &p.values).unwrap_err();
+    assert!(
+        matches!(&err, io::SaveGraphError::NotWritable { count: 2, types } if types == &["Gps"]),
+        "{err}"
+    );
+    assert!(err.to_string().contains("Gps") && !path.exists());
+}

@@ -10,6 +10,7 @@
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
 use super::convention::{ResidualConvention, se2_error, se3_error};
+use crate::dataset::{Measurement, upper_from_symmetric};
 use crate::geometry::{LieGroup, SE2, SE3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 
@@ -33,6 +34,10 @@ pub trait PoseGroup: LieGroup {
     fn of(var: &Variable) -> Option<&Self>;
     /// `f(E)` and `∂f(E Exp ξ)/∂ξ` under `convention`.
     fn error(convention: ResidualConvention, e: &Self) -> (Self::Tangent, Self::Matrix);
+    /// The file record of a relative measurement `z` with `information`.
+    fn between_record(z: &Self, information: &Self::Matrix) -> Measurement;
+    /// The file record of a prior `z` on the pose itself (`None`: the format has none).
+    fn prior_record(z: &Self, information: &Self::Matrix) -> Option<Measurement>;
 
     /// `vars[slot]` as this group, or the error naming what was found.
     fn expect(vars: &[Variable], slot: usize) -> Result<&Self, FactorError> {
@@ -54,6 +59,22 @@ impl PoseGroup for SE2 {
     fn error(convention: ResidualConvention, e: &Self) -> (Vector3<f64>, Matrix3<f64>) {
         se2_error(convention, e)
     }
+    fn between_record(z: &Self, information: &Matrix3<f64>) -> Measurement {
+        let mut upper = [0.0; 6];
+        upper_from_symmetric(information, &mut upper);
+        Measurement::SE2 {
+            pose: [z.t.x, z.t.y, z.theta],
+            information: upper,
+        }
+    }
+    fn prior_record(z: &Self, information: &Matrix3<f64>) -> Option<Measurement> {
+        let mut upper = [0.0; 6];
+        upper_from_symmetric(information, &mut upper);
+        Some(Measurement::PriorSE2 {
+            pose: [z.t.x, z.t.y, z.theta],
+            information: upper,
+        })
+    }
 }
 
 impl PoseGroup for SE3 {
@@ -66,12 +87,27 @@ impl PoseGroup for SE3 {
     fn error(convention: ResidualConvention, e: &Self) -> (Vector6<f64>, Matrix6<f64>) {
         se3_error(convention, e)
     }
+    fn between_record(z: &Self, information: &Matrix6<f64>) -> Measurement {
+        let mut upper = [0.0; 21];
+        upper_from_symmetric(information, &mut upper);
+        let (t, q) = (z.translation, z.rotation);
+        Measurement::SE3 {
+            pose: [t.x, t.y, t.z, q.i, q.j, q.k, q.w],
+            information: upper,
+        }
+    }
+    /// g2o's SE3 prior names a sensor offset (`PARAMS_SE3OFFSET`), which a graph built in code
+    /// does not have.
+    fn prior_record(_: &Self, _: &Matrix6<f64>) -> Option<Measurement> {
+        None
+    }
 }
 
 /// Relative measurement `Z` between poses `i` and `j` (g2o `EDGE_SE2`, `EDGE_SE3:QUAT`).
 #[derive(Clone, Debug)]
 pub struct Between<G: PoseGroup> {
     keys: [Key; 2],
+    measurement: G,
     measurement_inverse: G,
     information: G::Matrix,
     convention: ResidualConvention,
@@ -93,6 +129,7 @@ impl<G: PoseGroup> Between<G> {
     ) -> Self {
         Self {
             keys: [i, j],
+            measurement,
             measurement_inverse: measurement.inverse(),
             information,
             convention,
@@ -112,6 +149,9 @@ impl<G: PoseGroup> Factor for Between<G> {
     }
     fn type_name(&self) -> &'static str {
         G::BETWEEN_NAME
+    }
+    fn record(&self) -> Option<Measurement> {
+        Some(G::between_record(&self.measurement, &self.information))
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let t = G::expect(vars, 0)?.between(G::expect(vars, 1)?);
@@ -140,6 +180,7 @@ impl<G: PoseGroup> Factor for Between<G> {
 #[derive(Clone, Debug)]
 pub struct Prior<G: PoseGroup> {
     keys: [Key; 1],
+    measurement: G,
     measurement_inverse: G,
     offset: G,
     offset_adjoint_inverse: G::Matrix,
@@ -173,6 +214,7 @@ impl<G: PoseGroup> Prior<G> {
     ) -> Self {
         Self {
             keys: [key],
+            measurement,
             measurement_inverse: measurement.inverse(),
             offset_adjoint_inverse: offset.inverse().adjoint(),
             offset,
@@ -200,6 +242,12 @@ impl<G: PoseGroup> Factor for Prior<G> {
     }
     fn type_name(&self) -> &'static str {
         G::PRIOR_NAME
+    }
+    fn record(&self) -> Option<Measurement> {
+        // A sensor offset has no place in the record.
+        (self.offset == G::identity())
+            .then(|| G::prior_record(&self.measurement, &self.information))
+            .flatten()
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let e = self.error_of(vars)?;

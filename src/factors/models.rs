@@ -258,6 +258,12 @@ impl Factor for BearingFactor {
     fn information(&self) -> &[f64] {
         &self.information
     }
+    fn record(&self) -> Option<crate::dataset::Measurement> {
+        Some(crate::dataset::Measurement::BearingSE2XY {
+            bearing: self.bearing,
+            information: self.information[0],
+        })
+    }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let (z, _, _) = predicted_sighting(vars)?;
         r[0] = wrap_angle(z.bearing - self.bearing);

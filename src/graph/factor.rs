@@ -54,6 +54,12 @@ pub trait Factor: Send + Sync + 'static {
         None
     }
 
+    /// The factor as a file record (a g2o edge between its keys), for
+    /// [`crate::io::save_graph`]; `None` (the default): it cannot be written.
+    fn record(&self) -> Option<crate::dataset::Measurement> {
+        None
+    }
+
     /// Writes `r(x)` (length D).
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError>;
 

@@ -11,8 +11,8 @@ use std::collections::HashMap;
 
 use thiserror::Error;
 
-use super::dataset::{Dataset, Edge};
 use super::problem::{ProblemError, build_problem};
+use crate::dataset::{Dataset, Edge};
 use crate::factors::ResidualConvention;
 use crate::graph::{Key, Values, Variable};
 use crate::solve::{Options, SolveError, optimize};

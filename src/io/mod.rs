@@ -8,7 +8,7 @@
 
 mod atomic;
 mod course_log;
-mod dataset;
+
 mod error;
 mod incremental;
 mod outliers;
@@ -18,12 +18,12 @@ mod run_file;
 mod svg;
 mod writer;
 
-pub use atomic::{write_atomically, write_json};
-pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
-pub use dataset::{
+pub use crate::dataset::{
     Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, SensorOffset,
     Vertex, VertexValue,
 };
+pub use atomic::{write_atomically, write_json};
+pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
 pub use error::LoadError;
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use outliers::add_false_loop_closures;
@@ -33,4 +33,4 @@ pub use problem::{
 pub use reader::{load, parse};
 pub use run_file::{load_run, run_to_dataset, save_run, validate_run};
 pub use svg::{Chart, SvgPlot, write_chart, write_svg};
-pub use writer::{save, write_dataset};
+pub use writer::{SaveGraphError, graph_dataset, save, save_graph, write_dataset};

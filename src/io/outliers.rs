@@ -5,7 +5,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
-use super::dataset::{Dataset, Edge, Measurement, VertexValue};
+use crate::dataset::{Dataset, Edge, Measurement, VertexValue};
 
 /// Adds `round(fraction · edges)` false loop closures to `dataset` (reproducible from `seed`)
 /// and returns how many. Endpoints are pose vertices at least two ids apart; measurements are

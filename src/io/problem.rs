@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use super::dataset::{Dataset, Measurement, VertexValue};
+use crate::dataset::{Dataset, Measurement, VertexValue};
 use crate::factors::{
     BearingFactor, BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, PointInPoseSE3,
     PositionPriorSE2, PriorSE2, PriorSE3, RangeBearingFactor, ResidualConvention,

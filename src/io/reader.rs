@@ -5,11 +5,11 @@ use std::path::Path;
 
 use nalgebra::{DMatrix, SMatrix, SymmetricEigen, UnitQuaternion};
 
-use super::dataset::{
+use super::error::LoadError;
+use crate::dataset::{
     Dataset, Edge, Format, InformationPolicy, LoadOptions, LoadReport, Measurement, SensorOffset,
     Vertex, VertexValue, symmetric_from_upper, upper_from_symmetric,
 };
-use super::error::LoadError;
 
 /// The longest line accepted. A g2o `EDGE_SE3:QUAT` line takes about 300 bytes; a longer line
 /// is an error rather than an unbounded allocation.
@@ -650,7 +650,7 @@ fn parse_lines(
             };
         }
     }
-    let point_base = super::dataset::isam_point_base(&edges);
+    let point_base = crate::dataset::isam_point_base(&edges);
     for k in isam_points {
         edges[k].to = edges[k]
             .to

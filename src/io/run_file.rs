@@ -7,10 +7,10 @@ use std::path::Path;
 use nalgebra::Vector3;
 
 use super::atomic::write_atomically;
-use super::dataset::{
+use super::error::LoadError;
+use crate::dataset::{
     Dataset, Edge, Format, Measurement, Vertex, VertexValue, upper_from_symmetric,
 };
-use super::error::LoadError;
 use crate::models::inverse_range_bearing;
 use crate::sim::SimRun;
 

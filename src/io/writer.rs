@@ -6,10 +6,11 @@ use std::path::Path;
 use nalgebra::{Quaternion, UnitQuaternion};
 
 use super::atomic::write_atomically;
-use super::dataset::{
-    Dataset, Format, Measurement, VertexValue, symmetric_from_upper, upper_from_symmetric,
+use crate::dataset::{
+    Dataset, Edge, Format, Measurement, Vertex, VertexValue, symmetric_from_upper,
+    upper_from_symmetric,
 };
-use crate::graph::{Key, Values, Variable};
+use crate::graph::{FactorGraph, Key, Values, Variable};
 
 /// Shortest text that reads back to the same f64 (exponent form for very small/large magnitudes).
 fn num(v: f64) -> String {
@@ -351,4 +352,91 @@ pub fn save(
     format: Format,
 ) -> io::Result<()> {
     write_atomically(path, |w| write_dataset(w, dataset, values, format))
+}
+
+/// Why a graph built in code cannot be written as a file.
+#[derive(Debug, thiserror::Error)]
+pub enum SaveGraphError {
+    /// Factors that have no file record ([`crate::graph::Factor::record`] is `None`).
+    #[error(
+        "{count} factor(s) have no g2o record and cannot be written (types: {})",
+        types.join(", ")
+    )]
+    NotWritable {
+        /// How many.
+        count: usize,
+        /// Their type names.
+        types: Vec<&'static str>,
+    },
+    /// Writing failed.
+    #[error("{path}: cannot write: {source}")]
+    Io {
+        /// The output.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        source: io::Error,
+    },
+}
+
+/// The file model of a graph built in code: a vertex for every value, an edge for every
+/// factor (through [`crate::graph::Factor::record`]); refused, naming the types, if a factor
+/// has no record.
+pub fn graph_dataset(graph: &FactorGraph, values: &Values) -> Result<Dataset, SaveGraphError> {
+    let mut types: Vec<&'static str> = Vec::new();
+    let mut count = 0;
+    let mut edges = Vec::with_capacity(graph.len());
+    for f in graph.factors() {
+        match f.record() {
+            Some(measurement) => {
+                let keys = f.keys();
+                edges.push(Edge {
+                    from: keys[0].0,
+                    to: keys.get(1).unwrap_or(&keys[0]).0,
+                    measurement,
+                    line: 0,
+                });
+            }
+            None => {
+                count += 1;
+                if !types.contains(&f.type_name()) {
+                    types.push(f.type_name());
+                }
+            }
+        }
+    }
+    if count > 0 {
+        return Err(SaveGraphError::NotWritable { count, types });
+    }
+    let vertices = values
+        .iter()
+        .map(|(key, v)| Vertex {
+            id: key.0,
+            value: match v {
+                Variable::Pose2(p) => VertexValue::SE2([p.t.x, p.t.y, p.theta]),
+                Variable::Pose3(p) => {
+                    let (t, q) = (p.translation, p.rotation);
+                    VertexValue::SE3([t.x, t.y, t.z, q.i, q.j, q.k, q.w])
+                }
+                Variable::Point2(p) => VertexValue::XY([p.x, p.y]),
+                Variable::Point3(p) => VertexValue::XYZ([p.x, p.y, p.z]),
+            },
+            line: 0,
+        })
+        .collect();
+    Ok(Dataset {
+        format: Format::G2o,
+        offsets: Vec::new(),
+        vertices,
+        edges,
+        fixed: Vec::new(),
+    })
+}
+
+/// Writes a graph built in code, with `values` as its vertices, as a g2o file (atomically).
+pub fn save_graph(path: &Path, graph: &FactorGraph, values: &Values) -> Result<(), SaveGraphError> {
+    let dataset = graph_dataset(graph, values)?;
+    save(path, &dataset, None, Format::G2o).map_err(|source| SaveGraphError::Io {
+        path: path.to_owned(),
+        source,
+    })
 }

@@ -8,8 +8,8 @@ use nalgebra::{Vector3, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+use crate::dataset::{Dataset, Edge, Format, Measurement, SensorOffset, Vertex, VertexValue};
 use crate::geometry::SE3;
-use crate::io::{Dataset, Edge, Format, Measurement, SensorOffset, Vertex, VertexValue};
 
 /// Information of the odometry edges (upper triangle, 6×6) and of the point sightings (3×3).
 const POSE_INFORMATION: f64 = 100.0;

@@ -11,8 +11,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
+use crate::dataset::{Dataset, Edge, Format, Measurement, Vertex, VertexValue};
 use crate::geometry::{SE2, SE3, so3};
-use crate::io::{Dataset, Edge, Format, Measurement, Vertex, VertexValue};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]

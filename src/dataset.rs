@@ -1,4 +1,6 @@
-//! The content of a pose-graph file, as read: vertices, edges, fixed ids, and a load report.
+//! The file model: the content of a pose-graph file as read (vertices, edges, fixed ids,
+//! sensor offsets) and a load report. It sits below the factors and the readers, so that
+//! `io` reads and writes it, `sim` produces it and factors describe themselves as its records.
 //!
 //! Numbers are kept exactly as they were read (quaternions unnormalised, information as its
 //! upper triangle in g2o order), so that read → write → read is lossless.
@@ -162,11 +164,8 @@ pub(crate) fn symmetric_from_upper<const N: usize>(upper: &[f64]) -> nalgebra::S
     m
 }
 
-/// Row-major upper triangle of a symmetric matrix.
-pub(crate) fn upper_from_symmetric<const N: usize>(
-    m: &nalgebra::SMatrix<f64, N, N>,
-    out: &mut [f64],
-) {
+/// Row-major upper triangle of a symmetric matrix, the order g2o files list information in.
+pub fn upper_from_symmetric<const N: usize>(m: &nalgebra::SMatrix<f64, N, N>, out: &mut [f64]) {
     let mut k = 0;
     for r in 0..N {
         for c in r..N {
