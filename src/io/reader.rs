@@ -300,6 +300,291 @@ fn repair_information<const N: usize>(upper: &mut [f64]) {
     );
 }
 
+/// What one line contributes, before the file's format is known.
+enum Record {
+    Vertex(Vertex),
+    /// An edge, and what remains to be done with it once the whole file is read.
+    Edge(Edge, Deferred),
+    Offset(SensorOffset),
+    Fix(Vec<u64>),
+}
+
+/// The part of an edge that depends on the whole file.
+enum Deferred {
+    Nothing,
+    /// EDGE2's six entries: TORO's information order or iSAM's square root.
+    Edge2Information([f64; 6]),
+    /// EDGE3's 21 entries: TORO's information or iSAM's square root.
+    Edge3Information([f64; 21]),
+    /// An iSAM landmark or point number, moved past the pose ids.
+    IsamLandmark,
+}
+
+/// One line of a known tag, with its field count checked, as a record.
+fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
+    Ok(match tag {
+        Tag::VertexSe2 | Tag::Vertex2 => Record::Vertex(Vertex {
+            id: line.id(1)?,
+            value: VertexValue::SE2(line.numbers::<3>(2, "the pose")?),
+            line: line.number,
+        }),
+        Tag::VertexSe3Quat => {
+            let p = line.numbers::<7>(2, "the pose")?;
+            if quaternion_norm(&p) < 1e-12 {
+                return Err(line.error(
+                    5,
+                    "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                ));
+            }
+            Record::Vertex(Vertex {
+                id: line.id(1)?,
+                value: VertexValue::SE3(p),
+                line: line.number,
+            })
+        }
+        Tag::Vertex3 => {
+            let p = line.numbers::<6>(2, "the pose")?;
+            Record::Vertex(Vertex {
+                id: line.id(1)?,
+                value: VertexValue::SE3(euler_pose_to_quaternion(&p)),
+                line: line.number,
+            })
+        }
+        Tag::EdgeSe2 | Tag::Edge2 | Tag::Odometry => {
+            let pose = line.numbers::<3>(3, "the measurement")?;
+            let information = line.numbers::<6>(6, "an information entry")?;
+            // EDGE2 is TORO's or iSAM's: its entries are interpreted once the format is known.
+            let deferred = match tag {
+                Tag::Edge2 => Deferred::Edge2Information(information),
+                _ => Deferred::Nothing,
+            };
+            let information = if tag == Tag::Odometry {
+                information_from_sqrt::<3, 6>(&information)
+            } else {
+                information
+            };
+            Record::Edge(
+                Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE2 { pose, information },
+                    line: line.number,
+                },
+                deferred,
+            )
+        }
+        Tag::EdgeSe3Quat => {
+            let pose = line.numbers::<7>(3, "the measurement")?;
+            if quaternion_norm(&pose) < 1e-12 {
+                return Err(line.error(
+                    6,
+                    "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                ));
+            }
+            let information = line.numbers::<21>(10, "an information entry")?;
+            Record::Edge(
+                Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE3 { pose, information },
+                    line: line.number,
+                },
+                Deferred::Nothing,
+            )
+        }
+        Tag::Edge3 => {
+            let p = line.numbers::<6>(3, "the measurement")?;
+            let information = line.numbers::<21>(9, "an information entry")?;
+            let pose = euler_pose_to_quaternion(&p);
+            Record::Edge(
+                Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE3 { pose, information },
+                    line: line.number,
+                },
+                Deferred::Edge3Information(information),
+            )
+        }
+        Tag::VertexXy => Record::Vertex(Vertex {
+            id: line.id(1)?,
+            value: VertexValue::XY(line.numbers::<2>(2, "the point")?),
+            line: line.number,
+        }),
+        Tag::EdgeSe2Xy | Tag::Landmark => {
+            let point = line.numbers::<2>(3, "the measurement")?;
+            let information = line.numbers::<3>(5, "an information entry")?;
+            // iSAM numbers landmarks apart from poses: moved past the poses once they are known.
+            let (information, deferred) = if tag == Tag::Landmark {
+                (
+                    information_from_sqrt::<2, 3>(&information),
+                    Deferred::IsamLandmark,
+                )
+            } else {
+                (information, Deferred::Nothing)
+            };
+            Record::Edge(
+                Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::SE2XY { point, information },
+                    line: line.number,
+                },
+                deferred,
+            )
+        }
+        Tag::PriorSe2 => {
+            let id = line.id(1)?;
+            Record::Edge(
+                Edge {
+                    from: id,
+                    to: id,
+                    measurement: Measurement::PriorSE2 {
+                        pose: line.numbers::<3>(2, "the pose")?,
+                        information: line.numbers::<6>(5, "an information entry")?,
+                    },
+                    line: line.number,
+                },
+                Deferred::Nothing,
+            )
+        }
+        Tag::PriorSe2Xy => {
+            let id = line.id(1)?;
+            Record::Edge(
+                Edge {
+                    from: id,
+                    to: id,
+                    measurement: Measurement::PriorSE2XY {
+                        point: line.numbers::<2>(2, "the position")?,
+                        information: line.numbers::<3>(4, "an information entry")?,
+                    },
+                    line: line.number,
+                },
+                Deferred::Nothing,
+            )
+        }
+        Tag::BearingSe2Xy => {
+            let [bearing, information] = line.numbers::<2>(3, "the bearing and information")?;
+            Record::Edge(
+                Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::BearingSE2XY {
+                        bearing,
+                        information,
+                    },
+                    line: line.number,
+                },
+                Deferred::Nothing,
+            )
+        }
+        Tag::ParamsSe3Offset => {
+            let pose = line.numbers::<7>(2, "the offset")?;
+            if quaternion_norm(&pose) < 1e-12 {
+                return Err(line.error(
+                    6,
+                    "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                ));
+            }
+            Record::Offset(SensorOffset {
+                id: line.id(1)?,
+                pose,
+                line: line.number,
+            })
+        }
+        Tag::VertexTrackXyz => Record::Vertex(Vertex {
+            id: line.id(1)?,
+            value: VertexValue::XYZ(line.numbers::<3>(2, "the point")?),
+            line: line.number,
+        }),
+        Tag::EdgeSe3TrackXyz => Record::Edge(
+            Edge {
+                from: line.id(1)?,
+                to: line.id(2)?,
+                measurement: Measurement::SE3XYZ {
+                    offset: line.id(3)?,
+                    point: line.numbers::<3>(4, "the point")?,
+                    information: line.numbers::<6>(7, "an information entry")?,
+                },
+                line: line.number,
+            },
+            Deferred::Nothing,
+        ),
+        Tag::Point3 => {
+            let raw = line.numbers::<6>(6, "a square-root information entry")?;
+            Record::Edge(
+                Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?, // iSAM's point number, moved past the poses later
+                    measurement: Measurement::PointInPose3 {
+                        point: line.numbers::<3>(3, "the point")?,
+                        information: information_from_sqrt::<3, 6>(&raw),
+                    },
+                    line: line.number,
+                },
+                Deferred::IsamLandmark,
+            )
+        }
+        Tag::EdgeSe3Prior => {
+            let pose = line.numbers::<7>(3, "the pose")?;
+            if quaternion_norm(&pose) < 1e-12 {
+                return Err(line.error(
+                    7,
+                    "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
+                ));
+            }
+            let id = line.id(1)?;
+            Record::Edge(
+                Edge {
+                    from: id,
+                    to: id,
+                    measurement: Measurement::PriorSE3 {
+                        offset: line.id(2)?,
+                        pose,
+                        information: line.numbers::<21>(10, "an information entry")?,
+                    },
+                    line: line.number,
+                },
+                Deferred::Nothing,
+            )
+        }
+        Tag::BearingRange => {
+            let [bearing, range, sigma_bearing, sigma_range] =
+                line.numbers::<4>(3, "the sighting")?;
+            for (k, sigma) in [(5, sigma_bearing), (6, sigma_range)] {
+                if sigma <= 0.0 {
+                    return Err(line.error(
+                        k,
+                        format!("expected a positive standard deviation, found {sigma}"),
+                    ));
+                }
+            }
+            if range < 0.0 {
+                return Err(line.error(4, format!("expected a non-negative range, found {range}")));
+            }
+            Record::Edge(
+                Edge {
+                    from: line.id(1)?,
+                    to: line.id(2)?,
+                    measurement: Measurement::BearingRange {
+                        bearing,
+                        range,
+                        sigma_bearing,
+                        sigma_range,
+                    },
+                    line: line.number,
+                },
+                Deferred::Nothing,
+            )
+        }
+        Tag::Fix => Record::Fix(
+            (1..line.tokens.len())
+                .map(|k| line.id(k))
+                .collect::<Result<_, _>>()?,
+        ),
+    })
+}
+
 /// The parser over numbered lines.
 fn parse_lines(
     lines: impl Iterator<Item = Result<(usize, String), LoadError>>,
@@ -367,251 +652,30 @@ fn parse_lines(
                 format!("{} expects {arity} fields ({what}); {found}", tokens[0]),
             ));
         }
-        match tag {
-            Tag::VertexSe2 | Tag::Vertex2 => {
-                vertices.push(Vertex {
-                    id: line.id(1)?,
-                    value: VertexValue::SE2(line.numbers::<3>(2, "the pose")?),
-                    line: number,
-                });
-            }
-            Tag::VertexSe3Quat => {
-                let p = line.numbers::<7>(2, "the pose")?;
-                if quaternion_norm(&p) < 1e-12 {
-                    return Err(line.error(
-                        5,
-                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
-                    ));
+        match parse_record(tag, &line)? {
+            Record::Vertex(v) => vertices.push(v),
+            Record::Edge(e, deferred) => {
+                match deferred {
+                    Deferred::Nothing => {}
+                    Deferred::Edge2Information(raw) => pending2.push((edges.len(), raw)),
+                    Deferred::Edge3Information(raw) => pending3.push((edges.len(), raw)),
+                    Deferred::IsamLandmark => isam_points.push(edges.len()),
                 }
-                vertices.push(Vertex {
-                    id: line.id(1)?,
-                    value: VertexValue::SE3(p),
-                    line: number,
-                });
+                edges.push(e);
             }
-            Tag::Vertex3 => {
-                let p = line.numbers::<6>(2, "the pose")?;
-                vertices.push(Vertex {
-                    id: line.id(1)?,
-                    value: VertexValue::SE3(euler_pose_to_quaternion(&p)),
-                    line: number,
-                });
-            }
-            Tag::EdgeSe2 | Tag::Edge2 | Tag::Odometry => {
-                let pose = line.numbers::<3>(3, "the measurement")?;
-                let information = line.numbers::<6>(6, "an information entry")?;
-                if tag == Tag::Edge2 {
-                    pending2.push((edges.len(), information)); // TORO or iSAM: decided below
-                }
-                let information = if tag == Tag::Odometry {
-                    information_from_sqrt::<3, 6>(&information)
-                } else {
-                    information
-                };
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?,
-                    measurement: Measurement::SE2 { pose, information },
-                    line: number,
-                });
-            }
-            Tag::EdgeSe3Quat => {
-                let pose = line.numbers::<7>(3, "the measurement")?;
-                if quaternion_norm(&pose) < 1e-12 {
-                    return Err(line.error(
-                        6,
-                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
-                    ));
-                }
-                let information = line.numbers::<21>(10, "an information entry")?;
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?,
-                    measurement: Measurement::SE3 { pose, information },
-                    line: number,
-                });
-            }
-            Tag::Edge3 => {
-                let p = line.numbers::<6>(3, "the measurement")?;
-                let information = line.numbers::<21>(9, "an information entry")?;
-                pending3.push((edges.len(), information));
-                let pose = euler_pose_to_quaternion(&p);
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?,
-                    measurement: Measurement::SE3 { pose, information },
-                    line: number,
-                });
-            }
-            Tag::VertexXy => {
-                vertices.push(Vertex {
-                    id: line.id(1)?,
-                    value: VertexValue::XY(line.numbers::<2>(2, "the point")?),
-                    line: number,
-                });
-            }
-            Tag::EdgeSe2Xy | Tag::Landmark => {
-                let point = line.numbers::<2>(3, "the measurement")?;
-                let information = line.numbers::<3>(5, "an information entry")?;
-                let information = if tag == Tag::Landmark {
-                    // iSAM numbers landmarks apart from poses: moved past the poses below.
-                    isam_points.push(edges.len());
-                    information_from_sqrt::<2, 3>(&information)
-                } else {
-                    information
-                };
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?,
-                    measurement: Measurement::SE2XY { point, information },
-                    line: number,
-                });
-            }
-            Tag::PriorSe2 => {
-                let id = line.id(1)?;
-                edges.push(Edge {
-                    from: id,
-                    to: id,
-                    measurement: Measurement::PriorSE2 {
-                        pose: line.numbers::<3>(2, "the pose")?,
-                        information: line.numbers::<6>(5, "an information entry")?,
-                    },
-                    line: number,
-                });
-            }
-            Tag::PriorSe2Xy => {
-                let id = line.id(1)?;
-                edges.push(Edge {
-                    from: id,
-                    to: id,
-                    measurement: Measurement::PriorSE2XY {
-                        point: line.numbers::<2>(2, "the position")?,
-                        information: line.numbers::<3>(4, "an information entry")?,
-                    },
-                    line: number,
-                });
-            }
-            Tag::BearingSe2Xy => {
-                let [bearing, information] = line.numbers::<2>(3, "the bearing and information")?;
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?,
-                    measurement: Measurement::BearingSE2XY {
-                        bearing,
-                        information,
-                    },
-                    line: number,
-                });
-            }
-            Tag::ParamsSe3Offset => {
-                let pose = line.numbers::<7>(2, "the offset")?;
-                if quaternion_norm(&pose) < 1e-12 {
-                    return Err(line.error(
-                        6,
-                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
-                    ));
-                }
-                let id = line.id(1)?;
-                if let Some(first) = offsets.iter().find(|o| o.id == id) {
+            Record::Offset(o) => {
+                if let Some(first) = offsets.iter().find(|f| f.id == o.id) {
                     return Err(line.error(
                         2,
                         format!(
-                            "duplicate PARAMS_SE3OFFSET id {id} (first defined at line {})",
-                            first.line
+                            "duplicate PARAMS_SE3OFFSET id {} (first defined at line {})",
+                            o.id, first.line
                         ),
                     ));
                 }
-                offsets.push(SensorOffset {
-                    id,
-                    pose,
-                    line: number,
-                });
+                offsets.push(o);
             }
-            Tag::VertexTrackXyz => {
-                vertices.push(Vertex {
-                    id: line.id(1)?,
-                    value: VertexValue::XYZ(line.numbers::<3>(2, "the point")?),
-                    line: number,
-                });
-            }
-            Tag::EdgeSe3TrackXyz => {
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?,
-                    measurement: Measurement::SE3XYZ {
-                        offset: line.id(3)?,
-                        point: line.numbers::<3>(4, "the point")?,
-                        information: line.numbers::<6>(7, "an information entry")?,
-                    },
-                    line: number,
-                });
-            }
-            Tag::Point3 => {
-                let raw = line.numbers::<6>(6, "a square-root information entry")?;
-                isam_points.push(edges.len());
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?, // iSAM's point number, moved past the poses below
-                    measurement: Measurement::PointInPose3 {
-                        point: line.numbers::<3>(3, "the point")?,
-                        information: information_from_sqrt::<3, 6>(&raw),
-                    },
-                    line: number,
-                });
-            }
-            Tag::EdgeSe3Prior => {
-                let pose = line.numbers::<7>(3, "the pose")?;
-                if quaternion_norm(&pose) < 1e-12 {
-                    return Err(line.error(
-                        7,
-                        "expected a unit quaternion qx qy qz qw, found one of zero norm".into(),
-                    ));
-                }
-                let id = line.id(1)?;
-                edges.push(Edge {
-                    from: id,
-                    to: id,
-                    measurement: Measurement::PriorSE3 {
-                        offset: line.id(2)?,
-                        pose,
-                        information: line.numbers::<21>(10, "an information entry")?,
-                    },
-                    line: number,
-                });
-            }
-            Tag::BearingRange => {
-                let [bearing, range, sigma_bearing, sigma_range] =
-                    line.numbers::<4>(3, "the sighting")?;
-                for (k, sigma) in [(5, sigma_bearing), (6, sigma_range)] {
-                    if sigma <= 0.0 {
-                        return Err(line.error(
-                            k,
-                            format!("expected a positive standard deviation, found {sigma}"),
-                        ));
-                    }
-                }
-                if range < 0.0 {
-                    return Err(
-                        line.error(4, format!("expected a non-negative range, found {range}"))
-                    );
-                }
-                edges.push(Edge {
-                    from: line.id(1)?,
-                    to: line.id(2)?,
-                    measurement: Measurement::BearingRange {
-                        bearing,
-                        range,
-                        sigma_bearing,
-                        sigma_range,
-                    },
-                    line: number,
-                });
-            }
-            Tag::Fix => {
-                for k in 1..tokens.len() {
-                    fixed.push(line.id(k)?);
-                }
-            }
+            Record::Fix(ids) => fixed.extend(ids),
         }
     }
 
