@@ -301,6 +301,9 @@ fn repair_information<const N: usize>(upper: &mut [f64]) {
 }
 
 /// What one line contributes, before the file's format is known.
+// A record lives for one line and is moved into the collections at once: boxing the large
+// edge variant would only add an allocation per line.
+#[allow(clippy::large_enum_variant)]
 enum Record {
     Vertex(Vertex),
     /// An edge, and what remains to be done with it once the whole file is read.
