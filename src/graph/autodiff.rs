@@ -16,11 +16,14 @@ pub const MAX_DERIVATIVES: usize = 16;
 /// A dual number `a + Σ bₖ εₖ` with `εₖ εⱼ = 0`: arithmetic on it carries exact first derivatives.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Dual {
+    /// The value `a`.
     pub value: f64,
+    /// The partial derivatives `bₖ`.
     pub derivatives: [f64; MAX_DERIVATIVES],
 }
 
 impl Dual {
+    /// A constant: value `value`, no derivatives.
     pub fn constant(value: f64) -> Self {
         Self {
             value,
@@ -59,11 +62,17 @@ pub trait Real:
     + Sync
     + 'static
 {
+    /// A constant of this scalar type.
     fn constant(value: f64) -> Self;
+    /// The value (without derivatives).
     fn value(self) -> f64;
+    /// `sin`.
     fn sin(self) -> Self;
+    /// `cos`.
     fn cos(self) -> Self;
+    /// `√`.
     fn sqrt(self) -> Self;
+    /// `atan2(self, x)`, the angle of `(x, self)`.
     fn atan2(self, x: Self) -> Self;
 }
 

@@ -7,18 +7,33 @@ use super::values::{Key, Variable, VariableKind};
 /// Why a factor could not be evaluated.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum FactorError {
+    /// A variable of the wrong kind for its slot.
     #[error("variable {slot} of the factor must be a {expected:?}, found a {found:?}")]
     WrongVariable {
+        /// Position of the variable among the factor's keys.
         slot: usize,
+        /// The kind the factor needs there.
         expected: VariableKind,
+        /// The kind it was given.
         found: VariableKind,
     },
+    /// The residual or Jacobian is not finite.
     #[error("the residual or Jacobian is not finite")]
     NonFinite,
+    /// A key without a value.
     #[error("variable {key} has no value")]
-    MissingVariable { key: Key },
+    MissingVariable {
+        /// The variable.
+        key: Key,
+    },
+    /// The factor cannot handle this variable.
     #[error("variable {slot} of the factor: {what} is not supported")]
-    Unsupported { slot: usize, what: &'static str },
+    Unsupported {
+        /// Position of the variable among the factor's keys.
+        slot: usize,
+        /// What is not supported.
+        what: &'static str,
+    },
 }
 
 /// A soft constraint: residual `r(x) ∈ ℝᴰ` with information `Ω` (D×D), cost `rᵀ Ω r`.
@@ -125,11 +140,14 @@ pub struct JacobianCheck {
     pub max_abs_error: f64,
     /// `max_abs_error / max(1, max |J_numeric|)`.
     pub relative_error: f64,
+    /// The analytic Jacobian, column-major.
     pub analytic: Vec<f64>,
+    /// The central-difference Jacobian, column-major.
     pub numeric: Vec<f64>,
 }
 
 impl JacobianCheck {
+    /// Whether the relative error is at most `tolerance`.
     pub fn passes(&self, tolerance: f64) -> bool {
         self.relative_error <= tolerance
     }

@@ -1,4 +1,5 @@
 //! The factor-graph vocabulary: [`Key`], [`Values`], the [`Factor`] trait and [`FactorGraph`].
+#![warn(missing_docs)]
 
 mod autodiff;
 mod factor;

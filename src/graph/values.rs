@@ -21,9 +21,13 @@ impl fmt::Display for Key {
 /// What a variable is; decides its tangent dimension.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum VariableKind {
+    /// An SE(2) pose (tangent `[x, y, θ]`).
     Pose2,
+    /// An SE(3) pose (tangent `[ρ, φ]`).
     Pose3,
+    /// A 2D point.
     Point2,
+    /// A 3D point.
     Point3,
 }
 
@@ -42,13 +46,18 @@ impl VariableKind {
 /// One variable's value.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Variable {
+    /// An SE(2) pose.
     Pose2(SE2),
+    /// An SE(3) pose.
     Pose3(SE3),
+    /// A 2D point.
     Point2(Vector2<f64>),
+    /// A 3D point.
     Point3(Vector3<f64>),
 }
 
 impl Variable {
+    /// What the variable is.
     pub fn kind(&self) -> VariableKind {
         match self {
             Variable::Pose2(_) => VariableKind::Pose2,
@@ -58,6 +67,7 @@ impl Variable {
         }
     }
 
+    /// Its tangent dimension.
     pub fn dim(&self) -> usize {
         self.kind().dim()
     }
@@ -84,6 +94,7 @@ impl Variable {
         })
     }
 
+    /// The pose, if this is a `Pose2`.
     pub fn as_pose2(&self) -> Option<&SE2> {
         if let Variable::Pose2(p) = self {
             Some(p)
@@ -92,6 +103,7 @@ impl Variable {
         }
     }
 
+    /// The pose, if this is a `Pose3`.
     pub fn as_pose3(&self) -> Option<&SE3> {
         if let Variable::Pose3(p) = self {
             Some(p)
@@ -100,6 +112,7 @@ impl Variable {
         }
     }
 
+    /// The point, if this is a `Point2`.
     pub fn as_point2(&self) -> Option<&Vector2<f64>> {
         if let Variable::Point2(p) = self {
             Some(p)
@@ -108,6 +121,7 @@ impl Variable {
         }
     }
 
+    /// The point, if this is a `Point3`.
     pub fn as_point3(&self) -> Option<&Vector3<f64>> {
         if let Variable::Point3(p) = self {
             Some(p)
@@ -126,6 +140,7 @@ pub struct Values {
 }
 
 impl Values {
+    /// No values.
     pub fn new() -> Self {
         Self::default()
     }
@@ -154,14 +169,17 @@ impl Values {
         Some(value)
     }
 
+    /// Number of variables.
     pub fn len(&self) -> usize {
         self.keys.len()
     }
 
+    /// Whether there is no variable.
     pub fn is_empty(&self) -> bool {
         self.keys.is_empty()
     }
 
+    /// Whether `key` has a value.
     pub fn contains(&self, key: Key) -> bool {
         self.index.contains_key(&key)
     }
@@ -171,10 +189,12 @@ impl Values {
         self.index.get(&key).copied()
     }
 
+    /// The value of `key`.
     pub fn get(&self, key: Key) -> Option<&Variable> {
         self.index_of(key).map(|i| &self.variables[i])
     }
 
+    /// The keys, in insertion order (the dense indices).
     pub fn keys(&self) -> &[Key] {
         &self.keys
     }
@@ -184,10 +204,12 @@ impl Values {
         &self.variables
     }
 
+    /// All values, mutable, indexed by dense index.
     pub fn variables_mut(&mut self) -> &mut [Variable] {
         &mut self.variables
     }
 
+    /// `(key, value)` pairs in insertion order.
     pub fn iter(&self) -> impl Iterator<Item = (Key, &Variable)> {
         self.keys.iter().copied().zip(self.variables.iter())
     }

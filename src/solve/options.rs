@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use super::gauge::Gauge;
 use crate::linear::Elimination;
 
+/// The step strategy (see the `step` module's formulas).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
@@ -34,9 +35,11 @@ pub enum NonFinitePolicy {
     Drop,
 }
 
+/// What a solve does, with defaults that suit pose graphs ([`Options::validate`] checks them).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Options {
+    /// The step strategy.
     pub algorithm: Algorithm,
     /// Linear solves (accepted or not) at most.
     pub max_iterations: usize,
@@ -63,6 +66,7 @@ pub struct Options {
     pub time_limit_s: Option<f64>,
     /// Whether landmarks are eliminated (Schur complement) before each factorisation.
     pub elimination: Elimination,
+    /// What to do with a factor that is not finite.
     pub non_finite: NonFinitePolicy,
     /// How the gauge freedom is removed (see [`Gauge`]).
     pub gauge: Gauge,

@@ -25,6 +25,7 @@ pub struct Timings {
 }
 
 impl Timings {
+    /// Adds `other`'s times to these.
     pub fn add(&mut self, other: &Timings) {
         self.linearize += other.linearize;
         self.assemble += other.assemble;
@@ -33,6 +34,7 @@ impl Timings {
         self.retract += other.retract;
     }
 
+    /// The sum of the phases.
     pub fn total(&self) -> f64 {
         self.linearize + self.assemble + self.factor + self.solve + self.retract
     }
@@ -41,6 +43,7 @@ impl Timings {
 /// One linear solve and the step it proposed.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct IterationRecord {
+    /// 1-based.
     pub iteration: usize,
     /// The objective after this iteration (the new point if accepted, the old one if not):
     /// chi2, or the robust cost when factors have kernels.
@@ -50,26 +53,35 @@ pub struct IterationRecord {
     /// Dogleg: the trust radius the step was taken within.
     #[serde(default)]
     pub trust_radius: Option<f64>,
+    /// `‖δ‖` of the step tried.
     pub step_norm: f64,
+    /// Whether the step was taken.
     pub accepted: bool,
     /// LM / dogleg gain ratio: actual over predicted decrease.
     pub gain_ratio: Option<f64>,
     /// Whether the step was solved through the Schur complement (g2o's `schur=` column).
     pub schur: bool,
+    /// Time per phase.
     pub time: Timings,
+    /// Time since the iterations began.
     pub cumulative_time_s: f64,
 }
 
+/// Why a solve stopped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     /// chi2 fell by less than `function_tolerance` (relative).
     FunctionTolerance,
+    /// `max |g|` fell below `gradient_tolerance`.
     GradientTolerance,
+    /// `‖δ‖` fell below `step_tolerance` (or the dogleg's radius did).
     StepTolerance,
     /// chi2 is zero.
     ZeroCost,
+    /// `max_iterations` linear solves were done.
     MaxIterations,
+    /// `time_limit_s` passed.
     TimeLimit,
     /// LM: λ grew beyond `max_lambda` without finding a better point.
     DampingLimit,
@@ -82,6 +94,7 @@ pub enum StopReason {
 }
 
 impl StopReason {
+    /// Whether the stop is a convergence criterion (not a limit or a failure).
     pub fn converged(self) -> bool {
         matches!(
             self,
@@ -98,35 +111,46 @@ impl StopReason {
 pub struct DroppedFactor {
     /// Its index in the graph (block order), its type and its keys.
     pub factor: usize,
+    /// Its type name.
     pub kind: String,
+    /// Its keys.
     pub keys: Vec<Key>,
     /// The iteration at which it was dropped (0: at the initial values).
     pub iteration: usize,
 }
 
+/// The one-screen report of a solve (Ceres-style; `Display` prints it, serde writes it).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Summary {
+    /// The step strategy used.
     pub algorithm: Algorithm,
+    /// Number of variables.
     pub variables: usize,
+    /// Number of factors.
     pub factors: usize,
     /// Scalar unknowns in the linear system.
     pub unknowns: usize,
     /// Nonzeros stored in the lower triangle of `H`, and in the Cholesky factor.
     pub hessian_nonzeros: usize,
+    /// Nonzeros of the Cholesky factor (of the reduced system with elimination).
     pub factor_nonzeros: usize,
     /// Landmark elimination, when the solver used it (`L` is then the reduced system's factor).
     pub schur: Option<SchurReport>,
     /// Variables held fixed: the ones asked for, plus one per component otherwise free (gauge).
     pub fixed: Vec<Key>,
+    /// The variables the gauge added to `fixed`.
     pub gauge_fixed: Vec<Key>,
     /// Tangent coordinates held by the gauge where priors anchor only some directions.
     pub pinned: Vec<PinnedDirections>,
+    /// Number of connected components.
     pub components: usize,
     /// `Σ rᵀ Ω r` (without robust kernels) at the start and at the end.
     pub initial_chi2: f64,
+    /// The chi2 at the end.
     pub final_chi2: f64,
     /// The objective minimised: `Σ ρ(rᵀ Ω r)` with robust kernels, else equal to the chi2.
     pub initial_cost: f64,
+    /// The objective at the end.
     pub final_cost: f64,
     /// Gauss-Newton: the variable whose pivot made the system indefinite (unconstrained or
     /// under-constrained directions show up there).
@@ -134,14 +158,21 @@ pub struct Summary {
     /// Factors dropped under [`NonFinitePolicy::Drop`](super::NonFinitePolicy::Drop); the
     /// costs above leave them out.
     pub dropped: Vec<DroppedFactor>,
+    /// Linear solves done (accepted or not).
     pub iterations: usize,
+    /// Steps taken.
     pub accepted_iterations: usize,
+    /// Whether `stop_reason` is a convergence criterion.
     pub converged: bool,
+    /// Why the solve stopped.
     pub stop_reason: StopReason,
+    /// One record per iteration.
     pub records: Vec<IterationRecord>,
     /// Pattern, ordering and symbolic factorisation (once per problem).
     pub symbolic_s: f64,
+    /// Time per phase, summed over the iterations.
     pub time: Timings,
+    /// Wall-clock of the whole solve, symbolic analysis included.
     pub total_s: f64,
 }
 
