@@ -66,6 +66,7 @@ pub struct ChordalSE2 {
 }
 
 impl ChordalSE2 {
+    /// The chordal term of measurement `Z = (R̃, t̃)` between `i` and `j`, with SE-Sync's rotational weight `κ` and translational weight `τ`.
     pub fn new(i: Key, j: Key, measurement: SE2, kappa: f64, tau: f64) -> Self {
         Self {
             keys: [i, j],
@@ -134,6 +135,7 @@ pub struct ChordalSE3 {
 }
 
 impl ChordalSE3 {
+    /// The chordal term of measurement `Z = (R̃, t̃)` between `i` and `j`, with SE-Sync's rotational weight `κ` and translational weight `τ`.
     pub fn new(i: Key, j: Key, measurement: SE3, kappa: f64, tau: f64) -> Self {
         Self {
             keys: [i, j],

@@ -39,6 +39,7 @@ pub struct VelocityFactor {
 }
 
 impl VelocityFactor {
+    /// The motion from pose `i` to pose `j` under velocity `control`, with information over the pose error.
     pub fn new(i: Key, j: Key, control: VelocityControl, information: Matrix3<f64>) -> Self {
         Self {
             keys: [i, j],
@@ -115,6 +116,7 @@ pub struct OdometryFactor {
 }
 
 impl OdometryFactor {
+    /// The motion from pose `i` to pose `j` read by odometry, with information over the pose error.
     pub fn new(i: Key, j: Key, reading: OdometryMotion, information: Matrix3<f64>) -> Self {
         Self {
             keys: [i, j],
@@ -178,6 +180,7 @@ pub struct RangeBearingFactor {
 }
 
 impl RangeBearingFactor {
+    /// A range-bearing sighting of `landmark` from `pose`, information over `[range, bearing]`.
     pub fn new(
         pose: Key,
         landmark: Key,
@@ -239,6 +242,7 @@ pub struct BearingFactor {
 }
 
 impl BearingFactor {
+    /// A bearing-only sighting of `landmark` from `pose`, with its scalar information.
     pub fn new(pose: Key, landmark: Key, bearing: f64, information: f64) -> Self {
         Self {
             keys: [pose, landmark],

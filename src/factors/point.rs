@@ -11,6 +11,7 @@ use crate::dataset::{Measurement, upper_from_symmetric};
 use crate::geometry::{SE3, so3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 
+/// A 2D point `p` seen in the frame of an SE(2) pose (g2o `EDGE_SE2_XY`): `r = X⁻¹ p − z`.
 #[derive(Clone, Debug)]
 pub struct PointInPoseSE2 {
     keys: [Key; 2],
@@ -19,6 +20,7 @@ pub struct PointInPoseSE2 {
 }
 
 impl PointInPoseSE2 {
+    /// Point `point` measured at `measurement` in the frame of `pose`.
     pub fn new(
         pose: Key,
         point: Key,
@@ -95,6 +97,7 @@ pub struct PositionPriorSE2 {
 }
 
 impl PositionPriorSE2 {
+    /// Pose `pose` measured at world position `measurement` (a GPS-like fix).
     pub fn new(pose: Key, measurement: Vector2<f64>, information: Matrix2<f64>) -> Self {
         Self {
             keys: [pose],
@@ -155,6 +158,7 @@ pub struct PointInPoseSE3 {
 }
 
 impl PointInPoseSE3 {
+    /// Point `point` measured at `measurement` by a sensor at `offset` on `pose`.
     pub fn new(
         pose: Key,
         point: Key,

@@ -11,7 +11,9 @@ use super::wrap_angle;
 /// A planar pose: translation `t` and heading `theta` ∈ (-π, π].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SE2 {
+    /// Translation.
     pub t: Vector2<f64>,
+    /// Heading in (-π, π].
     pub theta: f64,
 }
 
@@ -29,6 +31,7 @@ fn v_coefficients(theta: f64) -> (f64, f64) {
 }
 
 impl SE2 {
+    /// The pose `(x, y, θ)`, θ wrapped.
     pub fn new(x: f64, y: f64, theta: f64) -> Self {
         Self {
             t: Vector2::new(x, y),
@@ -36,6 +39,7 @@ impl SE2 {
         }
     }
 
+    /// The identity pose.
     pub fn identity() -> Self {
         Self::new(0.0, 0.0, 0.0)
     }
@@ -45,10 +49,12 @@ impl SE2 {
         Vector3::new(self.t.x, self.t.y, self.theta)
     }
 
+    /// The pose `[x, y, θ]`.
     pub fn from_vector(v: &Vector3<f64>) -> Self {
         Self::new(v.x, v.y, v.z)
     }
 
+    /// `R(θ)`.
     pub fn rotation(&self) -> Matrix2<f64> {
         let (s, c) = self.theta.sin_cos();
         Matrix2::new(c, -s, s, c)

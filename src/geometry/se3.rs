@@ -13,7 +13,9 @@ use super::so3::{self, hat};
 /// A 3D pose.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SE3 {
+    /// Rotation.
     pub rotation: UnitQuaternion<f64>,
+    /// Translation.
     pub translation: Vector3<f64>,
 }
 
@@ -62,6 +64,7 @@ fn q_block(rho: &Vector3<f64>, phi: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 impl SE3 {
+    /// The pose `(R, t)`.
     pub fn new(rotation: UnitQuaternion<f64>, translation: Vector3<f64>) -> Self {
         Self {
             rotation,
@@ -69,10 +72,12 @@ impl SE3 {
         }
     }
 
+    /// The identity pose.
     pub fn identity() -> Self {
         Self::new(UnitQuaternion::identity(), Vector3::zeros())
     }
 
+    /// `R` as a matrix.
     pub fn rotation_matrix(&self) -> Matrix3<f64> {
         self.rotation.to_rotation_matrix().into_inner()
     }

@@ -28,19 +28,23 @@ impl SO2 {
         self.angle
     }
 
+    /// θ in (-π, π].
     pub fn angle(&self) -> f64 {
         self.angle
     }
 
+    /// `R(θ)`.
     pub fn matrix(&self) -> Matrix2<f64> {
         let (s, c) = self.angle.sin_cos();
         Matrix2::new(c, -s, s, c)
     }
 
+    /// `self · other`.
     pub fn compose(&self, other: &SO2) -> SO2 {
         SO2::new(self.angle + other.angle)
     }
 
+    /// `self⁻¹`.
     pub fn inverse(&self) -> SO2 {
         SO2::new(-self.angle)
     }

@@ -17,11 +17,17 @@ use thiserror::Error;
 
 use super::normal_equations::NormalEquations;
 
+/// Why a factorisation failed.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum LinearError {
     /// `column` is the scalar unknown (in the normal equations' order) whose pivot failed.
+    /// A pivot was not positive: `H` is not positive definite there (column in the original order).
     #[error("the system matrix is not positive definite (pivot at scalar column {column})")]
-    NotPositiveDefinite { column: usize },
+    NotPositiveDefinite {
+        /// The scalar unknown, in the original order.
+        column: usize,
+    },
+    /// The symbolic analysis failed.
     #[error("symbolic analysis failed: {0}")]
     Symbolic(String),
 }

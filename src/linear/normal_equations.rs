@@ -240,10 +240,12 @@ impl NormalEquations {
         self.offsets[v]
     }
 
+    /// `H`, lower triangle.
     pub fn hessian(&self) -> &SparseColMat<usize, f64> {
         &self.h
     }
 
+    /// `g`.
     pub fn gradient(&self) -> &[f64] {
         &self.g
     }
@@ -257,6 +259,7 @@ impl NormalEquations {
             .map(|(v, n)| (v, n.as_slice()))
     }
 
+    /// The tangent dimension of every variable.
     pub fn dims(&self) -> &[usize] {
         &self.dims
     }

@@ -18,7 +18,9 @@ use super::normal_equations::NormalEquations;
 /// What the elimination removed, for reports.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SchurReport {
+    /// Landmarks eliminated.
     pub eliminated_variables: usize,
+    /// Their scalar unknowns.
     pub eliminated_unknowns: usize,
     /// Size of the reduced (pose) system that is factored.
     pub reduced_unknowns: usize,
@@ -60,6 +62,7 @@ struct EdgePair {
     diagonal: bool,
 }
 
+/// The landmarks eliminated by Schur complement, planned once per pattern (module docs).
 pub struct SchurComplement {
     reduced: NormalEquations,
     cholesky: SparseCholesky,
@@ -301,6 +304,7 @@ impl SchurComplement {
             .sum()
     }
 
+    /// What was eliminated, for the summary.
     pub fn report(&self) -> SchurReport {
         SchurReport {
             eliminated_variables: self.eliminated.len(),
@@ -326,6 +330,7 @@ impl SchurComplement {
         self.cholesky.flop_estimate() + reduction as f64
     }
 
+    /// Nonzeros of the reduced system's factor.
     pub fn factor_len(&self) -> usize {
         self.cholesky.factor_len()
     }

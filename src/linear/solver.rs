@@ -23,9 +23,12 @@ pub enum Elimination {
 }
 
 // One per solve, never in a collection: the size difference of the variants costs nothing.
+/// The linear solver of one problem: the full system, or the Schur complement.
 #[allow(clippy::large_enum_variant)]
 pub enum LinearSolver {
+    /// Sparse Cholesky of the full system.
     Cholesky(SparseCholesky),
+    /// Landmarks eliminated first.
     Schur(SchurComplement),
 }
 
