@@ -1,5 +1,6 @@
 //! Accuracy and consistency: ATE and RPE after SE(2) alignment, landmark RMSE, NEES/NIS with
 //! chi-square bounds.
+#![warn(missing_docs)]
 
 mod chi_square;
 
@@ -42,6 +43,7 @@ pub struct Accuracy {
     pub final_position_error: f64,
     /// RMSE of landmark positions after the trajectory's alignment (m), over mapped landmarks.
     pub landmark_rmse: f64,
+    /// How many landmarks the estimate has that the truth also has.
     pub landmarks_mapped: usize,
 }
 

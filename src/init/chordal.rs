@@ -18,10 +18,13 @@ use crate::geometry::{SE2, SE3};
 use crate::graph::{Key, Values, Variable};
 use crate::linear::{LinearError, NormalEquations, SparseCholesky};
 
+/// Why an initialisation failed.
 #[derive(Debug, Error)]
 pub enum InitError {
+    /// A linear solve of the relaxation failed.
     #[error("chordal initialisation: {0}")]
     Linear(#[from] LinearError),
+    /// The measurements mix SE(2) and SE(3).
     #[error("chordal initialisation needs SE(2) or SE(3) relative poses of one kind")]
     MixedKinds,
 }

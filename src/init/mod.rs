@@ -1,6 +1,7 @@
 //! Initial guesses for pose graphs: odometry along a spanning tree, and chordal
 //! initialisation (rotations by linear least squares on the chordal cost, projected back to
 //! SO(d), then translations by linear least squares).
+#![warn(missing_docs)]
 
 mod chordal;
 mod odometry;
@@ -15,7 +16,9 @@ use crate::graph::{Key, Variable};
 /// A relative-pose measurement `Z` from `from` to `to`, with SE-Sync's isotropic weights.
 #[derive(Clone, Copy, Debug)]
 pub struct RelativePose {
+    /// The pose the measurement is taken from.
     pub from: Key,
+    /// The pose it measures.
     pub to: Key,
     /// `Variable::Pose2` or `Variable::Pose3`.
     pub measurement: Variable,

@@ -9,11 +9,14 @@ use crate::geometry::wrap_angle;
 /// A range-bearing sighting `z = (r, φ)`, bearing in the robot frame, wrapped to (-π, π].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RangeBearing {
+    /// Range (m).
     pub range: f64,
+    /// Bearing (rad), relative to the robot's heading.
     pub bearing: f64,
 }
 
 impl RangeBearing {
+    /// `[range, bearing]`.
     pub fn as_vector(&self) -> Vector2<f64> {
         Vector2::new(self.range, self.bearing)
     }
@@ -22,7 +25,9 @@ impl RangeBearing {
 /// Measurement noise `Q = diag(σ_r², σ_φ²)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RangeBearingNoise {
+    /// Standard deviation of the range (m).
     pub sigma_range: f64,
+    /// Standard deviation of the bearing (rad).
     pub sigma_bearing: f64,
 }
 
@@ -38,6 +43,7 @@ impl RangeBearingNoise {
         predicted.range > MIN_LINEARISED_RANGE_SIGMAS * self.sigma_range
     }
 
+    /// `Q = diag(σ_r², σ_b²)`.
     pub fn covariance(&self) -> Matrix2<f64> {
         Matrix2::new(
             self.sigma_range.powi(2),

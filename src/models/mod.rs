@@ -4,6 +4,7 @@
 //!
 //! States are planar poses `x = (x, y, θ)` in world coordinates; Jacobians here are with
 //! respect to those coordinates (factors convert to their tangent perturbations).
+#![warn(missing_docs)]
 
 mod measurement;
 mod motion;

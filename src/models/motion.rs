@@ -9,18 +9,23 @@ use crate::geometry::wrap_angle;
 /// A velocity command `u = (v, ω)` held for `dt` seconds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct VelocityControl {
+    /// Forward velocity (m/s).
     pub v: f64,
+    /// Angular velocity (rad/s).
     pub omega: f64,
+    /// Duration of the step (s).
     pub dt: f64,
 }
 
 /// Velocity-model noise `M = diag((α₁|v| + α₂|ω|)², (α₃|v| + α₄|ω|)²)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct VelocityNoise {
+    /// `α₁..α₄` of the formula above.
     pub alpha: [f64; 4],
 }
 
 impl VelocityNoise {
+    /// `M` for control `u`.
     pub fn covariance(&self, u: &VelocityControl) -> Matrix2<f64> {
         let a = self.alpha;
         let sv = a[0] * u.v.abs() + a[1] * u.omega.abs();
@@ -82,14 +87,18 @@ pub fn velocity_motion(
 /// An odometry reading `u = (δrot1, δtrans, δrot2)` (Table 5.5).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OdometryMotion {
+    /// The rotation towards the direction of travel (rad).
     pub rot1: f64,
+    /// The distance travelled (m).
     pub trans: f64,
+    /// The rotation after the translation (rad).
     pub rot2: f64,
 }
 
 /// Odometry noise parameters α₁..α₄ (variances as in the EKF form of the model).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OdometryNoise {
+    /// `α₁..α₄`.
     pub alpha: [f64; 4],
 }
 
@@ -154,6 +163,7 @@ impl OdometryMotion {
         (j_from, j_to)
     }
 
+    /// `[δrot1, δtrans, δrot2]`.
     pub fn as_vector(&self) -> Vector3<f64> {
         Vector3::new(self.rot1, self.trans, self.rot2)
     }
@@ -193,8 +203,11 @@ pub fn odometry_motion(
 /// (Siegwart & Nourbakhsh, *Introduction to Autonomous Mobile Robots*, §5.2.4).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DifferentialDrive {
+    /// Wheel base `b` (m).
     pub wheel_base: f64,
+    /// Right wheel's noise factor `k_r`.
     pub k_right: f64,
+    /// Left wheel's noise factor `k_l`.
     pub k_left: f64,
 }
 
