@@ -4,6 +4,7 @@
 //!
 //! Numbers are kept exactly as they were read (quaternions unnormalised, information as its
 //! upper triangle in g2o order), so that read → write → read is lossless.
+#![warn(missing_docs)]
 
 use std::collections::BTreeMap;
 
@@ -38,6 +39,7 @@ pub enum VertexValue {
 }
 
 impl VertexValue {
+    /// The tag family's name of the value (`SE2`, `SE3`, `XY`, `XYZ`), for messages.
     pub fn kind_name(&self) -> &'static str {
         match self {
             VertexValue::SE2(_) => "SE2",
@@ -48,9 +50,12 @@ impl VertexValue {
     }
 }
 
+/// A vertex line: an id and its initial value.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Vertex {
+    /// The id.
     pub id: u64,
+    /// The value.
     pub value: VertexValue,
     /// 1-based line in the file (0 if not read from a file).
     pub line: usize,
@@ -61,12 +66,16 @@ pub struct Vertex {
 pub enum Measurement {
     /// `dx dy dθ`; information over `[x, y, θ]`.
     SE2 {
+        /// `x y θ`.
         pose: [f64; 3],
+        /// The information's upper triangle, row-major (6 entries).
         information: [f64; 6],
     },
     /// `x y z qx qy qz qw`; information over `[x, y, z, qx, qy, qz]`.
     SE3 {
+        /// `x y z qx qy qz qw`.
         pose: [f64; 7],
+        /// The information's upper triangle, row-major (21 entries).
         #[serde(with = "serde_big_array_21")]
         information: [f64; 21],
     },
@@ -74,50 +83,73 @@ pub enum Measurement {
     /// information over `[x, y]`. iSAM numbers landmarks apart from poses, so the reader gives
     /// iSAM landmark `l` the id [`Dataset::isam_point_base`] `+ l`.
     SE2XY {
+        /// `x y`.
         point: [f64; 2],
+        /// The information's upper triangle, row-major (3 entries).
         information: [f64; 3],
     },
     /// g2o `EDGE_PRIOR_SE2 id x y θ I(6)`: an absolute pose (unary: `from == to`).
     PriorSE2 {
+        /// `x y θ`.
         pose: [f64; 3],
+        /// The information's upper triangle, row-major (6 entries).
         information: [f64; 6],
     },
     /// g2o `EDGE_PRIOR_SE2_XY id x y I(3)`: an absolute position of a pose (unary).
     PriorSE2XY {
+        /// `x y`.
         point: [f64; 2],
+        /// The information's upper triangle, row-major (3 entries).
         information: [f64; 3],
     },
     /// g2o `EDGE_BEARING_SE2_XY i l bearing I`: the bearing of point `l` from pose `i`.
-    BearingSE2XY { bearing: f64, information: f64 },
+    BearingSE2XY {
+        /// Bearing (rad).
+        bearing: f64,
+        /// Its information (1 / σ²).
+        information: f64,
+    },
     /// g2o `EDGE_SE3_TRACKXYZ i l offset x y z I(6)`: a 3D point in the frame of the sensor at
     /// offset `offset` (a `PARAMS_SE3OFFSET` id) on pose `i`; information over `[x, y, z]`.
     SE3XYZ {
+        /// The `PARAMS_SE3OFFSET` id of the sensor.
         offset: u64,
+        /// `x y z`.
         point: [f64; 3],
+        /// The information's upper triangle, row-major (6 entries).
         information: [f64; 6],
     },
     /// iSAM's `POINT3 i p x y z` + square-root information: a 3D point in the frame of pose `i`
     /// (no sensor offset). iSAM numbers points apart from poses, so the reader gives point `p`
     /// the id [`Dataset::isam_point_base`] `+ p`; information over `[x, y, z]`.
     PointInPose3 {
+        /// `x y z`.
         point: [f64; 3],
+        /// The information's upper triangle, row-major (6 entries).
         information: [f64; 6],
     },
     /// g2o `EDGE_SE3_PRIOR id offset x y z qx qy qz qw I(21)`: an absolute pose of the sensor at
     /// offset `offset` on the pose (unary).
     PriorSE3 {
+        /// The `PARAMS_SE3OFFSET` id of the sensor.
         offset: u64,
+        /// `x y z qx qy qz qw`.
         #[serde(with = "serde_array_7")]
         pose: [f64; 7],
+        /// The information's upper triangle, row-major (21 entries).
         #[serde(with = "serde_big_array_21")]
         information: [f64; 21],
     },
     /// GTSAM's `BR i l bearing range σ_bearing σ_range`: a range-bearing sighting of point `l`
     /// from pose `i`, with independent noise.
     BearingRange {
+        /// Bearing (rad).
         bearing: f64,
+        /// Range (m).
         range: f64,
+        /// Standard deviation of the bearing (rad).
         sigma_bearing: f64,
+        /// Standard deviation of the range (m).
         sigma_range: f64,
     },
 }
@@ -176,6 +208,7 @@ pub fn upper_from_symmetric<const N: usize>(m: &nalgebra::SMatrix<f64, N, N>, ou
 }
 
 impl Measurement {
+    /// The information as a 3×3 matrix (SE2 edges and priors, 3D points), if it is one.
     pub fn information3(&self) -> Option<Matrix3<f64>> {
         match self {
             Measurement::SE2 { information, .. }
@@ -188,6 +221,7 @@ impl Measurement {
         }
     }
 
+    /// The information as a 6×6 matrix (SE3 edges and priors), if it is one.
     pub fn information6(&self) -> Option<Matrix6<f64>> {
         match self {
             Measurement::SE3 { information, .. } | Measurement::PriorSE3 { information, .. } => {
@@ -241,6 +275,7 @@ impl Measurement {
         )
     }
 
+    /// Whether the measurement is of a 3D pose or point.
     pub fn is_3d(&self) -> bool {
         matches!(
             self,
@@ -276,10 +311,14 @@ impl Measurement {
     }
 }
 
+/// An edge line.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Edge {
+    /// The first vertex (the only one of a prior).
     pub from: u64,
+    /// The second vertex (the first again for a prior).
     pub to: u64,
+    /// What it measures.
     pub measurement: Measurement,
     /// 1-based line in the file (0 if not read from a file).
     pub line: usize,
@@ -288,19 +327,25 @@ pub struct Edge {
 /// A g2o `PARAMS_SE3OFFSET id x y z qx qy qz qw`: a sensor's pose on the robot.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SensorOffset {
+    /// The id edges refer to.
     pub id: u64,
+    /// The sensor's pose `x y z qx qy qz qw` on the robot.
     pub pose: [f64; 7],
+    /// 1-based line in the file.
     pub line: usize,
 }
 
 /// Everything a pose-graph file said.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Dataset {
+    /// The syntax the file was read in (and is written back in).
     pub format: Format,
     /// `PARAMS_SE3OFFSET` lines, in file order.
     #[serde(default)]
     pub offsets: Vec<SensorOffset>,
+    /// Vertex lines, in file order.
     pub vertices: Vec<Vertex>,
+    /// Edge lines, in file order.
     pub edges: Vec<Edge>,
     /// Ids named by `FIX` lines, in file order.
     pub fixed: Vec<u64>,
@@ -312,6 +357,7 @@ impl Dataset {
         isam_point_base(&self.edges)
     }
 
+    /// Whether the file is 3D (from its first edge, or first vertex).
     pub fn is_3d(&self) -> bool {
         self.edges
             .first()
@@ -356,8 +402,10 @@ pub enum InformationPolicy {
     Drop,
 }
 
+/// How to read a file.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct LoadOptions {
+    /// What to do with information matrices that are not positive definite.
     pub information_policy: InformationPolicy,
     /// The format, when the content cannot tell (EDGE2 lines alone are TORO or iSAM).
     pub format: Option<Format>,
@@ -366,7 +414,9 @@ pub struct LoadOptions {
 /// What happened while loading a file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct LoadReport {
+    /// The file read.
     pub path: String,
+    /// The syntax it was read in.
     pub format: Format,
     /// Lines per known tag.
     pub tag_counts: BTreeMap<String, usize>,
@@ -374,10 +424,12 @@ pub struct LoadReport {
     pub unknown_tags: BTreeMap<String, usize>,
     /// Information matrices that were not positive definite.
     pub non_positive_definite: usize,
+    /// The policy applied to information matrices that were not positive definite.
     pub information_policy: InformationPolicy,
     /// Edges left out, with the reason.
     pub dropped_edges: Vec<String>,
     /// True when the file had no vertex lines (initial values come from odometry).
     pub vertices_from_odometry: bool,
+    /// Warnings for the user (unknown tags, repaired matrices, …).
     pub warnings: Vec<String>,
 }
