@@ -19,7 +19,7 @@ use sprs::{CsMat, TriMat};
 use super::Gauge;
 use super::gauge::{GaugeChoice, choose_gauge};
 use super::optimizer::{SolveError, Workspace};
-use crate::graph::{FactorGraph, Key, Values, Variable, squared_error};
+use crate::graph::{FactorGraph, Key, Values, Variable};
 
 /// `J`, `Ω`, `r`, `H` and `g` at some values.
 pub struct LinearSystem {
@@ -69,13 +69,12 @@ impl LinearSystem {
         }
         let mut omega = TriMat::new((rows, rows));
         let mut first = 0;
-        for (f, kernel) in graph.factors().zip(graph.robust_kernels()) {
+        for (k, f) in graph.factors().enumerate() {
             let d = f.residual_dim();
-            let r = &ws.residuals()[first..first + d];
-            let weight = kernel.map_or(1.0, |k| k.evaluate(squared_error(r, f.information())).1);
-            for (k, &w) in f.information().iter().enumerate() {
+            let weight = ws.robust_weight(k, f.information());
+            for (e, &w) in f.information().iter().enumerate() {
                 if w != 0.0 {
-                    omega.add_triplet(first + k % d, first + k / d, weight * w);
+                    omega.add_triplet(first + e % d, first + e / d, weight * w);
                 }
             }
             first += d;

@@ -423,6 +423,14 @@ impl Workspace {
         out
     }
 
+    /// `ρ′(sₖ)` of factor `k`'s buffered residual (1 without a kernel): the weight IRLS gives
+    /// its information `omega`.
+    pub(super) fn robust_weight(&self, k: usize, omega: &[f64]) -> f64 {
+        self.kernels[k].map_or(1.0, |kernel| {
+            kernel.evaluate(self.squared_error(k, omega)).1
+        })
+    }
+
     /// The buffered residuals, factor after factor.
     pub(super) fn residuals(&self) -> &[f64] {
         &self.residuals
@@ -464,8 +472,8 @@ impl Workspace {
             }
             // Iteratively reweighted least squares: Ω scaled by ρ′(s).
             let mut information = f.information();
-            if let Some(kernel) = self.kernels[k] {
-                let weight = kernel.evaluate(self.squared_error(k, information)).1;
+            if self.kernels[k].is_some() {
+                let weight = self.robust_weight(k, information);
                 let scaled = &mut self.scaled_information[..information.len()];
                 for (o, i) in scaled.iter_mut().zip(information) {
                     *o = weight * i;

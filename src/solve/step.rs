@@ -113,16 +113,18 @@ impl StepStrategy {
             return;
         }
         // δ = δ_sd + β (δ_gn − δ_sd) with ‖δ‖ = Δ: a quadratic in β with one root in [0, 1].
-        let sd: Vec<f64> = g.iter().map(|gi| -alpha * gi).collect();
-        let d: Vec<f64> = newton.iter().zip(&sd).map(|(n, s)| n - s).collect();
-        let (a, b, c) = (
-            dot(&d, &d),
-            2.0 * dot(&sd, &d),
-            dot(&sd, &sd) - radius * radius,
-        );
+        // With δ_sd = −α g, d = δ_gn + α g; the sums run without a temporary (this is inside
+        // the solver's iteration loop).
+        let (mut a, mut b) = (0.0, 0.0);
+        for (n, gi) in newton.iter().zip(g) {
+            let d = n + alpha * gi;
+            a += d * d;
+            b += -2.0 * alpha * gi * d;
+        }
+        let c = alpha * alpha * gg - radius * radius;
         let beta = (-b + (b * b - 4.0 * a * c).max(0.0).sqrt()) / (2.0 * a);
-        for ((s, sdi), di) in step.iter_mut().zip(&sd).zip(&d) {
-            *s = sdi + beta * di;
+        for ((s, n), gi) in step.iter_mut().zip(newton).zip(g) {
+            *s = -alpha * gi + beta * (n + alpha * gi);
         }
     }
 
