@@ -10,6 +10,7 @@ pub mod filter;
 pub mod geometry;
 pub mod graph;
 pub mod graph_slam;
+pub mod incremental;
 pub mod init;
 pub mod io;
 pub mod linear;

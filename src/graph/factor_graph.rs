@@ -92,6 +92,8 @@ trait EditableBlock: FactorBlock {
     fn as_any_mut(&mut self) -> &mut dyn Any;
     fn remove(&mut self, i: usize);
     fn set_factor_kernel(&mut self, i: usize, kernel: KernelChoice);
+    /// Moves every factor into `target` (own kernel settings kept); returns `(old, new)` ids.
+    fn move_into(self: Box<Self>, target: &mut FactorGraph) -> Vec<(FactorId, FactorId)>;
 }
 
 struct Block<F: Factor> {
@@ -207,6 +209,21 @@ impl<F: Factor> EditableBlock for Block<F> {
     fn set_factor_kernel(&mut self, i: usize, kernel: KernelChoice) {
         self.kernels[i] = kernel;
     }
+
+    fn move_into(self: Box<Self>, target: &mut FactorGraph) -> Vec<(FactorId, FactorId)> {
+        let Block {
+            factors,
+            ids,
+            kernels,
+            ..
+        } = *self;
+        factors
+            .into_iter()
+            .zip(ids)
+            .zip(kernels)
+            .map(|((factor, old), kernel)| (old, target.add_with_choice(factor, kernel)))
+            .collect()
+    }
 }
 
 /// One factor type's block and its type-level kernel.
@@ -274,6 +291,47 @@ impl FactorGraph {
 
     /// Adds a factor to the block of its type (creating the block on first use); returns its id.
     pub fn add<F: Factor>(&mut self, factor: F) -> FactorId {
+        let choice = match factor.robust_kernel() {
+            Some(kernel) => KernelChoice::Set(Some(kernel)),
+            None => KernelChoice::Inherit,
+        };
+        self.add_with_choice(factor, choice)
+    }
+
+    /// Moves every factor of `other` into this graph, each with a new id and its own kernel
+    /// setting (type-level settings of `other` are not carried over: this graph's apply).
+    /// Returns the new ids in the order of `other`'s ids (the order its factors were added).
+    ///
+    /// ```
+    /// use tether::factors::{BetweenSE2, ResidualConvention};
+    /// use tether::geometry::SE2;
+    /// use tether::graph::{FactorGraph, Key};
+    /// use nalgebra::Matrix3;
+    ///
+    /// let odometry = |i: u64| {
+    ///     let z = SE2::new(1.0, 0.0, 0.0);
+    ///     BetweenSE2::new(Key(i), Key(i + 1), z, Matrix3::identity(), ResidualConvention::G2o)
+    /// };
+    /// let mut graph = FactorGraph::new();
+    /// graph.add(odometry(0));
+    /// let mut more = FactorGraph::new();
+    /// more.add(odometry(1));
+    /// more.add(odometry(2));
+    /// let ids = graph.append(more);
+    /// assert_eq!(graph.len(), 3);
+    /// assert_eq!(graph.get(ids[1]).unwrap().keys(), &[Key(2), Key(3)]);
+    /// ```
+    pub fn append(&mut self, other: FactorGraph) -> Vec<FactorId> {
+        let mut pairs: Vec<(FactorId, FactorId)> = other
+            .blocks
+            .into_iter()
+            .flat_map(|b| b.block.move_into(self))
+            .collect();
+        pairs.sort_unstable_by_key(|&(old, _)| old);
+        pairs.into_iter().map(|(_, new)| new).collect()
+    }
+
+    fn add_with_choice<F: Factor>(&mut self, factor: F, choice: KernelChoice) -> FactorId {
         let type_id = TypeId::of::<F>();
         let pos = match self.blocks.iter().position(|b| b.type_id == type_id) {
             Some(p) => p,
@@ -297,10 +355,7 @@ impl FactorGraph {
             .as_any_mut()
             .downcast_mut::<Block<F>>()
             .expect("block type matches its TypeId");
-        block.kernels.push(match factor.robust_kernel() {
-            Some(kernel) => KernelChoice::Set(Some(kernel)),
-            None => KernelChoice::Inherit,
-        });
+        block.kernels.push(choice);
         block.factors.push(factor);
         block.ids.push(id);
         self.locations.insert(id, pos);

@@ -28,7 +28,8 @@ pub use error::LoadError;
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use outliers::add_false_loop_closures;
 pub use problem::{
-    Objectives, Problem, ProblemError, build_problem, initial_values_from_vertices, objectives,
+    Objectives, Problem, ProblemError, add_edge_factor, build_problem,
+    initial_values_from_vertices, landmark_from_sighting, objectives,
 };
 pub use reader::{load, parse};
 pub use run_file::{load_run, run_to_dataset, save_run, validate_run};

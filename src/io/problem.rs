@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::dataset::{Dataset, Measurement, VertexValue};
+use crate::dataset::{Dataset, Edge, Measurement, VertexValue};
 use crate::factors::{
     BearingFactor, BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, PointInPoseSE3,
     PositionPriorSE2, PriorSE2, PriorSE3, RangeBearingFactor, ResidualConvention,
@@ -86,106 +86,8 @@ pub fn build_problem(
     // The reader checked that every referenced offset is defined.
     let offset_of = |id: u64| offsets.get(&id).copied().unwrap_or_else(SE3::identity);
     for e in &dataset.edges {
-        let (i, j) = (Key(e.from), Key(e.to));
-        let id = match &e.measurement {
-            Measurement::SE2 { pose, .. } => {
-                let z = se2_of(pose);
-                let info = e.measurement.information3().expect("SE2 measurement");
-                let (kappa, tau) = sesync_weights_se2(&info)
-                    .ok_or(ProblemError::SingularWeights { line: e.line })?;
-                relative_poses.push(RelativePose {
-                    from: i,
-                    to: j,
-                    measurement: Variable::Pose2(z),
-                    kappa,
-                    tau,
-                });
-                match convention {
-                    ResidualConvention::Chordal => graph.add(ChordalSE2::new(i, j, z, kappa, tau)),
-                    _ => graph.add(BetweenSE2::new(i, j, z, info, convention)),
-                }
-            }
-            Measurement::SE2XY { point, .. } => {
-                let info = e.measurement.information2().expect("SE2XY measurement");
-                graph.add(PointInPoseSE2::new(
-                    i,
-                    j,
-                    nalgebra::Vector2::new(point[0], point[1]),
-                    info,
-                ))
-            }
-            Measurement::PriorSE2 { pose, .. } => {
-                let info = e.measurement.information3().expect("SE2 prior");
-                graph.add(PriorSE2::new(i, se2_of(pose), info, convention))
-            }
-            Measurement::SE3XYZ { offset, point, .. } => {
-                let info = e.measurement.information3().expect("SE3 point measurement");
-                graph.add(PointInPoseSE3::new(
-                    i,
-                    j,
-                    Vector3::new(point[0], point[1], point[2]),
-                    offset_of(*offset),
-                    info,
-                ))
-            }
-            Measurement::PointInPose3 { point, .. } => {
-                let info = e.measurement.information3().expect("3D point measurement");
-                graph.add(PointInPoseSE3::new(
-                    i,
-                    j,
-                    Vector3::new(point[0], point[1], point[2]),
-                    SE3::identity(),
-                    info,
-                ))
-            }
-            Measurement::PriorSE3 { offset, pose, .. } => {
-                let info = e.measurement.information6().expect("SE3 prior");
-                graph.add(PriorSE3::with_offset(
-                    i,
-                    se3_of(pose),
-                    offset_of(*offset),
-                    info,
-                    convention,
-                ))
-            }
-            Measurement::PriorSE2XY { point, .. } => {
-                let info = e.measurement.information2().expect("SE2 position prior");
-                graph.add(PositionPriorSE2::new(
-                    i,
-                    nalgebra::Vector2::new(point[0], point[1]),
-                    info,
-                ))
-            }
-            Measurement::BearingSE2XY {
-                bearing,
-                information,
-            } => graph.add(BearingFactor::new(i, j, *bearing, *information)),
-            Measurement::BearingRange { bearing, range, .. } => {
-                let info = e.measurement.information2().expect("BR measurement");
-                let z = RangeBearing {
-                    range: *range,
-                    bearing: *bearing,
-                };
-                graph.add(RangeBearingFactor::new(i, j, z, info))
-            }
-            Measurement::SE3 { pose, .. } => {
-                let z = se3_of(pose);
-                let info = e.measurement.information6().expect("SE3 measurement");
-                let (kappa, tau) = sesync_weights_se3(&info)
-                    .ok_or(ProblemError::SingularWeights { line: e.line })?;
-                relative_poses.push(RelativePose {
-                    from: i,
-                    to: j,
-                    measurement: Variable::Pose3(z),
-                    kappa,
-                    tau,
-                });
-                match convention {
-                    ResidualConvention::Chordal => graph.add(ChordalSE3::new(i, j, z, kappa, tau)),
-                    _ => graph.add(BetweenSE3::new(i, j, z, info, convention)),
-                }
-            }
-        };
+        let (id, relative) = add_edge_factor(&mut graph, e, convention, &offset_of)?;
+        relative_poses.extend(relative);
         edge_factors.push(id);
         let relative_pose = matches!(
             e.measurement,
@@ -212,50 +114,172 @@ pub fn build_problem(
     })
 }
 
-/// Landmarks without a value start at their first sighting: `l = Xᵢ · z` for a point in the
-/// pose's frame (`l = X O z` in 3D, with the sensor offset), the inverse range-bearing model for
-/// a bearing-range sighting (at 2 m for a bearing alone, as g2o does).
+/// Adds the factor of file edge `e` to `graph`; returns its id and, for a relative-pose edge,
+/// the edge as a [`RelativePose`] with SE-Sync weights (for the initialisers).
+pub fn add_edge_factor(
+    graph: &mut FactorGraph,
+    e: &Edge,
+    convention: ResidualConvention,
+    offset_of: &dyn Fn(u64) -> SE3,
+) -> Result<(FactorId, Option<RelativePose>), ProblemError> {
+    let (i, j) = (Key(e.from), Key(e.to));
+    let mut relative = None;
+    let id = match &e.measurement {
+        Measurement::SE2 { pose, .. } => {
+            let z = se2_of(pose);
+            let info = e.measurement.information3().expect("SE2 measurement");
+            let (kappa, tau) =
+                sesync_weights_se2(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
+            relative = Some(RelativePose {
+                from: i,
+                to: j,
+                measurement: Variable::Pose2(z),
+                kappa,
+                tau,
+            });
+            match convention {
+                ResidualConvention::Chordal => graph.add(ChordalSE2::new(i, j, z, kappa, tau)),
+                _ => graph.add(BetweenSE2::new(i, j, z, info, convention)),
+            }
+        }
+        Measurement::SE2XY { point, .. } => {
+            let info = e.measurement.information2().expect("SE2XY measurement");
+            graph.add(PointInPoseSE2::new(
+                i,
+                j,
+                nalgebra::Vector2::new(point[0], point[1]),
+                info,
+            ))
+        }
+        Measurement::PriorSE2 { pose, .. } => {
+            let info = e.measurement.information3().expect("SE2 prior");
+            graph.add(PriorSE2::new(i, se2_of(pose), info, convention))
+        }
+        Measurement::SE3XYZ { offset, point, .. } => {
+            let info = e.measurement.information3().expect("SE3 point measurement");
+            graph.add(PointInPoseSE3::new(
+                i,
+                j,
+                Vector3::new(point[0], point[1], point[2]),
+                offset_of(*offset),
+                info,
+            ))
+        }
+        Measurement::PointInPose3 { point, .. } => {
+            let info = e.measurement.information3().expect("3D point measurement");
+            graph.add(PointInPoseSE3::new(
+                i,
+                j,
+                Vector3::new(point[0], point[1], point[2]),
+                SE3::identity(),
+                info,
+            ))
+        }
+        Measurement::PriorSE3 { offset, pose, .. } => {
+            let info = e.measurement.information6().expect("SE3 prior");
+            graph.add(PriorSE3::with_offset(
+                i,
+                se3_of(pose),
+                offset_of(*offset),
+                info,
+                convention,
+            ))
+        }
+        Measurement::PriorSE2XY { point, .. } => {
+            let info = e.measurement.information2().expect("SE2 position prior");
+            graph.add(PositionPriorSE2::new(
+                i,
+                nalgebra::Vector2::new(point[0], point[1]),
+                info,
+            ))
+        }
+        Measurement::BearingSE2XY {
+            bearing,
+            information,
+        } => graph.add(BearingFactor::new(i, j, *bearing, *information)),
+        Measurement::BearingRange { bearing, range, .. } => {
+            let info = e.measurement.information2().expect("BR measurement");
+            let z = RangeBearing {
+                range: *range,
+                bearing: *bearing,
+            };
+            graph.add(RangeBearingFactor::new(i, j, z, info))
+        }
+        Measurement::SE3 { pose, .. } => {
+            let z = se3_of(pose);
+            let info = e.measurement.information6().expect("SE3 measurement");
+            let (kappa, tau) =
+                sesync_weights_se3(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
+            relative = Some(RelativePose {
+                from: i,
+                to: j,
+                measurement: Variable::Pose3(z),
+                kappa,
+                tau,
+            });
+            match convention {
+                ResidualConvention::Chordal => graph.add(ChordalSE3::new(i, j, z, kappa, tau)),
+                _ => graph.add(BetweenSE3::new(i, j, z, info, convention)),
+            }
+        }
+    };
+    Ok((id, relative))
+}
+
+/// Landmarks without a value start at their first sighting ([`landmark_from_sighting`]).
 fn initialise_landmarks(dataset: &Dataset, offset_of: &dyn Fn(u64) -> SE3, values: &mut Values) {
     for e in &dataset.edges {
         if values.contains(Key(e.to)) {
             continue;
         }
-        let point3 = match e.measurement {
-            Measurement::SE3XYZ { offset, point, .. } => Some((offset_of(offset), point)),
-            Measurement::PointInPose3 { point, .. } => Some((SE3::identity(), point)),
-            _ => None,
-        };
-        if let Some((offset, point)) = point3 {
-            if let Some(x) = values.get(Key(e.from)).and_then(|v| v.as_pose3()).copied() {
-                let z = Vector3::new(point[0], point[1], point[2]);
-                let l = x.compose(&offset).act(&z);
-                values.insert(Key(e.to), Variable::Point3(l));
-            }
+        let Some(pose) = values.get(Key(e.from)) else {
             continue;
+        };
+        if let Some(l) = landmark_from_sighting(e, pose, offset_of) {
+            values.insert(Key(e.to), l);
         }
-        let Some(x) = values.get(Key(e.from)).and_then(|v| v.as_pose2()).copied() else {
-            continue;
-        };
-        let l = match e.measurement {
-            Measurement::SE2XY { point, .. } => x.act(&nalgebra::Vector2::new(point[0], point[1])),
-            // As g2o's initialEstimate: two metres along the bearing.
-            Measurement::BearingSE2XY { bearing, .. } => {
-                inverse_range_bearing(
-                    &x.to_vector(),
-                    &RangeBearing {
-                        range: 2.0,
-                        bearing,
-                    },
-                )
-                .0
-            }
-            Measurement::BearingRange { bearing, range, .. } => {
-                inverse_range_bearing(&x.to_vector(), &RangeBearing { range, bearing }).0
-            }
-            _ => continue,
-        };
-        values.insert(Key(e.to), Variable::Point2(l));
     }
+}
+
+/// The landmark `e.to` placed by edge `e` from `pose` (the value of `e.from`): `l = X · z` for
+/// a point in the pose's frame (`l = X O z` in 3D, with the sensor offset), the inverse
+/// range-bearing model for a bearing-range sighting (at 2 m for a bearing alone, as g2o does);
+/// `None` when `e` is not a landmark sighting or `pose` is of the wrong kind.
+pub fn landmark_from_sighting(
+    e: &Edge,
+    pose: &Variable,
+    offset_of: &dyn Fn(u64) -> SE3,
+) -> Option<Variable> {
+    let point3 = match e.measurement {
+        Measurement::SE3XYZ { offset, point, .. } => Some((offset_of(offset), point)),
+        Measurement::PointInPose3 { point, .. } => Some((SE3::identity(), point)),
+        _ => None,
+    };
+    if let Some((offset, point)) = point3 {
+        let x = pose.as_pose3()?;
+        let z = Vector3::new(point[0], point[1], point[2]);
+        return Some(Variable::Point3(x.compose(&offset).act(&z)));
+    }
+    let x = pose.as_pose2()?;
+    let l = match e.measurement {
+        Measurement::SE2XY { point, .. } => x.act(&nalgebra::Vector2::new(point[0], point[1])),
+        // As g2o's initialEstimate: two metres along the bearing.
+        Measurement::BearingSE2XY { bearing, .. } => {
+            inverse_range_bearing(
+                &x.to_vector(),
+                &RangeBearing {
+                    range: 2.0,
+                    bearing,
+                },
+            )
+            .0
+        }
+        Measurement::BearingRange { bearing, range, .. } => {
+            inverse_range_bearing(&x.to_vector(), &RangeBearing { range, bearing }).0
+        }
+        _ => return None,
+    };
+    Some(Variable::Point2(l))
 }
 
 /// The cost of `values` under each convention, so results compare with any peer or paper.

@@ -1,0 +1,241 @@
+//! The replay protocol: a dataset streamed pose by pose into a [`Smoother`], exactly as
+//! `../shared/peers/gtsam_isam2.py` streams a g2o file into GTSAM's ISAM2, so the two can be
+//! timed side by side.
+//!
+//! Step `n` brings the `n`-th pose `k` in id order with every edge whose newest pose is `k`
+//! (for a landmark sighting, the pose that sees it). Pose `k` starts at the estimate of pose
+//! `k − 1` composed with the odometry edge `(k − 1, k)`, or at the file's value when there is no
+//! such edge; a landmark starts at its first sighting from the current estimate of the pose
+//! (or at the file's value when the sighting cannot place it). The first pose gets the
+//! protocol's tight prior (variances 1e-6 m², 1e-8 rad² in 2D; 1e-6 rad², 1e-4 m² in 3D).
+
+use std::collections::HashMap;
+
+use nalgebra::{Matrix3, Matrix6, Vector6};
+use thiserror::Error;
+
+use super::Smoother;
+use crate::dataset::{Dataset, Edge, Measurement};
+use crate::factors::{PriorSE2, PriorSE3, ResidualConvention};
+use crate::geometry::{SE2, SE3, so3};
+use crate::graph::{FactorGraph, Key, Values, Variable};
+use crate::io::{
+    ProblemError, add_edge_factor, initial_values_from_vertices, landmark_from_sighting,
+};
+
+/// Why a dataset cannot be replayed.
+#[derive(Debug, Error)]
+pub enum ReplayError {
+    /// No pose in the file.
+    #[error("the file has no pose to stream")]
+    NoPoses,
+    /// A pose with neither a value in the file nor an odometry edge from the previous pose.
+    #[error(
+        "pose {pose} has no VERTEX line and no odometry edge from pose {previous}, so the replay cannot initialise it"
+    )]
+    NoInitialValue {
+        /// The pose.
+        pose: u64,
+        /// The pose before it in id order.
+        previous: u64,
+    },
+    /// A landmark the first sighting cannot place and the file gives no value for.
+    #[error(
+        "line {line}: landmark {landmark} has no value in the file and this sighting cannot place it"
+    )]
+    NoLandmarkValue {
+        /// The landmark.
+        landmark: u64,
+        /// The line of the sighting.
+        line: usize,
+    },
+    /// An edge whose factor cannot be built.
+    #[error(transparent)]
+    Problem(#[from] ProblemError),
+}
+
+/// One step of the replay.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayStep {
+    /// The pose the step brings.
+    pub pose: u64,
+    /// The edges that arrive with it (indices into the dataset's edges).
+    pub edges: Vec<usize>,
+}
+
+/// A dataset cut into the protocol's steps.
+pub struct Replay<'a> {
+    dataset: &'a Dataset,
+    convention: ResidualConvention,
+    steps: Vec<ReplayStep>,
+    file_values: Values,
+    offsets: HashMap<u64, SE3>,
+    /// The odometry edge `(k − 1, k)` of each pose `k`.
+    odometry: HashMap<u64, usize>,
+}
+
+fn se3_of(p: &[f64; 7]) -> SE3 {
+    let q = so3::quaternion_from_xyzw(p[3], p[4], p[5], p[6])
+        .expect("reader guarantees a non-zero quaternion");
+    SE3::new(q, nalgebra::Vector3::new(p[0], p[1], p[2]))
+}
+
+impl<'a> Replay<'a> {
+    /// Cuts `dataset` into steps; factors will use `convention`.
+    pub fn new(dataset: &'a Dataset, convention: ResidualConvention) -> Result<Self, ReplayError> {
+        let file_values = initial_values_from_vertices(dataset);
+        let mut poses: Vec<u64> = file_values
+            .iter()
+            .filter(|(_, v)| matches!(v, Variable::Pose2(_) | Variable::Pose3(_)))
+            .map(|(k, _)| k.0)
+            .collect();
+        let mut by_pose: HashMap<u64, Vec<usize>> = HashMap::new();
+        let mut odometry = HashMap::new();
+        for (i, e) in dataset.edges.iter().enumerate() {
+            let step = if e.measurement.is_landmark() {
+                e.from
+            } else {
+                poses.push(e.to);
+                e.from.max(e.to)
+            };
+            poses.push(e.from);
+            by_pose.entry(step).or_default().push(i);
+            let relative = matches!(
+                e.measurement,
+                Measurement::SE2 { .. } | Measurement::SE3 { .. }
+            );
+            if relative && e.to == e.from + 1 {
+                odometry.entry(e.to).or_insert(i);
+            }
+        }
+        poses.sort_unstable();
+        poses.dedup();
+        if poses.is_empty() {
+            return Err(ReplayError::NoPoses);
+        }
+        let steps = poses
+            .into_iter()
+            .map(|pose| ReplayStep {
+                pose,
+                edges: by_pose.remove(&pose).unwrap_or_default(),
+            })
+            .collect();
+        Ok(Self {
+            dataset,
+            convention,
+            steps,
+            file_values,
+            offsets: dataset
+                .offsets
+                .iter()
+                .map(|o| (o.id, se3_of(&o.pose)))
+                .collect(),
+            odometry,
+        })
+    }
+
+    /// The steps, in order.
+    pub fn steps(&self) -> &[ReplayStep] {
+        &self.steps
+    }
+
+    /// Number of steps.
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Whether there is no step.
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
+    /// The new factors and values of step `n`, initialised from `smoother`'s current estimate.
+    pub fn step(
+        &self,
+        n: usize,
+        smoother: &Smoother,
+    ) -> Result<(FactorGraph, Values), ReplayError> {
+        let step = &self.steps[n];
+        let mut factors = FactorGraph::new();
+        let mut values = Values::new();
+        let pose = self.initial_pose(n, smoother)?;
+        if n == 0 {
+            match pose {
+                Variable::Pose3(x) => {
+                    let variances = Vector6::new(1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6);
+                    let info = Matrix6::from_diagonal(&variances.map(|v| 1.0 / v));
+                    factors.add(PriorSE3::new(Key(step.pose), x, info, self.convention));
+                }
+                Variable::Pose2(x) => {
+                    let info = Matrix3::from_diagonal(&nalgebra::Vector3::new(1e6, 1e6, 1e8));
+                    factors.add(PriorSE2::new(Key(step.pose), x, info, self.convention));
+                }
+                _ => unreachable!("initial_pose returns a pose"),
+            }
+        }
+        if !smoother.linearization_point().contains(Key(step.pose)) {
+            values.insert(Key(step.pose), pose);
+        }
+        let offset_of = |id: u64| self.offsets.get(&id).copied().unwrap_or_else(SE3::identity);
+        for &i in &step.edges {
+            let e = &self.dataset.edges[i];
+            add_edge_factor(&mut factors, e, self.convention, &offset_of)?;
+            if e.measurement.is_landmark() {
+                self.place_landmark(e, smoother, &mut values, &offset_of)?;
+            }
+        }
+        Ok((factors, values))
+    }
+
+    fn initial_pose(&self, n: usize, smoother: &Smoother) -> Result<Variable, ReplayError> {
+        let pose = self.steps[n].pose;
+        if let Some(v) = smoother.value(Key(pose)) {
+            return Ok(v);
+        }
+        let previous = if n > 0 { self.steps[n - 1].pose } else { pose };
+        let from_odometry = self.odometry.get(&pose).and_then(|&i| {
+            if n == 0 || previous + 1 != pose {
+                return None;
+            }
+            let last = smoother.value(Key(previous))?;
+            match (&self.dataset.edges[i].measurement, last) {
+                (Measurement::SE2 { pose: z, .. }, Variable::Pose2(x)) => {
+                    Some(Variable::Pose2(x.compose(&SE2::new(z[0], z[1], z[2]))))
+                }
+                (Measurement::SE3 { pose: z, .. }, Variable::Pose3(x)) => {
+                    Some(Variable::Pose3(x.compose(&se3_of(z))))
+                }
+                _ => None,
+            }
+        });
+        from_odometry
+            .or_else(|| self.file_values.get(Key(pose)).copied())
+            .ok_or(ReplayError::NoInitialValue { pose, previous })
+    }
+
+    fn place_landmark(
+        &self,
+        e: &Edge,
+        smoother: &Smoother,
+        values: &mut Values,
+        offset_of: &dyn Fn(u64) -> SE3,
+    ) -> Result<(), ReplayError> {
+        let landmark = Key(e.to);
+        if values.contains(landmark) || smoother.linearization_point().contains(landmark) {
+            return Ok(());
+        }
+        let pose = values
+            .get(Key(e.from))
+            .copied()
+            .or_else(|| smoother.value(Key(e.from)));
+        let placed = pose
+            .and_then(|x| landmark_from_sighting(e, &x, offset_of))
+            .or_else(|| self.file_values.get(landmark).copied())
+            .ok_or(ReplayError::NoLandmarkValue {
+                landmark: e.to,
+                line: e.line,
+            })?;
+        values.insert(landmark, placed);
+        Ok(())
+    }
+}
