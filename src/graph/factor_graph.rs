@@ -3,8 +3,8 @@
 //! Each block is a `Vec<F>` behind one trait object, so evaluating a block is a tight,
 //! monomorphised loop over `F::linearize` rather than a virtual call per factor.
 
+use rustc_hash::FxHashMap as HashMap;
 use std::any::{Any, TypeId};
-use std::collections::HashMap;
 use std::fmt;
 
 use serde::{Deserialize, Serialize};

@@ -20,13 +20,14 @@
 //!
 //! Every traversal is iterative (an explicit stack), so deep trees cannot overflow the stack.
 
-use std::collections::{HashMap, HashSet};
+use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{
     LltError, LltRegularization, cholesky_in_place, cholesky_in_place_scratch,
 };
 use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
@@ -61,29 +62,56 @@ pub(super) struct Clique {
     pub children: Vec<usize>,
     /// The factors whose first-eliminated variable is frontal here.
     pub factors: Vec<FactorId>,
-    l11: Mat<f64>,
-    l21: Mat<f64>,
-    y: Mat<f64>,
-    update: Mat<f64>,
-    update_rhs: Mat<f64>,
+    /// The factored front `[L₁₁ ·; L₂₁ U]` (the upper right block is not used).
+    front: Mat<f64>,
+    /// `[y; u]`.
+    rhs: Mat<f64>,
+    /// Frontal dimension.
+    f: usize,
 }
 
 impl Clique {
     fn frontal_dim(&self) -> usize {
-        self.l11.nrows()
+        self.f
+    }
+
+    fn separator_dim(&self) -> usize {
+        self.front.nrows() - self.f
+    }
+
+    fn l11(&self) -> MatRef<'_, f64> {
+        self.front.as_ref().submatrix(0, 0, self.f, self.f)
+    }
+
+    fn l21(&self) -> MatRef<'_, f64> {
+        self.front
+            .as_ref()
+            .submatrix(self.f, 0, self.separator_dim(), self.f)
+    }
+
+    fn update(&self) -> MatRef<'_, f64> {
+        let s = self.separator_dim();
+        self.front.as_ref().submatrix(self.f, self.f, s, s)
+    }
+
+    fn y(&self) -> MatRef<'_, f64> {
+        self.rhs.as_ref().subrows(0, self.f)
+    }
+
+    fn update_rhs(&self) -> MatRef<'_, f64> {
+        self.rhs.as_ref().subrows(self.f, self.separator_dim())
     }
 
     /// Scalar entries of the factor `L` this clique holds (its lower triangle and `L₂₁`).
     pub fn factor_entries(&self) -> usize {
         let f = self.frontal_dim();
-        f * (f + 1) / 2 + self.l21.nrows() * f
+        f * (f + 1) / 2 + self.separator_dim() * f
     }
 
-    /// Bytes of dense storage (conditional and cached marginal factor).
+    /// Bytes of dense storage (the front and its right-hand side).
     pub fn bytes(&self) -> usize {
-        let f = self.frontal_dim();
-        let s = self.update.nrows();
-        8 * (f * f + s * f + f + s * s + s)
+        let n = self.front.nrows();
+        8 * (n * n + n)
     }
 }
 
@@ -340,7 +368,7 @@ impl BayesTree {
             }
         }
         // Numeric: factor each front, children first.
-        let mut local = HashMap::new();
+        let mut local = HashMap::default();
         let mut cliques: Vec<Clique> = Vec::with_capacity(members.len());
         for (r, &k) in by_last.iter().enumerate() {
             let frontal: Vec<usize> = members[k].iter().map(|&p| order[p]).collect();
@@ -427,7 +455,7 @@ impl BayesTree {
         layout: &Layout,
     ) -> usize {
         let mut is_fresh: HashSet<usize> = fresh.iter().copied().collect();
-        let mut changed: HashSet<usize> = HashSet::new();
+        let mut changed: HashSet<usize> = HashSet::default();
         let mut solved = 0;
         let mut stack: Vec<usize> = self.roots.clone();
         let mut x_s = Mat::<f64>::zeros(0, 1);
@@ -441,18 +469,18 @@ impl BayesTree {
             }
             solved += 1;
             gather(&clique.separator, delta, layout, &mut x_s);
-            let mut x = clique.y.clone();
+            let mut x = clique.y().to_owned();
             if x_s.nrows() > 0 {
                 matmul(
                     x.as_mut(),
                     Accum::Add,
-                    clique.l21.transpose(),
+                    clique.l21().transpose(),
                     x_s.as_ref(),
                     -1.0,
                     Par::Seq,
                 );
             }
-            solve_upper_triangular_in_place(clique.l11.transpose(), x.as_mut(), Par::Seq);
+            solve_upper_triangular_in_place(clique.l11().transpose(), x.as_mut(), Par::Seq);
             let mut row = 0;
             for &v in &clique.frontal {
                 let (o, d) = (layout.offsets[v], layout.dims[v]);
@@ -482,7 +510,7 @@ impl BayesTree {
         layout: &Layout,
     ) -> Mat<f64> {
         let ncols: usize = columns.iter().map(|&v| layout.dims[v]).sum();
-        let mut z: HashMap<usize, Mat<f64>> = HashMap::new();
+        let mut z: HashMap<usize, Mat<f64>> = HashMap::default();
         let zero = |v: usize| Mat::<f64>::zeros(layout.dims[v], ncols);
         let mut col = 0;
         for &v in columns {
@@ -499,15 +527,15 @@ impl BayesTree {
             let f = clique.frontal_dim();
             let mut zf = Mat::<f64>::zeros(f, ncols);
             stack_rows(&clique.frontal, &mut z, layout, ncols, &mut zf);
-            solve_lower_triangular_in_place(clique.l11.as_ref(), zf.as_mut(), Par::Seq);
+            solve_lower_triangular_in_place(clique.l11(), zf.as_mut(), Par::Seq);
             unstack_rows(&clique.frontal, zf.as_ref(), layout, &mut z);
             if !clique.separator.is_empty() {
-                let s = clique.l21.nrows();
+                let s = clique.l21().nrows();
                 let mut zs = Mat::<f64>::zeros(s, ncols);
                 matmul(
                     zs.as_mut(),
                     Accum::Replace,
-                    clique.l21.as_ref(),
+                    clique.l21(),
                     zf.as_ref(),
                     1.0,
                     Par::Seq,
@@ -528,26 +556,26 @@ impl BayesTree {
         // Backward: Lᵀ x = z along the paths to the wanted variables, parents first.
         let mut down = self.paths_bottom_up(wanted);
         down.reverse();
-        let mut x: HashMap<usize, Mat<f64>> = HashMap::new();
+        let mut x: HashMap<usize, Mat<f64>> = HashMap::default();
         for &c in &down {
             let clique = self.clique(c);
             let f = clique.frontal_dim();
             let mut xf = Mat::<f64>::zeros(f, ncols);
             stack_rows(&clique.frontal, &mut z, layout, ncols, &mut xf);
             if !clique.separator.is_empty() {
-                let s = clique.l21.nrows();
+                let s = clique.l21().nrows();
                 let mut xs = Mat::<f64>::zeros(s, ncols);
                 stack_rows(&clique.separator, &mut x, layout, ncols, &mut xs);
                 matmul(
                     xf.as_mut(),
                     Accum::Add,
-                    clique.l21.transpose(),
+                    clique.l21().transpose(),
                     xs.as_ref(),
                     -1.0,
                     Par::Seq,
                 );
             }
-            solve_upper_triangular_in_place(clique.l11.transpose(), xf.as_mut(), Par::Seq);
+            solve_upper_triangular_in_place(clique.l11().transpose(), xf.as_mut(), Par::Seq);
             unstack_rows(&clique.frontal, xf.as_ref(), layout, &mut x);
         }
         let nrows: usize = wanted.iter().map(|&v| layout.dims[v]).sum();
@@ -559,7 +587,7 @@ impl BayesTree {
     /// The cliques on the paths from the cliques of `vars` to their roots, each once, ordered
     /// so that every clique comes before its parent.
     fn paths_bottom_up(&self, vars: &[usize]) -> Vec<usize> {
-        let mut depth: HashMap<usize, usize> = HashMap::new();
+        let mut depth: HashMap<usize, usize> = HashMap::default();
         for &v in vars {
             let mut path = Vec::new();
             let mut c = self.clique_of[v];
@@ -622,9 +650,14 @@ impl Front {
                 let mut fc = 0;
                 for &vc in &f.vars {
                     let (lc, dc) = (local[&vc], layout.dims[vc]);
-                    for j in 0..dc {
-                        for i in 0..da {
-                            matrix[(la + i, lc + j)] += f.hessian[(fa + i) + (fc + j) * nf];
+                    // Only the lower triangle of the front is read.
+                    if la >= lc {
+                        for j in 0..dc {
+                            let src = &f.hessian[fa + (fc + j) * nf..][..da];
+                            let dst = &mut matrix.col_as_slice_mut(lc + j)[la..la + da];
+                            for (d, s) in dst.iter_mut().zip(src) {
+                                *d += s;
+                            }
                         }
                     }
                     fc += dc;
@@ -636,24 +669,7 @@ impl Front {
             }
         }
         for child in children {
-            let mut ua = 0;
-            for &va in &child.separator {
-                let (la, da) = (local[&va], layout.dims[va]);
-                let mut uc = 0;
-                for &vc in &child.separator {
-                    let (lc, dc) = (local[&vc], layout.dims[vc]);
-                    for j in 0..dc {
-                        for i in 0..da {
-                            matrix[(la + i, lc + j)] += child.update[(ua + i, uc + j)];
-                        }
-                    }
-                    uc += dc;
-                }
-                for i in 0..da {
-                    rhs[(la + i, 0)] += child.update_rhs[(ua + i, 0)];
-                }
-                ua += da;
-            }
+            extend_add(&mut matrix, &mut rhs, child, layout, local);
         }
         Front {
             frontal: frontal.to_vec(),
@@ -690,28 +706,85 @@ impl Front {
         solve_lower_triangular_in_place(a11.rb(), b1.rb_mut(), par);
         if a21.nrows() > 0 {
             solve_lower_triangular_in_place(a11.rb(), a21.rb_mut().transpose_mut(), par);
-            matmul(
+            // U = F₂₂ − L₂₁ L₂₁ᵀ, lower triangle only (half the flops of the full product).
+            triangular::matmul(
                 a22.rb_mut(),
+                BlockStructure::TriangularLower,
                 Accum::Add,
                 a21.rb(),
+                BlockStructure::Rectangular,
                 a21.rb().transpose(),
+                BlockStructure::Rectangular,
                 -1.0,
                 par,
             );
             matmul(b2.rb_mut(), Accum::Add, a21.rb(), b1.rb(), -1.0, par);
         }
         Ok(Clique {
-            l11: a11.to_owned(),
-            l21: a21.to_owned(),
-            y: b1.to_owned(),
-            update: a22.to_owned(),
-            update_rhs: b2.to_owned(),
+            front: self.matrix,
+            rhs: self.rhs,
+            f,
             frontal: self.frontal,
             separator: self.separator,
             parent: None,
             children: Vec::new(),
             factors: Vec::new(),
         })
+    }
+}
+
+/// Adds a child's marginal factor `(U, u)` into its parent's front. Only the lower triangle
+/// of `U` is valid and only the lower triangle of the front is read; an orphan's separator may
+/// come in another order than the new front's, so a block that lands above the diagonal is
+/// added transposed below it.
+fn extend_add(
+    matrix: &mut Mat<f64>,
+    rhs: &mut Mat<f64>,
+    child: &Clique,
+    layout: &Layout,
+    local: &HashMap<usize, usize>,
+) {
+    let update = child.update();
+    let u_rhs = child.update_rhs();
+    let sep = &child.separator;
+    let mut offsets = Vec::with_capacity(sep.len());
+    let mut o = 0;
+    for &v in sep {
+        offsets.push(o);
+        o += layout.dims[v];
+    }
+    for (ia, &va) in sep.iter().enumerate() {
+        let (ua, da, la) = (offsets[ia], layout.dims[va], local[&va]);
+        for i in 0..da {
+            rhs[(la + i, 0)] += u_rhs[(ua + i, 0)];
+        }
+        for j in 0..da {
+            let col = update.col(ua + j).try_as_col_major().expect("contiguous");
+            let src = &col.as_slice()[ua + j..ua + da];
+            let dst = &mut matrix.col_as_slice_mut(la + j)[la + j..la + da];
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += s;
+            }
+        }
+        for (ic, &vc) in sep[..ia].iter().enumerate() {
+            let (uc, dc, lc) = (offsets[ic], layout.dims[vc], local[&vc]);
+            if la > lc {
+                for j in 0..dc {
+                    let col = update.col(uc + j).try_as_col_major().expect("contiguous");
+                    let src = &col.as_slice()[ua..ua + da];
+                    let dst = &mut matrix.col_as_slice_mut(lc + j)[la..la + da];
+                    for (d, s) in dst.iter_mut().zip(src) {
+                        *d += s;
+                    }
+                }
+            } else {
+                for j in 0..dc {
+                    for i in 0..da {
+                        matrix[(lc + j, la + i)] += update[(ua + i, uc + j)];
+                    }
+                }
+            }
+        }
     }
 }
 

@@ -5,7 +5,7 @@
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::SymbolicSparseColMat;
 use faer::sparse::linalg::amd;
-use std::collections::{HashMap, HashSet};
+use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 
 /// Orders `vars`: AMD on the graph where every list in `cliques` (a factor's variables, an
 /// orphan's separator) is a clique, then a stable partition that puts `constrained` last.

@@ -1,7 +1,7 @@
 //! [`Smoother`]: a factor graph that grows (and shrinks) update by update, with its estimate
 //! kept current by partial refactorisation of a Bayes tree (the iSAM2 algorithm).
 
-use std::collections::{HashMap, HashSet};
+use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 use std::time::Instant;
 
 use nalgebra::DMatrix;
@@ -137,7 +137,7 @@ impl Smoother {
             dims: Vec::new(),
             offsets: Vec::new(),
             delta: Vec::new(),
-            linear: HashMap::new(),
+            linear: HashMap::default(),
             var_factors: Vec::new(),
             tree: BayesTree::default(),
             updates: 0,
@@ -214,7 +214,7 @@ impl Smoother {
         if let Some((key, _)) = new_values.iter().find(|(k, _)| self.theta.contains(*k)) {
             return Err(SmootherError::DuplicateValue { key });
         }
-        let mut seen = HashSet::new();
+        let mut seen = HashSet::default();
         for &id in remove {
             if !self.graph.contains(id) || !seen.insert(id) {
                 return Err(SmootherError::UnknownFactor(id));
@@ -299,7 +299,8 @@ impl Smoother {
                 }
             }
         }
-        let mut fresh: HashMap<FactorId, LinearFactor> = HashMap::with_capacity(to_linearize.len());
+        let mut fresh: HashMap<FactorId, LinearFactor> =
+            HashMap::with_capacity_and_hasher(to_linearize.len(), Default::default());
         for &id in &to_linearize {
             fresh.insert(id, self.linearize(id, &moved)?);
         }
@@ -308,11 +309,10 @@ impl Smoother {
         // The top: cliques of the affected variables and their ancestors.
         let clock = Instant::now();
         let mut affected: Vec<usize> = relinearized.clone();
-        let mut constrained: HashSet<usize> = HashSet::new();
         for id in new_ids {
-            constrained.extend(fresh[id].vars.iter().copied());
+            affected.extend(fresh[id].vars.iter().copied());
         }
-        affected.extend(constrained.iter().copied());
+        let constrained: HashSet<usize> = affected[relinearized.len()..].iter().copied().collect();
         for id in remove {
             affected.extend(self.linear[id].vars.iter().copied());
         }

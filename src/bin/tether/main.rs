@@ -36,6 +36,7 @@ macro_rules! say {
 
 mod compare;
 mod linearize;
+mod replay;
 mod robust;
 
 #[derive(Parser)]
@@ -55,6 +56,9 @@ enum Command {
     Optimize(OptimizeArgs),
     /// Write the linear system (H, J, g, Ω) at the file's values or the optimum, as Matrix Market.
     Linearize(linearize::LinearizeArgs),
+    /// Stream a file pose by pose through the incremental smoother (the protocol of GTSAM's
+    /// ISAM2 baseline) and report the time per step and the final chi2 against the batch optimum.
+    Replay(replay::ReplayArgs),
     /// Add random false loop closures (the standard test of robust back ends).
     Corrupt {
         input: PathBuf,
@@ -964,6 +968,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Optimize(args) => run_optimize(args),
         Command::Linearize(args) => linearize::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Compare(args) => compare::run(args),
         Command::Corrupt {
             input,

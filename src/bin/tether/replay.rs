@@ -1,0 +1,226 @@
+//! `tether replay`: stream a file pose by pose through the incremental smoother with the
+//! protocol of `../shared/peers/gtsam_isam2.py`, timing every step.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use serde::Serialize;
+use tether::factors::ResidualConvention;
+use tether::incremental::{Replay, Smoother, SmootherOptions};
+use tether::io::{self, Format, InformationPolicy};
+use tether::solve::{Options, optimize};
+
+use crate::{format_for, load};
+
+/// Arguments of `tether replay`.
+#[derive(clap::Args)]
+pub struct ReplayArgs {
+    input: PathBuf,
+    /// Relinearise a variable when its |δ|∞ exceeds this (ISAM2's relinearizeThreshold).
+    #[arg(long, default_value_t = 0.1)]
+    relinearize_threshold: f64,
+    /// Check relinearisation every K updates (ISAM2's relinearizeSkip).
+    #[arg(long, default_value_t = 10)]
+    relinearize_skip: usize,
+    /// Stop back-substitution where δ changes by less than this (0: always full).
+    #[arg(long, default_value_t = 0.001)]
+    wildfire_threshold: f64,
+    /// Extra relinearise-and-solve passes after the last step (ISAM2's extra update() calls).
+    #[arg(long, default_value_t = 0)]
+    extra_updates: usize,
+    #[arg(long, value_enum, default_value_t = ResidualConvention::G2o)]
+    residual: ResidualConvention,
+    /// Write the per-step times and the summary as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Write the final estimate here (the input's edges with the new vertex values).
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+    /// Skip the batch optimisation the final chi2 is compared against.
+    #[arg(long)]
+    no_batch: bool,
+    #[arg(long, value_enum, default_value_t = InformationPolicy::Reject)]
+    information: InformationPolicy,
+    /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
+    #[arg(long, value_enum)]
+    format: Option<Format>,
+}
+
+/// What `--report` writes.
+#[derive(Serialize)]
+struct ReplayReport {
+    file: String,
+    steps: usize,
+    mean_ms: f64,
+    median_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    total_s: f64,
+    final_chi2: f64,
+    batch_chi2: Option<f64>,
+    relinearize_threshold: f64,
+    relinearize_skip: usize,
+    variables_relinearized: usize,
+    columns_refactored: usize,
+    full_reorders: usize,
+    tree_bytes: usize,
+    factor_entries: usize,
+    step_ms: Vec<f64>,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+/// Streams the file and prints the timing table.
+pub fn run(args: &ReplayArgs) -> Result<(), String> {
+    let input = args.input.as_path();
+    let at = |e: &dyn std::fmt::Display| format!("{}: {e}", input.display());
+    let (dataset, _) = load(input, args.information, args.format)?;
+    let replay = Replay::new(&dataset, args.residual).map_err(|e| at(&e))?;
+    let options = SmootherOptions {
+        relinearize_threshold: args.relinearize_threshold,
+        relinearize_skip: args.relinearize_skip,
+        wildfire_threshold: args.wildfire_threshold,
+        ..SmootherOptions::default()
+    };
+    let mut smoother = Smoother::new(options);
+    let mut step_ms = Vec::with_capacity(replay.len());
+    let (mut relinearized, mut columns, mut full, mut solved) = (0, 0, 0, 0);
+    let mut split = tether::incremental::UpdateTiming::default();
+    let progress_every = (replay.len() / 10).max(1);
+    for n in 0..replay.len() {
+        let (factors, values) = replay
+            .step(n, &smoother)
+            .map_err(|e| at(&format!("step {n}: {e}")))?;
+        let pose = tether::graph::Key(replay.steps()[n].pose);
+        // As the peer: the update plus reading the newest pose's estimate.
+        let t0 = Instant::now();
+        let report = smoother
+            .update(factors, values, &[])
+            .map_err(|e| at(&format!("step {n} (pose {}): {e}", pose.0)))?;
+        let _ = std::hint::black_box(smoother.value(pose));
+        step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        relinearized += report.variables_relinearized;
+        solved += report.cliques_solved;
+        split.relinearize += report.timing.relinearize;
+        split.symbolic += report.timing.symbolic;
+        split.factor += report.timing.factor;
+        split.solve += report.timing.solve;
+        columns += report.columns_refactored;
+        full += usize::from(report.full_reorder);
+        if (n + 1) % progress_every == 0 || n + 1 == replay.len() {
+            let done = &step_ms[..];
+            say!(
+                "  step {:>7}/{}  mean {:.3} ms  last {:.3} ms",
+                n + 1,
+                replay.len(),
+                done.iter().sum::<f64>() / done.len() as f64,
+                done[done.len() - 1]
+            );
+        }
+    }
+    let t0 = Instant::now();
+    for _ in 0..args.extra_updates {
+        let _ = smoother.update(
+            tether::graph::FactorGraph::new(),
+            tether::graph::Values::new(),
+            &[],
+        );
+    }
+    let extra_s = t0.elapsed().as_secs_f64();
+    let estimate = smoother.estimate();
+    let problem = io::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
+    let final_chi2 = problem.graph.chi2(&estimate).map_err(|e| at(&e))?;
+    let batch_chi2 = if args.no_batch {
+        None
+    } else {
+        let mut values = problem.values.clone();
+        optimize(
+            &problem.graph,
+            &mut values,
+            &problem.fixed,
+            &Options::default(),
+        )
+        .map_err(|e| at(&e))?;
+        Some(problem.graph.chi2(&values).map_err(|e| at(&e))?)
+    };
+    let mut sorted = step_ms.clone();
+    sorted.sort_unstable_by(f64::total_cmp);
+    let total_s = step_ms.iter().sum::<f64>() / 1e3 + extra_s;
+    let stats = smoother.tree_stats();
+    let report = ReplayReport {
+        file: input.display().to_string(),
+        steps: step_ms.len(),
+        mean_ms: step_ms.iter().sum::<f64>() / step_ms.len().max(1) as f64,
+        median_ms: quantile(&sorted, 0.5),
+        p99_ms: quantile(&sorted, 0.99),
+        max_ms: sorted.last().copied().unwrap_or(0.0),
+        total_s,
+        final_chi2,
+        batch_chi2,
+        relinearize_threshold: args.relinearize_threshold,
+        relinearize_skip: args.relinearize_skip,
+        variables_relinearized: relinearized,
+        columns_refactored: columns,
+        full_reorders: full,
+        tree_bytes: stats.bytes,
+        factor_entries: stats.factor_entries,
+        step_ms,
+    };
+    say!(
+        "{}: {} steps  mean {:.3} ms  median {:.3} ms  p99 {:.3} ms  max {:.3} ms  total {:.3} s",
+        input.display(),
+        report.steps,
+        report.mean_ms,
+        report.median_ms,
+        report.p99_ms,
+        report.max_ms,
+        report.total_s
+    );
+    match batch_chi2 {
+        Some(b) => say!(
+            "final chi2 {:.10e}  batch {:.10e}  ({:+.4} %)",
+            final_chi2,
+            b,
+            100.0 * (final_chi2 / b - 1.0)
+        ),
+        None => say!("final chi2 {final_chi2:.10e}"),
+    }
+    say!(
+        "tree: {} cliques, {} entries of L, {:.1} MiB; {} variables relinearised, {} columns refactored, {} full reorders",
+        stats.cliques,
+        stats.factor_entries,
+        stats.bytes as f64 / (1024.0 * 1024.0),
+        relinearized,
+        columns,
+        full
+    );
+    say!(
+        "time split: relinearise {:.3} s, symbolic {:.3} s, factor {:.3} s, solve {:.3} s ({solved} cliques back-substituted)",
+        split.relinearize.as_secs_f64(),
+        split.symbolic.as_secs_f64(),
+        split.factor.as_secs_f64(),
+        split.solve.as_secs_f64()
+    );
+    if let Some(path) = &args.report {
+        io::write_json(path, &report)
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        say!("wrote {}", path.display());
+    }
+    if let Some(out) = &args.output {
+        io::save(
+            out,
+            &dataset,
+            Some(&estimate),
+            format_for(out, dataset.format),
+        )
+        .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
+        say!("wrote {}", out.display());
+    }
+    Ok(())
+}
