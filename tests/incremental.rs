@@ -375,3 +375,33 @@ fn replay_refuses_a_pose_it_cannot_initialise() {
         )
     );
 }
+
+#[test]
+fn joint_marginals_across_branches_match_the_batch_marginals_at_the_linearization_point() {
+    let dataset = truncated("manhattan1000.g2o", 300, true);
+    let replay = Replay::new(&dataset, ResidualConvention::G2o).unwrap();
+    let mut smoother = Smoother::new(SmootherOptions::default());
+    let mut graph = FactorGraph::new();
+    for n in 0..replay.len() {
+        let (f, v) = replay.step(n, &smoother).unwrap();
+        graph.append(replay.step(n, &smoother).unwrap().0);
+        smoother.update(f, v, &[]).unwrap();
+    }
+    let lin = smoother.linearization_point().clone();
+    let marginals = solve::Marginals::new(&graph, &lin, &[]).unwrap();
+    for pair in [
+        [Key(3), Key(297)],
+        [Key(10), Key(150)],
+        [Key(1_000_000), Key(200)],
+        [Key(299), Key(298)],
+    ] {
+        let joint = smoother.joint_marginal(&pair).unwrap();
+        let expected = marginals.joint(&pair).unwrap();
+        let err = (&joint - &expected).abs().max();
+        assert!(
+            err < 1e-8 * expected.abs().max(),
+            "{pair:?}: off by {err:e} (scale {:e})",
+            expected.abs().max()
+        );
+    }
+}

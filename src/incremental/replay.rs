@@ -6,7 +6,8 @@
 //! (for a landmark sighting, the pose that sees it). Pose `k` starts at the estimate of pose
 //! `k − 1` composed with the odometry edge `(k − 1, k)`, or at the file's value when there is no
 //! such edge; a landmark starts at its first sighting from the current estimate of the pose
-//! (or at the file's value when the sighting cannot place it). The first pose gets the
+//! (or at the file's value when the sighting cannot place it). The first pose starts at the
+//! file's value, or at the origin when the file has no vertices (iSAM); it gets the
 //! protocol's tight prior (variances 1e-6 m², 1e-8 rad² in 2D; 1e-6 rad², 1e-4 m² in 3D).
 
 use std::collections::HashMap;
@@ -208,8 +209,17 @@ impl<'a> Replay<'a> {
                 _ => None,
             }
         });
+        // The first pose of a file without vertices (iSAM) starts at the origin.
+        let origin = (n == 0).then(|| {
+            if self.dataset.is_3d() {
+                Variable::Pose3(SE3::identity())
+            } else {
+                Variable::Pose2(SE2::identity())
+            }
+        });
         from_odometry
             .or_else(|| self.file_values.get(Key(pose)).copied())
+            .or(origin)
             .ok_or(ReplayError::NoInitialValue { pose, previous })
     }
 

@@ -150,6 +150,12 @@ impl Smoother {
         &self.options
     }
 
+    /// Its options, to change between updates (e.g. [`SmootherOptions::exact`] for a final
+    /// pass to convergence).
+    pub fn options_mut(&mut self) -> &mut SmootherOptions {
+        &mut self.options
+    }
+
     /// The factors (ids as the updates reported them).
     pub fn graph(&self) -> &FactorGraph {
         &self.graph
@@ -181,7 +187,7 @@ impl Smoother {
         let ids = self.graph.append(new_factors);
         self.updates += 1;
         let skip = self.options.relinearize_skip.max(1);
-        let check = self.updates % skip == 0;
+        let check = self.updates.is_multiple_of(skip);
         let mut report = UpdateReport {
             factor_ids: ids.clone(),
             ..UpdateReport::default()
