@@ -36,6 +36,14 @@ use faer::{Accum, Mat, MatRef, Par};
 
 use crate::graph::FactorId;
 
+/// The fraction of explicit zeros a relaxed supernode may hold.
+const RELAXED_ZEROS: f64 = 0.1;
+
+/// Relaxed supernodes only where the separator has at least this many scalar rows: there the
+/// copy of marginal factors dominates; below, larger cliques would only enlarge the tops of
+/// updates (measured on intel, M3500 and sphere2500: 24 suits both 3- and 6-dim poses).
+const RELAXED_MIN_SEPARATOR_DIM: usize = 24;
+
 /// "No clique" in [`BayesTree::clique_of`].
 pub(super) const NONE: usize = usize::MAX;
 
@@ -320,15 +328,31 @@ impl BayesTree {
             }
             structure.push(s);
         }
-        // Supernodes: p joins the clique of a child c whose structure is {p} ∪ structure(p).
+        // Supernodes: p joins the clique K of a child c (c last in K) when the rows this adds to
+        // K's columns, ({p} ∪ structure(p)) ∖ structure(c), are none (a fundamental supernode)
+        // or, for large separators, at most RELAXED_ZEROS of the merged front. Fewer, larger fronts save the copy of
+        // each one's marginal factor into the next.
         let mut clique_at: Vec<usize> = vec![NONE; m];
         let mut members: Vec<Vec<usize>> = Vec::new();
         for p in 0..m {
-            let target = etree_children[p].iter().copied().find(|&c| {
-                let k = clique_at[c];
-                *members[k].last().expect("non-empty") == c
-                    && structure[c].len() == structure[p].len() + 1
-            });
+            let target = etree_children[p]
+                .iter()
+                .copied()
+                .filter(|&c| *members[clique_at[c]].last().expect("non-empty") == c)
+                .map(|c| (structure[p].len() + 1 - structure[c].len(), c))
+                .min()
+                .filter(|&(extra, c)| {
+                    let k = members[clique_at[c]].len();
+                    let (cols, rows) = (k + 1, k + 1 + structure[p].len());
+                    extra == 0
+                        || (structure[p]
+                            .iter()
+                            .map(|&q| layout.dims[order[q]])
+                            .sum::<usize>()
+                            >= RELAXED_MIN_SEPARATOR_DIM
+                            && (extra * k) as f64 <= RELAXED_ZEROS * (cols * rows) as f64)
+                })
+                .map(|(_, c)| c);
             match target {
                 Some(c) => {
                     let k = clique_at[c];

@@ -58,6 +58,7 @@ struct ReplayReport {
     total_s: f64,
     final_chi2: f64,
     batch_chi2: Option<f64>,
+    warm_batch_chi2: Option<f64>,
     relinearize_threshold: f64,
     relinearize_skip: usize,
     variables_relinearized: usize,
@@ -136,10 +137,10 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
     let estimate = smoother.estimate();
     let problem = io::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
     let final_chi2 = problem.graph.chi2(&estimate).map_err(|e| at(&e))?;
-    let batch_chi2 = if args.no_batch {
-        None
-    } else {
-        let mut values = problem.values.clone();
+    // The batch optimum from the file's values (what `tether optimize` reaches), and from the
+    // replay's estimate (the optimum of the basin the replay ended in).
+    let batch_from = |start: &tether::graph::Values| -> Result<f64, String> {
+        let mut values = start.clone();
         optimize(
             &problem.graph,
             &mut values,
@@ -147,7 +148,15 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
             &Options::default(),
         )
         .map_err(|e| at(&e))?;
-        Some(problem.graph.chi2(&values).map_err(|e| at(&e))?)
+        problem.graph.chi2(&values).map_err(|e| at(&e))
+    };
+    let (batch_chi2, warm_batch_chi2) = if args.no_batch {
+        (None, None)
+    } else {
+        (
+            Some(batch_from(&problem.values)?),
+            Some(batch_from(&estimate)?),
+        )
     };
     let mut sorted = step_ms.clone();
     sorted.sort_unstable_by(f64::total_cmp);
@@ -163,6 +172,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         total_s,
         final_chi2,
         batch_chi2,
+        warm_batch_chi2,
         relinearize_threshold: args.relinearize_threshold,
         relinearize_skip: args.relinearize_skip,
         variables_relinearized: relinearized,
@@ -182,24 +192,17 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         report.max_ms,
         report.total_s
     );
-    match batch_chi2 {
-        Some(b) => say!(
-            "final chi2 {:.10e}  batch {:.10e}  ({:+.4} %)",
+    match (batch_chi2, warm_batch_chi2) {
+        (Some(cold), Some(warm)) => say!(
+            "final chi2 {:.10e}  batch {:.10e} from the file's values ({:+.4} %), {:.10e} from the replay's estimate ({:+.4} %)",
             final_chi2,
-            b,
-            100.0 * (final_chi2 / b - 1.0)
+            cold,
+            100.0 * (final_chi2 / cold - 1.0),
+            warm,
+            100.0 * (final_chi2 / warm - 1.0)
         ),
-        None => say!("final chi2 {final_chi2:.10e}"),
+        _ => say!("final chi2 {final_chi2:.10e}"),
     }
-    say!(
-        "tree: {} cliques, {} entries of L, {:.1} MiB; {} variables relinearised, {} columns refactored, {} full reorders",
-        stats.cliques,
-        stats.factor_entries,
-        stats.bytes as f64 / (1024.0 * 1024.0),
-        relinearized,
-        columns,
-        full
-    );
     say!(
         "time split: relinearise {:.3} s, symbolic {:.3} s, factor {:.3} s, solve {:.3} s ({solved} cliques back-substituted)",
         split.relinearize.as_secs_f64(),
