@@ -76,6 +76,8 @@ pub(super) struct Clique {
     rhs: Mat<f64>,
     /// Frontal dimension.
     f: usize,
+    /// The separator's `δ` this clique was last back-substituted with (for wildfire).
+    solved_at: Vec<f64>,
 }
 
 impl Clique {
@@ -100,10 +102,6 @@ impl Clique {
     fn update(&self) -> MatRef<'_, f64> {
         let s = self.separator_dim();
         self.front.as_ref().submatrix(self.f, self.f, s, s)
-    }
-
-    fn y(&self) -> MatRef<'_, f64> {
-        self.rhs.as_ref().subrows(0, self.f)
     }
 
     fn update_rhs(&self) -> MatRef<'_, f64> {
@@ -467,57 +465,71 @@ impl BayesTree {
         ids
     }
 
-    /// Back-substitution `L₁₁ᵀ δ_F = y − L₂₁ᵀ δ_S` from the roots down into `delta`. The cliques
-    /// in `fresh` are always solved; below them a subtree is visited only while some separator
-    /// variable of its root changed by more than `threshold` (all of them with `threshold` 0).
+    /// Back-substitution `L₁₁ᵀ δ_F = y − L₂₁ᵀ δ_S` from the roots down into `delta`, with
+    /// wildfire pruning. The cliques in `fresh` are always solved; below a solved clique, a child
+    /// is solved again only when its separator's `δ` has moved by more than `threshold` since
+    /// the child was last solved (every clique with `threshold` 0); otherwise its subtree is
+    /// skipped. Comparing with the child's own last solve, rather than with this pass's change
+    /// alone, keeps changes too small to propagate in one update from piling up over many.
     /// Returns the number of cliques solved.
     pub fn back_substitute(
-        &self,
+        &mut self,
         delta: &mut [f64],
         fresh: &[usize],
         threshold: f64,
         layout: &Layout,
     ) -> usize {
         let mut is_fresh: HashSet<usize> = fresh.iter().copied().collect();
-        let mut changed: HashSet<usize> = HashSet::default();
         let mut solved = 0;
         let mut stack: Vec<usize> = self.roots.clone();
         let mut x_s = Mat::<f64>::zeros(0, 1);
+        let mut x = Vec::new();
         while let Some(c) = stack.pop() {
-            let clique = self.clique(c);
+            let clique = self.cliques[c].as_mut().expect("live clique");
+            gather(&clique.separator, delta, layout, &mut x_s);
             let must = is_fresh.remove(&c)
                 || threshold == 0.0
-                || clique.separator.iter().any(|v| changed.contains(v));
+                || clique.solved_at.len() != x_s.nrows()
+                || clique
+                    .solved_at
+                    .iter()
+                    .enumerate()
+                    .any(|(i, old)| (x_s[(i, 0)] - old).abs() > threshold);
             if !must {
                 continue;
             }
             solved += 1;
-            gather(&clique.separator, delta, layout, &mut x_s);
-            let mut x = clique.y().to_owned();
-            if x_s.nrows() > 0 {
-                matmul(
-                    x.as_mut(),
-                    Accum::Add,
-                    clique.l21().transpose(),
-                    x_s.as_ref(),
-                    -1.0,
-                    Par::Seq,
-                );
+            // x = L₁₁⁻ᵀ (y − L₂₁ᵀ δ_S), by dot products over the front's contiguous columns.
+            let f = clique.f;
+            x.clear();
+            x.extend_from_slice(&clique.rhs.col_as_slice(0)[..f]);
+            for (j, xj) in x.iter_mut().enumerate() {
+                let l21 = &clique.front.col_as_slice(j)[f..];
+                *xj -= l21
+                    .iter()
+                    .zip(x_s.col_as_slice(0))
+                    .map(|(l, v)| l * v)
+                    .sum::<f64>();
             }
-            solve_upper_triangular_in_place(clique.l11().transpose(), x.as_mut(), Par::Seq);
+            for j in (0..f).rev() {
+                let col = &clique.front.col_as_slice(j)[..f];
+                let tail: f64 = col[j + 1..]
+                    .iter()
+                    .zip(&x[j + 1..])
+                    .map(|(l, v)| l * v)
+                    .sum();
+                x[j] = (x[j] - tail) / col[j];
+            }
             let mut row = 0;
             for &v in &clique.frontal {
                 let (o, d) = (layout.offsets[v], layout.dims[v]);
-                let mut change: f64 = 0.0;
-                for i in 0..d {
-                    change = change.max((delta[o + i] - x[(row + i, 0)]).abs());
-                    delta[o + i] = x[(row + i, 0)];
-                }
-                if change > threshold {
-                    changed.insert(v);
-                }
+                delta[o..o + d].copy_from_slice(&x[row..row + d]);
                 row += d;
             }
+            clique.solved_at.clear();
+            clique
+                .solved_at
+                .extend((0..x_s.nrows()).map(|i| x_s[(i, 0)]));
             stack.extend_from_slice(&clique.children);
         }
         solved
@@ -707,6 +719,12 @@ impl Front {
     /// Partial Cholesky of the front: the conditional and the marginal factor on `S`.
     fn factor(mut self, layout: &Layout) -> Result<Clique, usize> {
         let f = self.frontal_dim;
+        if self.matrix.nrows() <= SMALL_FRONT {
+            return match partial_cholesky_small(&mut self.matrix, &mut self.rhs, f) {
+                Ok(()) => Ok(self.into_clique()),
+                Err(index) => Err(self.variable_at(index, layout)),
+            };
+        }
         let par = Par::Seq;
         let mut mem = MemBuffer::new(cholesky_in_place_scratch::<f64>(f, par, Default::default()));
         let (mut a11, _, mut a21, mut a22) = self.matrix.as_mut().split_at_mut(f, f);
@@ -717,14 +735,7 @@ impl Front {
             MemStack::new(&mut mem),
             Default::default(),
         ) {
-            let mut row = 0;
-            for &v in &self.frontal {
-                row += layout.dims[v];
-                if index < row {
-                    return Err(v);
-                }
-            }
-            return Err(*self.frontal.last().expect("non-empty"));
+            return Err(self.variable_at(index, layout));
         }
         let (mut b1, mut b2) = self.rhs.as_mut().split_at_row_mut(f);
         solve_lower_triangular_in_place(a11.rb(), b1.rb_mut(), par);
@@ -744,17 +755,90 @@ impl Front {
             );
             matmul(b2.rb_mut(), Accum::Add, a21.rb(), b1.rb(), -1.0, par);
         }
-        Ok(Clique {
+        Ok(self.into_clique())
+    }
+
+    /// The frontal variable of scalar column `index`.
+    fn variable_at(&self, index: usize, layout: &Layout) -> usize {
+        let mut row = 0;
+        for &v in &self.frontal {
+            row += layout.dims[v];
+            if index < row {
+                return v;
+            }
+        }
+        *self.frontal.last().expect("non-empty")
+    }
+
+    fn into_clique(self) -> Clique {
+        let f = self.frontal_dim;
+        Clique {
             front: self.matrix,
             rhs: self.rhs,
             f,
+            solved_at: Vec::new(),
             frontal: self.frontal,
             separator: self.separator,
             parent: None,
             children: Vec::new(),
             factors: Vec::new(),
-        })
+        }
     }
+}
+
+/// Fronts up to this size are factored by [`partial_cholesky_small`]: for them the set-up of
+/// faer's blocked kernels costs more than the arithmetic.
+const SMALL_FRONT: usize = 48;
+
+/// Left-looking partial Cholesky of the first `f` columns of an `n × n` front (`L₁₁`, `L₂₁`),
+/// the lower triangle of `U = F₂₂ − L₂₁ L₂₁ᵀ` and the right-hand side (`L₁₁ y = b₁`,
+/// `u = b₂ − L₂₁ y`), with loops over contiguous columns. Returns the column of a pivot that is
+/// not positive.
+fn partial_cholesky_small(m: &mut Mat<f64>, rhs: &mut Mat<f64>, f: usize) -> Result<(), usize> {
+    let n = m.nrows();
+    for j in 0..n {
+        let (left, mut right) = m.as_mut().split_at_col_mut(j);
+        let col_j = right
+            .rb_mut()
+            .col_mut(0)
+            .try_as_col_major_mut()
+            .expect("contiguous column")
+            .as_slice_mut();
+        for k in 0..j.min(f) {
+            let col_k = left
+                .rb()
+                .col(k)
+                .try_as_col_major()
+                .expect("contiguous column")
+                .as_slice();
+            let ljk = col_k[j];
+            if ljk != 0.0 {
+                for (d, s) in col_j[j..].iter_mut().zip(&col_k[j..]) {
+                    *d -= ljk * s;
+                }
+            }
+        }
+        if j < f {
+            let pivot = col_j[j];
+            if !(pivot > 0.0 && pivot.is_finite()) {
+                return Err(j);
+            }
+            let d = pivot.sqrt();
+            for x in &mut col_j[j..] {
+                *x /= d;
+            }
+        }
+    }
+    let b = rhs.col_as_slice_mut(0);
+    for j in 0..f {
+        let col_j = m.col_as_slice(j);
+        b[j] /= col_j[j];
+        let bj = b[j];
+        for (d, s) in b[j + 1..].iter_mut().zip(&col_j[j + 1..]) {
+            *d -= bj * s;
+        }
+    }
+    Ok(())
 }
 
 /// Adds a child's marginal factor `(U, u)` into its parent's front. Only the lower triangle

@@ -14,8 +14,10 @@ pub struct SmootherOptions {
     pub relinearize_threshold: f64,
     /// Relinearisation is checked every this many updates (ISAM2's `relinearizeSkip`).
     pub relinearize_skip: usize,
-    /// Back-substitution stops in a subtree once its `δ` changes by at most this (wildfire);
-    /// 0 back-substitutes the whole tree.
+    /// Back-substitution skips a subtree while its root's separator `δ` has moved by at most
+    /// this since that clique was last solved (wildfire); 0 back-substitutes the whole tree.
+    /// Default 1e-4 (ISAM2 uses 1e-3): on Victoria Park 1e-3 leaves the replay 1.1 % above the
+    /// optimum, 1e-4 0.01 %, for about 10 % more time on the pose graphs.
     pub wildfire_threshold: f64,
     /// After each update, up to this many more relinearise-and-solve passes (each checks
     /// relinearisation, whatever the skip), stopping early at `convergence_tolerance`.
@@ -32,7 +34,7 @@ impl Default for SmootherOptions {
         Self {
             relinearize_threshold: 0.1,
             relinearize_skip: 10,
-            wildfire_threshold: 0.001,
+            wildfire_threshold: 1e-4,
             extra_iterations: 0,
             convergence_tolerance: 1e-10,
             reorder_fill_ratio: 3.0,

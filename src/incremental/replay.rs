@@ -3,9 +3,9 @@
 //! timed side by side.
 //!
 //! Step `n` brings the `n`-th pose `k` in id order with every edge whose newest pose is `k`
-//! (for a landmark sighting, the pose that sees it). Pose `k` starts at the estimate of pose
-//! `k − 1` composed with the odometry edge `(k − 1, k)`, or at the file's value when there is no
-//! such edge; a landmark starts at its first sighting from the current estimate of the pose
+//! (for a landmark sighting, the pose that sees it). Pose `k` starts at the estimate of the pose
+//! before it (`k − 1` in a g2o file; iSAM files may skip ids) composed with the odometry edge
+//! between them, or at the file's value when there is no such edge; a landmark starts at its first sighting from the current estimate of the pose
 //! (or at the file's value when the sighting cannot place it). The first pose starts at the
 //! file's value, or at the origin when the file has no vertices (iSAM); it gets the
 //! protocol's tight prior (variances 1e-6 m², 1e-8 rad² in 2D; 1e-6 rad², 1e-4 m² in 3D).
@@ -101,18 +101,23 @@ impl<'a> Replay<'a> {
             };
             poses.push(e.from);
             by_pose.entry(step).or_default().push(i);
-            let relative = matches!(
-                e.measurement,
-                Measurement::SE2 { .. } | Measurement::SE3 { .. }
-            );
-            if relative && e.to == e.from + 1 {
-                odometry.entry(e.to).or_insert(i);
-            }
         }
         poses.sort_unstable();
         poses.dedup();
         if poses.is_empty() {
             return Err(ReplayError::NoPoses);
+        }
+        // Odometry of pose k: a relative-pose edge from the pose before it in id order (k − 1
+        // in g2o files; iSAM files can skip ids).
+        let previous: HashMap<u64, u64> = poses.windows(2).map(|w| (w[1], w[0])).collect();
+        for (i, e) in dataset.edges.iter().enumerate() {
+            let relative = matches!(
+                e.measurement,
+                Measurement::SE2 { .. } | Measurement::SE3 { .. }
+            );
+            if relative && previous.get(&e.to) == Some(&e.from) {
+                odometry.entry(e.to).or_insert(i);
+            }
         }
         let steps = poses
             .into_iter()
@@ -195,7 +200,7 @@ impl<'a> Replay<'a> {
         }
         let previous = if n > 0 { self.steps[n - 1].pose } else { pose };
         let from_odometry = self.odometry.get(&pose).and_then(|&i| {
-            if n == 0 || previous + 1 != pose {
+            if n == 0 {
                 return None;
             }
             let last = smoother.value(Key(previous))?;

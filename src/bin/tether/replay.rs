@@ -23,7 +23,7 @@ pub struct ReplayArgs {
     #[arg(long, default_value_t = 10)]
     relinearize_skip: usize,
     /// Stop back-substitution where δ changes by less than this (0: always full).
-    #[arg(long, default_value_t = 0.001)]
+    #[arg(long, default_value_t = 1e-4)]
     wildfire_threshold: f64,
     /// Extra relinearise-and-solve passes after the last step (ISAM2's extra update() calls).
     #[arg(long, default_value_t = 0)]
