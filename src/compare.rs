@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 use crate::eval::{Accuracy, accuracy, median_and_max, pose_nees_series};
 use crate::filter::{Correspondence, FilterTrace, SeifOptions, run_ekf, run_seif};
 use crate::geometry::SE2;
-use crate::graph_slam::{GraphSlamOptions, graph_slam};
+use crate::graph_slam::{GraphSlamOptions, GraphSlamTrace, graph_slam, graph_slam_incremental};
+use crate::incremental::{SmootherError, SmootherOptions};
 use crate::sim::SimRun;
 use crate::solve::SolveError;
 
@@ -23,6 +24,9 @@ pub enum Method {
     Seif,
     /// GraphSLAM: all constraints kept, solved by the pose-graph optimiser.
     Graph,
+    /// GraphSLAM online: all constraints kept, the estimate kept current step by step by the
+    /// incremental smoother (iSAM2).
+    Isam,
 }
 
 impl Method {
@@ -31,6 +35,7 @@ impl Method {
             Method::Ekf => "EKF-SLAM",
             Method::Seif => "SEIF",
             Method::Graph => "GraphSLAM",
+            Method::Isam => "GraphSLAM (iSAM2)",
         }
     }
 }
@@ -58,6 +63,8 @@ pub struct MethodResult {
 pub struct CompareOptions {
     pub seif: SeifOptions,
     pub graph: GraphSlamOptions,
+    /// The incremental smoother of [`Method::Isam`].
+    pub isam: SmootherOptions,
     /// How the filters associate sightings (GraphSLAM's graph always uses the known ids).
     pub correspondence: Correspondence,
 }
@@ -67,6 +74,7 @@ impl Default for CompareOptions {
         Self {
             seif: SeifOptions::default(),
             graph: GraphSlamOptions::default(),
+            isam: SmootherOptions::default(),
             correspondence: Correspondence::Known,
         }
     }
@@ -97,6 +105,29 @@ impl From<FilterTrace> for Estimate {
     }
 }
 
+impl From<GraphSlamTrace> for Estimate {
+    fn from(trace: GraphSlamTrace) -> Self {
+        Self {
+            poses: trace.poses,
+            covariances: trace.pose_covariances,
+            landmarks: trace.landmarks,
+            step_times: trace.step_times,
+            peak_state_bytes: trace.peak_state_bytes,
+        }
+    }
+}
+
+/// Why a comparison could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    /// GraphSLAM's batch solve failed.
+    #[error(transparent)]
+    Solve(#[from] SolveError),
+    /// The incremental smoother refused an update.
+    #[error(transparent)]
+    Smoother(#[from] SmootherError),
+}
+
 fn score(run: &SimRun, method: Method, e: Estimate) -> MethodResult {
     let nees = pose_nees_series(&e.poses, &e.covariances, &run.true_poses);
     let (step_median_s, step_max_s) = median_and_max(&e.step_times);
@@ -124,7 +155,7 @@ pub fn compare(
     run: &SimRun,
     methods: &[Method],
     options: &CompareOptions,
-) -> Result<Vec<MethodResult>, SolveError> {
+) -> Result<Vec<MethodResult>, CompareError> {
     methods
         .iter()
         .map(|&method| {
@@ -138,16 +169,8 @@ pub fn compare(
                     },
                 )
                 .into(),
-                Method::Graph => {
-                    let trace = graph_slam(run, &options.graph)?;
-                    Estimate {
-                        poses: trace.poses,
-                        covariances: trace.pose_covariances,
-                        landmarks: trace.landmarks,
-                        step_times: trace.step_times,
-                        peak_state_bytes: trace.peak_state_bytes,
-                    }
-                }
+                Method::Graph => graph_slam(run, &options.graph)?.into(),
+                Method::Isam => graph_slam_incremental(run, &options.isam)?.into(),
             };
             Ok(score(run, method, estimate))
         })

@@ -14,8 +14,10 @@ use std::time::Instant;
 use nalgebra::{Matrix3, Vector2};
 use serde::{Deserialize, Serialize};
 
+use crate::factors::{PriorSE2, ResidualConvention};
 use crate::geometry::SE2;
 use crate::graph::{Key, Variable};
+use crate::incremental::{Smoother, SmootherError, SmootherOptions};
 use crate::sim::{RunGraph, SimRun};
 use crate::solve::{Marginals, Options, SolveError, Summary, optimize};
 
@@ -112,6 +114,81 @@ pub fn graph_slam(run: &SimRun, options: &GraphSlamOptions) -> Result<GraphSlamT
         step_times,
         summary,
         solves,
+        covariance_s: t0.elapsed().as_secs_f64(),
+        peak_state_bytes: peak,
+    })
+}
+
+/// GraphSLAM online on the incremental smoother: every step's factors go into a
+/// [`Smoother`] as they arrive (iSAM2), so each step costs a partial refactorisation instead
+/// of a solve. The first pose is known, as for the filters (a tight prior). The pose
+/// covariances are the smoother's marginals at the end, in world coordinates.
+pub fn graph_slam_incremental(
+    run: &SimRun,
+    options: &SmootherOptions,
+) -> Result<GraphSlamTrace, SmootherError> {
+    let g = RunGraph::start(run);
+    let mut smoother = Smoother::new(*options);
+    let mut first = crate::graph::FactorGraph::new();
+    let known = Matrix3::from_diagonal(&nalgebra::Vector3::new(1e12, 1e12, 1e12));
+    first.add(PriorSE2::new(
+        Key(0),
+        run.true_poses[0],
+        known,
+        ResidualConvention::Lie,
+    ));
+    smoother.update(first, g.values.clone(), &[])?;
+    let pose = |s: &Smoother, k: usize| {
+        *s.value(Key(k as u64))
+            .as_ref()
+            .and_then(Variable::as_pose2)
+            .expect("pose k was added")
+    };
+    let mut online_poses = vec![pose(&smoother, 0)];
+    let mut step_times = Vec::with_capacity(run.steps.len());
+    let mut peak = 0;
+    for k in 0..run.steps.len() {
+        let t0 = Instant::now();
+        let has = |key| smoother.linearization_point().contains(key);
+        let (factors, values) = g.step_factors(run, k, pose(&smoother, k), &has);
+        smoother.update(factors, values, &[])?;
+        step_times.push(t0.elapsed().as_secs_f64());
+        online_poses.push(pose(&smoother, k + 1));
+        peak = peak.max(smoother.tree_stats().bytes);
+    }
+    let poses: Vec<SE2> = (0..g.poses).map(|k| pose(&smoother, k)).collect();
+    let landmarks = (0..run.landmarks.len())
+        .filter_map(|id| {
+            smoother
+                .value(g.landmark_key(id))
+                .as_ref()
+                .and_then(Variable::as_point2)
+                .map(|m| (id, *m))
+        })
+        .collect();
+    let t0 = Instant::now();
+    let theta = smoother.linearization_point();
+    let mut pose_covariances = vec![Matrix3::zeros()];
+    for k in 1..g.poses {
+        let sigma = smoother.marginal_covariance(Key(k as u64))?;
+        let at = theta
+            .get(Key(k as u64))
+            .and_then(Variable::as_pose2)
+            .expect("pose");
+        let r = at.rotation();
+        let mut j = Matrix3::identity();
+        j.fixed_view_mut::<2, 2>(0, 0).copy_from(&r);
+        let sigma = Matrix3::from_fn(|i, c| sigma[(i, c)]);
+        pose_covariances.push(j * sigma * j.transpose());
+    }
+    Ok(GraphSlamTrace {
+        poses,
+        online_poses,
+        pose_covariances,
+        landmarks,
+        step_times,
+        summary: None,
+        solves: run.steps.len(),
         covariance_s: t0.elapsed().as_secs_f64(),
         peak_state_bytes: peak,
     })

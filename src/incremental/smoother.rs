@@ -104,7 +104,7 @@ pub struct TreeStats {
 /// }
 /// let last = smoother.value(Key(19)).unwrap();
 /// let expected = (0..19).fold(SE2::identity(), |x, _| x.compose(&step));
-/// assert!((last.as_pose2().unwrap().translation() - expected.translation()).norm() < 1e-9);
+/// assert!((last.as_pose2().unwrap().t - expected.t).norm() < 1e-9);
 /// let covariance = smoother.marginal_covariance(Key(19)).unwrap();
 /// assert!(covariance[(0, 0)] > 0.0);
 /// ```

@@ -61,9 +61,31 @@ impl RunGraph {
 
     /// Adds the next step of `run`: its velocity factor, its pose and its sightings.
     pub fn add_step(&mut self, run: &SimRun) {
-        let k = self.steps;
+        let values = &self.values;
+        let (factors, new_values) =
+            self.step_factors(run, self.steps, self.pose(self.steps), &|key| {
+                values.contains(key)
+            });
+        self.graph.append(factors);
+        for (key, value) in new_values.iter() {
+            self.values.insert(key, *value);
+        }
+        self.steps += 1;
+    }
+
+    /// The factors and new values of step `k` of `run` from pose `k`'s estimate `from`: the
+    /// velocity factor to pose `k + 1` (predicted by the motion model), and a range-bearing
+    /// factor per sighting, with a value for each landmark `has_value` does not know (from the
+    /// inverse measurement model).
+    pub fn step_factors(
+        &self,
+        run: &SimRun,
+        k: usize,
+        from: SE2,
+        has_value: &dyn Fn(Key) -> bool,
+    ) -> (FactorGraph, Values) {
         let step = &run.steps[k];
-        let from = self.pose(k).to_vector();
+        let from = from.to_vector();
         // The motion noise at heading 0: VelocityFactor rotates its residual instead.
         let r = run
             .config
@@ -73,25 +95,25 @@ impl RunGraph {
             .expect("the motion floor keeps R positive definite");
         let next: Vector3<f64> = velocity_motion(&from, &step.control).0;
         let (pose, next_key) = (Key(k as u64), Key(k as u64 + 1));
-        self.values
-            .insert(next_key, Variable::Pose2(SE2::new(next.x, next.y, next.z)));
-        self.graph
-            .add(VelocityFactor::new(pose, next_key, step.control, info));
+        let mut graph = FactorGraph::new();
+        let mut values = Values::new();
+        values.insert(next_key, Variable::Pose2(SE2::new(next.x, next.y, next.z)));
+        graph.add(VelocityFactor::new(pose, next_key, step.control, info));
         for s in &step.sightings {
             let Some(id) = s.landmark else { continue };
             let key = self.landmark_key(id);
-            if !self.values.contains(key) {
+            if !has_value(key) && !values.contains(key) {
                 let m = inverse_range_bearing(&next, &s.z).0;
-                self.values.insert(key, Variable::Point2(m));
+                values.insert(key, Variable::Point2(m));
             }
-            self.graph.add(RangeBearingFactor::new(
+            graph.add(RangeBearingFactor::new(
                 next_key,
                 key,
                 s.z,
                 self.measurement_information,
             ));
         }
-        self.steps += 1;
+        (graph, values)
     }
 }
 

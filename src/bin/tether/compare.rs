@@ -53,7 +53,7 @@ struct Report<'a> {
     results: &'a [MethodResult],
 }
 
-const COLOURS: [&str; 3] = ["#1f77b4", "#d62728", "#2ca02c"];
+const COLOURS: [&str; 4] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"];
 
 pub fn run(args: &CompareArgs) -> Result<(), String> {
     let config = SimConfig {
@@ -76,6 +76,7 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
             reoptimise_every: args.every,
             ..GraphSlamOptions::default()
         },
+        isam: tether::incremental::SmootherOptions::default(),
         correspondence: if args.unknown_correspondences {
             Correspondence::MaximumLikelihood(AssociationOptions {
                 max_range: config.max_range,
@@ -103,7 +104,7 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
         ))
     );
     println!(
-        "{:<10} {:>9} {:>9} {:>10} {:>10} {:>8} {:>9} {:>11} {:>11} {:>11}",
+        "{:<18} {:>9} {:>9} {:>10} {:>10} {:>8} {:>9} {:>11} {:>11} {:>11}",
         "method",
         "ATE [m]",
         "RPE [m]",
@@ -118,7 +119,7 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
     for r in &results {
         let a = &r.accuracy;
         println!(
-            "{:<10} {:>9.4} {:>9.4} {:>10.5} {:>10.4} {:>8} {:>9.3} {:>11.4} {:>11.3} {:>11.1}",
+            "{:<18} {:>9.4} {:>9.4} {:>10.5} {:>10.4} {:>8} {:>9.3} {:>11.4} {:>11.3} {:>11.1}",
             r.method.label(),
             a.ate,
             a.rpe_translation,
