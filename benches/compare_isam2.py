@@ -4,7 +4,8 @@ same files, one after the other on the same machine, with the same streaming pro
 arrives with every edge whose newest pose is i; relinearize threshold 0.1, skip 10). Prints a
 Markdown table of per-step times and final chi2.
 
-usage: python3 benches/compare_isam2.py [--relin 0.1] [--skip 10] FILE[:residual]...
+usage: python3 benches/compare_isam2.py [--relin 0.1] [--skip 10] FILE[:residual]... 2> RUN.jsonl
+       python3 benches/compare_isam2.py --table-from RUN.jsonl
   residual is tether's --residual (default lie: GTSAM's log-map cost, so the chi2 compare).
   Build first: cargo build --release
 """
@@ -42,12 +43,32 @@ def run_tether(path, residual, relin, skip):
             return json.load(f)
 
 
+def table(rows):
+    print("| file | ISAM2 mean ms | ISAM2 max ms | ISAM2 total s | ISAM2 chi2 | tether mean ms | tether max ms "
+          "| tether total s | tether chi2 | batch optimum | tether vs optimum | mean ratio | max ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, g, t in rows:
+        # The batch optimum: tether's LM from the file's values or from the replay's estimate,
+        # whichever is lower (from the file's values LM stops in a worse minimum on torus3D).
+        best = min(t["batch_chi2"], t["warm_batch_chi2"])
+        print(f"| {name} | {g['time_step_mean_ms']:.3f} | {g['time_step_max_ms']:.1f} | {g['time_total_s']:.2f} "
+              f"| {g['final_chi2']:.4f} | {t['mean_ms']:.3f} | {t['max_ms']:.1f} | {t['total_s']:.2f} "
+              f"| {t['final_chi2']:.4f} | {best:.4f} | {100 * (t['final_chi2'] / best - 1):+.3f} % "
+              f"| {t['mean_ms'] / g['time_step_mean_ms']:.2f} | {t['max_ms'] / g['time_step_max_ms']:.2f} |")
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("specs", nargs="+")
+    ap.add_argument("specs", nargs="*")
     ap.add_argument("--relin", type=float, default=0.1)
     ap.add_argument("--skip", type=int, default=10)
+    ap.add_argument("--table-from", help="print the table of an earlier run's JSON lines (its stderr)")
     args = ap.parse_args()
+    if args.table_from:
+        with open(args.table_from) as f:
+            runs = [json.loads(line) for line in f if line.strip()]
+        table([(os.path.basename(r["file"]), r["isam2"], r["tether"]) for r in runs])
+        return
     py = peer_python()
     rows = []
     for spec in args.specs:
@@ -58,14 +79,7 @@ def main():
         rows.append((os.path.basename(path), g, t))
         print(json.dumps({"file": path, "isam2": g, "tether": {k: v for k, v in t.items() if k != "step_ms"}}),
               file=sys.stderr, flush=True)
-    print("| file | ISAM2 mean ms | ISAM2 max ms | ISAM2 total s | ISAM2 chi2 | tether mean ms | tether max ms "
-          "| tether total s | tether chi2 | batch chi2 (tether) | mean ratio | max ratio |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, g, t in rows:
-        print(f"| {name} | {g['time_step_mean_ms']:.3f} | {g['time_step_max_ms']:.1f} | {g['time_total_s']:.2f} "
-              f"| {g['final_chi2']:.4f} | {t['mean_ms']:.3f} | {t['max_ms']:.1f} | {t['total_s']:.2f} "
-              f"| {t['final_chi2']:.4f} | {t['batch_chi2']:.4f} | {t['mean_ms'] / g['time_step_mean_ms']:.2f} "
-              f"| {t['max_ms'] / g['time_step_max_ms']:.2f} |")
+    table(rows)
 
 
 if __name__ == "__main__":

@@ -654,3 +654,70 @@ fn linearize_writes_matrix_market_files_at_the_optimum_and_nothing_for_a_bad_fil
     assert!(!out.exists());
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn replay_streams_a_file_and_reports_the_documented_fields() {
+    let dir = temp_dir("replay");
+    let (report, out) = (dir.join("replay.json"), dir.join("replayed.g2o"));
+    let run = tether(&[
+        "replay",
+        &repo("datasets/manhattan1000.g2o"),
+        "--report",
+        report.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("1000 steps") && stdout.contains("p99"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    for field in [
+        "steps",
+        "mean_ms",
+        "median_ms",
+        "p99_ms",
+        "max_ms",
+        "total_s",
+        "final_chi2",
+        "batch_chi2",
+    ] {
+        assert!(r.get(field).is_some(), "report lacks {field}");
+    }
+    assert_eq!(r["steps"], 1000);
+    assert_eq!(r["step_ms"].as_array().unwrap().len(), 1000);
+    let (chi2, batch) = (
+        r["final_chi2"].as_f64().unwrap(),
+        r["batch_chi2"].as_f64().unwrap(),
+    );
+    assert!(
+        chi2 >= batch * (1.0 - 1e-9) && chi2 < batch * 1.001,
+        "replay {chi2} vs batch {batch}"
+    );
+    // The written estimate has the final chi2.
+    let written = tether::io::load(&out, &tether::io::LoadOptions::default())
+        .unwrap()
+        .0;
+    let problem =
+        tether::io::build_problem(&written, tether::factors::ResidualConvention::G2o).unwrap();
+    let rechecked = problem.graph.chi2(&problem.values).unwrap();
+    assert!(
+        (rechecked / chi2 - 1.0).abs() < 1e-6,
+        "{rechecked} vs {chi2}"
+    );
+}
+
+#[test]
+fn replay_refuses_a_missing_file_with_a_message() {
+    let run = tether(&["replay", &repo("datasets/no-such-file.g2o")]);
+    assert!(!run.status.success());
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains("no-such-file.g2o"), "{stderr}");
+}

@@ -204,6 +204,15 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         _ => say!("final chi2 {final_chi2:.10e}"),
     }
     say!(
+        "tree: {} cliques, {} entries of L, {:.1} MiB; {} variables relinearised, {} columns refactored, {} full reorders",
+        stats.cliques,
+        stats.factor_entries,
+        stats.bytes as f64 / (1024.0 * 1024.0),
+        relinearized,
+        columns,
+        full
+    );
+    say!(
         "time split: relinearise {:.3} s, symbolic {:.3} s, factor {:.3} s, solve {:.3} s ({solved} cliques back-substituted)",
         split.relinearize.as_secs_f64(),
         split.symbolic.as_secs_f64(),
