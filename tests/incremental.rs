@@ -405,3 +405,26 @@ fn joint_marginals_across_branches_match_the_batch_marginals_at_the_linearizatio
         );
     }
 }
+
+#[test]
+fn replay_order_comes_from_the_pose_ids_not_the_file_order() {
+    let dataset = truncated("manhattan1000.g2o", 80, false);
+    let mut shuffled = dataset.clone();
+    shuffled.edges.reverse();
+    shuffled.vertices.reverse();
+    let run = |d: &Dataset| {
+        let replay = Replay::new(d, ResidualConvention::G2o).unwrap();
+        let poses: Vec<u64> = replay.steps().iter().map(|s| s.pose).collect();
+        let mut smoother = Smoother::new(SmootherOptions::exact(30, 1e-12));
+        for n in 0..replay.len() {
+            let (f, v) = replay.step(n, &smoother).unwrap();
+            smoother.update(f, v, &[]).unwrap();
+        }
+        (poses, smoother.estimate())
+    };
+    let (order, a) = run(&dataset);
+    let (shuffled_order, b) = run(&shuffled);
+    assert_eq!(order, (0..80).collect::<Vec<u64>>());
+    assert_eq!(order, shuffled_order);
+    assert!(max_difference(&a, &b) < 1e-8);
+}
