@@ -2,6 +2,7 @@
 //! same controls and sightings and the same models, and are scored against the same ground
 //! truth. The filters associate by the known ids or by maximum likelihood; GraphSLAM's graph is
 //! built from the known ids.
+#![warn(missing_docs)]
 
 use nalgebra::{Matrix3, Vector2};
 use serde::{Deserialize, Serialize};
@@ -17,6 +18,7 @@ use crate::solve::SolveError;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
+/// A SLAM method of the comparison.
 pub enum Method {
     /// EKF-SLAM: dense moment form, every sighting resolved at once.
     Ekf,
@@ -30,6 +32,7 @@ pub enum Method {
 }
 
 impl Method {
+    /// The name the tables print.
     pub fn label(self) -> &'static str {
         match self {
             Method::Ekf => "EKF-SLAM",
@@ -43,16 +46,23 @@ impl Method {
 /// One method's scores on the run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct MethodResult {
+    /// The method.
     pub method: Method,
+    /// ATE, RPE and map error against the truth.
     pub accuracy: Accuracy,
     /// Time-averaged robot-pose NEES (filters: online covariance; GraphSLAM: smoothed marginals).
     pub average_nees: Option<f64>,
+    /// Seconds over all steps.
     pub total_s: f64,
+    /// Median seconds per step.
     pub step_median_s: f64,
+    /// Largest seconds per step.
     pub step_max_s: f64,
+    /// The largest estimator state over the run (bytes).
     pub peak_state_bytes: usize,
     /// The trajectory scored (filters: online estimates; GraphSLAM: the final smoothed one).
     pub poses: Vec<SE2>,
+    /// The mapped landmarks: (id, position).
     pub landmarks: Vec<(usize, Vector2<f64>)>,
     /// Position error of each pose against the truth (same frame: the first pose is known).
     pub position_errors: Vec<f64>,
@@ -61,7 +71,9 @@ pub struct MethodResult {
 /// What the comparison needs beyond the run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CompareOptions {
+    /// SEIF's options.
     pub seif: SeifOptions,
+    /// Batch GraphSLAM's options.
     pub graph: GraphSlamOptions,
     /// The incremental smoother of [`Method::Isam`].
     pub isam: SmootherOptions,

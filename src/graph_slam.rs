@@ -8,6 +8,7 @@
 //! Incremental mode: the graph grows one step at a time (new poses predicted from the current
 //! estimate, new landmarks from the inverse model) and is re-optimised, warm-started from the
 //! previous optimum, every `K` steps, so that it can be compared per step with the filters.
+#![warn(missing_docs)]
 
 use std::time::Instant;
 
@@ -21,8 +22,10 @@ use crate::incremental::{Smoother, SmootherError, SmootherOptions};
 use crate::sim::{RunGraph, SimRun};
 use crate::solve::{Marginals, Options, SolveError, Summary, optimize};
 
+/// How batch GraphSLAM solves.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GraphSlamOptions {
+    /// The pose-graph solver's options.
     pub solver: Options,
     /// Re-optimise every this many steps (incremental); `None`: once, after the last step.
     pub reoptimise_every: Option<usize>,
@@ -58,6 +61,7 @@ pub struct GraphSlamTrace {
     pub step_times: Vec<f64>,
     /// The last solve's summary.
     pub summary: Option<Summary>,
+    /// Solves run (incremental: one per update).
     pub solves: usize,
     /// Seconds for the marginal covariances (not part of the step times).
     pub covariance_s: f64,
