@@ -12,5 +12,5 @@ pub use factor::{
     Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian, squared_error,
 };
 pub use factor_graph::{FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError};
-pub use robust::RobustKernel;
+pub use robust::{ParseKernelError, RobustKernel};
 pub use values::{Key, Values, Variable, VariableKind};

@@ -90,26 +90,45 @@ impl fmt::Display for RobustKernel {
     }
 }
 
+/// Why a kernel's text (`NAME[:WIDTH]`) was not understood.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParseKernelError {
+    /// The width after `NAME:` is not a number.
+    #[error("expected a number after `{name}:`, found `{found}`")]
+    NotANumber {
+        /// The kernel's name.
+        name: String,
+        /// The text after the colon.
+        found: String,
+    },
+    /// The width is zero, negative or not finite.
+    #[error("the kernel width must be positive, found {0}")]
+    NonPositiveWidth(f64),
+    /// Not a kernel tether knows.
+    #[error("expected one of huber, cauchy, tukey, geman-mcclure, dcs, found `{0}`")]
+    UnknownKernel(String),
+}
+
 impl FromStr for RobustKernel {
-    type Err = String;
+    type Err = ParseKernelError;
 
     /// `NAME[:WIDTH]`, e.g. `huber:1.345`, `cauchy`, `dcs:1`. Default widths: Huber 1.345,
     /// Cauchy 2.3849, Tukey 4.6851, Geman-McClure 1, DCS 1.
-    fn from_str(text: &str) -> Result<Self, String> {
+    fn from_str(text: &str) -> Result<Self, ParseKernelError> {
         let (name, width) = match text.split_once(':') {
             Some((n, w)) => (
                 n,
-                Some(
-                    w.parse::<f64>()
-                        .map_err(|_| format!("expected a number after `{n}:`, found `{w}`"))?,
-                ),
+                Some(w.parse::<f64>().map_err(|_| ParseKernelError::NotANumber {
+                    name: n.to_owned(),
+                    found: w.to_owned(),
+                })?),
             ),
             None => (text, None),
         };
         if let Some(w) = width
             && !(w.is_finite() && w > 0.0)
         {
-            return Err(format!("the kernel width must be positive, found {w}"));
+            return Err(ParseKernelError::NonPositiveWidth(w));
         }
         Ok(match name {
             "huber" => RobustKernel::Huber(width.unwrap_or(1.345)),
@@ -117,11 +136,7 @@ impl FromStr for RobustKernel {
             "tukey" => RobustKernel::Tukey(width.unwrap_or(4.6851)),
             "geman-mcclure" => RobustKernel::GemanMcClure(width.unwrap_or(1.0)),
             "dcs" => RobustKernel::Dcs(width.unwrap_or(1.0)),
-            _ => {
-                return Err(format!(
-                    "expected one of huber, cauchy, tukey, geman-mcclure, dcs, found `{name}`"
-                ));
-            }
+            _ => return Err(ParseKernelError::UnknownKernel(name.to_owned())),
         })
     }
 }

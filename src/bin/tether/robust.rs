@@ -30,7 +30,9 @@ impl FromStr for RobustSpec {
         };
         Ok(Self {
             factor_type,
-            kernel: kernel.parse()?,
+            kernel: kernel
+                .parse()
+                .map_err(|e: tether::graph::ParseKernelError| e.to_string())?,
         })
     }
 }
