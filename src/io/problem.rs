@@ -33,6 +33,28 @@ pub struct Problem {
     pub loop_closures: Vec<FactorId>,
 }
 
+impl Problem {
+    /// Optimises the problem in place from its current values, holding its `FIX`ed variables:
+    /// `solve::optimize(&self.graph, &mut self.values, &self.fixed, options)`.
+    ///
+    /// ```
+    /// use tether::factors::ResidualConvention;
+    /// use tether::io;
+    ///
+    /// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
+    /// let (dataset, _) = io::load(&path, &io::LoadOptions::default()).unwrap();
+    /// let mut problem = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    /// let summary = problem.optimize(&tether::solve::Options::default()).unwrap();
+    /// assert!(summary.final_chi2 < summary.initial_chi2);
+    /// ```
+    pub fn optimize(
+        &mut self,
+        options: &crate::solve::Options,
+    ) -> Result<crate::solve::Summary, crate::solve::SolveError> {
+        crate::solve::optimize(&self.graph, &mut self.values, &self.fixed, options)
+    }
+}
+
 #[derive(Debug, Error)]
 pub enum ProblemError {
     #[error(
