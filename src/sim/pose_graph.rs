@@ -6,6 +6,8 @@
 //! rotation error is the quaternion's vector part ≈ θ/2). Initial values compose the noisy
 //! odometry, as the published files do.
 
+use std::collections::HashMap;
+
 use nalgebra::{Vector3, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -79,11 +81,14 @@ fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
     let mut edges: Vec<Edge> = (1..poses)
         .map(|j| se2_edge(j - 1, j, &truth, rng, &noise, &noise_r))
         .collect();
-    // Loop closures: revisits of a grid cell, at most one per pose, with probability ½.
+    // Loop closures: revisits of a grid cell, at most one per pose, with probability ½, to the
+    // cell's first visit when that is more than five poses back. The positions are integers, so
+    // "within 0.5 m" is "the same cell": a map from cell to first visit finds it in O(1).
+    let mut first_visit: HashMap<(i64, i64), usize> = HashMap::with_capacity(poses);
     for j in 0..poses {
-        if let Some(i) = (0..j.saturating_sub(5)).find(|&i| (truth[i].t - truth[j].t).norm() < 0.5)
-            && rng.random_bool(0.5)
-        {
+        let cell = (truth[j].t.x as i64, truth[j].t.y as i64);
+        let i = *first_visit.entry(cell).or_insert(j);
+        if i < j.saturating_sub(5) && rng.random_bool(0.5) {
             edges.push(se2_edge(i, j, &truth, rng, &noise, &noise_r));
         }
     }
