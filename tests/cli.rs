@@ -692,6 +692,10 @@ fn replay_streams_a_file_and_reports_the_documented_fields() {
         assert!(r.get(field).is_some(), "report lacks {field}");
     }
     assert_eq!(r["steps"], 1000);
+    assert!(
+        r["max_rss_bytes"].as_u64().unwrap() > 1 << 20,
+        "peak memory is reported"
+    );
     assert_eq!(r["step_ms"].as_array().unwrap().len(), 1000);
     let (chi2, batch) = (
         r["final_chi2"].as_f64().unwrap(),

@@ -242,6 +242,17 @@ struct Report<'a> {
     time_s: TimeReport,
     load_warnings: &'a [String],
     summary: &'a Summary,
+    /// The process's peak resident memory (Linux `VmHWM`), when the system reports it.
+    max_rss_bytes: Option<u64>,
+}
+
+/// The process's peak resident set size so far (Linux `/proc/self/status` `VmHWM`); `None`
+/// where the system does not report it.
+fn max_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 /// The output format: by extension (`.g2o`, `.graph`), else the input's — except that iSAM files
@@ -448,6 +459,12 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     let objectives = io::objectives(&dataset, &problem.values)
         .map_err(|e| format!("{}: {e}", input.display()))?;
     say!("{}", summary.to_string().trim_end());
+    if let Some(bytes) = max_rss_bytes() {
+        say!(
+            "peak memory        {:.1} MiB resident",
+            bytes as f64 / (1024.0 * 1024.0)
+        );
+    }
     say!(
         "objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}",
         objectives.chi2_g2o,
@@ -534,6 +551,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             },
             load_warnings: &load_report.warnings,
             summary: &summary,
+            max_rss_bytes: max_rss_bytes(),
         };
         io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;

@@ -66,6 +66,8 @@ struct ReplayReport {
     full_reorders: usize,
     tree_bytes: usize,
     factor_entries: usize,
+    /// The process's peak resident memory, when the system reports it.
+    max_rss_bytes: Option<u64>,
     step_ms: Vec<f64>,
 }
 
@@ -180,6 +182,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         full_reorders: full,
         tree_bytes: stats.bytes,
         factor_entries: stats.factor_entries,
+        max_rss_bytes: crate::max_rss_bytes(),
         step_ms,
     };
     say!(
@@ -204,10 +207,11 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         _ => say!("final chi2 {final_chi2:.10e}"),
     }
     say!(
-        "tree: {} cliques, {} entries of L, {:.1} MiB; {} variables relinearised, {} columns refactored, {} full reorders",
+        "tree: {} cliques, {} entries of L, {:.1} MiB (process peak {:.1} MiB); {} variables relinearised, {} columns refactored, {} full reorders",
         stats.cliques,
         stats.factor_entries,
         stats.bytes as f64 / (1024.0 * 1024.0),
+        report.max_rss_bytes.unwrap_or(0) as f64 / (1024.0 * 1024.0),
         relinearized,
         columns,
         full
