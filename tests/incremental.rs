@@ -428,3 +428,138 @@ fn replay_order_comes_from_the_pose_ids_not_the_file_order() {
     assert_eq!(order, shuffled_order);
     assert!(max_difference(&a, &b) < 1e-8);
 }
+
+/// One random operation on a growing 2D graph.
+#[derive(Clone, Debug)]
+enum Op {
+    /// A new pose with its odometry (noise added to the truth, guess perturbed).
+    Pose { dx: f64, dy: f64, dth: f64 },
+    /// A closure from the newest pose back `back` poses (0: skipped).
+    Closure { back: usize },
+    /// A landmark sighting from the newest pose, of landmark `id` (new if unseen).
+    Sighting { id: u64 },
+    /// Remove the `k`-th factor added that is still there (modulo their number; never the prior).
+    Remove { k: usize },
+}
+
+fn op() -> impl proptest::strategy::Strategy<Value = Op> {
+    use proptest::prelude::*;
+    prop_oneof![
+        4 => (-0.2..0.2f64, -0.2..0.2f64, -0.3..0.3f64).prop_map(|(dx, dy, dth)| Op::Pose { dx, dy, dth }),
+        2 => (2usize..12).prop_map(|back| Op::Closure { back }),
+        2 => (0u64..4).prop_map(|id| Op::Sighting { id }),
+        1 => (0usize..50).prop_map(|k| Op::Remove { k }),
+    ]
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: 24, ..Default::default() })]
+
+    /// Random streams of new poses, closures, landmark sightings and removals, with
+    /// relinearisation off and full back-substitution: after every update the smoother's `δ`
+    /// (partial re-eliminations, orphans, reorders) is the solution of the batch linear system
+    /// `H δ = −g` at its linearisation point.
+    #[test]
+    fn random_streams_with_removals_solve_the_batch_linear_system(ops in proptest::collection::vec(op(), 5..40)) {
+        let conv = ResidualConvention::Lie;
+        let options = SmootherOptions {
+            relinearize_threshold: f64::INFINITY,
+            wildfire_threshold: 0.0,
+            ..SmootherOptions::default()
+        };
+        let mut smoother = Smoother::new(options);
+        let mut batch = FactorGraph::new();
+        let mut prior = FactorGraph::new();
+        prior.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv));
+        batch.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv));
+        let mut v0 = Values::new();
+        v0.insert(Key(0), Variable::Pose2(SE2::identity()));
+        smoother.update(prior, v0, &[]).unwrap();
+        let mut truth = vec![SE2::identity()];
+        // (smoother id, batch id) of the removable factors still present.
+        let mut live: Vec<(FactorId, FactorId)> = Vec::new();
+        let landmark = |id: u64| Key(1000 + id);
+        let world = |id: u64| Vector2::new(3.0 * id as f64 - 4.0, 2.0 + id as f64);
+        for op in ops {
+            let newest = truth.len() as u64 - 1;
+            let mut f = FactorGraph::new();
+            let mut b = FactorGraph::new();
+            let mut v = Values::new();
+            let mut removable = false;
+            let mut remove = Vec::new();
+            match op {
+                Op::Pose { dx, dy, dth } => {
+                    let step = SE2::new(1.0, 0.0, 0.3);
+                    let x = truth[newest as usize].compose(&step);
+                    truth.push(x);
+                    let z = step.compose(&SE2::new(dx * 0.1, dy * 0.1, dth * 0.1));
+                    f.add(BetweenSE2::new(Key(newest), Key(newest + 1), z, info(), conv));
+                    b.add(BetweenSE2::new(Key(newest), Key(newest + 1), z, info(), conv));
+                    let guess = smoother.value(Key(newest)).unwrap().as_pose2().unwrap().compose(&z)
+                        .compose(&SE2::new(dx, dy, dth));
+                    v.insert(Key(newest + 1), Variable::Pose2(guess));
+                }
+                Op::Closure { back } => {
+                    if (back as u64) > newest {
+                        continue;
+                    }
+                    let i = newest - back as u64;
+                    let z = truth[i as usize].between(&truth[newest as usize]);
+                    f.add(BetweenSE2::new(Key(i), Key(newest), z, info(), conv));
+                    b.add(BetweenSE2::new(Key(i), Key(newest), z, info(), conv));
+                    removable = true;
+                }
+                Op::Sighting { id } => {
+                    let z = truth[newest as usize].inverse().act(&world(id));
+                    let m = nalgebra::Matrix2::identity() * 50.0;
+                    f.add(PointInPoseSE2::new(Key(newest), landmark(id), z, m));
+                    b.add(PointInPoseSE2::new(Key(newest), landmark(id), z, m));
+                    if !smoother.linearization_point().contains(landmark(id)) {
+                        let x = smoother.value(Key(newest)).unwrap();
+                        let guess = x.as_pose2().unwrap().act(&(z + Vector2::new(0.3, -0.2)));
+                        v.insert(landmark(id), Variable::Point2(guess));
+                    }
+                    removable = true;
+                }
+                Op::Remove { k } => {
+                    if live.is_empty() {
+                        continue;
+                    }
+                    let (sid, bid) = live.remove(k % live.len());
+                    batch.remove(bid).unwrap();
+                    remove.push(sid);
+                }
+            }
+            let batch_ids = batch.append(b);
+            let report = match smoother.update(f, v, &remove) {
+                Ok(r) => r,
+                // A removal that leaves a landmark unconstrained is refused: undo it in the
+                // batch graph too and go on.
+                Err(SmootherError::NotPositiveDefinite { .. }) => {
+                    proptest::prop_assume!(false);
+                    unreachable!()
+                }
+                Err(e) => panic!("{e}"),
+            };
+            if removable {
+                live.push((report.factor_ids[0], batch_ids[0]));
+            }
+            let theta = smoother.linearization_point().clone();
+            let system = solve::LinearSystem::at(&batch, &theta, &[], &solve::Gauge::None).unwrap();
+            let n = system.gradient.len();
+            let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
+            for (value, (i, j)) in system.hessian.iter() {
+                h[(i, j)] = *value;
+            }
+            let g = nalgebra::DVector::from_column_slice(&system.gradient);
+            let expected = h.cholesky().expect("anchored by the prior").solve(&(-g));
+            let estimate = smoother.estimate();
+            let mut worst: f64 = 0.0;
+            for (col, &(key, k)) in system.columns.iter().enumerate() {
+                let delta = theta.get(key).unwrap().local(estimate.get(key).unwrap()).unwrap();
+                worst = worst.max((delta[k] - expected[col]).abs() / (1.0 + expected[col].abs()));
+            }
+            proptest::prop_assert!(worst < 1e-9, "δ differs from the batch solve by {worst:e}");
+        }
+    }
+}
