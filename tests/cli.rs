@@ -725,3 +725,46 @@ fn replay_refuses_a_missing_file_with_a_message() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("no-such-file.g2o"), "{stderr}");
 }
+
+#[test]
+fn chordal_and_odometry_initialisation_work_on_landmark_graphs() {
+    let dir = temp_dir("landmark-init");
+    let graph = dir.join("sim.g2o");
+    let sim = tether(&[
+        "simulate",
+        "--landmarks",
+        "15",
+        "--steps",
+        "150",
+        "-o",
+        graph.to_str().unwrap(),
+    ]);
+    assert!(sim.status.success());
+    let final_chi2 = |init: &str| {
+        let report = dir.join(format!("{init}.json"));
+        let run = tether(&[
+            "optimize",
+            graph.to_str().unwrap(),
+            "--init",
+            init,
+            "--report",
+            report.to_str().unwrap(),
+        ]);
+        assert!(
+            run.status.success(),
+            "--init {init}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        r["final_chi2"].as_f64().unwrap()
+    };
+    let reference = final_chi2("none");
+    for init in ["odometry", "chordal"] {
+        let chi2 = final_chi2(init);
+        assert!(
+            (chi2 / reference - 1.0).abs() < 1e-6,
+            "--init {init}: {chi2} vs {reference}"
+        );
+    }
+}

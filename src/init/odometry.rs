@@ -10,7 +10,12 @@ pub(super) fn ordered_keys(
     edges: &[RelativePose],
     existing: &Values,
 ) -> (Vec<Key>, HashMap<Key, usize>) {
-    let mut order: Vec<Key> = existing.keys().to_vec();
+    // Poses only: landmarks are not the initialisers' business (their values stay).
+    let mut order: Vec<Key> = existing
+        .iter()
+        .filter(|(_, v)| matches!(v, Variable::Pose2(_) | Variable::Pose3(_)))
+        .map(|(k, _)| k)
+        .collect();
     let mut index: HashMap<Key, usize> = order.iter().enumerate().map(|(i, k)| (*k, i)).collect();
     for e in edges {
         for k in [e.from, e.to] {

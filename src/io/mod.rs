@@ -30,6 +30,7 @@ pub use outliers::add_false_loop_closures;
 pub use problem::{
     Objectives, Problem, ProblemError, add_edge_factor, build_problem,
     initial_values_from_vertices, landmark_from_sighting, objectives,
+    place_landmarks_at_first_sightings,
 };
 pub use reader::{load, parse};
 pub use run_file::{load_run, run_to_dataset, save_run, validate_run};

@@ -248,6 +248,30 @@ pub fn add_edge_factor(
     Ok((id, relative))
 }
 
+/// Places every landmark of `dataset` at its first sighting ([`landmark_from_sighting`]) from
+/// the poses in `values` — after an initialiser has moved the poses, so that the landmarks
+/// move with them. Landmarks whose first sighting cannot place them keep their values.
+pub fn place_landmarks_at_first_sightings(dataset: &Dataset, values: &mut Values) {
+    let offsets: HashMap<u64, SE3> = dataset
+        .offsets
+        .iter()
+        .map(|o| (o.id, se3_of(&o.pose)))
+        .collect();
+    let offset_of = |id: u64| offsets.get(&id).copied().unwrap_or_else(SE3::identity);
+    let mut placed = std::collections::HashSet::new();
+    for e in dataset.edges.iter().filter(|e| e.measurement.is_landmark()) {
+        if !placed.insert(e.to) {
+            continue;
+        }
+        let Some(pose) = values.get(Key(e.from)).copied() else {
+            continue;
+        };
+        if let Some(l) = landmark_from_sighting(e, &pose, &offset_of) {
+            values.insert(Key(e.to), l);
+        }
+    }
+}
+
 /// Landmarks without a value start at their first sighting ([`landmark_from_sighting`]).
 fn initialise_landmarks(dataset: &Dataset, offset_of: &dyn Fn(u64) -> SE3, values: &mut Values) {
     for e in &dataset.edges {

@@ -336,7 +336,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         load_s
     );
     let t_init = Instant::now();
-    // The initialisers give poses; landmarks keep their values from the file.
+    // The initialisers give poses; the landmarks are then placed from them (below).
     let poses = match init {
         Initialisation::None => None,
         Initialisation::Odometry => Some(odometry_initialisation(
@@ -367,6 +367,10 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     };
     for (key, value) in poses.iter().flat_map(|p| p.iter()) {
         problem.values.insert(key, *value);
+    }
+    // The landmarks follow the poses an initialiser moved.
+    if matches!(init, Initialisation::Odometry | Initialisation::Chordal) {
+        io::place_landmarks_at_first_sightings(&dataset, &mut problem.values);
     }
     let init_s = t_init.elapsed().as_secs_f64();
     if init != Initialisation::None {
