@@ -43,8 +43,11 @@ pub struct Accuracy {
     pub final_position_error: f64,
     /// RMSE of landmark positions after the trajectory's alignment (m), over mapped landmarks.
     pub landmark_rmse: f64,
-    /// How many landmarks the estimate has that the truth also has.
+    /// How many estimated landmarks are matched to a true one (two estimates of one true
+    /// landmark count twice).
     pub landmarks_mapped: usize,
+    /// How many distinct true landmarks the estimate has.
+    pub distinct_landmarks_mapped: usize,
 }
 
 /// Errors of `poses` (aligned to `truth` by [`align_se2`]) and of `landmarks` given as
@@ -97,6 +100,11 @@ pub fn accuracy(
         final_position_error: (poses[n - 1].t - truth[n - 1].t).norm(),
         landmark_rmse: rms(lm, landmarks.len()),
         landmarks_mapped: landmarks.len(),
+        distinct_landmarks_mapped: landmarks
+            .iter()
+            .map(|(id, _)| *id)
+            .collect::<std::collections::HashSet<_>>()
+            .len(),
     }
 }
 

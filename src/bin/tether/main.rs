@@ -861,9 +861,10 @@ fn run_filter(
             a.final_position_error
         );
         say!(
-            "map      landmark RMSE {:.4} m over {} of {} landmarks",
+            "map      landmark RMSE {:.4} m over {} estimates of {} of the {} true landmarks",
             a.landmark_rmse,
             a.landmarks_mapped,
+            a.distinct_landmarks_mapped,
             run.landmarks.len()
         );
         say!(
