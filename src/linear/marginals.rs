@@ -96,26 +96,46 @@ impl SelectedInverse {
         self.row_idx[a..b].binary_search(&i).ok().map(|p| a + p)
     }
 
-    /// `Z` on the pattern of `L` (module docs).
+    /// `Z` on the pattern of `L` (module docs). For column `j` with pattern `S` below the
+    /// diagonal, `Z_Sj = −(1/L_jj) Z_SS L_Sj`: every `Z_ik` with `i > k` both in `S` lies in
+    /// column `k` (if `L_kj` and `L_ij` are nonzero, so is `L_ik`), so a scan of each column
+    /// `k ∈ S` against a marker of `S` visits `Z_SS` once, with no searching.
     fn takahashi(&self) -> Vec<f64> {
         let (col_ptr, row_idx, l) = (&self.col_ptr, &self.row_idx, &self.l);
+        let n = col_ptr.len() - 1;
         let mut z = vec![0.0; l.len()];
-        for j in (0..col_ptr.len() - 1).rev() {
+        // slot[i]: position of row i in the current column's pattern (usize::MAX: not in it).
+        let mut slot = vec![usize::MAX; n];
+        let mut acc: Vec<f64> = Vec::new();
+        for j in (0..n).rev() {
             let (a, b) = (col_ptr[j], col_ptr[j + 1]);
             debug_assert_eq!(row_idx[a], j, "the diagonal leads each column");
             let ljj = l[a];
-            // Off-diagonal entries, from the bottom up (each needs entries of later columns only).
-            for p in (a + 1..b).rev() {
-                let i = row_idx[p];
-                let mut sum = 0.0;
-                for q in a + 1..b {
-                    let k = row_idx[q];
-                    let (r, c) = if i >= k { (i, k) } else { (k, i) };
-                    sum += l[q] * z[self.find(r, c).expect("entry in the pattern of L")];
-                }
-                z[p] = -sum / ljj;
+            let below = a + 1..b;
+            for (s, p) in below.clone().enumerate() {
+                slot[row_idx[p]] = s;
             }
-            let sum: f64 = (a + 1..b).map(|q| l[q] * z[q]).sum();
+            acc.clear();
+            acc.resize(b - a - 1, 0.0);
+            // acc = Z_SS L_Sj, visiting each Z_ik (i ≥ k in S) once, in column k.
+            for (sk, q) in below.clone().enumerate() {
+                let k = row_idx[q];
+                let lkj = l[q];
+                let (ka, kb) = (col_ptr[k], col_ptr[k + 1]);
+                acc[sk] += z[ka] * lkj;
+                for r in ka + 1..kb {
+                    let si = slot[row_idx[r]];
+                    if si != usize::MAX {
+                        acc[si] += z[r] * lkj;
+                        acc[sk] += z[r] * l[a + 1 + si];
+                    }
+                }
+            }
+            for (s, p) in below.clone().enumerate() {
+                z[p] = -acc[s] / ljj;
+                slot[row_idx[p]] = usize::MAX;
+            }
+            let sum: f64 = below.map(|q| l[q] * z[q]).sum();
             z[a] = 1.0 / (ljj * ljj) - sum / ljj;
         }
         z
