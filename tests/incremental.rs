@@ -563,3 +563,74 @@ proptest::proptest! {
         }
     }
 }
+
+#[test]
+fn two_anchored_components_joined_by_a_later_factor() {
+    let conv = ResidualConvention::Lie;
+    let options = SmootherOptions {
+        relinearize_threshold: f64::INFINITY,
+        wildfire_threshold: 0.0,
+        ..SmootherOptions::default()
+    };
+    let mut smoother = Smoother::new(options);
+    let mut batch = FactorGraph::new();
+    let step = SE2::new(1.0, 0.0, 0.2);
+    // Chain A: 0..5 anchored at the origin; chain B: 100..105 anchored at (0, 5).
+    for (base, origin) in [(0u64, SE2::identity()), (100, SE2::new(0.0, 5.0, 0.0))] {
+        let mut f = FactorGraph::new();
+        let mut v = Values::new();
+        f.add(PriorSE2::new(Key(base), origin, info(), conv));
+        batch.add(PriorSE2::new(Key(base), origin, info(), conv));
+        let mut x = origin;
+        v.insert(Key(base), Variable::Pose2(x));
+        for i in 1..6 {
+            f.add(BetweenSE2::new(
+                Key(base + i - 1),
+                Key(base + i),
+                step,
+                info(),
+                conv,
+            ));
+            batch.add(BetweenSE2::new(
+                Key(base + i - 1),
+                Key(base + i),
+                step,
+                info(),
+                conv,
+            ));
+            x = x.compose(&SE2::new(1.1, 0.05, 0.15));
+            v.insert(Key(base + i), Variable::Pose2(x));
+        }
+        smoother.update(f, v, &[]).unwrap();
+    }
+    // Join them, then solve the linear system at the linearisation point in batch.
+    let z = SE2::new(0.0, 5.0, 0.0);
+    let mut f = FactorGraph::new();
+    f.add(BetweenSE2::new(Key(3), Key(103), z, info(), conv));
+    batch.add(BetweenSE2::new(Key(3), Key(103), z, info(), conv));
+    let report = smoother.update(f, Values::new(), &[]).unwrap();
+    assert!(
+        report.variables_reeliminated < 12,
+        "only the paths to the joined poses"
+    );
+    let theta = smoother.linearization_point().clone();
+    let system = solve::LinearSystem::at(&batch, &theta, &[], &solve::Gauge::None).unwrap();
+    let n = system.gradient.len();
+    let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
+    for (value, (i, j)) in system.hessian.iter() {
+        h[(i, j)] = *value;
+    }
+    let expected = h
+        .cholesky()
+        .unwrap()
+        .solve(&(-nalgebra::DVector::from_column_slice(&system.gradient)));
+    let estimate = smoother.estimate();
+    for (col, &(key, k)) in system.columns.iter().enumerate() {
+        let delta = theta
+            .get(key)
+            .unwrap()
+            .local(estimate.get(key).unwrap())
+            .unwrap();
+        assert!((delta[k] - expected[col]).abs() < 1e-9 * (1.0 + expected[col].abs()));
+    }
+}
