@@ -4,6 +4,7 @@ mod association;
 mod ekf_slam;
 mod runner;
 mod seif;
+mod unscented;
 
 pub use ekf_slam::{
     Association, AssociationOptions, AssociationStats, Correspondence, EkfSlam, MapLandmark,
@@ -14,3 +15,6 @@ pub use runner::{
     run_ekf, run_ekf_steps, run_seif, run_seif_steps, run_steps, simulated_steps,
 };
 pub use seif::{MeanRecovery, Seif, SeifOptions};
+pub use unscented::{
+    SigmaPoints, Transformed, UnscentedError, UnscentedParams, sigma_points, unscented_transform,
+};
