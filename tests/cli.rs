@@ -768,3 +768,38 @@ fn chordal_and_odometry_initialisation_work_on_landmark_graphs() {
         );
     }
 }
+
+#[test]
+fn filter_seif_runs_and_reports_its_method() {
+    let dir = temp_dir("filter-seif");
+    let (run, report) = (dir.join("run.json"), dir.join("seif.json"));
+    let sim = tether(&[
+        "simulate",
+        "--landmarks",
+        "20",
+        "--steps",
+        "200",
+        "-o",
+        run.to_str().unwrap(),
+    ]);
+    assert!(sim.status.success());
+    let out = tether(&[
+        "filter",
+        "seif",
+        run.to_str().unwrap(),
+        "--active",
+        "6",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.starts_with("SEIF, known correspondences"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["method"], "seif");
+    let ate = r["accuracy"]["ate"].as_f64().unwrap();
+    assert!(ate > 0.0 && ate < 0.5, "SEIF's ATE {ate}");
+}

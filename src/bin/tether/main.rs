@@ -13,7 +13,7 @@ use tether::eval::{
 use tether::factors::ResidualConvention;
 use tether::filter::{
     AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
-    run_ekf_steps, simulated_steps,
+    SeifOptions, run_ekf_steps, run_seif_steps, simulated_steps,
 };
 use tether::geometry::SE2;
 use tether::init::{Initialisation, chordal_initialisation, odometry_initialisation};
@@ -128,6 +128,9 @@ enum Command {
         /// Draw the estimate, the truth and 95 % landmark ellipses.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// SEIF: the largest number of active landmarks.
+        #[arg(long, default_value_t = 8)]
+        active: usize,
     },
     /// EKF-SLAM, SEIF and GraphSLAM on the same simulated run: accuracy, consistency, time, memory.
     Compare(compare::CompareArgs),
@@ -207,6 +210,17 @@ struct OptimizeArgs {
 enum FilterMethod {
     /// EKF-SLAM (Probabilistic Robotics ch. 10).
     Ekf,
+    /// SEIF, the sparse extended information filter (ch. 12), with a bounded active set.
+    Seif,
+}
+
+impl FilterMethod {
+    fn label(self) -> &'static str {
+        match self {
+            FilterMethod::Ekf => "EKF-SLAM",
+            FilterMethod::Seif => "SEIF",
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -774,6 +788,8 @@ struct FilterReport {
 }
 
 fn run_filter(
+    method: FilterMethod,
+    active: usize,
     input: &Path,
     world: Option<&Path>,
     unknown: bool,
@@ -829,7 +845,18 @@ fn run_filter(
     };
     let start = Instant::now();
     let initial = run.as_ref().map_or_else(SE2::identity, |r| r.true_poses[0]);
-    let trace: FilterTrace = run_ekf_steps(&initial, noise, correspondence, &steps);
+    let trace: FilterTrace = match method {
+        FilterMethod::Ekf => run_ekf_steps(&initial, noise, correspondence, &steps),
+        FilterMethod::Seif => {
+            let options = SeifOptions {
+                correspondence,
+                active_landmarks: Some(active),
+                ..SeifOptions::default()
+            };
+            run_seif_steps(&initial, noise, options, &steps)
+        }
+    };
+    let name = method.label();
     let total_s = start.elapsed().as_secs_f64();
     let mapped: Vec<(usize, nalgebra::Vector2<f64>)> = trace
         .landmarks
@@ -843,7 +870,7 @@ fn run_filter(
         "known"
     };
     say!(
-        "EKF-SLAM, {label} correspondences, {} steps: {} landmarks mapped",
+        "{name}, {label} correspondences, {} steps: {} landmarks mapped",
         steps.len(),
         trace.landmarks.len()
     );
@@ -930,7 +957,7 @@ fn run_filter(
     );
     if let Some(path) = plot_path {
         let mut plot = io::SvgPlot {
-            title: format!("EKF-SLAM ({label} correspondences): {}", input.display()),
+            title: format!("{name} ({label} correspondences): {}", input.display()),
             ..Default::default()
         };
         if let Some(run) = &run {
@@ -946,12 +973,12 @@ fn run_filter(
             ));
         }
         plot.paths.push((
-            "EKF path".into(),
+            format!("{name} path"),
             "#1f77b4".into(),
             trace.poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
         ));
         plot.points.push((
-            "EKF landmarks".into(),
+            format!("{name} landmarks"),
             "#d62728".into(),
             trace.landmarks.iter().map(|(_, m, _)| [m.x, m.y]).collect(),
         ));
@@ -966,7 +993,10 @@ fn run_filter(
     if let Some(path) = report_path {
         let report = FilterReport {
             input: input.display().to_string(),
-            method: "ekf",
+            method: match method {
+                FilterMethod::Ekf => "ekf",
+                FilterMethod::Seif => "seif",
+            },
             correspondences: if unknown { "unknown" } else { "known" },
             steps: steps.len(),
             accuracy: acc,
@@ -1041,13 +1071,16 @@ fn main() -> ExitCode {
             run_simulate(&config, output)
         }
         Command::Filter {
-            method: FilterMethod::Ekf,
+            method,
             input,
             world,
             unknown_correspondences,
             report,
             plot,
+            active,
         } => run_filter(
+            *method,
+            *active,
             input,
             world.as_deref(),
             *unknown_correspondences,
