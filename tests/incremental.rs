@@ -429,6 +429,41 @@ fn replay_order_comes_from_the_pose_ids_not_the_file_order() {
     assert!(max_difference(&a, &b) < 1e-8);
 }
 
+/// Relinearisation off and full back-substitution: the smoother's `δ` is then exactly the
+/// solution of the linear system at its linearisation point, whatever it re-eliminated.
+fn linear_only() -> SmootherOptions {
+    SmootherOptions {
+        relinearize_threshold: f64::INFINITY,
+        wildfire_threshold: 0.0,
+        ..SmootherOptions::default()
+    }
+}
+
+/// Largest relative difference between the smoother's `δ` and the dense solve of `batch`'s
+/// `H δ = −g` at the smoother's linearisation point.
+fn delta_error_against_batch_solve(smoother: &Smoother, batch: &FactorGraph) -> f64 {
+    let theta = smoother.linearization_point().clone();
+    let system = solve::LinearSystem::at(batch, &theta, &[], &solve::Gauge::None).unwrap();
+    let n = system.gradient.len();
+    let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
+    for (value, (i, j)) in system.hessian.iter() {
+        h[(i, j)] = *value;
+    }
+    let g = nalgebra::DVector::from_column_slice(&system.gradient);
+    let expected = h.cholesky().expect("anchored by a prior").solve(&(-g));
+    let estimate = smoother.estimate();
+    let mut worst: f64 = 0.0;
+    for (col, &(key, k)) in system.columns.iter().enumerate() {
+        let delta = theta
+            .get(key)
+            .unwrap()
+            .local(estimate.get(key).unwrap())
+            .unwrap();
+        worst = worst.max((delta[k] - expected[col]).abs() / (1.0 + expected[col].abs()));
+    }
+    worst
+}
+
 /// One random operation on a growing 2D graph.
 #[derive(Clone, Debug)]
 enum Op {
@@ -462,12 +497,7 @@ proptest::proptest! {
     #[test]
     fn random_streams_with_removals_solve_the_batch_linear_system(ops in proptest::collection::vec(op(), 5..40)) {
         let conv = ResidualConvention::Lie;
-        let options = SmootherOptions {
-            relinearize_threshold: f64::INFINITY,
-            wildfire_threshold: 0.0,
-            ..SmootherOptions::default()
-        };
-        let mut smoother = Smoother::new(options);
+        let mut smoother = Smoother::new(linear_only());
         let mut batch = FactorGraph::new();
         let mut prior = FactorGraph::new();
         prior.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv));
@@ -544,21 +574,7 @@ proptest::proptest! {
             if removable {
                 live.push((report.factor_ids[0], batch_ids[0]));
             }
-            let theta = smoother.linearization_point().clone();
-            let system = solve::LinearSystem::at(&batch, &theta, &[], &solve::Gauge::None).unwrap();
-            let n = system.gradient.len();
-            let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
-            for (value, (i, j)) in system.hessian.iter() {
-                h[(i, j)] = *value;
-            }
-            let g = nalgebra::DVector::from_column_slice(&system.gradient);
-            let expected = h.cholesky().expect("anchored by the prior").solve(&(-g));
-            let estimate = smoother.estimate();
-            let mut worst: f64 = 0.0;
-            for (col, &(key, k)) in system.columns.iter().enumerate() {
-                let delta = theta.get(key).unwrap().local(estimate.get(key).unwrap()).unwrap();
-                worst = worst.max((delta[k] - expected[col]).abs() / (1.0 + expected[col].abs()));
-            }
+            let worst = delta_error_against_batch_solve(&smoother, &batch);
             proptest::prop_assert!(worst < 1e-9, "δ differs from the batch solve by {worst:e}");
         }
     }
@@ -567,12 +583,7 @@ proptest::proptest! {
 #[test]
 fn two_anchored_components_joined_by_a_later_factor() {
     let conv = ResidualConvention::Lie;
-    let options = SmootherOptions {
-        relinearize_threshold: f64::INFINITY,
-        wildfire_threshold: 0.0,
-        ..SmootherOptions::default()
-    };
-    let mut smoother = Smoother::new(options);
+    let mut smoother = Smoother::new(linear_only());
     let mut batch = FactorGraph::new();
     let step = SE2::new(1.0, 0.0, 0.2);
     // Chain A: 0..5 anchored at the origin; chain B: 100..105 anchored at (0, 5).
@@ -613,24 +624,6 @@ fn two_anchored_components_joined_by_a_later_factor() {
         report.variables_reeliminated < 12,
         "only the paths to the joined poses"
     );
-    let theta = smoother.linearization_point().clone();
-    let system = solve::LinearSystem::at(&batch, &theta, &[], &solve::Gauge::None).unwrap();
-    let n = system.gradient.len();
-    let mut h = nalgebra::DMatrix::<f64>::zeros(n, n);
-    for (value, (i, j)) in system.hessian.iter() {
-        h[(i, j)] = *value;
-    }
-    let expected = h
-        .cholesky()
-        .unwrap()
-        .solve(&(-nalgebra::DVector::from_column_slice(&system.gradient)));
-    let estimate = smoother.estimate();
-    for (col, &(key, k)) in system.columns.iter().enumerate() {
-        let delta = theta
-            .get(key)
-            .unwrap()
-            .local(estimate.get(key).unwrap())
-            .unwrap();
-        assert!((delta[k] - expected[col]).abs() < 1e-9 * (1.0 + expected[col].abs()));
-    }
+    let worst = delta_error_against_batch_solve(&smoother, &batch);
+    assert!(worst < 1e-9, "δ differs from the batch solve by {worst:e}");
 }
