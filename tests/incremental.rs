@@ -9,7 +9,7 @@ use tether::geometry::SE2;
 use tether::graph::{FactorError, FactorGraph, FactorId, Key, Values, Variable};
 use tether::incremental::{Replay, Smoother, SmootherError, SmootherOptions};
 use tether::io;
-use tether::solve::{self, Algorithm, Options};
+use tether::solve::{self, Options};
 
 fn datasets_dir() -> std::path::PathBuf {
     std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("datasets")
@@ -57,17 +57,6 @@ fn truncated(file: &str, poses: u64, landmarks: bool) -> Dataset {
     d
 }
 
-fn tight_gauss_newton() -> Options {
-    Options {
-        algorithm: Algorithm::GaussNewton,
-        max_iterations: 50,
-        function_tolerance: 1e-16,
-        gradient_tolerance: 1e-12,
-        step_tolerance: 1e-13,
-        ..Options::default()
-    }
-}
-
 /// Largest tangent difference between two sets of values over the keys of `a`.
 fn max_difference(a: &Values, b: &Values) -> f64 {
     a.iter()
@@ -93,7 +82,7 @@ fn exact_equals_batch(dataset: &Dataset, convention: ResidualConvention) {
         smoother.update(factors, values, &[]).unwrap();
         let estimate = smoother.estimate();
         let mut batch = estimate.clone();
-        solve::optimize(&batch_graph, &mut batch, &[], &tight_gauss_newton()).unwrap();
+        solve::optimize(&batch_graph, &mut batch, &[], &common::tight_gauss_newton()).unwrap();
         let diff = max_difference(&estimate, &batch);
         assert!(
             diff < 1e-8,
@@ -201,7 +190,7 @@ fn removing_a_factor_gives_the_optimum_without_it() {
         .unwrap();
     let (clean, _) = square();
     let mut batch = values;
-    solve::optimize(&clean, &mut batch, &[], &tight_gauss_newton()).unwrap();
+    solve::optimize(&clean, &mut batch, &[], &common::tight_gauss_newton()).unwrap();
     let diff = max_difference(&smoother.estimate(), &batch);
     assert!(
         diff < 1e-8,

@@ -19,7 +19,7 @@ use tether::factors::ResidualConvention;
 use tether::graph::{FactorGraph, FactorId, Values};
 use tether::incremental::{Replay, Smoother, SmootherOptions};
 use tether::io;
-use tether::solve::{self, Algorithm, Options};
+use tether::solve;
 
 /// `d² = rᵀ (J Σ Jᵀ + Ω⁻¹)⁻¹ r` of a between factor at the smoother's estimate, with `Σ` the
 /// joint marginal of its two poses.
@@ -50,15 +50,7 @@ fn batch_optimum(dataset: &Dataset, start: &Values) -> Values {
         graph.append(replay.step(n, &empty).unwrap().0);
     }
     let mut values = start.clone();
-    let options = Options {
-        algorithm: Algorithm::GaussNewton,
-        max_iterations: 50,
-        function_tolerance: 1e-16,
-        gradient_tolerance: 1e-12,
-        step_tolerance: 1e-13,
-        ..Options::default()
-    };
-    solve::optimize(&graph, &mut values, &[], &options).unwrap();
+    solve::optimize(&graph, &mut values, &[], &common::tight_gauss_newton()).unwrap();
     values
 }
 

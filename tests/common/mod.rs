@@ -38,3 +38,15 @@ pub fn problem(dataset: &Dataset, convention: ResidualConvention) -> Problem {
 pub fn relative_difference(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs().max(1e-300)
 }
+
+/// Gauss-Newton run to machine precision, to compare an estimate with "the" batch optimum.
+pub fn tight_gauss_newton() -> tether::solve::Options {
+    tether::solve::Options {
+        algorithm: tether::solve::Algorithm::GaussNewton,
+        max_iterations: 50,
+        function_tolerance: 1e-16,
+        gradient_tolerance: 1e-12,
+        step_tolerance: 1e-13,
+        ..tether::solve::Options::default()
+    }
+}
