@@ -2,9 +2,7 @@
 //! the variable graph, with the constrained variables (those the new factors touch) moved last,
 //! so that the next update, which usually touches them again, finds them at the root.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::sparse::SymbolicSparseColMat;
-use faer::sparse::linalg::amd;
+use crate::linear::amd_order;
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 
 /// Orders `vars`: AMD on the graph where every list in `cliques` (a factor's variables, an
@@ -15,7 +13,7 @@ pub(super) fn constrained_order<'a>(
     constrained: &HashSet<usize>,
 ) -> Vec<usize> {
     let m = vars.len();
-    let amd_order: Vec<usize> = if m <= 2 {
+    let by_degree: Vec<usize> = if m <= 2 {
         vars.to_vec()
     } else {
         let index: HashMap<usize, usize> = vars.iter().enumerate().map(|(i, &v)| (v, i)).collect();
@@ -29,33 +27,17 @@ pub(super) fn constrained_order<'a>(
                 }
             }
         }
-        let mut col_ptr = Vec::with_capacity(m + 1);
-        let mut row_idx = Vec::new();
-        col_ptr.push(0usize);
         for list in &mut neighbours {
             list.sort_unstable();
             list.dedup();
-            row_idx.extend_from_slice(list);
-            col_ptr.push(row_idx.len());
         }
-        let nnz = row_idx.len();
-        let pattern = SymbolicSparseColMat::new_checked(m, m, col_ptr, None, row_idx);
-        let mut perm = vec![0usize; m];
-        let mut perm_inv = vec![0usize; m];
-        let mut mem = MemBuffer::new(amd::order_scratch::<usize>(m, nnz));
-        match amd::order(
-            &mut perm,
-            &mut perm_inv,
-            pattern.as_ref(),
-            amd::Control::default(),
-            MemStack::new(&mut mem),
-        ) {
-            Ok(_) => perm.iter().map(|&i| vars[i]).collect(),
+        match amd_order(m, neighbours.iter().map(Vec::as_slice), |i| i) {
+            Ok(perm) => perm.iter().map(|&i| vars[i]).collect(),
             // AMD only fails on an invalid pattern or integer overflow: keep the given order.
             Err(_) => vars.to_vec(),
         }
     };
-    let (mut free, last): (Vec<usize>, Vec<usize>) = amd_order
+    let (mut free, last): (Vec<usize>, Vec<usize>) = by_degree
         .into_iter()
         .partition(|v| !constrained.contains(v));
     free.extend(last);

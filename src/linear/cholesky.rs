@@ -43,6 +43,36 @@ pub struct SparseCholesky {
     factored: bool,
 }
 
+/// faer's AMD on a graph of `n` nodes given as adjacency lists (node `k`'s list is the
+/// `k`-th item, its entries mapped to node numbers by `node`); returns the elimination order
+/// (`perm[k]` = the node eliminated `k`-th).
+pub(crate) fn amd_order<'a>(
+    n: usize,
+    adjacency: impl Iterator<Item = &'a [usize]>,
+    node: impl Fn(usize) -> usize,
+) -> Result<Vec<usize>, faer::sparse::FaerError> {
+    let mut col_ptr = Vec::with_capacity(n + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0usize);
+    for list in adjacency {
+        row_idx.extend(list.iter().map(|&i| node(i)));
+        col_ptr.push(row_idx.len());
+    }
+    let nnz = row_idx.len();
+    let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+    let mut perm = vec![0usize; n];
+    let mut perm_inv = vec![0usize; n];
+    let mut mem = MemBuffer::new(amd::order_scratch::<usize>(n, nnz));
+    amd::order(
+        &mut perm,
+        &mut perm_inv,
+        pattern.as_ref(),
+        amd::Control::default(),
+        MemStack::new(&mut mem),
+    )?;
+    Ok(perm)
+}
+
 /// AMD on the block graph of `ne`, expanded to a scalar permutation `(forward, inverse)`.
 pub(super) fn block_amd(ne: &NormalEquations) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
     // Number the free variables 0..nb and build the lower block pattern.
@@ -53,27 +83,10 @@ pub(super) fn block_amd(ne: &NormalEquations) -> Result<(Vec<usize>, Vec<usize>)
         block_of[v] = free_vars.len();
         free_vars.push(v);
     }
-    let nb = free_vars.len();
-    let mut col_ptr = Vec::with_capacity(nb + 1);
-    let mut row_idx = Vec::new();
-    col_ptr.push(0usize);
-    for (_, neighbours) in ne.block_neighbours() {
-        for &i in neighbours {
-            row_idx.push(block_of[i]);
-        }
-        col_ptr.push(row_idx.len());
-    }
-    let nnz = row_idx.len();
-    let pattern = SymbolicSparseColMat::new_checked(nb, nb, col_ptr, None, row_idx);
-    let mut perm = vec![0usize; nb];
-    let mut perm_inv = vec![0usize; nb];
-    let mut mem = MemBuffer::new(amd::order_scratch::<usize>(nb, nnz));
-    amd::order(
-        &mut perm,
-        &mut perm_inv,
-        pattern.as_ref(),
-        amd::Control::default(),
-        MemStack::new(&mut mem),
+    let perm = amd_order(
+        free_vars.len(),
+        ne.block_neighbours().map(|(_, neighbours)| neighbours),
+        |i| block_of[i],
     )
     .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
     // Expand: the k-th pivot block contributes its scalars in order.

@@ -10,6 +10,7 @@ mod normal_equations;
 mod schur;
 mod solver;
 
+pub(crate) use cholesky::amd_order;
 pub use cholesky::{LinearError, SparseCholesky};
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, NormalEquations};
