@@ -54,10 +54,7 @@ fn load(rel: &str) -> Option<Dataset> {
 fn replay(dataset: &Dataset, convention: ResidualConvention) -> f64 {
     let replay = Replay::new(dataset, convention).expect("replayable");
     let mut smoother = Smoother::new(SmootherOptions::default());
-    for n in 0..replay.len() {
-        let (factors, values) = replay.step(n, &smoother).expect("step");
-        smoother.update(factors, values, &[]).expect("update");
-    }
+    replay.stream(&mut smoother).expect("streams");
     smoother.chi2().expect("finite")
 }
 

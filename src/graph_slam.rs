@@ -92,14 +92,7 @@ pub fn graph_slam(run: &SimRun, options: &GraphSlamOptions) -> Result<GraphSlamT
         online_poses.push(g.pose(t));
     }
     let poses: Vec<SE2> = (0..g.poses).map(|k| g.pose(k)).collect();
-    let landmarks = (0..run.landmarks.len())
-        .filter_map(|id| {
-            g.values
-                .get(g.landmark_key(id))
-                .and_then(Variable::as_point2)
-                .map(|m| (id, *m))
-        })
-        .collect();
+    let landmarks = mapped_landmarks(run, &g, |key| g.values.get(key).copied());
     let t0 = Instant::now();
     let pose_covariances = if options.pose_covariances {
         let marginals = Marginals::new(&g.graph, &g.values, &g.fixed)?;
@@ -121,6 +114,22 @@ pub fn graph_slam(run: &SimRun, options: &GraphSlamOptions) -> Result<GraphSlamT
         covariance_s: t0.elapsed().as_secs_f64(),
         peak_state_bytes: peak,
     })
+}
+
+/// The landmarks of `run` that have a value, `(id, position)`.
+fn mapped_landmarks(
+    run: &SimRun,
+    g: &RunGraph,
+    value: impl Fn(Key) -> Option<Variable>,
+) -> Vec<(usize, Vector2<f64>)> {
+    (0..run.landmarks.len())
+        .filter_map(|id| {
+            value(g.landmark_key(id))
+                .as_ref()
+                .and_then(Variable::as_point2)
+                .map(|m| (id, *m))
+        })
+        .collect()
 }
 
 /// GraphSLAM online on the incremental smoother: every step's factors go into a
@@ -161,15 +170,7 @@ pub fn graph_slam_incremental(
         peak = peak.max(smoother.tree_stats().bytes);
     }
     let poses: Vec<SE2> = (0..g.poses).map(|k| pose(&smoother, k)).collect();
-    let landmarks = (0..run.landmarks.len())
-        .filter_map(|id| {
-            smoother
-                .value(g.landmark_key(id))
-                .as_ref()
-                .and_then(Variable::as_point2)
-                .map(|m| (id, *m))
-        })
-        .collect();
+    let landmarks = mapped_landmarks(run, &g, |key| smoother.value(key));
     let t0 = Instant::now();
     let theta = smoother.linearization_point();
     let mut pose_covariances = vec![Matrix3::zeros()];
@@ -179,9 +180,7 @@ pub fn graph_slam_incremental(
             .get(Key(k as u64))
             .and_then(Variable::as_pose2)
             .expect("pose");
-        let r = at.rotation();
-        let mut j = Matrix3::identity();
-        j.fixed_view_mut::<2, 2>(0, 0).copy_from(&r);
+        let j = at.coordinates_jacobian();
         let sigma = Matrix3::from_fn(|i, c| sigma[(i, c)]);
         pose_covariances.push(j * sigma * j.transpose());
     }

@@ -345,18 +345,7 @@ fn replay_refuses_a_pose_it_cannot_initialise() {
     });
     let replay = Replay::new(&d, ResidualConvention::G2o).unwrap();
     let mut smoother = Smoother::new(SmootherOptions::default());
-    let mut error = None;
-    for n in 0..replay.len() {
-        match replay.step(n, &smoother) {
-            Ok((f, v)) => {
-                smoother.update(f, v, &[]).unwrap();
-            }
-            Err(e) => {
-                error = Some(e.to_string());
-                break;
-            }
-        }
-    }
+    let error = replay.stream(&mut smoother).err().map(|e| e.to_string());
     assert_eq!(
         error.as_deref(),
         Some(
@@ -405,10 +394,7 @@ fn replay_order_comes_from_the_pose_ids_not_the_file_order() {
         let replay = Replay::new(d, ResidualConvention::G2o).unwrap();
         let poses: Vec<u64> = replay.steps().iter().map(|s| s.pose).collect();
         let mut smoother = Smoother::new(SmootherOptions::exact(30, 1e-12));
-        for n in 0..replay.len() {
-            let (f, v) = replay.step(n, &smoother).unwrap();
-            smoother.update(f, v, &[]).unwrap();
-        }
+        replay.stream(&mut smoother).unwrap();
         (poses, smoother.estimate())
     };
     let (order, a) = run(&dataset);

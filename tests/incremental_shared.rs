@@ -17,10 +17,7 @@ fn replay_is_near_the_optimum(rel: &str, convention: ResidualConvention) {
     let dataset = common::load(&path);
     let replay = Replay::new(&dataset, convention).unwrap();
     let mut smoother = Smoother::new(SmootherOptions::default());
-    for n in 0..replay.len() {
-        let (factors, values) = replay.step(n, &smoother).unwrap();
-        smoother.update(factors, values, &[]).unwrap();
-    }
+    replay.stream(&mut smoother).unwrap();
     let problem = io::build_problem(&dataset, convention).unwrap();
     let estimate = smoother.estimate();
     let chi2 = problem.graph.chi2(&estimate).unwrap();

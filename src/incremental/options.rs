@@ -16,8 +16,9 @@ pub struct SmootherOptions {
     pub relinearize_skip: usize,
     /// Back-substitution skips a subtree while its root's separator `δ` has moved by at most
     /// this since that clique was last solved (wildfire); 0 back-substitutes the whole tree.
-    /// Default 1e-4 (ISAM2 uses 1e-3): on Victoria Park 1e-3 leaves the replay 1.1 % above the
-    /// optimum, 1e-4 0.01 %, for about 10 % more time on the pose graphs.
+    /// Default 1e-4 (ISAM2 uses 1e-3): on Victoria Park (`tether replay … --residual lie
+    /// --wildfire-threshold T`) 1e-3 leaves the replay 1.1 % above the optimum, 1e-4 0.01 %;
+    /// on M3500 1e-4 back-substitutes 768k cliques over the replay against 594k.
     pub wildfire_threshold: f64,
     /// After each update, up to this many more relinearise-and-solve passes (each checks
     /// relinearisation, whatever the skip), stopping early at `convergence_tolerance`.
@@ -71,13 +72,8 @@ pub struct UpdateTiming {
     pub solve: Duration,
 }
 
-impl UpdateTiming {
-    /// The sum of the parts.
-    pub fn total(&self) -> Duration {
-        self.relinearize + self.symbolic + self.factor + self.solve
-    }
-
-    pub(super) fn add(&mut self, other: &UpdateTiming) {
+impl std::ops::AddAssign<&UpdateTiming> for UpdateTiming {
+    fn add_assign(&mut self, other: &UpdateTiming) {
         self.relinearize += other.relinearize;
         self.symbolic += other.symbolic;
         self.factor += other.factor;

@@ -18,10 +18,11 @@ use thiserror::Error;
 use super::Smoother;
 use crate::dataset::{Dataset, Edge, Measurement};
 use crate::factors::{PriorSE2, PriorSE3, ResidualConvention};
-use crate::geometry::{SE2, SE3, so3};
+use crate::geometry::{SE2, SE3};
 use crate::graph::{FactorGraph, Key, Values, Variable};
 use crate::io::{
-    ProblemError, add_edge_factor, initial_values_from_vertices, landmark_from_sighting,
+    ProblemError, SensorOffsets, add_edge_factor, initial_values_from_vertices,
+    landmark_from_sighting, se2_of, se3_of,
 };
 
 /// Why a dataset cannot be replayed.
@@ -53,6 +54,16 @@ pub enum ReplayError {
     /// An edge whose factor cannot be built.
     #[error(transparent)]
     Problem(#[from] ProblemError),
+    /// The smoother refused a step's update.
+    #[error("step {step} (pose {pose}): {source}")]
+    Update {
+        /// The step.
+        step: usize,
+        /// The pose it brings.
+        pose: u64,
+        /// Why the smoother refused it.
+        source: super::SmootherError,
+    },
 }
 
 /// One step of the replay.
@@ -70,15 +81,9 @@ pub struct Replay<'a> {
     convention: ResidualConvention,
     steps: Vec<ReplayStep>,
     file_values: Values,
-    offsets: HashMap<u64, SE3>,
+    offsets: SensorOffsets,
     /// The odometry edge `(k − 1, k)` of each pose `k`.
     odometry: HashMap<u64, usize>,
-}
-
-fn se3_of(p: &[f64; 7]) -> SE3 {
-    let q = so3::quaternion_from_xyzw(p[3], p[4], p[5], p[6])
-        .expect("reader guarantees a non-zero quaternion");
-    SE3::new(q, nalgebra::Vector3::new(p[0], p[1], p[2]))
 }
 
 impl<'a> Replay<'a> {
@@ -131,11 +136,7 @@ impl<'a> Replay<'a> {
             convention,
             steps,
             file_values,
-            offsets: dataset
-                .offsets
-                .iter()
-                .map(|o| (o.id, se3_of(&o.pose)))
-                .collect(),
+            offsets: SensorOffsets::of(dataset),
             odometry,
         })
     }
@@ -153,6 +154,21 @@ impl<'a> Replay<'a> {
     /// Whether there is no step.
     pub fn is_empty(&self) -> bool {
         self.steps.is_empty()
+    }
+
+    /// Streams every step into `smoother`, in order.
+    pub fn stream(&self, smoother: &mut Smoother) -> Result<(), ReplayError> {
+        for (n, step) in self.steps.iter().enumerate() {
+            let (factors, values) = self.step(n, smoother)?;
+            smoother
+                .update(factors, values, &[])
+                .map_err(|source| ReplayError::Update {
+                    step: n,
+                    pose: step.pose,
+                    source,
+                })?;
+        }
+        Ok(())
     }
 
     /// The new factors and values of step `n`, initialised from `smoother`'s current estimate.
@@ -182,7 +198,7 @@ impl<'a> Replay<'a> {
         if !smoother.linearization_point().contains(Key(step.pose)) {
             values.insert(Key(step.pose), pose);
         }
-        let offset_of = |id: u64| self.offsets.get(&id).copied().unwrap_or_else(SE3::identity);
+        let offset_of = |id| self.offsets.get(id);
         for &i in &step.edges {
             let e = &self.dataset.edges[i];
             add_edge_factor(&mut factors, e, self.convention, &offset_of)?;
@@ -206,7 +222,7 @@ impl<'a> Replay<'a> {
             let last = smoother.value(Key(previous))?;
             match (&self.dataset.edges[i].measurement, last) {
                 (Measurement::SE2 { pose: z, .. }, Variable::Pose2(x)) => {
-                    Some(Variable::Pose2(x.compose(&SE2::new(z[0], z[1], z[2]))))
+                    Some(Variable::Pose2(x.compose(&se2_of(z))))
                 }
                 (Measurement::SE3 { pose: z, .. }, Variable::Pose3(x)) => {
                     Some(Variable::Pose3(x.compose(&se3_of(z))))

@@ -326,12 +326,12 @@ impl Smoother {
         let n = self.theta.len() as f64;
         let full = self.fill_baseline > 0.0
             && entries / n > self.options.reorder_fill_ratio * self.fill_baseline;
-        let top: Top = if full {
+        let mut top: Top = if full {
             self.tree.whole()
         } else {
             self.tree.mark_top(&affected, &relinearized)
         };
-        let mut variables = top.variables.clone();
+        let mut variables = std::mem::take(&mut top.variables);
         variables.extend(
             (0..self.theta.len())
                 .rev()
@@ -408,7 +408,7 @@ impl Smoother {
             &layout,
         );
         timing.solve = clock.elapsed();
-        report.timing.add(&timing);
+        report.timing += &timing;
         Ok(())
     }
 

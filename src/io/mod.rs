@@ -32,6 +32,7 @@ pub use problem::{
     initial_values_from_vertices, landmark_from_sighting, objectives,
     place_landmarks_at_first_sightings,
 };
+pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
 pub use reader::{load, parse};
 pub use run_file::{load_run, run_to_dataset, save_run, validate_run};
 pub use svg::{Chart, SvgPlot, write_chart, write_svg};

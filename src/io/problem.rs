@@ -65,11 +65,13 @@ pub enum ProblemError {
     Evaluation(crate::graph::FactorError),
 }
 
-fn se2_of(p: &[f64; 3]) -> SE2 {
+/// An SE(2) pose from a file's `x y θ`.
+pub(crate) fn se2_of(p: &[f64; 3]) -> SE2 {
     SE2::new(p[0], p[1], p[2])
 }
 
-fn se3_of(p: &[f64; 7]) -> SE3 {
+/// An SE(3) pose from a file's `x y z qx qy qz qw`.
+pub(crate) fn se3_of(p: &[f64; 7]) -> SE3 {
     // The reader rejected zero-norm quaternions.
     let q = so3::quaternion_from_xyzw(p[3], p[4], p[5], p[6])
         .expect("reader guarantees a non-zero quaternion");
@@ -100,13 +102,8 @@ pub fn build_problem(
     let mut relative_poses = Vec::with_capacity(dataset.edges.len());
     let mut edge_factors = Vec::with_capacity(dataset.edges.len());
     let mut loop_closures = Vec::new();
-    let offsets: HashMap<u64, SE3> = dataset
-        .offsets
-        .iter()
-        .map(|o| (o.id, se3_of(&o.pose)))
-        .collect();
-    // The reader checked that every referenced offset is defined.
-    let offset_of = |id: u64| offsets.get(&id).copied().unwrap_or_else(SE3::identity);
+    let offsets = SensorOffsets::of(dataset);
+    let offset_of = |id| offsets.get(id);
     for e in &dataset.edges {
         let (id, relative) = add_edge_factor(&mut graph, e, convention, &offset_of)?;
         relative_poses.extend(relative);
@@ -125,7 +122,7 @@ pub fn build_problem(
     } else {
         initial_values_from_vertices(dataset)
     };
-    initialise_landmarks(dataset, &offset_of, &mut values);
+    place_landmarks(dataset, &offset_of, &mut values, Placement::WithoutValue);
     Ok(Problem {
         graph,
         values,
@@ -248,41 +245,64 @@ pub fn add_edge_factor(
     Ok((id, relative))
 }
 
+/// The sensor offsets (`PARAMS_SE3OFFSET`) of a dataset by id.
+pub(crate) struct SensorOffsets(HashMap<u64, SE3>);
+
+impl SensorOffsets {
+    pub(crate) fn of(dataset: &Dataset) -> Self {
+        Self(
+            dataset
+                .offsets
+                .iter()
+                .map(|o| (o.id, se3_of(&o.pose)))
+                .collect(),
+        )
+    }
+
+    /// Offset `id` (the identity if undefined: the reader checked that every referenced
+    /// offset is defined).
+    pub(crate) fn get(&self, id: u64) -> SE3 {
+        self.0.get(&id).copied().unwrap_or_else(SE3::identity)
+    }
+}
+
 /// Places every landmark of `dataset` at its first sighting ([`landmark_from_sighting`]) from
 /// the poses in `values` — after an initialiser has moved the poses, so that the landmarks
-/// move with them. Landmarks whose first sighting cannot place them keep their values.
+/// move with them. Landmarks no sighting can place keep their values.
 pub fn place_landmarks_at_first_sightings(dataset: &Dataset, values: &mut Values) {
-    let offsets: HashMap<u64, SE3> = dataset
-        .offsets
-        .iter()
-        .map(|o| (o.id, se3_of(&o.pose)))
-        .collect();
-    let offset_of = |id: u64| offsets.get(&id).copied().unwrap_or_else(SE3::identity);
+    let offsets = SensorOffsets::of(dataset);
+    place_landmarks(dataset, &|id| offsets.get(id), values, Placement::All);
+}
+
+/// Which landmarks [`place_landmarks`] places.
+#[derive(Clone, Copy, PartialEq)]
+enum Placement {
+    /// Those without a value.
+    WithoutValue,
+    /// All of them (replacing their values).
+    All,
+}
+
+/// Places landmarks at the first sighting that can place them, from the poses in `values`.
+fn place_landmarks(
+    dataset: &Dataset,
+    offset_of: &dyn Fn(u64) -> SE3,
+    values: &mut Values,
+    which: Placement,
+) {
     let mut placed = std::collections::HashSet::new();
     for e in dataset.edges.iter().filter(|e| e.measurement.is_landmark()) {
-        if !placed.insert(e.to) {
+        if placed.contains(&e.to)
+            || (which == Placement::WithoutValue && values.contains(Key(e.to)))
+        {
             continue;
         }
         let Some(pose) = values.get(Key(e.from)).copied() else {
             continue;
         };
-        if let Some(l) = landmark_from_sighting(e, &pose, &offset_of) {
+        if let Some(l) = landmark_from_sighting(e, &pose, offset_of) {
             values.insert(Key(e.to), l);
-        }
-    }
-}
-
-/// Landmarks without a value start at their first sighting ([`landmark_from_sighting`]).
-fn initialise_landmarks(dataset: &Dataset, offset_of: &dyn Fn(u64) -> SE3, values: &mut Values) {
-    for e in &dataset.edges {
-        if values.contains(Key(e.to)) {
-            continue;
-        }
-        let Some(pose) = values.get(Key(e.from)) else {
-            continue;
-        };
-        if let Some(l) = landmark_from_sighting(e, pose, offset_of) {
-            values.insert(Key(e.to), l);
+            placed.insert(e.to);
         }
     }
 }

@@ -110,10 +110,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         relinearized += report.variables_relinearized;
         solved += report.cliques_solved;
-        split.relinearize += report.timing.relinearize;
-        split.symbolic += report.timing.symbolic;
-        split.factor += report.timing.factor;
-        split.solve += report.timing.solve;
+        split += &report.timing;
         columns += report.columns_refactored;
         full += usize::from(report.full_reorder);
         if (n + 1) % progress_every == 0 || n + 1 == replay.len() {
