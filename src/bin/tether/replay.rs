@@ -125,12 +125,14 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         }
     }
     let t0 = Instant::now();
-    for _ in 0..args.extra_updates {
-        let _ = smoother.update(
-            tether::graph::FactorGraph::new(),
-            tether::graph::Values::new(),
-            &[],
-        );
+    for k in 0..args.extra_updates {
+        smoother
+            .update(
+                tether::graph::FactorGraph::new(),
+                tether::graph::Values::new(),
+                &[],
+            )
+            .map_err(|e| at(&format!("extra update {}: {e}", k + 1)))?;
     }
     let extra_s = t0.elapsed().as_secs_f64();
     let estimate = smoother.estimate();
