@@ -1,10 +1,16 @@
-//! Accuracy and consistency: ATE and RPE after SE(2) alignment, landmark RMSE, NEES/NIS with
+//! Accuracy and consistency: ATE and RPE after SE(2) alignment (by index for simulated runs,
+//! by timestamp with SE(2)/SE(3)/Sim(3) alignment in [`trajectory_errors`]), landmark RMSE, NEES/NIS with
 //! chi-square bounds.
 #![warn(missing_docs)]
 
 mod chi_square;
+mod trajectory;
 
 pub use chi_square::{chi_square_cdf, chi_square_quantile, ln_gamma, regularized_lower_gamma};
+pub use trajectory::{
+    Alignment, Similarity, StampedPose, TrajectoryErrors, associate, default_alignment, map_rmse,
+    planar_pose, trajectory_errors, umeyama,
+};
 
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};

@@ -15,7 +15,7 @@ use super::seif::{Seif, SeifOptions};
 use crate::geometry::SE2;
 use crate::models::{
     OdometryMotion, OdometryNoise, RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoise,
-    odometry_motion, state_noise, velocity_motion,
+    VelocityNoiseDensity, odometry_motion, state_noise, velocity_motion,
 };
 use crate::sim::SimRun;
 
@@ -27,6 +27,11 @@ pub enum Motion {
         control: VelocityControl,
         noise: VelocityNoise,
         floor: f64,
+    },
+    /// Velocity command with noise densities, `R = V (M₁/Δt) Vᵀ + σ² Δt I` (recorded logs).
+    VelocityDensity {
+        control: VelocityControl,
+        noise: VelocityNoiseDensity,
     },
     /// Odometry reading with `R = V M Vᵀ + floor² I`.
     Odometry {
@@ -47,6 +52,10 @@ impl Motion {
             } => {
                 let (next, g, v) = velocity_motion(x, control);
                 (next, g, state_noise(&v, &noise.covariance(control), *floor))
+            }
+            Motion::VelocityDensity { control, noise } => {
+                let (next, g, v) = velocity_motion(x, control);
+                (next, g, noise.state_noise(&v, control))
             }
             Motion::Odometry {
                 reading,

@@ -10,7 +10,10 @@ mod atomic;
 mod course_log;
 
 mod error;
+mod estimates;
 mod incremental;
+mod log;
+mod log_steps;
 mod outliers;
 mod problem;
 mod reader;
@@ -25,7 +28,18 @@ pub use crate::dataset::{
 pub use atomic::{write_atomically, write_json};
 pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
 pub use error::LoadError;
+pub use estimates::{
+    MapFile, MapRecord, load_map, load_tum, parse_tum, tum_text, write_map, write_tum,
+};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
+pub use log::{
+    ControlRecords, LOG_HEADER, Log, TimedControl, TimedPose, TimedSighting, arc_between, is_log,
+    load_log, log_text, parse_log, write_log,
+};
+pub use log_steps::{
+    DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogGraph, LogGraphOptions, LogStep, log_steps,
+    log_to_graph,
+};
 pub use outliers::add_false_loop_closures;
 pub use problem::{
     Objectives, Problem, ProblemError, add_edge_factor, build_problem,
@@ -34,6 +48,6 @@ pub use problem::{
 };
 pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
 pub use reader::{load, parse};
-pub use run_file::{load_run, run_to_dataset, save_run, validate_run};
+pub use run_file::{load_run, run_to_dataset, run_to_log, save_run, validate_run};
 pub use svg::{Chart, SvgPlot, write_chart, write_svg};
 pub use writer::{SaveGraphError, graph_dataset, save, save_graph, write_dataset};

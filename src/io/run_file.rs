@@ -186,3 +186,84 @@ pub fn run_to_dataset(run: &SimRun) -> Dataset {
         fixed: vec![0],
     }
 }
+
+/// The run as a timestamped log ([`super::Log`]): step `k`'s command at `k·dt`, its sightings
+/// at `(k+1)·dt` (with the landmark ids; clutter as `?`), the true poses at `k·dt`, the true
+/// landmarks, the per-step noise as densities, and a stop at the end. With `rate`, the
+/// commands are written as a logger sampling at `rate` Hz would (record `j` at `j/rate`
+/// carries the command in force then), so that the same run can be sliced differently.
+pub fn run_to_log(run: &SimRun, rate: Option<f64>) -> super::Log {
+    use super::log::{ControlRecords, Log, TimedControl, TimedPose, TimedSighting};
+    let c = &run.config;
+    let dt = c.dt;
+    let end = run.steps.len() as f64 * dt;
+    let mut controls: Vec<TimedControl> = match rate {
+        None => run
+            .steps
+            .iter()
+            .enumerate()
+            .map(|(k, s)| TimedControl {
+                t: k as f64 * dt,
+                v: s.control.v,
+                omega: s.control.omega,
+            })
+            .collect(),
+        Some(rate) => (0..)
+            .map(|j| j as f64 / rate)
+            .take_while(|&t| t < end)
+            .map(|t| {
+                let k = ((t / dt + 1e-9).floor() as usize).min(run.steps.len() - 1);
+                let u = run.steps[k].control;
+                TimedControl {
+                    t,
+                    v: u.v,
+                    omega: u.omega,
+                }
+            })
+            .collect(),
+    };
+    controls.push(TimedControl {
+        t: end,
+        v: 0.0,
+        omega: 0.0,
+    });
+    let sightings = run
+        .steps
+        .iter()
+        .enumerate()
+        .flat_map(|(k, s)| {
+            let t = (k + 1) as f64 * dt;
+            s.sightings.iter().map(move |x| TimedSighting {
+                t,
+                landmark: x.landmark.map(|id| id as u64),
+                z: x.z,
+            })
+        })
+        .collect();
+    Log {
+        motion_noise: Some(crate::models::VelocityNoiseDensity::from_per_step(
+            &c.motion_noise,
+            c.motion_floor,
+            dt,
+        )),
+        measurement_noise: Some(c.measurement_noise),
+        start: Some(run.true_poses[0]),
+        controls: ControlRecords::Velocity(controls),
+        sightings,
+        truth: run
+            .true_poses
+            .iter()
+            .enumerate()
+            .map(|(k, p)| TimedPose {
+                t: k as f64 * dt,
+                pose: *p,
+            })
+            .collect(),
+        landmarks: run
+            .landmarks
+            .iter()
+            .enumerate()
+            .map(|(id, p)| (id as u64, *p))
+            .collect(),
+    }
+}

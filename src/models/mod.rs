@@ -15,5 +15,5 @@ pub use measurement::{
 };
 pub use motion::{
     DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise,
-    differential_drive, odometry_motion, state_noise, velocity_motion,
+    VelocityNoiseDensity, differential_drive, odometry_motion, state_noise, velocity_motion,
 };

@@ -34,6 +34,43 @@ impl VelocityNoise {
     }
 }
 
+/// Velocity noise as white-noise densities, so that the answer does not depend on how time is
+/// sliced: over a step of `Δt` seconds the average control's covariance is `M₁ / Δt` (with `M₁`
+/// from [`VelocityNoise::covariance`] with these `α`, the variance of a one-second average) and
+/// the floor adds `σ² Δt I`. Since the control Jacobian `V` is proportional to `Δt`,
+/// `R = V (M₁/Δt) Vᵀ + σ² Δt I` grows linearly with `Δt`: k steps of `Δt/k` add up to one of `Δt`.
+///
+/// Units: `α₁`, `α₃` in √s, `α₂`, `α₄` in m·√s/rad and √s, `σ` in m/√s (and rad/√s).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VelocityNoiseDensity {
+    /// `α₁..α₄` of the one-second covariance `M₁`.
+    pub alpha: [f64; 4],
+    /// The floor density `σ`.
+    pub floor: f64,
+}
+
+impl VelocityNoiseDensity {
+    /// The densities equivalent to per-step noise `noise` with floor `floor` at steps of `dt`:
+    /// `α √dt` and `σ / √dt`.
+    pub fn from_per_step(noise: &VelocityNoise, floor: f64, dt: f64) -> Self {
+        let s = dt.sqrt();
+        VelocityNoiseDensity {
+            alpha: noise.alpha.map(|a| a * s),
+            floor: floor / s,
+        }
+    }
+
+    /// `R = V (M₁/Δt) Vᵀ + σ² Δt I` for control `u` with control Jacobian `v`.
+    /// A step of zero duration has no noise.
+    pub fn state_noise(&self, v: &Matrix3x2<f64>, u: &VelocityControl) -> Matrix3<f64> {
+        if u.dt <= 0.0 {
+            return Matrix3::zeros();
+        }
+        let m = VelocityNoise { alpha: self.alpha }.covariance(u) / u.dt;
+        state_noise(v, &m, self.floor * u.dt.sqrt())
+    }
+}
+
 /// Motion noise in state space, `R = V M Vᵀ + σ² I`: the control noise `M` mapped through the
 /// control Jacobian `V`, plus an isotropic floor `σ` that keeps `R` positive definite.
 pub fn state_noise<const C: usize>(

@@ -7,22 +7,12 @@ use std::time::Instant;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 
-use tether::eval::{
-    Accuracy, accuracy, align_se2, average_chi_square_band, median_and_max, pose_nees_series,
-};
 use tether::factors::ResidualConvention;
-use tether::filter::{
-    AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
-    SeifOptions, run_ekf_steps, run_seif_steps, simulated_steps,
-};
-use tether::geometry::SE2;
 use tether::init::{Initialisation, chordal_initialisation, odometry_initialisation};
 use tether::io::{self, Format, InformationPolicy, LoadOptions, Objectives};
 use tether::linear::Elimination;
-use tether::models::{OdometryNoise, RangeBearingNoise};
 use tether::sim::{
-    LandmarkLayout, PoseGraphWorld, SimConfig, SimRun, TrajectoryShape, generate_pose_graph,
-    simulate,
+    LandmarkLayout, PoseGraphWorld, SimConfig, TrajectoryShape, generate_pose_graph, simulate,
 };
 use tether::solve::{Algorithm, NonFinitePolicy, Options, StopReason, Summary, optimize_with};
 
@@ -35,6 +25,7 @@ macro_rules! say {
 }
 
 mod compare;
+mod filter;
 mod linearize;
 mod replay;
 mod robust;
@@ -88,7 +79,8 @@ enum Command {
         #[arg(long, value_enum)]
         format: Option<Format>,
     },
-    /// Simulate a landmark-SLAM run (seeded) and write it as JSON (.json) or as a g2o graph (.g2o).
+    /// Simulate a landmark-SLAM run (seeded) and write it as JSON (.json), as a tether log
+    /// (.log) or as a g2o graph (.g2o).
     Simulate {
         #[arg(long, default_value_t = 50)]
         landmarks: usize,
@@ -109,29 +101,16 @@ enum Command {
         /// Radius of the loop / figure-eight, size of the lawn-mower field (m).
         #[arg(long, default_value_t = 10.0)]
         size: f64,
+        /// A .log output: write the commands as a logger sampling at this rate (Hz) would
+        /// (default: one record per simulated step).
+        #[arg(long)]
+        log_rate: Option<f64>,
         #[arg(short, long)]
         output: PathBuf,
     },
-    /// Run an online SLAM filter over a simulated run (.json) or a SLAM-course log (sensor_data.dat).
-    Filter {
-        #[arg(value_enum)]
-        method: FilterMethod,
-        input: PathBuf,
-        /// Landmark ground truth for a course log (world.dat).
-        #[arg(long)]
-        world: Option<PathBuf>,
-        /// Associate sightings by maximum likelihood instead of using the given landmark ids.
-        #[arg(long)]
-        unknown_correspondences: bool,
-        #[arg(long)]
-        report: Option<PathBuf>,
-        /// Draw the estimate, the truth and 95 % landmark ellipses.
-        #[arg(long)]
-        plot: Option<PathBuf>,
-        /// SEIF: the largest number of active landmarks.
-        #[arg(long, default_value_t = 8)]
-        active: usize,
-    },
+    /// Run an online SLAM filter over a simulated run (.json), a tether log or a SLAM-course
+    /// log (sensor_data.dat); evaluate against the input's ground truth; export the estimate.
+    Filter(filter::FilterArgs),
     /// EKF-SLAM, SEIF and GraphSLAM on the same simulated run: accuracy, consistency, time, memory.
     Compare(compare::CompareArgs),
     /// Generate a synthetic pose graph with a seeded random generator.
@@ -204,23 +183,6 @@ struct OptimizeArgs {
     /// it with a warning and go on.
     #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
     non_finite: NonFinitePolicy,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum FilterMethod {
-    /// EKF-SLAM (Probabilistic Robotics ch. 10).
-    Ekf,
-    /// SEIF, the sparse extended information filter (ch. 12), with a bounded active set.
-    Seif,
-}
-
-impl FilterMethod {
-    fn label(self) -> &'static str {
-        match self {
-            FilterMethod::Ekf => "EKF-SLAM",
-            FilterMethod::Seif => "SEIF",
-        }
-    }
 }
 
 #[derive(Serialize)]
@@ -726,17 +688,26 @@ fn run_generate(
     Ok(())
 }
 
-fn run_simulate(config: &SimConfig, output: &Path) -> Result<(), String> {
+fn run_simulate(config: &SimConfig, log_rate: Option<f64>, output: &Path) -> Result<(), String> {
     if !(0.0..=1.0).contains(&config.clutter)
         || !(0.0..=1.0).contains(&config.detection_probability)
     {
         return Err("--clutter and --detection must lie in [0, 1]".into());
     }
+    if let Some(rate) = log_rate.filter(|r| !(r.is_finite() && *r > 0.0)) {
+        return Err(format!(
+            "--log-rate: expected a positive rate in Hz, found {rate}"
+        ));
+    }
     let run = simulate(config);
-    let write = if output.extension().and_then(|e| e.to_str()) == Some("g2o") {
-        io::save(output, &io::run_to_dataset(&run), None, Format::G2o)
-    } else {
-        io::save_run(output, &run)
+    let extension = output.extension().and_then(|e| e.to_str());
+    if log_rate.is_some() && extension != Some("log") {
+        return Err("--log-rate applies to a .log output".into());
+    }
+    let write = match extension {
+        Some("g2o") => io::save(output, &io::run_to_dataset(&run), None, Format::G2o),
+        Some("log") => io::write_log(output, &io::run_to_log(&run, log_rate)),
+        _ => io::save_run(output, &run),
     };
     write.map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
     let sightings: usize = run.steps.iter().map(|s| s.sightings.len()).sum();
@@ -753,266 +724,6 @@ fn run_simulate(config: &SimConfig, output: &Path) -> Result<(), String> {
         run.steps.len(),
         config.seed
     );
-    Ok(())
-}
-
-/// Noise assumed for the SLAM-course log (its robot is not documented): odometry α and floor,
-/// and range-bearing noise.
-const COURSE_ODOMETRY_NOISE: OdometryNoise = OdometryNoise {
-    alpha: [0.05, 0.01, 0.01, 0.05],
-};
-const COURSE_MOTION_FLOOR: f64 = 0.02;
-const COURSE_MEASUREMENT_NOISE: RangeBearingNoise = RangeBearingNoise {
-    sigma_range: 0.1,
-    sigma_bearing: 0.05,
-};
-
-#[derive(Serialize)]
-struct FilterReport {
-    input: String,
-    method: &'static str,
-    correspondences: &'static str,
-    steps: usize,
-    accuracy: Option<Accuracy>,
-    /// Time-averaged robot-pose NEES and its 95 % band (simulated runs).
-    average_nees: Option<f64>,
-    nees_band: Option<(f64, f64)>,
-    /// Landmark RMSE against world.dat after aligning the map (course logs).
-    world_landmark_rmse: Option<f64>,
-    associations: AssociationStats,
-    precision: f64,
-    recall: f64,
-    median_step_s: f64,
-    max_step_s: f64,
-    total_s: f64,
-}
-
-fn run_filter(
-    method: FilterMethod,
-    active: usize,
-    input: &Path,
-    world: Option<&Path>,
-    unknown: bool,
-    report_path: Option<&Path>,
-    plot_path: Option<&Path>,
-) -> Result<(), String> {
-    let is_json = input.extension().and_then(|e| e.to_str()) == Some("json");
-    let (run, steps, noise): (Option<SimRun>, Vec<FilterStep>, RangeBearingNoise) = if is_json {
-        let run = io::load_run(input).map_err(|e| e.to_string())?;
-        let steps = simulated_steps(&run);
-        let noise = run.config.measurement_noise;
-        (Some(run), steps, noise)
-    } else {
-        let (log, warnings) = io::load_course_log(input).map_err(|e| e.to_string())?;
-        for w in warnings {
-            eprintln!("warning: {w}");
-        }
-        let steps = log
-            .into_iter()
-            .map(|s| FilterStep {
-                motion: Motion::Odometry {
-                    reading: s.odometry,
-                    noise: COURSE_ODOMETRY_NOISE,
-                    floor: COURSE_MOTION_FLOOR,
-                },
-                sightings: s
-                    .sightings
-                    .into_iter()
-                    .map(|(id, z)| (Some(id), z))
-                    .collect(),
-            })
-            .collect();
-        (None, steps, COURSE_MEASUREMENT_NOISE)
-    };
-    let correspondence = if unknown {
-        // A course log does not state its sensor: take its longest sighting and all-round view.
-        let longest = steps
-            .iter()
-            .flat_map(|s| &s.sightings)
-            .map(|(_, z)| z.range)
-            .fold(0.0, f64::max);
-        let (max_range, field_of_view) =
-            run.as_ref().map_or((longest, std::f64::consts::TAU), |r| {
-                (r.config.max_range, r.config.field_of_view)
-            });
-        Correspondence::MaximumLikelihood(AssociationOptions {
-            max_range,
-            field_of_view,
-            ..AssociationOptions::default()
-        })
-    } else {
-        Correspondence::Known
-    };
-    let start = Instant::now();
-    let initial = run.as_ref().map_or_else(SE2::identity, |r| r.true_poses[0]);
-    let trace: FilterTrace = match method {
-        FilterMethod::Ekf => run_ekf_steps(&initial, noise, correspondence, &steps),
-        FilterMethod::Seif => {
-            let options = SeifOptions {
-                correspondence,
-                active_landmarks: Some(active),
-                ..SeifOptions::default()
-            };
-            run_seif_steps(&initial, noise, options, &steps)
-        }
-    };
-    let name = method.label();
-    let total_s = start.elapsed().as_secs_f64();
-    let mapped: Vec<(usize, nalgebra::Vector2<f64>)> = trace
-        .landmarks
-        .iter()
-        .filter_map(|(t, m, _)| t.map(|t| (t, *m)))
-        .collect();
-    let (median, max) = median_and_max(&trace.step_times);
-    let label = if unknown {
-        "unknown (maximum likelihood)"
-    } else {
-        "known"
-    };
-    say!(
-        "{name}, {label} correspondences, {} steps: {} landmarks mapped",
-        steps.len(),
-        trace.landmarks.len()
-    );
-    let (mut acc, mut nees, mut band, mut world_rmse) = (None, None, None, None);
-    if let Some(run) = &run {
-        let a = accuracy(&trace.poses, &run.true_poses, &mapped, &run.landmarks);
-        let values = pose_nees_series(&trace.poses, &trace.pose_covariances, &run.true_poses);
-        let avg = values.iter().sum::<f64>() / values.len().max(1) as f64;
-        let b = average_chi_square_band(3.0, values.len().max(1));
-        say!(
-            "pose     ATE {:.4} m, RPE {:.4} m / {:.5} rad, final position error {:.4} m",
-            a.ate,
-            a.rpe_translation,
-            a.rpe_rotation,
-            a.final_position_error
-        );
-        say!(
-            "map      landmark RMSE {:.4} m over {} estimates of {} of the {} true landmarks",
-            a.landmark_rmse,
-            a.landmarks_mapped,
-            a.distinct_landmarks_mapped,
-            run.landmarks.len()
-        );
-        say!(
-            "NEES     robot pose, time average {avg:.3} (95 % band for {} independent steps [{:.3}, {:.3}])",
-            values.len(),
-            b.0,
-            b.1
-        );
-        let nis = trace.nis.iter().sum::<f64>() / trace.nis.len().max(1) as f64;
-        let nb = average_chi_square_band(2.0, trace.nis.len().max(1));
-        say!(
-            "NIS      average over {} corrections {nis:.3} (95 % band [{:.3}, {:.3}])",
-            trace.nis.len(),
-            nb.0,
-            nb.1
-        );
-        (acc, nees, band) = (Some(a), Some(avg), Some(b));
-    }
-    if let Some(world) = world {
-        let truth = io::load_world(world).map_err(|e| e.to_string())?;
-        let pairs: Vec<(nalgebra::Vector2<f64>, nalgebra::Vector2<f64>)> = mapped
-            .iter()
-            .filter_map(|(id, m)| {
-                truth
-                    .iter()
-                    .find(|(t, _)| t == id)
-                    .map(|(_, p)| (*m, nalgebra::Vector2::new(p[0], p[1])))
-            })
-            .collect();
-        let (est, gt): (Vec<_>, Vec<_>) = pairs.iter().copied().unzip();
-        let t = align_se2(&est, &gt);
-        let rmse = (pairs
-            .iter()
-            .map(|(m, p)| (t.act(m) - p).norm_squared())
-            .sum::<f64>()
-            / pairs.len().max(1) as f64)
-            .sqrt();
-        say!(
-            "map      landmark RMSE against {} after alignment: {rmse:.4} m over {} of {} landmarks",
-            world.display(),
-            pairs.len(),
-            truth.len()
-        );
-        world_rmse = Some(rmse);
-    }
-    let s = trace.stats;
-    if unknown {
-        say!(
-            "assoc    precision {:.4}, recall {:.4} ({} sightings, {} clutter, {} associated clutter, {} landmarks created, {} removed)",
-            s.precision(),
-            s.recall(),
-            s.real_sightings + s.clutter_sightings,
-            s.clutter_sightings,
-            s.clutter_associated,
-            s.landmarks_created,
-            s.landmarks_removed
-        );
-    }
-    say!(
-        "time     {total_s:.3} s in all, per step median {:.1} µs, max {:.1} µs",
-        median * 1e6,
-        max * 1e6
-    );
-    if let Some(path) = plot_path {
-        let mut plot = io::SvgPlot {
-            title: format!("{name} ({label} correspondences): {}", input.display()),
-            ..Default::default()
-        };
-        if let Some(run) = &run {
-            plot.paths.push((
-                "true path".into(),
-                "#999999".into(),
-                run.true_poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
-            ));
-            plot.points.push((
-                "true landmarks".into(),
-                "#000000".into(),
-                run.landmarks.clone(),
-            ));
-        }
-        plot.paths.push((
-            format!("{name} path"),
-            "#1f77b4".into(),
-            trace.poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
-        ));
-        plot.points.push((
-            format!("{name} landmarks"),
-            "#d62728".into(),
-            trace.landmarks.iter().map(|(_, m, _)| [m.x, m.y]).collect(),
-        ));
-        plot.ellipses = trace
-            .landmarks
-            .iter()
-            .map(|(_, m, c)| ([m.x, m.y], *c, "#d62728".to_string()))
-            .collect();
-        io::write_svg(path, &plot).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
-        say!("wrote {}", path.display());
-    }
-    if let Some(path) = report_path {
-        let report = FilterReport {
-            input: input.display().to_string(),
-            method: match method {
-                FilterMethod::Ekf => "ekf",
-                FilterMethod::Seif => "seif",
-            },
-            correspondences: if unknown { "unknown" } else { "known" },
-            steps: steps.len(),
-            accuracy: acc,
-            average_nees: nees,
-            nees_band: band,
-            world_landmark_rmse: world_rmse,
-            associations: s,
-            precision: s.precision(),
-            recall: s.recall(),
-            median_step_s: median,
-            max_step_s: max,
-            total_s,
-        };
-        io::write_json(path, &report)
-            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
-    }
     Ok(())
 }
 
@@ -1055,6 +766,7 @@ fn main() -> ExitCode {
             clutter,
             detection,
             size,
+            log_rate,
             output,
         } => {
             let config = SimConfig {
@@ -1068,25 +780,9 @@ fn main() -> ExitCode {
                 size: *size,
                 ..SimConfig::default()
             };
-            run_simulate(&config, output)
+            run_simulate(&config, *log_rate, output)
         }
-        Command::Filter {
-            method,
-            input,
-            world,
-            unknown_correspondences,
-            report,
-            plot,
-            active,
-        } => run_filter(
-            *method,
-            *active,
-            input,
-            world.as_deref(),
-            *unknown_correspondences,
-            report.as_deref(),
-            plot.as_deref(),
-        ),
+        Command::Filter(args) => filter::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

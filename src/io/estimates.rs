@@ -1,0 +1,201 @@
+//! Estimates out and ground truth in: trajectories in the TUM format (`t x y z qx qy qz qw`,
+//! what evo reads) and landmark maps as JSON (`{"landmarks": [{id, position, covariance,
+//! label}]}`); ground-truth maps are also read from tether logs (`landmark` records) and from
+//! `id x y …` text (the SLAM course's `world.dat`, MRCLAM's `Landmark_Groundtruth.dat`).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::atomic::{write_atomically, write_json};
+use super::error::LoadError;
+use super::log::{is_log, parse_log};
+use crate::eval::StampedPose;
+use crate::geometry::SE3;
+
+fn read(path: &Path) -> Result<String, LoadError> {
+    std::fs::read_to_string(path).map_err(|source| LoadError::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// The TUM text of a trajectory: one `t x y z qx qy qz qw` line per pose.
+pub fn tum_text(trajectory: &[StampedPose]) -> String {
+    let mut s = String::from("# timestamp tx ty tz qx qy qz qw\n");
+    for p in trajectory {
+        let (t, q) = (&p.pose.translation, p.pose.rotation.quaternion());
+        writeln!(
+            s,
+            "{} {} {} {} {} {} {} {}",
+            p.t, t.x, t.y, t.z, q.i, q.j, q.k, q.w
+        )
+        .expect("writing to a String");
+    }
+    s
+}
+
+/// Writes a trajectory in the TUM format, atomically.
+pub fn write_tum(path: &Path, trajectory: &[StampedPose]) -> std::io::Result<()> {
+    let text = tum_text(trajectory);
+    write_atomically(path, |w| w.write_all(text.as_bytes()))
+}
+
+/// Reads a TUM trajectory: `#` comments and blank lines skipped; every other line has eight
+/// finite numbers, a non-zero quaternion, and a timestamp after the previous one.
+pub fn load_tum(path: &Path) -> Result<Vec<StampedPose>, LoadError> {
+    parse_tum(&read(path)?, path)
+}
+
+/// Parses TUM text; `path` names the file in errors.
+pub fn parse_tum(text: &str, path: &Path) -> Result<Vec<StampedPose>, LoadError> {
+    let mut out: Vec<StampedPose> = Vec::new();
+    for (idx, raw) in text.lines().enumerate() {
+        let content = raw.trim();
+        if content.is_empty() || content.starts_with('#') {
+            continue;
+        }
+        let err = |message: String| LoadError::Parse {
+            path: path.to_owned(),
+            line: idx + 1,
+            column: 1,
+            message,
+        };
+        let fields: Vec<&str> = content.split_ascii_whitespace().collect();
+        if fields.len() != 8 {
+            return Err(err(format!(
+                "expected 8 values (timestamp tx ty tz qx qy qz qw), found {}",
+                fields.len()
+            )));
+        }
+        let mut v = [0.0; 8];
+        for (k, f) in fields.iter().enumerate() {
+            v[k] = f
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| err(format!("expected a finite number, found `{f}`")))?;
+        }
+        let q = Quaternion::new(v[7], v[4], v[5], v[6]);
+        if q.norm() < 1e-9 {
+            return Err(err("expected a non-zero quaternion".into()));
+        }
+        if let Some(prev) = out.last().filter(|p| v[0] <= p.t) {
+            return Err(err(format!(
+                "timestamps must increase: {} after {}",
+                v[0], prev.t
+            )));
+        }
+        out.push(StampedPose {
+            t: v[0],
+            pose: SE3::new(
+                UnitQuaternion::from_quaternion(q),
+                Vector3::new(v[1], v[2], v[3]),
+            ),
+        });
+    }
+    Ok(out)
+}
+
+/// One landmark of an exported map.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapRecord {
+    /// The estimator's id: the log's landmark id with known correspondences.
+    pub id: u64,
+    /// `[x, y]` (or `[x, y, z]`).
+    pub position: Vec<f64>,
+    /// The marginal covariance, row by row, when the estimator has it.
+    pub covariance: Option<Vec<Vec<f64>>>,
+    /// The log's landmark id that the sightings associated with this landmark carry most
+    /// often (unknown correspondences), when the log labels them.
+    pub label: Option<u64>,
+}
+
+/// An exported landmark map.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MapFile {
+    pub landmarks: Vec<MapRecord>,
+}
+
+/// Writes a map as JSON, atomically.
+pub fn write_map(path: &Path, map: &MapFile) -> std::io::Result<()> {
+    write_json(path, map)
+}
+
+/// Reads a landmark map as `id → position` (z = 0 for planar maps): a JSON [`MapFile`]
+/// (matched by `label` when it has one, else by `id`), a tether log's `landmark` records, or
+/// text lines `id x y …` (further columns, such as MRCLAM's standard deviations, are
+/// ignored; `#` comments skipped).
+pub fn load_map(path: &Path) -> Result<BTreeMap<u64, Vector3<f64>>, LoadError> {
+    let text = read(path)?;
+    let point = |p: &[f64]| Vector3::new(p[0], p[1], p.get(2).copied().unwrap_or(0.0));
+    let mut out = BTreeMap::new();
+    if is_log(&text) {
+        for (id, p) in parse_log(&text, path)?.landmarks {
+            out.insert(id, point(&p));
+        }
+    } else if text.trim_start().starts_with('{') {
+        let map: MapFile = serde_json::from_str(&text).map_err(|e| LoadError::Parse {
+            path: path.to_owned(),
+            line: e.line(),
+            column: e.column(),
+            message: format!("expected a tether map (JSON with a `landmarks` list): {e}"),
+        })?;
+        for r in map.landmarks {
+            if !(2..=3).contains(&r.position.len()) {
+                return Err(LoadError::Invalid {
+                    path: path.to_owned(),
+                    message: format!(
+                        "landmark {}: expected a position of 2 or 3 numbers, found {}",
+                        r.id,
+                        r.position.len()
+                    ),
+                });
+            }
+            let id = r.label.unwrap_or(r.id);
+            if out.insert(id, point(&r.position)).is_some() {
+                return Err(LoadError::Invalid {
+                    path: path.to_owned(),
+                    message: format!("landmark {id} appears twice"),
+                });
+            }
+        }
+    } else {
+        for (idx, raw) in text.lines().enumerate() {
+            let content = raw.split('#').next().unwrap_or("").trim();
+            if content.is_empty() {
+                continue;
+            }
+            let err = |message: String| LoadError::Parse {
+                path: path.to_owned(),
+                line: idx + 1,
+                column: 1,
+                message,
+            };
+            let f: Vec<&str> = content.split_ascii_whitespace().collect();
+            if f.len() < 3 {
+                return Err(err(format!("expected `id x y`, found {} fields", f.len())));
+            }
+            let id = f[0]
+                .parse::<u64>()
+                .map_err(|_| err(format!("expected a landmark id, found `{}`", f[0])))?;
+            let mut p = [0.0; 2];
+            for k in 0..2 {
+                p[k] = f[1 + k]
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| {
+                        err(format!("expected a finite number, found `{}`", f[1 + k]))
+                    })?;
+            }
+            if out.insert(id, point(&p)).is_some() {
+                return Err(err(format!("landmark {id} appears twice")));
+            }
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,496 @@
+//! tether's timestamped log: recorded robot data as text, one record per line. Times are in
+//! seconds (any origin), lengths in metres, angles in radians.
+//!
+//! ```text
+//! tether-log 1
+//! # comments and blank lines are skipped
+//! noise velocity A1 A2 A3 A4 SIGMA    velocity-noise densities (models::VelocityNoiseDensity)
+//! noise range-bearing SIGMA_R SIGMA_B measurement noise standard deviations
+//! start X Y THETA                     the pose at the first control (default: the origin, or
+//!                                     the first odometry pose)
+//! velocity T V OMEGA                  a command (v, ω), held until the next one
+//! odometry T X Y THETA                a wheel-odometry pose; between two records the robot
+//!                                     follows the velocity-model arc that joins them
+//! range-bearing T ID RANGE BEARING    a sighting; ID is the landmark's integer id, or `?`
+//! truth T X Y THETA                   a ground-truth pose
+//! landmark ID X Y                     a ground-truth landmark position
+//! ```
+//!
+//! A log has velocity records or odometry records, not both. Control and truth times must
+//! increase strictly, sighting times must not decrease, and no sighting may come before the
+//! first control. [`write_log`] writes what [`parse_log`] reads, byte for byte.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::atomic::write_atomically;
+use super::error::LoadError;
+use crate::geometry::{SE2, wrap_angle};
+use crate::models::{RangeBearing, RangeBearingNoise, VelocityNoiseDensity};
+
+/// The first line of every log.
+pub const LOG_HEADER: &str = "tether-log 1";
+
+/// A pose at a time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimedPose {
+    pub t: f64,
+    pub pose: SE2,
+}
+
+/// A control record: `(v, ω)` from time `t` until the next record.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimedControl {
+    pub t: f64,
+    pub v: f64,
+    pub omega: f64,
+}
+
+/// A range-bearing sighting at time `t`, of landmark `landmark` when the log knows it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimedSighting {
+    pub t: f64,
+    pub landmark: Option<u64>,
+    pub z: RangeBearing,
+}
+
+/// How the log records the robot's motion.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ControlRecords {
+    /// `velocity` records.
+    Velocity(Vec<TimedControl>),
+    /// `odometry` records (wheel-odometry poses).
+    Odometry(Vec<TimedPose>),
+}
+
+/// A recorded run: noise settings from the header, controls, sightings and ground truth.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Log {
+    pub motion_noise: Option<VelocityNoiseDensity>,
+    pub measurement_noise: Option<RangeBearingNoise>,
+    pub start: Option<SE2>,
+    pub controls: ControlRecords,
+    pub sightings: Vec<TimedSighting>,
+    pub truth: Vec<TimedPose>,
+    /// Ground-truth landmarks `(id, [x, y])`, in the file's order.
+    pub landmarks: Vec<(u64, [f64; 2])>,
+}
+
+impl Log {
+    /// The controls as `(v, ω)` segments. Odometry poses become the velocity-model arcs that join
+    /// consecutive records ([`arc_between`]), with a stop at the last record.
+    pub fn velocity_controls(&self) -> Vec<TimedControl> {
+        match &self.controls {
+            ControlRecords::Velocity(c) => c.clone(),
+            ControlRecords::Odometry(poses) => {
+                let mut out: Vec<TimedControl> = poses
+                    .windows(2)
+                    .map(|w| {
+                        let (v, omega) = arc_between(&w[0].pose, &w[1].pose, w[1].t - w[0].t);
+                        TimedControl {
+                            t: w[0].t,
+                            v,
+                            omega,
+                        }
+                    })
+                    .collect();
+                if let Some(last) = poses.last() {
+                    out.push(TimedControl {
+                        t: last.t,
+                        v: 0.0,
+                        omega: 0.0,
+                    });
+                }
+                out
+            }
+        }
+    }
+
+    /// The pose at the first control: the `start` record, else the first odometry pose, else
+    /// the origin.
+    pub fn start_pose(&self) -> SE2 {
+        match (&self.start, &self.controls) {
+            (Some(p), _) => *p,
+            (None, ControlRecords::Odometry(poses)) if !poses.is_empty() => poses[0].pose,
+            _ => SE2::identity(),
+        }
+    }
+
+    /// The time of the first control record.
+    pub fn start_time(&self) -> Option<f64> {
+        match &self.controls {
+            ControlRecords::Velocity(c) => c.first().map(|c| c.t),
+            ControlRecords::Odometry(p) => p.first().map(|p| p.t),
+        }
+    }
+}
+
+/// The command `(v, ω)` whose velocity-model arc over `dt` goes from `a` to `b`:
+/// `ω = Δθ/Δt` and `v = ±‖Δt‖ / (Δt sinc(ωΔt/2))`, negative when the chord points backwards
+/// along the arc's mean heading (the arc's model has no sideways motion; a sideways component
+/// of the chord is dropped).
+pub fn arc_between(a: &SE2, b: &SE2, dt: f64) -> (f64, f64) {
+    let rel = a.between(b);
+    let omega = rel.theta / dt;
+    let h = rel.theta / 2.0;
+    let sinc = if h.abs() < 1e-9 { 1.0 } else { h.sin() / h };
+    let along = rel.t.x * h.cos() + rel.t.y * h.sin();
+    let v = along.signum() * rel.t.norm() / (dt * sinc);
+    (if v.is_finite() { v } else { 0.0 }, omega)
+}
+
+/// Reads a log file ([module docs](self) for the format).
+pub fn load_log(path: &Path) -> Result<Log, LoadError> {
+    let text = std::fs::read_to_string(path).map_err(|source| LoadError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    parse_log(&text, path)
+}
+
+/// Whether `text` is a tether log (its first line is [`LOG_HEADER`]).
+pub fn is_log(text: &str) -> bool {
+    text.lines().next().map(str::trim) == Some(LOG_HEADER)
+}
+
+/// One line's fields and the error constructor for it.
+struct Fields<'a> {
+    path: &'a Path,
+    line: usize,
+    fields: Vec<&'a str>,
+}
+
+impl Fields<'_> {
+    fn error(&self, message: String) -> LoadError {
+        LoadError::Parse {
+            path: self.path.to_owned(),
+            line: self.line,
+            column: 1,
+            message,
+        }
+    }
+
+    /// Checks that the record has exactly `names.len()` values after the tag.
+    fn arity(&self, skip: usize, names: &str) -> Result<(), LoadError> {
+        let want = names.split_ascii_whitespace().count();
+        if self.fields.len() != skip + want {
+            return Err(self.error(format!(
+                "`{}` expects {want} values ({names}), found {}",
+                self.fields[..skip].join(" "),
+                self.fields.len().saturating_sub(skip)
+            )));
+        }
+        Ok(())
+    }
+
+    fn number(&self, i: usize, what: &str) -> Result<f64, LoadError> {
+        match self.fields[i].parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            _ => Err(self.error(format!(
+                "expected a finite number for {what}, found `{}`",
+                self.fields[i]
+            ))),
+        }
+    }
+
+    fn positive(&self, i: usize, what: &str) -> Result<f64, LoadError> {
+        let v = self.number(i, what)?;
+        if v <= 0.0 {
+            return Err(self.error(format!("expected a positive {what}, found {v}")));
+        }
+        Ok(v)
+    }
+
+    fn id(&self, i: usize) -> Result<u64, LoadError> {
+        self.fields[i].parse::<u64>().map_err(|_| {
+            self.error(format!(
+                "expected a landmark id (a non-negative integer or `?`), found `{}`",
+                self.fields[i]
+            ))
+        })
+    }
+
+    fn pose(&self, first: usize) -> Result<SE2, LoadError> {
+        Ok(SE2::new(
+            self.number(first, "x")?,
+            self.number(first + 1, "y")?,
+            wrap_angle(self.number(first + 2, "theta")?),
+        ))
+    }
+}
+
+/// Checks that `t` comes after `last` (strictly when `strict`), for the record kind `what`.
+fn check_time(
+    f: &Fields,
+    last: Option<f64>,
+    t: f64,
+    strict: bool,
+    what: &str,
+) -> Result<(), LoadError> {
+    match last {
+        Some(prev) if t < prev || (strict && t == prev) => Err(f.error(format!(
+            "{what} times must {} : {t} after {prev}",
+            if strict { "increase" } else { "not decrease" }
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// Parses the text of a log; `path` names the file in errors.
+pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
+    let mut lines = text.lines().enumerate();
+    match lines.next() {
+        Some((_, first)) if first.trim() == LOG_HEADER => {}
+        other => {
+            return Err(LoadError::Parse {
+                path: path.to_owned(),
+                line: 1,
+                column: 1,
+                message: format!(
+                    "expected the header `{LOG_HEADER}`, found `{}`",
+                    other.map_or("", |(_, l)| l.trim())
+                ),
+            });
+        }
+    }
+    let mut log = Log {
+        motion_noise: None,
+        measurement_noise: None,
+        start: None,
+        controls: ControlRecords::Velocity(Vec::new()),
+        sightings: Vec::new(),
+        truth: Vec::new(),
+        landmarks: Vec::new(),
+    };
+    let mut velocity = Vec::new();
+    let mut odometry = Vec::new();
+    let mut last_control: Option<f64> = None;
+    let mut first_sighting_line = 0;
+    for (idx, raw) in lines {
+        let content = raw.split('#').next().unwrap_or("");
+        let fields: Vec<&str> = content.split_ascii_whitespace().collect();
+        if fields.is_empty() {
+            continue;
+        }
+        let f = Fields {
+            path,
+            line: idx + 1,
+            fields,
+        };
+        match f.fields[0] {
+            "noise" if f.fields.get(1) == Some(&"velocity") => {
+                f.arity(2, "A1 A2 A3 A4 SIGMA")?;
+                let mut alpha = [0.0; 4];
+                for (k, a) in alpha.iter_mut().enumerate() {
+                    *a = f.number(2 + k, "a velocity-noise density")?;
+                    if *a < 0.0 {
+                        return Err(f.error(format!("expected non-negative densities, found {a}")));
+                    }
+                }
+                let floor = f.positive(6, "floor density SIGMA")?;
+                if log
+                    .motion_noise
+                    .replace(VelocityNoiseDensity { alpha, floor })
+                    .is_some()
+                {
+                    return Err(f.error("a second `noise velocity` record".into()));
+                }
+            }
+            "noise" if f.fields.get(1) == Some(&"range-bearing") => {
+                f.arity(2, "SIGMA_R SIGMA_B")?;
+                let noise = RangeBearingNoise {
+                    sigma_range: f.positive(2, "range standard deviation")?,
+                    sigma_bearing: f.positive(3, "bearing standard deviation")?,
+                };
+                if log.measurement_noise.replace(noise).is_some() {
+                    return Err(f.error("a second `noise range-bearing` record".into()));
+                }
+            }
+            "noise" => {
+                return Err(f.error(format!(
+                    "expected `noise velocity` or `noise range-bearing`, found `{}`",
+                    f.fields[..f.fields.len().min(2)].join(" ")
+                )));
+            }
+            "start" => {
+                f.arity(1, "X Y THETA")?;
+                if log.start.replace(f.pose(1)?).is_some() {
+                    return Err(f.error("a second `start` record".into()));
+                }
+            }
+            "velocity" => {
+                f.arity(1, "T V OMEGA")?;
+                if !odometry.is_empty() {
+                    return Err(f.error("a velocity record in a log of odometry records".into()));
+                }
+                let t = f.number(1, "the time")?;
+                check_time(&f, last_control, t, true, "control")?;
+                last_control = Some(t);
+                velocity.push(TimedControl {
+                    t,
+                    v: f.number(2, "v")?,
+                    omega: f.number(3, "omega")?,
+                });
+            }
+            "odometry" => {
+                f.arity(1, "T X Y THETA")?;
+                if !velocity.is_empty() {
+                    return Err(f.error("an odometry record in a log of velocity records".into()));
+                }
+                let t = f.number(1, "the time")?;
+                check_time(&f, last_control, t, true, "control")?;
+                last_control = Some(t);
+                odometry.push(TimedPose {
+                    t,
+                    pose: f.pose(2)?,
+                });
+            }
+            "range-bearing" => {
+                f.arity(1, "T ID RANGE BEARING")?;
+                let t = f.number(1, "the time")?;
+                check_time(&f, log.sightings.last().map(|s| s.t), t, false, "sighting")?;
+                if log.sightings.is_empty() {
+                    first_sighting_line = f.line;
+                }
+                let landmark = match f.fields[2] {
+                    "?" => None,
+                    _ => Some(f.id(2)?),
+                };
+                let range = f.number(3, "the range")?;
+                if range < 0.0 {
+                    return Err(f.error(format!("expected a non-negative range, found {range}")));
+                }
+                log.sightings.push(TimedSighting {
+                    t,
+                    landmark,
+                    z: RangeBearing {
+                        range,
+                        bearing: wrap_angle(f.number(4, "the bearing")?),
+                    },
+                });
+            }
+            "truth" => {
+                f.arity(1, "T X Y THETA")?;
+                let t = f.number(1, "the time")?;
+                check_time(&f, log.truth.last().map(|p| p.t), t, true, "truth")?;
+                log.truth.push(TimedPose {
+                    t,
+                    pose: f.pose(2)?,
+                });
+            }
+            "landmark" => {
+                f.arity(1, "ID X Y")?;
+                let id = f.id(1)?;
+                if log.landmarks.iter().any(|(i, _)| *i == id) {
+                    return Err(f.error(format!("landmark {id} is listed twice")));
+                }
+                log.landmarks
+                    .push((id, [f.number(2, "x")?, f.number(3, "y")?]));
+            }
+            tag => {
+                return Err(f.error(format!(
+                    "expected a record (noise, start, velocity, odometry, range-bearing, truth, landmark), found `{tag}`"
+                )));
+            }
+        }
+    }
+    if velocity.is_empty() && odometry.is_empty() {
+        return Err(LoadError::Invalid {
+            path: path.to_owned(),
+            message: "expected velocity or odometry records, found none".into(),
+        });
+    }
+    let first_control = velocity.first().map_or_else(|| odometry[0].t, |c| c.t);
+    if let Some(s) = log.sightings.first().filter(|s| s.t < first_control) {
+        return Err(LoadError::Parse {
+            path: path.to_owned(),
+            line: first_sighting_line,
+            column: 1,
+            message: format!(
+                "a sighting at {} before the first control record (at {first_control})",
+                s.t
+            ),
+        });
+    }
+    log.controls = if odometry.is_empty() {
+        ControlRecords::Velocity(velocity)
+    } else {
+        ControlRecords::Odometry(odometry)
+    };
+    Ok(log)
+}
+
+/// The text of `log` in the format [`parse_log`] reads (numbers in Rust's shortest round-trip
+/// form, so that reading it back gives the same values).
+pub fn log_text(log: &Log) -> String {
+    let mut s = String::new();
+    let mut line = |args: std::fmt::Arguments| {
+        s.write_fmt(args).expect("writing to a String");
+        s.push('\n');
+    };
+    line(format_args!("{LOG_HEADER}"));
+    if let Some(n) = &log.motion_noise {
+        let a = n.alpha;
+        line(format_args!(
+            "noise velocity {} {} {} {} {}",
+            a[0], a[1], a[2], a[3], n.floor
+        ));
+    }
+    if let Some(n) = &log.measurement_noise {
+        line(format_args!(
+            "noise range-bearing {} {}",
+            n.sigma_range, n.sigma_bearing
+        ));
+    }
+    if let Some(p) = &log.start {
+        line(format_args!("start {} {} {}", p.t.x, p.t.y, p.theta));
+    }
+    for (id, p) in &log.landmarks {
+        line(format_args!("landmark {id} {} {}", p[0], p[1]));
+    }
+    // Records in time order; at equal times controls first, then truth, then sightings.
+    let mut records: Vec<(f64, u8, String)> = Vec::new();
+    match &log.controls {
+        ControlRecords::Velocity(c) => records.extend(
+            c.iter()
+                .map(|c| (c.t, 0, format!("velocity {} {} {}", c.t, c.v, c.omega))),
+        ),
+        ControlRecords::Odometry(p) => records.extend(p.iter().map(|p| {
+            let q = &p.pose;
+            (
+                p.t,
+                0,
+                format!("odometry {} {} {} {}", p.t, q.t.x, q.t.y, q.theta),
+            )
+        })),
+    }
+    records.extend(log.truth.iter().map(|p| {
+        let q = &p.pose;
+        (
+            p.t,
+            1,
+            format!("truth {} {} {} {}", p.t, q.t.x, q.t.y, q.theta),
+        )
+    }));
+    records.extend(log.sightings.iter().map(|s| {
+        let id = s
+            .landmark
+            .map_or_else(|| "?".to_string(), |id| id.to_string());
+        (
+            s.t,
+            2,
+            format!("range-bearing {} {id} {} {}", s.t, s.z.range, s.z.bearing),
+        )
+    }));
+    records.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    for (_, _, r) in records {
+        line(format_args!("{r}"));
+    }
+    s
+}
+
+/// Writes `log` atomically.
+pub fn write_log(path: &Path, log: &Log) -> std::io::Result<()> {
+    let text = log_text(log);
+    write_atomically(path, |w| w.write_all(text.as_bytes()))
+}

@@ -1,0 +1,233 @@
+//! A log on one timeline: the control records, held between their times (zero-order hold),
+//! are cut at every sighting time, so that each step ends where its sightings were taken; and
+//! the same timeline as a pose graph, with the odometry between poses preintegrated.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::log::Log;
+use crate::dataset::{
+    Dataset, Edge, Format, Measurement, Vertex, VertexValue, upper_from_symmetric,
+};
+use crate::geometry::SE2;
+use crate::models::{
+    RangeBearing, RangeBearingNoise, VelocityControl, VelocityNoiseDensity, inverse_range_bearing,
+    velocity_motion,
+};
+
+/// The velocity-noise densities used when neither the log nor the caller gives them: the
+/// simulator's per-step noise at 10 Hz ([`VelocityNoiseDensity::from_per_step`], rounded).
+pub const DEFAULT_MOTION_NOISE: VelocityNoiseDensity = VelocityNoiseDensity {
+    alpha: [0.016, 0.003, 0.003, 0.016],
+    floor: 0.006,
+};
+
+/// The range-bearing noise used when neither the log nor the caller gives it (the simulator's).
+pub const DEFAULT_MEASUREMENT_NOISE: RangeBearingNoise = RangeBearingNoise {
+    sigma_range: 0.1,
+    sigma_bearing: 0.02,
+};
+
+/// One step of the timeline: the control over `(t − dt, t]`, then the sightings taken at `t`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LogStep {
+    /// The time at the end of the step.
+    pub t: f64,
+    pub control: VelocityControl,
+    /// `(landmark id if the log gives it, z)`.
+    pub sightings: Vec<(Option<u64>, RangeBearing)>,
+}
+
+/// The timeline of `log` from its first control: a step ends at each control record, at each
+/// distinct sighting time and, with `max_dt`, at the latest `max_dt` after the previous end.
+/// Sightings at the first control's time form a first step of zero duration. After the last
+/// control record its command is held until the last sighting.
+pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
+    let controls = log.velocity_controls();
+    let Some(first) = controls.first() else {
+        return Vec::new();
+    };
+    let mut steps = Vec::new();
+    let (mut t, mut c, mut s) = (first.t, 0, 0);
+    loop {
+        while c + 1 < controls.len() && controls[c + 1].t <= t {
+            c += 1;
+        }
+        let next_control = controls.get(c + 1).map(|x| x.t);
+        let next_sighting = log.sightings.get(s).map(|x| x.t);
+        let mut end = match (next_control, next_sighting) {
+            (None, None) => break,
+            (a, b) => a.unwrap_or(f64::INFINITY).min(b.unwrap_or(f64::INFINITY)),
+        };
+        if let Some(d) = max_dt {
+            end = end.min(t + d);
+        }
+        let mut sightings = Vec::new();
+        while let Some(x) = log.sightings.get(s).filter(|x| x.t <= end) {
+            sightings.push((x.landmark, x.z));
+            s += 1;
+        }
+        steps.push(LogStep {
+            t: end,
+            control: VelocityControl {
+                v: controls[c].v,
+                omega: controls[c].omega,
+                dt: end - t,
+            },
+            sightings,
+        });
+        t = end;
+    }
+    steps
+}
+
+/// How [`log_to_graph`] builds the graph.
+#[derive(Clone, Copy, Debug)]
+pub struct LogGraphOptions {
+    /// A pose at every sighting time and at least every this many seconds.
+    pub max_pose_spacing: f64,
+    pub motion_noise: VelocityNoiseDensity,
+    pub measurement_noise: RangeBearingNoise,
+}
+
+/// A log as a pose + landmark graph.
+#[derive(Clone, Debug)]
+pub struct LogGraph {
+    /// Poses are `VERTEX_SE2` numbered from `first_pose_id` in time order; landmarks are
+    /// `VERTEX_XY` with the log's ids; odometry `EDGE_SE2`, sightings `EDGE_SE2_XY`.
+    pub dataset: Dataset,
+    pub first_pose_id: u64,
+    /// `(pose id, time)` of every pose.
+    pub pose_times: Vec<(u64, f64)>,
+    /// Sightings without a landmark id (a graph needs the association): left out.
+    pub unlabelled_sightings: usize,
+}
+
+/// The first pose id: the smallest power of ten (at least 1000) above every landmark id, so
+/// that the landmarks keep the log's ids and the poses are numbered apart from them.
+fn first_pose_id(log: &Log) -> u64 {
+    let largest = log
+        .sightings
+        .iter()
+        .filter_map(|s| s.landmark)
+        .chain(log.landmarks.iter().map(|(id, _)| *id))
+        .max()
+        .unwrap_or(0);
+    let mut base = 1000u64;
+    while base <= largest {
+        base = base.saturating_mul(10);
+    }
+    base
+}
+
+/// The graph of `log`: a pose at the first control, at every sighting time and at most
+/// `max_pose_spacing` apart; between two poses the controls are preintegrated in the frame of
+/// the first, `x ← g(u, x)`, `Σ ← G Σ Gᵀ + R` from `Σ = 0`, and the edge's information is the
+/// inverse of `Σ` expressed at the measured relative pose `z` (g2o's error lives in the frame
+/// of `z`: `J Σ Jᵀ`, `J = blockdiag(R(θ_z)ᵀ, 1)`). Each landmark starts at its first sighting
+/// from the dead-reckoned pose; sightings are `(r cos φ, r sin φ)` with `J_z Q J_zᵀ`.
+pub fn log_to_graph(log: &Log, options: &LogGraphOptions) -> LogGraph {
+    let base = first_pose_id(log);
+    let steps = log_steps(log, Some(options.max_pose_spacing));
+    let t0 = log.start_time().unwrap_or(0.0);
+    let mut pose = log.start_pose();
+    let mut vertices = vec![Vertex {
+        id: base,
+        value: VertexValue::SE2([pose.t.x, pose.t.y, pose.theta]),
+        line: 0,
+    }];
+    let mut pose_times = vec![(base, t0)];
+    let mut edges = Vec::new();
+    let mut landmark_placed = std::collections::BTreeSet::new();
+    let mut unlabelled = 0;
+    let q = options.measurement_noise.covariance();
+    let (mut rel, mut sigma) = (Vector3::zeros(), Matrix3::zeros());
+    let mut since = 0.0;
+    let mut sight = |from: u64,
+                     id: u64,
+                     z: &RangeBearing,
+                     pose: &SE2,
+                     edges: &mut Vec<Edge>,
+                     vertices: &mut Vec<Vertex>| {
+        let (local, _, jz) = inverse_range_bearing(&Vector3::zeros(), z);
+        let Some(info) = (jz * q * jz.transpose()).try_inverse() else {
+            return; // a zero range has no direction
+        };
+        if landmark_placed.insert(id) {
+            let world = pose.act(&local);
+            vertices.push(Vertex {
+                id,
+                value: VertexValue::XY([world.x, world.y]),
+                line: 0,
+            });
+        }
+        let mut information = [0.0; 3];
+        upper_from_symmetric::<2>(&info, &mut information);
+        edges.push(Edge {
+            from,
+            to: id,
+            measurement: Measurement::SE2XY {
+                point: [local.x, local.y],
+                information,
+            },
+            line: 0,
+        });
+    };
+    for (k, step) in steps.iter().enumerate() {
+        let (next, g, v) = velocity_motion(&rel, &step.control);
+        sigma = g * sigma * g.transpose() + options.motion_noise.state_noise(&v, &step.control);
+        rel = next;
+        since += step.control.dt;
+        let last = k + 1 == steps.len();
+        let due = !step.sightings.is_empty() || since >= options.max_pose_spacing * (1.0 - 1e-9);
+        if !(due || last) || (since == 0.0 && step.sightings.is_empty()) {
+            continue;
+        }
+        if since > 0.0 {
+            let z = SE2::new(rel.x, rel.y, rel.z);
+            let j = z.coordinates_jacobian().transpose();
+            let from = pose_times.last().expect("the first pose").0;
+            let id = from + 1;
+            pose = pose.compose(&z);
+            vertices.push(Vertex {
+                id,
+                value: VertexValue::SE2([pose.t.x, pose.t.y, pose.theta]),
+                line: 0,
+            });
+            pose_times.push((id, step.t));
+            let info = (j * sigma * j.transpose())
+                .try_inverse()
+                .expect("preintegrated motion noise has a positive floor");
+            let mut information = [0.0; 6];
+            upper_from_symmetric::<3>(&info, &mut information);
+            edges.push(Edge {
+                from,
+                to: id,
+                measurement: Measurement::SE2 {
+                    pose: [z.t.x, z.t.y, z.theta],
+                    information,
+                },
+                line: 0,
+            });
+            (rel, sigma, since) = (Vector3::zeros(), Matrix3::zeros(), 0.0);
+        }
+        let at = pose_times.last().expect("the first pose").0;
+        for (id, z) in &step.sightings {
+            match id {
+                Some(id) => sight(at, *id, z, &pose, &mut edges, &mut vertices),
+                None => unlabelled += 1,
+            }
+        }
+    }
+    LogGraph {
+        dataset: Dataset {
+            offsets: Vec::new(),
+            format: Format::G2o,
+            vertices,
+            edges,
+            fixed: vec![base],
+        },
+        first_pose_id: base,
+        pose_times,
+        unlabelled_sightings: unlabelled,
+    }
+}
