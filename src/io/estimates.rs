@@ -199,3 +199,45 @@ pub fn load_map(path: &Path) -> Result<BTreeMap<u64, Vector3<f64>>, LoadError> {
     }
     Ok(out)
 }
+
+/// The times of a graph's poses beside the graph (`tether graph` writes `G.g2o.times`): one
+/// `id t` line per pose.
+pub fn write_pose_times(path: &Path, times: &[(u64, f64)]) -> std::io::Result<()> {
+    let mut s = String::from("# pose-id time\n");
+    for (id, t) in times {
+        writeln!(s, "{id} {t}").expect("writing to a String");
+    }
+    write_atomically(path, |w| w.write_all(s.as_bytes()))
+}
+
+/// Reads the `id t` lines of [`write_pose_times`].
+pub fn load_pose_times(path: &Path) -> Result<BTreeMap<u64, f64>, LoadError> {
+    let text = read(path)?;
+    let mut out = BTreeMap::new();
+    for (idx, raw) in text.lines().enumerate() {
+        let content = raw.trim();
+        if content.is_empty() || content.starts_with('#') {
+            continue;
+        }
+        let err = |message: String| LoadError::Parse {
+            path: path.to_owned(),
+            line: idx + 1,
+            column: 1,
+            message,
+        };
+        let f: Vec<&str> = content.split_ascii_whitespace().collect();
+        let (Some(id), Some(t), 2) = (
+            f.first().and_then(|v| v.parse::<u64>().ok()),
+            f.get(1)
+                .and_then(|v| v.parse::<f64>().ok())
+                .filter(|t| t.is_finite()),
+            f.len(),
+        ) else {
+            return Err(err(format!("expected `pose-id time`, found `{content}`")));
+        };
+        if out.insert(id, t).is_some() {
+            return Err(err(format!("pose {id} has two times")));
+        }
+    }
+    Ok(out)
+}

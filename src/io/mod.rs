@@ -14,6 +14,7 @@ mod estimates;
 mod incremental;
 mod log;
 mod log_steps;
+mod mrclam;
 mod outliers;
 mod problem;
 mod reader;
@@ -29,7 +30,8 @@ pub use atomic::{write_atomically, write_json};
 pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
 pub use error::LoadError;
 pub use estimates::{
-    MapFile, MapRecord, load_map, load_tum, parse_tum, tum_text, write_map, write_tum,
+    MapFile, MapRecord, load_map, load_pose_times, load_tum, parse_tum, tum_text, write_map,
+    write_pose_times, write_tum,
 };
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use log::{
@@ -40,6 +42,7 @@ pub use log_steps::{
     DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogGraph, LogGraphOptions, LogStep, log_steps,
     log_to_graph,
 };
+pub use mrclam::{MrclamImport, load_mrclam};
 pub use outliers::add_false_loop_closures;
 pub use problem::{
     Objectives, Problem, ProblemError, add_edge_factor, build_problem,

@@ -20,7 +20,7 @@ use tether::filter::{
 };
 use tether::geometry::SE2;
 use tether::io::{self, TimedPose};
-use tether::models::{OdometryNoise, RangeBearingNoise, VelocityNoiseDensity};
+use tether::models::{OdometryNoise, RangeBearingNoise};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum FilterMethod {
@@ -147,22 +147,7 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
         .map_err(|e| format!("{}: cannot read: {e}", input.display()))?;
     if io::is_log(&text) {
         let log = io::parse_log(&text, input).map_err(|e| e.to_string())?;
-        let noise = match &args.motion_noise {
-            Some(v) => VelocityNoiseDensity {
-                alpha: [v[0], v[1], v[2], v[3]],
-                floor: v[4],
-            },
-            None => log.motion_noise.unwrap_or(io::DEFAULT_MOTION_NOISE),
-        };
-        if !(noise.alpha.iter().all(|a| a.is_finite() && *a >= 0.0)
-            && noise.floor.is_finite()
-            && noise.floor > 0.0)
-        {
-            return Err(format!(
-                "--motion-noise: expected four non-negative densities and a positive floor, found {:?} and {}",
-                noise.alpha, noise.floor
-            ));
-        }
+        let noise = crate::log_tools::motion_noise(args.motion_noise.as_deref(), log.motion_noise)?;
         let timeline = io::log_steps(&log, None);
         let mut times = vec![log.start_time().unwrap_or(0.0)];
         times.extend(timeline.iter().map(|s| s.t));

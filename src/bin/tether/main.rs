@@ -25,8 +25,10 @@ macro_rules! say {
 }
 
 mod compare;
+mod eval;
 mod filter;
 mod linearize;
+mod log_tools;
 mod replay;
 mod robust;
 
@@ -111,6 +113,15 @@ enum Command {
     /// Run an online SLAM filter over a simulated run (.json), a tether log or a SLAM-course
     /// log (sensor_data.dat); evaluate against the input's ground truth; export the estimate.
     Filter(filter::FilterArgs),
+    /// An estimated trajectory (TUM) against ground truth (TUM): ATE and RPE after alignment
+    /// (evo's conventions), and a landmark map against a true map.
+    Eval(eval::EvalArgs),
+    /// A tether log as a pose + landmark graph (g2o): poses at sighting times, odometry
+    /// preintegrated between them, landmarks with the log's ids.
+    Graph(log_tools::GraphArgs),
+    /// A published dataset as a tether log.
+    #[command(subcommand)]
+    Import(log_tools::ImportCommand),
     /// EKF-SLAM, SEIF and GraphSLAM on the same simulated run: accuracy, consistency, time, memory.
     Compare(compare::CompareArgs),
     /// Generate a synthetic pose graph with a seeded random generator.
@@ -168,6 +179,16 @@ struct OptimizeArgs {
     /// Write the marginal covariance of every free pose (JSON), from the selected inverse.
     #[arg(long)]
     covariances: Option<PathBuf>,
+    /// Write the optimised poses in the TUM format, stamped from `INPUT.times` (written by
+    /// `tether graph`) or `--times`, else by vertex id.
+    #[arg(long)]
+    export_trajectory: Option<PathBuf>,
+    /// Write the optimised landmarks (points) as a map JSON with their vertex ids.
+    #[arg(long)]
+    export_map: Option<PathBuf>,
+    /// The poses' times (`id t` lines) for `--export-trajectory`.
+    #[arg(long)]
+    times: Option<PathBuf>,
     /// Robust kernel: huber, cauchy, tukey, geman-mcclure or dcs, with an optional width
     /// (`huber:1.345`; widths apply to the Mahalanobis distance), for every edge or, as
     /// `TYPE=KERNEL`, for one factor type (`BetweenSE2=dcs`), or as `loop-closures=KERNEL`
@@ -276,6 +297,9 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         robust,
         format,
         covariances,
+        export_trajectory,
+        export_map,
+        times,
         schur,
         non_finite,
         initial_lambda,
@@ -462,6 +486,15 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
         say!("wrote {}", out.display());
     }
+    let times = times.clone().or_else(|| {
+        Some(log_tools::times_path(input)).filter(|p| export_trajectory.is_some() && p.exists())
+    });
+    log_tools::export_graph_estimate(
+        &problem.values,
+        times.as_deref(),
+        export_trajectory.as_deref(),
+        export_map.as_deref(),
+    )?;
     if let Some(path) = covariances {
         let t0 = Instant::now();
         let keys: Vec<tether::graph::Key> = problem
@@ -783,6 +816,9 @@ fn main() -> ExitCode {
             run_simulate(&config, *log_rate, output)
         }
         Command::Filter(args) => filter::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Graph(args) => log_tools::run_graph(args),
+        Command::Import(command) => log_tools::run_import(command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,230 @@
+//! Logs in and graphs out: `tether import mrclam` (a published dataset as a tether log) and
+//! `tether graph` (a log as a pose + landmark graph with the poses' times beside it).
+
+use std::path::{Path, PathBuf};
+
+use tether::io::{self, Format, LogGraphOptions};
+use tether::models::{RangeBearingNoise, VelocityNoiseDensity};
+
+#[derive(clap::Subcommand)]
+pub enum ImportCommand {
+    /// The UTIAS MRCLAM dataset (a directory of RobotN_*.dat, Barcodes.dat,
+    /// Landmark_Groundtruth.dat): one robot's odometry, landmark sightings (by subject number)
+    /// and ground truth.
+    Mrclam {
+        dir: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        robot: u32,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+}
+
+pub fn run_import(command: &ImportCommand) -> Result<(), String> {
+    match command {
+        ImportCommand::Mrclam { dir, robot, output } => {
+            if !(1..=5).contains(robot) {
+                return Err(format!("--robot: MRCLAM has robots 1 to 5, found {robot}"));
+            }
+            let (log, report) = io::load_mrclam(dir, *robot).map_err(|e| e.to_string())?;
+            for w in &report.warnings {
+                eprintln!("warning: {w}");
+            }
+            io::write_log(output, &log)
+                .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+            say!(
+                "wrote {} (robot {robot}: {} odometry records, {} landmark sightings, {} true poses, {} landmarks; skipped {} out-of-order records, {} sightings before the odometry, {} robot sightings, {} unknown barcodes)",
+                output.display(),
+                report.odometry_records,
+                report.sightings,
+                log.truth.len(),
+                log.landmarks.len(),
+                report.out_of_order_skipped,
+                report.before_odometry_skipped,
+                report.robot_sightings_skipped,
+                report.unknown_barcodes_skipped
+            );
+            Ok(())
+        }
+    }
+}
+
+#[derive(clap::Args)]
+pub struct GraphArgs {
+    /// A tether log.
+    input: PathBuf,
+    /// The graph (g2o); the poses' times go to `OUTPUT.times`, which `tether optimize` reads
+    /// back for `--export-trajectory`.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// A pose at every sighting time and at least every this many seconds.
+    #[arg(long, default_value_t = 1.0)]
+    max_pose_spacing: f64,
+    /// Velocity-noise densities `A1,A2,A3,A4,SIGMA` (overrides the log's header).
+    #[arg(long, value_delimiter = ',', num_args = 5)]
+    motion_noise: Option<Vec<f64>>,
+    /// Range standard deviation (m), overriding the log's.
+    #[arg(long)]
+    range_sigma: Option<f64>,
+    /// Bearing standard deviation (rad), overriding the log's.
+    #[arg(long)]
+    bearing_sigma: Option<f64>,
+}
+
+/// `OUTPUT.times`, the side file with the poses' times.
+pub fn times_path(graph: &Path) -> PathBuf {
+    let mut s = graph.as_os_str().to_owned();
+    s.push(".times");
+    PathBuf::from(s)
+}
+
+pub fn run_graph(args: &GraphArgs) -> Result<(), String> {
+    if !(args.max_pose_spacing.is_finite() && args.max_pose_spacing > 0.0) {
+        return Err(format!(
+            "--max-pose-spacing: expected a positive number of seconds, found {}",
+            args.max_pose_spacing
+        ));
+    }
+    let log = io::load_log(&args.input).map_err(|e| e.to_string())?;
+    let motion_noise = motion_noise(args.motion_noise.as_deref(), log.motion_noise)?;
+    let header = log
+        .measurement_noise
+        .unwrap_or(io::DEFAULT_MEASUREMENT_NOISE);
+    let measurement_noise = RangeBearingNoise {
+        sigma_range: args.range_sigma.unwrap_or(header.sigma_range),
+        sigma_bearing: args.bearing_sigma.unwrap_or(header.sigma_bearing),
+    };
+    if !(measurement_noise.sigma_range > 0.0 && measurement_noise.sigma_bearing > 0.0) {
+        return Err("--range-sigma and --bearing-sigma must be positive".into());
+    }
+    let graph = io::log_to_graph(
+        &log,
+        &LogGraphOptions {
+            max_pose_spacing: args.max_pose_spacing,
+            motion_noise,
+            measurement_noise,
+        },
+    );
+    if graph.unlabelled_sightings > 0 {
+        eprintln!(
+            "warning: {}: left out {} sightings without a landmark id (a graph needs the association)",
+            args.input.display(),
+            graph.unlabelled_sightings
+        );
+    }
+    io::save(&args.output, &graph.dataset, None, Format::G2o)
+        .map_err(|e| format!("{}: cannot write: {e}", args.output.display()))?;
+    let times = times_path(&args.output);
+    io::write_pose_times(&times, &graph.pose_times)
+        .map_err(|e| format!("{}: cannot write: {e}", times.display()))?;
+    let landmarks = graph.dataset.vertices.len() - graph.pose_times.len();
+    say!(
+        "wrote {} ({} poses numbered from {}, {landmarks} landmarks with the log's ids, {} edges) and {}",
+        args.output.display(),
+        graph.pose_times.len(),
+        graph.first_pose_id,
+        graph.dataset.edges.len(),
+        times.display()
+    );
+    Ok(())
+}
+
+/// The velocity-noise densities from a `--motion-noise A1,A2,A3,A4,SIGMA` flag, else the
+/// log's header, else the default; checked.
+pub fn motion_noise(
+    flag: Option<&[f64]>,
+    header: Option<VelocityNoiseDensity>,
+) -> Result<VelocityNoiseDensity, String> {
+    let noise = match flag {
+        Some(v) => VelocityNoiseDensity {
+            alpha: [v[0], v[1], v[2], v[3]],
+            floor: v[4],
+        },
+        None => header.unwrap_or(io::DEFAULT_MOTION_NOISE),
+    };
+    if !(noise.alpha.iter().all(|a| a.is_finite() && *a >= 0.0)
+        && noise.floor.is_finite()
+        && noise.floor > 0.0)
+    {
+        return Err(format!(
+            "--motion-noise: expected four non-negative densities and a positive floor, found {:?} and {}",
+            noise.alpha, noise.floor
+        ));
+    }
+    Ok(noise)
+}
+
+/// `tether optimize --export-trajectory/--export-map`: the optimised poses in the TUM format,
+/// stamped from `times` (`tether graph`'s side file) or, without it, by their vertex id; and
+/// the optimised points as a map with their vertex ids.
+pub fn export_graph_estimate(
+    values: &tether::graph::Values,
+    times: Option<&Path>,
+    trajectory: Option<&Path>,
+    map: Option<&Path>,
+) -> Result<(), String> {
+    use tether::eval::{StampedPose, planar_pose};
+    use tether::graph::Variable;
+    if let Some(path) = trajectory {
+        let stamps = times
+            .map(|p| io::load_pose_times(p).map_err(|e| e.to_string()))
+            .transpose()?;
+        let mut poses = Vec::new();
+        for (key, v) in values.iter() {
+            let pose = match v {
+                Variable::Pose2(p) => planar_pose(p.t.x, p.t.y, p.theta),
+                Variable::Pose3(p) => *p,
+                _ => continue,
+            };
+            let t = match &stamps {
+                Some(s) => *s.get(&key.0).ok_or_else(|| {
+                    format!(
+                        "{}: no time for pose {}",
+                        times.expect("stamps come from a file").display(),
+                        key.0
+                    )
+                })?,
+                None => key.0 as f64,
+            };
+            poses.push(StampedPose { t, pose });
+        }
+        poses.sort_by(|a, b| a.t.total_cmp(&b.t));
+        io::write_tum(path, &poses)
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        say!(
+            "wrote {} ({} poses, TUM format, stamped {})",
+            path.display(),
+            poses.len(),
+            times.map_or("by vertex id".to_string(), |p| format!(
+                "from {}",
+                p.display()
+            ))
+        );
+    }
+    if let Some(path) = map {
+        let landmarks: Vec<io::MapRecord> = values
+            .iter()
+            .filter_map(|(key, v)| {
+                let position = match v {
+                    Variable::Point2(p) => vec![p.x, p.y],
+                    Variable::Point3(p) => vec![p.x, p.y, p.z],
+                    _ => return None,
+                };
+                Some(io::MapRecord {
+                    id: key.0,
+                    position,
+                    covariance: None,
+                    label: None,
+                })
+            })
+            .collect();
+        let count = landmarks.len();
+        io::write_map(path, &io::MapFile { landmarks })
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        say!(
+            "wrote {} ({count} landmarks with their vertex ids)",
+            path.display()
+        );
+    }
+    Ok(())
+}
