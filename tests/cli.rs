@@ -353,7 +353,7 @@ fn ekf_on_the_recorded_course_log_maps_all_landmarks() {
             "{stdout}"
         );
         let rmse: f64 = stdout
-            .split("after alignment: ")
+            .split("(of the map alone): ")
             .nth(1)
             .unwrap()
             .split(' ')
@@ -802,4 +802,158 @@ fn filter_seif_runs_and_reports_its_method() {
     assert_eq!(r["method"], "seif");
     let ate = r["accuracy"]["ate"].as_f64().unwrap();
     assert!(ate > 0.0 && ate < 0.5, "SEIF's ATE {ate}");
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn a_log_goes_through_filter_export_and_eval_with_the_same_errors() {
+    let dir = temp_dir("log-round-trip");
+    let p = |name: &str| dir.join(name).display().to_string();
+    let ok = |args: &[&str]| {
+        let out = tether(args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    ok(&[
+        "simulate",
+        "--steps",
+        "200",
+        "--log-rate",
+        "30",
+        "-o",
+        &p("run.log"),
+    ]);
+    ok(&[
+        "filter",
+        "ekf",
+        &p("run.log"),
+        "--report",
+        &p("filter.json"),
+        "--export-trajectory",
+        &p("est.tum"),
+        "--export-map",
+        &p("map.json"),
+    ]);
+    // The truth as TUM, from the log's truth records.
+    let text = std::fs::read_to_string(dir.join("run.log")).unwrap();
+    let truth: String = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("truth "))
+        .map(|l| {
+            let v: Vec<f64> = l.split(' ').map(|f| f.parse().unwrap()).collect();
+            let h = v[3] / 2.0;
+            format!("{} {} {} 0 0 0 {} {}\n", v[0], v[1], v[2], h.sin(), h.cos())
+        })
+        .collect();
+    std::fs::write(dir.join("gt.tum"), truth).unwrap();
+    ok(&[
+        "eval",
+        &p("est.tum"),
+        &p("gt.tum"),
+        "--map-est",
+        &p("map.json"),
+        "--map-gt",
+        &p("run.log"),
+        "--report",
+        &p("eval.json"),
+    ]);
+    let (f, e) = (json(&dir.join("filter.json")), json(&dir.join("eval.json")));
+    for key in ["ate_rmse", "rpe_rmse", "map_rmse"] {
+        let (a, b) = (f[key].as_f64().unwrap(), e[key].as_f64().unwrap());
+        assert!(
+            a > 0.0 && (a - b).abs() < 1e-12 * a.max(1.0),
+            "{key}: filter {a}, eval {b}"
+        );
+    }
+    assert_eq!(
+        e["alignment"], "se2",
+        "planar trajectories are aligned in the plane"
+    );
+    // The graph of the same log: the log's landmark ids survive optimisation, and the
+    // exported trajectory carries the log's times.
+    ok(&["graph", &p("run.log"), "-o", &p("g.g2o")]);
+    ok(&[
+        "optimize",
+        &p("g.g2o"),
+        "--export-trajectory",
+        &p("g.tum"),
+        "--export-map",
+        &p("gmap.json"),
+    ]);
+    let stdout = ok(&[
+        "eval",
+        &p("g.tum"),
+        &p("gt.tum"),
+        "--map-est",
+        &p("gmap.json"),
+        "--map-gt",
+        &p("run.log"),
+        "--report",
+        &p("geval.json"),
+    ]);
+    let g = json(&dir.join("geval.json"));
+    assert!(g["ate_rmse"].as_f64().unwrap() < 0.5, "{stdout}");
+    let ids: Vec<u64> = json(&dir.join("gmap.json"))["landmarks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["id"].as_u64().unwrap())
+        .collect();
+    let filter_ids: std::collections::BTreeSet<u64> = json(&dir.join("map.json"))["landmarks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["id"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        ids.into_iter().collect::<std::collections::BTreeSet<_>>(),
+        filter_ids
+    );
+}
+
+#[test]
+fn eval_refuses_a_malformed_tum_line_and_a_map_with_unknown_ids() {
+    let dir = temp_dir("eval-bad");
+    let good = "1 0 0 0 0 0 0 1\n2 1 0 0 0 0 0 1\n3 2 0 0 0 0 0 1\n";
+    std::fs::write(dir.join("gt.tum"), good).unwrap();
+    std::fs::write(dir.join("bad.tum"), "1 0 0 0 0 0 0 1\n2 1 0 0 0 0 1\n").unwrap();
+    let out = tether(&[
+        "eval",
+        dir.join("bad.tum").to_str().unwrap(),
+        dir.join("gt.tum").to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("bad.tum:2:1: expected 8 values"),
+        "{stderr}"
+    );
+    std::fs::write(dir.join("est.tum"), good).unwrap();
+    std::fs::write(dir.join("world.dat"), "1 0 0\n2 1 1\n").unwrap();
+    std::fs::write(
+        dir.join("map.json"),
+        r#"{"landmarks":[{"id":1,"position":[0,0],"covariance":null,"label":null},{"id":5,"position":[1,1],"covariance":null,"label":null}]}"#,
+    )
+    .unwrap();
+    let out = tether(&[
+        "eval",
+        dir.join("est.tum").to_str().unwrap(),
+        dir.join("gt.tum").to_str().unwrap(),
+        "--map-est",
+        dir.join("map.json").to_str().unwrap(),
+        "--map-gt",
+        dir.join("world.dat").to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("has no landmark with id 5 (it has 1, 2)"),
+        "{stderr}"
+    );
 }

@@ -92,7 +92,12 @@ pub fn parse_tum(text: &str, path: &Path) -> Result<Vec<StampedPose>, LoadError>
         out.push(StampedPose {
             t: v[0],
             pose: SE3::new(
-                UnitQuaternion::from_quaternion(q),
+                // A quaternion written as a unit one keeps its bits (a round trip is exact).
+                if (q.norm() - 1.0).abs() < 1e-12 {
+                    UnitQuaternion::new_unchecked(q)
+                } else {
+                    UnitQuaternion::from_quaternion(q)
+                },
                 Vector3::new(v[1], v[2], v[3]),
             ),
         });

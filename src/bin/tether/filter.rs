@@ -497,7 +497,7 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
         let rmse = map_rmse(&est, &truth, &umeyama(&p, &q, false))
             .map_err(|e| format!("{}: {e}", world.display()))?;
         say!(
-            "map      landmark RMSE against {} after aligning the map: {rmse:.4} m over {} of its {} landmarks",
+            "map      landmark RMSE against {} after alignment (of the map alone): {rmse:.4} m over {} of {} landmarks",
             world.display(),
             est.len(),
             truth.len()
