@@ -296,11 +296,7 @@ fn the_graph_keeps_the_logs_landmark_ids_and_times() {
     // Poses at every sighting time, and never more than the spacing apart.
     let times: Vec<f64> = graph.pose_times.iter().map(|p| p.1).collect();
     for s in &log.sightings {
-        assert!(
-            times.iter().any(|&t| t == s.t),
-            "no pose at sighting time {}",
-            s.t
-        );
+        assert!(times.contains(&s.t), "no pose at sighting time {}", s.t);
     }
     assert!(
         times
