@@ -136,7 +136,9 @@ fn interpolate(truth: &[TimedPose], t: f64) -> Option<SE2> {
 
 /// Reads robot `robot`'s part of the dataset in `dir` as a log: its odometry as velocity
 /// records, its landmark sightings with subject ids, its ground truth, the landmarks' true
-/// positions, and the true pose at the first odometry record as the start.
+/// positions, and the true pose at the first odometry record as the start. A missing
+/// ground-truth file is a warning (the log then starts at the origin), one that does not
+/// overlap the odometry in time an error.
 pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadError> {
     let file = |name: String| -> PathBuf { dir.join(name) };
     let mut report = MrclamImport::default();
@@ -172,19 +174,27 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
         .collect();
     let first_time = controls[0].t;
     let truth_path = file(format!("Robot{robot}_Groundtruth.dat"));
-    let truth: Vec<TimedPose> = increasing(&truth_path, rows(&truth_path, 4)?, &mut report)
-        .into_iter()
-        .map(|(_, v)| TimedPose {
-            t: v[0],
-            pose: SE2::new(v[1], v[2], wrap_angle(v[3])),
-        })
-        .collect();
     let last_time = controls.last().expect("non-empty").t;
+    let truth: Vec<TimedPose> = if truth_path.exists() {
+        increasing(&truth_path, rows(&truth_path, 4)?, &mut report)
+            .into_iter()
+            .map(|(_, v)| TimedPose {
+                t: v[0],
+                pose: SE2::new(v[1], v[2], wrap_angle(v[3])),
+            })
+            .collect()
+    } else {
+        report.warnings.push(format!(
+            "{}: absent; the log has no ground-truth poses and starts at the origin",
+            truth_path.display()
+        ));
+        Vec::new()
+    };
     let overlaps = truth
         .first()
         .zip(truth.last())
         .is_some_and(|(a, b)| a.t <= last_time && b.t >= first_time);
-    if !overlaps {
+    if truth_path.exists() && !overlaps {
         return Err(LoadError::Invalid {
             path: truth_path,
             message: format!(

@@ -76,7 +76,7 @@ pub struct FilterArgs {
     #[arg(long)]
     export_map: Option<PathBuf>,
     /// Logs: velocity-noise densities `A1,A2,A3,A4,SIGMA` (overrides the log's header).
-    #[arg(long, value_delimiter = ',', num_args = 5)]
+    #[arg(long, value_delimiter = ',')]
     motion_noise: Option<Vec<f64>>,
     /// Range standard deviation (m), overriding the input's.
     #[arg(long)]

@@ -61,7 +61,7 @@ pub struct GraphArgs {
     #[arg(long, default_value_t = 1.0)]
     max_pose_spacing: f64,
     /// Velocity-noise densities `A1,A2,A3,A4,SIGMA` (overrides the log's header).
-    #[arg(long, value_delimiter = ',', num_args = 5)]
+    #[arg(long, value_delimiter = ',')]
     motion_noise: Option<Vec<f64>>,
     /// Range standard deviation (m), overriding the log's.
     #[arg(long)]
@@ -136,6 +136,12 @@ pub fn motion_noise(
     header: Option<VelocityNoiseDensity>,
 ) -> Result<VelocityNoiseDensity, String> {
     let noise = match flag {
+        Some(v) if v.len() != 5 => {
+            return Err(format!(
+                "--motion-noise: expected five values A1,A2,A3,A4,SIGMA, found {}",
+                v.len()
+            ));
+        }
         Some(v) => VelocityNoiseDensity {
             alpha: [v[0], v[1], v[2], v[3]],
             floor: v[4],

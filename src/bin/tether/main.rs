@@ -229,6 +229,8 @@ struct Report<'a> {
     edges: usize,
     initial_chi2: f64,
     final_chi2: f64,
+    /// Residual dimensions minus free variable dimensions.
+    degrees_of_freedom: usize,
     /// GTSAM's "error": half the chi2.
     final_half_chi2: f64,
     iterations: usize,
@@ -462,6 +464,10 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     }
     let objectives = io::objectives(&dataset, &problem.values)
         .map_err(|e| format!("{}: {e}", input.display()))?;
+    let dof = degrees_of_freedom(&problem, &summary.fixed);
+    if let Some(warning) = local_minimum_warning(summary.final_chi2, dof) {
+        eprintln!("warning: {}: {warning}", input.display());
+    }
     say!("{}", summary.to_string().trim_end());
     if let Some(bytes) = max_rss_bytes() {
         say!(
@@ -545,6 +551,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             edges,
             initial_chi2: summary.initial_chi2,
             final_chi2: summary.final_chi2,
+            degrees_of_freedom: dof,
             final_half_chi2: summary.final_chi2 / 2.0,
             iterations: summary.iterations,
             converged: summary.converged,
@@ -577,6 +584,31 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+/// `Σ residual dimensions − Σ free variable dimensions`: the expected final chi2 when the
+/// noise models are right and the optimum is the global one.
+fn degrees_of_freedom(problem: &io::Problem, fixed: &[tether::graph::Key]) -> usize {
+    let residuals: usize = problem.graph.factors().map(|f| f.residual_dim()).sum();
+    let free: usize = problem
+        .values
+        .iter()
+        .filter(|(k, _)| !fixed.contains(k))
+        .map(|(_, v)| v.dim())
+        .sum();
+    residuals.saturating_sub(free)
+}
+
+/// A final chi2 far above its degrees of freedom (more than 2× and beyond the χ² 99.9 %
+/// quantile) says the optimiser stopped in a local minimum or the noise is set too small.
+fn local_minimum_warning(chi2: f64, dof: usize) -> Option<String> {
+    let bound = tether::eval::chi_square_quantile(0.999, dof as f64);
+    (dof > 0 && chi2 > 2.0 * dof as f64 && chi2 > bound).then(|| {
+        format!(
+            "the final chi2 {chi2:.6e} is {:.1}× its {dof} degrees of freedom: likely a local minimum, or noise set too small. Try --init chordal (pose graphs), --init incremental (landmark graphs from odometry), a robust kernel (--robust cauchy) if some measurements are wrong, or larger noise (tether graph --motion-noise/--range-sigma/--bearing-sigma)",
+            chi2 / dof as f64
+        )
+    })
 }
 
 fn run_corrupt(input: &Path, output: &Path, fraction: f64, seed: u64) -> Result<(), String> {
