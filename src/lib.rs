@@ -2,6 +2,7 @@
 pub use nalgebra;
 pub use sprs;
 
+pub mod calibrate;
 pub mod compare;
 pub mod dataset;
 pub mod eval;

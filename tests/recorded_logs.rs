@@ -565,3 +565,65 @@ fn evaluation_agrees_with_evo() {
         sim3.scale
     );
 }
+
+#[test]
+fn calibration_recovers_the_simulators_noise() {
+    // 1500 steps of the default world, logged at 65 Hz (the fit must not depend on the
+    // slicing either).
+    let sim = simulate(&SimConfig {
+        seed: 11,
+        steps: 1500,
+        ..SimConfig::default()
+    });
+    let log = io::run_to_log(&sim, Some(65.0));
+    let truth_noise = log.motion_noise.unwrap();
+    let sensor = tether::calibrate::calibrate_sensor(&log).unwrap();
+    let q = sim.config.measurement_noise;
+    assert!(
+        (sensor.sigma_range / q.sigma_range - 1.0).abs() < 0.1,
+        "{sensor:?}"
+    );
+    assert!(
+        (sensor.sigma_bearing / q.sigma_bearing - 1.0).abs() < 0.1,
+        "{sensor:?}"
+    );
+    assert!((sensor.inside_95 - 0.95).abs() < 0.02, "{sensor:?}");
+    let motion = tether::calibrate::calibrate_motion(&log, 1.0).unwrap();
+    // The α's trade off on a run at one speed; the covariance they predict for a second of
+    // the run's command does not.
+    let (v, omega) = (sim.steps[0].control.v, sim.steps[0].control.omega);
+    let fitted = tether::calibrate::predicted_covariance(&motion.noise, v, omega, 1.0, 100);
+    let expected = tether::calibrate::predicted_covariance(&truth_noise, v, omega, 1.0, 100);
+    for i in 0..3 {
+        let ratio = (fitted[(i, i)] / expected[(i, i)]).sqrt();
+        assert!(
+            (ratio - 1.0).abs() < 0.2,
+            "axis {i}: fitted σ {} against {} ({motion:?})",
+            fitted[(i, i)].sqrt(),
+            expected[(i, i)].sqrt()
+        );
+    }
+    let (lo, hi) = motion.nees_band;
+    assert!(
+        lo <= motion.average_nees && motion.average_nees <= hi,
+        "{motion:?}"
+    );
+}
+
+#[test]
+fn calibration_without_ground_truth_says_what_it_needs() {
+    let mut log = io::run_to_log(&run(1), None);
+    log.truth.clear();
+    assert_eq!(
+        tether::calibrate::calibrate_sensor(&log).unwrap_err(),
+        tether::calibrate::CalibrateError::NoTruth
+    );
+    let log = io::run_to_log(&run(1), None);
+    let message = tether::calibrate::calibrate_motion(&log, 100.0)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.starts_with("fewer than 10 windows of 100 s"),
+        "{message}"
+    );
+}

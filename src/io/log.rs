@@ -125,6 +125,23 @@ impl Log {
     }
 }
 
+/// The pose of a time-sorted `track` at `t`, linearly interpolated between the records around
+/// it (the heading along the shorter arc); `None` outside the track's span.
+pub fn interpolate_pose(track: &[TimedPose], t: f64) -> Option<SE2> {
+    let at = track.partition_point(|p| p.t < t);
+    let b = track.get(at)?;
+    if b.t == t {
+        return Some(b.pose);
+    }
+    let a = track.get(at.checked_sub(1)?)?;
+    let s = (t - a.t) / (b.t - a.t);
+    Some(SE2::new(
+        a.pose.t.x + s * (b.pose.t.x - a.pose.t.x),
+        a.pose.t.y + s * (b.pose.t.y - a.pose.t.y),
+        wrap_angle(a.pose.theta + s * wrap_angle(b.pose.theta - a.pose.theta)),
+    ))
+}
+
 /// The command `(v, ω)` whose velocity-model arc over `dt` goes from `a` to `b`:
 /// `ω = Δθ/Δt` and `v = ±‖Δt‖ / (Δt sinc(ωΔt/2))`, negative when the chord points backwards
 /// along the arc's mean heading (the arc's model has no sideways motion; a sideways component

@@ -35,8 +35,8 @@ pub use estimates::{
 };
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use log::{
-    ControlRecords, LOG_HEADER, Log, TimedControl, TimedPose, TimedSighting, arc_between, is_log,
-    load_log, log_text, parse_log, write_log,
+    ControlRecords, LOG_HEADER, Log, TimedControl, TimedPose, TimedSighting, arc_between,
+    interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
 };
 pub use log_steps::{
     DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogGraph, LogGraphOptions, LogStep, log_steps,

@@ -118,22 +118,6 @@ fn increasing(
     out
 }
 
-/// The pose of `truth` at `t` by linear interpolation (angles along the shorter arc).
-fn interpolate(truth: &[TimedPose], t: f64) -> Option<SE2> {
-    let at = truth.partition_point(|p| p.t < t);
-    let b = truth.get(at)?;
-    if b.t == t || at == 0 {
-        return (b.t == t).then_some(b.pose);
-    }
-    let a = &truth[at - 1];
-    let s = (t - a.t) / (b.t - a.t);
-    Some(SE2::new(
-        a.pose.t.x + s * (b.pose.t.x - a.pose.t.x),
-        a.pose.t.y + s * (b.pose.t.y - a.pose.t.y),
-        wrap_angle(a.pose.theta + s * wrap_angle(b.pose.theta - a.pose.theta)),
-    ))
-}
-
 /// Reads robot `robot`'s part of the dataset in `dir` as a log: its odometry as velocity
 /// records, its landmark sightings with subject ids, its ground truth, the landmarks' true
 /// positions, and the true pose at the first odometry record as the start. A missing
@@ -272,7 +256,7 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
         report.before_odometry_skipped = early;
     }
     report.sightings = sightings.len();
-    let start = interpolate(&truth, first_time);
+    let start = super::log::interpolate_pose(&truth, first_time);
     Ok((
         Log {
             motion_noise: None,

@@ -24,6 +24,7 @@ macro_rules! say {
     }};
 }
 
+mod calibrate;
 mod compare;
 mod eval;
 mod filter;
@@ -119,6 +120,8 @@ enum Command {
     /// A tether log as a pose + landmark graph (g2o): poses at sighting times, odometry
     /// preintegrated between them, landmarks with the log's ids.
     Graph(log_tools::GraphArgs),
+    /// Fit the motion and sensor noise from a log's ground truth; prints the log header lines.
+    Calibrate(calibrate::CalibrateArgs),
     /// A published dataset as a tether log.
     #[command(subcommand)]
     Import(log_tools::ImportCommand),
@@ -849,6 +852,7 @@ fn main() -> ExitCode {
         }
         Command::Filter(args) => filter::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Graph(args) => log_tools::run_graph(args),
         Command::Import(command) => log_tools::run_import(command),
     };
