@@ -43,6 +43,7 @@ fn ekf_on_log(log: &io::Log) -> Vec<StampedPose> {
                 .iter()
                 .map(|(id, z)| (id.map(|i| i as usize), *z))
                 .collect(),
+            scan: !s.sightings.is_empty(),
         })
         .collect();
     let trace = run_ekf_steps(

@@ -12,7 +12,7 @@ pub use ekf_slam::{
 };
 pub use runner::{
     FilterStep, FilterTrace, Motion, OnlineSlam, SEIF_INITIAL_VARIANCE, advance, observations,
-    run_ekf, run_ekf_steps, run_seif, run_seif_steps, run_steps, simulated_steps,
+    predict, run_ekf, run_ekf_steps, run_seif, run_seif_steps, run_steps, simulated_steps,
 };
 pub use seif::{MeanRecovery, Seif, SeifOptions};
 pub use unscented::{

@@ -73,6 +73,11 @@ impl Motion {
 pub struct FilterStep {
     pub motion: Motion,
     pub sightings: Vec<(Option<usize>, RangeBearing)>,
+    /// Whether the sensor reported at the end of the step. A scan without sightings still
+    /// tells the filter that nothing was seen (the existence counters of landmarks in view
+    /// drop, and provisional landmarks age); a step that only carries a control record of a
+    /// log is no scan, so the association's counters count scans, not control records.
+    pub scan: bool,
 }
 
 /// What an online estimator produced.
@@ -121,15 +126,19 @@ pub fn observations(step: &FilterStep, known: bool) -> Vec<Observation> {
         .collect()
 }
 
-/// One step of an online estimator: the motion update from the model at the current pose
-/// estimate, then the corrections.
+/// The motion update of an online estimator from the model at its current pose estimate.
+pub fn predict(estimator: &mut dyn OnlineSlam, motion: &Motion) {
+    let (next, g, r) = motion.apply(&estimator.pose().to_vector());
+    estimator.predict(&next, &g, &r);
+}
+
+/// One step of an online estimator: the motion update ([`predict`]), then the corrections.
 pub fn advance(
     estimator: &mut dyn OnlineSlam,
     motion: &Motion,
     observations: &[Observation],
 ) -> Vec<Association> {
-    let (next, g, r) = motion.apply(&estimator.pose().to_vector());
-    estimator.predict(&next, &g, &r);
+    predict(estimator, motion);
     estimator.correct(observations)
 }
 
@@ -145,7 +154,12 @@ pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterSte
     for step in steps {
         let observations = observations(step, known);
         let t0 = Instant::now();
-        let decisions = advance(estimator, &step.motion, &observations);
+        let decisions = if step.scan {
+            advance(estimator, &step.motion, &observations)
+        } else {
+            predict(estimator, &step.motion);
+            Vec::new()
+        };
         step_times.push(t0.elapsed().as_secs_f64());
         scored.extend(
             step.sightings
@@ -218,6 +232,7 @@ pub fn simulated_steps(run: &SimRun) -> Vec<FilterStep> {
                 floor: c.motion_floor,
             },
             sightings: s.sightings.iter().map(|x| (x.landmark, x.z)).collect(),
+            scan: true,
         })
         .collect()
 }

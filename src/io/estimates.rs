@@ -50,6 +50,30 @@ pub fn load_tum(path: &Path) -> Result<Vec<StampedPose>, LoadError> {
     parse_tum(&read(path)?, path)
 }
 
+/// Reads a trajectory: a TUM file, or a tether log's `truth` records (an error when it has
+/// none).
+pub fn load_trajectory(path: &Path) -> Result<Vec<StampedPose>, LoadError> {
+    let text = read(path)?;
+    if !is_log(&text) {
+        return parse_tum(&text, path);
+    }
+    let log = parse_log(&text, path)?;
+    if log.truth.is_empty() {
+        return Err(LoadError::Invalid {
+            path: path.to_owned(),
+            message: "the log has no `truth` records to evaluate against".into(),
+        });
+    }
+    Ok(log
+        .truth
+        .iter()
+        .map(|p| StampedPose {
+            t: p.t,
+            pose: crate::eval::planar_pose(p.pose.t.x, p.pose.t.y, p.pose.theta),
+        })
+        .collect())
+}
+
 /// Parses TUM text; `path` names the file in errors.
 pub fn parse_tum(text: &str, path: &Path) -> Result<Vec<StampedPose>, LoadError> {
     let mut out: Vec<StampedPose> = Vec::new();

@@ -30,8 +30,8 @@ pub use atomic::{write_atomically, write_json};
 pub use course_log::{CourseStep, load_course_log, load_world, parse_course_log};
 pub use error::LoadError;
 pub use estimates::{
-    MapFile, MapRecord, load_map, load_pose_times, load_tum, parse_tum, tum_text, write_map,
-    write_pose_times, write_tum,
+    MapFile, MapRecord, load_map, load_pose_times, load_trajectory, load_tum, parse_tum, tum_text,
+    write_map, write_pose_times, write_tum,
 };
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use log::{

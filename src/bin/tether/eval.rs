@@ -12,7 +12,7 @@ use tether::io;
 pub struct EvalArgs {
     /// The estimate, TUM format (`t x y z qx qy qz qw`).
     estimate: PathBuf,
-    /// The ground truth, TUM format.
+    /// The ground truth: TUM format, or a tether log (its `truth` records).
     truth: PathBuf,
     /// Alignment before the errors: se2 for planar trajectories, se3 otherwise (default), sim3
     /// to correct the scale too, none.
@@ -51,7 +51,7 @@ pub fn run(args: &EvalArgs) -> Result<(), String> {
         ));
     }
     let estimate = io::load_tum(&args.estimate).map_err(|e| e.to_string())?;
-    let truth = io::load_tum(&args.truth).map_err(|e| e.to_string())?;
+    let truth = io::load_trajectory(&args.truth).map_err(|e| e.to_string())?;
     let alignment = args
         .align
         .unwrap_or_else(|| default_alignment(&[&estimate, &truth]));

@@ -91,7 +91,7 @@ pub struct FilterArgs {
     #[arg(long, default_value_t = AssociationOptions::default().confirmations)]
     confirmations: usize,
     /// Unknown correspondences: seconds after which an unconfirmed landmark is forgotten
-    /// (default: 20 steps); converted to steps with the input's median step duration.
+    /// (default: 20 scans); converted to scans with the input's median time between scans.
     #[arg(long)]
     provisional_timeout: Option<f64>,
     /// Unknown correspondences: missed sightings a mapped landmark survives.
@@ -101,6 +101,10 @@ pub struct FilterArgs {
     /// sighting in a log.
     #[arg(long)]
     max_range: Option<f64>,
+    /// Unknown correspondences: the sensor's full field of view (rad); default: the run's, or
+    /// twice the widest bearing in a log.
+    #[arg(long)]
+    field_of_view: Option<f64>,
     /// Largest time difference (s) for associating estimated and true poses.
     #[arg(long, default_value_t = 0.01)]
     max_diff: f64,
@@ -158,6 +162,8 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
                     control: s.control,
                     noise,
                 },
+                // A log records detections only: a step that ends at a sighting time is a scan.
+                scan: !s.sightings.is_empty(),
                 sightings: s
                     .sightings
                     .into_iter()
@@ -212,6 +218,7 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
                 .into_iter()
                 .map(|(id, z)| (Some(id), z))
                 .collect(),
+            scan: true,
         })
         .collect();
     Ok(FilterInput {
@@ -260,26 +267,40 @@ fn association(args: &FilterArgs, input: &FilterInput) -> Result<AssociationOpti
             args.gate_probability
         ));
     }
-    let longest = input
+    // Without a stated sensor: the longest sighting and the widest bearing seen.
+    let (longest, widest) = input
         .steps
         .iter()
         .flat_map(|s| &s.sightings)
-        .map(|(_, z)| z.range)
-        .fold(0.0, f64::max);
-    let (max_range, field_of_view) = input.sensor.unwrap_or((longest, std::f64::consts::TAU));
+        .fold((0.0, 0.0), |(r, b): (f64, f64), (_, z)| {
+            (r.max(z.range), b.max(z.bearing.abs()))
+        });
+    let (max_range, field_of_view) = input
+        .sensor
+        .unwrap_or((longest, (2.0 * widest).min(std::f64::consts::TAU)));
     let mut options = AssociationOptions {
         gate: chi_square_quantile(args.gate_probability, 2.0),
         confirmations: args.confirmations,
         max_existence: args.max_existence,
         max_range: args.max_range.unwrap_or(max_range),
-        field_of_view,
+        field_of_view: args.field_of_view.unwrap_or(field_of_view),
         ..AssociationOptions::default()
     };
     if let Some(seconds) = args.provisional_timeout {
         if matches!(input.truth, Truth::None) && input.sensor.is_none() {
             return Err("--provisional-timeout: a course log has no timestamps".into());
         }
-        let mut dts: Vec<f64> = input.times.windows(2).map(|w| w[1] - w[0]).collect();
+        let scan_times: Vec<f64> = std::iter::once(input.times[0])
+            .chain(
+                input
+                    .steps
+                    .iter()
+                    .zip(&input.times[1..])
+                    .filter(|(s, _)| s.scan)
+                    .map(|(_, t)| *t),
+            )
+            .collect();
+        let mut dts: Vec<f64> = scan_times.windows(2).map(|w| w[1] - w[0]).collect();
         dts.sort_by(f64::total_cmp);
         let median = dts.get(dts.len() / 2).copied().unwrap_or(1.0).max(1e-9);
         options.provisional_timeout = (seconds / median).ceil().max(1.0) as usize;

@@ -234,3 +234,35 @@ pub fn export_graph_estimate(
     }
     Ok(())
 }
+
+/// `tether optimize --plot`: the optimised poses as a path (in vertex order) and the points
+/// as crosses, in the plane (x, y of 3D values).
+pub fn plot_graph_estimate(
+    values: &tether::graph::Values,
+    title: String,
+    path: &Path,
+) -> Result<(), String> {
+    use tether::graph::Variable;
+    let (mut poses, mut points) = (Vec::new(), Vec::new());
+    for (_, v) in values.iter() {
+        match v {
+            Variable::Pose2(p) => poses.push([p.t.x, p.t.y]),
+            Variable::Pose3(p) => poses.push([p.translation.x, p.translation.y]),
+            Variable::Point2(p) => points.push([p.x, p.y]),
+            Variable::Point3(p) => points.push([p.x, p.y]),
+        }
+    }
+    let mut plot = io::SvgPlot {
+        title,
+        ..Default::default()
+    };
+    plot.paths
+        .push(("optimised poses".into(), "#1f77b4".into(), poses));
+    if !points.is_empty() {
+        plot.points
+            .push(("optimised landmarks".into(), "#d62728".into(), points));
+    }
+    io::write_svg(path, &plot).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    say!("wrote {}", path.display());
+    Ok(())
+}

@@ -192,6 +192,9 @@ struct OptimizeArgs {
     /// The poses' times (`id t` lines) for `--export-trajectory`.
     #[arg(long)]
     times: Option<PathBuf>,
+    /// Draw the optimised poses and landmarks (SVG, in the x-y plane).
+    #[arg(long)]
+    plot: Option<PathBuf>,
     /// Robust kernel: huber, cauchy, tukey, geman-mcclure or dcs, with an optional width
     /// (`huber:1.345`; widths apply to the Mahalanobis distance), for every edge or, as
     /// `TYPE=KERNEL`, for one factor type (`BetweenSE2=dcs`), or as `loop-closures=KERNEL`
@@ -305,6 +308,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         export_trajectory,
         export_map,
         times,
+        plot,
         schur,
         non_finite,
         initial_lambda,
@@ -504,6 +508,13 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         export_trajectory.as_deref(),
         export_map.as_deref(),
     )?;
+    if let Some(path) = plot {
+        log_tools::plot_graph_estimate(
+            &problem.values,
+            format!("tether optimize {}", input.display()),
+            path,
+        )?;
+    }
     if let Some(path) = covariances {
         let t0 = Instant::now();
         let keys: Vec<tether::graph::Key> = problem
