@@ -32,6 +32,16 @@ pub enum Method {
 }
 
 impl Method {
+    /// The name on the command line and in file names (`ekf`, `seif`, `graph`, `isam`).
+    pub fn key(self) -> &'static str {
+        match self {
+            Method::Ekf => "ekf",
+            Method::Seif => "seif",
+            Method::Graph => "graph",
+            Method::Isam => "isam",
+        }
+    }
+
     /// The name the tables print.
     pub fn label(self) -> &'static str {
         match self {

@@ -957,3 +957,55 @@ fn eval_refuses_a_malformed_tum_line_and_a_map_with_unknown_ids() {
         "{stderr}"
     );
 }
+
+#[test]
+fn compare_exports_what_eval_scores_as_the_table_does() {
+    let dir = temp_dir("compare-export");
+    let p = |name: &str| dir.join(name).display().to_string();
+    let out = tether(&[
+        "compare",
+        "--steps",
+        "150",
+        "--landmarks",
+        "30",
+        "--methods",
+        "ekf,graph",
+        "--export-dir",
+        &p("x"),
+        "--report",
+        &p("cmp.json"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = json(&dir.join("cmp.json"));
+    for (k, method) in ["ekf", "graph"].iter().enumerate() {
+        let out = tether(&[
+            "eval",
+            &p(&format!("x/{method}.tum")),
+            &p("x/truth.tum"),
+            "--map-est",
+            &p(&format!("x/{method}.map.json")),
+            "--map-gt",
+            &p("x/run.log"),
+            "--report",
+            &p("e.json"),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let e = json(&dir.join("e.json"));
+        let acc = &report["results"][k]["accuracy"];
+        for (ours, theirs) in [("ate_rmse", "ate"), ("map_rmse", "landmark_rmse")] {
+            let (a, b) = (e[ours].as_f64().unwrap(), acc[theirs].as_f64().unwrap());
+            assert!(
+                (a - b).abs() < 1e-9,
+                "{method} {ours}: eval {a}, compare {b}"
+            );
+        }
+    }
+}

@@ -44,6 +44,61 @@ pub struct CompareArgs {
     /// Ground truth, each method's trajectory and landmarks, and the position error over time.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Write `truth.tum`, the run as `run.log`, and per method `METHOD.tum` (stamped k·dt) and
+    /// `METHOD.map.json` (landmarks with their true ids) into this directory, for `tether eval`.
+    #[arg(long)]
+    export_dir: Option<PathBuf>,
+}
+
+/// `--export-dir`: the truth, the run, and every method's trajectory and map.
+fn export(
+    dir: &std::path::Path,
+    run: &tether::sim::SimRun,
+    results: &[MethodResult],
+) -> Result<(), String> {
+    use tether::eval::{StampedPose, planar_pose};
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: cannot create: {e}", dir.display()))?;
+    let dt = run.config.dt;
+    let stamped = |poses: &[tether::geometry::SE2]| -> Vec<StampedPose> {
+        poses
+            .iter()
+            .enumerate()
+            .map(|(k, p)| StampedPose {
+                t: k as f64 * dt,
+                pose: planar_pose(p.t.x, p.t.y, p.theta),
+            })
+            .collect()
+    };
+    let write_err =
+        |p: &std::path::Path, e: std::io::Error| format!("{}: cannot write: {e}", p.display());
+    let path = dir.join("truth.tum");
+    io::write_tum(&path, &stamped(&run.true_poses)).map_err(|e| write_err(&path, e))?;
+    let path = dir.join("run.log");
+    io::write_log(&path, &io::run_to_log(run, None)).map_err(|e| write_err(&path, e))?;
+    for r in results {
+        let name = r.method.key();
+        let path = dir.join(format!("{name}.tum"));
+        io::write_tum(&path, &stamped(&r.poses)).map_err(|e| write_err(&path, e))?;
+        let map = io::MapFile {
+            landmarks: r
+                .landmarks
+                .iter()
+                .map(|(id, m)| io::MapRecord {
+                    id: *id as u64,
+                    position: vec![m.x, m.y],
+                    covariance: None,
+                    label: None,
+                })
+                .collect(),
+        };
+        let path = dir.join(format!("{name}.map.json"));
+        io::write_map(&path, &map).map_err(|e| write_err(&path, e))?;
+    }
+    println!(
+        "wrote truth.tum, run.log and each method's .tum and .map.json to {}",
+        dir.display()
+    );
+    Ok(())
 }
 
 #[derive(Serialize)]
@@ -135,6 +190,9 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
     println!(
         "NEES: time average of the robot pose's (3 dof; 3 if consistent); filters use their online covariance (SEIF: conditioned on its Markov blanket), GraphSLAM its smoothed marginals"
     );
+    if let Some(dir) = &args.export_dir {
+        export(dir, &run, &results)?;
+    }
     if let Some(path) = &args.report {
         let report = Report {
             config: &config,
