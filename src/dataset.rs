@@ -38,6 +38,24 @@ pub enum VertexValue {
     XYZ([f64; 3]),
 }
 
+impl Measurement {
+    /// What the measurement is, for messages (the g2o tag family).
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            Measurement::SE2 { .. } => "a relative SE2 pose",
+            Measurement::SE3 { .. } => "a relative SE3 pose",
+            Measurement::SE2XY { .. } => "a landmark position (EDGE_SE2_XY)",
+            Measurement::PriorSE2 { .. } => "a pose prior (EDGE_PRIOR_SE2)",
+            Measurement::PriorSE2XY { .. } => "a position prior (EDGE_PRIOR_SE2_XY)",
+            Measurement::BearingSE2XY { .. } => "a landmark bearing (EDGE_BEARING_SE2_XY)",
+            Measurement::SE3XYZ { .. } => "a landmark position (EDGE_SE3_TRACKXYZ)",
+            Measurement::PointInPose3 { .. } => "a landmark position (iSAM POINT3)",
+            Measurement::PriorSE3 { .. } => "a pose prior (EDGE_SE3_PRIOR)",
+            Measurement::BearingRange { .. } => "a landmark bearing and range (BR)",
+        }
+    }
+}
+
 impl VertexValue {
     /// The tag family's name of the value (`SE2`, `SE3`, `XY`, `XYZ`), for messages.
     pub fn kind_name(&self) -> &'static str {

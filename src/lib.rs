@@ -3,6 +3,7 @@ pub use nalgebra;
 pub use sprs;
 
 pub mod calibrate;
+pub mod certify;
 pub mod compare;
 pub mod dataset;
 pub mod eval;

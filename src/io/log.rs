@@ -156,7 +156,8 @@ pub fn arc_between(a: &SE2, b: &SE2, dt: f64) -> (f64, f64) {
     (if v.is_finite() { v } else { 0.0 }, omega)
 }
 
-/// Reads a log file ([module docs](self) for the format).
+/// Reads a log file (the format: [`LOG_HEADER`] first, then the records of the README's
+/// "Your own robot's log").
 pub fn load_log(path: &Path) -> Result<Log, LoadError> {
     let text = std::fs::read_to_string(path).map_err(|source| LoadError::Io {
         path: path.to_owned(),

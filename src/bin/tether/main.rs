@@ -25,6 +25,7 @@ macro_rules! say {
 }
 
 mod calibrate;
+mod certify;
 mod compare;
 mod eval;
 mod filter;
@@ -120,6 +121,9 @@ enum Command {
     /// A tether log as a pose + landmark graph (g2o): poses at sighting times, odometry
     /// preintegrated between them, landmarks with the log's ids.
     Graph(log_tools::GraphArgs),
+    /// Optimise SE-Sync's F and certify the result globally optimal (or refute it), or certify
+    /// the estimate stored in the file.
+    Certify(certify::CertifyArgs),
     /// Fit the motion and sensor noise from a log's ground truth; prints the log header lines.
     Calibrate(calibrate::CalibrateArgs),
     /// A published dataset as a tether log.
@@ -195,6 +199,10 @@ struct OptimizeArgs {
     /// Draw the optimised poses and landmarks (SVG, in the x-y plane).
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Test the result for global optimality of SE-Sync's F (SE-Sync's dual certificate;
+    /// meaningful with `--residual chordal`, which optimises F).
+    #[arg(long)]
+    certify: bool,
     /// Robust kernel: huber, cauchy, tukey, geman-mcclure or dcs, with an optional width
     /// (`huber:1.345`; widths apply to the Mahalanobis distance), for every edge or, as
     /// `TYPE=KERNEL`, for one factor type (`BetweenSE2=dcs`), or as `loop-closures=KERNEL`
@@ -237,6 +245,11 @@ struct Report<'a> {
     final_chi2: f64,
     /// Residual dimensions minus free variable dimensions.
     degrees_of_freedom: usize,
+    /// `--certify`: the verdict at the top level, the details in `certificate`.
+    certified: Option<bool>,
+    lambda_min: Option<f64>,
+    suboptimality_bound: Option<f64>,
+    certificate: Option<&'a tether::certify::Certificate>,
     /// GTSAM's "error": half the chi2.
     final_half_chi2: f64,
     iterations: usize,
@@ -309,6 +322,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         export_map,
         times,
         plot,
+        certify,
         schur,
         non_finite,
         initial_lambda,
@@ -472,10 +486,30 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     let objectives = io::objectives(&dataset, &problem.values)
         .map_err(|e| format!("{}: {e}", input.display()))?;
     let dof = degrees_of_freedom(&problem, &summary.fixed);
+    let certificate = if *certify {
+        if residual != ResidualConvention::Chordal {
+            eprintln!(
+                "warning: {}: the certificate tests SE-Sync's F, which --residual {residual:?} does not optimise; expect `NOT certified` unless the optima coincide (use --residual chordal)",
+                input.display()
+            );
+        }
+        let c = tether::certify::certify(
+            &problem.relative_poses,
+            &problem.values,
+            &tether::certify::CertifyOptions::default(),
+        )
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+        Some(c)
+    } else {
+        None
+    };
     if let Some(warning) = local_minimum_warning(summary.final_chi2, dof) {
         eprintln!("warning: {}: {warning}", input.display());
     }
     say!("{}", summary.to_string().trim_end());
+    if let Some(c) = &certificate {
+        certify::print(c);
+    }
     if let Some(bytes) = max_rss_bytes() {
         say!(
             "peak memory        {:.1} MiB resident",
@@ -566,6 +600,10 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             initial_chi2: summary.initial_chi2,
             final_chi2: summary.final_chi2,
             degrees_of_freedom: dof,
+            certified: certificate.as_ref().map(|c| c.certified),
+            lambda_min: certificate.as_ref().and_then(|c| c.lambda_min),
+            suboptimality_bound: certificate.as_ref().and_then(|c| c.suboptimality_bound),
+            certificate: certificate.as_ref(),
             final_half_chi2: summary.final_chi2 / 2.0,
             iterations: summary.iterations,
             converged: summary.converged,
@@ -864,6 +902,7 @@ fn main() -> ExitCode {
         Command::Filter(args) => filter::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Calibrate(args) => calibrate::run(args),
+        Command::Certify(args) => certify::run(args),
         Command::Graph(args) => log_tools::run_graph(args),
         Command::Import(command) => log_tools::run_import(command),
     };

@@ -1,0 +1,187 @@
+//! `tether certify`: optimise SE-Sync's F from the chordal initialisation (or take the file's
+//! estimate) and test it for global optimality with the dual certificate.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use tether::certify::{Certificate, CertifyOptions, certify};
+use tether::factors::ResidualConvention;
+use tether::init::chordal_initialisation;
+use tether::io::{self, Format, InformationPolicy};
+use tether::solve::{Algorithm, Options};
+
+#[derive(clap::Args)]
+pub struct CertifyArgs {
+    input: PathBuf,
+    /// Certify the estimate stored in INPUT (for example another tool's output) instead of
+    /// optimising F first.
+    #[arg(long)]
+    estimate_only: bool,
+    /// Tolerance: certified when λ_min(S) > −ETA·max(κ, τ).
+    #[arg(long, default_value_t = CertifyOptions::default().eta)]
+    eta: f64,
+    /// Compute λ_min(S) by Lanczos even when the factorisation test passes.
+    #[arg(long)]
+    lambda_min: bool,
+    /// Write the certified estimate (same format as the input unless the extension says
+    /// otherwise).
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
+    #[arg(long, value_enum)]
+    format: Option<Format>,
+}
+
+#[derive(Serialize)]
+struct CertifyReport<'a> {
+    input: String,
+    certified: bool,
+    lambda_min: Option<f64>,
+    suboptimality_bound: Option<f64>,
+    sesync_f: f64,
+    /// Optimisation plus certification.
+    time_s: f64,
+    optimisation_s: f64,
+    certificate: &'a Certificate,
+}
+
+/// F optimised to a tight critical point: the certificate's multipliers come from the
+/// first-order conditions, so the gradient must be small.
+fn tight_options() -> Options {
+    Options {
+        algorithm: Algorithm::LevenbergMarquardt,
+        max_iterations: 200,
+        function_tolerance: 1e-14,
+        gradient_tolerance: 1e-12,
+        step_tolerance: 1e-14,
+        ..Options::default()
+    }
+}
+
+/// Prints the verdict; shared with `tether optimize --certify`.
+pub fn print(c: &Certificate) {
+    say!(
+        "certificate        {} ({} poses, SE({})): F = {:.10e}, dual Σ tr Λ = {:.10e}, stationarity {:.1e}",
+        if c.certified {
+            "CERTIFIED globally optimal"
+        } else {
+            "NOT certified"
+        },
+        c.poses,
+        c.dimension,
+        c.sesync_f,
+        c.dual_value,
+        c.stationarity
+    );
+    match (c.suboptimality_bound, c.lambda_min) {
+        (Some(bound), lambda) => say!(
+            "                   S + ηI factored (η = {:.1e}); suboptimality F − F* ≤ {bound:.3e} (F − Σ tr Λ = {:.3e}){} in {:.3} s",
+            c.eta_abs,
+            c.duality_gap,
+            lambda.map_or(String::new(), |l| if c.lambda_min_converged {
+                format!(", λ_min(S) off its null space = {l:.3e}")
+            } else {
+                format!(", λ_min(S) off its null space ≤ {l:.3e} (Lanczos did not converge in {} steps)", c.lanczos_iterations)
+            }),
+            c.verification_s + c.eigen_s
+        ),
+        (None, Some(lambda)) => say!(
+            "                   λ_min(S) = {lambda:.6e} < −η = {:.1e} (Lanczos: {} steps, residual {:.1e}): a saddle or local minimum; its eigenvector is a descent direction. Try --init chordal, or a staircase (not yet in tether)",
+            -c.eta_abs,
+            c.lanczos_iterations,
+            c.lambda_min_residual.unwrap_or(f64::NAN)
+        ),
+        (None, None) => {}
+    }
+}
+
+pub fn run(args: &CertifyArgs) -> Result<(), String> {
+    let start = Instant::now();
+    let input = args.input.as_path();
+    let (dataset, _) = io::load(
+        input,
+        &io::LoadOptions {
+            information_policy: InformationPolicy::Reject,
+            format: args.format,
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    let mut problem = io::build_problem(&dataset, ResidualConvention::Chordal)
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+    if let Some(edge) = dataset.edges.iter().find(|e| {
+        !matches!(
+            e.measurement,
+            io::Measurement::SE2 { .. } | io::Measurement::SE3 { .. }
+        )
+    }) {
+        return Err(format!(
+            "{}:{}: the certificate covers pose graphs (relative SE(2)/SE(3) measurements); this edge is {}, which it does not support yet",
+            input.display(),
+            edge.line,
+            edge.measurement.kind_name()
+        ));
+    }
+    let t0 = Instant::now();
+    if !args.estimate_only {
+        problem.values =
+            chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
+                .map_err(|e| format!("{}: {e}", input.display()))?;
+        let summary = problem
+            .optimize(&tight_options())
+            .map_err(|e| format!("{}: {e}", input.display()))?;
+        say!(
+            "{}: F optimised from the chordal initialisation: {} iterations, F = {:.10e} ({:?})",
+            input.display(),
+            summary.iterations,
+            summary.final_chi2,
+            summary.stop_reason
+        );
+    }
+    let optimisation_s = t0.elapsed().as_secs_f64();
+    let options = CertifyOptions {
+        eta: args.eta,
+        lambda_min: args.lambda_min,
+        ..CertifyOptions::default()
+    };
+    let certificate = certify(&problem.relative_poses, &problem.values, &options)
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+    print(&certificate);
+    if let Some(out) = &args.output {
+        write_estimate(&dataset, &problem.values, out)?;
+    }
+    if let Some(path) = &args.report {
+        let report = CertifyReport {
+            input: input.display().to_string(),
+            certified: certificate.certified,
+            lambda_min: certificate.lambda_min,
+            suboptimality_bound: certificate.suboptimality_bound,
+            sesync_f: certificate.sesync_f,
+            time_s: start.elapsed().as_secs_f64(),
+            optimisation_s,
+            certificate: &certificate,
+        };
+        io::write_json(path, &report)
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn write_estimate(
+    dataset: &io::Dataset,
+    values: &tether::graph::Values,
+    out: &Path,
+) -> Result<(), String> {
+    let format = match out.extension().and_then(|e| e.to_str()) {
+        Some("g2o") => Format::G2o,
+        Some("graph") => Format::Toro,
+        _ => dataset.format,
+    };
+    io::save(out, dataset, Some(values), format)
+        .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
+    say!("wrote {}", out.display());
+    Ok(())
+}
