@@ -132,6 +132,77 @@ fn rotation_translation(v: &Variable) -> Option<(DMatrix<f64>, Vec<f64>)> {
     }
 }
 
+/// A pose graph in the certificate's layout: the poses in key order, the dimension, the data
+/// matrix and the stacked estimate `X` (d × n(d+1)).
+pub struct Layout {
+    pub keys: Vec<Key>,
+    pub dimension: usize,
+    pub data: SymmetricSparse,
+    pub x: DMatrix<f64>,
+    /// The largest weight, `max(κ, τ)`, that scales η.
+    pub scale: f64,
+}
+
+impl Layout {
+    /// The layout of the `relative` measurements at `values`.
+    pub fn new(relative: &[RelativePose], values: &Values) -> Result<Self, CertifyError> {
+        if relative.is_empty() {
+            return Err(CertifyError::NoMeasurements);
+        }
+        let mut keys: Vec<Key> = relative.iter().flat_map(|r| [r.from, r.to]).collect();
+        keys.sort_unstable();
+        keys.dedup();
+        let index = |k: Key| keys.binary_search(&k).expect("collected above");
+        let mut poses = Vec::with_capacity(keys.len());
+        for &k in &keys {
+            let v = values.get(k).ok_or(CertifyError::Missing(k.0))?;
+            poses.push(rotation_translation(v).ok_or(CertifyError::NotAPose(k.0))?);
+        }
+        let d = poses[0].0.nrows();
+        if poses.iter().any(|(r, _)| r.nrows() != d) {
+            return Err(CertifyError::MixedDimensions);
+        }
+        let measurements: Vec<Measurement> = relative
+            .iter()
+            .map(|r| {
+                let (rotation, translation) =
+                    rotation_translation(&r.measurement).ok_or(CertifyError::MixedDimensions)?;
+                if rotation.nrows() != d {
+                    return Err(CertifyError::MixedDimensions);
+                }
+                Ok(Measurement {
+                    i: index(r.from),
+                    j: index(r.to),
+                    rotation,
+                    translation,
+                    kappa: r.kappa,
+                    tau: r.tau,
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        let n = keys.len();
+        let w = d + 1;
+        let mut x = DMatrix::zeros(d, n * w);
+        for (k, (r, t)) in poses.iter().enumerate() {
+            x.view_mut((0, k * w), (d, d)).copy_from(r);
+            for a in 0..d {
+                x[(a, k * w + d)] = t[a];
+            }
+        }
+        let scale = measurements
+            .iter()
+            .map(|m| m.kappa.max(m.tau))
+            .fold(0.0, f64::max);
+        Ok(Layout {
+            data: data_matrix(n, d, &measurements),
+            keys,
+            dimension: d,
+            x,
+            scale,
+        })
+    }
+}
+
 /// Certifies `values` as a global minimiser of SE-Sync's F over the `relative` measurements.
 pub fn certify(
     relative: &[RelativePose],
@@ -139,57 +210,17 @@ pub fn certify(
     options: &CertifyOptions,
 ) -> Result<Certificate, CertifyError> {
     let start = Instant::now();
-    if relative.is_empty() {
-        return Err(CertifyError::NoMeasurements);
-    }
-    // Poses in key order.
-    let mut keys: Vec<Key> = relative.iter().flat_map(|r| [r.from, r.to]).collect();
-    keys.sort_unstable();
-    keys.dedup();
-    let index = |k: Key| keys.binary_search(&k).expect("collected above");
-    let mut poses = Vec::with_capacity(keys.len());
-    for &k in &keys {
-        let v = values.get(k).ok_or(CertifyError::Missing(k.0))?;
-        poses.push(rotation_translation(v).ok_or(CertifyError::NotAPose(k.0))?);
-    }
-    let d = poses[0].0.nrows();
-    if poses.iter().any(|(r, _)| r.nrows() != d) {
-        return Err(CertifyError::MixedDimensions);
-    }
-    let measurements: Vec<Measurement> = relative
-        .iter()
-        .map(|r| {
-            let (rotation, translation) =
-                rotation_translation(&r.measurement).ok_or(CertifyError::MixedDimensions)?;
-            if rotation.nrows() != d {
-                return Err(CertifyError::MixedDimensions);
-            }
-            Ok(Measurement {
-                i: index(r.from),
-                j: index(r.to),
-                rotation,
-                translation,
-                kappa: r.kappa,
-                tau: r.tau,
-            })
-        })
-        .collect::<Result<_, _>>()?;
-    let n = keys.len();
+    let layout = Layout::new(relative, values)?;
+    let (m, x, d) = (&layout.data, &layout.x, layout.dimension);
+    let n = layout.keys.len();
     let w = d + 1;
-    let m = data_matrix(n, d, &measurements);
-    let mut x = DMatrix::zeros(d, n * w);
-    for (k, (r, t)) in poses.iter().enumerate() {
-        x.view_mut((0, k * w), (d, d)).copy_from(r);
-        for a in 0..d {
-            x[(a, k * w + d)] = t[a];
-        }
-    }
-    let xm = m.left_mul(&x);
+    let xm = m.left_mul(x);
     let sesync_f = x.component_mul(&xm).sum();
     // Λᵢ = Sym(Rᵢᵀ (XM)_{Rᵢ}) and S = M − BlockDiag(Λ).
     let mut entries: Vec<(usize, usize, f64)> = m.entries().collect();
     let mut dual_value = 0.0;
-    for (k, (r, _)) in poses.iter().enumerate() {
+    for k in 0..n {
+        let r = x.view((0, k * w), (d, d));
         let g = r.transpose() * xm.view((0, k * w), (d, d));
         let lambda = (&g + g.transpose()) * 0.5;
         dual_value += lambda.trace();
@@ -200,13 +231,9 @@ pub fn certify(
         }
     }
     let s = SymmetricSparse::from_triplets(n * w, entries);
-    let xs = s.left_mul(&x);
+    let xs = s.left_mul(x);
     let stationarity = xs.norm() / xm.norm().max(f64::MIN_POSITIVE);
-    let scale = measurements
-        .iter()
-        .map(|m| m.kappa.max(m.tau))
-        .fold(0.0, f64::max);
-    let eta_abs = options.eta * scale;
+    let eta_abs = options.eta * layout.scale;
     let certified = positive_definite_shifted(&s, eta_abs);
     let verification_s = start.elapsed().as_secs_f64();
     let mut certificate = Certificate {
@@ -231,7 +258,7 @@ pub fn certify(
         let t0 = Instant::now();
         let pair = smallest_eigenpair(
             &s,
-            &null_space(&x, n, d),
+            &null_space(x, n, d),
             options.lanczos_iterations,
             options.lanczos_tolerance,
         );

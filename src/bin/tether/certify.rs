@@ -22,6 +22,9 @@ pub struct CertifyArgs {
     /// Tolerance: certified when λ_min(S) > −ETA·max(κ, τ).
     #[arg(long, default_value_t = CertifyOptions::default().eta)]
     eta: f64,
+    /// Where F's optimisation starts: SE-Sync's chordal initialisation, or the file's values.
+    #[arg(long, value_enum, default_value_t = Start::Chordal)]
+    start: Start,
     /// Compute λ_min(S) by Lanczos even when the factorisation test passes.
     #[arg(long)]
     lambda_min: bool,
@@ -34,6 +37,12 @@ pub struct CertifyArgs {
     /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
     #[arg(long, value_enum)]
     format: Option<Format>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Start {
+    Chordal,
+    File,
 }
 
 #[derive(Serialize)]
@@ -90,7 +99,7 @@ pub fn print(c: &Certificate) {
             c.verification_s + c.eigen_s
         ),
         (None, Some(lambda)) => say!(
-            "                   λ_min(S) = {lambda:.6e} < −η = {:.1e} (Lanczos: {} steps, residual {:.1e}): a saddle or local minimum; its eigenvector is a descent direction. Try --init chordal, or a staircase (not yet in tether)",
+            "                   λ_min(S) = {lambda:.6e} < −η = {:.1e} (Lanczos: {} steps, residual {:.1e}): a saddle or local minimum; its eigenvector is a descent direction. Start from the chordal initialisation (tether certify's default); tether has no staircase escape yet",
             -c.eta_abs,
             c.lanczos_iterations,
             c.lambda_min_residual.unwrap_or(f64::NAN)
@@ -127,15 +136,21 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     }
     let t0 = Instant::now();
     if !args.estimate_only {
-        problem.values =
-            chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
-                .map_err(|e| format!("{}: {e}", input.display()))?;
+        if args.start == Start::Chordal {
+            problem.values =
+                chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
+                    .map_err(|e| format!("{}: {e}", input.display()))?;
+        }
         let summary = problem
             .optimize(&tight_options())
             .map_err(|e| format!("{}: {e}", input.display()))?;
         say!(
-            "{}: F optimised from the chordal initialisation: {} iterations, F = {:.10e} ({:?})",
+            "{}: F optimised from {}: {} iterations, F = {:.10e} ({:?})",
             input.display(),
+            match args.start {
+                Start::Chordal => "the chordal initialisation",
+                Start::File => "the file's values",
+            },
             summary.iterations,
             summary.final_chi2,
             summary.stop_reason
