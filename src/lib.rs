@@ -17,6 +17,7 @@ pub mod init;
 pub mod io;
 pub mod linear;
 pub mod models;
+pub mod pipeline;
 pub mod sim;
 pub mod solve;
 

@@ -33,8 +33,10 @@ pub struct RelativePose {
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Initialisation {
-    /// The values in the file.
+    /// Decide per graph ([`crate::pipeline::auto_initialisation`]) and say why.
     #[default]
+    Auto,
+    /// The values in the file.
     None,
     /// Compose measurements along a breadth-first spanning tree from each component's root.
     Odometry,

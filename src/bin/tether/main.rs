@@ -161,7 +161,7 @@ struct OptimizeArgs {
     /// The dogleg's first trust radius (tangent units).
     #[arg(long, default_value_t = Options::default().initial_trust_radius)]
     initial_trust_radius: f64,
-    #[arg(long, value_enum, default_value_t = Initialisation::None)]
+    #[arg(long, value_enum, default_value_t = Initialisation::Auto)]
     init: Initialisation,
     /// `--init incremental`: poses added between re-optimisations.
     #[arg(long, default_value_t = 200)]
@@ -359,9 +359,20 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         load_s
     );
     let t_init = Instant::now();
+    let mut auto_values = None;
+    let init = if init == Initialisation::Auto {
+        let choice = tether::pipeline::auto_initialisation(&dataset, &load_report, &problem);
+        say!("init auto: {:?}: {}", choice.chosen, choice.reason);
+        auto_values = choice.values;
+        choice.chosen
+    } else {
+        init
+    };
     // The initialisers give poses; the landmarks are then placed from them (below).
     let poses = match init {
-        Initialisation::None => None,
+        Initialisation::Chordal if auto_values.is_some() => auto_values.take(),
+        // `Auto` was resolved above.
+        Initialisation::None | Initialisation::Auto => None,
         Initialisation::Odometry => Some(odometry_initialisation(
             &problem.relative_poses,
             &problem.values,
@@ -485,7 +496,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     }
     let objectives = io::objectives(&dataset, &problem.values)
         .map_err(|e| format!("{}: {e}", input.display()))?;
-    let dof = degrees_of_freedom(&problem, &summary.fixed);
+    let dof = tether::pipeline::degrees_of_freedom(&problem, &summary.fixed);
     let certificate = if *certify {
         if residual != ResidualConvention::Chordal {
             eprintln!(
@@ -636,19 +647,6 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         );
     }
     Ok(())
-}
-
-/// `Σ residual dimensions − Σ free variable dimensions`: the expected final chi2 when the
-/// noise models are right and the optimum is the global one.
-fn degrees_of_freedom(problem: &io::Problem, fixed: &[tether::graph::Key]) -> usize {
-    let residuals: usize = problem.graph.factors().map(|f| f.residual_dim()).sum();
-    let free: usize = problem
-        .values
-        .iter()
-        .filter(|(k, _)| !fixed.contains(k))
-        .map(|(_, v)| v.dim())
-        .sum();
-    residuals.saturating_sub(free)
 }
 
 /// A final chi2 far above its degrees of freedom (more than 2× and beyond the χ² 99.9 %

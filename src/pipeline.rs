@@ -1,0 +1,120 @@
+//! The recipe the CLI and the tests share, from a loaded graph to a starting point: the
+//! `--init auto` policy.
+
+use crate::dataset::{Dataset, LoadReport};
+use crate::graph::{Key, Values, Variable};
+use crate::init::{Initialisation, chordal_initialisation};
+use crate::io::{Problem, place_landmarks_at_first_sightings};
+
+/// What `--init auto` chose and why.
+#[derive(Clone, Debug)]
+pub struct AutoChoice {
+    /// `None` (the file's values), `Chordal` or `Incremental`.
+    pub chosen: Initialisation,
+    /// One sentence for the summary.
+    pub reason: String,
+    /// The chordal start when it was chosen (computed to decide).
+    pub values: Option<Values>,
+}
+
+/// `Σ residual dimensions − Σ free variable dimensions`: the expected chi2 at the optimum
+/// when the noise models are right.
+pub fn degrees_of_freedom(problem: &Problem, fixed: &[Key]) -> usize {
+    let residuals: usize = problem.graph.factors().map(|f| f.residual_dim()).sum();
+    let free: usize = problem
+        .values
+        .iter()
+        .filter(|(k, _)| !fixed.contains(k))
+        .map(|(_, v)| v.dim())
+        .sum();
+    residuals.saturating_sub(free)
+}
+
+/// A starting chi2 at most this many times the degrees of freedom is already consistent with
+/// the noise: `--init auto` keeps such a guess without computing the chordal one.
+pub const GOOD_GUESS_CHI2_PER_DOF: f64 = 20.0;
+
+/// `--init auto`: a landmark graph whose values came from odometry (no vertex lines, as
+/// iSAM's files) grows incrementally; a guess whose chi2 is within
+/// [`GOOD_GUESS_CHI2_PER_DOF`] × its degrees of freedom is kept; otherwise the chordal
+/// initialisation replaces the file's values when it starts at a lower cost under the graph's
+/// own residual.
+pub fn auto_initialisation(
+    dataset: &Dataset,
+    report: &LoadReport,
+    problem: &Problem,
+) -> AutoChoice {
+    let has_points = problem
+        .values
+        .iter()
+        .any(|(_, v)| matches!(v, Variable::Point2(_) | Variable::Point3(_)));
+    if has_points && report.vertices_from_odometry {
+        return AutoChoice {
+            chosen: Initialisation::Incremental,
+            reason: "a landmark graph without vertex values: grown incrementally from odometry"
+                .into(),
+            values: None,
+        };
+    }
+    let file = problem.graph.chi2(&problem.values);
+    let dof = degrees_of_freedom(problem, &problem.fixed).max(1) as f64;
+    if let Some(f) = file
+        .as_ref()
+        .ok()
+        .copied()
+        .filter(|f| *f <= GOOD_GUESS_CHI2_PER_DOF * dof)
+    {
+        return AutoChoice {
+            chosen: Initialisation::None,
+            reason: format!(
+                "the file's values are a good guess (chi2 {f:.6e}, {:.1}× the {dof} degrees of freedom)",
+                f / dof
+            ),
+            values: None,
+        };
+    }
+    let chordal = chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
+        .map(|poses| {
+            let mut values = problem.values.clone();
+            for (key, value) in poses.iter() {
+                values.insert(key, *value);
+            }
+            place_landmarks_at_first_sightings(dataset, &mut values);
+            values
+        });
+    match (file, chordal) {
+        (Ok(f), Ok(values)) => match problem.graph.chi2(&values) {
+            Ok(c) if c < f => AutoChoice {
+                chosen: Initialisation::Chordal,
+                reason: format!(
+                    "the chordal initialisation starts lower (chi2 {c:.6e} against the file's {f:.6e})"
+                ),
+                values: Some(values),
+            },
+            Ok(c) => AutoChoice {
+                chosen: Initialisation::None,
+                reason: format!(
+                    "the file's values start lower (chi2 {f:.6e} against chordal {c:.6e})"
+                ),
+                values: None,
+            },
+            Err(e) => AutoChoice {
+                chosen: Initialisation::None,
+                reason: format!("the chordal start cannot be evaluated ({e}): the file's values"),
+                values: None,
+            },
+        },
+        (_, Err(e)) => AutoChoice {
+            chosen: Initialisation::None,
+            reason: format!("no chordal initialisation ({e}): the file's values"),
+            values: None,
+        },
+        (Err(e), Ok(values)) => AutoChoice {
+            chosen: Initialisation::Chordal,
+            reason: format!(
+                "the file's values cannot be evaluated ({e}): the chordal initialisation"
+            ),
+            values: Some(values),
+        },
+    }
+}
