@@ -6,6 +6,7 @@
 mod export;
 mod gauge;
 mod marginals;
+mod observability;
 mod optimizer;
 mod options;
 mod step;
@@ -14,6 +15,7 @@ mod summary;
 pub use export::{LinearSystem, column_matrix, write_matrix_market};
 pub use gauge::{Gauge, GaugeChoice, PinnedDirections, choose_gauge};
 pub use marginals::{Marginals, marginal_covariances};
+pub use observability::{FreeDirection, free_directions};
 pub use optimizer::{SolveError, Solver, optimize, optimize_with};
 pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError};
 pub use summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};

@@ -245,6 +245,8 @@ struct Report<'a> {
     final_chi2: f64,
     /// Residual dimensions minus free variable dimensions.
     degrees_of_freedom: usize,
+    /// Variables whose own information block is singular (directions no factor constrains).
+    free_directions: Vec<tether::solve::FreeDirection>,
     /// `--certify`: the verdict at the top level, the details in `certificate`.
     certified: Option<bool>,
     lambda_min: Option<f64>,
@@ -497,6 +499,22 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     let objectives = io::objectives(&dataset, &problem.values)
         .map_err(|e| format!("{}: {e}", input.display()))?;
     let dof = tether::pipeline::degrees_of_freedom(&problem, &summary.fixed);
+    let free = tether::solve::free_directions(&problem.graph, &problem.values, &summary.fixed)
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+    for f in free.iter().take(10) {
+        eprintln!(
+            "warning: {}: {}; the solver's damping picked an arbitrary value along it",
+            input.display(),
+            f.describe()
+        );
+    }
+    if free.len() > 10 {
+        eprintln!(
+            "warning: {}: {} more variables with free directions (tether info lists them all)",
+            input.display(),
+            free.len() - 10
+        );
+    }
     let certificate = if *certify {
         if residual != ResidualConvention::Chordal {
             eprintln!(
@@ -611,6 +629,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             initial_chi2: summary.initial_chi2,
             final_chi2: summary.final_chi2,
             degrees_of_freedom: dof,
+            free_directions: free,
             certified: certificate.as_ref().map(|c| c.certified),
             lambda_min: certificate.as_ref().and_then(|c| c.lambda_min),
             suboptimality_bound: certificate.as_ref().and_then(|c| c.suboptimality_bound),
@@ -739,6 +758,16 @@ fn run_info(
         o.chi2_lie,
         o.sesync_f
     );
+    let mut held: Vec<tether::graph::Key> = problem.fixed.clone();
+    held.extend(choice.added.iter().copied());
+    let free = tether::solve::free_directions(&problem.graph, &problem.values, &held)
+        .map_err(|e| e.to_string())?;
+    if free.is_empty() {
+        say!("free        none: every variable is constrained in all its directions");
+    }
+    for f in &free {
+        say!("free        {}", f.describe());
+    }
     if report.non_positive_definite > 0 {
         say!(
             "information {} not positive definite (policy {:?})",
