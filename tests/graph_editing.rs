@@ -164,7 +164,7 @@ fn kernels_per_factor_win_over_per_type_settings_that_also_cover_later_factors()
 fn factor_errors_report_the_weights_of_a_robust_solve() {
     let mut dataset = manhattan();
     let clean_edges = dataset.edges.len();
-    let added = io::add_false_loop_closures(&mut dataset, 0.02, 7);
+    let added = tether::sim::add_false_loop_closures(&mut dataset, 0.02, 7);
     assert!(added > 10);
     let mut p = problem(&dataset, ResidualConvention::G2o);
     for &id in &p.loop_closures {

@@ -4,7 +4,7 @@
 //! chi-square gate, 3 dof), and only the accepted ones are added. The final estimate must be
 //! the optimum of the clean graph.
 //!
-//! The false closures are drawn by `io::add_false_loop_closures` (seed 2; `SEED=k` tries
+//! The false closures are drawn by `tether::sim::add_false_loop_closures` (seed 2; `SEED=k` tries
 //! another). With seeds 2–6 the gate separates all of them; with seeds 1, 7 and 8 one or two
 //! false closures fall inside the gate (between poses far apart, whose relative uncertainty
 //! is large) and, once accepted, make later true closures fail it: a marginal gate alone cannot
@@ -63,7 +63,7 @@ fn m3500_with_false_closures_gated_by_joint_marginals() {
     let mut corrupted = clean.clone();
     let fraction = 20.0 / corrupted.edges.len() as f64;
     let seed = std::env::var("SEED").map_or(2, |s| s.parse().unwrap());
-    let added = io::add_false_loop_closures(&mut corrupted, fraction, seed);
+    let added = tether::sim::add_false_loop_closures(&mut corrupted, fraction, seed);
     assert_eq!(added, 20);
     let is_false = |i: usize| i >= clean.edges.len();
 

@@ -9,7 +9,6 @@ use std::path::PathBuf;
 
 use common::{load, problem, relative_difference, shared_dataset};
 use tether::factors::ResidualConvention;
-use tether::io;
 use tether::solve::{Algorithm, Options, optimize};
 
 /// Where a pinned file lives.
@@ -44,9 +43,10 @@ fn run(pin: &Pin) -> Option<(f64, usize)> {
     };
     let mut p = problem(&dataset, pin.convention);
     if let Some(every) = pin.incremental {
-        p.values = io::incremental_initialisation(&dataset, pin.convention, &options, every)
-            .unwrap()
-            .0;
+        p.values =
+            tether::pipeline::incremental_initialisation(&dataset, pin.convention, &options, every)
+                .unwrap()
+                .0;
     }
     let summary = optimize(&p.graph, &mut p.values, &p.fixed, &options).unwrap();
     Some((summary.final_chi2, summary.iterations))

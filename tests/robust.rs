@@ -51,7 +51,7 @@ fn a_robust_kernel_recovers_the_trajectory_from_ten_percent_false_closures() {
     let extent = (hi - lo).norm();
 
     let mut corrupted = clean.clone();
-    let added = io::add_false_loop_closures(&mut corrupted, 0.1, 3);
+    let added = tether::sim::add_false_loop_closures(&mut corrupted, 0.1, 3);
     assert_eq!(added, 136);
     let solve = |kernel: Option<RobustKernel>| {
         let mut p = io::build_problem(&corrupted, ResidualConvention::G2o).unwrap();
@@ -124,7 +124,7 @@ fn corrupted_public_graph_figures() {
         );
         let extent = (hi - lo).norm();
         let mut corrupted = clean.clone();
-        let added = io::add_false_loop_closures(&mut corrupted, 0.1, 1);
+        let added = tether::sim::add_false_loop_closures(&mut corrupted, 0.1, 1);
         let rmse = |a: &[nalgebra::Vector3<f64>]| {
             (a.iter()
                 .zip(&truth)

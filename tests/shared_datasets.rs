@@ -453,8 +453,13 @@ fn victoria_park_from_the_incremental_initialisation() {
     };
     let dataset = load(&path);
     let options = Options::default();
-    let (values, report) =
-        io::incremental_initialisation(&dataset, ResidualConvention::G2o, &options, 500).unwrap();
+    let (values, report) = tether::pipeline::incremental_initialisation(
+        &dataset,
+        ResidualConvention::G2o,
+        &options,
+        500,
+    )
+    .unwrap();
     assert_eq!(report.stages, 13);
     let mut p = problem(&dataset, ResidualConvention::G2o);
     p.values = values;

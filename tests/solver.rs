@@ -442,7 +442,7 @@ fn incremental_initialisation_reaches_the_batch_optimum() {
         optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap()
     };
     for every in [25, 100, 1000] {
-        let (values, report) = io::incremental_initialisation(
+        let (values, report) = tether::pipeline::incremental_initialisation(
             &dataset,
             ResidualConvention::G2o,
             &Options::default(),

@@ -43,6 +43,6 @@ pub enum Initialisation {
     /// Chordal rotation initialisation, then translations.
     Chordal,
     /// Grow the graph in pose-id order and re-optimise every `--init-every` poses
-    /// ([`crate::io::incremental_initialisation`]); for recorded runs with landmarks.
+    /// ([`crate::pipeline::incremental_initialisation`]); for recorded runs with landmarks.
     Incremental,
 }

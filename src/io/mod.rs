@@ -11,11 +11,9 @@ mod course_log;
 
 mod error;
 mod estimates;
-mod incremental;
 mod log;
 mod log_steps;
 mod mrclam;
-mod outliers;
 mod problem;
 mod reader;
 mod run_file;
@@ -33,7 +31,6 @@ pub use estimates::{
     MapFile, MapRecord, load_map, load_pose_times, load_trajectory, load_tum, parse_tum, tum_text,
     write_map, write_pose_times, write_tum,
 };
-pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use log::{
     ControlRecords, LOG_HEADER, Log, TimedControl, TimedPose, TimedSighting, arc_between,
     interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
@@ -43,7 +40,6 @@ pub use log_steps::{
     log_to_graph,
 };
 pub use mrclam::{MrclamImport, load_mrclam};
-pub use outliers::add_false_loop_closures;
 pub use problem::{
     Objectives, Problem, ProblemError, add_edge_factor, build_problem,
     initial_values_from_vertices, landmark_from_sighting, objectives,

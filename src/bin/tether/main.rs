@@ -389,9 +389,13 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
                 algorithm: solver,
                 ..Options::default()
             };
-            let (values, report) =
-                io::incremental_initialisation(&dataset, residual, &stage_options, *init_every)
-                    .map_err(|e| format!("{}: {e}", input.display()))?;
+            let (values, report) = tether::pipeline::incremental_initialisation(
+                &dataset,
+                residual,
+                &stage_options,
+                *init_every,
+            )
+            .map_err(|e| format!("{}: {e}", input.display()))?;
             say!(
                 "incremental initialisation: {} stages of {} poses, {} iterations",
                 report.stages,
@@ -685,7 +689,7 @@ fn run_corrupt(input: &Path, output: &Path, fraction: f64, seed: u64) -> Result<
         return Err("--outliers must be a non-negative fraction".into());
     }
     let (mut dataset, _) = load(input, InformationPolicy::Reject, None)?;
-    let added = io::add_false_loop_closures(&mut dataset, fraction, seed);
+    let added = tether::sim::add_false_loop_closures(&mut dataset, fraction, seed);
     let format = format_for(output, dataset.format);
     io::save(output, &dataset, None, format)
         .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;

@@ -1,5 +1,10 @@
 //! The recipe the CLI and the tests share, from a loaded graph to a starting point: the
-//! `--init auto` policy.
+//! `--init auto` policy, and the incremental initialisation it chooses for recorded landmark
+//! graphs (which runs the solver, so it lives above `io/` and `solve/`).
+
+mod incremental;
+
+pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};
