@@ -76,7 +76,19 @@ fn truth(log: &io::Log) -> Vec<StampedPose> {
 fn a_log_round_trips_byte_for_byte_and_value_for_value() {
     let sim = run(3);
     for rate in [None, Some(65.0)] {
-        let log = io::run_to_log(&sim, rate);
+        let mut log = io::run_to_log(&sim, rate);
+        // Every fifth sighting as a bearing alone, the last of them unlabelled.
+        log.bearings = log
+            .sightings
+            .iter()
+            .step_by(5)
+            .map(|s| io::TimedBearing {
+                t: s.t,
+                landmark: s.landmark,
+                bearing: s.z.bearing,
+            })
+            .collect();
+        log.bearings.last_mut().unwrap().landmark = None;
         let text = io::log_text(&log);
         let back = io::parse_log(&text, Path::new("run.log")).unwrap();
         assert_eq!(back, log, "values after a round trip (rate {rate:?})");
@@ -266,6 +278,49 @@ fn odometry_poses_become_the_arcs_that_join_them() {
         pose = velocity_motion(&pose, &s.control).0;
     }
     assert!((pose - x).norm() < 1e-12, "{pose} vs {x}");
+}
+
+#[test]
+fn bearing_only_sightings_become_bearing_edges() {
+    let text = "tether-log 1\nnoise range-bearing 0.1 0.01\nvelocity 0 1 0\nbearing 1 7 0.7853981633974483\nbearing 2 7 1.5707963267948966\nbearing 2.5 ? 0.3\nvelocity 3 0 0\n";
+    let log = io::parse_log(text, Path::new("b.log")).unwrap();
+    let graph = io::log_to_graph(
+        &log,
+        &LogGraphOptions {
+            max_pose_spacing: 1.0,
+            motion_noise: io::DEFAULT_MOTION_NOISE,
+            measurement_noise: log.measurement_noise.unwrap(),
+        },
+    );
+    let bearings: Vec<(u64, u64, f64)> = graph
+        .dataset
+        .edges
+        .iter()
+        .filter_map(|e| match e.measurement {
+            io::Measurement::BearingSE2XY {
+                bearing,
+                information,
+            } => {
+                assert!((information - 1e4).abs() < 1e-6);
+                Some((e.from, e.to, bearing))
+            }
+            _ => None,
+        })
+        .collect();
+    assert_eq!(bearings.len(), 2, "{bearings:?}");
+    assert!(bearings.iter().all(|b| b.1 == 7));
+    assert_eq!(graph.unlabelled_sightings, 1);
+    // Two bearings from poses 1 m apart cross at (2, 1): the optimum puts the landmark there.
+    let mut p =
+        io::build_problem(&graph.dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    p.optimize(&tether::solve::Options::default()).unwrap();
+    let m = p
+        .values
+        .get(tether::graph::Key(7))
+        .unwrap()
+        .as_point2()
+        .unwrap();
+    assert!((m - nalgebra::Vector2::new(2.0, 1.0)).norm() < 1e-3, "{m}");
 }
 
 #[test]

@@ -12,6 +12,7 @@
 //! odometry T X Y THETA                a wheel-odometry pose; between two records the robot
 //!                                     follows the velocity-model arc that joins them
 //! range-bearing T ID RANGE BEARING    a sighting; ID is the landmark's integer id, or `?`
+//! bearing T ID BEARING                a bearing-only sighting (a camera without depth)
 //! truth T X Y THETA                   a ground-truth pose
 //! landmark ID X Y                     a ground-truth landmark position
 //! ```
@@ -54,6 +55,15 @@ pub struct TimedSighting {
     pub z: RangeBearing,
 }
 
+/// A bearing-only sighting at time `t`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimedBearing {
+    pub t: f64,
+    pub landmark: Option<u64>,
+    /// Radians, in the robot frame.
+    pub bearing: f64,
+}
+
 /// How the log records the robot's motion.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ControlRecords {
@@ -71,6 +81,8 @@ pub struct Log {
     pub start: Option<SE2>,
     pub controls: ControlRecords,
     pub sightings: Vec<TimedSighting>,
+    /// Bearing-only sightings (the graph uses them; the filters, which need a range, skip them).
+    pub bearings: Vec<TimedBearing>,
     pub truth: Vec<TimedPose>,
     /// Ground-truth landmarks `(id, [x, y])`, in the file's order.
     pub landmarks: Vec<(u64, [f64; 2])>,
@@ -277,6 +289,7 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
         start: None,
         controls: ControlRecords::Velocity(Vec::new()),
         sightings: Vec::new(),
+        bearings: Vec::new(),
         truth: Vec::new(),
         landmarks: Vec::new(),
     };
@@ -284,6 +297,7 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
     let mut odometry = Vec::new();
     let mut last_control: Option<f64> = None;
     let mut first_sighting_line = 0;
+    let mut first_bearing_line = 0;
     for (idx, raw) in lines {
         let content = raw.split('#').next().unwrap_or("");
         let fields: Vec<&str> = content.split_ascii_whitespace().collect();
@@ -387,6 +401,23 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
                     },
                 });
             }
+            "bearing" => {
+                f.arity(1, "T ID BEARING")?;
+                let t = f.number(1, "the time")?;
+                check_time(&f, log.bearings.last().map(|s| s.t), t, false, "bearing")?;
+                if log.bearings.is_empty() {
+                    first_bearing_line = f.line;
+                }
+                let landmark = match f.fields[2] {
+                    "?" => None,
+                    _ => Some(f.id(2)?),
+                };
+                log.bearings.push(TimedBearing {
+                    t,
+                    landmark,
+                    bearing: wrap_angle(f.number(3, "the bearing")?),
+                });
+            }
             "truth" => {
                 f.arity(1, "T X Y THETA")?;
                 let t = f.number(1, "the time")?;
@@ -407,7 +438,7 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
             }
             tag => {
                 return Err(f.error(format!(
-                    "expected a record (noise, start, velocity, odometry, range-bearing, truth, landmark), found `{tag}`"
+                    "expected a record (noise, start, velocity, odometry, range-bearing, bearing, truth, landmark), found `{tag}`"
                 )));
             }
         }
@@ -427,6 +458,17 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
             message: format!(
                 "a sighting at {} before the first control record (at {first_control})",
                 s.t
+            ),
+        });
+    }
+    if let Some(b) = log.bearings.first().filter(|b| b.t < first_control) {
+        return Err(LoadError::Parse {
+            path: path.to_owned(),
+            line: first_bearing_line,
+            column: 1,
+            message: format!(
+                "a sighting at {} before the first control record (at {first_control})",
+                b.t
             ),
         });
     }
@@ -466,7 +508,8 @@ pub fn log_text(log: &Log) -> String {
     for (id, p) in &log.landmarks {
         line(format_args!("landmark {id} {} {}", p[0], p[1]));
     }
-    // Records in time order; at equal times controls first, then truth, then sightings.
+    // Records in time order; at equal times controls first, then truth, then sightings, then
+    // bearings (a stable sort keeps each kind's file order).
     let mut records: Vec<(f64, u8, String)> = Vec::new();
     match &log.controls {
         ControlRecords::Velocity(c) => records.extend(
@@ -499,6 +542,12 @@ pub fn log_text(log: &Log) -> String {
             2,
             format!("range-bearing {} {id} {} {}", s.t, s.z.range, s.z.bearing),
         )
+    }));
+    records.extend(log.bearings.iter().map(|b| {
+        let id = b
+            .landmark
+            .map_or_else(|| "?".to_string(), |id| id.to_string());
+        (b.t, 3, format!("bearing {} {id} {}", b.t, b.bearing))
     }));
     records.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     for (_, _, r) in records {

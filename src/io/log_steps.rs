@@ -35,6 +35,8 @@ pub struct LogStep {
     pub control: VelocityControl,
     /// `(landmark id if the log gives it, z)`.
     pub sightings: Vec<(Option<u64>, RangeBearing)>,
+    /// Bearing-only sightings taken at `t`: `(landmark id, bearing)`.
+    pub bearings: Vec<(Option<u64>, f64)>,
 }
 
 /// The timeline of `log` from its first control: a step ends at each control record, at each
@@ -47,13 +49,16 @@ pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
         return Vec::new();
     };
     let mut steps = Vec::new();
-    let (mut t, mut c, mut s) = (first.t, 0, 0);
+    let (mut t, mut c, mut s, mut b) = (first.t, 0, 0, 0);
     loop {
         while c + 1 < controls.len() && controls[c + 1].t <= t {
             c += 1;
         }
         let next_control = controls.get(c + 1).map(|x| x.t);
-        let next_sighting = log.sightings.get(s).map(|x| x.t);
+        let next_sighting = match (log.sightings.get(s), log.bearings.get(b)) {
+            (Some(x), Some(y)) => Some(x.t.min(y.t)),
+            (x, y) => x.map(|x| x.t).or(y.map(|y| y.t)),
+        };
         let mut end = match (next_control, next_sighting) {
             (None, None) => break,
             (a, b) => a.unwrap_or(f64::INFINITY).min(b.unwrap_or(f64::INFINITY)),
@@ -66,6 +71,11 @@ pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
             sightings.push((x.landmark, x.z));
             s += 1;
         }
+        let mut bearings = Vec::new();
+        while let Some(x) = log.bearings.get(b).filter(|x| x.t <= end) {
+            bearings.push((x.landmark, x.bearing));
+            b += 1;
+        }
         steps.push(LogStep {
             t: end,
             control: VelocityControl {
@@ -74,6 +84,7 @@ pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
                 dt: end - t,
             },
             sightings,
+            bearings,
         });
         t = end;
     }
@@ -98,7 +109,8 @@ pub struct LogGraph {
     pub first_pose_id: u64,
     /// `(pose id, time)` of every pose.
     pub pose_times: Vec<(u64, f64)>,
-    /// Sightings without a landmark id (a graph needs the association): left out.
+    /// Sightings (and bearings) without a landmark id (a graph needs the association): left
+    /// out.
     pub unlabelled_sightings: usize,
 }
 
@@ -109,6 +121,7 @@ fn first_pose_id(log: &Log) -> u64 {
         .sightings
         .iter()
         .filter_map(|s| s.landmark)
+        .chain(log.bearings.iter().filter_map(|b| b.landmark))
         .chain(log.landmarks.iter().map(|(id, _)| *id))
         .max()
         .unwrap_or(0);
@@ -124,7 +137,9 @@ fn first_pose_id(log: &Log) -> u64 {
 /// the first, `x ← g(u, x)`, `Σ ← G Σ Gᵀ + R` from `Σ = 0`, and the edge's information is the
 /// inverse of `Σ` expressed at the measured relative pose `z` (g2o's error lives in the frame
 /// of `z`: `J Σ Jᵀ`, `J = blockdiag(R(θ_z)ᵀ, 1)`). Each landmark starts at its first sighting
-/// from the dead-reckoned pose; sightings are `(r cos φ, r sin φ)` with `J_z Q J_zᵀ`.
+/// from the dead-reckoned pose (two metres along the ray for a bearing alone, as g2o does);
+/// sightings are `(r cos φ, r sin φ)` with `J_z Q J_zᵀ`, bearings `EDGE_BEARING_SE2_XY` with
+/// `1/σ_φ²`.
 pub fn log_to_graph(log: &Log, options: &LogGraphOptions) -> LogGraph {
     let base = first_pose_id(log);
     let steps = log_steps(log, Some(options.max_pose_spacing));
@@ -142,24 +157,31 @@ pub fn log_to_graph(log: &Log, options: &LogGraphOptions) -> LogGraph {
     let q = options.measurement_noise.covariance();
     let (mut rel, mut sigma) = (Vector3::zeros(), Matrix3::zeros());
     let mut since = 0.0;
-    let mut sight = |from: u64,
-                     id: u64,
-                     z: &RangeBearing,
-                     pose: &SE2,
-                     edges: &mut Vec<Edge>,
-                     vertices: &mut Vec<Vertex>| {
-        let (local, _, jz) = inverse_range_bearing(&Vector3::zeros(), z);
-        let Some(info) = (jz * q * jz.transpose()).try_inverse() else {
-            return; // a zero range has no direction
-        };
-        if landmark_placed.insert(id) {
-            let world = pose.act(&local);
+    // A landmark's vertex, at its first sighting.
+    let place = |placed: &mut std::collections::BTreeSet<u64>,
+                 vertices: &mut Vec<Vertex>,
+                 id: u64,
+                 world: nalgebra::Vector2<f64>| {
+        if placed.insert(id) {
             vertices.push(Vertex {
                 id,
                 value: VertexValue::XY([world.x, world.y]),
                 line: 0,
             });
         }
+    };
+    let sight = |from: u64,
+                 id: u64,
+                 z: &RangeBearing,
+                 pose: &SE2,
+                 edges: &mut Vec<Edge>,
+                 vertices: &mut Vec<Vertex>,
+                 placed: &mut std::collections::BTreeSet<u64>| {
+        let (local, _, jz) = inverse_range_bearing(&Vector3::zeros(), z);
+        let Some(info) = (jz * q * jz.transpose()).try_inverse() else {
+            return; // a zero range has no direction
+        };
+        place(placed, vertices, id, pose.act(&local));
         let mut information = [0.0; 3];
         upper_from_symmetric::<2>(&info, &mut information);
         edges.push(Edge {
@@ -178,8 +200,9 @@ pub fn log_to_graph(log: &Log, options: &LogGraphOptions) -> LogGraph {
         rel = next;
         since += step.control.dt;
         let last = k + 1 == steps.len();
-        let due = !step.sightings.is_empty() || since >= options.max_pose_spacing * (1.0 - 1e-9);
-        if !(due || last) || (since == 0.0 && step.sightings.is_empty()) {
+        let seen = !step.sightings.is_empty() || !step.bearings.is_empty();
+        let due = seen || since >= options.max_pose_spacing * (1.0 - 1e-9);
+        if !(due || last) || (since == 0.0 && !seen) {
             continue;
         }
         if since > 0.0 {
@@ -213,9 +236,38 @@ pub fn log_to_graph(log: &Log, options: &LogGraphOptions) -> LogGraph {
         let at = pose_times.last().expect("the first pose").0;
         for (id, z) in &step.sightings {
             match id {
-                Some(id) => sight(at, *id, z, &pose, &mut edges, &mut vertices),
+                Some(id) => sight(
+                    at,
+                    *id,
+                    z,
+                    &pose,
+                    &mut edges,
+                    &mut vertices,
+                    &mut landmark_placed,
+                ),
                 None => unlabelled += 1,
             }
+        }
+        for (id, bearing) in &step.bearings {
+            let Some(id) = id else {
+                unlabelled += 1;
+                continue;
+            };
+            let ray = RangeBearing {
+                range: 2.0,
+                bearing: *bearing,
+            };
+            let world = pose.act(&inverse_range_bearing(&Vector3::zeros(), &ray).0);
+            place(&mut landmark_placed, &mut vertices, *id, world);
+            edges.push(Edge {
+                from: at,
+                to: *id,
+                measurement: Measurement::BearingSE2XY {
+                    bearing: *bearing,
+                    information: 1.0 / (options.measurement_noise.sigma_bearing.powi(2)),
+                },
+                line: 0,
+            });
         }
     }
     LogGraph {

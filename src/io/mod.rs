@@ -32,8 +32,8 @@ pub use estimates::{
     write_map, write_pose_times, write_tum,
 };
 pub use log::{
-    ControlRecords, LOG_HEADER, Log, TimedControl, TimedPose, TimedSighting, arc_between,
-    interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
+    ControlRecords, LOG_HEADER, Log, TimedBearing, TimedControl, TimedPose, TimedSighting,
+    arc_between, interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
 };
 pub use log_steps::{
     DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogGraph, LogGraphOptions, LogStep, log_steps,

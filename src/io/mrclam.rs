@@ -264,6 +264,7 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
             start,
             controls: ControlRecords::Velocity(controls),
             sightings,
+            bearings: Vec::new(),
             truth,
             landmarks,
         },

@@ -250,6 +250,7 @@ pub fn run_to_log(run: &SimRun, rate: Option<f64>) -> super::Log {
         start: Some(run.true_poses[0]),
         controls: ControlRecords::Velocity(controls),
         sightings,
+        bearings: Vec::new(),
         truth: run
             .true_poses
             .iter()

@@ -152,6 +152,13 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
     if io::is_log(&text) {
         let log = io::parse_log(&text, input).map_err(|e| e.to_string())?;
         let noise = crate::log_tools::motion_noise(args.motion_noise.as_deref(), log.motion_noise)?;
+        if !log.bearings.is_empty() {
+            eprintln!(
+                "warning: {}: skipped {} bearing-only sightings: the filters need a range (tether graph uses them)",
+                input.display(),
+                log.bearings.len()
+            );
+        }
         let timeline = io::log_steps(&log, None);
         let mut times = vec![log.start_time().unwrap_or(0.0)];
         times.extend(timeline.iter().map(|s| s.t));
