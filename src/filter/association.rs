@@ -4,12 +4,164 @@
 //! *provisional* landmark, which joins the map only after further consistent sightings (the
 //! lecture notes' remedy against spurious measurements). The filters differ only in how they
 //! obtain `ẑ` and `S`: EKF-SLAM from its covariance, SEIF from its local information.
+//! The vocabulary every filter shares lives here too: the settings, the correspondence mode,
+//! the observations, the per-sighting decisions and their scoring against the truth.
 
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
 
-use super::ekf_slam::AssociationOptions;
 use crate::geometry::wrap_angle;
 use crate::models::{RangeBearing, inverse_range_bearing, range_bearing};
+
+/// Data association settings for unknown correspondences.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AssociationOptions {
+    /// Mahalanobis gate for accepting an association (chi-square, 2 dof; 9.21 = 99 %).
+    pub gate: f64,
+    /// A sighting farther than this from every landmark starts a provisional landmark.
+    pub new_landmark: f64,
+    /// Consistent sightings before a provisional landmark joins the map.
+    pub confirmations: usize,
+    /// A provisional landmark not seen again for this many steps is forgotten.
+    pub provisional_timeout: usize,
+    /// Existence counter cap; the counter drops by one each step a mapped landmark should have
+    /// been seen but was not, and the landmark is removed below zero.
+    pub max_existence: i32,
+    /// The sensor's range and full field of view, to tell when a landmark should be seen.
+    pub max_range: f64,
+    pub field_of_view: f64,
+}
+
+impl Default for AssociationOptions {
+    fn default() -> Self {
+        Self {
+            gate: 9.21,
+            new_landmark: 25.0,
+            confirmations: 3,
+            provisional_timeout: 20,
+            max_existence: 6,
+            max_range: 6.0,
+            field_of_view: std::f64::consts::PI,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Correspondence {
+    Known,
+    MaximumLikelihood(AssociationOptions),
+}
+
+/// One sighting given to the filter; `landmark` is the correspondence when it is known.
+#[derive(Clone, Copy, Debug)]
+pub struct Observation {
+    pub z: RangeBearing,
+    pub landmark: Option<usize>,
+}
+
+/// What the filter did with one sighting; landmarks are named by their id (a provisional
+/// landmark keeps its id when it joins the map).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Association {
+    /// Used to correct the state with this mapped landmark.
+    Mapped(usize),
+    /// Matched this provisional landmark.
+    Provisional(usize),
+    /// Started this landmark (provisional with unknown correspondences, mapped with known ones).
+    New(usize),
+    /// Ambiguous or unusable: ignored.
+    Ignored,
+}
+
+/// Association quality against the ground truth. Each landmark is labelled with the true
+/// landmark behind most of the sightings it was given; an association is correct when the
+/// sighting's truth is that label.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct AssociationStats {
+    pub real_sightings: usize,
+    pub clutter_sightings: usize,
+    pub associations: usize,
+    pub correct_associations: usize,
+    pub clutter_associated: usize,
+    pub landmarks_created: usize,
+    pub landmarks_removed: usize,
+}
+
+impl AssociationStats {
+    /// Correct associations over all associations.
+    pub fn precision(&self) -> f64 {
+        if self.associations == 0 {
+            1.0
+        } else {
+            self.correct_associations as f64 / self.associations as f64
+        }
+    }
+
+    /// Correct associations over real sightings.
+    pub fn recall(&self) -> f64 {
+        if self.real_sightings == 0 {
+            1.0
+        } else {
+            self.correct_associations as f64 / self.real_sightings as f64
+        }
+    }
+}
+
+/// Majority truth label of every landmark id that the decisions name.
+pub fn landmark_labels(
+    decisions: &[(Option<usize>, Association)],
+) -> std::collections::HashMap<usize, Option<usize>> {
+    let mut votes: std::collections::HashMap<
+        usize,
+        std::collections::HashMap<Option<usize>, usize>,
+    > = Default::default();
+    for (truth, d) in decisions {
+        if let Association::Mapped(id) | Association::Provisional(id) | Association::New(id) = d {
+            *votes.entry(*id).or_default().entry(*truth).or_default() += 1;
+        }
+    }
+    votes
+        .into_iter()
+        .map(|(id, v)| {
+            (
+                id,
+                v.into_iter()
+                    .max_by_key(|(label, n)| (*n, label.is_some()))
+                    .and_then(|(l, _)| l),
+            )
+        })
+        .collect()
+}
+
+/// Scores `(truth, decision)` pairs.
+pub fn score_associations(
+    decisions: &[(Option<usize>, Association)],
+    created: usize,
+    removed: usize,
+) -> AssociationStats {
+    let labels = landmark_labels(decisions);
+    let mut stats = AssociationStats {
+        landmarks_created: created,
+        landmarks_removed: removed,
+        ..Default::default()
+    };
+    for (truth, d) in decisions {
+        if truth.is_some() {
+            stats.real_sightings += 1
+        } else {
+            stats.clutter_sightings += 1
+        }
+        if let Association::Mapped(id) | Association::Provisional(id) = d {
+            stats.associations += 1;
+            if truth.is_none() {
+                stats.clutter_associated += 1;
+            } else if labels.get(id).copied().flatten() == *truth {
+                stats.correct_associations += 1;
+            }
+        }
+    }
+    stats
+}
 
 /// `z − ẑ` with the bearing wrapped.
 pub(super) fn innovation(z: &RangeBearing, predicted: &RangeBearing) -> Vector2<f64> {

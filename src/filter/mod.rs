@@ -1,19 +1,26 @@
 //! Online ("proactive") SLAM estimators over the same `models/` as the graph factors.
+//!
+//! Layers, without cycles: `association` (the shared vocabulary and the maximum-likelihood
+//! matching) ← `online` (the `OnlineSlam` interface, steps, traces, the runner loop) ←
+//! `ekf_slam`, `seif` ← `runner` (the estimators set up from a known start).
 
 mod association;
 mod ekf_slam;
+mod online;
 mod runner;
 mod seif;
 mod unscented;
 
-pub use ekf_slam::{
-    Association, AssociationOptions, AssociationStats, Correspondence, EkfSlam, MapLandmark,
-    Observation, landmark_labels, score_associations,
+pub use association::{
+    Association, AssociationOptions, AssociationStats, Correspondence, Observation,
+    landmark_labels, score_associations,
 };
-pub use runner::{
-    FilterStep, FilterTrace, Motion, OnlineSlam, SEIF_INITIAL_VARIANCE, advance, observations,
-    predict, run_ekf, run_ekf_steps, run_seif, run_seif_steps, run_steps, simulated_steps,
+pub use ekf_slam::{EkfSlam, MapLandmark};
+pub use online::{
+    FilterStep, FilterTrace, Motion, OnlineSlam, advance, observations, predict, run_steps,
+    simulated_steps,
 };
+pub use runner::{SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps, run_seif, run_seif_steps};
 pub use seif::{MeanRecovery, Seif, SeifOptions};
 pub use unscented::{
     SigmaPoints, Transformed, UnscentedError, UnscentedParams, sigma_points, unscented_transform,

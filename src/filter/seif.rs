@@ -28,8 +28,10 @@ use std::collections::{BTreeMap, HashMap};
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::association::{ProvisionalList, ProvisionalOutcome, nearest};
-use super::ekf_slam::{Association, AssociationOptions, Correspondence, Observation};
+use super::association::{
+    Association, AssociationOptions, Correspondence, Observation, ProvisionalList,
+    ProvisionalOutcome, nearest,
+};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
 
@@ -595,7 +597,7 @@ impl Seif {
     }
 }
 
-impl super::runner::OnlineSlam for Seif {
+impl super::online::OnlineSlam for Seif {
     fn pose(&self) -> SE2 {
         Seif::pose(self)
     }

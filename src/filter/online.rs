@@ -1,0 +1,205 @@
+//! Running an estimator over a sequence of steps (a simulated run or a recorded log), with the
+//! outputs the evaluation needs: the pose estimate and covariance after every step, the final
+//! map, association scores and timings.
+
+use std::time::Instant;
+
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::association::{
+    Association, AssociationStats, Observation, landmark_labels, score_associations,
+};
+use crate::geometry::SE2;
+use crate::models::{
+    OdometryMotion, OdometryNoise, RangeBearing, VelocityControl, VelocityNoise,
+    VelocityNoiseDensity, odometry_motion, state_noise, velocity_motion,
+};
+use crate::sim::SimRun;
+
+/// One step's motion input and its model.
+#[derive(Clone, Copy, Debug)]
+pub enum Motion {
+    /// Velocity command with `R = V M Vᵀ + floor² I`.
+    Velocity {
+        control: VelocityControl,
+        noise: VelocityNoise,
+        floor: f64,
+    },
+    /// Velocity command with noise densities, `R = V (M₁/Δt) Vᵀ + σ² Δt I` (recorded logs).
+    VelocityDensity {
+        control: VelocityControl,
+        noise: VelocityNoiseDensity,
+    },
+    /// Odometry reading with `R = V M Vᵀ + floor² I`.
+    Odometry {
+        reading: OdometryMotion,
+        noise: OdometryNoise,
+        floor: f64,
+    },
+}
+
+impl Motion {
+    /// `(g(u, x), G, R)`.
+    pub fn apply(&self, x: &Vector3<f64>) -> (Vector3<f64>, Matrix3<f64>, Matrix3<f64>) {
+        match self {
+            Motion::Velocity {
+                control,
+                noise,
+                floor,
+            } => {
+                let (next, g, v) = velocity_motion(x, control);
+                (next, g, state_noise(&v, &noise.covariance(control), *floor))
+            }
+            Motion::VelocityDensity { control, noise } => {
+                let (next, g, v) = velocity_motion(x, control);
+                (next, g, noise.state_noise(&v, control))
+            }
+            Motion::Odometry {
+                reading,
+                noise,
+                floor,
+            } => {
+                let (next, g, v) = odometry_motion(x, reading);
+                (next, g, state_noise(&v, &noise.covariance(reading), *floor))
+            }
+        }
+    }
+}
+
+/// One step for the filter: the motion, then the sightings `(true landmark if known, z)`.
+pub struct FilterStep {
+    pub motion: Motion,
+    pub sightings: Vec<(Option<usize>, RangeBearing)>,
+    /// Whether the sensor reported at the end of the step. A scan without sightings still
+    /// tells the filter that nothing was seen (the existence counters of landmarks in view
+    /// drop, and provisional landmarks age); a step that only carries a control record of a
+    /// log is no scan, so the association's counters count scans, not control records.
+    pub scan: bool,
+}
+
+/// What an online estimator produced.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FilterTrace {
+    /// Pose estimate after each step, `x₀` first.
+    pub poses: Vec<SE2>,
+    pub pose_covariances: Vec<Matrix3<f64>>,
+    /// Mapped landmarks at the end: (ground-truth label, position, covariance).
+    pub landmarks: Vec<(Option<usize>, Vector2<f64>, Matrix2<f64>)>,
+    pub stats: AssociationStats,
+    /// Normalised innovation squared of every correction.
+    pub nis: Vec<f64>,
+    /// Seconds per step (motion + correction).
+    pub step_times: Vec<f64>,
+    /// The largest size of the estimator's state over the run, in bytes.
+    pub peak_state_bytes: usize,
+}
+
+/// An online SLAM estimator as the runner drives it: a motion update from the model's output,
+/// then the corrections of one step.
+pub trait OnlineSlam {
+    fn pose(&self) -> SE2;
+    /// The robot's covariance (for NEES; computed outside the timed step).
+    fn pose_covariance(&self) -> Matrix3<f64>;
+    /// `g(u, μ)`, `G` and `R` from [`Motion::apply`].
+    fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>);
+    fn correct(&mut self, observations: &[Observation]) -> Vec<Association>;
+    /// The map: (landmark id, position, covariance).
+    fn map(&self) -> Vec<(usize, Vector2<f64>, Matrix2<f64>)>;
+    /// Landmarks added to and removed from the map so far.
+    fn landmark_counts(&self) -> (usize, usize);
+    fn nis(&self) -> &[f64];
+    fn state_bytes(&self) -> usize;
+}
+
+/// The sightings of `step` as the estimator gets them: with the labels when correspondences
+/// are `known`, without otherwise.
+pub fn observations(step: &FilterStep, known: bool) -> Vec<Observation> {
+    step.sightings
+        .iter()
+        .map(|(truth, z)| Observation {
+            z: *z,
+            landmark: if known { *truth } else { None },
+        })
+        .collect()
+}
+
+/// The motion update of an online estimator from the model at its current pose estimate.
+pub fn predict(estimator: &mut dyn OnlineSlam, motion: &Motion) {
+    let (next, g, r) = motion.apply(&estimator.pose().to_vector());
+    estimator.predict(&next, &g, &r);
+}
+
+/// One step of an online estimator: the motion update ([`predict`]), then the corrections.
+pub fn advance(
+    estimator: &mut dyn OnlineSlam,
+    motion: &Motion,
+    observations: &[Observation],
+) -> Vec<Association> {
+    predict(estimator, motion);
+    estimator.correct(observations)
+}
+
+/// Runs `estimator` over `steps`. With `known` correspondences the landmark labels are given to
+/// it (unlabelled sightings, clutter, are skipped); otherwise only the measurements are, and
+/// the labels serve to score the associations.
+pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterStep]) -> FilterTrace {
+    let mut poses = vec![estimator.pose()];
+    let mut covs = vec![estimator.pose_covariance()];
+    let mut step_times = Vec::with_capacity(steps.len());
+    let mut peak_state_bytes = estimator.state_bytes();
+    let mut scored: Vec<(Option<usize>, Association)> = Vec::new();
+    for step in steps {
+        let observations = observations(step, known);
+        let t0 = Instant::now();
+        let decisions = if step.scan {
+            advance(estimator, &step.motion, &observations)
+        } else {
+            predict(estimator, &step.motion);
+            Vec::new()
+        };
+        step_times.push(t0.elapsed().as_secs_f64());
+        scored.extend(
+            step.sightings
+                .iter()
+                .map(|(truth, _)| *truth)
+                .zip(decisions),
+        );
+        poses.push(estimator.pose());
+        covs.push(estimator.pose_covariance());
+        peak_state_bytes = peak_state_bytes.max(estimator.state_bytes());
+    }
+    let labels = landmark_labels(&scored);
+    let landmarks = estimator
+        .map()
+        .into_iter()
+        .map(|(id, m, c)| (labels.get(&id).copied().flatten(), m, c))
+        .collect();
+    let (created, removed) = estimator.landmark_counts();
+    FilterTrace {
+        poses,
+        pose_covariances: covs,
+        landmarks,
+        stats: score_associations(&scored, created, removed),
+        nis: estimator.nis().to_vec(),
+        step_times,
+        peak_state_bytes,
+    }
+}
+
+/// The steps of a simulated run, with the run's own noise models.
+pub fn simulated_steps(run: &SimRun) -> Vec<FilterStep> {
+    let c = &run.config;
+    run.steps
+        .iter()
+        .map(|s| FilterStep {
+            motion: Motion::Velocity {
+                control: s.control,
+                noise: c.motion_noise,
+                floor: c.motion_floor,
+            },
+            sightings: s.sightings.iter().map(|x| (x.landmark, x.z)).collect(),
+            scan: true,
+        })
+        .collect()
+}
