@@ -111,19 +111,9 @@ pub fn umeyama(from: &[Vector3<f64>], to: &[Vector3<f64>], with_scale: bool) -> 
 fn planar(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Similarity {
     let xy = |v: &[Vector3<f64>]| v.iter().map(|p| p.xy()).collect::<Vec<Vector2<f64>>>();
     let t = align_se2(&xy(from), &xy(to));
-    let r = t.rotation();
     Similarity {
-        rotation: Matrix3::new(
-            r[(0, 0)],
-            r[(0, 1)],
-            0.0,
-            r[(1, 0)],
-            r[(1, 1)],
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        ),
+        // blockdiag(R(θ), 1): the planar rotation about z.
+        rotation: t.coordinates_jacobian(),
         translation: Vector3::new(t.t.x, t.t.y, 0.0),
         scale: 1.0,
     }

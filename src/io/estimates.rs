@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::atomic::{write_atomically, write_json};
 use super::error::LoadError;
 use super::log::{is_log, parse_log};
+use super::records::{error_at, finite, records};
 use crate::eval::StampedPose;
 use crate::geometry::SE3;
 
@@ -77,18 +78,8 @@ pub fn load_trajectory(path: &Path) -> Result<Vec<StampedPose>, LoadError> {
 /// Parses TUM text; `path` names the file in errors.
 pub fn parse_tum(text: &str, path: &Path) -> Result<Vec<StampedPose>, LoadError> {
     let mut out: Vec<StampedPose> = Vec::new();
-    for (idx, raw) in text.lines().enumerate() {
-        let content = raw.trim();
-        if content.is_empty() || content.starts_with('#') {
-            continue;
-        }
-        let err = |message: String| LoadError::Parse {
-            path: path.to_owned(),
-            line: idx + 1,
-            column: 1,
-            message,
-        };
-        let fields: Vec<&str> = content.split_ascii_whitespace().collect();
+    for (line, fields) in records(text) {
+        let err = |message: String| error_at(path, line, message);
         if fields.len() != 8 {
             return Err(err(format!(
                 "expected 8 values (timestamp tx ty tz qx qy qz qw), found {}",
@@ -97,11 +88,7 @@ pub fn parse_tum(text: &str, path: &Path) -> Result<Vec<StampedPose>, LoadError>
         }
         let mut v = [0.0; 8];
         for (k, f) in fields.iter().enumerate() {
-            v[k] = f
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| err(format!("expected a finite number, found `{f}`")))?;
+            v[k] = finite(path, line, f)?;
         }
         let q = Quaternion::new(v[7], v[4], v[5], v[6]);
         if q.norm() < 1e-9 {
@@ -193,36 +180,24 @@ pub fn load_map(path: &Path) -> Result<BTreeMap<u64, Vector3<f64>>, LoadError> {
             }
         }
     } else {
-        for (idx, raw) in text.lines().enumerate() {
-            let content = raw.split('#').next().unwrap_or("").trim();
-            if content.is_empty() {
-                continue;
-            }
-            let err = |message: String| LoadError::Parse {
-                path: path.to_owned(),
-                line: idx + 1,
-                column: 1,
-                message,
-            };
-            let f: Vec<&str> = content.split_ascii_whitespace().collect();
+        for (line, f) in records(&text) {
             if f.len() < 3 {
-                return Err(err(format!("expected `id x y`, found {} fields", f.len())));
+                return Err(error_at(
+                    path,
+                    line,
+                    format!("expected `id x y`, found {} fields", f.len()),
+                ));
             }
-            let id = f[0]
-                .parse::<u64>()
-                .map_err(|_| err(format!("expected a landmark id, found `{}`", f[0])))?;
-            let mut p = [0.0; 2];
-            for k in 0..2 {
-                p[k] = f[1 + k]
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|x| x.is_finite())
-                    .ok_or_else(|| {
-                        err(format!("expected a finite number, found `{}`", f[1 + k]))
-                    })?;
-            }
+            let id = f[0].parse::<u64>().map_err(|_| {
+                error_at(
+                    path,
+                    line,
+                    format!("expected a landmark id, found `{}`", f[0]),
+                )
+            })?;
+            let p = [finite(path, line, f[1])?, finite(path, line, f[2])?];
             if out.insert(id, point(&p)).is_some() {
-                return Err(err(format!("landmark {id} appears twice")));
+                return Err(error_at(path, line, format!("landmark {id} appears twice")));
             }
         }
     }
@@ -243,18 +218,8 @@ pub fn write_pose_times(path: &Path, times: &[(u64, f64)]) -> std::io::Result<()
 pub fn load_pose_times(path: &Path) -> Result<BTreeMap<u64, f64>, LoadError> {
     let text = read(path)?;
     let mut out = BTreeMap::new();
-    for (idx, raw) in text.lines().enumerate() {
-        let content = raw.trim();
-        if content.is_empty() || content.starts_with('#') {
-            continue;
-        }
-        let err = |message: String| LoadError::Parse {
-            path: path.to_owned(),
-            line: idx + 1,
-            column: 1,
-            message,
-        };
-        let f: Vec<&str> = content.split_ascii_whitespace().collect();
+    for (line, f) in records(&text) {
+        let err = |message: String| error_at(path, line, message);
         let (Some(id), Some(t), 2) = (
             f.first().and_then(|v| v.parse::<u64>().ok()),
             f.get(1)
@@ -262,7 +227,10 @@ pub fn load_pose_times(path: &Path) -> Result<BTreeMap<u64, f64>, LoadError> {
                 .filter(|t| t.is_finite()),
             f.len(),
         ) else {
-            return Err(err(format!("expected `pose-id time`, found `{content}`")));
+            return Err(err(format!(
+                "expected `pose-id time`, found `{}`",
+                f.join(" ")
+            )));
         };
         if out.insert(id, t).is_some() {
             return Err(err(format!("pose {id} has two times")));

@@ -16,6 +16,7 @@ mod log_steps;
 mod mrclam;
 mod problem;
 mod reader;
+mod records;
 mod run_file;
 mod svg;
 mod writer;

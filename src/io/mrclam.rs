@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 
 use super::error::LoadError;
 use super::log::{ControlRecords, Log, TimedControl, TimedPose, TimedSighting};
+use super::records::{error_at, finite, records};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::RangeBearing;
 
@@ -46,34 +47,19 @@ fn rows(path: &Path, columns: usize) -> Result<Vec<(usize, Vec<f64>)>, LoadError
         source,
     })?;
     let mut out = Vec::new();
-    for (idx, raw) in text.lines().enumerate() {
-        let content = raw.trim();
-        if content.is_empty() || content.starts_with('#') {
-            continue;
-        }
-        let err = |message: String| LoadError::Parse {
-            path: path.to_owned(),
-            line: idx + 1,
-            column: 1,
-            message,
-        };
-        let fields: Vec<&str> = content.split_ascii_whitespace().collect();
+    for (line, fields) in records(&text) {
         if fields.len() != columns {
-            return Err(err(format!(
-                "expected {columns} columns, found {}",
-                fields.len()
-            )));
+            return Err(error_at(
+                path,
+                line,
+                format!("expected {columns} columns, found {}", fields.len()),
+            ));
         }
         let values = fields
             .iter()
-            .map(|f| {
-                f.parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .ok_or_else(|| err(format!("expected a finite number, found `{f}`")))
-            })
+            .map(|f| finite(path, line, f))
             .collect::<Result<Vec<f64>, _>>()?;
-        out.push((idx + 1, values));
+        out.push((line, values));
     }
     Ok(out)
 }

@@ -75,15 +75,8 @@ pub struct FilterArgs {
     /// Write the final map as JSON: `{"landmarks": [{id, position, covariance, label}]}`.
     #[arg(long)]
     export_map: Option<PathBuf>,
-    /// Logs: velocity-noise densities `A1,A2,A3,A4,SIGMA` (overrides the log's header).
-    #[arg(long, value_delimiter = ',')]
-    motion_noise: Option<Vec<f64>>,
-    /// Range standard deviation (m), overriding the input's.
-    #[arg(long)]
-    range_sigma: Option<f64>,
-    /// Bearing standard deviation (rad), overriding the input's.
-    #[arg(long)]
-    bearing_sigma: Option<f64>,
+    #[command(flatten)]
+    noise: crate::log_tools::NoiseArgs,
     /// Unknown correspondences: the probability of the association gate (χ², 2 dof).
     #[arg(long, default_value_t = 0.99)]
     gate_probability: f64,
@@ -151,7 +144,8 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
         .map_err(|e| format!("{}: cannot read: {e}", input.display()))?;
     if io::is_log(&text) {
         let log = io::parse_log(&text, input).map_err(|e| e.to_string())?;
-        let noise = crate::log_tools::motion_noise(args.motion_noise.as_deref(), log.motion_noise)?;
+        let noise =
+            crate::log_tools::motion_noise(args.noise.motion_noise.as_deref(), log.motion_noise)?;
         if !log.bearings.is_empty() {
             eprintln!(
                 "warning: {}: skipped {} bearing-only sightings: the filters need a range (tether graph uses them)",
@@ -192,7 +186,7 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
             sensor: None,
         });
     }
-    if args.motion_noise.is_some() {
+    if args.noise.motion_noise.is_some() {
         return Err("--motion-noise applies to tether logs (noise densities per second)".into());
     }
     if input.extension().and_then(|e| e.to_str()) == Some("json") {
@@ -328,18 +322,7 @@ fn stamped(times: &[f64], poses: &[SE2]) -> Vec<StampedPose> {
 
 pub fn run(args: &FilterArgs) -> Result<(), String> {
     let mut input = read_input(args)?;
-    for (flag, v) in [
-        ("--range-sigma", args.range_sigma),
-        ("--bearing-sigma", args.bearing_sigma),
-    ] {
-        if let Some(v) = v.filter(|v| !(v.is_finite() && *v > 0.0)) {
-            return Err(format!(
-                "{flag}: expected a positive standard deviation, found {v}"
-            ));
-        }
-    }
-    input.noise.sigma_range = args.range_sigma.unwrap_or(input.noise.sigma_range);
-    input.noise.sigma_bearing = args.bearing_sigma.unwrap_or(input.noise.sigma_bearing);
+    input.noise = args.noise.measurement(input.noise)?;
     let unknown = args.unknown_correspondences;
     let correspondence = if unknown {
         Correspondence::MaximumLikelihood(association(args, &input)?)

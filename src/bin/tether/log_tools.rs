@@ -60,15 +60,42 @@ pub struct GraphArgs {
     /// A pose at every sighting time and at least every this many seconds.
     #[arg(long, default_value_t = 1.0)]
     max_pose_spacing: f64,
-    /// Velocity-noise densities `A1,A2,A3,A4,SIGMA` (overrides the log's header).
+    #[command(flatten)]
+    noise: NoiseArgs,
+}
+
+/// The noise flags `tether filter` and `tether graph` share.
+#[derive(clap::Args)]
+pub struct NoiseArgs {
+    /// Logs: velocity-noise densities `A1,A2,A3,A4,SIGMA` (overrides the log's header).
     #[arg(long, value_delimiter = ',')]
-    motion_noise: Option<Vec<f64>>,
-    /// Range standard deviation (m), overriding the log's.
+    pub motion_noise: Option<Vec<f64>>,
+    /// Range standard deviation (m), overriding the input's.
     #[arg(long)]
-    range_sigma: Option<f64>,
-    /// Bearing standard deviation (rad), overriding the log's.
+    pub range_sigma: Option<f64>,
+    /// Bearing standard deviation (rad), overriding the input's.
     #[arg(long)]
-    bearing_sigma: Option<f64>,
+    pub bearing_sigma: Option<f64>,
+}
+
+impl NoiseArgs {
+    /// `noise` with the flags that are given applied, checked.
+    pub fn measurement(&self, noise: RangeBearingNoise) -> Result<RangeBearingNoise, String> {
+        for (flag, v) in [
+            ("--range-sigma", self.range_sigma),
+            ("--bearing-sigma", self.bearing_sigma),
+        ] {
+            if let Some(v) = v.filter(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(format!(
+                    "{flag}: expected a positive standard deviation, found {v}"
+                ));
+            }
+        }
+        Ok(RangeBearingNoise {
+            sigma_range: self.range_sigma.unwrap_or(noise.sigma_range),
+            sigma_bearing: self.bearing_sigma.unwrap_or(noise.sigma_bearing),
+        })
+    }
 }
 
 /// `OUTPUT.times`, the side file with the poses' times.
@@ -86,17 +113,11 @@ pub fn run_graph(args: &GraphArgs) -> Result<(), String> {
         ));
     }
     let log = io::load_log(&args.input).map_err(|e| e.to_string())?;
-    let motion_noise = motion_noise(args.motion_noise.as_deref(), log.motion_noise)?;
-    let header = log
-        .measurement_noise
-        .unwrap_or(io::DEFAULT_MEASUREMENT_NOISE);
-    let measurement_noise = RangeBearingNoise {
-        sigma_range: args.range_sigma.unwrap_or(header.sigma_range),
-        sigma_bearing: args.bearing_sigma.unwrap_or(header.sigma_bearing),
-    };
-    if !(measurement_noise.sigma_range > 0.0 && measurement_noise.sigma_bearing > 0.0) {
-        return Err("--range-sigma and --bearing-sigma must be positive".into());
-    }
+    let motion_noise = motion_noise(args.noise.motion_noise.as_deref(), log.motion_noise)?;
+    let measurement_noise = args.noise.measurement(
+        log.measurement_noise
+            .unwrap_or(io::DEFAULT_MEASUREMENT_NOISE),
+    )?;
     let graph = io::log_to_graph(
         &log,
         &LogGraphOptions {
