@@ -416,8 +416,9 @@ impl super::online::OnlineSlam for EkfSlam {
         EkfSlam::pose_covariance(self)
     }
 
-    fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>) {
-        EkfSlam::predict(self, robot, g, r)
+    fn predict(&mut self, motion: &super::online::Motion) {
+        let (robot, g, r) = motion.apply(&EkfSlam::pose(self).to_vector());
+        EkfSlam::predict(self, &robot, &g, &r)
     }
 
     fn correct(&mut self, observations: &[Observation]) -> Vec<Association> {

@@ -2,13 +2,14 @@
 //!
 //! Layers, without cycles: `association` (the shared vocabulary and the maximum-likelihood
 //! matching) ← `online` (the `OnlineSlam` interface, steps, traces, the runner loop) ←
-//! `ekf_slam`, `seif` ← `runner` (the estimators set up from a known start).
+//! `ekf_slam`, `seif`, `ukf_slam` ← `runner` (the estimators set up from a known start).
 
 mod association;
 mod ekf_slam;
 mod online;
 mod runner;
 mod seif;
+mod ukf_slam;
 mod unscented;
 
 pub use association::{
@@ -17,11 +18,13 @@ pub use association::{
 };
 pub use ekf_slam::{EkfSlam, MapLandmark};
 pub use online::{
-    FilterStep, FilterTrace, Motion, OnlineSlam, advance, observations, predict, run_steps,
-    simulated_steps,
+    FilterStep, FilterTrace, Motion, OnlineSlam, advance, observations, run_steps, simulated_steps,
 };
-pub use runner::{SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps, run_seif, run_seif_steps};
+pub use runner::{
+    SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps, run_seif, run_seif_steps, run_ukf_steps,
+};
 pub use seif::{MeanRecovery, Seif, SeifOptions};
+pub use ukf_slam::UkfSlam;
 pub use unscented::{
     SigmaPoints, Transformed, UnscentedError, UnscentedParams, sigma_points, unscented_transform,
 };

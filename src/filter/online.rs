@@ -101,8 +101,9 @@ pub trait OnlineSlam {
     fn pose(&self) -> SE2;
     /// The robot's covariance (for NEES; computed outside the timed step).
     fn pose_covariance(&self) -> Matrix3<f64>;
-    /// `g(u, μ)`, `G` and `R` from [`Motion::apply`].
-    fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>);
+    /// The motion update: EKF-SLAM and SEIF linearise `motion` at their mean
+    /// ([`Motion::apply`]); UKF-SLAM pushes sigma points through it.
+    fn predict(&mut self, motion: &Motion);
     fn correct(&mut self, observations: &[Observation]) -> Vec<Association>;
     /// The map: (landmark id, position, covariance).
     fn map(&self) -> Vec<(usize, Vector2<f64>, Matrix2<f64>)>;
@@ -124,19 +125,13 @@ pub fn observations(step: &FilterStep, known: bool) -> Vec<Observation> {
         .collect()
 }
 
-/// The motion update of an online estimator from the model at its current pose estimate.
-pub fn predict(estimator: &mut dyn OnlineSlam, motion: &Motion) {
-    let (next, g, r) = motion.apply(&estimator.pose().to_vector());
-    estimator.predict(&next, &g, &r);
-}
-
-/// One step of an online estimator: the motion update ([`predict`]), then the corrections.
+/// One step of an online estimator: the motion update, then the corrections.
 pub fn advance(
     estimator: &mut dyn OnlineSlam,
     motion: &Motion,
     observations: &[Observation],
 ) -> Vec<Association> {
-    predict(estimator, motion);
+    estimator.predict(motion);
     estimator.correct(observations)
 }
 
@@ -155,7 +150,7 @@ pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterSte
         let decisions = if step.scan {
             advance(estimator, &step.motion, &observations)
         } else {
-            predict(estimator, &step.motion);
+            estimator.predict(&step.motion);
             Vec::new()
         };
         step_times.push(t0.elapsed().as_secs_f64());

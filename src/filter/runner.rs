@@ -1,4 +1,4 @@
-//! EKF-SLAM and SEIF set up from a known start and run over steps or a simulated run.
+//! EKF-SLAM, SEIF and UKF-SLAM set up from a known start and run over steps or a simulated run.
 
 use nalgebra::Matrix3;
 
@@ -6,6 +6,8 @@ use super::association::Correspondence;
 use super::ekf_slam::EkfSlam;
 use super::online::{FilterStep, FilterTrace, run_steps, simulated_steps};
 use super::seif::{Seif, SeifOptions};
+use super::ukf_slam::UkfSlam;
+use super::unscented::{UnscentedError, UnscentedParams};
 use crate::geometry::SE2;
 use crate::models::RangeBearingNoise;
 use crate::sim::SimRun;
@@ -59,4 +61,15 @@ pub fn run_ekf(run: &SimRun, correspondence: Correspondence) -> FilterTrace {
         correspondence,
         &simulated_steps(run),
     )
+}
+
+/// Runs UKF-SLAM (known correspondences) from `initial` (known exactly) over `steps`.
+pub fn run_ukf_steps(
+    initial: &SE2,
+    noise: RangeBearingNoise,
+    params: UnscentedParams,
+    steps: &[FilterStep],
+) -> Result<FilterTrace, UnscentedError> {
+    let mut ukf = UkfSlam::new(initial, Matrix3::zeros(), noise, params)?;
+    Ok(run_steps(&mut ukf, true, steps))
 }

@@ -606,8 +606,9 @@ impl super::online::OnlineSlam for Seif {
         Seif::pose_covariance(self)
     }
 
-    fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>) {
-        Seif::predict(self, robot, g, r)
+    fn predict(&mut self, motion: &super::online::Motion) {
+        let (robot, g, r) = motion.apply(&Seif::pose(self).to_vector());
+        Seif::predict(self, &robot, &g, &r)
     }
 
     fn correct(&mut self, observations: &[Observation]) -> Vec<Association> {

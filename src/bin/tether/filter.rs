@@ -16,7 +16,7 @@ use tether::eval::{
 };
 use tether::filter::{
     AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
-    SeifOptions, run_ekf_steps, run_seif_steps, simulated_steps,
+    SeifOptions, UnscentedParams, run_ekf_steps, run_seif_steps, run_ukf_steps, simulated_steps,
 };
 use tether::geometry::SE2;
 use tether::io::{self, TimedPose};
@@ -28,6 +28,9 @@ pub enum FilterMethod {
     Ekf,
     /// SEIF, the sparse extended information filter (ch. 12), with a bounded active set.
     Seif,
+    /// UKF-SLAM: the joint Gaussian propagated by the unscented transform (known
+    /// correspondences).
+    Ukf,
 }
 
 impl FilterMethod {
@@ -35,6 +38,7 @@ impl FilterMethod {
         match self {
             FilterMethod::Ekf => "EKF-SLAM",
             FilterMethod::Seif => "SEIF",
+            FilterMethod::Ukf => "UKF-SLAM",
         }
     }
 
@@ -42,6 +46,7 @@ impl FilterMethod {
         match self {
             FilterMethod::Ekf => "ekf",
             FilterMethod::Seif => "seif",
+            FilterMethod::Ukf => "ukf",
         }
     }
 }
@@ -342,6 +347,21 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
                 ..SeifOptions::default()
             };
             run_seif_steps(&input.initial, input.noise, options, &input.steps)
+        }
+        FilterMethod::Ukf => {
+            if unknown {
+                return Err(
+                    "tether filter ukf: UKF-SLAM runs with known correspondences only (drop --unknown-correspondences, or use ekf or seif)"
+                        .into(),
+                );
+            }
+            run_ukf_steps(
+                &input.initial,
+                input.noise,
+                UnscentedParams::default(),
+                &input.steps,
+            )
+            .map_err(|e| format!("UKF-SLAM: {e}"))?
         }
     };
     let total_s = start.elapsed().as_secs_f64();
