@@ -8,7 +8,10 @@ use nalgebra::{Matrix3, Vector2};
 use serde::{Deserialize, Serialize};
 
 use crate::eval::{Accuracy, accuracy, median_and_max, pose_nees_series};
-use crate::filter::{Correspondence, FilterTrace, SeifOptions, run_ekf, run_seif};
+use crate::filter::{
+    Correspondence, FilterTrace, SeifOptions, UnscentedParams, run_ekf, run_seif, run_ukf_steps,
+    simulated_steps,
+};
 use crate::geometry::SE2;
 use crate::graph_slam::{GraphSlamOptions, GraphSlamTrace, graph_slam, graph_slam_incremental};
 use crate::incremental::{SmootherError, SmootherOptions};
@@ -22,6 +25,9 @@ use crate::solve::SolveError;
 pub enum Method {
     /// EKF-SLAM: dense moment form, every sighting resolved at once.
     Ekf,
+    /// UKF-SLAM: the same Gaussian propagated by sigma points (known correspondences; with
+    /// unknown ones it is refused).
+    Ukf,
     /// SEIF: sparse information form with a bounded active set.
     Seif,
     /// GraphSLAM: all constraints kept, solved by the pose-graph optimiser.
@@ -36,6 +42,7 @@ impl Method {
     pub fn key(self) -> &'static str {
         match self {
             Method::Ekf => "ekf",
+            Method::Ukf => "ukf",
             Method::Seif => "seif",
             Method::Graph => "graph",
             Method::Isam => "isam",
@@ -46,6 +53,7 @@ impl Method {
     pub fn label(self) -> &'static str {
         match self {
             Method::Ekf => "EKF-SLAM",
+            Method::Ukf => "UKF-SLAM",
             Method::Seif => "SEIF",
             Method::Graph => "GraphSLAM",
             Method::Isam => "GraphSLAM (iSAM2)",
@@ -148,6 +156,12 @@ pub enum CompareError {
     /// The incremental smoother refused an update.
     #[error(transparent)]
     Smoother(#[from] SmootherError),
+    /// The unscented transform could not run.
+    #[error("UKF-SLAM: {0}")]
+    Unscented(#[from] crate::filter::UnscentedError),
+    /// UKF-SLAM runs with known correspondences only.
+    #[error("UKF-SLAM runs with known correspondences only (drop --unknown-correspondences)")]
+    UkfNeedsKnownCorrespondences,
 }
 
 fn score(run: &SimRun, method: Method, e: Estimate) -> MethodResult {
@@ -183,6 +197,18 @@ pub fn compare(
         .map(|&method| {
             let estimate = match method {
                 Method::Ekf => run_ekf(run, options.correspondence).into(),
+                Method::Ukf => {
+                    if options.correspondence != Correspondence::Known {
+                        return Err(CompareError::UkfNeedsKnownCorrespondences);
+                    }
+                    run_ukf_steps(
+                        &run.true_poses[0],
+                        run.config.measurement_noise,
+                        UnscentedParams::default(),
+                        &simulated_steps(run),
+                    )?
+                    .into()
+                }
                 Method::Seif => run_seif(
                     run,
                     SeifOptions {

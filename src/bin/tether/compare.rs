@@ -108,7 +108,7 @@ struct Report<'a> {
     results: &'a [MethodResult],
 }
 
-const COLOURS: [&str; 4] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"];
+const COLOURS: [&str; 5] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e"];
 
 pub fn run(args: &CompareArgs) -> Result<(), String> {
     let config = SimConfig {
