@@ -683,3 +683,49 @@ fn calibration_without_ground_truth_says_what_it_needs() {
         "{message}"
     );
 }
+
+#[test]
+fn the_chordal_start_solves_landmarks_jointly_with_the_poses() {
+    // A nearly noise-free run: the joint linear solve recovers poses and landmarks, where
+    // placing the landmarks after the poses is only as good as the first sighting.
+    let sim = simulate(&SimConfig {
+        seed: 9,
+        steps: 300,
+        motion_noise: tether::models::VelocityNoise { alpha: [0.0; 4] },
+        motion_floor: 1e-7,
+        measurement_noise: tether::models::RangeBearingNoise {
+            sigma_range: 1e-6,
+            sigma_bearing: 1e-7,
+        },
+        ..SimConfig::default()
+    });
+    let dataset = io::run_to_dataset(&sim);
+    let p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    assert!(!p.point_sightings.is_empty());
+    let values = tether::init::chordal_initialisation_with_points(
+        &p.relative_poses,
+        &p.point_sightings,
+        &p.values,
+        &p.fixed,
+    )
+    .unwrap();
+    let poses = sim.steps.len() + 1;
+    for (id, truth) in sim.landmarks.iter().enumerate() {
+        let Some(v) = values.get(tether::graph::Key((poses + id) as u64)) else {
+            continue; // never seen
+        };
+        let m = v.as_point2().unwrap();
+        assert!(
+            (m - nalgebra::Vector2::new(truth[0], truth[1])).norm() < 1e-3,
+            "landmark {id}: {m}"
+        );
+    }
+    for (k, truth) in sim.true_poses.iter().enumerate() {
+        let x = values
+            .get(tether::graph::Key(k as u64))
+            .unwrap()
+            .as_pose2()
+            .unwrap();
+        assert!((x.t - truth.t).norm() < 1e-3, "pose {k}");
+    }
+}

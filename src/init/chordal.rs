@@ -9,11 +9,11 @@
 
 use std::collections::HashMap;
 
-use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use thiserror::Error;
 
-use super::RelativePose;
 use super::odometry::{component_roots, ordered_keys};
+use super::{PointSighting, RelativePose};
 use crate::geometry::{SE2, SE3};
 use crate::graph::{Key, Values, Variable};
 use crate::linear::{LinearError, NormalEquations, SparseCholesky};
@@ -111,6 +111,19 @@ pub fn chordal_initialisation(
     existing: &Values,
     fixed: &[Key],
 ) -> Result<Values, InitError> {
+    chordal_initialisation_with_points(edges, &[], existing, fixed)
+}
+
+/// [`chordal_initialisation`] of a landmark graph: the rotations from the relative poses,
+/// then the translations and the landmarks of `points` in one linear least-squares solve
+/// (`lₖ − tᵢ − Rᵢ p̃ = 0` beside `tⱼ − tᵢ − Rᵢ t̃ = 0`), so that the landmarks pull on the
+/// poses instead of being placed after them. 2D graphs; the result holds the points too.
+pub fn chordal_initialisation_with_points(
+    edges: &[RelativePose],
+    points: &[PointSighting],
+    existing: &Values,
+    fixed: &[Key],
+) -> Result<Values, InitError> {
     let (order, index) = ordered_keys(edges, existing);
     let n = order.len();
     let roots = component_roots(edges, existing, fixed);
@@ -131,12 +144,13 @@ pub fn chordal_initialisation(
     if three_d {
         chordal_3d(edges, existing, &order, &index, &free)
     } else {
-        chordal_2d(edges, existing, &order, &index, &free)
+        chordal_2d(edges, points, existing, &order, &index, &free)
     }
 }
 
 fn chordal_2d(
     edges: &[RelativePose],
+    points: &[PointSighting],
     existing: &Values,
     order: &[Key],
     index: &HashMap<Key, usize>,
@@ -176,18 +190,36 @@ fn chordal_2d(
     let theta: Vec<f64> = (0..n)
         .map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v]))
         .collect();
-    // Translations: t_j − t_i − R_i t̃ = 0.
-    let mut t0 = vec![0.0; 2 * n];
+    // Translations and points: t_j − t_i − R_i t̃ = 0 and l_k − t_i − R_i p̃ = 0; point k is
+    // variable n + k (points seen from poses outside `index` are left out).
+    let mut point_index: HashMap<Key, usize> = HashMap::new();
+    let mut point_order: Vec<Key> = Vec::new();
+    for p in points.iter().filter(|p| index.contains_key(&p.pose)) {
+        point_index.entry(p.point).or_insert_with(|| {
+            point_order.push(p.point);
+            n + point_order.len() - 1
+        });
+    }
+    let total = n + point_order.len();
+    let mut all_free = free.to_vec();
+    all_free.resize(total, true);
+    let mut t0 = vec![0.0; 2 * total];
     for v in (0..n).filter(|&v| !free[v]) {
         let p = root_pose(v);
         t0[2 * v] = p.t.x;
         t0[2 * v + 1] = p.t.y;
     }
     terms.clear();
-    for e in edges {
+    let relative = edges.iter().map(|e| {
         let z = e.measurement.as_pose2().expect("checked kind");
-        let (i, j) = (index[&e.from], index[&e.to]);
-        let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * z.t;
+        (index[&e.from], index[&e.to], z.t, e.tau)
+    });
+    let sightings = points
+        .iter()
+        .filter(|p| index.contains_key(&p.pose))
+        .map(|p| (index[&p.pose], point_index[&p.point], p.position, p.weight));
+    for (i, j, measured, weight) in relative.chain(sightings) {
+        let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * measured;
         let residual = vec![
             t0[2 * j] - t0[2 * i] - rt.x,
             t0[2 * j + 1] - t0[2 * i + 1] - rt.y,
@@ -197,10 +229,10 @@ fn chordal_2d(
             vars: [i, j],
             jacobian,
             residual,
-            weight: e.tau,
+            weight,
         });
     }
-    let step = solve_linear(n, 2, free, &terms, 1)?;
+    let step = solve_linear(total, 2, &all_free, &terms, 1)?;
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {
@@ -213,6 +245,13 @@ fn chordal_2d(
             root_pose(v)
         };
         values.insert(order[v], Variable::Pose2(pose));
+    }
+    for (k, key) in point_order.iter().enumerate() {
+        let v = n + k;
+        values.insert(
+            *key,
+            Variable::Point2(Vector2::new(step[2 * v], step[2 * v + 1])),
+        );
     }
     Ok(values)
 }

@@ -6,7 +6,7 @@
 mod chordal;
 mod odometry;
 
-pub use chordal::{InitError, chordal_initialisation};
+pub use chordal::{InitError, chordal_initialisation, chordal_initialisation_with_points};
 pub use odometry::{component_roots, odometry_initialisation};
 
 use serde::{Deserialize, Serialize};
@@ -26,6 +26,20 @@ pub struct RelativePose {
     pub kappa: f64,
     /// Translational weight τ.
     pub tau: f64,
+}
+
+/// A 2D landmark seen from a pose as a relative position `p̃` (g2o `EDGE_SE2_XY`), with an
+/// isotropic weight (`2 / tr(Ω⁻¹)`, as SE-Sync's τ), for the chordal initialisation.
+#[derive(Clone, Copy, Debug)]
+pub struct PointSighting {
+    /// The pose it is seen from.
+    pub pose: Key,
+    /// The landmark.
+    pub point: Key,
+    /// `p̃` in the pose's frame.
+    pub position: nalgebra::Vector2<f64>,
+    /// The weight.
+    pub weight: f64,
 }
 
 /// Which initial guess to start from.

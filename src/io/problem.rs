@@ -14,7 +14,7 @@ use crate::factors::{
 };
 use crate::geometry::{SE2, SE3, so3};
 use crate::graph::{FactorGraph, FactorId, Key, Values, Variable};
-use crate::init::{RelativePose, odometry_initialisation};
+use crate::init::{PointSighting, RelativePose, odometry_initialisation};
 use crate::models::{RangeBearing, inverse_range_bearing};
 
 /// A pose-graph optimisation problem.
@@ -26,6 +26,9 @@ pub struct Problem {
     pub fixed: Vec<Key>,
     /// The edges as relative poses with SE-Sync weights, for the initialisers.
     pub relative_poses: Vec<RelativePose>,
+    /// The `EDGE_SE2_XY` sightings with isotropic weights, for the chordal initialisation
+    /// of landmark graphs.
+    pub point_sightings: Vec<PointSighting>,
     /// The factor of every edge of the file, in file order.
     pub edge_factors: Vec<FactorId>,
     /// The loop closures: relative-pose edges (SE2, SE3) between poses whose ids are not
@@ -104,9 +107,23 @@ pub fn build_problem(
     let mut loop_closures = Vec::new();
     let offsets = SensorOffsets::of(dataset);
     let offset_of = |id| offsets.get(id);
+    let mut point_sightings = Vec::new();
     for e in &dataset.edges {
         let (id, relative) = add_edge_factor(&mut graph, e, convention, &offset_of)?;
         relative_poses.extend(relative);
+        if let Measurement::SE2XY { point, .. } = e.measurement
+            && let Some(covariance) = e
+                .measurement
+                .information2()
+                .and_then(|info| info.try_inverse())
+        {
+            point_sightings.push(PointSighting {
+                pose: Key(e.from),
+                point: Key(e.to),
+                position: nalgebra::Vector2::new(point[0], point[1]),
+                weight: 2.0 / covariance.trace(),
+            });
+        }
         edge_factors.push(id);
         let relative_pose = matches!(
             e.measurement,
@@ -128,6 +145,7 @@ pub fn build_problem(
         values,
         fixed,
         relative_poses,
+        point_sightings,
         edge_factors,
         loop_closures,
     })

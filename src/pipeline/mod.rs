@@ -8,7 +8,7 @@ pub use incremental::{IncrementalError, IncrementalReport, incremental_initialis
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};
-use crate::init::{Initialisation, chordal_initialisation};
+use crate::init::{Initialisation, chordal_initialisation_with_points};
 use crate::io::{Problem, place_landmarks_at_first_sightings};
 
 /// What `--init auto` chose and why.
@@ -78,15 +78,27 @@ pub fn auto_initialisation(
             values: None,
         };
     }
-    let chordal = chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
-        .map(|poses| {
-            let mut values = problem.values.clone();
-            for (key, value) in poses.iter() {
-                values.insert(key, *value);
-            }
-            place_landmarks_at_first_sightings(dataset, &mut values);
-            values
-        });
+    let chordal = chordal_initialisation_with_points(
+        &problem.relative_poses,
+        &problem.point_sightings,
+        &problem.values,
+        &problem.fixed,
+    )
+    .map(|solved| {
+        let mut values = problem.values.clone();
+        for (key, value) in solved.iter() {
+            values.insert(key, *value);
+        }
+        // Landmarks the solve did not place (bearings, 3D points) follow their first sighting.
+        place_landmarks_at_first_sightings(dataset, &mut values);
+        for (key, value) in solved
+            .iter()
+            .filter(|(_, v)| matches!(v, Variable::Point2(_)))
+        {
+            values.insert(key, *value);
+        }
+        values
+    });
     match (file, chordal) {
         (Ok(f), Ok(values)) => match problem.graph.chi2(&values) {
             Ok(c) if c < f => AutoChoice {

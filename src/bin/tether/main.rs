@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use serde::Serialize;
 
 use tether::factors::ResidualConvention;
-use tether::init::{Initialisation, chordal_initialisation, odometry_initialisation};
+use tether::init::{Initialisation, chordal_initialisation_with_points, odometry_initialisation};
 use tether::io::{self, Format, InformationPolicy, LoadOptions, Objectives};
 use tether::linear::Elimination;
 use tether::sim::{
@@ -381,8 +381,13 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             &problem.fixed,
         )),
         Initialisation::Chordal => Some(
-            chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
-                .map_err(|e| format!("{}: {e}", input.display()))?,
+            chordal_initialisation_with_points(
+                &problem.relative_poses,
+                &problem.point_sightings,
+                &problem.values,
+                &problem.fixed,
+            )
+            .map_err(|e| format!("{}: {e}", input.display()))?,
         ),
         Initialisation::Incremental => {
             let stage_options = Options {
@@ -408,9 +413,15 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
     for (key, value) in poses.iter().flat_map(|p| p.iter()) {
         problem.values.insert(key, *value);
     }
-    // The landmarks follow the poses an initialiser moved.
+    // The landmarks follow the poses an initialiser moved; those the chordal solve placed
+    // jointly with the poses keep its values.
     if matches!(init, Initialisation::Odometry | Initialisation::Chordal) {
         io::place_landmarks_at_first_sightings(&dataset, &mut problem.values);
+        for (key, value) in poses.iter().flat_map(|p| p.iter()) {
+            if matches!(value, tether::graph::Variable::Point2(_)) {
+                problem.values.insert(key, *value);
+            }
+        }
     }
     let init_s = t_init.elapsed().as_secs_f64();
     if init != Initialisation::None {
