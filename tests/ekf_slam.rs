@@ -1,8 +1,10 @@
 //! EKF-SLAM: exactness on a linear-Gaussian problem, consistency over Monte Carlo runs, data
 //! association with clutter, and the lazy (graph) versus proactive (filter) comparison.
 
+mod common;
+
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
-use tether::eval::{accuracy, average_chi_square_band, pose_nees};
+use tether::eval::{accuracy, average_chi_square_band};
 use tether::filter::{AssociationOptions, Correspondence, EkfSlam, run_ekf};
 use tether::models::RangeBearingNoise;
 use tether::sim::{SimConfig, factor_graph_from_run, simulate};
@@ -84,24 +86,12 @@ fn small_world(seed: u64) -> SimConfig {
 /// Over 30 seeded runs the average robot-pose NEES stays inside the 95 % chi-square band.
 #[test]
 fn robot_pose_nees_is_consistent_over_monte_carlo_runs() {
-    let runs = 30;
     let checkpoints = [50, 100, 150, 200];
-    let mut sums = vec![0.0; checkpoints.len()];
-    for seed in 0..runs {
-        let run = simulate(&small_world(seed as u64 + 100));
-        let trace = run_ekf(&run, Correspondence::Known);
-        for (c, &t) in checkpoints.iter().enumerate() {
-            sums[c] += pose_nees(
-                &trace.poses[t],
-                &trace.pose_covariances[t],
-                &run.true_poses[t],
-            )
-            .unwrap();
-        }
-    }
-    let (lo, hi) = average_chi_square_band(3.0, runs);
-    for (c, &t) in checkpoints.iter().enumerate() {
-        let avg = sums[c] / runs as f64;
+    let (averages, (lo, hi)) =
+        common::average_pose_nees(100..130, &checkpoints, small_world, |run| {
+            run_ekf(run, Correspondence::Known)
+        });
+    for (&t, &avg) in checkpoints.iter().zip(&averages) {
         eprintln!("step {t}: average NEES {avg:.3} (95 % band [{lo:.3}, {hi:.3}])");
         assert!(
             avg > lo && avg < hi,

@@ -1,7 +1,9 @@
 //! UKF-SLAM: consistent over Monte Carlo runs (robot-pose NEES in its 95 % band), as accurate
 //! as EKF-SLAM on the same runs, and refusing sigma-point parameters that cannot work.
 
-use tether::eval::{accuracy, average_chi_square_band, pose_nees};
+mod common;
+
+use tether::eval::accuracy;
 use tether::filter::{Correspondence, UnscentedParams, run_ekf, run_ukf_steps, simulated_steps};
 use tether::sim::{SimConfig, SimRun, simulate};
 
@@ -26,24 +28,9 @@ fn ukf(run: &SimRun) -> tether::filter::FilterTrace {
 
 #[test]
 fn robot_pose_nees_is_consistent_over_monte_carlo_runs() {
-    let runs = 30;
     let checkpoints = [50, 100, 150, 200];
-    let mut sums = vec![0.0; checkpoints.len()];
-    for seed in 0..runs {
-        let run = simulate(&world(seed as u64 + 100));
-        let trace = ukf(&run);
-        for (c, &t) in checkpoints.iter().enumerate() {
-            sums[c] += pose_nees(
-                &trace.poses[t],
-                &trace.pose_covariances[t],
-                &run.true_poses[t],
-            )
-            .unwrap();
-        }
-    }
-    let (lo, hi) = average_chi_square_band(3.0, runs);
-    for (c, &t) in checkpoints.iter().enumerate() {
-        let avg = sums[c] / runs as f64;
+    let (averages, (lo, hi)) = common::average_pose_nees(100..130, &checkpoints, world, ukf);
+    for (&t, &avg) in checkpoints.iter().zip(&averages) {
         eprintln!("UKF step {t}: average NEES {avg:.3} (95 % band [{lo:.3}, {hi:.3}])");
         assert!(
             avg > lo && avg < hi,

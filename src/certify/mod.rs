@@ -132,20 +132,20 @@ fn rotation_translation(v: &Variable) -> Option<(DMatrix<f64>, Vec<f64>)> {
     }
 }
 
-/// A pose graph in the certificate's layout: the poses in key order, the dimension, the data
-/// matrix and the stacked estimate `X` (d × n(d+1)).
-pub struct Layout {
-    pub keys: Vec<Key>,
-    pub dimension: usize,
-    pub data: SymmetricSparse,
-    pub x: DMatrix<f64>,
+/// A pose graph in the certificate's layout (poses in key order): the number of poses, the
+/// dimension, the data matrix and the stacked estimate `X` (d × n(d+1)).
+struct Layout {
+    poses: usize,
+    dimension: usize,
+    data: SymmetricSparse,
+    x: DMatrix<f64>,
     /// The largest weight, `max(κ, τ)`, that scales η.
-    pub scale: f64,
+    scale: f64,
 }
 
 impl Layout {
     /// The layout of the `relative` measurements at `values`.
-    pub fn new(relative: &[RelativePose], values: &Values) -> Result<Self, CertifyError> {
+    fn new(relative: &[RelativePose], values: &Values) -> Result<Self, CertifyError> {
         if relative.is_empty() {
             return Err(CertifyError::NoMeasurements);
         }
@@ -195,7 +195,7 @@ impl Layout {
             .fold(0.0, f64::max);
         Ok(Layout {
             data: data_matrix(n, d, &measurements),
-            keys,
+            poses: n,
             dimension: d,
             x,
             scale,
@@ -212,7 +212,7 @@ pub fn certify(
     let start = Instant::now();
     let layout = Layout::new(relative, values)?;
     let (m, x, d) = (&layout.data, &layout.x, layout.dimension);
-    let n = layout.keys.len();
+    let n = layout.poses;
     let w = d + 1;
     let xm = m.left_mul(x);
     let sesync_f = x.component_mul(&xm).sum();

@@ -31,6 +31,33 @@ pub struct MapLandmark {
     existence: i32,
 }
 
+/// EKF-SLAM's motion update of a joint Gaussian `(μ, Σ)` whose first three entries are the
+/// robot: `μ_r ← g(u, μ)`, `Σ_rr ← G Σ_rr Gᵀ + R`, `Σ_rm ← G Σ_rm` (O(N)). UKF-SLAM falls
+/// back to it when its sigma points do not exist.
+pub(super) fn linearised_motion_update(
+    mean: &mut DVector<f64>,
+    covariance: &mut DMatrix<f64>,
+    robot: &Vector3<f64>,
+    g: &Matrix3<f64>,
+    r: &Matrix3<f64>,
+) {
+    let n = mean.len();
+    mean[0] = robot.x;
+    mean[1] = robot.y;
+    mean[2] = wrap_angle(robot.z);
+    let rr: Matrix3<f64> = covariance.fixed_view::<3, 3>(0, 0).into_owned();
+    covariance
+        .fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&(g * rr * g.transpose() + r));
+    if n > 3 {
+        let cross = g * covariance.view((0, 3), (3, n - 3));
+        covariance.view_mut((0, 3), (3, n - 3)).copy_from(&cross);
+        covariance
+            .view_mut((3, 0), (n - 3, 3))
+            .copy_from(&cross.transpose());
+    }
+}
+
 /// The EKF-SLAM estimator.
 #[derive(Clone)]
 pub struct EkfSlam {
@@ -116,23 +143,7 @@ impl EkfSlam {
     /// The motion update given the model's output: new robot mean `g(u, μ)`, `G = ∂g/∂x` and
     /// the motion covariance `R` in state space (`V M Vᵀ` plus any floor).
     pub fn predict(&mut self, robot: &Vector3<f64>, g: &Matrix3<f64>, r: &Matrix3<f64>) {
-        let n = self.mean.len();
-        self.mean[0] = robot.x;
-        self.mean[1] = robot.y;
-        self.mean[2] = wrap_angle(robot.z);
-        let rr = self.pose_covariance();
-        self.covariance
-            .fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(g * rr * g.transpose() + r));
-        if n > 3 {
-            let cross = g * self.covariance.view((0, 3), (3, n - 3));
-            self.covariance
-                .view_mut((0, 3), (3, n - 3))
-                .copy_from(&cross);
-            self.covariance
-                .view_mut((3, 0), (n - 3, 3))
-                .copy_from(&cross.transpose());
-        }
+        linearised_motion_update(&mut self.mean, &mut self.covariance, robot, g, r);
         self.step += 1;
     }
 

@@ -18,6 +18,7 @@ use std::collections::HashMap;
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Vector2, Vector3};
 
 use super::association::{Association, Observation};
+use super::ekf_slam::linearised_motion_update;
 use super::online::{Motion, OnlineSlam};
 use super::unscented::{UnscentedError, UnscentedParams, unscented_transform};
 use crate::geometry::{SE2, wrap_angle};
@@ -106,29 +107,11 @@ impl UkfSlam {
         Ok(())
     }
 
-    /// EKF-SLAM's motion update, when the sigma points do not exist: `μ_r ← g(u, μ_r)`,
-    /// `Σ_rr ← G Σ_rr Gᵀ + R`, `Σ_rm ← G Σ_rm`.
+    /// EKF-SLAM's motion update, when the sigma points do not exist.
     fn predict_linearised(&mut self, motion: &Motion) {
         let robot = Vector3::new(self.mean[0], self.mean[1], self.mean[2]);
         let (next, g, r) = motion.apply(&robot);
-        let n = self.mean.len();
-        let rr: Matrix3<f64> = self.covariance.fixed_view::<3, 3>(0, 0).into_owned();
-        self.covariance
-            .fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(g * rr * g.transpose() + r));
-        if n > 3 {
-            let g_dyn = DMatrix::from_column_slice(3, 3, g.as_slice());
-            let cross = &g_dyn * self.covariance.view((0, 3), (3, n - 3));
-            self.covariance
-                .view_mut((0, 3), (3, n - 3))
-                .copy_from(&cross);
-            self.covariance
-                .view_mut((3, 0), (n - 3, 3))
-                .copy_from(&cross.transpose());
-        }
-        self.mean[0] = next.x;
-        self.mean[1] = next.y;
-        self.mean[2] = wrap_angle(next.z);
+        linearised_motion_update(&mut self.mean, &mut self.covariance, &next, &g, &r);
     }
 
     /// How many steps fell back to the linearised formulas (see the field).

@@ -259,7 +259,7 @@ fn check_time(
 ) -> Result<(), LoadError> {
     match last {
         Some(prev) if t < prev || (strict && t == prev) => Err(f.error(format!(
-            "{what} times must {} : {t} after {prev}",
+            "{what} times must {}: {t} after {prev}",
             if strict { "increase" } else { "not decrease" }
         ))),
         _ => Ok(()),

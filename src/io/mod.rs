@@ -1,4 +1,6 @@
-//! Reading and writing pose graphs, simulated runs (JSON), the SLAM-course logs and SVG plots.
+//! Reading and writing pose graphs, simulated runs (JSON), tether's timestamped logs (and the
+//! MRCLAM and SLAM-course logs they are imported from), TUM trajectories, landmark maps and
+//! SVG plots.
 //! Pose graphs: g2o (`VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`,
 //! `EDGE_SE3:QUAT`, `FIX`) and TORO/HOG-Man (`VERTEX2`, `EDGE2`, `VERTEX3`, `EDGE3`).
 //!

@@ -50,3 +50,29 @@ pub fn tight_gauss_newton() -> tether::solve::Options {
         ..tether::solve::Options::default()
     }
 }
+
+/// The average robot-pose NEES at each of `checkpoints` over the runs `world(seed)` for
+/// `seeds`, estimated by `estimate`, with the 95 % band of that average.
+pub fn average_pose_nees(
+    seeds: std::ops::Range<u64>,
+    checkpoints: &[usize],
+    world: impl Fn(u64) -> tether::sim::SimConfig,
+    estimate: impl Fn(&tether::sim::SimRun) -> tether::filter::FilterTrace,
+) -> (Vec<f64>, (f64, f64)) {
+    let runs = seeds.end - seeds.start;
+    let mut sums = vec![0.0; checkpoints.len()];
+    for seed in seeds {
+        let run = tether::sim::simulate(&world(seed));
+        let trace = estimate(&run);
+        for (c, &t) in checkpoints.iter().enumerate() {
+            sums[c] += tether::eval::pose_nees(
+                &trace.poses[t],
+                &trace.pose_covariances[t],
+                &run.true_poses[t],
+            )
+            .expect("a positive definite pose covariance");
+        }
+    }
+    let band = tether::eval::average_chi_square_band(3.0, runs as usize);
+    (sums.iter().map(|s| s / runs as f64).collect(), band)
+}

@@ -134,8 +134,10 @@ enum Truth {
 /// What the filter runs over.
 struct FilterInput {
     steps: Vec<FilterStep>,
-    /// The time of the first pose and after each step.
+    /// The time of the first pose and after each step (step numbers for a course log).
     times: Vec<f64>,
+    /// Whether `times` are seconds (a course log has none).
+    timestamped: bool,
     initial: SE2,
     noise: RangeBearingNoise,
     truth: Truth,
@@ -180,6 +182,7 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
         return Ok(FilterInput {
             steps,
             times,
+            timestamped: true,
             initial: log.start_pose(),
             noise: log
                 .measurement_noise
@@ -200,6 +203,7 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
         let dt = run.config.dt;
         return Ok(FilterInput {
             times: (0..=steps.len()).map(|k| k as f64 * dt).collect(),
+            timestamped: true,
             steps,
             initial: run.true_poses[0],
             noise: run.config.measurement_noise,
@@ -229,6 +233,7 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
         .collect();
     Ok(FilterInput {
         times: (0..=steps.len()).map(|k| k as f64).collect(),
+        timestamped: false,
         steps,
         initial: SE2::identity(),
         noise: COURSE_MEASUREMENT_NOISE,
@@ -293,7 +298,7 @@ fn association(args: &FilterArgs, input: &FilterInput) -> Result<AssociationOpti
         ..AssociationOptions::default()
     };
     if let Some(seconds) = args.provisional_timeout {
-        if matches!(input.truth, Truth::None) && input.sensor.is_none() {
+        if !input.timestamped {
             return Err("--provisional-timeout: a course log has no timestamps".into());
         }
         let scan_times: Vec<f64> = std::iter::once(input.times[0])
