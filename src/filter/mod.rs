@@ -2,10 +2,12 @@
 //!
 //! Layers, without cycles: `association` (the shared vocabulary and the maximum-likelihood
 //! matching) ← `online` (the `OnlineSlam` interface, steps, traces, the runner loop) ←
-//! `ekf_slam`, `seif`, `ukf_slam` ← `runner` (the estimators set up from a known start).
+//! `ekf_slam`, `seif`, `ukf_slam`, `fastslam` (on `landmark_tree`) ← `runner` (the estimators set up from a known start).
 
 mod association;
 mod ekf_slam;
+mod fastslam;
+mod landmark_tree;
 mod online;
 mod runner;
 mod seif;
@@ -17,11 +19,14 @@ pub use association::{
     landmark_labels, score_associations,
 };
 pub use ekf_slam::{EkfSlam, MapLandmark};
+pub use fastslam::{Degeneracy, FastSlam, FastSlamError, FastSlamOptions, FastSlamVersion};
+pub use landmark_tree::LandmarkTree;
 pub use online::{
     FilterStep, FilterTrace, Motion, OnlineSlam, advance, observations, run_steps, simulated_steps,
 };
 pub use runner::{
-    SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps, run_seif, run_seif_steps, run_ukf_steps,
+    SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps, run_fastslam, run_fastslam_steps, run_seif,
+    run_seif_steps, run_ukf_steps,
 };
 pub use seif::{MeanRecovery, Seif, SeifOptions};
 pub use ukf_slam::UkfSlam;

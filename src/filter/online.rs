@@ -93,6 +93,17 @@ pub struct FilterTrace {
     pub step_times: Vec<f64>,
     /// The largest size of the estimator's state over the run, in bytes.
     pub peak_state_bytes: usize,
+    /// Particle filters: the effective sample size `1/Σ wᵢ²` after every correction, before
+    /// any resampling (empty for the Gaussian filters).
+    #[serde(default)]
+    pub effective_sample_sizes: Vec<f64>,
+    /// Particle filters: the step and the particles' poses at a few instants of the run.
+    #[serde(default)]
+    pub particle_clouds: Vec<(usize, Vec<SE2>)>,
+    /// What the estimator reports about the run beside the estimate (degenerate weights,
+    /// linearised fallbacks), one sentence each.
+    #[serde(default)]
+    pub warnings: Vec<String>,
 }
 
 /// An online SLAM estimator as the runner drives it: a motion update from the model's output,
@@ -111,7 +122,14 @@ pub trait OnlineSlam {
     fn landmark_counts(&self) -> (usize, usize);
     fn nis(&self) -> &[f64];
     fn state_bytes(&self) -> usize;
+    /// A particle filter's particles (for the plots); `None` for a Gaussian filter.
+    fn particle_poses(&self) -> Option<Vec<SE2>> {
+        None
+    }
 }
+
+/// How many snapshots of a particle cloud a trace keeps, evenly spaced over the run.
+pub const CLOUD_SNAPSHOTS: usize = 4;
 
 /// The sightings of `step` as the estimator gets them: with the labels when correspondences
 /// are `known`, without otherwise.
@@ -144,7 +162,9 @@ pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterSte
     let mut step_times = Vec::with_capacity(steps.len());
     let mut peak_state_bytes = estimator.state_bytes();
     let mut scored: Vec<(Option<usize>, Association)> = Vec::new();
-    for step in steps {
+    let mut particle_clouds = Vec::new();
+    let snapshot_every = steps.len().div_ceil(CLOUD_SNAPSHOTS).max(1);
+    for (k, step) in steps.iter().enumerate() {
         let observations = observations(step, known);
         let t0 = Instant::now();
         let decisions = if step.scan {
@@ -163,6 +183,11 @@ pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterSte
         poses.push(estimator.pose());
         covs.push(estimator.pose_covariance());
         peak_state_bytes = peak_state_bytes.max(estimator.state_bytes());
+        if ((k + 1) % snapshot_every == 0 || k + 1 == steps.len())
+            && let Some(cloud) = estimator.particle_poses()
+        {
+            particle_clouds.push((k + 1, cloud));
+        }
     }
     let labels = landmark_labels(&scored);
     let landmarks = estimator
@@ -179,6 +204,9 @@ pub fn run_steps(estimator: &mut dyn OnlineSlam, known: bool, steps: &[FilterSte
         nis: estimator.nis().to_vec(),
         step_times,
         peak_state_bytes,
+        effective_sample_sizes: Vec::new(),
+        particle_clouds,
+        warnings: Vec::new(),
     }
 }
 

@@ -1,9 +1,10 @@
-//! EKF-SLAM, SEIF and UKF-SLAM set up from a known start and run over steps or a simulated run.
+//! EKF-SLAM, SEIF, UKF-SLAM and FastSLAM set up from a known start and run over steps or a simulated run.
 
 use nalgebra::Matrix3;
 
 use super::association::Correspondence;
 use super::ekf_slam::EkfSlam;
+use super::fastslam::{FastSlam, FastSlamError, FastSlamOptions};
 use super::online::{FilterStep, FilterTrace, run_steps, simulated_steps};
 use super::seif::{Seif, SeifOptions};
 use super::ukf_slam::UkfSlam;
@@ -72,4 +73,49 @@ pub fn run_ukf_steps(
 ) -> Result<FilterTrace, UnscentedError> {
     let mut ukf = UkfSlam::new(initial, Matrix3::zeros(), noise, params)?;
     Ok(run_steps(&mut ukf, true, steps))
+}
+
+/// Runs FastSLAM from `initial` (every particle there) over `steps`; the trace carries the
+/// effective sample sizes, particle clouds and any degenerate step.
+pub fn run_fastslam_steps(
+    initial: &SE2,
+    noise: RangeBearingNoise,
+    options: FastSlamOptions,
+    steps: &[FilterStep],
+) -> Result<FilterTrace, FastSlamError> {
+    let mut fastslam = FastSlam::new(initial, noise, options)?;
+    let mut trace = run_steps(
+        &mut fastslam,
+        options.correspondence == Correspondence::Known,
+        steps,
+    );
+    trace.effective_sample_sizes = fastslam.effective_sample_sizes().to_vec();
+    trace.warnings = fastslam
+        .degeneracies()
+        .iter()
+        .map(|d| {
+            if d.reset {
+                format!(
+                    "step {}: no particle explains the sightings (largest log-likelihood {:.3e}); weights reset to uniform",
+                    d.step, d.max_log_likelihood
+                )
+            } else {
+                format!(
+                    "step {}: every particle's weight would underflow (largest log-likelihood {:.3e}); kept by the log-weights",
+                    d.step, d.max_log_likelihood
+                )
+            }
+        })
+        .collect();
+    Ok(trace)
+}
+
+/// Runs FastSLAM over a simulated run.
+pub fn run_fastslam(run: &SimRun, options: FastSlamOptions) -> Result<FilterTrace, FastSlamError> {
+    run_fastslam_steps(
+        &run.true_poses[0],
+        run.config.measurement_noise,
+        options,
+        &simulated_steps(run),
+    )
 }
