@@ -307,7 +307,8 @@ mod tests {
         assert_eq!(t.remove(0), None);
         assert_eq!(t.remove(usize::MAX), None);
         let (nodes, _) = LandmarkTree::shared_footprint([&t]);
-        assert_eq!(nodes, 41, "the emptied branches are pruned");
+        // Depth 41 (keys below 2⁴¹): 41 branches and the leaf, the branch towards 0 gone.
+        assert_eq!(nodes, 42, "the emptied branches are pruned");
         assert_eq!(t.remove(1 << 40), Some('b'));
         assert!(t.is_empty());
         assert_eq!(LandmarkTree::shared_footprint([&t]).0, 0);
