@@ -1,5 +1,5 @@
-//! Lazy against proactive SLAM on one simulated run: EKF-SLAM, SEIF and GraphSLAM get the
-//! same controls and sightings and the same models, and are scored against the same ground
+//! Lazy against proactive SLAM on one simulated run: EKF-SLAM, UKF-SLAM, SEIF, FastSLAM and
+//! GraphSLAM get the same controls and sightings and the same models, and are scored against the same ground
 //! truth. The filters associate by the known ids or by maximum likelihood; GraphSLAM's graph is
 //! built from the known ids.
 #![warn(missing_docs)]
@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::eval::{Accuracy, accuracy, median_and_max, pose_nees_series};
 use crate::filter::{
-    Correspondence, FilterTrace, SeifOptions, UnscentedParams, run_ekf, run_seif, run_ukf_steps,
-    simulated_steps,
+    Correspondence, FastSlamError, FastSlamOptions, FastSlamVersion, FilterTrace, SeifOptions,
+    UnscentedParams, run_ekf, run_fastslam, run_seif, run_ukf_steps, simulated_steps,
 };
 use crate::geometry::SE2;
 use crate::graph_slam::{GraphSlamOptions, GraphSlamTrace, graph_slam, graph_slam_incremental};
@@ -30,6 +30,14 @@ pub enum Method {
     Ukf,
     /// SEIF: sparse information form with a bounded active set.
     Seif,
+    /// FastSLAM 1.0: particles from the motion model, one EKF per landmark.
+    #[cfg_attr(feature = "cli", value(name = "fastslam1"))]
+    #[serde(rename = "fastslam1")]
+    FastSlam1,
+    /// FastSLAM 2.0: particles from the motion model updated by the sightings.
+    #[cfg_attr(feature = "cli", value(name = "fastslam2"))]
+    #[serde(rename = "fastslam2")]
+    FastSlam2,
     /// GraphSLAM: all constraints kept, solved by the pose-graph optimiser.
     Graph,
     /// GraphSLAM online: all constraints kept, the estimate kept current step by step by the
@@ -38,12 +46,14 @@ pub enum Method {
 }
 
 impl Method {
-    /// The name on the command line and in file names (`ekf`, `seif`, `graph`, `isam`).
+    /// The name on the command line and in file names (`ekf`, `fastslam2`, `graph`, …).
     pub fn key(self) -> &'static str {
         match self {
             Method::Ekf => "ekf",
             Method::Ukf => "ukf",
             Method::Seif => "seif",
+            Method::FastSlam1 => "fastslam1",
+            Method::FastSlam2 => "fastslam2",
             Method::Graph => "graph",
             Method::Isam => "isam",
         }
@@ -55,6 +65,8 @@ impl Method {
             Method::Ekf => "EKF-SLAM",
             Method::Ukf => "UKF-SLAM",
             Method::Seif => "SEIF",
+            Method::FastSlam1 => "FastSLAM 1.0",
+            Method::FastSlam2 => "FastSLAM 2.0",
             Method::Graph => "GraphSLAM",
             Method::Isam => "GraphSLAM (iSAM2)",
         }
@@ -68,8 +80,11 @@ pub struct MethodResult {
     pub method: Method,
     /// ATE, RPE and map error against the truth.
     pub accuracy: Accuracy,
-    /// Time-averaged robot-pose NEES (filters: online covariance; GraphSLAM: smoothed marginals).
+    /// Time-averaged robot-pose NEES (filters: online covariance, FastSLAM: the particle
+    /// cloud's; GraphSLAM: smoothed marginals).
     pub average_nees: Option<f64>,
+    /// Particle filters: the effective sample size averaged over the corrections.
+    pub mean_effective_sample_size: Option<f64>,
     /// Seconds over all steps.
     pub total_s: f64,
     /// Median seconds per step.
@@ -91,6 +106,9 @@ pub struct MethodResult {
 pub struct CompareOptions {
     /// SEIF's options.
     pub seif: SeifOptions,
+    /// FastSLAM's particles, resampling and seed (the version and the correspondences are
+    /// set per method and by `correspondence`).
+    pub fastslam: FastSlamOptions,
     /// Batch GraphSLAM's options.
     pub graph: GraphSlamOptions,
     /// The incremental smoother of [`Method::Isam`].
@@ -103,6 +121,7 @@ impl Default for CompareOptions {
     fn default() -> Self {
         Self {
             seif: SeifOptions::default(),
+            fastslam: FastSlamOptions::default(),
             graph: GraphSlamOptions::default(),
             isam: SmootherOptions::default(),
             correspondence: Correspondence::Known,
@@ -117,6 +136,7 @@ struct Estimate {
     landmarks: Vec<(usize, Vector2<f64>)>,
     step_times: Vec<f64>,
     peak_state_bytes: usize,
+    effective_sample_sizes: Vec<f64>,
 }
 
 impl From<FilterTrace> for Estimate {
@@ -131,6 +151,7 @@ impl From<FilterTrace> for Estimate {
             covariances: trace.pose_covariances,
             step_times: trace.step_times,
             peak_state_bytes: trace.peak_state_bytes,
+            effective_sample_sizes: trace.effective_sample_sizes,
         }
     }
 }
@@ -143,6 +164,7 @@ impl From<GraphSlamTrace> for Estimate {
             landmarks: trace.landmarks,
             step_times: trace.step_times,
             peak_state_bytes: trace.peak_state_bytes,
+            effective_sample_sizes: Vec::new(),
         }
     }
 }
@@ -159,6 +181,9 @@ pub enum CompareError {
     /// The unscented transform could not run.
     #[error("UKF-SLAM: {0}")]
     Unscented(#[from] crate::filter::UnscentedError),
+    /// FastSLAM's settings were refused.
+    #[error("FastSLAM: {0}")]
+    FastSlam(#[from] FastSlamError),
     /// UKF-SLAM runs with known correspondences only.
     #[error("UKF-SLAM runs with known correspondences only (drop --unknown-correspondences)")]
     UkfNeedsKnownCorrespondences,
@@ -171,6 +196,9 @@ fn score(run: &SimRun, method: Method, e: Estimate) -> MethodResult {
         method,
         accuracy: accuracy(&e.poses, &run.true_poses, &e.landmarks, &run.landmarks),
         average_nees: (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64),
+        mean_effective_sample_size: (!e.effective_sample_sizes.is_empty()).then(|| {
+            e.effective_sample_sizes.iter().sum::<f64>() / e.effective_sample_sizes.len() as f64
+        }),
         total_s: e.step_times.iter().sum(),
         step_median_s,
         step_max_s,
@@ -216,6 +244,19 @@ pub fn compare(
                         ..options.seif
                     },
                 )
+                .into(),
+                Method::FastSlam1 | Method::FastSlam2 => run_fastslam(
+                    run,
+                    FastSlamOptions {
+                        version: if method == Method::FastSlam1 {
+                            FastSlamVersion::MotionProposal
+                        } else {
+                            FastSlamVersion::MeasurementProposal
+                        },
+                        correspondence: options.correspondence,
+                        ..options.fastslam
+                    },
+                )?
                 .into(),
                 Method::Graph => graph_slam(run, &options.graph)?.into(),
                 Method::Isam => graph_slam_incremental(run, &options.isam)?.into(),

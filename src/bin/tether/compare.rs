@@ -1,10 +1,11 @@
-//! `tether compare`: EKF-SLAM, SEIF and GraphSLAM on one simulated run, one table.
+//! `tether compare`: the filters (EKF-SLAM, UKF-SLAM, SEIF, FastSLAM) and GraphSLAM on one
+//! simulated run, one table.
 
 use std::path::PathBuf;
 
 use serde::Serialize;
 use tether::compare::{CompareOptions, Method, MethodResult, compare};
-use tether::filter::{AssociationOptions, Correspondence, SeifOptions};
+use tether::filter::{AssociationOptions, Correspondence, FastSlamVersion, SeifOptions};
 use tether::graph_slam::GraphSlamOptions;
 use tether::io::{self, Chart, SvgPlot};
 use tether::sim::{LandmarkLayout, SimConfig, TrajectoryShape, simulate};
@@ -29,6 +30,8 @@ pub struct CompareArgs {
     /// SEIF: the largest number of active landmarks.
     #[arg(long, default_value_t = 8)]
     active: usize,
+    #[command(flatten)]
+    particles: crate::filter::ParticleArgs,
     /// GraphSLAM: re-optimise every K steps (incremental) instead of once at the end.
     #[arg(long)]
     every: Option<usize>,
@@ -108,7 +111,9 @@ struct Report<'a> {
     results: &'a [MethodResult],
 }
 
-const COLOURS: [&str; 5] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e"];
+const COLOURS: [&str; 7] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf",
+];
 
 pub fn run(args: &CompareArgs) -> Result<(), String> {
     let config = SimConfig {
@@ -131,6 +136,9 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
             reoptimise_every: args.every,
             ..GraphSlamOptions::default()
         },
+        fastslam: args
+            .particles
+            .options(FastSlamVersion::MeasurementProposal, Correspondence::Known)?,
         isam: tether::incremental::SmootherOptions::default(),
         correspondence: if args.unknown_correspondences {
             Correspondence::MaximumLikelihood(AssociationOptions {
@@ -159,13 +167,14 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
         ))
     );
     println!(
-        "{:<18} {:>9} {:>9} {:>10} {:>10} {:>8} {:>9} {:>11} {:>11} {:>11}",
+        "{:<18} {:>9} {:>9} {:>10} {:>10} {:>8} {:>6} {:>9} {:>11} {:>11} {:>11}",
         "method",
         "ATE [m]",
         "RPE [m]",
         "RPE [rad]",
         "map [m]",
         "NEES",
+        "ESS",
         "total [s]",
         "median [ms]",
         "max [ms]",
@@ -174,13 +183,15 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
     for r in &results {
         let a = &r.accuracy;
         println!(
-            "{:<18} {:>9.4} {:>9.4} {:>10.5} {:>10.4} {:>8} {:>9.3} {:>11.4} {:>11.3} {:>11.1}",
+            "{:<18} {:>9.4} {:>9.4} {:>10.5} {:>10.4} {:>8} {:>6} {:>9.3} {:>11.4} {:>11.3} {:>11.1}",
             r.method.label(),
             a.ate,
             a.rpe_translation,
             a.rpe_rotation,
             a.landmark_rmse,
             r.average_nees.map_or("-".into(), |n| format!("{n:.2}")),
+            r.mean_effective_sample_size
+                .map_or("-".into(), |n| format!("{n:.1}")),
             r.total_s,
             r.step_median_s * 1e3,
             r.step_max_s * 1e3,
@@ -188,8 +199,18 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
         );
     }
     println!(
-        "NEES: time average of the robot pose's (3 dof; 3 if consistent); filters use their online covariance (SEIF: conditioned on its Markov blanket), GraphSLAM its smoothed marginals"
+        "NEES: time average of the robot pose's (3 dof; 3 if consistent); filters use their online covariance (SEIF: conditioned on its Markov blanket; FastSLAM: the particle cloud's), GraphSLAM its smoothed marginals"
     );
+    if args
+        .methods
+        .iter()
+        .any(|m| matches!(m, Method::FastSlam1 | Method::FastSlam2))
+    {
+        println!(
+            "ESS: FastSLAM's effective sample size 1/Σw² of {} particles, averaged over the steps",
+            args.particles.particles
+        );
+    }
     if let Some(dir) = &args.export_dir {
         export(dir, &run, &results)?;
     }

@@ -15,8 +15,9 @@ use tether::eval::{
     umeyama,
 };
 use tether::filter::{
-    AssociationOptions, AssociationStats, Correspondence, FilterStep, FilterTrace, Motion,
-    SeifOptions, UnscentedParams, run_ekf_steps, run_seif_steps, run_ukf_steps, simulated_steps,
+    AssociationOptions, AssociationStats, Correspondence, FastSlamOptions, FastSlamVersion,
+    FilterStep, FilterTrace, Motion, SeifOptions, UnscentedParams, run_ekf_steps,
+    run_fastslam_steps, run_seif_steps, run_ukf_steps, simulated_steps,
 };
 use tether::geometry::SE2;
 use tether::io::{self, TimedPose};
@@ -31,6 +32,10 @@ pub enum FilterMethod {
     /// UKF-SLAM: the joint Gaussian propagated by the unscented transform (known
     /// correspondences).
     Ukf,
+    /// FastSLAM 1.0 (ch. 13): particles drawn from the motion model, one EKF per landmark.
+    Fastslam1,
+    /// FastSLAM 2.0: particles drawn from the motion model updated by the sightings.
+    Fastslam2,
 }
 
 impl FilterMethod {
@@ -39,6 +44,8 @@ impl FilterMethod {
             FilterMethod::Ekf => "EKF-SLAM",
             FilterMethod::Seif => "SEIF",
             FilterMethod::Ukf => "UKF-SLAM",
+            FilterMethod::Fastslam1 => "FastSLAM 1.0",
+            FilterMethod::Fastslam2 => "FastSLAM 2.0",
         }
     }
 
@@ -47,6 +54,8 @@ impl FilterMethod {
             FilterMethod::Ekf => "ekf",
             FilterMethod::Seif => "seif",
             FilterMethod::Ukf => "ukf",
+            FilterMethod::Fastslam1 => "fastslam1",
+            FilterMethod::Fastslam2 => "fastslam2",
         }
     }
 }
@@ -73,6 +82,8 @@ pub struct FilterArgs {
     /// SEIF: the largest number of active landmarks.
     #[arg(long, default_value_t = 8)]
     active: usize,
+    #[command(flatten)]
+    particles: ParticleArgs,
     /// Write the pose estimate after every step in the TUM format (`t x y z qx qy qz qw`).
     /// Simulated runs are stamped `k·dt`; course logs, which have no times, `k`.
     #[arg(long)]
@@ -106,6 +117,40 @@ pub struct FilterArgs {
     /// Largest time difference (s) for associating estimated and true poses.
     #[arg(long, default_value_t = 0.01)]
     max_diff: f64,
+}
+
+/// FastSLAM's particle settings, shared by `filter` and `compare`.
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct ParticleArgs {
+    /// FastSLAM: the number of particles.
+    #[arg(long, default_value_t = FastSlamOptions::default().particles)]
+    pub particles: usize,
+    /// FastSLAM: resample when the effective sample size falls below this fraction of the
+    /// particles, in (0, 1].
+    #[arg(long, default_value_t = FastSlamOptions::default().resample_threshold)]
+    pub resample_threshold: f64,
+    /// FastSLAM: the seed of the sampling.
+    #[arg(long, default_value_t = FastSlamOptions::default().seed)]
+    pub particle_seed: u64,
+}
+
+impl ParticleArgs {
+    /// FastSLAM's options with these settings, checked.
+    pub fn options(
+        &self,
+        version: FastSlamVersion,
+        correspondence: Correspondence,
+    ) -> Result<FastSlamOptions, String> {
+        let options = FastSlamOptions {
+            version,
+            particles: self.particles,
+            resample_threshold: self.resample_threshold,
+            correspondence,
+            seed: self.particle_seed,
+        };
+        options.validate().map_err(|e| e.to_string())?;
+        Ok(options)
+    }
 }
 
 /// Noise assumed for the SLAM-course log (its robot is not documented): odometry α and floor,
@@ -268,6 +313,12 @@ struct FilterReport {
     median_step_s: f64,
     max_step_s: f64,
     total_s: f64,
+    /// Particle filters: the effective sample size averaged over the corrections, and its
+    /// smallest value.
+    mean_effective_sample_size: Option<f64>,
+    min_effective_sample_size: Option<f64>,
+    /// What the estimator reported beside the estimate (degenerate weights, fallbacks).
+    warnings: Vec<String>,
 }
 
 /// The association options from the flags; seconds become steps at the input's median step.
@@ -368,7 +419,23 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
             )
             .map_err(|e| format!("UKF-SLAM: {e}"))?
         }
+        FilterMethod::Fastslam1 | FilterMethod::Fastslam2 => {
+            let version = if method == FilterMethod::Fastslam1 {
+                FastSlamVersion::MotionProposal
+            } else {
+                FastSlamVersion::MeasurementProposal
+            };
+            let options = args
+                .particles
+                .options(version, correspondence)
+                .map_err(|e| format!("tether filter {}: {e}", method.key()))?;
+            run_fastslam_steps(&input.initial, input.noise, options, &input.steps)
+                .map_err(|e| format!("tether filter {}: {e}", method.key()))?
+        }
     };
+    for warning in &trace.warnings {
+        eprintln!("warning: {warning}");
+    }
     let total_s = start.elapsed().as_secs_f64();
     let name = method.label();
     let mapped: Vec<(usize, Vector2<f64>)> = trace
@@ -413,7 +480,22 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
         median_step_s: median,
         max_step_s: max,
         total_s,
+        mean_effective_sample_size: None,
+        min_effective_sample_size: None,
+        warnings: trace.warnings.clone(),
     };
+    let ess = &trace.effective_sample_sizes;
+    if !ess.is_empty() {
+        let mean = ess.iter().sum::<f64>() / ess.len() as f64;
+        let min = ess.iter().copied().fold(f64::INFINITY, f64::min);
+        say!(
+            "particles {} particles, effective sample size mean {mean:.1}, smallest {min:.1} over {} corrections",
+            args.particles.particles,
+            ess.len()
+        );
+        report.mean_effective_sample_size = Some(mean);
+        report.min_effective_sample_size = Some(min);
+    }
     // Truth as stamped poses and an id → position map, whichever input gave it.
     let (truth_poses, truth_map): (Vec<TimedPose>, BTreeMap<u64, Vector3<f64>>) = match &input.truth
     {
@@ -629,6 +711,22 @@ fn plot(
     if !true_landmarks.is_empty() {
         plot.points
             .push(("true landmarks".into(), "#000000".into(), true_landmarks));
+    }
+    if !trace.particle_clouds.is_empty() {
+        let steps: Vec<String> = trace
+            .particle_clouds
+            .iter()
+            .map(|(k, _)| k.to_string())
+            .collect();
+        plot.points.push((
+            format!("particles at steps {}", steps.join(", ")),
+            "#2ca02c".into(),
+            trace
+                .particle_clouds
+                .iter()
+                .flat_map(|(_, cloud)| cloud.iter().map(|p| [p.t.x, p.t.y]))
+                .collect(),
+        ));
     }
     plot.paths.push((
         format!("{name} path"),
