@@ -804,6 +804,84 @@ fn filter_seif_runs_and_reports_its_method() {
     assert!(ate > 0.0 && ate < 0.5, "SEIF's ATE {ate}");
 }
 
+#[test]
+fn filter_fastslam_reports_its_particles_and_refuses_bad_settings_before_running() {
+    let dir = temp_dir("filter-fastslam");
+    let (run, report, plot) = (
+        dir.join("run.json"),
+        dir.join("fastslam.json"),
+        dir.join("fastslam.svg"),
+    );
+    let sim = tether(&[
+        "simulate",
+        "--landmarks",
+        "20",
+        "--steps",
+        "200",
+        "-o",
+        run.to_str().unwrap(),
+    ]);
+    assert!(sim.status.success());
+    let out = tether(&[
+        "filter",
+        "fastslam2",
+        run.to_str().unwrap(),
+        "--particles",
+        "30",
+        "--report",
+        report.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.starts_with("FastSLAM 2.0, known correspondences"),
+        "{stdout}"
+    );
+    let r = json(&report);
+    assert_eq!(r["method"], "fastslam2");
+    let ate = r["accuracy"]["ate"].as_f64().unwrap();
+    assert!(ate > 0.0 && ate < 0.5, "FastSLAM 2.0's ATE {ate}");
+    let ess = r["mean_effective_sample_size"].as_f64().unwrap();
+    assert!(ess > 1.0 && ess <= 30.0, "{ess}");
+    assert!(std::fs::read_to_string(&plot).unwrap().contains("particles at steps"));
+    for (flag, value, expected) in [
+        ("--particles", "0", "at least one particle"),
+        ("--resample-threshold", "0", "(0, 1]"),
+        ("--resample-threshold", "1.5", "(0, 1]"),
+    ] {
+        let bad = dir.join("bad.json");
+        let out = tether(&[
+            "filter",
+            "fastslam1",
+            run.to_str().unwrap(),
+            flag,
+            value,
+            "--report",
+            bad.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{flag} {value}: {stderr}");
+        assert!(stderr.contains(expected), "{flag} {value}: {stderr}");
+        assert!(!bad.exists(), "no report from a refused run");
+    }
+    let out = tether(&[
+        "compare",
+        "--landmarks",
+        "20",
+        "--steps",
+        "150",
+        "--methods",
+        "ekf,fastslam1,fastslam2",
+        "--particles",
+        "20",
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    assert!(stdout.contains("FastSLAM 1.0") && stdout.contains("FastSLAM 2.0"), "{stdout}");
+    assert!(stdout.contains("effective sample size 1/Σw² of 20 particles"), "{stdout}");
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
