@@ -1,6 +1,7 @@
-//! Lazy against proactive SLAM as the map grows: the cost of one EKF-SLAM step and one SEIF
-//! step with N landmarks in the state, and the total cost of batch GraphSLAM on the same run,
-//! for N = 50 … 2000. Run with `cargo bench --bench lazy_vs_proactive`; afterwards the table is
+//! Lazy against proactive SLAM as the map grows: the cost of one EKF-SLAM step, one SEIF step
+//! and one FastSLAM 2.0 step (100 particles) with N landmarks in the state, and the total cost
+//! of batch GraphSLAM on the same run, for N = 50 … 2000; and FastSLAM's step against the
+//! number of particles M = 10 … 1000 at N = 200. Run with `cargo bench --bench lazy_vs_proactive`; afterwards the table is
 //! printed and `target/lazy_vs_proactive.svg` is drawn from criterion's estimates.
 //!
 //! The worlds keep the sensing constant while the map grows: landmarks along a single loop
@@ -9,6 +10,8 @@
 //! only on the size of its dense state, not on the values in it, so its state with all N
 //! landmarks is set up directly (true positions, Σ = 0.01 I) instead of by running a
 //! quadratic-cost filter over thousands of steps; the step timed is the run's last one.
+//! FastSLAM runs over the whole run (its maps are what the particles made of it, shared as
+//! resampling left them); its memory per particle is printed beside the times.
 
 use std::path::Path;
 use std::time::Duration;
@@ -16,8 +19,8 @@ use std::time::Duration;
 use criterion::{BatchSize, BenchmarkId, Criterion};
 use nalgebra::{DMatrix, DVector};
 use tether::filter::{
-    Correspondence, EkfSlam, SEIF_INITIAL_VARIANCE, Seif, SeifOptions, advance, observations,
-    run_steps, simulated_steps,
+    Correspondence, EkfSlam, FastSlam, FastSlamOptions, FilterStep, OnlineSlam,
+    SEIF_INITIAL_VARIANCE, Seif, SeifOptions, advance, observations, run_steps, simulated_steps,
 };
 use tether::graph_slam::{GraphSlamOptions, graph_slam};
 use tether::io::{Chart, write_chart};
@@ -25,6 +28,9 @@ use tether::sim::{LandmarkLayout, SimConfig, SimRun, TrajectoryShape, simulate};
 
 const LANDMARKS: [usize; 6] = [50, 100, 200, 500, 1000, 2000];
 const STEPS_PER_LANDMARK: usize = 4;
+const PARTICLES: [usize; 3] = [10, 100, 1000];
+/// The map size of the particle-count sweep.
+const PARTICLE_SWEEP_LANDMARKS: usize = 200;
 
 fn world(landmarks: usize) -> SimRun {
     let steps = STEPS_PER_LANDMARK * landmarks;
@@ -41,7 +47,51 @@ fn world(landmarks: usize) -> SimRun {
     simulate(&SimConfig { size, ..config })
 }
 
-fn bench(c: &mut Criterion) {
+/// FastSLAM 2.0 with `particles` run over all steps but the last, the last step benched.
+/// Returns the state's bytes per particle.
+fn bench_fastslam(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    parameter: usize,
+    run: &SimRun,
+    particles: usize,
+) -> usize {
+    let steps = simulated_steps(run);
+    let (last, before): (&FilterStep, &[FilterStep]) = steps.split_last().expect("a run has steps");
+    let observed = observations(last, true);
+    let options = FastSlamOptions {
+        particles,
+        ..FastSlamOptions::default()
+    };
+    let mut fastslam = FastSlam::new(&run.true_poses[0], run.config.measurement_noise, options)
+        .expect("valid options");
+    for step in before {
+        advance(&mut fastslam, &step.motion, &observations(step, true));
+    }
+    group.bench_function(BenchmarkId::new(name, parameter), |b| {
+        b.iter_batched(
+            || fastslam.clone(),
+            |mut f| {
+                advance(&mut f, &last.motion, &observed);
+                f
+            },
+            BatchSize::LargeInput,
+        )
+    });
+    fastslam.state_bytes() / particles
+}
+
+/// Bytes per particle of FastSLAM's state, by landmarks and by particles.
+struct Memory {
+    by_landmarks: Vec<(usize, usize)>,
+    by_particles: Vec<(usize, usize)>,
+}
+
+fn bench(c: &mut Criterion) -> Memory {
+    let mut memory = Memory {
+        by_landmarks: Vec::new(),
+        by_particles: Vec::new(),
+    };
     let mut group = c.benchmark_group("lazy_vs_proactive");
     group
         .sample_size(10)
@@ -104,8 +154,17 @@ fn bench(c: &mut Criterion) {
         group.bench_function(BenchmarkId::new("graph_slam_batch", n), |b| {
             b.iter(|| graph_slam(&run, &options).expect("the run's graph solves"))
         });
+
+        let bytes = bench_fastslam(&mut group, "fastslam2_step", n, &run, 100);
+        memory.by_landmarks.push((n, bytes));
+    }
+    let run = world(PARTICLE_SWEEP_LANDMARKS);
+    for m in PARTICLES {
+        let bytes = bench_fastslam(&mut group, "fastslam2_particles", m, &run, m);
+        memory.by_particles.push((m, bytes));
     }
     group.finish();
+    memory
 }
 
 /// Criterion's mean estimate (seconds) of one bench, if it ran.
@@ -120,8 +179,8 @@ fn estimate(root: &Path, function: &str, n: usize) -> Option<f64> {
     Some(json["mean"]["point_estimate"].as_f64()? * 1e-9)
 }
 
-/// The table and the chart from criterion's estimates.
-fn summarise() {
+/// The tables and the chart from criterion's estimates.
+fn summarise(memory: &Memory) {
     let target = Path::new(env!("CARGO_MANIFEST_DIR")).join("target");
     let root = target.join("criterion");
     println!(
@@ -132,6 +191,7 @@ fn summarise() {
         ("EKF-SLAM step".into(), "#1f77b4".into(), vec![]),
         ("SEIF step".into(), "#d62728".into(), vec![]),
         ("GraphSLAM batch".into(), "#2ca02c".into(), vec![]),
+        ("FastSLAM 2.0 step".into(), "#9467bd".into(), vec![]),
     ];
     for n in LANDMARKS {
         let (Some(ekf), Some(seif), Some(graph)) = (
@@ -153,6 +213,32 @@ fn summarise() {
             line.2.push([n as f64, v]);
         }
     }
+    println!(
+        "\n| landmarks | FastSLAM 2.0 step, 100 particles [ms] | EKF-SLAM / FastSLAM | bytes per particle |"
+    );
+    println!("|---:|---:|---:|---:|");
+    for (n, bytes) in &memory.by_landmarks {
+        let Some(fast) = estimate(&root, "fastslam2_step", *n) else {
+            continue;
+        };
+        let ratio =
+            estimate(&root, "ekf_step", *n).map_or("-".into(), |e| format!("{:.1}", e / fast));
+        println!("| {n} | {:.3} | {ratio} | {bytes} |", fast * 1e3);
+        lines[3].2.push([*n as f64, fast]);
+    }
+    println!(
+        "\n| particles ({PARTICLE_SWEEP_LANDMARKS} landmarks) | FastSLAM 2.0 step [ms] | per particle [µs] | bytes per particle |"
+    );
+    println!("|---:|---:|---:|---:|");
+    for (m, bytes) in &memory.by_particles {
+        if let Some(t) = estimate(&root, "fastslam2_particles", *m) {
+            println!(
+                "| {m} | {:.3} | {:.2} | {bytes} |",
+                t * 1e3,
+                t * 1e6 / *m as f64
+            );
+        }
+    }
     let chart = Chart {
         title: "lazy vs proactive: seconds against landmarks (log-log)".into(),
         x_label: "landmarks in the map".into(),
@@ -168,7 +254,7 @@ fn summarise() {
 
 fn main() {
     let mut c = Criterion::default().configure_from_args();
-    bench(&mut c);
+    let memory = bench(&mut c);
     c.final_summary();
-    summarise();
+    summarise(&memory);
 }

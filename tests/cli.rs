@@ -844,7 +844,11 @@ fn filter_fastslam_reports_its_particles_and_refuses_bad_settings_before_running
     assert!(ate > 0.0 && ate < 0.5, "FastSLAM 2.0's ATE {ate}");
     let ess = r["mean_effective_sample_size"].as_f64().unwrap();
     assert!(ess > 1.0 && ess <= 30.0, "{ess}");
-    assert!(std::fs::read_to_string(&plot).unwrap().contains("particles at steps"));
+    assert!(
+        std::fs::read_to_string(&plot)
+            .unwrap()
+            .contains("particles at steps")
+    );
     for (flag, value, expected) in [
         ("--particles", "0", "at least one particle"),
         ("--resample-threshold", "0", "(0, 1]"),
@@ -878,8 +882,14 @@ fn filter_fastslam_reports_its_particles_and_refuses_bad_settings_before_running
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}");
-    assert!(stdout.contains("FastSLAM 1.0") && stdout.contains("FastSLAM 2.0"), "{stdout}");
-    assert!(stdout.contains("effective sample size 1/Σw² of 20 particles"), "{stdout}");
+    assert!(
+        stdout.contains("FastSLAM 1.0") && stdout.contains("FastSLAM 2.0"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("effective sample size 1/Σw² of 20 particles"),
+        "{stdout}"
+    );
 }
 
 fn json(path: &Path) -> serde_json::Value {
