@@ -1,7 +1,8 @@
 //! Lazy against proactive SLAM as the map grows: the cost of one EKF-SLAM step, one SEIF step
 //! and one FastSLAM 2.0 step (100 particles) with N landmarks in the state, and the total cost
 //! of batch GraphSLAM on the same run, for N = 50 … 2000; and FastSLAM's step against the
-//! number of particles M = 10 … 1000 at N = 200. Run with `cargo bench --bench lazy_vs_proactive`; afterwards the table is
+//! number of particles M = 10 … 1000 at N = 200; UKF-SLAM's step (cubic in the state) for
+//! N ≤ 500. Run with `cargo bench --bench lazy_vs_proactive`; afterwards the table is
 //! printed and `target/lazy_vs_proactive.svg` is drawn from criterion's estimates.
 //!
 //! The worlds keep the sensing constant while the map grows: landmarks along a single loop
@@ -20,7 +21,8 @@ use criterion::{BatchSize, BenchmarkId, Criterion};
 use nalgebra::{DMatrix, DVector};
 use tether::filter::{
     Correspondence, EkfSlam, FastSlam, FastSlamOptions, FilterStep, OnlineSlam,
-    SEIF_INITIAL_VARIANCE, Seif, SeifOptions, advance, observations, run_steps, simulated_steps,
+    SEIF_INITIAL_VARIANCE, Seif, SeifOptions, UkfSlam, UnscentedParams, advance, observations,
+    run_steps, simulated_steps,
 };
 use tether::graph_slam::{GraphSlamOptions, graph_slam};
 use tether::io::{Chart, write_chart};
@@ -29,6 +31,8 @@ use tether::sim::{LandmarkLayout, SimConfig, SimRun, TrajectoryShape, simulate};
 const LANDMARKS: [usize; 6] = [50, 100, 200, 500, 1000, 2000];
 const STEPS_PER_LANDMARK: usize = 4;
 const PARTICLES: [usize; 3] = [10, 100, 1000];
+/// UKF-SLAM's step is cubic in the state: benched on the smaller maps only.
+const UKF_LANDMARKS: usize = 500;
 /// The map size of the particle-count sweep.
 const PARTICLE_SWEEP_LANDMARKS: usize = 200;
 
@@ -130,12 +134,32 @@ fn bench(c: &mut Criterion) -> Memory {
         let dim = mean.len();
         let ids: Vec<usize> = (0..n).collect();
         let ekf = EkfSlam::from_gaussian(
-            mean,
+            mean.clone(),
             DMatrix::identity(dim, dim) * 0.01,
             &ids,
             noise,
             Correspondence::Known,
         );
+        if n <= UKF_LANDMARKS {
+            let ukf = UkfSlam::from_gaussian(
+                mean,
+                DMatrix::identity(dim, dim) * 0.01,
+                &ids,
+                noise,
+                UnscentedParams::default(),
+            )
+            .expect("valid sigma-point parameters");
+            group.bench_function(BenchmarkId::new("ukf_step", n), |b| {
+                b.iter_batched(
+                    || ukf.clone(),
+                    |mut u| {
+                        advance(&mut u, &last.motion, &observed);
+                        u
+                    },
+                    BatchSize::LargeInput,
+                )
+            });
+        }
         group.bench_function(BenchmarkId::new("ekf_step", n), |b| {
             b.iter_batched(
                 || ekf.clone(),
@@ -192,6 +216,7 @@ fn summarise(memory: &Memory) {
         ("SEIF step".into(), "#d62728".into(), vec![]),
         ("GraphSLAM batch".into(), "#2ca02c".into(), vec![]),
         ("FastSLAM 2.0 step".into(), "#9467bd".into(), vec![]),
+        ("UKF-SLAM step".into(), "#ff7f0e".into(), vec![]),
     ];
     for n in LANDMARKS {
         let (Some(ekf), Some(seif), Some(graph)) = (
@@ -211,6 +236,17 @@ fn summarise(memory: &Memory) {
         );
         for (line, v) in lines.iter_mut().zip([ekf, seif, graph]) {
             line.2.push([n as f64, v]);
+        }
+    }
+    println!("\n| landmarks | UKF-SLAM step [ms] | UKF / EKF |");
+    println!("|---:|---:|---:|");
+    for n in LANDMARKS {
+        if let (Some(ukf), Some(ekf)) = (
+            estimate(&root, "ukf_step", n),
+            estimate(&root, "ekf_step", n),
+        ) {
+            println!("| {n} | {:.3} | {:.1} |", ukf * 1e3, ukf / ekf);
+            lines[4].2.push([n as f64, ukf]);
         }
     }
     println!(

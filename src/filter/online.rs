@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::association::{
@@ -62,6 +62,70 @@ impl Motion {
             } => {
                 let (next, g, v) = odometry_motion(x, reading);
                 (next, g, state_noise(&v, &noise.covariance(reading), *floor))
+            }
+        }
+    }
+}
+
+impl Motion {
+    /// The control as a vector `u` with its noise covariance `M`, and the isotropic floor's
+    /// variance in state space, so that `R = V M Vᵀ + floor I` — what the augmented unscented
+    /// transform of UKF localisation samples. Velocity controls are `(v, ω)`, odometry readings
+    /// `(δrot1, δtrans, δrot2)`.
+    pub fn control_noise(&self) -> (DVector<f64>, DMatrix<f64>, f64) {
+        match self {
+            Motion::Velocity {
+                control,
+                noise,
+                floor,
+            } => (
+                DVector::from_column_slice(&[control.v, control.omega]),
+                DMatrix::from_column_slice(2, 2, noise.covariance(control).as_slice()),
+                floor * floor,
+            ),
+            Motion::VelocityDensity { control, noise } => {
+                let m = if control.dt > 0.0 {
+                    VelocityNoise { alpha: noise.alpha }.covariance(control) / control.dt
+                } else {
+                    Matrix2::zeros()
+                };
+                (
+                    DVector::from_column_slice(&[control.v, control.omega]),
+                    DMatrix::from_column_slice(2, 2, m.as_slice()),
+                    noise.floor * noise.floor * control.dt.max(0.0),
+                )
+            }
+            Motion::Odometry {
+                reading,
+                noise,
+                floor,
+            } => (
+                DVector::from_column_slice(reading.as_vector().as_slice()),
+                DMatrix::from_column_slice(3, 3, noise.covariance(reading).as_slice()),
+                floor * floor,
+            ),
+        }
+    }
+
+    /// `g(u + δu, x)`: the motion's mean with the control perturbed by `du` (same order as
+    /// [`Motion::control_noise`]).
+    pub fn apply_perturbed(&self, x: &Vector3<f64>, du: &[f64]) -> Vector3<f64> {
+        match self {
+            Motion::Velocity { control, .. } | Motion::VelocityDensity { control, .. } => {
+                let u = VelocityControl {
+                    v: control.v + du[0],
+                    omega: control.omega + du[1],
+                    dt: control.dt,
+                };
+                velocity_motion(x, &u).0
+            }
+            Motion::Odometry { reading, .. } => {
+                let u = OdometryMotion {
+                    rot1: reading.rot1 + du[0],
+                    trans: reading.trans + du[1],
+                    rot2: reading.rot2 + du[2],
+                };
+                odometry_motion(x, &u).0
             }
         }
     }

@@ -72,7 +72,15 @@ pub fn run_ukf_steps(
     steps: &[FilterStep],
 ) -> Result<FilterTrace, UnscentedError> {
     let mut ukf = UkfSlam::new(initial, Matrix3::zeros(), noise, params)?;
-    Ok(run_steps(&mut ukf, true, steps))
+    let mut trace = run_steps(&mut ukf, true, steps);
+    if ukf.linearised_steps() > 0 {
+        trace.warnings.push(format!(
+            "{} of {} steps had no sigma points (the covariance lost positive definiteness numerically) and were linearised as in EKF-SLAM",
+            ukf.linearised_steps(),
+            steps.len()
+        ));
+    }
+    Ok(trace)
 }
 
 /// Runs FastSLAM from `initial` (every particle there) over `steps`; the trace carries the

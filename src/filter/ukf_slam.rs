@@ -65,6 +65,29 @@ impl UkfSlam {
         })
     }
 
+    /// A filter over a given Gaussian whose state already holds landmarks with external ids
+    /// `ids` (`mean` is the pose then two entries per landmark).
+    pub fn from_gaussian(
+        mean: DVector<f64>,
+        covariance: DMatrix<f64>,
+        ids: &[usize],
+        noise: RangeBearingNoise,
+        params: UnscentedParams,
+    ) -> Result<Self, UnscentedError> {
+        assert_eq!(
+            mean.len(),
+            3 + 2 * ids.len(),
+            "state is the pose and two entries per landmark"
+        );
+        let initial = SE2::new(mean[0], mean[1], mean[2]);
+        let mut ukf = Self::new(&initial, Matrix3::zeros(), noise, params)?;
+        ukf.mean = mean;
+        ukf.covariance = covariance;
+        ukf.slots = ids.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+        ukf.ids = ids.to_vec();
+        Ok(ukf)
+    }
+
     /// The state's covariance with a floor on its diagonal so that the sigma points exist
     /// when a block is exactly zero (the known start).
     fn spread(&self) -> DMatrix<f64> {

@@ -25,6 +25,10 @@ pub enum LandmarkLayout {
     Grid,
     /// Two walls of landmarks along the path, like a corridor.
     Corridor,
+    /// Pairs symmetric under a half turn about the box's centre (a pose and its image see the
+    /// same; an even count is one short), plus one landmark without a twin a third of the way along the path, that breaks
+    /// the symmetry once it is seen: for multi-hypothesis localisation.
+    Symmetric,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -64,6 +68,17 @@ pub struct SimConfig {
     pub detection_probability: f64,
     /// Spurious sightings as a fraction of the real ones.
     pub clutter: f64,
+    /// The robot carried away without odometry at one step (the kidnapped robot).
+    #[serde(default)]
+    pub kidnap: Option<Kidnap>,
+}
+
+/// A kidnapping: after the motion of `step`, the robot is moved by `offset` (world x, y and
+/// heading) and its odometry does not know.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Kidnap {
+    pub step: usize,
+    pub offset: [f64; 3],
 }
 
 impl Default for SimConfig {
@@ -89,6 +104,7 @@ impl Default for SimConfig {
             },
             detection_probability: 1.0,
             clutter: 0.0,
+            kidnap: None,
         }
     }
 }
@@ -223,6 +239,24 @@ fn landmarks(config: &SimConfig, path: &[SE2], rng: &mut StdRng) -> Vec<[f64; 2]
                 })
                 .collect()
         }
+        LandmarkLayout::Symmetric => {
+            let centre = (lo + hi) / 2.0;
+            let mut world = Vec::with_capacity(n);
+            for _ in 0..n.saturating_sub(1) / 2 {
+                let m = Vector2::new(rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y));
+                let image = 2.0 * centre - m;
+                world.push([m.x, m.y]);
+                world.push([image.x, image.y]);
+            }
+            if n > 0 {
+                // The odd one out (an even count leaves one slot empty): beside the path a
+                // third of the way along it.
+                let p = path[path.len() / 3];
+                let m = p.t + Vector2::new(-p.theta.sin(), p.theta.cos()) * 1.0;
+                world.push([m.x, m.y]);
+            }
+            world
+        }
         LandmarkLayout::Corridor => {
             // Points evenly spread along the path, alternately left and right of it.
             let half_width = config.max_range / 3.0;
@@ -260,7 +294,10 @@ pub fn simulate(config: &SimConfig) -> SimRun {
             dt: u.dt,
         };
         let last = true_poses[k].to_vector();
-        let (next, _, _) = velocity_motion(&last, &actual);
+        let (mut next, _, _) = velocity_motion(&last, &actual);
+        if let Some(kidnap) = config.kidnap.filter(|c| c.step == k + 1) {
+            next += Vector3::from(kidnap.offset);
+        }
         let f = config.motion_floor;
         true_poses.push(SE2::new(
             next.x + f * unit.sample(&mut rng),

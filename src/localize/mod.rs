@@ -1,0 +1,177 @@
+//! Localisation on a known landmark map (Probabilistic Robotics ch. 7–8): the robot's pose
+//! alone is estimated, against a map given in advance ("localisation mode"), from the same
+//! motion and range-bearing models as the SLAM filters.
+//!
+//! - [`EkfLocalizer`]: EKF localisation with known or maximum-likelihood correspondences
+//!   (Tables 7.2, 7.3).
+//! - [`UkfLocalizer`]: UKF localisation on the state augmented with the control and the
+//!   measurement noise (Table 7.4).
+//! - [`MonteCarloLocalizer`]: Monte Carlo localisation with low-variance resampling and
+//!   random-particle injection driven by short- and long-term likelihood averages (Tables 8.2,
+//!   8.3): position tracking, global localisation, the kidnapped robot.
+//! - [`GridLocalizer`]: histogram (Markov) localisation on an `(x, y, θ)` grid (Table 8.1).
+//! - [`MultiHypothesisLocalizer`]: a set of Kalman hypotheses with probabilities, split on
+//!   ambiguous sightings, merged and pruned (Jensfelt & Kristensen, 2001).
+//!
+//! All implement [`Localizer`]; [`localize`] runs one over the steps of a run and
+//! [`score_localization`] scores the result against the truth.
+#![warn(missing_docs)]
+
+mod ekf;
+mod markov;
+mod mcl;
+mod mht;
+mod runner;
+mod ukf;
+
+pub use ekf::EkfLocalizer;
+pub use markov::{GridLocalizer, GridOptions};
+pub use mcl::{MclOptions, MonteCarloLocalizer};
+pub use mht::{MhtOptions, MultiHypothesisLocalizer};
+pub use runner::{
+    LocalizationScore, LocalizationTrace, Tolerance, localize, score_localization,
+};
+pub use ukf::UkfLocalizer;
+
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+
+use crate::filter::{Motion, Observation};
+use crate::geometry::{SE2, wrap_angle};
+use crate::models::{RangeBearing, RangeBearingNoise, range_bearing};
+
+/// The known map: landmark positions indexed by their id.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LandmarkMap {
+    /// Position of landmark `id` at index `id`.
+    pub landmarks: Vec<Vector2<f64>>,
+}
+
+impl LandmarkMap {
+    /// A map from `[x, y]` pairs (a simulated run's landmarks).
+    pub fn from_points(points: &[[f64; 2]]) -> Self {
+        Self {
+            landmarks: points.iter().map(|p| Vector2::new(p[0], p[1])).collect(),
+        }
+    }
+
+    /// The corners of the landmarks' bounding box, widened by `margin` on every side: where
+    /// global localisation looks for the robot.
+    pub fn bounds(&self, margin: f64) -> (Vector2<f64>, Vector2<f64>) {
+        let mut lo = Vector2::repeat(f64::INFINITY);
+        let mut hi = Vector2::repeat(f64::NEG_INFINITY);
+        for m in &self.landmarks {
+            lo = lo.inf(m);
+            hi = hi.sup(m);
+        }
+        if self.landmarks.is_empty() {
+            (lo, hi) = (Vector2::zeros(), Vector2::zeros());
+        }
+        (lo - Vector2::repeat(margin), hi + Vector2::repeat(margin))
+    }
+}
+
+/// What a localiser keeps: its belief of the robot's pose, updated by motion and sightings.
+pub trait Localizer {
+    /// The motion update.
+    fn predict(&mut self, motion: &Motion);
+    /// The sightings of one scan; `landmark` is the map id when correspondences are known.
+    fn correct(&mut self, observations: &[Observation]);
+    /// The pose estimate and its covariance (of the belief's main mode for a multi-modal one,
+    /// as stated by each localiser).
+    fn estimate(&self) -> (SE2, Matrix3<f64>);
+    /// The size of the belief: hypotheses, particles or grid cells with mass.
+    fn belief_size(&self) -> usize;
+    /// Weighted pose hypotheses for plots: particles, hypotheses, or the grid's heaviest
+    /// cells; empty for a single Gaussian.
+    fn hypotheses(&self) -> Vec<(SE2, f64)> {
+        Vec::new()
+    }
+}
+
+/// `ln N(ν; 0, S)` and `νᵀ S⁻¹ ν` for a 2-vector; `None` if `S` is not positive definite or
+/// the distance is not finite.
+pub(crate) fn log_gaussian2(nu: &Vector2<f64>, s: &Matrix2<f64>) -> Option<(f64, f64)> {
+    let det = s.determinant();
+    if det.is_nan() || det <= 0.0 {
+        return None;
+    }
+    let d2 = (nu.transpose() * s.try_inverse()? * nu)[(0, 0)];
+    d2.is_finite()
+        .then(|| (-0.5 * d2 - std::f64::consts::TAU.ln() - 0.5 * det.ln(), d2))
+}
+
+/// `z − ẑ` with the bearing wrapped.
+pub(crate) fn innovation(z: &RangeBearing, predicted: &RangeBearing) -> Vector2<f64> {
+    Vector2::new(
+        z.range - predicted.range,
+        wrap_angle(z.bearing - predicted.bearing),
+    )
+}
+
+/// The likelihood model of one sighting from a pose known exactly (particles and grid
+/// cells): a mixture of the range-bearing Gaussian of the corresponding landmark — the
+/// given one, or the most likely one with unknown correspondences — with weight `1 − ε` and a
+/// uniform "random measurement" density over the sensor's range and field of view with
+/// weight `ε`, so that one unexplained sighting cannot zero a belief (the beam model's
+/// `z_rand`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SightingModel {
+    /// The sensor's noise `Q` (inflated by a grid's cell size where cells are scored).
+    pub noise: Matrix2<f64>,
+    /// Weight of the uniform component.
+    pub random_weight: f64,
+    /// The sensor's range (m) and full field of view (rad), for the uniform density.
+    pub max_range: f64,
+    /// The sensor's full field of view (rad).
+    pub field_of_view: f64,
+}
+
+impl SightingModel {
+    /// The model of a sensor with `noise`, range and field of view, 5 % random sightings.
+    pub fn new(noise: &RangeBearingNoise, max_range: f64, field_of_view: f64) -> Self {
+        Self {
+            noise: noise.covariance(),
+            random_weight: 0.05,
+            max_range,
+            field_of_view,
+        }
+    }
+
+    /// `ln p(z | x, m)` of one sighting (type docs).
+    pub fn log_likelihood(&self, x: &Vector3<f64>, o: &Observation, map: &LandmarkMap) -> f64 {
+        let gaussian = |m: &Vector2<f64>| {
+            range_bearing(x, m)
+                .and_then(|(zp, _, _)| log_gaussian2(&innovation(&o.z, &zp), &self.noise))
+                .map_or(f64::NEG_INFINITY, |(ll, _)| ll)
+        };
+        let best = match o.landmark {
+            Some(id) => map.landmarks.get(id).map_or(f64::NEG_INFINITY, gaussian),
+            None => map
+                .landmarks
+                .iter()
+                .map(gaussian)
+                .fold(f64::NEG_INFINITY, f64::max),
+        };
+        let uniform = 1.0 / (self.max_range * self.field_of_view);
+        let (a, b) = (
+            (1.0 - self.random_weight).ln() + best,
+            self.random_weight.ln() + uniform.ln(),
+        );
+        // ln(eᵃ + eᵇ) without overflow.
+        a.max(b) + (-(a - b).abs()).exp().ln_1p()
+    }
+
+    /// The sum over a scan.
+    pub fn scan_log_likelihood(
+        &self,
+        x: &Vector3<f64>,
+        observations: &[Observation],
+        map: &LandmarkMap,
+    ) -> f64 {
+        observations
+            .iter()
+            .filter(|o| o.z.range.is_finite() && o.z.bearing.is_finite())
+            .map(|o| self.log_likelihood(x, o, map))
+            .sum()
+    }
+}
