@@ -16,6 +16,7 @@ pub mod incremental;
 pub mod init;
 pub mod io;
 pub mod linear;
+pub mod localize;
 pub mod models;
 pub mod pipeline;
 pub mod sim;

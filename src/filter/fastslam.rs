@@ -33,9 +33,8 @@
 //! it, so that the decisions and maps of different particles name landmarks alike.
 
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+use rand::SeedableRng;
 use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -44,6 +43,9 @@ use super::association::{
 };
 use super::landmark_tree::LandmarkTree;
 use super::online::{Motion, OnlineSlam};
+use super::sampling::{
+    effective_sample_size, low_variance_indices, normalised_weights, sample_gaussian,
+};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
 
@@ -207,27 +209,6 @@ fn log_gaussian(nu: &Vector2<f64>, s: &Matrix2<f64>) -> Option<(f64, f64)> {
     Some((-0.5 * d2 - std::f64::consts::TAU.ln() - 0.5 * det.ln(), d2))
 }
 
-/// A draw of `N(mean, covariance)` for a positive semidefinite 3×3 covariance (a zero or
-/// rank-deficient one samples only its range).
-fn sample_gaussian(
-    mean: &Vector3<f64>,
-    covariance: &Matrix3<f64>,
-    rng: &mut StdRng,
-) -> Vector3<f64> {
-    let n = Vector3::from_fn(|_, _| rng.sample::<f64, _>(StandardNormal));
-    let draw = match covariance.cholesky() {
-        Some(c) => c.l() * n,
-        None => {
-            let e = covariance.symmetric_eigen();
-            let scale = e.eigenvalues.map(|v| v.max(0.0).sqrt());
-            e.eigenvectors * scale.component_mul(&n)
-        }
-    };
-    let mut x = mean + draw;
-    x.z = wrap_angle(x.z);
-    x
-}
-
 /// The mixture of `N(μᵢ, Σᵢ)` with weights `wᵢ`: the weighted mean (circular in θ) and the
 /// covariance `Σ wᵢ (Σᵢ + dᵢ dᵢᵀ)`, `dᵢ = μᵢ − μ`.
 fn mixture<'a>(
@@ -248,24 +229,6 @@ fn mixture<'a>(
         cov += (d * d.transpose() + spread) * *w;
     }
     (mean, cov)
-}
-
-/// Low-variance resampling (Probabilistic Robotics Table 4.4): M indices drawn with one random
-/// offset, spaced `1/M` along the cumulative weights.
-fn low_variance_indices(weights: &[f64], rng: &mut StdRng) -> Vec<usize> {
-    let m = weights.len();
-    let r = rng.random::<f64>() / m as f64;
-    let (mut c, mut i) = (weights[0], 0);
-    (0..m)
-        .map(|k| {
-            let u = r + k as f64 / m as f64;
-            while u > c && i + 1 < m {
-                i += 1;
-                c += weights[i];
-            }
-            i
-        })
-        .collect()
 }
 
 impl FastSlam {
@@ -303,18 +266,8 @@ impl FastSlam {
 
     /// The particles' normalised weights `wᵢ = exp(ℓᵢ − max ℓ) / Σ`.
     pub fn weights(&self) -> Vec<f64> {
-        let max = self
-            .particles
-            .iter()
-            .map(|p| p.log_weight)
-            .fold(f64::NEG_INFINITY, f64::max);
-        let w: Vec<f64> = self
-            .particles
-            .iter()
-            .map(|p| (p.log_weight - max).exp())
-            .collect();
-        let sum: f64 = w.iter().sum();
-        w.into_iter().map(|v| v / sum).collect()
+        let log_weights: Vec<f64> = self.particles.iter().map(|p| p.log_weight).collect();
+        normalised_weights(&log_weights)
     }
 
     /// The particles' poses (the proposal's mean for a pose not yet sampled).
@@ -510,7 +463,7 @@ impl FastSlam {
             }
         }
         let w = self.weights();
-        let ess = 1.0 / w.iter().map(|v| v * v).sum::<f64>();
+        let ess = effective_sample_size(&w);
         self.pre_resampling_weights.clone_from(&w);
         self.effective_sample_sizes.push(ess);
         let m = self.particles.len();

@@ -10,6 +10,7 @@ mod fastslam;
 mod landmark_tree;
 mod online;
 mod runner;
+mod sampling;
 mod seif;
 mod ukf_slam;
 mod unscented;
@@ -27,6 +28,9 @@ pub use online::{
 pub use runner::{
     SEIF_INITIAL_VARIANCE, run_ekf, run_ekf_steps, run_fastslam, run_fastslam_steps, run_seif,
     run_seif_steps, run_ukf_steps,
+};
+pub use sampling::{
+    effective_sample_size, low_variance_indices, normalised_weights, sample_gaussian,
 };
 pub use seif::{MeanRecovery, Seif, SeifOptions};
 pub use ukf_slam::UkfSlam;

@@ -46,7 +46,8 @@ pub(super) fn linearise(
     })
 }
 
-/// The landmark `o` corresponds to: the given id, or the most likely inside `gate`.
+/// The landmark `o` corresponds to, with its linearisation and Mahalanobis distance: the
+/// given id, or the most likely landmark inside `gate`.
 pub(super) fn correspond(
     mean: &Vector3<f64>,
     covariance: &Matrix3<f64>,
@@ -54,26 +55,23 @@ pub(super) fn correspond(
     map: &LandmarkMap,
     noise: &RangeBearingNoise,
     gate: f64,
-) -> Option<(Linearised, f64)> {
-    let evaluate = |m: &Vector2<f64>| {
+) -> Option<(usize, Linearised, f64)> {
+    let evaluate = |(id, m): (usize, &Vector2<f64>)| {
         let l = linearise(mean, covariance, m, noise)?;
         let (ll, d2) = log_gaussian2(&innovation(&o.z, &l.z), &l.s)?;
-        Some((l, ll, d2))
+        Some((id, l, ll, d2))
     };
-    match o.landmark {
-        Some(id) => map
-            .landmarks
-            .get(id)
-            .and_then(evaluate)
-            .map(|(l, _, d2)| (l, d2)),
+    let best = match o.landmark {
+        Some(id) => map.landmarks.get(id).and_then(|m| evaluate((id, m))),
         None => map
             .landmarks
             .iter()
+            .enumerate()
             .filter_map(evaluate)
-            .filter(|(_, _, d2)| *d2 < gate)
-            .max_by(|a, b| a.1.total_cmp(&b.1))
-            .map(|(l, _, d2)| (l, d2)),
-    }
+            .filter(|(_, _, _, d2)| *d2 < gate)
+            .max_by(|a, b| a.2.total_cmp(&b.2)),
+    };
+    best.map(|(id, l, _, d2)| (id, l, d2))
 }
 
 /// The Kalman correction of `N(mean, covariance)` with sighting `z` of a linearised landmark.
@@ -129,7 +127,7 @@ impl Localizer for EkfLocalizer {
 
     fn correct(&mut self, observations: &[Observation]) {
         for o in observations {
-            if let Some((l, d2)) = correspond(
+            if let Some((_, l, d2)) = correspond(
                 &self.mean,
                 &self.covariance,
                 o,

@@ -28,9 +28,7 @@ pub use ekf::EkfLocalizer;
 pub use markov::{GridLocalizer, GridOptions};
 pub use mcl::{MclOptions, MonteCarloLocalizer};
 pub use mht::{MhtOptions, MultiHypothesisLocalizer};
-pub use runner::{
-    LocalizationScore, LocalizationTrace, Tolerance, localize, score_localization,
-};
+pub use runner::{LocalizationScore, LocalizationTrace, Tolerance, localize, score_localization};
 pub use ukf::UkfLocalizer;
 
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
@@ -38,6 +36,23 @@ use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use crate::filter::{Motion, Observation};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{RangeBearing, RangeBearingNoise, range_bearing};
+
+/// Settings a localiser cannot run with.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LocalizeError {
+    /// A grid cell must have a positive size.
+    #[error("the grid resolution must be a positive length in metres, found {0}")]
+    Resolution(f64),
+    /// A grid needs heading bins.
+    #[error("the grid needs at least one heading bin")]
+    HeadingBins,
+    /// A particle filter needs particles.
+    #[error("Monte Carlo localisation needs at least one particle (found --particles 0)")]
+    NoParticles,
+    /// Nothing to localise against.
+    #[error("the map has no landmark to localise against")]
+    EmptyMap,
+}
 
 /// The known map: landmark positions indexed by their id.
 #[derive(Clone, Debug, PartialEq)]
@@ -85,6 +100,10 @@ pub trait Localizer {
     /// cells; empty for a single Gaussian.
     fn hypotheses(&self) -> Vec<(SE2, f64)> {
         Vec::new()
+    }
+    /// A belief of discrete hypotheses: the probability of the most probable one.
+    fn best_probability(&self) -> Option<f64> {
+        None
     }
 }
 
@@ -137,12 +156,24 @@ impl SightingModel {
         }
     }
 
-    /// `ln p(z | x, m)` of one sighting (type docs).
+    /// `ln p(z | x, m)` of one sighting (type docs). Landmarks whose distance differs from the
+    /// sighted range by more than six range deviations are skipped: their Gaussian is below
+    /// `e⁻¹⁸` of its peak, far under the uniform component.
     pub fn log_likelihood(&self, x: &Vector3<f64>, o: &Observation, map: &LandmarkMap) -> f64 {
+        let Some(information) = self.noise.try_inverse() else {
+            return f64::NEG_INFINITY;
+        };
+        let log_normaliser = -std::f64::consts::TAU.ln() - 0.5 * self.noise.determinant().ln();
+        let cutoff = 6.0 * self.noise[(0, 0)].sqrt();
         let gaussian = |m: &Vector2<f64>| {
-            range_bearing(x, m)
-                .and_then(|(zp, _, _)| log_gaussian2(&innovation(&o.z, &zp), &self.noise))
-                .map_or(f64::NEG_INFINITY, |(ll, _)| ll)
+            let range = (m - x.xy()).norm();
+            if (range - o.z.range).abs() > cutoff {
+                return f64::NEG_INFINITY;
+            }
+            range_bearing(x, m).map_or(f64::NEG_INFINITY, |(zp, _, _)| {
+                let nu = innovation(&o.z, &zp);
+                log_normaliser - 0.5 * (nu.transpose() * information * nu)[(0, 0)]
+            })
         };
         let best = match o.landmark {
             Some(id) => map.landmarks.get(id).map_or(f64::NEG_INFINITY, gaussian),

@@ -19,8 +19,8 @@ pub struct LocalizationTrace {
     pub covariances: Vec<Matrix3<f64>>,
     /// The belief's size after every step (hypotheses, particles, cells with mass).
     pub belief_sizes: Vec<usize>,
-    /// The hypotheses' probability of the best one after every step (multi-modal beliefs;
-    /// empty otherwise).
+    /// The probability of the most probable hypothesis after every step (beliefs of discrete
+    /// hypotheses; empty otherwise).
     pub best_probabilities: Vec<f64>,
     /// The belief at a few instants: (step, weighted poses), for the plots.
     pub snapshots: Vec<(usize, Vec<(SE2, f64)>)>,
@@ -59,12 +59,11 @@ pub fn localize(
         trace.poses.push(pose);
         trace.covariances.push(cov);
         trace.belief_sizes.push(localizer.belief_size());
-        let hypotheses = localizer.hypotheses();
-        if let Some(best) = hypotheses.iter().map(|h| h.1).reduce(f64::max) {
+        if let Some(best) = localizer.best_probability() {
             trace.best_probabilities.push(best);
         }
         if k == 0 || (k + 1) % every == 0 {
-            trace.snapshots.push((k + 1, hypotheses));
+            trace.snapshots.push((k + 1, localizer.hypotheses()));
         }
     }
     trace

@@ -26,8 +26,9 @@ pub enum LandmarkLayout {
     /// Two walls of landmarks along the path, like a corridor.
     Corridor,
     /// Pairs symmetric under a half turn about the box's centre (a pose and its image see the
-    /// same; an even count is one short), plus one landmark without a twin a third of the way along the path, that breaks
-    /// the symmetry once it is seen: for multi-hypothesis localisation.
+    /// same; an even count is one short), plus one landmark without a twin two thirds of the
+    /// way along the path that breaks the symmetry once seen: for multi-hypothesis
+    /// localisation.
     Symmetric,
 }
 
@@ -73,8 +74,8 @@ pub struct SimConfig {
     pub kidnap: Option<Kidnap>,
 }
 
-/// A kidnapping: after the motion of `step`, the robot is moved by `offset` (world x, y and
-/// heading) and its odometry does not know.
+/// A kidnapping: after the motion of `step` (so from the true pose `step` on), the robot is
+/// moved by `offset` (world x, y and heading) and its odometry does not know.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Kidnap {
     pub step: usize,
@@ -249,9 +250,9 @@ fn landmarks(config: &SimConfig, path: &[SE2], rng: &mut StdRng) -> Vec<[f64; 2]
                 world.push([image.x, image.y]);
             }
             if n > 0 {
-                // The odd one out (an even count leaves one slot empty): beside the path a
-                // third of the way along it.
-                let p = path[path.len() / 3];
+                // The odd one out (an even count leaves one slot empty): beside the path two
+                // thirds of the way along it.
+                let p = path[2 * path.len() / 3];
                 let m = p.t + Vector2::new(-p.theta.sin(), p.theta.cos()) * 1.0;
                 world.push([m.x, m.y]);
             }

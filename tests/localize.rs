@@ -1,0 +1,355 @@
+//! Localisation on a known map: EKF and UKF consistent in position tracking, Monte Carlo and
+//! grid localisation finding the robot from nowhere where an EKF started wrong does not, the
+//! kidnapped robot recovered by random-particle injection and lost without it, the
+//! multi-hypothesis tracker holding the symmetric twin until the odd landmark settles it, and
+//! settings no localiser can run with refused.
+
+use nalgebra::Matrix3;
+use tether::filter::{FilterStep, UnscentedParams, simulated_steps};
+use tether::geometry::SE2;
+use tether::localize::{
+    EkfLocalizer, GridLocalizer, GridOptions, LandmarkMap, LocalizeError, Localizer, MclOptions,
+    MhtOptions, MonteCarloLocalizer, MultiHypothesisLocalizer, SightingModel, Tolerance,
+    UkfLocalizer, localize, score_localization,
+};
+use tether::sim::{Kidnap, LandmarkLayout, SimConfig, SimRun, simulate};
+
+const GATE: f64 = 9.21;
+
+fn map(run: &SimRun) -> LandmarkMap {
+    LandmarkMap::from_points(&run.landmarks)
+}
+
+fn model(run: &SimRun) -> SightingModel {
+    SightingModel::new(
+        &run.config.measurement_noise,
+        run.config.max_range,
+        run.config.field_of_view,
+    )
+}
+
+fn steps(run: &SimRun) -> Vec<FilterStep> {
+    simulated_steps(run)
+}
+
+#[test]
+fn ekf_and_ukf_localisation_are_consistent_in_position_tracking() {
+    let checkpoints = [50, 100, 150, 200];
+    let runs = 30;
+    let (lo, hi) = tether::eval::average_chi_square_band(3.0, runs);
+    for name in ["EKF", "UKF"] {
+        let mut sums = vec![0.0; checkpoints.len()];
+        for seed in 200..200 + runs as u64 {
+            let run = simulate(&SimConfig {
+                seed,
+                steps: 200,
+                landmarks: 30,
+                ..SimConfig::default()
+            });
+            let start = run.true_poses[0];
+            let prior = Matrix3::identity() * 1e-6;
+            let noise = run.config.measurement_noise;
+            let mut localizer: Box<dyn Localizer> = if name == "EKF" {
+                Box::new(EkfLocalizer::new(&start, prior, map(&run), noise, GATE))
+            } else {
+                Box::new(
+                    UkfLocalizer::new(
+                        &start,
+                        prior,
+                        map(&run),
+                        noise,
+                        UnscentedParams::default(),
+                        GATE,
+                    )
+                    .unwrap(),
+                )
+            };
+            let trace = localize(localizer.as_mut(), &steps(&run), true);
+            for (c, &t) in checkpoints.iter().enumerate() {
+                sums[c] += tether::eval::pose_nees(
+                    &trace.poses[t],
+                    &trace.covariances[t],
+                    &run.true_poses[t],
+                )
+                .unwrap()
+                    / runs as f64;
+            }
+        }
+        eprintln!(
+            "{name} localisation: average NEES at steps {checkpoints:?}: {sums:.3?} (95 % band [{lo:.3}, {hi:.3}])"
+        );
+        for avg in sums {
+            assert!(avg > lo && avg < hi, "{name}: {avg} outside [{lo}, {hi}]");
+        }
+    }
+}
+
+fn global_world(seed: u64) -> SimRun {
+    simulate(&SimConfig {
+        seed,
+        steps: 300,
+        ..SimConfig::default()
+    })
+}
+
+/// Global localisation with unknown correspondences (the landmarks look alike) on the default
+/// world: (MCL's, the grid's, a wrongly started EKF's) scores.
+fn global_localisation(seed: u64) -> [tether::localize::LocalizationScore; 3] {
+    let tolerance = Tolerance::default();
+    let run = global_world(seed);
+    let steps = steps(&run);
+    let mut mcl = MonteCarloLocalizer::global(
+        map(&run),
+        model(&run),
+        MclOptions {
+            seed,
+            ..MclOptions::default()
+        },
+    )
+    .unwrap();
+    let mcl = score_localization(
+        &localize(&mut mcl, &steps, false),
+        &run.true_poses,
+        tolerance,
+    );
+    let mut grid = GridLocalizer::global(map(&run), model(&run), GridOptions::default()).unwrap();
+    let grid = score_localization(
+        &localize(&mut grid, &steps, false),
+        &run.true_poses,
+        tolerance,
+    );
+    // An EKF that believes the robot is at the map's centre, facing the other way.
+    let (lo, hi) = map(&run).bounds(0.0);
+    let centre = (lo + hi) / 2.0;
+    let wrong = SE2::new(centre.x, centre.y, run.true_poses[0].theta + 3.0);
+    let mut ekf = EkfLocalizer::new(
+        &wrong,
+        Matrix3::from_diagonal(&nalgebra::Vector3::new(4.0, 4.0, 1.0)),
+        map(&run),
+        run.config.measurement_noise,
+        GATE,
+    );
+    let ekf = score_localization(
+        &localize(&mut ekf, &steps, false),
+        &run.true_poses,
+        tolerance,
+    );
+    eprintln!(
+        "seed {seed}: MCL converged at step {:?} (final {:.3} m), grid at {:?} (final {:.3} m), \
+         EKF started wrong {:?} (final {:.2} m)",
+        mcl.converged_at_step,
+        mcl.final_position_error_m,
+        grid.converged_at_step,
+        grid.final_position_error_m,
+        ekf.converged_at_step,
+        ekf.final_position_error_m
+    );
+    [mcl, grid, ekf]
+}
+
+/// Steps within which global localisation must have converged (of 300).
+const MCL_STEPS: usize = 150;
+const GRID_STEPS: usize = 299;
+
+fn check_global_localisation(seeds: std::ops::RangeInclusive<u64>) {
+    for seed in seeds {
+        let [mcl, grid, ekf] = global_localisation(seed);
+        assert!(
+            mcl.converged_at_step.is_some_and(|k| k <= MCL_STEPS),
+            "seed {seed}: MCL {:?}",
+            mcl.converged_at_step
+        );
+        assert!(
+            grid.converged_at_step.is_some_and(|k| k <= GRID_STEPS),
+            "seed {seed}: grid {:?}",
+            grid.converged_at_step
+        );
+        assert!(ekf.converged_at_step.is_none() && ekf.final_position_error_m > 1.0);
+    }
+}
+
+#[test]
+fn monte_carlo_and_grid_localisation_find_the_robot_from_nowhere_and_an_ekf_started_wrong_does_not()
+{
+    check_global_localisation(1..=2);
+}
+
+/// The ten seeds of the issue (about a minute in a debug build):
+/// `cargo test --release --test localize -- --ignored`.
+#[test]
+#[ignore]
+fn global_localisation_on_ten_seeds() {
+    check_global_localisation(1..=10);
+}
+
+/// Steps after the kidnapping within which MCL with injection must have recovered.
+const RECOVERY_STEPS: usize = 100;
+
+#[test]
+fn the_kidnapped_robot_is_recovered_by_injection_and_lost_without_it() {
+    let kidnap = 150;
+    for seed in 1..=3 {
+        let run = simulate(&SimConfig {
+            seed,
+            steps: 350,
+            kidnap: Some(Kidnap {
+                step: kidnap,
+                offset: [4.0, -3.0, 1.5],
+            }),
+            ..SimConfig::default()
+        });
+        let steps = steps(&run);
+        for inject in [true, false] {
+            let mut mcl = MonteCarloLocalizer::tracking(
+                &run.true_poses[0],
+                &(Matrix3::identity() * 0.01),
+                map(&run),
+                model(&run),
+                MclOptions {
+                    seed,
+                    inject,
+                    ..MclOptions::default()
+                },
+            )
+            .unwrap();
+            let trace = localize(&mut mcl, &steps, false);
+            let score = score_localization(&trace, &run.true_poses, Tolerance::default());
+            eprintln!(
+                "seed {seed}, injection {inject}: error before the kidnapping {:.3} m, \
+                 converged at step {:?}, final {:.3} m, {} particles injected",
+                score.position_errors[kidnap - 1],
+                score.converged_at_step,
+                score.final_position_error_m,
+                mcl.injected()
+            );
+            assert!(score.position_errors[kidnap - 1] < 0.3, "tracking before");
+            assert!((run.true_poses[kidnap].t - run.true_poses[kidnap - 1].t).norm() > 3.0);
+            if inject {
+                assert!(
+                    score
+                        .converged_at_step
+                        .is_some_and(|k| k > kidnap && k <= kidnap + RECOVERY_STEPS),
+                    "seed {seed}: {:?}",
+                    score.converged_at_step
+                );
+            } else {
+                assert_eq!(mcl.injected(), 0);
+                assert!(score.converged_at_step.is_none() && score.final_position_error_m > 1.0);
+            }
+        }
+    }
+}
+
+#[test]
+fn multi_hypothesis_tracking_keeps_the_symmetric_twin_until_the_odd_landmark_settles_it() {
+    let tolerance = Tolerance::default();
+    for seed in 1..=3 {
+        let run = simulate(&SimConfig {
+            seed,
+            steps: 250,
+            landmarks: 31,
+            layout: LandmarkLayout::Symmetric,
+            ..SimConfig::default()
+        });
+        let odd = run.landmarks.len() - 1;
+        let first_odd = run
+            .steps
+            .iter()
+            .position(|s| s.sightings.iter().any(|x| x.landmark == Some(odd)))
+            .expect("the run passes the odd landmark")
+            + 1;
+        let mut mht = MultiHypothesisLocalizer::global(
+            map(&run),
+            run.config.measurement_noise,
+            MhtOptions::default(),
+        );
+        let mut true_probability = vec![0.0];
+        let mut counts = vec![0];
+        for (k, step) in steps(&run).iter().enumerate() {
+            mht.predict(&step.motion);
+            mht.correct(&tether::filter::observations(step, false));
+            let truth = &run.true_poses[k + 1];
+            true_probability.push(
+                mht.hypotheses()
+                    .iter()
+                    .filter(|(h, _)| {
+                        (h.t - truth.t).norm() < tolerance.position
+                            && tether::geometry::wrap_angle(h.theta - truth.theta).abs()
+                                < tolerance.heading
+                    })
+                    .map(|(_, p)| p)
+                    .sum(),
+            );
+            counts.push(mht.belief_size());
+        }
+        let settled = 20;
+        eprintln!(
+            "seed {seed}: odd landmark first seen at step {first_odd}; true hypothesis probability \
+             at steps {settled}, {}, {}, {}: {:.3}, {:.3}, {:.3}, {:.3}; hypotheses {:?}",
+            first_odd - 1,
+            first_odd + 5,
+            run.steps.len(),
+            true_probability[settled],
+            true_probability[first_odd - 1],
+            true_probability[first_odd + 5],
+            true_probability[run.steps.len()],
+            counts.iter().step_by(20).collect::<Vec<_>>()
+        );
+        assert!(first_odd > settled + 10, "the odd landmark is seen late");
+        for (k, &p) in true_probability
+            .iter()
+            .enumerate()
+            .take(first_odd)
+            .skip(settled)
+        {
+            assert!(
+                p > 0.3 && p < 0.7,
+                "seed {seed}, step {k}: the twin is indistinguishable, yet {p}"
+            );
+        }
+        for (k, p) in true_probability.iter().enumerate().skip(first_odd + 5) {
+            assert!(*p > 0.9, "seed {seed}, step {k}: {p}");
+        }
+    }
+}
+
+#[test]
+fn settings_no_localiser_can_run_with_are_refused() {
+    let run = simulate(&SimConfig {
+        steps: 5,
+        ..SimConfig::default()
+    });
+    let zero = MclOptions {
+        particles: 0,
+        ..MclOptions::default()
+    };
+    assert_eq!(
+        MonteCarloLocalizer::global(map(&run), model(&run), zero).err(),
+        Some(LocalizeError::NoParticles)
+    );
+    for resolution in [0.0, -1.0, f64::NAN] {
+        let e = GridLocalizer::global(
+            map(&run),
+            model(&run),
+            GridOptions {
+                resolution,
+                ..GridOptions::default()
+            },
+        )
+        .err()
+        .unwrap();
+        assert!(matches!(e, LocalizeError::Resolution(_)), "{e}");
+        assert!(e.to_string().contains("positive length"));
+    }
+    let empty = LandmarkMap {
+        landmarks: Vec::new(),
+    };
+    assert_eq!(
+        GridLocalizer::global(empty.clone(), model(&run), GridOptions::default()).err(),
+        Some(LocalizeError::EmptyMap)
+    );
+    assert_eq!(
+        MonteCarloLocalizer::global(empty, model(&run), MclOptions::default()).err(),
+        Some(LocalizeError::EmptyMap)
+    );
+}
