@@ -892,6 +892,103 @@ fn filter_fastslam_reports_its_particles_and_refuses_bad_settings_before_running
     );
 }
 
+#[test]
+fn localize_reports_convergence_and_refuses_bad_maps_and_settings() {
+    let dir = temp_dir("localize");
+    let (run, report) = (dir.join("kidnap.json"), dir.join("mcl.json"));
+    let sim = tether(&[
+        "simulate",
+        "--steps",
+        "250",
+        "--kidnap",
+        "120",
+        "-o",
+        run.to_str().unwrap(),
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let out = tether(&[
+        "localize",
+        run.to_str().unwrap(),
+        "--method",
+        "mcl",
+        "--unknown-correspondences",
+        "--particles",
+        "500",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    let r = json(&report);
+    let converged = r["converged_at_step"].as_u64().expect("recovered") as usize;
+    assert!(converged > 120 && converged < 220, "{converged}");
+    assert!(r["final_position_error_m"].as_f64().unwrap() < 0.3);
+    assert!(r["final_heading_error_rad"].as_f64().is_some());
+    let out = tether(&[
+        "localize",
+        run.to_str().unwrap(),
+        "--method",
+        "mcl",
+        "--unknown-correspondences",
+        "--particles",
+        "500",
+        "--no-injection",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    assert!(
+        json(&report)["converged_at_step"].is_null(),
+        "lost without injection"
+    );
+
+    let bad_map = dir.join("bad.txt");
+    std::fs::write(&bad_map, "1 2.0 3.0\n2 four 5.0\n").unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["--method", "mcl", "--particles", "0"],
+            "at least one particle",
+        ),
+        (
+            &["--method", "markov", "--global", "--resolution", "0"],
+            "positive length",
+        ),
+        (&["--method", "markov"], "add --global"),
+        (
+            &["--method", "ekf", "--map", bad_map.to_str().unwrap()],
+            "bad.txt:2",
+        ),
+        (
+            &["--method", "ekf", "--range-sigma=-1"],
+            "positive standard deviation",
+        ),
+    ];
+    for (flags, expected) in cases {
+        let bad_report = dir.join("bad.json");
+        let mut argv = vec!["localize", run.to_str().unwrap()];
+        argv.extend_from_slice(flags);
+        argv.extend_from_slice(&["--report", bad_report.to_str().unwrap()]);
+        let out = tether(&argv);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{flags:?}: {stderr}");
+        assert!(stderr.contains(expected), "{flags:?}: {stderr}");
+        assert!(!bad_report.exists());
+    }
+    let out = tether(&[
+        "simulate",
+        "--kidnap",
+        "0",
+        "-o",
+        dir.join("k.json").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected a step in 1..=500"));
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }

@@ -341,9 +341,7 @@ fn settings_no_localiser_can_run_with_are_refused() {
         assert!(matches!(e, LocalizeError::Resolution(_)), "{e}");
         assert!(e.to_string().contains("positive length"));
     }
-    let empty = LandmarkMap {
-        landmarks: Vec::new(),
-    };
+    let empty = LandmarkMap::default();
     assert_eq!(
         GridLocalizer::global(empty.clone(), model(&run), GridOptions::default()).err(),
         Some(LocalizeError::EmptyMap)

@@ -46,8 +46,8 @@ pub(super) fn linearise(
     })
 }
 
-/// The landmark `o` corresponds to, with its linearisation and Mahalanobis distance: the
-/// given id, or the most likely landmark inside `gate`.
+/// The landmark `o` corresponds to (its place in the map's order), with its linearisation and
+/// Mahalanobis distance: the given id, or the most likely landmark inside `gate`.
 pub(super) fn correspond(
     mean: &Vector3<f64>,
     covariance: &Matrix3<f64>,
@@ -62,9 +62,11 @@ pub(super) fn correspond(
         Some((id, l, ll, d2))
     };
     let best = match o.landmark {
-        Some(id) => map.landmarks.get(id).and_then(|m| evaluate((id, m))),
+        Some(id) => map
+            .slot(id)
+            .and_then(|k| evaluate((k, &map.positions()[k]))),
         None => map
-            .landmarks
+            .positions()
             .iter()
             .enumerate()
             .filter_map(evaluate)

@@ -74,7 +74,7 @@ impl GridLocalizer {
         if options.heading_bins == 0 {
             return Err(LocalizeError::HeadingBins);
         }
-        if map.landmarks.is_empty() {
+        if map.is_empty() {
             return Err(LocalizeError::EmptyMap);
         }
         let (lo, hi) = map.bounds(options.margin);
@@ -276,7 +276,7 @@ impl Localizer for GridLocalizer {
         self.normalise();
     }
 
-    /// The grid's mean (circular in θ) and covariance.
+    /// The grid's mean (circular in θ) and covariance, each cell's own spread included.
     fn estimate(&self) -> (SE2, Matrix3<f64>) {
         let (mut mean, mut s, mut c) = (Vector3::zeros(), 0.0, 0.0);
         for (x, p) in self.cells() {
@@ -285,7 +285,9 @@ impl Localizer for GridLocalizer {
             c += p * x.z.cos();
         }
         mean.z = s.atan2(c);
-        let mut cov = Matrix3::zeros();
+        // Each cell is a uniform spread of poses: side²/12 per axis around its centre.
+        let (r, bin) = (self.options.resolution, self.bin());
+        let mut cov = Matrix3::from_diagonal(&Vector3::new(r * r, r * r, bin * bin)) / 12.0;
         for (x, p) in self.cells() {
             let mut d = x - mean;
             d.z = wrap_angle(d.z);

@@ -99,7 +99,7 @@ impl MonteCarloLocalizer {
         if particles.is_empty() {
             return Err(LocalizeError::NoParticles);
         }
-        if map.landmarks.is_empty() {
+        if map.is_empty() {
             return Err(LocalizeError::EmptyMap);
         }
         model.noise *= options.sensor_inflation.powi(2);
@@ -227,8 +227,8 @@ fn scan_poses(
         3.0 * (2.0 * model.noise[(0, 0)]).sqrt() + widest * 3.0 * model.noise[(1, 1)].sqrt();
     let seen = (pb - pa).y.atan2((pb - pa).x);
     let mut poses = Vec::new();
-    for (j, mj) in map.landmarks.iter().enumerate() {
-        for (k, mk) in map.landmarks.iter().enumerate() {
+    for (j, mj) in map.positions().iter().enumerate() {
+        for (k, mk) in map.positions().iter().enumerate() {
             if j == k || ((mk - mj).norm() - widest).abs() > tolerance {
                 continue;
             }

@@ -120,7 +120,7 @@ impl MultiHypothesisLocalizer {
             sigma_position.powi(2),
             sigma_theta.powi(2),
         ));
-        for m in &self.map.landmarks {
+        for m in self.map.positions() {
             for k in 0..n {
                 let theta = -std::f64::consts::PI + (k as f64 + 0.5) * step;
                 let direction = theta + o.z.bearing;
@@ -140,15 +140,17 @@ impl MultiHypothesisLocalizer {
         let mut children = Vec::with_capacity(self.hypotheses.len());
         for h in &self.hypotheses {
             let candidates: Vec<usize> = match o.landmark {
-                Some(id) if id < self.map.landmarks.len() => vec![id],
-                Some(_) => Vec::new(),
-                None => (0..self.map.landmarks.len()).collect(),
+                Some(id) => self.map.slot(id).into_iter().collect(),
+                None => (0..self.map.len()).collect(),
             };
             let mut explained = false;
             for id in candidates {
-                let Some(l) =
-                    linearise(&h.mean, &h.covariance, &self.map.landmarks[id], &self.noise)
-                else {
+                let Some(l) = linearise(
+                    &h.mean,
+                    &h.covariance,
+                    &self.map.positions()[id],
+                    &self.noise,
+                ) else {
                     continue;
                 };
                 let Some((ll, d2)) = log_gaussian2(&innovation(&o.z, &l.z), &l.s) else {

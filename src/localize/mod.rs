@@ -54,19 +54,64 @@ pub enum LocalizeError {
     EmptyMap,
 }
 
-/// The known map: landmark positions indexed by their id.
-#[derive(Clone, Debug, PartialEq)]
+/// The known map: landmark positions and their ids (any ids, as a map file numbers them).
+#[derive(Clone, Debug, PartialEq, Default)]
 pub struct LandmarkMap {
-    /// Position of landmark `id` at index `id`.
-    pub landmarks: Vec<Vector2<f64>>,
+    positions: Vec<Vector2<f64>>,
+    ids: Vec<usize>,
+    index: std::collections::HashMap<usize, usize>,
 }
 
 impl LandmarkMap {
-    /// A map from `[x, y]` pairs (a simulated run's landmarks).
+    /// A map from `[x, y]` pairs with ids `0, 1, …` (a simulated run's landmarks).
     pub fn from_points(points: &[[f64; 2]]) -> Self {
-        Self {
-            landmarks: points.iter().map(|p| Vector2::new(p[0], p[1])).collect(),
+        Self::from_ids(
+            points
+                .iter()
+                .enumerate()
+                .map(|(id, p)| (id, Vector2::new(p[0], p[1]))),
+        )
+    }
+
+    /// A map from `(id, position)` pairs; a repeated id keeps its last position.
+    pub fn from_ids(landmarks: impl IntoIterator<Item = (usize, Vector2<f64>)>) -> Self {
+        let mut map = Self::default();
+        for (id, m) in landmarks {
+            match map.index.get(&id) {
+                Some(&k) => map.positions[k] = m,
+                None => {
+                    map.index.insert(id, map.positions.len());
+                    map.positions.push(m);
+                    map.ids.push(id);
+                }
+            }
         }
+        map
+    }
+
+    /// The positions, in the map's order (the order of [`LandmarkMap::ids`]).
+    pub fn positions(&self) -> &[Vector2<f64>] {
+        &self.positions
+    }
+
+    /// The ids, in the map's order.
+    pub fn ids(&self) -> &[usize] {
+        &self.ids
+    }
+
+    /// The place in the map's order of landmark `id`.
+    pub fn slot(&self, id: usize) -> Option<usize> {
+        self.index.get(&id).copied()
+    }
+
+    /// Number of landmarks.
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Whether the map has no landmark.
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
     }
 
     /// The corners of the landmarks' bounding box, widened by `margin` on every side: where
@@ -74,11 +119,11 @@ impl LandmarkMap {
     pub fn bounds(&self, margin: f64) -> (Vector2<f64>, Vector2<f64>) {
         let mut lo = Vector2::repeat(f64::INFINITY);
         let mut hi = Vector2::repeat(f64::NEG_INFINITY);
-        for m in &self.landmarks {
+        for m in &self.positions {
             lo = lo.inf(m);
             hi = hi.sup(m);
         }
-        if self.landmarks.is_empty() {
+        if self.positions.is_empty() {
             (lo, hi) = (Vector2::zeros(), Vector2::zeros());
         }
         (lo - Vector2::repeat(margin), hi + Vector2::repeat(margin))
@@ -176,9 +221,11 @@ impl SightingModel {
             })
         };
         let best = match o.landmark {
-            Some(id) => map.landmarks.get(id).map_or(f64::NEG_INFINITY, gaussian),
+            Some(id) => map
+                .slot(id)
+                .map_or(f64::NEG_INFINITY, |k| gaussian(&map.positions[k])),
             None => map
-                .landmarks
+                .positions
                 .iter()
                 .map(gaussian)
                 .fold(f64::NEG_INFINITY, f64::max),

@@ -102,7 +102,8 @@ pub struct LocalizationScore {
     /// The first step from which the estimate stays within the tolerance to the end; `None`
     /// when it is outside at the end.
     pub converged_at_step: Option<usize>,
-    /// The time-averaged pose NEES over the steps where it is defined.
+    /// The time-averaged pose NEES from the step of convergence on (all steps when it never
+    /// converged), where it is defined.
     pub average_nees: Option<f64>,
     /// The tolerance `converged_at_step` uses.
     pub tolerance: Tolerance,
@@ -129,12 +130,15 @@ pub fn score_localization(
         Some(last_outside) if last_outside + 1 < n => Some(last_outside + 1),
         Some(_) => None,
     };
+    // NEES where the belief is one mode around the truth: from convergence on (a global
+    // localisation's spread before it says nothing about consistency).
+    let from = converged_at_step.unwrap_or(0).max(1);
     let nees: Vec<f64> = trace
         .poses
         .iter()
         .zip(&trace.covariances)
         .zip(truth)
-        .skip(1)
+        .skip(from)
         .filter_map(|((e, c), t)| pose_nees(e, c, t))
         .collect();
     LocalizationScore {

@@ -100,8 +100,8 @@ impl UkfLocalizer {
         Ok(())
     }
 
-    fn update_unscented(&mut self, o: &Observation, id: usize) -> Result<(), UnscentedError> {
-        let m = self.map.landmarks[id];
+    fn update_unscented(&mut self, o: &Observation, slot: usize) -> Result<(), UnscentedError> {
+        let m = self.map.positions()[slot];
         let mut mean = DVector::zeros(5);
         mean.rows_mut(0, 3).copy_from(&self.mean);
         let q = self.noise.covariance();
@@ -156,7 +156,7 @@ impl Localizer for UkfLocalizer {
 
     fn correct(&mut self, observations: &[Observation]) {
         for o in observations {
-            let Some((id, l, _)) = correspond(
+            let Some((slot, l, _)) = correspond(
                 &self.mean,
                 &self.covariance,
                 o,
@@ -166,7 +166,7 @@ impl Localizer for UkfLocalizer {
             ) else {
                 continue;
             };
-            if self.update_unscented(o, id).is_err() {
+            if self.update_unscented(o, slot).is_err() {
                 self.linearised_updates += 1;
                 kalman_update(&mut self.mean, &mut self.covariance, &o.z, &l);
             }

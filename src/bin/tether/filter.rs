@@ -165,7 +165,7 @@ const COURSE_MEASUREMENT_NOISE: RangeBearingNoise = RangeBearingNoise {
 };
 
 /// The ground truth an input carries.
-enum Truth {
+pub(crate) enum Truth {
     None,
     /// A simulated run: one true pose per step.
     Run(Box<tether::sim::SimRun>),
@@ -176,28 +176,31 @@ enum Truth {
     },
 }
 
-/// What the filter runs over.
-struct FilterInput {
-    steps: Vec<FilterStep>,
+/// What the filter (or a localiser) runs over.
+pub(crate) struct FilterInput {
+    pub(crate) steps: Vec<FilterStep>,
     /// The time of the first pose and after each step (step numbers for a course log).
-    times: Vec<f64>,
+    pub(crate) times: Vec<f64>,
     /// Whether `times` are seconds (a course log has none).
-    timestamped: bool,
-    initial: SE2,
-    noise: RangeBearingNoise,
-    truth: Truth,
+    pub(crate) timestamped: bool,
+    pub(crate) initial: SE2,
+    pub(crate) noise: RangeBearingNoise,
+    pub(crate) truth: Truth,
     /// The sensor's range and field of view, when the input states them.
-    sensor: Option<(f64, f64)>,
+    pub(crate) sensor: Option<(f64, f64)>,
 }
 
-fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
-    let input = &args.input;
+/// Reads a simulated run (.json), a tether log or a SLAM-course `sensor_data.dat`.
+pub(crate) fn read_input(
+    input: &Path,
+    noise_args: &crate::log_tools::NoiseArgs,
+) -> Result<FilterInput, String> {
     let text = std::fs::read_to_string(input)
         .map_err(|e| format!("{}: cannot read: {e}", input.display()))?;
     if io::is_log(&text) {
         let log = io::parse_log(&text, input).map_err(|e| e.to_string())?;
         let noise =
-            crate::log_tools::motion_noise(args.noise.motion_noise.as_deref(), log.motion_noise)?;
+            crate::log_tools::motion_noise(noise_args.motion_noise.as_deref(), log.motion_noise)?;
         if !log.bearings.is_empty() {
             eprintln!(
                 "warning: {}: skipped {} bearing-only sightings: the filters need a range (tether graph uses them)",
@@ -239,7 +242,7 @@ fn read_input(args: &FilterArgs) -> Result<FilterInput, String> {
             sensor: None,
         });
     }
-    if args.noise.motion_noise.is_some() {
+    if noise_args.motion_noise.is_some() {
         return Err("--motion-noise applies to tether logs (noise densities per second)".into());
     }
     if input.extension().and_then(|e| e.to_str()) == Some("json") {
@@ -382,7 +385,7 @@ fn stamped(times: &[f64], poses: &[SE2]) -> Vec<StampedPose> {
 }
 
 pub fn run(args: &FilterArgs) -> Result<(), String> {
-    let mut input = read_input(args)?;
+    let mut input = read_input(&args.input, &args.noise)?;
     input.noise = args.noise.measurement(input.noise)?;
     let unknown = args.unknown_correspondences;
     let correspondence = if unknown {

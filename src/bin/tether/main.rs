@@ -30,6 +30,7 @@ mod compare;
 mod eval;
 mod filter;
 mod linearize;
+mod localize;
 mod log_tools;
 mod replay;
 mod robust;
@@ -109,12 +110,21 @@ enum Command {
         /// (default: one record per simulated step).
         #[arg(long)]
         log_rate: Option<f64>,
+        /// Kidnap the robot after this step: move it by --kidnap-offset without odometry.
+        #[arg(long)]
+        kidnap: Option<usize>,
+        /// The kidnapping's displacement `X,Y,THETA` in the world frame (m, m, rad).
+        #[arg(long, value_delimiter = ',', default_value = "4,-3,1.5")]
+        kidnap_offset: Vec<f64>,
         #[arg(short, long)]
         output: PathBuf,
     },
     /// Run an online SLAM filter over a simulated run (.json), a tether log or a SLAM-course
     /// log (sensor_data.dat); evaluate against the input's ground truth; export the estimate.
     Filter(filter::FilterArgs),
+    /// Localise the robot against a known landmark map (EKF, UKF, grid, Monte Carlo or
+    /// multi-hypothesis), with position tracking, global localisation and kidnapping.
+    Localize(localize::LocalizeArgs),
     /// An estimated trajectory (TUM) against ground truth (TUM): ATE and RPE after alignment
     /// (evo's conventions), and a landmark map against a true map.
     Eval(eval::EvalArgs),
@@ -926,9 +936,32 @@ fn main() -> ExitCode {
             detection,
             size,
             log_rate,
+            kidnap,
+            kidnap_offset,
             output,
         } => {
+            let kidnap = match (kidnap, kidnap_offset.as_slice()) {
+                (None, _) => None,
+                (Some(step), [x, y, theta]) if *step >= 1 && *step <= *steps => {
+                    Some(tether::sim::Kidnap {
+                        step: *step,
+                        offset: [*x, *y, *theta],
+                    })
+                }
+                (Some(step), [_, _, _]) => {
+                    eprintln!("error: --kidnap {step}: expected a step in 1..={steps}");
+                    return ExitCode::FAILURE;
+                }
+                (Some(_), other) => {
+                    eprintln!(
+                        "error: --kidnap-offset: expected X,Y,THETA (three numbers), found {} values",
+                        other.len()
+                    );
+                    return ExitCode::FAILURE;
+                }
+            };
             let config = SimConfig {
+                kidnap,
                 landmarks: *landmarks,
                 steps: *steps,
                 seed: *seed,
@@ -942,6 +975,7 @@ fn main() -> ExitCode {
             run_simulate(&config, *log_rate, output)
         }
         Command::Filter(args) => filter::run(args),
+        Command::Localize(args) => localize::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Certify(args) => certify::run(args),

@@ -1,0 +1,369 @@
+//! `tether localize`: the robot's pose against a known landmark map — EKF, UKF, grid (Markov),
+//! Monte Carlo or multi-hypothesis localisation — over a simulated run, a tether log or the
+//! SLAM course's log, scored against the input's truth.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use serde::Serialize;
+use tether::filter::UnscentedParams;
+use tether::geometry::SE2;
+use tether::io::{self, SvgPlot};
+use tether::localize::{
+    EkfLocalizer, GridLocalizer, GridOptions, LandmarkMap, LocalizationScore, LocalizationTrace,
+    Localizer, MclOptions, MhtOptions, MonteCarloLocalizer, MultiHypothesisLocalizer,
+    SightingModel, Tolerance, UkfLocalizer, localize, score_localization,
+};
+
+use crate::filter::{Truth, read_input};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LocalizeMethod {
+    /// EKF localisation (Probabilistic Robotics Tables 7.2, 7.3).
+    Ekf,
+    /// UKF localisation on the state augmented with the noise (Table 7.4).
+    Ukf,
+    /// Histogram localisation on an (x, y, θ) grid (Table 8.1).
+    Markov,
+    /// Monte Carlo localisation with random-particle injection (Tables 8.2, 8.3).
+    Mcl,
+    /// Multi-hypothesis tracking (Jensfelt & Kristensen).
+    Mht,
+}
+
+#[derive(clap::Args)]
+pub struct LocalizeArgs {
+    /// A simulated run (.json), a tether log or a SLAM-course `sensor_data.dat`.
+    input: PathBuf,
+    #[arg(long, value_enum)]
+    method: LocalizeMethod,
+    /// The map (world.dat, `id x y` text, a map JSON or a log); default: the input's own.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Unknown start: MCL and the grid spread over the map, MHT seeds its hypotheses from the
+    /// first sighting; EKF and UKF start at the map's centre with a wide covariance (to show
+    /// that they do not recover).
+    #[arg(long)]
+    global: bool,
+    /// Do not use the sightings' landmark ids (look-alike landmarks).
+    #[arg(long)]
+    unknown_correspondences: bool,
+    /// MCL: the number of particles.
+    #[arg(long, default_value_t = MclOptions::default().particles)]
+    particles: usize,
+    /// MCL: no random-particle injection.
+    #[arg(long)]
+    no_injection: bool,
+    /// Markov: the cell side (m).
+    #[arg(long, default_value_t = GridOptions::default().resolution)]
+    resolution: f64,
+    /// Markov: heading bins.
+    #[arg(long, default_value_t = GridOptions::default().heading_bins)]
+    heading_bins: usize,
+    /// MCL: the seed of the sampling.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[command(flatten)]
+    noise: crate::log_tools::NoiseArgs,
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// The truth, the estimate and the belief (particles, cells or hypotheses) at four instants.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    input: String,
+    method: &'static str,
+    global: bool,
+    correspondences: &'static str,
+    steps: usize,
+    final_position_error_m: Option<f64>,
+    final_heading_error_rad: Option<f64>,
+    converged_at_step: Option<usize>,
+    score: Option<&'a LocalizationScore>,
+    median_step_s: f64,
+    max_step_s: f64,
+    belief_sizes: &'a [usize],
+    best_probabilities: &'a [f64],
+}
+
+fn method_key(m: LocalizeMethod) -> &'static str {
+    match m {
+        LocalizeMethod::Ekf => "ekf",
+        LocalizeMethod::Ukf => "ukf",
+        LocalizeMethod::Markov => "markov",
+        LocalizeMethod::Mcl => "mcl",
+        LocalizeMethod::Mht => "mht",
+    }
+}
+
+/// The map from `--map`, or the one the input carries.
+fn load_landmarks(args: &LocalizeArgs, truth: &Truth) -> Result<LandmarkMap, String> {
+    let map = match (&args.map, truth) {
+        (Some(path), _) => {
+            let points = io::load_map(path).map_err(|e| e.to_string())?;
+            LandmarkMap::from_ids(
+                points
+                    .into_iter()
+                    .map(|(id, p)| (id as usize, Vector2::new(p.x, p.y))),
+            )
+        }
+        (None, Truth::Run(run)) => LandmarkMap::from_points(&run.landmarks),
+        (None, Truth::Log { landmarks, .. }) if !landmarks.is_empty() => LandmarkMap::from_ids(
+            landmarks
+                .iter()
+                .map(|(id, p)| (*id as usize, Vector2::new(p[0], p[1]))),
+        ),
+        _ => {
+            return Err(format!(
+                "{}: no map to localise against (give --map MAP)",
+                args.input.display()
+            ));
+        }
+    };
+    if map.is_empty() {
+        return Err("the map has no landmark to localise against".into());
+    }
+    Ok(map)
+}
+
+/// The true pose after every step, where the input has one.
+fn true_poses(truth: &Truth, times: &[f64]) -> Option<Vec<SE2>> {
+    match truth {
+        Truth::Run(run) => Some(run.true_poses.clone()),
+        Truth::Log { poses, .. } if !poses.is_empty() => times
+            .iter()
+            .map(|t| io::interpolate_pose(poses, *t))
+            .collect(),
+        _ => None,
+    }
+}
+
+pub fn run(args: &LocalizeArgs) -> Result<(), String> {
+    let mut input = read_input(&args.input, &args.noise)?;
+    input.noise = args.noise.measurement(input.noise)?;
+    let map = load_landmarks(args, &input.truth)?;
+    let (max_range, field_of_view) = input.sensor.unwrap_or_else(|| {
+        // A log's sensor: its longest range and twice its widest bearing.
+        let sightings = input.steps.iter().flat_map(|s| &s.sightings);
+        let range = sightings.clone().map(|(_, z)| z.range).fold(0.0, f64::max);
+        let bearing = sightings.map(|(_, z)| z.bearing.abs()).fold(0.0, f64::max);
+        (
+            range.max(1.0),
+            (2.0 * bearing).clamp(0.1, std::f64::consts::TAU),
+        )
+    });
+    let model = SightingModel::new(&input.noise, max_range, field_of_view);
+    let gate = 9.21;
+    let start = input.initial;
+    let (lo, hi) = map.bounds(0.0);
+    let centre = (lo + hi) / 2.0;
+    // An EKF/UKF "global" start: the map's centre, the spread of the map.
+    let (initial, covariance) = if args.global {
+        let half = (hi - lo) / 2.0;
+        (
+            SE2::new(centre.x, centre.y, 0.0),
+            Matrix3::from_diagonal(&Vector3::new(half.x.powi(2), half.y.powi(2), 3.0)),
+        )
+    } else {
+        (start, Matrix3::identity() * 1e-6)
+    };
+    let mut localizer: Box<dyn Localizer> = match args.method {
+        LocalizeMethod::Ekf => Box::new(EkfLocalizer::new(
+            &initial,
+            covariance,
+            map.clone(),
+            input.noise,
+            gate,
+        )),
+        LocalizeMethod::Ukf => Box::new(
+            UkfLocalizer::new(
+                &initial,
+                covariance,
+                map.clone(),
+                input.noise,
+                UnscentedParams::default(),
+                gate,
+            )
+            .map_err(|e| e.to_string())?,
+        ),
+        LocalizeMethod::Markov => {
+            if !args.global {
+                return Err("--method markov localises globally: add --global".into());
+            }
+            Box::new(
+                GridLocalizer::global(
+                    map.clone(),
+                    model,
+                    GridOptions {
+                        resolution: args.resolution,
+                        heading_bins: args.heading_bins,
+                        ..GridOptions::default()
+                    },
+                )
+                .map_err(|e| e.to_string())?,
+            )
+        }
+        LocalizeMethod::Mcl => {
+            let options = MclOptions {
+                particles: args.particles,
+                inject: !args.no_injection,
+                seed: args.seed,
+                ..MclOptions::default()
+            };
+            Box::new(
+                if args.global {
+                    MonteCarloLocalizer::global(map.clone(), model, options)
+                } else {
+                    MonteCarloLocalizer::tracking(
+                        &start,
+                        &(Matrix3::identity() * 0.01),
+                        map.clone(),
+                        model,
+                        options,
+                    )
+                }
+                .map_err(|e| e.to_string())?,
+            )
+        }
+        LocalizeMethod::Mht => Box::new(if args.global {
+            MultiHypothesisLocalizer::global(map.clone(), input.noise, MhtOptions::default())
+        } else {
+            MultiHypothesisLocalizer::tracking(
+                &[(start, Matrix3::identity() * 1e-6)],
+                map.clone(),
+                input.noise,
+                MhtOptions::default(),
+            )
+        }),
+    };
+    let trace = localize(
+        localizer.as_mut(),
+        &input.steps,
+        !args.unknown_correspondences,
+    );
+    let (median, max) = tether::eval::median_and_max(&trace.step_times);
+    say!(
+        "{} localisation{}, {} correspondences, {} steps, {} landmarks in the map",
+        method_key(args.method).to_uppercase(),
+        if args.global { " (global)" } else { "" },
+        if args.unknown_correspondences {
+            "unknown"
+        } else {
+            "known"
+        },
+        input.steps.len(),
+        map.len()
+    );
+    let truth = true_poses(&input.truth, &input.times);
+    let score = truth
+        .as_ref()
+        .map(|t| score_localization(&trace, t, Tolerance::default()));
+    if let Some(s) = &score {
+        say!(
+            "error    final {:.3} m, {:.4} rad; converged (within {} m and {:.0}°) at step {}",
+            s.final_position_error_m,
+            s.final_heading_error_rad,
+            s.tolerance.position,
+            s.tolerance.heading.to_degrees(),
+            s.converged_at_step
+                .map_or("never".to_string(), |k| k.to_string())
+        );
+        if let Some(n) = s.average_nees {
+            say!("NEES     robot pose, time average {n:.3}");
+        }
+    }
+    if let Some(&last) = trace.belief_sizes.last() {
+        say!(
+            "belief   {last} at the end (hypotheses, particles or cells with mass){}",
+            trace
+                .best_probabilities
+                .last()
+                .map_or(String::new(), |p| format!(
+                    ", the most probable hypothesis at {p:.3}"
+                ))
+        );
+    }
+    say!(
+        "time     per step median {:.1} µs, max {:.1} µs",
+        median * 1e6,
+        max * 1e6
+    );
+    if let Some(path) = &args.plot {
+        plot(args, &map, truth.as_deref(), &trace, path)?;
+    }
+    if let Some(path) = &args.report {
+        let report = Report {
+            input: args.input.display().to_string(),
+            method: method_key(args.method),
+            global: args.global,
+            correspondences: if args.unknown_correspondences {
+                "unknown"
+            } else {
+                "known"
+            },
+            steps: input.steps.len(),
+            final_position_error_m: score.as_ref().map(|s| s.final_position_error_m),
+            final_heading_error_rad: score.as_ref().map(|s| s.final_heading_error_rad),
+            converged_at_step: score.as_ref().and_then(|s| s.converged_at_step),
+            score: score.as_ref(),
+            median_step_s: median,
+            max_step_s: max,
+            belief_sizes: &trace.belief_sizes,
+            best_probabilities: &trace.best_probabilities,
+        };
+        io::write_json(path, &report)
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+const SNAPSHOT_COLOURS: [&str; 5] = ["#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf"];
+
+fn plot(
+    args: &LocalizeArgs,
+    map: &LandmarkMap,
+    truth: Option<&[SE2]>,
+    trace: &LocalizationTrace,
+    path: &Path,
+) -> Result<(), String> {
+    let mut plot = SvgPlot {
+        title: format!(
+            "{} localisation: {}",
+            method_key(args.method).to_uppercase(),
+            args.input.display()
+        ),
+        ..Default::default()
+    };
+    plot.points.push((
+        "map".into(),
+        "#000000".into(),
+        map.positions().iter().map(|m| [m.x, m.y]).collect(),
+    ));
+    if let Some(truth) = truth {
+        plot.paths.push((
+            "true path".into(),
+            "#999999".into(),
+            truth.iter().map(|p| [p.t.x, p.t.y]).collect(),
+        ));
+    }
+    plot.paths.push((
+        "estimate".into(),
+        "#1f77b4".into(),
+        trace.poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
+    ));
+    for ((step, belief), colour) in trace.snapshots.iter().zip(SNAPSHOT_COLOURS) {
+        if !belief.is_empty() {
+            plot.points.push((
+                format!("belief at step {step}"),
+                colour.into(),
+                belief.iter().map(|(p, _)| [p.t.x, p.t.y]).collect(),
+            ));
+        }
+    }
+    io::write_svg(path, &plot).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    say!("wrote {}", path.display());
+    Ok(())
+}
