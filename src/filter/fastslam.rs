@@ -44,7 +44,7 @@ use super::association::{
 use super::landmark_tree::LandmarkTree;
 use super::online::{Motion, OnlineSlam};
 use super::sampling::{
-    effective_sample_size, low_variance_indices, normalised_weights, sample_gaussian,
+    effective_sample_size, low_variance_indices, mixture, normalised_weights, sample_gaussian,
 };
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
@@ -207,28 +207,6 @@ fn log_gaussian(nu: &Vector2<f64>, s: &Matrix2<f64>) -> Option<(f64, f64)> {
         return None;
     }
     Some((-0.5 * d2 - std::f64::consts::TAU.ln() - 0.5 * det.ln(), d2))
-}
-
-/// The mixture of `N(μᵢ, Σᵢ)` with weights `wᵢ`: the weighted mean (circular in θ) and the
-/// covariance `Σ wᵢ (Σᵢ + dᵢ dᵢᵀ)`, `dᵢ = μᵢ − μ`.
-fn mixture<'a>(
-    weights: &[f64],
-    beliefs: impl Iterator<Item = (&'a Vector3<f64>, &'a Matrix3<f64>)> + Clone,
-) -> (Vector3<f64>, Matrix3<f64>) {
-    let (mut mean, mut s, mut c) = (Vector3::zeros(), 0.0, 0.0);
-    for ((m, _), w) in beliefs.clone().zip(weights) {
-        mean += m * *w;
-        s += w * m.z.sin();
-        c += w * m.z.cos();
-    }
-    mean.z = s.atan2(c);
-    let mut cov = Matrix3::zeros();
-    for ((m, spread), w) in beliefs.zip(weights) {
-        let mut d = m - mean;
-        d.z = wrap_angle(d.z);
-        cov += (d * d.transpose() + spread) * *w;
-    }
-    (mean, cov)
 }
 
 impl FastSlam {

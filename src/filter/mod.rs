@@ -30,7 +30,7 @@ pub use runner::{
     run_seif_steps, run_ukf_steps,
 };
 pub use sampling::{
-    effective_sample_size, low_variance_indices, normalised_weights, sample_gaussian,
+    effective_sample_size, low_variance_indices, mixture, normalised_weights, sample_gaussian,
 };
 pub use seif::{MeanRecovery, Seif, SeifOptions};
 pub use ukf_slam::UkfSlam;

@@ -1,5 +1,6 @@
 //! Sampling shared by the particle filters (FastSLAM, Monte Carlo localisation): draws from a
-//! pose Gaussian and low-variance resampling.
+//! pose Gaussian, low-variance resampling, log-weights, and the moments of a weighted set of
+//! pose beliefs.
 
 use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
@@ -65,4 +66,26 @@ pub fn normalised_weights(log_weights: &[f64]) -> Vec<f64> {
 /// The effective sample size `1 / Σ wᵢ²` of normalised weights.
 pub fn effective_sample_size(weights: &[f64]) -> f64 {
     1.0 / weights.iter().map(|w| w * w).sum::<f64>()
+}
+
+/// The mixture of `N(μᵢ, Σᵢ)` with weights `wᵢ`: the weighted mean (circular in θ) and the
+/// covariance `Σ wᵢ (Σᵢ + dᵢ dᵢᵀ)`, `dᵢ = μᵢ − μ`.
+pub fn mixture<'a>(
+    weights: &[f64],
+    beliefs: impl Iterator<Item = (&'a Vector3<f64>, &'a Matrix3<f64>)> + Clone,
+) -> (Vector3<f64>, Matrix3<f64>) {
+    let (mut mean, mut s, mut c) = (Vector3::zeros(), 0.0, 0.0);
+    for ((m, _), w) in beliefs.clone().zip(weights) {
+        mean += m * *w;
+        s += w * m.z.sin();
+        c += w * m.z.cos();
+    }
+    mean.z = s.atan2(c);
+    let mut cov = Matrix3::zeros();
+    for ((m, spread), w) in beliefs.zip(weights) {
+        let mut d = m - mean;
+        d.z = wrap_angle(d.z);
+        cov += (d * d.transpose() + spread) * *w;
+    }
+    (mean, cov)
 }

@@ -29,7 +29,7 @@ use rand::{Rng, SeedableRng};
 
 use super::{LandmarkMap, LocalizeError, Localizer, SightingModel};
 use crate::filter::{
-    Motion, Observation, effective_sample_size, low_variance_indices, normalised_weights,
+    Motion, Observation, effective_sample_size, low_variance_indices, mixture, normalised_weights,
     sample_gaussian,
 };
 use crate::geometry::{SE2, wrap_angle};
@@ -177,20 +177,8 @@ impl MonteCarloLocalizer {
 
 /// The weighted mean (circular in θ) and covariance of `particles`.
 fn cloud(particles: &[Vector3<f64>], weights: &[f64]) -> (Vector3<f64>, Matrix3<f64>) {
-    let (mut mean, mut s, mut c) = (Vector3::zeros(), 0.0, 0.0);
-    for (p, w) in particles.iter().zip(weights) {
-        mean += p * *w;
-        s += w * p.z.sin();
-        c += w * p.z.cos();
-    }
-    mean.z = s.atan2(c);
-    let mut cov = Matrix3::zeros();
-    for (p, w) in particles.iter().zip(weights) {
-        let mut d = p - mean;
-        d.z = wrap_angle(d.z);
-        cov += d * d.transpose() * *w;
-    }
-    (mean, cov)
+    let point = Matrix3::zeros();
+    mixture(weights, particles.iter().map(|p| (p, &point)))
 }
 
 /// The poses a scan allows (sensor resetting, Lenser & Veloso 2000): for two sightings `a`,
