@@ -1,14 +1,16 @@
 //! Robot models, the one place their formulas live: motion models (velocity, odometry,
-//! differential drive) and the range-bearing measurement model, with analytic Jacobians and
+//! differential drive), the range-bearing measurement model and the range finder's beam model, with analytic Jacobians and
 //! noise. The graph factors, EKF-SLAM and (later) SEIF all call these functions.
 //!
 //! States are planar poses `x = (x, y, θ)` in world coordinates; Jacobians here are with
 //! respect to those coordinates (factors convert to their tangent perturbations).
 #![warn(missing_docs)]
 
+mod beam;
 mod measurement;
 mod motion;
 
+pub use beam::{BeamModel, BeamModelError};
 pub use measurement::{
     MIN_LINEARISED_RANGE_SIGMAS, RangeBearing, RangeBearingNoise, inverse_range_bearing,
     range_bearing,
