@@ -130,7 +130,7 @@ impl BeamModel {
     /// Checks the parameters (see [`BeamModelError`]).
     pub fn validate(&self) -> Result<(), BeamModelError> {
         let sum: f64 = self.weights.iter().sum();
-        if self.weights.iter().any(|w| !(*w >= 0.0)) || (sum - 1.0).abs() > 1e-9 {
+        if self.weights.iter().any(|w| w.is_nan() || *w < 0.0) || (sum - 1.0).abs() > 1e-9 {
             return Err(BeamModelError::Weights(self.weights));
         }
         let positive = |v: f64| v > 0.0 && v.is_finite();
