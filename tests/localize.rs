@@ -314,6 +314,43 @@ fn multi_hypothesis_tracking_keeps_the_symmetric_twin_until_the_odd_landmark_set
 }
 
 #[test]
+fn beam_model_parameters_learned_from_simulated_scans_recover_the_simulators() {
+    use rand::{Rng, SeedableRng};
+    use tether::models::BeamModel;
+    // Three by two rooms of 5 m, 5 cm cells; a 180-beam scanner of 8 m over 180°.
+    let grid = tether::sim::rooms_world(3, 2, 5.0, 0.05).unwrap();
+    let simulator = BeamModel {
+        weights: [0.75, 0.08, 0.05, 0.12],
+        sigma_hit: 0.05,
+        lambda_short: 0.8,
+        max_range: 8.0,
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let free = grid.free_cells();
+    let mut beams = Vec::new();
+    for _ in 0..400 {
+        let c = free[rng.random_range(0..free.len())];
+        let pose = nalgebra::Vector3::new(c.x, c.y, rng.random_range(-3.1..3.1));
+        let scan = tether::sim::simulate_scan(
+            &grid,
+            &pose,
+            180,
+            std::f64::consts::PI,
+            &simulator,
+            &mut rng,
+        );
+        beams.extend(scan.iter().map(|b| (b.range, b.expected)));
+    }
+    let learned = BeamModel::learn(&beams, &BeamModel::uniform(8.0), 300).unwrap();
+    eprintln!("learned from {} simulated beams: {learned:?}", beams.len());
+    for (a, b) in learned.weights.iter().zip(&simulator.weights) {
+        assert!((a - b).abs() / b < 0.1, "{learned:?}");
+    }
+    assert!((learned.sigma_hit / simulator.sigma_hit - 1.0).abs() < 0.1);
+    assert!((learned.lambda_short / simulator.lambda_short - 1.0).abs() < 0.1);
+}
+
+#[test]
 fn settings_no_localiser_can_run_with_are_refused() {
     let run = simulate(&SimConfig {
         steps: 5,

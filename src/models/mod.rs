@@ -9,6 +9,7 @@
 mod beam;
 mod measurement;
 mod motion;
+mod occupancy;
 
 pub use beam::{BeamModel, BeamModelError};
 pub use measurement::{
@@ -19,3 +20,4 @@ pub use motion::{
     DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise,
     VelocityNoiseDensity, differential_drive, odometry_motion, state_noise, velocity_motion,
 };
+pub use occupancy::{OccupancyGrid, OccupancyGridError};
