@@ -20,4 +20,4 @@ pub use motion::{
     DifferentialDrive, OdometryMotion, OdometryNoise, VelocityControl, VelocityNoise,
     VelocityNoiseDensity, differential_drive, odometry_motion, state_noise, velocity_motion,
 };
-pub use occupancy::{OccupancyGrid, OccupancyGridError};
+pub use occupancy::{LikelihoodField, OccupancyGrid, OccupancyGridError};
