@@ -373,7 +373,8 @@ fn association(args: &FilterArgs, input: &FilterInput) -> Result<AssociationOpti
     Ok(options)
 }
 
-fn stamped(times: &[f64], poses: &[SE2]) -> Vec<StampedPose> {
+/// Poses stamped with `times`, as the TUM writer takes them.
+pub(crate) fn stamped(times: &[f64], poses: &[SE2]) -> Vec<StampedPose> {
     times
         .iter()
         .zip(poses)

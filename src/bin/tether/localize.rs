@@ -70,6 +70,10 @@ pub struct LocalizeArgs {
     /// The truth, the estimate and the belief (particles, cells or hypotheses) at four instants.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Write the pose estimate after every step in the TUM format, stamped as `tether filter`
+    /// stamps it (for `tether eval`).
+    #[arg(long)]
+    export_trajectory: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -291,6 +295,16 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
         median * 1e6,
         max * 1e6
     );
+    if let Some(path) = &args.export_trajectory {
+        let estimate = crate::filter::stamped(&input.times, &trace.poses);
+        io::write_tum(path, &estimate)
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        say!(
+            "wrote {} ({} poses, TUM format)",
+            path.display(),
+            estimate.len()
+        );
+    }
     if let Some(path) = &args.plot {
         plot(args, &map, truth.as_deref(), &trace, path)?;
     }
