@@ -350,6 +350,107 @@ fn beam_model_parameters_learned_from_simulated_scans_recover_the_simulators() {
     assert!((learned.lambda_short / simulator.lambda_short - 1.0).abs() < 0.1);
 }
 
+/// A robot driving a small circle inside a room of a floor whose doors are at seeded places,
+/// scanned all round by a 72-beam laser; MCL with a likelihood field, from a start known to
+/// 0.1 m and 0.1 rad.
+fn rooms_tracking(seed: u64) -> tether::localize::LocalizationScore {
+    use rand::{Rng, SeedableRng};
+    use tether::filter::Motion;
+    use tether::localize::RangeScanSensor;
+    use tether::models::{BeamModel, VelocityControl, VelocityNoise};
+    let grid = tether::sim::random_rooms_world(3, 2, 5.0, 0.1, seed).unwrap();
+    let laser = BeamModel {
+        weights: [0.9, 0.03, 0.02, 0.05],
+        sigma_hit: 0.03,
+        lambda_short: 1.0,
+        max_range: 8.0,
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    // Start in the middle third of a random room, heading anywhere.
+    let (room_x, room_y) = (rng.random_range(0..3) as f64, rng.random_range(0..2) as f64);
+    let mut pose = nalgebra::Vector3::new(
+        room_x * 5.0 + rng.random_range(1.8..3.2),
+        room_y * 5.0 + rng.random_range(1.8..3.2),
+        rng.random_range(-3.1..3.1),
+    );
+    let noise = VelocityNoise {
+        alpha: [0.1, 0.02, 0.02, 0.1],
+    };
+    let control = VelocityControl {
+        v: 0.3,
+        omega: 0.6,
+        dt: 0.1,
+    };
+    let motion = Motion::Velocity {
+        control,
+        noise,
+        floor: 0.002,
+    };
+    let sensor = RangeScanSensor::new(grid.clone(), 0.8, 0.2, 0.2, laser.max_range).unwrap();
+    let mut mcl = MonteCarloLocalizer::tracking_with(
+        &SE2::new(pose.x, pose.y, pose.z),
+        &(Matrix3::identity() * 0.01),
+        sensor,
+        MclOptions {
+            particles: 500,
+            seed,
+            ..MclOptions::default()
+        },
+    )
+    .unwrap();
+    let mut trace = tether::localize::LocalizationTrace {
+        poses: vec![mcl.estimate_pose().0],
+        covariances: vec![mcl.estimate_pose().1],
+        belief_sizes: Vec::new(),
+        best_probabilities: Vec::new(),
+        snapshots: Vec::new(),
+        step_times: Vec::new(),
+    };
+    let mut truth = vec![SE2::new(pose.x, pose.y, pose.z)];
+    for _ in 0..80 {
+        let (next, _, r) = motion.apply(&pose);
+        pose = tether::filter::sample_gaussian(&next, &r, &mut rng);
+        truth.push(SE2::new(pose.x, pose.y, pose.z));
+        let scan: Vec<(f64, f64)> = tether::sim::simulate_scan(
+            &grid,
+            &pose,
+            72,
+            std::f64::consts::TAU * 71.0 / 72.0,
+            &laser,
+            &mut rng,
+        )
+        .iter()
+        .map(|b| (b.bearing, b.range))
+        .collect();
+        mcl.predict_motion(&motion);
+        mcl.correct_scan(&scan);
+        let (p, c) = mcl.estimate_pose();
+        trace.poses.push(p);
+        trace.covariances.push(c);
+    }
+    score_localization(&trace, &truth, Tolerance::default())
+}
+
+#[test]
+fn monte_carlo_localisation_tracks_the_robot_in_a_floor_of_rooms_by_its_laser() {
+    for seed in 1..=3 {
+        let score = rooms_tracking(seed);
+        let worst = score.position_errors.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "rooms, seed {seed}: largest error {worst:.3} m, final {:.3} m, {:.2}°, NEES {:.2}",
+            score.final_position_error_m,
+            score.final_heading_error_rad.to_degrees(),
+            score.average_nees.unwrap_or(f64::NAN)
+        );
+        assert_eq!(
+            score.converged_at_step,
+            Some(0),
+            "seed {seed}: lost the robot"
+        );
+        assert!(score.final_position_error_m < 0.1);
+    }
+}
+
 #[test]
 fn settings_no_localiser_can_run_with_are_refused() {
     let run = simulate(&SimConfig {

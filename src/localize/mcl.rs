@@ -1,29 +1,32 @@
 //! Monte Carlo localisation (Probabilistic Robotics Tables 8.2 and 8.3): M particles, each a
 //! pose; the motion update draws every particle from the motion model, the correction weighs
-//! it by the scan's likelihood ([`SightingModel`]) and resamples (low variance).
+//! it by the scan's likelihood and resamples (low variance). The sensor is a
+//! [`ParticleSensor`]: landmark sightings on a [`LandmarkMap`] ([`LandmarkSensor`], the
+//! [`Localizer`]) or range scans on an occupancy grid's likelihood field ([`RangeScanSensor`]).
 //!
 //! **Augmented MCL** adds random particles when the scans become less likely than they used
 //! to be: with `w_avg` the particles' average likelihood, a short- and a long-term average
 //! `w_fast ← w_fast + α_fast (w_avg − w_fast)`, `w_slow ← w_slow + α_slow (w_avg − w_slow)`,
-//! each resampled particle is replaced by a uniform random pose with probability
+//! each resampled particle is replaced by a random pose with probability
 //! `max(0, 1 − w_fast / w_slow)` — the recovery from a kidnapping or a failed global
-//! localisation. Random particles are drawn from the poses the current scan allows (sensor
-//! resetting, Lenser & Veloso 2000: two sightings matched to every pair of landmarks as far
-//! apart), which the chapter recommends over uniform draws (§8.3.5); global localisation
-//! starts from them too. The likelihood a scan of K sightings contributes to `w_avg` is its geometric
-//! mean per sighting, `exp(ℓ / K)`, so that scans of different sizes are comparable and the
-//! averages stay far from underflow.
+//! localisation. Random poses come from the poses the current scan allows where the sensor
+//! can say (sensor resetting, Lenser & Veloso 2000: two landmark sightings matched to every
+//! pair of landmarks as far apart), which the chapter recommends over uniform draws
+//! (§8.3.5), and uniformly from free space otherwise; global localisation starts from them
+//! too. The likelihood a scan of K readings contributes to `w_avg` is its geometric mean per
+//! reading, `exp(ℓ / K)`, so that scans of different sizes are comparable and the averages stay
+//! far from underflow.
 //!
 //! An accurate sensor against a finite particle set gives weights that are zero almost
-//! everywhere — the chapter's "overly confident sensor" problem (§8.3.7): the weights use the
-//! sensor's deviations times `sensor_inflation` (3 by default; 1 and 2 left 4 and 1 of 10
-//! global localisations in a wrong place, `tests/localize.rs`).
+//! everywhere — the chapter's "overly confident sensor" problem (§8.3.7): the landmark sensor
+//! weighs with its deviations times `sensor_inflation` (3 by default; 1 and 2 left 4 and 1 of
+//! 10 global localisations in a wrong place, `tests/localize.rs`).
 //!
 //! The estimate is the weighted mean and spread at the last correction, before resampling
 //! puts in random particles that have not been weighed, carried through the motion updates
 //! since.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -33,6 +36,146 @@ use crate::filter::{
     sample_gaussian,
 };
 use crate::geometry::{SE2, wrap_angle};
+use crate::models::{LikelihoodField, OccupancyGrid};
+
+/// What Monte Carlo localisation weighs its particles with, and where it draws new ones.
+pub trait ParticleSensor {
+    /// One scan of the sensor.
+    type Scan: ?Sized;
+    /// `ln p(scan | pose, map)`.
+    fn log_likelihood(&self, pose: &Vector3<f64>, scan: &Self::Scan) -> f64;
+    /// The readings of `scan` the likelihood uses (0: the scan says nothing).
+    fn readings(&self, scan: &Self::Scan) -> usize;
+    /// A pose uniform over the space the robot can be in, all headings.
+    fn random_pose(&self, rng: &mut StdRng) -> Vector3<f64>;
+    /// The poses `scan` allows, for sensor resetting; empty when the sensor cannot say.
+    fn scan_poses(&self, _scan: &Self::Scan) -> Vec<Vector3<f64>> {
+        Vec::new()
+    }
+    /// The spread of a pose drawn around one of [`ParticleSensor::scan_poses`].
+    fn scan_pose_spread(&self) -> Matrix3<f64> {
+        Matrix3::zeros()
+    }
+}
+
+/// Range-bearing sightings of a landmark map ([`SightingModel`]), with the deviations
+/// inflated; random poses over the landmarks' box widened by a margin.
+#[derive(Clone, Debug)]
+pub struct LandmarkSensor {
+    map: LandmarkMap,
+    model: SightingModel,
+    margin: f64,
+}
+
+impl LandmarkSensor {
+    /// The sensor of `model` on `map`, its deviations times `inflation`, random poses within
+    /// `margin` of the landmarks' box.
+    pub fn new(
+        map: LandmarkMap,
+        mut model: SightingModel,
+        inflation: f64,
+        margin: f64,
+    ) -> Result<Self, LocalizeError> {
+        if map.is_empty() {
+            return Err(LocalizeError::EmptyMap);
+        }
+        model.noise *= inflation.powi(2);
+        Ok(Self { map, model, margin })
+    }
+}
+
+impl ParticleSensor for LandmarkSensor {
+    type Scan = [Observation];
+
+    fn log_likelihood(&self, pose: &Vector3<f64>, scan: &[Observation]) -> f64 {
+        self.model.scan_log_likelihood(pose, scan, &self.map)
+    }
+
+    fn readings(&self, scan: &[Observation]) -> usize {
+        scan.iter()
+            .filter(|o| o.z.range.is_finite() && o.z.bearing.is_finite())
+            .count()
+    }
+
+    fn random_pose(&self, rng: &mut StdRng) -> Vector3<f64> {
+        let (lo, hi) = self.map.bounds(self.margin);
+        Vector3::new(
+            rng.random_range(lo.x..=hi.x),
+            rng.random_range(lo.y..=hi.y),
+            rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+        )
+    }
+
+    fn scan_poses(&self, scan: &[Observation]) -> Vec<Vector3<f64>> {
+        scan_poses(scan, &self.map, &self.model)
+    }
+
+    /// The sensor's accuracy: twice its (inflated) deviations.
+    fn scan_pose_spread(&self) -> Matrix3<f64> {
+        let q = self.model.noise;
+        Matrix3::from_diagonal(&Vector3::new(
+            4.0 * q[(0, 0)],
+            4.0 * q[(0, 0)],
+            4.0 * q[(1, 1)],
+        ))
+    }
+}
+
+/// A laser's range scans `(bearing, range)` on an occupancy grid, weighed by its likelihood
+/// field ([`LikelihoodField`]); random poses in the grid's free cells.
+#[derive(Clone, Debug)]
+pub struct RangeScanSensor {
+    field: LikelihoodField,
+    free: Vec<Vector2<f64>>,
+    resolution: f64,
+}
+
+impl RangeScanSensor {
+    /// The likelihood field of `grid` with `z_hit`, `z_rand`, `sigma_hit` and the sensor's
+    /// range; fails on a grid without a free cell.
+    pub fn new(
+        grid: OccupancyGrid,
+        z_hit: f64,
+        z_rand: f64,
+        sigma_hit: f64,
+        max_range: f64,
+    ) -> Result<Self, LocalizeError> {
+        let free = grid.free_cells();
+        if free.is_empty() {
+            return Err(LocalizeError::NoFreeCell);
+        }
+        let resolution = grid.resolution();
+        Ok(Self {
+            field: LikelihoodField::new(grid, z_hit, z_rand, sigma_hit, max_range),
+            free,
+            resolution,
+        })
+    }
+}
+
+impl ParticleSensor for RangeScanSensor {
+    type Scan = [(f64, f64)];
+
+    fn log_likelihood(&self, pose: &Vector3<f64>, scan: &[(f64, f64)]) -> f64 {
+        self.field.scan_log_likelihood(pose, scan)
+    }
+
+    fn readings(&self, scan: &[(f64, f64)]) -> usize {
+        scan.iter()
+            .filter(|(_, z)| z.is_finite() && *z < self.field.max_range)
+            .count()
+    }
+
+    fn random_pose(&self, rng: &mut StdRng) -> Vector3<f64> {
+        let c = self.free[rng.random_range(0..self.free.len())];
+        let half = self.resolution / 2.0;
+        Vector3::new(
+            c.x + rng.random_range(-half..half),
+            c.y + rng.random_range(-half..half),
+            rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+        )
+    }
+}
 
 /// Monte Carlo localisation's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,9 +188,9 @@ pub struct MclOptions {
     pub alpha_slow: f64,
     /// The short-term rate.
     pub alpha_fast: f64,
-    /// Factor on the sensor's standard deviations in the weights (module docs).
+    /// Landmark sensor: the factor on the sensor's standard deviations (module docs).
     pub sensor_inflation: f64,
-    /// Margin (m) around the landmarks' bounding box where random particles are drawn.
+    /// Landmark sensor: margin (m) around the landmarks' box where random particles are drawn.
     pub margin: f64,
     /// Seed of the sampling.
     pub seed: u64,
@@ -67,63 +210,26 @@ impl Default for MclOptions {
     }
 }
 
-/// The Monte Carlo localiser.
+/// The Monte Carlo localiser over sensor `S`.
 #[derive(Clone, Debug)]
-pub struct MonteCarloLocalizer {
+pub struct MonteCarloLocalizer<S: ParticleSensor = LandmarkSensor> {
     particles: Vec<Vector3<f64>>,
     log_weights: Vec<f64>,
-    map: LandmarkMap,
-    model: SightingModel,
+    sensor: S,
     options: MclOptions,
     rng: StdRng,
     averages: Option<(f64, f64)>,
     injected: usize,
-    /// Global localisation before the first scan of two sightings: the particles are then
-    /// drawn from the poses that scan allows.
+    /// Global localisation before its first scan: the particles are then redrawn from the
+    /// poses the scan allows, where the sensor can say.
     awaiting_first_scan: bool,
-    /// The spread of a pose drawn from a scan: the sensor's accuracy at its range.
-    jitter: Matrix3<f64>,
     /// The estimate from the last correction's weights, before resampling put in the random
     /// particles (which have not been weighed yet), carried through later motion updates.
     corrected: Option<(Vector3<f64>, Matrix3<f64>)>,
 }
 
-impl MonteCarloLocalizer {
-    fn with_particles(
-        particles: Vec<Vector3<f64>>,
-        map: LandmarkMap,
-        mut model: SightingModel,
-        options: MclOptions,
-        rng: StdRng,
-    ) -> Result<Self, LocalizeError> {
-        if particles.is_empty() {
-            return Err(LocalizeError::NoParticles);
-        }
-        if map.is_empty() {
-            return Err(LocalizeError::EmptyMap);
-        }
-        model.noise *= options.sensor_inflation.powi(2);
-        let jitter = Matrix3::from_diagonal(&Vector3::new(
-            4.0 * model.noise[(0, 0)],
-            4.0 * model.noise[(0, 0)],
-            4.0 * model.noise[(1, 1)],
-        ));
-        Ok(Self {
-            log_weights: vec![0.0; particles.len()],
-            particles,
-            map,
-            model,
-            options,
-            rng,
-            averages: None,
-            injected: 0,
-            awaiting_first_scan: false,
-            jitter,
-            corrected: None,
-        })
-    }
-
-    /// Position tracking: particles drawn from `N(initial, covariance)`.
+impl MonteCarloLocalizer<LandmarkSensor> {
+    /// Position tracking on a landmark map: particles drawn from `N(initial, covariance)`.
     pub fn tracking(
         initial: &SE2,
         covariance: &Matrix3<f64>,
@@ -131,37 +237,79 @@ impl MonteCarloLocalizer {
         model: SightingModel,
         options: MclOptions,
     ) -> Result<Self, LocalizeError> {
-        let mut rng = StdRng::seed_from_u64(options.seed);
-        let mean = initial.to_vector();
-        let particles = (0..options.particles)
-            .map(|_| sample_gaussian(&mean, covariance, &mut rng))
-            .collect();
-        Self::with_particles(particles, map, model, options, rng)
+        let sensor = LandmarkSensor::new(map, model, options.sensor_inflation, options.margin)?;
+        Self::tracking_with(initial, covariance, sensor, options)
     }
 
-    /// Global localisation: particles uniform over the map's box and all headings.
+    /// Global localisation on a landmark map: particles over the map's box and all headings,
+    /// redrawn from the first scan's poses.
     pub fn global(
         map: LandmarkMap,
         model: SightingModel,
         options: MclOptions,
     ) -> Result<Self, LocalizeError> {
+        let sensor = LandmarkSensor::new(map, model, options.sensor_inflation, options.margin)?;
+        Self::global_with(sensor, options)
+    }
+}
+
+impl<S: ParticleSensor> MonteCarloLocalizer<S> {
+    fn with_particles(
+        particles: Vec<Vector3<f64>>,
+        sensor: S,
+        options: MclOptions,
+        rng: StdRng,
+    ) -> Result<Self, LocalizeError> {
+        if particles.is_empty() {
+            return Err(LocalizeError::NoParticles);
+        }
+        Ok(Self {
+            log_weights: vec![0.0; particles.len()],
+            particles,
+            sensor,
+            options,
+            rng,
+            averages: None,
+            injected: 0,
+            awaiting_first_scan: false,
+            corrected: None,
+        })
+    }
+
+    /// Position tracking with `sensor`: particles drawn from `N(initial, covariance)`.
+    pub fn tracking_with(
+        initial: &SE2,
+        covariance: &Matrix3<f64>,
+        sensor: S,
+        options: MclOptions,
+    ) -> Result<Self, LocalizeError> {
         let mut rng = StdRng::seed_from_u64(options.seed);
-        let bounds = map.bounds(options.margin);
+        let mean = initial.to_vector();
         let particles = (0..options.particles)
-            .map(|_| random_pose(bounds, &mut rng))
+            .map(|_| sample_gaussian(&mean, covariance, &mut rng))
             .collect();
-        let mut mcl = Self::with_particles(particles, map, model, options, rng)?;
+        Self::with_particles(particles, sensor, options, rng)
+    }
+
+    /// Global localisation with `sensor`: particles uniform where the robot can be (redrawn
+    /// from the first scan's poses where the sensor can say).
+    pub fn global_with(sensor: S, options: MclOptions) -> Result<Self, LocalizeError> {
+        let mut rng = StdRng::seed_from_u64(options.seed);
+        let particles = (0..options.particles)
+            .map(|_| sensor.random_pose(&mut rng))
+            .collect();
+        let mut mcl = Self::with_particles(particles, sensor, options, rng)?;
         mcl.awaiting_first_scan = true;
         Ok(mcl)
     }
 
-    /// A pose the scan allows (module docs), or a uniform one when the scan allows none.
+    /// A pose the scan allows, or a uniform one when it allows none.
     fn sensor_pose(&mut self, candidates: &[Vector3<f64>]) -> Vector3<f64> {
         if candidates.is_empty() {
-            return random_pose(self.map.bounds(self.options.margin), &mut self.rng);
+            return self.sensor.random_pose(&mut self.rng);
         }
         let c = candidates[self.rng.random_range(0..candidates.len())];
-        sample_gaussian(&c, &self.jitter, &mut self.rng)
+        sample_gaussian(&c, &self.sensor.scan_pose_spread(), &mut self.rng)
     }
 
     /// Random particles injected so far.
@@ -172,6 +320,98 @@ impl MonteCarloLocalizer {
     /// `1/Σ wᵢ²` of the current weights.
     pub fn effective_sample_size(&self) -> f64 {
         effective_sample_size(&normalised_weights(&self.log_weights))
+    }
+
+    /// The motion update: every particle drawn from the motion model.
+    pub fn predict_motion(&mut self, motion: &Motion) {
+        if let Some((mean, cov)) = self.corrected {
+            let (next, g, r) = motion.apply(&mean);
+            self.corrected = Some((next, g * cov * g.transpose() + r));
+        }
+        for p in &mut self.particles {
+            let (next, _, r) = motion.apply(p);
+            *p = sample_gaussian(&next, &r, &mut self.rng);
+        }
+    }
+
+    /// The correction with one scan (module docs).
+    pub fn correct_scan(&mut self, scan: &S::Scan) {
+        let readings = self.sensor.readings(scan);
+        if readings == 0 {
+            return;
+        }
+        let candidates = if self.awaiting_first_scan || self.options.inject {
+            self.sensor.scan_poses(scan)
+        } else {
+            Vec::new()
+        };
+        if self.awaiting_first_scan && !candidates.is_empty() {
+            self.particles = (0..self.particles.len())
+                .map(|_| self.sensor_pose(&candidates))
+                .collect();
+        }
+        self.awaiting_first_scan = false;
+        let scores: Vec<f64> = self
+            .particles
+            .iter()
+            .map(|p| self.sensor.log_likelihood(p, scan))
+            .collect();
+        let w_avg = scores
+            .iter()
+            .map(|l| (l / readings as f64).exp())
+            .sum::<f64>()
+            / scores.len() as f64;
+        let (slow, fast) = match self.averages {
+            None => (w_avg, w_avg),
+            Some((slow, fast)) => (
+                slow + self.options.alpha_slow * (w_avg - slow),
+                fast + self.options.alpha_fast * (w_avg - fast),
+            ),
+        };
+        self.averages = Some((slow, fast));
+        for (l, s) in self.log_weights.iter_mut().zip(&scores) {
+            *l += s;
+        }
+        let w = normalised_weights(&self.log_weights);
+        self.corrected = Some(cloud(&self.particles, &w));
+        let inject = if self.options.inject && slow > 0.0 {
+            (1.0 - fast / slow).max(0.0)
+        } else {
+            0.0
+        };
+        let picks = low_variance_indices(&w, &mut self.rng);
+        let old = std::mem::take(&mut self.particles);
+        self.particles = picks
+            .into_iter()
+            .map(|i| {
+                if inject > 0.0 && self.rng.random::<f64>() < inject {
+                    self.injected += 1;
+                    self.sensor_pose(&candidates)
+                } else {
+                    old[i]
+                }
+            })
+            .collect();
+        self.log_weights.iter_mut().for_each(|l| *l = 0.0);
+    }
+
+    /// The particles' weighted mean (circular in θ) and spread at the last correction (see
+    /// the field), or of the particles as they are before any.
+    pub fn estimate_pose(&self) -> (SE2, Matrix3<f64>) {
+        let (mean, cov) = self
+            .corrected
+            .unwrap_or_else(|| cloud(&self.particles, &normalised_weights(&self.log_weights)));
+        (SE2::new(mean.x, mean.y, mean.z), cov)
+    }
+
+    /// The particles with their weights.
+    pub fn particles(&self) -> Vec<(SE2, f64)> {
+        let w = normalised_weights(&self.log_weights);
+        self.particles
+            .iter()
+            .zip(w)
+            .map(|(p, w)| (SE2::new(p.x, p.y, p.z), w))
+            .collect()
     }
 }
 
@@ -229,100 +469,17 @@ fn scan_poses(
     poses
 }
 
-/// A pose uniform over the box `bounds` and all headings.
-fn random_pose(
-    (lo, hi): (nalgebra::Vector2<f64>, nalgebra::Vector2<f64>),
-    rng: &mut StdRng,
-) -> Vector3<f64> {
-    Vector3::new(
-        rng.random_range(lo.x..=hi.x),
-        rng.random_range(lo.y..=hi.y),
-        rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
-    )
-}
-
-impl Localizer for MonteCarloLocalizer {
+impl Localizer for MonteCarloLocalizer<LandmarkSensor> {
     fn predict(&mut self, motion: &Motion) {
-        if let Some((mean, cov)) = self.corrected {
-            let (next, g, r) = motion.apply(&mean);
-            self.corrected = Some((next, g * cov * g.transpose() + r));
-        }
-        for p in &mut self.particles {
-            let (next, _, r) = motion.apply(p);
-            *p = sample_gaussian(&next, &r, &mut self.rng);
-        }
+        self.predict_motion(motion)
     }
 
     fn correct(&mut self, observations: &[Observation]) {
-        let sightings = observations
-            .iter()
-            .filter(|o| o.z.range.is_finite() && o.z.bearing.is_finite())
-            .count();
-        if sightings == 0 {
-            return;
-        }
-        let candidates = if self.awaiting_first_scan || self.options.inject {
-            scan_poses(observations, &self.map, &self.model)
-        } else {
-            Vec::new()
-        };
-        if self.awaiting_first_scan && !candidates.is_empty() {
-            self.particles = (0..self.particles.len())
-                .map(|_| self.sensor_pose(&candidates))
-                .collect();
-            self.awaiting_first_scan = false;
-        }
-        let scan: Vec<f64> = self
-            .particles
-            .iter()
-            .map(|p| self.model.scan_log_likelihood(p, observations, &self.map))
-            .collect();
-        let w_avg = scan
-            .iter()
-            .map(|l| (l / sightings as f64).exp())
-            .sum::<f64>()
-            / scan.len() as f64;
-        let (slow, fast) = match self.averages {
-            None => (w_avg, w_avg),
-            Some((slow, fast)) => (
-                slow + self.options.alpha_slow * (w_avg - slow),
-                fast + self.options.alpha_fast * (w_avg - fast),
-            ),
-        };
-        self.averages = Some((slow, fast));
-        for (l, s) in self.log_weights.iter_mut().zip(&scan) {
-            *l += s;
-        }
-        let w = normalised_weights(&self.log_weights);
-        self.corrected = Some(cloud(&self.particles, &w));
-        let inject = if self.options.inject && slow > 0.0 {
-            (1.0 - fast / slow).max(0.0)
-        } else {
-            0.0
-        };
-        let picks = low_variance_indices(&w, &mut self.rng);
-        let old = std::mem::take(&mut self.particles);
-        self.particles = picks
-            .into_iter()
-            .map(|i| {
-                if inject > 0.0 && self.rng.random::<f64>() < inject {
-                    self.injected += 1;
-                    self.sensor_pose(&candidates)
-                } else {
-                    old[i]
-                }
-            })
-            .collect();
-        self.log_weights.iter_mut().for_each(|l| *l = 0.0);
+        self.correct_scan(observations)
     }
 
-    /// The particles' weighted mean (circular in θ) and spread at the last correction (see
-    /// the field), or of the particles as they are before any.
     fn estimate(&self) -> (SE2, Matrix3<f64>) {
-        let (mean, cov) = self
-            .corrected
-            .unwrap_or_else(|| cloud(&self.particles, &normalised_weights(&self.log_weights)));
-        (SE2::new(mean.x, mean.y, mean.z), cov)
+        self.estimate_pose()
     }
 
     fn belief_size(&self) -> usize {
@@ -330,11 +487,6 @@ impl Localizer for MonteCarloLocalizer {
     }
 
     fn hypotheses(&self) -> Vec<(SE2, f64)> {
-        let w = normalised_weights(&self.log_weights);
-        self.particles
-            .iter()
-            .zip(w)
-            .map(|(p, w)| (SE2::new(p.x, p.y, p.z), w))
-            .collect()
+        self.particles()
     }
 }

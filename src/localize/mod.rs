@@ -26,7 +26,7 @@ mod ukf;
 
 pub use ekf::EkfLocalizer;
 pub use markov::{GridLocalizer, GridOptions};
-pub use mcl::{MclOptions, MonteCarloLocalizer};
+pub use mcl::{LandmarkSensor, MclOptions, MonteCarloLocalizer, ParticleSensor, RangeScanSensor};
 pub use mht::{MhtOptions, MultiHypothesisLocalizer};
 pub use runner::{LocalizationScore, LocalizationTrace, Tolerance, localize, score_localization};
 pub use ukf::UkfLocalizer;
@@ -52,6 +52,9 @@ pub enum LocalizeError {
     /// Nothing to localise against.
     #[error("the map has no landmark to localise against")]
     EmptyMap,
+    /// An occupancy grid where the robot cannot be.
+    #[error("the occupancy grid has no free cell for the robot")]
+    NoFreeCell,
 }
 
 /// The known map: landmark positions and their ids (any ids, as a map file numbers them).

@@ -11,7 +11,7 @@ pub use graph::{RunGraph, factor_graph_from_run};
 pub use outliers::add_false_loop_closures;
 pub use point_tracks::generate_point_tracks;
 pub use pose_graph::{PoseGraphWorld, generate_pose_graph};
-pub use rooms::{ScanBeam, rooms_world, simulate_scan};
+pub use rooms::{ScanBeam, random_rooms_world, rooms_world, simulate_scan};
 pub use slam_run::{
     Kidnap, LandmarkLayout, Sighting, SimConfig, SimRun, Step, TrajectoryShape, simulate,
 };

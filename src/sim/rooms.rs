@@ -1,5 +1,5 @@
-//! Occupancy-grid worlds and simulated laser scans: a floor of rooms joined by doors, and
-//! scans ray cast on it with the beam model's noise (for the range-finder models and the
+//! Occupancy-grid worlds and simulated laser scans: a floor of rooms joined by doors (with the
+//! doors centred, a symmetric world; or at seeded places), and scans ray cast on it with the beam model's noise (for the range-finder models and the
 //! localisers that use them).
 
 use nalgebra::{Vector2, Vector3};
@@ -9,31 +9,66 @@ use serde::{Deserialize, Serialize};
 use crate::models::{BeamModel, OccupancyGrid, OccupancyGridError};
 
 /// A floor of `rooms_x × rooms_y` square rooms of side `room_size` (m), walls one cell thick,
-/// a 1 m door in the middle of every wall between two rooms; origin at (0, 0).
+/// a 1 m door in the middle of every wall between two rooms; origin at (0, 0). Every room
+/// looks like its mirror images: the symmetric world of global localisation.
 pub fn rooms_world(
     rooms_x: usize,
     rooms_y: usize,
     room_size: f64,
     resolution: f64,
 ) -> Result<OccupancyGrid, OccupancyGridError> {
+    build_rooms(rooms_x, rooms_y, room_size, resolution, |_| 0.5)
+}
+
+/// The same floor with each door at a seeded place along its wall (between 1 m from either
+/// end): rooms that can be told apart.
+pub fn random_rooms_world(
+    rooms_x: usize,
+    rooms_y: usize,
+    room_size: f64,
+    resolution: f64,
+    seed: u64,
+) -> Result<OccupancyGrid, OccupancyGridError> {
+    let mut rng = <StdRng as rand::SeedableRng>::seed_from_u64(seed);
+    let margin = (1.0 / room_size).min(0.45);
+    let walls = 2 * (rooms_x + 1) * (rooms_y + 1);
+    let places: Vec<f64> = (0..walls)
+        .map(|_| rand::Rng::random_range(&mut rng, margin..1.0 - margin))
+        .collect();
+    build_rooms(rooms_x, rooms_y, room_size, resolution, |wall| places[wall])
+}
+
+/// The floor with the door of each inner wall segment at `door_at(w)` (a fraction of the
+/// segment's length), `w` numbering the segments by their grid line, their place along it and
+/// their orientation.
+fn build_rooms(
+    rooms_x: usize,
+    rooms_y: usize,
+    room_size: f64,
+    resolution: f64,
+    door_at: impl Fn(usize) -> f64,
+) -> Result<OccupancyGrid, OccupancyGridError> {
     let cells = |metres: f64| (metres / resolution).round() as usize;
     let per_room = cells(room_size).max(3);
     let (width, height) = (rooms_x * per_room + 1, rooms_y * per_room + 1);
     let mut grid = OccupancyGrid::new(width, height, resolution, Vector2::zeros())?;
     let door = cells(1.0).max(1);
-    let in_door = |k: usize| {
-        let within = k % per_room;
-        let middle = per_room / 2;
-        within + door / 2 >= middle && within < middle + door.div_ceil(2)
+    // The wall segment between two corners: which room along it, which line, which way.
+    let wall_index = |line: usize, segment: usize, vertical: bool| {
+        2 * (line * (rooms_x.max(rooms_y) + 1) + segment) + usize::from(vertical)
+    };
+    let in_door = |k: usize, line: usize, vertical: bool| {
+        let (segment, within) = (k / per_room, k % per_room);
+        let start = (door_at(wall_index(line, segment, vertical)) * per_room as f64) as usize;
+        let start = start.saturating_sub(door / 2).max(1);
+        within >= start && within < start + door
     };
     for j in 0..height {
         for i in 0..width {
-            let on_x_wall = i % per_room == 0;
-            let on_y_wall = j % per_room == 0;
             let outer = i == 0 || j == 0 || i == width - 1 || j == height - 1;
-            let wall =
-                (on_x_wall && (outer || !in_door(j))) || (on_y_wall && (outer || !in_door(i)));
-            grid.set(i, j, wall);
+            let on_x_wall = i % per_room == 0 && (outer || !in_door(j, i / per_room, true));
+            let on_y_wall = j % per_room == 0 && (outer || !in_door(i, j / per_room, false));
+            grid.set(i, j, on_x_wall || on_y_wall);
         }
     }
     Ok(grid)
