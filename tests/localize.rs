@@ -431,6 +431,100 @@ fn rooms_tracking(seed: u64) -> tether::localize::LocalizationScore {
     score_localization(&trace, &truth, Tolerance::default())
 }
 
+/// The same drive, localised globally by the histogram grid over the laser's likelihood field
+/// (0.25 m, 5° cells; the field's σ of 0.25 m covers a cell).
+fn rooms_grid_global(seed: u64) -> tether::localize::LocalizationScore {
+    use rand::{Rng, SeedableRng};
+    use tether::filter::Motion;
+    use tether::localize::RangeScanSensor;
+    use tether::models::{BeamModel, VelocityControl, VelocityNoise};
+    let grid = tether::sim::random_rooms_world(3, 2, 5.0, 0.1, seed).unwrap();
+    let laser = BeamModel {
+        weights: [0.9, 0.03, 0.02, 0.05],
+        sigma_hit: 0.03,
+        lambda_short: 1.0,
+        max_range: 8.0,
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let (room_x, room_y) = (rng.random_range(0..3) as f64, rng.random_range(0..2) as f64);
+    let mut pose = nalgebra::Vector3::new(
+        room_x * 5.0 + rng.random_range(1.8..3.2),
+        room_y * 5.0 + rng.random_range(1.8..3.2),
+        rng.random_range(-3.1..3.1),
+    );
+    let motion = Motion::Velocity {
+        control: VelocityControl {
+            v: 0.3,
+            omega: 0.6,
+            dt: 0.1,
+        },
+        noise: VelocityNoise {
+            alpha: [0.1, 0.02, 0.02, 0.1],
+        },
+        floor: 0.002,
+    };
+    let sensor = RangeScanSensor::new(grid.clone(), 0.8, 0.2, 0.25, laser.max_range).unwrap();
+    let mut markov = GridLocalizer::global_with(
+        sensor,
+        GridOptions {
+            resolution: 0.25,
+            heading_bins: 72,
+            margin: 0.0,
+        },
+    )
+    .unwrap();
+    let (p0, c0) = markov.estimate_pose();
+    let mut trace = tether::localize::LocalizationTrace {
+        poses: vec![p0],
+        covariances: vec![c0],
+        belief_sizes: Vec::new(),
+        best_probabilities: Vec::new(),
+        snapshots: Vec::new(),
+        step_times: Vec::new(),
+    };
+    let mut truth = vec![SE2::new(pose.x, pose.y, pose.z)];
+    for _ in 0..40 {
+        let (next, _, r) = motion.apply(&pose);
+        pose = tether::filter::sample_gaussian(&next, &r, &mut rng);
+        truth.push(SE2::new(pose.x, pose.y, pose.z));
+        let scan: Vec<(f64, f64)> = tether::sim::simulate_scan(
+            &grid,
+            &pose,
+            72,
+            std::f64::consts::TAU * 71.0 / 72.0,
+            &laser,
+            &mut rng,
+        )
+        .iter()
+        .map(|b| (b.bearing, b.range))
+        .collect();
+        markov.predict_motion(&motion);
+        markov.correct_scan(&scan);
+        let (p, c) = markov.estimate_pose();
+        trace.poses.push(p);
+        trace.covariances.push(c);
+    }
+    score_localization(&trace, &truth, Tolerance::default())
+}
+
+#[test]
+fn grid_localisation_finds_the_robot_in_a_floor_of_rooms_by_its_laser() {
+    let mut found = 0;
+    for seed in 1..=6 {
+        let score = rooms_grid_global(seed);
+        eprintln!(
+            "rooms, grid, seed {seed}: converged at step {:?}, final {:.3} m, {:.2}°",
+            score.converged_at_step,
+            score.final_position_error_m,
+            score.final_heading_error_rad.to_degrees()
+        );
+        found += usize::from(score.converged_at_step.is_some_and(|k| k <= 10));
+    }
+    // Measured: 5 of 6 within 9 steps; seed 2 settles in a room turned by 90° whose doors
+    // sit where the true room's do, at this cell size.
+    assert!(found >= 5, "{found} of 6");
+}
+
 #[test]
 fn monte_carlo_localisation_tracks_the_robot_in_a_floor_of_rooms_by_its_laser() {
     for seed in 1..=3 {

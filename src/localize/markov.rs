@@ -8,14 +8,18 @@
 //!   separable Gaussian of the accumulated motion noise. Between shifts cells are scored at
 //!   `cell ⊕ Δ`, so that slow motion does not diffuse the belief by rounding.
 //! - **Sensor**, `b(x) = η p(z | x, m) b̄(x)`: every cell with mass is multiplied by the scan's
-//!   likelihood ([`SightingModel`]) at its centre, with the sensor noise widened by the cell
-//!   size (a cell stands for every pose in it).
-//! - Cells below `1e-12` of the largest are set to zero, which makes an update cost the
-//!   cells where the robot may be, not the whole grid. (So a grid that has lost the robot
+//!   likelihood at its centre ([`SensorModel`]: landmark sightings or a laser's likelihood
+//!   field), with the sensor noise widened to cover a cell (a cell stands for every pose in
+//!   it).
+//! - Cells below `1e-100` of the largest are set to zero, which makes an update cost the
+//!   cells where the robot may be, not the whole grid. (A laser's 72 beams make likelihood
+//!   ratios of `e⁻³⁰` between neighbouring cells: a `1e-12` floor pruned the true pose's cells
+//!   in a floor of rooms.) (So a grid that has lost the robot
 //!   does not find it again; Monte Carlo localisation with injection does.)
 
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
+use super::mcl::{LandmarkSensor, SensorModel};
 use super::{LandmarkMap, LocalizeError, Localizer, SightingModel};
 use crate::filter::{Motion, Observation};
 use crate::geometry::{SE2, wrap_angle};
@@ -42,63 +46,73 @@ impl Default for GridOptions {
     }
 }
 
-/// The grid localiser.
+/// The grid localiser over sensor `S`.
 #[derive(Clone, Debug)]
-pub struct GridLocalizer {
+pub struct GridLocalizer<S: SensorModel = LandmarkSensor> {
     lo: Vector2<f64>,
     nx: usize,
     ny: usize,
     options: GridOptions,
     belief: Vec<f64>,
-    map: LandmarkMap,
-    model: SightingModel,
+    sensor: S,
     /// The motion since the last shift, in the robot frame, and its covariance.
     pending: Vector3<f64>,
     pending_covariance: Matrix3<f64>,
 }
 
 /// Mass below this fraction of the largest cell is dropped.
-const NEGLIGIBLE: f64 = 1e-12;
+const NEGLIGIBLE: f64 = 1e-100;
 
-impl GridLocalizer {
-    /// A uniform belief over the map's box (global localisation). Fails on a resolution or bin
-    /// count that cannot make a grid.
+impl GridLocalizer<LandmarkSensor> {
+    /// A uniform belief over the landmark map's box (global localisation), the sensor's noise
+    /// widened by the cell size (a cell stands for poses spread uniformly over it: variance
+    /// side²/12 per axis). Fails on a resolution or bin count that cannot make a grid.
     pub fn global(
         map: LandmarkMap,
         model: SightingModel,
         options: GridOptions,
     ) -> Result<Self, LocalizeError> {
-        if !(options.resolution > 0.0 && options.resolution.is_finite()) {
-            return Err(LocalizeError::Resolution(options.resolution));
-        }
-        if options.heading_bins == 0 {
-            return Err(LocalizeError::HeadingBins);
-        }
-        if map.is_empty() {
-            return Err(LocalizeError::EmptyMap);
-        }
-        let (lo, hi) = map.bounds(options.margin);
-        let nx = (((hi.x - lo.x) / options.resolution).ceil() as usize).max(1);
-        let ny = (((hi.y - lo.y) / options.resolution).ceil() as usize).max(1);
-        let cells = nx * ny * options.heading_bins;
+        check(&options)?;
         let bin = std::f64::consts::TAU / options.heading_bins as f64;
-        let mut model = model;
-        // A cell stands for poses spread uniformly over it (variance side²/12 per axis).
         let r = options.resolution;
-        model.noise += Matrix2::new(
+        let sensor = LandmarkSensor::new(map, model, 1.0, options.margin)?;
+        let extra = Matrix2::new(
             r * r / 6.0,
             0.0,
             0.0,
-            bin * bin / 12.0 + r * r / 6.0 / (model.max_range / 2.0).powi(2),
+            bin * bin / 12.0 + r * r / 6.0 / (sensor.max_range() / 2.0).powi(2),
         );
+        Self::global_with(sensor.widened(extra), options)
+    }
+}
+
+/// The grid's settings checked.
+fn check(options: &GridOptions) -> Result<(), LocalizeError> {
+    if !(options.resolution > 0.0 && options.resolution.is_finite()) {
+        return Err(LocalizeError::Resolution(options.resolution));
+    }
+    if options.heading_bins == 0 {
+        return Err(LocalizeError::HeadingBins);
+    }
+    Ok(())
+}
+
+impl<S: SensorModel> GridLocalizer<S> {
+    /// A uniform belief over the sensor's extent (global localisation). The sensor's noise
+    /// should cover a cell (the landmark constructor widens it).
+    pub fn global_with(sensor: S, options: GridOptions) -> Result<Self, LocalizeError> {
+        check(&options)?;
+        let (lo, hi) = sensor.extent();
+        let nx = (((hi.x - lo.x) / options.resolution).ceil() as usize).max(1);
+        let ny = (((hi.y - lo.y) / options.resolution).ceil() as usize).max(1);
+        let cells = nx * ny * options.heading_bins;
         Ok(Self {
             lo,
             nx,
             ny,
             options,
             belief: vec![1.0 / cells as f64; cells],
-            map,
-            model,
+            sensor,
             pending: Vector3::zeros(),
             pending_covariance: Matrix3::zeros(),
         })
@@ -242,8 +256,9 @@ fn blur(grid: &mut [f64], dims: [usize; 3], axis: usize, sigma: f64, wrap: bool)
     }
 }
 
-impl Localizer for GridLocalizer {
-    fn predict(&mut self, motion: &Motion) {
+impl<S: SensorModel> GridLocalizer<S> {
+    /// The motion update (module docs).
+    pub fn predict_motion(&mut self, motion: &Motion) {
         let (next, g, r) = motion.apply(&self.pending);
         self.pending = next;
         self.pending_covariance = g * self.pending_covariance * g.transpose() + r;
@@ -253,8 +268,9 @@ impl Localizer for GridLocalizer {
         }
     }
 
-    fn correct(&mut self, observations: &[Observation]) {
-        if observations.is_empty() {
+    /// The sensor update with one scan (module docs).
+    pub fn correct_scan(&mut self, scan: &S::Scan) {
+        if self.sensor.readings(scan) == 0 {
             return;
         }
         let (nx, ny) = (self.nx, self.ny);
@@ -263,7 +279,7 @@ impl Localizer for GridLocalizer {
             if *p > 0.0 {
                 let (i, j, k) = (idx % nx, (idx / nx) % ny, idx / (nx * ny));
                 let x = self.moved(&self.centre(i, j, k));
-                log_likelihood[idx] = self.model.scan_log_likelihood(&x, observations, &self.map);
+                log_likelihood[idx] = self.sensor.log_likelihood(&x, scan);
             }
         }
         let max = log_likelihood
@@ -277,7 +293,7 @@ impl Localizer for GridLocalizer {
     }
 
     /// The grid's mean (circular in θ) and covariance, each cell's own spread included.
-    fn estimate(&self) -> (SE2, Matrix3<f64>) {
+    pub fn estimate_pose(&self) -> (SE2, Matrix3<f64>) {
         let (mut mean, mut s, mut c) = (Vector3::zeros(), 0.0, 0.0);
         for (x, p) in self.cells() {
             mean += x * p;
@@ -296,12 +312,13 @@ impl Localizer for GridLocalizer {
         (SE2::new(mean.x, mean.y, mean.z), cov)
     }
 
-    fn belief_size(&self) -> usize {
+    /// Cells with mass.
+    pub fn cells_with_mass(&self) -> usize {
         self.belief.iter().filter(|p| **p > 0.0).count()
     }
 
     /// The 500 most probable cells.
-    fn hypotheses(&self) -> Vec<(SE2, f64)> {
+    pub fn most_probable_cells(&self) -> Vec<(SE2, f64)> {
         let mut cells: Vec<(Vector3<f64>, f64)> = self.cells().collect();
         cells.sort_by(|a, b| b.1.total_cmp(&a.1));
         cells.truncate(500);
@@ -309,5 +326,27 @@ impl Localizer for GridLocalizer {
             .into_iter()
             .map(|(x, p)| (SE2::new(x.x, x.y, x.z), p))
             .collect()
+    }
+}
+
+impl Localizer for GridLocalizer<LandmarkSensor> {
+    fn predict(&mut self, motion: &Motion) {
+        self.predict_motion(motion)
+    }
+
+    fn correct(&mut self, observations: &[Observation]) {
+        self.correct_scan(observations)
+    }
+
+    fn estimate(&self) -> (SE2, Matrix3<f64>) {
+        self.estimate_pose()
+    }
+
+    fn belief_size(&self) -> usize {
+        self.cells_with_mass()
+    }
+
+    fn hypotheses(&self) -> Vec<(SE2, f64)> {
+        self.most_probable_cells()
     }
 }

@@ -1,7 +1,7 @@
 //! Monte Carlo localisation (Probabilistic Robotics Tables 8.2 and 8.3): M particles, each a
 //! pose; the motion update draws every particle from the motion model, the correction weighs
 //! it by the scan's likelihood and resamples (low variance). The sensor is a
-//! [`ParticleSensor`]: landmark sightings on a [`LandmarkMap`] ([`LandmarkSensor`], the
+//! [`SensorModel`]: landmark sightings on a [`LandmarkMap`] ([`LandmarkSensor`], the
 //! [`Localizer`]) or range scans on an occupancy grid's likelihood field ([`RangeScanSensor`]).
 //!
 //! **Augmented MCL** adds random particles when the scans become less likely than they used
@@ -38,8 +38,8 @@ use crate::filter::{
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{LikelihoodField, OccupancyGrid};
 
-/// What Monte Carlo localisation weighs its particles with, and where it draws new ones.
-pub trait ParticleSensor {
+/// What Monte Carlo and grid localisation weigh poses with, and where the robot can be.
+pub trait SensorModel {
     /// One scan of the sensor.
     type Scan: ?Sized;
     /// `ln p(scan | pose, map)`.
@@ -48,11 +48,13 @@ pub trait ParticleSensor {
     fn readings(&self, scan: &Self::Scan) -> usize;
     /// A pose uniform over the space the robot can be in, all headings.
     fn random_pose(&self, rng: &mut StdRng) -> Vector3<f64>;
+    /// The corners of the box the robot can be in.
+    fn extent(&self) -> (Vector2<f64>, Vector2<f64>);
     /// The poses `scan` allows, for sensor resetting; empty when the sensor cannot say.
     fn scan_poses(&self, _scan: &Self::Scan) -> Vec<Vector3<f64>> {
         Vec::new()
     }
-    /// The spread of a pose drawn around one of [`ParticleSensor::scan_poses`].
+    /// The spread of a pose drawn around one of [`SensorModel::scan_poses`].
     fn scan_pose_spread(&self) -> Matrix3<f64> {
         Matrix3::zeros()
     }
@@ -82,9 +84,20 @@ impl LandmarkSensor {
         model.noise *= inflation.powi(2);
         Ok(Self { map, model, margin })
     }
+
+    /// The same sensor with `extra` added to its noise covariance.
+    pub fn widened(mut self, extra: nalgebra::Matrix2<f64>) -> Self {
+        self.model.noise += extra;
+        self
+    }
+
+    /// The sensor's range.
+    pub fn max_range(&self) -> f64 {
+        self.model.max_range
+    }
 }
 
-impl ParticleSensor for LandmarkSensor {
+impl SensorModel for LandmarkSensor {
     type Scan = [Observation];
 
     fn log_likelihood(&self, pose: &Vector3<f64>, scan: &[Observation]) -> f64 {
@@ -104,6 +117,10 @@ impl ParticleSensor for LandmarkSensor {
             rng.random_range(lo.y..=hi.y),
             rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
         )
+    }
+
+    fn extent(&self) -> (Vector2<f64>, Vector2<f64>) {
+        self.map.bounds(self.margin)
     }
 
     fn scan_poses(&self, scan: &[Observation]) -> Vec<Vector3<f64>> {
@@ -153,7 +170,7 @@ impl RangeScanSensor {
     }
 }
 
-impl ParticleSensor for RangeScanSensor {
+impl SensorModel for RangeScanSensor {
     type Scan = [(f64, f64)];
 
     fn log_likelihood(&self, pose: &Vector3<f64>, scan: &[(f64, f64)]) -> f64 {
@@ -164,6 +181,10 @@ impl ParticleSensor for RangeScanSensor {
         scan.iter()
             .filter(|(_, z)| z.is_finite() && *z < self.field.max_range)
             .count()
+    }
+
+    fn extent(&self) -> (Vector2<f64>, Vector2<f64>) {
+        self.field.extent()
     }
 
     fn random_pose(&self, rng: &mut StdRng) -> Vector3<f64> {
@@ -212,7 +233,7 @@ impl Default for MclOptions {
 
 /// The Monte Carlo localiser over sensor `S`.
 #[derive(Clone, Debug)]
-pub struct MonteCarloLocalizer<S: ParticleSensor = LandmarkSensor> {
+pub struct MonteCarloLocalizer<S: SensorModel = LandmarkSensor> {
     particles: Vec<Vector3<f64>>,
     log_weights: Vec<f64>,
     sensor: S,
@@ -253,7 +274,7 @@ impl MonteCarloLocalizer<LandmarkSensor> {
     }
 }
 
-impl<S: ParticleSensor> MonteCarloLocalizer<S> {
+impl<S: SensorModel> MonteCarloLocalizer<S> {
     fn with_particles(
         particles: Vec<Vector3<f64>>,
         sensor: S,

@@ -26,7 +26,7 @@ mod ukf;
 
 pub use ekf::EkfLocalizer;
 pub use markov::{GridLocalizer, GridOptions};
-pub use mcl::{LandmarkSensor, MclOptions, MonteCarloLocalizer, ParticleSensor, RangeScanSensor};
+pub use mcl::{LandmarkSensor, MclOptions, MonteCarloLocalizer, RangeScanSensor, SensorModel};
 pub use mht::{MhtOptions, MultiHypothesisLocalizer};
 pub use runner::{LocalizationScore, LocalizationTrace, Tolerance, localize, score_localization};
 pub use ukf::UkfLocalizer;

@@ -255,6 +255,15 @@ impl LikelihoodField {
         }
     }
 
+    /// The corners of the map.
+    pub fn extent(&self) -> (Vector2<f64>, Vector2<f64>) {
+        let g = &self.grid;
+        (
+            g.origin,
+            g.origin + Vector2::new(g.width as f64, g.height as f64) * g.resolution,
+        )
+    }
+
     /// The distance from `p` to the nearest obstacle, `None` outside the map.
     pub fn distance(&self, p: &Vector2<f64>) -> Option<f64> {
         self.grid
