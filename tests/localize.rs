@@ -546,6 +546,68 @@ fn monte_carlo_localisation_tracks_the_robot_in_a_floor_of_rooms_by_its_laser() 
 }
 
 #[test]
+fn a_scan_nothing_explains_leaves_every_belief_finite_and_alive() {
+    let run = simulate(&SimConfig {
+        steps: 40,
+        ..SimConfig::default()
+    });
+    let mut steps = steps(&run);
+    // At step 20 every sighting is 500 m away: no pose and no landmark explain it.
+    for s in &mut steps[19].sightings {
+        s.1.range = 500.0;
+    }
+    let mut localizers: Vec<(&str, Box<dyn Localizer>)> = vec![
+        (
+            "MCL",
+            Box::new(
+                MonteCarloLocalizer::tracking(
+                    &run.true_poses[0],
+                    &(Matrix3::identity() * 0.01),
+                    map(&run),
+                    model(&run),
+                    MclOptions::default(),
+                )
+                .unwrap(),
+            ),
+        ),
+        (
+            "grid",
+            Box::new(
+                GridLocalizer::global(map(&run), model(&run), GridOptions::default()).unwrap(),
+            ),
+        ),
+        (
+            "MHT",
+            Box::new(MultiHypothesisLocalizer::global(
+                map(&run),
+                run.config.measurement_noise,
+                MhtOptions::default(),
+            )),
+        ),
+    ];
+    for (name, localizer) in &mut localizers {
+        let trace = localize(localizer.as_mut(), &steps, false);
+        assert!(
+            trace
+                .poses
+                .iter()
+                .all(|p| p.t.x.is_finite() && p.t.y.is_finite() && p.theta.is_finite()),
+            "{name}: a NaN estimate"
+        );
+        assert!(
+            trace.belief_sizes[20..].iter().all(|n| *n > 0),
+            "{name}: the belief died"
+        );
+        let score = score_localization(&trace, &run.true_poses, Tolerance::default());
+        eprintln!(
+            "{name}: final error {:.3} m after the unexplained scan",
+            score.final_position_error_m
+        );
+        assert!(score.final_position_error_m < 0.3, "{name}");
+    }
+}
+
+#[test]
 fn settings_no_localiser_can_run_with_are_refused() {
     let run = simulate(&SimConfig {
         steps: 5,
@@ -573,6 +635,20 @@ fn settings_no_localiser_can_run_with_are_refused() {
         assert!(matches!(e, LocalizeError::Resolution(_)), "{e}");
         assert!(e.to_string().contains("positive length"));
     }
+    let walls = {
+        let mut g =
+            tether::models::OccupancyGrid::new(4, 4, 0.5, nalgebra::Vector2::zeros()).unwrap();
+        for j in 0..4 {
+            for i in 0..4 {
+                g.set(i, j, true);
+            }
+        }
+        g
+    };
+    assert_eq!(
+        tether::localize::RangeScanSensor::new(walls, 0.8, 0.2, 0.2, 8.0).err(),
+        Some(LocalizeError::NoFreeCell)
+    );
     let empty = LandmarkMap::default();
     assert_eq!(
         GridLocalizer::global(empty.clone(), model(&run), GridOptions::default()).err(),

@@ -377,6 +377,37 @@ fn plot(
             ));
         }
     }
+    // The belief's size over time (hypotheses, particles or cells), and for MHT the best
+    // hypothesis's probability (×100, on the same axis).
+    let mut chart = io::Chart {
+        title: "belief over time".into(),
+        x_label: "step".into(),
+        y_label: "hypotheses, particles or cells".into(),
+        ..Default::default()
+    };
+    chart.lines.push((
+        "belief size".into(),
+        "#1f77b4".into(),
+        trace
+            .belief_sizes
+            .iter()
+            .enumerate()
+            .map(|(k, n)| [k as f64, *n as f64])
+            .collect(),
+    ));
+    if !trace.best_probabilities.is_empty() {
+        chart.lines.push((
+            "best hypothesis probability × 100".into(),
+            "#d62728".into(),
+            trace
+                .best_probabilities
+                .iter()
+                .enumerate()
+                .map(|(k, p)| [(k + 1) as f64, 100.0 * p])
+                .collect(),
+        ));
+    }
+    plot.chart = Some(chart);
     io::write_svg(path, &plot).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
     say!("wrote {}", path.display());
     Ok(())
