@@ -351,9 +351,10 @@ fn beam_model_parameters_learned_from_simulated_scans_recover_the_simulators() {
 }
 
 /// A robot driving a small circle inside a room of a floor whose doors are at seeded places,
-/// scanned all round by a 72-beam laser; MCL with a likelihood field, from a start known to
-/// 0.1 m and 0.1 rad.
-fn rooms_tracking(seed: u64) -> tether::localize::LocalizationScore {
+/// scanned all round by a 72-beam laser; MCL with a likelihood field. Tracking: 500 particles
+/// from a start known to 0.1 m and 0.1 rad. Global: 20000 particles over the free cells with
+/// adaptive tempering (the effective sample size kept at half the particles) and roughening.
+fn rooms_mcl(seed: u64, global: bool) -> tether::localize::LocalizationScore {
     use rand::{Rng, SeedableRng};
     use tether::filter::Motion;
     use tether::localize::RangeScanSensor;
@@ -387,16 +388,28 @@ fn rooms_tracking(seed: u64) -> tether::localize::LocalizationScore {
         floor: 0.002,
     };
     let sensor = RangeScanSensor::new(grid.clone(), 0.8, 0.2, 0.2, laser.max_range).unwrap();
-    let mut mcl = MonteCarloLocalizer::tracking_with(
-        &SE2::new(pose.x, pose.y, pose.z),
-        &(Matrix3::identity() * 0.01),
-        sensor,
-        MclOptions {
-            particles: 500,
-            seed,
-            ..MclOptions::default()
-        },
-    )
+    let mut mcl = if global {
+        MonteCarloLocalizer::global_with(
+            sensor,
+            MclOptions {
+                particles: 20000,
+                tempering: Some(0.5),
+                seed,
+                ..MclOptions::default()
+            },
+        )
+    } else {
+        MonteCarloLocalizer::tracking_with(
+            &SE2::new(pose.x, pose.y, pose.z),
+            &(Matrix3::identity() * 0.01),
+            sensor,
+            MclOptions {
+                particles: 500,
+                seed,
+                ..MclOptions::default()
+            },
+        )
+    }
     .unwrap();
     let mut trace = tether::localize::LocalizationTrace {
         poses: vec![mcl.estimate_pose().0],
@@ -429,6 +442,36 @@ fn rooms_tracking(seed: u64) -> tether::localize::LocalizationScore {
         trace.covariances.push(c);
     }
     score_localization(&trace, &truth, Tolerance::default())
+}
+
+fn check_rooms_mcl_global(seeds: std::ops::RangeInclusive<u64>) {
+    for seed in seeds {
+        let score = rooms_mcl(seed, true);
+        eprintln!(
+            "rooms, MCL global, seed {seed}: converged at step {:?}, final {:.3} m, {:.2}°",
+            score.converged_at_step,
+            score.final_position_error_m,
+            score.final_heading_error_rad.to_degrees()
+        );
+        assert!(
+            score.converged_at_step.is_some_and(|k| k <= 40),
+            "seed {seed}: {:?}",
+            score.converged_at_step
+        );
+    }
+}
+
+#[test]
+fn tempered_monte_carlo_localisation_finds_the_robot_in_a_floor_of_rooms_by_its_laser() {
+    check_rooms_mcl_global(1..=1);
+}
+
+/// Six seeds (half a minute in a release build): `cargo test --release --test localize --
+/// --ignored`.
+#[test]
+#[ignore]
+fn tempered_monte_carlo_localisation_in_rooms_on_six_seeds() {
+    check_rooms_mcl_global(1..=6);
 }
 
 /// The same drive, localised globally by the histogram grid over the laser's likelihood field
@@ -528,7 +571,7 @@ fn grid_localisation_finds_the_robot_in_a_floor_of_rooms_by_its_laser() {
 #[test]
 fn monte_carlo_localisation_tracks_the_robot_in_a_floor_of_rooms_by_its_laser() {
     for seed in 1..=3 {
-        let score = rooms_tracking(seed);
+        let score = rooms_mcl(seed, false);
         let worst = score.position_errors.iter().copied().fold(0.0, f64::max);
         eprintln!(
             "rooms, seed {seed}: largest error {worst:.3} m, final {:.3} m, {:.2}°, NEES {:.2}",

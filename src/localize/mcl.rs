@@ -22,6 +22,11 @@
 //! weighs with its deviations times `sensor_inflation` (3 by default; 1 and 2 left 4 and 1 of
 //! 10 global localisations in a wrong place, `tests/localize.rs`).
 //!
+//! A 72-beam laser scan is sharper still: with `tempering`, a scan is weighed with the power
+//! of its likelihood that keeps the effective sample size at a fraction of the particles, and
+//! resampled copies are roughened, so that the cloud concentrates over several scans (1 of 3
+//! global localisations in a floor of rooms without, 6 of 6 with, `tests/localize.rs`).
+//!
 //! The estimate is the weighted mean and spread at the last correction, before resampling
 //! puts in random particles that have not been weighed, carried through the motion updates
 //! since.
@@ -213,6 +218,11 @@ pub struct MclOptions {
     pub sensor_inflation: f64,
     /// Landmark sensor: margin (m) around the landmarks' box where random particles are drawn.
     pub margin: f64,
+    /// Adaptive tempering (`Some(fraction)`): a scan is weighed with the power `β ≤ 1` of
+    /// its likelihood that keeps the effective sample size at `fraction · M`, and resampled
+    /// copies are jittered by the cloud's spread times `M^{-1/3}` (roughening), so that a
+    /// sharp sensor does not collapse a spread-out cloud onto its first look-alike.
+    pub tempering: Option<f64>,
     /// Seed of the sampling.
     pub seed: u64,
 }
@@ -226,6 +236,7 @@ impl Default for MclOptions {
             alpha_fast: 0.2,
             sensor_inflation: 3.0,
             margin: 2.0,
+            tempering: None,
             seed: 1,
         }
     }
@@ -390,8 +401,11 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
             ),
         };
         self.averages = Some((slow, fast));
+        let beta = self.options.tempering.map_or(1.0, |fraction| {
+            tempering_power(&self.log_weights, &scores, fraction)
+        });
         for (l, s) in self.log_weights.iter_mut().zip(&scores) {
-            *l += s;
+            *l += beta * s;
         }
         let w = normalised_weights(&self.log_weights);
         self.corrected = Some(cloud(&self.particles, &w));
@@ -401,6 +415,10 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
             0.0
         };
         let picks = low_variance_indices(&w, &mut self.rng);
+        let roughening = (beta < 1.0).then(|| {
+            let spread = self.corrected.expect("set above").1;
+            spread * (self.particles.len() as f64).powf(-2.0 / 3.0)
+        });
         let old = std::mem::take(&mut self.particles);
         self.particles = picks
             .into_iter()
@@ -408,6 +426,8 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
                 if inject > 0.0 && self.rng.random::<f64>() < inject {
                     self.injected += 1;
                     self.sensor_pose(&candidates)
+                } else if let Some(jitter) = &roughening {
+                    sample_gaussian(&old[i], jitter, &mut self.rng)
                 } else {
                     old[i]
                 }
@@ -434,6 +454,33 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
             .map(|(p, w)| (SE2::new(p.x, p.y, p.z), w))
             .collect()
     }
+}
+
+/// The largest `β ∈ (0, 1]` for which the weights `log_weights + β scores` keep an effective
+/// sample size of at least `fraction · M` (bisection; 1 when the full scan does).
+fn tempering_power(log_weights: &[f64], scores: &[f64], fraction: f64) -> f64 {
+    let ess = |beta: f64| {
+        let tempered: Vec<f64> = log_weights
+            .iter()
+            .zip(scores)
+            .map(|(l, s)| l + beta * s)
+            .collect();
+        effective_sample_size(&normalised_weights(&tempered))
+    };
+    let target = fraction * log_weights.len() as f64;
+    if ess(1.0) >= target {
+        return 1.0;
+    }
+    let (mut lo, mut hi) = (0.0, 1.0);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if ess(mid) >= target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo.max(1e-6)
 }
 
 /// The weighted mean (circular in θ) and covariance of `particles`.
