@@ -333,3 +333,64 @@ fn settings_it_cannot_run_with_are_refused_before_the_run() {
     assert_eq!(f.particle_poses().len(), 100);
     assert!(OnlineSlam::particle_poses(&f).is_some());
 }
+
+/// The README's table beside the default-world test: FastSLAM 2.0 against EKF-SLAM with the
+/// sampling seeds offset, and with 1000 particles, with the cloud's NEES at steps 100, 200,
+/// 400 (about a minute in a release build): `cargo test --release --test fastslam --
+/// --ignored --nocapture`.
+#[test]
+#[ignore]
+fn particle_count_sampling_seed_and_consistency_table() {
+    let runs: Vec<SimRun> = (1..=10)
+        .map(|seed| {
+            simulate(&SimConfig {
+                seed,
+                ..SimConfig::default()
+            })
+        })
+        .collect();
+    let ekf = mean(
+        &runs
+            .iter()
+            .map(|r| ate(r, &run_ekf(r, Correspondence::Known)))
+            .collect::<Vec<_>>(),
+    );
+    let mut nees_at_200 = Vec::new();
+    for (particles, offset) in [(100, 0), (100, 100), (100, 200), (100, 300), (1000, 0)] {
+        let (mut ates, mut nees) = (Vec::new(), [0.0; 3]);
+        for (k, run) in runs.iter().enumerate() {
+            let trace = run_fastslam(
+                run,
+                FastSlamOptions {
+                    particles,
+                    ..options(FastSlamVersion::MeasurementProposal, k as u64 + 1 + offset)
+                },
+            )
+            .unwrap();
+            ates.push(ate(run, &trace));
+            for (n, step) in nees.iter_mut().zip([100, 200, 400]) {
+                *n += tether::eval::pose_nees(
+                    &trace.poses[step],
+                    &trace.pose_covariances[step],
+                    &run.true_poses[step],
+                )
+                .unwrap()
+                    / runs.len() as f64;
+            }
+        }
+        eprintln!(
+            "{particles} particles, sampling seeds +{offset}: ATE {:.2}x EKF-SLAM's, NEES at steps 100/200/400 {:.1} / {:.1} / {:.1}",
+            mean(&ates) / ekf,
+            nees[0],
+            nees[1],
+            nees[2]
+        );
+        if offset == 0 {
+            nees_at_200.push(nees[1]);
+        }
+    }
+    assert!(
+        nees_at_200[1] < nees_at_200[0],
+        "more particles, a more consistent cloud"
+    );
+}

@@ -351,20 +351,25 @@ fn beam_model_parameters_learned_from_simulated_scans_recover_the_simulators() {
 }
 
 /// A robot driving a small circle inside a room of a floor whose doors are at seeded places,
-/// scanned all round by a 72-beam laser; MCL with a likelihood field. Tracking: 500 particles
-/// from a start known to 0.1 m and 0.1 rad. Global: 20000 particles over the free cells with
-/// adaptive tempering (the effective sample size kept at half the particles) and roughening.
-fn rooms_mcl(seed: u64, global: bool) -> tether::localize::LocalizationScore {
+/// scanned all round by a 72-beam laser: the floor, the motion, the true poses (the start
+/// first) and the scan after every step.
+struct RoomsDrive {
+    grid: tether::models::OccupancyGrid,
+    motion: tether::filter::Motion,
+    truth: Vec<SE2>,
+    scans: Vec<Vec<(f64, f64)>>,
+}
+
+fn rooms_drive(seed: u64, steps: usize) -> RoomsDrive {
     use rand::{Rng, SeedableRng};
     use tether::filter::Motion;
-    use tether::localize::RangeScanSensor;
     use tether::models::{BeamModel, VelocityControl, VelocityNoise};
     let grid = tether::sim::random_rooms_world(3, 2, 5.0, 0.1, seed).unwrap();
     let laser = BeamModel {
         weights: [0.9, 0.03, 0.02, 0.05],
         sigma_hit: 0.03,
         lambda_short: 1.0,
-        max_range: 8.0,
+        max_range: LASER_RANGE,
     };
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     // Start in the middle third of a random room, heading anywhere.
@@ -374,33 +379,85 @@ fn rooms_mcl(seed: u64, global: bool) -> tether::localize::LocalizationScore {
         room_y * 5.0 + rng.random_range(1.8..3.2),
         rng.random_range(-3.1..3.1),
     );
-    let noise = VelocityNoise {
-        alpha: [0.1, 0.02, 0.02, 0.1],
-    };
-    let control = VelocityControl {
-        v: 0.3,
-        omega: 0.6,
-        dt: 0.1,
-    };
     let motion = Motion::Velocity {
-        control,
-        noise,
+        control: VelocityControl {
+            v: 0.3,
+            omega: 0.6,
+            dt: 0.1,
+        },
+        noise: VelocityNoise {
+            alpha: [0.1, 0.02, 0.02, 0.1],
+        },
         floor: 0.002,
     };
-    let sensor = RangeScanSensor::new(grid.clone(), 0.8, 0.2, 0.2, laser.max_range).unwrap();
+    let mut truth = vec![SE2::new(pose.x, pose.y, pose.z)];
+    let mut scans = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let (next, _, r) = motion.apply(&pose);
+        pose = tether::filter::sample_gaussian(&next, &r, &mut rng);
+        truth.push(SE2::new(pose.x, pose.y, pose.z));
+        let scan = tether::sim::simulate_scan(
+            &grid,
+            &pose,
+            72,
+            std::f64::consts::TAU * 71.0 / 72.0,
+            &laser,
+            &mut rng,
+        );
+        scans.push(scan.iter().map(|b| (b.bearing, b.range)).collect());
+    }
+    RoomsDrive {
+        grid,
+        motion,
+        truth,
+        scans,
+    }
+}
+
+const LASER_RANGE: f64 = 8.0;
+
+/// `drive` localised by `step` (motion, then scan, giving the estimate), from `start`.
+fn score_drive(
+    drive: &RoomsDrive,
+    start: (SE2, Matrix3<f64>),
+    mut step: impl FnMut(&tether::filter::Motion, &[(f64, f64)]) -> (SE2, Matrix3<f64>),
+) -> tether::localize::LocalizationScore {
+    let mut trace = tether::localize::LocalizationTrace {
+        poses: vec![start.0],
+        covariances: vec![start.1],
+        belief_sizes: Vec::new(),
+        best_probabilities: Vec::new(),
+        snapshots: Vec::new(),
+        step_times: Vec::new(),
+    };
+    for scan in &drive.scans {
+        let (p, c) = step(&drive.motion, scan);
+        trace.poses.push(p);
+        trace.covariances.push(c);
+    }
+    score_localization(&trace, &drive.truth, Tolerance::default())
+}
+
+/// MCL with a likelihood field over 80 steps of the drive. Tracking: 500 particles from a
+/// start known to 0.1 m and 0.1 rad. Global: 20000 particles over the free cells with
+/// adaptive tempering (the effective sample size kept at half the particles) and roughening.
+fn rooms_mcl(seed: u64, global: bool, tempering: bool) -> tether::localize::LocalizationScore {
+    use tether::localize::RangeScanSensor;
+    let drive = rooms_drive(seed, 80);
+    let sensor = RangeScanSensor::new(drive.grid.clone(), 0.8, 0.2, 0.2, LASER_RANGE).unwrap();
     let mut mcl = if global {
         MonteCarloLocalizer::global_with(
             sensor,
             MclOptions {
                 particles: 20000,
-                tempering: Some(0.5),
+                tempering: tempering.then_some(0.5),
                 seed,
                 ..MclOptions::default()
             },
         )
     } else {
         MonteCarloLocalizer::tracking_with(
-            &SE2::new(pose.x, pose.y, pose.z),
+            &drive.truth[0],
             &(Matrix3::identity() * 0.01),
             sensor,
             MclOptions {
@@ -411,42 +468,17 @@ fn rooms_mcl(seed: u64, global: bool) -> tether::localize::LocalizationScore {
         )
     }
     .unwrap();
-    let mut trace = tether::localize::LocalizationTrace {
-        poses: vec![mcl.estimate_pose().0],
-        covariances: vec![mcl.estimate_pose().1],
-        belief_sizes: Vec::new(),
-        best_probabilities: Vec::new(),
-        snapshots: Vec::new(),
-        step_times: Vec::new(),
-    };
-    let mut truth = vec![SE2::new(pose.x, pose.y, pose.z)];
-    for _ in 0..80 {
-        let (next, _, r) = motion.apply(&pose);
-        pose = tether::filter::sample_gaussian(&next, &r, &mut rng);
-        truth.push(SE2::new(pose.x, pose.y, pose.z));
-        let scan: Vec<(f64, f64)> = tether::sim::simulate_scan(
-            &grid,
-            &pose,
-            72,
-            std::f64::consts::TAU * 71.0 / 72.0,
-            &laser,
-            &mut rng,
-        )
-        .iter()
-        .map(|b| (b.bearing, b.range))
-        .collect();
-        mcl.predict_motion(&motion);
-        mcl.correct_scan(&scan);
-        let (p, c) = mcl.estimate_pose();
-        trace.poses.push(p);
-        trace.covariances.push(c);
-    }
-    score_localization(&trace, &truth, Tolerance::default())
+    let start = mcl.estimate_pose();
+    score_drive(&drive, start, |motion, scan| {
+        mcl.predict_motion(motion);
+        mcl.correct_scan(scan);
+        mcl.estimate_pose()
+    })
 }
 
 fn check_rooms_mcl_global(seeds: std::ops::RangeInclusive<u64>) {
     for seed in seeds {
-        let score = rooms_mcl(seed, true);
+        let score = rooms_mcl(seed, true, true);
         eprintln!(
             "rooms, MCL global, seed {seed}: converged at step {:?}, final {:.3} m, {:.2}°",
             score.converged_at_step,
@@ -466,47 +498,35 @@ fn tempered_monte_carlo_localisation_finds_the_robot_in_a_floor_of_rooms_by_its_
     check_rooms_mcl_global(1..=1);
 }
 
-/// Six seeds (half a minute in a release build): `cargo test --release --test localize --
-/// --ignored`.
+/// Six seeds, and the same 20000 particles without tempering on the first three (about a
+/// minute in a release build): `cargo test --release --test localize -- --ignored`.
 #[test]
 #[ignore]
 fn tempered_monte_carlo_localisation_in_rooms_on_six_seeds() {
     check_rooms_mcl_global(1..=6);
+    let plain = (1..=3)
+        .filter(|&seed| {
+            let score = rooms_mcl(seed, true, false);
+            eprintln!(
+                "rooms, MCL global without tempering, seed {seed}: converged at step {:?}",
+                score.converged_at_step
+            );
+            score.converged_at_step.is_some_and(|k| k <= 40)
+        })
+        .count();
+    eprintln!("without tempering: {plain} of 3");
+    assert!(
+        plain < 3,
+        "plain MCL found the robot on every seed: tempering shows nothing"
+    );
 }
 
-/// The same drive, localised globally by the histogram grid over the laser's likelihood field
-/// (0.25 m, 5° cells; the field's σ of 0.25 m covers a cell).
+/// 40 steps of the drive localised globally by the histogram grid over the laser's
+/// likelihood field (0.25 m, 5° cells; the field's σ of 0.25 m covers a cell).
 fn rooms_grid_global(seed: u64) -> tether::localize::LocalizationScore {
-    use rand::{Rng, SeedableRng};
-    use tether::filter::Motion;
     use tether::localize::RangeScanSensor;
-    use tether::models::{BeamModel, VelocityControl, VelocityNoise};
-    let grid = tether::sim::random_rooms_world(3, 2, 5.0, 0.1, seed).unwrap();
-    let laser = BeamModel {
-        weights: [0.9, 0.03, 0.02, 0.05],
-        sigma_hit: 0.03,
-        lambda_short: 1.0,
-        max_range: 8.0,
-    };
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let (room_x, room_y) = (rng.random_range(0..3) as f64, rng.random_range(0..2) as f64);
-    let mut pose = nalgebra::Vector3::new(
-        room_x * 5.0 + rng.random_range(1.8..3.2),
-        room_y * 5.0 + rng.random_range(1.8..3.2),
-        rng.random_range(-3.1..3.1),
-    );
-    let motion = Motion::Velocity {
-        control: VelocityControl {
-            v: 0.3,
-            omega: 0.6,
-            dt: 0.1,
-        },
-        noise: VelocityNoise {
-            alpha: [0.1, 0.02, 0.02, 0.1],
-        },
-        floor: 0.002,
-    };
-    let sensor = RangeScanSensor::new(grid.clone(), 0.8, 0.2, 0.25, laser.max_range).unwrap();
+    let drive = rooms_drive(seed, 40);
+    let sensor = RangeScanSensor::new(drive.grid.clone(), 0.8, 0.2, 0.25, LASER_RANGE).unwrap();
     let mut markov = GridLocalizer::global_with(
         sensor,
         GridOptions {
@@ -516,38 +536,12 @@ fn rooms_grid_global(seed: u64) -> tether::localize::LocalizationScore {
         },
     )
     .unwrap();
-    let (p0, c0) = markov.estimate_pose();
-    let mut trace = tether::localize::LocalizationTrace {
-        poses: vec![p0],
-        covariances: vec![c0],
-        belief_sizes: Vec::new(),
-        best_probabilities: Vec::new(),
-        snapshots: Vec::new(),
-        step_times: Vec::new(),
-    };
-    let mut truth = vec![SE2::new(pose.x, pose.y, pose.z)];
-    for _ in 0..40 {
-        let (next, _, r) = motion.apply(&pose);
-        pose = tether::filter::sample_gaussian(&next, &r, &mut rng);
-        truth.push(SE2::new(pose.x, pose.y, pose.z));
-        let scan: Vec<(f64, f64)> = tether::sim::simulate_scan(
-            &grid,
-            &pose,
-            72,
-            std::f64::consts::TAU * 71.0 / 72.0,
-            &laser,
-            &mut rng,
-        )
-        .iter()
-        .map(|b| (b.bearing, b.range))
-        .collect();
-        markov.predict_motion(&motion);
-        markov.correct_scan(&scan);
-        let (p, c) = markov.estimate_pose();
-        trace.poses.push(p);
-        trace.covariances.push(c);
-    }
-    score_localization(&trace, &truth, Tolerance::default())
+    let start = markov.estimate_pose();
+    score_drive(&drive, start, |motion, scan| {
+        markov.predict_motion(motion);
+        markov.correct_scan(scan);
+        markov.estimate_pose()
+    })
 }
 
 #[test]
@@ -571,7 +565,7 @@ fn grid_localisation_finds_the_robot_in_a_floor_of_rooms_by_its_laser() {
 #[test]
 fn monte_carlo_localisation_tracks_the_robot_in_a_floor_of_rooms_by_its_laser() {
     for seed in 1..=3 {
-        let score = rooms_mcl(seed, false);
+        let score = rooms_mcl(seed, false, false);
         let worst = score.position_errors.iter().copied().fold(0.0, f64::max);
         eprintln!(
             "rooms, seed {seed}: largest error {worst:.3} m, final {:.3} m, {:.2}°, NEES {:.2}",

@@ -19,13 +19,13 @@
 //!
 //! An accurate sensor against a finite particle set gives weights that are zero almost
 //! everywhere — the chapter's "overly confident sensor" problem (§8.3.7): the landmark sensor
-//! weighs with its deviations times `sensor_inflation` (3 by default; 1 and 2 left 4 and 1 of
-//! 10 global localisations in a wrong place, `tests/localize.rs`).
+//! weighs with its deviations times `sensor_inflation` (3 by default, chosen on the global
+//! localisations of `tests/localize.rs`).
 //!
 //! A 72-beam laser scan is sharper still: with `tempering`, a scan is weighed with the power
 //! of its likelihood that keeps the effective sample size at a fraction of the particles, and
-//! resampled copies are roughened, so that the cloud concentrates over several scans (1 of 3
-//! global localisations in a floor of rooms without, 6 of 6 with, `tests/localize.rs`).
+//! resampled copies are roughened, so that the cloud concentrates over several scans (the
+//! floor-of-rooms tests of `tests/localize.rs` compare it with and without).
 //!
 //! The estimate is the weighted mean and spread at the last correction, before resampling
 //! puts in random particles that have not been weighed, carried through the motion updates
