@@ -151,3 +151,37 @@ fn the_cli_refuses_a_landmark_graph_naming_the_line() {
         "{stderr}"
     );
 }
+
+#[test]
+fn the_staircase_takes_a_local_minimum_to_the_certified_optimum() {
+    // MIT from the file's guess: LM on F stops at F ≈ 1298; the staircase climbs out of it
+    // and ends at SE-Sync's published optimum, certified.
+    let Some(path) = shared_dataset("se-sync/MIT.g2o") else {
+        return;
+    };
+    let mut p = problem(&load(&path), ResidualConvention::Chordal);
+    let summary = p
+        .optimize(&Options {
+            max_iterations: 2000,
+            ..Options::default()
+        })
+        .unwrap();
+    assert!(summary.final_chi2 > 1000.0, "{summary:?}");
+    let result = tether::certify::staircase(
+        &p.relative_poses,
+        &p.values,
+        &tether::certify::StaircaseOptions::default(),
+    )
+    .unwrap();
+    for level in &result.levels {
+        eprintln!("{level:?}");
+    }
+    eprintln!("{:?} {:?}", result.certificate, result.stopped);
+    assert!(result.certificate.certified, "{:?}", result.certificate);
+    assert!(
+        (result.certificate.sesync_f - 61.15).abs() < 5e-4 * 61.15,
+        "F = {}",
+        result.certificate.sesync_f
+    );
+    assert!(result.levels.len() >= 3 && result.levels[1].rank == 3);
+}

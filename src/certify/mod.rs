@@ -10,15 +10,24 @@
 //!   `F(X) − Σ tr Λᵢ ≥ F(X) − F*` bounds its suboptimality (zero up to the stationarity
 //!   residual `‖X S‖`);
 //! - if `λ_min(S) < 0`, its eigenvector is a direction of descent out of the saddle (SE-Sync's
-//!   Riemannian staircase lifts to rank d + 1 along it).
+//!   Riemannian staircase, [`staircase`], lifts to rank d + 1 along it).
 //!
-//! The test is SE-Sync's fast verification: a sparse Cholesky of `S + ηI` succeeds exactly
-//! when `λ_min(S) > −η` (about the cost of one factorisation). `S` always has the null vectors
-//! `Xᵀ`'s columns and the translation direction; Lanczos ([`smallest_eigenpair`]) works orthogonally to
-//! them when the minimum eigenpair is asked for or the test fails.
+//! The test is SE-Sync's fast verification, about the cost of one factorisation: a sparse
+//! Cholesky of `S′ + η D`, where `S′` is `S` without the first pose's translation row and column
+//! (S's exact null vector, the common translation, lives there: `S ⪰ 0 ⇔ S′ ⪰ 0`) and `D`
+//! is the identity on rotation coordinates only. It succeeds exactly when
+//! `vᵀ S v > −η ‖v_R‖²` for all v, and then, for every feasible `X′` (`‖R′ᵢ‖² = d`),
+//! `F(X′) = tr(X′ S X′ᵀ) + Σ tr Λᵢ ≥ Σ tr Λᵢ − η n d`: a lower bound on F* that does not
+//! depend on the translations' scale. After the verdict at the requested η the test is
+//! repeated at η/10⁶, η/10⁵, … so that the bound is as tight as the factorisation allows.
+//! `S` always has the null vectors `Xᵀ`'s columns and the translation direction; Lanczos
+//! ([`smallest_eigenpair`]) works orthogonally to them when the minimum eigenpair is asked
+//! for or the test fails.
 
 mod data_matrix;
 mod lanczos;
+mod riemannian;
+mod staircase;
 
 use std::time::Instant;
 
@@ -26,13 +35,16 @@ use faer::Side;
 use faer::sparse::SparseColMat;
 use faer::sparse::Triplet;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 use thiserror::Error;
 
 pub use data_matrix::{Measurement, SymmetricSparse, data_matrix};
 pub use lanczos::{Eigenpair, smallest_eigenpair};
+pub use riemannian::{TrustRegionOptions, TrustRegionSummary};
+pub use staircase::{Staircase, StaircaseLevel, StaircaseOptions, staircase};
 
+use crate::geometry::{SE2, SE3};
 use crate::graph::{Key, Values, Variable};
 use crate::init::RelativePose;
 
@@ -69,16 +81,23 @@ pub struct Certificate {
     pub certified: bool,
     pub poses: usize,
     pub dimension: usize,
+    /// The rank r of the stacked estimate tested (r = d for an estimate of poses; r > d for
+    /// a point of the staircase's relaxation).
+    pub rank: usize,
     /// The absolute tolerance used: `eta × max(κ, τ)`.
     pub eta_abs: f64,
     /// `F(X)` at the estimate.
     pub sesync_f: f64,
-    /// `Σ tr Λᵢ`: a lower bound on the optimum of F when certified.
+    /// `Σ tr Λᵢ`, the dual value: a lower bound on F* when `S ⪰ 0` exactly.
     pub dual_value: f64,
     /// `F(X) − Σ tr Λᵢ`, signed: at an exact critical point it is zero; a negative value is
     /// the size of the stationarity error.
     pub duality_gap: f64,
-    /// `max(0, F(X) − Σ tr Λᵢ)` when certified: with `S ⪰ 0`, `Σ tr Λᵢ ≤ F*`.
+    /// The smallest η (of η/10⁶, …, η/10, η) at which `S′ + η D` factored, when certified.
+    pub certified_eta: Option<f64>,
+    /// `Σ tr Λᵢ − η n d` with that η, when certified: a lower bound on F*.
+    pub lower_bound: Option<f64>,
+    /// `max(0, F(X) − lower_bound)` when certified.
     pub suboptimality_bound: Option<f64>,
     /// `‖X S‖_F / ‖X M‖_F`: how far the estimate is from a critical point of F.
     pub stationarity: f64,
@@ -112,6 +131,10 @@ pub enum CertifyError {
     Missing(u64),
     #[error("the graph mixes 2D and 3D poses")]
     MixedDimensions,
+    #[error(
+        "the data matrix M + μI could not be factored: a measurement has a non-finite rotation, translation or weight"
+    )]
+    NonFiniteData,
 }
 
 /// `(R, t)` of a pose variable as a dense `d × d` matrix and a vector.
@@ -135,6 +158,8 @@ fn rotation_translation(v: &Variable) -> Option<(DMatrix<f64>, Vec<f64>)> {
 /// A pose graph in the certificate's layout (poses in key order): the number of poses, the
 /// dimension, the data matrix and the stacked estimate `X` (d × n(d+1)).
 struct Layout {
+    /// The pose keys in column order.
+    keys: Vec<Key>,
     poses: usize,
     dimension: usize,
     data: SymmetricSparse,
@@ -194,12 +219,41 @@ impl Layout {
             .map(|m| m.kappa.max(m.tau))
             .fold(0.0, f64::max);
         Ok(Layout {
+            keys,
             data: data_matrix(n, d, &measurements),
             poses: n,
             dimension: d,
             x,
             scale,
         })
+    }
+}
+
+impl Layout {
+    /// `template` with every pose replaced by its block of the rank-d stacked `x`.
+    fn values(&self, x: &DMatrix<f64>, template: &Values) -> Values {
+        let (d, w) = (self.dimension, self.dimension + 1);
+        let mut values = template.clone();
+        for (k, &key) in self.keys.iter().enumerate() {
+            let r = x.view((0, k * w), (d, d));
+            let t = x.view((0, k * w + d), (d, 1));
+            let pose = if d == 2 {
+                Variable::Pose2(SE2::new(t[0], t[1], r[(1, 0)].atan2(r[(0, 0)])))
+            } else {
+                let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_fn(|a, b| r[(a, b)]));
+                Variable::Pose3(SE3::new(
+                    UnitQuaternion::from_rotation_matrix(&rotation),
+                    Vector3::new(t[0], t[1], t[2]),
+                ))
+            };
+            values.insert(key, pose);
+        }
+        values
+    }
+
+    /// The absolute tolerance `η · max(κ, τ)`.
+    fn eta_abs(&self, options: &CertifyOptions) -> f64 {
+        options.eta * self.scale
     }
 }
 
@@ -211,7 +265,17 @@ pub fn certify(
 ) -> Result<Certificate, CertifyError> {
     let start = Instant::now();
     let layout = Layout::new(relative, values)?;
-    let (m, x, d) = (&layout.data, &layout.x, layout.dimension);
+    let mut certificate = certify_stacked(&layout, &layout.x, options);
+    // The layout's construction counts as verification time.
+    certificate.verification_s = start.elapsed().as_secs_f64() - certificate.eigen_s;
+    Ok(certificate)
+}
+
+/// The certificate of the stacked estimate `x` (any number r ≥ d of rows: SE-Sync's rank-r
+/// relaxation) over `layout`'s data matrix.
+fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) -> Certificate {
+    let start = Instant::now();
+    let (m, d) = (&layout.data, layout.dimension);
     let n = layout.poses;
     let w = d + 1;
     let xm = m.left_mul(x);
@@ -220,8 +284,8 @@ pub fn certify(
     let mut entries: Vec<(usize, usize, f64)> = m.entries().collect();
     let mut dual_value = 0.0;
     for k in 0..n {
-        let r = x.view((0, k * w), (d, d));
-        let g = r.transpose() * xm.view((0, k * w), (d, d));
+        let r = x.view((0, k * w), (x.nrows(), d));
+        let g = r.transpose() * xm.view((0, k * w), (x.nrows(), d));
         let lambda = (&g + g.transpose()) * 0.5;
         dual_value += lambda.trace();
         for a in 0..d {
@@ -233,18 +297,36 @@ pub fn certify(
     let s = SymmetricSparse::from_triplets(n * w, entries);
     let xs = s.left_mul(x);
     let stationarity = xs.norm() / xm.norm().max(f64::MIN_POSITIVE);
-    let eta_abs = options.eta * layout.scale;
-    let certified = positive_definite_shifted(&s, eta_abs);
+    let eta_abs = layout.eta_abs(options);
+    let passes = |eta: f64| {
+        let shift: Vec<f64> = (0..n * w)
+            .map(|c| if c % w < d { eta } else { 0.0 })
+            .collect();
+        shifted_cholesky(&s, &shift, Some(d)).is_some()
+    };
+    let certified = passes(eta_abs);
+    // The tightest η from η/10⁶ up: usually the first try passes.
+    let certified_eta = certified.then(|| {
+        (1..=6)
+            .rev()
+            .map(|k| eta_abs / 10f64.powi(k))
+            .find(|&eta| passes(eta))
+            .unwrap_or(eta_abs)
+    });
+    let lower_bound = certified_eta.map(|eta| dual_value - eta * (n * d) as f64);
     let verification_s = start.elapsed().as_secs_f64();
     let mut certificate = Certificate {
         certified,
         poses: n,
         dimension: d,
+        rank: x.nrows(),
         eta_abs,
         sesync_f,
         dual_value,
         duality_gap: sesync_f - dual_value,
-        suboptimality_bound: certified.then_some((sesync_f - dual_value).max(0.0)),
+        certified_eta,
+        lower_bound,
+        suboptimality_bound: lower_bound.map(|b| (sesync_f - b).max(0.0)),
         stationarity,
         lambda_min: None,
         lambda_min_residual: None,
@@ -269,24 +351,34 @@ pub fn certify(
         certificate.direction = Some(pair.vector);
         certificate.eigen_s = t0.elapsed().as_secs_f64();
     }
-    Ok(certificate)
+    certificate
 }
 
-/// Whether `S + η I` has a Cholesky factorisation (faer, AMD ordering).
-fn positive_definite_shifted(s: &SymmetricSparse, eta: f64) -> bool {
+/// faer's sparse Cholesky (AMD ordering) of `S + diag(shift)` with row and column `drop`
+/// removed, or `None` when that matrix is not positive definite.
+pub(crate) fn shifted_cholesky(
+    s: &SymmetricSparse,
+    shift: &[f64],
+    drop: Option<usize>,
+) -> Option<Llt<usize, f64>> {
+    let index = |k: usize| match drop {
+        Some(dropped) if k > dropped => k - 1,
+        _ => k,
+    };
     let mut lower: Vec<Triplet<usize, usize, f64>> = s
         .entries()
-        .filter(|(r, c, _)| r >= c)
-        .map(|(r, c, v)| Triplet::new(r, c, v))
+        .filter(|&(r, c, _)| r >= c && Some(r) != drop && Some(c) != drop)
+        .map(|(r, c, v)| Triplet::new(index(r), index(c), v))
         .collect();
-    lower.extend((0..s.dim()).map(|k| Triplet::new(k, k, eta)));
-    let Ok(a) = SparseColMat::<usize, f64>::try_new_from_triplets(s.dim(), s.dim(), &lower) else {
-        return false;
-    };
-    let Ok(symbolic) = SymbolicLlt::try_new(a.symbolic(), Side::Lower) else {
-        return false;
-    };
-    Llt::try_new_with_symbolic(symbolic, a.as_ref(), Side::Lower).is_ok()
+    lower.extend(
+        (0..s.dim())
+            .filter(|&k| Some(k) != drop)
+            .map(|k| Triplet::new(index(k), index(k), shift[k])),
+    );
+    let dim = s.dim() - usize::from(drop.is_some());
+    let a = SparseColMat::<usize, f64>::try_new_from_triplets(dim, dim, &lower).ok()?;
+    let symbolic = SymbolicLlt::try_new(a.symbolic(), Side::Lower).ok()?;
+    Llt::try_new_with_symbolic(symbolic, a.as_ref(), Side::Lower).ok()
 }
 
 /// An orthonormal basis of `S`'s known null space: the rows of `X` and the common

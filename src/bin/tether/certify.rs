@@ -6,8 +6,12 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use tether::certify::{Certificate, CertifyOptions, certify};
+use tether::certify::{
+    Certificate, CertifyOptions, Staircase, StaircaseOptions, certify, staircase,
+};
 use tether::factors::ResidualConvention;
+use tether::graph::Values;
+use tether::init::RelativePose;
 use tether::init::chordal_initialisation;
 use tether::io::{self, Format, InformationPolicy};
 use tether::solve::{Algorithm, Options};
@@ -28,6 +32,9 @@ pub struct CertifyArgs {
     /// Compute λ_min(S) by Lanczos even when the factorisation test passes.
     #[arg(long)]
     lambda_min: bool,
+    /// Report a refuted estimate instead of escaping from it by the Riemannian staircase.
+    #[arg(long)]
+    no_staircase: bool,
     /// Write the certified estimate (same format as the input unless the extension says
     /// otherwise).
     #[arg(short, long)]
@@ -56,6 +63,8 @@ struct CertifyReport<'a> {
     time_s: f64,
     optimisation_s: f64,
     certificate: &'a Certificate,
+    /// The staircase's levels when the first certificate failed and it ran.
+    staircase: Option<&'a Staircase>,
 }
 
 /// F optimised to a tight critical point: the certificate's multipliers come from the
@@ -88,8 +97,8 @@ pub fn print(c: &Certificate) {
     );
     match (c.suboptimality_bound, c.lambda_min) {
         (Some(bound), lambda) => say!(
-            "                   S + ηI factored (η = {:.1e}); suboptimality F − F* ≤ {bound:.3e} (F − Σ tr Λ = {:.3e}){} in {:.3} s",
-            c.eta_abs,
+            "                   S′ + ηD factored down to η = {:.1e}; suboptimality F − F* ≤ {bound:.3e} (F − Σ tr Λ = {:.3e}){} in {:.3} s",
+            c.certified_eta.unwrap_or(c.eta_abs),
             c.duality_gap,
             lambda.map_or(String::new(), |l| if c.lambda_min_converged {
                 format!(", λ_min(S) off its null space = {l:.3e}")
@@ -99,13 +108,77 @@ pub fn print(c: &Certificate) {
             c.verification_s + c.eigen_s
         ),
         (None, Some(lambda)) => say!(
-            "                   λ_min(S) = {lambda:.6e} < −η = {:.1e} (Lanczos: {} steps, residual {:.1e}): a saddle or local minimum; its eigenvector is a descent direction. Start from the chordal initialisation (tether certify's default); tether has no staircase escape yet",
+            "                   λ_min(S) = {lambda:.6e} < −η = {:.1e} (Lanczos: {} steps, residual {:.1e}): a saddle or local minimum; its eigenvector is a descent direction",
             -c.eta_abs,
             c.lanczos_iterations,
             c.lambda_min_residual.unwrap_or(f64::NAN)
         ),
         (None, None) => {}
     }
+}
+
+/// Certifies `values`; when the certificate refutes them and `escape` holds, climbs the
+/// Riemannian staircase from them and replaces them with its certified estimate. Shared
+/// with `tether optimize --certify`.
+pub fn certify_or_escape(
+    relative: &[RelativePose],
+    values: &mut Values,
+    options: &CertifyOptions,
+    escape: bool,
+) -> Result<(Certificate, Option<Staircase>), String> {
+    let first = certify(relative, values, options).map_err(|e| e.to_string())?;
+    print(&first);
+    if first.certified || !escape {
+        if !first.certified {
+            say!(
+                "                   (tether certify without --estimate-only or --no-staircase escapes by the Riemannian staircase)"
+            );
+        }
+        return Ok((first, None));
+    }
+    let result = staircase(
+        relative,
+        values,
+        &StaircaseOptions {
+            certify: *options,
+            ..StaircaseOptions::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    for level in &result.levels {
+        say!(
+            "staircase          rank {}: F = {:.10e} after {} trust-region iterations ({} inner), stationarity {:.1e}, {}{} in {:.3} s",
+            level.rank,
+            level.solve.f,
+            level.solve.iterations,
+            level.solve.inner_iterations,
+            level.solve.stationarity,
+            if level.certified {
+                "certified".to_string()
+            } else {
+                level.lambda_min.map_or("not certified".to_string(), |l| {
+                    format!("λ_min(S) = {l:.3e}")
+                })
+            },
+            level
+                .escape_step
+                .map_or(String::new(), |a| format!(", escaped with step {a:.3}")),
+            level.seconds
+        );
+    }
+    if let Some(why) = &result.stopped {
+        say!("staircase          stopped: {why}");
+    }
+    if let (Some(lower), Some(bound)) = (result.lower_bound, result.suboptimality_bound) {
+        say!(
+            "staircase          lower bound F* ≥ {lower:.10e} from the certified relaxation; the rounded estimate is within {bound:.3e} of it ({:.3} s in all)",
+            result.time_s
+        );
+    }
+    *values = result.values.clone();
+    let certificate = result.certificate.clone();
+    print(&certificate);
+    Ok((certificate, Some(result)))
 }
 
 pub fn run(args: &CertifyArgs) -> Result<(), String> {
@@ -162,9 +235,13 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
         lambda_min: args.lambda_min,
         ..CertifyOptions::default()
     };
-    let certificate = certify(&problem.relative_poses, &problem.values, &options)
-        .map_err(|e| format!("{}: {e}", input.display()))?;
-    print(&certificate);
+    let (certificate, escaped) = certify_or_escape(
+        &problem.relative_poses,
+        &mut problem.values,
+        &options,
+        !args.estimate_only && !args.no_staircase,
+    )
+    .map_err(|e| format!("{}: {e}", input.display()))?;
     if let Some(out) = &args.output {
         write_estimate(&dataset, &problem.values, out)?;
     }
@@ -178,6 +255,7 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
             time_s: start.elapsed().as_secs_f64(),
             optimisation_s,
             certificate: &certificate,
+            staircase: escaped.as_ref(),
         };
         io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;

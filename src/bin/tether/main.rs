@@ -262,6 +262,9 @@ struct Report<'a> {
     lambda_min: Option<f64>,
     suboptimality_bound: Option<f64>,
     certificate: Option<&'a tether::certify::Certificate>,
+    /// The staircase's levels when `--certify` refuted the estimate and escaped from it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    staircase: Option<&'a tether::certify::Staircase>,
     /// GTSAM's "error": half the chi2.
     final_half_chi2: f64,
     iterations: usize,
@@ -521,6 +524,35 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             );
         }
     }
+    let (certificate, staircase) = if *certify {
+        if residual != ResidualConvention::Chordal {
+            eprintln!(
+                "warning: {}: the certificate tests SE-Sync's F, which --residual {residual:?} does not optimise; expect `NOT certified` unless the optima coincide (use --residual chordal, which also escapes a refuted estimate by the staircase)",
+                input.display()
+            );
+        }
+        say!("{}", summary.to_string().trim_end());
+        let (c, s) = certify::certify_or_escape(
+            &problem.relative_poses,
+            &mut problem.values,
+            &tether::certify::CertifyOptions::default(),
+            residual == ResidualConvention::Chordal,
+        )
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+        (Some(c), s)
+    } else {
+        say!("{}", summary.to_string().trim_end());
+        (None, None)
+    };
+    // The staircase replaces the estimate: the chi2 reported is the final estimate's.
+    let final_chi2 = if staircase.is_some() {
+        problem
+            .graph
+            .chi2(&problem.values)
+            .map_err(|e| format!("{}: {e}", input.display()))?
+    } else {
+        summary.final_chi2
+    };
     let objectives = io::objectives(&dataset, &problem.values)
         .map_err(|e| format!("{}: {e}", input.display()))?;
     let dof = tether::pipeline::degrees_of_freedom(&problem, &summary.fixed);
@@ -540,29 +572,8 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             free.len() - 10
         );
     }
-    let certificate = if *certify {
-        if residual != ResidualConvention::Chordal {
-            eprintln!(
-                "warning: {}: the certificate tests SE-Sync's F, which --residual {residual:?} does not optimise; expect `NOT certified` unless the optima coincide (use --residual chordal)",
-                input.display()
-            );
-        }
-        let c = tether::certify::certify(
-            &problem.relative_poses,
-            &problem.values,
-            &tether::certify::CertifyOptions::default(),
-        )
-        .map_err(|e| format!("{}: {e}", input.display()))?;
-        Some(c)
-    } else {
-        None
-    };
-    if let Some(warning) = local_minimum_warning(summary.final_chi2, dof) {
+    if let Some(warning) = local_minimum_warning(final_chi2, dof) {
         eprintln!("warning: {}: {warning}", input.display());
-    }
-    say!("{}", summary.to_string().trim_end());
-    if let Some(c) = &certificate {
-        certify::print(c);
     }
     if let Some(bytes) = max_rss_bytes() {
         say!(
@@ -652,14 +663,15 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             vertices: problem.values.len(),
             edges,
             initial_chi2: summary.initial_chi2,
-            final_chi2: summary.final_chi2,
+            final_chi2,
             degrees_of_freedom: dof,
             free_directions: free,
             certified: certificate.as_ref().map(|c| c.certified),
             lambda_min: certificate.as_ref().and_then(|c| c.lambda_min),
             suboptimality_bound: certificate.as_ref().and_then(|c| c.suboptimality_bound),
             certificate: certificate.as_ref(),
-            final_half_chi2: summary.final_chi2 / 2.0,
+            staircase: staircase.as_ref(),
+            final_half_chi2: final_chi2 / 2.0,
             iterations: summary.iterations,
             converged: summary.converged,
             stop_reason: summary.stop_reason,

@@ -1,0 +1,279 @@
+//! SE-Sync's rank-r problem and a Riemannian trust region to solve it (Absil, Baker &
+//! Gallivan 2007; the Steihaug–Toint inner solver as in Manopt).
+//!
+//! In the homogeneous layout of [`super::data_matrix`] the rank-r relaxation of F is
+//!
+//! `min tr(X M Xᵀ)` over `X = [Y₁ t₁ … Yₙ tₙ] ∈ (St(d, r) × ℝʳ)ⁿ`, `Yᵢ ∈ ℝ^{r×d}`, `YᵢᵀYᵢ = I`.
+//!
+//! With the Euclidean gradient `G = 2 X M`, on the product of Stiefel manifolds and
+//! Euclidean spaces:
+//!
+//! - tangent projection: `Proj(Z)ᵢ = Zᵢ − Yᵢ Sym(Yᵢᵀ Zᵢ)` on rotation blocks, identity on
+//!   translations;
+//! - gradient: `grad f = Proj(G)` (its norm over `‖G‖` is the certificate's stationarity);
+//! - Hessian: `Hess f[Ẋ] = Proj(2 Ẋ M − Ẏᵢ Sym(Yᵢᵀ Gᵢ))`, the correction on rotation blocks;
+//! - retraction: the polar factor of `Yᵢ + Ẏᵢ`, `tᵢ + ṫᵢ`.
+//!
+//! The inner solves are preconditioned by `(M + μI)⁻¹` projected to the tangent space, with
+//! μ = ‖M‖ / 10⁶ (SE-Sync's regularised Cholesky preconditioner); the factorisation is done
+//! once per data matrix and serves every rank.
+
+use faer::Mat;
+use faer::linalg::solvers::Solve;
+use faer::sparse::linalg::solvers::Llt;
+use nalgebra::{DMatrix, SymmetricEigen};
+use serde::Serialize;
+
+use super::data_matrix::SymmetricSparse;
+
+/// Settings of the trust-region solve.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct TrustRegionOptions {
+    /// Outer iterations at most.
+    pub max_iterations: usize,
+    /// Truncated-CG iterations per outer iteration at most.
+    pub max_inner_iterations: usize,
+    /// Converged when `‖grad f‖ ≤ tolerance · ‖2 X M‖` (the certificate's stationarity).
+    pub stationarity_tolerance: f64,
+}
+
+impl Default for TrustRegionOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 500,
+            max_inner_iterations: 2000,
+            stationarity_tolerance: 1e-9,
+        }
+    }
+}
+
+/// How a trust-region solve went.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct TrustRegionSummary {
+    pub iterations: usize,
+    pub inner_iterations: usize,
+    /// `tr(X M Xᵀ)` at the end.
+    pub f: f64,
+    /// `‖grad f‖ / ‖2 X M‖` at the end.
+    pub stationarity: f64,
+    pub converged: bool,
+}
+
+/// The rank-r objective over one data matrix: `M`, the pose dimension d, and the
+/// preconditioner's factorisation.
+pub(crate) struct RankProblem<'a> {
+    m: &'a SymmetricSparse,
+    d: usize,
+    n: usize,
+    preconditioner: Llt<usize, f64>,
+}
+
+fn inner(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
+    a.iter().zip(b.iter()).map(|(x, y)| x * y).sum()
+}
+
+/// `Sym(A) = (A + Aᵀ)/2`.
+fn sym(a: &DMatrix<f64>) -> DMatrix<f64> {
+    (a + a.transpose()) * 0.5
+}
+
+/// The polar factor `A (AᵀA)^{-1/2}` of a full-column-rank `A`: the nearest matrix with
+/// orthonormal columns.
+pub(crate) fn polar(a: &DMatrix<f64>) -> DMatrix<f64> {
+    let eig = SymmetricEigen::new(a.transpose() * a);
+    let inv_sqrt = DMatrix::from_diagonal(&eig.eigenvalues.map(|l| 1.0 / l.max(1e-300).sqrt()));
+    a * (&eig.eigenvectors * inv_sqrt * eig.eigenvectors.transpose())
+}
+
+impl<'a> RankProblem<'a> {
+    /// The problem over `m` for `n` poses of dimension `d`; `None` when `M + μI` cannot be
+    /// factored (it always can for a finite M ⪰ 0).
+    pub(crate) fn new(m: &'a SymmetricSparse, n: usize, d: usize) -> Option<Self> {
+        let mu = m.gershgorin_bound().max(f64::MIN_POSITIVE) * 1e-6;
+        let preconditioner = super::shifted_cholesky(m, &vec![mu; m.dim()], None)?;
+        Some(Self {
+            m,
+            d,
+            n,
+            preconditioner,
+        })
+    }
+
+    fn width(&self) -> usize {
+        self.d + 1
+    }
+
+    /// `tr(X M Xᵀ)` and the Euclidean gradient `2 X M`.
+    pub(crate) fn cost_and_gradient(&self, x: &DMatrix<f64>) -> (f64, DMatrix<f64>) {
+        let xm = self.m.left_mul(x);
+        (inner(x, &xm), xm * 2.0)
+    }
+
+    fn cost(&self, x: &DMatrix<f64>) -> f64 {
+        inner(x, &self.m.left_mul(x))
+    }
+
+    /// Projects `z` onto the tangent space at `x` in place.
+    fn project(&self, x: &DMatrix<f64>, z: &mut DMatrix<f64>) {
+        let (r, d, w) = (x.nrows(), self.d, self.width());
+        for k in 0..self.n {
+            let y = x.view((0, k * w), (r, d)).into_owned();
+            let s = sym(&(y.transpose() * z.view((0, k * w), (r, d))));
+            let correction = &y * s;
+            let mut block = z.view_mut((0, k * w), (r, d));
+            block -= correction;
+        }
+    }
+
+    /// `Hess f[ẋ]` at `x` with Euclidean gradient `g`.
+    fn hessian(&self, x: &DMatrix<f64>, g: &DMatrix<f64>, xdot: &DMatrix<f64>) -> DMatrix<f64> {
+        let (r, d, w) = (x.nrows(), self.d, self.width());
+        let mut h = self.m.left_mul(xdot) * 2.0;
+        for k in 0..self.n {
+            let y = x.view((0, k * w), (r, d));
+            let s = sym(&(y.transpose() * g.view((0, k * w), (r, d))));
+            let correction = xdot.view((0, k * w), (r, d)) * s;
+            let mut block = h.view_mut((0, k * w), (r, d));
+            block -= correction;
+        }
+        self.project(x, &mut h);
+        h
+    }
+
+    /// `Proj((M + μI)⁻¹ z)` applied to the rows of `z`.
+    fn precondition(&self, x: &DMatrix<f64>, z: &DMatrix<f64>) -> DMatrix<f64> {
+        let (r, cols) = (z.nrows(), z.ncols());
+        let mut rhs = Mat::<f64>::from_fn(cols, r, |i, j| z[(j, i)]);
+        self.preconditioner.solve_in_place(rhs.as_mut());
+        let mut out = DMatrix::from_fn(r, cols, |i, j| rhs[(j, i)]);
+        self.project(x, &mut out);
+        out
+    }
+
+    /// The retraction `R_x(ẋ)`: polar factors on rotation blocks, sums on translations.
+    pub(crate) fn retract(&self, x: &DMatrix<f64>, xdot: &DMatrix<f64>) -> DMatrix<f64> {
+        let (r, d, w) = (x.nrows(), self.d, self.width());
+        let mut out = x + xdot;
+        for k in 0..self.n {
+            let q = polar(&out.view((0, k * w), (r, d)).into_owned());
+            out.view_mut((0, k * w), (r, d)).copy_from(&q);
+        }
+        out
+    }
+
+    /// Minimises f from `x` (a point of the manifold) by the Riemannian trust region.
+    pub(crate) fn minimise(
+        &self,
+        mut x: DMatrix<f64>,
+        options: &TrustRegionOptions,
+    ) -> (DMatrix<f64>, TrustRegionSummary) {
+        let (mut f, mut g) = self.cost_and_gradient(&x);
+        let mut grad = g.clone();
+        self.project(&x, &mut grad);
+        // The first radius: the preconditioned gradient's length (a Newton-sized step).
+        let pg = self.precondition(&x, &grad);
+        let mut radius = inner(&pg, &grad).max(0.0).sqrt().max(1e-12);
+        let max_radius = radius * 1e6;
+        let mut summary = TrustRegionSummary {
+            iterations: 0,
+            inner_iterations: 0,
+            f,
+            stationarity: grad.norm() / g.norm().max(f64::MIN_POSITIVE),
+            converged: false,
+        };
+        let mut small_decreases = 0;
+        while summary.iterations < options.max_iterations {
+            summary.stationarity = grad.norm() / g.norm().max(f64::MIN_POSITIVE);
+            if summary.stationarity <= options.stationarity_tolerance {
+                summary.converged = true;
+                break;
+            }
+            summary.iterations += 1;
+            let (eta, inner_steps, on_boundary) =
+                self.truncated_cg(&x, &g, &grad, radius, options.max_inner_iterations);
+            summary.inner_iterations += inner_steps;
+            let h_eta = self.hessian(&x, &g, &eta);
+            let model_decrease = -inner(&grad, &eta) - 0.5 * inner(&eta, &h_eta);
+            let candidate = self.retract(&x, &eta);
+            let f_new = self.cost(&candidate);
+            // Manopt's regularisation of ρ against round-off near convergence.
+            let reg = 1e3 * f64::EPSILON * f.abs().max(1.0);
+            let rho = (f - f_new + reg) / (model_decrease + reg);
+            if rho < 0.25 {
+                radius /= 4.0;
+            } else if rho > 0.75 && on_boundary {
+                radius = (2.0 * radius).min(max_radius);
+            }
+            if rho > 0.1 && f_new <= f + reg {
+                small_decreases = if f - f_new < 1e-15 * f.abs().max(1.0) {
+                    small_decreases + 1
+                } else {
+                    0
+                };
+                x = candidate;
+                (f, g) = self.cost_and_gradient(&x);
+                grad = g.clone();
+                self.project(&x, &mut grad);
+            }
+            // Nothing left to gain in double precision.
+            if small_decreases >= 5 || radius < 1e-14 * max_radius {
+                break;
+            }
+        }
+        summary.f = f;
+        summary.stationarity = grad.norm() / g.norm().max(f64::MIN_POSITIVE);
+        summary.converged |= summary.stationarity <= options.stationarity_tolerance;
+        (x, summary)
+    }
+
+    /// Steihaug–Toint truncated CG on the trust-region model in the preconditioner's norm
+    /// `‖η‖²_P = ⟨η, P⁻¹η⟩`; returns the step, the inner iterations and whether the step
+    /// reached the boundary (or met negative curvature).
+    fn truncated_cg(
+        &self,
+        x: &DMatrix<f64>,
+        g: &DMatrix<f64>,
+        grad: &DMatrix<f64>,
+        radius: f64,
+        max_inner: usize,
+    ) -> (DMatrix<f64>, usize, bool) {
+        let radius2 = radius * radius;
+        let mut eta = DMatrix::zeros(x.nrows(), x.ncols());
+        let mut r = grad.clone();
+        let r0_norm = r.norm();
+        let mut z = self.precondition(x, &r);
+        let mut z_r = inner(&z, &r);
+        let mut delta = -&z;
+        let (mut e_pe, mut e_pd, mut d_pd) = (0.0, 0.0, z_r);
+        // Superlinear stopping rule: ‖r‖ ≤ ‖r₀‖ min(‖r₀‖, κ), κ = 0.1.
+        let target = r0_norm * r0_norm.min(0.1);
+        for j in 0..max_inner {
+            let h_delta = self.hessian(x, g, &delta);
+            let d_hd = inner(&delta, &h_delta);
+            let alpha = z_r / d_hd;
+            let e_pe_new = e_pe + 2.0 * alpha * e_pd + alpha * alpha * d_pd;
+            if d_hd <= 0.0 || e_pe_new >= radius2 {
+                // To the boundary along delta: ‖η + τ δ‖_P = Δ.
+                let tau = (-e_pd + (e_pd * e_pd + d_pd * (radius2 - e_pe)).max(0.0).sqrt())
+                    / d_pd.max(f64::MIN_POSITIVE);
+                eta += &delta * tau;
+                return (eta, j + 1, true);
+            }
+            e_pe = e_pe_new;
+            eta += &delta * alpha;
+            r += &h_delta * alpha;
+            self.project(x, &mut r);
+            if r.norm() <= target {
+                return (eta, j + 1, false);
+            }
+            z = self.precondition(x, &r);
+            let z_r_old = z_r;
+            z_r = inner(&z, &r);
+            let beta = z_r / z_r_old;
+            delta = &delta * beta - &z;
+            e_pd = beta * (e_pd + alpha * d_pd);
+            d_pd = z_r + beta * beta * d_pd;
+        }
+        (eta, max_inner, false)
+    }
+}
