@@ -7,7 +7,7 @@ mod common;
 use common::{load, problem, shared_dataset};
 use tether::certify::{CertifyError, CertifyOptions, certify};
 use tether::factors::ResidualConvention;
-use tether::init::chordal_initialisation;
+use tether::init::chordal_initialisation_with_points;
 use tether::solve::{Algorithm, Options};
 
 fn tight() -> Options {
@@ -21,13 +21,35 @@ fn tight() -> Options {
     }
 }
 
+/// Poses and landmarks from SE-Sync's chordal initialisation (landmarks in the same solve).
+fn chordal_start(p: &mut tether::io::Problem) {
+    let solved = chordal_initialisation_with_points(
+        &p.relative_poses,
+        &p.point_sightings,
+        &p.values,
+        &p.fixed,
+    )
+    .unwrap();
+    for (key, value) in solved.iter() {
+        p.values.insert(key, *value);
+    }
+}
+
 /// F optimised from the chordal initialisation (SE-Sync's own start), then certified.
 fn certify_optimum(rel: &str) -> Option<tether::certify::Certificate> {
     let path = shared_dataset(rel)?;
     let mut p = problem(&load(&path), ResidualConvention::Chordal);
-    p.values = chordal_initialisation(&p.relative_poses, &p.values, &p.fixed).unwrap();
+    chordal_start(&mut p);
     p.optimize(&tight()).unwrap();
-    Some(certify(&p.relative_poses, &p.values, &CertifyOptions::default()).unwrap())
+    Some(
+        certify(
+            &p.relative_poses,
+            &p.point_sightings,
+            &p.values,
+            &CertifyOptions::default(),
+        )
+        .unwrap(),
+    )
 }
 
 #[test]
@@ -56,18 +78,26 @@ fn standard_optima_are_certified_at_their_published_f() {
 
 #[test]
 fn the_data_matrix_form_is_the_factor_graphs_f() {
-    // tr(X M Xᵀ) at the file's values equals F summed over the chordal factors.
+    // tr(X M Xᵀ) at the file's values equals F summed over the chordal factors (landmark
+    // sightings included, with their isotropic weights).
     for file in [
         "se-sync/CSAIL.g2o",
         "se-sync/smallGrid3D.g2o",
         "se-sync/MIT.g2o",
+        "slam-course/simulation-pose-landmark.g2o",
     ] {
         let Some(path) = shared_dataset(file) else {
             return;
         };
         let dataset = load(&path);
         let p = problem(&dataset, ResidualConvention::Chordal);
-        let c = certify(&p.relative_poses, &p.values, &CertifyOptions::default()).unwrap();
+        let c = certify(
+            &p.relative_poses,
+            &p.point_sightings,
+            &p.values,
+            &CertifyOptions::default(),
+        )
+        .unwrap();
         let f = tether::io::objectives(&dataset, &p.values)
             .unwrap()
             .sesync_f;
@@ -96,7 +126,13 @@ fn a_local_minimum_is_refuted_with_a_descent_direction() {
         summary.converged && summary.final_chi2 > 1000.0,
         "{summary:?}"
     );
-    let c = certify(&p.relative_poses, &p.values, &CertifyOptions::default()).unwrap();
+    let c = certify(
+        &p.relative_poses,
+        &p.point_sightings,
+        &p.values,
+        &CertifyOptions::default(),
+    )
+    .unwrap();
     assert!(!c.certified, "{c:?}");
     let lambda = c.lambda_min.unwrap();
     assert!(lambda < -1.0, "λ_min {lambda}");
@@ -120,23 +156,29 @@ fn inputs_the_certificate_does_not_cover_are_named() {
         tether::graph::Variable::Point2(nalgebra::Vector2::zeros()),
     );
     assert_eq!(
-        certify(&p.relative_poses, &values, &CertifyOptions::default()).unwrap_err(),
+        certify(
+            &p.relative_poses,
+            &p.point_sightings,
+            &values,
+            &CertifyOptions::default()
+        )
+        .unwrap_err(),
         CertifyError::NotAPose(key.0)
     );
     assert_eq!(
-        certify(&[], &p.values, &CertifyOptions::default()).unwrap_err(),
+        certify(&[], &[], &p.values, &CertifyOptions::default()).unwrap_err(),
         CertifyError::NoMeasurements
     );
 }
 
 #[test]
-fn the_cli_refuses_a_landmark_graph_naming_the_line() {
+fn the_cli_refuses_a_bearing_naming_the_line() {
     let dir = std::env::temp_dir().join(format!("tether-certify-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let graph = dir.join("landmarks.g2o");
     std::fs::write(
         &graph,
-        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_XY 2 1 1\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2_XY 1 2 0 1 1 0 1\n",
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_XY 2 1 1\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2_XY 1 2 0 1 1 0 1\nEDGE_BEARING_SE2_XY 0 2 0.785 400\n",
     )
     .unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
@@ -146,8 +188,8 @@ fn the_cli_refuses_a_landmark_graph_naming_the_line() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(
-        stderr.contains("landmarks.g2o:5: the certificate covers pose graphs")
-            && stderr.contains("a landmark position (EDGE_SE2_XY)"),
+        stderr.contains("landmarks.g2o:6: the certificate covers pose graphs")
+            && stderr.contains("a landmark bearing (EDGE_BEARING_SE2_XY)"),
         "{stderr}"
     );
 }
@@ -169,19 +211,138 @@ fn the_staircase_takes_a_local_minimum_to_the_certified_optimum() {
     assert!(summary.final_chi2 > 1000.0, "{summary:?}");
     let result = tether::certify::staircase(
         &p.relative_poses,
+        &p.point_sightings,
         &p.values,
         &tether::certify::StaircaseOptions::default(),
     )
     .unwrap();
-    for level in &result.levels {
-        eprintln!("{level:?}");
-    }
-    eprintln!("{:?} {:?}", result.certificate, result.stopped);
-    assert!(result.certificate.certified, "{:?}", result.certificate);
+    let c = &result.certificate;
+    assert!(c.certified && result.stopped.is_none(), "{result:?}");
+    // The same optimum as from SE-Sync's chordal start, to the certificate's accuracy.
+    let good = certify_optimum("se-sync/MIT.g2o").unwrap();
     assert!(
-        (result.certificate.sesync_f - 61.15).abs() < 5e-4 * 61.15,
-        "F = {}",
-        result.certificate.sesync_f
+        (c.sesync_f - good.sesync_f).abs() < 1e-6 * good.sesync_f,
+        "F = {} against {}",
+        c.sesync_f,
+        good.sesync_f
     );
-    assert!(result.levels.len() >= 3 && result.levels[1].rank == 3);
+    // It had to climb: rank 2 refuted, a certified relaxation above it, then rounded.
+    let ranks: Vec<usize> = result.levels.iter().map(|l| l.rank).collect();
+    assert!(
+        ranks.len() >= 3 && ranks[0] == 2 && ranks[1] == 3,
+        "{ranks:?}"
+    );
+    assert_eq!(ranks.last(), Some(&2));
+    assert!(result.levels[0].lambda_min.unwrap() < -1.0);
+    // The relaxation's bound holds: F* ≥ lower bound, and the rounded F is within it.
+    let lower = result.lower_bound.unwrap();
+    assert!(lower <= good.sesync_f + 1e-9 && good.sesync_f - lower < 1e-5 * good.sesync_f);
+    assert!(result.suboptimality_bound.unwrap() < 1e-5 * c.sesync_f);
+}
+
+#[test]
+fn the_certificate_bound_is_a_lower_bound_on_the_optimum() {
+    // Certified lower bounds never exceed F* (the chordal-start optimum), whatever the
+    // translations' scale: intel's translations are tens of metres, CSAIL's a few.
+    for file in ["se-sync/intel.g2o", "se-sync/CSAIL.g2o"] {
+        let Some(c) = certify_optimum(file) else {
+            return;
+        };
+        let lower = c.lower_bound.unwrap();
+        assert!(lower <= c.sesync_f, "{file}: {lower} > {}", c.sesync_f);
+        assert!(c.certified_eta.unwrap() <= c.eta_abs);
+        assert!(
+            (c.sesync_f - lower) < 1e-6 * c.sesync_f,
+            "{file}: bound {}",
+            c.sesync_f - lower
+        );
+    }
+}
+
+#[test]
+fn the_cli_escapes_a_refuted_estimate_unless_told_not_to() {
+    let Some(path) = shared_dataset("se-sync/MIT.g2o") else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("tether-staircase-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |extra: &[&str], report: &str| {
+        let report = dir.join(report);
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
+            .args(["certify", path.to_str().unwrap(), "--start", "file"])
+            .args(extra)
+            .args(["--report", report.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = std::fs::read_to_string(report).unwrap();
+        serde_json::from_str::<serde_json::Value>(&text).unwrap()
+    };
+    let escaped = run(&[], "escaped.json");
+    assert_eq!(escaped["certified"], true);
+    let f = escaped["sesync_f"].as_f64().unwrap();
+    assert!((f - 61.1541).abs() < 1e-3, "F = {f}");
+    let ranks: Vec<u64> = escaped["staircase"]["levels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["rank"].as_u64().unwrap())
+        .collect();
+    assert!(
+        ranks.starts_with(&[2, 3]) && ranks.last() == Some(&2),
+        "{ranks:?}"
+    );
+    let refuted = run(&["--no-staircase"], "refuted.json");
+    assert_eq!(refuted["certified"], false);
+    assert!(refuted["lambda_min"].as_f64().unwrap() < -1.0);
+    assert!(refuted["staircase"].is_null());
+    assert!(refuted["sesync_f"].as_f64().unwrap() > 1000.0);
+}
+
+#[test]
+fn a_landmark_graph_is_certified_at_the_optimum_of_f() {
+    // SE-Sync's F with landmarks as translation-like columns: the slam-course simulation
+    // (41 poses, 36 landmarks) from the chordal start, certified; its lower bound below F.
+    let Some(c) = certify_optimum("slam-course/simulation-pose-landmark.g2o") else {
+        return;
+    };
+    assert!(c.certified, "{c:?}");
+    assert!(c.stationarity < 1e-6, "{}", c.stationarity);
+    let lower = c.lower_bound.unwrap();
+    assert!(lower <= c.sesync_f && c.sesync_f - lower < 1e-6 * c.sesync_f);
+}
+
+#[test]
+#[ignore = "about 45 s in release: the staircase on 6969 poses and 151 landmarks"]
+fn victoria_park_from_the_chordal_start_escapes_to_the_certified_optimum() {
+    // LM on F from the chordal start stops at F ≈ 3.7e5; the staircase climbs to rank 4 and
+    // rounds to F* ≈ 10287.91, which LM on F from the incremental initialisation's
+    // optimum also reaches (README).
+    let Some(path) = shared_dataset("isam/victoriaPark.txt") else {
+        return;
+    };
+    let mut p = problem(&load(&path), ResidualConvention::Chordal);
+    chordal_start(&mut p);
+    let summary = p.optimize(&tight()).unwrap();
+    assert!(summary.final_chi2 > 1e5, "{summary:?}");
+    let result = tether::certify::staircase(
+        &p.relative_poses,
+        &p.point_sightings,
+        &p.values,
+        &tether::certify::StaircaseOptions::default(),
+    )
+    .unwrap();
+    let c = &result.certificate;
+    assert!(c.certified, "{result:?}");
+    assert!((c.sesync_f - 10287.91).abs() < 0.01, "F = {}", c.sesync_f);
+    eprintln!(
+        "ranks {:?}, F {:.4}, {:.1} s",
+        result.levels.iter().map(|l| l.rank).collect::<Vec<_>>(),
+        c.sesync_f,
+        result.time_s
+    );
 }

@@ -3,6 +3,12 @@
 //! `F(X) = tr(X M Xᵀ)`, `M = Σ κ A Aᵀ + τ b bᵀ` over the edges `i → j`, where
 //! `A = Eⱼ − Eᵢ R̃` picks `Rⱼ − Rᵢ R̃` and `b = eⱼ − eᵢ − Eᵢ t̃` picks `tⱼ − tᵢ − Rᵢ t̃`
 //! (`Eₖ` the rotation columns of pose k, `eₖ` its translation column).
+//!
+//! Landmarks seen as relative positions (`EDGE_SE2_XY`, iSAM's `LANDMARK`) are columns of
+//! their own after the poses', like translations: a sighting `p̃` of landmark ℓ from pose i
+//! adds `τ b bᵀ` with `b = e_ℓ − eᵢ − Eᵢ p̃`, the term `τ ‖ℓ − tᵢ − Rᵢ p̃‖²`. F stays a
+//! quadratic form with the same constraints (only rotations are constrained), so the
+//! certificate and the staircase apply unchanged.
 
 use nalgebra::DMatrix;
 
@@ -104,11 +110,30 @@ pub struct Measurement {
     pub tau: f64,
 }
 
-/// `M` for `n` poses in dimension `d` (pose `k` owns columns `k(d+1) .. k(d+1)+d` for `Rₖ`
-/// and `k(d+1)+d` for `tₖ`).
-pub fn data_matrix(n: usize, d: usize, measurements: &[Measurement]) -> SymmetricSparse {
+/// A landmark sighting in the certificate's terms: landmark `point` (by index) seen from pose
+/// `pose` at `position` in the pose's frame, with isotropic weight τ.
+#[derive(Clone, Debug)]
+pub struct PointMeasurement {
+    pub pose: usize,
+    pub point: usize,
+    pub position: Vec<f64>,
+    pub tau: f64,
+}
+
+/// `M` for `n` poses in dimension `d` and `points` landmarks (pose `k` owns columns
+/// `k(d+1) .. k(d+1)+d` for `Rₖ` and `k(d+1)+d` for `tₖ`; landmark `j` owns column
+/// `n(d+1) + j`).
+pub fn data_matrix(
+    n: usize,
+    d: usize,
+    measurements: &[Measurement],
+    points: usize,
+    sightings: &[PointMeasurement],
+) -> SymmetricSparse {
     let w = d + 1;
-    let mut entries = Vec::with_capacity(measurements.len() * (4 * d + (d + 2) * (d + 2)));
+    let mut entries = Vec::with_capacity(
+        measurements.len() * (4 * d + (d + 2) * (d + 2)) + sightings.len() * (d + 2) * (d + 2),
+    );
     for m in measurements {
         let (ri, rj) = (m.i * w, m.j * w);
         // κ A Aᵀ: κ I on both rotation blocks, −κ R̃ at (i, j) and −κ R̃ᵀ at (j, i).
@@ -124,11 +149,22 @@ pub fn data_matrix(n: usize, d: usize, measurements: &[Measurement]) -> Symmetri
         // τ b bᵀ with b = eⱼ − eᵢ − Eᵢ t̃.
         let mut b: Vec<(usize, f64)> = vec![(rj + d, 1.0), (ri + d, -1.0)];
         b.extend((0..d).map(|a| (ri + a, -m.translation[a])));
-        for &(p, u) in &b {
-            for &(q, v) in &b {
-                entries.push((p, q, m.tau * u * v));
-            }
+        push_outer(&mut entries, &b, m.tau);
+    }
+    for s in sightings {
+        // τ b bᵀ with b = e_ℓ − eᵢ − Eᵢ p̃.
+        let mut b: Vec<(usize, f64)> = vec![(n * w + s.point, 1.0), (s.pose * w + d, -1.0)];
+        b.extend((0..d).map(|a| (s.pose * w + a, -s.position[a])));
+        push_outer(&mut entries, &b, s.tau);
+    }
+    SymmetricSparse::from_triplets(n * w + points, entries)
+}
+
+/// The entries of `τ b bᵀ` for a sparse `b`.
+fn push_outer(entries: &mut Vec<(usize, usize, f64)>, b: &[(usize, f64)], tau: f64) {
+    for &(p, u) in b {
+        for &(q, v) in b {
+            entries.push((p, q, tau * u * v));
         }
     }
-    SymmetricSparse::from_triplets(n * w, entries)
 }

@@ -2,8 +2,6 @@
 //! reorthogonalisation, run on `σI − S` (σ ≥ λ_max by Gershgorin) so that the wanted
 //! eigenvalue is the largest, and orthogonal to known null vectors.
 
-use nalgebra::{DMatrix, SymmetricEigen};
-
 use super::data_matrix::SymmetricSparse;
 
 /// What Lanczos found.
@@ -15,7 +13,8 @@ pub struct Eigenpair {
     pub iterations: usize,
     /// `‖S v − λ v‖`.
     pub residual: f64,
-    /// The residual is below `tolerance · σ` (or the Krylov space became invariant).
+    /// The residual is below `tolerance · σ`, or below `relative_tolerance · |λ|` for a
+    /// negative λ (or the Krylov space became invariant).
     pub converged: bool,
 }
 
@@ -35,12 +34,15 @@ fn orthogonalise(v: &mut [f64], against: &[Vec<f64>]) {
 
 /// The smallest eigenpair of `s` in the complement of `deflate` (orthonormal vectors), from
 /// at most `max_iterations` Lanczos steps; stops when the Ritz residual is below
-/// `tolerance · σ`.
+/// `tolerance · σ`, or, for a negative Ritz value θ, below `relative_tolerance · |θ|` (the
+/// Rayleigh quotient is then accurate to about its square, and a negative one is a descent
+/// direction whatever λ_min is, since θ ≥ λ_min).
 pub fn smallest_eigenpair(
     s: &SymmetricSparse,
     deflate: &[Vec<f64>],
     max_iterations: usize,
     tolerance: f64,
+    relative_tolerance: f64,
 ) -> Eigenpair {
     let n = s.dim();
     let sigma = s.gershgorin_bound().max(1e-300);
@@ -69,38 +71,20 @@ pub fn smallest_eigenpair(
         alpha.push(a);
         // The deflated directions last: they are B's largest (S's null space), so any
         // component left along them would grow by σ every step.
-        for _ in 0..2 {
-            orthogonalise(&mut w, &basis);
-            orthogonalise(&mut w, deflate);
-        }
+        orthogonalise(&mut w, &basis);
+        orthogonalise(&mut w, deflate);
         let b = dot(&w, &w).sqrt();
+        // The Ritz pair of the tridiagonal T costs O(k) (bisection and inverse iteration),
+        // so convergence is checked at every step.
+        best = top_eigenpair_tridiagonal(&alpha, &beta);
         let m = alpha.len();
-        let check = k + 1 == limit || b < 1e-14 * sigma || (k + 1) % 10 == 0;
-        if check {
-            let mut t = DMatrix::zeros(m, m);
-            for i in 0..m {
-                t[(i, i)] = alpha[i];
-                if i + 1 < m {
-                    t[(i, i + 1)] = beta[i];
-                    t[(i + 1, i)] = beta[i];
-                }
-            }
-            let eig = SymmetricEigen::new(t);
-            let (top, _) =
-                eig.eigenvalues
-                    .iter()
-                    .enumerate()
-                    .fold(
-                        (0, f64::NEG_INFINITY),
-                        |acc, (i, &v)| if v > acc.1 { (i, v) } else { acc },
-                    );
-            let y: Vec<f64> = eig.eigenvectors.column(top).iter().copied().collect();
-            best = (eig.eigenvalues[top], y);
-            let ritz_residual = (b * best.1[m - 1]).abs();
-            converged = ritz_residual < tolerance * sigma || b < 1e-14 * sigma;
-            if converged || k + 1 == limit {
-                break;
-            }
+        let ritz_residual = (b * best.1[m - 1]).abs();
+        let value = sigma - best.0;
+        converged = ritz_residual < tolerance * sigma
+            || (value < 0.0 && ritz_residual < relative_tolerance * value.abs())
+            || b < 1e-14 * sigma;
+        if converged || k + 1 == limit {
+            break;
         }
         beta.push(b);
         basis.push(w.iter().map(|x| x / b).collect());
@@ -130,6 +114,77 @@ pub fn smallest_eigenpair(
     }
 }
 
+/// The number of eigenvalues of the symmetric tridiagonal `T` (diagonal `a`, off-diagonal
+/// `b`) below `x`: the negative pivots of `T − xI = LDLᵀ` (Sturm).
+fn eigenvalues_below(a: &[f64], b: &[f64], x: f64) -> usize {
+    let mut count = 0;
+    let mut d = 1.0;
+    for i in 0..a.len() {
+        let off = if i == 0 { 0.0 } else { b[i - 1] * b[i - 1] };
+        d = a[i] - x - if i == 0 { 0.0 } else { off / d };
+        if d == 0.0 {
+            d = -f64::EPSILON * (a[i].abs() + x.abs()).max(f64::MIN_POSITIVE);
+        }
+        if d < 0.0 {
+            count += 1;
+        }
+    }
+    count
+}
+
+/// The largest eigenvalue of the symmetric tridiagonal `T` (by bisection on the Sturm
+/// count) and its unit eigenvector (by inverse iteration).
+fn top_eigenpair_tridiagonal(a: &[f64], b: &[f64]) -> (f64, Vec<f64>) {
+    let m = a.len();
+    let radius = |i: usize| {
+        (if i > 0 { b[i - 1].abs() } else { 0.0 }) + (if i + 1 < m { b[i].abs() } else { 0.0 })
+    };
+    let mut lo = (0..m)
+        .map(|i| a[i] - radius(i))
+        .fold(f64::INFINITY, f64::min);
+    let mut hi = (0..m)
+        .map(|i| a[i] + radius(i))
+        .fold(f64::NEG_INFINITY, f64::max);
+    // Invariant: fewer than m eigenvalues below lo, all m below hi.
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if mid <= lo || mid >= hi {
+            break;
+        }
+        if eigenvalues_below(a, b, mid) == m {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    let theta = 0.5 * (lo + hi);
+    // Inverse iteration on T − θ′I, θ′ just above θ, by the Thomas algorithm.
+    let shift = theta + 1e-10 * (hi.abs() + 1.0);
+    let mut y = vec![1.0; m];
+    for _ in 0..3 {
+        let mut diag: Vec<f64> = a.iter().map(|&v| v - shift).collect();
+        let mut rhs = y.clone();
+        for i in 1..m {
+            let pivot = if diag[i - 1] == 0.0 {
+                f64::EPSILON
+            } else {
+                diag[i - 1]
+            };
+            let factor = b[i - 1] / pivot;
+            diag[i] -= factor * b[i - 1];
+            rhs[i] -= factor * rhs[i - 1];
+        }
+        let pivot = |v: f64| if v == 0.0 { f64::EPSILON } else { v };
+        y[m - 1] = rhs[m - 1] / pivot(diag[m - 1]);
+        for i in (0..m - 1).rev() {
+            y[i] = (rhs[i] - b[i] * y[i + 1]) / pivot(diag[i]);
+        }
+        let norm = dot(&y, &y).sqrt();
+        y.iter_mut().for_each(|v| *v /= norm);
+    }
+    (theta, y)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,7 +200,7 @@ mod tests {
     fn finds_the_smallest_eigenvalue_of_a_diagonal_matrix() {
         let mut values: Vec<f64> = (1..=200).map(|k| k as f64).collect();
         values[37] = -5.0;
-        let pair = smallest_eigenpair(&diagonal(&values), &[], 400, 1e-12);
+        let pair = smallest_eigenpair(&diagonal(&values), &[], 400, 1e-12, 0.0);
         assert!((pair.value + 5.0).abs() < 1e-8, "{pair:?}");
         assert!(pair.residual < 1e-6, "{}", pair.residual);
         assert!((pair.vector[37].abs() - 1.0).abs() < 1e-8);
@@ -156,7 +211,35 @@ mod tests {
         let values: Vec<f64> = (0..50).map(|k| k as f64).collect();
         let mut e0 = vec![0.0; 50];
         e0[0] = 1.0;
-        let pair = smallest_eigenpair(&diagonal(&values), &[e0], 200, 1e-12);
+        let pair = smallest_eigenpair(&diagonal(&values), &[e0], 200, 1e-12, 0.0);
         assert!((pair.value - 1.0).abs() < 1e-8, "{pair:?}");
+    }
+
+    #[test]
+    fn the_tridiagonal_top_eigenpair_matches_a_dense_solver() {
+        let a: Vec<f64> = (0..40).map(|k| ((k * 37) % 11) as f64 - 3.0).collect();
+        let b: Vec<f64> = (0..39).map(|k| 0.5 + ((k * 13) % 7) as f64 / 7.0).collect();
+        let t = nalgebra::DMatrix::from_fn(40, 40, |i, j| match i.abs_diff(j) {
+            0 => a[i],
+            1 => b[i.min(j)],
+            _ => 0.0,
+        });
+        let eig = nalgebra::SymmetricEigen::new(t.clone());
+        let top = eig
+            .eigenvalues
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let (theta, y) = top_eigenpair_tridiagonal(&a, &b);
+        assert!(
+            (theta - top).abs() < 1e-10 * top.abs(),
+            "{theta} against {top}"
+        );
+        let y = nalgebra::DVector::from_vec(y);
+        assert!(
+            (&t * &y - &y * theta).norm() < 1e-8,
+            "{}",
+            (&t * &y - &y * theta).norm()
+        );
     }
 }

@@ -19,7 +19,7 @@
 //! `vᵀ S v > −η ‖v_R‖²` for all v, and then, for every feasible `X′` (`‖R′ᵢ‖² = d`),
 //! `F(X′) = tr(X′ S X′ᵀ) + Σ tr Λᵢ ≥ Σ tr Λᵢ − η n d`: a lower bound on F* that does not
 //! depend on the translations' scale. After the verdict at the requested η the test is
-//! repeated at η/10⁶, η/10⁵, … so that the bound is as tight as the factorisation allows.
+//! repeated at smaller η, down to η/10⁹, so that the bound is as tight as the factorisation allows.
 //! `S` always has the null vectors `Xᵀ`'s columns and the translation direction; Lanczos
 //! ([`smallest_eigenpair`]) works orthogonally to them when the minimum eigenpair is asked
 //! for or the test fails.
@@ -35,18 +35,18 @@ use faer::Side;
 use faer::sparse::SparseColMat;
 use faer::sparse::Triplet;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use serde::Serialize;
 use thiserror::Error;
 
-pub use data_matrix::{Measurement, SymmetricSparse, data_matrix};
+pub use data_matrix::{Measurement, PointMeasurement, SymmetricSparse, data_matrix};
 pub use lanczos::{Eigenpair, smallest_eigenpair};
 pub use riemannian::{TrustRegionOptions, TrustRegionSummary};
 pub use staircase::{Staircase, StaircaseLevel, StaircaseOptions, staircase};
 
 use crate::geometry::{SE2, SE3};
 use crate::graph::{Key, Values, Variable};
-use crate::init::RelativePose;
+use crate::init::{PointSighting, RelativePose};
 
 /// Settings of the certificate.
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -61,6 +61,8 @@ pub struct CertifyOptions {
     pub lanczos_iterations: usize,
     /// Lanczos stops when the Ritz residual is below this times the spectral bound.
     pub lanczos_tolerance: f64,
+    /// … or, for a negative eigenvalue λ, when it is below this times |λ|.
+    pub lanczos_relative_tolerance: f64,
 }
 
 impl Default for CertifyOptions {
@@ -70,6 +72,7 @@ impl Default for CertifyOptions {
             lambda_min: false,
             lanczos_iterations: 1000,
             lanczos_tolerance: 1e-10,
+            lanczos_relative_tolerance: 1e-4,
         }
     }
 }
@@ -93,7 +96,7 @@ pub struct Certificate {
     /// `F(X) − Σ tr Λᵢ`, signed: at an exact critical point it is zero; a negative value is
     /// the size of the stationarity error.
     pub duality_gap: f64,
-    /// The smallest η (of η/10⁶, …, η/10, η) at which `S′ + η D` factored, when certified.
+    /// The smallest η (of η/10⁹, …, η/10, η) at which `S′ + η D` factored, when certified.
     pub certified_eta: Option<f64>,
     /// `Σ tr Λᵢ − η n d` with that η, when certified: a lower bound on F*.
     pub lower_bound: Option<f64>,
@@ -124,12 +127,14 @@ pub enum CertifyError {
     #[error("the graph has no relative-pose measurements: the certificate needs a pose graph")]
     NoMeasurements,
     #[error(
-        "variable {0} is not a pose: the certificate covers pose graphs (SE-Sync's F); landmarks are not supported yet"
+        "variable {0} is not a pose: the certificate covers pose graphs (SE-Sync's F) with landmarks seen as relative positions"
     )]
     NotAPose(u64),
+    #[error("variable {0} is seen as a landmark but its value is not a 2D point")]
+    NotAPoint(u64),
     #[error("variable {0} has no value")]
     Missing(u64),
-    #[error("the graph mixes 2D and 3D poses")]
+    #[error("the graph mixes 2D and 3D poses (or sees 2D landmarks from 3D poses)")]
     MixedDimensions,
     #[error(
         "the data matrix M + μI could not be factored: a measurement has a non-finite rotation, translation or weight"
@@ -155,11 +160,14 @@ fn rotation_translation(v: &Variable) -> Option<(DMatrix<f64>, Vec<f64>)> {
     }
 }
 
-/// A pose graph in the certificate's layout (poses in key order): the number of poses, the
-/// dimension, the data matrix and the stacked estimate `X` (d × n(d+1)).
+/// A pose graph in the certificate's layout (poses in key order, then landmarks in key
+/// order): the number of poses, the dimension, the data matrix and the stacked estimate
+/// `X` (d × (n(d+1) + landmarks)).
 struct Layout {
     /// The pose keys in column order.
     keys: Vec<Key>,
+    /// The landmark keys in column order (after the poses').
+    point_keys: Vec<Key>,
     poses: usize,
     dimension: usize,
     data: SymmetricSparse,
@@ -169,14 +177,28 @@ struct Layout {
 }
 
 impl Layout {
-    /// The layout of the `relative` measurements at `values`.
-    fn new(relative: &[RelativePose], values: &Values) -> Result<Self, CertifyError> {
+    /// The layout of the `relative` measurements and the landmark `sightings` at `values`.
+    fn new(
+        relative: &[RelativePose],
+        sightings: &[PointSighting],
+        values: &Values,
+    ) -> Result<Self, CertifyError> {
         if relative.is_empty() {
             return Err(CertifyError::NoMeasurements);
         }
-        let mut keys: Vec<Key> = relative.iter().flat_map(|r| [r.from, r.to]).collect();
-        keys.sort_unstable();
-        keys.dedup();
+        let sorted = |mut keys: Vec<Key>| {
+            keys.sort_unstable();
+            keys.dedup();
+            keys
+        };
+        let keys = sorted(
+            relative
+                .iter()
+                .flat_map(|r| [r.from, r.to])
+                .chain(sightings.iter().map(|s| s.pose))
+                .collect(),
+        );
+        let point_keys = sorted(sightings.iter().map(|s| s.point).collect());
         let index = |k: Key| keys.binary_search(&k).expect("collected above");
         let mut poses = Vec::with_capacity(keys.len());
         for &k in &keys {
@@ -184,8 +206,15 @@ impl Layout {
             poses.push(rotation_translation(v).ok_or(CertifyError::NotAPose(k.0))?);
         }
         let d = poses[0].0.nrows();
-        if poses.iter().any(|(r, _)| r.nrows() != d) {
+        if poses.iter().any(|(r, _)| r.nrows() != d) || (d != 2 && !sightings.is_empty()) {
             return Err(CertifyError::MixedDimensions);
+        }
+        let mut points = Vec::with_capacity(point_keys.len());
+        for &k in &point_keys {
+            match values.get(k).ok_or(CertifyError::Missing(k.0))? {
+                Variable::Point2(p) => points.push(*p),
+                _ => return Err(CertifyError::NotAPoint(k.0)),
+            }
         }
         let measurements: Vec<Measurement> = relative
             .iter()
@@ -205,22 +234,37 @@ impl Layout {
                 })
             })
             .collect::<Result<_, _>>()?;
+        let point_measurements: Vec<PointMeasurement> = sightings
+            .iter()
+            .map(|s| PointMeasurement {
+                pose: index(s.pose),
+                point: point_keys.binary_search(&s.point).expect("collected above"),
+                position: vec![s.position.x, s.position.y],
+                tau: s.weight,
+            })
+            .collect();
         let n = keys.len();
         let w = d + 1;
-        let mut x = DMatrix::zeros(d, n * w);
+        let mut x = DMatrix::zeros(d, n * w + points.len());
         for (k, (r, t)) in poses.iter().enumerate() {
             x.view_mut((0, k * w), (d, d)).copy_from(r);
             for a in 0..d {
                 x[(a, k * w + d)] = t[a];
             }
         }
+        for (j, p) in points.iter().enumerate() {
+            x[(0, n * w + j)] = p.x;
+            x[(1, n * w + j)] = p.y;
+        }
         let scale = measurements
             .iter()
             .map(|m| m.kappa.max(m.tau))
+            .chain(point_measurements.iter().map(|p| p.tau))
             .fold(0.0, f64::max);
         Ok(Layout {
+            data: data_matrix(n, d, &measurements, points.len(), &point_measurements),
             keys,
-            data: data_matrix(n, d, &measurements),
+            point_keys,
             poses: n,
             dimension: d,
             x,
@@ -248,6 +292,11 @@ impl Layout {
             };
             values.insert(key, pose);
         }
+        let first_point = self.poses * w;
+        for (j, &key) in self.point_keys.iter().enumerate() {
+            let c = x.column(first_point + j);
+            values.insert(key, Variable::Point2(Vector2::new(c[0], c[1])));
+        }
         values
     }
 
@@ -257,14 +306,16 @@ impl Layout {
     }
 }
 
-/// Certifies `values` as a global minimiser of SE-Sync's F over the `relative` measurements.
+/// Certifies `values` as a global minimiser of SE-Sync's F over the `relative` measurements
+/// and the landmark `sightings` (empty for a pose graph).
 pub fn certify(
     relative: &[RelativePose],
+    sightings: &[PointSighting],
     values: &Values,
     options: &CertifyOptions,
 ) -> Result<Certificate, CertifyError> {
     let start = Instant::now();
-    let layout = Layout::new(relative, values)?;
+    let layout = Layout::new(relative, sightings, values)?;
     let mut certificate = certify_stacked(&layout, &layout.x, options);
     // The layout's construction counts as verification time.
     certificate.verification_s = start.elapsed().as_secs_f64() - certificate.eigen_s;
@@ -294,24 +345,34 @@ fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) 
             }
         }
     }
-    let s = SymmetricSparse::from_triplets(n * w, entries);
+    let s = SymmetricSparse::from_triplets(m.dim(), entries);
     let xs = s.left_mul(x);
     let stationarity = xs.norm() / xm.norm().max(f64::MIN_POSITIVE);
     let eta_abs = layout.eta_abs(options);
     let passes = |eta: f64| {
-        let shift: Vec<f64> = (0..n * w)
-            .map(|c| if c % w < d { eta } else { 0.0 })
+        let shift: Vec<f64> = (0..m.dim())
+            .map(|c| if c < n * w && c % w < d { eta } else { 0.0 })
             .collect();
         shifted_cholesky(&s, &shift, Some(d)).is_some()
     };
     let certified = passes(eta_abs);
-    // The tightest η from η/10⁶ up: usually the first try passes.
+    // The tightest η/10ᵏ, k ≤ 9, that still factors: η/10⁹ first (it usually does), else
+    // a bisection on k (passing is monotone in η).
     let certified_eta = certified.then(|| {
-        (1..=6)
-            .rev()
-            .map(|k| eta_abs / 10f64.powi(k))
-            .find(|&eta| passes(eta))
-            .unwrap_or(eta_abs)
+        let tightest = 9;
+        if passes(eta_abs / 10f64.powi(tightest)) {
+            return eta_abs / 10f64.powi(tightest);
+        }
+        let (mut pass, mut fail) = (0, tightest);
+        while fail - pass > 1 {
+            let mid = (pass + fail) / 2;
+            if passes(eta_abs / 10f64.powi(mid)) {
+                pass = mid;
+            } else {
+                fail = mid;
+            }
+        }
+        eta_abs / 10f64.powi(pass)
     });
     let lower_bound = certified_eta.map(|eta| dual_value - eta * (n * d) as f64);
     let verification_s = start.elapsed().as_secs_f64();
@@ -343,6 +404,7 @@ fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) 
             &null_space(x, n, d),
             options.lanczos_iterations,
             options.lanczos_tolerance,
+            options.lanczos_relative_tolerance,
         );
         certificate.lambda_min = Some(pair.value);
         certificate.lambda_min_residual = Some(pair.residual);
@@ -382,14 +444,15 @@ pub(crate) fn shifted_cholesky(
 }
 
 /// An orthonormal basis of `S`'s known null space: the rows of `X` and the common
-/// translation `Σₖ eₖ` (orthonormalised by Gram-Schmidt).
+/// translation (ones on every translation and landmark column), by Gram-Schmidt.
 fn null_space(x: &DMatrix<f64>, n: usize, d: usize) -> Vec<Vec<f64>> {
     let w = d + 1;
-    let mut vectors: Vec<Vec<f64>> = (0..d).map(|a| x.row(a).iter().copied().collect()).collect();
-    let mut ones = vec![0.0; n * w];
-    for k in 0..n {
-        ones[k * w + d] = 1.0;
-    }
+    let mut vectors: Vec<Vec<f64>> = (0..x.nrows())
+        .map(|a| x.row(a).iter().copied().collect())
+        .collect();
+    let ones: Vec<f64> = (0..x.ncols())
+        .map(|c| if c >= n * w || c % w == d { 1.0 } else { 0.0 })
+        .collect();
     vectors.push(ones);
     let mut basis: Vec<Vec<f64>> = Vec::new();
     for mut v in vectors {

@@ -72,9 +72,50 @@ fn inner(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
     a.iter().zip(b.iter()).map(|(x, y)| x * y).sum()
 }
 
-/// `Sym(A) = (A + Aᵀ)/2`.
-fn sym(a: &DMatrix<f64>) -> DMatrix<f64> {
-    (a + a.transpose()) * 0.5
+/// `Sym(Yᵢᵀ Zᵢ)` for every rotation block `i` (row-major `d × d`, block after block), with
+/// `Yᵢ` and `Zᵢ` the columns `i(d+1) .. i(d+1)+d` of `y` and `z`.
+fn block_sym_products(y: &DMatrix<f64>, z: &DMatrix<f64>, n: usize, d: usize) -> Vec<f64> {
+    let (r, w) = (y.nrows(), d + 1);
+    let (ys, zs) = (y.as_slice(), z.as_slice());
+    fn column(m: &[f64], r: usize, c: usize) -> &[f64] {
+        &m[c * r..(c + 1) * r]
+    }
+    let mut out = vec![0.0; n * d * d];
+    for k in 0..n {
+        let s = &mut out[k * d * d..(k + 1) * d * d];
+        for a in 0..d {
+            for b in 0..d {
+                let (ya, zb) = (column(ys, r, k * w + a), column(zs, r, k * w + b));
+                s[a * d + b] = ya.iter().zip(zb).map(|(p, q)| p * q).sum();
+            }
+        }
+        for a in 0..d {
+            for b in a + 1..d {
+                let m = 0.5 * (s[a * d + b] + s[b * d + a]);
+                s[a * d + b] = m;
+                s[b * d + a] = m;
+            }
+        }
+    }
+    out
+}
+
+/// `Zᵢ −= Uᵢ Cᵢ` for every rotation block, `Cᵢ` from [`block_sym_products`]'s layout.
+fn subtract_block_products(z: &mut DMatrix<f64>, u: &DMatrix<f64>, c: &[f64], n: usize, d: usize) {
+    let (r, w) = (z.nrows(), d + 1);
+    let (zs, us) = (z.as_mut_slice(), u.as_slice());
+    for k in 0..n {
+        let ck = &c[k * d * d..(k + 1) * d * d];
+        for b in 0..d {
+            for a in 0..d {
+                let coef = ck[a * d + b];
+                let (src, dst) = ((k * w + a) * r, (k * w + b) * r);
+                for i in 0..r {
+                    zs[dst + i] -= coef * us[src + i];
+                }
+            }
+        }
+    }
 }
 
 /// The polar factor `A (AᵀA)^{-1/2}` of a full-column-rank `A`: the nearest matrix with
@@ -115,27 +156,15 @@ impl<'a> RankProblem<'a> {
 
     /// Projects `z` onto the tangent space at `x` in place.
     fn project(&self, x: &DMatrix<f64>, z: &mut DMatrix<f64>) {
-        let (r, d, w) = (x.nrows(), self.d, self.width());
-        for k in 0..self.n {
-            let y = x.view((0, k * w), (r, d)).into_owned();
-            let s = sym(&(y.transpose() * z.view((0, k * w), (r, d))));
-            let correction = &y * s;
-            let mut block = z.view_mut((0, k * w), (r, d));
-            block -= correction;
-        }
+        let c = block_sym_products(x, z, self.n, self.d);
+        subtract_block_products(z, x, &c, self.n, self.d);
     }
 
-    /// `Hess f[ẋ]` at `x` with Euclidean gradient `g`.
-    fn hessian(&self, x: &DMatrix<f64>, g: &DMatrix<f64>, xdot: &DMatrix<f64>) -> DMatrix<f64> {
-        let (r, d, w) = (x.nrows(), self.d, self.width());
+    /// `Hess f[ẋ]` at `x`, with `lambda` = [`block_sym_products`] of `x` and the Euclidean
+    /// gradient.
+    fn hessian(&self, x: &DMatrix<f64>, lambda: &[f64], xdot: &DMatrix<f64>) -> DMatrix<f64> {
         let mut h = self.m.left_mul(xdot) * 2.0;
-        for k in 0..self.n {
-            let y = x.view((0, k * w), (r, d));
-            let s = sym(&(y.transpose() * g.view((0, k * w), (r, d))));
-            let correction = xdot.view((0, k * w), (r, d)) * s;
-            let mut block = h.view_mut((0, k * w), (r, d));
-            block -= correction;
-        }
+        subtract_block_products(&mut h, xdot, lambda, self.n, self.d);
         self.project(x, &mut h);
         h
     }
@@ -170,6 +199,7 @@ impl<'a> RankProblem<'a> {
         let (mut f, mut g) = self.cost_and_gradient(&x);
         let mut grad = g.clone();
         self.project(&x, &mut grad);
+        let mut lambda = block_sym_products(&x, &g, self.n, self.d);
         // The first radius: the preconditioned gradient's length (a Newton-sized step).
         let pg = self.precondition(&x, &grad);
         let mut radius = inner(&pg, &grad).max(0.0).sqrt().max(1e-12);
@@ -190,9 +220,9 @@ impl<'a> RankProblem<'a> {
             }
             summary.iterations += 1;
             let (eta, inner_steps, on_boundary) =
-                self.truncated_cg(&x, &g, &grad, radius, options.max_inner_iterations);
+                self.truncated_cg(&x, &lambda, &grad, radius, options.max_inner_iterations);
             summary.inner_iterations += inner_steps;
-            let h_eta = self.hessian(&x, &g, &eta);
+            let h_eta = self.hessian(&x, &lambda, &eta);
             let model_decrease = -inner(&grad, &eta) - 0.5 * inner(&eta, &h_eta);
             let candidate = self.retract(&x, &eta);
             let f_new = self.cost(&candidate);
@@ -214,6 +244,7 @@ impl<'a> RankProblem<'a> {
                 (f, g) = self.cost_and_gradient(&x);
                 grad = g.clone();
                 self.project(&x, &mut grad);
+                lambda = block_sym_products(&x, &g, self.n, self.d);
             }
             // Nothing left to gain in double precision.
             if small_decreases >= 5 || radius < 1e-14 * max_radius {
@@ -232,7 +263,7 @@ impl<'a> RankProblem<'a> {
     fn truncated_cg(
         &self,
         x: &DMatrix<f64>,
-        g: &DMatrix<f64>,
+        lambda: &[f64],
         grad: &DMatrix<f64>,
         radius: f64,
         max_inner: usize,
@@ -248,7 +279,7 @@ impl<'a> RankProblem<'a> {
         // Superlinear stopping rule: ‖r‖ ≤ ‖r₀‖ min(‖r₀‖, κ), κ = 0.1.
         let target = r0_norm * r0_norm.min(0.1);
         for j in 0..max_inner {
-            let h_delta = self.hessian(x, g, &delta);
+            let h_delta = self.hessian(x, lambda, &delta);
             let d_hd = inner(&delta, &h_delta);
             let alpha = z_r / d_hd;
             let e_pe_new = e_pe + 2.0 * alpha * e_pd + alpha * alpha * d_pd;

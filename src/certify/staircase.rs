@@ -22,7 +22,7 @@ use serde::Serialize;
 use super::riemannian::{RankProblem, TrustRegionOptions, TrustRegionSummary};
 use super::{Certificate, CertifyError, CertifyOptions, Layout, certify_stacked};
 use crate::graph::Values;
-use crate::init::RelativePose;
+use crate::init::{PointSighting, RelativePose};
 
 /// Settings of the staircase.
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -59,7 +59,8 @@ pub struct StaircaseLevel {
 /// What the staircase reached.
 #[derive(Clone, Debug, Serialize)]
 pub struct Staircase {
-    /// The rounded, polished rank-d estimate (every pose of the measurements replaced).
+    /// The rounded, polished rank-d estimate (every pose and landmark of the measurements
+    /// replaced).
     #[serde(skip)]
     pub values: Values,
     /// Its certificate.
@@ -75,15 +76,17 @@ pub struct Staircase {
     pub time_s: f64,
 }
 
-/// Runs the staircase from `values` (the poses of `relative`): optimises F at rank d from
-/// them, certifies, and escapes to higher ranks until certified.
+/// Runs the staircase from `values` (the poses of `relative` and the landmarks of
+/// `sightings`): optimises F at rank d from them, certifies, and escapes to higher ranks
+/// until certified.
 pub fn staircase(
     relative: &[RelativePose],
+    sightings: &[PointSighting],
     values: &Values,
     options: &StaircaseOptions,
 ) -> Result<Staircase, CertifyError> {
     let start = Instant::now();
-    let layout = Layout::new(relative, values)?;
+    let layout = Layout::new(relative, sightings, values)?;
     let (n, d) = (layout.poses, layout.dimension);
     let problem = RankProblem::new(&layout.data, n, d).ok_or(CertifyError::NonFiniteData)?;
     let mut x = layout.x.clone();

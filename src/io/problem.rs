@@ -180,7 +180,13 @@ pub fn add_edge_factor(
             }
         }
         Measurement::SE2XY { point, .. } => {
-            let info = e.measurement.information2().expect("SE2XY measurement");
+            let mut info = e.measurement.information2().expect("SE2XY measurement");
+            // SE-Sync's F weighs positions isotropically (τ = 2 / tr Ω⁻¹, as for poses), which
+            // keeps a landmark's term `τ ‖ℓ − t − R p̃‖²` quadratic in the poses.
+            if convention == ResidualConvention::Chordal {
+                let tau = info.try_inverse().map_or(0.0, |c| 2.0 / c.trace());
+                info = nalgebra::Matrix2::identity() * tau;
+            }
             graph.add(PointInPoseSE2::new(
                 i,
                 j,

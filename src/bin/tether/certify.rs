@@ -11,8 +11,7 @@ use tether::certify::{
 };
 use tether::factors::ResidualConvention;
 use tether::graph::Values;
-use tether::init::RelativePose;
-use tether::init::chordal_initialisation;
+use tether::init::{PointSighting, RelativePose, chordal_initialisation_with_points};
 use tether::io::{self, Format, InformationPolicy};
 use tether::solve::{Algorithm, Options};
 
@@ -122,11 +121,12 @@ pub fn print(c: &Certificate) {
 /// with `tether optimize --certify`.
 pub fn certify_or_escape(
     relative: &[RelativePose],
+    sightings: &[PointSighting],
     values: &mut Values,
     options: &CertifyOptions,
     escape: bool,
 ) -> Result<(Certificate, Option<Staircase>), String> {
-    let first = certify(relative, values, options).map_err(|e| e.to_string())?;
+    let first = certify(relative, sightings, values, options).map_err(|e| e.to_string())?;
     print(&first);
     if first.certified || !escape {
         if !first.certified {
@@ -138,6 +138,7 @@ pub fn certify_or_escape(
     }
     let result = staircase(
         relative,
+        sightings,
         values,
         &StaircaseOptions {
             certify: *options,
@@ -197,11 +198,13 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     if let Some(edge) = dataset.edges.iter().find(|e| {
         !matches!(
             e.measurement,
-            io::Measurement::SE2 { .. } | io::Measurement::SE3 { .. }
+            io::Measurement::SE2 { .. }
+                | io::Measurement::SE3 { .. }
+                | io::Measurement::SE2XY { .. }
         )
     }) {
         return Err(format!(
-            "{}:{}: the certificate covers pose graphs (relative SE(2)/SE(3) measurements); this edge is {}, which it does not support yet",
+            "{}:{}: the certificate covers pose graphs (relative SE(2)/SE(3) measurements) and 2D landmarks seen as relative positions (EDGE_SE2_XY, LANDMARK); this edge is {}, which it does not support yet",
             input.display(),
             edge.line,
             edge.measurement.kind_name()
@@ -210,9 +213,16 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     let t0 = Instant::now();
     if !args.estimate_only {
         if args.start == Start::Chordal {
-            problem.values =
-                chordal_initialisation(&problem.relative_poses, &problem.values, &problem.fixed)
-                    .map_err(|e| format!("{}: {e}", input.display()))?;
+            let solved = chordal_initialisation_with_points(
+                &problem.relative_poses,
+                &problem.point_sightings,
+                &problem.values,
+                &problem.fixed,
+            )
+            .map_err(|e| format!("{}: {e}", input.display()))?;
+            for (key, value) in solved.iter() {
+                problem.values.insert(key, *value);
+            }
         }
         let summary = problem
             .optimize(&tight_options())
@@ -237,6 +247,7 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     };
     let (certificate, escaped) = certify_or_escape(
         &problem.relative_poses,
+        &problem.point_sightings,
         &mut problem.values,
         &options,
         !args.estimate_only && !args.no_staircase,

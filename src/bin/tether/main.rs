@@ -534,6 +534,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         say!("{}", summary.to_string().trim_end());
         let (c, s) = certify::certify_or_escape(
             &problem.relative_poses,
+            &problem.point_sightings,
             &mut problem.values,
             &tether::certify::CertifyOptions::default(),
             residual == ResidualConvention::Chordal,
