@@ -6,6 +6,9 @@
 //! - **Escape.** At a critical point `X` of rank r with `S v = λ v`, `λ < 0`, the lifted point
 //!   `[X; 0]` is critical at rank r + 1 and `Ẋ = [0; vᵀ]` is tangent with second-order
 //!   decrease `f(R(αẊ)) ≈ f + α² λ`; the step α is halved from `√n` until f decreases.
+//!   When the factorisation test fails but Lanczos finds no negative eigenvalue (one tiny
+//!   against ‖S‖, or mostly along translations), the climb starts from a small seeded
+//!   random lift instead, and the trust region finds the descent.
 //! - **Rounding.** With `Y` the rotation columns of X, the top-d left singular vectors `U` of
 //!   `Y` give `Uᵀ X` (d rows); a reflection flips it if most blocks have `det < 0`; each
 //!   block is projected to SO(d).
@@ -53,6 +56,9 @@ pub struct StaircaseLevel {
     pub lambda_min: Option<f64>,
     /// The escape step α taken from this level (when not certified).
     pub escape_step: Option<f64>,
+    /// The escape was a pseudo-random lift: the factorisation test failed but Lanczos found
+    /// no negative eigenvalue to follow.
+    pub random_escape: bool,
     pub seconds: f64,
 }
 
@@ -104,6 +110,7 @@ pub fn staircase(
             certified: c.certified,
             lambda_min: c.lambda_min,
             escape_step: None,
+            random_escape: false,
             seconds: t0.elapsed().as_secs_f64(),
         });
         x = optimum;
@@ -118,23 +125,28 @@ pub fn staircase(
             ));
             break;
         }
-        let Some(direction) = c.direction.as_deref().filter(|_| c.lambda_min < Some(0.0)) else {
-            stopped = Some(format!(
-                "the certificate failed at rank {rank} but Lanczos found no negative eigenvalue (λ_min {:?}); tighten the trust region's tolerance",
-                c.lambda_min
-            ));
-            break;
-        };
-        match escape(&problem, &x, solve.f, direction) {
-            Some((lifted, alpha)) => {
-                levels.last_mut().expect("pushed above").escape_step = Some(alpha);
-                x = lifted;
-            }
+        // Lanczos may miss a negative direction the factorisation saw (tiny against ‖S‖, or
+        // mostly along translations): then climb from a small pseudo-random lift instead.
+        let negative = c.direction.as_deref().filter(|_| c.lambda_min < Some(0.0));
+        let level = levels.last_mut().expect("pushed above");
+        match negative {
+            Some(direction) => match escape(&problem, &x, solve.f, direction) {
+                Some((lifted, alpha)) => {
+                    level.escape_step = Some(alpha);
+                    x = lifted;
+                }
+                None => {
+                    stopped = Some(format!(
+                        "no escape step from rank {rank} decreased F along the negative eigenvector"
+                    ));
+                    break;
+                }
+            },
             None => {
-                stopped = Some(format!(
-                    "no escape step from rank {rank} decreased F along the negative eigenvector"
-                ));
-                break;
+                let (lifted, alpha) = random_lift(&problem, &x, rank as u64);
+                level.escape_step = Some(alpha);
+                level.random_escape = true;
+                x = lifted;
             }
         }
     }
@@ -148,6 +160,7 @@ pub fn staircase(
             certified: false,
             lambda_min: None,
             escape_step: None,
+            random_escape: false,
             seconds: t0.elapsed().as_secs_f64(),
         });
     }
@@ -175,17 +188,10 @@ fn escape(
     f: f64,
     direction: &[f64],
 ) -> Option<(DMatrix<f64>, f64)> {
-    let (r, cols) = (x.nrows(), x.ncols());
-    let mut lifted = DMatrix::zeros(r + 1, cols);
-    lifted.view_mut((0, 0), (r, cols)).copy_from(x);
-    let mut tangent = DMatrix::zeros(r + 1, cols);
-    for (c, &v) in direction.iter().enumerate() {
-        tangent[(r, c)] = v;
-    }
-    let n = cols as f64;
-    let mut alpha = n.sqrt();
+    let lifted = lift(x);
+    let mut alpha = (x.ncols() as f64).sqrt();
     while alpha > 1e-12 {
-        let candidate = problem.retract(&lifted, &(&tangent * alpha));
+        let candidate = problem.retract(&lifted, &lift_direction(x, direction, alpha));
         let (f_new, _) = problem.cost_and_gradient(&candidate);
         if f_new < f {
             return Some((candidate, alpha));
@@ -193,6 +199,41 @@ fn escape(
         alpha /= 2.0;
     }
     None
+}
+
+/// `R([X; 0] + α [0; uᵀ])` for a pseudo-random unit `u` (seeded by `seed`) and
+/// `α = 10⁻² √n`, with that α: a start at rank r + 1 off the embedded rank-r point, from
+/// which the trust region finds any descent the eigenvector search missed.
+fn random_lift(problem: &RankProblem, x: &DMatrix<f64>, seed: u64) -> (DMatrix<f64>, f64) {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let u: Vec<f64> = (0..x.ncols())
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let norm = u.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let direction: Vec<f64> = u.iter().map(|v| v / norm).collect();
+    let alpha = 1e-2 * (x.ncols() as f64).sqrt();
+    (
+        problem.retract(&lift(x), &lift_direction(x, &direction, alpha)),
+        alpha,
+    )
+}
+
+/// `[X; 0]`.
+fn lift(x: &DMatrix<f64>) -> DMatrix<f64> {
+    let (r, cols) = (x.nrows(), x.ncols());
+    let mut lifted = DMatrix::zeros(r + 1, cols);
+    lifted.view_mut((0, 0), (r, cols)).copy_from(x);
+    lifted
+}
+
+/// `α [0; vᵀ]` with the shape of `[X; 0]`.
+fn lift_direction(x: &DMatrix<f64>, v: &[f64], alpha: f64) -> DMatrix<f64> {
+    let mut tangent = DMatrix::zeros(x.nrows() + 1, x.ncols());
+    for (c, &value) in v.iter().enumerate() {
+        tangent[(x.nrows(), c)] = alpha * value;
+    }
+    tangent
 }
 
 /// Rounds a rank-r stacked point to rank d: project onto the top-d left singular vectors of

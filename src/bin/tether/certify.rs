@@ -106,9 +106,15 @@ pub fn print(c: &Certificate) {
             }),
             c.verification_s + c.eigen_s
         ),
-        (None, Some(lambda)) => say!(
+        (None, Some(lambda)) if lambda < -c.eta_abs => say!(
             "                   λ_min(S) = {lambda:.6e} < −η = {:.1e} (Lanczos: {} steps, residual {:.1e}): a saddle or local minimum; its eigenvector is a descent direction",
             -c.eta_abs,
+            c.lanczos_iterations,
+            c.lambda_min_residual.unwrap_or(f64::NAN)
+        ),
+        (None, Some(lambda)) => say!(
+            "                   S′ + ηD did not factor at η = {:.1e}, although Lanczos gives λ_min(S) ≈ {lambda:.3e} ({} steps, residual {:.1e}): S is at best nearly positive semidefinite, with a negative direction mostly along translations or below Lanczos' resolution",
+            c.eta_abs,
             c.lanczos_iterations,
             c.lambda_min_residual.unwrap_or(f64::NAN)
         ),
@@ -161,9 +167,11 @@ pub fn certify_or_escape(
                     format!("λ_min(S) = {l:.3e}")
                 })
             },
-            level
-                .escape_step
-                .map_or(String::new(), |a| format!(", escaped with step {a:.3}")),
+            level.escape_step.map_or(String::new(), |a| if level.random_escape {
+                format!(", climbed from a random lift of size {a:.3} (Lanczos found no negative direction to follow)")
+            } else {
+                format!(", escaped with step {a:.3}")
+            }),
             level.seconds
         );
     }
@@ -175,6 +183,11 @@ pub fn certify_or_escape(
             "staircase          lower bound F* ≥ {lower:.10e} from the certified relaxation; the rounded estimate is within {bound:.3e} of it ({:.3} s in all)",
             result.time_s
         );
+        if !result.certificate.certified {
+            say!(
+                "staircase          the rounded estimate is not certified: the relaxation is not tight on this graph (its certified optimum lies below every rank-d point tried), or the rounding missed; the bound above is what is proved"
+            );
+        }
     }
     *values = result.values.clone();
     let certificate = result.certificate.clone();
