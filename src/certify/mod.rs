@@ -27,6 +27,8 @@
 mod data_matrix;
 mod lanczos;
 mod riemannian;
+#[cfg(feature = "sdp")]
+mod sdp;
 mod staircase;
 
 use std::time::Instant;
@@ -42,6 +44,8 @@ use thiserror::Error;
 pub use data_matrix::{Measurement, PointMeasurement, SymmetricSparse, data_matrix};
 pub use lanczos::{Eigenpair, smallest_eigenpair};
 pub use riemannian::{TrustRegionOptions, TrustRegionSummary};
+#[cfg(feature = "sdp")]
+pub use sdp::{MAX_SDP_FILL, SdpBound, SdpError, sdp_dual_bound};
 pub use staircase::{Staircase, StaircaseLevel, StaircaseOptions, staircase};
 
 use crate::geometry::{SE2, SE3};
@@ -300,6 +304,16 @@ impl Layout {
         values
     }
 
+    /// Whether `S′ + η D` has a Cholesky factorisation: `S` without the first pose's
+    /// translation row and column, shifted by η on rotation coordinates.
+    fn factors_shifted(&self, s: &SymmetricSparse, eta: f64) -> bool {
+        let (n, d, w) = (self.poses, self.dimension, self.dimension + 1);
+        let shift: Vec<f64> = (0..s.dim())
+            .map(|c| if c < n * w && c % w < d { eta } else { 0.0 })
+            .collect();
+        shifted_cholesky(s, &shift, Some(d)).is_some()
+    }
+
     /// The absolute tolerance `η · max(κ, τ)`.
     fn eta_abs(&self, options: &CertifyOptions) -> f64 {
         options.eta * self.scale
@@ -349,12 +363,7 @@ fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) 
     let xs = s.left_mul(x);
     let stationarity = xs.norm() / xm.norm().max(f64::MIN_POSITIVE);
     let eta_abs = layout.eta_abs(options);
-    let passes = |eta: f64| {
-        let shift: Vec<f64> = (0..m.dim())
-            .map(|c| if c < n * w && c % w < d { eta } else { 0.0 })
-            .collect();
-        shifted_cholesky(&s, &shift, Some(d)).is_some()
-    };
+    let passes = |eta: f64| layout.factors_shifted(&s, eta);
     let certified = passes(eta_abs);
     // The tightest η/10ᵏ, k ≤ 9, that still factors: η/10⁹ first (it usually does), else
     // a bisection on k (passing is monotone in η).

@@ -1,0 +1,231 @@
+//! An independent oracle for small graphs: SE-Sync's dual semidefinite program solved by
+//! clarabel's interior-point method (feature `sdp`, which needs a system BLAS/LAPACK).
+//!
+//! `maximise Σᵢ tr Λᵢ  subject to  M′ − BlockDiag(Λ₁, 0, Λ₂, 0, …) ⪰ 0`
+//!
+//! over symmetric `Λᵢ` (d × d, one per rotation), with `M′` the data matrix without the first
+//! pose's translation row and column: the common translation is an exact null vector of every
+//! `M − BlockDiag(Λ)`, and anchoring it makes a strictly feasible point exist. By weak duality
+//! the optimum d* is a lower bound on F*, equal to it when the relaxation is tight; it owes
+//! nothing to the staircase or the certificate, which makes it a check of both.
+//!
+//! In clarabel's form `min qᵀλ, A λ + s = b, s ∈ 𝕊₊`: `s = svec(M′ − BlockDiag(Λ))` with
+//! `svec` the upper triangle column by column, off-diagonals scaled by √2; `b = svec(M′)`,
+//! and `A` has one entry per multiplier. The PSD slack has M's sparsity, so clarabel's
+//! chordal decomposition keeps the interior-point steps sparse. M is divided by its largest
+//! weight first (the interior point's tolerances are absolute as well as relative), and the
+//! optimum multiplied back.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use serde::Serialize;
+use thiserror::Error;
+
+use super::{CertifyError, Layout, SymmetricSparse};
+use crate::graph::Values;
+use crate::init::{PointSighting, RelativePose};
+
+/// The largest chordal extension the oracle accepts, in stored entries of the Cholesky factor
+/// of `M′` under AMD: clarabel's cliques come from it, and its interior-point steps grow with
+/// their cubes. Measured here: the first 400 poses of intel (10554 entries) solve in 4 s;
+/// smallGrid3D (125 poses, 23487 entries) did not finish in a minute.
+pub const MAX_SDP_FILL: usize = 12_000;
+
+/// What the dual SDP gave.
+#[derive(Clone, Debug, Serialize)]
+pub struct SdpBound {
+    /// `max Σ tr Λᵢ` (clarabel's primal objective, negated): a lower bound on F*.
+    pub dual_value: f64,
+    /// `Σ tr Λᵢ − η n d` at clarabel's multipliers, with the smallest η (of max(κ, τ)·10ᵏ,
+    /// k = −12 … 3) at which `S′ + ηD` factors: a lower bound on F* checked by faer.
+    pub verified_lower_bound: Option<f64>,
+    pub verified_eta: Option<f64>,
+    /// Clarabel's dual objective (negated), equal to `dual_value` at an exact solution.
+    pub dual_gap_check: f64,
+    pub status: String,
+    pub iterations: u32,
+    /// Side of the PSD matrix.
+    pub side: usize,
+    pub solve_s: f64,
+}
+
+/// Why the oracle gave no bound.
+#[derive(Debug, Error)]
+pub enum SdpError {
+    #[error(transparent)]
+    Layout(#[from] CertifyError),
+    #[error(
+        "the SDP oracle takes graphs whose chordal extension has at most {limit} factor entries; this one has {fill} ({poses} poses, a {side}×{side} PSD matrix): use the certificate (tether certify), which scales"
+    )]
+    TooLarge {
+        side: usize,
+        fill: usize,
+        poses: usize,
+        limit: usize,
+    },
+    #[error("clarabel refused the problem: {0}")]
+    Solver(String),
+    #[error("clarabel stopped without a solution: {0}")]
+    NotSolved(String),
+}
+
+/// Index of entry `(i, j)`, `i ≤ j`, in the column-major upper-triangle vectorisation.
+fn svec_index(i: usize, j: usize) -> usize {
+    j * (j + 1) / 2 + i
+}
+
+/// Solves the dual SDP of SE-Sync's relaxation for the `relative` measurements and landmark
+/// `sightings` (whose keys must have values in `values`, for the layout only).
+pub fn sdp_dual_bound(
+    relative: &[RelativePose],
+    sightings: &[PointSighting],
+    values: &Values,
+) -> Result<SdpBound, SdpError> {
+    let layout = Layout::new(relative, sightings, values)?;
+    let (n, d) = (layout.poses, layout.dimension);
+    let w = d + 1;
+    // M′: drop column d (the first pose's translation).
+    let anchored = |k: usize| if k > d { k - 1 } else { k };
+    let side = layout.data.dim() - 1;
+    let fill = chordal_fill(&layout.data, d)?;
+    if fill > MAX_SDP_FILL {
+        return Err(SdpError::TooLarge {
+            side,
+            fill,
+            poses: n,
+            limit: MAX_SDP_FILL,
+        });
+    }
+    // Translation and landmark columns rescaled to the rotations' diagonal: with t = s t′ the
+    // SDP over D M D (D = 1 on rotations) has the same optimum and multipliers, and metres
+    // no longer dwarf radians in the interior point's conditioning.
+    let diagonal: Vec<f64> = (0..layout.data.dim())
+        .map(|c| {
+            layout
+                .data
+                .entries()
+                .find(|&(r, cc, _)| r == c && cc == c)
+                .map_or(0.0, |e| e.2)
+        })
+        .collect();
+    let is_rotation = |c: usize| c < n * w && c % w < d;
+    let rotation_mean = (0..diagonal.len())
+        .filter(|&c| is_rotation(c))
+        .map(|c| diagonal[c])
+        .sum::<f64>()
+        / (n * d) as f64;
+    let column_scale: Vec<f64> = (0..diagonal.len())
+        .map(|c| {
+            if is_rotation(c) || diagonal[c] <= 0.0 {
+                1.0
+            } else {
+                (rotation_mean / diagonal[c]).sqrt()
+            }
+        })
+        .collect();
+    let sqrt2 = std::f64::consts::SQRT_2;
+    let mut b = vec![0.0; side * (side + 1) / 2];
+    for (r, c, v) in layout.data.entries() {
+        if r > c || r == d || c == d {
+            continue;
+        }
+        let (i, j) = (anchored(r), anchored(c));
+        let v = v * column_scale[r] * column_scale[c] / layout.scale;
+        b[svec_index(i, j)] = if i == j { v } else { sqrt2 * v };
+    }
+    // One variable per upper-triangle entry of each Λₖ; column-major A with one entry each.
+    let per_pose = d * (d + 1) / 2;
+    let unknowns = n * per_pose;
+    let mut q = Vec::with_capacity(unknowns);
+    let mut row = Vec::with_capacity(unknowns);
+    let mut value = Vec::with_capacity(unknowns);
+    for k in 0..n {
+        for bcol in 0..d {
+            for a in 0..=bcol {
+                let (i, j) = (anchored(k * w + a), anchored(k * w + bcol));
+                row.push(svec_index(i, j));
+                value.push(if a == bcol { 1.0 } else { sqrt2 });
+                q.push(if a == bcol { -1.0 } else { 0.0 });
+            }
+        }
+    }
+    let a = CscMatrix::new(b.len(), unknowns, (0..=unknowns).collect(), row, value);
+    let p = CscMatrix::zeros((unknowns, unknowns));
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .chordal_decomposition_enable(true)
+        .build()
+        .map_err(|e| SdpError::Solver(e.to_string()))?;
+    let cones = [SupportedConeT::PSDTriangleConeT(side)];
+    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
+        .map_err(|e| SdpError::Solver(e.to_string()))?;
+    solver.solve();
+    let solution = &solver.solution;
+    let status = format!("{:?}", solution.status);
+    if !matches!(
+        solution.status,
+        SolverStatus::Solved | SolverStatus::AlmostSolved
+    ) {
+        return Err(SdpError::NotSolved(status));
+    }
+    // Verify clarabel's multipliers with faer: the smallest η at which S′ + ηD factors makes
+    // Σ tr Λᵢ − η n d a lower bound on F* whatever the interior point's tolerances were.
+    let mut entries: Vec<(usize, usize, f64)> = layout.data.entries().collect();
+    let mut trace = 0.0;
+    let mut x = solution.x.iter().map(|v| v * layout.scale);
+    for k in 0..n {
+        for bcol in 0..d {
+            for a in 0..=bcol {
+                let lambda = x.next().expect("one unknown per entry");
+                entries.push((k * w + a, k * w + bcol, -lambda));
+                if a == bcol {
+                    trace += lambda;
+                } else {
+                    entries.push((k * w + bcol, k * w + a, -lambda));
+                }
+            }
+        }
+    }
+    let slack = SymmetricSparse::from_triplets(layout.data.dim(), entries);
+    let verified_eta = (-12..=3)
+        .map(|k| layout.scale * 10f64.powi(k))
+        .find(|&eta| layout.factors_shifted(&slack, eta));
+    Ok(SdpBound {
+        dual_value: -solution.obj_val * layout.scale,
+        verified_lower_bound: verified_eta.map(|eta| trace - eta * (n * d) as f64),
+        verified_eta,
+        dual_gap_check: -solution.obj_val_dual * layout.scale,
+        status,
+        iterations: solution.iterations,
+        side,
+        solve_s: solution.solve_time,
+    })
+}
+
+/// Stored entries of the Cholesky factor of `M′` under AMD (faer's symbolic analysis): the
+/// size of the chordal extension clarabel's decomposition works on.
+fn chordal_fill(m: &SymmetricSparse, drop: usize) -> Result<usize, SdpError> {
+    use faer::sparse::linalg::cholesky::{
+        CholeskySymbolicParams, SymmetricOrdering, factorize_symbolic_cholesky,
+    };
+    use faer::sparse::{Pair, SymbolicSparseColMat};
+    let index = |k: usize| if k > drop { k - 1 } else { k };
+    let pairs: Vec<Pair<usize, usize>> = m
+        .entries()
+        .filter(|&(r, c, _)| r >= c && r != drop && c != drop)
+        .map(|(r, c, _)| Pair::new(index(r), index(c)))
+        .collect();
+    let side = m.dim() - 1;
+    let (pattern, _) = SymbolicSparseColMat::<usize>::try_new_from_indices(side, side, &pairs)
+        .map_err(|e| SdpError::Solver(format!("{e:?}")))?;
+    let symbolic = factorize_symbolic_cholesky(
+        pattern.as_ref(),
+        faer::Side::Lower,
+        SymmetricOrdering::Amd,
+        CholeskySymbolicParams::default(),
+    )
+    .map_err(|e| SdpError::Solver(format!("{e:?}")))?;
+    Ok(symbolic.len_val())
+}
