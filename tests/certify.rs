@@ -52,6 +52,19 @@ fn certify_optimum(rel: &str) -> Option<tether::certify::Certificate> {
     )
 }
 
+/// MIT with LM on F from the file's guess, where it stops in a local minimum (F ≈ 1298).
+fn mit_local_minimum() -> Option<(tether::io::Problem, tether::solve::Summary)> {
+    let path = shared_dataset("se-sync/MIT.g2o")?;
+    let mut p = problem(&load(&path), ResidualConvention::Chordal);
+    let summary = p
+        .optimize(&Options {
+            max_iterations: 2000,
+            ..Options::default()
+        })
+        .unwrap();
+    Some((p, summary))
+}
+
 #[test]
 fn standard_optima_are_certified_at_their_published_f() {
     // SE-Sync's published optimal values of F (Rosen et al. 2019, Table 1).
@@ -85,6 +98,7 @@ fn the_data_matrix_form_is_the_factor_graphs_f() {
         "se-sync/smallGrid3D.g2o",
         "se-sync/MIT.g2o",
         "slam-course/simulation-pose-landmark.g2o",
+        "isam/torus2000Points.txt",
     ] {
         let Some(path) = shared_dataset(file) else {
             return;
@@ -112,16 +126,9 @@ fn the_data_matrix_form_is_the_factor_graphs_f() {
 #[test]
 fn a_local_minimum_is_refuted_with_a_descent_direction() {
     // MIT from the file's guess: LM on F converges to F ≈ 1298, twenty times the optimum.
-    let Some(path) = shared_dataset("se-sync/MIT.g2o") else {
+    let Some((p, summary)) = mit_local_minimum() else {
         return;
     };
-    let mut p = problem(&load(&path), ResidualConvention::Chordal);
-    let summary = p
-        .optimize(&Options {
-            max_iterations: 2000,
-            ..Options::default()
-        })
-        .unwrap();
     assert!(
         summary.converged && summary.final_chi2 > 1000.0,
         "{summary:?}"
@@ -198,16 +205,9 @@ fn the_cli_refuses_a_bearing_naming_the_line() {
 fn the_staircase_takes_a_local_minimum_to_the_certified_optimum() {
     // MIT from the file's guess: LM on F stops at F ≈ 1298; the staircase climbs out of it
     // and ends at SE-Sync's published optimum, certified.
-    let Some(path) = shared_dataset("se-sync/MIT.g2o") else {
+    let Some((p, summary)) = mit_local_minimum() else {
         return;
     };
-    let mut p = problem(&load(&path), ResidualConvention::Chordal);
-    let summary = p
-        .optimize(&Options {
-            max_iterations: 2000,
-            ..Options::default()
-        })
-        .unwrap();
     assert!(summary.final_chi2 > 1000.0, "{summary:?}");
     let result = tether::certify::staircase(
         &p.relative_poses,
@@ -304,16 +304,30 @@ fn the_cli_escapes_a_refuted_estimate_unless_told_not_to() {
 }
 
 #[test]
-fn a_landmark_graph_is_certified_at_the_optimum_of_f() {
-    // SE-Sync's F with landmarks as translation-like columns: the slam-course simulation
-    // (41 poses, 36 landmarks) from the chordal start, certified; its lower bound below F.
-    let Some(c) = certify_optimum("slam-course/simulation-pose-landmark.g2o") else {
-        return;
-    };
-    assert!(c.certified, "{c:?}");
-    assert!(c.stationarity < 1e-6, "{}", c.stationarity);
-    let lower = c.lower_bound.unwrap();
-    assert!(lower <= c.sesync_f && c.sesync_f - lower < 1e-6 * c.sesync_f);
+fn landmark_graphs_are_certified_at_the_optimum_of_f() {
+    // SE-Sync's F with landmarks as translation-like columns, from the chordal start: the
+    // slam-course simulation (41 poses, 36 planar landmarks) and iSAM's torus2000Points
+    // (1073 SE(3) poses, 20 points seen by POINT3), each certified with its bound below F.
+    for (file, f_star) in [
+        ("slam-course/simulation-pose-landmark.g2o", 504.049777),
+        ("isam/torus2000Points.txt", 9014.147226),
+    ] {
+        let Some(c) = certify_optimum(file) else {
+            return;
+        };
+        assert!(c.certified, "{file}: {c:?}");
+        assert!(c.stationarity < 1e-6, "{file}: {}", c.stationarity);
+        assert!(
+            (c.sesync_f - f_star).abs() < 1e-8 * f_star,
+            "{file}: F = {}",
+            c.sesync_f
+        );
+        let lower = c.lower_bound.unwrap();
+        assert!(
+            lower <= c.sesync_f && c.sesync_f - lower < 1e-6 * c.sesync_f,
+            "{file}: {lower}"
+        );
+    }
 }
 
 #[test]

@@ -4,7 +4,8 @@
 //! `A = Eⱼ − Eᵢ R̃` picks `Rⱼ − Rᵢ R̃` and `b = eⱼ − eᵢ − Eᵢ t̃` picks `tⱼ − tᵢ − Rᵢ t̃`
 //! (`Eₖ` the rotation columns of pose k, `eₖ` its translation column).
 //!
-//! Landmarks seen as relative positions (`EDGE_SE2_XY`, iSAM's `LANDMARK`) are columns of
+//! Landmarks seen as relative positions (`EDGE_SE2_XY`, `EDGE_SE3_TRACKXYZ`, iSAM's
+//! `LANDMARK` and `POINT3`) are columns of
 //! their own after the poses', like translations: a sighting `p̃` of landmark ℓ from pose i
 //! adds `τ b bᵀ` with `b = e_ℓ − eᵢ − Eᵢ p̃`, the term `τ ‖ℓ − tᵢ − Rᵢ p̃‖²`. F stays a
 //! quadratic form with the same constraints (only rotations are constrained), so the

@@ -134,11 +134,11 @@ pub enum CertifyError {
         "variable {0} is not a pose: the certificate covers pose graphs (SE-Sync's F) with landmarks seen as relative positions"
     )]
     NotAPose(u64),
-    #[error("variable {0} is seen as a landmark but its value is not a 2D point")]
-    NotAPoint(u64),
+    #[error("variable {0} is seen as a landmark but its value is not a point of dimension {1}")]
+    NotAPoint(u64, usize),
     #[error("variable {0} has no value")]
     Missing(u64),
-    #[error("the graph mixes 2D and 3D poses (or sees 2D landmarks from 3D poses)")]
+    #[error("the graph mixes 2D and 3D poses, or 2D and 3D landmark sightings")]
     MixedDimensions,
     #[error(
         "the data matrix M + μI could not be factored: a measurement has a non-finite rotation, translation or weight"
@@ -210,15 +210,18 @@ impl Layout {
             poses.push(rotation_translation(v).ok_or(CertifyError::NotAPose(k.0))?);
         }
         let d = poses[0].0.nrows();
-        if poses.iter().any(|(r, _)| r.nrows() != d) || (d != 2 && !sightings.is_empty()) {
+        if poses.iter().any(|(r, _)| r.nrows() != d) {
             return Err(CertifyError::MixedDimensions);
         }
+        let coordinates = |v: &Variable| match (v, d) {
+            (Variable::Point2(p), 2) => Some(vec![p.x, p.y]),
+            (Variable::Point3(p), 3) => Some(vec![p.x, p.y, p.z]),
+            _ => None,
+        };
         let mut points = Vec::with_capacity(point_keys.len());
         for &k in &point_keys {
-            match values.get(k).ok_or(CertifyError::Missing(k.0))? {
-                Variable::Point2(p) => points.push(*p),
-                _ => return Err(CertifyError::NotAPoint(k.0)),
-            }
+            let v = values.get(k).ok_or(CertifyError::Missing(k.0))?;
+            points.push(coordinates(v).ok_or(CertifyError::NotAPoint(k.0, d))?);
         }
         let measurements: Vec<Measurement> = relative
             .iter()
@@ -240,13 +243,15 @@ impl Layout {
             .collect::<Result<_, _>>()?;
         let point_measurements: Vec<PointMeasurement> = sightings
             .iter()
-            .map(|s| PointMeasurement {
-                pose: index(s.pose),
-                point: point_keys.binary_search(&s.point).expect("collected above"),
-                position: vec![s.position.x, s.position.y],
-                tau: s.weight,
+            .map(|s| {
+                Ok(PointMeasurement {
+                    pose: index(s.pose),
+                    point: point_keys.binary_search(&s.point).expect("collected above"),
+                    position: coordinates(&s.position).ok_or(CertifyError::MixedDimensions)?,
+                    tau: s.weight,
+                })
             })
-            .collect();
+            .collect::<Result<_, _>>()?;
         let n = keys.len();
         let w = d + 1;
         let mut x = DMatrix::zeros(d, n * w + points.len());
@@ -257,8 +262,9 @@ impl Layout {
             }
         }
         for (j, p) in points.iter().enumerate() {
-            x[(0, n * w + j)] = p.x;
-            x[(1, n * w + j)] = p.y;
+            for (a, &coordinate) in p.iter().enumerate() {
+                x[(a, n * w + j)] = coordinate;
+            }
         }
         let scale = measurements
             .iter()
@@ -299,7 +305,12 @@ impl Layout {
         let first_point = self.poses * w;
         for (j, &key) in self.point_keys.iter().enumerate() {
             let c = x.column(first_point + j);
-            values.insert(key, Variable::Point2(Vector2::new(c[0], c[1])));
+            let point = if d == 2 {
+                Variable::Point2(Vector2::new(c[0], c[1]))
+            } else {
+                Variable::Point3(Vector3::new(c[0], c[1], c[2]))
+            };
+            values.insert(key, point);
         }
         values
     }

@@ -214,10 +214,11 @@ fn chordal_2d(
         let z = e.measurement.as_pose2().expect("checked kind");
         (index[&e.from], index[&e.to], z.t, e.tau)
     });
-    let sightings = points
-        .iter()
-        .filter(|p| index.contains_key(&p.pose))
-        .map(|p| (index[&p.pose], point_index[&p.point], p.position, p.weight));
+    let sightings = points.iter().filter_map(|p| {
+        let position = *p.position.as_point2()?;
+        let pose = *index.get(&p.pose)?;
+        Some((pose, point_index[&p.point], position, p.weight))
+    });
     for (i, j, measured, weight) in relative.chain(sightings) {
         let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * measured;
         let residual = vec![

@@ -28,16 +28,18 @@ pub struct RelativePose {
     pub tau: f64,
 }
 
-/// A 2D landmark seen from a pose as a relative position `p̃` (g2o `EDGE_SE2_XY`), with an
-/// isotropic weight (`2 / tr(Ω⁻¹)`, as SE-Sync's τ), for the chordal initialisation.
+/// A landmark seen from a pose as a relative position `p̃` (g2o `EDGE_SE2_XY` and
+/// `EDGE_SE3_TRACKXYZ`, iSAM `LANDMARK` and `POINT3`), with an isotropic weight
+/// (`d / tr(Ω⁻¹)`, as SE-Sync's τ), for the chordal initialisation (2D) and the certificate.
 #[derive(Clone, Copy, Debug)]
 pub struct PointSighting {
     /// The pose it is seen from.
     pub pose: Key,
     /// The landmark.
     pub point: Key,
-    /// `p̃` in the pose's frame.
-    pub position: nalgebra::Vector2<f64>,
+    /// `p̃` in the pose's frame (a sensor offset already applied): `Variable::Point2` or
+    /// `Variable::Point3`.
+    pub position: crate::graph::Variable,
     /// The weight.
     pub weight: f64,
 }

@@ -96,6 +96,52 @@ pub fn initial_values_from_vertices(dataset: &Dataset) -> Values {
     values
 }
 
+/// Under the chordal convention, a position's information `Ω` replaced by SE-Sync's isotropic
+/// `τ I`, `τ = d / tr Ω⁻¹` (as for poses): it keeps a landmark's term `τ ‖ℓ − t − R p̃‖²`
+/// quadratic in the poses, which the certificate needs. Other conventions keep `Ω`.
+fn chordal_isotropic<const D: usize>(
+    information: nalgebra::SMatrix<f64, D, D>,
+    convention: ResidualConvention,
+) -> nalgebra::SMatrix<f64, D, D> {
+    if convention != ResidualConvention::Chordal {
+        return information;
+    }
+    let tau = information
+        .try_inverse()
+        .map_or(0.0, |covariance| D as f64 / covariance.trace());
+    nalgebra::SMatrix::<f64, D, D>::identity() * tau
+}
+
+/// The relative-position sighting of a landmark edge (2D or 3D, the sensor offset applied)
+/// with SE-Sync's isotropic weight `d / tr Ω⁻¹`; `None` for other edges.
+fn point_sighting(e: &Edge, offset_of: &dyn Fn(u64) -> SE3) -> Option<PointSighting> {
+    let (position, covariance_trace) = match e.measurement {
+        Measurement::SE2XY { point, .. } => (
+            Variable::Point2(nalgebra::Vector2::new(point[0], point[1])),
+            e.measurement.information2()?.try_inverse()?.trace() / 2.0,
+        ),
+        Measurement::SE3XYZ { offset, point, .. } => {
+            let offset = offset_of(offset);
+            let z = Vector3::new(point[0], point[1], point[2]);
+            (
+                Variable::Point3(offset.rotation_matrix() * z + offset.translation),
+                e.measurement.information3()?.try_inverse()?.trace() / 3.0,
+            )
+        }
+        Measurement::PointInPose3 { point, .. } => (
+            Variable::Point3(Vector3::new(point[0], point[1], point[2])),
+            e.measurement.information3()?.try_inverse()?.trace() / 3.0,
+        ),
+        _ => return None,
+    };
+    Some(PointSighting {
+        pose: Key(e.from),
+        point: Key(e.to),
+        position,
+        weight: 1.0 / covariance_trace,
+    })
+}
+
 /// Builds the factor graph of `dataset` under `convention`.
 pub fn build_problem(
     dataset: &Dataset,
@@ -111,18 +157,8 @@ pub fn build_problem(
     for e in &dataset.edges {
         let (id, relative) = add_edge_factor(&mut graph, e, convention, &offset_of)?;
         relative_poses.extend(relative);
-        if let Measurement::SE2XY { point, .. } = e.measurement
-            && let Some(covariance) = e
-                .measurement
-                .information2()
-                .and_then(|info| info.try_inverse())
-        {
-            point_sightings.push(PointSighting {
-                pose: Key(e.from),
-                point: Key(e.to),
-                position: nalgebra::Vector2::new(point[0], point[1]),
-                weight: 2.0 / covariance.trace(),
-            });
+        if let Some(sighting) = point_sighting(e, &offset_of) {
+            point_sightings.push(sighting);
         }
         edge_factors.push(id);
         let relative_pose = matches!(
@@ -180,13 +216,10 @@ pub fn add_edge_factor(
             }
         }
         Measurement::SE2XY { point, .. } => {
-            let mut info = e.measurement.information2().expect("SE2XY measurement");
-            // SE-Sync's F weighs positions isotropically (τ = 2 / tr Ω⁻¹, as for poses), which
-            // keeps a landmark's term `τ ‖ℓ − t − R p̃‖²` quadratic in the poses.
-            if convention == ResidualConvention::Chordal {
-                let tau = info.try_inverse().map_or(0.0, |c| 2.0 / c.trace());
-                info = nalgebra::Matrix2::identity() * tau;
-            }
+            let info = chordal_isotropic(
+                e.measurement.information2().expect("SE2XY measurement"),
+                convention,
+            );
             graph.add(PointInPoseSE2::new(
                 i,
                 j,
@@ -199,7 +232,10 @@ pub fn add_edge_factor(
             graph.add(PriorSE2::new(i, se2_of(pose), info, convention))
         }
         Measurement::SE3XYZ { offset, point, .. } => {
-            let info = e.measurement.information3().expect("SE3 point measurement");
+            let info = chordal_isotropic(
+                e.measurement.information3().expect("SE3 point measurement"),
+                convention,
+            );
             graph.add(PointInPoseSE3::new(
                 i,
                 j,
@@ -209,7 +245,10 @@ pub fn add_edge_factor(
             ))
         }
         Measurement::PointInPose3 { point, .. } => {
-            let info = e.measurement.information3().expect("3D point measurement");
+            let info = chordal_isotropic(
+                e.measurement.information3().expect("3D point measurement"),
+                convention,
+            );
             graph.add(PointInPoseSE3::new(
                 i,
                 j,

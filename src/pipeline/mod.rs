@@ -8,7 +8,7 @@ pub use incremental::{IncrementalError, IncrementalReport, incremental_initialis
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};
-use crate::init::{Initialisation, chordal_initialisation_with_points};
+use crate::init::{InitError, Initialisation, chordal_initialisation_with_points};
 use crate::io::{Problem, place_landmarks_at_first_sightings};
 
 /// What `--init auto` chose and why.
@@ -20,6 +20,37 @@ pub struct AutoChoice {
     pub reason: String,
     /// The chordal start when it was chosen (computed to decide).
     pub values: Option<Values>,
+}
+
+/// `values` with the poses (and 2D landmarks) an initialiser `solved` put in place; the other
+/// landmarks follow the moved poses from their first sightings.
+pub fn with_initialised_poses(dataset: &Dataset, values: &Values, solved: &Values) -> Values {
+    let mut merged = values.clone();
+    for (key, value) in solved.iter() {
+        merged.insert(key, *value);
+    }
+    // Landmarks the solve did not place (bearings, 3D points) follow their first sighting;
+    // those it placed jointly with the poses keep its values.
+    place_landmarks_at_first_sightings(dataset, &mut merged);
+    for (key, value) in solved
+        .iter()
+        .filter(|(_, v)| matches!(v, Variable::Point2(_)))
+    {
+        merged.insert(key, *value);
+    }
+    merged
+}
+
+/// SE-Sync's chordal start of `problem` ([`chordal_initialisation_with_points`]), merged by
+/// [`with_initialised_poses`].
+pub fn chordal_start(dataset: &Dataset, problem: &Problem) -> Result<Values, InitError> {
+    let solved = chordal_initialisation_with_points(
+        &problem.relative_poses,
+        &problem.point_sightings,
+        &problem.values,
+        &problem.fixed,
+    )?;
+    Ok(with_initialised_poses(dataset, &problem.values, &solved))
 }
 
 /// `Σ residual dimensions − Σ free variable dimensions`: the expected chi2 at the optimum
@@ -78,27 +109,7 @@ pub fn auto_initialisation(
             values: None,
         };
     }
-    let chordal = chordal_initialisation_with_points(
-        &problem.relative_poses,
-        &problem.point_sightings,
-        &problem.values,
-        &problem.fixed,
-    )
-    .map(|solved| {
-        let mut values = problem.values.clone();
-        for (key, value) in solved.iter() {
-            values.insert(key, *value);
-        }
-        // Landmarks the solve did not place (bearings, 3D points) follow their first sighting.
-        place_landmarks_at_first_sightings(dataset, &mut values);
-        for (key, value) in solved
-            .iter()
-            .filter(|(_, v)| matches!(v, Variable::Point2(_)))
-        {
-            values.insert(key, *value);
-        }
-        values
-    });
+    let chordal = chordal_start(dataset, problem);
     match (file, chordal) {
         (Ok(f), Ok(values)) => match problem.graph.chi2(&values) {
             Ok(c) if c < f => AutoChoice {

@@ -11,7 +11,7 @@ use tether::certify::{
 };
 use tether::factors::ResidualConvention;
 use tether::graph::Values;
-use tether::init::{PointSighting, RelativePose, chordal_initialisation_with_points};
+use tether::init::{PointSighting, RelativePose};
 use tether::io::{self, Format, InformationPolicy};
 use tether::solve::{Algorithm, Options};
 
@@ -34,6 +34,11 @@ pub struct CertifyArgs {
     /// Report a refuted estimate instead of escaping from it by the Riemannian staircase.
     #[arg(long)]
     no_staircase: bool,
+    /// Also solve SE-Sync's dual SDP with clarabel, an independent lower bound on F* (small
+    /// graphs; needs the `sdp` feature).
+    #[cfg(feature = "sdp")]
+    #[arg(long)]
+    sdp: bool,
     /// Write the certified estimate (same format as the input unless the extension says
     /// otherwise).
     #[arg(short, long)]
@@ -64,6 +69,9 @@ struct CertifyReport<'a> {
     certificate: &'a Certificate,
     /// The staircase's levels when the first certificate failed and it ran.
     staircase: Option<&'a Staircase>,
+    /// The clarabel oracle's bound (`--sdp`).
+    #[cfg(feature = "sdp")]
+    sdp: Option<&'a tether::certify::SdpBound>,
 }
 
 /// F optimised to a tight critical point: the certificate's multipliers come from the
@@ -214,10 +222,12 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
             io::Measurement::SE2 { .. }
                 | io::Measurement::SE3 { .. }
                 | io::Measurement::SE2XY { .. }
+                | io::Measurement::SE3XYZ { .. }
+                | io::Measurement::PointInPose3 { .. }
         )
     }) {
         return Err(format!(
-            "{}:{}: the certificate covers pose graphs (relative SE(2)/SE(3) measurements) and 2D landmarks seen as relative positions (EDGE_SE2_XY, LANDMARK); this edge is {}, which it does not support yet",
+            "{}:{}: the certificate covers pose graphs (relative SE(2)/SE(3) measurements) and landmarks seen as relative positions (EDGE_SE2_XY, EDGE_SE3_TRACKXYZ, LANDMARK, POINT3); this edge is {}, which it does not support yet",
             input.display(),
             edge.line,
             edge.measurement.kind_name()
@@ -226,16 +236,8 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     let t0 = Instant::now();
     if !args.estimate_only {
         if args.start == Start::Chordal {
-            let solved = chordal_initialisation_with_points(
-                &problem.relative_poses,
-                &problem.point_sightings,
-                &problem.values,
-                &problem.fixed,
-            )
-            .map_err(|e| format!("{}: {e}", input.display()))?;
-            for (key, value) in solved.iter() {
-                problem.values.insert(key, *value);
-            }
+            problem.values = tether::pipeline::chordal_start(&dataset, &problem)
+                .map_err(|e| format!("{}: {e}", input.display()))?;
         }
         let summary = problem
             .optimize(&tight_options())
@@ -266,6 +268,31 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
         !args.estimate_only && !args.no_staircase,
     )
     .map_err(|e| format!("{}: {e}", input.display()))?;
+    #[cfg(feature = "sdp")]
+    let sdp = if args.sdp {
+        let bound = tether::certify::sdp_dual_bound(
+            &problem.relative_poses,
+            &problem.point_sightings,
+            &problem.values,
+        )
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+        say!(
+            "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}; F − that = {}",
+            bound.dual_value,
+            bound.status,
+            bound.iterations,
+            bound.solve_s,
+            bound
+                .verified_lower_bound
+                .map_or("(not verified)".to_string(), |b| format!("{b:.10e}")),
+            bound
+                .verified_lower_bound
+                .map_or("-".to_string(), |b| format!("{:.3e}", certificate.sesync_f - b)),
+        );
+        Some(bound)
+    } else {
+        None
+    };
     if let Some(out) = &args.output {
         write_estimate(&dataset, &problem.values, out)?;
     }
@@ -280,6 +307,8 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
             optimisation_s,
             certificate: &certificate,
             staircase: escaped.as_ref(),
+            #[cfg(feature = "sdp")]
+            sdp: sdp.as_ref(),
         };
         io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;

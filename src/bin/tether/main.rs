@@ -423,18 +423,16 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             Some(values)
         }
     };
-    for (key, value) in poses.iter().flat_map(|p| p.iter()) {
-        problem.values.insert(key, *value);
-    }
-    // The landmarks follow the poses an initialiser moved; those the chordal solve placed
-    // jointly with the poses keep its values.
-    if matches!(init, Initialisation::Odometry | Initialisation::Chordal) {
-        io::place_landmarks_at_first_sightings(&dataset, &mut problem.values);
-        for (key, value) in poses.iter().flat_map(|p| p.iter()) {
-            if matches!(value, tether::graph::Variable::Point2(_)) {
-                problem.values.insert(key, *value);
+    if let Some(solved) = &poses {
+        problem.values = if matches!(init, Initialisation::Odometry | Initialisation::Chordal) {
+            tether::pipeline::with_initialised_poses(&dataset, &problem.values, solved)
+        } else {
+            let mut values = problem.values.clone();
+            for (key, value) in solved.iter() {
+                values.insert(key, *value);
             }
-        }
+            values
+        };
     }
     let init_s = t_init.elapsed().as_secs_f64();
     if init != Initialisation::None {
