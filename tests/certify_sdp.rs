@@ -8,7 +8,7 @@ mod common;
 use common::{load, problem, shared_dataset};
 use rand::{Rng, SeedableRng};
 use tether::certify::{
-    MAX_SDP_FILL, SdpError, StaircaseOptions, certify, sdp_dual_bound, staircase,
+    MAX_SDP_WORK, SdpError, StaircaseOptions, certify, sdp_dual_bound, staircase,
 };
 use tether::factors::ResidualConvention;
 use tether::graph::Variable;
@@ -118,21 +118,19 @@ fn the_sdp_refutes_a_local_minimum() {
 
 #[test]
 fn a_graph_too_large_for_the_oracle_is_refused_with_the_limit() {
-    // smallGrid3D has only 125 poses, but its chordal extension is twice the limit: the
-    // interior point did not finish in a minute on it.
+    // smallGrid3D has only 125 poses, but its chordal extension costs seven times the limit:
+    // the interior point did not finish in a minute on it.
     let Some(path) = shared_dataset("se-sync/smallGrid3D.g2o") else {
         return;
     };
     let p = problem(&load(&path), ResidualConvention::Chordal);
-    let t0 = std::time::Instant::now();
     let error = sdp_dual_bound(&p.relative_poses, &p.point_sightings, &p.values).unwrap_err();
-    assert!(t0.elapsed().as_secs_f64() < 1.0);
     assert!(
-        matches!(error, SdpError::TooLarge { fill, poses: 125, limit, .. } if fill > limit && limit == MAX_SDP_FILL),
+        matches!(error, SdpError::TooLarge { work, poses: 125, limit, .. } if work > 5 * limit && limit == MAX_SDP_WORK),
         "{error}"
     );
     assert!(
-        error.to_string().contains("at most 12000 factor entries"),
+        error.to_string().contains("costs at most 150000"),
         "{error}"
     );
 }

@@ -45,7 +45,7 @@ pub use data_matrix::{Measurement, PointMeasurement, SymmetricSparse, data_matri
 pub use lanczos::{Eigenpair, smallest_eigenpair};
 pub use riemannian::{TrustRegionOptions, TrustRegionSummary};
 #[cfg(feature = "sdp")]
-pub use sdp::{MAX_SDP_FILL, SdpBound, SdpError, sdp_dual_bound};
+pub use sdp::{MAX_SDP_WORK, SdpBound, SdpError, sdp_dual_bound};
 pub use staircase::{Staircase, StaircaseLevel, StaircaseOptions, staircase};
 
 use crate::geometry::{SE2, SE3};

@@ -27,11 +27,12 @@ use super::{CertifyError, Layout, SymmetricSparse};
 use crate::graph::Values;
 use crate::init::{PointSighting, RelativePose};
 
-/// The largest chordal extension the oracle accepts, in stored entries of the Cholesky factor
-/// of `M′` under AMD: clarabel's cliques come from it, and its interior-point steps grow with
-/// their cubes. Measured here: the first 400 poses of intel (10554 entries) solve in 4 s;
-/// smallGrid3D (125 poses, 23487 entries) did not finish in a minute.
-pub const MAX_SDP_FILL: usize = 12_000;
+/// The largest problem the oracle accepts, as `nnz(L)² / side` with `nnz(L)` the stored
+/// entries of the Cholesky factor of `M′` under AMD (clarabel's cliques come from that chordal
+/// extension; the measure is `Σ cⱼ²` with every column count replaced by the mean).
+/// Measured here: intel's first 400 poses (92 900) solve in about 10 s and gtsam's w100
+/// (97 400) in 28 s; smallGrid3D (1.1 million) did not finish in a minute.
+pub const MAX_SDP_WORK: usize = 150_000;
 
 /// What the dual SDP gave.
 #[derive(Clone, Debug, Serialize)]
@@ -57,11 +58,12 @@ pub enum SdpError {
     #[error(transparent)]
     Layout(#[from] CertifyError),
     #[error(
-        "the SDP oracle takes graphs whose chordal extension has at most {limit} factor entries; this one has {fill} ({poses} poses, a {side}×{side} PSD matrix): use the certificate (tether certify), which scales"
+        "the SDP oracle takes graphs whose chordal extension costs at most {limit} (nnz(L)²/side); this one costs {work} ({poses} poses, a {side}×{side} PSD matrix, {fill} factor entries): use the certificate (tether certify), which scales"
     )]
     TooLarge {
         side: usize,
         fill: usize,
+        work: usize,
         poses: usize,
         limit: usize,
     },
@@ -90,12 +92,14 @@ pub fn sdp_dual_bound(
     let anchored = |k: usize| if k > d { k - 1 } else { k };
     let side = layout.data.dim() - 1;
     let fill = chordal_fill(&layout.data, d)?;
-    if fill > MAX_SDP_FILL {
+    let work = fill * fill / side.max(1);
+    if work > MAX_SDP_WORK {
         return Err(SdpError::TooLarge {
             side,
             fill,
+            work,
             poses: n,
-            limit: MAX_SDP_FILL,
+            limit: MAX_SDP_WORK,
         });
     }
     // Translation and landmark columns rescaled to the rotations' diagonal: with t = s t′ the

@@ -269,29 +269,38 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     )
     .map_err(|e| format!("{}: {e}", input.display()))?;
     #[cfg(feature = "sdp")]
-    let sdp = if args.sdp {
-        let bound = tether::certify::sdp_dual_bound(
+    let sdp = match args.sdp.then(|| {
+        tether::certify::sdp_dual_bound(
             &problem.relative_poses,
             &problem.point_sightings,
             &problem.values,
         )
-        .map_err(|e| format!("{}: {e}", input.display()))?;
-        say!(
-            "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}; F − that = {}",
-            bound.dual_value,
-            bound.status,
-            bound.iterations,
-            bound.solve_s,
-            bound
-                .verified_lower_bound
-                .map_or("(not verified)".to_string(), |b| format!("{b:.10e}")),
-            bound
-                .verified_lower_bound
-                .map_or("-".to_string(), |b| format!("{:.3e}", certificate.sesync_f - b)),
-        );
-        Some(bound)
-    } else {
-        None
+    }) {
+        None => None,
+        // The certificate stands; the oracle's refusal is reported, not fatal.
+        Some(Err(e)) => {
+            eprintln!("warning: {}: {e}", input.display());
+            None
+        }
+        Some(Ok(bound)) => {
+            say!(
+                "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}; F − that = {}",
+                bound.dual_value,
+                bound.status,
+                bound.iterations,
+                bound.solve_s,
+                bound
+                    .verified_lower_bound
+                    .map_or("(not verified)".to_string(), |b| format!("{b:.10e}")),
+                bound
+                    .verified_lower_bound
+                    .map_or("-".to_string(), |b| format!(
+                        "{:.3e}",
+                        certificate.sesync_f - b
+                    )),
+            );
+            Some(bound)
+        }
     };
     if let Some(out) = &args.output {
         write_estimate(&dataset, &problem.values, out)?;
