@@ -308,3 +308,85 @@ impl<'a> RankProblem<'a> {
         (eta, max_inner, false)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::certify::data_matrix::{Measurement, data_matrix};
+
+    /// A triangle of planar poses with a loop, and a point of (St(2, 3) × ℝ³)³ with a
+    /// tangent vector there, from fixed pseudo-random numbers.
+    fn problem_point_tangent() -> (SymmetricSparse, DMatrix<f64>, DMatrix<f64>) {
+        let rotation =
+            |a: f64| DMatrix::from_row_slice(2, 2, &[a.cos(), -a.sin(), a.sin(), a.cos()]);
+        let edge = |i, j, a: f64, t: [f64; 2]| Measurement {
+            i,
+            j,
+            rotation: rotation(a),
+            translation: t.to_vec(),
+            kappa: 3.0,
+            tau: 2.0,
+        };
+        let m = data_matrix(
+            3,
+            2,
+            &[
+                edge(0, 1, 0.4, [1.0, 0.2]),
+                edge(1, 2, 1.1, [0.8, -0.3]),
+                edge(2, 0, 0.9, [-1.2, 0.5]),
+            ],
+            0,
+            &[],
+        );
+        let numbers = |k: usize| ((k * 7919 % 101) as f64 / 101.0) - 0.5;
+        let raw = DMatrix::from_fn(3, 9, |i, j| numbers(i * 9 + j + 1));
+        let problem = RankProblem::new(&m, 3, 2).unwrap();
+        let x = problem.retract(&DMatrix::zeros(3, 9), &raw);
+        let mut xi = DMatrix::from_fn(3, 9, |i, j| numbers(i * 9 + j + 40));
+        problem.project(&x, &mut xi);
+        (m, x, xi)
+    }
+
+    #[test]
+    fn the_gradient_and_hessian_match_finite_differences_along_the_retraction() {
+        let (m, x, xi) = problem_point_tangent();
+        let problem = RankProblem::new(&m, 3, 2).unwrap();
+        let (f0, g) = problem.cost_and_gradient(&x);
+        let mut grad = g.clone();
+        problem.project(&x, &mut grad);
+        let lambda = block_sym_products(&x, &g, 3, 2);
+        let hess = problem.hessian(&x, &lambda, &xi);
+        let f = |t: f64| problem.cost(&problem.retract(&x, &(&xi * t)));
+        let h = 1e-4;
+        let first = (f(h) - f(-h)) / (2.0 * h);
+        let second = (f(h) - 2.0 * f0 + f(-h)) / (h * h);
+        // The polar retraction is second order, so d²/dt² f(R(tξ)) at 0 is ⟨ξ, Hess ξ⟩.
+        assert!(
+            (first - inner(&grad, &xi)).abs() < 1e-6,
+            "{first} against {}",
+            inner(&grad, &xi)
+        );
+        assert!(
+            (second - inner(&xi, &hess)).abs() < 1e-4,
+            "{second} against {}",
+            inner(&xi, &hess)
+        );
+    }
+
+    #[test]
+    fn the_retraction_stays_on_the_manifold_and_the_trust_region_reaches_a_critical_point() {
+        let (m, x, xi) = problem_point_tangent();
+        let problem = RankProblem::new(&m, 3, 2).unwrap();
+        let y = problem.retract(&x, &(&xi * 3.0));
+        for k in 0..3 {
+            let block = y.view((0, k * 3), (3, 2));
+            assert!((block.transpose() * block - DMatrix::<f64>::identity(2, 2)).norm() < 1e-12);
+        }
+        let (optimum, summary) = problem.minimise(y, &TrustRegionOptions::default());
+        assert!(summary.converged, "{summary:?}");
+        let (_, g) = problem.cost_and_gradient(&optimum);
+        let mut grad = g.clone();
+        problem.project(&optimum, &mut grad);
+        assert!(grad.norm() <= 1e-9 * g.norm().max(1.0));
+    }
+}
