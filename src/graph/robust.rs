@@ -23,6 +23,9 @@ pub enum RobustKernel {
     /// Dynamic covariance scaling (Agarwal et al. 2013): `ρ = s` for `s ≤ φ`,
     /// else `φ(3s − φ)/(φ + s)`, i.e. the information scaled by `(2φ/(φ + s))²`.
     Dcs(f64),
+    /// A fixed weight `w ≥ 0`: `ρ = w s`, the information scaled by w (graduated
+    /// non-convexity sets these between its solves).
+    Weighted(f64),
 }
 
 impl RobustKernel {
@@ -62,6 +65,7 @@ impl RobustKernel {
                     (phi * (3.0 * s - phi) / (phi + s), scale * scale)
                 }
             }
+            RobustKernel::Weighted(w) => (w * s, w),
         }
     }
 
@@ -72,7 +76,8 @@ impl RobustKernel {
             | RobustKernel::Cauchy(w)
             | RobustKernel::Tukey(w)
             | RobustKernel::GemanMcClure(w)
-            | RobustKernel::Dcs(w) => w,
+            | RobustKernel::Dcs(w)
+            | RobustKernel::Weighted(w) => w,
         }
     }
 }
@@ -85,6 +90,7 @@ impl fmt::Display for RobustKernel {
             RobustKernel::Tukey(_) => "tukey",
             RobustKernel::GemanMcClure(_) => "geman-mcclure",
             RobustKernel::Dcs(_) => "dcs",
+            RobustKernel::Weighted(_) => "weighted",
         };
         write!(f, "{name}:{}", self.width())
     }
@@ -105,7 +111,7 @@ pub enum ParseKernelError {
     #[error("the kernel width must be positive, found {0}")]
     NonPositiveWidth(f64),
     /// Not a kernel tether knows.
-    #[error("expected one of huber, cauchy, tukey, geman-mcclure, dcs, found `{0}`")]
+    #[error("expected one of huber, cauchy, tukey, geman-mcclure, dcs, weighted, found `{0}`")]
     UnknownKernel(String),
 }
 
@@ -113,7 +119,7 @@ impl FromStr for RobustKernel {
     type Err = ParseKernelError;
 
     /// `NAME[:WIDTH]`, e.g. `huber:1.345`, `cauchy`, `dcs:1`. Default widths: Huber 1.345,
-    /// Cauchy 2.3849, Tukey 4.6851, Geman-McClure 1, DCS 1.
+    /// Cauchy 2.3849, Tukey 4.6851, Geman-McClure 1, DCS 1, weighted 1.
     fn from_str(text: &str) -> Result<Self, ParseKernelError> {
         let (name, width) = match text.split_once(':') {
             Some((n, w)) => (
@@ -136,6 +142,7 @@ impl FromStr for RobustKernel {
             "tukey" => RobustKernel::Tukey(width.unwrap_or(4.6851)),
             "geman-mcclure" => RobustKernel::GemanMcClure(width.unwrap_or(1.0)),
             "dcs" => RobustKernel::Dcs(width.unwrap_or(1.0)),
+            "weighted" => RobustKernel::Weighted(width.unwrap_or(1.0)),
             _ => return Err(ParseKernelError::UnknownKernel(name.to_owned())),
         })
     }
@@ -164,5 +171,8 @@ mod tests {
             "dcs:2".parse::<RobustKernel>().unwrap().to_string(),
             "dcs:2"
         );
+        let weighted: RobustKernel = "weighted:0.25".parse().unwrap();
+        assert_eq!(weighted.evaluate(8.0), (2.0, 0.25));
+        assert_eq!(weighted.to_string(), "weighted:0.25");
     }
 }

@@ -2,8 +2,10 @@
 //! `--init auto` policy, and the incremental initialisation it chooses for recorded landmark
 //! graphs (which runs the solver, so it lives above `io/` and `solve/`).
 
+mod gnc;
 mod incremental;
 
+pub use gnc::{GncError, GncLoss, GncOptions, GncSummary, graduated_non_convexity};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 
 use crate::dataset::{Dataset, LoadReport};

@@ -228,6 +228,27 @@ struct OptimizeArgs {
     /// it with a warning and go on.
     #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
     non_finite: NonFinitePolicy,
+    /// Graduated non-convexity over the loop closures (truncated least squares or
+    /// Geman-McClure; pose graphs), each weighted solve from the weighted chordal start; the
+    /// final weights stay as kernels for the solve that follows, and the report lists the
+    /// closures rejected (weight below ½).
+    #[arg(long, value_enum)]
+    gnc: Option<GncChoice>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum GncChoice {
+    Tls,
+    GemanMcclure,
+}
+
+/// A loop closure GNC rejected, as the file names it.
+#[derive(Serialize)]
+struct RejectedEdge {
+    from: u64,
+    to: u64,
+    line: usize,
+    weight: f64,
 }
 
 #[derive(Serialize)]
@@ -265,6 +286,9 @@ struct Report<'a> {
     /// The staircase's levels when `--certify` refuted the estimate and escaped from it.
     #[serde(skip_serializing_if = "Option::is_none")]
     staircase: Option<&'a tether::certify::Staircase>,
+    /// `--gnc`: the loop closures it rejected.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gnc_rejected: Option<Vec<RejectedEdge>>,
     /// GTSAM's "error": half the chi2.
     final_half_chi2: f64,
     iterations: usize,
@@ -343,6 +367,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         initial_lambda,
         initial_trust_radius,
         init_every,
+        gnc,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
@@ -477,6 +502,61 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             );
         }
         std::ops::ControlFlow::Continue(())
+    };
+    let gnc_rejected = match gnc {
+        None => None,
+        Some(choice) => {
+            let loss = match choice {
+                GncChoice::Tls => tether::pipeline::GncLoss::TruncatedLeastSquares,
+                GncChoice::GemanMcclure => tether::pipeline::GncLoss::GemanMcClure,
+            };
+            let t0 = Instant::now();
+            let gnc_summary = tether::pipeline::graduated_non_convexity(
+                &dataset,
+                &mut problem,
+                &tether::pipeline::GncOptions {
+                    loss,
+                    inner: options.clone(),
+                    ..Default::default()
+                },
+            )
+            .map_err(|e| format!("{}: {e}", input.display()))?;
+            say!(
+                "gnc: {:?}, {} iterations{}, rejected {} of {} loop closures (weight < ½) in {:.3} s",
+                loss,
+                gnc_summary.iterations,
+                if gnc_summary.converged {
+                    ""
+                } else {
+                    " (weights not yet binary)"
+                },
+                gnc_summary.rejected_count,
+                problem.loop_closures.len(),
+                t0.elapsed().as_secs_f64()
+            );
+            let edge_of: std::collections::HashMap<tether::graph::FactorId, &io::Edge> = problem
+                .edge_factors
+                .iter()
+                .copied()
+                .zip(&dataset.edges)
+                .collect();
+            Some(
+                gnc_summary
+                    .weights
+                    .iter()
+                    .filter(|(_, w)| *w < 0.5)
+                    .map(|(id, w)| {
+                        let e = edge_of[id];
+                        RejectedEdge {
+                            from: e.from,
+                            to: e.to,
+                            line: e.line,
+                            weight: *w,
+                        }
+                    })
+                    .collect::<Vec<_>>(),
+            )
+        }
     };
     let summary = optimize_with(
         &problem.graph,
@@ -670,6 +750,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
             suboptimality_bound: certificate.as_ref().and_then(|c| c.suboptimality_bound),
             certificate: certificate.as_ref(),
             staircase: staircase.as_ref(),
+            gnc_rejected,
             final_half_chi2: final_chi2 / 2.0,
             iterations: summary.iterations,
             converged: summary.converged,

@@ -1,0 +1,247 @@
+//! Graduated non-convexity (Yang, Antonante, Tzoumas & Carlone, 2020) for pose graphs with
+//! outlier loop closures, needing no good guess.
+//!
+//! GNC minimises `Σᵢ ρ_μ(sᵢ)` (sᵢ = rᵢᵀ Ωᵢ rᵢ) by alternating a weighted least-squares solve
+//! with closed-form weights, while the surrogate ρ_μ is moved from convex (μ far from its end)
+//! to the robust loss:
+//!
+//! - truncated least squares (TLS), threshold c̄²: `wᵢ = 1` for `sᵢ ≤ μ c̄²/(μ+1)`, `wᵢ = 0` for
+//!   `sᵢ ≥ (μ+1) c̄²/μ`, else `c̄ √(μ(μ+1)/sᵢ) − μ`; μ₀ = c̄²/(2 s_max − c̄²), μ ← 1.4 μ;
+//! - Geman-McClure: `wᵢ = (μ c̄² / (sᵢ + μ c̄²))²`; μ₀ = 2 s_max / c̄², μ ← μ / 1.4 down to 1.
+//!
+//! The weighted solve is the chordal initialisation with every loop closure's κ and τ scaled by
+//! its weight, then Levenberg-Marquardt with the weights as fixed kernels: a solve that does not
+//! depend on the previous estimate, as Yang et al. use a global solver, so that early weights
+//! computed from a corrupted estimate cannot lock it in. Odometry (consecutive ids) keeps
+//! weight 1; the candidates are the problem's loop closures.
+
+use std::collections::HashMap;
+
+use serde::Serialize;
+
+use crate::dataset::Dataset;
+use crate::eval::chi_square_quantile;
+use crate::graph::{FactorId, RobustKernel};
+use crate::init::{InitError, chordal_initialisation};
+use crate::io::Problem;
+use crate::solve::{Options, SolveError};
+
+use super::with_initialised_poses;
+
+/// The robust loss GNC ends at.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum GncLoss {
+    TruncatedLeastSquares,
+    GemanMcClure,
+}
+
+/// Settings of GNC.
+#[derive(Clone, Debug)]
+pub struct GncOptions {
+    pub loss: GncLoss,
+    /// The inlier probability whose χ² quantile (of each factor's residual dimension) is the
+    /// threshold c̄².
+    pub inlier_probability: f64,
+    /// μ's factor per outer iteration.
+    pub mu_step: f64,
+    pub max_iterations: usize,
+    /// The weighted solve's LM settings.
+    pub inner: Options,
+}
+
+impl Default for GncOptions {
+    fn default() -> Self {
+        Self {
+            loss: GncLoss::TruncatedLeastSquares,
+            inlier_probability: 0.99,
+            mu_step: 1.4,
+            max_iterations: 100,
+            inner: Options::default(),
+        }
+    }
+}
+
+/// What GNC did.
+#[derive(Clone, Debug, Serialize)]
+pub struct GncSummary {
+    /// The loop closures and their final weights.
+    #[serde(skip)]
+    pub weights: Vec<(FactorId, f64)>,
+    /// The loop closures GNC rejected (final weight below ½).
+    #[serde(skip)]
+    pub rejected: Vec<FactorId>,
+    pub rejected_count: usize,
+    pub iterations: usize,
+    /// Every weight within 10⁻³ of 0 or 1.
+    pub converged: bool,
+    /// chi2 of the final weighted estimate.
+    pub final_chi2: f64,
+}
+
+/// Why GNC stopped without an estimate.
+#[derive(Debug, thiserror::Error)]
+pub enum GncError {
+    #[error("the weighted chordal solve failed: {0}")]
+    Init(#[from] InitError),
+    #[error("the weighted solve failed: {0}")]
+    Solve(#[from] SolveError),
+    #[error("evaluating the residuals failed: {0}")]
+    Evaluation(String),
+}
+
+/// TLS or Geman-McClure weight of a factor with `s = rᵀΩr` at control `mu`, threshold `c2`.
+fn weight(loss: GncLoss, s: f64, mu: f64, c2: f64) -> f64 {
+    match loss {
+        GncLoss::TruncatedLeastSquares => {
+            if s <= mu / (mu + 1.0) * c2 {
+                1.0
+            } else if s >= (mu + 1.0) / mu * c2 {
+                0.0
+            } else {
+                ((c2 * mu * (mu + 1.0) / s).sqrt() - mu).clamp(0.0, 1.0)
+            }
+        }
+        GncLoss::GemanMcClure => {
+            let a = mu * c2;
+            (a / (s + a)).powi(2)
+        }
+    }
+}
+
+/// Runs GNC on `problem` (a pose graph; `dataset` places landmarks after each chordal solve),
+/// leaving the final weights as kernels on the loop closures and the estimate in
+/// `problem.values`.
+pub fn graduated_non_convexity(
+    dataset: &Dataset,
+    problem: &mut Problem,
+    options: &GncOptions,
+) -> Result<GncSummary, GncError> {
+    // Relative-pose index of every loop closure (relative poses come from the SE2/SE3 edges
+    // in file order, as the factors do).
+    let mut relative_of: HashMap<FactorId, usize> = HashMap::new();
+    let mut next = 0;
+    for (edge, &id) in dataset.edges.iter().zip(&problem.edge_factors) {
+        if matches!(
+            edge.measurement,
+            crate::dataset::Measurement::SE2 { .. } | crate::dataset::Measurement::SE3 { .. }
+        ) {
+            relative_of.insert(id, next);
+            next += 1;
+        }
+    }
+    let candidates = problem.loop_closures.clone();
+    let thresholds: Vec<f64> = candidates
+        .iter()
+        .map(|&id| {
+            let dim = problem.graph.get(id).map_or(3, |f| f.residual_dim());
+            chi_square_quantile(options.inlier_probability, dim as f64)
+        })
+        .collect();
+    let start = problem.values.clone();
+    let mut weights = vec![1.0; candidates.len()];
+    let mut mu = 0.0;
+    let mut iterations = 0;
+    let mut converged;
+    loop {
+        weighted_solve(
+            dataset,
+            problem,
+            &start,
+            &candidates,
+            &weights,
+            &relative_of,
+            options,
+        )?;
+        let squared: HashMap<FactorId, f64> = problem
+            .graph
+            .factor_errors(&problem.values)
+            .map_err(|e| GncError::Evaluation(e.to_string()))?
+            .into_iter()
+            .map(|r| (r.id, r.squared_error))
+            .collect();
+        let s: Vec<f64> = candidates.iter().map(|id| squared[id]).collect();
+        if iterations == 0 {
+            let ratio = s
+                .iter()
+                .zip(&thresholds)
+                .map(|(s, c2)| s / c2)
+                .fold(0.0, f64::max);
+            mu = match options.loss {
+                GncLoss::TruncatedLeastSquares => 1.0 / (2.0 * ratio - 1.0).max(1e-6),
+                GncLoss::GemanMcClure => (2.0 * ratio).max(1.0),
+            };
+        }
+        iterations += 1;
+        weights = s
+            .iter()
+            .zip(&thresholds)
+            .map(|(&s, &c2)| weight(options.loss, s, mu, c2))
+            .collect();
+        converged = weights.iter().all(|&w| !(1e-3..=1.0 - 1e-3).contains(&w));
+        let at_end = match options.loss {
+            GncLoss::TruncatedLeastSquares => converged,
+            GncLoss::GemanMcClure => mu <= 1.0,
+        };
+        if at_end || iterations >= options.max_iterations {
+            break;
+        }
+        mu = match options.loss {
+            GncLoss::TruncatedLeastSquares => mu * options.mu_step,
+            GncLoss::GemanMcClure => (mu / options.mu_step).max(1.0),
+        };
+    }
+    weighted_solve(
+        dataset,
+        problem,
+        &start,
+        &candidates,
+        &weights,
+        &relative_of,
+        options,
+    )?;
+    let final_chi2 = problem
+        .graph
+        .chi2(&problem.values)
+        .map_err(|e| GncError::Evaluation(e.to_string()))?;
+    let rejected: Vec<FactorId> = candidates
+        .iter()
+        .zip(&weights)
+        .filter(|(_, w)| **w < 0.5)
+        .map(|(id, _)| *id)
+        .collect();
+    Ok(GncSummary {
+        weights: candidates.iter().copied().zip(weights).collect(),
+        rejected_count: rejected.len(),
+        rejected,
+        iterations,
+        converged,
+        final_chi2,
+    })
+}
+
+/// The weighted chordal solve from `start`, then LM with the weights as fixed kernels.
+fn weighted_solve(
+    dataset: &Dataset,
+    problem: &mut Problem,
+    start: &crate::graph::Values,
+    candidates: &[FactorId],
+    weights: &[f64],
+    relative_of: &HashMap<FactorId, usize>,
+    options: &GncOptions,
+) -> Result<(), GncError> {
+    let mut relative = problem.relative_poses.clone();
+    for (&id, &w) in candidates.iter().zip(weights) {
+        if let Some(&k) = relative_of.get(&id) {
+            relative[k].kappa *= w;
+            relative[k].tau *= w;
+        }
+        problem
+            .graph
+            .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))
+            .map_err(|e| GncError::Evaluation(e.to_string()))?;
+    }
+    let solved = chordal_initialisation(&relative, start, &problem.fixed)?;
+    problem.values = with_initialised_poses(dataset, start, &solved);
+    problem.optimize(&options.inner)?;
+    Ok(())
+}
