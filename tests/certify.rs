@@ -52,6 +52,17 @@ fn certify_optimum(rel: &str) -> Option<tether::certify::Certificate> {
     )
 }
 
+/// The staircase with default options from the problem's values.
+fn staircase_from(p: &tether::io::Problem) -> tether::certify::Staircase {
+    tether::certify::staircase(
+        &p.relative_poses,
+        &p.point_sightings,
+        &p.values,
+        &tether::certify::StaircaseOptions::default(),
+    )
+    .unwrap()
+}
+
 /// MIT with LM on F from the file's guess, where it stops in a local minimum (F ≈ 1298).
 fn mit_local_minimum() -> Option<(tether::io::Problem, tether::solve::Summary)> {
     let path = shared_dataset("se-sync/MIT.g2o")?;
@@ -209,13 +220,7 @@ fn the_staircase_takes_a_local_minimum_to_the_certified_optimum() {
         return;
     };
     assert!(summary.final_chi2 > 1000.0, "{summary:?}");
-    let result = tether::certify::staircase(
-        &p.relative_poses,
-        &p.point_sightings,
-        &p.values,
-        &tether::certify::StaircaseOptions::default(),
-    )
-    .unwrap();
+    let result = staircase_from(&p);
     let c = &result.certificate;
     assert!(c.certified && result.stopped.is_none(), "{result:?}");
     // The same optimum as from SE-Sync's chordal start, to the certificate's accuracy.
@@ -343,13 +348,7 @@ fn victoria_park_from_the_chordal_start_escapes_to_the_certified_optimum() {
     chordal_start(&mut p);
     let summary = p.optimize(&tight()).unwrap();
     assert!(summary.final_chi2 > 1e5, "{summary:?}");
-    let result = tether::certify::staircase(
-        &p.relative_poses,
-        &p.point_sightings,
-        &p.values,
-        &tether::certify::StaircaseOptions::default(),
-    )
-    .unwrap();
+    let result = staircase_from(&p);
     let c = &result.certificate;
     assert!(c.certified, "{result:?}");
     assert!((c.sesync_f - 10287.91).abs() < 0.01, "F = {}", c.sesync_f);

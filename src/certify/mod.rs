@@ -315,14 +315,17 @@ impl Layout {
         values
     }
 
-    /// Whether `S′ + η D` has a Cholesky factorisation: `S` without the first pose's
-    /// translation row and column, shifted by η on rotation coordinates.
-    fn factors_shifted(&self, s: &SymmetricSparse, eta: f64) -> bool {
+    /// The test `η ↦ whether S′ + η D factors`: `S` without the first pose's translation row
+    /// and column, shifted by η on rotation coordinates; the symbolic analysis is done once.
+    fn shifted_test(&self, s: &SymmetricSparse) -> impl FnMut(f64) -> bool {
         let (n, d, w) = (self.poses, self.dimension, self.dimension + 1);
-        let shift: Vec<f64> = (0..s.dim())
-            .map(|c| if c < n * w && c % w < d { eta } else { 0.0 })
-            .collect();
-        shifted_cholesky(s, &shift, Some(d)).is_some()
+        let mut factor = ShiftedCholesky::new(s, Some(d));
+        move |eta| {
+            factor.as_mut().is_some_and(|f| {
+                f.factor(|c| if c < n * w && c % w < d { eta } else { 0.0 })
+                    .is_some()
+            })
+        }
     }
 
     /// The absolute tolerance `η · max(κ, τ)`.
@@ -374,7 +377,7 @@ fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) 
     let xs = s.left_mul(x);
     let stationarity = xs.norm() / xm.norm().max(f64::MIN_POSITIVE);
     let eta_abs = layout.eta_abs(options);
-    let passes = |eta: f64| layout.factors_shifted(&s, eta);
+    let mut passes = layout.shifted_test(&s);
     let certified = passes(eta_abs);
     // The tightest η/10ᵏ, k ≤ 9, that still factors: η/10⁹ first (it usually does), else
     // a bisection on k (passing is monotone in η).
@@ -437,30 +440,68 @@ fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) 
 }
 
 /// faer's sparse Cholesky (AMD ordering) of `S + diag(shift)` with row and column `drop`
-/// removed, or `None` when that matrix is not positive definite.
-pub(crate) fn shifted_cholesky(
-    s: &SymmetricSparse,
-    shift: &[f64],
-    drop: Option<usize>,
-) -> Option<Llt<usize, f64>> {
-    let index = |k: usize| match drop {
-        Some(dropped) if k > dropped => k - 1,
-        _ => k,
-    };
-    let mut lower: Vec<Triplet<usize, usize, f64>> = s
-        .entries()
-        .filter(|&(r, c, _)| r >= c && Some(r) != drop && Some(c) != drop)
-        .map(|(r, c, v)| Triplet::new(index(r), index(c), v))
-        .collect();
-    lower.extend(
-        (0..s.dim())
-            .filter(|&k| Some(k) != drop)
-            .map(|k| Triplet::new(index(k), index(k), shift[k])),
-    );
-    let dim = s.dim() - usize::from(drop.is_some());
-    let a = SparseColMat::<usize, f64>::try_new_from_triplets(dim, dim, &lower).ok()?;
-    let symbolic = SymbolicLlt::try_new(a.symbolic(), Side::Lower).ok()?;
-    Llt::try_new_with_symbolic(symbolic, a.as_ref(), Side::Lower).ok()
+/// removed, for many shifts of one matrix: the pattern and the symbolic analysis are built
+/// once, each [`ShiftedCholesky::factor`] only rewrites the diagonal and refactors.
+pub(crate) struct ShiftedCholesky {
+    matrix: SparseColMat<usize, f64>,
+    /// The values of `S` (lower triangle, `drop` removed, explicit diagonal).
+    base: Vec<f64>,
+    /// For every kept column, its original index and the value slot of its diagonal.
+    diagonal: Vec<(usize, usize)>,
+    symbolic: SymbolicLlt<usize>,
+}
+
+impl ShiftedCholesky {
+    /// The pattern and symbolic analysis of `S` without `drop`; `None` if faer refuses it.
+    pub(crate) fn new(s: &SymmetricSparse, drop: Option<usize>) -> Option<Self> {
+        let index = |k: usize| match drop {
+            Some(dropped) if k > dropped => k - 1,
+            _ => k,
+        };
+        let kept = |k: usize| Some(k) != drop;
+        let mut lower: Vec<Triplet<usize, usize, f64>> = s
+            .entries()
+            .filter(|&(r, c, _)| r >= c && kept(r) && kept(c))
+            .map(|(r, c, v)| Triplet::new(index(r), index(c), v))
+            .collect();
+        // Explicit zeros so that every diagonal entry has a slot to shift.
+        lower.extend(
+            (0..s.dim())
+                .filter(|&k| kept(k))
+                .map(|k| Triplet::new(index(k), index(k), 0.0)),
+        );
+        let dim = s.dim() - usize::from(drop.is_some());
+        let matrix = SparseColMat::<usize, f64>::try_new_from_triplets(dim, dim, &lower).ok()?;
+        let (col_ptr, row_idx) = (matrix.symbolic().col_ptr(), matrix.symbolic().row_idx());
+        let diagonal = (0..s.dim())
+            .filter(|&k| kept(k))
+            .map(|k| {
+                let c = index(k);
+                let slot = (col_ptr[c]..col_ptr[c + 1])
+                    .find(|&p| row_idx[p] == c)
+                    .expect("an explicit diagonal entry");
+                (k, slot)
+            })
+            .collect();
+        let symbolic = SymbolicLlt::try_new(matrix.symbolic(), Side::Lower).ok()?;
+        Some(Self {
+            base: matrix.val().to_vec(),
+            matrix,
+            diagonal,
+            symbolic,
+        })
+    }
+
+    /// The factorisation of `S + diag(shift(k))` (k the original index), or `None` when that
+    /// matrix is not positive definite.
+    pub(crate) fn factor(&mut self, shift: impl Fn(usize) -> f64) -> Option<Llt<usize, f64>> {
+        let values = self.matrix.val_mut();
+        values.copy_from_slice(&self.base);
+        for &(k, slot) in &self.diagonal {
+            values[slot] += shift(k);
+        }
+        Llt::try_new_with_symbolic(self.symbolic.clone(), self.matrix.as_ref(), Side::Lower).ok()
+    }
 }
 
 /// An orthonormal basis of `S`'s known null space: the rows of `X` and the common

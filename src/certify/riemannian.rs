@@ -131,7 +131,7 @@ impl<'a> RankProblem<'a> {
     /// factored (it always can for a finite M ⪰ 0).
     pub(crate) fn new(m: &'a SymmetricSparse, n: usize, d: usize) -> Option<Self> {
         let mu = m.gershgorin_bound().max(f64::MIN_POSITIVE) * 1e-6;
-        let preconditioner = super::shifted_cholesky(m, &vec![mu; m.dim()], None)?;
+        let preconditioner = super::ShiftedCholesky::new(m, None)?.factor(|_| mu)?;
         Some(Self {
             m,
             d,

@@ -193,9 +193,10 @@ pub fn sdp_dual_bound(
         }
     }
     let slack = SymmetricSparse::from_triplets(layout.data.dim(), entries);
+    let mut passes = layout.shifted_test(&slack);
     let verified_eta = (-12..=3)
         .map(|k| layout.scale * 10f64.powi(k))
-        .find(|&eta| layout.factors_shifted(&slack, eta));
+        .find(|&eta| passes(eta));
     Ok(SdpBound {
         dual_value: -solution.obj_val * layout.scale,
         verified_lower_bound: verified_eta.map(|eta| trace - eta * (n * d) as f64),

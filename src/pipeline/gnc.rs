@@ -137,21 +137,19 @@ pub fn graduated_non_convexity(
             chi_square_quantile(options.inlier_probability, dim as f64)
         })
         .collect();
-    let start = problem.values.clone();
+    let inner = WeightedSolve {
+        dataset,
+        start: problem.values.clone(),
+        candidates: &candidates,
+        relative_of,
+        options,
+    };
     let mut weights = vec![1.0; candidates.len()];
     let mut mu = 0.0;
     let mut iterations = 0;
     let mut converged;
     loop {
-        weighted_solve(
-            dataset,
-            problem,
-            &start,
-            &candidates,
-            &weights,
-            &relative_of,
-            options,
-        )?;
+        inner.solve(problem, &weights)?;
         let squared: HashMap<FactorId, f64> = problem
             .graph
             .factor_errors(&problem.values)
@@ -190,15 +188,7 @@ pub fn graduated_non_convexity(
             GncLoss::GemanMcClure => (mu / options.mu_step).max(1.0),
         };
     }
-    weighted_solve(
-        dataset,
-        problem,
-        &start,
-        &candidates,
-        &weights,
-        &relative_of,
-        options,
-    )?;
+    inner.solve(problem, &weights)?;
     let final_chi2 = problem
         .graph
         .chi2(&problem.values)
@@ -219,29 +209,33 @@ pub fn graduated_non_convexity(
     })
 }
 
-/// The weighted chordal solve from `start`, then LM with the weights as fixed kernels.
-fn weighted_solve(
-    dataset: &Dataset,
-    problem: &mut Problem,
-    start: &crate::graph::Values,
-    candidates: &[FactorId],
-    weights: &[f64],
-    relative_of: &HashMap<FactorId, usize>,
-    options: &GncOptions,
-) -> Result<(), GncError> {
-    let mut relative = problem.relative_poses.clone();
-    for (&id, &w) in candidates.iter().zip(weights) {
-        if let Some(&k) = relative_of.get(&id) {
-            relative[k].kappa *= w;
-            relative[k].tau *= w;
+/// GNC's inner solve: the weighted chordal initialisation from `start`, then LM with the
+/// weights as fixed kernels on the `candidates`.
+struct WeightedSolve<'a> {
+    dataset: &'a Dataset,
+    start: crate::graph::Values,
+    candidates: &'a [FactorId],
+    /// Each candidate's index among the problem's relative poses.
+    relative_of: HashMap<FactorId, usize>,
+    options: &'a GncOptions,
+}
+
+impl WeightedSolve<'_> {
+    fn solve(&self, problem: &mut Problem, weights: &[f64]) -> Result<(), GncError> {
+        let mut relative = problem.relative_poses.clone();
+        for (&id, &w) in self.candidates.iter().zip(weights) {
+            if let Some(&k) = self.relative_of.get(&id) {
+                relative[k].kappa *= w;
+                relative[k].tau *= w;
+            }
+            problem
+                .graph
+                .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))
+                .map_err(|e| GncError::Evaluation(e.to_string()))?;
         }
-        problem
-            .graph
-            .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))
-            .map_err(|e| GncError::Evaluation(e.to_string()))?;
+        let solved = chordal_initialisation(&relative, &self.start, &problem.fixed)?;
+        problem.values = with_initialised_poses(self.dataset, &self.start, &solved);
+        problem.optimize(&self.options.inner)?;
+        Ok(())
     }
-    let solved = chordal_initialisation(&relative, start, &problem.fixed)?;
-    problem.values = with_initialised_poses(dataset, start, &solved);
-    problem.optimize(&options.inner)?;
-    Ok(())
 }

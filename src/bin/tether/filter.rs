@@ -373,6 +373,17 @@ fn association(args: &FilterArgs, input: &FilterInput) -> Result<AssociationOpti
     Ok(options)
 }
 
+/// Writes `estimate` as a TUM trajectory and says so; shared with `tether localize`.
+pub(crate) fn write_trajectory(path: &Path, estimate: &[StampedPose]) -> Result<(), String> {
+    io::write_tum(path, estimate).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    say!(
+        "wrote {} ({} poses, TUM format)",
+        path.display(),
+        estimate.len()
+    );
+    Ok(())
+}
+
 /// Poses stamped with `times`, as the TUM writer takes them.
 pub(crate) fn stamped(times: &[f64], poses: &[SE2]) -> Vec<StampedPose> {
     times
@@ -645,13 +656,7 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
         max * 1e6
     );
     if let Some(path) = &args.export_trajectory {
-        io::write_tum(path, &estimate)
-            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
-        say!(
-            "wrote {} ({} poses, TUM format)",
-            path.display(),
-            estimate.len()
-        );
+        write_trajectory(path, &estimate)?;
     }
     if let Some(path) = &args.export_map {
         let map = io::MapFile {

@@ -297,13 +297,7 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
     );
     if let Some(path) = &args.export_trajectory {
         let estimate = crate::filter::stamped(&input.times, &trace.poses);
-        io::write_tum(path, &estimate)
-            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
-        say!(
-            "wrote {} ({} poses, TUM format)",
-            path.display(),
-            estimate.len()
-        );
+        crate::filter::write_trajectory(path, &estimate)?;
     }
     if let Some(path) = &args.plot {
         plot(args, &map, truth.as_deref(), &trace, path)?;
