@@ -89,6 +89,26 @@ fn a_log_round_trips_byte_for_byte_and_value_for_value() {
             })
             .collect();
         log.bearings.last_mut().unwrap().landmark = None;
+        // A five-beam laser scanning at every tenth sighting's time and between them.
+        log.laser = Some(io::Laser::spread(5, 3.0, 8.0));
+        let mut times: Vec<f64> = log
+            .sightings
+            .iter()
+            .step_by(10)
+            .flat_map(|s| [s.t, s.t + 0.037])
+            .collect();
+        times.sort_by(f64::total_cmp);
+        times.dedup();
+        log.scans = times
+            .into_iter()
+            .map(|t| io::TimedScan {
+                t,
+                ranges: (0..5)
+                    .map(|k| (t * (k + 1) as f64).sin().abs() * 8.0)
+                    .collect(),
+            })
+            .collect();
+        assert!(log.scans.len() > 4);
         let text = io::log_text(&log);
         let back = io::parse_log(&text, Path::new("run.log")).unwrap();
         assert_eq!(back, log, "values after a round trip (rate {rate:?})");
@@ -248,6 +268,26 @@ fn bad_logs_are_refused_with_the_line_and_what_was_expected() {
             "bad.log:2:1: expected a finite number for omega",
         ),
         (&format!("{h}lidar 0 1\n"), "bad.log:2:1: expected a record"),
+        (
+            &format!("{h}laser 3 -1 1 10\nvelocity 0 1 0\nscan 1 2 2 2 2\n"),
+            "bad.log:4:1: expected `scan T` and 3 ranges (the `laser` record on line 2 declares 3 beams), found 4 ranges",
+        ),
+        (
+            &format!("{h}velocity 0 1 0\nscan 1 2 2 2\n"),
+            "bad.log:3:1: a scan before the `laser` record",
+        ),
+        (
+            &format!("{h}laser 0 -1 1 10\nvelocity 0 1 0\n"),
+            "bad.log:2:1: expected a positive beam count",
+        ),
+        (
+            &format!("{h}laser 2 -1 2 10\nvelocity 0 1 0\nscan 1 2 2\nscan 1 2 2\n"),
+            "bad.log:5:1: scan times must increase",
+        ),
+        (
+            &format!("{h}laser 2 -1 2 10\nvelocity 0 1 0\nscan 1 2 -2\n"),
+            "bad.log:4:1: expected a non-negative range",
+        ),
     ] {
         let message = parse_error(text);
         assert!(message.starts_with(expected), "{text:?}: {message}");

@@ -15,10 +15,15 @@
 //! bearing T ID BEARING                a bearing-only sighting (a camera without depth)
 //! truth T X Y THETA                   a ground-truth pose
 //! landmark ID X Y                     a ground-truth landmark position
+//! laser BEAMS ANGLE_MIN ANGLE_INCREMENT MAX_RANGE
+//!                                     a laser range finder (ROS LaserScan's convention:
+//!                                     beam k at ANGLE_MIN + k·ANGLE_INCREMENT in the robot
+//!                                     frame; a reading ≥ MAX_RANGE is "no return")
+//! scan T R1 … RBEAMS                  one scan of that laser, BEAMS ranges
 //! ```
 //!
-//! A log has velocity records or odometry records, not both. Control and truth times must
-//! increase strictly, sighting times must not decrease, and no sighting may come before the
+//! A log has velocity records or odometry records, not both. Control, truth and scan times
+//! must increase strictly, a scan must have the `laser` record's beam count, sighting times must not decrease, and no sighting may come before the
 //! first control. [`write_log`] writes what [`parse_log`] reads, byte for byte.
 
 use std::fmt::Write as _;
@@ -64,6 +69,57 @@ pub struct TimedBearing {
     pub bearing: f64,
 }
 
+/// A laser range finder's geometry (ROS `sensor_msgs/LaserScan`'s convention).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Laser {
+    /// Readings per scan.
+    pub beams: usize,
+    /// The first beam's direction in the robot frame (rad).
+    pub angle_min: f64,
+    /// The angle between consecutive beams (rad).
+    pub angle_increment: f64,
+    /// Readings at or beyond it are "no return" (m).
+    pub max_range: f64,
+}
+
+impl Laser {
+    /// `beams` beams spread evenly over `field_of_view`, centred on the heading.
+    pub fn spread(beams: usize, field_of_view: f64, max_range: f64) -> Self {
+        let increment = if beams > 1 {
+            field_of_view / (beams - 1) as f64
+        } else {
+            0.0
+        };
+        Self {
+            beams,
+            angle_min: if beams > 1 { -field_of_view / 2.0 } else { 0.0 },
+            angle_increment: increment,
+            max_range,
+        }
+    }
+
+    /// The direction of beam `k` in the robot frame, `angle_min + k · angle_increment`.
+    pub fn bearing(&self, k: usize) -> f64 {
+        self.angle_min + k as f64 * self.angle_increment
+    }
+
+    /// A scan's readings as `(bearing, range)` pairs.
+    pub fn beams_of(&self, ranges: &[f64]) -> Vec<(f64, f64)> {
+        ranges
+            .iter()
+            .enumerate()
+            .map(|(k, &r)| (self.bearing(k), r))
+            .collect()
+    }
+}
+
+/// A laser scan at time `t`: one range per beam of the log's [`Laser`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimedScan {
+    pub t: f64,
+    pub ranges: Vec<f64>,
+}
+
 /// How the log records the robot's motion.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ControlRecords {
@@ -74,7 +130,7 @@ pub enum ControlRecords {
 }
 
 /// A recorded run: noise settings from the header, controls, sightings and ground truth.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Default)]
 pub struct Log {
     pub motion_noise: Option<VelocityNoiseDensity>,
     pub measurement_noise: Option<RangeBearingNoise>,
@@ -86,6 +142,16 @@ pub struct Log {
     pub truth: Vec<TimedPose>,
     /// Ground-truth landmarks `(id, [x, y])`, in the file's order.
     pub landmarks: Vec<(u64, [f64; 2])>,
+    /// The laser the scans come from.
+    pub laser: Option<Laser>,
+    /// Laser scans, in time order.
+    pub scans: Vec<TimedScan>,
+}
+
+impl Default for ControlRecords {
+    fn default() -> Self {
+        Self::Velocity(Vec::new())
+    }
 }
 
 impl Log {
@@ -283,16 +349,9 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
             });
         }
     }
-    let mut log = Log {
-        motion_noise: None,
-        measurement_noise: None,
-        start: None,
-        controls: ControlRecords::Velocity(Vec::new()),
-        sightings: Vec::new(),
-        bearings: Vec::new(),
-        truth: Vec::new(),
-        landmarks: Vec::new(),
-    };
+    let mut log = Log::default();
+    let mut laser_line = 0;
+    let mut first_scan_line = 0;
     let mut velocity = Vec::new();
     let mut odometry = Vec::new();
     let mut last_control: Option<f64> = None;
@@ -436,9 +495,61 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
                 log.landmarks
                     .push((id, [f.number(2, "x")?, f.number(3, "y")?]));
             }
+            "laser" => {
+                f.arity(1, "BEAMS ANGLE_MIN ANGLE_INCREMENT MAX_RANGE")?;
+                let beams = f.fields[1].parse::<usize>().ok().filter(|&b| b > 0);
+                let beams = beams.ok_or_else(|| {
+                    f.error(format!(
+                        "expected a positive beam count, found `{}`",
+                        f.fields[1]
+                    ))
+                })?;
+                let laser = Laser {
+                    beams,
+                    angle_min: f.number(2, "ANGLE_MIN")?,
+                    angle_increment: f.number(3, "ANGLE_INCREMENT")?,
+                    max_range: f.positive(4, "MAX_RANGE")?,
+                };
+                if log.laser.replace(laser).is_some() {
+                    return Err(f.error("a second `laser` record".into()));
+                }
+                laser_line = f.line;
+            }
+            "scan" => {
+                let Some(laser) = log.laser else {
+                    return Err(
+                        f.error("a scan before the `laser` record that declares its beams".into())
+                    );
+                };
+                if f.fields.len() != 2 + laser.beams {
+                    return Err(f.error(format!(
+                        "expected `scan T` and {} ranges (the `laser` record on line {laser_line} declares {} beams), found {} ranges",
+                        laser.beams,
+                        laser.beams,
+                        f.fields.len().saturating_sub(2)
+                    )));
+                }
+                let t = f.number(1, "the time")?;
+                check_time(&f, log.scans.last().map(|s| s.t), t, true, "scan")?;
+                if log.scans.is_empty() {
+                    first_scan_line = f.line;
+                }
+                let ranges = (2..f.fields.len())
+                    .map(|i| {
+                        let r = f.number(i, "a range")?;
+                        if r < 0.0 {
+                            return Err(
+                                f.error(format!("expected a non-negative range, found {r}"))
+                            );
+                        }
+                        Ok(r)
+                    })
+                    .collect::<Result<Vec<f64>, LoadError>>()?;
+                log.scans.push(TimedScan { t, ranges });
+            }
             tag => {
                 return Err(f.error(format!(
-                    "expected a record (noise, start, velocity, odometry, range-bearing, bearing, truth, landmark), found `{tag}`"
+                    "expected a record (noise, start, velocity, odometry, range-bearing, bearing, truth, landmark, laser, scan), found `{tag}`"
                 )));
             }
         }
@@ -469,6 +580,17 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
             message: format!(
                 "a sighting at {} before the first control record (at {first_control})",
                 b.t
+            ),
+        });
+    }
+    if let Some(s) = log.scans.first().filter(|s| s.t < first_control) {
+        return Err(LoadError::Parse {
+            path: path.to_owned(),
+            line: first_scan_line,
+            column: 1,
+            message: format!(
+                "a scan at {} before the first control record (at {first_control})",
+                s.t
             ),
         });
     }
@@ -505,11 +627,17 @@ pub fn log_text(log: &Log) -> String {
     if let Some(p) = &log.start {
         line(format_args!("start {} {} {}", p.t.x, p.t.y, p.theta));
     }
+    if let Some(l) = &log.laser {
+        line(format_args!(
+            "laser {} {} {} {}",
+            l.beams, l.angle_min, l.angle_increment, l.max_range
+        ));
+    }
     for (id, p) in &log.landmarks {
         line(format_args!("landmark {id} {} {}", p[0], p[1]));
     }
     // Records in time order; at equal times controls first, then truth, then sightings, then
-    // bearings (a stable sort keeps each kind's file order).
+    // bearings, then scans (a stable sort keeps each kind's file order).
     let mut records: Vec<(f64, u8, String)> = Vec::new();
     match &log.controls {
         ControlRecords::Velocity(c) => records.extend(
@@ -548,6 +676,13 @@ pub fn log_text(log: &Log) -> String {
             .landmark
             .map_or_else(|| "?".to_string(), |id| id.to_string());
         (b.t, 3, format!("bearing {} {id} {}", b.t, b.bearing))
+    }));
+    records.extend(log.scans.iter().map(|scan| {
+        let mut r = format!("scan {}", scan.t);
+        for range in &scan.ranges {
+            write!(r, " {range}").expect("writing to a String");
+        }
+        (scan.t, 4, r)
     }));
     records.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     for (_, _, r) in records {

@@ -37,10 +37,12 @@ pub struct LogStep {
     pub sightings: Vec<(Option<u64>, RangeBearing)>,
     /// Bearing-only sightings taken at `t`: `(landmark id, bearing)`.
     pub bearings: Vec<(Option<u64>, f64)>,
+    /// The laser scan taken at `t` (its ranges), if any.
+    pub scan: Option<Vec<f64>>,
 }
 
 /// The timeline of `log` from its first control: a step ends at each control record, at each
-/// distinct sighting time and, with `max_dt`, at the latest `max_dt` after the previous end.
+/// distinct sighting or scan time and, with `max_dt`, at the latest `max_dt` after the previous end.
 /// Sightings at the first control's time form a first step of zero duration. After the last
 /// control record its command is held until the last sighting.
 pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
@@ -49,17 +51,21 @@ pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
         return Vec::new();
     };
     let mut steps = Vec::new();
-    let (mut t, mut c, mut s, mut b) = (first.t, 0, 0, 0);
+    let (mut t, mut c, mut s, mut b, mut l) = (first.t, 0, 0, 0, 0);
     loop {
         while c + 1 < controls.len() && controls[c + 1].t <= t {
             c += 1;
         }
         let next_control = controls.get(c + 1).map(|x| x.t);
-        let next_sighting = match (log.sightings.get(s), log.bearings.get(b)) {
-            (Some(x), Some(y)) => Some(x.t.min(y.t)),
-            (x, y) => x.map(|x| x.t).or(y.map(|y| y.t)),
-        };
-        let mut end = match (next_control, next_sighting) {
+        let next_reading = [
+            log.sightings.get(s).map(|x| x.t),
+            log.bearings.get(b).map(|x| x.t),
+            log.scans.get(l).map(|x| x.t),
+        ]
+        .into_iter()
+        .flatten()
+        .reduce(f64::min);
+        let mut end = match (next_control, next_reading) {
             (None, None) => break,
             (a, b) => a.unwrap_or(f64::INFINITY).min(b.unwrap_or(f64::INFINITY)),
         };
@@ -76,6 +82,10 @@ pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
             bearings.push((x.landmark, x.bearing));
             b += 1;
         }
+        let scan = log.scans.get(l).filter(|x| x.t <= end).map(|x| {
+            l += 1;
+            x.ranges.clone()
+        });
         steps.push(LogStep {
             t: end,
             control: VelocityControl {
@@ -85,6 +95,7 @@ pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
             },
             sightings,
             bearings,
+            scan,
         });
         t = end;
     }

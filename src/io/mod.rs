@@ -1,6 +1,6 @@
 //! Reading and writing pose graphs, simulated runs (JSON), tether's timestamped logs (and the
-//! MRCLAM and SLAM-course logs they are imported from), TUM trajectories, landmark maps and
-//! SVG plots.
+//! MRCLAM and SLAM-course logs they are imported from), TUM trajectories, landmark maps,
+//! occupancy-grid maps (ROS `map_server` YAML + PGM) and SVG plots.
 //! Pose graphs: g2o (`VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`,
 //! `EDGE_SE3:QUAT`, `FIX`) and TORO/HOG-Man (`VERTEX2`, `EDGE2`, `VERTEX3`, `EDGE3`).
 //!
@@ -16,6 +16,7 @@ mod estimates;
 mod log;
 mod log_steps;
 mod mrclam;
+mod occupancy_map;
 mod problem;
 mod reader;
 mod records;
@@ -35,14 +36,15 @@ pub use estimates::{
     write_map, write_pose_times, write_tum,
 };
 pub use log::{
-    ControlRecords, LOG_HEADER, Log, TimedBearing, TimedControl, TimedPose, TimedSighting,
-    arc_between, interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
+    ControlRecords, LOG_HEADER, Laser, Log, TimedBearing, TimedControl, TimedPose, TimedScan,
+    TimedSighting, arc_between, interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
 };
 pub use log_steps::{
     DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogGraph, LogGraphOptions, LogStep, log_steps,
     log_to_graph,
 };
 pub use mrclam::{MrclamImport, load_mrclam};
+pub use occupancy_map::{load_occupancy_map, write_occupancy_map};
 pub use problem::{
     Objectives, Problem, ProblemError, add_edge_factor, build_problem,
     initial_values_from_vertices, landmark_from_sighting, objectives,

@@ -253,6 +253,7 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
             bearings: Vec::new(),
             truth,
             landmarks,
+            ..Log::default()
         },
         report,
     ))

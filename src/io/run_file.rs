@@ -266,5 +266,6 @@ pub fn run_to_log(run: &SimRun, rate: Option<f64>) -> super::Log {
             .enumerate()
             .map(|(id, p)| (id as u64, *p))
             .collect(),
+        ..Log::default()
     }
 }

@@ -62,6 +62,16 @@ impl OccupancyGrid {
         (self.width, self.height)
     }
 
+    /// The corner of cell `(0, 0)` (m).
+    pub fn origin(&self) -> Vector2<f64> {
+        self.origin
+    }
+
+    /// Whether cell `(i, j)` is occupied; cells outside the grid are.
+    pub fn is_occupied_cell(&self, i: usize, j: usize) -> bool {
+        i >= self.width || j >= self.height || self.occupied[j * self.width + i]
+    }
+
     /// Marks cell `(i, j)` occupied (or free); cells outside the grid are ignored.
     pub fn set(&mut self, i: usize, j: usize, occupied: bool) {
         if i < self.width && j < self.height {
