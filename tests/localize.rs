@@ -334,8 +334,7 @@ fn beam_model_parameters_learned_from_simulated_scans_recover_the_simulators() {
         let scan = tether::sim::simulate_scan(
             &grid,
             &pose,
-            180,
-            std::f64::consts::PI,
+            &tether::models::Laser::spread(180, std::f64::consts::PI, 8.0),
             &simulator,
             &mut rng,
         );
@@ -399,8 +398,7 @@ fn rooms_drive(seed: u64, steps: usize) -> RoomsDrive {
         let scan = tether::sim::simulate_scan(
             &grid,
             &pose,
-            72,
-            std::f64::consts::TAU * 71.0 / 72.0,
+            &tether::models::Laser::spread(72, std::f64::consts::TAU * 71.0 / 72.0, LASER_RANGE),
             &laser,
             &mut rng,
         );
@@ -429,6 +427,7 @@ fn score_drive(
         best_probabilities: Vec::new(),
         snapshots: Vec::new(),
         step_times: Vec::new(),
+        recoveries: Vec::new(),
     };
     for scan in &drive.scans {
         let (p, c) = step(&drive.motion, scan);
@@ -533,6 +532,7 @@ fn rooms_grid_global(seed: u64) -> tether::localize::LocalizationScore {
             resolution: 0.25,
             heading_bins: 72,
             margin: 0.0,
+            ..GridOptions::default()
         },
     )
     .unwrap();

@@ -90,7 +90,7 @@ fn a_log_round_trips_byte_for_byte_and_value_for_value() {
             .collect();
         log.bearings.last_mut().unwrap().landmark = None;
         // A five-beam laser scanning at every tenth sighting's time and between them.
-        log.laser = Some(io::Laser::spread(5, 3.0, 8.0));
+        log.laser = Some(tether::models::Laser::spread(5, 3.0, 8.0));
         let mut times: Vec<f64> = log
             .sightings
             .iter()

@@ -32,7 +32,7 @@ use std::path::Path;
 use super::atomic::write_atomically;
 use super::error::LoadError;
 use crate::geometry::{SE2, wrap_angle};
-use crate::models::{RangeBearing, RangeBearingNoise, VelocityNoiseDensity};
+use crate::models::{Laser, RangeBearing, RangeBearingNoise, VelocityNoiseDensity};
 
 /// The first line of every log.
 pub const LOG_HEADER: &str = "tether-log 1";
@@ -67,50 +67,6 @@ pub struct TimedBearing {
     pub landmark: Option<u64>,
     /// Radians, in the robot frame.
     pub bearing: f64,
-}
-
-/// A laser range finder's geometry (ROS `sensor_msgs/LaserScan`'s convention).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Laser {
-    /// Readings per scan.
-    pub beams: usize,
-    /// The first beam's direction in the robot frame (rad).
-    pub angle_min: f64,
-    /// The angle between consecutive beams (rad).
-    pub angle_increment: f64,
-    /// Readings at or beyond it are "no return" (m).
-    pub max_range: f64,
-}
-
-impl Laser {
-    /// `beams` beams spread evenly over `field_of_view`, centred on the heading.
-    pub fn spread(beams: usize, field_of_view: f64, max_range: f64) -> Self {
-        let increment = if beams > 1 {
-            field_of_view / (beams - 1) as f64
-        } else {
-            0.0
-        };
-        Self {
-            beams,
-            angle_min: if beams > 1 { -field_of_view / 2.0 } else { 0.0 },
-            angle_increment: increment,
-            max_range,
-        }
-    }
-
-    /// The direction of beam `k` in the robot frame, `angle_min + k · angle_increment`.
-    pub fn bearing(&self, k: usize) -> f64 {
-        self.angle_min + k as f64 * self.angle_increment
-    }
-
-    /// A scan's readings as `(bearing, range)` pairs.
-    pub fn beams_of(&self, ranges: &[f64]) -> Vec<(f64, f64)> {
-        ranges
-            .iter()
-            .enumerate()
-            .map(|(k, &r)| (self.bearing(k), r))
-            .collect()
-    }
 }
 
 /// A laser scan at time `t`: one range per beam of the log's [`Laser`].

@@ -36,7 +36,7 @@ pub use estimates::{
     write_map, write_pose_times, write_tum,
 };
 pub use log::{
-    ControlRecords, LOG_HEADER, Laser, Log, TimedBearing, TimedControl, TimedPose, TimedScan,
+    ControlRecords, LOG_HEADER, Log, TimedBearing, TimedControl, TimedPose, TimedScan,
     TimedSighting, arc_between, interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
 };
 pub use log_steps::{

@@ -15,13 +15,16 @@
 //!   cells where the robot may be, not the whole grid. (A laser's 72 beams make likelihood
 //!   ratios of `e⁻³⁰` between neighbouring cells: a `1e-12` floor pruned the true pose's cells
 //!   in a floor of rooms.) (So a grid that has lost the robot
-//!   does not find it again; Monte Carlo localisation with injection does.)
+//!   does not find it again; Monte Carlo localisation with injection does.) A belief with no
+//!   mass left at all starts over from uniform, and [`GridLocalizer::resets`] counts it.
+//! - **Map-consistent motion** (Table 5.5), `p(x′ | u, x, m) ∝ p(x′ | u, x) p(x′ | m)`: after
+//!   a shift, cells in occupied space lose their mass.
 
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use super::mcl::{LandmarkSensor, SensorModel};
 use super::{LandmarkMap, LocalizeError, Localizer, SightingModel};
-use crate::filter::{Motion, Observation};
+use crate::filter::Motion;
 use crate::geometry::{SE2, wrap_angle};
 
 /// The grid's resolution and extent.
@@ -33,15 +36,19 @@ pub struct GridOptions {
     pub heading_bins: usize,
     /// Margin (m) around the landmarks' bounding box.
     pub margin: f64,
+    /// The map-consistent motion model (Table 5.5): after each motion update, every cell is
+    /// multiplied by the sensor's [`SensorModel::map_prior`] (0 in occupied space).
+    pub map_consistent_motion: bool,
 }
 
 impl Default for GridOptions {
-    /// 0.5 m cells, 10° bins, 2 m margin.
+    /// 0.5 m cells, 10° bins, 2 m margin, the map-consistent motion model.
     fn default() -> Self {
         Self {
             resolution: 0.5,
             heading_bins: 36,
             margin: 2.0,
+            map_consistent_motion: true,
         }
     }
 }
@@ -58,6 +65,8 @@ pub struct GridLocalizer<S: SensorModel = LandmarkSensor> {
     /// The motion since the last shift, in the robot frame, and its covariance.
     pending: Vector3<f64>,
     pending_covariance: Matrix3<f64>,
+    /// Updates after which no cell had mass left, and the belief was reset to uniform.
+    resets: usize,
 }
 
 /// Mass below this fraction of the largest cell is dropped.
@@ -115,6 +124,7 @@ impl<S: SensorModel> GridLocalizer<S> {
             sensor,
             pending: Vector3::zeros(),
             pending_covariance: Matrix3::zeros(),
+            resets: 0,
         })
     }
 
@@ -188,6 +198,14 @@ impl<S: SensorModel> GridLocalizer<S> {
         blur(&mut next, [nx, ny, nt], 0, sigma_xy, false);
         blur(&mut next, [nx, ny, nt], 1, sigma_xy, false);
         blur(&mut next, [nx, ny, nt], 2, sigma_theta, true);
+        if self.options.map_consistent_motion {
+            for (idx, p) in next.iter_mut().enumerate() {
+                if *p > 0.0 {
+                    let (i, j, k) = (idx % nx, (idx / nx) % ny, idx / (nx * ny));
+                    *p *= self.sensor.map_prior(&self.centre(i, j, k));
+                }
+            }
+        }
         self.belief = next;
         self.normalise();
         self.pending = Vector3::zeros();
@@ -206,6 +224,7 @@ impl<S: SensorModel> GridLocalizer<S> {
             self.belief.iter_mut().for_each(|p| *p /= sum);
         } else {
             // Every cell lost its mass: start over from a uniform belief.
+            self.resets += 1;
             let n = self.belief.len() as f64;
             self.belief.iter_mut().for_each(|p| *p = 1.0 / n);
         }
@@ -292,6 +311,12 @@ impl<S: SensorModel> GridLocalizer<S> {
         self.normalise();
     }
 
+    /// Updates after which every cell had lost its mass (a scan no cell explains, or motion
+    /// into occupied space only) and the belief started over from uniform.
+    pub fn resets(&self) -> usize {
+        self.resets
+    }
+
     /// The grid's mean (circular in θ) and covariance, each cell's own spread included.
     pub fn estimate_pose(&self) -> (SE2, Matrix3<f64>) {
         let (mut mean, mut s, mut c) = (Vector3::zeros(), 0.0, 0.0);
@@ -329,13 +354,13 @@ impl<S: SensorModel> GridLocalizer<S> {
     }
 }
 
-impl Localizer for GridLocalizer<LandmarkSensor> {
+impl<S: SensorModel> Localizer<S::Scan> for GridLocalizer<S> {
     fn predict(&mut self, motion: &Motion) {
         self.predict_motion(motion)
     }
 
-    fn correct(&mut self, observations: &[Observation]) {
-        self.correct_scan(observations)
+    fn correct(&mut self, scan: &S::Scan) {
+        self.correct_scan(scan)
     }
 
     fn estimate(&self) -> (SE2, Matrix3<f64>) {
@@ -348,5 +373,9 @@ impl Localizer for GridLocalizer<LandmarkSensor> {
 
     fn hypotheses(&self) -> Vec<(SE2, f64)> {
         self.most_probable_cells()
+    }
+
+    fn recoveries(&self) -> usize {
+        self.resets()
     }
 }

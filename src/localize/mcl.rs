@@ -35,7 +35,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use super::{LandmarkMap, LocalizeError, Localizer, SightingModel};
+use super::{KldSampling, LandmarkMap, LocalizeError, Localizer, SightingModel};
 use crate::filter::{
     Motion, Observation, effective_sample_size, low_variance_indices, mixture, normalised_weights,
     sample_gaussian,
@@ -62,6 +62,11 @@ pub trait SensorModel {
     /// The spread of a pose drawn around one of [`SensorModel::scan_poses`].
     fn scan_pose_spread(&self) -> Matrix3<f64> {
         Matrix3::zeros()
+    }
+    /// `p(x | m)` of the map-consistent motion model (Table 5.5): 0 where the robot cannot be
+    /// (occupied space), 1 elsewhere; 1 everywhere for a map that says nothing of free space.
+    fn map_prior(&self, _pose: &Vector3<f64>) -> f64 {
+        1.0
     }
 }
 
@@ -192,6 +197,14 @@ impl SensorModel for RangeScanSensor {
         self.field.extent()
     }
 
+    fn map_prior(&self, pose: &Vector3<f64>) -> f64 {
+        if self.field.grid().is_occupied(&pose.xy()) {
+            0.0
+        } else {
+            1.0
+        }
+    }
+
     fn random_pose(&self, rng: &mut StdRng) -> Vector3<f64> {
         let c = self.free[rng.random_range(0..self.free.len())];
         let half = self.resolution / 2.0;
@@ -223,9 +236,19 @@ pub struct MclOptions {
     /// copies are jittered by the cloud's spread times `M^{-1/3}` (roughening), so that a
     /// sharp sensor does not collapse a spread-out cloud onto its first look-alike.
     pub tempering: Option<f64>,
+    /// The map-consistent motion model (Table 5.6): a particle's motion is redrawn while it
+    /// ends where [`SensorModel::map_prior`] is 0 (up to [`MAP_MOTION_DRAWS`] draws; a particle
+    /// still in a wall then gets weight 0).
+    pub map_consistent_motion: bool,
+    /// KLD-sampling: resampling keeps as many particles as the belief's spread needs, at most
+    /// `particles` ([`KldSampling`]).
+    pub kld: Option<KldSampling>,
     /// Seed of the sampling.
     pub seed: u64,
 }
+
+/// How many times the map-consistent motion model redraws a particle that ended in a wall.
+pub const MAP_MOTION_DRAWS: usize = 20;
 
 impl Default for MclOptions {
     fn default() -> Self {
@@ -237,6 +260,8 @@ impl Default for MclOptions {
             sensor_inflation: 3.0,
             margin: 2.0,
             tempering: None,
+            map_consistent_motion: true,
+            kld: None,
             seed: 1,
         }
     }
@@ -252,6 +277,8 @@ pub struct MonteCarloLocalizer<S: SensorModel = LandmarkSensor> {
     rng: StdRng,
     averages: Option<(f64, f64)>,
     injected: usize,
+    /// Corrections that found every particle impossible and redrew the cloud.
+    recoveries: usize,
     /// Global localisation before its first scan: the particles are then redrawn from the
     /// poses the scan allows, where the sensor can say.
     awaiting_first_scan: bool,
@@ -303,6 +330,7 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
             rng,
             averages: None,
             injected: 0,
+            recoveries: 0,
             awaiting_first_scan: false,
             corrected: None,
         })
@@ -349,6 +377,12 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
         self.injected
     }
 
+    /// Corrections so far in which no particle could explain the scan (every weight zero):
+    /// the cloud was then redrawn from the poses the scan allows, or uniformly.
+    pub fn recoveries(&self) -> usize {
+        self.recoveries
+    }
+
     /// `1/Σ wᵢ²` of the current weights.
     pub fn effective_sample_size(&self) -> f64 {
         effective_sample_size(&normalised_weights(&self.log_weights))
@@ -360,9 +394,20 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
             let (next, g, r) = motion.apply(&mean);
             self.corrected = Some((next, g * cov * g.transpose() + r));
         }
-        for p in &mut self.particles {
+        let (sensor, rng) = (&self.sensor, &mut self.rng);
+        for (p, l) in self.particles.iter_mut().zip(&mut self.log_weights) {
             let (next, _, r) = motion.apply(p);
-            *p = sample_gaussian(&next, &r, &mut self.rng);
+            let mut draw = sample_gaussian(&next, &r, rng);
+            if self.options.map_consistent_motion {
+                for _ in 1..MAP_MOTION_DRAWS {
+                    if sensor.map_prior(&draw) > 0.0 {
+                        break;
+                    }
+                    draw = sample_gaussian(&next, &r, rng);
+                }
+                *l += sensor.map_prior(&draw).ln();
+            }
+            *p = draw;
         }
     }
 
@@ -383,11 +428,29 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
                 .collect();
         }
         self.awaiting_first_scan = false;
-        let scores: Vec<f64> = self
-            .particles
-            .iter()
-            .map(|p| self.sensor.log_likelihood(p, scan))
-            .collect();
+        let score = |sensor: &S, particles: &[Vector3<f64>]| -> Vec<f64> {
+            particles
+                .iter()
+                .map(|p| sensor.log_likelihood(p, scan))
+                .collect()
+        };
+        let mut scores = score(&self.sensor, &self.particles);
+        let possible = |log_weights: &[f64], scores: &[f64]| {
+            log_weights
+                .iter()
+                .zip(scores)
+                .any(|(l, s)| (l + s).is_finite())
+        };
+        if !possible(&self.log_weights, &scores) {
+            // The belief collapsed: no particle explains the scan. Start over from it.
+            self.recoveries += 1;
+            self.particles = (0..self.particles.len())
+                .map(|_| self.sensor_pose(&candidates))
+                .collect();
+            self.log_weights.iter_mut().for_each(|l| *l = 0.0);
+            self.averages = None;
+            scores = score(&self.sensor, &self.particles);
+        }
         let w_avg = scores
             .iter()
             .map(|l| (l / readings as f64).exp())
@@ -414,7 +477,10 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
         } else {
             0.0
         };
-        let picks = low_variance_indices(&w, &mut self.rng);
+        let picks = match &self.options.kld {
+            None => low_variance_indices(&w, &mut self.rng),
+            Some(kld) => kld.resample(&self.particles, &w, self.options.particles, &mut self.rng),
+        };
         let roughening = (beta < 1.0).then(|| {
             let spread = self.corrected.expect("set above").1;
             spread * (self.particles.len() as f64).powf(-2.0 / 3.0)
@@ -433,7 +499,7 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
                 }
             })
             .collect();
-        self.log_weights.iter_mut().for_each(|l| *l = 0.0);
+        self.log_weights = vec![0.0; self.particles.len()];
     }
 
     /// The particles' weighted mean (circular in θ) and spread at the last correction (see
@@ -537,13 +603,13 @@ fn scan_poses(
     poses
 }
 
-impl Localizer for MonteCarloLocalizer<LandmarkSensor> {
+impl<S: SensorModel> Localizer<S::Scan> for MonteCarloLocalizer<S> {
     fn predict(&mut self, motion: &Motion) {
         self.predict_motion(motion)
     }
 
-    fn correct(&mut self, observations: &[Observation]) {
-        self.correct_scan(observations)
+    fn correct(&mut self, scan: &S::Scan) {
+        self.correct_scan(scan)
     }
 
     fn estimate(&self) -> (SE2, Matrix3<f64>) {
@@ -556,5 +622,9 @@ impl Localizer for MonteCarloLocalizer<LandmarkSensor> {
 
     fn hypotheses(&self) -> Vec<(SE2, f64)> {
         self.particles()
+    }
+
+    fn recoveries(&self) -> usize {
+        self.recoveries()
     }
 }

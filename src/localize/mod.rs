@@ -18,6 +18,7 @@
 #![warn(missing_docs)]
 
 mod ekf;
+mod kld;
 mod markov;
 mod mcl;
 mod mht;
@@ -25,10 +26,15 @@ mod runner;
 mod ukf;
 
 pub use ekf::EkfLocalizer;
+pub use kld::KldSampling;
 pub use markov::{GridLocalizer, GridOptions};
-pub use mcl::{LandmarkSensor, MclOptions, MonteCarloLocalizer, RangeScanSensor, SensorModel};
+pub use mcl::{
+    LandmarkSensor, MAP_MOTION_DRAWS, MclOptions, MonteCarloLocalizer, RangeScanSensor, SensorModel,
+};
 pub use mht::{MhtOptions, MultiHypothesisLocalizer};
-pub use runner::{LocalizationScore, LocalizationTrace, Tolerance, localize, score_localization};
+pub use runner::{
+    LocalizationScore, LocalizationTrace, Tolerance, localize, localize_scans, score_localization,
+};
 pub use ukf::UkfLocalizer;
 
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
@@ -133,12 +139,15 @@ impl LandmarkMap {
     }
 }
 
-/// What a localiser keeps: its belief of the robot's pose, updated by motion and sightings.
-pub trait Localizer {
+/// What a localiser keeps: its belief of the robot's pose, updated by motion and by the
+/// sensor's scans `Z` (by default landmark sightings; a laser's `(bearing, range)` readings for
+/// [`RangeScanSensor`]).
+pub trait Localizer<Z: ?Sized = [Observation]> {
     /// The motion update.
     fn predict(&mut self, motion: &Motion);
-    /// The sightings of one scan; `landmark` is the map id when correspondences are known.
-    fn correct(&mut self, observations: &[Observation]);
+    /// The correction with one scan (sightings: `landmark` is the map id when correspondences
+    /// are known).
+    fn correct(&mut self, scan: &Z);
     /// The pose estimate and its covariance (of the belief's main mode for a multi-modal one,
     /// as stated by each localiser).
     fn estimate(&self) -> (SE2, Matrix3<f64>);
@@ -152,6 +161,10 @@ pub trait Localizer {
     /// A belief of discrete hypotheses: the probability of the most probable one.
     fn best_probability(&self) -> Option<f64> {
         None
+    }
+    /// How many times the belief collapsed (nothing explained a scan) and was re-initialised.
+    fn recoveries(&self) -> usize {
+        0
     }
 }
 

@@ -1,5 +1,6 @@
 //! Running a localiser over the steps of a run, and scoring it against the truth.
 
+use std::borrow::Borrow;
 use std::time::Instant;
 
 use nalgebra::Matrix3;
@@ -7,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Localizer;
 use crate::eval::pose_nees;
-use crate::filter::{FilterStep, observations};
+use crate::filter::{FilterStep, Motion, observations};
 use crate::geometry::{SE2, wrap_angle};
 
 /// What a localiser produced over a run.
@@ -26,6 +27,8 @@ pub struct LocalizationTrace {
     pub snapshots: Vec<(usize, Vec<(SE2, f64)>)>,
     /// Seconds per step (motion and correction).
     pub step_times: Vec<f64>,
+    /// The steps after which the belief had collapsed and was re-initialised.
+    pub recoveries: Vec<usize>,
 }
 
 /// How many belief snapshots a trace keeps.
@@ -37,6 +40,19 @@ pub fn localize(
     steps: &[FilterStep],
     known: bool,
 ) -> LocalizationTrace {
+    localize_scans(
+        localizer,
+        steps
+            .iter()
+            .map(|step| (&step.motion, step.scan.then(|| observations(step, known)))),
+    )
+}
+
+/// Runs `localizer` over steps of a motion and, where the sensor reported, a scan.
+pub fn localize_scans<'a, Z: ?Sized, S: Borrow<Z>>(
+    localizer: &mut dyn Localizer<Z>,
+    steps: impl ExactSizeIterator<Item = (&'a Motion, Option<S>)>,
+) -> LocalizationTrace {
     let (pose, cov) = localizer.estimate();
     let mut trace = LocalizationTrace {
         poses: vec![pose],
@@ -45,20 +61,24 @@ pub fn localize(
         best_probabilities: Vec::new(),
         snapshots: Vec::new(),
         step_times: Vec::with_capacity(steps.len()),
+        recoveries: Vec::new(),
     };
     let every = steps.len().div_ceil(SNAPSHOTS).max(1);
-    for (k, step) in steps.iter().enumerate() {
-        let observed = observations(step, known);
+    for (k, (motion, scan)) in steps.enumerate() {
         let t0 = Instant::now();
-        localizer.predict(&step.motion);
-        if step.scan {
-            localizer.correct(&observed);
+        localizer.predict(motion);
+        if let Some(scan) = &scan {
+            localizer.correct(scan.borrow());
         }
         trace.step_times.push(t0.elapsed().as_secs_f64());
         let (pose, cov) = localizer.estimate();
         trace.poses.push(pose);
         trace.covariances.push(cov);
         trace.belief_sizes.push(localizer.belief_size());
+        let recovered = localizer.recoveries();
+        if recovered > trace.recoveries.len() {
+            trace.recoveries.resize(recovered, k + 1);
+        }
         if let Some(best) = localizer.best_probability() {
             trace.best_probabilities.push(best);
         }

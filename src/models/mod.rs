@@ -11,7 +11,7 @@ mod measurement;
 mod motion;
 mod occupancy;
 
-pub use beam::{BeamModel, BeamModelError};
+pub use beam::{BeamModel, BeamModelError, Laser};
 pub use measurement::{
     MIN_LINEARISED_RANGE_SIGMAS, RangeBearing, RangeBearingNoise, inverse_range_bearing,
     range_bearing,

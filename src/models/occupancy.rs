@@ -265,6 +265,11 @@ impl LikelihoodField {
         }
     }
 
+    /// The map the field was computed from.
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
     /// The corners of the map.
     pub fn extent(&self) -> (Vector2<f64>, Vector2<f64>) {
         let g = &self.grid;

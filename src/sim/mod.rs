@@ -1,6 +1,7 @@
 //! Seeded simulators: same seed, bit-identical output.
 
 mod graph;
+mod laser_run;
 mod outliers;
 mod point_tracks;
 mod pose_graph;
@@ -8,6 +9,7 @@ mod rooms;
 mod slam_run;
 
 pub use graph::{RunGraph, factor_graph_from_run};
+pub use laser_run::{LaserRun, LaserRunConfig, World, simulate_laser_run};
 pub use outliers::add_false_loop_closures;
 pub use point_tracks::generate_point_tracks;
 pub use pose_graph::{PoseGraphWorld, generate_pose_graph};

@@ -6,7 +6,7 @@ use nalgebra::{Vector2, Vector3};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
-use crate::models::{BeamModel, OccupancyGrid, OccupancyGridError};
+use crate::models::{BeamModel, Laser, OccupancyGrid, OccupancyGridError};
 
 /// A floor of `rooms_x × rooms_y` square rooms of side `room_size` (m), walls one cell thick,
 /// a 1 m door in the middle of every wall between two rooms; origin at (0, 0). Every room
@@ -85,23 +85,18 @@ pub struct ScanBeam {
     pub expected: f64,
 }
 
-/// A scan from `pose`: `beams` rays spread evenly over `field_of_view` (centred on the
-/// heading), each range drawn from `model` around the ray-cast range.
+/// A scan of `laser` from `pose`, each range drawn from `model` around the range ray casting
+/// gives up to the model's `z_max`.
 pub fn simulate_scan(
     grid: &OccupancyGrid,
     pose: &Vector3<f64>,
-    beams: usize,
-    field_of_view: f64,
+    laser: &Laser,
     model: &BeamModel,
     rng: &mut StdRng,
 ) -> Vec<ScanBeam> {
-    (0..beams)
+    (0..laser.beams)
         .map(|k| {
-            let bearing = if beams > 1 {
-                -field_of_view / 2.0 + field_of_view * k as f64 / (beams - 1) as f64
-            } else {
-                0.0
-            };
+            let bearing = laser.bearing(k);
             let expected = grid.cast(pose, bearing, model.max_range);
             ScanBeam {
                 bearing,

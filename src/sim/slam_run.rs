@@ -279,6 +279,35 @@ fn landmarks(config: &SimConfig, path: &[SE2], rng: &mut StdRng) -> Vec<[f64; 2]
 /// Sightings closer than this are not reported (a range sensor's blind zone).
 const MIN_RANGE: f64 = 0.1;
 
+/// The pose a robot at `pose` reaches when it executes command `u`: the command perturbed by
+/// the control noise `M(u)`, moved along its arc, displaced by `displacement` (a kidnapping),
+/// then the floor noise `N(0, floor² I)` added.
+pub(crate) fn execute_command(
+    pose: &Vector3<f64>,
+    u: &VelocityControl,
+    noise: &VelocityNoise,
+    floor: f64,
+    displacement: Option<Vector3<f64>>,
+    rng: &mut StdRng,
+) -> Vector3<f64> {
+    let unit = Normal::new(0.0, 1.0).expect("unit normal");
+    let m = noise.covariance(u);
+    let actual = VelocityControl {
+        v: u.v + m[(0, 0)].sqrt() * unit.sample(rng),
+        omega: u.omega + m[(1, 1)].sqrt() * unit.sample(rng),
+        dt: u.dt,
+    };
+    let (mut next, _, _) = velocity_motion(pose, &actual);
+    if let Some(d) = displacement {
+        next += d;
+    }
+    next + Vector3::new(
+        floor * unit.sample(rng),
+        floor * unit.sample(rng),
+        floor * unit.sample(rng),
+    )
+}
+
 /// Simulates a run.
 pub fn simulate(config: &SimConfig) -> SimRun {
     let mut rng = StdRng::seed_from_u64(config.seed);
@@ -288,23 +317,16 @@ pub fn simulate(config: &SimConfig) -> SimRun {
     let mut controls = Vec::with_capacity(config.steps);
     for k in 0..config.steps {
         let u = command(config, k);
-        let m = config.motion_noise.covariance(&u);
-        let actual = VelocityControl {
-            v: u.v + m[(0, 0)].sqrt() * unit.sample(&mut rng),
-            omega: u.omega + m[(1, 1)].sqrt() * unit.sample(&mut rng),
-            dt: u.dt,
-        };
-        let last = true_poses[k].to_vector();
-        let (mut next, _, _) = velocity_motion(&last, &actual);
-        if let Some(kidnap) = config.kidnap.filter(|c| c.step == k + 1) {
-            next += Vector3::from(kidnap.offset);
-        }
-        let f = config.motion_floor;
-        true_poses.push(SE2::new(
-            next.x + f * unit.sample(&mut rng),
-            next.y + f * unit.sample(&mut rng),
-            next.z + f * unit.sample(&mut rng),
-        ));
+        let kidnap = config.kidnap.filter(|c| c.step == k + 1);
+        let next = execute_command(
+            &true_poses[k].to_vector(),
+            &u,
+            &config.motion_noise,
+            config.motion_floor,
+            kidnap.map(|c| Vector3::from(c.offset)),
+            &mut rng,
+        );
+        true_poses.push(SE2::new(next.x, next.y, next.z));
         controls.push(u);
     }
     let world = landmarks(config, &true_poses, &mut rng);
