@@ -989,6 +989,132 @@ fn localize_reports_convergence_and_refuses_bad_maps_and_settings() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected a step in 1..=500"));
 }
 
+#[test]
+fn localize_by_laser_on_a_simulated_floor_and_its_occupancy_map() {
+    let dir = temp_dir("localize-laser");
+    let p = |name: &str| dir.join(name).display().to_string();
+    let sim = tether(&[
+        "simulate",
+        "--world",
+        "rooms",
+        "--steps",
+        "150",
+        "--seed",
+        "2",
+        "-o",
+        &p("floor.log"),
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    // The map beside the log, in map_server's format.
+    let yaml = std::fs::read_to_string(dir.join("floor.yaml")).unwrap();
+    assert!(
+        yaml.starts_with("image: floor.pgm\nresolution: 0.1\n"),
+        "{yaml}"
+    );
+    assert!(
+        std::fs::read(dir.join("floor.pgm"))
+            .unwrap()
+            .starts_with(b"P5\n")
+    );
+    let out = tether(&[
+        "localize",
+        &p("floor.log"),
+        "--map",
+        &p("floor.yaml"),
+        "--method",
+        "mcl",
+        "--global",
+        "--particles",
+        "20000",
+        "--kld",
+        "--report",
+        &p("mcl.json"),
+        "--plot",
+        &p("mcl.svg"),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("an occupancy map of 151 × 101 cells"),
+        "{stdout}"
+    );
+    let r = json(&dir.join("mcl.json"));
+    assert!(r["converged_at_step"].as_u64().is_some(), "{stdout}");
+    assert!(r["final_position_error_m"].as_f64().unwrap() < 0.3);
+    let sizes = r["belief_sizes"].as_array().unwrap();
+    assert_eq!(sizes[0].as_u64(), Some(20000));
+    assert!(
+        sizes.last().unwrap().as_u64().unwrap() < 1000,
+        "KLD shrank the cloud"
+    );
+    assert!(dir.join("mcl.svg").exists());
+
+    // A landmark log has no scans; landmark methods need landmarks; a map that does not parse.
+    let landmarks = p("landmarks.log");
+    assert!(
+        tether(&["simulate", "--steps", "20", "-o", &landmarks])
+            .status
+            .success()
+    );
+    std::fs::write(dir.join("bad.yaml"), "image: floor.pgm\nresolution: -1\n").unwrap();
+    let cases: [(&[&str], &str); 5] = [
+        (&[&landmarks, "--method", "mcl"], "no laser scans"),
+        (
+            &[&p("floor.log"), "--method", "ekf"],
+            "--method ekf localises against landmarks",
+        ),
+        (
+            &[&p("floor.log"), "--method", "mcl", "--tempering", "0"],
+            "--tempering",
+        ),
+        (&[&p("floor.log"), "--method", "markov"], "add --global"),
+        (
+            &[&p("floor.log"), "--method", "mcl", "--map", &p("bad.yaml")],
+            "bad.yaml:2:1: the resolution must be a positive length",
+        ),
+    ];
+    let (map, bad_report) = (p("floor.yaml"), p("bad.json"));
+    for (flags, expected) in cases {
+        let mut argv = vec!["localize"];
+        argv.extend_from_slice(flags);
+        if !flags.contains(&"--map") {
+            argv.extend_from_slice(&["--map", &map]);
+        }
+        argv.extend_from_slice(&["--report", &bad_report]);
+        let out = tether(&argv);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{flags:?}: {stderr}");
+        assert!(stderr.contains(expected), "{flags:?}: {stderr}");
+        assert!(!dir.join("bad.json").exists());
+    }
+    // A laser run is a log, and a kidnapping needs a step of the run.
+    for (flags, expected) in [
+        (
+            vec!["--world", "symmetric", "-o", &p("floor.json")],
+            "expected a .log output",
+        ),
+        (
+            vec!["--world", "rooms", "--kidnap", "900", "-o", &p("k.log")],
+            "--kidnap 900: expected a step in 1..=500",
+        ),
+    ] {
+        let mut argv = vec!["simulate"];
+        argv.extend(flags);
+        let out = tether(&argv);
+        assert_eq!(out.status.code(), Some(1));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(expected), "{stderr}");
+    }
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }

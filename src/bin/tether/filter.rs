@@ -188,6 +188,8 @@ pub(crate) struct FilterInput {
     pub(crate) truth: Truth,
     /// The sensor's range and field of view, when the input states them.
     pub(crate) sensor: Option<(f64, f64)>,
+    /// A log's laser and the scan that ends each step (`None` on steps without one).
+    pub(crate) laser_scans: Option<(tether::models::Laser, Vec<Option<Vec<f64>>>)>,
 }
 
 /// Reads a simulated run (.json), a tether log or a SLAM-course `sensor_data.dat`.
@@ -208,9 +210,12 @@ pub(crate) fn read_input(
                 log.bearings.len()
             );
         }
-        let timeline = io::log_steps(&log, None);
+        let mut timeline = io::log_steps(&log, None);
         let mut times = vec![log.start_time().unwrap_or(0.0)];
         times.extend(timeline.iter().map(|s| s.t));
+        let laser_scans = log
+            .laser
+            .map(|laser| (laser, timeline.iter_mut().map(|s| s.scan.take()).collect()));
         let steps = timeline
             .into_iter()
             .map(|s| FilterStep {
@@ -240,6 +245,7 @@ pub(crate) fn read_input(
                 landmarks: log.landmarks,
             },
             sensor: None,
+            laser_scans,
         });
     }
     if noise_args.motion_noise.is_some() {
@@ -256,6 +262,7 @@ pub(crate) fn read_input(
             initial: run.true_poses[0],
             noise: run.config.measurement_noise,
             sensor: Some((run.config.max_range, run.config.field_of_view)),
+            laser_scans: None,
             truth: Truth::Run(Box::new(run)),
         });
     }
@@ -287,6 +294,7 @@ pub(crate) fn read_input(
         noise: COURSE_MEASUREMENT_NOISE,
         truth: Truth::None,
         sensor: None,
+        laser_scans: None,
     })
 }
 

@@ -10,12 +10,13 @@ use tether::filter::UnscentedParams;
 use tether::geometry::SE2;
 use tether::io::{self, SvgPlot};
 use tether::localize::{
-    EkfLocalizer, GridLocalizer, GridOptions, LandmarkMap, LocalizationScore, LocalizationTrace,
-    Localizer, MclOptions, MhtOptions, MonteCarloLocalizer, MultiHypothesisLocalizer,
-    SightingModel, Tolerance, UkfLocalizer, localize, score_localization,
+    EkfLocalizer, GridLocalizer, GridOptions, KldSampling, LandmarkMap, LocalizationScore,
+    LocalizationTrace, Localizer, MclOptions, MhtOptions, MonteCarloLocalizer,
+    MultiHypothesisLocalizer, RangeScanSensor, SightingModel, Tolerance, UkfLocalizer, localize,
+    localize_scans, score_localization,
 };
 
-use crate::filter::{Truth, read_input};
+use crate::filter::{FilterInput, Truth, read_input};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum LocalizeMethod {
@@ -37,7 +38,9 @@ pub struct LocalizeArgs {
     input: PathBuf,
     #[arg(long, value_enum)]
     method: LocalizeMethod,
-    /// The map (world.dat, `id x y` text, a map JSON or a log); default: the input's own.
+    /// The map: landmarks (world.dat, `id x y` text, a map JSON or a log; default: the input's
+    /// own), or an occupancy grid (ROS map_server `.yaml` + its image), localised against by
+    /// the input's laser scans with --method mcl or markov.
     #[arg(long)]
     map: Option<PathBuf>,
     /// Unknown start: MCL and the grid spread over the map, MHT seeds its hypotheses from the
@@ -54,6 +57,22 @@ pub struct LocalizeArgs {
     /// MCL: no random-particle injection.
     #[arg(long)]
     no_injection: bool,
+    /// MCL: KLD-sampling, resampling as many particles as the belief's spread needs (at most
+    /// --particles; ε 0.05, δ 0.01, bins of 0.5 m × 0.5 m × 10°).
+    #[arg(long)]
+    kld: bool,
+    /// MCL: weigh each scan with the power of its likelihood that keeps the effective sample
+    /// size at this fraction of the particles, and roughen the copies (default: 0.5 for a
+    /// laser's global localisation, off otherwise; 1 turns it off).
+    #[arg(long)]
+    tempering: Option<f64>,
+    /// MCL and Markov: do not use the map-consistent motion model (by default a pose moved
+    /// into occupied space is redrawn, or its cell emptied).
+    #[arg(long)]
+    no_map_consistent_motion: bool,
+    /// Occupancy maps: the likelihood field's standard deviation of a hit (m).
+    #[arg(long, default_value_t = 0.2)]
+    sigma_hit: f64,
     /// Markov: the cell side (m).
     #[arg(long, default_value_t = GridOptions::default().resolution)]
     resolution: f64,
@@ -81,7 +100,8 @@ struct Report<'a> {
     input: String,
     method: &'static str,
     global: bool,
-    correspondences: &'static str,
+    /// Landmark sightings: "known" or "unknown"; null for laser scans.
+    correspondences: Option<&'static str>,
     steps: usize,
     final_position_error_m: Option<f64>,
     final_heading_error_rad: Option<f64>,
@@ -91,6 +111,8 @@ struct Report<'a> {
     max_step_s: f64,
     belief_sizes: &'a [usize],
     best_probabilities: &'a [f64],
+    /// Steps after which the belief had collapsed and was re-initialised.
+    recoveries: &'a [usize],
 }
 
 fn method_key(m: LocalizeMethod) -> &'static str {
@@ -145,9 +167,25 @@ fn true_poses(truth: &Truth, times: &[f64]) -> Option<Vec<SE2>> {
     }
 }
 
+/// Whether `path` names an occupancy map (ROS map_server's YAML) rather than landmarks.
+fn is_occupancy_map(path: &Path) -> bool {
+    matches!(
+        path.extension().and_then(|e| e.to_str()),
+        Some("yaml" | "yml")
+    )
+}
+
+/// Whether the run localises by laser on an occupancy map.
+fn is_occupancy_map_run(args: &LocalizeArgs) -> bool {
+    args.map.as_deref().is_some_and(is_occupancy_map)
+}
+
 pub fn run(args: &LocalizeArgs) -> Result<(), String> {
     let mut input = read_input(&args.input, &args.noise)?;
     input.noise = args.noise.measurement(input.noise)?;
+    if let Some(path) = args.map.as_deref().filter(|_| is_occupancy_map_run(args)) {
+        return run_on_grid(args, &input, path);
+    }
     let map = load_landmarks(args, &input.truth)?;
     let (max_range, field_of_view) = input.sensor.unwrap_or_else(|| {
         // A log's sensor: its longest range and twice its widest bearing.
@@ -211,12 +249,7 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
             )
         }
         LocalizeMethod::Mcl => {
-            let options = MclOptions {
-                particles: args.particles,
-                inject: !args.no_injection,
-                seed: args.seed,
-                ..MclOptions::default()
-            };
+            let options = mcl_options(args, None)?;
             Box::new(
                 if args.global {
                     MonteCarloLocalizer::global(map.clone(), model, options)
@@ -248,23 +281,149 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
         &input.steps,
         !args.unknown_correspondences,
     );
+    let points = map.positions().iter().map(|m| [m.x, m.y]).collect();
+    finish(
+        args,
+        &input,
+        &trace,
+        &format!("{} landmarks in the map", map.len()),
+        points,
+    )
+}
+
+/// The settings of Monte Carlo localisation from the flags.
+fn mcl_options(args: &LocalizeArgs, default_tempering: Option<f64>) -> Result<MclOptions, String> {
+    let tempering = match args.tempering {
+        Some(f) if !(f > 0.0 && f <= 1.0) => {
+            return Err(format!(
+                "--tempering: expected a fraction in (0, 1], found {f}"
+            ));
+        }
+        Some(f) if f == 1.0 => None,
+        Some(f) => Some(f),
+        None => default_tempering,
+    };
+    Ok(MclOptions {
+        particles: args.particles,
+        inject: !args.no_injection,
+        seed: args.seed,
+        tempering,
+        kld: args.kld.then(KldSampling::default),
+        map_consistent_motion: !args.no_map_consistent_motion,
+        ..MclOptions::default()
+    })
+}
+
+/// Localisation by laser scans on an occupancy-grid map.
+fn run_on_grid(args: &LocalizeArgs, input: &FilterInput, path: &Path) -> Result<(), String> {
+    let method = method_key(args.method);
+    if !matches!(args.method, LocalizeMethod::Mcl | LocalizeMethod::Markov) {
+        return Err(format!(
+            "--method {method} localises against landmarks; on an occupancy map ({}) use --method mcl or markov",
+            path.display()
+        ));
+    }
+    let grid = io::load_occupancy_map(path).map_err(|e| e.to_string())?;
+    let Some((laser, scans)) = &input.laser_scans else {
+        return Err(format!(
+            "{}: no laser scans to localise with on an occupancy map (expected a `laser` record and `scan` records)",
+            args.input.display()
+        ));
+    };
+    if !(args.sigma_hit > 0.0 && args.sigma_hit.is_finite()) {
+        return Err(format!(
+            "--sigma-hit: expected a positive length in metres, found {}",
+            args.sigma_hit
+        ));
+    }
+    let occupied: Vec<[f64; 2]> = occupied_cells(&grid);
+    let (w, h) = grid.size();
+    let description = format!(
+        "an occupancy map of {w} × {h} cells of {} m",
+        grid.resolution()
+    );
+    let sensor = RangeScanSensor::new(grid, 0.8, 0.2, args.sigma_hit, laser.max_range)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut localizer: Box<dyn Localizer<[(f64, f64)]>> = match args.method {
+        LocalizeMethod::Markov => {
+            if !args.global {
+                return Err("--method markov localises globally: add --global".into());
+            }
+            Box::new(
+                GridLocalizer::global_with(
+                    sensor,
+                    GridOptions {
+                        resolution: args.resolution,
+                        heading_bins: args.heading_bins,
+                        margin: 0.0,
+                        map_consistent_motion: !args.no_map_consistent_motion,
+                    },
+                )
+                .map_err(|e| e.to_string())?,
+            )
+        }
+        _ => Box::new(
+            if args.global {
+                MonteCarloLocalizer::global_with(sensor, mcl_options(args, Some(0.5))?)
+            } else {
+                MonteCarloLocalizer::tracking_with(
+                    &input.initial,
+                    &(Matrix3::identity() * 0.01),
+                    sensor,
+                    mcl_options(args, None)?,
+                )
+            }
+            .map_err(|e| e.to_string())?,
+        ),
+    };
+    let steps = input.steps.iter().zip(scans).map(|(step, scan)| {
+        (
+            &step.motion,
+            scan.as_ref().map(|ranges| laser.beams_of(ranges)),
+        )
+    });
+    let trace = localize_scans(localizer.as_mut(), steps);
+    finish(args, input, &trace, &description, occupied)
+}
+
+/// The centres of a grid's occupied cells (for the plot).
+fn occupied_cells(grid: &tether::models::OccupancyGrid) -> Vec<[f64; 2]> {
+    let (w, h) = grid.size();
+    let (o, r) = (grid.origin(), grid.resolution());
+    (0..h)
+        .flat_map(|j| (0..w).map(move |i| (i, j)))
+        .filter(|&(i, j)| grid.is_occupied_cell(i, j))
+        .map(|(i, j)| [o.x + (i as f64 + 0.5) * r, o.y + (j as f64 + 0.5) * r])
+        .collect()
+}
+
+/// The summary lines, the exports, the plot and the report of a localisation run.
+fn finish(
+    args: &LocalizeArgs,
+    input: &FilterInput,
+    trace: &LocalizationTrace,
+    map_description: &str,
+    map_points: Vec<[f64; 2]>,
+) -> Result<(), String> {
     let (median, max) = tether::eval::median_and_max(&trace.step_times);
+    let correspondences = match (&input.laser_scans, args.unknown_correspondences) {
+        (Some(_), _) if is_occupancy_map_run(args) => None,
+        (_, true) => Some("unknown"),
+        (_, false) => Some("known"),
+    };
     say!(
-        "{} localisation{}, {} correspondences, {} steps, {} landmarks in the map",
+        "{} localisation{}, {}, {} steps, {map_description}",
         method_key(args.method).to_uppercase(),
         if args.global { " (global)" } else { "" },
-        if args.unknown_correspondences {
-            "unknown"
-        } else {
-            "known"
-        },
+        correspondences.map_or("laser scans".to_string(), |c| format!(
+            "{c} correspondences"
+        )),
         input.steps.len(),
-        map.len()
     );
     let truth = true_poses(&input.truth, &input.times);
     let score = truth
         .as_ref()
-        .map(|t| score_localization(&trace, t, Tolerance::default()));
+        .map(|t| score_localization(trace, t, Tolerance::default()));
     if let Some(s) = &score {
         say!(
             "error    final {:.3} m, {:.4} rad; converged (within {} m and {:.0}°) at step {}",
@@ -290,6 +449,12 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
                 ))
         );
     }
+    if !trace.recoveries.is_empty() {
+        say!(
+            "warning  the belief collapsed (nothing explained a scan) and was re-initialised after steps {:?}",
+            trace.recoveries
+        );
+    }
     say!(
         "time     per step median {:.1} µs, max {:.1} µs",
         median * 1e6,
@@ -300,18 +465,14 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
         crate::filter::write_trajectory(path, &estimate)?;
     }
     if let Some(path) = &args.plot {
-        plot(args, &map, truth.as_deref(), &trace, path)?;
+        plot(args, map_points, truth.as_deref(), trace, path)?;
     }
     if let Some(path) = &args.report {
         let report = Report {
             input: args.input.display().to_string(),
             method: method_key(args.method),
             global: args.global,
-            correspondences: if args.unknown_correspondences {
-                "unknown"
-            } else {
-                "known"
-            },
+            correspondences,
             steps: input.steps.len(),
             final_position_error_m: score.as_ref().map(|s| s.final_position_error_m),
             final_heading_error_rad: score.as_ref().map(|s| s.final_heading_error_rad),
@@ -321,6 +482,7 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
             max_step_s: max,
             belief_sizes: &trace.belief_sizes,
             best_probabilities: &trace.best_probabilities,
+            recoveries: &trace.recoveries,
         };
         io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
@@ -332,7 +494,7 @@ const SNAPSHOT_COLOURS: [&str; 5] = ["#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
 
 fn plot(
     args: &LocalizeArgs,
-    map: &LandmarkMap,
+    map_points: Vec<[f64; 2]>,
     truth: Option<&[SE2]>,
     trace: &LocalizationTrace,
     path: &Path,
@@ -345,11 +507,8 @@ fn plot(
         ),
         ..Default::default()
     };
-    plot.points.push((
-        "map".into(),
-        "#000000".into(),
-        map.positions().iter().map(|m| [m.x, m.y]).collect(),
-    ));
+    plot.points
+        .push(("map".into(), "#000000".into(), map_points));
     if let Some(truth) = truth {
         plot.paths.push((
             "true path".into(),

@@ -85,8 +85,18 @@ enum Command {
         format: Option<Format>,
     },
     /// Simulate a landmark-SLAM run (seeded) and write it as JSON (.json), as a tether log
-    /// (.log) or as a g2o graph (.g2o).
+    /// (.log) or as a g2o graph (.g2o); with --world, a laser run in a floor of rooms, written
+    /// as a log with scans beside its occupancy map (ROS map_server YAML + PGM).
     Simulate {
+        /// A laser run in an occupancy-grid world instead of a landmark run: `rooms` (doors at
+        /// seeded places) or `symmetric` (doors centred, every room alike). The landmark
+        /// settings do not apply; --kidnap carries the robot to another room's middle.
+        #[arg(long, value_enum)]
+        world: Option<tether::sim::World>,
+        /// With --world: where the map goes (default: the output with the extension .yaml;
+        /// the image beside it with .pgm).
+        #[arg(long)]
+        map_output: Option<PathBuf>,
         #[arg(long, default_value_t = 50)]
         landmarks: usize,
         #[arg(long, default_value_t = 500)]
@@ -949,6 +959,47 @@ fn run_generate(
     Ok(())
 }
 
+fn run_laser_simulate(
+    config: &tether::sim::LaserRunConfig,
+    log_rate: bool,
+    output: &Path,
+    map_output: Option<&Path>,
+) -> Result<(), String> {
+    if output.extension().and_then(|e| e.to_str()) != Some("log") {
+        return Err(format!(
+            "{}: a laser run (--world) is written as a tether log: expected a .log output",
+            output.display()
+        ));
+    }
+    if log_rate {
+        return Err("--log-rate: a laser run logs one command and one scan per step".into());
+    }
+    if let Some(step) = config.kidnap.filter(|k| *k == 0 || *k > config.steps) {
+        return Err(format!(
+            "--kidnap {step}: expected a step in 1..={}",
+            config.steps
+        ));
+    }
+    let run = tether::sim::simulate_laser_run(config).map_err(|e| e.to_string())?;
+    let map_path = map_output.map_or_else(|| output.with_extension("yaml"), Path::to_path_buf);
+    io::write_occupancy_map(&map_path, &run.grid)
+        .map_err(|e| format!("{}: cannot write: {e}", map_path.display()))?;
+    io::write_log(output, &run.log)
+        .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+    let (w, h) = run.grid.size();
+    say!(
+        "wrote {} ({} steps, {} scans of {} beams, seed {}) and its map {} ({w} × {h} cells of {} m)",
+        output.display(),
+        config.steps,
+        run.log.scans.len(),
+        config.laser.beams,
+        config.seed,
+        map_path.display(),
+        run.grid.resolution()
+    );
+    Ok(())
+}
+
 fn run_simulate(config: &SimConfig, log_rate: Option<f64>, output: &Path) -> Result<(), String> {
     if !(0.0..=1.0).contains(&config.clutter)
         || !(0.0..=1.0).contains(&config.detection_probability)
@@ -1019,6 +1070,27 @@ fn main() -> ExitCode {
             output,
         } => run_generate(*world, *poses, *seed, output),
         Command::Simulate {
+            world: Some(world),
+            map_output,
+            steps,
+            seed,
+            kidnap,
+            log_rate,
+            output,
+            ..
+        } => run_laser_simulate(
+            &tether::sim::LaserRunConfig {
+                world: *world,
+                steps: *steps,
+                seed: *seed,
+                kidnap: *kidnap,
+                ..Default::default()
+            },
+            log_rate.is_some(),
+            output,
+            map_output.as_deref(),
+        ),
+        Command::Simulate {
             landmarks,
             steps,
             seed,
@@ -1031,6 +1103,7 @@ fn main() -> ExitCode {
             kidnap,
             kidnap_offset,
             output,
+            ..
         } => {
             let kidnap = match (kidnap, kidnap_offset.as_slice()) {
                 (None, _) => None,
