@@ -299,7 +299,7 @@ fn mcl_options(args: &LocalizeArgs, default_tempering: Option<f64>) -> Result<Mc
                 "--tempering: expected a fraction in (0, 1], found {f}"
             ));
         }
-        Some(f) if f == 1.0 => None,
+        Some(1.0) => None,
         Some(f) => Some(f),
         None => default_tempering,
     };
