@@ -25,8 +25,11 @@ fn laser_run(world: World, seed: u64, steps: usize) -> LaserRun {
     .unwrap()
 }
 
-/// The run's steps: the motion of each (the log's densities) and its scan as `(bearing, range)`.
-fn scan_steps(run: &LaserRun) -> Vec<(Motion, Option<Vec<(f64, f64)>>)> {
+/// A laser scan as `(bearing, range)` readings.
+type Scan = Vec<(f64, f64)>;
+
+/// The run's steps: the motion of each (the log's densities) and its scan.
+fn scan_steps(run: &LaserRun) -> Vec<(Motion, Option<Scan>)> {
     let laser = run.log.laser.unwrap();
     let noise = run.log.motion_noise.unwrap();
     log_steps(&run.log, None)
