@@ -54,33 +54,40 @@ fn sensor(run: &LaserRun) -> RangeScanSensor {
     RangeScanSensor::new(run.grid.clone(), 0.8, 0.2, 0.2, 8.0).unwrap()
 }
 
+/// Global MCL with KLD-sampling (at most 20000 particles, tempering at half the particles) over
+/// the first `steps` of the laser run of `seed`: the score and the particle counts.
+fn kld_global(seed: u64, steps: usize) -> (tether::localize::LocalizationScore, Vec<usize>) {
+    let run = laser_run(World::Rooms, seed, steps);
+    let steps = scan_steps(&run);
+    let mut mcl = MonteCarloLocalizer::global_with(
+        sensor(&run),
+        MclOptions {
+            particles: 20000,
+            tempering: Some(0.5),
+            kld: Some(KldSampling::default()),
+            seed,
+            ..MclOptions::default()
+        },
+    )
+    .unwrap();
+    let trace = localize_scans(&mut mcl, steps.iter().map(|(m, s)| (m, s.as_deref())));
+    let score = score_localization(&trace, &truth(&run), Tolerance::default());
+    let sizes = trace.belief_sizes;
+    eprintln!(
+        "seed {seed}: converged at {:?}, final {:.3} m; particles {} → {} (step 10) → {} (end)",
+        score.converged_at_step,
+        score.final_position_error_m,
+        sizes[0],
+        sizes[10],
+        sizes[sizes.len() - 1]
+    );
+    (score, sizes)
+}
+
 #[test]
 fn kld_sampling_localises_globally_and_shrinks_the_cloud_once_converged() {
     for seed in [1, 2] {
-        let run = laser_run(World::Rooms, seed, 150);
-        let steps = scan_steps(&run);
-        let mut mcl = MonteCarloLocalizer::global_with(
-            sensor(&run),
-            MclOptions {
-                particles: 20000,
-                tempering: Some(0.5),
-                kld: Some(KldSampling::default()),
-                seed,
-                ..MclOptions::default()
-            },
-        )
-        .unwrap();
-        let trace = localize_scans(&mut mcl, steps.iter().map(|(m, s)| (m, s.as_deref())));
-        let score = score_localization(&trace, &truth(&run), Tolerance::default());
-        let sizes = &trace.belief_sizes;
-        eprintln!(
-            "seed {seed}: converged at {:?}, final {:.3} m; particles {} → {} (step 10) → {} (end)",
-            score.converged_at_step,
-            score.final_position_error_m,
-            sizes[0],
-            sizes[10],
-            sizes[sizes.len() - 1]
-        );
+        let (score, sizes) = kld_global(seed, 150);
         assert!(
             score.converged_at_step.is_some_and(|k| k < 100),
             "seed {seed}"
@@ -94,6 +101,20 @@ fn kld_sampling_localises_globally_and_shrinks_the_cloud_once_converged() {
             sizes[sizes.len() - 1]
         );
     }
+}
+
+/// The README's figures: ten seeds of 300 steps (about 7 s in release).
+#[test]
+#[ignore]
+fn kld_sampling_on_ten_seeds() {
+    let converged: Vec<usize> = (1..=10)
+        .filter_map(|seed| kld_global(seed, 300).0.converged_at_step)
+        .collect();
+    eprintln!(
+        "converged on {} of 10, at steps {converged:?}",
+        converged.len()
+    );
+    assert_eq!(converged.len(), 10);
 }
 
 /// MCL position tracking (500 particles) over a run whose laser is off from step 50 to 250:

@@ -50,15 +50,18 @@ impl KldSampling {
         d / (2.0 * self.epsilon) * (1.0 - a + a.sqrt() * self.z_quantile).powi(3)
     }
 
-    /// Indices drawn from `weights` (normalised) one at a time, each into its particle's bin,
-    /// until the count reaches `M_χ` of the bins occupied (and `min_particles`), or `max`.
+    /// New particles drawn one at a time — `draw(i, rng)` makes one from particle `i`, picked
+    /// with probability `weights[i]` (normalised) — each into its bin, until their count reaches
+    /// `M_χ` of the bins occupied (and `min_particles`), or `max`. Binning the drawn particle
+    /// (after its jitter, as Fox bins the propagated sample) keeps copies of one particle from
+    /// counting as one bin.
     pub fn resample(
         &self,
-        particles: &[Vector3<f64>],
         weights: &[f64],
         max: usize,
         rng: &mut StdRng,
-    ) -> Vec<usize> {
+        mut draw: impl FnMut(usize, &mut StdRng) -> Vector3<f64>,
+    ) -> Vec<Vector3<f64>> {
         let mut cumulative = Vec::with_capacity(weights.len());
         let mut total = 0.0;
         for w in weights {
@@ -66,25 +69,25 @@ impl KldSampling {
             cumulative.push(total);
         }
         let mut bins = HashSet::new();
-        let mut picks = Vec::new();
+        let mut drawn = Vec::new();
         let floor = self.min_particles.min(max).max(1);
-        while picks.len() < max {
+        while drawn.len() < max {
             let u = rng.random::<f64>() * total;
             let i = cumulative
                 .partition_point(|&c| c < u)
-                .min(particles.len() - 1);
-            let p = &particles[i];
+                .min(weights.len() - 1);
+            let p = draw(i, rng);
             bins.insert([
                 (p.x / self.bin[0]).floor() as i64,
                 (p.y / self.bin[1]).floor() as i64,
                 (p.z / self.bin[2]).floor() as i64,
             ]);
-            picks.push(i);
-            if picks.len() >= floor && picks.len() as f64 >= self.required_particles(bins.len()) {
+            drawn.push(p);
+            if drawn.len() >= floor && drawn.len() as f64 >= self.required_particles(bins.len()) {
                 break;
             }
         }
-        picks
+        drawn
     }
 }
 
@@ -121,12 +124,16 @@ mod tests {
             })
             .collect();
         let weights = vec![1.0 / 5000.0; 5000];
-        let many = kld.resample(&spread, &weights, 5000, &mut rng).len();
+        let many = kld
+            .resample(&weights, 5000, &mut rng, |i, _| spread[i])
+            .len();
         let tight: Vec<Vector3<f64>> = spread
             .iter()
             .map(|p| Vector3::new(3.0 + p.x * 0.01, 3.0 + p.y * 0.01, 0.05 + p.z * 0.01))
             .collect();
-        let few = kld.resample(&tight, &weights, 5000, &mut rng).len();
+        let few = kld
+            .resample(&weights, 5000, &mut rng, |i, _| tight[i])
+            .len();
         assert_eq!(many, 5000, "20 m × 20 m × 360° fills thousands of bins");
         assert_eq!(
             few, kld.min_particles,

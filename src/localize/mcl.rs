@@ -363,13 +363,8 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
         Ok(mcl)
     }
 
-    /// A pose the scan allows, or a uniform one when it allows none.
     fn sensor_pose(&mut self, candidates: &[Vector3<f64>]) -> Vector3<f64> {
-        if candidates.is_empty() {
-            return self.sensor.random_pose(&mut self.rng);
-        }
-        let c = candidates[self.rng.random_range(0..candidates.len())];
-        sample_gaussian(&c, &self.sensor.scan_pose_spread(), &mut self.rng)
+        sensor_pose(&self.sensor, candidates, &mut self.rng)
     }
 
     /// Random particles injected so far.
@@ -477,28 +472,31 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
         } else {
             0.0
         };
-        let picks = match &self.options.kld {
-            None => low_variance_indices(&w, &mut self.rng),
-            Some(kld) => kld.resample(&self.particles, &w, self.options.particles, &mut self.rng),
-        };
         let roughening = (beta < 1.0).then(|| {
             let spread = self.corrected.expect("set above").1;
             spread * (self.particles.len() as f64).powf(-2.0 / 3.0)
         });
         let old = std::mem::take(&mut self.particles);
-        self.particles = picks
-            .into_iter()
-            .map(|i| {
-                if inject > 0.0 && self.rng.random::<f64>() < inject {
-                    self.injected += 1;
-                    self.sensor_pose(&candidates)
-                } else if let Some(jitter) = &roughening {
-                    sample_gaussian(&old[i], jitter, &mut self.rng)
-                } else {
-                    old[i]
-                }
-            })
-            .collect();
+        let (sensor, injected) = (&self.sensor, &mut self.injected);
+        // The resampled particle `i`: a random one with probability `inject`, else a copy
+        // (roughened when the scan was tempered).
+        let mut draw = |i: usize, rng: &mut StdRng| {
+            if inject > 0.0 && rng.random::<f64>() < inject {
+                *injected += 1;
+                sensor_pose(sensor, &candidates, rng)
+            } else if let Some(jitter) = &roughening {
+                sample_gaussian(&old[i], jitter, rng)
+            } else {
+                old[i]
+            }
+        };
+        self.particles = match &self.options.kld {
+            None => {
+                let picks = low_variance_indices(&w, &mut self.rng);
+                picks.into_iter().map(|i| draw(i, &mut self.rng)).collect()
+            }
+            Some(kld) => kld.resample(&w, self.options.particles, &mut self.rng, draw),
+        };
         self.log_weights = vec![0.0; self.particles.len()];
     }
 
@@ -520,6 +518,20 @@ impl<S: SensorModel> MonteCarloLocalizer<S> {
             .map(|(p, w)| (SE2::new(p.x, p.y, p.z), w))
             .collect()
     }
+}
+
+/// A pose the scan allows (one of `candidates`, spread by the sensor's accuracy), or a uniform
+/// one when it allows none.
+fn sensor_pose<S: SensorModel>(
+    sensor: &S,
+    candidates: &[Vector3<f64>],
+    rng: &mut StdRng,
+) -> Vector3<f64> {
+    if candidates.is_empty() {
+        return sensor.random_pose(rng);
+    }
+    let c = candidates[rng.random_range(0..candidates.len())];
+    sample_gaussian(&c, &sensor.scan_pose_spread(), rng)
 }
 
 /// The largest `β ∈ (0, 1]` for which the weights `log_weights + β scores` keep an effective

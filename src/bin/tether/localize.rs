@@ -456,9 +456,10 @@ fn finish(
         );
     }
     say!(
-        "time     per step median {:.1} µs, max {:.1} µs",
+        "time     per step median {:.1} µs, max {:.1} µs, all steps {:.3} s",
         median * 1e6,
-        max * 1e6
+        max * 1e6,
+        trace.step_times.iter().sum::<f64>()
     );
     if let Some(path) = &args.export_trajectory {
         let estimate = crate::filter::stamped(&input.times, &trace.poses);
