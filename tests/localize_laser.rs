@@ -55,9 +55,13 @@ fn sensor(run: &LaserRun) -> RangeScanSensor {
 }
 
 /// Global MCL with KLD-sampling (at most 20000 particles, tempering at half the particles) over
-/// the first `steps` of the laser run of `seed`: the score and the particle counts.
-fn kld_global(seed: u64, steps: usize) -> (tether::localize::LocalizationScore, Vec<usize>) {
-    let run = laser_run(World::Rooms, seed, steps);
+/// the first `steps` of the laser run of `seed` in `world`: the score and the particle counts.
+fn kld_global(
+    world: World,
+    seed: u64,
+    steps: usize,
+) -> (tether::localize::LocalizationScore, Vec<usize>) {
+    let run = laser_run(world, seed, steps);
     let steps = scan_steps(&run);
     let mut mcl = MonteCarloLocalizer::global_with(
         sensor(&run),
@@ -74,7 +78,7 @@ fn kld_global(seed: u64, steps: usize) -> (tether::localize::LocalizationScore, 
     let score = score_localization(&trace, &truth(&run), Tolerance::default());
     let sizes = trace.belief_sizes;
     eprintln!(
-        "seed {seed}: converged at {:?}, final {:.3} m; particles {} → {} (step 10) → {} (end)",
+        "{world:?}, seed {seed}: converged at {:?}, final {:.3} m; particles {} → {} (step 10) → {} (end)",
         score.converged_at_step,
         score.final_position_error_m,
         sizes[0],
@@ -87,7 +91,7 @@ fn kld_global(seed: u64, steps: usize) -> (tether::localize::LocalizationScore, 
 #[test]
 fn kld_sampling_localises_globally_and_shrinks_the_cloud_once_converged() {
     for seed in [1, 2] {
-        let (score, sizes) = kld_global(seed, 150);
+        let (score, sizes) = kld_global(World::Rooms, seed, 150);
         assert!(
             score.converged_at_step.is_some_and(|k| k < 100),
             "seed {seed}"
@@ -103,18 +107,70 @@ fn kld_sampling_localises_globally_and_shrinks_the_cloud_once_converged() {
     }
 }
 
-/// The README's figures: ten seeds of 300 steps (about 7 s in release).
+/// The README's figures: ten seeds of 300 steps in the rooms and in the office (about 20 s in
+/// release).
 #[test]
 #[ignore]
 fn kld_sampling_on_ten_seeds() {
-    let converged: Vec<usize> = (1..=10)
-        .filter_map(|seed| kld_global(seed, 300).0.converged_at_step)
-        .collect();
-    eprintln!(
-        "converged on {} of 10, at steps {converged:?}",
-        converged.len()
-    );
-    assert_eq!(converged.len(), 10);
+    for (world, at_least) in [(World::Rooms, 10), (World::Office, 8)] {
+        let converged: Vec<usize> = (1..=10)
+            .filter_map(|seed| kld_global(world, seed, 300).0.converged_at_step)
+            .collect();
+        eprintln!(
+            "{world:?}: converged on {} of 10, at steps {converged:?}",
+            converged.len()
+        );
+        assert!(converged.len() >= at_least, "{world:?}");
+    }
+}
+
+#[test]
+fn a_kidnapped_robot_is_found_again_with_injection_and_not_without() {
+    // Carried to another room's middle after step 150 of 300; MCL tracking from the true start,
+    // KLD-sampling up to 20000 particles: injection puts random particles in, and their spread
+    // makes KLD grow the cloud until one lands on the robot.
+    for seed in [1, 2] {
+        let run = simulate_laser_run(&LaserRunConfig {
+            seed,
+            steps: 300,
+            kidnap: Some(150),
+            ..LaserRunConfig::default()
+        })
+        .unwrap();
+        let steps = scan_steps(&run);
+        let score = |inject: bool| {
+            let mut mcl = MonteCarloLocalizer::tracking_with(
+                &run.log.truth[0].pose,
+                &(Matrix3::identity() * 0.01),
+                sensor(&run),
+                MclOptions {
+                    particles: 20000,
+                    inject,
+                    kld: Some(KldSampling::default()),
+                    seed,
+                    ..MclOptions::default()
+                },
+            )
+            .unwrap();
+            let trace = localize_scans(&mut mcl, steps.iter().map(|(m, s)| (m, s.as_deref())));
+            score_localization(&trace, &truth(&run), Tolerance::default())
+        };
+        let (with, without) = (score(true), score(false));
+        eprintln!(
+            "seed {seed}: with injection converged at {:?}, without at {:?} (final {:.2} m)",
+            with.converged_at_step, without.converged_at_step, without.final_position_error_m
+        );
+        assert!(
+            with.position_errors[150] > 1.0,
+            "seed {seed}: the kidnapping moved it"
+        );
+        assert!(
+            with.converged_at_step.is_some_and(|k| k <= 170),
+            "seed {seed}: {:?}",
+            with.converged_at_step
+        );
+        assert!(without.converged_at_step.is_none(), "seed {seed}");
+    }
 }
 
 /// MCL position tracking (500 particles) over a run whose laser is off from step 50 to 250:

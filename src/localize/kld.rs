@@ -28,13 +28,15 @@ pub struct KldSampling {
 }
 
 impl Default for KldSampling {
-    /// ε = 0.05, δ = 0.01, bins of 0.5 m × 0.5 m × 10° (Fox's settings), at least 100 particles.
+    /// ε = 0.05, δ = 0.01, bins of 0.5 m × 0.5 m × 10° (Fox's settings), at least 300
+    /// particles: with 100, a laser's global localisation in an office floor kept two
+    /// look-alike rooms on 50 particles each and lost the true one on 3 of 6 seeds.
     fn default() -> Self {
         Self {
             epsilon: 0.05,
             z_quantile: 2.326,
             bin: [0.5, 0.5, 10f64.to_radians()],
-            min_particles: 100,
+            min_particles: 300,
         }
     }
 }

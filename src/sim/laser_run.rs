@@ -1,5 +1,6 @@
 //! Laser runs in an occupancy-grid world: a robot tours the rooms of a floor (a
-//! [`rooms_world`] with centred doors, or a [`random_rooms_world`]), following a path planned
+//! [`rooms_world`] with centred doors, a [`random_rooms_world`], or an [`office_world`] of
+//! rooms along a corridor), following a path planned
 //! through the doors with clearance from the walls, and scans with a laser whose ranges the
 //! beam model draws around the ray-cast ones. The run is a tether [`Log`] — velocity commands,
 //! scans, the true poses — beside its map, the input of `tether localize --map MAP.yaml`.
@@ -18,7 +19,7 @@ use nalgebra::{Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use super::rooms::{random_rooms_world, rooms_world, simulate_scan};
+use super::rooms::{office_world, random_rooms_world, rooms_world, simulate_scan};
 use super::slam_run::execute_command;
 use crate::geometry::{SE2, wrap_angle};
 use crate::io::{ControlRecords, Log, TimedControl, TimedPose, TimedScan};
@@ -31,6 +32,8 @@ use crate::models::{
 const CLEARANCE: f64 = 0.35;
 /// How far ahead on the path the controller steers to (m).
 const LOOKAHEAD: f64 = 0.6;
+/// The office's corridor width (m).
+const OFFICE_CORRIDOR: f64 = 2.0;
 
 /// Which floor the robot drives in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,6 +43,9 @@ pub enum World {
     Rooms,
     /// Doors in the middle of every wall: every room looks like its mirror images.
     Symmetric,
+    /// Rooms on both sides of a 2 m corridor, each with one door onto it at a seeded place
+    /// (`rooms[0]` rooms per side).
+    Office,
 }
 
 /// A laser run's settings.
@@ -109,21 +115,33 @@ pub struct LaserRun {
 /// Simulates a laser run (module docs). Fails on a floor the settings cannot make.
 pub fn simulate_laser_run(config: &LaserRunConfig) -> Result<LaserRun, OccupancyGridError> {
     let [rx, ry] = config.rooms;
-    let grid = match config.world {
-        World::Symmetric => rooms_world(rx, ry, config.room_size, config.resolution)?,
-        World::Rooms => {
-            random_rooms_world(rx, ry, config.room_size, config.resolution, config.seed)?
-        }
+    let s = config.room_size;
+    let (grid, rows) = match config.world {
+        World::Symmetric => (rooms_world(rx, ry, s, config.resolution)?, ry),
+        World::Rooms => (
+            random_rooms_world(rx, ry, s, config.resolution, config.seed)?,
+            ry,
+        ),
+        World::Office => (
+            office_world(rx, s, OFFICE_CORRIDOR, config.resolution, config.seed)?,
+            2,
+        ),
     };
     let planner = Planner::new(&grid);
     let mut rng = StdRng::seed_from_u64(config.seed);
-    // The tour: the rooms' centres in a serpentine order, from a seeded room.
+    // The tour: the rooms' centres in a serpentine order (a loop through the corridor in the
+    // office), from a seeded room.
     let centre = |k: usize| {
         let (row, col) = (k / rx, k % rx);
         let col = if row % 2 == 0 { col } else { rx - 1 - col };
-        Vector2::new(col as f64 + 0.5, row as f64 + 0.5) * config.room_size
+        let corridor = if config.world == World::Office && row > 0 {
+            OFFICE_CORRIDOR
+        } else {
+            0.0
+        };
+        Vector2::new((col as f64 + 0.5) * s, (row as f64 + 0.5) * s + corridor)
     };
-    let rooms = rx * ry;
+    let rooms = rx * rows;
     let mut goal = rng.random_range(0..rooms);
     let jitter = config.room_size / 6.0;
     let start = centre(goal)
@@ -303,7 +321,14 @@ mod tests {
 
     #[test]
     fn the_robot_tours_the_rooms_without_entering_a_wall() {
+        for world in [World::Rooms, World::Office] {
+            tour(world);
+        }
+    }
+
+    fn tour(world: World) {
         let config = LaserRunConfig {
+            world,
             steps: 600,
             ..LaserRunConfig::default()
         };
@@ -326,6 +351,6 @@ mod tests {
                 )
             })
             .collect();
-        assert!(visited.len() >= 3, "rooms visited: {visited:?}");
+        assert!(visited.len() >= 3, "{world:?}: rooms visited: {visited:?}");
     }
 }

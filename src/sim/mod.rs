@@ -13,7 +13,7 @@ pub use laser_run::{LaserRun, LaserRunConfig, World, simulate_laser_run};
 pub use outliers::add_false_loop_closures;
 pub use point_tracks::generate_point_tracks;
 pub use pose_graph::{PoseGraphWorld, generate_pose_graph};
-pub use rooms::{ScanBeam, random_rooms_world, rooms_world, simulate_scan};
+pub use rooms::{ScanBeam, office_world, random_rooms_world, rooms_world, simulate_scan};
 pub use slam_run::{
     Kidnap, LandmarkLayout, Sighting, SimConfig, SimRun, Step, TrajectoryShape, simulate,
 };

@@ -1,6 +1,7 @@
 //! Occupancy-grid worlds and simulated laser scans: a floor of rooms joined by doors (with the
-//! doors centred, a symmetric world; or at seeded places), and scans ray cast on it with the beam model's noise (for the range-finder models and the
-//! localisers that use them).
+//! doors centred, a symmetric world; or at seeded places), an office floor of rooms on both
+//! sides of a corridor, and scans ray cast on them with the beam model's noise (for the
+//! range-finder models and the localisers that use them).
 
 use nalgebra::{Vector2, Vector3};
 use rand::rngs::StdRng;
@@ -36,6 +37,48 @@ pub fn random_rooms_world(
         .map(|_| rand::Rng::random_range(&mut rng, margin..1.0 - margin))
         .collect();
     build_rooms(rooms_x, rooms_y, room_size, resolution, |wall| places[wall])
+}
+
+/// An office floor: `rooms_per_side` square rooms of side `room_size` (m) on each side of a
+/// corridor `corridor_width` wide that runs the floor's length, each room opening onto the
+/// corridor by a 1 m door at a seeded place (at least 1 m from the room's corners); no doors
+/// between rooms. Origin at (0, 0); the corridor spans `y ∈ [room_size, room_size +
+/// corridor_width]`. A long corridor looks the same along its length.
+pub fn office_world(
+    rooms_per_side: usize,
+    room_size: f64,
+    corridor_width: f64,
+    resolution: f64,
+    seed: u64,
+) -> Result<OccupancyGrid, OccupancyGridError> {
+    let cells = |metres: f64| (metres / resolution).round() as usize;
+    let (per_room, corridor) = (cells(room_size).max(3), cells(corridor_width).max(1));
+    let width = rooms_per_side * per_room + 1;
+    let height = 2 * per_room + corridor + 1;
+    let mut grid = OccupancyGrid::new(width, height, resolution, Vector2::zeros())?;
+    let mut rng = <StdRng as rand::SeedableRng>::seed_from_u64(seed);
+    let door = cells(1.0).max(1);
+    let margin = cells(1.0).min(per_room.saturating_sub(door + 1) / 2).max(1);
+    // Where each room's door starts along its corridor wall (bottom row, then top row).
+    let doors: Vec<usize> = (0..2 * rooms_per_side)
+        .map(|_| rand::Rng::random_range(&mut rng, margin..=per_room - margin - door))
+        .collect();
+    let (lower, upper) = (per_room, per_room + corridor);
+    for j in 0..height {
+        for i in 0..width {
+            let outer = i == 0 || j == 0 || i == width - 1 || j == height - 1;
+            let in_rooms = j <= lower || j >= upper;
+            let between_rooms = in_rooms && i % per_room == 0;
+            let corridor_wall = (j == lower || j == upper) && {
+                let row = usize::from(j == upper);
+                let (room, within) = (i / per_room, i % per_room);
+                let start = doors[(row * rooms_per_side + room).min(doors.len() - 1)];
+                !(within >= start && within < start + door)
+            };
+            grid.set(i, j, outer || between_rooms || corridor_wall);
+        }
+    }
+    Ok(grid)
 }
 
 /// The floor with the door of each inner wall segment at `door_at(w)` (a fraction of the

@@ -61,6 +61,9 @@ pub struct LocalizeArgs {
     /// --particles; ε 0.05, δ 0.01, bins of 0.5 m × 0.5 m × 10°).
     #[arg(long)]
     kld: bool,
+    /// MCL with --kld: never fewer particles than this.
+    #[arg(long, default_value_t = KldSampling::default().min_particles)]
+    min_particles: usize,
     /// MCL: weigh each scan with the power of its likelihood that keeps the effective sample
     /// size at this fraction of the particles, and roughen the copies (default: 0.5 for a
     /// laser's global localisation, off otherwise; 1 turns it off).
@@ -308,7 +311,10 @@ fn mcl_options(args: &LocalizeArgs, default_tempering: Option<f64>) -> Result<Mc
         inject: !args.no_injection,
         seed: args.seed,
         tempering,
-        kld: args.kld.then(KldSampling::default),
+        kld: args.kld.then_some(KldSampling {
+            min_particles: args.min_particles,
+            ..KldSampling::default()
+        }),
         map_consistent_motion: !args.no_map_consistent_motion,
         ..MclOptions::default()
     })
