@@ -124,6 +124,65 @@ fn kld_sampling_on_ten_seeds() {
     }
 }
 
+/// Global grid localisation over the first `steps` of the laser run of `seed`, cells of
+/// `resolution` × `heading_bins` (σ_hit 0.25 m).
+fn grid_global(
+    seed: u64,
+    steps: usize,
+    resolution: f64,
+    heading_bins: usize,
+) -> tether::localize::LocalizationScore {
+    let run = laser_run(World::Rooms, seed, steps);
+    let sensor = RangeScanSensor::new(run.grid.clone(), 0.8, 0.2, 0.25, 8.0).unwrap();
+    let mut grid = GridLocalizer::global_with(
+        sensor,
+        GridOptions {
+            resolution,
+            heading_bins,
+            margin: 0.0,
+            ..GridOptions::default()
+        },
+    )
+    .unwrap();
+    let steps = scan_steps(&run);
+    let trace = localize_scans(&mut grid, steps.iter().map(|(m, s)| (m, s.as_deref())));
+    let score = score_localization(&trace, &truth(&run), Tolerance::default());
+    eprintln!(
+        "grid {resolution} m × {heading_bins} bins, seed {seed}: converged at {:?}, final {:.3} m",
+        score.converged_at_step, score.final_position_error_m
+    );
+    score
+}
+
+#[test]
+fn the_grid_needs_cells_fine_enough_for_the_laser() {
+    // Seed 4: at 0.25 m × 5° the beam ends 8 m out move 0.35 m across a heading bin, and by
+    // the end of the run the floor turned by 180° explains the scans better than the true
+    // pose's cell; at 0.2 m × 4° the true pose wins from step 3.
+    let coarse = grid_global(4, 300, 0.25, 72);
+    let fine = grid_global(4, 60, 0.2, 90);
+    assert!(
+        coarse.final_position_error_m > 5.0,
+        "the twin wins at 0.25 m × 5°"
+    );
+    assert!(fine.converged_at_step.is_some_and(|k| k <= 10));
+    assert!(fine.final_position_error_m < 0.3);
+}
+
+/// The README's figures: the grid at 0.2 m × 4° on ten seeds of 300 steps (about 40 s).
+#[test]
+#[ignore]
+fn grid_localisation_on_ten_seeds() {
+    let converged: Vec<usize> = (1..=10)
+        .filter_map(|seed| grid_global(seed, 300, 0.2, 90).converged_at_step)
+        .collect();
+    eprintln!(
+        "grid: converged on {} of 10, at steps {converged:?}",
+        converged.len()
+    );
+    assert_eq!(converged.len(), 10);
+}
+
 #[test]
 fn a_kidnapped_robot_is_found_again_with_injection_and_not_without() {
     // Carried to another room's middle after step 150 of 300; MCL tracking from the true start,

@@ -73,15 +73,17 @@ pub struct LocalizeArgs {
     /// into occupied space is redrawn, or its cell emptied).
     #[arg(long)]
     no_map_consistent_motion: bool,
-    /// Occupancy maps: the likelihood field's standard deviation of a hit (m).
-    #[arg(long, default_value_t = 0.2)]
-    sigma_hit: f64,
-    /// Markov: the cell side (m).
-    #[arg(long, default_value_t = GridOptions::default().resolution)]
-    resolution: f64,
-    /// Markov: heading bins.
-    #[arg(long, default_value_t = GridOptions::default().heading_bins)]
-    heading_bins: usize,
+    /// Occupancy maps: the likelihood field's standard deviation of a hit (m; default 0.2 for
+    /// MCL, 0.25 for Markov, whose cells stand for poses spread over them).
+    #[arg(long)]
+    sigma_hit: Option<f64>,
+    /// Markov: the cell side (m; default 0.5 on a landmark map, 0.2 on an occupancy map).
+    #[arg(long)]
+    resolution: Option<f64>,
+    /// Markov: heading bins (default 36 on a landmark map, 90 on an occupancy map: a laser's
+    /// beam ends 8 m out move 0.35 m across a 5° bin, enough to prefer a look-alike room).
+    #[arg(long)]
+    heading_bins: Option<usize>,
     /// MCL: the seed of the sampling.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -243,8 +245,10 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
                     map.clone(),
                     model,
                     GridOptions {
-                        resolution: args.resolution,
-                        heading_bins: args.heading_bins,
+                        resolution: args.resolution.unwrap_or(GridOptions::default().resolution),
+                        heading_bins: args
+                            .heading_bins
+                            .unwrap_or(GridOptions::default().heading_bins),
                         ..GridOptions::default()
                     },
                 )
@@ -294,6 +298,14 @@ pub fn run(args: &LocalizeArgs) -> Result<(), String> {
     )
 }
 
+/// The grid's default cells on an occupancy map: 0.2 m × 4° (`--heading-bins` docs).
+const LASER_GRID: GridOptions = GridOptions {
+    resolution: 0.2,
+    heading_bins: 90,
+    margin: 0.0,
+    map_consistent_motion: true,
+};
+
 /// The settings of Monte Carlo localisation from the flags.
 fn mcl_options(args: &LocalizeArgs, default_tempering: Option<f64>) -> Result<MclOptions, String> {
     let tempering = match args.tempering {
@@ -336,10 +348,11 @@ fn run_on_grid(args: &LocalizeArgs, input: &FilterInput, path: &Path) -> Result<
             args.input.display()
         ));
     };
-    if !(args.sigma_hit > 0.0 && args.sigma_hit.is_finite()) {
+    let markov = args.method == LocalizeMethod::Markov;
+    let sigma_hit = args.sigma_hit.unwrap_or(if markov { 0.25 } else { 0.2 });
+    if !(sigma_hit > 0.0 && sigma_hit.is_finite()) {
         return Err(format!(
-            "--sigma-hit: expected a positive length in metres, found {}",
-            args.sigma_hit
+            "--sigma-hit: expected a positive length in metres, found {sigma_hit}"
         ));
     }
     let occupied: Vec<[f64; 2]> = occupied_cells(&grid);
@@ -348,7 +361,7 @@ fn run_on_grid(args: &LocalizeArgs, input: &FilterInput, path: &Path) -> Result<
         "an occupancy map of {w} × {h} cells of {} m",
         grid.resolution()
     );
-    let sensor = RangeScanSensor::new(grid, 0.8, 0.2, args.sigma_hit, laser.max_range)
+    let sensor = RangeScanSensor::new(grid, 0.8, 0.2, sigma_hit, laser.max_range)
         .map_err(|e| format!("{}: {e}", path.display()))?;
     let mut localizer: Box<dyn Localizer<[(f64, f64)]>> = match args.method {
         LocalizeMethod::Markov => {
@@ -359,8 +372,8 @@ fn run_on_grid(args: &LocalizeArgs, input: &FilterInput, path: &Path) -> Result<
                 GridLocalizer::global_with(
                     sensor,
                     GridOptions {
-                        resolution: args.resolution,
-                        heading_bins: args.heading_bins,
+                        resolution: args.resolution.unwrap_or(LASER_GRID.resolution),
+                        heading_bins: args.heading_bins.unwrap_or(LASER_GRID.heading_bins),
                         margin: 0.0,
                         map_consistent_motion: !args.no_map_consistent_motion,
                     },
