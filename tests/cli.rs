@@ -1056,6 +1056,25 @@ fn localize_by_laser_on_a_simulated_floor_and_its_occupancy_map() {
         "KLD shrank the cloud"
     );
     assert!(dir.join("mcl.svg").exists());
+    let out = tether(&[
+        "localize",
+        &p("floor.log"),
+        "--map",
+        &p("floor.yaml"),
+        "--method",
+        "markov",
+        "--global",
+        "--report",
+        &p("markov.json"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = json(&dir.join("markov.json"));
+    assert!(r["converged_at_step"].as_u64().is_some_and(|k| k < 100));
+    assert!(r["final_position_error_m"].as_f64().unwrap() < 0.3);
 
     // A landmark log has no scans; landmark methods need landmarks; a map that does not parse.
     let landmarks = p("landmarks.log");
