@@ -1,7 +1,8 @@
 //! faer's supernodal sparse Cholesky `P H Pᵀ = L Lᵀ` with the symbolic analysis done once.
 //!
-//! The fill-reducing ordering is AMD on the *block* graph (one node per free variable),
-//! expanded to scalars: a smaller graph than the scalar one and blocks kept contiguous.
+//! The fill-reducing ordering is computed on the *block* graph (one node per free variable),
+//! expanded to scalars: a smaller graph than the scalar one and blocks kept contiguous
+//! ([`super::ordering`]).
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
@@ -16,6 +17,7 @@ use faer::{Conj, MatMut, Par, Side, Spec};
 use thiserror::Error;
 
 use super::normal_equations::NormalEquations;
+use super::ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order};
 
 /// Why a factorisation failed.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -34,6 +36,8 @@ pub enum LinearError {
 
 /// A sparse Cholesky factorisation whose symbolic part is reused for every refactorisation.
 pub struct SparseCholesky {
+    ordering: Ordering,
+    candidates: Vec<OrderingCandidate>,
     symbolic: SymbolicCholesky<usize>,
     /// The fill-reducing order: pivot k eliminates scalar unknown `forward[k]`.
     forward: Vec<usize>,
@@ -73,40 +77,38 @@ pub(crate) fn amd_order<'a>(
     Ok(perm)
 }
 
-/// AMD on the block graph of `ne`, expanded to a scalar permutation `(forward, inverse)`.
-pub(super) fn block_amd(ne: &NormalEquations) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
-    // Number the free variables 0..nb and build the lower block pattern.
-    let dims = ne.dims();
-    let mut block_of = vec![usize::MAX; dims.len()];
-    let mut free_vars = Vec::new();
-    for (v, _) in ne.block_neighbours() {
-        block_of[v] = free_vars.len();
-        free_vars.push(v);
-    }
-    let perm = amd_order(
-        free_vars.len(),
-        ne.block_neighbours().map(|(_, neighbours)| neighbours),
-        |i| block_of[i],
-    )
-    .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
-    // Expand: the k-th pivot block contributes its scalars in order.
-    let mut forward = Vec::with_capacity(ne.dim());
-    for &b in &perm {
-        let v = free_vars[b];
-        let o = ne.offset(v).expect("free");
-        forward.extend(o..o + dims[v]);
-    }
-    let mut inverse = vec![0usize; forward.len()];
-    for (k, &s) in forward.iter().enumerate() {
-        inverse[s] = k;
-    }
-    Ok((forward, inverse))
-}
-
 impl SparseCholesky {
-    /// Symbolic analysis of the pattern of `ne`'s Hessian (block AMD, supernodal when it pays).
+    /// Symbolic analysis of the pattern of `ne`'s Hessian with [`Ordering::Auto`].
     pub fn analyse(ne: &NormalEquations) -> Result<Self, LinearError> {
-        let (forward, inverse) = block_amd(ne)?;
+        Self::analyse_ordered(ne, Ordering::Auto)
+    }
+
+    /// Symbolic analysis of the pattern of `ne`'s Hessian (supernodal when it pays) under
+    /// `ordering`; `Auto` analyses both orderings on large problems and keeps nested
+    /// dissection when its factor costs under [`ND_FLOP_RATIO`] of AMD's flops
+    /// ([`Ordering`]).
+    pub fn analyse_ordered(ne: &NormalEquations, ordering: Ordering) -> Result<Self, LinearError> {
+        let blocks = ne.block_neighbours().count();
+        match ordering {
+            Ordering::Auto if blocks >= ND_MIN_BLOCKS => {
+                let amd = Self::analyse_with(ne, Ordering::Amd)?;
+                let nd = Self::analyse_with(ne, Ordering::NestedDissection)?;
+                let candidates = vec![amd.candidates[0], nd.candidates[0]];
+                let mut best = if nd.factor_flops() < ND_FLOP_RATIO * amd.factor_flops() {
+                    nd
+                } else {
+                    amd
+                };
+                best.candidates = candidates;
+                Ok(best)
+            }
+            Ordering::Auto => Self::analyse_with(ne, Ordering::Amd),
+            other => Self::analyse_with(ne, other),
+        }
+    }
+
+    fn analyse_with(ne: &NormalEquations, ordering: Ordering) -> Result<Self, LinearError> {
+        let (forward, inverse) = block_order(ne, ordering)?;
         let perm = PermRef::new_checked(&forward, &inverse, forward.len());
         let symbolic = factorize_symbolic_cholesky(
             ne.hessian().symbolic(),
@@ -121,14 +123,33 @@ impl SparseCholesky {
             symbolic.solve_in_place_scratch::<f64>(1, par),
         ]));
         let l_values = vec![0.0; symbolic.len_val()];
-        Ok(Self {
+        let mut cholesky = Self {
+            candidates: Vec::new(),
+            ordering,
             symbolic,
             forward,
             l_values,
             mem,
             par,
             factored: false,
-        })
+        };
+        cholesky.candidates = vec![OrderingCandidate {
+            ordering,
+            factor_entries: cholesky.factor_len(),
+            flops: cholesky.factor_flops(),
+        }];
+        Ok(cholesky)
+    }
+
+    /// The ordering the factor uses (never `Auto`).
+    pub fn ordering(&self) -> Ordering {
+        self.ordering
+    }
+
+    /// The orderings analysed, with their factors' entries and flops (two under `Auto` on large
+    /// problems).
+    pub fn ordering_candidates(&self) -> &[OrderingCandidate] {
+        &self.candidates
     }
 
     /// Numeric factorisation of the current values of `ne`'s Hessian.
@@ -181,6 +202,26 @@ impl SparseCholesky {
     pub fn flop_estimate(&self) -> f64 {
         let n = self.forward.len().max(1) as f64;
         (self.l_values.len() as f64).powi(2) / n
+    }
+
+    /// The flops of one numeric factorisation from the factor's structure, `Σ_j c_j²` over its
+    /// columns' entry counts `c_j`: what the choice of ordering compares (two factors of the
+    /// same size can differ several times in cost).
+    pub fn factor_flops(&self) -> f64 {
+        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
+        let square = |c: usize| (c as f64).powi(2);
+        match self.symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(s) => {
+                s.col_ptr().windows(2).map(|w| square(w[1] - w[0])).sum()
+            }
+            SymbolicCholeskyRaw::Supernodal(s) => (0..s.n_supernodes())
+                .map(|k| {
+                    let width = s.supernode_end()[k] - s.supernode_begin()[k];
+                    let below = s.supernode(k).pattern().len();
+                    (0..width).map(|j| square(width - j + below)).sum::<f64>()
+                })
+                .sum(),
+        }
     }
 }
 

@@ -17,8 +17,9 @@ use faer::sparse::linalg::cholesky::{
 use faer::{Par, Side, Spec};
 use nalgebra::DMatrix;
 
-use super::cholesky::{LinearError, block_amd};
+use super::cholesky::LinearError;
 use super::normal_equations::NormalEquations;
+use super::ordering::{Ordering, block_order};
 
 /// `H = Pᵀ L Lᵀ P` factored once, with `Z = H⁻¹` on the pattern of `L + Lᵀ` (the selected
 /// inverse): any variable's block is read from `Z`; a joint block of variables that share no
@@ -38,7 +39,7 @@ pub struct SelectedInverse {
 impl SelectedInverse {
     /// Factors `H` of `ne` (block AMD order, simplicial) and computes its selected inverse.
     pub fn new(ne: &NormalEquations) -> Result<Self, LinearError> {
-        let (forward, inverse) = block_amd(ne)?;
+        let (forward, inverse) = block_order(ne, Ordering::Amd)?;
         let perm = PermRef::new_checked(&forward, &inverse, forward.len());
         let params = CholeskySymbolicParams {
             supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SIMPLICIAL,

@@ -1,12 +1,13 @@
 //! The linear algebra of one Gauss-Newton step: the block-sparse normal equations
 //! `H δ = −g` with a pattern fixed once per problem, faer's sparse Cholesky with the
-//! symbolic analysis (block AMD ordering) done once and a numeric refactorisation per step,
+//! symbolic analysis (block AMD or nested dissection ordering) done once and a numeric refactorisation per step,
 //! and the Schur elimination of landmarks in front of it.
 #![warn(missing_docs)]
 
 mod cholesky;
 mod marginals;
 mod normal_equations;
+mod ordering;
 mod schur;
 mod solver;
 
@@ -14,5 +15,6 @@ pub(crate) use cholesky::amd_order;
 pub use cholesky::{LinearError, SparseCholesky};
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, NormalEquations};
+pub use ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate};
 pub use schur::{SchurComplement, SchurReport};
 pub use solver::{Elimination, LinearSolver};

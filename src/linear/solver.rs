@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cholesky::{LinearError, SparseCholesky};
 use super::normal_equations::NormalEquations;
+use super::ordering::{Ordering, OrderingCandidate};
 use super::schur::{SchurComplement, SchurReport};
 
 /// Whether to eliminate landmarks (point variables) before factoring.
@@ -41,8 +42,9 @@ impl LinearSolver {
         ne: &NormalEquations,
         eliminable: &[bool],
         elimination: Elimination,
+        ordering: Ordering,
     ) -> Result<Self, LinearError> {
-        let full = || SparseCholesky::analyse(ne).map(Self::Cholesky);
+        let full = || SparseCholesky::analyse_ordered(ne, ordering).map(Self::Cholesky);
         match elimination {
             Elimination::Off => full(),
             Elimination::On => match SchurComplement::analyse(ne, eliminable)? {
@@ -50,7 +52,7 @@ impl LinearSolver {
                 None => full(),
             },
             Elimination::Auto => {
-                let direct = SparseCholesky::analyse(ne)?;
+                let direct = SparseCholesky::analyse_ordered(ne, ordering)?;
                 // Skip planning the reduction when its writes alone outweigh the full factor.
                 if SchurComplement::reduction_flops_bound(ne, eliminable) >= direct.flop_estimate()
                 {
@@ -87,6 +89,15 @@ impl LinearSolver {
         match self {
             Self::Cholesky(c) => c.factor_len(),
             Self::Schur(s) => s.factor_len(),
+        }
+    }
+
+    /// The ordering of the full factorisation and the candidates' factor entries and flops (`None` under
+    /// elimination, whose reduced system is ordered by AMD).
+    pub fn ordering(&self) -> Option<(Ordering, &[OrderingCandidate])> {
+        match self {
+            Self::Cholesky(c) => Some((c.ordering(), c.ordering_candidates())),
+            Self::Schur(_) => None,
         }
     }
 

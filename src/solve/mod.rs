@@ -18,4 +18,4 @@ pub use marginals::{Marginals, marginal_covariances};
 pub use observability::{FreeDirection, free_directions};
 pub use optimizer::{SolveError, Solver, optimize, optimize_with};
 pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError};
-pub use summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};
+pub use summary::{DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings};

@@ -14,7 +14,9 @@ use super::gauge::{GaugeChoice, choose_gauge};
 use super::options::NonFinitePolicy;
 use super::options::Options;
 use super::step::StepStrategy;
-use super::summary::{DroppedFactor, IterationRecord, StopReason, Summary, Timings};
+use super::summary::{
+    DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings,
+};
 use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
 use crate::linear::{AssemblyPlan, LinearError, LinearSolver, NormalEquations};
 
@@ -597,7 +599,12 @@ impl Solver {
             .iter()
             .map(|v| matches!(v, Variable::Point2(_) | Variable::Point3(_)))
             .collect();
-        let chol = LinearSolver::analyse(&ws.normal, &eliminable, options.elimination)?;
+        let chol = LinearSolver::analyse(
+            &ws.normal,
+            &eliminable,
+            options.elimination,
+            options.ordering,
+        )?;
         Ok(Self {
             ws,
             chol,
@@ -838,6 +845,10 @@ fn iterate(
         unknowns: n,
         hessian_nonzeros: ws.normal.hessian().val().len(),
         factor_nonzeros: chol.factor_len(),
+        ordering: chol.ordering().map(|(used, candidates)| OrderingReport {
+            used,
+            candidates: candidates.to_vec(),
+        }),
         schur: chol.schur_report(),
         fixed: gauge.fixed,
         gauge_fixed: gauge.added,

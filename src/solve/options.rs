@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::gauge::Gauge;
-use crate::linear::Elimination;
+use crate::linear::{Elimination, Ordering};
 
 /// The step strategy (see the `step` module's formulas).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -66,6 +66,8 @@ pub struct Options {
     pub time_limit_s: Option<f64>,
     /// Whether landmarks are eliminated (Schur complement) before each factorisation.
     pub elimination: Elimination,
+    /// The fill-reducing ordering of the sparse Cholesky.
+    pub ordering: Ordering,
     /// What to do with a factor that is not finite.
     pub non_finite: NonFinitePolicy,
     /// How the gauge freedom is removed (see [`Gauge`]).
@@ -86,6 +88,7 @@ impl Default for Options {
             initial_trust_radius: 1e4,
             time_limit_s: None,
             elimination: Elimination::Auto,
+            ordering: Ordering::Auto,
             non_finite: NonFinitePolicy::Error,
             gauge: Gauge::Auto,
         }

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::gauge::PinnedDirections;
 use super::options::Algorithm;
 use crate::graph::Key;
-use crate::linear::SchurReport;
+use crate::linear::{Ordering, OrderingCandidate, SchurReport};
 
 /// Seconds spent in each stage.
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
@@ -119,6 +119,15 @@ pub struct DroppedFactor {
     pub iteration: usize,
 }
 
+/// Which ordering the factorisation used, and the factor sizes of those analysed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OrderingReport {
+    /// The ordering kept.
+    pub used: Ordering,
+    /// Every ordering analysed.
+    pub candidates: Vec<OrderingCandidate>,
+}
+
 /// The one-screen report of a solve (Ceres-style; `Display` prints it, serde writes it).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Summary {
@@ -134,6 +143,8 @@ pub struct Summary {
     pub hessian_nonzeros: usize,
     /// Nonzeros of the Cholesky factor (of the reduced system with elimination).
     pub factor_nonzeros: usize,
+    /// The fill-reducing ordering of the full factorisation (`None` under elimination).
+    pub ordering: Option<OrderingReport>,
     /// Landmark elimination, when the solver used it (`L` is then the reduced system's factor).
     pub schur: Option<SchurReport>,
     /// Variables held fixed: the ones asked for, plus one per component otherwise free (gauge).
@@ -211,6 +222,29 @@ impl fmt::Display for Summary {
                 s.eliminated_variables, s.eliminated_unknowns, s.reduced_unknowns
             )?,
             None => writeln!(f, "linear solver      sparse Cholesky of the full system")?,
+        }
+        if let Some(o) = &self.ordering {
+            let name = |o: Ordering| match o {
+                Ordering::Auto => "auto",
+                Ordering::Amd => "AMD",
+                Ordering::NestedDissection => "nested dissection",
+            };
+            write!(f, "ordering           {}", name(o.used))?;
+            let sizes: Vec<String> = o
+                .candidates
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{} L {}, {:.2e} flops",
+                        name(c.ordering),
+                        c.factor_entries,
+                        c.flops
+                    )
+                })
+                .collect();
+            let of = if o.candidates.len() > 1 { "of " } else { "" };
+            write!(f, " ({of}{})", sizes.join("; "))?;
+            writeln!(f)?;
         }
         writeln!(f, "initial chi2       {:.10e}", self.initial_chi2)?;
         writeln!(f, "final chi2         {:.10e}", self.final_chi2)?;

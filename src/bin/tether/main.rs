@@ -10,7 +10,7 @@ use serde::Serialize;
 use tether::factors::ResidualConvention;
 use tether::init::{Initialisation, chordal_initialisation_with_points, odometry_initialisation};
 use tether::io::{self, Format, InformationPolicy, LoadOptions, Objectives};
-use tether::linear::Elimination;
+use tether::linear::{Elimination, Ordering};
 use tether::sim::{
     LandmarkLayout, PoseGraphWorld, SimConfig, TrajectoryShape, generate_pose_graph, simulate,
 };
@@ -234,6 +234,11 @@ struct OptimizeArgs {
     /// symbolic analysis (the summary says which solver ran).
     #[arg(long, value_enum, default_value_t = Elimination::Auto)]
     schur: Elimination,
+    /// The sparse Cholesky's fill-reducing ordering: auto takes AMD below 20000 variables and
+    /// otherwise the cheaper factor of AMD and METIS's nested dissection (the summary says
+    /// which, with both factors' sizes).
+    #[arg(long, value_enum, default_value_t = Ordering::Auto)]
+    ordering: Ordering,
     /// An edge whose residual or Jacobian is not finite: stop with an error naming it, or drop
     /// it with a warning and go on.
     #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
@@ -373,6 +378,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         plot,
         certify,
         schur,
+        ordering,
         non_finite,
         initial_lambda,
         initial_trust_radius,
@@ -478,6 +484,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         max_iterations,
         time_limit_s: time_limit,
         elimination: *schur,
+        ordering: *ordering,
         initial_lambda: *initial_lambda,
         initial_trust_radius: *initial_trust_radius,
         non_finite: *non_finite,

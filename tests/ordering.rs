@@ -1,0 +1,70 @@
+//! Fill-reducing orderings: nested dissection reaches AMD's optimum in as many iterations,
+//! and `Ordering::Auto` analyses both on a large graph and keeps the cheaper factor.
+
+use tether::factors::ResidualConvention;
+use tether::io::build_problem;
+use tether::linear::{ND_MIN_BLOCKS, Ordering};
+use tether::sim::{PoseGraphWorld, generate_pose_graph};
+use tether::solve::{Options, Summary, optimize};
+
+fn solve(world: PoseGraphWorld, poses: usize, ordering: Ordering) -> Summary {
+    let dataset = generate_pose_graph(world, poses, 7);
+    let mut p = build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let options = Options {
+        ordering,
+        ..Options::default()
+    };
+    optimize(&p.graph, &mut p.values, &p.fixed, &options).unwrap()
+}
+
+#[test]
+fn nested_dissection_reaches_the_optimum_of_amd() {
+    for world in [PoseGraphWorld::Manhattan, PoseGraphWorld::Sphere] {
+        let amd = solve(world, 2000, Ordering::Amd);
+        let nd = solve(world, 2000, Ordering::NestedDissection);
+        let used = |s: &Summary| s.ordering.as_ref().unwrap().used;
+        assert_eq!(
+            (used(&amd), used(&nd)),
+            (Ordering::Amd, Ordering::NestedDissection)
+        );
+        assert_eq!(amd.iterations, nd.iterations, "{world:?}");
+        let relative = (amd.final_chi2 - nd.final_chi2).abs() / amd.final_chi2;
+        assert!(
+            relative < 1e-9,
+            "{world:?}: {} against {}",
+            amd.final_chi2,
+            nd.final_chi2
+        );
+        // A different elimination order, a different factor.
+        assert_ne!(amd.factor_nonzeros, nd.factor_nonzeros, "{world:?}");
+    }
+}
+
+#[test]
+fn auto_analyses_both_orderings_on_a_large_graph_and_keeps_the_cheaper() {
+    let large = solve(
+        PoseGraphWorld::Manhattan,
+        ND_MIN_BLOCKS + 5000,
+        Ordering::Auto,
+    );
+    let report = large.ordering.unwrap();
+    let [amd, nd] = report.candidates[..] else {
+        panic!("two candidates: {:?}", report.candidates)
+    };
+    assert_eq!(
+        (amd.ordering, nd.ordering),
+        (Ordering::Amd, Ordering::NestedDissection)
+    );
+    let (amd_len, amd_flops, nd_len, nd_flops) =
+        (amd.factor_entries, amd.flops, nd.factor_entries, nd.flops);
+    eprintln!("AMD L {amd_len} ({amd_flops:.3e} flops), ND L {nd_len} ({nd_flops:.3e} flops)");
+    // A planar graph of 25000 poses: nested dissection's factor is the far cheaper one.
+    assert!(nd_flops < 0.5 * amd_flops);
+    assert_eq!(report.used, Ordering::NestedDissection);
+    assert_eq!(large.factor_nonzeros, nd_len);
+    // Below the threshold, AMD alone.
+    let small = solve(PoseGraphWorld::Manhattan, 3000, Ordering::Auto);
+    let report = small.ordering.unwrap();
+    assert_eq!(report.used, Ordering::Amd);
+    assert_eq!(report.candidates.len(), 1);
+}
