@@ -61,7 +61,13 @@ fn auto_analyses_both_orderings_on_a_large_graph_and_keeps_the_cheaper() {
     // A planar graph of 25000 poses: nested dissection's factor is the far cheaper one.
     assert!(nd_flops < 0.5 * amd_flops);
     assert_eq!(report.used, Ordering::NestedDissection);
-    assert_eq!(large.factor_nonzeros, nd_len);
+    // The estimate from the block graph's column counts against the factor kept (whose
+    // supernodal storage also holds the zeros of its dense blocks).
+    let kept = large.factor_nonzeros as f64;
+    assert!(
+        (nd_len as f64) < kept && nd_len as f64 > 0.7 * kept,
+        "{nd_len} against {kept}"
+    );
     // Below the threshold, AMD alone.
     let small = solve(PoseGraphWorld::Manhattan, 3000, Ordering::Auto);
     let report = small.ordering.unwrap();

@@ -17,7 +17,10 @@ use faer::{Conj, MatMut, Par, Side, Spec};
 use thiserror::Error;
 
 use super::normal_equations::NormalEquations;
-use super::ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order};
+use super::ordering::{
+    BlockOrder, ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order,
+    remembered_choice,
+};
 
 /// Why a factorisation failed.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -84,31 +87,42 @@ impl SparseCholesky {
     }
 
     /// Symbolic analysis of the pattern of `ne`'s Hessian (supernodal when it pays) under
-    /// `ordering`; `Auto` analyses both orderings on large problems and keeps nested
-    /// dissection when its factor costs under [`ND_FLOP_RATIO`] of AMD's flops
-    /// ([`Ordering`]).
+    /// `ordering`; `Auto`, on large problems, estimates both orderings' costs from the block
+    /// graph and keeps nested dissection when its factor needs under [`ND_FLOP_RATIO`] of
+    /// AMD's flops ([`Ordering`]).
     pub fn analyse_ordered(ne: &NormalEquations, ordering: Ordering) -> Result<Self, LinearError> {
         let blocks = ne.block_neighbours().count();
-        match ordering {
-            Ordering::Auto if blocks >= ND_MIN_BLOCKS => {
-                let amd = Self::analyse_with(ne, Ordering::Amd)?;
-                let nd = Self::analyse_with(ne, Ordering::NestedDissection)?;
-                let candidates = vec![amd.candidates[0], nd.candidates[0]];
-                let mut best = if nd.factor_flops() < ND_FLOP_RATIO * amd.factor_flops() {
-                    nd
-                } else {
-                    amd
-                };
-                best.candidates = candidates;
-                Ok(best)
-            }
-            Ordering::Auto => Self::analyse_with(ne, Ordering::Amd),
-            other => Self::analyse_with(ne, other),
+        if blocks < ND_MIN_BLOCKS {
+            // Small: nothing worth remembering.
+            return Self::analyse_with(ne, &block_order(ne, ordering)?);
         }
+        let (order, candidates) = remembered_choice(ne, ordering, || {
+            if ordering != Ordering::Auto {
+                let order = block_order(ne, ordering)?;
+                let estimate = order.estimate(ne)?;
+                return Ok((order, vec![estimate]));
+            }
+            // Both block orders, their costs estimated; the kept one is analysed below.
+            let amd = block_order(ne, Ordering::Amd)?;
+            let nd = block_order(ne, Ordering::NestedDissection)?;
+            let candidates = vec![amd.estimate(ne)?, nd.estimate(ne)?];
+            let keep = if candidates[1].flops < ND_FLOP_RATIO * candidates[0].flops {
+                nd
+            } else {
+                amd
+            };
+            Ok((keep, candidates))
+        })?;
+        let mut cholesky = Self::analyse_with(ne, &order)?;
+        if candidates.len() > 1 {
+            cholesky.candidates = candidates;
+        }
+        Ok(cholesky)
     }
 
-    fn analyse_with(ne: &NormalEquations, ordering: Ordering) -> Result<Self, LinearError> {
-        let (forward, inverse) = block_order(ne, ordering)?;
+    fn analyse_with(ne: &NormalEquations, order: &BlockOrder) -> Result<Self, LinearError> {
+        let (forward, inverse) = order.scalar(ne);
+        let ordering = order.ordering();
         let perm = PermRef::new_checked(&forward, &inverse, forward.len());
         let symbolic = factorize_symbolic_cholesky(
             ne.hessian().symbolic(),
@@ -117,20 +131,16 @@ impl SparseCholesky {
             CholeskySymbolicParams::default(),
         )
         .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
-        let par = Par::Seq;
-        let mem = MemBuffer::new(StackReq::any_of(&[
-            symbolic.factorize_numeric_llt_scratch::<f64>(par, Spec::default()),
-            symbolic.solve_in_place_scratch::<f64>(1, par),
-        ]));
-        let l_values = vec![0.0; symbolic.len_val()];
+        // The factor's values and the scratch are allocated at the first factorisation, so
+        // that an analysis not kept never holds them.
         let mut cholesky = Self {
             candidates: Vec::new(),
             ordering,
             symbolic,
             forward,
-            l_values,
-            mem,
-            par,
+            l_values: Vec::new(),
+            mem: MemBuffer::new(StackReq::EMPTY),
+            par: Par::Seq,
             factored: false,
         };
         cholesky.candidates = vec![OrderingCandidate {
@@ -155,6 +165,14 @@ impl SparseCholesky {
     /// Numeric factorisation of the current values of `ne`'s Hessian.
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
         self.factored = false;
+        if self.l_values.len() != self.symbolic.len_val() {
+            self.l_values = vec![0.0; self.symbolic.len_val()];
+            self.mem = MemBuffer::new(StackReq::any_of(&[
+                self.symbolic
+                    .factorize_numeric_llt_scratch::<f64>(self.par, Spec::default()),
+                self.symbolic.solve_in_place_scratch::<f64>(1, self.par),
+            ]));
+        }
         self.symbolic
             .factorize_numeric_llt::<f64>(
                 &mut self.l_values,
@@ -194,14 +212,14 @@ impl SparseCholesky {
 
     /// Stored entries of the factor `L` (supernodal storage counts explicit zeros).
     pub fn factor_len(&self) -> usize {
-        self.l_values.len()
+        self.symbolic.len_val()
     }
 
     /// A flop estimate of one numeric factorisation, `Σ_j c_j² ≈ nnz(L)² / n` (the column counts
     /// `c_j` replaced by their mean): what the choice of elimination compares.
     pub fn flop_estimate(&self) -> f64 {
         let n = self.forward.len().max(1) as f64;
-        (self.l_values.len() as f64).powi(2) / n
+        (self.factor_len() as f64).powi(2) / n
     }
 
     /// The flops of one numeric factorisation from the factor's structure, `Σ_j c_j²` over its

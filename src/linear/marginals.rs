@@ -39,7 +39,7 @@ pub struct SelectedInverse {
 impl SelectedInverse {
     /// Factors `H` of `ne` (block AMD order, simplicial) and computes its selected inverse.
     pub fn new(ne: &NormalEquations) -> Result<Self, LinearError> {
-        let (forward, inverse) = block_order(ne, Ordering::Amd)?;
+        let (forward, inverse) = block_order(ne, Ordering::Amd)?.scalar(ne);
         let perm = PermRef::new_checked(&forward, &inverse, forward.len());
         let params = CholeskySymbolicParams {
             supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SIMPLICIAL,

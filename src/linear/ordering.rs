@@ -33,14 +33,16 @@ pub enum Ordering {
     NestedDissection,
 }
 
-/// One ordering analysed: its factor's entries and the flops of one numeric factorisation.
+/// One ordering analysed: its factor's entries and the flops of one numeric factorisation (from
+/// the symbolic factor of the ordering kept; estimated from the block graph's column counts
+/// for the others under [`Ordering::Auto`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OrderingCandidate {
     /// The ordering.
     pub ordering: Ordering,
-    /// Entries stored in its Cholesky factor.
+    /// Entries of its Cholesky factor.
     pub factor_entries: usize,
-    /// `Σ_j c_j²` over the factor's column counts.
+    /// `Σ_j c_j²` over the factor's column counts `c_j`.
     pub flops: f64,
 }
 
@@ -53,13 +55,21 @@ pub const ND_MIN_BLOCKS: usize = 20_000;
 /// of AMD's.
 pub const ND_FLOP_RATIO: f64 = 0.5;
 
-/// The scalar order `(forward, inverse)` of `ne`'s unknowns by `ordering` on the block graph
-/// (`Auto` is resolved by the caller; here it means AMD): pivot `k` eliminates unknown
-/// `forward[k]`.
+/// An elimination order of the block graph: `blocks[k]` is the variable eliminated `k`-th.
+#[derive(Clone)]
+pub(super) struct BlockOrder {
+    ordering: Ordering,
+    blocks: Vec<usize>,
+    /// The mean dimension of the variables it was computed for.
+    mean_dim: f64,
+}
+
+/// The block order of `ne`'s free variables by `ordering` (`Auto` is resolved by the caller;
+/// here it means AMD).
 pub(super) fn block_order(
     ne: &NormalEquations,
     ordering: Ordering,
-) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
+) -> Result<BlockOrder, LinearError> {
     let dims = ne.dims();
     let mut block_of = vec![usize::MAX; dims.len()];
     let mut free_vars = Vec::new();
@@ -67,32 +77,174 @@ pub(super) fn block_order(
         block_of[v] = free_vars.len();
         free_vars.push(v);
     }
-    let lower = || {
-        ne.block_neighbours()
-            .map(|(_, neighbours)| neighbours)
-            .collect::<Vec<_>>()
-    };
+    let lower: Vec<&[usize]> = ne.block_neighbours().map(|(_, n)| n).collect();
     let perm = match ordering {
         Ordering::Auto | Ordering::Amd => {
-            super::cholesky::amd_order(free_vars.len(), lower().into_iter(), |i| block_of[i])
+            super::cholesky::amd_order(free_vars.len(), lower.into_iter(), |i| block_of[i])
                 .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?
         }
-        Ordering::NestedDissection => {
-            nested_dissection(free_vars.len(), &lower(), |i| block_of[i])?
-        }
+        Ordering::NestedDissection => nested_dissection(free_vars.len(), &lower, |i| block_of[i])?,
     };
-    // Expand: the k-th pivot block contributes its scalars in order.
-    let mut forward = Vec::with_capacity(ne.dim());
-    for &b in &perm {
-        let v = free_vars[b];
-        let o = ne.offset(v).expect("free");
-        forward.extend(o..o + dims[v]);
+    Ok(BlockOrder {
+        ordering: match ordering {
+            Ordering::Auto => Ordering::Amd,
+            other => other,
+        },
+        blocks: perm.into_iter().map(|b| free_vars[b]).collect(),
+        mean_dim: mean_dim(ne),
+    })
+}
+
+/// The orderings chosen for the last graphs, by a hash of their block adjacency and the
+/// ordering asked for. The chordal initialisation's two systems and the solve after it share
+/// one block graph, and choosing (AMD, METIS and both estimates: 8 s on a million poses)
+/// would otherwise be paid three times. The choice is a pure function of the graph, so a
+/// remembered one is the one that would be made again.
+type Choice = (BlockOrder, Vec<OrderingCandidate>);
+static CHOICES: std::sync::Mutex<Vec<(u64, Ordering, Choice)>> = std::sync::Mutex::new(Vec::new());
+
+/// How many graphs' choices [`CHOICES`] keeps.
+const REMEMBERED_GRAPHS: usize = 2;
+
+/// The mean dimension of `ne`'s free variables.
+fn mean_dim(ne: &NormalEquations) -> f64 {
+    ne.dim() as f64 / ne.block_neighbours().count().max(1) as f64
+}
+
+/// A hash of `ne`'s free variables, block adjacency and, unless every variable has the same
+/// dimension (the choice does not depend on a common one: the 2-dimensional systems of the
+/// chordal initialisation choose as the 3-dimensional solve), the dimensions.
+fn graph_key(ne: &NormalEquations) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut hasher = rustc_hash::FxHasher::default();
+    let dims = ne.dims();
+    let mut free_dims = ne.block_neighbours().map(|(v, _)| dims[v]);
+    let first = free_dims.next();
+    if free_dims.any(|d| Some(d) != first) {
+        dims.hash(&mut hasher);
     }
-    let mut inverse = vec![0usize; forward.len()];
-    for (k, &s) in forward.iter().enumerate() {
-        inverse[s] = k;
+    for (v, neighbours) in ne.block_neighbours() {
+        v.hash(&mut hasher);
+        neighbours.hash(&mut hasher);
     }
-    Ok((forward, inverse))
+    hasher.finish()
+}
+
+/// The block order `ordering` gives `ne` and the candidates weighed for it, computed by
+/// `choose` unless [`CHOICES`] remembers the graph.
+pub(super) fn remembered_choice(
+    ne: &NormalEquations,
+    ordering: Ordering,
+    choose: impl FnOnce() -> Result<Choice, LinearError>,
+) -> Result<Choice, LinearError> {
+    let key = graph_key(ne);
+    let blocks = ne.block_neighbours().count();
+    let remembered = CHOICES.lock().ok().and_then(|choices| {
+        choices
+            .iter()
+            .find(|(k, o, (order, _))| *k == key && *o == ordering && order.blocks.len() == blocks)
+            .map(|(_, _, choice)| choice.clone())
+    });
+    if let Some((order, mut candidates)) = remembered {
+        // Remembered from a graph with another common dimension: entries scale with its
+        // square, flops with its cube.
+        let ratio = mean_dim(ne) / order.mean_dim;
+        for c in &mut candidates {
+            c.factor_entries = (c.factor_entries as f64 * ratio * ratio).round() as usize;
+            c.flops *= ratio.powi(3);
+        }
+        return Ok((order, candidates));
+    }
+    let choice = choose()?;
+    if let Ok(mut choices) = CHOICES.lock() {
+        if choices.len() == REMEMBERED_GRAPHS {
+            choices.remove(0);
+        }
+        choices.push((key, ordering, choice.clone()));
+    }
+    Ok(choice)
+}
+
+impl BlockOrder {
+    /// The ordering it came from.
+    pub(super) fn ordering(&self) -> Ordering {
+        self.ordering
+    }
+
+    /// The scalar order `(forward, inverse)`: pivot `k` eliminates unknown `forward[k]`, each
+    /// variable's unknowns in a row.
+    pub(super) fn scalar(&self, ne: &NormalEquations) -> (Vec<usize>, Vec<usize>) {
+        let dims = ne.dims();
+        let mut forward = Vec::with_capacity(ne.dim());
+        for &v in &self.blocks {
+            let o = ne.offset(v).expect("free");
+            forward.extend(o..o + dims[v]);
+        }
+        let mut inverse = vec![0usize; forward.len()];
+        for (k, &s) in forward.iter().enumerate() {
+            inverse[s] = k;
+        }
+        (forward, inverse)
+    }
+
+    /// The factor's size and flops estimated from the block graph's column counts (faer's
+    /// elimination tree and column counts, nearly linear in the graph): block column `j` with
+    /// `c_j` blocks stands for `d_j` scalar columns of about `d̄ c_j` entries each (`d̄` the
+    /// mean variable dimension), so entries `≈ Σ d_j d̄ c_j` and flops `≈ Σ d_j (d̄ c_j)²`.
+    pub(super) fn estimate(&self, ne: &NormalEquations) -> Result<OrderingCandidate, LinearError> {
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::sparse::SymbolicSparseColMat;
+        use faer::sparse::linalg::cholesky::simplicial;
+        let dims = ne.dims();
+        let n = self.blocks.len();
+        let mut position = vec![usize::MAX; dims.len()];
+        for (k, &v) in self.blocks.iter().enumerate() {
+            position[v] = k;
+        }
+        // The upper triangle of the permuted block pattern, diagonal included.
+        let mut columns: Vec<Vec<usize>> = (0..n).map(|k| vec![k]).collect();
+        for (v, neighbours) in ne.block_neighbours() {
+            for &a in neighbours {
+                let (p, q) = (position[v], position[a]);
+                columns[p.max(q)].push(p.min(q));
+            }
+        }
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0usize);
+        for column in &mut columns {
+            column.sort_unstable();
+            column.dedup();
+            row_idx.extend_from_slice(column);
+            col_ptr.push(row_idx.len());
+        }
+        drop(columns);
+        let nnz = row_idx.len();
+        let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+        let mut etree = vec![0isize; n];
+        let mut counts = vec![0usize; n];
+        let mut mem = MemBuffer::new(simplicial::prefactorize_symbolic_cholesky_scratch::<usize>(
+            n, nnz,
+        ));
+        simplicial::prefactorize_symbolic_cholesky(
+            &mut etree,
+            &mut counts,
+            pattern.as_ref(),
+            MemStack::new(&mut mem),
+        );
+        let mean_dim = mean_dim(ne);
+        let (mut entries, mut flops) = (0.0, 0.0);
+        for (&v, &c) in self.blocks.iter().zip(&counts) {
+            let column = mean_dim * c as f64;
+            entries += dims[v] as f64 * column;
+            flops += dims[v] as f64 * column * column;
+        }
+        Ok(OrderingCandidate {
+            ordering: self.ordering,
+            factor_entries: entries.round() as usize,
+            flops,
+        })
+    }
 }
 
 /// METIS's nested dissection of the graph of `n` nodes whose lower adjacency lists are `lower`
