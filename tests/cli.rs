@@ -120,6 +120,42 @@ fn bad_input_exits_non_zero_names_the_line_and_writes_nothing() {
 }
 
 #[test]
+fn ordering_and_threads_are_named_in_the_summary_and_bad_thread_counts_refused() {
+    let input = repo("datasets/manhattan1000.g2o");
+    let out = tether(&["optimize", &input, "--ordering", "nd", "--threads", "1"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    assert!(
+        stdout.contains("ordering           nested dissection (nested dissection L "),
+        "{stdout}"
+    );
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for threads in [0, cores + 1] {
+        let dir = temp_dir(&format!("threads-{threads}"));
+        let report = dir.join("r.json");
+        let out = tether(&[
+            "optimize",
+            &input,
+            "--threads",
+            &threads.to_string(),
+            "--report",
+            report.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{stderr}");
+        assert!(
+            stderr.contains(&format!(
+                "threads must be between 1 and the machine's {cores} cores, found {threads}"
+            )),
+            "{stderr}"
+        );
+        // Refused before any work: nothing read, nothing written.
+        assert!(String::from_utf8_lossy(&out.stdout).is_empty());
+        assert!(!report.exists());
+    }
+}
+
+#[test]
 fn disconnected_graph_warns_and_fixes_one_vertex_per_component() {
     let dir = temp_dir("components");
     let input = dir.join("two.g2o");

@@ -8,10 +8,15 @@ use tether::sim::{PoseGraphWorld, generate_pose_graph};
 use tether::solve::{Options, Summary, optimize};
 
 fn solve(world: PoseGraphWorld, poses: usize, ordering: Ordering) -> Summary {
+    solve_on(world, poses, ordering, 1)
+}
+
+fn solve_on(world: PoseGraphWorld, poses: usize, ordering: Ordering, threads: usize) -> Summary {
     let dataset = generate_pose_graph(world, poses, 7);
     let mut p = build_problem(&dataset, ResidualConvention::G2o).unwrap();
     let options = Options {
         ordering,
+        threads,
         ..Options::default()
     };
     optimize(&p.graph, &mut p.values, &p.fixed, &options).unwrap()
@@ -73,4 +78,28 @@ fn auto_analyses_both_orderings_on_a_large_graph_and_keeps_the_cheaper() {
     let report = small.ordering.unwrap();
     assert_eq!(report.used, Ordering::Amd);
     assert_eq!(report.candidates.len(), 1);
+}
+
+#[test]
+fn a_parallel_factorisation_reaches_the_same_optimum() {
+    let threads = tether::solve::available_cores().min(2);
+    let one = solve(PoseGraphWorld::Sphere, 2000, Ordering::Amd);
+    let many = solve_on(PoseGraphWorld::Sphere, 2000, Ordering::Amd, threads);
+    assert_eq!(one.iterations, many.iterations);
+    assert!((one.final_chi2 - many.final_chi2).abs() < 1e-9 * one.final_chi2);
+}
+
+#[test]
+fn thread_counts_the_machine_cannot_run_are_refused_before_any_work() {
+    let cores = tether::solve::available_cores();
+    for threads in [0, cores + 1] {
+        let options = Options {
+            threads,
+            ..Options::default()
+        };
+        assert_eq!(
+            options.validate(),
+            Err(tether::solve::OptionsError::Threads { threads, cores })
+        );
+    }
 }

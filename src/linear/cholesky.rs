@@ -151,6 +151,18 @@ impl SparseCholesky {
         Ok(cholesky)
     }
 
+    /// Runs the numeric factorisation and the solves on `threads` threads (rayon; 1:
+    /// sequential).
+    pub fn set_threads(&mut self, threads: usize) {
+        self.par = if threads > 1 {
+            Par::rayon(threads)
+        } else {
+            Par::Seq
+        };
+        // The scratch depends on the parallelism: allocated again at the next factorisation.
+        self.l_values = Vec::new();
+    }
+
     /// The ordering the factor uses (never `Auto`).
     pub fn ordering(&self) -> Ordering {
         self.ordering

@@ -330,6 +330,11 @@ impl SchurComplement {
         self.cholesky.flop_estimate() + reduction as f64
     }
 
+    /// Factorises the reduced system on `threads` threads.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.cholesky.set_threads(threads);
+    }
+
     /// Nonzeros of the reduced system's factor.
     pub fn factor_len(&self) -> usize {
         self.cholesky.factor_len()

@@ -68,6 +68,14 @@ impl LinearSolver {
         }
     }
 
+    /// Factorises on `threads` threads ([`SparseCholesky::set_threads`]).
+    pub fn set_threads(&mut self, threads: usize) {
+        match self {
+            Self::Cholesky(c) => c.set_threads(threads),
+            Self::Schur(s) => s.set_threads(threads),
+        }
+    }
+
     /// Numeric factorisation of the current values of `ne`'s Hessian.
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
         match self {

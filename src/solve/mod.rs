@@ -17,5 +17,5 @@ pub use gauge::{Gauge, GaugeChoice, PinnedDirections, choose_gauge};
 pub use marginals::{Marginals, marginal_covariances};
 pub use observability::{FreeDirection, free_directions};
 pub use optimizer::{SolveError, Solver, optimize, optimize_with};
-pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError};
+pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError, available_cores};
 pub use summary::{DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings};

@@ -599,12 +599,13 @@ impl Solver {
             .iter()
             .map(|v| matches!(v, Variable::Point2(_) | Variable::Point3(_)))
             .collect();
-        let chol = LinearSolver::analyse(
+        let mut chol = LinearSolver::analyse(
             &ws.normal,
             &eliminable,
             options.elimination,
             options.ordering,
         )?;
+        chol.set_threads(options.threads);
         Ok(Self {
             ws,
             chol,

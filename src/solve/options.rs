@@ -68,6 +68,10 @@ pub struct Options {
     pub elimination: Elimination,
     /// The fill-reducing ordering of the sparse Cholesky.
     pub ordering: Ordering,
+    /// Threads of the numeric factorisation (faer's parallel supernodal Cholesky); 1, the
+    /// default, is sequential and the basis of every peer comparison. At most the machine's
+    /// cores.
+    pub threads: usize,
     /// What to do with a factor that is not finite.
     pub non_finite: NonFinitePolicy,
     /// How the gauge freedom is removed (see [`Gauge`]).
@@ -89,10 +93,16 @@ impl Default for Options {
             time_limit_s: None,
             elimination: Elimination::Auto,
             ordering: Ordering::Auto,
+            threads: 1,
             non_finite: NonFinitePolicy::Error,
             gauge: Gauge::Auto,
         }
     }
+}
+
+/// The cores this process may use (`std::thread::available_parallelism`, 1 if unknown).
+pub fn available_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// An option out of its range, found by [`Options::validate`] before any work.
@@ -110,6 +120,14 @@ pub enum OptionsError {
         bound: &'static str,
         /// The value given.
         value: f64,
+    },
+    /// `threads` is zero or more than the machine's cores.
+    #[error("threads must be between 1 and the machine's {cores} cores, found {threads}")]
+    Threads {
+        /// The value given.
+        threads: usize,
+        /// `std::thread::available_parallelism`.
+        cores: usize,
     },
     /// `retry_lambda` above `max_lambda`: LM would give up at its first rejected step.
     #[error("retry_lambda ({retry}) must not exceed max_lambda ({max})")]
@@ -163,6 +181,13 @@ impl Options {
                     value,
                 });
             }
+        }
+        let cores = available_cores();
+        if self.threads == 0 || self.threads > cores {
+            return Err(OptionsError::Threads {
+                threads: self.threads,
+                cores,
+            });
         }
         if self.retry_lambda > self.max_lambda {
             return Err(OptionsError::RetryAboveMaximum {

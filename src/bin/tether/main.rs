@@ -239,6 +239,10 @@ struct OptimizeArgs {
     /// which, with both factors' sizes).
     #[arg(long, value_enum, default_value_t = Ordering::Auto)]
     ordering: Ordering,
+    /// Threads of the numeric factorisation (faer's parallel supernodal Cholesky; default 1:
+    /// on this project's 2-core machine 2 threads factor 1.4–1.7× slower, on 1e5 and 3e5 poses).
+    #[arg(long)]
+    threads: Option<usize>,
     /// An edge whose residual or Jacobian is not finite: stop with an error naming it, or drop
     /// it with a warning and go on.
     #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
@@ -379,6 +383,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         certify,
         schur,
         ordering,
+        threads,
         non_finite,
         initial_lambda,
         initial_trust_radius,
@@ -386,6 +391,14 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         gnc,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
+    // Checked before any work: the solver's own check comes after loading and initialising.
+    if let Some(t) = threads.filter(|&t| t == 0 || t > tether::solve::available_cores()) {
+        return Err(tether::solve::OptionsError::Threads {
+            threads: t,
+            cores: tether::solve::available_cores(),
+        }
+        .to_string());
+    }
     let (solver, max_iterations, init, residual, information, time_limit, verbose) = (
         *solver,
         *max_iterations,
@@ -485,6 +498,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         time_limit_s: time_limit,
         elimination: *schur,
         ordering: *ordering,
+        threads: threads.unwrap_or(1),
         initial_lambda: *initial_lambda,
         initial_trust_radius: *initial_trust_radius,
         non_finite: *non_finite,
