@@ -153,6 +153,29 @@ fn ordering_and_threads_are_named_in_the_summary_and_bad_thread_counts_refused()
         assert!(String::from_utf8_lossy(&out.stdout).is_empty());
         assert!(!report.exists());
     }
+    // A factor larger than the memory limit: refused with both sizes, nothing written.
+    let dir = temp_dir("memory-limit");
+    let output = dir.join("out.g2o");
+    let out = tether(&[
+        "optimize",
+        &input,
+        "--memory-limit",
+        "0.0001",
+        "-o",
+        output.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("the Cholesky factor needs")
+            && stderr.contains("more than the 107374 bytes"),
+        "{stderr}"
+    );
+    assert!(!output.exists());
+    let out = tether(&["optimize", &input, "--memory-limit=-1"]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--memory-limit: expected a positive size")
+    );
 }
 
 #[test]

@@ -103,3 +103,42 @@ fn thread_counts_the_machine_cannot_run_are_refused_before_any_work() {
         );
     }
 }
+
+#[test]
+fn a_factor_larger_than_the_memory_limit_is_refused_before_it_is_allocated() {
+    let dataset = generate_pose_graph(PoseGraphWorld::Manhattan, 1000, 7);
+    let mut p = build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let before = p.values.clone();
+    let options = Options {
+        memory_limit_bytes: Some(100_000),
+        ..Options::default()
+    };
+    let error = optimize(&p.graph, &mut p.values, &p.fixed, &options).unwrap_err();
+    let tether::solve::SolveError::Linear(tether::linear::LinearError::FactorTooLarge {
+        entries,
+        factor_bytes,
+        available_bytes,
+    }) = error
+    else {
+        panic!("{error}")
+    };
+    assert_eq!(factor_bytes, 8 * entries as u64);
+    assert_eq!(available_bytes, 100_000);
+    assert!(factor_bytes > available_bytes);
+    assert!(
+        error.to_string().contains("more than the 100000 bytes"),
+        "{error}"
+    );
+    // Nothing was changed.
+    assert_eq!(p.values.variables(), before.variables());
+    // The same problem under a limit it fits in solves.
+    let fits = Options {
+        memory_limit_bytes: Some(factor_bytes),
+        ..Options::default()
+    };
+    assert!(
+        optimize(&p.graph, &mut p.values, &p.fixed, &fits)
+            .unwrap()
+            .converged
+    );
+}

@@ -35,6 +35,34 @@ pub enum LinearError {
     /// The symbolic analysis failed.
     #[error("symbolic analysis failed: {0}")]
     Symbolic(String),
+    /// The factor's values would not fit in the memory available: found after the symbolic
+    /// analysis, before they are allocated.
+    #[error(
+        "the Cholesky factor needs {factor_bytes} bytes ({:.2} GiB; {entries} entries), more than the {available_bytes} bytes ({:.2} GiB) available",
+        *factor_bytes as f64 / GIB,
+        *available_bytes as f64 / GIB
+    )]
+    FactorTooLarge {
+        /// Entries of the factor.
+        entries: usize,
+        /// Its values' size.
+        factor_bytes: u64,
+        /// The limit set ([`SparseCholesky::set_memory_limit`]), or the machine's available
+        /// memory.
+        available_bytes: u64,
+    },
+}
+
+/// Bytes in a GiB.
+const GIB: f64 = (1u64 << 30) as f64;
+
+/// The memory the kernel says a new allocation can get (`MemAvailable` of `/proc/meminfo`);
+/// `None` where that cannot be read (then nothing is checked).
+fn available_memory_bytes() -> Option<u64> {
+    let meminfo = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 /// A sparse Cholesky factorisation whose symbolic part is reused for every refactorisation.
@@ -48,6 +76,8 @@ pub struct SparseCholesky {
     mem: MemBuffer,
     par: Par,
     factored: bool,
+    /// Refuse to allocate a factor larger than this (bytes); `None`: the available memory.
+    memory_limit: Option<u64>,
 }
 
 /// faer's AMD on a graph of `n` nodes given as adjacency lists (node `k`'s list is the
@@ -142,6 +172,7 @@ impl SparseCholesky {
             mem: MemBuffer::new(StackReq::EMPTY),
             par: Par::Seq,
             factored: false,
+            memory_limit: None,
         };
         cholesky.candidates = vec![OrderingCandidate {
             ordering,
@@ -163,6 +194,12 @@ impl SparseCholesky {
         self.l_values = Vec::new();
     }
 
+    /// Refuses, at the first factorisation, a factor whose values need more than `bytes`
+    /// (`None`: the machine's available memory, where it can be read).
+    pub fn set_memory_limit(&mut self, bytes: Option<u64>) {
+        self.memory_limit = bytes;
+    }
+
     /// The ordering the factor uses (never `Auto`).
     pub fn ordering(&self) -> Ordering {
         self.ordering
@@ -178,7 +215,17 @@ impl SparseCholesky {
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
         self.factored = false;
         if self.l_values.len() != self.symbolic.len_val() {
-            self.l_values = vec![0.0; self.symbolic.len_val()];
+            let entries = self.symbolic.len_val();
+            let factor_bytes = (entries * std::mem::size_of::<f64>()) as u64;
+            let limit = self.memory_limit.or_else(available_memory_bytes);
+            if let Some(available_bytes) = limit.filter(|&limit| factor_bytes > limit) {
+                return Err(LinearError::FactorTooLarge {
+                    entries,
+                    factor_bytes,
+                    available_bytes,
+                });
+            }
+            self.l_values = vec![0.0; entries];
             self.mem = MemBuffer::new(StackReq::any_of(&[
                 self.symbolic
                     .factorize_numeric_llt_scratch::<f64>(self.par, Spec::default()),

@@ -335,6 +335,11 @@ impl SchurComplement {
         self.cholesky.set_threads(threads);
     }
 
+    /// Refuses a reduced factor larger than `bytes`.
+    pub fn set_memory_limit(&mut self, bytes: Option<u64>) {
+        self.cholesky.set_memory_limit(bytes);
+    }
+
     /// Nonzeros of the reduced system's factor.
     pub fn factor_len(&self) -> usize {
         self.cholesky.factor_len()

@@ -76,6 +76,14 @@ impl LinearSolver {
         }
     }
 
+    /// Refuses factors larger than `bytes` ([`SparseCholesky::set_memory_limit`]).
+    pub fn set_memory_limit(&mut self, bytes: Option<u64>) {
+        match self {
+            Self::Cholesky(c) => c.set_memory_limit(bytes),
+            Self::Schur(s) => s.set_memory_limit(bytes),
+        }
+    }
+
     /// Numeric factorisation of the current values of `ne`'s Hessian.
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
         match self {

@@ -606,6 +606,7 @@ impl Solver {
             options.ordering,
         )?;
         chol.set_threads(options.threads);
+        chol.set_memory_limit(options.memory_limit_bytes);
         Ok(Self {
             ws,
             chol,
@@ -757,6 +758,10 @@ fn iterate(
             let result = chol.factorize(&ws.normal);
             record.time.factor = t0.elapsed().as_secs_f64();
             if let Err(e) = result {
+                if let LinearError::FactorTooLarge { .. } = e {
+                    // Not a numerical failure: no damping can help, and nothing was allocated.
+                    return Err(e.into());
+                }
                 if !strategy.recover_from_indefinite(options) {
                     if let LinearError::NotPositiveDefinite { column } = e {
                         indefinite_at = ws.normal.variable_of(column).map(|v| values.keys()[v]);

@@ -72,6 +72,10 @@ pub struct Options {
     /// default, is sequential and the basis of every peer comparison. At most the machine's
     /// cores.
     pub threads: usize,
+    /// Refuse a problem whose Cholesky factor's values need more bytes than this, after the
+    /// symbolic analysis and before allocating them; `None`, the default, takes the machine's
+    /// available memory (`MemAvailable`), where it can be read.
+    pub memory_limit_bytes: Option<u64>,
     /// What to do with a factor that is not finite.
     pub non_finite: NonFinitePolicy,
     /// How the gauge freedom is removed (see [`Gauge`]).
@@ -94,6 +98,7 @@ impl Default for Options {
             elimination: Elimination::Auto,
             ordering: Ordering::Auto,
             threads: 1,
+            memory_limit_bytes: None,
             non_finite: NonFinitePolicy::Error,
             gauge: Gauge::Auto,
         }

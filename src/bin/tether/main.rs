@@ -243,6 +243,10 @@ struct OptimizeArgs {
     /// on this project's 2-core machine 2 threads factor 1.4–1.7× slower, on 1e5 and 3e5 poses).
     #[arg(long)]
     threads: Option<usize>,
+    /// Refuse, before allocating it, a Cholesky factor larger than this many GiB (default: the
+    /// machine's available memory).
+    #[arg(long)]
+    memory_limit: Option<f64>,
     /// An edge whose residual or Jacobian is not finite: stop with an error naming it, or drop
     /// it with a warning and go on.
     #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
@@ -384,6 +388,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         schur,
         ordering,
         threads,
+        memory_limit,
         non_finite,
         initial_lambda,
         initial_trust_radius,
@@ -391,6 +396,11 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         gnc,
     } = args;
     let (input, output, report_path) = (input.as_path(), output.as_deref(), report_path.as_deref());
+    if let Some(gib) = memory_limit.filter(|g| !(g.is_finite() && *g > 0.0)) {
+        return Err(format!(
+            "--memory-limit: expected a positive size in GiB, found {gib}"
+        ));
+    }
     // Checked before any work: the solver's own check comes after loading and initialising.
     if let Some(t) = threads.filter(|&t| t == 0 || t > tether::solve::available_cores()) {
         return Err(tether::solve::OptionsError::Threads {
@@ -499,6 +509,7 @@ fn run_optimize(args: &OptimizeArgs) -> Result<(), String> {
         elimination: *schur,
         ordering: *ordering,
         threads: threads.unwrap_or(1),
+        memory_limit_bytes: memory_limit.map(|gib| (gib * (1u64 << 30) as f64) as u64),
         initial_lambda: *initial_lambda,
         initial_trust_radius: *initial_trust_radius,
         non_finite: *non_finite,
