@@ -517,38 +517,31 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
         });
     }
     let first_control = velocity.first().map_or_else(|| odometry[0].t, |c| c.t);
-    if let Some(s) = log.sightings.first().filter(|s| s.t < first_control) {
-        return Err(LoadError::Parse {
-            path: path.to_owned(),
-            line: first_sighting_line,
-            column: 1,
-            message: format!(
-                "a sighting at {} before the first control record (at {first_control})",
-                s.t
-            ),
-        });
-    }
-    if let Some(b) = log.bearings.first().filter(|b| b.t < first_control) {
-        return Err(LoadError::Parse {
-            path: path.to_owned(),
-            line: first_bearing_line,
-            column: 1,
-            message: format!(
-                "a sighting at {} before the first control record (at {first_control})",
-                b.t
-            ),
-        });
-    }
-    if let Some(s) = log.scans.first().filter(|s| s.t < first_control) {
-        return Err(LoadError::Parse {
-            path: path.to_owned(),
-            line: first_scan_line,
-            column: 1,
-            message: format!(
-                "a scan at {} before the first control record (at {first_control})",
-                s.t
-            ),
-        });
+    // Readings need a control in force: the first of each kind, with the line it is on.
+    let firsts = [
+        (
+            "sighting",
+            log.sightings.first().map(|s| s.t),
+            first_sighting_line,
+        ),
+        (
+            "sighting",
+            log.bearings.first().map(|b| b.t),
+            first_bearing_line,
+        ),
+        ("scan", log.scans.first().map(|s| s.t), first_scan_line),
+    ];
+    for (what, t, line) in firsts {
+        if let Some(t) = t.filter(|&t| t < first_control) {
+            return Err(LoadError::Parse {
+                path: path.to_owned(),
+                line,
+                column: 1,
+                message: format!(
+                    "a {what} at {t} before the first control record (at {first_control})"
+                ),
+            });
+        }
     }
     log.controls = if odometry.is_empty() {
         ControlRecords::Velocity(velocity)

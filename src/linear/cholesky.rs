@@ -56,6 +56,9 @@ pub enum LinearError {
 /// Bytes in a GiB.
 const GIB: f64 = (1u64 << 30) as f64;
 
+/// Factors smaller than this (64 MiB) are allocated without reading the available memory.
+const UNCHECKED_BYTES: u64 = 64 << 20;
+
 /// The memory the kernel says a new allocation can get (`MemAvailable` of `/proc/meminfo`);
 /// `None` where that cannot be read (then nothing is checked).
 fn available_memory_bytes() -> Option<u64> {
@@ -128,9 +131,8 @@ impl SparseCholesky {
         }
         let (order, candidates) = remembered_choice(ne, ordering, || {
             if ordering != Ordering::Auto {
-                let order = block_order(ne, ordering)?;
-                let estimate = order.estimate(ne)?;
-                return Ok((order, vec![estimate]));
+                // Nothing to weigh: the symbolic factor below gives the one candidate.
+                return Ok((block_order(ne, ordering)?, Vec::new()));
             }
             // Both block orders, their costs estimated; the kept one is analysed below.
             let amd = block_order(ne, Ordering::Amd)?;
@@ -190,8 +192,19 @@ impl SparseCholesky {
         } else {
             Par::Seq
         };
-        // The scratch depends on the parallelism: allocated again at the next factorisation.
-        self.l_values = Vec::new();
+        // The scratch depends on the parallelism; the factor's values stay.
+        if !self.l_values.is_empty() {
+            self.mem = self.scratch();
+        }
+    }
+
+    /// The workspace of a factorisation and of a solve at the current parallelism.
+    fn scratch(&self) -> MemBuffer {
+        MemBuffer::new(StackReq::any_of(&[
+            self.symbolic
+                .factorize_numeric_llt_scratch::<f64>(self.par, Spec::default()),
+            self.symbolic.solve_in_place_scratch::<f64>(1, self.par),
+        ]))
     }
 
     /// Refuses, at the first factorisation, a factor whose values need more than `bytes`
@@ -217,7 +230,13 @@ impl SparseCholesky {
         if self.l_values.len() != self.symbolic.len_val() {
             let entries = self.symbolic.len_val();
             let factor_bytes = (entries * std::mem::size_of::<f64>()) as u64;
-            let limit = self.memory_limit.or_else(available_memory_bytes);
+            // Without a limit set, factors under UNCHECKED_BYTES are not worth asking the
+            // kernel about.
+            let limit = self.memory_limit.or_else(|| {
+                (factor_bytes >= UNCHECKED_BYTES)
+                    .then(available_memory_bytes)
+                    .flatten()
+            });
             if let Some(available_bytes) = limit.filter(|&limit| factor_bytes > limit) {
                 return Err(LinearError::FactorTooLarge {
                     entries,
@@ -226,11 +245,7 @@ impl SparseCholesky {
                 });
             }
             self.l_values = vec![0.0; entries];
-            self.mem = MemBuffer::new(StackReq::any_of(&[
-                self.symbolic
-                    .factorize_numeric_llt_scratch::<f64>(self.par, Spec::default()),
-                self.symbolic.solve_in_place_scratch::<f64>(1, self.par),
-            ]));
+            self.mem = self.scratch();
         }
         self.symbolic
             .factorize_numeric_llt::<f64>(

@@ -8,10 +8,11 @@
 //!   vertex separators, numbered last. On a planar graph of n nodes its factor has
 //!   `O(n log n)` entries and costs `O(n^{3/2})` to compute, against AMD's worse growth — what
 //!   city-scale pose graphs need.
-//! - **Auto**: AMD below [`ND_MIN_BLOCKS`] variables; above, both are analysed and nested
-//!   dissection is kept when its factor needs under [`ND_FLOP_RATIO`] of AMD's flops. Its
-//!   supernodes are smaller, so a flop of it costs more: on city10000 it needs 0.77× AMD's
-//!   flops and takes 2.4× as long; on a generated 40000-pose Manhattan graph 0.15× and 0.32×.
+//! - **Auto**: AMD below [`ND_MIN_BLOCKS`] variables; above, both factors are estimated from
+//!   the block graph's column counts and nested dissection is kept when it needs under
+//!   [`ND_FLOP_RATIO`] of AMD's flops. Its supernodes are smaller, so a flop of it costs more:
+//!   on city10000 it needs 0.77× AMD's flops and takes 2.4× as long; on a generated
+//!   40000-pose Manhattan graph 0.15× and 0.32×.
 
 use serde::{Deserialize, Serialize};
 

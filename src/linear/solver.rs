@@ -108,8 +108,8 @@ impl LinearSolver {
         }
     }
 
-    /// The ordering of the full factorisation and the candidates' factor entries and flops (`None` under
-    /// elimination, whose reduced system is ordered by AMD).
+    /// The ordering of the full factorisation and the candidates' factor entries and flops
+    /// (`None` under elimination: the summary's Schur report describes the reduced system).
     pub fn ordering(&self) -> Option<(Ordering, &[OrderingCandidate])> {
         match self {
             Self::Cholesky(c) => Some((c.ordering(), c.ordering_candidates())),

@@ -425,10 +425,10 @@ fn finish(
     map_points: Vec<[f64; 2]>,
 ) -> Result<(), String> {
     let (median, max) = tether::eval::median_and_max(&trace.step_times);
-    let correspondences = match (&input.laser_scans, args.unknown_correspondences) {
-        (Some(_), _) if is_occupancy_map_run(args) => None,
-        (_, true) => Some("unknown"),
-        (_, false) => Some("known"),
+    let correspondences = match (is_occupancy_map_run(args), args.unknown_correspondences) {
+        (true, _) => None,
+        (false, true) => Some("unknown"),
+        (false, false) => Some("known"),
     };
     say!(
         "{} localisation{}, {}, {} steps, {map_description}",
