@@ -186,6 +186,23 @@ fn bad_input_names_file_line_and_expectation() {
         ),
         ("VERTEX_SE3:QUAT 0 0 0 0 0 0 0 0\n", "input.g2o:1:"),
         ("VERTEX_SE3:QUAT 0 0 0 0 0 0 0 0\n", "zero norm"),
+        // A zero quaternion is reported at its qx, in every record that holds one.
+        (
+            "VERTEX_SE3:QUAT 0 0 0 0 0 0 0 0\n",
+            "input.g2o:1:25: expected a unit quaternion",
+        ),
+        (
+            "PARAMS_SE3OFFSET 0 0 0 0 0 0 0 0\n",
+            "input.g2o:1:26: expected a unit quaternion",
+        ),
+        (
+            "VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1\nEDGE_SE3_PRIOR 0 0 0 0 0 0 0 0 0 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n",
+            "input.g2o:2:26: expected a unit quaternion",
+        ),
+        (
+            "EDGE_SE3:QUAT 0 1 0 0 0 0 0 0 0 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n",
+            "input.g2o:1:25: expected a unit quaternion",
+        ),
         ("VERTEX_SE2 -1 0 0 0\n", "expected a vertex id"),
         (
             "VERTEX_SE2 18446744073709551616 0 0 0\n",

@@ -13,6 +13,9 @@ mod course_log;
 
 mod error;
 mod estimates;
+mod g2o;
+mod isam;
+mod lexer;
 mod log;
 mod log_steps;
 mod mrclam;
@@ -22,6 +25,7 @@ mod reader;
 mod records;
 mod run_file;
 mod svg;
+mod toro;
 mod writer;
 
 pub use crate::dataset::{
