@@ -21,12 +21,27 @@ fn choice(
 
 #[test]
 fn a_poor_guess_is_replaced_by_the_chordal_start_and_reaches_the_optimum() {
-    // MIT from the file's guess stops at chi2 770.66; the optimum is 41.16.
-    let Some((c, mut p)) = choice("se-sync/MIT.g2o", ResidualConvention::G2o) else {
+    // MIT from the file's guess stops at chi2 770.66; the optimum is 41.16. This runs the
+    // CLI's recipe: `pipeline::initialise` with `Auto`, then the solve.
+    let Some(path) = shared_dataset("se-sync/MIT.g2o") else {
         return;
     };
-    assert_eq!(c.chosen, Initialisation::Chordal, "{}", c.reason);
-    p.values = c.values.unwrap();
+    let (dataset, report) = io::load(&path, &LoadOptions::default()).unwrap();
+    let mut p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let done = tether::pipeline::initialise(
+        &dataset,
+        &report,
+        &mut p,
+        Initialisation::Auto,
+        &Default::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        done.chosen,
+        Initialisation::Chordal,
+        "{:?}",
+        done.auto_reason
+    );
     let summary = p.optimize(&tether::solve::Options::default()).unwrap();
     assert!(summary.final_chi2 <= 41.17, "{}", summary.final_chi2);
 }

@@ -1,12 +1,15 @@
-//! The recipe the CLI and the tests share, from a loaded graph to a starting point: the
-//! `--init auto` policy, and the incremental initialisation it chooses for recorded landmark
-//! graphs (which runs the solver, so it lives above `io/` and `solve/`).
+//! The recipe the CLI and the tests share, from a loaded graph to a starting point:
+//! [`initialise`] (every `--init` choice), the `--init auto` policy, the incremental
+//! initialisation it chooses for recorded landmark graphs, and graduated non-convexity — all of
+//! which run the solver, so they live above `io/` and `solve/`.
 
 mod gnc;
 mod incremental;
+mod initialise;
 
 pub use gnc::{GncError, GncLoss, GncOptions, GncSummary, graduated_non_convexity};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
+pub use initialise::{InitialiseError, InitialiseOptions, Initialised, initialise};
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};

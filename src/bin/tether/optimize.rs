@@ -1,0 +1,665 @@
+//! `tether optimize`: load → initialise → (GNC) → solve → (certify) → write, each step its
+//! own function; the library steps are `tether::pipeline`'s.
+
+use std::fmt::Display;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use tether::certify::{Certificate, Staircase};
+use tether::factors::ResidualConvention;
+use tether::init::Initialisation;
+use tether::io::{self, Format, InformationPolicy, Objectives};
+use tether::linear::{Elimination, Ordering};
+use tether::pipeline::{GncLoss, InitialiseOptions};
+use tether::solve::{
+    Algorithm, IterationRecord, NonFinitePolicy, Options, StopReason, Summary, optimize_with,
+};
+
+use crate::{certify, format_for, load, log_tools, max_rss_bytes, robust};
+
+#[derive(clap::Args)]
+pub(crate) struct OptimizeArgs {
+    input: PathBuf,
+    /// Output graph (same format as the input unless the extension says otherwise).
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = Algorithm::LevenbergMarquardt)]
+    solver: Algorithm,
+    #[arg(long, default_value_t = 100)]
+    max_iterations: usize,
+    /// LM's starting damping, relative to diag(H): tiny (Gauss-Newton steps) suits a good
+    /// guess; larger (g2o starts near 1e-5) takes shorter first steps from a poor one.
+    #[arg(long, default_value_t = Options::default().initial_lambda)]
+    initial_lambda: f64,
+    /// The dogleg's first trust radius (tangent units).
+    #[arg(long, default_value_t = Options::default().initial_trust_radius)]
+    initial_trust_radius: f64,
+    #[arg(long, value_enum, default_value_t = Initialisation::Auto)]
+    init: Initialisation,
+    /// `--init incremental`: poses added between re-optimisations.
+    #[arg(long, default_value_t = 200)]
+    init_every: usize,
+    #[arg(long, value_enum, default_value_t = ResidualConvention::G2o)]
+    residual: ResidualConvention,
+    /// What to do with information matrices that are not positive definite.
+    #[arg(long, value_enum, default_value_t = InformationPolicy::Reject)]
+    information: InformationPolicy,
+    /// Write a JSON report (counts, costs, iterations, timings).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Wall-clock limit for the iterations, in seconds.
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Print the time split of every iteration.
+    #[arg(short, long)]
+    verbose: bool,
+    /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
+    #[arg(long, value_enum)]
+    format: Option<Format>,
+    /// Write the marginal covariance of every free pose (JSON), from the selected inverse.
+    #[arg(long)]
+    covariances: Option<PathBuf>,
+    /// Write the optimised poses in the TUM format, stamped from `INPUT.times` (written by
+    /// `tether graph`) or `--times`, else by vertex id.
+    #[arg(long)]
+    export_trajectory: Option<PathBuf>,
+    /// Write the optimised landmarks (points) as a map JSON with their vertex ids.
+    #[arg(long)]
+    export_map: Option<PathBuf>,
+    /// The poses' times (`id t` lines) for `--export-trajectory`.
+    #[arg(long)]
+    times: Option<PathBuf>,
+    /// Draw the optimised poses and landmarks (SVG, in the x-y plane).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Test the result for global optimality of SE-Sync's F (SE-Sync's dual certificate;
+    /// meaningful with `--residual chordal`, which optimises F).
+    #[arg(long)]
+    certify: bool,
+    /// Robust kernel: huber, cauchy, tukey, geman-mcclure or dcs, with an optional width
+    /// (`huber:1.345`; widths apply to the Mahalanobis distance), for every edge or, as
+    /// `TYPE=KERNEL`, for one factor type (`BetweenSE2=dcs`), or as `loop-closures=KERNEL`
+    /// for every relative-pose edge between non-consecutive pose ids; repeatable, later ones
+    /// win, and a loop-closure kernel wins over the others.
+    #[arg(long)]
+    robust: Vec<robust::RobustSpec>,
+    /// Eliminate landmarks by Schur complement before factoring: auto decides from the
+    /// symbolic analysis (the summary says which solver ran).
+    #[arg(long, value_enum, default_value_t = Elimination::Auto)]
+    schur: Elimination,
+    /// The sparse Cholesky's fill-reducing ordering: auto takes AMD below 20000 variables and
+    /// otherwise the cheaper factor of AMD and METIS's nested dissection (the summary says
+    /// which, with both factors' sizes).
+    #[arg(long, value_enum, default_value_t = Ordering::Auto)]
+    ordering: Ordering,
+    /// Threads of the numeric factorisation (faer's parallel supernodal Cholesky; default 1:
+    /// on this project's 2-core machine 2 threads factor 1.4–1.7× slower, on 1e5 and 3e5 poses).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Refuse, before allocating it, a Cholesky factor larger than this many GiB (default: the
+    /// machine's available memory).
+    #[arg(long)]
+    memory_limit: Option<f64>,
+    /// An edge whose residual or Jacobian is not finite: stop with an error naming it, or drop
+    /// it with a warning and go on.
+    #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
+    non_finite: NonFinitePolicy,
+    /// Graduated non-convexity over the loop closures (truncated least squares or
+    /// Geman-McClure; pose graphs), each weighted solve from the weighted chordal start; the
+    /// final weights stay as kernels for the solve that follows, and the report lists the
+    /// closures rejected (weight below ½).
+    #[arg(long, value_enum)]
+    gnc: Option<GncChoice>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum GncChoice {
+    Tls,
+    GemanMcclure,
+}
+
+/// A loop closure GNC rejected, as the file names it.
+#[derive(Serialize)]
+struct RejectedEdge {
+    from: u64,
+    to: u64,
+    line: usize,
+    weight: f64,
+}
+
+#[derive(Serialize)]
+struct TimeReport {
+    load: f64,
+    init: f64,
+    symbolic: f64,
+    linearize: f64,
+    assemble: f64,
+    factor: f64,
+    solve: f64,
+    retract: f64,
+    total: f64,
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    input: String,
+    format: Format,
+    residual: ResidualConvention,
+    init: Initialisation,
+    vertices: usize,
+    edges: usize,
+    initial_chi2: f64,
+    final_chi2: f64,
+    /// Residual dimensions minus free variable dimensions.
+    degrees_of_freedom: usize,
+    /// Variables whose own information block is singular (directions no factor constrains).
+    free_directions: Vec<tether::solve::FreeDirection>,
+    /// `--certify`: the verdict at the top level, the details in `certificate`.
+    certified: Option<bool>,
+    lambda_min: Option<f64>,
+    suboptimality_bound: Option<f64>,
+    certificate: Option<&'a tether::certify::Certificate>,
+    /// The staircase's levels when `--certify` refuted the estimate and escaped from it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    staircase: Option<&'a tether::certify::Staircase>,
+    /// `--gnc`: the loop closures it rejected.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gnc_rejected: Option<Vec<RejectedEdge>>,
+    /// GTSAM's "error": half the chi2.
+    final_half_chi2: f64,
+    iterations: usize,
+    converged: bool,
+    stop_reason: StopReason,
+    sesync_f: f64,
+    objectives: Objectives,
+    time_s: TimeReport,
+    load_warnings: &'a [String],
+    summary: &'a Summary,
+    /// The process's peak resident memory (Linux `VmHWM`), when the system reports it.
+    max_rss_bytes: Option<u64>,
+}
+
+/// `error` prefixed with the input's name.
+fn in_file<E: Display>(input: &Path) -> impl Fn(E) -> String + '_ {
+    move |e| format!("{}: {e}", input.display())
+}
+
+/// Runs `tether optimize`.
+pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
+    check_arguments(args)?;
+    let input = args.input.as_path();
+    let start = Instant::now();
+    let (dataset, load_report) = load(input, args.information, args.format)?;
+    let mut problem = io::build_problem(&dataset, args.residual).map_err(in_file(input))?;
+    robust::apply(&mut problem, &args.robust).map_err(in_file(input))?;
+    let load_s = start.elapsed().as_secs_f64();
+    say!(
+        "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
+        input.display(),
+        dataset.format,
+        problem.values.len(),
+        dataset.edges.len(),
+        if load_report.vertices_from_odometry {
+            ", no vertex lines: initial values from odometry"
+        } else {
+            ""
+        },
+        load_s
+    );
+
+    let t_init = Instant::now();
+    let init = initialise(args, &dataset, &load_report, &mut problem)?;
+    let init_s = t_init.elapsed().as_secs_f64();
+    if init != Initialisation::None {
+        say!("initialisation: {init:?} in {init_s:.3} s");
+    }
+
+    let options = solver_options(args);
+    let gnc_rejected = args
+        .gnc
+        .map(|choice| run_gnc(choice, &dataset, &mut problem, &options, input))
+        .transpose()?;
+    let edges = problem.graph.len();
+    let summary = optimize_with(
+        &problem.graph,
+        &mut problem.values,
+        &problem.fixed,
+        &options,
+        &mut iteration_logger(edges, args.verbose),
+    )
+    .map_err(in_file(input))?;
+    warn_about_summary(input, &summary);
+    say!("{}", summary.to_string().trim_end());
+    let (certificate, staircase) = if args.certify {
+        let (c, s) = certify_result(args, &mut problem)?;
+        (Some(c), s)
+    } else {
+        (None, None)
+    };
+    // The staircase replaces the estimate: the chi2 reported is the final estimate's.
+    let final_chi2 = if staircase.is_some() {
+        problem
+            .graph
+            .chi2(&problem.values)
+            .map_err(in_file(input))?
+    } else {
+        summary.final_chi2
+    };
+
+    let objectives = io::objectives(&dataset, &problem.values).map_err(in_file(input))?;
+    let dof = tether::pipeline::degrees_of_freedom(&problem, &summary.fixed);
+    let free = tether::solve::free_directions(&problem.graph, &problem.values, &summary.fixed)
+        .map_err(in_file(input))?;
+    warn_about_estimate(input, &free, final_chi2, dof);
+    if let Some(bytes) = max_rss_bytes() {
+        say!(
+            "peak memory        {:.1} MiB resident",
+            bytes as f64 / (1024.0 * 1024.0)
+        );
+    }
+    say!(
+        "objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}",
+        objectives.chi2_g2o,
+        objectives.chi2_lie,
+        objectives.chi2_lie / 2.0,
+        objectives.sesync_f
+    );
+    write_estimates(args, &dataset, &problem)?;
+    if let Some(path) = &args.covariances {
+        write_covariances(path, input, &problem, &summary.fixed)?;
+    }
+    if let Some(path) = &args.report {
+        let t = &summary.time;
+        let report = Report {
+            input: input.display().to_string(),
+            format: dataset.format,
+            residual: args.residual,
+            init,
+            vertices: problem.values.len(),
+            edges,
+            initial_chi2: summary.initial_chi2,
+            final_chi2,
+            degrees_of_freedom: dof,
+            free_directions: free,
+            certified: certificate.as_ref().map(|c| c.certified),
+            lambda_min: certificate.as_ref().and_then(|c| c.lambda_min),
+            suboptimality_bound: certificate.as_ref().and_then(|c| c.suboptimality_bound),
+            certificate: certificate.as_ref(),
+            staircase: staircase.as_ref(),
+            gnc_rejected,
+            final_half_chi2: final_chi2 / 2.0,
+            iterations: summary.iterations,
+            converged: summary.converged,
+            stop_reason: summary.stop_reason,
+            sesync_f: objectives.sesync_f,
+            objectives,
+            time_s: TimeReport {
+                load: load_s,
+                init: init_s,
+                symbolic: summary.symbolic_s,
+                linearize: t.linearize,
+                assemble: t.assemble,
+                factor: t.factor,
+                solve: t.solve,
+                retract: t.retract,
+                total: start.elapsed().as_secs_f64(),
+            },
+            load_warnings: &load_report.warnings,
+            summary: &summary,
+            max_rss_bytes: max_rss_bytes(),
+        };
+        io::write_json(path, &report)
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    }
+    if !summary.converged {
+        eprintln!(
+            "warning: {}: stopped without converging ({:?})",
+            input.display(),
+            summary.stop_reason
+        );
+    }
+    Ok(())
+}
+
+/// The argument checks that need no input: before any work (the solver's own check of the
+/// options comes after loading and initialising).
+fn check_arguments(args: &OptimizeArgs) -> Result<(), String> {
+    if let Some(gib) = args.memory_limit.filter(|g| !(g.is_finite() && *g > 0.0)) {
+        return Err(format!(
+            "--memory-limit: expected a positive size in GiB, found {gib}"
+        ));
+    }
+    let cores = tether::solve::available_cores();
+    if let Some(t) = args.threads.filter(|&t| t == 0 || t > cores) {
+        return Err(tether::solve::OptionsError::Threads { threads: t, cores }.to_string());
+    }
+    Ok(())
+}
+
+/// Runs `--init` through [`tether::pipeline::initialise`] and says what it did.
+fn initialise(
+    args: &OptimizeArgs,
+    dataset: &io::Dataset,
+    load_report: &io::LoadReport,
+    problem: &mut io::Problem,
+) -> Result<Initialisation, String> {
+    let options = InitialiseOptions {
+        residual: args.residual,
+        algorithm: args.solver,
+        incremental_every: args.init_every,
+    };
+    let done = tether::pipeline::initialise(dataset, load_report, problem, args.init, &options)
+        .map_err(in_file(&args.input))?;
+    if let Some(reason) = &done.auto_reason {
+        say!("init auto: {:?}: {reason}", done.chosen);
+    }
+    if let Some(stages) = &done.incremental {
+        say!(
+            "incremental initialisation: {} stages of {} poses, {} iterations",
+            stages.stages,
+            args.init_every,
+            stages.iterations
+        );
+    }
+    Ok(done.chosen)
+}
+
+/// The solver's options from the flags.
+fn solver_options(args: &OptimizeArgs) -> Options {
+    Options {
+        algorithm: args.solver,
+        max_iterations: args.max_iterations,
+        time_limit_s: args.time_limit,
+        elimination: args.schur,
+        ordering: args.ordering,
+        threads: args.threads.unwrap_or(1),
+        memory_limit_bytes: args
+            .memory_limit
+            .map(|gib| (gib * (1u64 << 30) as f64) as u64),
+        initial_lambda: args.initial_lambda,
+        initial_trust_radius: args.initial_trust_radius,
+        non_finite: args.non_finite,
+        ..Options::default()
+    }
+}
+
+/// The per-iteration line (g2o's format, plus LM's λ or the dogleg's radius), and with
+/// `--verbose` the iteration's time split.
+fn iteration_logger(
+    edges: usize,
+    verbose: bool,
+) -> impl FnMut(&IterationRecord) -> std::ops::ControlFlow<()> {
+    move |r| {
+        let lambda = r
+            .lambda
+            .map(|l| format!(" lambda= {l:.6e}"))
+            .or(r.trust_radius.map(|d| format!(" delta= {d:.6e}")))
+            .unwrap_or_default();
+        let rejected = if r.accepted { "" } else { " (step rejected)" };
+        say!(
+            "iteration= {} chi2= {:.6} time= {:.6} cumTime= {:.6} edges= {edges} schur= {}{lambda}{rejected}",
+            r.iteration,
+            r.chi2,
+            r.time.total(),
+            r.cumulative_time_s,
+            u8::from(r.schur)
+        );
+        if verbose {
+            let t = &r.time;
+            say!(
+                "    linearize {:.6} assemble {:.6} factor {:.6} solve {:.6} retract {:.6} |step| {:.3e}",
+                t.linearize,
+                t.assemble,
+                t.factor,
+                t.solve,
+                t.retract,
+                r.step_norm
+            );
+        }
+        std::ops::ControlFlow::Continue(())
+    }
+}
+
+/// `--gnc`: graduated non-convexity over the loop closures; its final weights stay on the
+/// problem as kernels. Returns the closures it rejected, as the file names them.
+fn run_gnc(
+    choice: GncChoice,
+    dataset: &io::Dataset,
+    problem: &mut io::Problem,
+    options: &Options,
+    input: &Path,
+) -> Result<Vec<RejectedEdge>, String> {
+    let loss = match choice {
+        GncChoice::Tls => GncLoss::TruncatedLeastSquares,
+        GncChoice::GemanMcclure => GncLoss::GemanMcClure,
+    };
+    let t0 = Instant::now();
+    let gnc = tether::pipeline::graduated_non_convexity(
+        dataset,
+        problem,
+        &tether::pipeline::GncOptions {
+            loss,
+            inner: options.clone(),
+            ..Default::default()
+        },
+    )
+    .map_err(in_file(input))?;
+    say!(
+        "gnc: {:?}, {} iterations{}, rejected {} of {} loop closures (weight < ½) in {:.3} s",
+        loss,
+        gnc.iterations,
+        if gnc.converged {
+            ""
+        } else {
+            " (weights not yet binary)"
+        },
+        gnc.rejected_count,
+        problem.loop_closures.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    let edge_of: std::collections::HashMap<tether::graph::FactorId, &io::Edge> = problem
+        .edge_factors
+        .iter()
+        .copied()
+        .zip(&dataset.edges)
+        .collect();
+    Ok(gnc
+        .weights
+        .iter()
+        .filter(|(_, w)| *w < 0.5)
+        .map(|(id, w)| {
+            let e = edge_of[id];
+            RejectedEdge {
+                from: e.from,
+                to: e.to,
+                line: e.line,
+                weight: *w,
+            }
+        })
+        .collect())
+}
+
+/// Warnings about the solve: dropped non-finite edges, priors that leave directions free, and
+/// the gauge the solver chose.
+fn warn_about_summary(input: &Path, summary: &Summary) {
+    for d in &summary.dropped {
+        let keys: Vec<String> = d.keys.iter().map(|k| k.to_string()).collect();
+        eprintln!(
+            "warning: {}: dropped the {} edge between vertices {} at iteration {}: its residual or Jacobian is not finite",
+            input.display(),
+            d.kind,
+            keys.join(", "),
+            d.iteration
+        );
+    }
+    for p in &summary.pinned {
+        eprintln!(
+            "warning: {}: the priors of the component of vertex {} leave {} of its {} rigid-motion directions free; held tangent coordinate(s) {:?} of vertex {} (is a prior missing?)",
+            input.display(),
+            p.key,
+            p.directions.len(),
+            p.motion_dim,
+            p.directions,
+            p.key
+        );
+    }
+    if !summary.gauge_fixed.is_empty() {
+        let keys: Vec<String> = summary.gauge_fixed.iter().map(|k| k.to_string()).collect();
+        say!(
+            "gauge: held vertex {} fixed (the first pose of each of {} component(s) without FIX)",
+            keys.join(", "),
+            summary.components
+        );
+        if summary.components > 1 {
+            eprintln!(
+                "warning: {}: the graph has {} disconnected components; each is held fixed at one vertex",
+                input.display(),
+                summary.components
+            );
+        }
+    }
+}
+
+/// `--certify`: SE-Sync's certificate of the estimate; under `--residual chordal` a refuted
+/// estimate is replaced by the staircase's certified one.
+fn certify_result(
+    args: &OptimizeArgs,
+    problem: &mut io::Problem,
+) -> Result<(Certificate, Option<Staircase>), String> {
+    let chordal = args.residual == ResidualConvention::Chordal;
+    if !chordal {
+        eprintln!(
+            "warning: {}: the certificate tests SE-Sync's F, which --residual {:?} does not optimise; expect `NOT certified` unless the optima coincide (use --residual chordal, which also escapes a refuted estimate by the staircase)",
+            args.input.display(),
+            args.residual
+        );
+    }
+    certify::certify_or_escape(
+        &problem.relative_poses,
+        &problem.point_sightings,
+        &mut problem.values,
+        &tether::certify::CertifyOptions::default(),
+        chordal,
+    )
+    .map_err(in_file(&args.input))
+}
+
+/// Warnings about the estimate: directions no factor constrains, and a chi2 that says
+/// "local minimum".
+fn warn_about_estimate(
+    input: &Path,
+    free: &[tether::solve::FreeDirection],
+    final_chi2: f64,
+    dof: usize,
+) {
+    for f in free.iter().take(10) {
+        eprintln!(
+            "warning: {}: {}; the solver's damping picked an arbitrary value along it",
+            input.display(),
+            f.describe()
+        );
+    }
+    if free.len() > 10 {
+        eprintln!(
+            "warning: {}: {} more variables with free directions (tether info lists them all)",
+            input.display(),
+            free.len() - 10
+        );
+    }
+    if let Some(warning) = local_minimum_warning(final_chi2, dof) {
+        eprintln!("warning: {}: {warning}", input.display());
+    }
+}
+
+/// `-o`, `--export-trajectory`, `--export-map` and `--plot`.
+fn write_estimates(
+    args: &OptimizeArgs,
+    dataset: &io::Dataset,
+    problem: &io::Problem,
+) -> Result<(), String> {
+    if let Some(out) = &args.output {
+        io::save(
+            out,
+            dataset,
+            Some(&problem.values),
+            format_for(out, dataset.format),
+        )
+        .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
+        say!("wrote {}", out.display());
+    }
+    let times = args.times.clone().or_else(|| {
+        Some(log_tools::times_path(&args.input))
+            .filter(|p| args.export_trajectory.is_some() && p.exists())
+    });
+    log_tools::export_graph_estimate(
+        &problem.values,
+        times.as_deref(),
+        args.export_trajectory.as_deref(),
+        args.export_map.as_deref(),
+    )?;
+    if let Some(path) = &args.plot {
+        log_tools::plot_graph_estimate(
+            &problem.values,
+            format!("tether optimize {}", args.input.display()),
+            path,
+        )?;
+    }
+    Ok(())
+}
+
+/// `--covariances`: the marginal covariance of every free variable (JSON, tangent
+/// coordinates), from one selected inverse.
+fn write_covariances(
+    path: &Path,
+    input: &Path,
+    problem: &io::Problem,
+    fixed: &[tether::graph::Key],
+) -> Result<(), String> {
+    let t0 = Instant::now();
+    let keys: Vec<tether::graph::Key> = problem
+        .values
+        .keys()
+        .iter()
+        .copied()
+        .filter(|k| !fixed.contains(k))
+        .collect();
+    let blocks = tether::solve::marginal_covariances(&problem.graph, &problem.values, fixed, &keys)
+        .map_err(in_file(input))?;
+    #[derive(Serialize)]
+    struct Marginal {
+        key: u64,
+        covariance: Vec<Vec<f64>>,
+    }
+    let out: Vec<Marginal> = keys
+        .iter()
+        .zip(&blocks)
+        .map(|(k, m)| Marginal {
+            key: k.0,
+            covariance: m.row_iter().map(|r| r.iter().copied().collect()).collect(),
+        })
+        .collect();
+    let json = serde_json::to_string(&out).map_err(|e| e.to_string())?;
+    io::write_atomically(path, |w| w.write_all(json.as_bytes()))
+        .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    say!(
+        "wrote {} marginal covariances to {} in {:.3} s (selected inverse)",
+        out.len(),
+        path.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// A final chi2 far above its degrees of freedom (more than 2× and beyond the χ² 99.9 %
+/// quantile) says the optimiser stopped in a local minimum or the noise is set too small.
+fn local_minimum_warning(chi2: f64, dof: usize) -> Option<String> {
+    let bound = tether::eval::chi_square_quantile(0.999, dof as f64);
+    (dof > 0 && chi2 > 2.0 * dof as f64 && chi2 > bound).then(|| {
+        format!(
+            "the final chi2 {chi2:.6e} is {:.1}× its {dof} degrees of freedom: likely a local minimum, or noise set too small. Try --init chordal (pose graphs), --init incremental (landmark graphs from odometry), a robust kernel (--robust cauchy) if some measurements are wrong, or larger noise (tether graph --motion-noise/--range-sigma/--bearing-sigma)",
+            chi2 / dof as f64
+        )
+    })
+}
