@@ -32,9 +32,27 @@ pub enum LinearError {
         /// The scalar unknown, in the original order.
         column: usize,
     },
-    /// The symbolic analysis failed.
+    /// faer's ordering or symbolic factorisation failed (an index overflow or an allocation).
     #[error("symbolic analysis failed: {0}")]
-    Symbolic(String),
+    Symbolic(faer::sparse::FaerError),
+    /// METIS indexes with 32 bits: a graph beyond that cannot be ordered by it.
+    #[error("a graph of {nodes} nodes is too large for METIS's 32-bit indices")]
+    TooLargeForMetis {
+        /// The block graph's node count.
+        nodes: usize,
+    },
+    /// `METIS_NodeND` returned an error status.
+    #[error("METIS_NodeND failed with status {status}")]
+    Metis {
+        /// METIS's `rstatus_et` code.
+        status: i32,
+    },
+    /// A marginal was asked of a variable held fixed (it has none).
+    #[error("variable {variable} is fixed: it has no marginal")]
+    FixedVariable {
+        /// The variable's index in the normal equations.
+        variable: usize,
+    },
     /// The factor's values would not fit in the memory available: found after the symbolic
     /// analysis, before they are allocated.
     #[error(
@@ -162,7 +180,7 @@ impl SparseCholesky {
             SymmetricOrdering::Custom(perm),
             CholeskySymbolicParams::default(),
         )
-        .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
+        .map_err(LinearError::Symbolic)?;
         // The factor's values and the scratch are allocated at the first factorisation, so
         // that an analysis not kept never holds them.
         let mut cholesky = Self {

@@ -51,7 +51,7 @@ impl SelectedInverse {
             SymmetricOrdering::Custom(perm),
             params,
         )
-        .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?;
+        .map_err(LinearError::Symbolic)?;
         let mut l = vec![0.0; symbolic.len_val()];
         let par = Par::Seq;
         let mut mem = MemBuffer::new(StackReq::any_of(&[
@@ -75,7 +75,7 @@ impl SelectedInverse {
                 }
             })?;
         let SymbolicCholeskyRaw::Simplicial(s) = symbolic.raw() else {
-            return Err(LinearError::Symbolic("expected a simplicial factor".into()));
+            unreachable!("FORCE_SIMPLICIAL gives a simplicial factor");
         };
         let (col_ptr, row_idx) = (s.col_ptr().to_vec(), s.row_idx().to_vec());
         let mut this = Self {
@@ -143,9 +143,7 @@ impl SelectedInverse {
     }
 
     fn offset(&self, v: usize) -> Result<usize, LinearError> {
-        self.offsets[v].ok_or_else(|| {
-            LinearError::Symbolic(format!("variable {v} is fixed: it has no marginal"))
-        })
+        self.offsets[v].ok_or(LinearError::FixedVariable { variable: v })
     }
 
     /// The block of `H⁻¹` of free variable `v` (dense index).

@@ -82,7 +82,7 @@ pub(super) fn block_order(
     let perm = match ordering {
         Ordering::Auto | Ordering::Amd => {
             super::cholesky::amd_order(free_vars.len(), lower.into_iter(), |i| block_of[i])
-                .map_err(|e| LinearError::Symbolic(format!("{e:?}")))?
+                .map_err(LinearError::Symbolic)?
         }
         Ordering::NestedDissection => nested_dissection(free_vars.len(), &lower, |i| block_of[i])?,
     };
@@ -261,11 +261,7 @@ fn nested_dissection(
     if n == 0 {
         return Ok(Vec::new());
     }
-    let too_large = || {
-        LinearError::Symbolic(format!(
-            "a graph of {n} nodes is too large for METIS's 32-bit indices"
-        ))
-    };
+    let too_large = || LinearError::TooLargeForMetis { nodes: n };
     // METIS wants both directions of every edge, without self loops.
     let mut degree = vec![0usize; n];
     for (j, list) in lower.iter().enumerate() {
@@ -317,9 +313,7 @@ fn nested_dissection(
         )
     };
     if status != metis_sys::rstatus_et_METIS_OK {
-        return Err(LinearError::Symbolic(format!(
-            "METIS_NodeND failed with status {status}"
-        )));
+        return Err(LinearError::Metis { status });
     }
     // METIS's manual: row k of the permuted matrix is row perm[k] of the original.
     Ok(perm.into_iter().map(|p| p as usize).collect())
