@@ -21,18 +21,24 @@ use crate::models::{VelocityNoiseDensity, range_bearing, velocity_motion};
 /// Why a log cannot be calibrated.
 #[derive(Debug, Error, PartialEq)]
 pub enum CalibrateError {
+    /// No `truth` records.
     #[error("the log has no ground-truth poses (`truth` records): calibration needs them")]
     NoTruth,
+    /// No labelled sighting of a mapped landmark within the truth's time span.
     #[error(
         "no sighting of a landmark with a true position lies within the ground truth's time span: the sensor noise needs `landmark` records and labelled sightings"
     )]
     NoSightings,
+    /// Too few whole windows for the motion fit.
     #[error(
         "fewer than {needed} windows of {window} s lie within the ground truth's time span (found {found}): the motion noise cannot be fitted"
     )]
     TooFewWindows {
+        /// The least number of windows the fit needs.
         needed: usize,
+        /// The window length, in seconds.
         window: f64,
+        /// The windows found.
         found: usize,
     },
 }
@@ -40,12 +46,15 @@ pub enum CalibrateError {
 /// The fitted range-bearing noise and how well it describes the residuals.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct SensorFit {
+    /// Sightings used.
     pub sightings: usize,
     /// Mean residuals (a bias the noise model does not have).
     pub range_bias: f64,
+    /// Mean bearing residual, in radians.
     pub bearing_bias: f64,
     /// Standard deviations of the residuals about their mean.
     pub sigma_range: f64,
+    /// Standard deviation of the bearing residuals, in radians.
     pub sigma_bearing: f64,
     /// Fraction of sightings whose normalised residual lies inside the 95 % χ² (2 dof)
     /// bound under the fitted model: 0.95 if the noise is Gaussian.
@@ -55,12 +64,16 @@ pub struct SensorFit {
 /// The fitted velocity-noise densities and how well they describe the windows.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct MotionFit {
+    /// Windows used.
     pub windows: usize,
+    /// Their length, in seconds.
     pub window_s: f64,
+    /// The fitted densities.
     pub noise: VelocityNoiseDensity,
     /// Mean NEES of the windows' end-pose errors under the fitted model (3 if consistent),
     /// and its 95 % band.
     pub average_nees: f64,
+    /// The 95 % band of the mean NEES over this many windows.
     pub nees_band: (f64, f64),
 }
 

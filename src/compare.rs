@@ -2,7 +2,6 @@
 //! GraphSLAM get the same controls and sightings and the same models, and are scored against the same ground
 //! truth. The filters associate by the known ids or by maximum likelihood; GraphSLAM's graph is
 //! built from the known ids.
-#![warn(missing_docs)]
 
 use nalgebra::{Matrix3, Vector2};
 use serde::{Deserialize, Serialize};

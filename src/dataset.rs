@@ -4,7 +4,6 @@
 //!
 //! Numbers are kept exactly as they were read (quaternions unnormalised, information as its
 //! upper triangle in g2o order), so that read → write → read is lossless.
-#![warn(missing_docs)]
 
 use std::collections::BTreeMap;
 

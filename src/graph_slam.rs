@@ -8,7 +8,6 @@
 //! Incremental mode: the graph grows one step at a time (new poses predicted from the current
 //! estimate, new landmarks from the inverse model) and is re-optimised, warm-started from the
 //! previous optimum, every `K` steps, so that it can be compared per step with the filters.
-#![warn(missing_docs)]
 
 use std::time::Instant;
 

@@ -1,4 +1,5 @@
 //! tether: full SLAM as sparse nonlinear least squares on a factor graph.
+#![warn(missing_docs)]
 pub use nalgebra;
 pub use sprs;
 

@@ -103,11 +103,17 @@ impl SymmetricSparse {
 /// `R̃` (d × d, column-major), `t̃`, and SE-Sync's weights.
 #[derive(Clone, Debug)]
 pub struct Measurement {
+    /// The index of the first pose.
     pub i: usize,
+    /// The index of the second pose.
     pub j: usize,
+    /// `R̃`, d × d.
     pub rotation: DMatrix<f64>,
+    /// `t̃`, in pose i's frame.
     pub translation: Vec<f64>,
+    /// The rotation weight κ.
     pub kappa: f64,
+    /// The translation weight τ.
     pub tau: f64,
 }
 
@@ -115,9 +121,13 @@ pub struct Measurement {
 /// `pose` at `position` in the pose's frame, with isotropic weight τ.
 #[derive(Clone, Debug)]
 pub struct PointMeasurement {
+    /// The observing pose's index.
     pub pose: usize,
+    /// The landmark's index.
     pub point: usize,
+    /// The landmark in the pose's frame.
     pub position: Vec<f64>,
+    /// The weight τ.
     pub tau: f64,
 }
 

@@ -7,9 +7,11 @@ use super::data_matrix::SymmetricSparse;
 /// What Lanczos found.
 #[derive(Clone, Debug)]
 pub struct Eigenpair {
+    /// The Ritz value.
     pub value: f64,
     /// Unit norm.
     pub vector: Vec<f64>,
+    /// Lanczos steps taken.
     pub iterations: usize,
     /// `‖S v − λ v‖`.
     pub residual: f64,

@@ -86,7 +86,9 @@ impl Default for CertifyOptions {
 pub struct Certificate {
     /// `λ_min(S) > −η_abs`: the estimate is a global minimiser of SE-Sync's F.
     pub certified: bool,
+    /// Poses in the graph.
     pub poses: usize,
+    /// Their dimension d (2 or 3).
     pub dimension: usize,
     /// The rank r of the stacked estimate tested (r = d for an estimate of poses; r > d for
     /// a point of the staircase's relaxation).
@@ -115,9 +117,11 @@ pub struct Certificate {
     /// Whether Lanczos converged (residual below the tolerance); when not, `lambda_min` is
     /// an upper bound (a Ritz value).
     pub lambda_min_converged: bool,
+    /// Lanczos steps taken (0 when not run).
     pub lanczos_iterations: usize,
     /// Seconds for the test (data matrix, multipliers, factorisation) and for Lanczos.
     pub verification_s: f64,
+    /// Seconds for Lanczos.
     pub eigen_s: f64,
     /// The eigenvector of `λ_min` (a descent direction when negative), in the layout of
     /// [`data_matrix`]; `None` unless computed.
@@ -128,18 +132,24 @@ pub struct Certificate {
 /// Why a graph cannot be certified.
 #[derive(Debug, Error, PartialEq)]
 pub enum CertifyError {
+    /// No relative-pose measurement.
     #[error("the graph has no relative-pose measurements: the certificate needs a pose graph")]
     NoMeasurements,
+    /// A variable the measurements treat as a pose is not one.
     #[error(
         "variable {0} is not a pose: the certificate covers pose graphs (SE-Sync's F) with landmarks seen as relative positions"
     )]
     NotAPose(u64),
+    /// A landmark's value is not a point of the poses' dimension.
     #[error("variable {0} is seen as a landmark but its value is not a point of dimension {1}")]
     NotAPoint(u64, usize),
+    /// A variable has no value.
     #[error("variable {0} has no value")]
     Missing(u64),
+    /// 2D and 3D mixed.
     #[error("the graph mixes 2D and 3D poses, or 2D and 3D landmark sightings")]
     MixedDimensions,
+    /// `M + μI` did not factor: non-finite data.
     #[error(
         "the data matrix M + μI could not be factored: a measurement has a non-finite rotation, translation or weight"
     )]

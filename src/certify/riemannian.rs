@@ -50,12 +50,15 @@ impl Default for TrustRegionOptions {
 /// How a trust-region solve went.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct TrustRegionSummary {
+    /// Outer (trust-region) iterations.
     pub iterations: usize,
+    /// Inner (truncated conjugate-gradient) iterations, summed.
     pub inner_iterations: usize,
     /// `tr(X M Xᵀ)` at the end.
     pub f: f64,
     /// `‖grad f‖ / ‖2 X M‖` at the end.
     pub stationarity: f64,
+    /// Whether the stationarity tolerance was met.
     pub converged: bool,
 }
 

@@ -42,33 +42,46 @@ pub struct SdpBound {
     /// `Σ tr Λᵢ − η n d` at clarabel's multipliers, with the smallest η (of max(κ, τ)·10ᵏ,
     /// k = −12 … 3) at which `S′ + ηD` factors: a lower bound on F* checked by faer.
     pub verified_lower_bound: Option<f64>,
+    /// That η.
     pub verified_eta: Option<f64>,
     /// Clarabel's dual objective (negated), equal to `dual_value` at an exact solution.
     pub dual_gap_check: f64,
+    /// Clarabel's status, as it names it.
     pub status: String,
+    /// Clarabel's interior-point iterations.
     pub iterations: u32,
     /// Side of the PSD matrix.
     pub side: usize,
+    /// Seconds in clarabel.
     pub solve_s: f64,
 }
 
 /// Why the oracle gave no bound.
 #[derive(Debug, Error)]
 pub enum SdpError {
+    /// The graph does not fit the certificate's form.
     #[error(transparent)]
     Layout(#[from] CertifyError),
+    /// Beyond [`MAX_SDP_WORK`].
     #[error(
         "the SDP oracle takes graphs whose chordal extension costs at most {limit} (nnz(L)²/side); this one costs {work} ({poses} poses, a {side}×{side} PSD matrix, {fill} factor entries): use the certificate (tether certify), which scales"
     )]
     TooLarge {
+        /// Side of the PSD matrix.
         side: usize,
+        /// Entries of the Cholesky factor of `M′` under AMD.
         fill: usize,
+        /// `fill² / side`.
         work: usize,
+        /// Poses in the graph.
         poses: usize,
+        /// [`MAX_SDP_WORK`].
         limit: usize,
     },
+    /// Clarabel refused the problem data (its message).
     #[error("clarabel refused the problem: {0}")]
     Solver(String),
+    /// Clarabel stopped without a solution (its status).
     #[error("clarabel stopped without a solution: {0}")]
     NotSolved(String),
 }

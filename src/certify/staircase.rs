@@ -30,9 +30,11 @@ use crate::init::{PointSighting, RelativePose};
 /// Settings of the staircase.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct StaircaseOptions {
+    /// The certificate's settings at each level.
     pub certify: CertifyOptions,
     /// Ranks climbed above d at most (SE-Sync's default r_max = 10 in 3D is d + 7).
     pub max_extra_rank: usize,
+    /// The trust-region solve at each level.
     pub trust_region: TrustRegionOptions,
 }
 
@@ -49,8 +51,11 @@ impl Default for StaircaseOptions {
 /// One step of the staircase: the trust-region solve at a rank and its certificate.
 #[derive(Clone, Debug, Serialize)]
 pub struct StaircaseLevel {
+    /// The rank r of this level.
     pub rank: usize,
+    /// The rank-r solve.
     pub solve: TrustRegionSummary,
+    /// Whether its certificate held.
     pub certified: bool,
     /// `λ_min(S)` when the certificate failed.
     pub lambda_min: Option<f64>,
@@ -59,6 +64,7 @@ pub struct StaircaseLevel {
     /// The escape was a pseudo-random lift: the factorisation test failed but Lanczos found
     /// no negative eigenvalue to follow.
     pub random_escape: bool,
+    /// Seconds for this level.
     pub seconds: f64,
 }
 
@@ -79,6 +85,7 @@ pub struct Staircase {
     pub suboptimality_bound: Option<f64>,
     /// Why the staircase stopped short of a certified relaxation point, if it did.
     pub stopped: Option<String>,
+    /// Seconds in all.
     pub time_s: f64,
 }
 

@@ -1,7 +1,6 @@
 //! Accuracy and consistency: ATE and RPE after SE(2) alignment (by index for simulated runs,
 //! by timestamp with SE(2)/SE(3)/Sim(3) alignment in [`trajectory_errors`]), landmark RMSE, NEES/NIS with
 //! chi-square bounds.
-#![warn(missing_docs)]
 
 mod chi_square;
 mod trajectory;

@@ -1,6 +1,5 @@
 //! Built-in factors: relative-pose (between) and prior factors on SE(2)/SE(3), under a
 //! selectable residual convention, and SE-Sync's chordal relative-pose factors.
-#![warn(missing_docs)]
 
 mod between;
 mod chordal;

@@ -29,6 +29,7 @@ pub struct AssociationOptions {
     pub max_existence: i32,
     /// The sensor's range and full field of view, to tell when a landmark should be seen.
     pub max_range: f64,
+    /// The sensor's full field of view, in radians.
     pub field_of_view: f64,
 }
 
@@ -46,16 +47,21 @@ impl Default for AssociationOptions {
     }
 }
 
+/// How sightings are matched to landmarks.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Correspondence {
+    /// The sighting's true landmark is given (the simulator's or the log's label).
     Known,
+    /// Maximum likelihood with a Mahalanobis gate and provisional landmarks, under these settings.
     MaximumLikelihood(AssociationOptions),
 }
 
 /// One sighting given to the filter; `landmark` is the correspondence when it is known.
 #[derive(Clone, Copy, Debug)]
 pub struct Observation {
+    /// The range-bearing reading.
     pub z: RangeBearing,
+    /// The true landmark, when the correspondence is known.
     pub landmark: Option<usize>,
 }
 
@@ -78,12 +84,19 @@ pub enum Association {
 /// sighting's truth is that label.
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
 pub struct AssociationStats {
+    /// Sightings of a true landmark.
     pub real_sightings: usize,
+    /// Sightings of clutter (no landmark).
     pub clutter_sightings: usize,
+    /// Sightings associated with a landmark of the map.
     pub associations: usize,
+    /// Of those, associated with the landmark that carries their truth's label.
     pub correct_associations: usize,
+    /// Clutter sightings associated with a landmark.
     pub clutter_associated: usize,
+    /// Landmarks that joined the map.
     pub landmarks_created: usize,
+    /// Landmarks removed by the existence counter.
     pub landmarks_removed: usize,
 }
 

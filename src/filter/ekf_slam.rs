@@ -106,22 +106,27 @@ impl EkfSlam {
         }
     }
 
+    /// The robot's mean pose.
     pub fn pose(&self) -> SE2 {
         SE2::new(self.mean[0], self.mean[1], self.mean[2])
     }
 
+    /// The robot's 3 × 3 covariance block.
     pub fn pose_covariance(&self) -> Matrix3<f64> {
         self.covariance.fixed_view::<3, 3>(0, 0).into_owned()
     }
 
+    /// The joint mean `[x, y, θ, m₁ₓ, m₁ᵧ, …]`.
     pub fn mean(&self) -> &DVector<f64> {
         &self.mean
     }
 
+    /// The joint covariance, in the mean's order.
     pub fn covariance(&self) -> &DMatrix<f64> {
         &self.covariance
     }
 
+    /// The mapped landmarks, in the state's order.
     pub fn landmarks(&self) -> &[MapLandmark] {
         &self.landmarks
     }

@@ -22,19 +22,27 @@ use crate::sim::SimRun;
 pub enum Motion {
     /// Velocity command with `R = V M Vᵀ + floor² I`.
     Velocity {
+        /// The command.
         control: VelocityControl,
+        /// Table 5.3's α noise.
         noise: VelocityNoise,
+        /// A standard deviation added to every state coordinate, so that `R` stays positive definite.
         floor: f64,
     },
     /// Velocity command with noise densities, `R = V (M₁/Δt) Vᵀ + σ² Δt I` (recorded logs).
     VelocityDensity {
+        /// The command.
         control: VelocityControl,
+        /// Noise densities (per second).
         noise: VelocityNoiseDensity,
     },
     /// Odometry reading with `R = V M Vᵀ + floor² I`.
     Odometry {
+        /// The reading (rot1, trans, rot2).
         reading: OdometryMotion,
+        /// Table 5.6's α noise.
         noise: OdometryNoise,
+        /// A standard deviation added to every state coordinate, so that `R` stays positive definite.
         floor: f64,
     },
 }
@@ -133,7 +141,9 @@ impl Motion {
 
 /// One step for the filter: the motion, then the sightings `(true landmark if known, z)`.
 pub struct FilterStep {
+    /// The step's motion.
     pub motion: Motion,
+    /// The sightings: (true landmark when known, reading).
     pub sightings: Vec<(Option<usize>, RangeBearing)>,
     /// Whether the sensor reported at the end of the step. A scan without sightings still
     /// tells the filter that nothing was seen (the existence counters of landmarks in view
@@ -147,9 +157,11 @@ pub struct FilterStep {
 pub struct FilterTrace {
     /// Pose estimate after each step, `x₀` first.
     pub poses: Vec<SE2>,
+    /// The robot's covariance after each step, `Σ₀` first.
     pub pose_covariances: Vec<Matrix3<f64>>,
     /// Mapped landmarks at the end: (ground-truth label, position, covariance).
     pub landmarks: Vec<(Option<usize>, Vector2<f64>, Matrix2<f64>)>,
+    /// How the sightings were associated, against the truth's labels.
     pub stats: AssociationStats,
     /// Normalised innovation squared of every correction.
     pub nis: Vec<f64>,
@@ -173,18 +185,22 @@ pub struct FilterTrace {
 /// An online SLAM estimator as the runner drives it: a motion update from the model's output,
 /// then the corrections of one step.
 pub trait OnlineSlam {
+    /// The robot's pose estimate.
     fn pose(&self) -> SE2;
     /// The robot's covariance (for NEES; computed outside the timed step).
     fn pose_covariance(&self) -> Matrix3<f64>;
     /// The motion update: EKF-SLAM and SEIF linearise `motion` at their mean
     /// ([`Motion::apply`]); UKF-SLAM pushes sigma points through it.
     fn predict(&mut self, motion: &Motion);
+    /// The corrections of one step's sightings; one association per observation.
     fn correct(&mut self, observations: &[Observation]) -> Vec<Association>;
     /// The map: (landmark id, position, covariance).
     fn map(&self) -> Vec<(usize, Vector2<f64>, Matrix2<f64>)>;
     /// Landmarks added to and removed from the map so far.
     fn landmark_counts(&self) -> (usize, usize);
+    /// Normalised innovation squared of every correction so far.
     fn nis(&self) -> &[f64];
+    /// The size of the estimator's state, in bytes.
     fn state_bytes(&self) -> usize;
     /// A particle filter's particles (for the plots); `None` for a Gaussian filter.
     fn particle_poses(&self) -> Option<Vec<SE2>> {

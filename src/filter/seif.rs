@@ -43,15 +43,19 @@ pub enum MeanRecovery {
     /// Gauss-Seidel sweeps over the robot, the active landmarks and `passive_per_step` passive
     /// landmarks in turn.
     Relaxation {
+        /// Gauss-Seidel sweeps per update.
         sweeps: usize,
+        /// Passive landmarks relaxed per step, in round-robin order.
         passive_per_step: usize,
     },
 }
 
+/// The settings of a [`Seif`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SeifOptions {
     /// The largest number of active landmarks (`None`: no sparsification).
     pub active_landmarks: Option<usize>,
+    /// How the mean is recovered from the information form.
     pub recovery: MeanRecovery,
     /// Known landmark ids, or maximum-likelihood association (`SEIF_correspondence_test`) with
     /// the EKF's gate and provisional list.
@@ -147,6 +151,7 @@ impl Seif {
         })
     }
 
+    /// The robot's mean pose (from the recovered mean).
     pub fn pose(&self) -> SE2 {
         SE2::new(self.mu_x.x, self.mu_x.y, self.mu_x.z)
     }

@@ -4,7 +4,6 @@
 //! Conventions (see DESIGN.md): perturbations act on the right, `x ⊞ δ = x · Exp(δ)`.
 //! SE(2) tangent order is `[x, y, θ]`; SE(3) tangent order is `[ρ, φ]` (translation part
 //! first, rotation second), which is the order of g2o's `(t, q_xyz)` information matrices.
-#![warn(missing_docs)]
 
 mod lie;
 pub mod se2;

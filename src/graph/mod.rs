@@ -1,5 +1,4 @@
 //! The factor-graph vocabulary: [`Key`], [`Values`], the [`Factor`] trait and [`FactorGraph`].
-#![warn(missing_docs)]
 
 mod autodiff;
 mod factor;

@@ -9,7 +9,6 @@
 //! - [`SmootherOptions`] carries ISAM2's knobs (relinearisation threshold and skip, wildfire
 //!   threshold, extra iterations); [`UpdateReport`] says what an update did and where its time
 //!   went.
-#![warn(missing_docs)]
 
 mod bayes_tree;
 mod options;

@@ -1,7 +1,6 @@
 //! Initial guesses for pose graphs: odometry along a spanning tree, and chordal
 //! initialisation (rotations by linear least squares on the chordal cost, projected back to
 //! SO(d), then translations by linear least squares).
-#![warn(missing_docs)]
 
 mod chordal;
 mod odometry;

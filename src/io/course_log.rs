@@ -9,7 +9,9 @@ use crate::models::{OdometryMotion, RangeBearing};
 /// One step: the odometry reading, then the sightings `(landmark id, z)` at the new pose.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CourseStep {
+    /// The odometry reading (rot1, trans, rot2).
     pub odometry: OdometryMotion,
+    /// The sightings `(landmark id, z)`.
     pub sightings: Vec<(usize, RangeBearing)>,
 }
 

@@ -133,6 +133,7 @@ pub struct MapRecord {
 /// An exported landmark map.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MapFile {
+    /// The landmarks, in the file's order.
     pub landmarks: Vec<MapRecord>,
 }
 

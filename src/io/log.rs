@@ -40,30 +40,40 @@ pub const LOG_HEADER: &str = "tether-log 1";
 /// A pose at a time.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TimedPose {
+    /// Seconds.
     pub t: f64,
+    /// The pose.
     pub pose: SE2,
 }
 
 /// A control record: `(v, ω)` from time `t` until the next record.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TimedControl {
+    /// Seconds: the command holds from here to the next record.
     pub t: f64,
+    /// Forward speed, m/s.
     pub v: f64,
+    /// Turn rate, rad/s.
     pub omega: f64,
 }
 
 /// A range-bearing sighting at time `t`, of landmark `landmark` when the log knows it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TimedSighting {
+    /// Seconds.
     pub t: f64,
+    /// The landmark's id, when the log labels the sighting.
     pub landmark: Option<u64>,
+    /// The reading.
     pub z: RangeBearing,
 }
 
 /// A bearing-only sighting at time `t`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TimedBearing {
+    /// Seconds.
     pub t: f64,
+    /// The landmark's id, when the log labels the sighting.
     pub landmark: Option<u64>,
     /// Radians, in the robot frame.
     pub bearing: f64,
@@ -72,7 +82,9 @@ pub struct TimedBearing {
 /// A laser scan at time `t`: one range per beam of the log's [`Laser`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct TimedScan {
+    /// Seconds.
     pub t: f64,
+    /// Metres, one per beam, in beam order.
     pub ranges: Vec<f64>,
 }
 
@@ -88,13 +100,19 @@ pub enum ControlRecords {
 /// A recorded run: noise settings from the header, controls, sightings and ground truth.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct Log {
+    /// The header's velocity-noise densities, if given.
     pub motion_noise: Option<VelocityNoiseDensity>,
+    /// The header's range-bearing noise, if given.
     pub measurement_noise: Option<RangeBearingNoise>,
+    /// The pose at the first control, if given.
     pub start: Option<SE2>,
+    /// The motion records.
     pub controls: ControlRecords,
+    /// Range-bearing sightings, in time order.
     pub sightings: Vec<TimedSighting>,
     /// Bearing-only sightings (the graph uses them; the filters, which need a range, skip them).
     pub bearings: Vec<TimedBearing>,
+    /// Ground-truth poses, in time order.
     pub truth: Vec<TimedPose>,
     /// Ground-truth landmarks `(id, [x, y])`, in the file's order.
     pub landmarks: Vec<(u64, [f64; 2])>,

@@ -32,6 +32,7 @@ pub const DEFAULT_MEASUREMENT_NOISE: RangeBearingNoise = RangeBearingNoise {
 pub struct LogStep {
     /// The time at the end of the step.
     pub t: f64,
+    /// The control over the step.
     pub control: VelocityControl,
     /// `(landmark id if the log gives it, z)`.
     pub sightings: Vec<(Option<u64>, RangeBearing)>,
@@ -107,7 +108,9 @@ pub fn log_steps(log: &Log, max_dt: Option<f64>) -> Vec<LogStep> {
 pub struct LogGraphOptions {
     /// A pose at every sighting time and at least every this many seconds.
     pub max_pose_spacing: f64,
+    /// Velocity-noise densities of the odometry edges.
     pub motion_noise: VelocityNoiseDensity,
+    /// Range-bearing noise of the sightings.
     pub measurement_noise: RangeBearingNoise,
 }
 
@@ -117,6 +120,7 @@ pub struct LogGraph {
     /// Poses are `VERTEX_SE2` numbered from `first_pose_id` in time order; landmarks are
     /// `VERTEX_XY` with the log's ids; odometry `EDGE_SE2`, sightings `EDGE_SE2_XY`.
     pub dataset: Dataset,
+    /// The first pose's id.
     pub first_pose_id: u64,
     /// `(pose id, time)` of every pose.
     pub pose_times: Vec<(u64, f64)>,

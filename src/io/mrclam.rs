@@ -25,7 +25,9 @@ const ROBOTS: u64 = 5;
 /// What the import skipped, with the first few lines of each kind.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct MrclamImport {
+    /// Odometry records read.
     pub odometry_records: usize,
+    /// Sightings read.
     pub sightings: usize,
     /// Records whose time repeats or goes backwards (odometry and ground truth).
     pub out_of_order_skipped: usize,

@@ -19,6 +19,7 @@ use crate::models::{RangeBearing, inverse_range_bearing};
 
 /// A pose-graph optimisation problem.
 pub struct Problem {
+    /// The factors, one or more per edge.
     pub graph: FactorGraph,
     /// Initial values (from the file, or from odometry when the file has no vertices).
     pub values: Values,
@@ -58,12 +59,18 @@ impl Problem {
     }
 }
 
+/// Why a dataset cannot become a [`Problem`], or its objectives be evaluated.
 #[derive(Debug, Error)]
 pub enum ProblemError {
+    /// An edge's information gives no SE-Sync weights (the line in the file).
     #[error(
         "line {line}: the translational or rotational block of the information matrix is singular, so SE-Sync's weights are undefined"
     )]
-    SingularWeights { line: usize },
+    SingularWeights {
+        /// The edge's line in the file.
+        line: usize,
+    },
+    /// A factor could not be evaluated.
     #[error("cannot evaluate the objective: {0}")]
     Evaluation(crate::graph::FactorError),
 }

@@ -10,6 +10,7 @@ use super::atomic::write_atomically;
 /// What to draw, in world coordinates (metres, y up).
 #[derive(Default)]
 pub struct SvgPlot {
+    /// The title above the map.
     pub title: String,
     /// Polylines: (label, colour, points).
     pub paths: Vec<(String, String, Vec<[f64; 2]>)>,
@@ -24,10 +25,15 @@ pub struct SvgPlot {
 /// A line chart: (label, colour, (x, y) points) per line, on linear or log-log axes.
 #[derive(Default)]
 pub struct Chart {
+    /// The chart's title.
     pub title: String,
+    /// The x axis' label, with its unit.
     pub x_label: String,
+    /// The y axis' label, with its unit.
     pub y_label: String,
+    /// Logarithmic axes.
     pub log_log: bool,
+    /// The lines: (label, colour, points).
     pub lines: Vec<(String, String, Vec<[f64; 2]>)>,
 }
 

@@ -2,7 +2,6 @@
 //! `H δ = −g` with a pattern fixed once per problem, faer's sparse Cholesky with the
 //! symbolic analysis (block AMD or nested dissection ordering) done once and a numeric
 //! refactorisation per step, and the Schur elimination of landmarks in front of it.
-#![warn(missing_docs)]
 
 mod cholesky;
 mod marginals;

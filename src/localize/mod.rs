@@ -15,7 +15,6 @@
 //!
 //! All implement [`Localizer`]; [`localize`] runs one over the steps of a run and
 //! [`score_localization`] scores the result against the truth.
-#![warn(missing_docs)]
 
 mod ekf;
 mod kld;

@@ -4,7 +4,6 @@
 //!
 //! States are planar poses `x = (x, y, θ)` in world coordinates; Jacobians here are with
 //! respect to those coordinates (factors convert to their tangent perturbations).
-#![warn(missing_docs)]
 
 mod beam;
 mod measurement;

@@ -31,19 +31,23 @@ use super::with_initialised_poses;
 /// The robust loss GNC ends at.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub enum GncLoss {
+    /// Truncated least squares: a closure beyond the threshold has no weight.
     TruncatedLeastSquares,
+    /// Geman-McClure: weights fall smoothly beyond the threshold.
     GemanMcClure,
 }
 
 /// Settings of GNC.
 #[derive(Clone, Debug)]
 pub struct GncOptions {
+    /// The loss at the end of the continuation.
     pub loss: GncLoss,
     /// The inlier probability whose χ² quantile (of each factor's residual dimension) is the
     /// threshold c̄².
     pub inlier_probability: f64,
     /// μ's factor per outer iteration.
     pub mu_step: f64,
+    /// Outer iterations (weight updates) at most.
     pub max_iterations: usize,
     /// The weighted solve's LM settings.
     pub inner: Options,
@@ -70,7 +74,9 @@ pub struct GncSummary {
     /// The loop closures GNC rejected (final weight below ½).
     #[serde(skip)]
     pub rejected: Vec<FactorId>,
+    /// `rejected.len()`.
     pub rejected_count: usize,
+    /// Outer iterations run.
     pub iterations: usize,
     /// Every weight within 10⁻³ of 0 or 1.
     pub converged: bool,
@@ -81,12 +87,18 @@ pub struct GncSummary {
 /// Why GNC stopped without an estimate.
 #[derive(Debug, thiserror::Error)]
 pub enum GncError {
+    /// The weighted chordal start failed.
     #[error("the weighted chordal solve failed: {0}")]
     Init(#[from] InitError),
+    /// A weighted solve failed.
     #[error("the weighted solve failed: {0}")]
     Solve(#[from] SolveError),
+    /// A residual could not be evaluated.
     #[error("evaluating the residuals failed: {0}")]
-    Evaluation(String),
+    Evaluation(#[from] crate::graph::FactorError),
+    /// A closure's weight could not be set (its factor is gone from the graph).
+    #[error("setting a closure's weight failed: {0}")]
+    Graph(#[from] crate::graph::GraphError),
 }
 
 /// TLS or Geman-McClure weight of a factor with `s = rᵀΩr` at control `mu`, threshold `c2`.
@@ -152,8 +164,7 @@ pub fn graduated_non_convexity(
         inner.solve(problem, &weights)?;
         let squared: HashMap<FactorId, f64> = problem
             .graph
-            .factor_errors(&problem.values)
-            .map_err(|e| GncError::Evaluation(e.to_string()))?
+            .factor_errors(&problem.values)?
             .into_iter()
             .map(|r| (r.id, r.squared_error))
             .collect();
@@ -189,10 +200,7 @@ pub fn graduated_non_convexity(
         };
     }
     inner.solve(problem, &weights)?;
-    let final_chi2 = problem
-        .graph
-        .chi2(&problem.values)
-        .map_err(|e| GncError::Evaluation(e.to_string()))?;
+    let final_chi2 = problem.graph.chi2(&problem.values)?;
     let rejected: Vec<FactorId> = candidates
         .iter()
         .zip(&weights)
@@ -230,8 +238,7 @@ impl WeightedSolve<'_> {
             }
             problem
                 .graph
-                .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))
-                .map_err(|e| GncError::Evaluation(e.to_string()))?;
+                .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))?;
         }
         let solved = chordal_initialisation(&relative, &self.start, &problem.fixed)?;
         problem.values = with_initialised_poses(self.dataset, &self.start, &solved);

@@ -17,18 +17,28 @@ use crate::graph::{Key, Values, Variable};
 use crate::io::{ProblemError, build_problem};
 use crate::solve::{Options, SolveError, optimize};
 
+/// Why the incremental initialisation stopped.
 #[derive(Debug, Error)]
 pub enum IncrementalError {
+    /// The dataset cannot become a problem.
     #[error(transparent)]
     Problem(#[from] ProblemError),
+    /// The solve of the stage ending at `pose` failed.
     #[error("stage ending at pose {pose}: {source}")]
-    Solve { pose: u64, source: SolveError },
+    Solve {
+        /// The last pose of the stage.
+        pose: u64,
+        /// The solver's error.
+        source: SolveError,
+    },
 }
 
 /// What the stages did.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct IncrementalReport {
+    /// Re-optimisations run.
     pub stages: usize,
+    /// Solver iterations, summed over the stages.
     pub iterations: usize,
 }
 

@@ -15,7 +15,9 @@ use crate::models::{inverse_range_bearing, velocity_motion};
 
 /// The graph of (a prefix of) a run and where its variables are.
 pub struct RunGraph {
+    /// The factors added so far.
     pub graph: FactorGraph,
+    /// The values: true first pose, odometry-composed poses, landmarks at their first sighting.
     pub values: Values,
     /// The first pose (known, as for the filters).
     pub fixed: Vec<Key>,
@@ -46,6 +48,7 @@ impl RunGraph {
         }
     }
 
+    /// The key of landmark `id`.
     pub fn landmark_key(&self, id: usize) -> Key {
         Key((self.poses + id) as u64)
     }

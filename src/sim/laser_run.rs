@@ -51,6 +51,7 @@ pub enum World {
 /// A laser run's settings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LaserRunConfig {
+    /// The rooms' layout.
     pub world: World,
     /// Rooms along x and y.
     pub rooms: [usize; 2],
@@ -58,18 +59,23 @@ pub struct LaserRunConfig {
     pub room_size: f64,
     /// Cell side of the grid (m).
     pub resolution: f64,
+    /// Steps driven.
     pub steps: usize,
     /// Seconds per step (one command and one scan per step).
     pub dt: f64,
     /// Cruise speed (m/s).
     pub speed: f64,
+    /// Table 5.3's α noise of the executed commands.
     pub motion_noise: VelocityNoise,
+    /// A standard deviation added to every pose coordinate per step.
     pub motion_floor: f64,
+    /// The laser's beams.
     pub laser: Laser,
     /// The beam model the ranges are drawn from (its `max_range` is the laser's).
     pub beam_model: BeamModel,
     /// After this step the robot is carried to the middle of another room without odometry.
     pub kidnap: Option<usize>,
+    /// The random seed: the same seed gives the same run.
     pub seed: u64,
 }
 
@@ -106,6 +112,7 @@ impl Default for LaserRunConfig {
 /// A laser run and the map it was driven in.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LaserRun {
+    /// The occupancy grid the robot drove in.
     pub grid: OccupancyGrid,
     /// Velocity records, a scan and a true pose after every step; the motion-noise densities
     /// of the simulated noise; the start pose.

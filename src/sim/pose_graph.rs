@@ -16,6 +16,7 @@ use rand_distr::{Distribution, Normal};
 use crate::dataset::{Dataset, Edge, Format, Measurement, Vertex, VertexValue};
 use crate::geometry::{SE2, SE3, so3};
 
+/// The pose-graph worlds `tether generate` builds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum PoseGraphWorld {

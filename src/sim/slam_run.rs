@@ -15,6 +15,7 @@ use crate::models::{
     range_bearing, state_noise, velocity_motion,
 };
 
+/// Where the landmarks of a simulated world stand.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
@@ -32,6 +33,7 @@ pub enum LandmarkLayout {
     Symmetric,
 }
 
+/// The path the robot drives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
@@ -47,23 +49,32 @@ pub enum TrajectoryShape {
 /// Everything that defines a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SimConfig {
+    /// Number of landmarks.
     pub landmarks: usize,
+    /// Steps driven.
     pub steps: usize,
+    /// The random seed: the same seed gives the same run.
     pub seed: u64,
+    /// Where the landmarks stand.
     pub layout: LandmarkLayout,
+    /// The path.
     pub trajectory: TrajectoryShape,
     /// Time step (s) and commanded forward speed (m/s).
     pub dt: f64,
+    /// Commanded forward speed (m/s).
     pub speed: f64,
     /// Radius of the loop / figure-eight circles, and the lawn-mower's field size (m).
     pub size: f64,
+    /// The sensor's range (m).
     pub max_range: f64,
     /// Full field of view (rad), centred on the heading.
     pub field_of_view: f64,
+    /// Table 5.3's α noise of the executed commands.
     pub motion_noise: VelocityNoise,
     /// Standard deviation of an extra isotropic pose noise per step (m, m, rad); keeps the
     /// motion covariance `V M Vᵀ + σ² I` positive definite.
     pub motion_floor: f64,
+    /// The range-bearing sensor's noise.
     pub measurement_noise: RangeBearingNoise,
     /// Probability that a landmark in view is detected.
     pub detection_probability: f64,
@@ -78,7 +89,9 @@ pub struct SimConfig {
 /// moved by `offset` (world x, y and heading) and its odometry does not know.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Kidnap {
+    /// The step after whose motion the robot is moved.
     pub step: usize,
+    /// World x, y (m) and heading (rad) added to the true pose.
     pub offset: [f64; 3],
 }
 
@@ -130,25 +143,31 @@ impl SimConfig {
 /// are unknown) the landmark that caused it, `None` for clutter.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Sighting {
+    /// The landmark that caused it (`None` for clutter).
     pub landmark: Option<usize>,
+    /// The range-bearing reading.
     pub z: RangeBearing,
 }
 
 /// What the robot knows after one step: the commanded control, then the sightings at the new pose.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Step {
+    /// The commanded control.
     pub control: VelocityControl,
+    /// The sightings at the new pose.
     pub sightings: Vec<Sighting>,
 }
 
 /// A simulated run with its ground truth.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SimRun {
+    /// The settings the run was drawn with.
     pub config: SimConfig,
     /// True landmark positions, indexed by landmark id.
     pub landmarks: Vec<[f64; 2]>,
     /// True poses `x₀ … x_T` (`x₀` is known to the estimators).
     pub true_poses: Vec<SE2>,
+    /// The steps, one per control.
     pub steps: Vec<Step>,
 }
 

@@ -1,7 +1,6 @@
 //! Gauss-Newton and Levenberg-Marquardt over a [`FactorGraph`](crate::graph::FactorGraph):
 //! linearise every factor, assemble `H δ = −g`, factor with the reused symbolic Cholesky,
 //! retract `x ⊞ δ`, and repeat until a stopping rule holds.
-#![warn(missing_docs)]
 
 mod export;
 mod gauge;
