@@ -600,9 +600,16 @@ fn a_map_with_ids_the_truth_lacks_is_an_error_naming_them() {
         (12, Vector3::zeros()),
     ]
     .into();
-    let message = map_rmse(&estimate, &truth, &tether::eval::Similarity::identity()).unwrap_err();
+    let error = map_rmse(&estimate, &truth, &tether::eval::Similarity::identity()).unwrap_err();
     assert_eq!(
-        message,
+        error,
+        tether::eval::MapError::UnknownIds {
+            missing: vec![9, 12],
+            known: vec![6, 7]
+        }
+    );
+    assert_eq!(
+        error.to_string(),
         "the ground-truth map has no landmark with id 9, 12 (it has 6, 7)"
     );
 }

@@ -7,8 +7,8 @@ mod trajectory;
 
 pub use chi_square::{chi_square_cdf, chi_square_quantile, ln_gamma, regularized_lower_gamma};
 pub use trajectory::{
-    Alignment, Similarity, StampedPose, TrajectoryErrors, associate, default_alignment, map_rmse,
-    planar_pose, trajectory_errors, umeyama,
+    Alignment, MapError, Similarity, StampedPose, TrajectoryErrors, associate, default_alignment,
+    map_rmse, planar_pose, trajectory_errors, umeyama,
 };
 
 use nalgebra::{Matrix2, Vector2};

@@ -242,6 +242,33 @@ pub fn default_alignment(trajectories: &[&[StampedPose]]) -> Alignment {
     }
 }
 
+/// Why a map cannot be compared with the ground truth.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum MapError {
+    /// Estimated landmarks whose ids the truth does not have.
+    #[error(
+        "the ground-truth map has no landmark with id {} (it has {})",
+        join(missing),
+        join(known)
+    )]
+    UnknownIds {
+        /// The estimated ids missing from the truth.
+        missing: Vec<u64>,
+        /// The truth's ids.
+        known: Vec<u64>,
+    },
+    /// The estimate has no landmarks.
+    #[error("the estimated map has no landmarks")]
+    Empty,
+}
+
+fn join(ids: &[u64]) -> String {
+    ids.iter()
+        .map(u64::to_string)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// Landmark map error: RMSE of `align(estimate) − truth` over the estimated landmarks, matched
 /// by id. Every estimated id must be in `truth`; otherwise the error lists the ones that are
 /// not.
@@ -249,25 +276,20 @@ pub fn map_rmse(
     estimate: &BTreeMap<u64, Vector3<f64>>,
     truth: &BTreeMap<u64, Vector3<f64>>,
     align: &Similarity,
-) -> Result<f64, String> {
-    let missing: Vec<String> = estimate
+) -> Result<f64, MapError> {
+    let missing: Vec<u64> = estimate
         .keys()
         .filter(|id| !truth.contains_key(id))
-        .map(u64::to_string)
+        .copied()
         .collect();
     if !missing.is_empty() {
-        return Err(format!(
-            "the ground-truth map has no landmark with id {} (it has {})",
-            missing.join(", "),
-            truth
-                .keys()
-                .map(u64::to_string)
-                .collect::<Vec<_>>()
-                .join(", ")
-        ));
+        return Err(MapError::UnknownIds {
+            missing,
+            known: truth.keys().copied().collect(),
+        });
     }
     if estimate.is_empty() {
-        return Err("the estimated map has no landmarks".into());
+        return Err(MapError::Empty);
     }
     let sum: f64 = estimate
         .iter()

@@ -56,6 +56,6 @@ pub use problem::{
 };
 pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
 pub use reader::{load, parse};
-pub use run_file::{load_run, run_to_dataset, run_to_log, save_run, validate_run};
+pub use run_file::{InvalidRun, load_run, run_to_dataset, run_to_log, save_run, validate_run};
 pub use svg::{Chart, SvgPlot, write_chart, write_svg};
 pub use writer::{SaveGraphError, graph_dataset, save, save_graph, write_dataset};

@@ -27,15 +27,24 @@ pub fn load_run(path: &Path) -> Result<SimRun, LoadError> {
         column: e.column(),
         message: format!("expected a tether run file (JSON): {e}"),
     })?;
-    validate_run(&run).map_err(|message| LoadError::Invalid {
+    validate_run(&run).map_err(|InvalidRun(message)| LoadError::Invalid {
         path: path.to_owned(),
         message,
     })?;
     Ok(run)
 }
 
+/// A run that fails [`validate_run`]: the message names the offending element.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidRun(pub String);
+
 /// The checks of [`load_run`], with a message naming the offending element.
-pub fn validate_run(run: &SimRun) -> Result<(), String> {
+pub fn validate_run(run: &SimRun) -> Result<(), InvalidRun> {
+    check_run(run).map_err(InvalidRun)
+}
+
+fn check_run(run: &SimRun) -> Result<(), String> {
     let c = &run.config;
     let finite_non_negative = |v: f64| v.is_finite() && v >= 0.0;
     if !(c.motion_noise.alpha.iter().all(|&a| finite_non_negative(a))
