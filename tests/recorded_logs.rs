@@ -76,7 +76,7 @@ fn truth(log: &io::Log) -> Vec<StampedPose> {
 fn a_log_round_trips_byte_for_byte_and_value_for_value() {
     let sim = run(3);
     for rate in [None, Some(65.0)] {
-        let mut log = io::run_to_log(&sim, rate);
+        let mut log = tether::sim::run_to_log(&sim, rate);
         // Every fifth sighting as a bearing alone, the last of them unlabelled.
         log.bearings = log
             .sightings
@@ -123,8 +123,8 @@ fn the_estimate_does_not_depend_on_the_control_rate() {
     // to well within their own errors.
     for seed in [1, 2] {
         let sim = run(seed);
-        let slow = io::run_to_log(&sim, None);
-        let fast = io::run_to_log(&sim, Some(65.0));
+        let slow = tether::sim::run_to_log(&sim, None);
+        let fast = tether::sim::run_to_log(&sim, Some(65.0));
         let (a, b) = (ekf_on_log(&slow), ekf_on_log(&fast));
         assert!(
             b.len() > 6 * a.len(),
@@ -177,7 +177,7 @@ fn the_estimate_does_not_depend_on_the_control_rate() {
 fn a_log_at_the_simulators_rate_gives_the_simulators_answer() {
     // Densities from the per-step noise reproduce the per-step model exactly at that step.
     let sim = run(4);
-    let log = io::run_to_log(&sim, None);
+    let log = tether::sim::run_to_log(&sim, None);
     let from_log = ekf_on_log(&log);
     let direct = tether::filter::run_ekf(&sim, Correspondence::Known);
     assert_eq!(from_log.len(), direct.poses.len());
@@ -366,7 +366,7 @@ fn bearing_only_sightings_become_bearing_edges() {
 #[test]
 fn the_graph_keeps_the_logs_landmark_ids_and_times() {
     let sim = run(5);
-    let mut log = io::run_to_log(&sim, None);
+    let mut log = tether::sim::run_to_log(&sim, None);
     for s in &mut log.sightings {
         s.landmark = s.landmark.map(|id| id + 6); // MRCLAM-like subject numbers
     }
@@ -678,7 +678,7 @@ fn calibration_recovers_the_simulators_noise() {
         steps: 1500,
         ..SimConfig::default()
     });
-    let log = io::run_to_log(&sim, Some(65.0));
+    let log = tether::sim::run_to_log(&sim, Some(65.0));
     let truth_noise = log.motion_noise.unwrap();
     let sensor = tether::calibrate::calibrate_sensor(&log).unwrap();
     let q = sim.config.measurement_noise;
@@ -715,13 +715,13 @@ fn calibration_recovers_the_simulators_noise() {
 
 #[test]
 fn calibration_without_ground_truth_says_what_it_needs() {
-    let mut log = io::run_to_log(&run(1), None);
+    let mut log = tether::sim::run_to_log(&run(1), None);
     log.truth.clear();
     assert_eq!(
         tether::calibrate::calibrate_sensor(&log).unwrap_err(),
         tether::calibrate::CalibrateError::NoTruth
     );
-    let log = io::run_to_log(&run(1), None);
+    let log = tether::sim::run_to_log(&run(1), None);
     let message = tether::calibrate::calibrate_motion(&log, 100.0)
         .unwrap_err()
         .to_string();
@@ -746,7 +746,7 @@ fn the_chordal_start_solves_landmarks_jointly_with_the_poses() {
         },
         ..SimConfig::default()
     });
-    let dataset = io::run_to_dataset(&sim);
+    let dataset = tether::sim::run_to_dataset(&sim);
     let p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
     assert!(!p.point_sightings.is_empty());
     let values = tether::init::chordal_initialisation_with_points(

@@ -436,7 +436,7 @@ fn incremental_initialisation_reaches_the_batch_optimum() {
         seed: 2,
         ..tether::sim::SimConfig::default()
     });
-    let dataset = io::run_to_dataset(&run);
+    let dataset = tether::sim::run_to_dataset(&run);
     let batch = {
         let mut p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
         optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap()

@@ -1,4 +1,4 @@
-//! Reading and writing pose graphs, simulated runs (JSON), tether's timestamped logs (and the
+//! Reading and writing pose graphs, tether's timestamped logs (and the
 //! MRCLAM and SLAM-course logs they are imported from), TUM trajectories, landmark maps,
 //! occupancy-grid maps (ROS `map_server` YAML + PGM) and SVG plots.
 //! Pose graphs: g2o (`VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`,
@@ -23,7 +23,6 @@ mod occupancy_map;
 mod problem;
 mod reader;
 mod records;
-mod run_file;
 mod svg;
 mod toro;
 mod writer;
@@ -56,6 +55,5 @@ pub use problem::{
 };
 pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
 pub use reader::{load, parse};
-pub use run_file::{InvalidRun, load_run, run_to_dataset, run_to_log, save_run, validate_run};
 pub use svg::{Chart, SvgPlot, write_chart, write_svg};
 pub use writer::{SaveGraphError, graph_dataset, save, save_graph, write_dataset};

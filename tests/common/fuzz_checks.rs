@@ -36,7 +36,8 @@ pub fn check_run_reader(bytes: &[u8]) {
     let Ok(run) = serde_json::from_slice::<tether::sim::SimRun>(bytes) else {
         return;
     };
-    if io::validate_run(&run).is_err() || run.steps.len() > 50 || run.landmarks.len() > 20 {
+    if tether::sim::validate_run(&run).is_err() || run.steps.len() > 50 || run.landmarks.len() > 20
+    {
         return;
     }
     let trace = tether::filter::run_ekf(&run, tether::filter::Correspondence::Known);

@@ -77,7 +77,7 @@ fn export(
     let path = dir.join("truth.tum");
     io::write_tum(&path, &stamped(&run.true_poses)).map_err(|e| write_err(&path, e))?;
     let path = dir.join("run.log");
-    io::write_log(&path, &io::run_to_log(run, None)).map_err(|e| write_err(&path, e))?;
+    io::write_log(&path, &tether::sim::run_to_log(run, None)).map_err(|e| write_err(&path, e))?;
     for r in results {
         let name = r.method.key();
         let path = dir.join(format!("{name}.tum"));

@@ -252,7 +252,7 @@ pub(crate) fn read_input(
         return Err("--motion-noise applies to tether logs (noise densities per second)".into());
     }
     if input.extension().and_then(|e| e.to_str()) == Some("json") {
-        let run = io::load_run(input).map_err(|e| e.to_string())?;
+        let run = tether::sim::load_run(input).map_err(|e| e.to_string())?;
         let steps = simulated_steps(&run);
         let dt = run.config.dt;
         return Ok(FilterInput {

@@ -409,9 +409,14 @@ fn run_simulate(config: &SimConfig, log_rate: Option<f64>, output: &Path) -> Res
         return Err("--log-rate applies to a .log output".into());
     }
     let write = match extension {
-        Some("g2o") => io::save(output, &io::run_to_dataset(&run), None, Format::G2o),
-        Some("log") => io::write_log(output, &io::run_to_log(&run, log_rate)),
-        _ => io::save_run(output, &run),
+        Some("g2o") => io::save(
+            output,
+            &tether::sim::run_to_dataset(&run),
+            None,
+            Format::G2o,
+        ),
+        Some("log") => io::write_log(output, &tether::sim::run_to_log(&run, log_rate)),
+        _ => tether::sim::save_run(output, &run),
     };
     write.map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
     let sightings: usize = run.steps.iter().map(|s| s.sightings.len()).sum();

@@ -6,13 +6,14 @@ use std::path::Path;
 
 use nalgebra::Vector3;
 
-use super::atomic::write_atomically;
-use super::error::LoadError;
+use super::SimRun;
 use crate::dataset::{
     Dataset, Edge, Format, Measurement, Vertex, VertexValue, upper_from_symmetric,
 };
+use crate::io::{
+    ControlRecords, LoadError, Log, TimedControl, TimedPose, TimedSighting, write_atomically,
+};
 use crate::models::inverse_range_bearing;
-use crate::sim::SimRun;
 
 /// Reads a run written by `tether simulate` and checks it: every sighting names an existing
 /// landmark, controls and measurements are finite, ranges non-negative, time steps positive.
@@ -196,13 +197,12 @@ pub fn run_to_dataset(run: &SimRun) -> Dataset {
     }
 }
 
-/// The run as a timestamped log ([`super::Log`]): step `k`'s command at `k·dt`, its sightings
+/// The run as a timestamped log ([`Log`]): step `k`'s command at `k·dt`, its sightings
 /// at `(k+1)·dt` (with the landmark ids; clutter as `?`), the true poses at `k·dt`, the true
 /// landmarks, the per-step noise as densities, and a stop at the end. With `rate`, the
 /// commands are written as a logger sampling at `rate` Hz would (record `j` at `j/rate`
 /// carries the command in force then), so that the same run can be sliced differently.
-pub fn run_to_log(run: &SimRun, rate: Option<f64>) -> super::Log {
-    use super::log::{ControlRecords, Log, TimedControl, TimedPose, TimedSighting};
+pub fn run_to_log(run: &SimRun, rate: Option<f64>) -> Log {
     let c = &run.config;
     let dt = c.dt;
     let end = run.steps.len() as f64 * dt;
