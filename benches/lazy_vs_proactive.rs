@@ -19,12 +19,12 @@ use std::time::Duration;
 
 use criterion::{BatchSize, BenchmarkId, Criterion};
 use nalgebra::{DMatrix, DVector};
+use tether::experiments::graph_slam::{GraphSlamOptions, graph_slam};
 use tether::filter::{
     Correspondence, EkfSlam, FastSlam, FastSlamOptions, FilterStep, OnlineSlam,
     SEIF_INITIAL_VARIANCE, Seif, SeifOptions, UkfSlam, UnscentedParams, advance, observations,
     run_steps, simulated_steps,
 };
-use tether::graph_slam::{GraphSlamOptions, graph_slam};
 use tether::io::{Chart, write_chart};
 use tether::sim::{LandmarkLayout, SimConfig, SimRun, TrajectoryShape, simulate};
 

@@ -5,14 +5,13 @@ pub use sprs;
 
 pub mod calibrate;
 pub mod certify;
-pub mod compare;
 pub mod dataset;
 pub mod eval;
+pub mod experiments;
 pub mod factors;
 pub mod filter;
 pub mod geometry;
 pub mod graph;
-pub mod graph_slam;
 pub mod incremental;
 pub mod init;
 pub mod io;

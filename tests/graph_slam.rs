@@ -1,8 +1,8 @@
 //! GraphSLAM over simulated runs: the batch estimate beats the filters, the incremental mode
 //! ends at the batch optimum, and the comparison reports every method on the same run.
 
-use tether::compare::{CompareOptions, Method, compare};
-use tether::graph_slam::{GraphSlamOptions, graph_slam};
+use tether::experiments::compare::{CompareOptions, Method, compare};
+use tether::experiments::graph_slam::{GraphSlamOptions, graph_slam};
 use tether::sim::{SimConfig, simulate};
 
 fn run(seed: u64) -> tether::sim::SimRun {

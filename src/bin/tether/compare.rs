@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use serde::Serialize;
-use tether::compare::{CompareOptions, Method, MethodResult, compare};
+use tether::experiments::compare::{CompareOptions, Method, MethodResult, compare};
+use tether::experiments::graph_slam::GraphSlamOptions;
 use tether::filter::{AssociationOptions, Correspondence, FastSlamVersion, SeifOptions};
-use tether::graph_slam::GraphSlamOptions;
 use tether::io::{self, Chart, SvgPlot};
 use tether::sim::{LandmarkLayout, SimConfig, TrajectoryShape, simulate};
 

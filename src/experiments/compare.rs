@@ -7,12 +7,14 @@ use nalgebra::{Matrix3, Vector2};
 use serde::{Deserialize, Serialize};
 
 use crate::eval::{Accuracy, accuracy, median_and_max, pose_nees_series};
+use crate::experiments::graph_slam::{
+    GraphSlamOptions, GraphSlamTrace, graph_slam, graph_slam_incremental,
+};
 use crate::filter::{
     Correspondence, FastSlamError, FastSlamOptions, FastSlamVersion, FilterTrace, SeifOptions,
     UnscentedParams, run_ekf, run_fastslam, run_seif, run_ukf_steps, simulated_steps,
 };
 use crate::geometry::SE2;
-use crate::graph_slam::{GraphSlamOptions, GraphSlamTrace, graph_slam, graph_slam_incremental};
 use crate::incremental::{SmootherError, SmootherOptions};
 use crate::sim::SimRun;
 use crate::solve::SolveError;
