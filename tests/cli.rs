@@ -318,7 +318,12 @@ fn simulate_and_filter_end_to_end_and_bad_run_files() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     assert!(json["accuracy"]["ate"].as_f64().unwrap() < 0.5);
-    assert!(std::fs::read_to_string(&plot).unwrap().contains("<ellipse"));
+    // The landmarks' 95 % ellipses are drawn and named in the legend.
+    assert!(
+        std::fs::read_to_string(&plot)
+            .unwrap()
+            .contains("95 % covariance ellipses")
+    );
     // The same run as a g2o graph optimises.
     let graph = dir.join("run.g2o");
     assert!(

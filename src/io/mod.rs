@@ -1,6 +1,6 @@
 //! Reading and writing pose graphs, tether's timestamped logs (and the
 //! MRCLAM and SLAM-course logs they are imported from), TUM trajectories, landmark maps,
-//! occupancy-grid maps (ROS `map_server` YAML + PGM) and SVG plots.
+//! occupancy-grid maps (ROS `map_server` YAML + PGM) and SVG plots (through plotters).
 //! Pose graphs: g2o (`VERTEX_SE2`, `EDGE_SE2`, `VERTEX_SE3:QUAT`,
 //! `EDGE_SE3:QUAT`, `FIX`) and TORO/HOG-Man (`VERTEX2`, `EDGE2`, `VERTEX3`, `EDGE3`).
 //!
@@ -20,10 +20,10 @@ mod log;
 mod log_steps;
 mod mrclam;
 mod occupancy_map;
+mod plot;
 mod problem;
 mod reader;
 mod records;
-mod svg;
 mod toro;
 mod writer;
 
@@ -48,6 +48,7 @@ pub use log_steps::{
 };
 pub use mrclam::{MrclamImport, load_mrclam};
 pub use occupancy_map::{load_occupancy_map, write_occupancy_map};
+pub use plot::{Chart, SvgPlot, write_chart, write_svg};
 pub use problem::{
     Objectives, Problem, ProblemError, add_edge_factor, build_problem,
     initial_values_from_vertices, landmark_from_sighting, objectives,
@@ -55,5 +56,4 @@ pub use problem::{
 };
 pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
 pub use reader::{load, parse};
-pub use svg::{Chart, SvgPlot, write_chart, write_svg};
 pub use writer::{SaveGraphError, graph_dataset, save, save_graph, write_dataset};
