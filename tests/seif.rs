@@ -141,3 +141,56 @@ fn sparsification_bounds_the_active_landmarks() {
         "the bound was exercised ({most_in_view} in view)"
     );
 }
+
+#[test]
+fn the_sparse_information_matrix_is_the_dense_one_with_the_robot_linked_to_active_landmarks_only() {
+    let run = world(60, 300, 2);
+    let steps = simulated_steps(&run);
+    let prior = Matrix3::from_diagonal_element(tether::filter::SEIF_INITIAL_VARIANCE);
+    let options = SeifOptions::default();
+    let limit = options.active_landmarks.unwrap();
+    let mut seif = Seif::new(
+        &run.true_poses[0],
+        &prior,
+        run.config.measurement_noise,
+        options,
+    )
+    .unwrap();
+    for step in &steps {
+        let observed = tether::filter::observations(step, true);
+        tether::filter::advance(&mut seif, &step.motion, &observed);
+    }
+    let sparse = seif.information();
+    let (dense, _) = seif.dense_information();
+    let n = dense.nrows();
+    assert_eq!(sparse.shape(), (n, n));
+    let mut from_sparse = nalgebra::DMatrix::<f64>::zeros(n, n);
+    for (&v, (r, c)) in sparse.iter() {
+        from_sparse[(r, c)] += v;
+    }
+    assert!(
+        from_sparse == dense,
+        "the sparse Ω differs from the dense one by {}",
+        (&from_sparse - &dense).abs().max()
+    );
+    // The links are stored in both directions and updated apart: symmetric to rounding.
+    let asymmetry = (&from_sparse - from_sparse.transpose()).abs().max();
+    assert!(
+        asymmetry <= 1e-12 * dense.abs().max(),
+        "Ω is not symmetric: {asymmetry}"
+    );
+    // The robot's rows reach its own block and at most `limit` landmarks (2 columns each).
+    let robot_columns = (0..n)
+        .filter(|&c| (0..3).any(|r| sparse.get(r, c).is_some()))
+        .count();
+    assert!(
+        robot_columns <= 3 + 2 * limit,
+        "{robot_columns} columns in the robot's rows"
+    );
+    assert!(
+        sparse.nnz() < n * n / 2,
+        "{} of {} entries stored",
+        sparse.nnz(),
+        n * n
+    );
+}

@@ -207,6 +207,36 @@ impl Seif {
         (omega, xi)
     }
 
+    /// The information matrix `Ω` as a sparse matrix (both triangles, CSC), holding only the
+    /// blocks SEIF keeps: the robot's, the robot's links to the active landmarks, each
+    /// landmark's own and the landmark-landmark links. State order `[x, y, θ, m₁ₓ, m₁ᵧ, …]`,
+    /// landmarks in the order they joined the map (that of [`Seif::landmarks`]); its `nnz`
+    /// is what sparsification bounds. With [`crate::solve::write_matrix_market`] it goes to
+    /// a Matrix Market file.
+    pub fn information(&self) -> sprs::CsMat<f64> {
+        let n = self.dim();
+        let mut t = sprs::TriMat::new((n, n));
+        let mut block = |row: usize, col: usize, m: nalgebra::DMatrixView<f64>| {
+            for c in 0..m.ncols() {
+                for r in 0..m.nrows() {
+                    t.add_triplet(row + r, col + c, m[(r, c)]);
+                }
+            }
+        };
+        block(0, 0, self.omega_xx.as_view());
+        for (&k, l) in &self.robot_links {
+            block(0, 3 + 2 * k, l.as_view());
+            block(3 + 2 * k, 0, l.transpose().as_view());
+        }
+        for (k, own) in self.omega_mm.iter().enumerate() {
+            block(3 + 2 * k, 3 + 2 * k, own.as_view());
+            for (&j, l) in &self.landmark_links[k] {
+                block(3 + 2 * k, 3 + 2 * j, l.as_view());
+            }
+        }
+        t.to_csc()
+    }
+
     /// `Σ = Ω⁻¹` and `μ` (dense), `None` if `Ω` is not positive definite.
     pub fn dense_moments(&self) -> Option<(DVector<f64>, DMatrix<f64>)> {
         let (omega, xi) = self.dense_information();
