@@ -375,6 +375,12 @@ fn perturbed<T: Real>(x: &Variable, delta: impl Fn(usize) -> T) -> Vec<T> {
         }
         Variable::Point2(p) => vec![c(p.x) + delta(0), c(p.y) + delta(1)],
         Variable::Point3(p) => vec![c(p.x) + delta(0), c(p.y) + delta(1), c(p.z) + delta(2)],
+        Variable::Vector(v) => v
+            .as_slice()
+            .iter()
+            .enumerate()
+            .map(|(k, &x)| c(x) + delta(k))
+            .collect(),
     }
 }
 

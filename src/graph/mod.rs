@@ -12,4 +12,4 @@ pub use factor::{
 };
 pub use factor_graph::{FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError};
 pub use robust::{ParseKernelError, RobustKernel};
-pub use values::{Key, Values, Variable, VariableKind};
+pub use values::{Key, MAX_VECTOR_DIM, Values, Variable, VariableKind, VectorValue};

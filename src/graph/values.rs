@@ -29,6 +29,9 @@ pub enum VariableKind {
     Point2,
     /// A 3D point.
     Point3,
+    /// A vector of this many coordinates (1 to [`MAX_VECTOR_DIM`]): a user's bias, scale,
+    /// time offset or calibration.
+    Vector(usize),
 }
 
 impl VariableKind {
@@ -39,7 +42,70 @@ impl VariableKind {
             VariableKind::Pose3 => 6,
             VariableKind::Point2 => 2,
             VariableKind::Point3 => 3,
+            VariableKind::Vector(n) => n,
         }
+    }
+}
+
+/// The most coordinates a [`Variable::Vector`] holds: enough for an IMU's accelerometer and gyro
+/// biases, a sensor's 6-dof extrinsic offset or a camera's intrinsics, and no larger than a
+/// `Pose3`, so that every [`Variable`] stays `Copy` at the size it had.
+pub const MAX_VECTOR_DIM: usize = 6;
+
+/// The value of a [`Variable::Vector`]: 1 to [`MAX_VECTOR_DIM`] coordinates, retracted by
+/// addition.
+///
+/// ```
+/// use tether::graph::{Variable, VectorValue};
+///
+/// let bias = Variable::Vector(VectorValue::new(&[0.01, -0.02]).unwrap());
+/// assert_eq!(bias.dim(), 2);
+/// let moved = bias.retract(&[0.5, 0.5]);
+/// assert_eq!(moved.as_vector().unwrap(), &[0.51, 0.48][..]);
+/// assert!(VectorValue::new(&[0.0; 7]).is_none());
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "Vec<f64>", into = "Vec<f64>")]
+pub struct VectorValue {
+    dim: usize,
+    data: [f64; MAX_VECTOR_DIM],
+}
+
+impl VectorValue {
+    /// The vector of `coordinates`; `None` unless it has 1 to [`MAX_VECTOR_DIM`] of them.
+    pub fn new(coordinates: &[f64]) -> Option<Self> {
+        if coordinates.is_empty() || coordinates.len() > MAX_VECTOR_DIM {
+            return None;
+        }
+        let mut data = [0.0; MAX_VECTOR_DIM];
+        data[..coordinates.len()].copy_from_slice(coordinates);
+        Some(Self {
+            dim: coordinates.len(),
+            data,
+        })
+    }
+
+    /// The coordinates.
+    pub fn as_slice(&self) -> &[f64] {
+        &self.data[..self.dim]
+    }
+}
+
+impl TryFrom<Vec<f64>> for VectorValue {
+    type Error = String;
+    fn try_from(coordinates: Vec<f64>) -> Result<Self, String> {
+        VectorValue::new(&coordinates).ok_or_else(|| {
+            format!(
+                "expected 1 to {MAX_VECTOR_DIM} coordinates, found {}",
+                coordinates.len()
+            )
+        })
+    }
+}
+
+impl From<VectorValue> for Vec<f64> {
+    fn from(v: VectorValue) -> Self {
+        v.as_slice().to_vec()
     }
 }
 
@@ -54,6 +120,8 @@ pub enum Variable {
     Point2(Vector2<f64>),
     /// A 3D point.
     Point3(Vector3<f64>),
+    /// A vector of 1 to [`MAX_VECTOR_DIM`] coordinates (a user's bias or calibration).
+    Vector(VectorValue),
 }
 
 impl Variable {
@@ -64,6 +132,7 @@ impl Variable {
             Variable::Pose3(_) => VariableKind::Pose3,
             Variable::Point2(_) => VariableKind::Point2,
             Variable::Point3(_) => VariableKind::Point3,
+            Variable::Vector(v) => VariableKind::Vector(v.dim),
         }
     }
 
@@ -72,13 +141,21 @@ impl Variable {
         self.kind().dim()
     }
 
-    /// `x ⊞ δ`: `x · Exp(δ)` for poses, `x + δ` for points. `delta.len()` must be `self.dim()`.
+    /// `x ⊞ δ`: `x · Exp(δ)` for poses, `x + δ` for points and vectors. `delta.len()` must be
+    /// `self.dim()`.
     pub fn retract(&self, delta: &[f64]) -> Variable {
         match self {
             Variable::Pose2(p) => Variable::Pose2(p.retract(&Vector3::from_column_slice(delta))),
             Variable::Pose3(p) => Variable::Pose3(p.retract(&Vector6::from_column_slice(delta))),
             Variable::Point2(p) => Variable::Point2(p + Vector2::from_column_slice(delta)),
             Variable::Point3(p) => Variable::Point3(p + Vector3::from_column_slice(delta)),
+            Variable::Vector(v) => {
+                let mut moved = *v;
+                for (x, d) in moved.data[..v.dim].iter_mut().zip(delta) {
+                    *x += d;
+                }
+                Variable::Vector(moved)
+            }
         }
     }
 
@@ -90,6 +167,12 @@ impl Variable {
             (Variable::Pose3(x), Variable::Pose3(y)) => x.between(y).log().as_slice().to_vec(),
             (Variable::Point2(x), Variable::Point2(y)) => (y - x).as_slice().to_vec(),
             (Variable::Point3(x), Variable::Point3(y)) => (y - x).as_slice().to_vec(),
+            (Variable::Vector(x), Variable::Vector(y)) if x.dim == y.dim => x
+                .as_slice()
+                .iter()
+                .zip(y.as_slice())
+                .map(|(a, b)| b - a)
+                .collect(),
             _ => return None,
         })
     }
@@ -125,6 +208,15 @@ impl Variable {
     pub fn as_point3(&self) -> Option<&Vector3<f64>> {
         if let Variable::Point3(p) = self {
             Some(p)
+        } else {
+            None
+        }
+    }
+
+    /// The coordinates, if this is a `Vector`.
+    pub fn as_vector(&self) -> Option<&[f64]> {
+        if let Variable::Vector(v) = self {
+            Some(v.as_slice())
         } else {
             None
         }

@@ -28,6 +28,8 @@ fn join(values: &[f64]) -> String {
 
 fn variable_value(v: &Variable) -> Option<VertexValue> {
     match v {
+        // g2o has no vertex of a free vector: such values are not written back.
+        Variable::Vector(_) => None,
         Variable::Pose2(p) => Some(VertexValue::SE2([p.t.x, p.t.y, p.theta])),
         Variable::Point2(p) => Some(VertexValue::XY([p.x, p.y])),
         Variable::Point3(p) => Some(VertexValue::XYZ([p.x, p.y, p.z])),
@@ -368,6 +370,12 @@ pub enum SaveGraphError {
         /// Their type names.
         types: Vec<&'static str>,
     },
+    /// A variable g2o has no vertex for (a [`Variable::Vector`]).
+    #[error("variable {key} is a vector, for which g2o has no vertex type")]
+    NotWritableVariable {
+        /// Its key.
+        key: Key,
+    },
     /// Writing failed.
     #[error("{path}: cannot write: {source}")]
     Io {
@@ -409,20 +417,14 @@ pub fn graph_dataset(graph: &FactorGraph, values: &Values) -> Result<Dataset, Sa
     }
     let vertices = values
         .iter()
-        .map(|(key, v)| Vertex {
-            id: key.0,
-            value: match v {
-                Variable::Pose2(p) => VertexValue::SE2([p.t.x, p.t.y, p.theta]),
-                Variable::Pose3(p) => {
-                    let (t, q) = (p.translation, p.rotation);
-                    VertexValue::SE3([t.x, t.y, t.z, q.i, q.j, q.k, q.w])
-                }
-                Variable::Point2(p) => VertexValue::XY([p.x, p.y]),
-                Variable::Point3(p) => VertexValue::XYZ([p.x, p.y, p.z]),
-            },
-            line: 0,
+        .map(|(key, v)| {
+            Ok(Vertex {
+                id: key.0,
+                value: variable_value(v).ok_or(SaveGraphError::NotWritableVariable { key })?,
+                line: 0,
+            })
         })
-        .collect();
+        .collect::<Result<_, _>>()?;
     Ok(Dataset {
         format: Format::G2o,
         offsets: Vec::new(),

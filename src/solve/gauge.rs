@@ -143,6 +143,8 @@ fn motion_centred_on(x: &Variable) -> Option<Motion> {
         Variable::Point2(p) => Motion::Planar(SE2 { t: *p, theta: 0.0 }),
         Variable::Pose3(p) => Motion::Spatial(SE3::new(Default::default(), p.translation)),
         Variable::Point3(p) => Motion::Spatial(SE3::new(Default::default(), *p)),
+        // A vector (a bias, a calibration) does not move with the world frame.
+        Variable::Vector(_) => return None,
     })
 }
 
@@ -257,15 +259,28 @@ pub fn choose_gauge(
         if vars.iter().any(|&v| is_fixed[v]) {
             continue;
         }
-        let holder = vars.iter().copied().fold(vars[0], |best, v| {
-            if values.variables()[v].dim() > values.variables()[best].dim() {
-                v
-            } else {
-                best
-            }
-        });
+        // Only poses and points move with the world frame: the gauge is held on one of them,
+        // and only their priors can anchor it (a prior on a bias anchors nothing).
+        let moves = |v: usize| motion_centred_on(&values.variables()[v]).is_some();
+        let holder =
+            vars.iter()
+                .copied()
+                .filter(|&v| moves(v))
+                .fold(None, |best: Option<usize>, v| match best {
+                    Some(b) if values.variables()[v].dim() <= values.variables()[b].dim() => {
+                        Some(b)
+                    }
+                    _ => Some(v),
+                });
+        let Some(holder) = holder else {
+            continue;
+        };
         let holder_key = values.keys()[holder];
-        let unary_factors: Vec<usize> = vars.iter().flat_map(|&v| unary[v].clone()).collect();
+        let unary_factors: Vec<usize> = vars
+            .iter()
+            .filter(|&&v| moves(v))
+            .flat_map(|&v| unary[v].clone())
+            .collect();
         if unary_factors.is_empty() {
             choice.fixed.push(holder_key);
             choice.added.push(holder_key);
@@ -276,7 +291,7 @@ pub fn choose_gauge(
         let prior_holder = vars
             .iter()
             .copied()
-            .filter(|&v| !unary[v].is_empty())
+            .filter(|&v| moves(v) && !unary[v].is_empty())
             .fold(None, |best: Option<usize>, v| match best {
                 Some(b) if values.variables()[b].dim() >= values.variables()[v].dim() => Some(b),
                 _ => Some(v),

@@ -271,6 +271,7 @@ pub fn plot_graph_estimate(
             Variable::Pose3(p) => poses.push([p.translation.x, p.translation.y]),
             Variable::Point2(p) => points.push([p.x, p.y]),
             Variable::Point3(p) => points.push([p.x, p.y]),
+            Variable::Vector(_) => {}
         }
     }
     let mut plot = io::SvgPlot {
