@@ -45,6 +45,32 @@ pub enum FactorError {
 /// Layouts: `vars` are the variables named by `keys()`, in that order. The Jacobian is
 /// column-major, D rows by `Σ vars[k].dim()` columns: `[∂r/∂δ₁ | ∂r/∂δ₂ | …]`, each block
 /// taken with respect to the right perturbation `x ⊞ δ` of [`Variable::retract`].
+///
+/// A height measurement of a 3D point, `r = p_z − z`, with the numeric default Jacobian:
+///
+/// ```
+/// use tether::graph::{Factor, FactorError, Key, Variable, check_jacobians};
+///
+/// struct Height { key: [Key; 1], z: f64, information: [f64; 1] }
+///
+/// impl Factor for Height {
+///     fn keys(&self) -> &[Key] { &self.key }
+///     fn residual_dim(&self) -> usize { 1 }
+///     fn information(&self) -> &[f64] { &self.information }
+///     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+///         let p = vars[0].as_point3().ok_or(FactorError::Unsupported { slot: 0, what: "not a Point3" })?;
+///         r[0] = p.z - self.z;
+///         Ok(())
+///     }
+/// }
+///
+/// let f = Height { key: [Key(7)], z: 1.5, information: [100.0] };
+/// let vars = [Variable::Point3(nalgebra::Vector3::new(0.0, 0.0, 2.0))];
+/// let mut r = [0.0];
+/// f.residual(&vars, &mut r).unwrap();
+/// assert_eq!(r, [0.5]);
+/// assert!(check_jacobians(&f, &vars).unwrap().passes(1e-8));
+/// ```
 pub trait Factor: Send + Sync + 'static {
     /// The variables this factor connects.
     fn keys(&self) -> &[Key];

@@ -547,6 +547,24 @@ fn retract(normal: &NormalEquations, current: &[Variable], step: &[f64], out: &m
 }
 
 /// Minimises `Σ rᵀΩr` over `values` (updated in place), holding `fixed` and a gauge fixed.
+///
+/// ```
+/// use nalgebra::Matrix3;
+/// use tether::factors::{BetweenSE2, PriorSE2, ResidualConvention::Lie};
+/// use tether::geometry::SE2;
+/// use tether::graph::{FactorGraph, Key, Values, Variable};
+///
+/// let mut graph = FactorGraph::new();
+/// graph.add(PriorSE2::new(Key(0), SE2::new(0.0, 0.0, 0.0), Matrix3::identity(), Lie));
+/// graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.5), Matrix3::identity(), Lie));
+/// let mut values = Values::new();
+/// values.insert(Key(0), Variable::Pose2(SE2::new(0.2, -0.1, 0.1)));
+/// values.insert(Key(1), Variable::Pose2(SE2::new(0.0, 1.0, 0.0)));
+/// let summary = tether::solve::optimize(&graph, &mut values, &[], &Default::default()).unwrap();
+/// assert!(summary.converged && summary.final_chi2 < 1e-12);
+/// let x1 = values.get(Key(1)).unwrap().as_pose2().unwrap();
+/// assert!((x1.t.x - 1.0).abs() < 1e-6 && (x1.theta - 0.5).abs() < 1e-6);
+/// ```
 pub fn optimize(
     graph: &FactorGraph,
     values: &mut Values,
@@ -574,6 +592,28 @@ pub fn optimize_with(
 /// symbolic factorisation once; every [`Solver::solve`] on a graph of that structure (new
 /// values, new measurements or information, other robust kernels) reuses them and does only
 /// numeric work.
+///
+/// The callback sees every iteration and can stop the solve (Ceres' `CallbackReturnType`):
+///
+/// ```
+/// use std::ops::ControlFlow;
+/// use tether::solve::{Options, Solver, StopReason};
+///
+/// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
+/// let (dataset, _) = tether::io::load(&path, &Default::default()).unwrap();
+/// let mut p = tether::io::build_problem(&dataset, Default::default()).unwrap();
+/// let options = Options::default();
+/// let mut solver = Solver::new(&p.graph, &p.values, &p.fixed, &options).unwrap();
+/// // Stop after the first iteration, then go on from there with the same symbolic analysis.
+/// let first = solver
+///     .solve(&p.graph, &mut p.values, &options, &mut |_| ControlFlow::Break(()))
+///     .unwrap();
+/// assert_eq!((first.iterations, first.stop_reason), (1, StopReason::UserRequested));
+/// let rest = solver
+///     .solve(&p.graph, &mut p.values, &options, &mut |_| ControlFlow::Continue(()))
+///     .unwrap();
+/// assert!(rest.converged && rest.final_chi2 <= first.final_chi2);
+/// ```
 pub struct Solver {
     ws: Workspace,
     chol: LinearSolver,
