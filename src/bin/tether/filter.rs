@@ -415,47 +415,7 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
     };
     let method = args.method;
     let start = Instant::now();
-    let trace: FilterTrace = match method {
-        FilterMethod::Ekf => {
-            run_ekf_steps(&input.initial, input.noise, correspondence, &input.steps)
-        }
-        FilterMethod::Seif => {
-            let options = SeifOptions {
-                correspondence,
-                active_landmarks: Some(args.active),
-                ..SeifOptions::default()
-            };
-            run_seif_steps(&input.initial, input.noise, options, &input.steps)
-        }
-        FilterMethod::Ukf => {
-            if unknown {
-                return Err(
-                    "tether filter ukf: UKF-SLAM runs with known correspondences only (drop --unknown-correspondences, or use ekf or seif)"
-                        .into(),
-                );
-            }
-            run_ukf_steps(
-                &input.initial,
-                input.noise,
-                UnscentedParams::default(),
-                &input.steps,
-            )
-            .map_err(|e| format!("UKF-SLAM: {e}"))?
-        }
-        FilterMethod::Fastslam1 | FilterMethod::Fastslam2 => {
-            let version = if method == FilterMethod::Fastslam1 {
-                FastSlamVersion::MotionProposal
-            } else {
-                FastSlamVersion::MeasurementProposal
-            };
-            let options = args
-                .particles
-                .options(version, correspondence)
-                .map_err(|e| format!("tether filter {}: {e}", method.key()))?;
-            run_fastslam_steps(&input.initial, input.noise, options, &input.steps)
-                .map_err(|e| format!("tether filter {}: {e}", method.key()))?
-        }
-    };
+    let trace = run_method(args, &input, correspondence)?;
     for warning in &trace.warnings {
         eprintln!("warning: {warning}");
     }
@@ -519,12 +479,122 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
         report.mean_effective_sample_size = Some(mean);
         report.min_effective_sample_size = Some(min);
     }
+    let truth_poses = score_against_truth(args, &input, &trace, &estimate, &mapped, &mut report)?;
+    if !trace.nis.is_empty() {
+        let nis = trace.nis.iter().sum::<f64>() / trace.nis.len() as f64;
+        let nb = average_chi_square_band(2.0, trace.nis.len());
+        say!(
+            "NIS      average over {} corrections {nis:.3} (95 % band [{:.3}, {:.3}])",
+            trace.nis.len(),
+            nb.0,
+            nb.1
+        );
+    }
+    if let Some(world) = &args.world {
+        score_against_world(world, &mapped, &mut report)?;
+    }
+    let s = trace.stats;
+    if unknown {
+        say!(
+            "assoc    precision {:.4}, recall {:.4} ({} sightings, {} clutter, {} associated clutter, {} landmarks created, {} removed)",
+            s.precision(),
+            s.recall(),
+            s.real_sightings + s.clutter_sightings,
+            s.clutter_sightings,
+            s.clutter_associated,
+            s.landmarks_created,
+            s.landmarks_removed
+        );
+    }
+    say!(
+        "time     {total_s:.3} s in all, per step median {:.1} µs, max {:.1} µs",
+        median * 1e6,
+        max * 1e6
+    );
+    if let Some(path) = &args.export_trajectory {
+        write_trajectory(path, &estimate)?;
+    }
+    if let Some(path) = &args.export_map {
+        export_map(path, &trace, unknown)?;
+    }
+    if let Some(path) = &args.plot {
+        plot(args, name, label, &input, &truth_poses, &trace, path)?;
+    }
+    if let Some(path) = &args.report {
+        io::write_json(path, &report)
+            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Runs the chosen estimator over the input's steps.
+fn run_method(
+    args: &FilterArgs,
+    input: &FilterInput,
+    correspondence: Correspondence,
+) -> Result<FilterTrace, String> {
+    let method = args.method;
+    let unknown = args.unknown_correspondences;
+    Ok(match method {
+        FilterMethod::Ekf => {
+            run_ekf_steps(&input.initial, input.noise, correspondence, &input.steps)
+        }
+        FilterMethod::Seif => {
+            let options = SeifOptions {
+                correspondence,
+                active_landmarks: Some(args.active),
+                ..SeifOptions::default()
+            };
+            run_seif_steps(&input.initial, input.noise, options, &input.steps)
+        }
+        FilterMethod::Ukf => {
+            if unknown {
+                return Err(
+                    "tether filter ukf: UKF-SLAM runs with known correspondences only (drop --unknown-correspondences, or use ekf or seif)"
+                        .into(),
+                );
+            }
+            run_ukf_steps(
+                &input.initial,
+                input.noise,
+                UnscentedParams::default(),
+                &input.steps,
+            )
+            .map_err(|e| format!("UKF-SLAM: {e}"))?
+        }
+        FilterMethod::Fastslam1 | FilterMethod::Fastslam2 => {
+            let version = if method == FilterMethod::Fastslam1 {
+                FastSlamVersion::MotionProposal
+            } else {
+                FastSlamVersion::MeasurementProposal
+            };
+            let options = args
+                .particles
+                .options(version, correspondence)
+                .map_err(|e| format!("tether filter {}: {e}", method.key()))?;
+            run_fastslam_steps(&input.initial, input.noise, options, &input.steps)
+                .map_err(|e| format!("tether filter {}: {e}", method.key()))?
+        }
+    })
+}
+
+/// Scores the estimate against the input's ground truth (a simulated run's poses and
+/// landmarks, or a log's timed poses and landmark map): ATE/RPE, the map's RMSE after the
+/// trajectory's alignment, the robot's NEES. Returns the true poses (for the plot).
+fn score_against_truth(
+    args: &FilterArgs,
+    input: &FilterInput,
+    trace: &FilterTrace,
+    estimate: &[StampedPose],
+    mapped: &[(usize, Vector2<f64>)],
+    report: &mut FilterReport,
+) -> Result<Vec<TimedPose>, String> {
     // Truth as stamped poses and an id → position map, whichever input gave it.
     let (truth_poses, truth_map): (Vec<TimedPose>, BTreeMap<u64, Vector3<f64>>) = match &input.truth
     {
         Truth::None => (Vec::new(), BTreeMap::new()),
         Truth::Run(run) => {
-            let a = accuracy(&trace.poses, &run.true_poses, &mapped, &run.landmarks);
+            let a = accuracy(&trace.poses, &run.true_poses, mapped, &run.landmarks);
             say!(
                 "map      landmark RMSE {:.4} m over {} estimates of {} of the {} true landmarks",
                 a.landmark_rmse,
@@ -556,7 +626,7 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
             &truth_poses.iter().map(|p| p.t).collect::<Vec<_>>(),
             &truth_poses.iter().map(|p| p.pose).collect::<Vec<_>>(),
         );
-        let (errors, align) = trajectory_errors(&estimate, &truth, Alignment::Se2, args.max_diff)
+        let (errors, align) = trajectory_errors(estimate, &truth, Alignment::Se2, args.max_diff)
             .ok_or_else(|| {
                 format!(
                     "{}: the ground truth does not overlap the estimate in time (no two poses within --max-diff {} s)",
@@ -615,88 +685,61 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
             report.nees_band = Some(b);
         }
     }
-    if !trace.nis.is_empty() {
-        let nis = trace.nis.iter().sum::<f64>() / trace.nis.len() as f64;
-        let nb = average_chi_square_band(2.0, trace.nis.len());
-        say!(
-            "NIS      average over {} corrections {nis:.3} (95 % band [{:.3}, {:.3}])",
-            trace.nis.len(),
-            nb.0,
-            nb.1
-        );
-    }
-    if let Some(world) = &args.world {
-        let truth = io::load_map(world).map_err(|e| e.to_string())?;
-        let est: BTreeMap<u64, Vector3<f64>> = mapped
-            .iter()
-            .map(|(id, m)| (*id as u64, Vector3::new(m.x, m.y, 0.0)))
-            .collect();
-        let (p, q): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = est
-            .iter()
-            .filter_map(|(id, m)| truth.get(id).map(|g| (*m, *g)))
-            .unzip();
-        let rmse = map_rmse(&est, &truth, &umeyama(&p, &q, false))
-            .map_err(|e| format!("{}: {e}", world.display()))?;
-        say!(
-            "map      landmark RMSE against {} after alignment (of the map alone): {rmse:.4} m over {} of {} landmarks",
-            world.display(),
-            est.len(),
-            truth.len()
-        );
-        report.world_landmark_rmse = Some(rmse);
-    }
-    let s = trace.stats;
-    if unknown {
-        say!(
-            "assoc    precision {:.4}, recall {:.4} ({} sightings, {} clutter, {} associated clutter, {} landmarks created, {} removed)",
-            s.precision(),
-            s.recall(),
-            s.real_sightings + s.clutter_sightings,
-            s.clutter_sightings,
-            s.clutter_associated,
-            s.landmarks_created,
-            s.landmarks_removed
-        );
-    }
+    Ok(truth_poses)
+}
+
+/// `--world MAP.json`: the map's RMSE against a landmark map, after aligning the map alone.
+fn score_against_world(
+    world: &Path,
+    mapped: &[(usize, Vector2<f64>)],
+    report: &mut FilterReport,
+) -> Result<(), String> {
+    let truth = io::load_map(world).map_err(|e| e.to_string())?;
+    let est: BTreeMap<u64, Vector3<f64>> = mapped
+        .iter()
+        .map(|(id, m)| (*id as u64, Vector3::new(m.x, m.y, 0.0)))
+        .collect();
+    let (p, q): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = est
+        .iter()
+        .filter_map(|(id, m)| truth.get(id).map(|g| (*m, *g)))
+        .unzip();
+    let rmse = map_rmse(&est, &truth, &umeyama(&p, &q, false))
+        .map_err(|e| format!("{}: {e}", world.display()))?;
     say!(
-        "time     {total_s:.3} s in all, per step median {:.1} µs, max {:.1} µs",
-        median * 1e6,
-        max * 1e6
+        "map      landmark RMSE against {} after alignment (of the map alone): {rmse:.4} m over {} of {} landmarks",
+        world.display(),
+        est.len(),
+        truth.len()
     );
-    if let Some(path) = &args.export_trajectory {
-        write_trajectory(path, &estimate)?;
-    }
-    if let Some(path) = &args.export_map {
-        let map = io::MapFile {
-            landmarks: trace
-                .landmarks
-                .iter()
-                .enumerate()
-                .map(|(k, (label, m, c))| io::MapRecord {
-                    id: match (unknown, label) {
-                        (false, Some(id)) => *id as u64,
-                        _ => k as u64,
-                    },
-                    position: vec![m.x, m.y],
-                    covariance: Some(vec![vec![c[(0, 0)], c[(0, 1)]], vec![c[(1, 0)], c[(1, 1)]]]),
-                    label: label.filter(|_| unknown).map(|id| id as u64),
-                })
-                .collect(),
-        };
-        io::write_map(path, &map).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
-        say!(
-            "wrote {} ({} landmarks)",
-            path.display(),
-            map.landmarks.len()
-        );
-    }
-    if let Some(path) = &args.plot {
-        plot(args, name, label, &input, &truth_poses, &trace, path)?;
-    }
-    if let Some(path) = &args.report {
-        io::write_json(path, &report)
-            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
-    }
+    report.world_landmark_rmse = Some(rmse);
+    Ok(())
+}
+
+/// `--export-map`: the mapped landmarks with their covariances; under unknown correspondences
+/// numbered in map order and labelled with the true landmark most of their sightings had.
+fn export_map(path: &Path, trace: &FilterTrace, unknown: bool) -> Result<(), String> {
+    let map = io::MapFile {
+        landmarks: trace
+            .landmarks
+            .iter()
+            .enumerate()
+            .map(|(k, (label, m, c))| io::MapRecord {
+                id: match (unknown, label) {
+                    (false, Some(id)) => *id as u64,
+                    _ => k as u64,
+                },
+                position: vec![m.x, m.y],
+                covariance: Some(vec![vec![c[(0, 0)], c[(0, 1)]], vec![c[(1, 0)], c[(1, 1)]]]),
+                label: label.filter(|_| unknown).map(|id| id as u64),
+            })
+            .collect(),
+    };
+    io::write_map(path, &map).map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+    say!(
+        "wrote {} ({} landmarks)",
+        path.display(),
+        map.landmarks.len()
+    );
     Ok(())
 }
 
