@@ -306,6 +306,312 @@ fn check_time(
     }
 }
 
+/// The records read so far, and where the first of each kind was (for later messages).
+#[derive(Default)]
+struct LogReader {
+    log: Log,
+    velocity: Vec<TimedControl>,
+    odometry: Vec<TimedPose>,
+    last_control: Option<f64>,
+    laser_line: usize,
+    first_sighting_line: usize,
+    first_bearing_line: usize,
+    first_scan_line: usize,
+}
+
+impl LogReader {
+    /// One record, by its tag.
+    fn record(&mut self, f: &Fields) -> Result<(), LoadError> {
+        match (f.fields[0], f.fields.get(1).copied()) {
+            ("noise", Some("velocity")) => self.noise_velocity(f),
+            ("noise", Some("range-bearing")) => self.noise_range_bearing(f),
+            ("noise", _) => Err(f.error(format!(
+                "expected `noise velocity` or `noise range-bearing`, found `{}`",
+                f.fields[..f.fields.len().min(2)].join(" ")
+            ))),
+            ("start", _) => self.start(f),
+            ("velocity", _) => self.velocity(f),
+            ("odometry", _) => self.odometry(f),
+            ("range-bearing", _) => self.range_bearing(f),
+            ("bearing", _) => self.bearing(f),
+            ("truth", _) => self.truth(f),
+            ("landmark", _) => self.landmark(f),
+            ("laser", _) => self.laser(f),
+            ("scan", _) => self.scan(f),
+            (tag, _) => Err(f.error(format!(
+                "expected a record (noise, start, velocity, odometry, range-bearing, bearing, truth, landmark, laser, scan), found `{tag}`"
+            ))),
+        }
+    }
+
+    /// `noise velocity A1 A2 A3 A4 SIGMA`: the velocity-noise densities.
+    fn noise_velocity(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(2, "A1 A2 A3 A4 SIGMA")?;
+        let mut alpha = [0.0; 4];
+        for (k, a) in alpha.iter_mut().enumerate() {
+            *a = f.number(2 + k, "a velocity-noise density")?;
+            if *a < 0.0 {
+                return Err(f.error(format!("expected non-negative densities, found {a}")));
+            }
+        }
+        let floor = f.positive(6, "floor density SIGMA")?;
+        if self
+            .log
+            .motion_noise
+            .replace(VelocityNoiseDensity { alpha, floor })
+            .is_some()
+        {
+            return Err(f.error("a second `noise velocity` record".into()));
+        }
+        Ok(())
+    }
+
+    /// `noise range-bearing SIGMA_R SIGMA_B`.
+    fn noise_range_bearing(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(2, "SIGMA_R SIGMA_B")?;
+        let noise = RangeBearingNoise {
+            sigma_range: f.positive(2, "range standard deviation")?,
+            sigma_bearing: f.positive(3, "bearing standard deviation")?,
+        };
+        if self.log.measurement_noise.replace(noise).is_some() {
+            return Err(f.error("a second `noise range-bearing` record".into()));
+        }
+        Ok(())
+    }
+
+    /// `start X Y THETA`: the pose at the first control.
+    fn start(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "X Y THETA")?;
+        if self.log.start.replace(f.pose(1)?).is_some() {
+            return Err(f.error("a second `start` record".into()));
+        }
+        Ok(())
+    }
+
+    /// `velocity T V OMEGA`: a command from `T` to the next control.
+    fn velocity(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "T V OMEGA")?;
+        if !self.odometry.is_empty() {
+            return Err(f.error("a velocity record in a log of odometry records".into()));
+        }
+        let t = f.number(1, "the time")?;
+        check_time(f, self.last_control, t, true, "control")?;
+        self.last_control = Some(t);
+        self.velocity.push(TimedControl {
+            t,
+            v: f.number(2, "v")?,
+            omega: f.number(3, "omega")?,
+        });
+        Ok(())
+    }
+
+    /// `odometry T X Y THETA`: a wheel-odometry pose.
+    fn odometry(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "T X Y THETA")?;
+        if !self.velocity.is_empty() {
+            return Err(f.error("an odometry record in a log of velocity records".into()));
+        }
+        let t = f.number(1, "the time")?;
+        check_time(f, self.last_control, t, true, "control")?;
+        self.last_control = Some(t);
+        self.odometry.push(TimedPose {
+            t,
+            pose: f.pose(2)?,
+        });
+        Ok(())
+    }
+
+    /// `range-bearing T ID RANGE BEARING` (`ID` may be `?`).
+    fn range_bearing(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "T ID RANGE BEARING")?;
+        let t = f.number(1, "the time")?;
+        check_time(
+            f,
+            self.log.sightings.last().map(|s| s.t),
+            t,
+            false,
+            "sighting",
+        )?;
+        if self.log.sightings.is_empty() {
+            self.first_sighting_line = f.line;
+        }
+        let landmark = match f.fields[2] {
+            "?" => None,
+            _ => Some(f.id(2)?),
+        };
+        let range = f.number(3, "the range")?;
+        if range < 0.0 {
+            return Err(f.error(format!("expected a non-negative range, found {range}")));
+        }
+        self.log.sightings.push(TimedSighting {
+            t,
+            landmark,
+            z: RangeBearing {
+                range,
+                bearing: wrap_angle(f.number(4, "the bearing")?),
+            },
+        });
+        Ok(())
+    }
+
+    /// `bearing T ID BEARING` (`ID` may be `?`).
+    fn bearing(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "T ID BEARING")?;
+        let t = f.number(1, "the time")?;
+        check_time(
+            f,
+            self.log.bearings.last().map(|s| s.t),
+            t,
+            false,
+            "bearing",
+        )?;
+        if self.log.bearings.is_empty() {
+            self.first_bearing_line = f.line;
+        }
+        let landmark = match f.fields[2] {
+            "?" => None,
+            _ => Some(f.id(2)?),
+        };
+        self.log.bearings.push(TimedBearing {
+            t,
+            landmark,
+            bearing: wrap_angle(f.number(3, "the bearing")?),
+        });
+        Ok(())
+    }
+
+    /// `truth T X Y THETA`: a ground-truth pose.
+    fn truth(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "T X Y THETA")?;
+        let t = f.number(1, "the time")?;
+        check_time(f, self.log.truth.last().map(|p| p.t), t, true, "truth")?;
+        self.log.truth.push(TimedPose {
+            t,
+            pose: f.pose(2)?,
+        });
+        Ok(())
+    }
+
+    /// `landmark ID X Y`: a ground-truth landmark.
+    fn landmark(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "ID X Y")?;
+        let id = f.id(1)?;
+        if self.log.landmarks.iter().any(|(i, _)| *i == id) {
+            return Err(f.error(format!("landmark {id} is listed twice")));
+        }
+        self.log
+            .landmarks
+            .push((id, [f.number(2, "x")?, f.number(3, "y")?]));
+        Ok(())
+    }
+
+    /// `laser BEAMS ANGLE_MIN ANGLE_INCREMENT MAX_RANGE`: the scans' geometry (ROS `LaserScan`).
+    fn laser(&mut self, f: &Fields) -> Result<(), LoadError> {
+        f.arity(1, "BEAMS ANGLE_MIN ANGLE_INCREMENT MAX_RANGE")?;
+        let beams = f.fields[1].parse::<usize>().ok().filter(|&b| b > 0);
+        let beams = beams.ok_or_else(|| {
+            f.error(format!(
+                "expected a positive beam count, found `{}`",
+                f.fields[1]
+            ))
+        })?;
+        let laser = Laser {
+            beams,
+            angle_min: f.number(2, "ANGLE_MIN")?,
+            angle_increment: f.number(3, "ANGLE_INCREMENT")?,
+            max_range: f.positive(4, "MAX_RANGE")?,
+        };
+        if self.log.laser.replace(laser).is_some() {
+            return Err(f.error("a second `laser` record".into()));
+        }
+        self.laser_line = f.line;
+        Ok(())
+    }
+
+    /// `scan T R1 … R_BEAMS`: one range per beam of the `laser` record.
+    fn scan(&mut self, f: &Fields) -> Result<(), LoadError> {
+        let Some(laser) = self.log.laser else {
+            return Err(f.error("a scan before the `laser` record that declares its beams".into()));
+        };
+        if f.fields.len() != 2 + laser.beams {
+            return Err(f.error(format!(
+                "expected `scan T` and {} ranges (the `laser` record on line {} declares {} beams), found {} ranges",
+                laser.beams,
+                self.laser_line,
+                laser.beams,
+                f.fields.len().saturating_sub(2)
+            )));
+        }
+        let t = f.number(1, "the time")?;
+        check_time(f, self.log.scans.last().map(|s| s.t), t, true, "scan")?;
+        if self.log.scans.is_empty() {
+            self.first_scan_line = f.line;
+        }
+        let ranges = (2..f.fields.len())
+            .map(|i| {
+                let r = f.number(i, "a range")?;
+                if r < 0.0 {
+                    return Err(f.error(format!("expected a non-negative range, found {r}")));
+                }
+                Ok(r)
+            })
+            .collect::<Result<Vec<f64>, LoadError>>()?;
+        self.log.scans.push(TimedScan { t, ranges });
+        Ok(())
+    }
+
+    /// The log, after the checks that need all of it: some control records, and no reading
+    /// before the first control.
+    fn finish(mut self, path: &Path) -> Result<Log, LoadError> {
+        if self.velocity.is_empty() && self.odometry.is_empty() {
+            return Err(LoadError::Invalid {
+                path: path.to_owned(),
+                message: "expected velocity or odometry records, found none".into(),
+            });
+        }
+        let first_control = self
+            .velocity
+            .first()
+            .map_or_else(|| self.odometry[0].t, |c| c.t);
+        // Readings need a control in force: the first of each kind, with the line it is on.
+        let firsts = [
+            (
+                "sighting",
+                self.log.sightings.first().map(|s| s.t),
+                self.first_sighting_line,
+            ),
+            (
+                "sighting",
+                self.log.bearings.first().map(|b| b.t),
+                self.first_bearing_line,
+            ),
+            (
+                "scan",
+                self.log.scans.first().map(|s| s.t),
+                self.first_scan_line,
+            ),
+        ];
+        for (what, t, line) in firsts {
+            if let Some(t) = t.filter(|&t| t < first_control) {
+                return Err(LoadError::Parse {
+                    path: path.to_owned(),
+                    line,
+                    column: 1,
+                    message: format!(
+                        "a {what} at {t} before the first control record (at {first_control})"
+                    ),
+                });
+            }
+        }
+        self.log.controls = if self.odometry.is_empty() {
+            ControlRecords::Velocity(self.velocity)
+        } else {
+            ControlRecords::Odometry(self.odometry)
+        };
+        Ok(self.log)
+    }
+}
+
 /// Parses the text of a log; `path` names the file in errors.
 pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
     let mut lines = text.lines().enumerate();
@@ -323,250 +629,20 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
             });
         }
     }
-    let mut log = Log::default();
-    let mut laser_line = 0;
-    let mut first_scan_line = 0;
-    let mut velocity = Vec::new();
-    let mut odometry = Vec::new();
-    let mut last_control: Option<f64> = None;
-    let mut first_sighting_line = 0;
-    let mut first_bearing_line = 0;
+    let mut reader = LogReader::default();
     for (idx, raw) in lines {
         let content = raw.split('#').next().unwrap_or("");
         let fields: Vec<&str> = content.split_ascii_whitespace().collect();
         if fields.is_empty() {
             continue;
         }
-        let f = Fields {
+        reader.record(&Fields {
             path,
             line: idx + 1,
             fields,
-        };
-        match f.fields[0] {
-            "noise" if f.fields.get(1) == Some(&"velocity") => {
-                f.arity(2, "A1 A2 A3 A4 SIGMA")?;
-                let mut alpha = [0.0; 4];
-                for (k, a) in alpha.iter_mut().enumerate() {
-                    *a = f.number(2 + k, "a velocity-noise density")?;
-                    if *a < 0.0 {
-                        return Err(f.error(format!("expected non-negative densities, found {a}")));
-                    }
-                }
-                let floor = f.positive(6, "floor density SIGMA")?;
-                if log
-                    .motion_noise
-                    .replace(VelocityNoiseDensity { alpha, floor })
-                    .is_some()
-                {
-                    return Err(f.error("a second `noise velocity` record".into()));
-                }
-            }
-            "noise" if f.fields.get(1) == Some(&"range-bearing") => {
-                f.arity(2, "SIGMA_R SIGMA_B")?;
-                let noise = RangeBearingNoise {
-                    sigma_range: f.positive(2, "range standard deviation")?,
-                    sigma_bearing: f.positive(3, "bearing standard deviation")?,
-                };
-                if log.measurement_noise.replace(noise).is_some() {
-                    return Err(f.error("a second `noise range-bearing` record".into()));
-                }
-            }
-            "noise" => {
-                return Err(f.error(format!(
-                    "expected `noise velocity` or `noise range-bearing`, found `{}`",
-                    f.fields[..f.fields.len().min(2)].join(" ")
-                )));
-            }
-            "start" => {
-                f.arity(1, "X Y THETA")?;
-                if log.start.replace(f.pose(1)?).is_some() {
-                    return Err(f.error("a second `start` record".into()));
-                }
-            }
-            "velocity" => {
-                f.arity(1, "T V OMEGA")?;
-                if !odometry.is_empty() {
-                    return Err(f.error("a velocity record in a log of odometry records".into()));
-                }
-                let t = f.number(1, "the time")?;
-                check_time(&f, last_control, t, true, "control")?;
-                last_control = Some(t);
-                velocity.push(TimedControl {
-                    t,
-                    v: f.number(2, "v")?,
-                    omega: f.number(3, "omega")?,
-                });
-            }
-            "odometry" => {
-                f.arity(1, "T X Y THETA")?;
-                if !velocity.is_empty() {
-                    return Err(f.error("an odometry record in a log of velocity records".into()));
-                }
-                let t = f.number(1, "the time")?;
-                check_time(&f, last_control, t, true, "control")?;
-                last_control = Some(t);
-                odometry.push(TimedPose {
-                    t,
-                    pose: f.pose(2)?,
-                });
-            }
-            "range-bearing" => {
-                f.arity(1, "T ID RANGE BEARING")?;
-                let t = f.number(1, "the time")?;
-                check_time(&f, log.sightings.last().map(|s| s.t), t, false, "sighting")?;
-                if log.sightings.is_empty() {
-                    first_sighting_line = f.line;
-                }
-                let landmark = match f.fields[2] {
-                    "?" => None,
-                    _ => Some(f.id(2)?),
-                };
-                let range = f.number(3, "the range")?;
-                if range < 0.0 {
-                    return Err(f.error(format!("expected a non-negative range, found {range}")));
-                }
-                log.sightings.push(TimedSighting {
-                    t,
-                    landmark,
-                    z: RangeBearing {
-                        range,
-                        bearing: wrap_angle(f.number(4, "the bearing")?),
-                    },
-                });
-            }
-            "bearing" => {
-                f.arity(1, "T ID BEARING")?;
-                let t = f.number(1, "the time")?;
-                check_time(&f, log.bearings.last().map(|s| s.t), t, false, "bearing")?;
-                if log.bearings.is_empty() {
-                    first_bearing_line = f.line;
-                }
-                let landmark = match f.fields[2] {
-                    "?" => None,
-                    _ => Some(f.id(2)?),
-                };
-                log.bearings.push(TimedBearing {
-                    t,
-                    landmark,
-                    bearing: wrap_angle(f.number(3, "the bearing")?),
-                });
-            }
-            "truth" => {
-                f.arity(1, "T X Y THETA")?;
-                let t = f.number(1, "the time")?;
-                check_time(&f, log.truth.last().map(|p| p.t), t, true, "truth")?;
-                log.truth.push(TimedPose {
-                    t,
-                    pose: f.pose(2)?,
-                });
-            }
-            "landmark" => {
-                f.arity(1, "ID X Y")?;
-                let id = f.id(1)?;
-                if log.landmarks.iter().any(|(i, _)| *i == id) {
-                    return Err(f.error(format!("landmark {id} is listed twice")));
-                }
-                log.landmarks
-                    .push((id, [f.number(2, "x")?, f.number(3, "y")?]));
-            }
-            "laser" => {
-                f.arity(1, "BEAMS ANGLE_MIN ANGLE_INCREMENT MAX_RANGE")?;
-                let beams = f.fields[1].parse::<usize>().ok().filter(|&b| b > 0);
-                let beams = beams.ok_or_else(|| {
-                    f.error(format!(
-                        "expected a positive beam count, found `{}`",
-                        f.fields[1]
-                    ))
-                })?;
-                let laser = Laser {
-                    beams,
-                    angle_min: f.number(2, "ANGLE_MIN")?,
-                    angle_increment: f.number(3, "ANGLE_INCREMENT")?,
-                    max_range: f.positive(4, "MAX_RANGE")?,
-                };
-                if log.laser.replace(laser).is_some() {
-                    return Err(f.error("a second `laser` record".into()));
-                }
-                laser_line = f.line;
-            }
-            "scan" => {
-                let Some(laser) = log.laser else {
-                    return Err(
-                        f.error("a scan before the `laser` record that declares its beams".into())
-                    );
-                };
-                if f.fields.len() != 2 + laser.beams {
-                    return Err(f.error(format!(
-                        "expected `scan T` and {} ranges (the `laser` record on line {laser_line} declares {} beams), found {} ranges",
-                        laser.beams,
-                        laser.beams,
-                        f.fields.len().saturating_sub(2)
-                    )));
-                }
-                let t = f.number(1, "the time")?;
-                check_time(&f, log.scans.last().map(|s| s.t), t, true, "scan")?;
-                if log.scans.is_empty() {
-                    first_scan_line = f.line;
-                }
-                let ranges = (2..f.fields.len())
-                    .map(|i| {
-                        let r = f.number(i, "a range")?;
-                        if r < 0.0 {
-                            return Err(
-                                f.error(format!("expected a non-negative range, found {r}"))
-                            );
-                        }
-                        Ok(r)
-                    })
-                    .collect::<Result<Vec<f64>, LoadError>>()?;
-                log.scans.push(TimedScan { t, ranges });
-            }
-            tag => {
-                return Err(f.error(format!(
-                    "expected a record (noise, start, velocity, odometry, range-bearing, bearing, truth, landmark, laser, scan), found `{tag}`"
-                )));
-            }
-        }
+        })?;
     }
-    if velocity.is_empty() && odometry.is_empty() {
-        return Err(LoadError::Invalid {
-            path: path.to_owned(),
-            message: "expected velocity or odometry records, found none".into(),
-        });
-    }
-    let first_control = velocity.first().map_or_else(|| odometry[0].t, |c| c.t);
-    // Readings need a control in force: the first of each kind, with the line it is on.
-    let firsts = [
-        (
-            "sighting",
-            log.sightings.first().map(|s| s.t),
-            first_sighting_line,
-        ),
-        (
-            "sighting",
-            log.bearings.first().map(|b| b.t),
-            first_bearing_line,
-        ),
-        ("scan", log.scans.first().map(|s| s.t), first_scan_line),
-    ];
-    for (what, t, line) in firsts {
-        if let Some(t) = t.filter(|&t| t < first_control) {
-            return Err(LoadError::Parse {
-                path: path.to_owned(),
-                line,
-                column: 1,
-                message: format!(
-                    "a {what} at {t} before the first control record (at {first_control})"
-                ),
-            });
-        }
-    }
-    log.controls = if odometry.is_empty() {
-        ControlRecords::Velocity(velocity)
-    } else {
-        ControlRecords::Odometry(odometry)
-    };
-    Ok(log)
+    reader.finish(path)
 }
 
 /// The text of `log` in the format [`parse_log`] reads (numbers in Rust's shortest round-trip
