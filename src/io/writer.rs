@@ -93,6 +93,194 @@ fn sqrt_information<const N: usize, const U: usize>(upper: &[f64; U]) -> io::Res
     Ok(out)
 }
 
+/// How a dataset's ids are written: iSAM numbers landmarks and points apart from the poses.
+struct Numbering {
+    /// The first id past the poses' ([`Dataset::isam_point_base`]).
+    point_base: u64,
+    /// Whether the landmarks' ids are past the poses' (a dataset read from iSAM), so that
+    /// iSAM gets its numbers back; otherwise (a g2o file) the ids are the numbers.
+    landmarks_past_poses: bool,
+    /// The identity sensor offset g2o's `EDGE_SE3_TRACKXYZ` needs for iSAM's points.
+    identity_offset: Option<u64>,
+}
+
+impl Numbering {
+    fn landmark_number(&self, id: u64) -> u64 {
+        if self.landmarks_past_poses {
+            id - self.point_base
+        } else {
+            id
+        }
+    }
+}
+
+/// One edge as its `format`'s line; an edge kind the format has no line for is an
+/// `InvalidInput` error that names the format to write instead.
+fn write_edge(w: &mut dyn Write, format: Format, e: &Edge, ids: &Numbering) -> io::Result<()> {
+    let (a, b) = (e.from, e.to);
+    let (point_base, identity_offset) = (ids.point_base, ids.identity_offset);
+    let landmark_number = |id| ids.landmark_number(id);
+    match (format, &e.measurement) {
+        (Format::G2o, Measurement::SE2 { pose, information }) => {
+            writeln!(w, "EDGE_SE2 {a} {b} {} {}", join(pose), join(information))?
+        }
+        (Format::G2o, Measurement::SE3 { pose, information }) => writeln!(
+            w,
+            "EDGE_SE3:QUAT {a} {b} {} {}",
+            join(pose),
+            join(information)
+        )?,
+        (
+            Format::Toro,
+            Measurement::SE2 {
+                pose,
+                information: i,
+            },
+        ) => writeln!(
+            w,
+            "EDGE2 {a} {b} {} {}",
+            join(pose),
+            join(&[i[0], i[1], i[3], i[5], i[2], i[4]])
+        )?,
+        (Format::Toro, Measurement::SE3 { pose, information }) => writeln!(
+            w,
+            "EDGE3 {a} {b} {} {}",
+            join(&quaternion_pose_to_euler(pose)),
+            join(information)
+        )?,
+        (Format::G2o, Measurement::SE2XY { point, information }) => writeln!(
+            w,
+            "EDGE_SE2_XY {a} {b} {} {}",
+            join(point),
+            join(information)
+        )?,
+        (Format::Isam, Measurement::SE2 { pose, information }) => writeln!(
+            w,
+            "ODOMETRY {a} {b} {} {}",
+            join(pose),
+            join(&sqrt_information::<3, 6>(information)?)
+        )?,
+        (Format::Isam, Measurement::SE2XY { point, information }) => writeln!(
+            w,
+            "LANDMARK {a} {} {} {}",
+            landmark_number(b),
+            join(point),
+            join(&sqrt_information::<2, 3>(information)?)
+        )?,
+        (Format::Isam, Measurement::SE3 { pose, information }) => writeln!(
+            w,
+            "EDGE3 {a} {b} {} {}",
+            join(&quaternion_pose_to_euler(pose)),
+            join(&sqrt_information::<6, 21>(information)?)
+        )?,
+        (
+            Format::G2o | Format::Toro,
+            Measurement::BearingRange {
+                bearing,
+                range,
+                sigma_bearing,
+                sigma_range,
+            },
+        ) => writeln!(
+            w,
+            "BR {a} {b} {}",
+            join(&[*bearing, *range, *sigma_bearing, *sigma_range])
+        )?,
+        (Format::G2o, Measurement::PriorSE2 { pose, information }) => {
+            writeln!(w, "EDGE_PRIOR_SE2 {a} {} {}", join(pose), join(information))?
+        }
+        (Format::G2o, Measurement::PriorSE2XY { point, information }) => writeln!(
+            w,
+            "EDGE_PRIOR_SE2_XY {a} {} {}",
+            join(point),
+            join(information)
+        )?,
+        (
+            Format::G2o,
+            Measurement::BearingSE2XY {
+                bearing,
+                information,
+            },
+        ) => writeln!(
+            w,
+            "EDGE_BEARING_SE2_XY {a} {b} {}",
+            join(&[*bearing, *information])
+        )?,
+        (
+            Format::G2o,
+            Measurement::SE3XYZ {
+                offset,
+                point,
+                information,
+            },
+        ) => writeln!(
+            w,
+            "EDGE_SE3_TRACKXYZ {a} {b} {offset} {} {}",
+            join(point),
+            join(information)
+        )?,
+        (
+            Format::G2o,
+            Measurement::PriorSE3 {
+                offset,
+                pose,
+                information,
+            },
+        ) => writeln!(
+            w,
+            "EDGE_SE3_PRIOR {a} {offset} {} {}",
+            join(pose),
+            join(information)
+        )?,
+        (Format::Isam, Measurement::PointInPose3 { point, information }) => writeln!(
+            w,
+            "POINT3 {a} {} {} {}",
+            b - point_base,
+            join(point),
+            join(&sqrt_information::<3, 6>(information)?)
+        )?,
+        (Format::G2o, Measurement::PointInPose3 { point, information }) => writeln!(
+            w,
+            "EDGE_SE3_TRACKXYZ {a} {b} {} {} {}",
+            identity_offset.expect("set when the dataset has such points"),
+            join(point),
+            join(information)
+        )?,
+        (Format::Toro, Measurement::PointInPose3 { .. }) => {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "TORO has no 3D point edges (POINT3): write g2o or iSAM instead",
+            ));
+        }
+        (
+            Format::Toro | Format::Isam,
+            Measurement::PriorSE2 { .. }
+            | Measurement::PriorSE2XY { .. }
+            | Measurement::BearingSE2XY { .. }
+            | Measurement::SE3XYZ { .. }
+            | Measurement::PriorSE3 { .. },
+        ) => {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "TORO and iSAM have no prior or bearing-only edges: write g2o instead",
+            ));
+        }
+        (Format::Isam, Measurement::BearingRange { .. }) => {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "iSAM has no bearing-range lines (BR): write g2o or TORO instead",
+            ));
+        }
+        (Format::Toro, Measurement::SE2XY { .. }) => {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                "TORO has no landmark edges (EDGE_SE2_XY): write g2o instead",
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Writes `dataset` in `format`; vertices take their value from `values` where it has them.
 /// A dataset without vertex lines gets one vertex per variable of `values`.
 pub fn write_dataset(
@@ -115,17 +303,14 @@ pub fn write_dataset(
     // iSAM numbers landmarks apart from poses: a dataset read from iSAM has them past the
     // poses (id = base + number) and gets its numbers back; one whose landmarks have ids
     // among the poses' (a g2o file) keeps those ids as the numbers.
-    let landmarks_past_poses = dataset
-        .edges
-        .iter()
-        .filter(|e| matches!(e.measurement, Measurement::SE2XY { .. }))
-        .all(|e| e.to >= point_base);
-    let landmark_number = |id: u64| {
-        if landmarks_past_poses {
-            id - point_base
-        } else {
-            id
-        }
+    let ids = Numbering {
+        point_base,
+        landmarks_past_poses: dataset
+            .edges
+            .iter()
+            .filter(|e| matches!(e.measurement, Measurement::SE2XY { .. }))
+            .all(|e| e.to >= point_base),
+        identity_offset,
     };
     if !dataset.offsets.is_empty() {
         if format != Format::G2o {
@@ -179,165 +364,7 @@ pub fn write_dataset(
         }
     }
     for e in &dataset.edges {
-        let (a, b) = (e.from, e.to);
-        match (format, &e.measurement) {
-            (Format::G2o, Measurement::SE2 { pose, information }) => {
-                writeln!(w, "EDGE_SE2 {a} {b} {} {}", join(pose), join(information))?
-            }
-            (Format::G2o, Measurement::SE3 { pose, information }) => writeln!(
-                w,
-                "EDGE_SE3:QUAT {a} {b} {} {}",
-                join(pose),
-                join(information)
-            )?,
-            (
-                Format::Toro,
-                Measurement::SE2 {
-                    pose,
-                    information: i,
-                },
-            ) => writeln!(
-                w,
-                "EDGE2 {a} {b} {} {}",
-                join(pose),
-                join(&[i[0], i[1], i[3], i[5], i[2], i[4]])
-            )?,
-            (Format::Toro, Measurement::SE3 { pose, information }) => writeln!(
-                w,
-                "EDGE3 {a} {b} {} {}",
-                join(&quaternion_pose_to_euler(pose)),
-                join(information)
-            )?,
-            (Format::G2o, Measurement::SE2XY { point, information }) => writeln!(
-                w,
-                "EDGE_SE2_XY {a} {b} {} {}",
-                join(point),
-                join(information)
-            )?,
-            (Format::Isam, Measurement::SE2 { pose, information }) => writeln!(
-                w,
-                "ODOMETRY {a} {b} {} {}",
-                join(pose),
-                join(&sqrt_information::<3, 6>(information)?)
-            )?,
-            (Format::Isam, Measurement::SE2XY { point, information }) => writeln!(
-                w,
-                "LANDMARK {a} {} {} {}",
-                landmark_number(b),
-                join(point),
-                join(&sqrt_information::<2, 3>(information)?)
-            )?,
-            (Format::Isam, Measurement::SE3 { pose, information }) => writeln!(
-                w,
-                "EDGE3 {a} {b} {} {}",
-                join(&quaternion_pose_to_euler(pose)),
-                join(&sqrt_information::<6, 21>(information)?)
-            )?,
-            (
-                Format::G2o | Format::Toro,
-                Measurement::BearingRange {
-                    bearing,
-                    range,
-                    sigma_bearing,
-                    sigma_range,
-                },
-            ) => writeln!(
-                w,
-                "BR {a} {b} {}",
-                join(&[*bearing, *range, *sigma_bearing, *sigma_range])
-            )?,
-            (Format::G2o, Measurement::PriorSE2 { pose, information }) => {
-                writeln!(w, "EDGE_PRIOR_SE2 {a} {} {}", join(pose), join(information))?
-            }
-            (Format::G2o, Measurement::PriorSE2XY { point, information }) => writeln!(
-                w,
-                "EDGE_PRIOR_SE2_XY {a} {} {}",
-                join(point),
-                join(information)
-            )?,
-            (
-                Format::G2o,
-                Measurement::BearingSE2XY {
-                    bearing,
-                    information,
-                },
-            ) => writeln!(
-                w,
-                "EDGE_BEARING_SE2_XY {a} {b} {}",
-                join(&[*bearing, *information])
-            )?,
-            (
-                Format::G2o,
-                Measurement::SE3XYZ {
-                    offset,
-                    point,
-                    information,
-                },
-            ) => writeln!(
-                w,
-                "EDGE_SE3_TRACKXYZ {a} {b} {offset} {} {}",
-                join(point),
-                join(information)
-            )?,
-            (
-                Format::G2o,
-                Measurement::PriorSE3 {
-                    offset,
-                    pose,
-                    information,
-                },
-            ) => writeln!(
-                w,
-                "EDGE_SE3_PRIOR {a} {offset} {} {}",
-                join(pose),
-                join(information)
-            )?,
-            (Format::Isam, Measurement::PointInPose3 { point, information }) => writeln!(
-                w,
-                "POINT3 {a} {} {} {}",
-                b - point_base,
-                join(point),
-                join(&sqrt_information::<3, 6>(information)?)
-            )?,
-            (Format::G2o, Measurement::PointInPose3 { point, information }) => writeln!(
-                w,
-                "EDGE_SE3_TRACKXYZ {a} {b} {} {} {}",
-                identity_offset.expect("set when the dataset has such points"),
-                join(point),
-                join(information)
-            )?,
-            (Format::Toro, Measurement::PointInPose3 { .. }) => {
-                return Err(io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "TORO has no 3D point edges (POINT3): write g2o or iSAM instead",
-                ));
-            }
-            (
-                Format::Toro | Format::Isam,
-                Measurement::PriorSE2 { .. }
-                | Measurement::PriorSE2XY { .. }
-                | Measurement::BearingSE2XY { .. }
-                | Measurement::SE3XYZ { .. }
-                | Measurement::PriorSE3 { .. },
-            ) => {
-                return Err(io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "TORO and iSAM have no prior or bearing-only edges: write g2o instead",
-                ));
-            }
-            (Format::Isam, Measurement::BearingRange { .. }) => {
-                return Err(io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "iSAM has no bearing-range lines (BR): write g2o or TORO instead",
-                ));
-            }
-            (Format::Toro, Measurement::SE2XY { .. }) => {
-                return Err(io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "TORO has no landmark edges (EDGE_SE2_XY): write g2o instead",
-                ));
-            }
-        }
+        write_edge(w, format, e, &ids)?;
     }
     if !dataset.fixed.is_empty() && format == Format::G2o {
         let ids: Vec<String> = dataset.fixed.iter().map(|id| id.to_string()).collect();
