@@ -3,7 +3,9 @@
 //! 1. Rotations: minimise `Σ κ ‖Rⱼ − Rᵢ R̃ᵢⱼ‖²_F` over unconstrained matrices, which is linear
 //!    least squares (in 2D over `(cos θ, sin θ)`, in 3D over `vec(R)`), with each
 //!    component's root held at its value; project every result back to SO(d).
-//! 2. Translations: with the rotations fixed, minimise `Σ τ ‖tⱼ − tᵢ − Rᵢ t̃ᵢⱼ‖²`.
+//! 2. Translations: with the rotations fixed, minimise `Σ τ ‖tⱼ − tᵢ − Rᵢ t̃ᵢⱼ‖²`. Its normal
+//!    matrix is `L ⊗ I_d` (`L` the τ-weighted graph Laplacian), so the d coordinates are d
+//!    right-hand sides of one scalar system: a factor d³ times cheaper than the block system.
 //!
 //! Both are solved with the crate's sparse normal equations and Cholesky.
 
@@ -219,27 +221,28 @@ fn chordal_2d(
         let pose = *index.get(&p.pose)?;
         Some((pose, point_index[&p.point], position, p.weight))
     });
+    // The Jacobian [−I | I] and the isotropic weights make the normal matrix L ⊗ I₂ (L the
+    // weighted graph Laplacian): x and y are two right-hand sides of one scalar system.
     for (i, j, measured, weight) in relative.chain(sightings) {
         let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * measured;
         let residual = vec![
             t0[2 * j] - t0[2 * i] - rt.x,
             t0[2 * j + 1] - t0[2 * i + 1] - rt.y,
         ];
-        let jacobian = vec![-1.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 1.0];
         terms.push(LinearTerm {
             vars: [i, j],
-            jacobian,
+            jacobian: vec![-1.0, 1.0],
             residual,
             weight,
         });
     }
-    let step = solve_linear(total, 2, &all_free, &terms, 1)?;
+    let step = solve_linear(total, 1, &all_free, &terms, 2)?;
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {
             SE2::new(
-                t0[2 * v] + step[2 * v],
-                t0[2 * v + 1] + step[2 * v + 1],
+                t0[2 * v] + step[v],
+                t0[2 * v + 1] + step[total + v],
                 theta[v],
             )
         } else {
@@ -251,7 +254,7 @@ fn chordal_2d(
         let v = n + k;
         values.insert(
             *key,
-            Variable::Point2(Vector2::new(step[2 * v], step[2 * v + 1])),
+            Variable::Point2(Vector2::new(step[v], step[total + v])),
         );
     }
     Ok(values)
@@ -331,33 +334,23 @@ fn chordal_3d(
         let residual = (0..3)
             .map(|k| t0[3 * j + k] - t0[3 * i + k] - rt[k])
             .collect();
-        let mut jac = vec![0.0; 18];
-        for k in 0..3 {
-            jac[k * 3 + k] = -1.0;
-            jac[9 + k * 3 + k] = 1.0;
-        }
+        // [−I | I] with an isotropic weight: x, y and z are three right-hand sides of one
+        // scalar Laplacian system (as in 2D).
         terms.push(LinearTerm {
             vars: [i, j],
-            jacobian: jac,
+            jacobian: vec![-1.0, 1.0],
             residual,
             weight: e.tau,
         });
     }
-    let step = solve_linear(n, 3, free, &terms, 1)?;
+    let step = solve_linear(n, 1, free, &terms, 3)?;
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {
             let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
                 rotations[v],
             ));
-            SE3::new(
-                q,
-                Vector3::new(
-                    t0[3 * v] + step[3 * v],
-                    t0[3 * v + 1] + step[3 * v + 1],
-                    t0[3 * v + 2] + step[3 * v + 2],
-                ),
-            )
+            SE3::new(q, Vector3::from_fn(|k, _| t0[3 * v + k] + step[k * n + v]))
         } else {
             root_pose(v)
         };

@@ -51,7 +51,7 @@ pub use occupancy_map::{load_occupancy_map, write_occupancy_map};
 pub use plot::{Chart, SvgPlot, write_chart, write_svg};
 pub use problem::{
     Objectives, Problem, ProblemError, add_edge_factor, build_problem,
-    initial_values_from_vertices, landmark_from_sighting, objectives,
+    initial_values_from_vertices, landmark_from_sighting, objectives, objectives_knowing,
     place_landmarks_at_first_sightings,
 };
 pub(crate) use problem::{SensorOffsets, se2_of, se3_of};

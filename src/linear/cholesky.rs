@@ -19,7 +19,7 @@ use thiserror::Error;
 use super::normal_equations::NormalEquations;
 use super::ordering::{
     BlockOrder, ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order,
-    remembered_choice,
+    candidate_orders, remembered_choice,
 };
 
 /// Why a factorisation failed.
@@ -153,15 +153,13 @@ impl SparseCholesky {
                 return Ok((block_order(ne, ordering)?, Vec::new()));
             }
             // Both block orders, their costs estimated; the kept one is analysed below.
-            let amd = block_order(ne, Ordering::Amd)?;
-            let nd = block_order(ne, Ordering::NestedDissection)?;
-            let candidates = vec![amd.estimate(ne)?, nd.estimate(ne)?];
-            let keep = if candidates[1].flops < ND_FLOP_RATIO * candidates[0].flops {
+            let [(amd, amd_cost), (nd, nd_cost)] = candidate_orders(ne)?;
+            let keep = if nd_cost.flops < ND_FLOP_RATIO * amd_cost.flops {
                 nd
             } else {
                 amd
             };
-            Ok((keep, candidates))
+            Ok((keep, vec![amd_cost, nd_cost]))
         })?;
         let mut cholesky = Self::analyse_with(ne, &order)?;
         if candidates.len() > 1 {

@@ -248,7 +248,12 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
         summary.final_chi2
     };
 
-    let objectives = io::objectives(&dataset, &problem.values).map_err(in_file(input))?;
+    // The solve's chi2 is the plain objective of its residual unless kernels weighted it or
+    // edges were dropped.
+    let plain = args.robust.is_empty() && args.gnc.is_none() && summary.dropped.is_empty();
+    let known = plain.then_some((args.residual, final_chi2));
+    let objectives =
+        io::objectives_knowing(&dataset, &problem.values, known).map_err(in_file(input))?;
     let dof = tether::pipeline::degrees_of_freedom(&problem, &summary.fixed);
     let free = tether::solve::free_directions(&problem.graph, &problem.values, &summary.fixed)
         .map_err(in_file(input))?;
