@@ -1403,3 +1403,22 @@ fn compare_exports_what_eval_scores_as_the_table_does() {
         }
     }
 }
+
+#[test]
+fn the_progress_line_stays_off_piped_output() {
+    // No delay, so the line would be drawn at once if stderr were treated as a terminal;
+    // here stderr is a pipe, and it carries only the run's own messages.
+    let out = Command::new(env!("CARGO_BIN_EXE_tether"))
+        .args(["optimize", &repo("datasets/manhattan1000.g2o")])
+        .env("TETHER_PROGRESS_DELAY_MS", "0")
+        .output()
+        .expect("run tether");
+    assert!(out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !stderr.contains('\u{1b}') && !stderr.contains('\r') && !stderr.contains("iteration "),
+        "progress output on a pipe: {stderr:?}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("iteration= 1 ") && !stdout.contains('\u{1b}'));
+}

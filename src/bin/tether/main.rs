@@ -28,6 +28,7 @@ mod linearize;
 mod localize;
 mod log_tools;
 mod optimize;
+mod progress;
 mod replay;
 mod robust;
 

@@ -17,6 +17,7 @@ use tether::solve::{
     Algorithm, IterationRecord, NonFinitePolicy, Options, StopReason, Summary, optimize_with,
 };
 
+use crate::progress::Progress;
 use crate::{certify, format_for, load, log_tools, max_rss_bytes, robust};
 
 #[derive(clap::Args)]
@@ -191,35 +192,40 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
     check_arguments(args)?;
     let input = args.input.as_path();
     let start = Instant::now();
+    let progress = Progress::start();
+    progress.set(format!("reading {}", input.display()));
     let (dataset, load_report) = load(input, args.information, args.format)?;
     let mut problem = io::build_problem(&dataset, args.residual).map_err(in_file(input))?;
     robust::apply(&mut problem, &args.robust).map_err(in_file(input))?;
     let load_s = start.elapsed().as_secs_f64();
-    say!(
-        "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
-        input.display(),
-        dataset.format,
-        problem.values.len(),
-        dataset.edges.len(),
-        if load_report.vertices_from_odometry {
-            ", no vertex lines: initial values from odometry"
-        } else {
-            ""
-        },
-        load_s
-    );
+    progress.suspend(|| {
+        say!(
+            "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
+            input.display(),
+            dataset.format,
+            problem.values.len(),
+            dataset.edges.len(),
+            if load_report.vertices_from_odometry {
+                ", no vertex lines: initial values from odometry"
+            } else {
+                ""
+            },
+            load_s
+        )
+    });
 
     let t_init = Instant::now();
-    let init = initialise(args, &dataset, &load_report, &mut problem)?;
+    progress.set(format!("initialising ({:?})", args.init));
+    let init = initialise(args, &dataset, &load_report, &mut problem, &progress)?;
     let init_s = t_init.elapsed().as_secs_f64();
     if init != Initialisation::None {
-        say!("initialisation: {init:?} in {init_s:.3} s");
+        progress.suspend(|| say!("initialisation: {init:?} in {init_s:.3} s"));
     }
 
     let options = solver_options(args);
     let gnc_rejected = args
         .gnc
-        .map(|choice| run_gnc(choice, &dataset, &mut problem, &options, input))
+        .map(|choice| run_gnc(choice, &dataset, &mut problem, &options, input, &progress))
         .transpose()?;
     let edges = problem.graph.len();
     let summary = optimize_with(
@@ -227,13 +233,16 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
         &mut problem.values,
         &problem.fixed,
         &options,
-        &mut iteration_logger(edges, args.verbose),
+        &mut iteration_logger(edges, args.verbose, &progress),
     )
     .map_err(in_file(input))?;
-    warn_about_summary(input, &summary);
-    say!("{}", summary.to_string().trim_end());
+    progress.suspend(|| {
+        warn_about_summary(input, &summary);
+        say!("{}", summary.to_string().trim_end());
+    });
     let (certificate, staircase) = if args.certify {
-        let (c, s) = certify_result(args, &mut problem)?;
+        progress.set("certifying");
+        let (c, s) = progress.suspend(|| certify_result(args, &mut problem))?;
         (Some(c), s)
     } else {
         (None, None)
@@ -252,11 +261,13 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
     // edges were dropped.
     let plain = args.robust.is_empty() && args.gnc.is_none() && summary.dropped.is_empty();
     let known = plain.then_some((args.residual, final_chi2));
+    progress.set("evaluating the objectives");
     let objectives =
         io::objectives_knowing(&dataset, &problem.values, known).map_err(in_file(input))?;
     let dof = tether::pipeline::degrees_of_freedom(&problem, &summary.fixed);
     let free = tether::solve::free_directions(&problem.graph, &problem.values, &summary.fixed)
         .map_err(in_file(input))?;
+    drop(progress);
     warn_about_estimate(input, &free, final_chi2, dof);
     if let Some(bytes) = max_rss_bytes() {
         say!(
@@ -349,6 +360,7 @@ fn initialise(
     dataset: &io::Dataset,
     load_report: &io::LoadReport,
     problem: &mut io::Problem,
+    progress: &Progress,
 ) -> Result<Initialisation, String> {
     let options = InitialiseOptions {
         residual: args.residual,
@@ -357,17 +369,19 @@ fn initialise(
     };
     let done = tether::pipeline::initialise(dataset, load_report, problem, args.init, &options)
         .map_err(in_file(&args.input))?;
-    if let Some(reason) = &done.auto_reason {
-        say!("init auto: {:?}: {reason}", done.chosen);
-    }
-    if let Some(stages) = &done.incremental {
-        say!(
-            "incremental initialisation: {} stages of {} poses, {} iterations",
-            stages.stages,
-            args.init_every,
-            stages.iterations
-        );
-    }
+    progress.suspend(|| {
+        if let Some(reason) = &done.auto_reason {
+            say!("init auto: {:?}: {reason}", done.chosen);
+        }
+        if let Some(stages) = &done.incremental {
+            say!(
+                "incremental initialisation: {} stages of {} poses, {} iterations",
+                stages.stages,
+                args.init_every,
+                stages.iterations
+            );
+        }
+    });
     Ok(done.chosen)
 }
 
@@ -391,29 +405,31 @@ fn solver_options(args: &OptimizeArgs) -> Options {
 }
 
 /// The per-iteration line (g2o's format, plus LM's λ or the dogleg's radius), and with
-/// `--verbose` the iteration's time split.
+/// `--verbose` the iteration's time split; the progress line shows the iteration and chi2.
 fn iteration_logger(
     edges: usize,
     verbose: bool,
-) -> impl FnMut(&IterationRecord) -> std::ops::ControlFlow<()> {
+    progress: &Progress,
+) -> impl FnMut(&IterationRecord) -> std::ops::ControlFlow<()> + '_ {
     move |r| {
+        progress.set(format!("iteration {} chi2 {:.6e}", r.iteration, r.chi2));
         let lambda = r
             .lambda
             .map(|l| format!(" lambda= {l:.6e}"))
             .or(r.trust_radius.map(|d| format!(" delta= {d:.6e}")))
             .unwrap_or_default();
         let rejected = if r.accepted { "" } else { " (step rejected)" };
-        say!(
+        progress.suspend(|| say!(
             "iteration= {} chi2= {:.6} time= {:.6} cumTime= {:.6} edges= {edges} schur= {}{lambda}{rejected}",
             r.iteration,
             r.chi2,
             r.time.total(),
             r.cumulative_time_s,
             u8::from(r.schur)
-        );
+        ));
         if verbose {
             let t = &r.time;
-            say!(
+            progress.suspend(|| say!(
                 "    linearize {:.6} assemble {:.6} factor {:.6} solve {:.6} retract {:.6} |step| {:.3e}",
                 t.linearize,
                 t.assemble,
@@ -421,7 +437,7 @@ fn iteration_logger(
                 t.solve,
                 t.retract,
                 r.step_norm
-            );
+            ));
         }
         std::ops::ControlFlow::Continue(())
     }
@@ -435,7 +451,9 @@ fn run_gnc(
     problem: &mut io::Problem,
     options: &Options,
     input: &Path,
+    progress: &Progress,
 ) -> Result<Vec<RejectedEdge>, String> {
+    progress.set("graduated non-convexity");
     let loss = match choice {
         GncChoice::Tls => GncLoss::TruncatedLeastSquares,
         GncChoice::GemanMcclure => GncLoss::GemanMcClure,
@@ -451,19 +469,21 @@ fn run_gnc(
         },
     )
     .map_err(in_file(input))?;
-    say!(
-        "gnc: {:?}, {} iterations{}, rejected {} of {} loop closures (weight < ½) in {:.3} s",
-        loss,
-        gnc.iterations,
-        if gnc.converged {
-            ""
-        } else {
-            " (weights not yet binary)"
-        },
-        gnc.rejected_count,
-        problem.loop_closures.len(),
-        t0.elapsed().as_secs_f64()
-    );
+    progress.suspend(|| {
+        say!(
+            "gnc: {:?}, {} iterations{}, rejected {} of {} loop closures (weight < ½) in {:.3} s",
+            loss,
+            gnc.iterations,
+            if gnc.converged {
+                ""
+            } else {
+                " (weights not yet binary)"
+            },
+            gnc.rejected_count,
+            problem.loop_closures.len(),
+            t0.elapsed().as_secs_f64()
+        )
+    });
     let edge_of: std::collections::HashMap<tether::graph::FactorId, &io::Edge> = problem
         .edge_factors
         .iter()
