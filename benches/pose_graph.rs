@@ -9,7 +9,7 @@ use std::time::Duration;
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use tether::factors::ResidualConvention;
 use tether::io::{self, LoadOptions};
-use tether::linear::Elimination;
+use tether::linear::{Elimination, Ordering};
 use tether::solve::{Algorithm, Options, optimize};
 
 /// (name, path relative to the repository, residual convention).
@@ -165,5 +165,45 @@ fn bench_elimination(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_load, bench_optimize, bench_elimination);
+/// The scale group: a 1e5-pose Manhattan graph (`tether generate manhattan --poses 100000`),
+/// its chordal start (`--init chordal`; after the first sample the ordering choice is
+/// remembered, as it is within one `tether optimize`), and LM from that start under each
+/// ordering; the 1e6 case is `benches/million.sh`.
+fn bench_scale(c: &mut Criterion) {
+    let mut group = c.benchmark_group("scale");
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(20));
+    let dataset =
+        tether::sim::generate_pose_graph(tether::sim::PoseGraphWorld::Manhattan, 100_000, 1);
+    let mut problem = io::build_problem(&dataset, ResidualConvention::G2o).expect("problem");
+    group.bench_function("manhattan_1e5/chordal_init", |b| {
+        b.iter(|| tether::pipeline::chordal_start(&dataset, &problem).expect("chordal"))
+    });
+    problem.values = tether::pipeline::chordal_start(&dataset, &problem).expect("chordal");
+    for ordering in [Ordering::Auto, Ordering::Amd, Ordering::NestedDissection] {
+        let options = Options {
+            ordering,
+            ..Options::default()
+        };
+        group.bench_function(format!("manhattan_1e5/lm_{ordering:?}"), |b| {
+            b.iter_batched(
+                || problem.values.clone(),
+                |mut values| {
+                    optimize(&problem.graph, &mut values, &problem.fixed, &options).expect("solve")
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    bench_load,
+    bench_optimize,
+    bench_elimination,
+    bench_scale
+);
 criterion_main!(benches);
