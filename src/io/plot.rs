@@ -249,7 +249,7 @@ fn draw_chart<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, chart: &Chart) 
             chart,
             (x0..x1).log_scale(),
             (y0..y1).log_scale(),
-            None,
+            Ticks::Logarithmic,
         )?;
     } else {
         let integer_x = chart
@@ -260,7 +260,10 @@ fn draw_chart<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, chart: &Chart) 
         let x1 = hi[0].max(lo[0] + 1.0);
         let y1 = hi[1].max(lo[1].min(0.0) + 1e-9) * 1.05;
         // At most one tick per integer, so that no two ticks print the same step.
-        let ticks = integer_x.then(|| ((x1 - lo[0]) as usize + 1).min(10));
+        let ticks = match integer_x {
+            true => Ticks::IntegerX(((x1 - lo[0]) as usize + 1).min(10)),
+            false => Ticks::Linear,
+        };
         draw_lines(&data, chart, lo[0]..x1, lo[1].min(0.0)..y1, ticks)?;
     }
     let entries: Vec<(&str, RGBColor)> = chart
@@ -271,14 +274,33 @@ fn draw_chart<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, chart: &Chart) 
     draw_legend(&legend, &entries)
 }
 
-/// The chart's axes over `x` and `y` and its lines; `integer_ticks` is the x tick count when
-/// the x values are integers (printed without decimals).
+/// How a chart's tick labels are printed.
+#[derive(Clone, Copy)]
+enum Ticks {
+    /// plotters' own labels.
+    Linear,
+    /// At most this many x ticks, on integers, printed without decimals (steps).
+    IntegerX(usize),
+    /// Log axes: values from 1 up without decimals (`200`), below 1 as `1e-4`.
+    Logarithmic,
+}
+
+/// A label on a log axis: [`Ticks::Logarithmic`].
+fn log_label(v: &f64) -> String {
+    if *v >= 1.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.0e}")
+    }
+}
+
+/// The chart's axes over `x` and `y` and its lines.
 fn draw_lines<DB, X, Y>(
     area: &DrawingArea<DB, Shift>,
     chart: &Chart,
     x: X,
     y: Y,
-    integer_ticks: Option<usize>,
+    ticks: Ticks,
 ) -> PlotResult
 where
     DB: DrawingBackend,
@@ -299,8 +321,15 @@ where
     mesh.x_desc(chart.x_label.as_str())
         .y_desc(chart.y_label.as_str())
         .light_line_style(WHITE);
-    if let Some(ticks) = integer_ticks {
-        mesh.x_labels(ticks).x_label_formatter(&integer);
+    match ticks {
+        Ticks::Linear => {}
+        Ticks::IntegerX(count) => {
+            mesh.x_labels(count).x_label_formatter(&integer);
+        }
+        Ticks::Logarithmic => {
+            mesh.x_label_formatter(&log_label)
+                .y_label_formatter(&log_label);
+        }
     }
     mesh.draw().map_err(plot_error)?;
     for (_, c, points) in &chart.lines {
@@ -395,6 +424,30 @@ mod tests {
         }
         assert!(!texts.iter().any(|t| t == "0.5" || t == "1.5"), "{texts:?}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn log_axes_print_integers_and_small_powers_without_trailing_decimals() {
+        let path = std::env::temp_dir().join(format!("tether-plot-log-{}.svg", std::process::id()));
+        let chart = Chart {
+            title: "log".into(),
+            x_label: "landmarks".into(),
+            y_label: "time [s]".into(),
+            log_log: true,
+            lines: vec![(
+                "a".into(),
+                "#1f77b4".into(),
+                vec![[50.0, 1e-4], [500.0, 1e-2], [2000.0, 0.5]],
+            )],
+        };
+        write_chart(&path, &chart).unwrap();
+        let texts = text_contents(&std::fs::read_to_string(&path).unwrap());
+        std::fs::remove_file(&path).unwrap();
+        assert!(
+            texts.iter().any(|t| t == "100") && texts.iter().any(|t| t == "1e-3"),
+            "{texts:?}"
+        );
+        assert!(!texts.iter().any(|t| t.ends_with(".0")), "{texts:?}");
     }
 
     #[test]
