@@ -114,21 +114,30 @@ fn seif_with_unknown_correspondences_associates_reliably() {
     assert!(a < 2.0 * b, "ATE unknown {a} vs known {b}");
 }
 
-/// Sparsification bounds the active set after every step, whatever the number in view.
-#[test]
-fn sparsification_bounds_the_active_landmarks() {
+/// SEIF with the default sparsification at the start of a 60-landmark, 300-step run, with the
+/// run's steps and its active-set bound.
+fn sparse_seif_on_a_run() -> (Seif, Vec<tether::filter::FilterStep>, usize) {
     let run = world(60, 300, 2);
-    let steps = simulated_steps(&run);
     let prior = Matrix3::from_diagonal_element(tether::filter::SEIF_INITIAL_VARIANCE);
     let options = SeifOptions::default();
-    let limit = options.active_landmarks.unwrap();
-    let mut seif = Seif::new(
+    let seif = Seif::new(
         &run.true_poses[0],
         &prior,
         run.config.measurement_noise,
         options,
     )
     .unwrap();
+    (
+        seif,
+        simulated_steps(&run),
+        options.active_landmarks.unwrap(),
+    )
+}
+
+/// Sparsification bounds the active set after every step, whatever the number in view.
+#[test]
+fn sparsification_bounds_the_active_landmarks() {
+    let (mut seif, steps, limit) = sparse_seif_on_a_run();
     let mut most_in_view = 0;
     for step in &steps {
         let observed = tether::filter::observations(step, true);
@@ -144,18 +153,7 @@ fn sparsification_bounds_the_active_landmarks() {
 
 #[test]
 fn the_sparse_information_matrix_is_the_dense_one_with_the_robot_linked_to_active_landmarks_only() {
-    let run = world(60, 300, 2);
-    let steps = simulated_steps(&run);
-    let prior = Matrix3::from_diagonal_element(tether::filter::SEIF_INITIAL_VARIANCE);
-    let options = SeifOptions::default();
-    let limit = options.active_landmarks.unwrap();
-    let mut seif = Seif::new(
-        &run.true_poses[0],
-        &prior,
-        run.config.measurement_noise,
-        options,
-    )
-    .unwrap();
+    let (mut seif, steps, limit) = sparse_seif_on_a_run();
     for step in &steps {
         let observed = tether::filter::observations(step, true);
         tether::filter::advance(&mut seif, &step.motion, &observed);

@@ -6,7 +6,7 @@
 
 use super::error::LoadError;
 use super::lexer::{Deferred, Fields, Line, Record};
-use crate::dataset::{Edge, Measurement, SensorOffset, Vertex, VertexValue};
+use crate::dataset::{Measurement, SensorOffset, Vertex, VertexValue};
 
 /// The g2o tags this reader understands.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -102,19 +102,6 @@ fn pose3(line: &Line, first: usize, what: &str) -> Result<[f64; 7], LoadError> {
     Ok(p)
 }
 
-/// An edge record from `from` to `to` that needs nothing from the rest of the file.
-fn edge(line: &Line, from: u64, to: u64, measurement: Measurement) -> Record {
-    Record::Edge(
-        Edge {
-            from,
-            to,
-            measurement,
-            line: line.number,
-        },
-        Deferred::Nothing,
-    )
-}
-
 /// A vertex record.
 fn vertex(line: &Line, id: u64, value: VertexValue) -> Record {
     Record::Vertex(Vertex {
@@ -149,21 +136,21 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 pose: line.numbers(3, "the measurement")?,
                 information: line.numbers(6, "an information entry")?,
             };
-            edge(line, line.id(1)?, line.id(2)?, measurement)
+            line.edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
         }
         Tag::EdgeSe3Quat => {
             let measurement = Measurement::SE3 {
                 pose: pose3(line, 3, "the measurement")?,
                 information: line.numbers(10, "an information entry")?,
             };
-            edge(line, line.id(1)?, line.id(2)?, measurement)
+            line.edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
         }
         Tag::EdgeSe2Xy => {
             let measurement = Measurement::SE2XY {
                 point: line.numbers(3, "the measurement")?,
                 information: line.numbers(5, "an information entry")?,
             };
-            edge(line, line.id(1)?, line.id(2)?, measurement)
+            line.edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
         }
         Tag::PriorSe2 => {
             let id = line.id(1)?;
@@ -171,7 +158,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 pose: line.numbers(2, "the pose")?,
                 information: line.numbers(5, "an information entry")?,
             };
-            edge(line, id, id, measurement)
+            line.edge(id, id, measurement, Deferred::Nothing)
         }
         Tag::PriorSe2Xy => {
             let id = line.id(1)?;
@@ -179,7 +166,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 point: line.numbers(2, "the position")?,
                 information: line.numbers(4, "an information entry")?,
             };
-            edge(line, id, id, measurement)
+            line.edge(id, id, measurement, Deferred::Nothing)
         }
         Tag::BearingSe2Xy => {
             let [bearing, information] = line.numbers(3, "the bearing and information")?;
@@ -187,7 +174,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 bearing,
                 information,
             };
-            edge(line, line.id(1)?, line.id(2)?, measurement)
+            line.edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
         }
         Tag::EdgeSe3TrackXyz => {
             let (from, to) = (line.id(1)?, line.id(2)?);
@@ -196,7 +183,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 point: line.numbers(4, "the point")?,
                 information: line.numbers(7, "an information entry")?,
             };
-            edge(line, from, to, measurement)
+            line.edge(from, to, measurement, Deferred::Nothing)
         }
         Tag::EdgeSe3Prior => {
             let pose = pose3(line, 3, "the pose")?;
@@ -206,7 +193,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 pose,
                 information: line.numbers(10, "an information entry")?,
             };
-            edge(line, id, id, measurement)
+            line.edge(id, id, measurement, Deferred::Nothing)
         }
         Tag::ParamsSe3Offset => Record::Offset(SensorOffset {
             pose: pose3(line, 2, "the offset")?,

@@ -8,7 +8,7 @@
 
 use super::error::LoadError;
 use super::lexer::{Deferred, Fields, Line, Record};
-use crate::dataset::{Edge, Measurement, symmetric_from_upper, upper_from_symmetric};
+use crate::dataset::{Measurement, symmetric_from_upper, upper_from_symmetric};
 
 /// The iSAM tags this reader understands (beside TORO's `EDGE2`/`EDGE3`).
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -59,31 +59,20 @@ pub(super) fn information_from_sqrt<const N: usize, const U: usize>(upper: &[f64
 
 /// One iSAM line, its field count checked, as a record.
 pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
-    let edge = |from, to, measurement, deferred| {
-        Record::Edge(
-            Edge {
-                from,
-                to,
-                measurement,
-                line: line.number,
-            },
-            deferred,
-        )
-    };
     Ok(match tag {
         Tag::Odometry => {
             let pose = line.numbers::<3>(3, "the measurement")?;
             let sqrt = line.numbers::<6>(6, "an information entry")?;
             let information = information_from_sqrt::<3, 6>(&sqrt);
             let measurement = Measurement::SE2 { pose, information };
-            edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
+            line.edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
         }
         Tag::Landmark => {
             let point = line.numbers::<2>(3, "the measurement")?;
             let sqrt = line.numbers::<3>(5, "an information entry")?;
             let information = information_from_sqrt::<2, 3>(&sqrt);
             let measurement = Measurement::SE2XY { point, information };
-            edge(
+            line.edge(
                 line.id(1)?,
                 line.id(2)?,
                 measurement,
@@ -97,7 +86,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 point: line.numbers::<3>(3, "the point")?,
                 information: information_from_sqrt::<3, 6>(&sqrt),
             };
-            edge(from, to, measurement, Deferred::IsamLandmark)
+            line.edge(from, to, measurement, Deferred::IsamLandmark)
         }
     })
 }

@@ -6,7 +6,7 @@ use std::io::{BufRead, Read};
 use std::path::Path;
 
 use super::error::LoadError;
-use crate::dataset::{Edge, SensorOffset, Vertex};
+use crate::dataset::{Edge, Measurement, SensorOffset, Vertex};
 
 /// The longest line accepted. A g2o `EDGE_SE3:QUAT` line takes about 300 bytes; a longer line
 /// is an error rather than an unbounded allocation.
@@ -161,6 +161,20 @@ impl Line<'_> {
                 format!("expected a vertex id (a non-negative integer below 2^64), found `{tok}`"),
             )
         })
+    }
+
+    /// The edge record of this line from `from` to `to`, with what remains to be done with it
+    /// once the whole file is read.
+    pub fn edge(&self, from: u64, to: u64, measurement: Measurement, deferred: Deferred) -> Record {
+        Record::Edge(
+            Edge {
+                from,
+                to,
+                measurement,
+                line: self.number,
+            },
+            deferred,
+        )
     }
 
     /// Tokens `first..first + N` as finite numbers.

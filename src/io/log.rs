@@ -280,6 +280,14 @@ impl Fields<'_> {
         })
     }
 
+    /// Field `i` as a landmark label: an id, or `?` for an unlabelled sighting.
+    fn landmark_label(&self, i: usize) -> Result<Option<u64>, LoadError> {
+        match self.fields[i] {
+            "?" => Ok(None),
+            _ => self.id(i).map(Some),
+        }
+    }
+
     fn pose(&self, first: usize) -> Result<SE2, LoadError> {
         Ok(SE2::new(
             self.number(first, "x")?,
@@ -435,10 +443,7 @@ impl LogReader {
         if self.log.sightings.is_empty() {
             self.first_sighting_line = f.line;
         }
-        let landmark = match f.fields[2] {
-            "?" => None,
-            _ => Some(f.id(2)?),
-        };
+        let landmark = f.landmark_label(2)?;
         let range = f.number(3, "the range")?;
         if range < 0.0 {
             return Err(f.error(format!("expected a non-negative range, found {range}")));
@@ -468,10 +473,7 @@ impl LogReader {
         if self.log.bearings.is_empty() {
             self.first_bearing_line = f.line;
         }
-        let landmark = match f.fields[2] {
-            "?" => None,
-            _ => Some(f.id(2)?),
-        };
+        let landmark = f.landmark_label(2)?;
         self.log.bearings.push(TimedBearing {
             t,
             landmark,

@@ -8,7 +8,7 @@ use nalgebra::UnitQuaternion;
 
 use super::error::LoadError;
 use super::lexer::{Deferred, Fields, Line, Record};
-use crate::dataset::{Edge, Measurement, Vertex, VertexValue};
+use crate::dataset::{Measurement, Vertex, VertexValue};
 
 /// The TORO tags this reader understands.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -70,17 +70,6 @@ pub(super) fn information_from_toro_order(raw: &[f64; 6]) -> [f64; 6] {
 
 /// One TORO line, its field count checked, as a record.
 pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
-    let edge = |from, to, measurement, deferred| {
-        Record::Edge(
-            Edge {
-                from,
-                to,
-                measurement,
-                line: line.number,
-            },
-            deferred,
-        )
-    };
     Ok(match tag {
         Tag::Vertex2 => Record::Vertex(Vertex {
             id: line.id(1)?,
@@ -98,7 +87,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
         Tag::Edge2 => {
             let pose = line.numbers::<3>(3, "the measurement")?;
             let information = line.numbers::<6>(6, "an information entry")?;
-            edge(
+            line.edge(
                 line.id(1)?,
                 line.id(2)?,
                 Measurement::SE2 { pose, information },
@@ -109,7 +98,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
             let p = line.numbers::<6>(3, "the measurement")?;
             let information = line.numbers::<21>(9, "an information entry")?;
             let pose = euler_pose_to_quaternion(&p);
-            edge(
+            line.edge(
                 line.id(1)?,
                 line.id(2)?,
                 Measurement::SE3 { pose, information },
@@ -136,7 +125,7 @@ pub(super) fn parse_record(tag: Tag, line: &Line) -> Result<Record, LoadError> {
                 sigma_bearing,
                 sigma_range,
             };
-            edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
+            line.edge(line.id(1)?, line.id(2)?, measurement, Deferred::Nothing)
         }
     })
 }
