@@ -124,6 +124,20 @@ impl SelectedInverse {
                 let lkj = l[q];
                 let (ka, kb) = (col_ptr[k], col_ptr[k + 1]);
                 acc[sk] += z[ka] * lkj;
+                // Column k's rows below k include S's rows after k; when there are as many,
+                // they are the same rows in the same order (a supernode: a pose's scalar
+                // columns), and the marker is not needed.
+                let after = b - a - 2 - sk;
+                if kb - ka - 1 == after {
+                    let (zk, lj) = (&z[ka + 1..kb], &l[q + 1..b]);
+                    let mut cross = 0.0;
+                    for ((acc_i, &zik), &lij) in acc[sk + 1..].iter_mut().zip(zk).zip(lj) {
+                        *acc_i += zik * lkj;
+                        cross += zik * lij;
+                    }
+                    acc[sk] += cross;
+                    continue;
+                }
                 for r in ka + 1..kb {
                     let si = slot[row_idx[r]];
                     if si != usize::MAX {
