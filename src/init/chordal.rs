@@ -5,7 +5,7 @@
 //!    component's root held at its value; project every result back to SO(d).
 //! 2. Translations: with the rotations fixed, minimise `Σ τ ‖tⱼ − tᵢ − Rᵢ t̃ᵢⱼ‖²`. Its normal
 //!    matrix is `L ⊗ I_d` (`L` the τ-weighted graph Laplacian), so the d coordinates are d
-//!    right-hand sides of one scalar system: a factor d³ times cheaper than the block system.
+//!    right-hand sides of one scalar system: about d³ times fewer flops than the block system.
 //!
 //! Both are solved with the crate's sparse normal equations and Cholesky.
 

@@ -436,7 +436,7 @@ pub fn objectives(dataset: &Dataset, values: &Values) -> Result<Objectives, Prob
 
 /// [`objectives`] when the cost under one convention is known already (a solve's final
 /// chi2 at `values`): only the others are evaluated, each building its own graph, on two
-/// threads when the machine has two cores (1.2 s per graph on a million poses).
+/// threads when the machine has two cores.
 pub fn objectives_knowing(
     dataset: &Dataset,
     values: &Values,
@@ -452,7 +452,7 @@ pub fn objectives_knowing(
         }
     };
     use ResidualConvention::{Chordal, G2o, Lie};
-    let (g2o, lie, chordal) = if std::thread::available_parallelism().map_or(1, usize::from) < 2 {
+    let (g2o, lie, chordal) = if crate::linear::available_cores() < 2 {
         (cost(G2o), cost(Lie), cost(Chordal))
     } else {
         std::thread::scope(|scope| {

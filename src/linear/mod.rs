@@ -12,6 +12,11 @@ mod solver;
 
 pub(crate) use cholesky::amd_order;
 pub use cholesky::{LinearError, SparseCholesky};
+
+/// The cores this process may use (`std::thread::available_parallelism`, 1 if unknown).
+pub fn available_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, NormalEquations};
 pub use ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate};

@@ -98,8 +98,7 @@ pub(super) fn block_order(
 
 /// AMD's and nested dissection's block orders of `ne`, each with its estimated cost. The two
 /// are computed on two threads when the machine has two cores: they are independent, and
-/// METIS takes most of the time (5.8 s on a million poses here, against 1.4 s for AMD and
-/// its estimate), so the choice costs about one ordering instead of two.
+/// METIS takes most of the time, so the choice costs about one ordering instead of two.
 pub(super) fn candidate_orders(
     ne: &NormalEquations,
 ) -> Result<[(BlockOrder, OrderingCandidate); 2], LinearError> {
@@ -108,7 +107,7 @@ pub(super) fn candidate_orders(
         let cost = order.estimate(ne)?;
         Ok::<_, LinearError>((order, cost))
     };
-    if std::thread::available_parallelism().map_or(1, usize::from) < 2 {
+    if super::available_cores() < 2 {
         return Ok([costed(Ordering::Amd)?, costed(Ordering::NestedDissection)?]);
     }
     let (amd, nd) = std::thread::scope(|scope| {
@@ -121,7 +120,7 @@ pub(super) fn candidate_orders(
 
 /// The orderings chosen for the last graphs, by a hash of their block adjacency and the
 /// ordering asked for. The chordal initialisation's two systems and the solve after it share
-/// one block graph, and choosing (AMD, METIS and both estimates: 6.3 s on a million poses)
+/// one block graph, and choosing (AMD, METIS and both estimates: seconds on a million poses)
 /// would otherwise be paid three times. The choice is a pure function of the graph, so a
 /// remembered one is the one that would be made again.
 type Choice = (BlockOrder, Vec<OrderingCandidate>);

@@ -11,10 +11,11 @@ mod options;
 mod step;
 mod summary;
 
+pub use crate::linear::available_cores;
 pub use export::{LinearSystem, column_matrix, write_matrix_market};
 pub use gauge::{Gauge, GaugeChoice, PinnedDirections, choose_gauge};
 pub use marginals::{Marginals, marginal_covariances};
 pub use observability::{FreeDirection, free_directions};
 pub use optimizer::{SolveError, Solver, optimize, optimize_with};
-pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError, available_cores};
+pub use options::{Algorithm, NonFinitePolicy, Options, OptionsError};
 pub use summary::{DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings};

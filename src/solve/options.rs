@@ -1,5 +1,6 @@
 //! Solver options, with defaults that suit pose graphs.
 
+use crate::linear::available_cores;
 use serde::{Deserialize, Serialize};
 
 use super::gauge::Gauge;
@@ -103,11 +104,6 @@ impl Default for Options {
             gauge: Gauge::Auto,
         }
     }
-}
-
-/// The cores this process may use (`std::thread::available_parallelism`, 1 if unknown).
-pub fn available_cores() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// An option out of its range, found by [`Options::validate`] before any work.
