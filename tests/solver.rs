@@ -553,7 +553,21 @@ fn automatic_elimination_picks_the_cheaper_factorisation() {
         auto.factor_nonzeros,
         full.factor_nonzeros
     );
-    assert!(auto.final_chi2 < 1e-12 && full.final_chi2 < 1e-12);
+    // The same optimum both ways, at the noise's chi2: about the degrees of freedom.
+    let relative = (auto.final_chi2 - full.final_chi2).abs() / full.final_chi2;
+    assert!(
+        relative < 1e-9,
+        "{} vs {}",
+        auto.final_chi2,
+        full.final_chi2
+    );
+    let residuals = 3 * 3 * points + 6 * 99;
+    let dof = (residuals - auto.unknowns) as f64;
+    assert!(
+        (full.final_chi2 / dof - 1.0).abs() < 0.05,
+        "chi2 {} dof {dof}",
+        full.final_chi2
+    );
     // 2D range-bearing run: every landmark is seen from many consecutive poses.
     let run = tether::sim::simulate(&tether::sim::SimConfig {
         landmarks: 60,

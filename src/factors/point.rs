@@ -152,8 +152,9 @@ impl Factor for PositionPriorSE2 {
 pub struct PointInPoseSE3 {
     keys: [Key; 2],
     measurement: Vector3<f64>,
-    offset: SE3,
-    offset_adjoint_inverse: Matrix6<f64>,
+    /// `O` and `Ad(O⁻¹)`; `None` for the identity offset (the sensor at the pose), where
+    /// `T = X` and `ε = δ`.
+    offset: Option<(SE3, Matrix6<f64>)>,
     information: Matrix3<f64>,
 }
 
@@ -166,11 +167,11 @@ impl PointInPoseSE3 {
         offset: SE3,
         information: Matrix3<f64>,
     ) -> Self {
+        let identity = offset.translation == Vector3::zeros() && offset.rotation.angle() == 0.0;
         Self {
             keys: [pose, point],
             measurement,
-            offset_adjoint_inverse: offset.inverse().adjoint(),
-            offset,
+            offset: (!identity).then(|| (offset, offset.inverse().adjoint())),
             information,
         }
     }
@@ -187,8 +188,11 @@ impl PointInPoseSE3 {
             expected: VariableKind::Point3,
             found: vars[1].kind(),
         })?;
-        let t = x.compose(&self.offset);
-        let q = t.inverse().act(p);
+        let t = match &self.offset {
+            Some((offset, _)) => x.compose(offset),
+            None => *x,
+        };
+        let q = t.rotation.inverse_transform_vector(&(p - t.translation));
         Ok((t, q))
     }
 }
@@ -221,7 +225,10 @@ impl Factor for PointInPoseSE3 {
             .fixed_view_mut::<3, 3>(0, 0)
             .copy_from(&(-Matrix3::identity()));
         local.fixed_view_mut::<3, 3>(0, 3).copy_from(&so3::hat(&q));
-        jacobian[..18].copy_from_slice((local * self.offset_adjoint_inverse).as_slice());
+        if let Some((_, adjoint_inverse)) = &self.offset {
+            local *= adjoint_inverse;
+        }
+        jacobian[..18].copy_from_slice(local.as_slice());
         jacobian[18..].copy_from_slice(t.rotation_matrix().transpose().as_slice());
         Ok(())
     }
@@ -247,7 +254,12 @@ mod tests {
         fn point_in_se3_jacobians(x in random_se3(), px in -10.0..10.0f64, py in -10.0..10.0f64, pz in -10.0..10.0f64) {
             let offset = SE3::exp(&nalgebra::Vector6::new(0.3, -0.1, 0.2, 0.4, 0.1, -0.3));
             let f = PointInPoseSE3::new(Key(0), Key(1), Vector3::new(1.0, 2.0, -1.0), offset, Matrix3::identity());
-            prop_assert!(check_jacobians(&f, &[Variable::Pose3(x), Variable::Point3(Vector3::new(px, py, pz))]).unwrap().passes(1e-6));
+            let vars = [Variable::Pose3(x), Variable::Point3(Vector3::new(px, py, pz))];
+            prop_assert!(check_jacobians(&f, &vars).unwrap().passes(1e-6));
+            // The sensor at the pose: the identity offset's own path.
+            let at_pose = PointInPoseSE3::new(Key(0), Key(1), Vector3::new(1.0, 2.0, -1.0), SE3::identity(), Matrix3::identity());
+            prop_assert!(at_pose.offset.is_none());
+            prop_assert!(check_jacobians(&at_pose, &vars).unwrap().passes(1e-6));
         }
     }
 }

@@ -11,6 +11,9 @@ pub struct NormalEquations {
     dims: Vec<usize>,
     /// For each variable `j`, the free variables `i > j` that share a factor with it (sorted).
     neighbours: Vec<Vec<usize>>,
+    /// For each variable `j` and its `k`-th neighbour, the scalar rows of the neighbours
+    /// before it: where that neighbour's rows start below `j`'s diagonal block in each column.
+    neighbour_rows: Vec<Vec<usize>>,
     h: SparseColMat<usize, f64>,
     g: Vec<f64>,
     /// Index into `h`'s values of every diagonal entry, in scalar order.
@@ -90,6 +93,18 @@ impl NormalEquations {
             list.sort_unstable();
             list.dedup();
         }
+        let neighbour_rows = neighbours
+            .iter()
+            .map(|list| {
+                list.iter()
+                    .scan(0, |rows, &i| {
+                        let before = *rows;
+                        *rows += dims[i];
+                        Some(before)
+                    })
+                    .collect()
+            })
+            .collect();
         // Column pointers and row indices of the lower triangle, variable by variable.
         let mut col_ptr = Vec::with_capacity(n + 1);
         let mut row_idx = Vec::new();
@@ -114,6 +129,7 @@ impl NormalEquations {
             offsets,
             dims: dims.to_vec(),
             neighbours,
+            neighbour_rows,
             h,
             g: vec![0.0; n],
             diagonal_slots,
@@ -130,9 +146,12 @@ impl NormalEquations {
         self.pinned = scalars.to_vec();
         self.pinned.sort_unstable();
         self.pinned.dedup();
+        self.pinned_slots.clear();
+        if self.pinned.is_empty() {
+            return;
+        }
         let sym = self.h.symbolic();
         let (col_ptr, row_idx) = (sym.col_ptr(), sym.row_idx());
-        self.pinned_slots.clear();
         for col in 0..self.g.len() {
             let col_pinned = self.pinned.binary_search(&col).is_ok();
             let (start, end) = (col_ptr[col], col_ptr[col + 1]);
@@ -161,22 +180,22 @@ impl NormalEquations {
         }
     }
 
-    /// The value index of entry (row 0 of variable `i`, column `c` of variable `j`), `i ≥ j`.
-    /// For `i == j` this points `c` entries before the diagonal, so that row `r ≥ c` is at `+ r`.
-    pub(super) fn column_slot(&self, i: usize, j: usize, c: usize) -> usize {
+    /// The value index of entry (row 0 of variable `i`, column `c` of variable `j`), `i ≥ j`,
+    /// for each column `c` of `j` in turn: one search for the block, then an offset per column.
+    /// For `i == j` each points `c` entries before the diagonal, so that row `r ≥ c` is at `+ r`.
+    pub(super) fn column_slots(&self, i: usize, j: usize) -> impl Iterator<Item = usize> + '_ {
         let oj = self.offsets[j].expect("free variable");
-        let start = self.h.symbolic().col_ptr()[oj + c];
-        if i == j {
-            return start - c;
-        }
-        let pos = self.neighbours[j]
-            .binary_search(&i)
-            .expect("block is in the pattern");
-        let before: usize = self.neighbours[j][..pos]
-            .iter()
-            .map(|&k| self.dims[k])
-            .sum();
-        start + (self.dims[j] - c) + before
+        // Rows above the block in each column, counted from the column's diagonal entry.
+        let below_diagonal = if i == j {
+            0
+        } else {
+            let pos = self.neighbours[j]
+                .binary_search(&i)
+                .expect("block is in the pattern");
+            self.dims[j] + self.neighbour_rows[j][pos]
+        };
+        let col_ptr = self.h.symbolic().col_ptr();
+        (0..self.dims[j]).map(move |c| col_ptr[oj + c] + below_diagonal - c)
     }
 
     fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]>) -> AssemblyPlan {
@@ -205,9 +224,7 @@ impl NormalEquations {
                         continue;
                     }
                     let slots = plan.slots.len();
-                    for c in 0..self.dims[b] {
-                        plan.slots.push(self.column_slot(a, b, c));
-                    }
+                    plan.slots.extend(self.column_slots(a, b));
                     plan.blocks.push(PlannedBlock {
                         row_jcol: jcols[p],
                         col_jcol: jcols[q],

@@ -38,7 +38,7 @@ struct Eliminated {
     /// Start of `H_ll⁻¹` in `inverses`.
     inverse: usize,
     /// Scalar size `D` of its kept neighbours, and the start of `W = H_{·l} H_ll⁻¹`
-    /// (`D × dim`, column-major, the edges' rows stacked) in `products`.
+    /// (`D × dim`, row-major, the edges' rows stacked) in `products`.
     rows: usize,
     product: usize,
 }
@@ -89,12 +89,26 @@ const MAX_ELIMINATED_DIM: usize = 6;
 /// Value indices of the `dim_a × dim_b` block `H[a, b]` (column-major), from the lower storage.
 fn block_slots(ne: &NormalEquations, a: usize, b: usize, out: &mut Vec<usize>) {
     let (da, db) = (ne.dims()[a], ne.dims()[b]);
-    for c in 0..db {
+    let start = out.len();
+    if a < b {
+        // Stored as the transpose: row r of the block is column r of H[b, a].
+        out.extend(ne.column_slots(b, a));
+        for c in 1..db {
+            for r in 0..da {
+                let s = out[start + r] + c;
+                out.push(s);
+            }
+        }
+        return;
+    }
+    let columns: Vec<usize> = ne.column_slots(a, b).collect();
+    for (c, &column) in columns.iter().enumerate() {
         for r in 0..da {
-            out.push(if a > b || (a == b && r >= c) {
-                ne.column_slot(a, b, c) + r
+            // The diagonal block's upper entries are read from their lower mirror.
+            out.push(if a > b || r >= c {
+                column + r
             } else {
-                ne.column_slot(b, a, r) + c
+                columns[r] + c
             });
         }
     }
@@ -128,6 +142,60 @@ fn invert_spd(a: &mut [f64], n: usize) -> bool {
         a[col * n..col * n + n].copy_from_slice(&x[..n]);
     }
     true
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Where one landmark's blocks are read and written: its edges, their pairs, the edges' slots
+/// in `H` and the pairs' slots in `S`.
+type LandmarkPlan<'a> = (&'a [Edge], &'a [EdgePair], &'a [usize], &'a [usize]);
+
+/// Subtracts landmark `lm`'s `H_pl H_ll⁻¹ H_lp` from the reduced values `sv`, given
+/// `inverse = H_ll⁻¹` (`dl × dl`), and leaves `W = H_{·l} H_ll⁻¹` in `w` (`D × dl`, row-major,
+/// for the back-substitution). `DL` is the landmark's dimension when known at compile time, so
+/// that the length-`dl` dot products unroll (0: any dimension).
+fn reduce_landmark<const DL: usize>(
+    (edges, pairs, edge_slots, pair_slots): LandmarkPlan,
+    lm: &Eliminated,
+    hv: &[f64],
+    inverse: &[f64],
+    stacked: &mut [f64],
+    w: &mut [f64],
+    sv: &mut [f64],
+) {
+    let dl = if DL == 0 { lm.dim } else { DL };
+    let d = lm.rows;
+    // Stack H_{·l} (D × dl, row-major), then W = H_{·l} H_ll⁻¹ row by row.
+    let stacked = &mut stacked[..d * dl];
+    for e in &edges[lm.edges.0..lm.edges.1] {
+        let slots = &edge_slots[e.slots..e.slots + e.dim * dl];
+        for r in 0..e.dim {
+            let row = &mut stacked[(e.row + r) * dl..(e.row + r + 1) * dl];
+            for (k, h) in row.iter_mut().enumerate() {
+                *h = hv[slots[r + k * e.dim]];
+            }
+        }
+    }
+    for (wrow, hrow) in w.chunks_exact_mut(dl).zip(stacked.chunks_exact(dl)) {
+        for (wk, column) in wrow.iter_mut().zip(inverse.chunks_exact(dl)) {
+            *wk = dot(hrow, column);
+        }
+    }
+    // S[a, b] −= W_a H_bᵀ, column by column of the lower block.
+    for pair in &pairs[lm.pairs.0..lm.pairs.1] {
+        let (ea, eb) = (&edges[pair.a], &edges[pair.b]);
+        for c in 0..eb.dim {
+            let base = pair_slots[pair.slots + c];
+            let first = if pair.diagonal { c } else { 0 };
+            let h = &stacked[(eb.row + c) * dl..(eb.row + c + 1) * dl];
+            let w_rows = w[(ea.row + first) * dl..(ea.row + ea.dim) * dl].chunks_exact(dl);
+            for (s, wrow) in sv[base + first..base + ea.dim].iter_mut().zip(w_rows) {
+                *s -= dot(wrow, h);
+            }
+        }
+    }
 }
 
 impl SchurComplement {
@@ -231,9 +299,7 @@ impl SchurComplement {
                 for (ib, &pb) in kept_neighbours.iter().enumerate().take(ia + 1) {
                     let (ra, rb) = (reduced_index[pa], reduced_index[pb]);
                     let slots = this.pair_slots.len();
-                    for c in 0..ne.dims()[pb] {
-                        this.pair_slots.push(this.reduced.column_slot(ra, rb, c));
-                    }
+                    this.pair_slots.extend(this.reduced.column_slots(ra, rb));
                     this.pairs.push(EdgePair {
                         a: edge_start + ia,
                         b: edge_start + ib,
@@ -256,32 +322,20 @@ impl SchurComplement {
             });
             this.inverses.resize(this.inverses.len() + dim * dim, 0.0);
         }
-        // Kept–kept entries of H, column by column of the full lower storage.
-        let h = ne.hessian();
-        let mut var_of = vec![usize::MAX; ne.dim()];
-        for v in 0..nv {
-            if let Some(o) = ne.offset(v) {
-                var_of[o..o + ne.dims()[v]].fill(v);
-            }
-        }
-        for col in 0..ne.dim() {
-            let j = var_of[col];
+        // Kept–kept entries of H, block by block of the full lower storage.
+        for (j, neighbours) in ne.block_neighbours() {
             if eliminate[j] {
                 continue;
             }
-            let c = col - ne.offset(j).expect("free");
-            for p in h.symbolic().col_ptr()[col]..h.symbolic().col_ptr()[col + 1] {
-                let row = h.symbolic().row_idx()[p];
-                let i = var_of[row];
-                if eliminate[i] {
-                    continue;
+            let rj = reduced_index[j];
+            let kept = std::iter::once(j).chain(neighbours.iter().copied());
+            for i in kept.filter(|&i| !eliminate[i]) {
+                let (ri, di) = (reduced_index[i], ne.dims()[i]);
+                let columns = ne.column_slots(i, j).zip(this.reduced.column_slots(ri, rj));
+                for (c, (src, dst)) in columns.enumerate() {
+                    let first = if i == j { c } else { 0 };
+                    this.copy.extend((first..di).map(|r| (src + r, dst + r)));
                 }
-                let r = row - ne.offset(i).expect("free");
-                let dst = this
-                    .reduced
-                    .column_slot(reduced_index[i], reduced_index[j], c)
-                    + r;
-                this.copy.push((p, dst));
             }
         }
         Ok(Some(this))
@@ -366,38 +420,17 @@ impl SchurComplement {
             if !invert_spd(inverse, dl) {
                 return Err(LinearError::NotPositiveDefinite { column: lm.offset });
             }
-            // Stack H_{·l} (D × dl), then W = H_{·l} H_ll⁻¹.
-            let d = lm.rows;
-            let stacked = &mut self.stacked[..d * dl];
-            for e in &self.edges[lm.edges.0..lm.edges.1] {
-                let slots = &self.edge_slots[e.slots..e.slots + e.dim * dl];
-                for k in 0..dl {
-                    for r in 0..e.dim {
-                        stacked[e.row + r + k * d] = hv[slots[r + k * e.dim]];
-                    }
-                }
-            }
-            let w = &mut self.products[lm.product..lm.product + d * dl];
-            for k in 0..dl {
-                for r in 0..d {
-                    w[r + k * d] = (0..dl)
-                        .map(|m| stacked[r + m * d] * inverse[m + k * dl])
-                        .sum();
-                }
-            }
-            // S[a, b] −= W_a H_bᵀ.
-            for pair in &self.pairs[lm.pairs.0..lm.pairs.1] {
-                let (ea, eb) = (&self.edges[pair.a], &self.edges[pair.b]);
-                for c in 0..eb.dim {
-                    let base = self.pair_slots[pair.slots + c];
-                    let first = if pair.diagonal { c } else { 0 };
-                    let h = eb.row + c;
-                    for r in first..ea.dim {
-                        let wr = ea.row + r;
-                        let dot: f64 = (0..dl).map(|k| w[wr + k * d] * stacked[h + k * d]).sum();
-                        sv[base + r] -= dot;
-                    }
-                }
+            let w = &mut self.products[lm.product..lm.product + lm.rows * dl];
+            let plan = (
+                &self.edges[..],
+                &self.pairs[..],
+                &self.edge_slots[..],
+                &self.pair_slots[..],
+            );
+            match dl {
+                2 => reduce_landmark::<2>(plan, lm, hv, inverse, &mut self.stacked, w, sv),
+                3 => reduce_landmark::<3>(plan, lm, hv, inverse, &mut self.stacked, w, sv),
+                _ => reduce_landmark::<0>(plan, lm, hv, inverse, &mut self.stacked, w, sv),
             }
         }
         self.cholesky.factorize(&self.reduced).map_err(|e| match e {
@@ -421,12 +454,14 @@ impl SchurComplement {
         }
         for lm in &self.eliminated {
             let bl = &rhs[lm.offset..lm.offset + lm.dim];
-            let (d, w) = (lm.rows, &self.products[lm.product..]);
+            let w = &self.products[lm.product..lm.product + lm.rows * lm.dim];
             for e in &self.edges[lm.edges.0..lm.edges.1] {
-                for r in 0..e.dim {
-                    b[e.reduced_offset + r] -= (0..lm.dim)
-                        .map(|k| w[e.row + r + k * d] * bl[k])
-                        .sum::<f64>();
+                let rows = w[e.row * lm.dim..(e.row + e.dim) * lm.dim].chunks_exact(lm.dim);
+                for (bp, wrow) in b[e.reduced_offset..e.reduced_offset + e.dim]
+                    .iter_mut()
+                    .zip(rows)
+                {
+                    *bp -= dot(wrow, bl);
                 }
             }
         }
@@ -443,13 +478,14 @@ impl SchurComplement {
             for (k, xk) in x.iter_mut().enumerate().take(dl) {
                 *xk = (0..dl).map(|m| inverse[k + m * dl] * bl[m]).sum();
             }
-            let (d, w) = (lm.rows, &self.products[lm.product..]);
+            let w = &self.products[lm.product..lm.product + lm.rows * dl];
             for e in &self.edges[lm.edges.0..lm.edges.1] {
                 let xp = &b[e.reduced_offset..e.reduced_offset + e.dim];
-                for (k, xk) in x.iter_mut().enumerate().take(dl) {
-                    *xk -= (0..e.dim)
-                        .map(|r| w[e.row + r + k * d] * xp[r])
-                        .sum::<f64>();
+                let rows = w[e.row * dl..(e.row + e.dim) * dl].chunks_exact(dl);
+                for (&xr, wrow) in xp.iter().zip(rows) {
+                    for (xk, wk) in x.iter_mut().zip(wrow) {
+                        *xk -= wk * xr;
+                    }
                 }
             }
             rhs[lm.offset..lm.offset + dl].copy_from_slice(&x[..dl]);
