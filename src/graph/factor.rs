@@ -117,8 +117,22 @@ pub trait Factor: Send + Sync + 'static {
 
 /// The squared Mahalanobis error `rᵀ Ω r` (`Ω` column-major, `r.len()` rows).
 pub fn squared_error(r: &[f64], information: &[f64]) -> f64 {
+    match r.len() {
+        1 => squared_error_rows::<1>(r, information),
+        2 => squared_error_rows::<2>(r, information),
+        3 => squared_error_rows::<3>(r, information),
+        6 => squared_error_rows::<6>(r, information),
+        _ => squared_error_rows::<0>(r, information),
+    }
+}
+
+/// [`squared_error`] with `D` rows known at compile time, so that the loops unroll (`D == 0`:
+/// any number of rows).
+fn squared_error_rows<const D: usize>(r: &[f64], information: &[f64]) -> f64 {
+    let d = if D == 0 { r.len() } else { D };
+    let (r, information) = (&r[..d], &information[..d * d]);
     r.iter()
-        .zip(information.chunks_exact(r.len()))
+        .zip(information.chunks_exact(d))
         .map(|(rc, oc)| rc * oc.iter().zip(r).map(|(o, x)| o * x).sum::<f64>())
         .sum()
 }

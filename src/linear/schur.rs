@@ -47,8 +47,12 @@ struct Eliminated {
 struct Edge {
     reduced_offset: usize,
     dim: usize,
-    /// `dim × dim_l` value slots of `H_pl` in the full `H` (column-major) start here.
+    /// Where `H_pl` is in the full `H`'s lower storage, from `slots` in `edge_slots`: when
+    /// `transposed` (the kept variable comes first, so `H_lp` is stored), the value index of
+    /// `H_pl[r, 0]` for each row `r`, the row's `dim_l` entries following it; otherwise that of
+    /// `H_pl[0, k]` for each column `k`, its `dim` entries following it.
     slots: usize,
+    transposed: bool,
     /// First row of this edge in its landmark's stacked `H_{·l}` and `W`.
     row: usize,
 }
@@ -170,11 +174,18 @@ fn reduce_landmark<const DL: usize>(
     // Stack H_{·l} (D × dl, row-major), then W = H_{·l} H_ll⁻¹ row by row.
     let stacked = &mut stacked[..d * dl];
     for e in &edges[lm.edges.0..lm.edges.1] {
-        let slots = &edge_slots[e.slots..e.slots + e.dim * dl];
-        for r in 0..e.dim {
-            let row = &mut stacked[(e.row + r) * dl..(e.row + r + 1) * dl];
-            for (k, h) in row.iter_mut().enumerate() {
-                *h = hv[slots[r + k * e.dim]];
+        let rows = &mut stacked[e.row * dl..(e.row + e.dim) * dl];
+        if e.transposed {
+            let starts = &edge_slots[e.slots..e.slots + e.dim];
+            for (row, &start) in rows.chunks_exact_mut(dl).zip(starts) {
+                row.copy_from_slice(&hv[start..start + dl]);
+            }
+        } else {
+            let starts = &edge_slots[e.slots..e.slots + dl];
+            for (k, &start) in starts.iter().enumerate() {
+                for (row, &h) in rows.chunks_exact_mut(dl).zip(&hv[start..start + e.dim]) {
+                    row[k] = h;
+                }
             }
         }
     }
@@ -282,11 +293,17 @@ impl SchurComplement {
             let mut rows = 0;
             for &p in &kept_neighbours {
                 let slots = this.edge_slots.len();
-                block_slots(ne, p, v, &mut this.edge_slots);
+                let transposed = p < v;
+                if transposed {
+                    this.edge_slots.extend(ne.column_slots(v, p));
+                } else {
+                    this.edge_slots.extend(ne.column_slots(p, v));
+                }
                 this.edges.push(Edge {
                     reduced_offset: this.reduced.offset(reduced_index[p]).expect("kept"),
                     dim: ne.dims()[p],
                     slots,
+                    transposed,
                     row: rows,
                 });
                 rows += ne.dims()[p];
