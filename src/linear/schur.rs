@@ -90,31 +90,17 @@ pub struct SchurComplement {
 /// The largest block eliminated (points are 2 or 3; a 6 leaves room for oriented landmarks).
 const MAX_ELIMINATED_DIM: usize = 6;
 
-/// Value indices of the `dim_a × dim_b` block `H[a, b]` (column-major), from the lower storage.
-fn block_slots(ne: &NormalEquations, a: usize, b: usize, out: &mut Vec<usize>) {
-    let (da, db) = (ne.dims()[a], ne.dims()[b]);
-    let start = out.len();
-    if a < b {
-        // Stored as the transpose: row r of the block is column r of H[b, a].
-        out.extend(ne.column_slots(b, a));
-        for c in 1..db {
-            for r in 0..da {
-                let s = out[start + r] + c;
-                out.push(s);
-            }
-        }
-        return;
-    }
-    let columns: Vec<usize> = ne.column_slots(a, b).collect();
+/// Value indices of the full `dim × dim` diagonal block `H[v, v]` (column-major), its upper
+/// entries read from their lower mirror.
+fn diagonal_block_slots(ne: &NormalEquations, v: usize, out: &mut Vec<usize>) {
+    let columns: Vec<usize> = ne.column_slots(v, v).collect();
     for (c, &column) in columns.iter().enumerate() {
-        for r in 0..da {
-            // The diagonal block's upper entries are read from their lower mirror.
-            out.push(if a > b || r >= c {
-                column + r
-            } else {
-                columns[r] + c
-            });
-        }
+        out.extend(
+            columns
+                .iter()
+                .enumerate()
+                .map(|(r, &row_column)| if r >= c { column + r } else { row_column + c }),
+        );
     }
 }
 
@@ -326,7 +312,7 @@ impl SchurComplement {
                 }
             }
             let diag_slots = this.diag_slots.len();
-            block_slots(ne, v, v, &mut this.diag_slots);
+            diagonal_block_slots(ne, v, &mut this.diag_slots);
             this.eliminated.push(Eliminated {
                 offset,
                 dim,
