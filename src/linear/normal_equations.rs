@@ -106,8 +106,15 @@ impl NormalEquations {
             })
             .collect();
         // Column pointers and row indices of the lower triangle, variable by variable.
+        let nnz: usize = (0..nv)
+            .filter(|&j| offsets[j].is_some())
+            .map(|j| {
+                let below: usize = neighbours[j].iter().map(|&i| dims[i]).sum();
+                dims[j] * (dims[j] + 1) / 2 + dims[j] * below
+            })
+            .sum();
         let mut col_ptr = Vec::with_capacity(n + 1);
-        let mut row_idx = Vec::new();
+        let mut row_idx = Vec::with_capacity(nnz);
         let mut diagonal_slots = Vec::with_capacity(n);
         col_ptr.push(0usize);
         for j in 0..nv {
@@ -122,7 +129,7 @@ impl NormalEquations {
                 col_ptr.push(row_idx.len());
             }
         }
-        let nnz = row_idx.len();
+        debug_assert_eq!(nnz, row_idx.len());
         let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         let h = SparseColMat::new(symbolic, vec![0.0; nnz]);
         Self {
@@ -198,19 +205,39 @@ impl NormalEquations {
         (0..self.dims[j]).map(move |c| col_ptr[oj + c] + below_diagonal - c)
     }
 
-    fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]>) -> AssemblyPlan {
-        let mut plan = AssemblyPlan::default();
+    fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]> + Clone) -> AssemblyPlan {
+        // Sized exactly in a first pass: the plan is the largest structure built per pattern.
+        let (mut factors, mut blocks, mut slot_count, mut gradient) = (0, 0, 0, 0);
+        for vars in factor_vars.clone() {
+            factors += 1;
+            for (p, &a) in vars.iter().enumerate() {
+                if self.offsets[a].is_none() {
+                    continue;
+                }
+                gradient += 1;
+                for &b in vars[..=p].iter().filter(|&&b| self.offsets[b].is_some()) {
+                    blocks += 1;
+                    slot_count += self.dims[a.min(b)];
+                }
+            }
+        }
+        let mut plan = AssemblyPlan {
+            blocks: Vec::with_capacity(blocks),
+            factor_blocks: Vec::with_capacity(factors + 1),
+            slots: Vec::with_capacity(slot_count),
+            gradient: Vec::with_capacity(gradient),
+            factor_gradient: Vec::with_capacity(factors + 1),
+        };
+        let mut jcols = Vec::new();
         for vars in factor_vars {
             plan.factor_blocks.push(plan.blocks.len());
             plan.factor_gradient.push(plan.gradient.len());
-            let jcols: Vec<usize> = vars
-                .iter()
-                .scan(0, |acc, &v| {
-                    let c = *acc;
-                    *acc += self.dims[v];
-                    Some(c)
-                })
-                .collect();
+            jcols.clear();
+            jcols.extend(vars.iter().scan(0, |acc, &v| {
+                let c = *acc;
+                *acc += self.dims[v];
+                Some(c)
+            }));
             for (p, &a) in vars.iter().enumerate() {
                 let Some(oa) = self.offsets[a] else { continue };
                 plan.gradient.push((jcols[p], oa, self.dims[a]));
@@ -238,6 +265,7 @@ impl NormalEquations {
         }
         plan.factor_blocks.push(plan.blocks.len());
         plan.factor_gradient.push(plan.gradient.len());
+        debug_assert_eq!((plan.blocks.len(), plan.slots.len()), (blocks, slot_count));
         plan
     }
 

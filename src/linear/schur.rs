@@ -246,17 +246,35 @@ impl SchurComplement {
         );
         let cholesky = SparseCholesky::analyse(&reduced)?;
 
+        // The plan's sizes, so that it is allocated once: per eliminated variable of dimension
+        // d with kept neighbours of total dimension D, ≤ D edge slots, ≤ D pair slots per
+        // neighbour, D·d products and d² diagonal slots.
+        let dims = ne.dims();
+        let (mut eliminated, mut edges, mut pairs, mut edge_slots, mut pair_slots) =
+            (0, 0, 0, 0, 0);
+        let (mut products, mut diagonal) = (0, 0);
+        for v in (0..nv).filter(|&v| eliminate[v]) {
+            let (n, d) = (adjacent[v].len(), dims[v]);
+            let rows: usize = adjacent[v].iter().map(|&p| dims[p]).sum();
+            eliminated += 1;
+            edges += n;
+            pairs += n * (n + 1) / 2;
+            edge_slots += rows.max(n * d);
+            pair_slots += n * rows;
+            products += rows * d;
+            diagonal += d * d;
+        }
         let mut this = Self {
-            copy: Vec::new(),
-            kept: Vec::new(),
-            eliminated: Vec::new(),
-            edges: Vec::new(),
-            pairs: Vec::new(),
-            diag_slots: Vec::new(),
-            edge_slots: Vec::new(),
-            pair_slots: Vec::new(),
-            inverses: Vec::new(),
-            products: Vec::new(),
+            copy: Vec::with_capacity(ne.hessian().val().len().min(reduced.hessian().val().len())),
+            kept: Vec::with_capacity(reduced_dims.len()),
+            eliminated: Vec::with_capacity(eliminated),
+            edges: Vec::with_capacity(edges),
+            pairs: Vec::with_capacity(pairs),
+            diag_slots: Vec::with_capacity(diagonal),
+            edge_slots: Vec::with_capacity(edge_slots),
+            pair_slots: Vec::with_capacity(pair_slots),
+            inverses: Vec::with_capacity(diagonal),
+            products: Vec::with_capacity(products),
             stacked: Vec::new(),
             reduced_rhs: vec![0.0; reduced.dim()],
             reduced,
