@@ -26,6 +26,8 @@ fn gauss_newton_and_levenberg_marquardt_agree_in_2d_and_3d() {
         (PoseGraphWorld::Manhattan, ResidualConvention::Lie),
         (PoseGraphWorld::Sphere, ResidualConvention::G2o),
         (PoseGraphWorld::Sphere, ResidualConvention::Lie),
+        (PoseGraphWorld::City3d, ResidualConvention::G2o),
+        (PoseGraphWorld::City3d, ResidualConvention::Lie),
     ] {
         let p = generated(world, 300, conv);
         let mut results = Vec::new();

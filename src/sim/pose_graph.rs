@@ -1,5 +1,7 @@
 //! Synthetic pose graphs in the style of the standard benchmarks: a Manhattan-world grid walk
-//! (2D, like M3500) and a stack of rings on a sphere (3D, like sphere2500).
+//! (2D, like M3500), a stack of rings on a sphere (3D, like sphere2500), a city drive over hills
+//! (3D, the grid walk on a terrain, like a KITTI-length drive) and point tracks (poses seeing
+//! points, like bundle adjustment).
 //!
 //! Measurements are the true relative poses perturbed on the right, `Z = (Xᵢ⁻¹Xⱼ) · Exp(n)`,
 //! `n ~ N(0, Σ)`, with information `Σ⁻¹` (rotation information scaled by 4 in 3D, because g2o's
@@ -24,6 +26,13 @@ pub enum PoseGraphWorld {
     Manhattan,
     /// 3D rings of poses on a sphere, closures between neighbouring rings.
     Sphere,
+    /// 3D drive through a grid of streets over rolling hills (heights up to 10 m, slopes up to
+    /// about 10 %), closures where the drive revisits a street corner, as in the Manhattan walk.
+    City3d,
+    /// SE(3) poses along a path, each seeing 200 3D points, each point seen by three
+    /// consecutive poses ([`super::generate_point_tracks`]): the structure where landmark
+    /// elimination pays.
+    PointTracks,
 }
 
 const SIGMA_T: f64 = 0.05;
@@ -54,12 +63,9 @@ fn se2_edge(
     }
 }
 
-fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
-    let (noise, noise_r) = (
-        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
-        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
-    );
-    // Grid walk: one metre per step, turning left/right at random, kept inside a square.
+/// A walk on the integer grid: one metre per step, turning left or right with probability
+/// 1/10 each, kept inside a square of side about √poses / 2.
+fn grid_walk(poses: usize, rng: &mut StdRng) -> Vec<SE2> {
     let half = ((poses as f64).sqrt() / 4.0).ceil().max(3.0);
     let mut truth = vec![SE2::identity()];
     while truth.len() < poses {
@@ -79,20 +85,44 @@ fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
         next.t = next.t.map(f64::round);
         truth.push(next);
     }
+    truth
+}
+
+/// Closes a loop where the walk revisits a grid cell: at most one per pose, with probability ½,
+/// to the cell's first visit when that is more than five poses back. The positions are
+/// integers, so "within 0.5 m" is "the same cell": a map from cell to first visit finds it in
+/// O(1).
+fn revisit_closures(
+    walk: &[SE2],
+    rng: &mut StdRng,
+    mut edge: impl FnMut(usize, usize, &mut StdRng) -> Edge,
+    edges: &mut Vec<Edge>,
+) {
+    let mut first_visit: HashMap<(i64, i64), usize> = HashMap::with_capacity(walk.len());
+    for (j, pose) in walk.iter().enumerate() {
+        let cell = (pose.t.x as i64, pose.t.y as i64);
+        let i = *first_visit.entry(cell).or_insert(j);
+        if i < j.saturating_sub(5) && rng.random_bool(0.5) {
+            edges.push(edge(i, j, rng));
+        }
+    }
+}
+
+fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
+    let (noise, noise_r) = (
+        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
+        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
+    );
+    let truth = grid_walk(poses, rng);
     let mut edges: Vec<Edge> = (1..poses)
         .map(|j| se2_edge(j - 1, j, &truth, rng, &noise, &noise_r))
         .collect();
-    // Loop closures: revisits of a grid cell, at most one per pose, with probability ½, to the
-    // cell's first visit when that is more than five poses back. The positions are integers, so
-    // "within 0.5 m" is "the same cell": a map from cell to first visit finds it in O(1).
-    let mut first_visit: HashMap<(i64, i64), usize> = HashMap::with_capacity(poses);
-    for j in 0..poses {
-        let cell = (truth[j].t.x as i64, truth[j].t.y as i64);
-        let i = *first_visit.entry(cell).or_insert(j);
-        if i < j.saturating_sub(5) && rng.random_bool(0.5) {
-            edges.push(se2_edge(i, j, &truth, rng, &noise, &noise_r));
-        }
-    }
+    revisit_closures(
+        &truth,
+        rng,
+        |i, j, rng| se2_edge(i, j, &truth, rng, &noise, &noise_r),
+        &mut edges,
+    );
     let mut values = vec![SE2::identity()];
     for e in edges.iter().take(poses - 1) {
         let Measurement::SE2 { pose, .. } = e.measurement else {
@@ -193,8 +223,62 @@ fn sphere(poses: usize, rng: &mut StdRng) -> Dataset {
     for j in per_ring..poses {
         edges.push(se3_edge(j - per_ring, j, &truth, rng, &noise, &noise_r));
     }
+    odometry_dataset_se3(&truth, edges)
+}
+
+/// Height of the city drive's rolling hills, `h(x, y) = A sin(x / L) cos(y / L)`: slopes up to
+/// `A / L` = 10 %.
+const HILL_HEIGHT: f64 = 10.0;
+const HILL_LENGTH: f64 = 100.0;
+
+/// The grid walk driven over the hills: each 2D pose lifted to the terrain, pitched along the
+/// slope ahead and rolled along the slope across (`R = Rz(θ) Ry(−pitch) Rx(roll)`).
+fn city3d(poses: usize, rng: &mut StdRng) -> Dataset {
+    let (noise, noise_r) = (
+        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
+        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
+    );
+    let walk = grid_walk(poses, rng);
+    let truth: Vec<SE3> = walk
+        .iter()
+        .map(|p| {
+            let (u, v) = (p.t.x / HILL_LENGTH, p.t.y / HILL_LENGTH);
+            let height = HILL_HEIGHT * u.sin() * v.cos();
+            let slope = Vector3::new(
+                HILL_HEIGHT / HILL_LENGTH * u.cos() * v.cos(),
+                -HILL_HEIGHT / HILL_LENGTH * u.sin() * v.sin(),
+                0.0,
+            );
+            let (sin, cos) = p.theta.sin_cos();
+            let pitch = slope.dot(&Vector3::new(cos, sin, 0.0)).atan();
+            let roll = slope.dot(&Vector3::new(-sin, cos, 0.0)).atan();
+            let rotation = so3::exp(&Vector3::new(0.0, 0.0, p.theta))
+                * so3::exp(&Vector3::new(0.0, -pitch, 0.0))
+                * so3::exp(&Vector3::new(roll, 0.0, 0.0));
+            SE3::new(rotation, Vector3::new(p.t.x, p.t.y, height))
+        })
+        .collect();
+    let mut edges: Vec<Edge> = (1..poses)
+        .map(|j| se3_edge(j - 1, j, &truth, rng, &noise, &noise_r))
+        .collect();
+    revisit_closures(
+        &walk,
+        rng,
+        |i, j, rng| se3_edge(i, j, &truth, rng, &noise, &noise_r),
+        &mut edges,
+    );
+    odometry_dataset_se3(&truth, edges)
+}
+
+/// Points per pose of [`PoseGraphWorld::PointTracks`] (each seen by `POINT_TRACK` poses).
+const POINTS_PER_POSE: usize = 200;
+const POINT_TRACK: usize = 3;
+
+/// The dataset of 3D `edges` whose first `truth.len() − 1` are the odometry, with the initial
+/// values composed along it from the true first pose, as the published files do.
+fn odometry_dataset_se3(truth: &[SE3], edges: Vec<Edge>) -> Dataset {
     let mut values = vec![truth[0]];
-    for e in edges.iter().take(poses - 1) {
+    for e in edges.iter().take(truth.len() - 1) {
         let Measurement::SE3 { pose, .. } = e.measurement else {
             unreachable!("3D edges")
         };
@@ -241,5 +325,44 @@ pub fn generate_pose_graph(world: PoseGraphWorld, poses: usize, seed: u64) -> Da
     match world {
         PoseGraphWorld::Manhattan => manhattan(poses, &mut rng),
         PoseGraphWorld::Sphere => sphere(poses, &mut rng),
+        PoseGraphWorld::City3d => city3d(poses, &mut rng),
+        PoseGraphWorld::PointTracks => super::generate_point_tracks(
+            poses,
+            poses * POINTS_PER_POSE / POINT_TRACK,
+            POINT_TRACK,
+            seed,
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_city_drive_leaves_the_plane_and_closes_loops() {
+        let dataset = generate_pose_graph(PoseGraphWorld::City3d, 4000, 2);
+        assert_eq!(dataset.vertices.len(), 4000);
+        assert!(dataset.edges.len() > 4000, "closures: {}", dataset.edges.len());
+        let heights: Vec<f64> = dataset
+            .vertices
+            .iter()
+            .map(|v| match v.value {
+                VertexValue::SE3(p) => p[2],
+                _ => unreachable!("3D vertices"),
+            })
+            .collect();
+        let (low, high) = heights
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), &z| (l.min(z), h.max(z)));
+        assert!(high - low > 1.0, "heights {low}..{high}");
+    }
+
+    #[test]
+    fn point_tracks_see_two_hundred_points_per_pose() {
+        let dataset = generate_pose_graph(PoseGraphWorld::PointTracks, 30, 1);
+        let points = 30 * POINTS_PER_POSE / POINT_TRACK;
+        assert_eq!(dataset.vertices.len(), 30 + points);
+        assert_eq!(dataset.edges.len(), 29 + POINT_TRACK * points);
     }
 }
