@@ -49,6 +49,16 @@ pub struct AssemblyPlan {
     factor_gradient: Vec<usize>,
 }
 
+/// `aᵀ b` for two columns of `D` entries (`D == 0`: any length). With `D` known the slices
+/// are viewed as arrays, so the loop unrolls with no bounds checks.
+#[inline(always)]
+fn dot_product<const D: usize>(a: &[f64], b: &[f64]) -> f64 {
+    match (<&[f64; D]>::try_from(a), <&[f64; D]>::try_from(b)) {
+        (Ok(a), Ok(b)) if D > 0 => (0..D).map(|i| a[i] * b[i]).sum(),
+        _ => a.iter().zip(b).map(|(x, y)| x * y).sum(),
+    }
+}
+
 impl NormalEquations {
     /// The pattern of `H` for variables of the given tangent `dims`, with `free[v] == false`
     /// for fixed variables, and factors connecting `factor_vars` (dense variable indices).
@@ -357,35 +367,35 @@ impl NormalEquations {
         ),
     ) {
         let d = if D == 0 { residual.len() } else { D };
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let dot = dot_product::<D>;
+        // Index loops over columns of exactly `d` entries: with `D` known they unroll.
+        fn nth(m: &[f64], d: usize, c: usize) -> &[f64] {
+            &m[c * d..][..d]
+        }
+        let column = |m, c| nth(m, d, c);
         // W = Ω J, column by column (Ω is symmetric, so its columns are its rows).
-        for (jc, wc) in jacobian.chunks_exact(d).zip(weighted.chunks_exact_mut(d)) {
-            for (w, oc) in wc.iter_mut().zip(information.chunks_exact(d)) {
-                *w = dot(oc, jc);
+        let columns = jacobian.len() / d;
+        for c in 0..columns {
+            for i in 0..d {
+                weighted[c * d + i] = dot(column(information, i), column(jacobian, c));
             }
         }
         let val = self.h.val_mut();
         for block in &plan.blocks[plan.factor_blocks[k]..plan.factor_blocks[k + 1]] {
-            let rows = &jacobian[block.row_jcol * d..(block.row_jcol + block.row_dim) * d];
-            let cols = &weighted[block.col_jcol * d..(block.col_jcol + block.col_dim) * d];
             let slots = &plan.slots[block.slots..block.slots + block.col_dim];
-            for (cc, (wcol, &s)) in cols.chunks_exact(d).zip(slots).enumerate() {
+            for (cc, &s) in slots.iter().enumerate() {
+                let w = column(weighted, block.col_jcol + cc);
                 let first = if block.diagonal { cc } else { 0 };
-                let out = &mut val[s + first..s + block.row_dim];
-                for (o, jrow) in out.iter_mut().zip(rows.chunks_exact(d).skip(first)) {
-                    *o += dot(jrow, wcol);
+                for r in first..block.row_dim {
+                    val[s + r] += dot(column(jacobian, block.row_jcol + r), w);
                 }
             }
         }
         for &(jcol, offset, dim) in
             &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]]
         {
-            let w = &weighted[jcol * d..(jcol + dim) * d];
-            for (g, wc) in self.g[offset..offset + dim]
-                .iter_mut()
-                .zip(w.chunks_exact(d))
-            {
-                *g += dot(wc, residual);
+            for c in 0..dim {
+                self.g[offset + c] += dot(column(weighted, jcol + c), residual);
             }
         }
     }

@@ -50,6 +50,30 @@ impl FreeDirection {
 /// Relative to the largest eigenvalue of `H_vv`, an eigenvalue below this is zero.
 const RANK_TOLERANCE: f64 = 1e-10;
 
+/// The largest tangent dimension of a variable (a pose in 3D, a vector variable).
+const MAX_DIM: usize = 6;
+
+/// The eigenvalues and eigenvectors (columns) of a symmetric `n × n` block, `n ≤ MAX_DIM`, by
+/// nalgebra's symmetric eigensolver on the stack for the usual sizes.
+fn symmetric_eigen(block: &[f64], n: usize) -> (Vec<f64>, DMatrix<f64>) {
+    macro_rules! fixed {
+        ($m:ty) => {{
+            let eig = <$m>::from_column_slice(block).symmetric_eigen();
+            let vectors = DMatrix::from_column_slice(n, n, eig.eigenvectors.as_slice());
+            (eig.eigenvalues.iter().copied().collect(), vectors)
+        }};
+    }
+    match n {
+        2 => fixed!(nalgebra::Matrix2<f64>),
+        3 => fixed!(nalgebra::Matrix3<f64>),
+        6 => fixed!(nalgebra::Matrix6<f64>),
+        _ => {
+            let eig = SymmetricEigen::new(DMatrix::from_column_slice(n, n, block));
+            (eig.eigenvalues.iter().copied().collect(), eig.eigenvectors)
+        }
+    }
+}
+
 /// The variables (not in `fixed`) whose own information block is rank deficient at `values`.
 pub fn free_directions(
     graph: &FactorGraph,
@@ -57,16 +81,15 @@ pub fn free_directions(
     fixed: &[Key],
 ) -> Result<Vec<FreeDirection>, FactorError> {
     let n = values.len();
-    let mut blocks: Vec<DMatrix<f64>> = values
-        .variables()
-        .iter()
-        .map(|v| DMatrix::zeros(v.dim(), v.dim()))
-        .collect();
+    let dims: Vec<usize> = values.variables().iter().map(|v| v.dim()).collect();
+    // H_vv of every variable, column-major in MAX_DIM² entries each.
+    let mut blocks = vec![[0.0; MAX_DIM * MAX_DIM]; n];
     let mut kinds: Vec<Vec<(&'static str, usize)>> = vec![Vec::new(); n];
-    let (mut vars, mut r, mut jac) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut vars, mut slots, mut r, mut jac, mut weighted) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for f in graph.factors() {
         vars.clear();
-        let mut slots = Vec::with_capacity(f.keys().len());
+        slots.clear();
         for k in f.keys() {
             let slot = values
                 .index_of(*k)
@@ -75,38 +98,53 @@ pub fn free_directions(
             vars.push(values.variables()[slot]);
         }
         let d = f.residual_dim();
-        let cols: usize = vars.iter().map(|v| v.dim()).sum();
+        let cols: usize = slots.iter().map(|&s| dims[s]).sum();
         r.resize(d, 0.0);
         jac.resize(d * cols, 0.0);
         f.linearize(&vars, &mut r, &mut jac)?;
-        let j = DMatrix::from_column_slice(d, cols, &jac);
-        let omega = DMatrix::from_column_slice(d, d, f.information());
+        // Ω J (d × cols), then H_vv += J_vᵀ (Ω J)_v for each variable's columns.
+        let omega = f.information();
+        weighted.resize(d * cols, 0.0);
+        for c in 0..cols {
+            for i in 0..d {
+                weighted[i + d * c] = (0..d).map(|k| omega[i + d * k] * jac[k + d * c]).sum();
+            }
+        }
         let mut col = 0;
-        for (&slot, v) in slots.iter().zip(&vars) {
-            let jv = j.columns(col, v.dim());
-            blocks[slot] += jv.transpose() * &omega * jv;
-            col += v.dim();
+        for &slot in &slots {
+            let dv = dims[slot];
+            let block = &mut blocks[slot];
+            for b in 0..dv {
+                for a in 0..dv {
+                    block[a + dv * b] += (0..d)
+                        .map(|i| jac[i + d * (col + a)] * weighted[i + d * (col + b)])
+                        .sum::<f64>();
+                }
+            }
+            col += dv;
             match kinds[slot].iter_mut().find(|(k, _)| *k == f.type_name()) {
                 Some((_, count)) => *count += 1,
                 None => kinds[slot].push((f.type_name(), 1)),
             }
         }
     }
+    let fixed: std::collections::HashSet<Key> = fixed.iter().copied().collect();
     let mut out = Vec::new();
-    for (slot, (block, kinds)) in blocks.into_iter().zip(kinds).enumerate() {
+    for (slot, (block, kinds)) in blocks.iter().zip(kinds).enumerate() {
         let key = values.keys()[slot];
         if fixed.contains(&key) {
             continue;
         }
-        let eig = SymmetricEigen::new(block);
-        let largest = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
-        let zero: Vec<usize> = (0..eig.eigenvalues.len())
-            .filter(|&i| eig.eigenvalues[i] <= RANK_TOLERANCE * largest.max(f64::MIN_POSITIVE))
+        let dv = dims[slot];
+        let (eigenvalues, eigenvectors) = symmetric_eigen(&block[..dv * dv], dv);
+        let largest = eigenvalues.iter().copied().fold(0.0, f64::max);
+        let zero: Vec<usize> = (0..dv)
+            .filter(|&i| eigenvalues[i] <= RANK_TOLERANCE * largest.max(f64::MIN_POSITIVE))
             .collect();
         if let Some(&first) = zero.first() {
             out.push(FreeDirection {
                 key,
-                direction: eig.eigenvectors.column(first).iter().copied().collect(),
+                direction: eigenvectors.column(first).iter().copied().collect(),
                 free: zero.len(),
                 factors: kinds,
             });
