@@ -343,7 +343,11 @@ mod tests {
     fn the_city_drive_leaves_the_plane_and_closes_loops() {
         let dataset = generate_pose_graph(PoseGraphWorld::City3d, 4000, 2);
         assert_eq!(dataset.vertices.len(), 4000);
-        assert!(dataset.edges.len() > 4000, "closures: {}", dataset.edges.len());
+        assert!(
+            dataset.edges.len() > 4000,
+            "closures: {}",
+            dataset.edges.len()
+        );
         let heights: Vec<f64> = dataset
             .vertices
             .iter()
