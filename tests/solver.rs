@@ -586,3 +586,56 @@ fn automatic_elimination_picks_the_cheaper_factorisation() {
     assert!(forced.factor_nonzeros > 5 * auto.factor_nonzeros);
     assert!((auto.final_chi2 - forced.final_chi2).abs() < 1e-9 * auto.final_chi2);
 }
+
+/// On two threads the factors are evaluated in two contiguous halves: the solve takes the same
+/// iterations to the same optimum (the factorisation, parallel as well, may round
+/// differently), and a factor that fails in the second half is named as on one thread.
+#[test]
+fn factor_evaluation_on_two_threads_matches_one() {
+    let threads = tether::linear::available_cores().min(2);
+    let p = generated(PoseGraphWorld::Manhattan, 10_000, ResidualConvention::G2o);
+    assert!(p.graph.len() > 2 * 4096, "{} factors", p.graph.len());
+    let solve = |graph: &FactorGraph, threads| {
+        let mut values = p.values.clone();
+        let options = Options {
+            threads,
+            ..Options::default()
+        };
+        optimize(graph, &mut values, &p.fixed, &options).map(|s| (s, values))
+    };
+    let ((one, v1), (two, v2)) = (
+        solve(&p.graph, 1).unwrap(),
+        solve(&p.graph, threads).unwrap(),
+    );
+    assert_eq!(one.iterations, two.iterations);
+    let relative = (one.final_chi2 - two.final_chi2).abs() / one.final_chi2;
+    assert!(relative < 1e-12, "{} vs {}", one.final_chi2, two.final_chi2);
+    let moved = v1
+        .variables()
+        .iter()
+        .zip(v2.variables())
+        .map(|(a, b)| {
+            let (a, b) = (a.as_pose2().unwrap(), b.as_pose2().unwrap());
+            (a.t - b.t).norm() + (a.theta - b.theta).abs()
+        })
+        .fold(0.0, f64::max);
+    assert!(moved < 1e-9, "estimates differ by {moved}");
+    // A 3D point factor on two 2D poses fails when evaluated: the last factor, in the second half.
+    let mut graph = generated(PoseGraphWorld::Manhattan, 10_000, ResidualConvention::G2o).graph;
+    let keys = p.values.keys();
+    graph.add(tether::factors::PointInPoseSE3::new(
+        keys[10],
+        keys[20],
+        nalgebra::Vector3::zeros(),
+        tether::geometry::SE3::identity(),
+        Matrix3::identity(),
+    ));
+    let last = graph.len() - 1;
+    for threads in [1, threads] {
+        let err = solve(&graph, threads).unwrap_err();
+        assert!(
+            matches!(err, SolveError::Factor { factor, .. } if factor == last),
+            "{threads} threads: {err}"
+        );
+    }
+}

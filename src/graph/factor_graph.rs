@@ -6,6 +6,7 @@
 use rustc_hash::FxHashMap as HashMap;
 use std::any::{Any, TypeId};
 use std::fmt;
+use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -63,11 +64,13 @@ pub trait FactorBlock: Send + Sync {
     /// (or the graph's default) for factors that have none of their own.
     fn robust_kernel(&self, i: usize, type_kernel: Option<RobustKernel>) -> Option<RobustKernel>;
 
-    /// Linearises every factor in order. `var_indices` holds, factor after factor, the dense
-    /// indices into `variables` of each factor's keys; `residuals` and `jacobians` receive
-    /// the factors' outputs back to back. On failure, returns the index of the factor.
+    /// Linearises the factors `factors` (indices in the block) in order. `var_indices` holds,
+    /// factor after factor from `factors.start`, the dense indices into `variables` of each
+    /// factor's keys; `residuals` and `jacobians` receive the factors' outputs back to back.
+    /// On failure, returns the index of the factor in the block.
     fn linearize_all(
         &self,
+        factors: Range<usize>,
         variables: &[Variable],
         var_indices: &[usize],
         residuals: &mut [f64],
@@ -78,6 +81,7 @@ pub trait FactorBlock: Send + Sync {
     /// Evaluates only the residuals, with the same layout as [`FactorBlock::linearize_all`].
     fn residual_all(
         &self,
+        factors: Range<usize>,
         variables: &[Variable],
         var_indices: &[usize],
         residuals: &mut [f64],
@@ -140,6 +144,7 @@ impl<F: Factor> FactorBlock for Block<F> {
 
     fn linearize_all(
         &self,
+        factors: Range<usize>,
         variables: &[Variable],
         var_indices: &[usize],
         residuals: &mut [f64],
@@ -147,7 +152,9 @@ impl<F: Factor> FactorBlock for Block<F> {
         scratch: &mut Vec<Variable>,
     ) -> Result<(), (usize, FactorError)> {
         let (mut vi, mut ri, mut ji) = (0, 0, 0);
-        for (i, f) in self.factors.iter().enumerate() {
+        let first = factors.start;
+        for (i, f) in self.factors[factors].iter().enumerate() {
+            let i = first + i;
             let arity = f.keys().len();
             let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
             let d = f.residual_dim();
@@ -167,13 +174,16 @@ impl<F: Factor> FactorBlock for Block<F> {
 
     fn residual_all(
         &self,
+        factors: Range<usize>,
         variables: &[Variable],
         var_indices: &[usize],
         residuals: &mut [f64],
         scratch: &mut Vec<Variable>,
     ) -> Result<(), (usize, FactorError)> {
         let (mut vi, mut ri) = (0, 0);
-        for (i, f) in self.factors.iter().enumerate() {
+        let first = factors.start;
+        for (i, f) in self.factors[factors].iter().enumerate() {
+            let i = first + i;
             let arity = f.keys().len();
             let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
             let d = f.residual_dim();

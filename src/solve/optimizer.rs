@@ -5,7 +5,7 @@
 //! predicts the decrease `χ²(x) − χ²(x ⊞ δ) ≈ δᵀ(λ D δ − g)`; LM accepts a step only if χ²
 //! falls, and moves λ by Nielsen's rule on the gain ratio ρ = actual / predicted.
 
-use std::ops::ControlFlow;
+use std::ops::{ControlFlow, Range};
 use std::time::Instant;
 
 use thiserror::Error;
@@ -17,7 +17,9 @@ use super::step::StepStrategy;
 use super::summary::{
     DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings,
 };
-use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
+use crate::graph::{
+    FactorBlock, FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error,
+};
 use crate::linear::{AssemblyPlan, LinearError, LinearSolver, NormalEquations};
 
 /// Why a solve (or a marginal) could not be computed.
@@ -107,6 +109,20 @@ struct Slot {
     jacobian: usize,
 }
 
+/// A factor's failure: its block, its index in the block and the error.
+type BlockError = (usize, (usize, FactorError));
+
+/// What [`Workspace::evaluate`] computes at each factor.
+#[derive(Clone, Copy)]
+enum Evaluation {
+    Residuals,
+    Linearization,
+}
+
+/// The fewest factors a thread of [`Workspace::evaluate`] is given: a spawned thread costs
+/// tens of microseconds, about what a few thousand factors take to linearise.
+const MIN_FACTORS_PER_THREAD: usize = 4096;
+
 /// Everything allocated once per problem.
 pub(super) struct Workspace {
     var_indices: Vec<usize>,
@@ -122,7 +138,10 @@ pub(super) struct Workspace {
     residuals: Vec<f64>,
     jacobians: Vec<f64>,
     weighted: Vec<f64>,
-    scratch: Vec<Variable>,
+    /// Per factor (and one past the last), its first entry in `var_indices`.
+    var_starts: Vec<usize>,
+    /// Threads of the factors' evaluation ([`Workspace::evaluate`]).
+    threads: usize,
     pub(super) normal: NormalEquations,
     plan: AssemblyPlan,
     /// Factors left out (non-finite under the drop policy).
@@ -212,6 +231,11 @@ impl Workspace {
             .flatten()
             .collect();
         normal.pin(&pinned);
+        let mut var_starts = Vec::with_capacity(arities.len() + 1);
+        var_starts.push(0);
+        for a in &arities {
+            var_starts.push(var_starts.last().expect("non-empty") + a);
+        }
         Ok(Self {
             var_indices,
             block_starts,
@@ -223,7 +247,8 @@ impl Workspace {
             residuals: vec![0.0; r],
             jacobians: vec![0.0; j],
             weighted: vec![0.0; max_w],
-            scratch: Vec::with_capacity(8),
+            var_starts,
+            threads: 1,
             normal,
             plan,
             dropped: vec![false; graph.len()],
@@ -291,26 +316,95 @@ impl Workspace {
         graph: &FactorGraph,
         vars: &[Variable],
     ) -> Result<(), SolveError> {
-        for (b, block) in graph.blocks().enumerate() {
-            let (vi, first) = self.block_starts[b];
-            let last = first + block.len();
-            if first == last {
-                continue;
-            }
-            let (r0, r1) = (
-                self.slots[first].residual,
-                self.slots[last - 1].residual + self.slots[last - 1].dim,
-            );
-            block
-                .residual_all(
-                    vars,
-                    &self.var_indices[vi..],
-                    &mut self.residuals[r0..r1],
-                    &mut self.scratch,
-                )
-                .map_err(|e| self.factor_error(graph, b, e))?;
+        self.evaluate(graph, vars, Evaluation::Residuals)
+    }
+
+    /// The factors' residuals (and Jacobians) at `vars` into the buffers, on up to
+    /// `self.threads` threads: the factors, in graph order, are cut into contiguous ranges of
+    /// equal count, at least [`MIN_FACTORS_PER_THREAD`] each, and every worker writes its
+    /// range's part of the buffers, so the result does not depend on the thread count. A
+    /// failure is reported at the first failing factor in graph order.
+    fn evaluate(
+        &mut self,
+        graph: &FactorGraph,
+        vars: &[Variable],
+        what: Evaluation,
+    ) -> Result<(), SolveError> {
+        let n = self.slots.len();
+        let workers = self.threads.min(n / MIN_FACTORS_PER_THREAD).max(1);
+        let bounds: Vec<usize> = (0..=workers).map(|w| w * n / workers).collect();
+        let blocks: Vec<&dyn FactorBlock> = graph.blocks().collect();
+        let (slots, block_starts) = (&self.slots, &self.block_starts);
+        let (var_indices, var_starts) = (&self.var_indices, &self.var_starts);
+        // Each worker's part of the buffers, cut at its first factor's offsets.
+        let offset = |k: usize, total: (usize, usize)| {
+            slots.get(k).map_or(total, |s| (s.residual, s.jacobian))
+        };
+        let total = (self.residuals.len(), self.jacobians.len());
+        let mut parts = Vec::with_capacity(workers);
+        let (mut residuals, mut jacobians) = (&mut self.residuals[..], &mut self.jacobians[..]);
+        for w in 0..workers {
+            let (r0, j0) = offset(bounds[w], total);
+            let (r1, j1) = offset(bounds[w + 1], total);
+            let (r, rest_r) = std::mem::take(&mut residuals).split_at_mut(r1 - r0);
+            let (j, rest_j) = std::mem::take(&mut jacobians).split_at_mut(j1 - j0);
+            (residuals, jacobians) = (rest_r, rest_j);
+            parts.push((bounds[w]..bounds[w + 1], r, j));
         }
-        Ok(())
+        // One worker: its range, block by block, writing from the range's first offsets.
+        let run = |(range, residuals, jacobians): (Range<usize>, &mut [f64], &mut [f64])| {
+            let (r_base, j_base) = offset(range.start, total);
+            let mut scratch = Vec::with_capacity(8);
+            for (b, block) in blocks.iter().enumerate() {
+                let (_, first) = block_starts[b];
+                let (lo, hi) = (range.start.max(first), range.end.min(first + block.len()));
+                if lo >= hi {
+                    continue;
+                }
+                let (r, j) = (slots[lo].residual - r_base, slots[lo].jacobian - j_base);
+                let indices = &var_indices[var_starts[lo]..];
+                let factors = lo - first..hi - first;
+                match what {
+                    Evaluation::Residuals => block.residual_all(
+                        factors,
+                        vars,
+                        indices,
+                        &mut residuals[r..],
+                        &mut scratch,
+                    ),
+                    Evaluation::Linearization => block.linearize_all(
+                        factors,
+                        vars,
+                        indices,
+                        &mut residuals[r..],
+                        &mut jacobians[j..],
+                        &mut scratch,
+                    ),
+                }
+                .map_err(|e| (b, e))?;
+            }
+            Ok(())
+        };
+        let results: Vec<Result<(), BlockError>> = if workers == 1 {
+            parts.into_iter().map(run).collect()
+        } else {
+            std::thread::scope(|scope| {
+                let mut parts = parts.into_iter();
+                let own = parts.next().expect("one part per worker");
+                let handles: Vec<_> = parts.map(|part| scope.spawn(move || run(part))).collect();
+                let mut results = vec![run(own)];
+                results.extend(
+                    handles
+                        .into_iter()
+                        .map(|h| h.join().expect("factor evaluation does not panic")),
+                );
+                results
+            })
+        };
+        match results.into_iter().find_map(Result::err) {
+            Some((b, e)) => Err(self.factor_error(graph, b, e)),
+            None => Ok(()),
+        }
     }
 
     /// `sₖ = rᵀ Ω r` of factor `k`'s buffered residual.
@@ -369,33 +463,7 @@ impl Workspace {
         graph: &FactorGraph,
         vars: &[Variable],
     ) -> Result<(), SolveError> {
-        for (b, block) in graph.blocks().enumerate() {
-            let (vi, first) = self.block_starts[b];
-            let last = first + block.len();
-            if first == last {
-                continue;
-            }
-            let (r0, r1) = (
-                self.slots[first].residual,
-                self.slots[last - 1].residual + self.slots[last - 1].dim,
-            );
-            let j0 = self.slots[first].jacobian;
-            let j1 = if last < self.slots.len() {
-                self.slots[last].jacobian
-            } else {
-                self.jacobians.len()
-            };
-            block
-                .linearize_all(
-                    vars,
-                    &self.var_indices[vi..],
-                    &mut self.residuals[r0..r1],
-                    &mut self.jacobians[j0..j1],
-                    &mut self.scratch,
-                )
-                .map_err(|e| self.factor_error(graph, b, e))?;
-        }
-        Ok(())
+        self.evaluate(graph, vars, Evaluation::Linearization)
     }
 
     /// The buffered Jacobian as `(row, column, value)` entries: rows are the factors' residual
@@ -670,6 +738,7 @@ impl Solver {
         }
         let symbolic_s = self.symbolic_s.take().unwrap_or(0.0);
         let (ws, chol) = (&mut self.ws, &mut self.chol);
+        ws.threads = options.threads;
         ws.dropped.fill(false);
         iterate(
             graph,

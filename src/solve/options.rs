@@ -69,9 +69,10 @@ pub struct Options {
     pub elimination: Elimination,
     /// The fill-reducing ordering of the sparse Cholesky.
     pub ordering: Ordering,
-    /// Threads of the numeric factorisation (faer's parallel supernodal Cholesky); 1, the
-    /// default, is sequential and the basis of every peer comparison. At most the machine's
-    /// cores.
+    /// Threads of the factors' evaluation (residuals and Jacobians, in contiguous ranges of at
+    /// least 4096 factors per thread) and of the numeric factorisation (faer's parallel
+    /// supernodal Cholesky); 1, the default, is sequential and the basis of every peer
+    /// comparison. At most the machine's cores.
     pub threads: usize,
     /// Refuse a problem whose Cholesky factor's values need more bytes than this, after the
     /// symbolic analysis and before allocating them; `None`, the default, takes the machine's
