@@ -7,6 +7,7 @@ usage: python3 benches/compare_peers.py [--repeat 3] [--algo gn|lm] [--rust] SPE
   tether runs `target/release/tether optimize FILE --solver ALGO --residual R --init I`
   (build it first with `cargo build --release`); the time compared is optimisation only
   (tether: initialisation + symbolic analysis + iterations; peers: time_opt_s), best of --repeat.
+  tether also runs with --threads 2 (beside, not in the ratios: the peers run single-threaded).
 
   --rust: instead of g2o and GTSAM, the Rust crates factrs, apex-solver and tiny-solver
   (benches/peers-rs, built here with cargo, its own workspace). Every library's estimate,
@@ -30,12 +31,13 @@ RUST_CRATES = ["factrs", "apex-solver", "tiny-solver"]
 TETHER = os.path.join(ROOT, "target", "release", "tether")
 
 
-def run_tether(path, algo, residual, init, repeat, estimate=None):
+def run_tether(path, algo, residual, init, repeat, estimate=None, threads=1):
     best = None
     with tempfile.TemporaryDirectory() as tmp:
         report = os.path.join(tmp, "r.json")
         for _ in range(repeat):
-            cmd = [TETHER, "optimize", path, "--solver", algo, "--residual", residual, "--init", init, "--report", report]
+            cmd = [TETHER, "optimize", path, "--solver", algo, "--residual", residual, "--init", init, "--report", report,
+                   "--threads", str(threads)]
             if estimate:
                 cmd += ["-o", estimate]
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -132,12 +134,13 @@ def main():
     if args.rust:
         rust_table(args)
         return
-    print("| dataset | residual / init | tether chi2 (F) | it | s | g2o chi2 | it | s | GTSAM chi2 | it | s | g2o/tether | GTSAM/tether |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| dataset | residual / init | tether chi2 (F) | it | s | s, 2 threads | g2o chi2 | it | s | GTSAM chi2 | it | s | g2o/tether | GTSAM/tether |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for spec in args.specs:
         parts = spec.split(":")
         path, residual, init = parts[0], (parts[1] if len(parts) > 1 else "g2o"), (parts[2] if len(parts) > 2 else "none")
         t = run_tether(path, args.algo, residual, init, args.repeat)
+        t2 = run_tether(path, args.algo, residual, init, args.repeat, threads=2) if (os.cpu_count() or 1) >= 2 else None
         peers = run_peers(path, args.algo, args.repeat) if init == "none" else {}
         name = os.path.splitext(os.path.basename(path))[0]
 
@@ -150,7 +153,8 @@ def main():
         g, gt = cell("g2o"), cell("gtsam")
         ratio = lambda x: f"{x / t['time']:.2f}×" if x else "—"
         chi = f"{t['chi2']:.6g}" + (f" (F {t['F']:.6g})" if residual != "chordal" else "")
-        print(f"| {name} | {residual} / {init} | {chi} | {t['iterations']} | {t['time']:.4f} | {g[0]} | {g[1]} | {g[2]} | "
+        two = f"{t2['time']:.4f}" if t2 else "—"
+        print(f"| {name} | {residual} / {init} | {chi} | {t['iterations']} | {t['time']:.4f} | {two} | {g[0]} | {g[1]} | {g[2]} | "
               f"{gt[0]} | {gt[1]} | {gt[2]} | {ratio(g[3])} | {ratio(gt[3])} |")
         sys.stdout.flush()
 
