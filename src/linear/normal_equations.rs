@@ -202,7 +202,9 @@ impl NormalEquations {
     /// For `i == j` each points `c` entries before the diagonal, so that row `r ≥ c` is at `+ r`.
     pub(super) fn column_slots(&self, i: usize, j: usize) -> impl Iterator<Item = usize> + '_ {
         let oj = self.offsets[j].expect("free variable");
-        // Rows above the block in each column, counted from the column's diagonal entry.
+        // Column c stores the diagonal block's dims[j] − c rows first, then the neighbours'
+        // blocks in order: the block starts dims[j] − c + (rows of the neighbours before it)
+        // entries after the column's diagonal.
         let below_diagonal = if i == j {
             0
         } else {

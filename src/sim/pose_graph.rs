@@ -88,16 +88,17 @@ fn grid_walk(poses: usize, rng: &mut StdRng) -> Vec<SE2> {
     truth
 }
 
-/// Closes a loop where the walk revisits a grid cell: at most one per pose, with probability ½,
-/// to the cell's first visit when that is more than five poses back. The positions are
-/// integers, so "within 0.5 m" is "the same cell": a map from cell to first visit finds it in
-/// O(1).
-fn revisit_closures(
+/// The edges of a grid walk: the odometry `j − 1 → j`, then a loop closure where the walk
+/// revisits a grid cell: at most one per pose, with probability ½, to the cell's first visit
+/// when that is more than five poses back. The positions are integers, so "within 0.5 m" is
+/// "the same cell": a map from cell to first visit finds it in O(1). `edge(i, j, rng)` builds
+/// the measurement.
+fn walk_edges(
     walk: &[SE2],
     rng: &mut StdRng,
     mut edge: impl FnMut(usize, usize, &mut StdRng) -> Edge,
-    edges: &mut Vec<Edge>,
-) {
+) -> Vec<Edge> {
+    let mut edges: Vec<Edge> = (1..walk.len()).map(|j| edge(j - 1, j, rng)).collect();
     let mut first_visit: HashMap<(i64, i64), usize> = HashMap::with_capacity(walk.len());
     for (j, pose) in walk.iter().enumerate() {
         let cell = (pose.t.x as i64, pose.t.y as i64);
@@ -106,23 +107,23 @@ fn revisit_closures(
             edges.push(edge(i, j, rng));
         }
     }
+    edges
+}
+
+/// The translation and rotation noise of every generated measurement.
+fn measurement_noise() -> (Normal<f64>, Normal<f64>) {
+    (
+        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
+        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
+    )
 }
 
 fn manhattan(poses: usize, rng: &mut StdRng) -> Dataset {
-    let (noise, noise_r) = (
-        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
-        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
-    );
+    let (noise, noise_r) = measurement_noise();
     let truth = grid_walk(poses, rng);
-    let mut edges: Vec<Edge> = (1..poses)
-        .map(|j| se2_edge(j - 1, j, &truth, rng, &noise, &noise_r))
-        .collect();
-    revisit_closures(
-        &truth,
-        rng,
-        |i, j, rng| se2_edge(i, j, &truth, rng, &noise, &noise_r),
-        &mut edges,
-    );
+    let edges = walk_edges(&truth, rng, |i, j, rng| {
+        se2_edge(i, j, &truth, rng, &noise, &noise_r)
+    });
     let mut values = vec![SE2::identity()];
     for e in edges.iter().take(poses - 1) {
         let Measurement::SE2 { pose, .. } = e.measurement else {
@@ -191,10 +192,7 @@ fn se3_edge(
 }
 
 fn sphere(poses: usize, rng: &mut StdRng) -> Dataset {
-    let (noise, noise_r) = (
-        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
-        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
-    );
+    let (noise, noise_r) = measurement_noise();
     let per_ring = ((poses as f64).sqrt().round() as usize).max(4);
     let rings = poses.div_ceil(per_ring);
     let radius = per_ring as f64 / std::f64::consts::TAU * 1.5;
@@ -234,10 +232,7 @@ const HILL_LENGTH: f64 = 100.0;
 /// The grid walk driven over the hills: each 2D pose lifted to the terrain, pitched along the
 /// slope ahead and rolled along the slope across (`R = Rz(θ) Ry(−pitch) Rx(roll)`).
 fn city3d(poses: usize, rng: &mut StdRng) -> Dataset {
-    let (noise, noise_r) = (
-        Normal::new(0.0, SIGMA_T).expect("valid sigma"),
-        Normal::new(0.0, SIGMA_R).expect("valid sigma"),
-    );
+    let (noise, noise_r) = measurement_noise();
     let walk = grid_walk(poses, rng);
     let truth: Vec<SE3> = walk
         .iter()
@@ -258,15 +253,9 @@ fn city3d(poses: usize, rng: &mut StdRng) -> Dataset {
             SE3::new(rotation, Vector3::new(p.t.x, p.t.y, height))
         })
         .collect();
-    let mut edges: Vec<Edge> = (1..poses)
-        .map(|j| se3_edge(j - 1, j, &truth, rng, &noise, &noise_r))
-        .collect();
-    revisit_closures(
-        &walk,
-        rng,
-        |i, j, rng| se3_edge(i, j, &truth, rng, &noise, &noise_r),
-        &mut edges,
-    );
+    let edges = walk_edges(&walk, rng, |i, j, rng| {
+        se3_edge(i, j, &truth, rng, &noise, &noise_r)
+    });
     odometry_dataset_se3(&truth, edges)
 }
 

@@ -53,14 +53,23 @@ const RANK_TOLERANCE: f64 = 1e-10;
 /// The largest tangent dimension of a variable (a pose in 3D, a vector variable).
 const MAX_DIM: usize = 6;
 
-/// The eigenvalues and eigenvectors (columns) of a symmetric `n × n` block, `n ≤ MAX_DIM`, by
-/// nalgebra's symmetric eigensolver on the stack for the usual sizes.
-fn symmetric_eigen(block: &[f64], n: usize) -> (Vec<f64>, DMatrix<f64>) {
+/// The free directions of a symmetric `n × n` block (`n ≤ MAX_DIM`): how many eigenvalues are
+/// zero relative to the largest ([`RANK_TOLERANCE`]), and the eigenvector of the first one;
+/// `None` at full rank. nalgebra's symmetric eigensolver runs on the stack for the usual
+/// sizes, and nothing is allocated unless a direction is free.
+fn null_directions(block: &[f64], n: usize) -> Option<(usize, Vec<f64>)> {
+    fn of(values: &[f64], vector: impl Fn(usize) -> Vec<f64>) -> Option<(usize, Vec<f64>)> {
+        let largest = values.iter().copied().fold(0.0, f64::max);
+        let is_zero = |v: &f64| *v <= RANK_TOLERANCE * largest.max(f64::MIN_POSITIVE);
+        let first = values.iter().position(is_zero)?;
+        Some((values.iter().filter(|v| is_zero(v)).count(), vector(first)))
+    }
     macro_rules! fixed {
         ($m:ty) => {{
             let eig = <$m>::from_column_slice(block).symmetric_eigen();
-            let vectors = DMatrix::from_column_slice(n, n, eig.eigenvectors.as_slice());
-            (eig.eigenvalues.iter().copied().collect(), vectors)
+            of(eig.eigenvalues.as_slice(), |k| {
+                eig.eigenvectors.column(k).iter().copied().collect()
+            })
         }};
     }
     match n {
@@ -69,7 +78,9 @@ fn symmetric_eigen(block: &[f64], n: usize) -> (Vec<f64>, DMatrix<f64>) {
         6 => fixed!(nalgebra::Matrix6<f64>),
         _ => {
             let eig = SymmetricEigen::new(DMatrix::from_column_slice(n, n, block));
-            (eig.eigenvalues.iter().copied().collect(), eig.eigenvectors)
+            of(eig.eigenvalues.as_slice(), |k| {
+                eig.eigenvectors.column(k).iter().copied().collect()
+            })
         }
     }
 }
@@ -136,16 +147,11 @@ pub fn free_directions(
             continue;
         }
         let dv = dims[slot];
-        let (eigenvalues, eigenvectors) = symmetric_eigen(&block[..dv * dv], dv);
-        let largest = eigenvalues.iter().copied().fold(0.0, f64::max);
-        let zero: Vec<usize> = (0..dv)
-            .filter(|&i| eigenvalues[i] <= RANK_TOLERANCE * largest.max(f64::MIN_POSITIVE))
-            .collect();
-        if let Some(&first) = zero.first() {
+        if let Some((free, direction)) = null_directions(&block[..dv * dv], dv) {
             out.push(FreeDirection {
                 key,
-                direction: eigenvectors.column(first).iter().copied().collect(),
-                free: zero.len(),
+                direction,
+                free,
                 factors: kinds,
             });
         }

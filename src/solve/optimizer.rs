@@ -17,9 +17,7 @@ use super::step::StepStrategy;
 use super::summary::{
     DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings,
 };
-use crate::graph::{
-    FactorBlock, FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error,
-};
+use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
 use crate::linear::{AssemblyPlan, LinearError, LinearSolver, NormalEquations};
 
 /// Why a solve (or a marginal) could not be computed.
@@ -119,8 +117,9 @@ enum Evaluation {
     Linearization,
 }
 
-/// The fewest factors a thread of [`Workspace::evaluate`] is given: a spawned thread costs
-/// tens of microseconds, about what a few thousand factors take to linearise.
+/// The fewest factors a thread of [`Workspace::evaluate`] is given, so that its work (4096
+/// factors take some hundreds of microseconds to linearise: city10000's 20 687, 1.6 ms) stays
+/// well above a thread's start-up.
 const MIN_FACTORS_PER_THREAD: usize = 4096;
 
 /// Everything allocated once per problem.
@@ -140,6 +139,8 @@ pub(super) struct Workspace {
     weighted: Vec<f64>,
     /// Per factor (and one past the last), its first entry in `var_indices`.
     var_starts: Vec<usize>,
+    /// A factor's variables, gathered for its evaluation on the calling thread.
+    scratch: Vec<Variable>,
     /// Threads of the factors' evaluation ([`Workspace::evaluate`]).
     threads: usize,
     pub(super) normal: NormalEquations,
@@ -248,6 +249,7 @@ impl Workspace {
             jacobians: vec![0.0; j],
             weighted: vec![0.0; max_w],
             var_starts,
+            scratch: Vec::with_capacity(8),
             threads: 1,
             normal,
             plan,
@@ -332,30 +334,19 @@ impl Workspace {
     ) -> Result<(), SolveError> {
         let n = self.slots.len();
         let workers = self.threads.min(n / MIN_FACTORS_PER_THREAD).max(1);
-        let bounds: Vec<usize> = (0..=workers).map(|w| w * n / workers).collect();
-        let blocks: Vec<&dyn FactorBlock> = graph.blocks().collect();
         let (slots, block_starts) = (&self.slots, &self.block_starts);
         let (var_indices, var_starts) = (&self.var_indices, &self.var_starts);
-        // Each worker's part of the buffers, cut at its first factor's offsets.
-        let offset = |k: usize, total: (usize, usize)| {
-            slots.get(k).map_or(total, |s| (s.residual, s.jacobian))
-        };
         let total = (self.residuals.len(), self.jacobians.len());
-        let mut parts = Vec::with_capacity(workers);
-        let (mut residuals, mut jacobians) = (&mut self.residuals[..], &mut self.jacobians[..]);
-        for w in 0..workers {
-            let (r0, j0) = offset(bounds[w], total);
-            let (r1, j1) = offset(bounds[w + 1], total);
-            let (r, rest_r) = std::mem::take(&mut residuals).split_at_mut(r1 - r0);
-            let (j, rest_j) = std::mem::take(&mut jacobians).split_at_mut(j1 - j0);
-            (residuals, jacobians) = (rest_r, rest_j);
-            parts.push((bounds[w]..bounds[w + 1], r, j));
-        }
-        // One worker: its range, block by block, writing from the range's first offsets.
-        let run = |(range, residuals, jacobians): (Range<usize>, &mut [f64], &mut [f64])| {
-            let (r_base, j_base) = offset(range.start, total);
-            let mut scratch = Vec::with_capacity(8);
-            for (b, block) in blocks.iter().enumerate() {
+        // Where factor k's outputs start in the buffers (the ends for k = n).
+        let offset = |k: usize| slots.get(k).map_or(total, |s| (s.residual, s.jacobian));
+        // One worker: its range of factors, block by block, into its part of the buffers.
+        let run = |range: Range<usize>,
+                   residuals: &mut [f64],
+                   jacobians: &mut [f64],
+                   scratch: &mut Vec<Variable>|
+         -> Result<(), BlockError> {
+            let (r_base, j_base) = offset(range.start);
+            for (b, block) in graph.blocks().enumerate() {
                 let (_, first) = block_starts[b];
                 let (lo, hi) = (range.start.max(first), range.end.min(first + block.len()));
                 if lo >= hi {
@@ -365,46 +356,61 @@ impl Workspace {
                 let indices = &var_indices[var_starts[lo]..];
                 let factors = lo - first..hi - first;
                 match what {
-                    Evaluation::Residuals => block.residual_all(
-                        factors,
-                        vars,
-                        indices,
-                        &mut residuals[r..],
-                        &mut scratch,
-                    ),
+                    Evaluation::Residuals => {
+                        block.residual_all(factors, vars, indices, &mut residuals[r..], scratch)
+                    }
                     Evaluation::Linearization => block.linearize_all(
                         factors,
                         vars,
                         indices,
                         &mut residuals[r..],
                         &mut jacobians[j..],
-                        &mut scratch,
+                        scratch,
                     ),
                 }
                 .map_err(|e| (b, e))?;
             }
             Ok(())
         };
-        let results: Vec<Result<(), BlockError>> = if workers == 1 {
-            parts.into_iter().map(run).collect()
+        let result = if workers == 1 {
+            // Every iteration comes here on one thread: no allocation.
+            run(
+                0..n,
+                &mut self.residuals,
+                &mut self.jacobians,
+                &mut self.scratch,
+            )
         } else {
+            // Each worker's part of the buffers, cut at its first factor's offsets.
+            let bound = |w: usize| w * n / workers;
+            let (mut residuals, mut jacobians) = (&mut self.residuals[..], &mut self.jacobians[..]);
+            let mut parts = Vec::with_capacity(workers);
+            for w in 0..workers {
+                let ((r0, j0), (r1, j1)) = (offset(bound(w)), offset(bound(w + 1)));
+                let (r, rest_r) = std::mem::take(&mut residuals).split_at_mut(r1 - r0);
+                let (j, rest_j) = std::mem::take(&mut jacobians).split_at_mut(j1 - j0);
+                (residuals, jacobians) = (rest_r, rest_j);
+                parts.push((bound(w)..bound(w + 1), r, j));
+            }
             std::thread::scope(|scope| {
                 let mut parts = parts.into_iter();
-                let own = parts.next().expect("one part per worker");
-                let handles: Vec<_> = parts.map(|part| scope.spawn(move || run(part))).collect();
-                let mut results = vec![run(own)];
-                results.extend(
-                    handles
-                        .into_iter()
-                        .map(|h| h.join().expect("factor evaluation does not panic")),
-                );
-                results
+                let (range, r, j) = parts.next().expect("one part per worker");
+                let handles: Vec<_> = parts
+                    .map(|(range, r, j)| {
+                        scope.spawn(move || run(range, r, j, &mut Vec::with_capacity(8)))
+                    })
+                    .collect();
+                // Workers in order: the first failure in graph order is reported.
+                std::iter::once(run(range, r, j, &mut Vec::with_capacity(8)))
+                    .chain(
+                        handles
+                            .into_iter()
+                            .map(|h| h.join().expect("factor evaluation does not panic")),
+                    )
+                    .collect::<Result<(), BlockError>>()
             })
         };
-        match results.into_iter().find_map(Result::err) {
-            Some((b, e)) => Err(self.factor_error(graph, b, e)),
-            None => Ok(()),
-        }
+        result.map_err(|(b, e)| self.factor_error(graph, b, e))
     }
 
     /// `sₖ = rᵀ Ω r` of factor `k`'s buffered residual.
