@@ -56,7 +56,7 @@ fn solve_linear(
     let (mut ne, plan) = NormalEquations::new(&dims, free, terms.iter().map(|t| t.vars.as_slice()));
     let d = terms.first().map(|t| t.residual.len() / rhs).unwrap_or(dim);
     let mut information = DMatrix::<f64>::zeros(d, d);
-    let mut scratch = vec![0.0; d * 2 * dim];
+    let mut scratch = vec![0.0; NormalEquations::scratch_len(d, 2 * dim)];
     let zero = vec![0.0; d];
     for (k, t) in terms.iter().enumerate() {
         information.fill_diagonal(t.weight);

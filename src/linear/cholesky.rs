@@ -347,7 +347,6 @@ mod tests {
             .collect();
         let (mut ne, plan) =
             NormalEquations::new(&dims, &free, factors.iter().map(|f| f.as_slice()));
-        let mut w = vec![0.0; 18];
         let omega: Vec<f64> = nalgebra::Matrix3::<f64>::identity().as_slice().to_vec();
         for (k, f) in factors.iter().enumerate() {
             let cols = 3 * f.len();
@@ -358,6 +357,7 @@ mod tests {
                 })
                 .collect();
             let r = [1.0, -2.0, 0.5];
+            let mut w = vec![0.0; NormalEquations::scratch_len(3, cols)];
             ne.accumulate(&plan, k, &r, &j, &omega, &mut w);
         }
         let n = ne.dim();

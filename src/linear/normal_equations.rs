@@ -24,39 +24,74 @@ pub struct NormalEquations {
     pinned_slots: Vec<usize>,
 }
 
-/// One stored block of a factor's contribution: `H[row var, col var] += J_rowᵀ Ω J_col`.
-#[derive(Clone, Copy, Debug)]
-struct PlannedBlock {
-    /// First Jacobian column of the row / column variable within the factor's Jacobian.
-    row_jcol: usize,
-    col_jcol: usize,
-    row_dim: usize,
-    col_dim: usize,
-    diagonal: bool,
-    /// Where this block's column slots start in `AssemblyPlan::slots`.
-    slots: usize,
-}
-
-/// Where each factor's blocks and gradient entries go, computed once per pattern.
+/// Where each factor's `Jᵀ Ω J` and `Jᵀ Ω r` entries go, computed once per pattern.
 #[derive(Default)]
 pub struct AssemblyPlan {
-    blocks: Vec<PlannedBlock>,
-    factor_blocks: Vec<usize>,
-    /// For column `c` of a block: index in `h.val` of the entry in row 0 of the block.
-    slots: Vec<usize>,
-    /// `(first Jacobian column, scalar offset, dim)` of each free variable of each factor.
-    gradient: Vec<(usize, usize, usize)>,
+    /// For every stored entry of `H` a factor adds to, factor after factor: its index in
+    /// `H`'s values and its index in the factor's dense column-major `C×C` product.
+    entries: Vec<(u32, u32)>,
+    /// Per factor (and one past the last), its first entry in `entries` / `gradient`.
+    factor_entries: Vec<usize>,
     factor_gradient: Vec<usize>,
+    /// `(scalar row of g, Jacobian column)` of each free column of each factor.
+    gradient: Vec<(u32, u32)>,
 }
 
-/// `aᵀ b` for two columns of `D` entries (`D == 0`: any length). With `D` known the slices
-/// are viewed as arrays, so the loop unrolls with no bounds checks.
+/// An index of the plan, which stores them as `u32` to halve its size.
+fn plan_index(i: usize) -> u32 {
+    u32::try_from(i).expect("H has fewer than 2³² stored entries (checked against memory first)")
+}
+
+/// One factor's dense `h = Jᵀ (Ω J)` (C×C, both triangles) and `g = (Ω J)ᵀ r`, for `D`
+/// residual rows and `C` Jacobian columns known at compile time: on the stack, unrolled.
 #[inline(always)]
-fn dot_product<const D: usize>(a: &[f64], b: &[f64]) -> f64 {
-    match (<&[f64; D]>::try_from(a), <&[f64; D]>::try_from(b)) {
-        (Ok(a), Ok(b)) if D > 0 => (0..D).map(|i| a[i] * b[i]).sum(),
-        _ => a.iter().zip(b).map(|(x, y)| x * y).sum(),
+fn dense_normal<const D: usize, const C: usize>(
+    residual: &[f64],
+    jacobian: &[f64],
+    information: &[f64],
+) -> ([[f64; C]; C], [f64; C]) {
+    let shape = "factor shape matches the dispatch";
+    let j: &[[f64; D]; C] = jacobian.as_chunks().0.try_into().expect(shape);
+    let omega: &[[f64; D]; D] = information.as_chunks().0.try_into().expect(shape);
+    let r: &[f64; D] = residual.try_into().expect(shape);
+    let dot = |a: &[f64; D], b: &[f64; D]| (0..D).map(|i| a[i] * b[i]).sum::<f64>();
+    // Ω J, column by column (Ω is symmetric, so its columns are its rows).
+    let weighted: [[f64; D]; C] =
+        std::array::from_fn(|c| std::array::from_fn(|i| dot(&omega[i], &j[c])));
+    let mut h = [[0.0; C]; C];
+    for c in 0..C {
+        for i in c..C {
+            h[c][i] = dot(&j[i], &weighted[c]);
+            h[i][c] = h[c][i];
+        }
     }
+    (h, std::array::from_fn(|c| dot(&weighted[c], r)))
+}
+
+/// [`dense_normal`] for any shape, in `scratch` (`Ω J`, then `h`, then `g`, which are
+/// returned).
+fn dense_normal_any<'s>(
+    residual: &[f64],
+    jacobian: &[f64],
+    information: &[f64],
+    scratch: &'s mut [f64],
+) -> (&'s [f64], &'s [f64]) {
+    let (d, c) = (residual.len(), jacobian.len() / residual.len().max(1));
+    let j = nalgebra::DMatrixView::from_slice(jacobian, d, c);
+    let omega = nalgebra::DMatrixView::from_slice(information, d, d);
+    let (weighted, rest) = scratch.split_at_mut(d * c);
+    let (h, rest) = rest.split_at_mut(c * c);
+    let g = &mut rest[..c];
+    let mut weighted = nalgebra::DMatrixViewMut::from_slice(weighted, d, c);
+    weighted.gemm(1.0, &omega, &j, 0.0);
+    nalgebra::DMatrixViewMut::from_slice(h, c, c).gemm_tr(1.0, &j, &weighted, 0.0);
+    nalgebra::DVectorViewMut::from_slice(g, c).gemv_tr(
+        1.0,
+        &weighted,
+        &nalgebra::DVectorView::from_slice(residual, d),
+        0.0,
+    );
+    (h, g)
 }
 
 impl NormalEquations {
@@ -219,30 +254,32 @@ impl NormalEquations {
 
     fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]> + Clone) -> AssemblyPlan {
         // Sized exactly in a first pass: the plan is the largest structure built per pattern.
-        let (mut factors, mut blocks, mut slot_count, mut gradient) = (0, 0, 0, 0);
+        let (mut factors, mut entries, mut gradient) = (0, 0, 0);
         for vars in factor_vars.clone() {
             factors += 1;
             for (p, &a) in vars.iter().enumerate() {
                 if self.offsets[a].is_none() {
                     continue;
                 }
-                gradient += 1;
+                gradient += self.dims[a];
                 for &b in vars[..=p].iter().filter(|&&b| self.offsets[b].is_some()) {
-                    blocks += 1;
-                    slot_count += self.dims[a.min(b)];
+                    entries += if a == b {
+                        self.dims[a] * (self.dims[a] + 1) / 2
+                    } else {
+                        self.dims[a] * self.dims[b]
+                    };
                 }
             }
         }
         let mut plan = AssemblyPlan {
-            blocks: Vec::with_capacity(blocks),
-            factor_blocks: Vec::with_capacity(factors + 1),
-            slots: Vec::with_capacity(slot_count),
-            gradient: Vec::with_capacity(gradient),
+            entries: Vec::with_capacity(entries),
+            factor_entries: Vec::with_capacity(factors + 1),
             factor_gradient: Vec::with_capacity(factors + 1),
+            gradient: Vec::with_capacity(gradient),
         };
         let mut jcols = Vec::new();
         for vars in factor_vars {
-            plan.factor_blocks.push(plan.blocks.len());
+            plan.factor_entries.push(plan.entries.len());
             plan.factor_gradient.push(plan.gradient.len());
             jcols.clear();
             jcols.extend(vars.iter().scan(0, |acc, &v| {
@@ -250,9 +287,12 @@ impl NormalEquations {
                 *acc += self.dims[v];
                 Some(c)
             }));
+            let columns: usize = vars.iter().map(|&v| self.dims[v]).sum();
             for (p, &a) in vars.iter().enumerate() {
                 let Some(oa) = self.offsets[a] else { continue };
-                plan.gradient.push((jcols[p], oa, self.dims[a]));
+                plan.gradient.extend(
+                    (0..self.dims[a]).map(|r| (plan_index(oa + r), plan_index(jcols[p] + r))),
+                );
                 for (q, &b) in vars.iter().enumerate() {
                     // Store each unordered pair once, as the lower block (row var index ≥ col var index).
                     if self.offsets[b].is_none()
@@ -262,22 +302,24 @@ impl NormalEquations {
                     {
                         continue;
                     }
-                    let slots = plan.slots.len();
-                    plan.slots.extend(self.column_slots(a, b));
-                    plan.blocks.push(PlannedBlock {
-                        row_jcol: jcols[p],
-                        col_jcol: jcols[q],
-                        row_dim: self.dims[a],
-                        col_dim: self.dims[b],
-                        diagonal: a == b,
-                        slots,
-                    });
+                    for (cc, slot) in self.column_slots(a, b).enumerate() {
+                        // Entry (jcols[p] + r, jcols[q] + cc) of the dense product.
+                        let column = (jcols[q] + cc) * columns + jcols[p];
+                        let first = if a == b { cc } else { 0 };
+                        plan.entries.extend(
+                            (first..self.dims[a])
+                                .map(|r| (plan_index(slot + r), plan_index(column + r))),
+                        );
+                    }
                 }
             }
         }
-        plan.factor_blocks.push(plan.blocks.len());
+        plan.factor_entries.push(plan.entries.len());
         plan.factor_gradient.push(plan.gradient.len());
-        debug_assert_eq!((plan.blocks.len(), plan.slots.len()), (blocks, slot_count));
+        debug_assert_eq!(
+            (plan.entries.len(), plan.gradient.len()),
+            (entries, gradient)
+        );
         plan
     }
 
@@ -332,8 +374,18 @@ impl NormalEquations {
         self.g.fill(0.0);
     }
 
+    /// Length of the scratch [`NormalEquations::accumulate`] needs for a factor of `rows`
+    /// residual rows and `columns` Jacobian columns: `Ω J`, the dense `Jᵀ Ω J` and `Jᵀ Ω r`.
+    pub fn scratch_len(rows: usize, columns: usize) -> usize {
+        rows * columns + columns * columns + columns
+    }
+
     /// Adds factor `k`'s `Jᵀ Ω J` and `Jᵀ Ω r`. `jacobian` is D×C column-major, `information`
-    /// D×D column-major, `weighted` a scratch of length D·C that receives `Ω J`.
+    /// D×D column-major, `scratch` at least [`NormalEquations::scratch_len`]`(D, C)` long.
+    ///
+    /// The factor's whole `C×C` product is formed densely first and then added block by
+    /// block, each block column one contiguous run of the stored column: the common shapes
+    /// (D, C) are compiled with both sizes known, so the products unroll.
     pub fn accumulate(
         &mut self,
         plan: &AssemblyPlan,
@@ -341,64 +393,40 @@ impl NormalEquations {
         residual: &[f64],
         jacobian: &[f64],
         information: &[f64],
-        weighted: &mut [f64],
+        scratch: &mut [f64],
     ) {
-        let args = (plan, k, residual, jacobian, information, weighted);
-        match residual.len() {
-            1 => self.accumulate_rows::<1>(args),
-            2 => self.accumulate_rows::<2>(args),
-            3 => self.accumulate_rows::<3>(args),
-            6 => self.accumulate_rows::<6>(args),
-            12 => self.accumulate_rows::<12>(args),
-            _ => self.accumulate_rows::<0>(args),
+        macro_rules! fixed {
+            ($d:literal, $c:literal) => {{
+                let (h, g) = dense_normal::<$d, $c>(residual, jacobian, information);
+                self.scatter(plan, k, h.as_flattened(), &g)
+            }};
+        }
+        match (residual.len(), jacobian.len() / residual.len().max(1)) {
+            // Chordal translations and 2D rotations, then the measurement factors.
+            (1, 2) => fixed!(1, 2),
+            (2, 4) => fixed!(2, 4),
+            (2, 5) => fixed!(2, 5),
+            (3, 3) => fixed!(3, 3),
+            (3, 6) => fixed!(3, 6),
+            (3, 9) => fixed!(3, 9),
+            (6, 6) => fixed!(6, 6),
+            (6, 12) => fixed!(6, 12),
+            _ => {
+                let (h, g) = dense_normal_any(residual, jacobian, information, scratch);
+                self.scatter(plan, k, h, g)
+            }
         }
     }
 
-    /// [`NormalEquations::accumulate`] with `D` residual rows known at compile time, so the
-    /// short dot products unroll (`D == 0`: any number of rows).
-    #[allow(clippy::type_complexity)]
-    fn accumulate_rows<const D: usize>(
-        &mut self,
-        (plan, k, residual, jacobian, information, weighted): (
-            &AssemblyPlan,
-            usize,
-            &[f64],
-            &[f64],
-            &[f64],
-            &mut [f64],
-        ),
-    ) {
-        let d = if D == 0 { residual.len() } else { D };
-        let dot = dot_product::<D>;
-        // Index loops over columns of exactly `d` entries: with `D` known they unroll.
-        fn nth(m: &[f64], d: usize, c: usize) -> &[f64] {
-            &m[c * d..][..d]
-        }
-        let column = |m, c| nth(m, d, c);
-        // W = Ω J, column by column (Ω is symmetric, so its columns are its rows).
-        let columns = jacobian.len() / d;
-        for c in 0..columns {
-            for i in 0..d {
-                weighted[c * d + i] = dot(column(information, i), column(jacobian, c));
-            }
-        }
+    /// Adds factor `k`'s dense `h = Jᵀ Ω J` (C×C column-major) and `g = Jᵀ Ω r` at the
+    /// entries of its plan.
+    fn scatter(&mut self, plan: &AssemblyPlan, k: usize, h: &[f64], g: &[f64]) {
         let val = self.h.val_mut();
-        for block in &plan.blocks[plan.factor_blocks[k]..plan.factor_blocks[k + 1]] {
-            let slots = &plan.slots[block.slots..block.slots + block.col_dim];
-            for (cc, &s) in slots.iter().enumerate() {
-                let w = column(weighted, block.col_jcol + cc);
-                let first = if block.diagonal { cc } else { 0 };
-                for r in first..block.row_dim {
-                    val[s + r] += dot(column(jacobian, block.row_jcol + r), w);
-                }
-            }
+        for &(slot, entry) in &plan.entries[plan.factor_entries[k]..plan.factor_entries[k + 1]] {
+            val[slot as usize] += h[entry as usize];
         }
-        for &(jcol, offset, dim) in
-            &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]]
-        {
-            for c in 0..dim {
-                self.g[offset + c] += dot(column(weighted, jcol + c), residual);
-            }
+        for &(row, column) in &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]] {
+            self.g[row as usize] += g[column as usize];
         }
     }
 
@@ -464,7 +492,7 @@ mod tests {
             let a = nalgebra::DMatrix::<f64>::from_fn(d, d, |_, _| next());
             let omega = &a * a.transpose() + nalgebra::DMatrix::identity(d, d);
             let r = nalgebra::DVector::<f64>::from_fn(d, |_, _| next());
-            let mut w = vec![0.0; d * cols];
+            let mut w = vec![0.0; NormalEquations::scratch_len(d, cols)];
             ne.accumulate(
                 &plan,
                 k,

@@ -136,7 +136,8 @@ pub(super) struct Workspace {
     scaled_information: Vec<f64>,
     residuals: Vec<f64>,
     jacobians: Vec<f64>,
-    weighted: Vec<f64>,
+    /// Scratch of `NormalEquations::accumulate`, sized for the largest factor.
+    assembly_scratch: Vec<f64>,
     /// Per factor (and one past the last), its first entry in `var_indices`.
     var_starts: Vec<usize>,
     /// A factor's variables, gathered for its evaluation on the calling thread.
@@ -163,7 +164,7 @@ impl Workspace {
         let mut kinds = Vec::with_capacity(graph.len());
         let mut kernels = Vec::with_capacity(graph.len());
         let mut max_d = 0;
-        let (mut r, mut j, mut max_w) = (0, 0, 0);
+        let (mut r, mut j, mut max_scratch) = (0, 0, 0);
         let mut factor = 0;
         let mut factor_kernels = graph.robust_kernels();
         for block in graph.blocks() {
@@ -203,7 +204,7 @@ impl Workspace {
                 max_d = max_d.max(d);
                 r += d;
                 j += d * cols;
-                max_w = max_w.max(d * cols);
+                max_scratch = max_scratch.max(NormalEquations::scratch_len(d, cols));
                 factor += 1;
             }
         }
@@ -247,7 +248,7 @@ impl Workspace {
             scaled_information: vec![0.0; max_d * max_d],
             residuals: vec![0.0; r],
             jacobians: vec![0.0; j],
-            weighted: vec![0.0; max_w],
+            assembly_scratch: vec![0.0; max_scratch],
             var_starts,
             scratch: Vec::with_capacity(8),
             threads: 1,
@@ -556,14 +557,13 @@ impl Workspace {
                 }
                 information = scaled;
             }
-            let w = &mut self.weighted[..jac.len()];
             self.normal.accumulate(
                 &self.plan,
                 k,
                 &self.residuals[s.residual..s.residual + s.dim],
                 jac,
                 information,
-                w,
+                &mut self.assembly_scratch,
             );
         }
         self.normal.apply_pins();
