@@ -1,6 +1,6 @@
 //! Typed storage of the variables of a problem, addressed by [`Key`].
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 use std::fmt;
 
 use nalgebra::{Vector2, Vector3, Vector6};

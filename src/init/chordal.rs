@@ -9,12 +9,11 @@
 //!
 //! Both are solved with the crate's sparse normal equations and Cholesky.
 
-use std::collections::HashMap;
-
 use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
+use rustc_hash::FxHashMap as HashMap;
 use thiserror::Error;
 
-use super::odometry::{component_roots, ordered_keys};
+use super::odometry::PoseGraph;
 use super::{PointSighting, RelativePose};
 use crate::geometry::{SE2, SE3};
 use crate::graph::{Key, Values, Variable};
@@ -126,13 +125,12 @@ pub fn chordal_initialisation_with_points(
     existing: &Values,
     fixed: &[Key],
 ) -> Result<Values, InitError> {
-    let (order, index) = ordered_keys(edges, existing);
-    let n = order.len();
-    let roots = component_roots(edges, existing, fixed);
-    let mut free = vec![true; n];
-    for r in &roots {
-        free[index[r]] = false;
+    let graph = PoseGraph::new(edges, existing);
+    let mut free = vec![true; graph.order.len()];
+    for r in graph.roots(fixed) {
+        free[r] = false;
     }
+    let PoseGraph { order, index, .. } = graph;
     let three_d = matches!(
         edges.first().map(|e| e.measurement),
         Some(Variable::Pose3(_))
@@ -194,7 +192,7 @@ fn chordal_2d(
         .collect();
     // Translations and points: t_j − t_i − R_i t̃ = 0 and l_k − t_i − R_i p̃ = 0; point k is
     // variable n + k (points seen from poses outside `index` are left out).
-    let mut point_index: HashMap<Key, usize> = HashMap::new();
+    let mut point_index: HashMap<Key, usize> = HashMap::default();
     let mut point_order: Vec<Key> = Vec::new();
     for p in points.iter().filter(|p| index.contains_key(&p.pose)) {
         point_index.entry(p.point).or_insert_with(|| {

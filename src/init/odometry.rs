@@ -1,79 +1,95 @@
 //! Odometry initialisation: `Xⱼ = Xᵢ · Zᵢⱼ` along a breadth-first spanning tree.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
+
+use rustc_hash::FxHashMap as HashMap;
 
 use super::RelativePose;
 use crate::graph::{Key, Values, Variable};
 
-/// Keys in order of first appearance: those of `existing` first, then those of the edges.
-pub(super) fn ordered_keys(
-    edges: &[RelativePose],
-    existing: &Values,
-) -> (Vec<Key>, HashMap<Key, usize>) {
-    // Poses only: landmarks are not the initialisers' business (their values stay).
-    let mut order: Vec<Key> = existing
-        .iter()
-        .filter(|(_, v)| matches!(v, Variable::Pose2(_) | Variable::Pose3(_)))
-        .map(|(k, _)| k)
-        .collect();
-    let mut index: HashMap<Key, usize> = order.iter().enumerate().map(|(i, k)| (*k, i)).collect();
-    for e in edges {
-        for k in [e.from, e.to] {
-            index.entry(k).or_insert_with(|| {
-                order.push(k);
-                order.len() - 1
-            });
-        }
-    }
-    (order, index)
+/// The poses of a set of relative-pose edges, densely indexed, with their adjacency.
+pub(super) struct PoseGraph {
+    /// Keys in order of first appearance: those of `existing` first, then those of the edges.
+    pub order: Vec<Key>,
+    pub index: HashMap<Key, usize>,
+    /// Per pose: `(neighbour, edge, whether the edge leaves this pose)`.
+    adjacency: Vec<Vec<(usize, usize, bool)>>,
 }
 
-fn adjacency(
-    edges: &[RelativePose],
-    index: &HashMap<Key, usize>,
-    n: usize,
-) -> Vec<Vec<(usize, usize, bool)>> {
-    let mut adj = vec![Vec::new(); n];
-    for (k, e) in edges.iter().enumerate() {
-        let (a, b) = (index[&e.from], index[&e.to]);
-        adj[a].push((b, k, true));
-        adj[b].push((a, k, false));
+impl PoseGraph {
+    pub fn new(edges: &[RelativePose], existing: &Values) -> Self {
+        // Poses only: landmarks are not the initialisers' business (their values stay).
+        let mut order: Vec<Key> = existing
+            .iter()
+            .filter(|(_, v)| matches!(v, Variable::Pose2(_) | Variable::Pose3(_)))
+            .map(|(k, _)| k)
+            .collect();
+        let mut index: HashMap<Key, usize> =
+            order.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+        let mut adjacency: Vec<Vec<(usize, usize, bool)>> = vec![Vec::new(); order.len()];
+        for (k, e) in edges.iter().enumerate() {
+            let [a, b] = [e.from, e.to].map(|key| {
+                *index.entry(key).or_insert_with(|| {
+                    order.push(key);
+                    adjacency.push(Vec::new());
+                    order.len() - 1
+                })
+            });
+            adjacency[a].push((b, k, true));
+            adjacency[b].push((a, k, false));
+        }
+        Self {
+            order,
+            index,
+            adjacency,
+        }
     }
-    adj
+
+    /// One root per connected component (dense indices): a key of `fixed` if the component
+    /// has one, else its first key.
+    pub fn roots(&self, fixed: &[Key]) -> Vec<usize> {
+        let n = self.order.len();
+        let mut component = vec![usize::MAX; n];
+        let mut roots = Vec::new();
+        for start in 0..n {
+            if component[start] != usize::MAX {
+                continue;
+            }
+            let c = roots.len();
+            let mut queue = VecDeque::from([start]);
+            component[start] = c;
+            while let Some(u) = queue.pop_front() {
+                for &(v, _, _) in &self.adjacency[u] {
+                    if component[v] == usize::MAX {
+                        component[v] = c;
+                        queue.push_back(v);
+                    }
+                }
+            }
+            roots.push(start);
+        }
+        // A fixed key replaces its component's first key (the first fixed key of each).
+        let mut replaced = vec![false; roots.len()];
+        for key in fixed {
+            if let Some(&i) = self.index.get(key)
+                && !std::mem::replace(&mut replaced[component[i]], true)
+            {
+                roots[component[i]] = i;
+            }
+        }
+        roots
+    }
 }
 
 /// One root per connected component: a key of `fixed` if the component has one, else its
 /// first key (in the order of `existing`, then of first appearance in `edges`).
 pub fn component_roots(edges: &[RelativePose], existing: &Values, fixed: &[Key]) -> Vec<Key> {
-    let (order, index) = ordered_keys(edges, existing);
-    let adj = adjacency(edges, &index, order.len());
-    let mut component = vec![usize::MAX; order.len()];
-    let mut roots: Vec<Option<Key>> = Vec::new();
-    for start in 0..order.len() {
-        if component[start] != usize::MAX {
-            continue;
-        }
-        let c = roots.len();
-        roots.push(None);
-        let mut queue = VecDeque::from([start]);
-        component[start] = c;
-        while let Some(u) = queue.pop_front() {
-            for &(v, _, _) in &adj[u] {
-                if component[v] == usize::MAX {
-                    component[v] = c;
-                    queue.push_back(v);
-                }
-            }
-        }
-        roots[c] = Some(
-            fixed
-                .iter()
-                .copied()
-                .find(|k| index.get(k).map(|&i| component[i] == c).unwrap_or(false))
-                .unwrap_or(order[start]),
-        );
-    }
-    roots.into_iter().flatten().collect()
+    let graph = PoseGraph::new(edges, existing);
+    graph
+        .roots(fixed)
+        .into_iter()
+        .map(|r| graph.order[r])
+        .collect()
 }
 
 fn compose(a: &Variable, z: &Variable, forward: bool) -> Variable {
@@ -103,11 +119,10 @@ fn identity_like(z: &Variable) -> Variable {
 /// in `existing` (or the identity), every other pose is composed from it along a
 /// breadth-first spanning tree.
 pub fn odometry_initialisation(edges: &[RelativePose], existing: &Values, fixed: &[Key]) -> Values {
-    let (order, index) = ordered_keys(edges, existing);
-    let adj = adjacency(edges, &index, order.len());
-    let mut value: Vec<Option<Variable>> = vec![None; order.len()];
-    for root in component_roots(edges, existing, fixed) {
-        let r = index[&root];
+    let graph = PoseGraph::new(edges, existing);
+    let mut value: Vec<Option<Variable>> = vec![None; graph.order.len()];
+    for r in graph.roots(fixed) {
+        let root = graph.order[r];
         let fallback = edges
             .first()
             .map(|e| identity_like(&e.measurement))
@@ -116,7 +131,7 @@ pub fn odometry_initialisation(edges: &[RelativePose], existing: &Values, fixed:
         let mut queue = VecDeque::from([r]);
         while let Some(u) = queue.pop_front() {
             let xu = value[u].expect("visited");
-            for &(v, k, forward) in &adj[u] {
+            for &(v, k, forward) in &graph.adjacency[u] {
                 if value[v].is_none() {
                     value[v] = Some(compose(&xu, &edges[k].measurement, forward));
                     queue.push_back(v);
@@ -125,7 +140,7 @@ pub fn odometry_initialisation(edges: &[RelativePose], existing: &Values, fixed:
         }
     }
     let mut values = Values::new();
-    for (k, v) in order.iter().zip(value) {
+    for (k, v) in graph.order.iter().zip(value) {
         values.insert(*k, v.expect("every key is in a component"));
     }
     values

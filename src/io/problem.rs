@@ -154,44 +154,69 @@ pub fn build_problem(
     dataset: &Dataset,
     convention: ResidualConvention,
 ) -> Result<Problem, ProblemError> {
-    let mut graph = FactorGraph::new();
-    let mut relative_poses = Vec::with_capacity(dataset.edges.len());
-    let mut edge_factors = Vec::with_capacity(dataset.edges.len());
-    let mut loop_closures = Vec::new();
+    let factors = edge_factors(dataset, convention)?;
+    let fixed: Vec<Key> = dataset.fixed.iter().map(|&id| Key(id)).collect();
+    let mut values = if dataset.vertices.is_empty() {
+        odometry_initialisation(&factors.relative_poses, &Values::new(), &fixed)
+    } else {
+        initial_values_from_vertices(dataset)
+    };
+    let offsets = SensorOffsets::of(dataset);
+    place_landmarks(
+        dataset,
+        &|id| offsets.get(id),
+        &mut values,
+        Placement::WithoutValue,
+    );
+    Ok(Problem {
+        graph: factors.graph,
+        values,
+        fixed,
+        relative_poses: factors.relative_poses,
+        point_sightings: factors.point_sightings,
+        edge_factors: factors.edge_factors,
+        loop_closures: factors.loop_closures,
+    })
+}
+
+/// The part of a [`Problem`] that the edges alone determine (an objective needs no more).
+struct EdgeFactors {
+    graph: FactorGraph,
+    relative_poses: Vec<RelativePose>,
+    point_sightings: Vec<PointSighting>,
+    edge_factors: Vec<FactorId>,
+    loop_closures: Vec<FactorId>,
+}
+
+fn edge_factors(
+    dataset: &Dataset,
+    convention: ResidualConvention,
+) -> Result<EdgeFactors, ProblemError> {
+    let mut factors = EdgeFactors {
+        graph: FactorGraph::new(),
+        relative_poses: Vec::with_capacity(dataset.edges.len()),
+        point_sightings: Vec::new(),
+        edge_factors: Vec::with_capacity(dataset.edges.len()),
+        loop_closures: Vec::new(),
+    };
     let offsets = SensorOffsets::of(dataset);
     let offset_of = |id| offsets.get(id);
-    let mut point_sightings = Vec::new();
     for e in &dataset.edges {
-        let (id, relative) = add_edge_factor(&mut graph, e, convention, &offset_of)?;
-        relative_poses.extend(relative);
-        if let Some(sighting) = point_sighting(e, &offset_of) {
-            point_sightings.push(sighting);
-        }
-        edge_factors.push(id);
+        let (id, relative) = add_edge_factor(&mut factors.graph, e, convention, &offset_of)?;
+        factors.relative_poses.extend(relative);
+        factors
+            .point_sightings
+            .extend(point_sighting(e, &offset_of));
+        factors.edge_factors.push(id);
         let relative_pose = matches!(
             e.measurement,
             Measurement::SE2 { .. } | Measurement::SE3 { .. }
         );
         if relative_pose && e.from.abs_diff(e.to) != 1 {
-            loop_closures.push(id);
+            factors.loop_closures.push(id);
         }
     }
-    let fixed: Vec<Key> = dataset.fixed.iter().map(|&id| Key(id)).collect();
-    let mut values = if dataset.vertices.is_empty() {
-        odometry_initialisation(&relative_poses, &Values::new(), &fixed)
-    } else {
-        initial_values_from_vertices(dataset)
-    };
-    place_landmarks(dataset, &offset_of, &mut values, Placement::WithoutValue);
-    Ok(Problem {
-        graph,
-        values,
-        fixed,
-        relative_poses,
-        point_sightings,
-        edge_factors,
-        loop_closures,
-    })
+    Ok(factors)
 }
 
 /// Adds the factor of file edge `e` to `graph`; returns its id and, for a relative-pose edge,
@@ -445,7 +470,7 @@ pub fn objectives_knowing(
     let cost = |c: ResidualConvention| -> Result<f64, ProblemError> {
         match known {
             Some((k, chi2)) if k == c => Ok(chi2),
-            _ => build_problem(dataset, c)?
+            _ => edge_factors(dataset, c)?
                 .graph
                 .chi2(values)
                 .map_err(ProblemError::Evaluation),

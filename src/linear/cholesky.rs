@@ -142,13 +142,12 @@ impl SparseCholesky {
     /// graph and keeps nested dissection when its factor needs under [`ND_FLOP_RATIO`] of
     /// AMD's flops ([`Ordering`]).
     pub fn analyse_ordered(ne: &NormalEquations, ordering: Ordering) -> Result<Self, LinearError> {
-        let blocks = ne.block_neighbours().count();
-        if blocks < ND_MIN_BLOCKS {
-            // Small: nothing worth remembering.
-            return Self::analyse_with(ne, &block_order(ne, ordering)?);
-        }
+        // Remembered even when small: the chordal initialisation's two systems and the solve
+        // after it would otherwise each order the same graph (a third of the chordal start's
+        // time on SE-Sync's manhattan).
+        let small = ne.block_neighbours().count() < ND_MIN_BLOCKS;
         let (order, candidates) = remembered_choice(ne, ordering, || {
-            if ordering != Ordering::Auto {
+            if small || ordering != Ordering::Auto {
                 // Nothing to weigh: the symbolic factor below gives the one candidate.
                 return Ok((block_order(ne, ordering)?, Vec::new()));
             }

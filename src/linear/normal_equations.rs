@@ -1,6 +1,6 @@
 //! Block-sparse normal equations `H = Σ Jᵀ Ω J`, `g = Σ Jᵀ Ω r`, stored as the lower triangle
-//! of a CSC matrix whose pattern never changes. Every factor gets, once, the slot of each of
-//! its blocks' columns in the value array, so assembly is a scatter-add with no search.
+//! of a CSC matrix whose pattern never changes. Every factor gets, once, the value index of
+//! each entry it adds to, so assembly is a dense product per factor and a scatter-add.
 
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 
