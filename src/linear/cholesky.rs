@@ -16,6 +16,7 @@ use faer::sparse::linalg::cholesky::{
 use faer::{Conj, MatMut, Par, Side, Spec};
 use thiserror::Error;
 
+use super::block_cholesky::BlockCholesky;
 use super::normal_equations::NormalEquations;
 use super::ordering::{
     BlockOrder, ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order,
@@ -90,16 +91,33 @@ fn available_memory_bytes() -> Option<u64> {
 pub struct SparseCholesky {
     ordering: Ordering,
     candidates: Vec<OrderingCandidate>,
-    symbolic: SymbolicCholesky<usize>,
-    /// The fill-reducing order: pivot k eliminates scalar unknown `forward[k]`.
-    forward: Vec<usize>,
-    l_values: Vec<f64>,
-    mem: MemBuffer,
-    par: Par,
-    factored: bool,
+    factor: Factor,
     /// Refuse to allocate a factor larger than this (bytes); `None`: the available memory.
     memory_limit: Option<u64>,
 }
+
+/// The factor's storage and numeric algorithm, chosen by [`SparseCholesky::analyse_with`].
+// One per solve: the size difference of the variants costs nothing.
+#[allow(clippy::large_enum_variant)]
+enum Factor {
+    /// faer's simplicial or supernodal factor, for factors with dense parts.
+    Faer {
+        symbolic: SymbolicCholesky<usize>,
+        /// The fill-reducing order: pivot k eliminates scalar unknown `forward[k]`.
+        forward: Vec<usize>,
+        l_values: Vec<f64>,
+        mem: MemBuffer,
+        par: Par,
+        factored: bool,
+    },
+    /// The block left-looking factor, for sparse ones ([`BLOCK_MAX_FLOPS_PER_ENTRY`]).
+    Blocks(BlockCholesky),
+}
+
+/// Factors needing fewer flops per stored entry than this (estimated from the block graph)
+/// use the block factorisation ([`BlockCholesky`]); denser ones faer's, whose supernodes run
+/// dense kernels.
+pub const BLOCK_MAX_FLOPS_PER_ENTRY: f64 = 40.0;
 
 /// faer's AMD on a graph of `n` nodes given as adjacency lists (node `k`'s list is the
 /// `k`-th item, its entries mapped to node numbers by `node`); returns the elimination order
@@ -168,27 +186,36 @@ impl SparseCholesky {
     }
 
     fn analyse_with(ne: &NormalEquations, order: &BlockOrder) -> Result<Self, LinearError> {
-        let (forward, inverse) = order.scalar(ne);
         let ordering = order.ordering();
-        let perm = PermRef::new_checked(&forward, &inverse, forward.len());
-        let symbolic = factorize_symbolic_cholesky(
-            ne.hessian().symbolic(),
-            Side::Lower,
-            SymmetricOrdering::Custom(perm),
-            CholeskySymbolicParams::default(),
-        )
-        .map_err(LinearError::Symbolic)?;
-        // The factor's values and the scratch are allocated at the first factorisation, so
-        // that an analysis not kept never holds them.
+        let estimate = order.estimate(ne)?;
+        let factor = if estimate.flops < BLOCK_MAX_FLOPS_PER_ENTRY * estimate.factor_entries as f64
+        {
+            Factor::Blocks(BlockCholesky::analyse(ne, order.blocks()))
+        } else {
+            let (forward, inverse) = order.scalar(ne);
+            let perm = PermRef::new_checked(&forward, &inverse, forward.len());
+            let symbolic = factorize_symbolic_cholesky(
+                ne.hessian().symbolic(),
+                Side::Lower,
+                SymmetricOrdering::Custom(perm),
+                CholeskySymbolicParams::default(),
+            )
+            .map_err(LinearError::Symbolic)?;
+            // The factor's values and the scratch are allocated at the first factorisation,
+            // so that an analysis not kept never holds them.
+            Factor::Faer {
+                symbolic,
+                forward,
+                l_values: Vec::new(),
+                mem: MemBuffer::new(StackReq::EMPTY),
+                par: Par::Seq,
+                factored: false,
+            }
+        };
         let mut cholesky = Self {
             candidates: Vec::new(),
             ordering,
-            symbolic,
-            forward,
-            l_values: Vec::new(),
-            mem: MemBuffer::new(StackReq::EMPTY),
-            par: Par::Seq,
-            factored: false,
+            factor,
             memory_limit: None,
         };
         cholesky.candidates = vec![OrderingCandidate {
@@ -200,26 +227,26 @@ impl SparseCholesky {
     }
 
     /// Runs the numeric factorisation and the solves on `threads` threads (rayon; 1:
-    /// sequential).
+    /// sequential). The block factorisation, used on small sparse factors, stays sequential.
     pub fn set_threads(&mut self, threads: usize) {
-        self.par = if threads > 1 {
-            Par::rayon(threads)
-        } else {
-            Par::Seq
-        };
-        // The scratch depends on the parallelism; the factor's values stay.
-        if !self.l_values.is_empty() {
-            self.mem = self.scratch();
+        if let Factor::Faer {
+            symbolic,
+            l_values,
+            mem,
+            par,
+            ..
+        } = &mut self.factor
+        {
+            *par = if threads > 1 {
+                Par::rayon(threads)
+            } else {
+                Par::Seq
+            };
+            // The scratch depends on the parallelism; the factor's values stay.
+            if !l_values.is_empty() {
+                *mem = faer_scratch(symbolic, *par);
+            }
         }
-    }
-
-    /// The workspace of a factorisation and of a solve at the current parallelism.
-    fn scratch(&self) -> MemBuffer {
-        MemBuffer::new(StackReq::any_of(&[
-            self.symbolic
-                .factorize_numeric_llt_scratch::<f64>(self.par, Spec::default()),
-            self.symbolic.solve_in_place_scratch::<f64>(1, self.par),
-        ]))
     }
 
     /// Refuses, at the first factorisation, a factor whose values need more than `bytes`
@@ -239,76 +266,130 @@ impl SparseCholesky {
         &self.candidates
     }
 
+    /// Whether the block factorisation ([`BlockCholesky`]) was chosen over faer's.
+    pub fn is_blockwise(&self) -> bool {
+        matches!(self.factor, Factor::Blocks(_))
+    }
+
+    /// Fails with [`LinearError::FactorTooLarge`] when `entries` values would not fit in the
+    /// memory limit (or the memory available).
+    fn check_memory(&self, entries: usize) -> Result<(), LinearError> {
+        let factor_bytes = (entries * std::mem::size_of::<f64>()) as u64;
+        // Without a limit set, factors under UNCHECKED_BYTES are not worth asking the kernel
+        // about.
+        let limit = self.memory_limit.or_else(|| {
+            (factor_bytes >= UNCHECKED_BYTES)
+                .then(available_memory_bytes)
+                .flatten()
+        });
+        match limit.filter(|&limit| factor_bytes > limit) {
+            Some(available_bytes) => Err(LinearError::FactorTooLarge {
+                entries,
+                factor_bytes,
+                available_bytes,
+            }),
+            None => Ok(()),
+        }
+    }
+
     /// Numeric factorisation of the current values of `ne`'s Hessian.
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
-        self.factored = false;
-        if self.l_values.len() != self.symbolic.len_val() {
-            let entries = self.symbolic.len_val();
-            let factor_bytes = (entries * std::mem::size_of::<f64>()) as u64;
-            // Without a limit set, factors under UNCHECKED_BYTES are not worth asking the
-            // kernel about.
-            let limit = self.memory_limit.or_else(|| {
-                (factor_bytes >= UNCHECKED_BYTES)
-                    .then(available_memory_bytes)
-                    .flatten()
-            });
-            if let Some(available_bytes) = limit.filter(|&limit| factor_bytes > limit) {
-                return Err(LinearError::FactorTooLarge {
-                    entries,
-                    factor_bytes,
-                    available_bytes,
-                });
-            }
-            self.l_values = vec![0.0; entries];
-            self.mem = self.scratch();
+        let (entries, allocated) = match &self.factor {
+            Factor::Faer {
+                symbolic, l_values, ..
+            } => (symbolic.len_val(), l_values.len() == symbolic.len_val()),
+            Factor::Blocks(blocks) => (blocks.len(), blocks.is_allocated()),
+        };
+        if !allocated {
+            self.check_memory(entries)?;
         }
-        self.symbolic
-            .factorize_numeric_llt::<f64>(
-                &mut self.l_values,
-                ne.hessian().as_ref(),
-                Side::Lower,
-                LltRegularization::default(),
-                self.par,
-                MemStack::new(&mut self.mem),
-                Spec::default(),
-            )
-            .map_err(|e| match e {
-                faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
-                    LinearError::NotPositiveDefinite {
-                        column: self.forward.get(index).copied().unwrap_or(index),
-                    }
+        match &mut self.factor {
+            Factor::Blocks(blocks) => {
+                if !allocated {
+                    blocks.allocate();
                 }
-            })?;
-        self.factored = true;
-        Ok(())
+                blocks.factorize(ne)
+            }
+            Factor::Faer {
+                symbolic,
+                forward,
+                l_values,
+                mem,
+                par,
+                factored,
+            } => {
+                *factored = false;
+                if !allocated {
+                    *l_values = vec![0.0; entries];
+                    *mem = faer_scratch(symbolic, *par);
+                }
+                symbolic
+                    .factorize_numeric_llt::<f64>(
+                        l_values,
+                        ne.hessian().as_ref(),
+                        Side::Lower,
+                        LltRegularization::default(),
+                        *par,
+                        MemStack::new(mem),
+                        Spec::default(),
+                    )
+                    .map_err(|e| match e {
+                        faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot {
+                            index,
+                        } => LinearError::NotPositiveDefinite {
+                            column: forward.get(index).copied().unwrap_or(index),
+                        },
+                    })?;
+                *factored = true;
+                Ok(())
+            }
+        }
     }
 
     /// Solves `H x = b` in place (`rhs` holds `b` on entry, `x` on exit).
     pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
-        assert!(
-            self.factored,
-            "solve_in_place called before a successful factorize"
-        );
-        let n = rhs.len();
-        let llt = LltRef::<'_, usize, f64>::new(&self.symbolic, &self.l_values);
-        llt.solve_in_place_with_conj(
-            Conj::No,
-            MatMut::from_column_major_slice_mut(rhs, n, 1),
-            self.par,
-            MemStack::new(&mut self.mem),
-        );
+        match &mut self.factor {
+            Factor::Blocks(blocks) => blocks.solve_in_place(rhs),
+            Factor::Faer {
+                symbolic,
+                l_values,
+                mem,
+                par,
+                factored,
+                ..
+            } => {
+                assert!(
+                    *factored,
+                    "solve_in_place called before a successful factorize"
+                );
+                let n = rhs.len();
+                let llt = LltRef::<'_, usize, f64>::new(symbolic, l_values);
+                llt.solve_in_place_with_conj(
+                    Conj::No,
+                    MatMut::from_column_major_slice_mut(rhs, n, 1),
+                    *par,
+                    MemStack::new(mem),
+                );
+            }
+        }
     }
 
     /// Stored entries of the factor `L` (supernodal storage counts explicit zeros).
     pub fn factor_len(&self) -> usize {
-        self.symbolic.len_val()
+        match &self.factor {
+            Factor::Faer { symbolic, .. } => symbolic.len_val(),
+            Factor::Blocks(blocks) => blocks.factor_entries(),
+        }
     }
 
     /// A flop estimate of one numeric factorisation, `Σ_j c_j² ≈ nnz(L)² / n` (the column counts
     /// `c_j` replaced by their mean): what the choice of elimination compares.
     pub fn flop_estimate(&self) -> f64 {
-        let n = self.forward.len().max(1) as f64;
-        (self.factor_len() as f64).powi(2) / n
+        let n = match &self.factor {
+            Factor::Faer { forward, .. } => forward.len(),
+            Factor::Blocks(blocks) => blocks.unknowns(),
+        };
+        (self.factor_len() as f64).powi(2) / n.max(1) as f64
     }
 
     /// The flops of one numeric factorisation from the factor's structure, `Σ_j c_j²` over its
@@ -317,7 +398,11 @@ impl SparseCholesky {
     pub fn factor_flops(&self) -> f64 {
         use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
         let square = |c: usize| (c as f64).powi(2);
-        match self.symbolic.raw() {
+        let symbolic = match &self.factor {
+            Factor::Faer { symbolic, .. } => symbolic,
+            Factor::Blocks(blocks) => return blocks.flops(),
+        };
+        match symbolic.raw() {
             SymbolicCholeskyRaw::Simplicial(s) => {
                 s.col_ptr().windows(2).map(|w| square(w[1] - w[0])).sum()
             }
@@ -330,6 +415,14 @@ impl SparseCholesky {
                 .sum(),
         }
     }
+}
+
+/// The workspace of one of faer's factorisations and of a solve at parallelism `par`.
+fn faer_scratch(symbolic: &SymbolicCholesky<usize>, par: Par) -> MemBuffer {
+    MemBuffer::new(StackReq::any_of(&[
+        symbolic.factorize_numeric_llt_scratch::<f64>(par, Spec::default()),
+        symbolic.solve_in_place_scratch::<f64>(1, par),
+    ]))
 }
 
 #[cfg(test)]

@@ -3,6 +3,7 @@
 //! symbolic analysis (block AMD or nested dissection ordering) done once and a numeric
 //! refactorisation per step, and the Schur elimination of landmarks in front of it.
 
+mod block_cholesky;
 mod cholesky;
 mod marginals;
 mod normal_equations;

@@ -194,6 +194,11 @@ impl BlockOrder {
         self.ordering
     }
 
+    /// The variables in elimination order.
+    pub(super) fn blocks(&self) -> &[usize] {
+        &self.blocks
+    }
+
     /// The scalar order `(forward, inverse)`: pivot `k` eliminates unknown `forward[k]`, each
     /// variable's unknowns in a row.
     pub(super) fn scalar(&self, ne: &NormalEquations) -> (Vec<usize>, Vec<usize>) {

@@ -117,6 +117,15 @@ impl LinearSolver {
         }
     }
 
+    /// Whether the (reduced) system's factor is computed by blocks
+    /// ([`SparseCholesky::is_blockwise`]).
+    pub fn is_blockwise(&self) -> bool {
+        match self {
+            Self::Cholesky(c) => c.is_blockwise(),
+            Self::Schur(s) => s.is_blockwise(),
+        }
+    }
+
     /// What was eliminated, if anything.
     pub fn schur_report(&self) -> Option<SchurReport> {
         match self {

@@ -971,6 +971,7 @@ fn iterate(
             candidates: candidates.to_vec(),
         }),
         schur: chol.schur_report(),
+        blockwise_factor: chol.is_blockwise(),
         fixed: gauge.fixed,
         gauge_fixed: gauge.added,
         pinned: gauge.pinned,

@@ -147,6 +147,9 @@ pub struct Summary {
     pub ordering: Option<OrderingReport>,
     /// Landmark elimination, when the solver used it (`L` is then the reduced system's factor).
     pub schur: Option<SchurReport>,
+    /// Whether the factor (of the reduced system with elimination) was computed by blocks
+    /// (the left-looking block Cholesky of small sparse factors) rather than by faer.
+    pub blockwise_factor: bool,
     /// Variables held fixed: the ones asked for, plus one per component otherwise free (gauge).
     pub fixed: Vec<Key>,
     /// The variables the gauge added to `fixed`.
@@ -215,13 +218,21 @@ impl fmt::Display for Summary {
             "nonzeros           H {} / L {}",
             self.hessian_nonzeros, self.factor_nonzeros
         )?;
+        let by = if self.blockwise_factor {
+            "by blocks"
+        } else {
+            "faer"
+        };
         match self.schur {
             Some(s) => writeln!(
                 f,
-                "linear solver      Schur complement: {} landmarks ({} unknowns) eliminated, sparse Cholesky of the {} left",
+                "linear solver      Schur complement: {} landmarks ({} unknowns) eliminated, sparse Cholesky ({by}) of the {} left",
                 s.eliminated_variables, s.eliminated_unknowns, s.reduced_unknowns
             )?,
-            None => writeln!(f, "linear solver      sparse Cholesky of the full system")?,
+            None => writeln!(
+                f,
+                "linear solver      sparse Cholesky ({by}) of the full system"
+            )?,
         }
         if let Some(o) = &self.ordering {
             let name = |o: Ordering| match o {

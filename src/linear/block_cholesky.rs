@@ -1,0 +1,546 @@
+//! A left-looking sparse Cholesky `P H Pᵀ = L Lᵀ` over the variables' dense blocks, for the
+//! sparse factors of small pose graphs: there every column of `L` holds a few blocks, and a
+//! scalar (simplicial) factorisation spends most of its time on index work. Here `L` is stored
+//! by blocks — block column `j` as its diagonal block, then its row blocks, each a contiguous
+//! column-major `d_i × d_j` array — and every update is a product of small dense blocks whose
+//! size is known at compile time when all variables share one dimension (2, 3 or 6).
+//!
+//! Column `j`: `L_{·j} = (H_{·j} − Σ_{k<j, L_jk ≠ 0} L_{·k} L_jkᵀ)`, then `L_jj = chol(·)` and
+//! `L_ij ← L_ij L_jj⁻ᵀ` below it. The columns `k` that update `j` are found with the classic
+//! linked lists: each finished column waits in the list of its next row.
+
+use super::cholesky::LinearError;
+use super::normal_equations::NormalEquations;
+
+/// No column (the end of a linked list).
+const NONE: usize = usize::MAX;
+
+/// The symbolic structure of `L` by blocks and its values.
+pub(super) struct BlockCholesky {
+    /// Per pivot block `p`: its dimension, its unknowns' offset in the normal equations and
+    /// in the elimination order.
+    dims: Vec<usize>,
+    offsets: Vec<usize>,
+    starts: Vec<usize>,
+    /// Block column `p`'s row blocks (sorted positions `> p`): `rows[row_ptr[p]..row_ptr[p + 1]]`,
+    /// each stored from `values[block_at[t]]`.
+    row_ptr: Vec<usize>,
+    rows: Vec<usize>,
+    block_at: Vec<usize>,
+    /// Block column `p` (its diagonal block first) spans `values[panel_ptr[p]..panel_ptr[p + 1]]`.
+    panel_ptr: Vec<usize>,
+    values: Vec<f64>,
+    /// `(panel value, H value)` of every stored entry of `H`'s lower triangle.
+    load: Vec<(u32, u32)>,
+    /// All blocks of one dimension (the unrolled kernels apply), or 0.
+    uniform_dim: usize,
+    /// Scratch of the numeric factorisation: the linked lists and the row map.
+    head: Vec<usize>,
+    next: Vec<usize>,
+    cursor: Vec<usize>,
+    position: Vec<usize>,
+    /// The permuted right-hand side of a solve.
+    work: Vec<f64>,
+    factored: bool,
+}
+
+impl BlockCholesky {
+    /// The structure of `L` for `ne`'s pattern eliminated in the order `blocks` (variables).
+    pub fn analyse(ne: &NormalEquations, blocks: &[usize]) -> Self {
+        let n = blocks.len();
+        let var_dims = ne.dims();
+        let mut position = vec![NONE; var_dims.len()];
+        for (p, &v) in blocks.iter().enumerate() {
+            position[v] = p;
+        }
+        // The lower pattern of the permuted block matrix, by column.
+        let mut lower: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (v, neighbours) in ne.block_neighbours() {
+            for &a in neighbours {
+                let (p, q) = (position[v], position[a]);
+                lower[p.min(q)].push(p.max(q));
+            }
+        }
+        // struct(L_j) = struct(H_{·j}) ∪ ⋃_{children c} struct(L_c) \ {j}; the parent of j is
+        // the first row of its column.
+        let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+        let mut row_ptr = Vec::with_capacity(n + 1);
+        let mut rows: Vec<usize> = Vec::new();
+        let mut mark = vec![NONE; n];
+        row_ptr.push(0);
+        for j in 0..n {
+            let start = rows.len();
+            mark[j] = j;
+            for &i in &lower[j] {
+                if mark[i] != j {
+                    mark[i] = j;
+                    rows.push(i);
+                }
+            }
+            for &c in &children[j] {
+                for t in row_ptr[c]..row_ptr[c + 1] {
+                    let i = rows[t];
+                    if mark[i] != j {
+                        mark[i] = j;
+                        rows.push(i);
+                    }
+                }
+            }
+            rows[start..].sort_unstable();
+            if let Some(&parent) = rows.get(start) {
+                children[parent].push(j);
+            }
+            row_ptr.push(rows.len());
+        }
+        drop((lower, children, mark));
+        let dims: Vec<usize> = blocks.iter().map(|&v| var_dims[v]).collect();
+        let offsets: Vec<usize> = blocks
+            .iter()
+            .map(|&v| ne.offset(v).expect("ordered variables are free"))
+            .collect();
+        let starts = dims
+            .iter()
+            .scan(0, |next, &d| {
+                let s = *next;
+                *next += d;
+                Some(s)
+            })
+            .collect();
+        let mut block_at = Vec::with_capacity(rows.len());
+        let mut panel_ptr = Vec::with_capacity(n + 1);
+        let mut next_value = 0;
+        for j in 0..n {
+            panel_ptr.push(next_value);
+            next_value += dims[j] * dims[j];
+            for &i in &rows[row_ptr[j]..row_ptr[j + 1]] {
+                block_at.push(next_value);
+                next_value += dims[i] * dims[j];
+            }
+        }
+        panel_ptr.push(next_value);
+        let mut this = Self {
+            uniform_dim: if dims.windows(2).all(|w| w[0] == w[1]) {
+                dims.first().copied().unwrap_or(0)
+            } else {
+                0
+            },
+            dims,
+            offsets,
+            starts,
+            row_ptr,
+            rows,
+            block_at,
+            values: Vec::new(),
+            load: Vec::new(),
+            head: vec![NONE; n],
+            next: vec![NONE; n],
+            cursor: vec![0; n],
+            position: vec![0; n],
+            work: Vec::new(),
+            factored: false,
+            panel_ptr,
+        };
+        this.load = this.load_plan(ne, &position);
+        this
+    }
+
+    /// Where each stored entry of `H` goes in the panels: block `(a, v)` of `H` (`a ≥ v` as
+    /// variables) is block `(pa, pv)` of the permuted matrix, below the diagonal as it is when
+    /// `pa > pv`, transposed into column `pa` otherwise.
+    fn load_plan(&self, ne: &NormalEquations, position: &[usize]) -> Vec<(u32, u32)> {
+        let index = |i: usize| u32::try_from(i).expect("H and L have fewer than 2³² entries");
+        let mut load = Vec::with_capacity(ne.hessian().val().len());
+        for (v, neighbours) in ne.block_neighbours() {
+            let pv = position[v];
+            let (base, d) = (self.panel_ptr[pv], self.dims[pv]);
+            for (c, slot) in ne.column_slots(v, v).enumerate() {
+                load.extend((c..d).map(|r| (index(base + r + d * c), index(slot + r))));
+            }
+            for &a in neighbours {
+                let pa = position[a];
+                let base = self.block_at[self.row_of(pv.min(pa), pv.max(pa))];
+                let (da, dv) = (self.dims[pa], self.dims[pv]);
+                for (c, slot) in ne.column_slots(a, v).enumerate() {
+                    // Entry (row r of a, column c of v) of H: block (a, v) of L as it is, or
+                    // its transpose in block (v, a).
+                    load.extend((0..da).map(|r| {
+                        let at = if pa > pv { r + da * c } else { c + dv * r };
+                        (index(base + at), index(slot + r))
+                    }));
+                }
+            }
+        }
+        load
+    }
+
+    /// The index in `rows` of row block `i` of column `j`.
+    fn row_of(&self, j: usize, i: usize) -> usize {
+        let range = self.row_ptr[j]..self.row_ptr[j + 1];
+        range.start
+            + self.rows[range]
+                .binary_search(&i)
+                .expect("the pattern of H is inside the pattern of L")
+    }
+
+    /// Values stored (each diagonal block in full).
+    pub fn len(&self) -> usize {
+        *self.panel_ptr.last().unwrap_or(&0)
+    }
+
+    /// Entries of `L`: the stored values but the diagonal blocks' upper triangles.
+    pub fn factor_entries(&self) -> usize {
+        self.len() - self.dims.iter().map(|d| d * (d - 1) / 2).sum::<usize>()
+    }
+
+    /// `Σ_c c²` over the scalar columns' entry counts `c` (column `c` of block column `j`
+    /// has `h_j − c` entries, `h_j` the rows of its blocks).
+    pub fn flops(&self) -> f64 {
+        (0..self.dims.len())
+            .map(|j| {
+                let d = self.dims[j];
+                let height = (self.panel_ptr[j + 1] - self.panel_ptr[j]) / d;
+                (0..d).map(|c| ((height - c) as f64).powi(2)).sum::<f64>()
+            })
+            .sum()
+    }
+
+    /// Allocates the values (at the first factorisation, so that an analysis not kept never
+    /// holds them).
+    pub fn allocate(&mut self) {
+        self.values = vec![0.0; self.len()];
+    }
+
+    /// Whether [`BlockCholesky::allocate`] has run.
+    pub fn is_allocated(&self) -> bool {
+        self.values.len() == self.len()
+    }
+
+    /// Scalar unknowns.
+    pub fn unknowns(&self) -> usize {
+        self.dims.iter().sum()
+    }
+
+    /// Factorises `H` (its current values in `ne`).
+    pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
+        self.factored = false;
+        self.values.fill(0.0);
+        let h = ne.hessian().val();
+        for &(to, from) in &self.load {
+            self.values[to as usize] = h[from as usize];
+        }
+        match self.uniform_dim {
+            2 => self.factorize_with::<2>(),
+            3 => self.factorize_with::<3>(),
+            6 => self.factorize_with::<6>(),
+            _ => self.factorize_with::<0>(),
+        }?;
+        self.factored = true;
+        Ok(())
+    }
+
+    /// The left-looking factorisation, with every block `D × D` when `D > 0`.
+    fn factorize_with<const D: usize>(&mut self) -> Result<(), LinearError> {
+        let n = self.dims.len();
+        self.head.fill(NONE);
+        for j in 0..n {
+            let (dj, base_j) = (self.dim::<D>(j), self.panel_ptr[j]);
+            for t in self.row_ptr[j]..self.row_ptr[j + 1] {
+                self.position[self.rows[t]] = self.block_at[t] - base_j;
+            }
+            self.position[j] = 0;
+            // Updates from every finished column k with a block in row j.
+            let mut k = self.head[j];
+            while k != NONE {
+                let following = self.next[k];
+                let dk = self.dim::<D>(k);
+                let first = self.cursor[k];
+                let (values_k, panel_j) = {
+                    let (before, after) = self.values.split_at_mut(base_j);
+                    (&*before, &mut after[..self.panel_ptr[j + 1] - base_j])
+                };
+                let l_jk = &values_k[self.block_at[first]..][..dj * dk];
+                for t in first..self.row_ptr[k + 1] {
+                    let i = self.rows[t];
+                    let di = if D > 0 { D } else { self.dims[i] };
+                    let l_ik = &values_k[self.block_at[t]..][..di * dk];
+                    // L_ij −= L_ik L_jkᵀ (in the diagonal block's upper part too, never read).
+                    let target = &mut panel_j[self.position[i]..][..di * dj];
+                    subtract_product::<D>(target, l_ik, l_jk, (di, dj, dk));
+                }
+                self.cursor[k] = first + 1;
+                if first + 1 < self.row_ptr[k + 1] {
+                    let i = self.rows[first + 1];
+                    self.next[k] = self.head[i];
+                    self.head[i] = k;
+                }
+                k = following;
+            }
+            let panel = &mut self.values[base_j..self.panel_ptr[j + 1]];
+            let (diagonal, below) = panel.split_at_mut(dj * dj);
+            // L_jj = chol(diagonal block), by columns.
+            for c in 0..dj {
+                let pivot = diagonal[c + dj * c];
+                if !(pivot > 0.0 && pivot.is_finite()) {
+                    return Err(LinearError::NotPositiveDefinite {
+                        column: self.offsets[j] + c,
+                    });
+                }
+                let root = pivot.sqrt();
+                for x in &mut diagonal[c + dj * c..dj * (c + 1)] {
+                    *x /= root;
+                }
+                for m in c + 1..dj {
+                    let factor = diagonal[m + dj * c];
+                    let (left, right) = diagonal.split_at_mut(dj * m);
+                    for (x, s) in right[m..dj].iter_mut().zip(&left[dj * c + m..dj * (c + 1)]) {
+                        *x -= s * factor;
+                    }
+                }
+            }
+            // Every row block X ← X L_jj⁻ᵀ, column by column.
+            for t in self.row_ptr[j]..self.row_ptr[j + 1] {
+                let di = if D > 0 { D } else { self.dims[self.rows[t]] };
+                let block = &mut below[self.block_at[t] - base_j - dj * dj..][..di * dj];
+                for c in 0..dj {
+                    let (done, rest) = block.split_at_mut(di * c);
+                    let column = &mut rest[..di];
+                    for m in 0..c {
+                        let l = diagonal[c + dj * m];
+                        for (x, s) in column.iter_mut().zip(&done[di * m..di * (m + 1)]) {
+                            *x -= s * l;
+                        }
+                    }
+                    let pivot = diagonal[c + dj * c];
+                    for x in column.iter_mut() {
+                        *x /= pivot;
+                    }
+                }
+            }
+            if self.row_ptr[j] < self.row_ptr[j + 1] {
+                let i = self.rows[self.row_ptr[j]];
+                self.cursor[j] = self.row_ptr[j];
+                self.next[j] = self.head[i];
+                self.head[i] = j;
+            }
+        }
+        Ok(())
+    }
+
+    /// The dimension of block `p` (`D` when fixed).
+    #[inline(always)]
+    fn dim<const D: usize>(&self, p: usize) -> usize {
+        if D > 0 { D } else { self.dims[p] }
+    }
+
+    /// Solves `H x = b` in place with the last factorisation.
+    pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
+        assert!(
+            self.factored,
+            "solve_in_place called before a successful factorize"
+        );
+        let mut work = std::mem::take(&mut self.work);
+        work.resize(rhs.len(), 0.0);
+        for p in 0..self.dims.len() {
+            let (d, s, o) = (self.dims[p], self.starts[p], self.offsets[p]);
+            work[s..s + d].copy_from_slice(&rhs[o..o + d]);
+        }
+        match self.uniform_dim {
+            2 => self.substitute::<2>(&mut work),
+            3 => self.substitute::<3>(&mut work),
+            6 => self.substitute::<6>(&mut work),
+            _ => self.substitute::<0>(&mut work),
+        }
+        for p in 0..self.dims.len() {
+            let (d, s, o) = (self.dims[p], self.starts[p], self.offsets[p]);
+            rhs[o..o + d].copy_from_slice(&work[s..s + d]);
+        }
+        self.work = work;
+    }
+
+    /// `L Lᵀ x = b` in the elimination order, every block `D × D` when `D > 0`.
+    fn substitute<const D: usize>(&self, work: &mut [f64]) {
+        let n = self.dims.len();
+        // L y = b, column by column: y_j = L_jj⁻¹ b_j, then b_i −= L_ij y_j below.
+        for j in 0..n {
+            let (dj, sj) = (self.dim::<D>(j), self.starts[j]);
+            let diagonal = &self.values[self.panel_ptr[j]..][..dj * dj];
+            for c in 0..dj {
+                let x = work[sj + c] / diagonal[c + dj * c];
+                work[sj + c] = x;
+                for r in c + 1..dj {
+                    work[sj + r] -= diagonal[r + dj * c] * x;
+                }
+            }
+            for t in self.row_ptr[j]..self.row_ptr[j + 1] {
+                let i = self.rows[t];
+                let (si, di) = (self.starts[i], self.dim::<D>(i));
+                let block = &self.values[self.block_at[t]..][..di * dj];
+                let (head, tail) = work.split_at_mut(si);
+                let (x, target) = (&head[sj..sj + dj], &mut tail[..di]);
+                for (c, &xc) in x.iter().enumerate() {
+                    for (w, l) in target.iter_mut().zip(&block[di * c..di * (c + 1)]) {
+                        *w -= l * xc;
+                    }
+                }
+            }
+        }
+        // Lᵀ x = y, backwards: y_j −= Σ_i L_ijᵀ x_i, then x_j = L_jj⁻ᵀ y_j.
+        for j in (0..n).rev() {
+            let (dj, sj) = (self.dim::<D>(j), self.starts[j]);
+            for t in self.row_ptr[j]..self.row_ptr[j + 1] {
+                let i = self.rows[t];
+                let (si, di) = (self.starts[i], self.dim::<D>(i));
+                let block = &self.values[self.block_at[t]..][..di * dj];
+                let (head, tail) = work.split_at_mut(si);
+                let (y, x) = (&mut head[sj..sj + dj], &tail[..di]);
+                for (c, yc) in y.iter_mut().enumerate() {
+                    *yc -= x
+                        .iter()
+                        .zip(&block[di * c..di * (c + 1)])
+                        .map(|(x, l)| x * l)
+                        .sum::<f64>();
+                }
+            }
+            let diagonal = &self.values[self.panel_ptr[j]..][..dj * dj];
+            for c in (0..dj).rev() {
+                let mut x = work[sj + c];
+                for r in c + 1..dj {
+                    x -= diagonal[r + dj * c] * work[sj + r];
+                }
+                work[sj + c] = x / diagonal[c + dj * c];
+            }
+        }
+    }
+}
+
+/// `C −= A Bᵀ` for one block: `C` is `di × dj`, `A` `di × dk`, `B` `dj × dk`, all contiguous
+/// column-major. With `D > 0` every dimension is `D` and the product is accumulated in
+/// registers.
+#[inline(always)]
+fn subtract_product<const D: usize>(
+    target: &mut [f64],
+    a: &[f64],
+    b: &[f64],
+    (di, dj, dk): (usize, usize, usize),
+) {
+    if D > 0 {
+        let blocks = |m: &[f64]| -> [[f64; D]; D] {
+            let (columns, _) = m.as_chunks::<D>();
+            std::array::from_fn(|c| columns[c])
+        };
+        let (a, b) = (blocks(a), blocks(b));
+        let (target, _) = target.as_chunks_mut::<D>();
+        for c in 0..D {
+            let mut column = [0.0; D];
+            for m in 0..D {
+                for r in 0..D {
+                    column[r] += a[m][r] * b[m][c];
+                }
+            }
+            for r in 0..D {
+                target[c][r] -= column[r];
+            }
+        }
+    } else {
+        for c in 0..dj {
+            let column = &mut target[di * c..di * (c + 1)];
+            for m in 0..dk {
+                let bcm = b[c + dj * m];
+                for (x, s) in column.iter_mut().zip(&a[di * m..di * (m + 1)]) {
+                    *x -= s * bcm;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    /// `H` of random factors on `dims` (variable 2 fixed), and its dense symmetric copy.
+    fn system(dims: &[usize], factors: &[Vec<usize>]) -> (NormalEquations, DMatrix<f64>) {
+        let free: Vec<bool> = (0..dims.len()).map(|v| v != 2).collect();
+        let (mut ne, plan) =
+            NormalEquations::new(dims, &free, factors.iter().map(|f| f.as_slice()));
+        let mut seed = 0.3f64;
+        let mut next = || {
+            seed = (seed * 7919.0 + 0.12345).fract();
+            seed - 0.5
+        };
+        for (k, vars) in factors.iter().enumerate() {
+            let d = 6;
+            let cols: usize = vars.iter().map(|&v| dims[v]).sum();
+            let j: Vec<f64> = (0..d * cols).map(|_| next()).collect();
+            let omega = DMatrix::<f64>::identity(d, d);
+            let r: Vec<f64> = (0..d).map(|_| next()).collect();
+            let mut w = vec![0.0; NormalEquations::scratch_len(d, cols)];
+            ne.accumulate(&plan, k, &r, &j, omega.as_slice(), &mut w);
+        }
+        let n = ne.dim();
+        let h = ne.hessian();
+        let mut dense = DMatrix::<f64>::zeros(n, n);
+        for c in 0..n {
+            for p in h.symbolic().col_ptr()[c]..h.symbolic().col_ptr()[c + 1] {
+                let r = h.symbolic().row_idx()[p];
+                dense[(r, c)] = h.val()[p];
+                dense[(c, r)] = h.val()[p];
+            }
+        }
+        (ne, dense)
+    }
+
+    /// Solves with the block factor in the order `order` and checks against the dense solve.
+    fn check(dims: &[usize], factors: &[Vec<usize>], order: &[usize]) {
+        let (ne, dense) = system(dims, factors);
+        let mut chol = BlockCholesky::analyse(&ne, order);
+        chol.allocate();
+        chol.factorize(&ne).unwrap();
+        let b = DVector::from_column_slice(ne.gradient());
+        let mut x = b.as_slice().to_vec();
+        chol.solve_in_place(&mut x);
+        let expected = dense.clone().cholesky().unwrap().solve(&b);
+        let error = (DVector::from_column_slice(&x) - &expected).norm();
+        assert!(error < 1e-10 * expected.norm(), "error {error}");
+    }
+
+    /// A loop with chords (so that elimination fills in), eliminated in a scrambled order.
+    fn loop_factors(n: usize) -> Vec<Vec<usize>> {
+        let mut factors: Vec<Vec<usize>> = (0..n).map(|i| vec![i, (i + 1) % n]).collect();
+        factors.extend([vec![0, 4], vec![1, 5, 3], vec![6], vec![2, 7]]);
+        factors
+    }
+
+    #[test]
+    fn uniform_blocks_match_the_dense_solve() {
+        for d in [2, 3, 6] {
+            let dims = vec![d; 8];
+            check(&dims, &loop_factors(8), &[5, 0, 7, 3, 1, 6, 4]);
+        }
+    }
+
+    #[test]
+    fn mixed_blocks_match_the_dense_solve() {
+        let dims = [3, 2, 3, 1, 2, 3, 6, 2];
+        check(&dims, &loop_factors(8), &[7, 3, 0, 5, 1, 6, 4]);
+        check(&dims, &loop_factors(8), &[0, 1, 3, 4, 5, 6, 7]);
+    }
+
+    #[test]
+    fn an_indefinite_pivot_names_its_scalar_column() {
+        let dims = vec![3; 8];
+        let (mut ne, _) = system(&dims, &loop_factors(8));
+        let mut chol = BlockCholesky::analyse(&ne, &[5, 0, 7, 3, 1, 6, 4]);
+        chol.allocate();
+        let mut diagonal = vec![0.0; ne.dim()];
+        ne.diagonal(&mut diagonal);
+        // Scalar column 10 is coordinate 1 of variable 4 (variable 2 is fixed).
+        diagonal[10] = -1.0;
+        ne.set_diagonal(&diagonal);
+        assert_eq!(
+            chol.factorize(&ne),
+            Err(LinearError::NotPositiveDefinite { column: 10 })
+        );
+    }
+}
