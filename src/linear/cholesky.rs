@@ -116,8 +116,11 @@ enum Factor {
 
 /// Factors needing fewer flops per stored entry than this (estimated from the block graph)
 /// use the block factorisation ([`BlockCholesky`]); denser ones faer's, whose supernodes run
-/// dense kernels.
-pub const BLOCK_MAX_FLOPS_PER_ENTRY: f64 = 40.0;
+/// dense kernels. Measured (`tether optimize FILE --init none --solver gn`, factorisation time
+/// by blocks against faer's, 2026-12-17): M3500 (35 flops per entry) 8 against 27 ms,
+/// slam-course intel (58) 7 against 38 ms, city10000 (80) 86 against 180 ms, smallGrid3D (101)
+/// even; sphere2500 (258) 345 against 140 ms, torus3D (419) 12.5 against 3.7 s.
+pub const BLOCK_MAX_FLOPS_PER_ENTRY: f64 = 150.0;
 
 /// faer's AMD on a graph of `n` nodes given as adjacency lists (node `k`'s list is the
 /// `k`-th item, its entries mapped to node numbers by `node`); returns the elimination order
