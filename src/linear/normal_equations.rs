@@ -37,11 +37,6 @@ pub struct AssemblyPlan {
     gradient: Vec<(u32, u32)>,
 }
 
-/// An index of the plan, which stores them as `u32` to halve its size.
-fn plan_index(i: usize) -> u32 {
-    u32::try_from(i).expect("H has fewer than 2³² stored entries (checked against memory first)")
-}
-
 /// One factor's dense `h = Jᵀ (Ω J)` (C×C, both triangles) and `g = (Ω J)ᵀ r`, for `D`
 /// residual rows and `C` Jacobian columns known at compile time: on the stack, unrolled.
 #[inline(always)]
@@ -254,9 +249,10 @@ impl NormalEquations {
 
     fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]> + Clone) -> AssemblyPlan {
         // Sized exactly in a first pass: the plan is the largest structure built per pattern.
-        let (mut factors, mut entries, mut gradient) = (0, 0, 0);
+        let (mut factors, mut entries, mut gradient, mut widest) = (0, 0, 0, 0);
         for vars in factor_vars.clone() {
             factors += 1;
+            widest = widest.max(vars.iter().map(|&v| self.dims[v]).sum::<usize>());
             for (p, &a) in vars.iter().enumerate() {
                 if self.offsets[a].is_none() {
                     continue;
@@ -271,6 +267,13 @@ impl NormalEquations {
                 }
             }
         }
+        // The plan stores its indices as u32 to halve its size: into H's values and into a
+        // factor's dense C×C product.
+        assert!(
+            self.h.val().len().max(widest * widest) <= u32::MAX as usize,
+            "H has fewer than 2³² stored entries (checked against memory first)"
+        );
+        let index = |i: usize| i as u32;
         let mut plan = AssemblyPlan {
             entries: Vec::with_capacity(entries),
             factor_entries: Vec::with_capacity(factors + 1),
@@ -290,9 +293,8 @@ impl NormalEquations {
             let columns: usize = vars.iter().map(|&v| self.dims[v]).sum();
             for (p, &a) in vars.iter().enumerate() {
                 let Some(oa) = self.offsets[a] else { continue };
-                plan.gradient.extend(
-                    (0..self.dims[a]).map(|r| (plan_index(oa + r), plan_index(jcols[p] + r))),
-                );
+                plan.gradient
+                    .extend((0..self.dims[a]).map(|r| (index(oa + r), index(jcols[p] + r))));
                 for (q, &b) in vars.iter().enumerate() {
                     // Store each unordered pair once, as the lower block (row var index ≥ col var index).
                     if self.offsets[b].is_none()
@@ -307,8 +309,7 @@ impl NormalEquations {
                         let column = (jcols[q] + cc) * columns + jcols[p];
                         let first = if a == b { cc } else { 0 };
                         plan.entries.extend(
-                            (first..self.dims[a])
-                                .map(|r| (plan_index(slot + r), plan_index(column + r))),
+                            (first..self.dims[a]).map(|r| (index(slot + r), index(column + r))),
                         );
                     }
                 }
