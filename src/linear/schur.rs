@@ -144,9 +144,9 @@ type LandmarkPlan<'a> = (&'a [Edge], &'a [EdgePair], &'a [usize], &'a [usize]);
 
 /// Subtracts landmark `lm`'s `H_pl H_ll⁻¹ H_lp` from the reduced values `sv`, given
 /// `inverse = H_ll⁻¹` (`dl × dl`), and leaves `W = H_{·l} H_ll⁻¹` in `w` (`D × dl`, row-major,
-/// for the back-substitution). `DL` is the landmark's dimension when known at compile time, so
-/// that the length-`dl` dot products unroll (0: any dimension).
-fn reduce_landmark<const DL: usize>(
+/// for the back-substitution). `DL` is the landmark's dimension and `DP` that of all its
+/// neighbours when known at compile time, so that the block products unroll (0: any).
+fn reduce_landmark<const DL: usize, const DP: usize>(
     (edges, pairs, edge_slots, pair_slots): LandmarkPlan,
     lm: &Eliminated,
     hv: &[f64],
@@ -183,6 +183,24 @@ fn reduce_landmark<const DL: usize>(
     // S[a, b] −= W_a H_bᵀ, column by column of the lower block.
     for pair in &pairs[lm.pairs.0..lm.pairs.1] {
         let (ea, eb) = (&edges[pair.a], &edges[pair.b]);
+        if DL > 0 && DP > 0 {
+            // The DP × DP block in registers: row r, column c is W_a[r] · H_b[c].
+            let rows = |m: &[f64], first: usize| -> [[f64; DL]; DP] {
+                let (rows, _) = m[first * DL..(first + DP) * DL].as_chunks::<DL>();
+                std::array::from_fn(|r| rows[r])
+            };
+            let (wa, hb) = (rows(w, ea.row), rows(stacked, eb.row));
+            for (c, h) in hb.iter().enumerate() {
+                let first = if pair.diagonal { c } else { 0 };
+                let column: [f64; DP] =
+                    std::array::from_fn(|r| (0..DL).map(|k| wa[r][k] * h[k]).sum());
+                let base = pair_slots[pair.slots + c];
+                for (s, x) in sv[base + first..base + DP].iter_mut().zip(&column[first..]) {
+                    *s -= x;
+                }
+            }
+            continue;
+        }
         for c in 0..eb.dim {
             let base = pair_slots[pair.slots + c];
             let first = if pair.diagonal { c } else { 0 };
@@ -453,10 +471,21 @@ impl SchurComplement {
                 &self.edge_slots[..],
                 &self.pair_slots[..],
             );
-            match dl {
-                2 => reduce_landmark::<2>(plan, lm, hv, inverse, &mut self.stacked, w, sv),
-                3 => reduce_landmark::<3>(plan, lm, hv, inverse, &mut self.stacked, w, sv),
-                _ => reduce_landmark::<0>(plan, lm, hv, inverse, &mut self.stacked, w, sv),
+            // The neighbours' common dimension, when they have one.
+            let neighbours = &self.edges[lm.edges.0..lm.edges.1];
+            let kept = neighbours.first().map_or(0, |e| e.dim);
+            let kept = if neighbours.iter().all(|e| e.dim == kept) {
+                kept
+            } else {
+                0
+            };
+            let stacked = &mut self.stacked;
+            match (dl, kept) {
+                (2, 3) => reduce_landmark::<2, 3>(plan, lm, hv, inverse, stacked, w, sv),
+                (3, 6) => reduce_landmark::<3, 6>(plan, lm, hv, inverse, stacked, w, sv),
+                (2, _) => reduce_landmark::<2, 0>(plan, lm, hv, inverse, stacked, w, sv),
+                (3, _) => reduce_landmark::<3, 0>(plan, lm, hv, inverse, stacked, w, sv),
+                _ => reduce_landmark::<0, 0>(plan, lm, hv, inverse, stacked, w, sv),
             }
         }
         self.cholesky.factorize(&self.reduced).map_err(|e| match e {
