@@ -95,7 +95,6 @@ pub fn free_directions(
     let dims: Vec<usize> = values.variables().iter().map(|v| v.dim()).collect();
     // H_vv of every variable, column-major in MAX_DIM² entries each.
     let mut blocks = vec![[0.0; MAX_DIM * MAX_DIM]; n];
-    let mut kinds: Vec<Vec<(&'static str, usize)>> = vec![Vec::new(); n];
     let (mut vars, mut slots, mut r, mut jac, mut weighted) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for f in graph.factors() {
@@ -133,28 +132,52 @@ pub fn free_directions(
                 }
             }
             col += dv;
-            match kinds[slot].iter_mut().find(|(k, _)| *k == f.type_name()) {
-                Some((_, count)) => *count += 1,
-                None => kinds[slot].push((f.type_name(), 1)),
-            }
         }
     }
     let fixed: std::collections::HashSet<Key> = fixed.iter().copied().collect();
-    let mut out = Vec::new();
-    for (slot, (block, kinds)) in blocks.iter().zip(kinds).enumerate() {
+    let mut out: Vec<(usize, FreeDirection)> = Vec::new();
+    for (slot, block) in blocks.iter().enumerate() {
         let key = values.keys()[slot];
         if fixed.contains(&key) {
             continue;
         }
         let dv = dims[slot];
         if let Some((free, direction)) = null_directions(&block[..dv * dv], dv) {
-            out.push(FreeDirection {
-                key,
-                direction,
-                free,
-                factors: kinds,
-            });
+            let factors = Vec::new();
+            out.push((
+                slot,
+                FreeDirection {
+                    key,
+                    direction,
+                    free,
+                    factors,
+                },
+            ));
         }
     }
-    Ok(out)
+    // The factors of the free variables, by type (rare: only then are the names looked up).
+    if !out.is_empty() {
+        let mut position = vec![usize::MAX; n];
+        for (i, (slot, _)) in out.iter().enumerate() {
+            position[*slot] = i;
+        }
+        for f in graph.factors() {
+            for k in f.keys() {
+                let Some(&i) = values
+                    .index_of(*k)
+                    .map(|slot| &position[slot])
+                    .filter(|&&i| i != usize::MAX)
+                else {
+                    continue;
+                };
+                let free = &mut out[i].1;
+                let name = f.type_name();
+                match free.factors.iter_mut().find(|(kind, _)| *kind == name) {
+                    Some((_, count)) => *count += 1,
+                    None => free.factors.push((name, 1)),
+                }
+            }
+        }
+    }
+    Ok(out.into_iter().map(|(_, free)| free).collect())
 }
