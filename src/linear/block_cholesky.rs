@@ -53,31 +53,44 @@ impl BlockCholesky {
         for (p, &v) in blocks.iter().enumerate() {
             position[v] = p;
         }
-        // The lower pattern of the permuted block matrix, by column.
-        let mut lower: Vec<Vec<usize>> = vec![Vec::new(); n];
+        // The lower pattern of the permuted block matrix, by column (counted, then filled).
+        let mut lower_ptr = vec![0usize; n + 1];
+        for (v, neighbours) in ne.block_neighbours() {
+            for &a in neighbours {
+                lower_ptr[position[v].min(position[a]) + 1] += 1;
+            }
+        }
+        for j in 0..n {
+            lower_ptr[j + 1] += lower_ptr[j];
+        }
+        let mut lower = vec![0usize; lower_ptr[n]];
+        let mut fill = lower_ptr.clone();
         for (v, neighbours) in ne.block_neighbours() {
             for &a in neighbours {
                 let (p, q) = (position[v], position[a]);
-                lower[p.min(q)].push(p.max(q));
+                lower[fill[p.min(q)]] = p.max(q);
+                fill[p.min(q)] += 1;
             }
         }
         // struct(L_j) = struct(H_{·j}) ∪ ⋃_{children c} struct(L_c) \ {j}; the parent of j is
-        // the first row of its column.
-        let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+        // the first row of its column. Children are linked lists: first child, next sibling.
+        let (mut first_child, mut sibling) = (vec![NONE; n], vec![NONE; n]);
         let mut row_ptr = Vec::with_capacity(n + 1);
-        let mut rows: Vec<usize> = Vec::new();
-        let mut mark = vec![NONE; n];
+        let mut rows: Vec<usize> = Vec::with_capacity(lower.len());
+        let mut mark = fill;
+        mark.fill(NONE);
         row_ptr.push(0);
         for j in 0..n {
             let start = rows.len();
             mark[j] = j;
-            for &i in &lower[j] {
+            for &i in &lower[lower_ptr[j]..lower_ptr[j + 1]] {
                 if mark[i] != j {
                     mark[i] = j;
                     rows.push(i);
                 }
             }
-            for &c in &children[j] {
+            let mut c = first_child[j];
+            while c != NONE {
                 for t in row_ptr[c]..row_ptr[c + 1] {
                     let i = rows[t];
                     if mark[i] != j {
@@ -85,14 +98,16 @@ impl BlockCholesky {
                         rows.push(i);
                     }
                 }
+                c = sibling[c];
             }
             rows[start..].sort_unstable();
             if let Some(&parent) = rows.get(start) {
-                children[parent].push(j);
+                sibling[j] = first_child[parent];
+                first_child[parent] = j;
             }
             row_ptr.push(rows.len());
         }
-        drop((lower, children, mark));
+        drop((lower, first_child, sibling, mark));
         let dims: Vec<usize> = blocks.iter().map(|&v| var_dims[v]).collect();
         let offsets: Vec<usize> = blocks
             .iter()

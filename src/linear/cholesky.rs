@@ -190,10 +190,19 @@ impl SparseCholesky {
 
     fn analyse_with(ne: &NormalEquations, order: &BlockOrder) -> Result<Self, LinearError> {
         let ordering = order.ordering();
-        let estimate = order.estimate(ne)?;
-        let factor = if estimate.flops < BLOCK_MAX_FLOPS_PER_ENTRY * estimate.factor_entries as f64
-        {
-            Factor::Blocks(BlockCholesky::analyse(ne, order.blocks()))
+        let sparse =
+            |flops: f64, entries: usize| flops < BLOCK_MAX_FLOPS_PER_ENTRY * entries as f64;
+        let blocks = if order.blocks().len() < ND_MIN_BLOCKS {
+            // Small: the block structure costs less than an estimate of it and is exact.
+            Some(BlockCholesky::analyse(ne, order.blocks()))
+                .filter(|blocks| sparse(blocks.flops(), blocks.factor_entries()))
+        } else {
+            let estimate = order.estimate(ne)?;
+            sparse(estimate.flops, estimate.factor_entries)
+                .then(|| BlockCholesky::analyse(ne, order.blocks()))
+        };
+        let factor = if let Some(blocks) = blocks {
+            Factor::Blocks(blocks)
         } else {
             let (forward, inverse) = order.scalar(ne);
             let perm = PermRef::new_checked(&forward, &inverse, forward.len());

@@ -406,12 +406,12 @@ impl SchurComplement {
         }
     }
 
-    /// A flop estimate of one factorisation through the reduction, to compare with
     /// Whether the reduced system's factor is computed by blocks.
     pub fn is_blockwise(&self) -> bool {
         self.cholesky.is_blockwise()
     }
 
+    /// A flop estimate of one factorisation through the reduction, to compare with
     /// [`SparseCholesky::flop_estimate`] of the full system: the reduced factor's plus the
     /// reduction's `Σ_pairs d_a d_b d_l`.
     pub fn cost_estimate(&self) -> f64 {

@@ -45,6 +45,10 @@ impl LinearSolver {
         ordering: Ordering,
     ) -> Result<Self, LinearError> {
         let full = || SparseCholesky::analyse_ordered(ne, ordering).map(Self::Cholesky);
+        let any_eliminable = (0..eliminable.len()).any(|v| eliminable[v] && ne.offset(v).is_some());
+        if !any_eliminable {
+            return full();
+        }
         match elimination {
             Elimination::Off => full(),
             Elimination::On => match SchurComplement::analyse(ne, eliminable)? {
