@@ -3,7 +3,7 @@
 //! scalar (simplicial) factorisation spends most of its time on index work. Here `L` is stored
 //! by blocks — block column `j` as its diagonal block, then its row blocks, each a contiguous
 //! column-major `d_i × d_j` array — and every update is a product of small dense blocks whose
-//! size is known at compile time when all variables share one dimension (2, 3 or 6).
+//! size is known at compile time when all variables share one dimension (1, 2, 3 or 6).
 //!
 //! Column `j`: `L_{·j} = (H_{·j} − Σ_{k<j, L_jk ≠ 0} L_{·k} L_jkᵀ)`, then `L_jj = chol(·)` and
 //! `L_ij ← L_ij L_jj⁻ᵀ` below it. The columns `k` that update `j` are found with the classic
@@ -244,6 +244,7 @@ impl BlockCholesky {
             self.values[to as usize] = h[from as usize];
         }
         match self.uniform_dim {
+            1 => self.factorize_with::<1>(),
             2 => self.factorize_with::<2>(),
             3 => self.factorize_with::<3>(),
             6 => self.factorize_with::<6>(),
@@ -360,6 +361,7 @@ impl BlockCholesky {
             work[s..s + d].copy_from_slice(&rhs[o..o + d]);
         }
         match self.uniform_dim {
+            1 => self.substitute::<1>(&mut work),
             2 => self.substitute::<2>(&mut work),
             3 => self.substitute::<3>(&mut work),
             6 => self.substitute::<6>(&mut work),
@@ -529,7 +531,7 @@ mod tests {
 
     #[test]
     fn uniform_blocks_match_the_dense_solve() {
-        for d in [2, 3, 6] {
+        for d in [1, 2, 3, 6] {
             let dims = vec![d; 8];
             check(&dims, &loop_factors(8), &[5, 0, 7, 3, 1, 6, 4]);
         }
