@@ -110,17 +110,26 @@ enum Factor {
         par: Par,
         factored: bool,
     },
-    /// The block left-looking factor, for sparse ones ([`BLOCK_MAX_FLOPS_PER_ENTRY`]).
+    /// The block left-looking factor, for sparse ones ([`BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM`]).
     Blocks(BlockCholesky),
 }
 
-/// Factors needing fewer flops per stored entry than this (estimated from the block graph)
-/// use the block factorisation ([`BlockCholesky`]); denser ones faer's, whose supernodes run
-/// dense kernels. Measured (`tether optimize FILE --init none --solver gn`, factorisation time
-/// by blocks against faer's, 2026-12-17): M3500 (35 flops per entry) 8 against 27 ms,
-/// slam-course intel (58) 7 against 38 ms, city10000 (80) 86 against 180 ms, smallGrid3D (101)
-/// even; sphere2500 (258) 345 against 140 ms, torus3D (419) 12.5 against 3.7 s.
-pub const BLOCK_MAX_FLOPS_PER_ENTRY: f64 = 150.0;
+/// Factors needing fewer flops per stored entry than this times the variables' mean dimension
+/// (at most 3) use the block factorisation ([`BlockCholesky`]); denser ones faer's, whose
+/// supernodes run dense kernels. A block update does `d³` work per index step, so the bound
+/// grows with `d`. Measured (`tether optimize FILE --init none --solver gn`, factorisation time
+/// by blocks against faer's, 2026-12-17): M3500 (3-dimensional, 35 flops per entry) 8 against
+/// 27 ms, slam-course intel (58) 7 against 38 ms, city10000 (80) 86 against 180 ms,
+/// smallGrid3D (6-dimensional, 101) even; sphere2500 (258) 345 against 140 ms, torus3D (419)
+/// 12.5 against 3.7 s; the scalar translation system of the chordal start on a 1e5-pose
+/// Manhattan graph (1-dimensional, 133) 1.5–2.0 against 1.3–1.4 s for the whole initialisation.
+pub const BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM: f64 = 50.0;
+
+/// The bound of [`BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM`] for `ne`'s variables.
+fn block_max_flops_per_entry(ne: &NormalEquations) -> f64 {
+    let blocks = ne.block_neighbours().count().max(1);
+    BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM * (ne.dim() as f64 / blocks as f64).min(3.0)
+}
 
 /// faer's AMD on a graph of `n` nodes given as adjacency lists (node `k`'s list is the
 /// `k`-th item, its entries mapped to node numbers by `node`); returns the elimination order
@@ -191,7 +200,7 @@ impl SparseCholesky {
     fn analyse_with(ne: &NormalEquations, order: &BlockOrder) -> Result<Self, LinearError> {
         let ordering = order.ordering();
         let sparse =
-            |flops: f64, entries: usize| flops < BLOCK_MAX_FLOPS_PER_ENTRY * entries as f64;
+            |flops: f64, entries: usize| flops < block_max_flops_per_entry(ne) * entries as f64;
         let blocks = if order.blocks().len() < ND_MIN_BLOCKS {
             // Small: the block structure costs less than an estimate of it and is exact.
             Some(BlockCholesky::analyse(ne, order.blocks()))
