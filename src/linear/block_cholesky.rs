@@ -275,13 +275,24 @@ impl BlockCholesky {
                     (&*before, &mut after[..self.panel_ptr[j + 1] - base_j])
                 };
                 let l_jk = &values_k[self.block_at[first]..][..dj * dk];
+                // L_jk once per column k, as D columns when D is fixed.
+                let l_jk_fixed: [[f64; D]; D] = if D > 0 {
+                    let (columns, _) = l_jk.as_chunks::<D>();
+                    std::array::from_fn(|m| columns[m])
+                } else {
+                    [[0.0; D]; D]
+                };
                 for t in first..self.row_ptr[k + 1] {
                     let i = self.rows[t];
                     let di = if D > 0 { D } else { self.dims[i] };
                     let l_ik = &values_k[self.block_at[t]..][..di * dk];
                     // L_ij −= L_ik L_jkᵀ (in the diagonal block's upper part too, never read).
                     let target = &mut panel_j[self.position[i]..][..di * dj];
-                    subtract_product::<D>(target, l_ik, l_jk, (di, dj, dk));
+                    if D > 0 {
+                        subtract_product_fixed::<D>(target, l_ik, &l_jk_fixed);
+                    } else {
+                        subtract_product(target, l_ik, l_jk, (di, dj, dk));
+                    }
                 }
                 self.cursor[k] = first + 1;
                 if first + 1 < self.row_ptr[k + 1] {
@@ -430,42 +441,34 @@ impl BlockCholesky {
     }
 }
 
-/// `C −= A Bᵀ` for one block: `C` is `di × dj`, `A` `di × dk`, `B` `dj × dk`, all contiguous
-/// column-major. With `D > 0` every dimension is `D` and the product is accumulated in
-/// registers.
+/// `C −= A Bᵀ` for one `D × D` block, all column-major: `C` in `target`, `A` in `a`, `B` given
+/// by its columns; accumulated in registers.
 #[inline(always)]
-fn subtract_product<const D: usize>(
-    target: &mut [f64],
-    a: &[f64],
-    b: &[f64],
-    (di, dj, dk): (usize, usize, usize),
-) {
-    if D > 0 {
-        let blocks = |m: &[f64]| -> [[f64; D]; D] {
-            let (columns, _) = m.as_chunks::<D>();
-            std::array::from_fn(|c| columns[c])
-        };
-        let (a, b) = (blocks(a), blocks(b));
-        let (target, _) = target.as_chunks_mut::<D>();
-        for c in 0..D {
-            let mut column = [0.0; D];
-            for m in 0..D {
-                for r in 0..D {
-                    column[r] += a[m][r] * b[m][c];
-                }
-            }
+fn subtract_product_fixed<const D: usize>(target: &mut [f64], a: &[f64], b: &[[f64; D]; D]) {
+    let (a, _) = a.as_chunks::<D>();
+    let (target, _) = target.as_chunks_mut::<D>();
+    for (c, target) in target.iter_mut().enumerate().take(D) {
+        let mut column = [0.0; D];
+        for (a, b) in a.iter().zip(b) {
             for r in 0..D {
-                target[c][r] -= column[r];
+                column[r] += a[r] * b[c];
             }
         }
-    } else {
-        for c in 0..dj {
-            let column = &mut target[di * c..di * (c + 1)];
-            for m in 0..dk {
-                let bcm = b[c + dj * m];
-                for (x, s) in column.iter_mut().zip(&a[di * m..di * (m + 1)]) {
-                    *x -= s * bcm;
-                }
+        for r in 0..D {
+            target[r] -= column[r];
+        }
+    }
+}
+
+/// `C −= A Bᵀ` for one block of any shape: `C` is `di × dj`, `A` `di × dk`, `B` `dj × dk`, all
+/// contiguous column-major.
+fn subtract_product(target: &mut [f64], a: &[f64], b: &[f64], (di, dj, dk): (usize, usize, usize)) {
+    for c in 0..dj {
+        let column = &mut target[di * c..di * (c + 1)];
+        for m in 0..dk {
+            let bcm = b[c + dj * m];
+            for (x, s) in column.iter_mut().zip(&a[di * m..di * (m + 1)]) {
+                *x -= s * bcm;
             }
         }
     }
