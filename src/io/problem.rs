@@ -1,7 +1,7 @@
 //! From a [`Dataset`] to a [`Problem`]: factors under a residual convention, initial values,
 //! and the relative measurements that the initialisers use.
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 use nalgebra::Vector3;
 use thiserror::Error;
@@ -385,7 +385,7 @@ fn place_landmarks(
     values: &mut Values,
     which: Placement,
 ) {
-    let mut placed = std::collections::HashSet::new();
+    let mut placed = rustc_hash::FxHashSet::default();
     for e in dataset.edges.iter().filter(|e| e.measurement.is_landmark()) {
         if placed.contains(&e.to)
             || (which == Placement::WithoutValue && values.contains(Key(e.to)))

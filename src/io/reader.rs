@@ -3,7 +3,9 @@
 //! decided from its tags, the entries that depend on it resolved, and the whole graph
 //! validated (unique ids, endpoints of the right kind, positive-definite information).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
+
+use rustc_hash::FxHashMap as HashMap;
 use std::path::Path;
 
 use nalgebra::{DMatrix, SMatrix, SymmetricEigen};
@@ -325,7 +327,7 @@ fn check_vertices(
     path: &Path,
 ) -> Result<HashMap<u64, &'static str>, LoadError> {
     let mut first_line: HashMap<u64, (usize, &'static str)> =
-        HashMap::with_capacity(vertices.len());
+        HashMap::with_capacity_and_hasher(vertices.len(), Default::default());
     for v in vertices {
         if let Some((first, _)) = first_line.insert(v.id, (v.line, v.value.kind_name())) {
             return Err(LoadError::Parse {

@@ -134,7 +134,7 @@ pub fn free_directions(
             col += dv;
         }
     }
-    let fixed: std::collections::HashSet<Key> = fixed.iter().copied().collect();
+    let fixed: rustc_hash::FxHashSet<Key> = fixed.iter().copied().collect();
     let mut out: Vec<(usize, FreeDirection)> = Vec::new();
     for (slot, block) in blocks.iter().enumerate() {
         let key = values.keys()[slot];
