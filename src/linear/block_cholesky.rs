@@ -289,9 +289,9 @@ impl BlockCholesky {
                     // L_ij −= L_ik L_jkᵀ (in the diagonal block's upper part too, never read).
                     let target = &mut panel_j[self.position[i]..][..di * dj];
                     if D > 0 {
-                        subtract_product_fixed::<D>(target, l_ik, &l_jk_fixed);
+                        subtract_product::<D, D, D>(target, l_ik, &l_jk_fixed);
                     } else {
-                        subtract_product(target, l_ik, l_jk, (di, dj, dk));
+                        subtract_product_any(target, l_ik, l_jk, (di, dj, dk));
                     }
                 }
                 self.cursor[k] = first + 1;
@@ -441,28 +441,62 @@ impl BlockCholesky {
     }
 }
 
-/// `C −= A Bᵀ` for one `D × D` block, all column-major: `C` in `target`, `A` in `a`, `B` given
-/// by its columns; accumulated in registers.
+/// `C −= A Bᵀ` for one block with its sizes known at compile time, all column-major: `C`
+/// (`DI × DJ`) in `target`, `A` (`DI × DK`) in `a`, `B` (`DJ × DK`) given by its `DK` columns;
+/// each column of `C` accumulated in registers.
 #[inline(always)]
-fn subtract_product_fixed<const D: usize>(target: &mut [f64], a: &[f64], b: &[[f64; D]; D]) {
-    let (a, _) = a.as_chunks::<D>();
-    let (target, _) = target.as_chunks_mut::<D>();
-    for (c, target) in target.iter_mut().enumerate().take(D) {
-        let mut column = [0.0; D];
-        for (a, b) in a.iter().zip(b) {
-            for r in 0..D {
+fn subtract_product<const DI: usize, const DJ: usize, const DK: usize>(
+    target: &mut [f64],
+    a: &[f64],
+    b: &[[f64; DJ]],
+) {
+    let (a, _) = a.as_chunks::<DI>();
+    let (target, _) = target.as_chunks_mut::<DI>();
+    for (c, target) in target.iter_mut().enumerate().take(DJ) {
+        let mut column = [0.0; DI];
+        for (a, b) in a.iter().zip(b).take(DK) {
+            for r in 0..DI {
                 column[r] += a[r] * b[c];
             }
         }
-        for r in 0..D {
+        for r in 0..DI {
             target[r] -= column[r];
         }
     }
 }
 
-/// `C −= A Bᵀ` for one block of any shape: `C` is `di × dj`, `A` `di × dk`, `B` `dj × dk`, all
-/// contiguous column-major.
-fn subtract_product(target: &mut [f64], a: &[f64], b: &[f64], (di, dj, dk): (usize, usize, usize)) {
+/// [`subtract_product`] for blocks of mixed sizes (`C` is `di × dj`, `A` `di × dk`, `B`
+/// `dj × dk`): the shapes of 2D landmark graphs (poses 3, landmarks 2) and of 3D point graphs
+/// (poses 6, points 3) compiled with their sizes, any other by a plain loop.
+fn subtract_product_any(target: &mut [f64], a: &[f64], b: &[f64], dims: (usize, usize, usize)) {
+    macro_rules! sized {
+        ($(($di:literal, $dj:literal, $dk:literal)),*) => {
+            match dims {
+                $(($di, $dj, $dk) => {
+                    return subtract_product::<$di, $dj, $dk>(target, a, b.as_chunks::<$dj>().0)
+                })*
+                _ => {}
+            }
+        };
+    }
+    sized!(
+        (2, 2, 2),
+        (2, 2, 3),
+        (2, 3, 2),
+        (2, 3, 3),
+        (3, 2, 2),
+        (3, 2, 3),
+        (3, 3, 2),
+        (3, 3, 3),
+        (3, 3, 6),
+        (3, 6, 3),
+        (3, 6, 6),
+        (6, 3, 3),
+        (6, 3, 6),
+        (6, 6, 3),
+        (6, 6, 6)
+    );
+    let (di, dj, dk) = dims;
     for c in 0..dj {
         let column = &mut target[di * c..di * (c + 1)];
         for m in 0..dk {
