@@ -7,6 +7,16 @@ use proptest::prelude::*;
 
 use crate::geometry::{SE2, SE3, wrap_angle};
 
+/// A deterministic sequence of numbers in `[−½, ½)` from `seed` (for test matrices whose
+/// values only need to be generic, reproducibly).
+pub fn unit_sequence(seed: f64) -> impl FnMut() -> f64 {
+    let mut x = seed;
+    move || {
+        x = (x * 7919.0 + 0.12345).fract();
+        x - 0.5
+    }
+}
+
 /// Angles anywhere, and deliberately near 0 and near ±π.
 pub fn random_angle() -> impl Strategy<Value = f64> {
     prop_oneof![-PI..PI, -1e-7..1e-7f64, (PI - 1e-7)..PI, -PI..(-PI + 1e-7)]

@@ -518,11 +518,7 @@ mod tests {
         let free: Vec<bool> = (0..dims.len()).map(|v| v != 2).collect();
         let (mut ne, plan) =
             NormalEquations::new(dims, &free, factors.iter().map(|f| f.as_slice()));
-        let mut seed = 0.3f64;
-        let mut next = || {
-            seed = (seed * 7919.0 + 0.12345).fract();
-            seed - 0.5
-        };
+        let mut next = crate::test_support::unit_sequence(0.3);
         for (k, vars) in factors.iter().enumerate() {
             let d = 6;
             let cols: usize = vars.iter().map(|&v| dims[v]).sum();

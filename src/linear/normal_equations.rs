@@ -481,11 +481,7 @@ mod tests {
         assert_eq!(n, 8);
         let mut dense_h = nalgebra::DMatrix::<f64>::zeros(n, n);
         let mut dense_g = nalgebra::DVector::<f64>::zeros(n);
-        let mut seed = 1.0f64;
-        let mut next = || {
-            seed = (seed * 7919.0 + 0.12345).fract();
-            seed - 0.5
-        };
+        let mut next = crate::test_support::unit_sequence(1.0);
         for (k, vars) in factors.iter().enumerate() {
             let d = 4;
             let cols: usize = vars.iter().map(|&v| dims[v]).sum();
