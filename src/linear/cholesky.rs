@@ -287,7 +287,8 @@ impl SparseCholesky {
         &self.candidates
     }
 
-    /// Whether the block factorisation ([`BlockCholesky`]) was chosen over faer's.
+    /// Whether the block factorisation (the left-looking Cholesky by variable blocks of small
+    /// sparse factors) was chosen over faer's.
     pub fn is_blockwise(&self) -> bool {
         matches!(self.factor, Factor::Blocks(_))
     }
