@@ -1,6 +1,7 @@
-//! A left-looking sparse Cholesky `P H Pᵀ = L Lᵀ` over the variables' dense blocks, for the
-//! sparse factors of small pose graphs: there every column of `L` holds a few blocks, and a
-//! scalar (simplicial) factorisation spends most of its time on index work. Here `L` is stored
+//! A left-looking sparse Cholesky `P H Pᵀ = L Lᵀ` over the variables' dense blocks, for sparse
+//! factors (pose graphs up to city10000, point tracks, the chordal start's systems): there
+//! every column of `L` holds a few blocks, and a scalar (simplicial) factorisation spends most
+//! of its time on index work. Here `L` is stored
 //! by blocks — block column `j` as its diagonal block, then its row blocks, each a contiguous
 //! column-major `d_i × d_j` array — and every update is a product of small dense blocks whose
 //! size is known at compile time when all variables share one dimension (1, 2, 3 or 6).
@@ -27,10 +28,11 @@ pub(super) struct BlockCholesky {
     row_ptr: Vec<usize>,
     rows: Vec<usize>,
     block_at: Vec<usize>,
-    /// Block column `p` (its diagonal block first) spans `values[panel_ptr[p]..panel_ptr[p + 1]]`.
+    /// Block column `p`, its panel (the diagonal block first), spans
+    /// `values[panel_ptr[p]..panel_ptr[p + 1]]`.
     panel_ptr: Vec<usize>,
     values: Vec<f64>,
-    /// `(panel value, H value)` of every stored entry of `H`'s lower triangle.
+    /// `(index in values, index in H's values)` of every stored entry of `H`'s lower triangle.
     load: Vec<(u32, u32)>,
     /// All blocks of one dimension (the unrolled kernels apply), or 0.
     uniform_dim: usize,
