@@ -233,6 +233,54 @@ fn shipped_datasets_optimise() {
     }
 }
 
+/// The block factorisation and faer's reach the same optimum in the same iterations: on the
+/// shipped 2D and 3D pose graphs (uniform blocks) and on a 3D point-track graph (6- and
+/// 3-dimensional blocks, the full system factored without elimination).
+#[test]
+fn block_and_faer_factorisations_agree() {
+    use tether::linear::{Elimination, Factorisation};
+    let mut problems: Vec<_> = ["datasets/manhattan1000.g2o", "datasets/sphere400.g2o"]
+        .iter()
+        .map(|file| {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+            let (d, _) = io::load(&path, &LoadOptions::default()).unwrap();
+            (
+                file.to_string(),
+                io::build_problem(&d, ResidualConvention::G2o).unwrap(),
+            )
+        })
+        .collect();
+    problems.push((
+        "point tracks".to_string(),
+        io::build_problem(
+            &tether::sim::generate_point_tracks(30, 600, 3, 1),
+            ResidualConvention::G2o,
+        )
+        .unwrap(),
+    ));
+    for (name, p) in &problems {
+        let solve = |factorisation| {
+            let mut values = p.values.clone();
+            let options = Options {
+                factorisation,
+                elimination: Elimination::Off,
+                ..Options::default()
+            };
+            optimize(&p.graph, &mut values, &p.fixed, &options).unwrap()
+        };
+        let (blocks, faer) = (solve(Factorisation::Blocks), solve(Factorisation::Faer));
+        assert!(blocks.blockwise_factor && !faer.blockwise_factor, "{name}");
+        assert_eq!(blocks.iterations, faer.iterations, "{name}");
+        let relative = (blocks.final_chi2 - faer.final_chi2).abs() / faer.final_chi2;
+        assert!(
+            relative < 1e-9,
+            "{name}: {} against {}",
+            blocks.final_chi2,
+            faer.final_chi2
+        );
+    }
+}
+
 /// The selected inverse equals the dense inverse of H on small 2D and 3D graphs.
 #[test]
 fn marginal_covariances_match_the_dense_inverse() {

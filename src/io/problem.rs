@@ -161,10 +161,9 @@ pub fn build_problem(
     } else {
         initial_values_from_vertices(dataset)
     };
-    let offsets = SensorOffsets::of(dataset);
     place_landmarks(
         dataset,
-        &|id| offsets.get(id),
+        &|id| factors.offsets.get(id),
         &mut values,
         Placement::WithoutValue,
     );
@@ -182,41 +181,48 @@ pub fn build_problem(
 /// The part of a [`Problem`] that the edges alone determine (an objective needs no more).
 struct EdgeFactors {
     graph: FactorGraph,
+    /// The sensor offsets the edges' factors were built with.
+    offsets: SensorOffsets,
     relative_poses: Vec<RelativePose>,
     point_sightings: Vec<PointSighting>,
     edge_factors: Vec<FactorId>,
     loop_closures: Vec<FactorId>,
 }
 
+/// The factors of `dataset`'s edges under `convention`, with the relative poses, point
+/// sightings and loop closures among them; no initial values.
 fn edge_factors(
     dataset: &Dataset,
     convention: ResidualConvention,
 ) -> Result<EdgeFactors, ProblemError> {
-    let mut factors = EdgeFactors {
-        graph: FactorGraph::new(),
-        relative_poses: Vec::with_capacity(dataset.edges.len()),
-        point_sightings: Vec::new(),
-        edge_factors: Vec::with_capacity(dataset.edges.len()),
-        loop_closures: Vec::new(),
-    };
     let offsets = SensorOffsets::of(dataset);
     let offset_of = |id| offsets.get(id);
+    let mut graph = FactorGraph::new();
+    let mut relative_poses = Vec::with_capacity(dataset.edges.len());
+    let mut point_sightings = Vec::new();
+    let mut edge_factors = Vec::with_capacity(dataset.edges.len());
+    let mut loop_closures = Vec::new();
     for e in &dataset.edges {
-        let (id, relative) = add_edge_factor(&mut factors.graph, e, convention, &offset_of)?;
-        factors.relative_poses.extend(relative);
-        factors
-            .point_sightings
-            .extend(point_sighting(e, &offset_of));
-        factors.edge_factors.push(id);
+        let (id, relative) = add_edge_factor(&mut graph, e, convention, &offset_of)?;
+        relative_poses.extend(relative);
+        point_sightings.extend(point_sighting(e, &offset_of));
+        edge_factors.push(id);
         let relative_pose = matches!(
             e.measurement,
             Measurement::SE2 { .. } | Measurement::SE3 { .. }
         );
         if relative_pose && e.from.abs_diff(e.to) != 1 {
-            factors.loop_closures.push(id);
+            loop_closures.push(id);
         }
     }
-    Ok(factors)
+    Ok(EdgeFactors {
+        graph,
+        offsets,
+        relative_poses,
+        point_sightings,
+        edge_factors,
+        loop_closures,
+    })
 }
 
 /// Adds the factor of file edge `e` to `graph`; returns its id and, for a relative-pose edge,

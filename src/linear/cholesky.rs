@@ -114,15 +114,30 @@ enum Factor {
     Blocks(BlockCholesky),
 }
 
+/// Which numeric factorisation the sparse Cholesky runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum Factorisation {
+    /// By blocks where the factor is sparse ([`BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM`]), faer's
+    /// otherwise.
+    #[default]
+    Auto,
+    /// Always the left-looking factorisation by variable blocks.
+    Blocks,
+    /// Always faer's (simplicial or supernodal, as faer chooses).
+    Faer,
+}
+
 /// Factors needing fewer flops per stored entry than this times the variables' mean dimension
-/// (at most 3) use the block factorisation ([`BlockCholesky`]); denser ones faer's, whose
-/// supernodes run dense kernels. A block update does `d³` work per index step, so the bound
-/// grows with `d`. Measured (`tether optimize FILE --init none --solver gn`, factorisation time
-/// by blocks against faer's, 2026-12-17): M3500 (3-dimensional, 35 flops per entry) 8 against
-/// 27 ms, slam-course intel (58) 7 against 38 ms, city10000 (80) 86 against 180 ms,
-/// smallGrid3D (6-dimensional, 101) even; sphere2500 (258) 345 against 140 ms, torus3D (419)
-/// 12.5 against 3.7 s; the scalar translation system of the chordal start on a 1e5-pose
-/// Manhattan graph (1-dimensional, 133) 1.5–2.0 against 1.3–1.4 s for the whole initialisation.
+/// (at most 3) use the block factorisation (the left-looking Cholesky by variable blocks);
+/// denser ones faer's, whose supernodes run dense kernels. A block update does `d³` work per index step, so the bound
+/// grows with `d`. Measured with `tether optimize FILE --init none --solver gn --factorisation
+/// blocks|faer` (the summary's factorisation time, two runs each, 2026-12-17): M3500
+/// (3-dimensional, 35 flops per entry) 13 against 26–37 ms, slam-course intel (58) 7–11
+/// against 23–25 ms, city10000 (80) 89–111 against 121–124 ms, smallGrid3D (6-dimensional,
+/// 101) 4–6 against 6–7 ms; sphere2500 (258) 206–222 against 144–151 ms, torus3D (419) 7.8–8.7
+/// against 4.1–4.6 s.
 pub const BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM: f64 = 50.0;
 
 /// The bound of [`BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM`] for `ne`'s variables.
@@ -164,17 +179,22 @@ pub(crate) fn amd_order<'a>(
 impl SparseCholesky {
     /// Symbolic analysis of the pattern of `ne`'s Hessian with [`Ordering::Auto`].
     pub fn analyse(ne: &NormalEquations) -> Result<Self, LinearError> {
-        Self::analyse_ordered(ne, Ordering::Auto)
+        Self::analyse_ordered(ne, Ordering::Auto, Factorisation::Auto)
     }
 
     /// Symbolic analysis of the pattern of `ne`'s Hessian (supernodal when it pays) under
     /// `ordering`; `Auto`, on large problems, estimates both orderings' costs from the block
     /// graph and keeps nested dissection when its factor needs under [`ND_FLOP_RATIO`] of
     /// AMD's flops ([`Ordering`]).
-    pub fn analyse_ordered(ne: &NormalEquations, ordering: Ordering) -> Result<Self, LinearError> {
+    /// The numeric factorisation is the one `factorisation` asks for.
+    pub fn analyse_ordered(
+        ne: &NormalEquations,
+        ordering: Ordering,
+        factorisation: Factorisation,
+    ) -> Result<Self, LinearError> {
         // Remembered even when small: the chordal initialisation's two systems and the solve
-        // after it would otherwise each order the same graph (a third of the chordal start's
-        // time on SE-Sync's manhattan).
+        // after it would otherwise each order the same graph (three AMD runs, 21M of the
+        // 547M instructions of `tether optimize` on SE-Sync's manhattan).
         let small = ne.block_neighbours().count() < ND_MIN_BLOCKS;
         let (order, candidates) = remembered_choice(ne, ordering, || {
             if small || ordering != Ordering::Auto {
@@ -190,18 +210,25 @@ impl SparseCholesky {
             };
             Ok((keep, vec![amd_cost, nd_cost]))
         })?;
-        let mut cholesky = Self::analyse_with(ne, &order)?;
+        let mut cholesky = Self::analyse_with(ne, &order, factorisation)?;
         if candidates.len() > 1 {
             cholesky.candidates = candidates;
         }
         Ok(cholesky)
     }
 
-    fn analyse_with(ne: &NormalEquations, order: &BlockOrder) -> Result<Self, LinearError> {
+    fn analyse_with(
+        ne: &NormalEquations,
+        order: &BlockOrder,
+        factorisation: Factorisation,
+    ) -> Result<Self, LinearError> {
         let ordering = order.ordering();
         let sparse =
             |flops: f64, entries: usize| flops < block_max_flops_per_entry(ne) * entries as f64;
-        let blocks = if order.blocks().len() < ND_MIN_BLOCKS {
+        let blocks = if factorisation != Factorisation::Auto {
+            (factorisation == Factorisation::Blocks)
+                .then(|| BlockCholesky::analyse(ne, order.blocks()))
+        } else if order.blocks().len() < ND_MIN_BLOCKS {
             // Small: the block structure costs less than an estimate of it and is exact.
             Some(BlockCholesky::analyse(ne, order.blocks()))
                 .filter(|blocks| sparse(blocks.flops(), blocks.factor_entries()))

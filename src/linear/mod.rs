@@ -12,7 +12,7 @@ mod schur;
 mod solver;
 
 pub(crate) use cholesky::amd_order;
-pub use cholesky::{LinearError, SparseCholesky};
+pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError, SparseCholesky};
 
 /// The cores this process may use (`std::thread::available_parallelism`, 1 if unknown).
 pub fn available_cores() -> usize {

@@ -384,9 +384,9 @@ impl NormalEquations {
     /// Adds factor `k`'s `Jᵀ Ω J` and `Jᵀ Ω r`. `jacobian` is D×C column-major, `information`
     /// D×D column-major, `scratch` at least [`NormalEquations::scratch_len`]`(D, C)` long.
     ///
-    /// The factor's whole `C×C` product is formed densely first and then added block by
-    /// block, each block column one contiguous run of the stored column: the common shapes
-    /// (D, C) are compiled with both sizes known, so the products unroll.
+    /// The factor's whole `C×C` product is formed densely first (for the common shapes (D, C)
+    /// on the stack with both sizes known, so the products unroll) and then added entry by
+    /// entry through the plan.
     pub fn accumulate(
         &mut self,
         plan: &AssemblyPlan,

@@ -41,6 +41,9 @@ struct Eliminated {
     /// (`D × dim`, row-major, the edges' rows stacked) in `products`.
     rows: usize,
     product: usize,
+    /// The dimension its kept neighbours share, 0 when they differ (picks the unrolled
+    /// reduction).
+    kept_dim: usize,
 }
 
 /// A block `H_pl` between an eliminated variable and a kept one.
@@ -349,6 +352,13 @@ impl SchurComplement {
             }
             let diag_slots = this.diag_slots.len();
             diagonal_block_slots(ne, v, &mut this.diag_slots);
+            let neighbours = &this.edges[edge_start..];
+            let kept_dim = neighbours.first().map_or(0, |e| e.dim);
+            let kept_dim = if neighbours.iter().all(|e| e.dim == kept_dim) {
+                kept_dim
+            } else {
+                0
+            };
             this.eliminated.push(Eliminated {
                 offset,
                 dim,
@@ -358,6 +368,7 @@ impl SchurComplement {
                 inverse: this.inverses.len(),
                 rows,
                 product,
+                kept_dim,
             });
             this.inverses.resize(this.inverses.len() + dim * dim, 0.0);
         }
@@ -471,16 +482,8 @@ impl SchurComplement {
                 &self.edge_slots[..],
                 &self.pair_slots[..],
             );
-            // The neighbours' common dimension, when they have one.
-            let neighbours = &self.edges[lm.edges.0..lm.edges.1];
-            let kept = neighbours.first().map_or(0, |e| e.dim);
-            let kept = if neighbours.iter().all(|e| e.dim == kept) {
-                kept
-            } else {
-                0
-            };
             let stacked = &mut self.stacked;
-            match (dl, kept) {
+            match (dl, lm.kept_dim) {
                 (2, 3) => reduce_landmark::<2, 3>(plan, lm, hv, inverse, stacked, w, sv),
                 (3, 6) => reduce_landmark::<3, 6>(plan, lm, hv, inverse, stacked, w, sv),
                 (2, _) => reduce_landmark::<2, 0>(plan, lm, hv, inverse, stacked, w, sv),

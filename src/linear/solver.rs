@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::cholesky::{LinearError, SparseCholesky};
+use super::cholesky::{Factorisation, LinearError, SparseCholesky};
 use super::normal_equations::NormalEquations;
 use super::ordering::{Ordering, OrderingCandidate};
 use super::schur::{SchurComplement, SchurReport};
@@ -43,8 +43,10 @@ impl LinearSolver {
         eliminable: &[bool],
         elimination: Elimination,
         ordering: Ordering,
+        factorisation: Factorisation,
     ) -> Result<Self, LinearError> {
-        let full = || SparseCholesky::analyse_ordered(ne, ordering).map(Self::Cholesky);
+        let full =
+            || SparseCholesky::analyse_ordered(ne, ordering, factorisation).map(Self::Cholesky);
         let any_eliminable = (0..eliminable.len()).any(|v| eliminable[v] && ne.offset(v).is_some());
         if !any_eliminable {
             return full();
@@ -56,7 +58,7 @@ impl LinearSolver {
                 None => full(),
             },
             Elimination::Auto => {
-                let direct = SparseCholesky::analyse_ordered(ne, ordering)?;
+                let direct = SparseCholesky::analyse_ordered(ne, ordering, factorisation)?;
                 // Skip planning the reduction when its writes alone outweigh the full factor.
                 if SchurComplement::reduction_flops_bound(ne, eliminable) >= direct.flop_estimate()
                 {

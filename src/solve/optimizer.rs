@@ -718,6 +718,7 @@ impl Solver {
             &eliminable,
             options.elimination,
             options.ordering,
+            options.factorisation,
         )?;
         chol.set_threads(options.threads);
         chol.set_memory_limit(options.memory_limit_bytes);

@@ -4,7 +4,7 @@ use crate::linear::available_cores;
 use serde::{Deserialize, Serialize};
 
 use super::gauge::Gauge;
-use crate::linear::{Elimination, Ordering};
+use crate::linear::{Elimination, Factorisation, Ordering};
 
 /// The step strategy (see the `step` module's formulas).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -69,6 +69,9 @@ pub struct Options {
     pub elimination: Elimination,
     /// The fill-reducing ordering of the sparse Cholesky.
     pub ordering: Ordering,
+    /// The sparse Cholesky's numeric factorisation of the full system: by variable blocks for
+    /// sparse factors and faer's for dense ones (`Auto`), or one of them always.
+    pub factorisation: Factorisation,
     /// Threads of the factors' evaluation (residuals and Jacobians, in contiguous ranges of at
     /// least 4096 factors per thread) and of the numeric factorisation (faer's parallel
     /// supernodal Cholesky); 1, the default, is sequential and the basis of every peer
@@ -99,6 +102,7 @@ impl Default for Options {
             time_limit_s: None,
             elimination: Elimination::Auto,
             ordering: Ordering::Auto,
+            factorisation: Factorisation::Auto,
             threads: 1,
             memory_limit_bytes: None,
             non_finite: NonFinitePolicy::Error,

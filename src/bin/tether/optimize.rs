@@ -11,7 +11,7 @@ use tether::certify::{Certificate, Staircase};
 use tether::factors::ResidualConvention;
 use tether::init::Initialisation;
 use tether::io::{self, Format, InformationPolicy, Objectives};
-use tether::linear::{Elimination, Ordering};
+use tether::linear::{Elimination, Factorisation, Ordering};
 use tether::pipeline::{GncLoss, InitialiseOptions};
 use tether::solve::{
     Algorithm, IterationRecord, NonFinitePolicy, Options, StopReason, Summary, optimize_with,
@@ -95,6 +95,11 @@ pub(crate) struct OptimizeArgs {
     /// which, with both factors' sizes).
     #[arg(long, value_enum, default_value_t = Ordering::Auto)]
     ordering: Ordering,
+    /// The numeric factorisation of the full system: auto factors by variable blocks where the
+    /// factor is sparse (pose graphs up to city10000) and with faer's supernodal Cholesky where
+    /// it is dense; blocks or faer force one (the summary's `linear solver` line says which ran).
+    #[arg(long, value_enum, default_value_t = Factorisation::Auto)]
+    factorisation: Factorisation,
     /// Threads of the numeric factorisation (faer's parallel supernodal Cholesky; default 1:
     /// on this project's 2-core machine 2 threads factor 1.4–1.7× slower, on 1e5 and 3e5 poses).
     #[arg(long)]
@@ -393,6 +398,7 @@ fn solver_options(args: &OptimizeArgs) -> Options {
         time_limit_s: args.time_limit,
         elimination: args.schur,
         ordering: args.ordering,
+        factorisation: args.factorisation,
         threads: args.threads.unwrap_or(1),
         memory_limit_bytes: args
             .memory_limit
