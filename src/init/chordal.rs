@@ -17,7 +17,7 @@ use super::odometry::PoseGraph;
 use super::{PointSighting, RelativePose};
 use crate::geometry::{SE2, SE3};
 use crate::graph::{Key, Values, Variable};
-use crate::linear::{LinearError, NormalEquations, SparseCholesky};
+use crate::linear::{LinearError, ND_MIN_BLOCKS, NormalEquations, SparseCholesky};
 
 /// Why an initialisation failed.
 #[derive(Debug, Error)]
@@ -30,70 +30,137 @@ pub enum InitError {
     MixedKinds,
 }
 
-/// A linear residual `r(x) = Σ Aₖ x_{vₖ} + b` with weight `w` (Ω = w I), for one or more
-/// right-hand sides that share the Jacobian.
+/// One linear residual `r(x) = Σ Aₖ x_{vₖ} + b` with weight `w` (Ω = w I). Its Jacobian and
+/// weight fix the normal matrix; the residuals at the starting point (one or more right-hand
+/// sides) are kept apart, so that a system can be factored before they are known.
 struct LinearTerm {
     vars: [usize; 2],
     /// Column-major D × (2·dim): `[A_i | A_j]`.
     jacobian: Vec<f64>,
-    /// Residuals at the starting point, one D-vector per right-hand side, back to back.
-    residual: Vec<f64>,
     weight: f64,
 }
 
-/// Solves `min Σ w‖r‖²` for the free variables, for each of `rhs` right-hand sides with one
-/// factorisation. Returns the steps δ for every variable (zero for fixed ones) in scalar blocks
-/// of `dim`, right-hand side after right-hand side.
-fn solve_linear(
+/// `min Σ w‖r‖²` over the free variables of `n_vars` of dimension `dim`.
+struct LinearProblem<'a> {
     n_vars: usize,
     dim: usize,
-    free: &[bool],
-    terms: &[LinearTerm],
-    rhs: usize,
-) -> Result<Vec<f64>, LinearError> {
-    let dims = vec![dim; n_vars];
-    let (mut ne, plan) = NormalEquations::new(&dims, free, terms.iter().map(|t| t.vars.as_slice()));
-    let d = terms.first().map(|t| t.residual.len() / rhs).unwrap_or(dim);
-    let mut information = DMatrix::<f64>::zeros(d, d);
-    let mut scratch = vec![0.0; NormalEquations::scratch_len(d, 2 * dim)];
-    let zero = vec![0.0; d];
-    for (k, t) in terms.iter().enumerate() {
-        information.fill_diagonal(t.weight);
-        ne.accumulate(
-            &plan,
-            k,
-            &zero,
-            &t.jacobian,
-            information.as_slice(),
-            &mut scratch,
-        );
+    free: &'a [bool],
+    terms: &'a [LinearTerm],
+}
+
+/// The normal equations of a [`LinearProblem`], analysed and (after
+/// [`Self::factorize`]) factored.
+struct LinearSystem {
+    ne: NormalEquations,
+    chol: SparseCholesky,
+    n_vars: usize,
+    dim: usize,
+    /// The residuals' length D.
+    rows: usize,
+}
+
+impl LinearSystem {
+    /// Assembles `H = Σ w AᵀA` of `terms` and analyses its pattern (the ordering is chosen
+    /// once per block graph and remembered, so two systems on one graph share it).
+    fn analyse(problem: &LinearProblem) -> Result<Self, LinearError> {
+        let LinearProblem {
+            n_vars,
+            dim,
+            free,
+            terms,
+        } = *problem;
+        let dims = vec![dim; n_vars];
+        let (mut ne, plan) =
+            NormalEquations::new(&dims, free, terms.iter().map(|t| t.vars.as_slice()));
+        let rows = terms.first().map_or(dim, |t| t.jacobian.len() / (2 * dim));
+        let mut information = DMatrix::<f64>::zeros(rows, rows);
+        let mut scratch = vec![0.0; NormalEquations::scratch_len(rows, 2 * dim)];
+        let zero = vec![0.0; rows];
+        for (k, t) in terms.iter().enumerate() {
+            information.fill_diagonal(t.weight);
+            ne.accumulate(
+                &plan,
+                k,
+                &zero,
+                &t.jacobian,
+                information.as_slice(),
+                &mut scratch,
+            );
+        }
+        let chol = SparseCholesky::analyse(&ne)?;
+        Ok(Self {
+            ne,
+            chol,
+            n_vars,
+            dim,
+            rows,
+        })
     }
-    let mut chol = SparseCholesky::analyse(&ne)?;
-    chol.factorize(&ne)?;
-    let mut out = vec![0.0; n_vars * dim * rhs];
-    let mut step = vec![0.0; ne.dim()];
-    for r in 0..rhs {
-        // −g = −Σ Jᵀ w r, per variable block.
-        step.fill(0.0);
-        for t in terms {
-            let res = &t.residual[r * d..(r + 1) * d];
-            for (slot, &v) in t.vars.iter().enumerate() {
-                let Some(o) = ne.offset(v) else { continue };
-                for c in 0..dim {
-                    let col = &t.jacobian[(slot * dim + c) * d..(slot * dim + c + 1) * d];
-                    step[o + c] -= t.weight * col.iter().zip(res).map(|(a, b)| a * b).sum::<f64>();
+
+    /// The numeric factorisation of `H`.
+    fn factorize(&mut self) -> Result<(), LinearError> {
+        self.chol.factorize(&self.ne)
+    }
+
+    /// The steps δ minimising `Σ w‖r + A δ‖²` for each of `rhs` right-hand sides, where
+    /// `residuals` holds, term after term, its `rhs` residual vectors back to back. Returns
+    /// δ for every variable (zero for fixed ones) in blocks of `dim`, right-hand side after
+    /// right-hand side.
+    fn solve(&mut self, terms: &[LinearTerm], residuals: &[f64], rhs: usize) -> Vec<f64> {
+        let (d, dim, n_vars) = (self.rows, self.dim, self.n_vars);
+        let mut out = vec![0.0; n_vars * dim * rhs];
+        let mut step = vec![0.0; self.ne.dim()];
+        for r in 0..rhs {
+            // −g = −Σ Jᵀ w r, per variable block.
+            step.fill(0.0);
+            for (k, t) in terms.iter().enumerate() {
+                let res = &residuals[(k * rhs + r) * d..(k * rhs + r + 1) * d];
+                for (slot, &v) in t.vars.iter().enumerate() {
+                    let Some(o) = self.ne.offset(v) else { continue };
+                    for c in 0..dim {
+                        let col = &t.jacobian[(slot * dim + c) * d..(slot * dim + c + 1) * d];
+                        step[o + c] -=
+                            t.weight * col.iter().zip(res).map(|(a, b)| a * b).sum::<f64>();
+                    }
+                }
+            }
+            self.chol.solve_in_place(&mut step);
+            for v in 0..n_vars {
+                if let Some(o) = self.ne.offset(v) {
+                    let base = r * n_vars * dim + v * dim;
+                    out[base..base + dim].copy_from_slice(&step[o..o + dim]);
                 }
             }
         }
-        chol.solve_in_place(&mut step);
-        for v in 0..n_vars {
-            if let Some(o) = ne.offset(v) {
-                let base = r * n_vars * dim + v * dim;
-                out[base..base + dim].copy_from_slice(&step[o..o + dim]);
-            }
-        }
+        out
     }
-    Ok(out)
+}
+
+/// Factors the rotation and translation systems, the translations' on a second thread on
+/// large graphs: its matrix (the weighted Laplacian) does not depend on the rotations, only its
+/// right-hand sides do. The rotations' analysis runs first so that the translations reuse its
+/// ordering when the two share a block graph. Returns the rotations' steps for their
+/// `residuals` (`rhs` right-hand sides) and the factored translation system.
+fn factor_both(
+    rotations: &LinearProblem,
+    residuals: &[f64],
+    rhs: usize,
+    translations: &LinearProblem,
+) -> Result<(Vec<f64>, LinearSystem), LinearError> {
+    let mut rotation = LinearSystem::analyse(rotations)?;
+    let (translation, rotation_step) = crate::linear::join(
+        rotations.n_vars >= ND_MIN_BLOCKS,
+        || {
+            let mut translation = LinearSystem::analyse(translations)?;
+            translation.factorize()?;
+            Ok::<_, LinearError>(translation)
+        },
+        || {
+            rotation.factorize()?;
+            Ok::<_, LinearError>(rotation.solve(rotations.terms, residuals, rhs))
+        },
+    );
+    Ok((rotation_step?, translation?))
 }
 
 /// Nearest rotation to `m` in the Frobenius norm: `U diag(1, 1, det(U Vᵀ)) Vᵀ`.
@@ -170,26 +237,22 @@ fn chordal_2d(
         x0[2 * v] = th.cos();
         x0[2 * v + 1] = th.sin();
     }
-    let mut terms = Vec::with_capacity(edges.len());
+    let mut rotation_terms = Vec::with_capacity(edges.len());
+    let mut rotation_residuals = Vec::with_capacity(2 * edges.len());
     for e in edges {
         let z = e.measurement.as_pose2().expect("checked kind");
         let (i, j) = (index[&e.from], index[&e.to]);
         let (s, c) = z.theta.sin_cos();
         let (ci, si, cj, sj) = (x0[2 * i], x0[2 * i + 1], x0[2 * j], x0[2 * j + 1]);
-        let residual = vec![cj - (c * ci - s * si), sj - (s * ci + c * si)];
+        rotation_residuals.extend([cj - (c * ci - s * si), sj - (s * ci + c * si)]);
         // Column-major 2×4: [−A | I].
         let jacobian = vec![-c, -s, s, -c, 1.0, 0.0, 0.0, 1.0];
-        terms.push(LinearTerm {
+        rotation_terms.push(LinearTerm {
             vars: [i, j],
             jacobian,
-            residual,
             weight: e.kappa,
         });
     }
-    let step = solve_linear(n, 2, free, &terms, 1)?;
-    let theta: Vec<f64> = (0..n)
-        .map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v]))
-        .collect();
     // Translations and points: t_j − t_i − R_i t̃ = 0 and l_k − t_i − R_i p̃ = 0; point k is
     // variable n + k (points seen from poses outside `index` are left out).
     let mut point_index: HashMap<Key, usize> = HashMap::default();
@@ -209,7 +272,6 @@ fn chordal_2d(
         t0[2 * v] = p.t.x;
         t0[2 * v + 1] = p.t.y;
     }
-    terms.clear();
     let relative = edges.iter().map(|e| {
         let z = e.measurement.as_pose2().expect("checked kind");
         (index[&e.from], index[&e.to], z.t, e.tau)
@@ -219,22 +281,45 @@ fn chordal_2d(
         let pose = *index.get(&p.pose)?;
         Some((pose, point_index[&p.point], position, p.weight))
     });
+    let links: Vec<_> = relative.chain(sightings).collect();
     // The Jacobian [−I | I] and the isotropic weights make the normal matrix L ⊗ I₂ (L the
     // weighted graph Laplacian): x and y are two right-hand sides of one scalar system.
-    for (i, j, measured, weight) in relative.chain(sightings) {
-        let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * measured;
-        let residual = vec![
-            t0[2 * j] - t0[2 * i] - rt.x,
-            t0[2 * j + 1] - t0[2 * i + 1] - rt.y,
-        ];
-        terms.push(LinearTerm {
+    let translation_terms: Vec<LinearTerm> = links
+        .iter()
+        .map(|&(i, j, _, weight)| LinearTerm {
             vars: [i, j],
             jacobian: vec![-1.0, 1.0],
-            residual,
             weight,
-        });
+        })
+        .collect();
+    let (step, mut translation) = factor_both(
+        &LinearProblem {
+            n_vars: n,
+            dim: 2,
+            free,
+            terms: &rotation_terms,
+        },
+        &rotation_residuals,
+        1,
+        &LinearProblem {
+            n_vars: total,
+            dim: 1,
+            free: &all_free,
+            terms: &translation_terms,
+        },
+    )?;
+    let theta: Vec<f64> = (0..n)
+        .map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v]))
+        .collect();
+    let mut residuals = Vec::with_capacity(2 * links.len());
+    for &(i, j, measured, _) in &links {
+        let rt = SE2::new(0.0, 0.0, theta[i]).rotation() * measured;
+        residuals.extend([
+            t0[2 * j] - t0[2 * i] - rt.x,
+            t0[2 * j + 1] - t0[2 * i + 1] - rt.y,
+        ]);
     }
-    let step = solve_linear(total, 1, &all_free, &terms, 2)?;
+    let step = translation.solve(&translation_terms, &residuals, 2);
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {
@@ -278,7 +363,8 @@ fn chordal_3d(
     for v in (0..n).filter(|&v| !free[v]) {
         x0[v] = root_pose(v).rotation_matrix();
     }
-    let mut terms = Vec::with_capacity(edges.len());
+    let mut rotation_terms = Vec::with_capacity(edges.len());
+    let mut rotation_residuals = Vec::with_capacity(9 * edges.len());
     for e in edges {
         let z = e
             .measurement
@@ -288,23 +374,42 @@ fn chordal_3d(
         let (i, j) = (index[&e.from], index[&e.to]);
         let zt = z.transpose();
         // r_row = ρ_j − R̃ᵀ ρ_i at the starting point, for rows 0, 1, 2.
-        let mut residual = Vec::with_capacity(9);
         for row in 0..3 {
             let (ri, rj) = (x0[i].row(row).transpose(), x0[j].row(row).transpose());
-            residual.extend((rj - zt * ri).iter());
+            rotation_residuals.extend((rj - zt * ri).iter());
         }
         // Column-major 3×6: [−R̃ᵀ | I].
         let mut jacobian = Vec::with_capacity(18);
         jacobian.extend((-zt).iter());
         jacobian.extend(Matrix3::<f64>::identity().iter());
-        terms.push(LinearTerm {
+        rotation_terms.push(LinearTerm {
             vars: [i, j],
             jacobian,
-            residual,
             weight: e.kappa,
         });
     }
-    let step = solve_linear(n, 3, free, &terms, 3)?;
+    // [−I | I] with an isotropic weight: x, y and z are three right-hand sides of one scalar
+    // Laplacian system (as in 2D).
+    let translation_terms: Vec<LinearTerm> = edges
+        .iter()
+        .map(|e| LinearTerm {
+            vars: [index[&e.from], index[&e.to]],
+            jacobian: vec![-1.0, 1.0],
+            weight: e.tau,
+        })
+        .collect();
+    let problem = |dim, terms| LinearProblem {
+        n_vars: n,
+        dim,
+        free,
+        terms,
+    };
+    let (step, mut translation) = factor_both(
+        &problem(3, &rotation_terms),
+        &rotation_residuals,
+        3,
+        &problem(1, &translation_terms),
+    )?;
     let rotations: Vec<Matrix3<f64>> = (0..n)
         .map(|v| {
             if !free[v] {
@@ -324,24 +429,14 @@ fn chordal_3d(
     for v in (0..n).filter(|&v| !free[v]) {
         t0[3 * v..3 * v + 3].copy_from_slice(root_pose(v).translation.as_slice());
     }
-    terms.clear();
-    for e in edges {
+    let mut residuals = Vec::with_capacity(3 * edges.len());
+    for (e, t) in edges.iter().zip(&translation_terms) {
         let z = e.measurement.as_pose3().expect("checked kind");
-        let (i, j) = (index[&e.from], index[&e.to]);
+        let [i, j] = t.vars;
         let rt = rotations[i] * z.translation;
-        let residual = (0..3)
-            .map(|k| t0[3 * j + k] - t0[3 * i + k] - rt[k])
-            .collect();
-        // [−I | I] with an isotropic weight: x, y and z are three right-hand sides of one
-        // scalar Laplacian system (as in 2D).
-        terms.push(LinearTerm {
-            vars: [i, j],
-            jacobian: vec![-1.0, 1.0],
-            residual,
-            weight: e.tau,
-        });
+        residuals.extend((0..3).map(|k| t0[3 * j + k] - t0[3 * i + k] - rt[k]));
     }
-    let step = solve_linear(n, 1, free, &terms, 3)?;
+    let step = translation.solve(&translation_terms, &residuals, 3);
     let mut values = Values::new();
     for v in 0..n {
         let pose = if free[v] {

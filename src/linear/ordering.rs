@@ -107,14 +107,11 @@ pub(super) fn candidate_orders(
         let cost = order.estimate(ne)?;
         Ok::<_, LinearError>((order, cost))
     };
-    if super::available_cores() < 2 {
-        return Ok([costed(Ordering::Amd)?, costed(Ordering::NestedDissection)?]);
-    }
-    let (amd, nd) = std::thread::scope(|scope| {
-        let nd = scope.spawn(|| costed(Ordering::NestedDissection));
-        let amd = costed(Ordering::Amd);
-        (amd, nd.join().expect("the ordering thread does not panic"))
-    });
+    let (nd, amd) = super::join(
+        true,
+        || costed(Ordering::NestedDissection),
+        || costed(Ordering::Amd),
+    );
     Ok([amd?, nd?])
 }
 
