@@ -9,7 +9,7 @@ use std::time::Duration;
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use tether::factors::ResidualConvention;
 use tether::io::{self, LoadOptions};
-use tether::linear::{Elimination, Ordering};
+use tether::linear::{Elimination, Factorisation, Ordering};
 use tether::solve::{Algorithm, Options, optimize};
 
 /// (name, path relative to the repository, residual convention).
@@ -148,9 +148,16 @@ fn bench_elimination(c: &mut Criterion) {
         ("sim2d_3000_landmarks", &sim.graph, &sim.values, &sim.fixed),
     ];
     for (name, graph, values, fixed) in problems {
-        for (label, elimination) in [("full", Elimination::Off), ("schur", Elimination::On)] {
+        // `full_faer`: the full system by faer's scalar supernodal Cholesky, the kind of
+        // factorisation peers' full solves use, beside the block factorisation `auto` picks.
+        for (label, elimination, factorisation) in [
+            ("full", Elimination::Off, Factorisation::Auto),
+            ("full_faer", Elimination::Off, Factorisation::Faer),
+            ("schur", Elimination::On, Factorisation::Auto),
+        ] {
             let options = Options {
                 elimination,
+                factorisation,
                 ..Options::default()
             };
             group.bench_function(format!("{name}/{label}"), |b| {

@@ -46,3 +46,31 @@ pub use normal_equations::{AssemblyPlan, NormalEquations};
 pub use ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate};
 pub use schur::{SchurComplement, SchurReport};
 pub use solver::{Elimination, LinearSolver};
+
+#[cfg(test)]
+mod tests {
+    use super::join;
+
+    #[test]
+    fn join_returns_both_results_concurrently_or_not() {
+        let data: Vec<u64> = (1..=1000).collect();
+        for concurrent in [false, true] {
+            let (sum, max) = join(
+                concurrent,
+                || data.iter().sum::<u64>(),
+                || data.iter().copied().max(),
+            );
+            assert_eq!(
+                (sum, max),
+                (500_500, Some(1000)),
+                "concurrent: {concurrent}"
+            );
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "from the second thread")]
+    fn join_passes_on_a_panic_of_the_second_thread() {
+        let _ = join(true, || panic!("from the second thread"), || 1);
+    }
+}
