@@ -71,6 +71,10 @@ mod tests {
     #[test]
     #[should_panic(expected = "from the second thread")]
     fn join_passes_on_a_panic_of_the_second_thread() {
-        let _ = join(true, || panic!("from the second thread"), || 1);
+        let fails = |x: u32| -> u32 {
+            assert!(x == 0, "from the second thread");
+            x
+        };
+        let _ = join(true, || fails(1), || 1);
     }
 }
