@@ -51,7 +51,8 @@ fn certified_optimum(p: &Problem) -> f64 {
 fn the_sdp_optimum_equals_the_certified_f() {
     // The interior point reaches 1e-5 to 4e-5 relative here (clarabel reports AlmostSolved on
     // some), short of the 1e-6 asked for; the bound verified by faer's factorisation of
-    // M′ − BlockDiag(Λ) + ηD at clarabel's Λ is below F* (weak duality) and within 0.5 %.
+    // M′ − BlockDiag(Λ) + ηD at clarabel's Λ (η bisected to 1 %) is below F* (weak duality)
+    // and within 0.3 % (1.7e-3 on intel, 1.3e-5 on MIT, 1.1e-4 on CSAIL).
     for (file, poses) in [
         ("se-sync/intel.g2o", 400),
         ("se-sync/MIT.g2o", 300),
@@ -74,7 +75,7 @@ fn the_sdp_optimum_equals_the_certified_f() {
             bound.dual_value
         );
         assert!(
-            verified <= f && f - verified < 5e-3 * f,
+            verified <= f && f - verified < 3e-3 * f,
             "{file}: {verified} against {f}"
         );
     }

@@ -39,8 +39,9 @@ pub const MAX_SDP_WORK: usize = 150_000;
 pub struct SdpBound {
     /// `max Σ tr Λᵢ` (clarabel's primal objective, negated): a lower bound on F*.
     pub dual_value: f64,
-    /// `Σ tr Λᵢ − η n d` at clarabel's multipliers, with the smallest η (of max(κ, τ)·10ᵏ,
-    /// k = −12 … 3) at which `S′ + ηD` factors: a lower bound on F* checked by faer.
+    /// `Σ tr Λᵢ − η n d` at clarabel's multipliers, with η within 1 % of the smallest shift
+    /// (from max(κ, τ)·10⁻¹² up) at which `S′ + ηD` factors: a lower bound on F* checked by
+    /// faer.
     pub verified_lower_bound: Option<f64>,
     /// That η.
     pub verified_eta: Option<f64>,
@@ -207,9 +208,24 @@ pub fn sdp_dual_bound(
     }
     let slack = SymmetricSparse::from_triplets(layout.data.dim(), entries);
     let mut passes = layout.shifted_test(&slack);
+    // The first decade that passes, then a geometric bisection down to 1 % of η between it
+    // and the decade below (each step one factorisation), so that the bound loses η n d with
+    // η within 1 % of the smallest shift that factors.
     let verified_eta = (-12..=3)
         .map(|k| layout.scale * 10f64.powi(k))
-        .find(|&eta| passes(eta));
+        .find(|&eta| passes(eta))
+        .map(|mut high| {
+            let mut low = high / 10.0;
+            while high > 1.01 * low {
+                let middle = (low * high).sqrt();
+                if passes(middle) {
+                    high = middle;
+                } else {
+                    low = middle;
+                }
+            }
+            high
+        });
     Ok(SdpBound {
         dual_value: -solution.obj_val * layout.scale,
         verified_lower_bound: verified_eta.map(|eta| trace - eta * (n * d) as f64),
