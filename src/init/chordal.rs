@@ -7,7 +7,9 @@
 //!    matrix is `L ⊗ I_d` (`L` the τ-weighted graph Laplacian), so the d coordinates are d
 //!    right-hand sides of one scalar system: about d³ times fewer flops than the block system.
 //!
-//! Both are solved with the crate's sparse normal equations and Cholesky.
+//! Both are solved with the crate's sparse normal equations and Cholesky. The translations'
+//! matrix does not depend on the rotations, only its right-hand sides do, so on large graphs
+//! it is analysed and factored on a second thread while the rotations are solved.
 
 use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use rustc_hash::FxHashMap as HashMap;
