@@ -1422,3 +1422,35 @@ fn the_progress_line_stays_off_piped_output() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("iteration= 1 ") && !stdout.contains('\u{1b}'));
 }
+
+#[test]
+fn certify_shows_its_stages_on_a_terminal() {
+    // `script` runs the command on a pseudo-terminal and keeps what it drew; the progress
+    // line must name the stage running (optimising F, then certifying), as `optimize` does.
+    let Ok(script) = Command::new("script").arg("--version").output() else {
+        eprintln!("skipped: no `script` (util-linux) to run tether on a terminal");
+        return;
+    };
+    assert!(script.status.success());
+    let dir = temp_dir("certify-progress");
+    let graph = dir.join("m.g2o");
+    let tether = env!("CARGO_BIN_EXE_tether");
+    let generated = Command::new(tether)
+        .args(["generate", "manhattan", "--poses", "3000", "-o"])
+        .arg(&graph)
+        .output()
+        .expect("run tether generate");
+    assert!(generated.status.success());
+    let command = format!("{tether} certify {} --start file", graph.display());
+    let out = Command::new("script")
+        .args(["-qec", &command, "/dev/null"])
+        .env("TETHER_PROGRESS_DELAY_MS", "0")
+        .output()
+        .expect("run script");
+    assert!(out.status.success());
+    let drawn = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        drawn.contains("optimising F (Levenberg-Marquardt)") && drawn.contains("CERTIFIED"),
+        "{drawn:?}"
+    );
+}

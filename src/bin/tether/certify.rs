@@ -15,6 +15,8 @@ use tether::init::{PointSighting, RelativePose};
 use tether::io::{self, Format, InformationPolicy};
 use tether::solve::{Algorithm, Options};
 
+use crate::progress::Progress;
+
 #[derive(clap::Args)]
 pub struct CertifyArgs {
     input: PathBuf,
@@ -132,24 +134,30 @@ pub fn print(c: &Certificate) {
 
 /// Certifies `values`; when the certificate refutes them and `escape` holds, climbs the
 /// Riemannian staircase from them and replaces them with its certified estimate. Shared
-/// with `tether optimize --certify`.
+/// with `tether optimize --certify`; `progress` names the stage while it runs.
 pub fn certify_or_escape(
     relative: &[RelativePose],
     sightings: &[PointSighting],
     values: &mut Values,
     options: &CertifyOptions,
     escape: bool,
+    progress: &Progress,
 ) -> Result<(Certificate, Option<Staircase>), String> {
+    progress.set("certifying: factorisation of S + ηD, Lanczos if it fails");
     let first = certify(relative, sightings, values, options).map_err(|e| e.to_string())?;
-    print(&first);
+    progress.suspend(|| print(&first));
     if first.certified || !escape {
         if !first.certified {
-            say!(
+            progress.suspend(|| say!(
                 "                   (tether certify without --estimate-only or --no-staircase escapes by the Riemannian staircase)"
-            );
+            ));
         }
         return Ok((first, None));
     }
+    progress.set(format!(
+        "Riemannian staircase from F = {:.6e} (refuted)",
+        first.sesync_f
+    ));
     let result = staircase(
         relative,
         sightings,
@@ -160,6 +168,15 @@ pub fn certify_or_escape(
         },
     )
     .map_err(|e| e.to_string())?;
+    progress.suspend(|| print_staircase(&result));
+    *values = result.values.clone();
+    let certificate = result.certificate.clone();
+    progress.suspend(|| print(&certificate));
+    Ok((certificate, Some(result)))
+}
+
+/// Prints what the staircase did: each rank's solve and verdict, and the bound it proved.
+fn print_staircase(result: &Staircase) {
     for level in &result.levels {
         say!(
             "staircase          rank {}: F = {:.10e} after {} trust-region iterations ({} inner), stationarity {:.1e}, {}{} in {:.3} s",
@@ -197,15 +214,13 @@ pub fn certify_or_escape(
             );
         }
     }
-    *values = result.values.clone();
-    let certificate = result.certificate.clone();
-    print(&certificate);
-    Ok((certificate, Some(result)))
 }
 
 pub fn run(args: &CertifyArgs) -> Result<(), String> {
     let start = Instant::now();
     let input = args.input.as_path();
+    let progress = Progress::start();
+    progress.set(format!("reading {}", input.display()));
     let (dataset, _) = io::load(
         input,
         &io::LoadOptions {
@@ -236,23 +251,27 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     let t0 = Instant::now();
     if !args.estimate_only {
         if args.start == Start::Chordal {
+            progress.set("chordal initialisation");
             problem.values = tether::pipeline::chordal_start(&dataset, &problem)
                 .map_err(|e| format!("{}: {e}", input.display()))?;
         }
+        progress.set("optimising F (Levenberg-Marquardt)");
         let summary = problem
             .optimize(&tight_options())
             .map_err(|e| format!("{}: {e}", input.display()))?;
-        say!(
-            "{}: F optimised from {}: {} iterations, F = {:.10e} ({:?})",
-            input.display(),
-            match args.start {
-                Start::Chordal => "the chordal initialisation",
-                Start::File => "the file's values",
-            },
-            summary.iterations,
-            summary.final_chi2,
-            summary.stop_reason
-        );
+        progress.suspend(|| {
+            say!(
+                "{}: F optimised from {}: {} iterations, F = {:.10e} ({:?})",
+                input.display(),
+                match args.start {
+                    Start::Chordal => "the chordal initialisation",
+                    Start::File => "the file's values",
+                },
+                summary.iterations,
+                summary.final_chi2,
+                summary.stop_reason
+            )
+        });
     }
     let optimisation_s = t0.elapsed().as_secs_f64();
     let options = CertifyOptions {
@@ -266,10 +285,12 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
         &mut problem.values,
         &options,
         !args.estimate_only && !args.no_staircase,
+        &progress,
     )
     .map_err(|e| format!("{}: {e}", input.display()))?;
     #[cfg(feature = "sdp")]
     let sdp = match args.sdp.then(|| {
+        progress.set("SDP oracle: clarabel's interior point");
         tether::certify::sdp_dual_bound(
             &problem.relative_poses,
             &problem.point_sightings,
@@ -279,11 +300,11 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
         None => None,
         // The certificate stands; the oracle's refusal is reported, not fatal.
         Some(Err(e)) => {
-            eprintln!("warning: {}: {e}", input.display());
+            progress.suspend(|| eprintln!("warning: {}: {e}", input.display()));
             None
         }
         Some(Ok(bound)) => {
-            say!(
+            progress.suspend(|| say!(
                 "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}; F − that = {}",
                 bound.dual_value,
                 bound.status,
@@ -298,12 +319,14 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
                         "{:.3e}",
                         certificate.sesync_f - b
                     )),
-            );
+            ));
             Some(bound)
         }
     };
     if let Some(out) = &args.output {
+        progress.set(format!("writing {}", out.display()));
         write_estimate(&dataset, &problem.values, out)?;
+        progress.suspend(|| say!("wrote {}", out.display()));
     }
     if let Some(path) = &args.report {
         let report = CertifyReport {
@@ -336,7 +359,5 @@ fn write_estimate(
         _ => dataset.format,
     };
     io::save(out, dataset, Some(values), format)
-        .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
-    say!("wrote {}", out.display());
-    Ok(())
+        .map_err(|e| format!("{}: cannot write: {e}", out.display()))
 }

@@ -246,8 +246,7 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
         say!("{}", summary.to_string().trim_end());
     });
     let (certificate, staircase) = if args.certify {
-        progress.set("certifying");
-        let (c, s) = progress.suspend(|| certify_result(args, &mut problem))?;
+        let (c, s) = certify_result(args, &mut problem, &progress)?;
         (Some(c), s)
     } else {
         (None, None)
@@ -558,14 +557,15 @@ fn warn_about_summary(input: &Path, summary: &Summary) {
 fn certify_result(
     args: &OptimizeArgs,
     problem: &mut io::Problem,
+    progress: &Progress,
 ) -> Result<(Certificate, Option<Staircase>), String> {
     let chordal = args.residual == ResidualConvention::Chordal;
     if !chordal {
-        eprintln!(
+        progress.suspend(|| eprintln!(
             "warning: {}: the certificate tests SE-Sync's F, which --residual {:?} does not optimise; expect `NOT certified` unless the optima coincide (use --residual chordal, which also escapes a refuted estimate by the staircase)",
             args.input.display(),
             args.residual
-        );
+        ));
     }
     certify::certify_or_escape(
         &problem.relative_poses,
@@ -573,6 +573,7 @@ fn certify_result(
         &mut problem.values,
         &tether::certify::CertifyOptions::default(),
         chordal,
+        progress,
     )
     .map_err(in_file(&args.input))
 }
