@@ -14,9 +14,24 @@ mod solver;
 pub(crate) use cholesky::amd_order;
 pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError, SparseCholesky};
 
-/// The cores this process may use (`std::thread::available_parallelism`, 1 if unknown).
+/// The most threads tether runs at once ([`limit_threads`]; unlimited unless set).
+static THREAD_LIMIT: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(usize::MAX);
+
+/// The cores this process may use: `std::thread::available_parallelism` (1 if unknown),
+/// capped by [`limit_threads`].
 pub fn available_cores() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+    let hardware = std::thread::available_parallelism().map_or(1, |n| n.get());
+    hardware.min(THREAD_LIMIT.load(std::sync::atomic::Ordering::Relaxed))
+}
+
+/// Caps, for the rest of the process, the threads of the work that does not take
+/// [`crate::solve::Options::threads`]: the two orderings weighed side by side, the chordal
+/// start's overlapped factorisations and the objectives evaluated together. With a limit of 1
+/// everything runs on the calling thread (the CLI sets it from an explicit `--threads`).
+/// Results do not depend on it.
+pub fn limit_threads(limit: usize) {
+    THREAD_LIMIT.store(limit.max(1), std::sync::atomic::Ordering::Relaxed);
 }
 
 /// Runs the independent `a` and `b` and returns both results: `a` on a second thread when

@@ -102,6 +102,9 @@ pub(crate) struct OptimizeArgs {
     factorisation: Factorisation,
     /// Threads of the numeric factorisation (faer's parallel supernodal Cholesky; default 1:
     /// on this project's 2-core machine 2 threads factor 1.4–1.7× slower, on 1e5 and 3e5 poses).
+    /// Given, it also caps the one-off work that otherwise uses every core on large graphs
+    /// (the orderings weighed side by side, the chordal start's overlapped factorisations):
+    /// `--threads 1` runs on one thread throughout.
     #[arg(long)]
     threads: Option<usize>,
     /// Refuse, before allocating it, a Cholesky factor larger than this many GiB (default: the
@@ -354,6 +357,9 @@ fn check_arguments(args: &OptimizeArgs) -> Result<(), String> {
     let cores = tether::solve::available_cores();
     if let Some(t) = args.threads.filter(|&t| t == 0 || t > cores) {
         return Err(tether::solve::OptionsError::Threads { threads: t, cores }.to_string());
+    }
+    if let Some(t) = args.threads {
+        tether::linear::limit_threads(t);
     }
     Ok(())
 }
