@@ -7,7 +7,7 @@
 //! Prior: `E = Z⁻¹ X O` with a sensor offset `O` (identity unless given); since
 //! `X Exp(δ) O = X O Exp(Ad(O⁻¹) δ)`, `J = J_f(E) Ad(O⁻¹)`.
 
-use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix2, Matrix3, Matrix6, Vector3, Vector6};
 
 use super::convention::{ResidualConvention, se2_error, se3_error};
 use crate::dataset::{Measurement, upper_from_symmetric};
@@ -38,6 +38,13 @@ pub trait PoseGroup: LieGroup {
     fn between_record(z: &Self, information: &Self::Matrix) -> Measurement;
     /// The file record of a prior `z` on the pose itself (`None`: the format has none).
     fn prior_record(z: &Self, information: &Self::Matrix) -> Option<Measurement>;
+    /// A fixed element prepared for composing on the left many times, `Z · x` (SE(2): with
+    /// its rotation matrix, so that each evaluation saves a sine and cosine).
+    type Left: Copy + std::fmt::Debug + Send + Sync;
+    /// `z` prepared for [`PoseGroup::compose_left`].
+    fn left(z: &Self) -> Self::Left;
+    /// `z · x` from `left(z)`: the value of `z.compose(x)`.
+    fn compose_left(z: &Self::Left, x: &Self) -> Self;
 
     /// `vars[slot]` as this group, or the error naming what was found.
     fn expect(vars: &[Variable], slot: usize) -> Result<&Self, FactorError> {
@@ -58,6 +65,13 @@ impl PoseGroup for SE2 {
     }
     fn error(convention: ResidualConvention, e: &Self) -> (Vector3<f64>, Matrix3<f64>) {
         se2_error(convention, e)
+    }
+    type Left = (SE2, Matrix2<f64>);
+    fn left(z: &Self) -> Self::Left {
+        (*z, z.rotation())
+    }
+    fn compose_left((z, rotation): &Self::Left, x: &Self) -> Self {
+        z.compose_rotated(rotation, x)
     }
     fn between_record(z: &Self, information: &Matrix3<f64>) -> Measurement {
         let mut upper = [0.0; 6];
@@ -87,6 +101,13 @@ impl PoseGroup for SE3 {
     fn error(convention: ResidualConvention, e: &Self) -> (Vector6<f64>, Matrix6<f64>) {
         se3_error(convention, e)
     }
+    type Left = SE3;
+    fn left(z: &Self) -> Self {
+        *z
+    }
+    fn compose_left(z: &Self, x: &Self) -> Self {
+        z.compose(x)
+    }
     fn between_record(z: &Self, information: &Matrix6<f64>) -> Measurement {
         let mut upper = [0.0; 21];
         upper_from_symmetric(information, &mut upper);
@@ -108,7 +129,7 @@ impl PoseGroup for SE3 {
 pub struct Between<G: PoseGroup> {
     keys: [Key; 2],
     measurement: G,
-    measurement_inverse: G,
+    measurement_inverse: G::Left,
     information: G::Matrix,
     convention: ResidualConvention,
 }
@@ -130,7 +151,7 @@ impl<G: PoseGroup> Between<G> {
         Self {
             keys: [i, j],
             measurement,
-            measurement_inverse: measurement.inverse(),
+            measurement_inverse: G::left(&measurement.inverse()),
             information,
             convention,
         }
@@ -155,7 +176,7 @@ impl<G: PoseGroup> Factor for Between<G> {
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let t = G::expect(vars, 0)?.between(G::expect(vars, 1)?);
-        let e = self.measurement_inverse.compose(&t);
+        let e = G::compose_left(&self.measurement_inverse, &t);
         r.copy_from_slice(G::tangent_slice(&G::error(self.convention, &e).0));
         Ok(())
     }
@@ -166,10 +187,13 @@ impl<G: PoseGroup> Factor for Between<G> {
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
         let t = G::expect(vars, 0)?.between(G::expect(vars, 1)?);
-        let (err, jf) = G::error(self.convention, &self.measurement_inverse.compose(&t));
+        let (err, jf) = G::error(
+            self.convention,
+            &G::compose_left(&self.measurement_inverse, &t),
+        );
         r.copy_from_slice(G::tangent_slice(&err));
         let (ji, jj) = jacobian.split_at_mut(G::DIM * G::DIM);
-        ji.copy_from_slice(G::matrix_slice(&(-(jf * t.inverse().adjoint()))));
+        ji.copy_from_slice(G::matrix_slice(&(-(jf * t.inverse_adjoint()))));
         jj.copy_from_slice(G::matrix_slice(&jf));
         Ok(())
     }
@@ -181,7 +205,7 @@ impl<G: PoseGroup> Factor for Between<G> {
 pub struct Prior<G: PoseGroup> {
     keys: [Key; 1],
     measurement: G,
-    measurement_inverse: G,
+    measurement_inverse: G::Left,
     offset: G,
     offset_adjoint_inverse: G::Matrix,
     information: G::Matrix,
@@ -215,7 +239,7 @@ impl<G: PoseGroup> Prior<G> {
         Self {
             keys: [key],
             measurement,
-            measurement_inverse: measurement.inverse(),
+            measurement_inverse: G::left(&measurement.inverse()),
             offset_adjoint_inverse: offset.inverse().adjoint(),
             offset,
             information,
@@ -224,9 +248,10 @@ impl<G: PoseGroup> Prior<G> {
     }
 
     fn error_of(&self, vars: &[Variable]) -> Result<G, FactorError> {
-        Ok(self
-            .measurement_inverse
-            .compose(&G::expect(vars, 0)?.compose(&self.offset)))
+        Ok(G::compose_left(
+            &self.measurement_inverse,
+            &G::expect(vars, 0)?.compose(&self.offset),
+        ))
     }
 }
 

@@ -49,6 +49,11 @@ pub trait LieGroup: Copy + Debug + PartialEq + Send + Sync + 'static {
     fn between(&self, other: &Self) -> Self {
         self.inverse().compose(other)
     }
+
+    /// `Ad(self⁻¹)`.
+    fn inverse_adjoint(&self) -> Self::Matrix {
+        self.inverse().adjoint()
+    }
 }
 
 impl LieGroup for SO2 {
@@ -111,6 +116,9 @@ impl LieGroup for SE2 {
     }
     fn between(&self, other: &Self) -> Self {
         SE2::between(self, other)
+    }
+    fn inverse_adjoint(&self) -> Matrix3<f64> {
+        SE2::inverse_adjoint(self)
     }
 }
 

@@ -77,6 +77,33 @@ impl SE2 {
         }
     }
 
+    /// `self · other` with `rotation = R(θ)` of `self` given (computed once for a `self` that
+    /// composes many times, such as a measurement): the value of [`SE2::compose`].
+    pub fn compose_rotated(&self, rotation: &Matrix2<f64>, other: &SE2) -> SE2 {
+        SE2 {
+            t: self.t + rotation * other.t,
+            theta: wrap_angle(self.theta + other.theta),
+        }
+    }
+
+    /// `Ad(self⁻¹) = [[Rᵀ, J(−Rᵀt)], [0, 1]]` (with `J(v) = (v_y, −v_x)`): the value of
+    /// `inverse().adjoint()` from one sine and cosine instead of two, as `R(−θ) = R(θ)ᵀ`.
+    pub fn inverse_adjoint(&self) -> Matrix3<f64> {
+        let rt = self.rotation().transpose();
+        let t = -(rt * self.t);
+        Matrix3::new(
+            rt[(0, 0)],
+            rt[(0, 1)],
+            t.y,
+            rt[(1, 0)],
+            rt[(1, 1)],
+            -t.x,
+            0.0,
+            0.0,
+            1.0,
+        )
+    }
+
     /// `self⁻¹ · other`: `other` expressed in the frame of `self`.
     pub fn between(&self, other: &SE2) -> SE2 {
         let rt = self.rotation().transpose();
@@ -217,6 +244,14 @@ mod tests {
             let analytic = SE2::right_jacobian_inverse(&t.log());
             let numeric = numeric_right_derivative_se2(&t, |x| x.log());
             prop_assert!((analytic - numeric).norm() < 1e-6, "{analytic} vs {numeric}");
+        }
+
+        #[test]
+        fn inverse_adjoint_is_the_adjoint_of_the_inverse(t in random_se2()) {
+            prop_assert_eq!(t.inverse_adjoint(), t.inverse().adjoint());
+            let r = t.rotation();
+            let other = SE2::new(0.3, -1.2, 2.5);
+            prop_assert_eq!(t.compose_rotated(&r, &other), t.compose(&other));
         }
 
         #[test]
