@@ -204,19 +204,18 @@ pub fn choose_gauge(
     let mut parent: Vec<usize> = (0..n).collect();
     let mut unary: Vec<Vec<usize>> = vec![Vec::new(); n];
     for (f_index, f) in graph.factors().enumerate() {
-        let idx: Vec<usize> = f
-            .keys()
-            .iter()
-            .filter_map(|k| values.index_of(*k))
-            .collect();
-        if idx.len() == 1 && f.keys().len() == 1 {
-            unary[idx[0]].push(f_index);
-        }
-        for w in idx.windows(2) {
-            let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
-            if a != b {
-                parent[a] = b;
+        // Each variable of the factor joined with the one before it (no list per factor).
+        let mut previous = None;
+        for i in f.keys().iter().filter_map(|k| values.index_of(*k)) {
+            if let Some(p) = previous {
+                let (a, b) = (find(&mut parent, p), find(&mut parent, i));
+                if a != b {
+                    parent[a] = b;
+                }
+            } else if f.keys().len() == 1 {
+                unary[i].push(f_index);
             }
+            previous = Some(i);
         }
     }
     let mut choice = GaugeChoice {
