@@ -243,11 +243,8 @@ fn block_and_faer_factorisations_agree() {
         .iter()
         .map(|file| {
             let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
-            let (d, _) = io::load(&path, &LoadOptions::default()).unwrap();
-            (
-                file.to_string(),
-                io::build_problem(&d, ResidualConvention::G2o).unwrap(),
-            )
+            let p = common::problem(&common::load(&path), ResidualConvention::G2o);
+            (file.to_string(), p)
         })
         .collect();
     problems.push((
@@ -271,9 +268,8 @@ fn block_and_faer_factorisations_agree() {
         let (blocks, faer) = (solve(Factorisation::Blocks), solve(Factorisation::Faer));
         assert!(blocks.blockwise_factor && !faer.blockwise_factor, "{name}");
         assert_eq!(blocks.iterations, faer.iterations, "{name}");
-        let relative = (blocks.final_chi2 - faer.final_chi2).abs() / faer.final_chi2;
         assert!(
-            relative < 1e-9,
+            common::relative_difference(blocks.final_chi2, faer.final_chi2) < 1e-9,
             "{name}: {} against {}",
             blocks.final_chi2,
             faer.final_chi2

@@ -30,6 +30,21 @@ fn v_coefficients(theta: f64) -> (f64, f64) {
     }
 }
 
+/// `Ad(T) = [[R, (ty, -tx)ᵀ], [0, 1]]` of the pose with rotation matrix `r` and translation `t`.
+fn adjoint_of(r: &Matrix2<f64>, t: &Vector2<f64>) -> Matrix3<f64> {
+    Matrix3::new(
+        r[(0, 0)],
+        r[(0, 1)],
+        t.y,
+        r[(1, 0)],
+        r[(1, 1)],
+        -t.x,
+        0.0,
+        0.0,
+        1.0,
+    )
+}
+
 impl SE2 {
     /// The pose `(x, y, θ)`, θ wrapped.
     pub fn new(x: f64, y: f64, theta: f64) -> Self {
@@ -62,10 +77,7 @@ impl SE2 {
 
     /// `self · other`.
     pub fn compose(&self, other: &SE2) -> SE2 {
-        SE2 {
-            t: self.t + self.rotation() * other.t,
-            theta: wrap_angle(self.theta + other.theta),
-        }
+        self.compose_rotated(&self.rotation(), other)
     }
 
     /// `self⁻¹ = (Rᵀ, -Rᵀ t)`.
@@ -90,18 +102,7 @@ impl SE2 {
     /// `inverse().adjoint()` from one sine and cosine instead of two, as `R(−θ) = R(θ)ᵀ`.
     pub fn inverse_adjoint(&self) -> Matrix3<f64> {
         let rt = self.rotation().transpose();
-        let t = -(rt * self.t);
-        Matrix3::new(
-            rt[(0, 0)],
-            rt[(0, 1)],
-            t.y,
-            rt[(1, 0)],
-            rt[(1, 1)],
-            -t.x,
-            0.0,
-            0.0,
-            1.0,
-        )
+        adjoint_of(&rt, &-(rt * self.t))
     }
 
     /// `self⁻¹ · other`: `other` expressed in the frame of `self`.
@@ -161,18 +162,7 @@ impl SE2 {
 
     /// The adjoint `Ad(T)`, with `T Exp(ξ) T⁻¹ = Exp(Ad(T) ξ)`: `[[R, (ty, -tx)ᵀ], [0, 1]]`.
     pub fn adjoint(&self) -> Matrix3<f64> {
-        let r = self.rotation();
-        Matrix3::new(
-            r[(0, 0)],
-            r[(0, 1)],
-            self.t.y,
-            r[(1, 0)],
-            r[(1, 1)],
-            -self.t.x,
-            0.0,
-            0.0,
-            1.0,
-        )
+        adjoint_of(&self.rotation(), &self.t)
     }
 
     /// Right Jacobian `Jr(ξ)`: `Exp(ξ + δ) ≈ Exp(ξ) Exp(Jr(ξ) δ)`.
