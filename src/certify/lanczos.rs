@@ -34,6 +34,24 @@ fn orthogonalise(v: &mut [f64], against: &[Vec<f64>]) {
     }
 }
 
+/// An orthonormal basis of the span of `vectors`, by Gram-Schmidt (dropping vectors of norm
+/// under 10⁻¹² once the basis is taken out).
+pub(super) fn orthonormal(vectors: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
+    let mut basis: Vec<Vec<f64>> = Vec::new();
+    for mut v in vectors {
+        for q in &basis {
+            let c = dot(&v, q);
+            v.iter_mut().zip(q).for_each(|(a, b)| *a -= c * b);
+        }
+        let norm = dot(&v, &v).sqrt();
+        if norm > 1e-12 {
+            v.iter_mut().for_each(|a| *a /= norm);
+            basis.push(v);
+        }
+    }
+    basis
+}
+
 /// The smallest eigenpair of `s` in the complement of `deflate` (orthonormal vectors), from
 /// at most `max_iterations` Lanczos steps; stops when the Ritz residual is below
 /// `tolerance · σ`, or, for a negative Ritz value θ, below `relative_tolerance · |θ|` (the
@@ -48,12 +66,66 @@ pub fn smallest_eigenpair(
 ) -> Eigenpair {
     let n = s.dim();
     let sigma = s.gershgorin_bound().max(1e-300);
-    let apply = |x: &[f64], y: &mut [f64]| {
+    let mut apply = |x: &[f64], y: &mut [f64]| {
         s.mul_vec(x, y);
         y.iter_mut()
             .zip(x)
             .for_each(|(yi, xi)| *yi = sigma * xi - *yi);
     };
+    let top = top_eigenpair(
+        &mut apply,
+        n,
+        deflate,
+        max_iterations,
+        &|theta, ritz_residual, beta| {
+            let value = sigma - theta;
+            ritz_residual < tolerance * sigma
+                || (value < 0.0 && ritz_residual < relative_tolerance * value.abs())
+                || beta < 1e-14 * sigma
+        },
+    );
+    let value = sigma - top.theta;
+    let mut sv = vec![0.0; n];
+    s.mul_vec(&top.vector, &mut sv);
+    let residual = sv
+        .iter()
+        .zip(&top.vector)
+        .map(|(a, b)| (a - value * b).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    Eigenpair {
+        value,
+        vector: top.vector,
+        iterations: top.iterations,
+        residual,
+        converged: top.converged,
+    }
+}
+
+/// The largest Ritz pair [`top_eigenpair`] found.
+pub(super) struct Ritz {
+    /// The Ritz value.
+    pub theta: f64,
+    /// Its unit Ritz vector.
+    pub vector: Vec<f64>,
+    /// Lanczos steps taken.
+    pub iterations: usize,
+    /// `stop` accepted it.
+    pub converged: bool,
+}
+
+/// The largest eigenpair of the symmetric operator `apply` (`y ← B x` on vectors of length
+/// `n`) in the complement of `deflate` (orthonormal vectors), by Lanczos with full
+/// reorthogonalisation: at most `max_iterations` steps, until `stop(θ, ‖B y − θ y‖, β_k)` (the
+/// Ritz value, its residual `β_k |e_kᵀ s|` and the next off-diagonal, checked at every step;
+/// a tiny `β_k` is an invariant subspace).
+pub(super) fn top_eigenpair(
+    apply: &mut dyn FnMut(&[f64], &mut [f64]),
+    n: usize,
+    deflate: &[Vec<f64>],
+    max_iterations: usize,
+    stop: &dyn Fn(f64, f64, f64) -> bool,
+) -> Ritz {
     // A deterministic start with every component present.
     let mut q: Vec<f64> = (0..n)
         .map(|k| 1.0 + ((k * 7919) % 101) as f64 / 101.0)
@@ -71,8 +143,8 @@ pub fn smallest_eigenpair(
         apply(&basis[k], &mut w);
         let a = dot(&w, &basis[k]);
         alpha.push(a);
-        // The deflated directions last: they are B's largest (S's null space), so any
-        // component left along them would grow by σ every step.
+        // The deflated directions last: they may be B's largest (S's null space), so any
+        // component left along them would grow every step.
         orthogonalise(&mut w, &basis);
         orthogonalise(&mut w, deflate);
         let b = dot(&w, &w).sqrt();
@@ -81,10 +153,7 @@ pub fn smallest_eigenpair(
         best = top_eigenpair_tridiagonal(&alpha, &beta);
         let m = alpha.len();
         let ritz_residual = (b * best.1[m - 1]).abs();
-        let value = sigma - best.0;
-        converged = ritz_residual < tolerance * sigma
-            || (value < 0.0 && ritz_residual < relative_tolerance * value.abs())
-            || b < 1e-14 * sigma;
+        converged = stop(best.0, ritz_residual, b);
         if converged || k + 1 == limit {
             break;
         }
@@ -98,20 +167,10 @@ pub fn smallest_eigenpair(
     }
     let norm = dot(&v, &v).sqrt();
     v.iter_mut().for_each(|x| *x /= norm);
-    let value = sigma - theta;
-    let mut sv = vec![0.0; n];
-    s.mul_vec(&v, &mut sv);
-    let residual = sv
-        .iter()
-        .zip(&v)
-        .map(|(a, b)| (a - value * b).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    Eigenpair {
-        value,
+    Ritz {
+        theta,
         vector: v,
         iterations: alpha.len(),
-        residual,
         converged,
     }
 }

@@ -20,12 +20,16 @@
 //! `F(X′) = tr(X′ S X′ᵀ) + Σ tr Λᵢ ≥ Σ tr Λᵢ − η n d`: a lower bound on F* that does not
 //! depend on the translations' scale. After the verdict at the requested η the test is
 //! repeated at smaller η, down to η/10⁹, so that the bound is as tight as the factorisation allows.
-//! `S` always has the null vectors `Xᵀ`'s columns and the translation direction; Lanczos
-//! ([`smallest_eigenpair`]) works orthogonally to them when the minimum eigenpair is asked
-//! for or the test fails.
+//! When the minimum eigenpair is asked for or the test fails, `λ_min` is that of `S` with the
+//! translations eliminated (SE-Sync's certificate matrix of the translation-marginalised
+//! problem; same sign as `λ_min(S)`, and exactly what the test compares with `−η`), found by
+//! Lanczos on the inverse of the shifted factorisation (`reduced_eigen`), orthogonally to the
+//! null vectors `Xᵀ`'s columns; plain Lanczos on `S` ([`smallest_eigenpair`]) is the fallback
+//! when no shift factors.
 
 mod data_matrix;
 mod lanczos;
+mod reduced_eigen;
 mod riemannian;
 #[cfg(feature = "sdp")]
 mod sdp;
@@ -110,9 +114,12 @@ pub struct Certificate {
     pub suboptimality_bound: Option<f64>,
     /// `‖X S‖_F / ‖X M‖_F`: how far the estimate is from a critical point of F.
     pub stationarity: f64,
-    /// The smallest eigenvalue of `S` off its known null space (when computed).
+    /// The smallest eigenvalue of `S` with the translations eliminated (the Schur complement
+    /// onto the rotation coordinates), off its known null space, when computed: negative
+    /// exactly when `S` is indefinite, and below `−η` exactly when the test fails.
     pub lambda_min: Option<f64>,
-    /// `‖S v − λ v‖` of that eigenpair.
+    /// `‖S v − λ D v‖ / ‖v_R‖` of that eigenpair (`D` the identity on rotation coordinates,
+    /// `v_R` the vector's rotation part).
     pub lambda_min_residual: Option<f64>,
     /// Whether Lanczos converged (residual below the tolerance); when not, `lambda_min` is
     /// an upper bound (a Ritz value).
@@ -123,7 +130,8 @@ pub struct Certificate {
     pub verification_s: f64,
     /// Seconds for Lanczos.
     pub eigen_s: f64,
-    /// The eigenvector of `λ_min` (a descent direction when negative), in the layout of
+    /// The eigenvector of `λ_min`, its translations the optimal ones for its rotations (a
+    /// descent direction when `λ_min` is negative), unit norm, in the layout of
     /// [`data_matrix`]; `None` unless computed.
     #[serde(skip)]
     pub direction: Option<Vec<f64>>,
@@ -325,17 +333,25 @@ impl Layout {
         values
     }
 
-    /// The test `η ↦ whether S′ + η D factors`: `S` without the first pose's translation row
-    /// and column, shifted by η on rotation coordinates; the symbolic analysis is done once.
-    fn shifted_test(&self, s: &SymmetricSparse) -> impl FnMut(f64) -> bool {
+    /// `S′`, `S` without the first pose's translation row and column: its pattern and
+    /// symbolic analysis, done once for every shift tested (`None` if faer refuses it).
+    fn reduced(&self, s: &SymmetricSparse) -> Option<ShiftedCholesky> {
+        ShiftedCholesky::new(s, Some(self.dimension))
+    }
+
+    /// Whether `S′ + η D` factors (η on the rotation coordinates), `S′` from
+    /// [`Layout::reduced`].
+    fn factors_shifted(&self, reduced: &mut Option<ShiftedCholesky>, eta: f64) -> bool {
+        let rotation = self.rotation_coordinates();
+        reduced
+            .as_mut()
+            .is_some_and(|f| f.factor(|c| if rotation(c) { eta } else { 0.0 }).is_some())
+    }
+
+    /// Whether coordinate `c` of the data matrix is a rotation's (`D`'s support).
+    fn rotation_coordinates(&self) -> impl Fn(usize) -> bool + use<> {
         let (n, d, w) = (self.poses, self.dimension, self.dimension + 1);
-        let mut factor = ShiftedCholesky::new(s, Some(d));
-        move |eta| {
-            factor.as_mut().is_some_and(|f| {
-                f.factor(|c| if c < n * w && c % w < d { eta } else { 0.0 })
-                    .is_some()
-            })
-        }
+        move |c| c < n * w && c % w < d
     }
 
     /// The absolute tolerance `η · max(κ, τ)`.
@@ -387,7 +403,8 @@ fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) 
     let xs = s.left_mul(x);
     let stationarity = xs.norm() / xm.norm().max(f64::MIN_POSITIVE);
     let eta_abs = layout.eta_abs(options);
-    let mut passes = layout.shifted_test(&s);
+    let mut reduced = layout.reduced(&s);
+    let mut passes = |eta| layout.factors_shifted(&mut reduced, eta);
     let certified = passes(eta_abs);
     // The tightest η/10ᵏ, k ≤ 9, that still factors: η/10⁹ first (it usually does), else
     // a bisection on k (passing is monotone in η).
@@ -432,13 +449,29 @@ fn certify_stacked(layout: &Layout, x: &DMatrix<f64>, options: &CertifyOptions) 
     };
     if options.lambda_min || !certified {
         let t0 = Instant::now();
-        let pair = smallest_eigenpair(
-            &s,
-            &null_space(x, n, d),
-            options.lanczos_iterations,
-            options.lanczos_tolerance,
-            options.lanczos_relative_tolerance,
-        );
+        let null = null_space(x, n, d);
+        // Shift-and-invert on S′'s factorisation (the translations eliminated, as SE-Sync's
+        // certificate matrix); Lanczos on S itself only when no shift factors.
+        let pair = reduced.as_mut().and_then(|shifted| {
+            reduced_eigen::smallest_reduced_eigenpair(
+                &s,
+                shifted,
+                &layout.rotation_coordinates(),
+                &null,
+                eta_abs,
+                options.lanczos_iterations,
+                options.lanczos_relative_tolerance,
+            )
+        });
+        let pair = pair.unwrap_or_else(|| {
+            smallest_eigenpair(
+                &s,
+                &null,
+                options.lanczos_iterations,
+                options.lanczos_tolerance,
+                options.lanczos_relative_tolerance,
+            )
+        });
         certificate.lambda_min = Some(pair.value);
         certificate.lambda_min_residual = Some(pair.residual);
         certificate.lambda_min_converged = pair.converged;
@@ -459,6 +492,7 @@ pub(crate) struct ShiftedCholesky {
     /// For every kept column, its original index and the value slot of its diagonal.
     diagonal: Vec<(usize, usize)>,
     symbolic: SymbolicLlt<usize>,
+    drop: Option<usize>,
 }
 
 impl ShiftedCholesky {
@@ -499,7 +533,13 @@ impl ShiftedCholesky {
             matrix,
             diagonal,
             symbolic,
+            drop,
         })
+    }
+
+    /// The row and column of `S` left out.
+    pub(crate) fn dropped(&self) -> Option<usize> {
+        self.drop
     }
 
     /// The factorisation of `S + diag(shift(k))` (k the original index), or `None` when that
@@ -525,17 +565,5 @@ fn null_space(x: &DMatrix<f64>, n: usize, d: usize) -> Vec<Vec<f64>> {
         .map(|c| if c >= n * w || c % w == d { 1.0 } else { 0.0 })
         .collect();
     vectors.push(ones);
-    let mut basis: Vec<Vec<f64>> = Vec::new();
-    for mut v in vectors {
-        for q in &basis {
-            let c: f64 = v.iter().zip(q).map(|(a, b)| a * b).sum();
-            v.iter_mut().zip(q).for_each(|(a, b)| *a -= c * b);
-        }
-        let norm = v.iter().map(|a| a * a).sum::<f64>().sqrt();
-        if norm > 1e-12 {
-            v.iter_mut().for_each(|a| *a /= norm);
-            basis.push(v);
-        }
-    }
-    basis
+    lanczos::orthonormal(vectors)
 }

@@ -207,7 +207,8 @@ pub fn sdp_dual_bound(
         }
     }
     let slack = SymmetricSparse::from_triplets(layout.data.dim(), entries);
-    let mut passes = layout.shifted_test(&slack);
+    let mut reduced = layout.reduced(&slack);
+    let mut passes = |eta| layout.factors_shifted(&mut reduced, eta);
     // The first decade that passes, then a geometric bisection down to 1 % of η between it
     // and the decade below (each step one factorisation), so that the bound loses η n d with
     // η within 1 % of the smallest shift that factors.

@@ -5,10 +5,11 @@
 //!
 //! - **Escape.** At a critical point `X` of rank r with `S v = λ v`, `λ < 0`, the lifted point
 //!   `[X; 0]` is critical at rank r + 1 and `Ẋ = [0; vᵀ]` is tangent with second-order
-//!   decrease `f(R(αẊ)) ≈ f + α² λ`; the step α is halved from `√n` until f decreases.
-//!   When the factorisation test fails but Lanczos finds no negative eigenvalue (one tiny
-//!   against ‖S‖, or mostly along translations), the climb starts from a small seeded
-//!   random lift instead, and the trust region finds the descent.
+//!   decrease `f(R(αẊ)) ≈ f + α² vᵀ S v` (`v`'s translations the optimal ones for its
+//!   rotations, `vᵀ S v = λ ‖v_R‖²`); the step α is halved from `√n` until f decreases.
+//!   When the factorisation test fails but Lanczos finds no negative eigenvalue (one within
+//!   its resolution of zero), the climb starts from a small seeded random lift instead, and
+//!   the trust region finds the descent.
 //! - **Rounding.** With `Y` the rotation columns of X, the top-d left singular vectors `U` of
 //!   `Y` give `Uᵀ X` (d rows); a reflection flips it if most blocks have `det < 0`; each
 //!   block is projected to SO(d).
@@ -132,8 +133,8 @@ pub fn staircase(
             ));
             break;
         }
-        // Lanczos may miss a negative direction the factorisation saw (tiny against ‖S‖, or
-        // mostly along translations): then climb from a small pseudo-random lift instead.
+        // Lanczos may miss a negative direction the factorisation saw (within its resolution
+        // of zero): then climb from a small pseudo-random lift instead.
         let negative = c.direction.as_deref().filter(|_| c.lambda_min < Some(0.0));
         let level = levels.last_mut().expect("pushed above");
         match negative {

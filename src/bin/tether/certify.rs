@@ -123,7 +123,7 @@ pub fn print(c: &Certificate) {
             c.lambda_min_residual.unwrap_or(f64::NAN)
         ),
         (None, Some(lambda)) => say!(
-            "                   S′ + ηD did not factor at η = {:.1e}, although Lanczos gives λ_min(S) ≈ {lambda:.3e} ({} steps, residual {:.1e}): S is at best nearly positive semidefinite, with a negative direction mostly along translations or below Lanczos' resolution",
+            "                   S′ + ηD did not factor at η = {:.1e}, although Lanczos gives λ_min(S) ≈ {lambda:.3e} ({} steps, residual {:.1e}): S is at best nearly positive semidefinite, its smallest eigenvalue within Lanczos' resolution of −η",
             c.eta_abs,
             c.lanczos_iterations,
             c.lambda_min_residual.unwrap_or(f64::NAN)
