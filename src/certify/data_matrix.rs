@@ -77,12 +77,15 @@ impl SymmetricSparse {
 
     /// `Y = X A` for a dense `X` with `n` columns (A is symmetric: `(A Xᵀ)ᵀ`).
     pub fn left_mul(&self, x: &DMatrix<f64>) -> DMatrix<f64> {
-        let mut y = DMatrix::zeros(x.nrows(), self.n);
-        for c in 0..self.n {
+        let rows = x.nrows();
+        let mut y = DMatrix::zeros(rows, self.n);
+        let (xs, ys) = (x.as_slice(), y.as_mut_slice());
+        // Column c of Y (contiguous, column-major) gathers the columns of X in A's column c.
+        for (c, yc) in ys.chunks_exact_mut(rows.max(1)).enumerate() {
             for k in self.col_ptr[c]..self.col_ptr[c + 1] {
                 let (r, v) = (self.row_idx[k], self.val[k]);
-                for row in 0..x.nrows() {
-                    y[(row, c)] += x[(row, r)] * v;
+                for (o, xi) in yc.iter_mut().zip(&xs[r * rows..(r + 1) * rows]) {
+                    *o += xi * v;
                 }
             }
         }

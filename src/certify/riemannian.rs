@@ -79,16 +79,17 @@ fn inner(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
 /// `Yᵢ` and `Zᵢ` the columns `i(d+1) .. i(d+1)+d` of `y` and `z`.
 fn block_sym_products(y: &DMatrix<f64>, z: &DMatrix<f64>, n: usize, d: usize) -> Vec<f64> {
     let (r, w) = (y.nrows(), d + 1);
-    let (ys, zs) = (y.as_slice(), z.as_slice());
-    fn column(m: &[f64], r: usize, c: usize) -> &[f64] {
-        &m[c * r..(c + 1) * r]
-    }
     let mut out = vec![0.0; n * d * d];
-    for k in 0..n {
-        let s = &mut out[k * d * d..(k + 1) * d * d];
+    // Pose k's rotation columns are contiguous: d columns of r rows from column k(d+1).
+    let (ys, zs) = (
+        y.as_slice().chunks_exact(w * r),
+        z.as_slice().chunks_exact(w * r),
+    );
+    for ((s, yk), zk) in out.chunks_exact_mut(d * d).zip(ys).zip(zs) {
         for a in 0..d {
+            let ya = &yk[a * r..(a + 1) * r];
             for b in 0..d {
-                let (ya, zb) = (column(ys, r, k * w + a), column(zs, r, k * w + b));
+                let zb = &zk[b * r..(b + 1) * r];
                 s[a * d + b] = ya.iter().zip(zb).map(|(p, q)| p * q).sum();
             }
         }
@@ -106,15 +107,19 @@ fn block_sym_products(y: &DMatrix<f64>, z: &DMatrix<f64>, n: usize, d: usize) ->
 /// `Zᵢ −= Uᵢ Cᵢ` for every rotation block, `Cᵢ` from [`block_sym_products`]'s layout.
 fn subtract_block_products(z: &mut DMatrix<f64>, u: &DMatrix<f64>, c: &[f64], n: usize, d: usize) {
     let (r, w) = (z.nrows(), d + 1);
-    let (zs, us) = (z.as_mut_slice(), u.as_slice());
-    for k in 0..n {
-        let ck = &c[k * d * d..(k + 1) * d * d];
+    let blocks = z
+        .as_mut_slice()
+        .chunks_exact_mut(w * r)
+        .zip(u.as_slice().chunks_exact(w * r))
+        .zip(c.chunks_exact(d * d))
+        .take(n);
+    for ((zk, uk), ck) in blocks {
         for b in 0..d {
+            let zb = &mut zk[b * r..(b + 1) * r];
             for a in 0..d {
                 let coef = ck[a * d + b];
-                let (src, dst) = ((k * w + a) * r, (k * w + b) * r);
-                for i in 0..r {
-                    zs[dst + i] -= coef * us[src + i];
+                for (t, s) in zb.iter_mut().zip(&uk[a * r..(a + 1) * r]) {
+                    *t -= coef * s;
                 }
             }
         }
