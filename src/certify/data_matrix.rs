@@ -77,19 +77,45 @@ impl SymmetricSparse {
 
     /// `Y = X A` for a dense `X` with `n` columns (A is symmetric: `(A Xᵀ)ᵀ`).
     pub fn left_mul(&self, x: &DMatrix<f64>) -> DMatrix<f64> {
-        let rows = x.nrows();
-        let mut y = DMatrix::zeros(rows, self.n);
+        let mut y = DMatrix::zeros(x.nrows(), self.n);
         let (xs, ys) = (x.as_slice(), y.as_mut_slice());
-        // Column c of Y (contiguous, column-major) gathers the columns of X in A's column c.
-        for (c, yc) in ys.chunks_exact_mut(rows.max(1)).enumerate() {
-            for k in self.col_ptr[c]..self.col_ptr[c + 1] {
-                let (r, v) = (self.row_idx[k], self.val[k]);
-                for (o, xi) in yc.iter_mut().zip(&xs[r * rows..(r + 1) * rows]) {
-                    *o += xi * v;
+        // The staircase's ranks, with the row count known so that each column of Y is
+        // accumulated in registers.
+        match x.nrows() {
+            1 => self.left_mul_rows::<1>(xs, ys),
+            2 => self.left_mul_rows::<2>(xs, ys),
+            3 => self.left_mul_rows::<3>(xs, ys),
+            4 => self.left_mul_rows::<4>(xs, ys),
+            5 => self.left_mul_rows::<5>(xs, ys),
+            6 => self.left_mul_rows::<6>(xs, ys),
+            rows => {
+                for (c, yc) in ys.chunks_exact_mut(rows.max(1)).enumerate() {
+                    for k in self.col_ptr[c]..self.col_ptr[c + 1] {
+                        let (r, v) = (self.row_idx[k], self.val[k]);
+                        for (o, xi) in yc.iter_mut().zip(&xs[r * rows..(r + 1) * rows]) {
+                            *o += xi * v;
+                        }
+                    }
                 }
             }
         }
         y
+    }
+
+    /// [`SymmetricSparse::left_mul`] for `R`-row column-major `xs` into `ys`.
+    fn left_mul_rows<const R: usize>(&self, xs: &[f64], ys: &mut [f64]) {
+        let (columns, _) = xs.as_chunks::<R>();
+        let (out, _) = ys.as_chunks_mut::<R>();
+        for (c, yc) in out.iter_mut().enumerate() {
+            let mut acc = [0.0; R];
+            for k in self.col_ptr[c]..self.col_ptr[c + 1] {
+                let (xr, v) = (&columns[self.row_idx[k]], self.val[k]);
+                for i in 0..R {
+                    acc[i] += xr[i] * v;
+                }
+            }
+            *yc = acc;
+        }
     }
 
     /// The largest absolute row sum, an upper bound on the spectral radius (Gershgorin).

@@ -80,6 +80,24 @@ fn inner(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
 fn block_sym_products(y: &DMatrix<f64>, z: &DMatrix<f64>, n: usize, d: usize) -> Vec<f64> {
     let (r, w) = (y.nrows(), d + 1);
     let mut out = vec![0.0; n * d * d];
+    macro_rules! fixed {
+        ($d:literal, $r:literal) => {{
+            block_sym_products_fixed::<$d, $r>(y.as_slice(), z.as_slice(), &mut out);
+            return out;
+        }};
+    }
+    // The staircase's shapes (rank d to d + 3) with both sizes compiled in.
+    match (d, r) {
+        (2, 2) => fixed!(2, 2),
+        (2, 3) => fixed!(2, 3),
+        (2, 4) => fixed!(2, 4),
+        (2, 5) => fixed!(2, 5),
+        (3, 3) => fixed!(3, 3),
+        (3, 4) => fixed!(3, 4),
+        (3, 5) => fixed!(3, 5),
+        (3, 6) => fixed!(3, 6),
+        _ => {}
+    }
     // Pose k's rotation columns are contiguous: d columns of r rows from column k(d+1).
     let (ys, zs) = (
         y.as_slice().chunks_exact(w * r),
@@ -107,6 +125,26 @@ fn block_sym_products(y: &DMatrix<f64>, z: &DMatrix<f64>, n: usize, d: usize) ->
 /// `Zᵢ −= Uᵢ Cᵢ` for every rotation block, `Cᵢ` from [`block_sym_products`]'s layout.
 fn subtract_block_products(z: &mut DMatrix<f64>, u: &DMatrix<f64>, c: &[f64], n: usize, d: usize) {
     let (r, w) = (z.nrows(), d + 1);
+    macro_rules! fixed {
+        ($d:literal, $r:literal) => {
+            return subtract_block_products_fixed::<$d, $r>(
+                z.as_mut_slice(),
+                u.as_slice(),
+                &c[..n * d * d],
+            )
+        };
+    }
+    match (d, r) {
+        (2, 2) => fixed!(2, 2),
+        (2, 3) => fixed!(2, 3),
+        (2, 4) => fixed!(2, 4),
+        (2, 5) => fixed!(2, 5),
+        (3, 3) => fixed!(3, 3),
+        (3, 4) => fixed!(3, 4),
+        (3, 5) => fixed!(3, 5),
+        (3, 6) => fixed!(3, 6),
+        _ => {}
+    }
     let blocks = z
         .as_mut_slice()
         .chunks_exact_mut(w * r)
@@ -122,6 +160,62 @@ fn subtract_block_products(z: &mut DMatrix<f64>, u: &DMatrix<f64>, c: &[f64], n:
                     *t -= coef * s;
                 }
             }
+        }
+    }
+}
+
+/// [`block_sym_products`] with `D` and the row count `R` compiled in, into `out` (one
+/// `D × D` block per pose).
+fn block_sym_products_fixed<const D: usize, const R: usize>(
+    ys: &[f64],
+    zs: &[f64],
+    out: &mut [f64],
+) {
+    let (y_columns, _) = ys.as_chunks::<R>();
+    let (z_columns, _) = zs.as_chunks::<R>();
+    for (k, s) in out.chunks_exact_mut(D * D).enumerate() {
+        let first = k * (D + 1);
+        for a in 0..D {
+            let ya = &y_columns[first + a];
+            for b in 0..D {
+                let zb = &z_columns[first + b];
+                let mut t = 0.0;
+                for i in 0..R {
+                    t += ya[i] * zb[i];
+                }
+                s[a * D + b] = t;
+            }
+        }
+        for a in 0..D {
+            for b in a + 1..D {
+                let m = 0.5 * (s[a * D + b] + s[b * D + a]);
+                s[a * D + b] = m;
+                s[b * D + a] = m;
+            }
+        }
+    }
+}
+
+/// [`subtract_block_products`] with `D` and the row count `R` compiled in (`c` holds one
+/// block per pose).
+fn subtract_block_products_fixed<const D: usize, const R: usize>(
+    zs: &mut [f64],
+    us: &[f64],
+    c: &[f64],
+) {
+    let (z_columns, _) = zs.as_chunks_mut::<R>();
+    let (u_columns, _) = us.as_chunks::<R>();
+    for (k, ck) in c.chunks_exact(D * D).enumerate() {
+        let first = k * (D + 1);
+        for b in 0..D {
+            let mut zb = z_columns[first + b];
+            for a in 0..D {
+                let (coef, ua) = (ck[a * D + b], &u_columns[first + a]);
+                for i in 0..R {
+                    zb[i] -= coef * ua[i];
+                }
+            }
+            z_columns[first + b] = zb;
         }
     }
 }
