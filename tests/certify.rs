@@ -336,7 +336,7 @@ fn landmark_graphs_are_certified_at_the_optimum_of_f() {
 }
 
 #[test]
-#[ignore = "about 45 s in release: the staircase on 6969 poses and 151 landmarks"]
+#[ignore = "about 35 s in release: the staircase on 6969 poses and 151 landmarks"]
 fn victoria_park_from_the_chordal_start_escapes_to_the_certified_optimum() {
     // LM on F from the chordal start stops at F ≈ 3.7e5; the staircase climbs to rank 4 and
     // rounds to F* ≈ 10287.91, which LM on F from the incremental initialisation's
