@@ -75,28 +75,37 @@ fn inner(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
     a.iter().zip(b.iter()).map(|(x, y)| x * y).sum()
 }
 
+/// Runs `$kernel!(D, R)` when `(d, r)` is one of the staircase's shapes (d = 2, 3 and the
+/// ranks d to d + 3), with both sizes compiled in; evaluates to whether it ran.
+macro_rules! staircase_shape {
+    ($d:expr, $r:expr, $kernel:ident) => {
+        match ($d, $r) {
+            (2, 2) => Some($kernel!(2, 2)),
+            (2, 3) => Some($kernel!(2, 3)),
+            (2, 4) => Some($kernel!(2, 4)),
+            (2, 5) => Some($kernel!(2, 5)),
+            (3, 3) => Some($kernel!(3, 3)),
+            (3, 4) => Some($kernel!(3, 4)),
+            (3, 5) => Some($kernel!(3, 5)),
+            (3, 6) => Some($kernel!(3, 6)),
+            _ => None,
+        }
+        .is_some()
+    };
+}
+
 /// `Sym(Yᵢᵀ Zᵢ)` for every rotation block `i` (row-major `d × d`, block after block), with
 /// `Yᵢ` and `Zᵢ` the columns `i(d+1) .. i(d+1)+d` of `y` and `z`.
 fn block_sym_products(y: &DMatrix<f64>, z: &DMatrix<f64>, n: usize, d: usize) -> Vec<f64> {
     let (r, w) = (y.nrows(), d + 1);
     let mut out = vec![0.0; n * d * d];
     macro_rules! fixed {
-        ($d:literal, $r:literal) => {{
-            block_sym_products_fixed::<$d, $r>(y.as_slice(), z.as_slice(), &mut out);
-            return out;
-        }};
+        ($d:literal, $r:literal) => {
+            block_sym_products_fixed::<$d, $r>(y.as_slice(), z.as_slice(), &mut out)
+        };
     }
-    // The staircase's shapes (rank d to d + 3) with both sizes compiled in.
-    match (d, r) {
-        (2, 2) => fixed!(2, 2),
-        (2, 3) => fixed!(2, 3),
-        (2, 4) => fixed!(2, 4),
-        (2, 5) => fixed!(2, 5),
-        (3, 3) => fixed!(3, 3),
-        (3, 4) => fixed!(3, 4),
-        (3, 5) => fixed!(3, 5),
-        (3, 6) => fixed!(3, 6),
-        _ => {}
+    if staircase_shape!(d, r, fixed) {
+        return out;
     }
     // Pose k's rotation columns are contiguous: d columns of r rows from column k(d+1).
     let (ys, zs) = (
@@ -127,23 +136,11 @@ fn subtract_block_products(z: &mut DMatrix<f64>, u: &DMatrix<f64>, c: &[f64], n:
     let (r, w) = (z.nrows(), d + 1);
     macro_rules! fixed {
         ($d:literal, $r:literal) => {
-            return subtract_block_products_fixed::<$d, $r>(
-                z.as_mut_slice(),
-                u.as_slice(),
-                &c[..n * d * d],
-            )
+            subtract_block_products_fixed::<$d, $r>(z.as_mut_slice(), u.as_slice(), &c[..n * d * d])
         };
     }
-    match (d, r) {
-        (2, 2) => fixed!(2, 2),
-        (2, 3) => fixed!(2, 3),
-        (2, 4) => fixed!(2, 4),
-        (2, 5) => fixed!(2, 5),
-        (3, 3) => fixed!(3, 3),
-        (3, 4) => fixed!(3, 4),
-        (3, 5) => fixed!(3, 5),
-        (3, 6) => fixed!(3, 6),
-        _ => {}
+    if staircase_shape!(d, r, fixed) {
+        return;
     }
     let blocks = z
         .as_mut_slice()
