@@ -359,3 +359,34 @@ fn victoria_park_from_the_chordal_start_escapes_to_the_certified_optimum() {
         result.time_s
     );
 }
+
+#[test]
+fn the_smallest_eigenvalue_at_a_certified_optimum_converges_in_few_steps() {
+    // MIT at its certified optimum: λ_min of S with the translations eliminated is positive
+    // off the null space (4.1e-2), and shift-and-invert Lanczos reaches it in 9 steps with
+    // residual 7.5e-7 (Lanczos on S itself had not converged after 1000).
+    let Some(path) = shared_dataset("se-sync/MIT.g2o") else {
+        return;
+    };
+    let mut p = problem(&load(&path), ResidualConvention::Chordal);
+    chordal_start(&mut p);
+    p.optimize(&tight()).unwrap();
+    let c = certify(
+        &p.relative_poses,
+        &p.point_sightings,
+        &p.values,
+        &CertifyOptions {
+            lambda_min: true,
+            ..CertifyOptions::default()
+        },
+    )
+    .unwrap();
+    let lambda = c.lambda_min.unwrap();
+    assert!(c.certified && lambda > 0.0, "{c:?}");
+    assert!(
+        c.lambda_min_converged && c.lanczos_iterations < 100,
+        "{} steps",
+        c.lanczos_iterations
+    );
+    assert!(c.lambda_min_residual.unwrap() < 1e-2 * lambda, "{c:?}");
+}
