@@ -67,9 +67,11 @@ pub struct CertifyOptions {
     pub lambda_min: bool,
     /// Lanczos steps at most.
     pub lanczos_iterations: usize,
-    /// Lanczos stops when the Ritz residual is below this times the spectral bound.
+    /// Lanczos on `S` itself (the fallback when no shift factors) stops when the Ritz
+    /// residual is below this times the spectral bound.
     pub lanczos_tolerance: f64,
-    /// … or, for a negative eigenvalue λ, when it is below this times |λ|.
+    /// … or, for a negative eigenvalue λ, when it is below this times |λ|; shift-and-invert
+    /// Lanczos stops when its error bound on λ is below this times `max(|λ|, μ)`.
     pub lanczos_relative_tolerance: f64,
 }
 

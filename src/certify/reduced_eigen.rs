@@ -7,8 +7,9 @@
 //! `S_R = S_RR − S_RT S′_TT⁻¹ S_TR`; `S ⪰ 0 ⇔ S_R ⪰ 0`, and the test "`S′ + μ D` factors"
 //! (`D` the identity on `R`) is exactly `λ_min(S_R) > −μ`. With `K = S′ + μ D` positive
 //! definite, `K⁻¹ [u; 0] = [(S_R + μI)⁻¹ u; …]`, so Lanczos on `B = (S_R + μI)⁻¹` finds
-//! `λ_min(S_R) = 1/θ_max(B) − μ` in a few dozen steps however small `λ_min` is against
-//! `‖S‖` — where Lanczos on `S` itself needs thousands of steps (O(k²n) reorthogonalisation).
+//! `λ_min(S_R) = 1/θ_max(B) − μ` in a few steps (9 at MIT's optimum, 4 at a planted local
+//! minimum) however small `λ_min` is against `‖S‖` — where Lanczos on `S` itself needs
+//! thousands of steps (O(k²n) reorthogonalisation).
 //!
 //! The vector returned is the full `y = K⁻¹ [u; 0]`: its translation part is the optimal one
 //! for its rotation part `y_R`, so `yᵀ S y = y_Rᵀ S_R y_R`, and the value returned is that
@@ -54,23 +55,14 @@ pub(super) fn smallest_reduced_eigenpair(
                 .factor(|c| if is_rotation(c) { mu } else { 0.0 })
                 .map(|llt| (mu, llt))
         })?;
-    // y = K⁻¹ [u; 0], in the reduced coordinates of S′.
+    // K⁻¹ [u; 0] into `rhs`, in the reduced coordinates of S′.
     let mut rhs = Mat::<f64>::zeros(s.dim() - usize::from(dropped.is_some()), 1);
-    let mut solve = |u: &[f64]| -> Vec<f64> {
+    let solve = |rhs: &mut Mat<f64>, u: &[f64]| {
         rhs.fill(0.0);
         for (&c, &v) in rotations.iter().zip(u) {
             rhs[(reduced(c), 0)] = v;
         }
         llt.solve_in_place(rhs.as_mut());
-        (0..s.dim())
-            .map(|c| {
-                if Some(c) == dropped {
-                    0.0
-                } else {
-                    rhs[(reduced(c), 0)]
-                }
-            })
-            .collect()
     };
     let deflate = orthonormal(
         null.iter()
@@ -78,9 +70,9 @@ pub(super) fn smallest_reduced_eigenpair(
             .collect(),
     );
     let mut apply = |u: &[f64], out: &mut [f64]| {
-        let y = solve(u);
+        solve(&mut rhs, u);
         for (o, &c) in out.iter_mut().zip(&rotations) {
-            *o = y[c];
+            *o = rhs[(reduced(c), 0)];
         }
     };
     let top = top_eigenpair(
@@ -94,7 +86,17 @@ pub(super) fn smallest_reduced_eigenpair(
                 || beta < 1e-14 * theta
         },
     );
-    let mut y = solve(&top.vector);
+    solve(&mut rhs, &top.vector);
+    // y in the layout of S, zero at the dropped coordinate.
+    let mut y: Vec<f64> = (0..s.dim())
+        .map(|c| {
+            if Some(c) == dropped {
+                0.0
+            } else {
+                rhs[(reduced(c), 0)]
+            }
+        })
+        .collect();
     let rotation_norm = rotations.iter().map(|&c| y[c] * y[c]).sum::<f64>().sqrt();
     let norm = y.iter().map(|v| v * v).sum::<f64>().sqrt();
     let mut sy = vec![0.0; s.dim()];

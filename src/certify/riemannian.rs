@@ -120,15 +120,20 @@ fn block_sym_products(y: &DMatrix<f64>, z: &DMatrix<f64>, n: usize, d: usize) ->
                 s[a * d + b] = ya.iter().zip(zb).map(|(p, q)| p * q).sum();
             }
         }
-        for a in 0..d {
-            for b in a + 1..d {
-                let m = 0.5 * (s[a * d + b] + s[b * d + a]);
-                s[a * d + b] = m;
-                s[b * d + a] = m;
-            }
-        }
+        symmetrise(s, d);
     }
     out
+}
+
+/// `s ← (s + sᵀ) / 2` for a row-major `d × d` block.
+fn symmetrise(s: &mut [f64], d: usize) {
+    for a in 0..d {
+        for b in a + 1..d {
+            let m = 0.5 * (s[a * d + b] + s[b * d + a]);
+            s[a * d + b] = m;
+            s[b * d + a] = m;
+        }
+    }
 }
 
 /// `Zᵢ −= Uᵢ Cᵢ` for every rotation block, `Cᵢ` from [`block_sym_products`]'s layout.
@@ -183,13 +188,7 @@ fn block_sym_products_fixed<const D: usize, const R: usize>(
                 s[a * D + b] = t;
             }
         }
-        for a in 0..D {
-            for b in a + 1..D {
-                let m = 0.5 * (s[a * D + b] + s[b * D + a]);
-                s[a * D + b] = m;
-                s[b * D + a] = m;
-            }
-        }
+        symmetrise(s, D);
     }
 }
 
