@@ -8,7 +8,7 @@ mod common;
 use common::{load, problem, shared_dataset};
 use rand::{Rng, SeedableRng};
 use tether::certify::{
-    MAX_SDP_WORK, SdpError, StaircaseOptions, certify, sdp_dual_bound, staircase,
+    MAX_REFINE_SIDE, MAX_SDP_WORK, SdpError, StaircaseOptions, certify, sdp_dual_bound, staircase,
 };
 use tether::factors::ResidualConvention;
 use tether::graph::Variable;
@@ -49,16 +49,17 @@ fn certified_optimum(p: &Problem) -> f64 {
 
 #[test]
 fn the_sdp_optimum_equals_the_certified_f() {
-    // The interior point's accuracy depends on the BLAS kernels the machine gets: 7e-6 (MIT),
-    // 3.6e-5 (CSAIL) and 4.8e-4 (intel) relative on an AMD EPYC with Debian's OpenBLAS
-    // 0.3.21, 1e-5 to 4e-5 on the machine of an earlier session — short of the 1e-6 asked
-    // for, and the reason for the 1e-3 below. The bound verified by faer's factorisation of
-    // M′ − BlockDiag(Λ) + ηD at clarabel's Λ (η bisected to 1 %) is below F* (weak duality)
-    // and within 0.3 % (2.0e-3 on intel, 2.0e-5 on MIT, 1.4e-4 on CSAIL on that EPYC).
+    // Clarabel's interior point alone stops 7e-6 (MIT), 3.6e-5 (CSAIL) and 4.8e-4 (intel)
+    // relative from F* on an AMD EPYC with Debian's OpenBLAS 0.3.21 (1e-5 to 4e-5 on an
+    // earlier machine): its last digits follow the BLAS kernels, hence the 1e-3 below. The
+    // dense barrier path from its multipliers ends at a strictly feasible Λ whose Σ tr Λ is
+    // within 1e-6 of F* (about 1e-9 here), and F* ≥ that bound is weak duality. smallGrid3D is
+    // beyond clarabel's limit and takes the dense path from Λ = 0.
     for (file, poses) in [
         ("se-sync/intel.g2o", 300),
         ("se-sync/MIT.g2o", 300),
         ("se-sync/CSAIL.g2o", 300),
+        ("se-sync/smallGrid3D.g2o", 125),
     ] {
         let Some(dataset) = prefix(file, poses) else {
             return;
@@ -66,20 +67,26 @@ fn the_sdp_optimum_equals_the_certified_f() {
         let p = problem(&dataset, ResidualConvention::Chordal);
         let f = certified_optimum(&p);
         let bound = sdp_dual_bound(&p.relative_poses, &p.point_sightings, &p.values).unwrap();
-        let verified = bound.verified_lower_bound.unwrap();
-        eprintln!(
-            "{file} ({poses}): F* {f:.8}, SDP {:.8} ({}, {} iterations, {:.2} s), verified {verified:.8}",
-            bound.dual_value, bound.status, bound.iterations, bound.solve_s
-        );
+        eprintln!("{file} ({poses}): F* {f:.10}, {bound:?}");
+        if let Some(c) = &bound.clarabel {
+            assert!(
+                (c.dual_value - f).abs() < 1e-3 * f,
+                "{file}: clarabel {} against F* {f}",
+                c.dual_value
+            );
+            let verified = c.verified_lower_bound.unwrap();
+            assert!(
+                verified <= f && f - verified < 3e-3 * f,
+                "{file}: {verified} against {f}"
+            );
+        }
+        assert_eq!(bound.clarabel.is_none(), file.contains("smallGrid3D"));
+        let lower = bound.refined.as_ref().and_then(|r| r.lower).unwrap();
         assert!(
-            (bound.dual_value - f).abs() < 1e-3 * f,
-            "{file}: SDP {} against F* {f}",
-            bound.dual_value
+            lower <= f && f - lower < 1e-6 * f,
+            "{file}: dense path {lower} against F* {f}"
         );
-        assert!(
-            verified <= f && f - verified < 3e-3 * f,
-            "{file}: {verified} against {f}"
-        );
+        assert_eq!(bound.lower_bound(), Some(lower));
     }
 }
 
@@ -112,28 +119,30 @@ fn the_sdp_refutes_a_local_minimum() {
     .unwrap();
     assert!(!c.certified && c.lambda_min.unwrap() < 0.0, "{c:?}");
     let bound = sdp_dual_bound(&p.relative_poses, &p.point_sightings, &p.values).unwrap();
-    let verified = bound.verified_lower_bound.unwrap();
+    let verified = bound.lower_bound().unwrap();
     let optimum = certified_optimum(&p);
-    eprintln!("local F {local:.4}; SDP verified {verified:.6}; staircase {optimum:.6}");
+    eprintln!("local F {local:.4}; SDP bound {verified:.8}; staircase {optimum:.8}");
     assert!(verified < 0.1 * local, "{verified} against {local}");
-    assert!(verified <= optimum && optimum - verified < 1e-3 * optimum);
+    assert!(verified <= optimum && optimum - verified < 1e-6 * optimum);
 }
 
 #[test]
 fn a_graph_too_large_for_the_oracle_is_refused_with_the_limit() {
-    // smallGrid3D has only 125 poses, but its chordal extension costs seven times the limit:
-    // the interior point did not finish in a minute on it.
-    let Some(path) = shared_dataset("se-sync/smallGrid3D.g2o") else {
+    // sphere2500: a 9999 × 9999 PSD matrix, beyond the dense path, and a chordal extension far
+    // beyond clarabel's limit; refused after the symbolic analysis, before any solve.
+    let Some(path) = shared_dataset("se-sync/sphere2500.g2o") else {
         return;
     };
     let p = problem(&load(&path), ResidualConvention::Chordal);
     let error = sdp_dual_bound(&p.relative_poses, &p.point_sightings, &p.values).unwrap_err();
     assert!(
-        matches!(error, SdpError::TooLarge { work, poses: 125, limit, .. } if work > 5 * limit && limit == MAX_SDP_WORK),
+        matches!(error, SdpError::TooLarge { work, poses: 2500, side: 9999, limit, max_side, .. }
+            if work > limit && limit == MAX_SDP_WORK && max_side == MAX_REFINE_SIDE),
         "{error}"
     );
     assert!(
-        error.to_string().contains("costs at most 150000"),
+        error.to_string().contains("costs at most 150000")
+            && error.to_string().contains("side of at most 2000"),
         "{error}"
     );
 }

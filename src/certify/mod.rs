@@ -33,6 +33,8 @@ mod reduced_eigen;
 mod riemannian;
 #[cfg(feature = "sdp")]
 mod sdp;
+#[cfg(feature = "sdp")]
+mod sdp_refine;
 mod staircase;
 
 use std::time::Instant;
@@ -49,7 +51,9 @@ pub use data_matrix::{Measurement, PointMeasurement, SymmetricSparse, data_matri
 pub use lanczos::{Eigenpair, smallest_eigenpair};
 pub use riemannian::{TrustRegionOptions, TrustRegionSummary};
 #[cfg(feature = "sdp")]
-pub use sdp::{MAX_SDP_WORK, SdpBound, SdpError, sdp_dual_bound};
+pub use sdp::{ClarabelSolution, MAX_SDP_WORK, RefinedBound, SdpBound, SdpError, sdp_dual_bound};
+#[cfg(feature = "sdp")]
+pub use sdp_refine::MAX_REFINE_SIDE;
 pub use staircase::{Staircase, StaircaseLevel, StaircaseOptions, staircase};
 
 use crate::geometry::{SE2, SE3};

@@ -304,22 +304,40 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
             None
         }
         Some(Ok(bound)) => {
-            progress.suspend(|| say!(
-                "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}; F − that = {}",
-                bound.dual_value,
-                bound.status,
-                bound.iterations,
-                bound.solve_s,
-                bound
-                    .verified_lower_bound
-                    .map_or("(not verified)".to_string(), |b| format!("{b:.10e}")),
-                bound
-                    .verified_lower_bound
-                    .map_or("-".to_string(), |b| format!(
-                        "{:.3e}",
-                        certificate.sesync_f - b
-                    )),
-            ));
+            let below_f =
+                |b: f64| format!("{b:.10e} (F − that = {:.3e})", certificate.sesync_f - b);
+            progress.suspend(|| {
+                match &bound.clarabel {
+                    Some(c) => say!(
+                        "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}",
+                        c.dual_value,
+                        c.status,
+                        c.iterations,
+                        c.solve_s,
+                        c.verified_lower_bound
+                            .map_or("(not verified)".to_string(), below_f),
+                    ),
+                    None => say!(
+                        "SDP oracle         clarabel: not run (chordal extension beyond {})",
+                        tether::certify::MAX_SDP_WORK
+                    ),
+                }
+                match &bound.refined {
+                    Some(r) => say!(
+                        "                   dense barrier path: Σ tr Λ = {:.10e}; verified F* ≥ {}; central-path gap {:.2e} ({} Newton steps, {:.3} s)",
+                        r.dual_value,
+                        r.lower.map_or("(not verified)".to_string(), below_f),
+                        r.gap,
+                        r.newton_steps,
+                        r.seconds
+                    ),
+                    None => say!(
+                        "                   dense barrier path: not run (side {} beyond {})",
+                        bound.side,
+                        tether::certify::MAX_REFINE_SIDE
+                    ),
+                }
+            });
             Some(bound)
         }
     };
