@@ -7,7 +7,7 @@ use common::shared_dataset;
 use tether::factors::ResidualConvention;
 use tether::init::Initialisation;
 use tether::io::{self, LoadOptions};
-use tether::pipeline::auto_initialisation;
+use tether::pipeline::{auto_initialisation, worst_rotation_residual};
 
 fn choice(
     rel: &str,
@@ -54,5 +54,36 @@ fn a_good_guess_is_kept_and_a_landmark_graph_from_odometry_grows_incrementally()
     }
     if let Some((c, _)) = choice("isam/victoriaPark.txt", ResidualConvention::G2o) {
         assert_eq!(c.chosen, Initialisation::Incremental, "{}", c.reason);
+    }
+}
+
+#[test]
+fn an_odometry_guess_with_consistent_rotations_is_kept_without_the_chordal_solve() {
+    // SE-Sync's CSAIL and manhattan start from odometry at 32× and 2e5× their degrees of
+    // freedom, but no rotation disagrees with its measurement by more than 0.11 and 0.41 rad:
+    // LM reaches the optimum from there (40.555, 3549.04), and the chordal start, computed
+    // and compared before, cost 35 % and 16 % more instructions than `--init none`.
+    for (file, worst, optimum) in [
+        ("se-sync/CSAIL.g2o", 0.11, 40.5552),
+        ("se-sync/manhattan.g2o", 0.41, 3549.037),
+    ] {
+        let Some((c, mut p)) = choice(file, ResidualConvention::G2o) else {
+            return;
+        };
+        assert_eq!(c.chosen, Initialisation::None, "{file}: {}", c.reason);
+        assert!(c.reason.contains("rotations agree"), "{}", c.reason);
+        let measured = worst_rotation_residual(&p).unwrap();
+        assert!((measured - worst).abs() < 0.01, "{file}: {measured}");
+        let summary = p.optimize(&tether::solve::Options::default()).unwrap();
+        assert!(
+            summary.final_chi2 < optimum,
+            "{file}: {}",
+            summary.final_chi2
+        );
+    }
+    // MIT's odometry has a heading 3.02 rad off a loop closure: the chordal start is taken.
+    if let Some((c, p)) = choice("se-sync/MIT.g2o", ResidualConvention::G2o) {
+        assert!(worst_rotation_residual(&p).unwrap() > 3.0);
+        assert_eq!(c.chosen, Initialisation::Chordal, "{}", c.reason);
     }
 }
