@@ -1454,3 +1454,40 @@ fn certify_shows_its_stages_on_a_terminal() {
         "{drawn:?}"
     );
 }
+
+#[test]
+fn certify_runs_on_the_threads_it_is_given_and_refuses_a_bad_count() {
+    // `--threads 1` caps faer's global parallelism, which the certificate's and the staircase's
+    // solves use: the verdict and F are those of the default (every core), to rounding.
+    let input = repo("datasets/manhattan1000.g2o");
+    let dir = temp_dir("certify-threads");
+    let mut reports = Vec::new();
+    for threads in [None, Some("1")] {
+        let report = dir.join(format!("r-{}.json", threads.unwrap_or("all")));
+        let mut args = vec!["certify", &input, "--report", report.to_str().unwrap()];
+        args.extend(threads.iter().flat_map(|t| ["--threads", *t]));
+        let out = tether(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        assert_eq!(json["certified"], true, "{json}");
+        reports.push(json["sesync_f"].as_f64().unwrap());
+    }
+    assert!(
+        (reports[0] - reports[1]).abs() <= 1e-9 * reports[0],
+        "{reports:?}"
+    );
+    let out = tether(&["certify", &input, "--threads", "0"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("threads must be between 1"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).is_empty());
+    std::fs::remove_dir_all(dir).unwrap();
+}

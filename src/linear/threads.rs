@@ -15,11 +15,19 @@ pub fn available_cores() -> usize {
 
 /// Caps, for the rest of the process, the threads of the work that does not take
 /// [`crate::solve::Options::threads`]: the two orderings weighed side by side, the chordal
-/// start's overlapped factorisations and the objectives evaluated together. With a limit of 1
-/// everything runs on the calling thread (the CLI sets it from an explicit `--threads`).
-/// Results do not depend on it.
+/// start's overlapped factorisations and the objectives evaluated together, whose results do
+/// not depend on it; and faer's global parallelism, which the certificate's and the
+/// staircase's sparse solves and the SDP oracle's dense path use (all cores unless capped;
+/// their last digits may differ between 1 and more threads). With a limit of 1 everything
+/// runs on the calling thread (the CLI sets it from an explicit `--threads`).
 pub fn limit_threads(limit: usize) {
-    THREAD_LIMIT.store(limit.max(1), std::sync::atomic::Ordering::Relaxed);
+    let limit = limit.max(1);
+    THREAD_LIMIT.store(limit, std::sync::atomic::Ordering::Relaxed);
+    faer::set_global_parallelism(if limit > 1 {
+        faer::Par::rayon(limit)
+    } else {
+        faer::Par::Seq
+    });
 }
 
 /// Runs the independent `a` and `b` and returns both results: `a` on a second thread when

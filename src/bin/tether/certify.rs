@@ -41,6 +41,10 @@ pub struct CertifyArgs {
     #[cfg(feature = "sdp")]
     #[arg(long)]
     sdp: bool,
+    /// Threads of the certificate's, the staircase's and the SDP oracle's factorisations and
+    /// solves (faer's; default: every core). `--threads 1` runs on one thread throughout.
+    #[arg(long)]
+    threads: Option<usize>,
     /// Write the certified estimate (same format as the input unless the extension says
     /// otherwise).
     #[arg(short, long)]
@@ -217,6 +221,13 @@ fn print_staircase(result: &Staircase) {
 }
 
 pub fn run(args: &CertifyArgs) -> Result<(), String> {
+    let cores = tether::solve::available_cores();
+    if let Some(t) = args.threads {
+        if t == 0 || t > cores {
+            return Err(tether::solve::OptionsError::Threads { threads: t, cores }.to_string());
+        }
+        tether::linear::limit_threads(t);
+    }
     let start = Instant::now();
     let input = args.input.as_path();
     let progress = Progress::start();
