@@ -1472,10 +1472,9 @@ fn certify_runs_on_the_threads_it_is_given_and_refuses_a_bad_count() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-        assert_eq!(json["certified"], true, "{json}");
-        reports.push(json["sesync_f"].as_f64().unwrap());
+        let r = json(&report);
+        assert_eq!(r["certified"], true, "{r}");
+        reports.push(r["sesync_f"].as_f64().unwrap());
     }
     assert!(
         (reports[0] - reports[1]).abs() <= 1e-9 * reports[0],

@@ -81,9 +81,17 @@ fn an_odometry_guess_with_consistent_rotations_is_kept_without_the_chordal_solve
             summary.final_chi2
         );
     }
-    // MIT's odometry has a heading 3.02 rad off a loop closure: the chordal start is taken.
-    if let Some((c, p)) = choice("se-sync/MIT.g2o", ResidualConvention::G2o) {
-        assert!(worst_rotation_residual(&p).unwrap() > 3.0);
-        assert_eq!(c.chosen, Initialisation::Chordal, "{}", c.reason);
+    // Where the file's guess ends in a poor minimum, a heading is about π off a closure
+    // (MIT 3.02 rad, M3500b and torus3D 3.14): the chordal start is taken.
+    for file in [
+        "se-sync/MIT.g2o",
+        "carlone/M3500b.g2o",
+        "se-sync/torus3D.g2o",
+    ] {
+        if let Some((c, p)) = choice(file, ResidualConvention::G2o) {
+            let worst = worst_rotation_residual(&p).unwrap();
+            assert!(worst > 3.0, "{file}: {worst}");
+            assert_eq!(c.chosen, Initialisation::Chordal, "{file}: {}", c.reason);
+        }
     }
 }

@@ -145,7 +145,8 @@ pub enum SdpError {
     /// Clarabel stopped without a solution (its status).
     #[error("clarabel stopped without a solution: {0}")]
     NotSolved(String),
-    /// The dense path found no strictly feasible start or a singular Newton system.
+    /// The dense path found no strictly feasible start (S′ did not factor with the diagonal
+    /// multipliers lowered by up to 10 times M′'s largest diagonal entry).
     #[error("the dense barrier path could not start: no strictly feasible multipliers")]
     NoInterior,
 }
@@ -162,9 +163,8 @@ struct ScaledDual {
     side: usize,
     /// Upper-triangle entries `(i, j, v)`, `i ≤ j`, of the scaled `M′`.
     upper: Vec<(usize, usize, f64)>,
+    /// In `M′`'s indices.
     multipliers: Vec<Multiplier>,
-    /// The indices of each rotation block.
-    blocks: Vec<Vec<usize>>,
 }
 
 impl ScaledDual {
@@ -215,19 +215,15 @@ impl ScaledDual {
                 })
             })
             .collect();
-        let blocks = (0..n)
-            .map(|k| (0..d).map(|a| anchored(k * w + a)).collect())
-            .collect();
         Self {
             side: layout.data.dim() - 1,
             upper,
             multipliers,
-            blocks,
         }
     }
 
-    /// Clarabel's solution and its multipliers (scaled).
-    fn clarabel(&self) -> Result<(Vec<f64>, clarabel::solver::DefaultSolution<f64>), SdpError> {
+    /// Clarabel's solution (its `x` the scaled multipliers).
+    fn clarabel(&self) -> Result<clarabel::solver::DefaultSolution<f64>, SdpError> {
         // `min qᵀλ, Aλ + s = b, s ∈ 𝕊₊` with `s = svec(M′ − BlockDiag(Λ))`: column-major A
         // with one entry per multiplier.
         let sqrt2 = std::f64::consts::SQRT_2;
@@ -236,12 +232,7 @@ impl ScaledDual {
             b[svec_index(i, j)] = if i == j { v } else { sqrt2 * v };
         }
         let unknowns = self.multipliers.len();
-        let diagonal = |u: &Multiplier| u.i == u.j;
-        let q: Vec<f64> = self
-            .multipliers
-            .iter()
-            .map(|u| if diagonal(u) { -1.0 } else { 0.0 })
-            .collect();
+        let q: Vec<f64> = self.multipliers.iter().map(|u| -u.cost()).collect();
         let row = self
             .multipliers
             .iter()
@@ -250,7 +241,7 @@ impl ScaledDual {
         let value = self
             .multipliers
             .iter()
-            .map(|u| if diagonal(u) { 1.0 } else { sqrt2 })
+            .map(|u| if u.i == u.j { 1.0 } else { sqrt2 })
             .collect();
         let a = CscMatrix::new(b.len(), unknowns, (0..=unknowns).collect(), row, value);
         let p = CscMatrix::zeros((unknowns, unknowns));
@@ -270,7 +261,7 @@ impl ScaledDual {
         ) {
             return Err(SdpError::NotSolved(format!("{:?}", solution.status)));
         }
-        Ok((solution.x.clone(), solution))
+        Ok(solution)
     }
 
     /// The dense scaled `M′`.
@@ -284,26 +275,26 @@ impl ScaledDual {
     }
 }
 
-/// Verifies clarabel's (unscaled) multipliers with faer: the smallest η at which `S′ + ηD`
-/// factors makes `Σ tr Λᵢ − η n d` a lower bound on F* whatever the interior point's
-/// tolerances were. Returns the bound and η.
-fn verify(layout: &Layout, lambda: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+/// Verifies (unscaled) multipliers `lambda` of `multipliers` (in `M′`'s indices) with faer: the
+/// smallest η at which `S′ + ηD` factors makes `Σ tr Λᵢ − η n d` a lower bound on F* whatever
+/// the solver's tolerances were. Returns the bound and η.
+fn verify(
+    layout: &Layout,
+    multipliers: &[Multiplier],
+    lambda: impl Iterator<Item = f64>,
+) -> Option<(f64, f64)> {
     let (n, d) = (layout.poses, layout.dimension);
-    let w = d + 1;
+    // Back from M′ to M: index d, the first pose's translation, was dropped.
+    let full = |k: usize| if k >= d { k + 1 } else { k };
     let mut entries: Vec<(usize, usize, f64)> = layout.data.entries().collect();
     let mut trace = 0.0;
-    let mut lambda = lambda;
-    for k in 0..n {
-        for j in 0..d {
-            for i in 0..=j {
-                let l = lambda.next().expect("one unknown per entry");
-                entries.push((k * w + i, k * w + j, -l));
-                if i == j {
-                    trace += l;
-                } else {
-                    entries.push((k * w + j, k * w + i, -l));
-                }
-            }
+    for (u, l) in multipliers.iter().zip(lambda) {
+        let (i, j) = (full(u.i), full(u.j));
+        entries.push((i, j, -l));
+        if i == j {
+            trace += l;
+        } else {
+            entries.push((j, i, -l));
         }
     }
     let slack = SymmetricSparse::from_triplets(layout.data.dim(), entries);
@@ -355,8 +346,12 @@ pub fn sdp_dual_bound(
     }
     let dual = ScaledDual::new(&layout);
     let (start, clarabel) = if work <= MAX_SDP_WORK {
-        let (x, solution) = dual.clarabel()?;
-        let verified = verify(&layout, x.iter().map(|v| v * layout.scale));
+        let solution = dual.clarabel()?;
+        let verified = verify(
+            &layout,
+            &dual.multipliers,
+            solution.x.iter().map(|v| v * layout.scale),
+        );
         let clarabel = ClarabelSolution {
             dual_value: -solution.obj_val * layout.scale,
             verified_lower_bound: verified.map(|v| v.0),
@@ -366,7 +361,7 @@ pub fn sdp_dual_bound(
             iterations: solution.iterations,
             solve_s: solution.solve_time,
         };
-        (x, Some(clarabel))
+        (solution.x, Some(clarabel))
     } else {
         (vec![0.0; dual.multipliers.len()], None)
     };
@@ -375,13 +370,16 @@ pub fn sdp_dual_bound(
         let r = refine(
             &dual.dense(),
             &dual.multipliers,
-            &dual.blocks,
             &start,
             REFINED_GAP,
             MAX_NEWTON_STEPS,
         )
         .ok_or(SdpError::NoInterior)?;
-        let verified = verify(&layout, r.lambda.iter().map(|v| v * layout.scale));
+        let verified = verify(
+            &layout,
+            &dual.multipliers,
+            r.lambda.iter().map(|v| v * layout.scale),
+        );
         Some(RefinedBound {
             dual_value: r.lower * layout.scale,
             lower: verified.map(|v| v.0),

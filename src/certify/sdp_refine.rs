@@ -36,7 +36,8 @@ impl Multiplier {
         std::iter::once((self.i, self.j)).chain(mirror)
     }
 
-    fn cost(self) -> f64 {
+    /// `c_α`: 1 on a diagonal entry (its share of `tr Λ`), 0 off it.
+    pub(super) fn cost(self) -> f64 {
         if self.i == self.j { 1.0 } else { 0.0 }
     }
 }
@@ -139,12 +140,10 @@ fn newton_step(multipliers: &[Multiplier], w: &Mat<f64>, mu: f64) -> Option<(Mat
 
 /// Follows the central path from `start` until its duality gap `μm` is below
 /// `rel_gap·|cᵀλ|`, rounding stops the barrier from increasing, or `max_newton` steps were
-/// taken. `blocks` are the index sets of the diagonal blocks the multipliers live on. None
-/// when no small lowering of `start` is strictly feasible.
+/// taken. None when no small lowering of `start` is strictly feasible.
 pub(super) fn refine(
     m: &Mat<f64>,
     multipliers: &[Multiplier],
-    blocks: &[Vec<usize>],
     start: &[f64],
     rel_gap: f64,
     max_newton: usize,
@@ -167,13 +166,12 @@ pub(super) fn refine(
         factor(m, multipliers, &lambda).map(|llt| (lambda, llt))
     })?;
     let mut w = llt.inverse();
-    // The μ whose centre this point is closest to: at a centre μ tr Wᵢᵢ = d for every block.
-    let (rotations, trace_w) = blocks.iter().fold((0usize, 0.0), |(n, t), block| {
-        (
-            n + block.len(),
-            t + block.iter().map(|&k| w[(k, k)]).sum::<f64>(),
-        )
-    });
+    // The μ whose centre this point is closest to: at a centre μ Wᵢᵢ = 1 on the diagonal of
+    // every rotation block, which is where the diagonal multipliers sit.
+    let (rotations, trace_w) = multipliers
+        .iter()
+        .filter(|u| u.i == u.j)
+        .fold((0usize, 0.0), |(n, t), u| (n + 1, t + w[(u.i, u.i)]));
     let mut mu = rotations as f64 / trace_w;
     let mut newton_steps = 0;
     let mut last_centre = Centre {

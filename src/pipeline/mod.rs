@@ -99,8 +99,8 @@ pub const GOOD_GUESS_CHI2_PER_DOF: f64 = 20.0;
 
 /// A guess whose every relative-pose rotation residual is at most this (radians) is kept by
 /// `--init auto` whatever its chi2. Local minima come from the rotations: with them fixed the
-/// translations are linear least squares. Below half a radian the geodesic and chordal
-/// rotation costs (θ² and 2(1 − cos θ)) differ by under 2 % and sin θ ≈ θ within 4 %, so a
+/// translations are linear least squares. Up to half a radian the geodesic and chordal
+/// rotation costs (θ² and 2(1 − cos θ)) differ by at most 2.1 % and sin θ ≈ θ within 4.1 %, so a
 /// Gauss-Newton step from the guess sees the landscape the chordal relaxation would start
 /// it in. Measured: SE-Sync's CSAIL (0.11) and manhattan (0.41) odometry guesses reach the
 /// optimum from the file's values; MIT (3.02), torus3D (3.14) and M3500b (3.14) do not.

@@ -221,13 +221,7 @@ fn print_staircase(result: &Staircase) {
 }
 
 pub fn run(args: &CertifyArgs) -> Result<(), String> {
-    let cores = tether::solve::available_cores();
-    if let Some(t) = args.threads {
-        if t == 0 || t > cores {
-            return Err(tether::solve::OptionsError::Threads { threads: t, cores }.to_string());
-        }
-        tether::linear::limit_threads(t);
-    }
+    crate::limit_threads(args.threads)?;
     let start = Instant::now();
     let input = args.input.as_path();
     let progress = Progress::start();

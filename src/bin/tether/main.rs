@@ -170,6 +170,22 @@ fn max_rss_bytes() -> Option<u64> {
     Some(kib * 1024)
 }
 
+/// An explicit `--threads`: refused outside 1..=cores, else the cap on everything that does
+/// not take it directly (`tether::linear::limit_threads`).
+fn limit_threads(threads: Option<usize>) -> Result<(), String> {
+    let cores = tether::solve::available_cores();
+    match threads {
+        Some(t) if t == 0 || t > cores => {
+            Err(tether::solve::OptionsError::Threads { threads: t, cores }.to_string())
+        }
+        Some(t) => {
+            tether::linear::limit_threads(t);
+            Ok(())
+        }
+        None => Ok(()),
+    }
+}
+
 /// The output format: by extension (`.g2o`, `.graph`), else the input's — except that iSAM files
 /// hold no vertex values, so optimised iSAM input is written as g2o.
 fn format_for(path: &Path, fallback: Format) -> Format {

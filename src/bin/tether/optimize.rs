@@ -354,14 +354,7 @@ fn check_arguments(args: &OptimizeArgs) -> Result<(), String> {
             "--memory-limit: expected a positive size in GiB, found {gib}"
         ));
     }
-    let cores = tether::solve::available_cores();
-    if let Some(t) = args.threads.filter(|&t| t == 0 || t > cores) {
-        return Err(tether::solve::OptionsError::Threads { threads: t, cores }.to_string());
-    }
-    if let Some(t) = args.threads {
-        tether::linear::limit_threads(t);
-    }
-    Ok(())
+    crate::limit_threads(args.threads)
 }
 
 /// Runs `--init` through [`tether::pipeline::initialise`] and says what it did.
