@@ -8,14 +8,14 @@ mod cholesky;
 mod marginals;
 mod normal_equations;
 mod ordering;
-mod schur;
+pub mod schur;
 mod solver;
 mod threads;
 
 pub(crate) use cholesky::amd_order;
 pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError, SparseCholesky};
 pub use marginals::{SelectedInverse, marginal_blocks};
-pub use normal_equations::{AssemblyPlan, NormalEquations};
+pub use normal_equations::{AssemblyPlan, EliminatedBlock, NormalEquations};
 pub use ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate};
 pub use schur::{SchurComplement, SchurReport};
 pub use solver::{Elimination, LinearSolver};

@@ -1,28 +1,67 @@
 //! Block-sparse normal equations `H = Σ Jᵀ Ω J`, `g = Σ Jᵀ Ω r`, stored as the lower triangle
 //! of a CSC matrix whose pattern never changes. Every factor gets, once, the value index of
 //! each entry it adds to, so assembly is a dense product per factor and a scatter-add.
+//!
+//! Variables to be eliminated by Schur complement (landmarks, [`NormalEquations::with_eliminated`])
+//! are not in the CSC pattern: each has its own dense blocks after the CSC values — `H_ll`
+//! and its kept neighbours' `H_pl` stacked — so that the reduction reads one contiguous run
+//! per landmark, and the CSC pattern is already that of the reduced system (the fill the
+//! landmarks cause included).
 
-use faer::sparse::{SparseColMat, SymbolicSparseColMat};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
+
+/// A variable whose blocks are stored densely for the Schur complement.
+///
+/// `H_ll` (`dim × dim`, column-major, lower triangle assembled) is at `values[start..]`, then
+/// `H_{·l}`: the blocks `H_pl` of its kept neighbours `p`, stacked in variable order (`rows ×
+/// dim`, row-major), at `values[start + dim²..]`.
+pub struct EliminatedBlock {
+    /// Its variable index.
+    pub var: usize,
+    /// Its scalar offset in `δ`.
+    pub offset: usize,
+    /// Its tangent dimension.
+    pub dim: usize,
+    /// Where its `H_ll` starts in [`NormalEquations::values`].
+    pub start: usize,
+    /// Scalar size of its kept neighbours together.
+    pub rows: usize,
+    neighbours: (usize, usize),
+}
 
 /// Block structure of the free variables and the CSC storage of the lower triangle of `H`.
 pub struct NormalEquations {
     /// Scalar offset of each variable, `None` for a fixed one.
     offsets: Vec<Option<usize>>,
     dims: Vec<usize>,
-    /// For each variable `j`, the free variables `i > j` that share a factor with it (sorted).
+    /// For each kept variable `j`, the free kept variables `i > j` that share a factor or an
+    /// eliminated neighbour with it (sorted).
     neighbours: Vec<Vec<usize>>,
     /// For each variable `j` and its `k`-th neighbour, the scalar rows of the neighbours
     /// before it: where that neighbour's rows start below `j`'s diagonal block in each column.
     neighbour_rows: Vec<Vec<usize>>,
-    h: SparseColMat<usize, f64>,
+    /// The CSC pattern of the kept variables (eliminated ones have empty columns).
+    symbolic: SymbolicSparseColMat<usize>,
+    /// The CSC values (`csc_len` of them), then the eliminated variables' dense blocks.
+    values: Vec<f64>,
+    csc_len: usize,
     g: Vec<f64>,
-    /// Index into `h`'s values of every diagonal entry, in scalar order.
+    /// Index into `values` of every diagonal entry, in scalar order.
     diagonal_slots: Vec<usize>,
+    eliminated: Vec<EliminatedBlock>,
+    /// Per variable, its index in `eliminated` (`NOT_ELIMINATED` if kept).
+    eliminated_index: Vec<usize>,
+    /// `(kept neighbour, its first row in the stacked H_{·l})` of each eliminated variable.
+    eliminated_neighbours: Vec<(usize, usize)>,
+    /// Stored entries of the lower triangle of the full `H` (fill of the reduction excluded).
+    hessian_nonzeros: usize,
     /// Scalar unknowns held at a zero step (partial gauge), and the value indices of every
     /// stored entry in their rows and columns.
     pinned: Vec<usize>,
     pinned_slots: Vec<usize>,
 }
+
+const NOT_ELIMINATED: usize = usize::MAX;
 
 /// Where each factor's `Jᵀ Ω J` and `Jᵀ Ω r` entries go, computed once per pattern.
 #[derive(Default)]
@@ -98,7 +137,19 @@ impl NormalEquations {
         free: &[bool],
         factor_vars: impl Iterator<Item = &'a [usize]> + Clone,
     ) -> (Self, AssemblyPlan) {
-        let this = Self::pattern(dims, free, factor_vars.clone());
+        Self::with_eliminated(dims, free, &[], factor_vars)
+    }
+
+    /// [`NormalEquations::new`] with the free variables `eliminated[v]` stored as dense
+    /// blocks for the Schur complement (module docs). No factor may join two eliminated
+    /// variables; an empty `eliminated` eliminates nothing.
+    pub fn with_eliminated<'a>(
+        dims: &[usize],
+        free: &[bool],
+        eliminated: &[bool],
+        factor_vars: impl Iterator<Item = &'a [usize]> + Clone,
+    ) -> (Self, AssemblyPlan) {
+        let this = Self::pattern(dims, free, eliminated, factor_vars.clone());
         let plan = this.plan(factor_vars);
         (this, plan)
     }
@@ -108,9 +159,11 @@ impl NormalEquations {
     pub(super) fn pattern<'a>(
         dims: &[usize],
         free: &[bool],
+        eliminated: &[bool],
         factor_vars: impl Iterator<Item = &'a [usize]>,
     ) -> Self {
         let nv = dims.len();
+        let is_eliminated = |v: usize| eliminated.get(v).copied().unwrap_or(false);
         let mut offsets = vec![None; nv];
         let mut n = 0;
         for v in 0..nv {
@@ -120,18 +173,49 @@ impl NormalEquations {
             }
         }
         let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); nv];
+        let mut eliminated_adjacent: Vec<Vec<usize>> = vec![Vec::new(); nv];
         for vars in factor_vars {
             for &a in vars {
                 for &b in vars {
-                    if a > b && free[a] && free[b] {
-                        neighbours[b].push(a);
+                    if a <= b || !free[a] || !free[b] {
+                        continue;
+                    }
+                    match (is_eliminated(a), is_eliminated(b)) {
+                        (false, false) => neighbours[b].push(a),
+                        (true, false) => eliminated_adjacent[a].push(b),
+                        (false, true) => eliminated_adjacent[b].push(a),
+                        (true, true) => panic!("a factor joins two eliminated variables"),
                     }
                 }
             }
         }
-        for list in &mut neighbours {
+        let kept = |j: usize| offsets[j].is_some() && !is_eliminated(j);
+        let lower_entries = |neighbours: &[Vec<usize>]| -> usize {
+            (0..nv)
+                .filter(|&j| kept(j))
+                .map(|j| {
+                    let below: usize = neighbours[j].iter().map(|&i| dims[i]).sum();
+                    dims[j] * (dims[j] + 1) / 2 + dims[j] * below
+                })
+                .sum()
+        };
+        for list in neighbours.iter_mut().chain(&mut eliminated_adjacent) {
             list.sort_unstable();
             list.dedup();
+        }
+        let mut hessian_nonzeros = lower_entries(&neighbours);
+        if eliminated.iter().any(|&e| e) {
+            // The fill of the reduction: every pair of an eliminated variable's kept neighbours.
+            for (v, adjacent) in eliminated_adjacent.iter().enumerate() {
+                for (k, &p) in adjacent.iter().enumerate() {
+                    hessian_nonzeros += dims[v] * dims[p];
+                    neighbours[p].extend_from_slice(&adjacent[k + 1..]);
+                }
+            }
+            for list in &mut neighbours {
+                list.sort_unstable();
+                list.dedup();
+            }
         }
         let neighbour_rows = neighbours
             .iter()
@@ -146,19 +230,44 @@ impl NormalEquations {
             })
             .collect();
         // Column pointers and row indices of the lower triangle, variable by variable.
-        let nnz: usize = (0..nv)
-            .filter(|&j| offsets[j].is_some())
-            .map(|j| {
-                let below: usize = neighbours[j].iter().map(|&i| dims[i]).sum();
-                dims[j] * (dims[j] + 1) / 2 + dims[j] * below
-            })
-            .sum();
+        let csc_len = lower_entries(&neighbours);
+        // The eliminated variables' blocks follow the CSC values.
+        let mut blocks = Vec::new();
+        let mut eliminated_index = vec![NOT_ELIMINATED; nv];
+        let mut eliminated_neighbours = Vec::new();
+        let mut len = csc_len;
+        for v in (0..nv).filter(|&v| offsets[v].is_some() && is_eliminated(v)) {
+            let first = eliminated_neighbours.len();
+            let mut rows = 0;
+            for &p in &eliminated_adjacent[v] {
+                eliminated_neighbours.push((p, rows));
+                rows += dims[p];
+            }
+            let dim = dims[v];
+            eliminated_index[v] = blocks.len();
+            blocks.push(EliminatedBlock {
+                var: v,
+                offset: offsets[v].expect("free"),
+                dim,
+                start: len,
+                rows,
+                neighbours: (first, eliminated_neighbours.len()),
+            });
+            hessian_nonzeros += dim * (dim + 1) / 2;
+            len += dim * dim + rows * dim;
+        }
         let mut col_ptr = Vec::with_capacity(n + 1);
-        let mut row_idx = Vec::with_capacity(nnz);
+        let mut row_idx = Vec::with_capacity(csc_len);
         let mut diagonal_slots = Vec::with_capacity(n);
         col_ptr.push(0usize);
         for j in 0..nv {
             let Some(oj) = offsets[j] else { continue };
+            if let Some(block) = blocks.get(eliminated_index[j]) {
+                let d = block.dim;
+                diagonal_slots.extend((0..d).map(|c| block.start + c * d + c));
+                col_ptr.extend(std::iter::repeat_n(row_idx.len(), d));
+                continue;
+            }
             for c in 0..dims[j] {
                 diagonal_slots.push(row_idx.len());
                 row_idx.extend(oj + c..oj + dims[j]);
@@ -169,17 +278,22 @@ impl NormalEquations {
                 col_ptr.push(row_idx.len());
             }
         }
-        debug_assert_eq!(nnz, row_idx.len());
+        debug_assert_eq!(csc_len, row_idx.len());
         let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
-        let h = SparseColMat::new(symbolic, vec![0.0; nnz]);
         Self {
             offsets,
             dims: dims.to_vec(),
             neighbours,
             neighbour_rows,
-            h,
+            symbolic,
+            values: vec![0.0; len],
+            csc_len,
             g: vec![0.0; n],
             diagonal_slots,
+            eliminated: blocks,
+            eliminated_index,
+            eliminated_neighbours,
+            hessian_nonzeros,
             pinned: Vec::new(),
             pinned_slots: Vec::new(),
         }
@@ -197,14 +311,36 @@ impl NormalEquations {
         if self.pinned.is_empty() {
             return;
         }
-        let sym = self.h.symbolic();
-        let (col_ptr, row_idx) = (sym.col_ptr(), sym.row_idx());
+        let is_pinned = |scalar: usize| self.pinned.binary_search(&scalar).is_ok();
+        let (col_ptr, row_idx) = (self.symbolic.col_ptr(), self.symbolic.row_idx());
         for col in 0..self.g.len() {
-            let col_pinned = self.pinned.binary_search(&col).is_ok();
+            let col_pinned = is_pinned(col);
             let (start, end) = (col_ptr[col], col_ptr[col + 1]);
-            for (slot, row) in (start..end).zip(&row_idx[start..end]) {
-                if col_pinned || self.pinned.binary_search(row).is_ok() {
+            for (slot, &row) in (start..end).zip(&row_idx[start..end]) {
+                if col_pinned || is_pinned(row) {
                     self.pinned_slots.push(slot);
+                }
+            }
+        }
+        // The dense blocks: H_ll's rows and columns of a pinned landmark scalar, and the rows of
+        // H_{·l} of a pinned neighbour scalar or its columns of a pinned landmark scalar.
+        for block in &self.eliminated {
+            let (d, stacked) = (block.dim, block.start + block.dim * block.dim);
+            for c in 0..d {
+                for r in 0..d {
+                    if is_pinned(block.offset + r) || is_pinned(block.offset + c) {
+                        self.pinned_slots.push(block.start + c * d + r);
+                    }
+                }
+            }
+            for &(p, row) in &self.eliminated_neighbours[block.neighbours.0..block.neighbours.1] {
+                let op = self.offsets[p].expect("kept neighbours are free");
+                for r in 0..self.dims[p] {
+                    for k in 0..d {
+                        if is_pinned(op + r) || is_pinned(block.offset + k) {
+                            self.pinned_slots.push(stacked + (row + r) * d + k);
+                        }
+                    }
                 }
             }
         }
@@ -217,7 +353,7 @@ impl NormalEquations {
 
     /// Makes the pinned rows and columns those of the identity (call after assembling).
     pub fn apply_pins(&mut self) {
-        let val = self.h.val_mut();
+        let val = &mut self.values;
         for &s in &self.pinned_slots {
             val[s] = 0.0;
         }
@@ -243,7 +379,7 @@ impl NormalEquations {
                 .expect("block is in the pattern");
             self.dims[j] + self.neighbour_rows[j][pos]
         };
-        let col_ptr = self.h.symbolic().col_ptr();
+        let col_ptr = self.symbolic.col_ptr();
         (0..self.dims[j]).map(move |c| col_ptr[oj + c] + below_diagonal - c)
     }
 
@@ -270,7 +406,7 @@ impl NormalEquations {
         // The plan stores its indices as u32 to halve its size: into H's values and into a
         // factor's dense C×C product.
         assert!(
-            self.h.val().len().max(widest * widest) <= u32::MAX as usize,
+            self.values.len().max(widest * widest) <= u32::MAX as usize,
             "H has fewer than 2³² stored entries (checked against memory first)"
         );
         let index = |i: usize| i as u32;
@@ -304,12 +440,24 @@ impl NormalEquations {
                     {
                         continue;
                     }
-                    for (cc, slot) in self.column_slots(a, b).enumerate() {
+                    // Kept blocks through the CSC columns, an eliminated variable's through
+                    // its dense layout.
+                    let eliminated = self.eliminated_index[a] != NOT_ELIMINATED
+                        || self.eliminated_index[b] != NOT_ELIMINATED;
+                    let layout = eliminated.then(|| self.block_layout(a, b));
+                    let mut columns_in_h = (!eliminated).then(|| self.column_slots(a, b));
+                    for cc in 0..self.dims[b] {
+                        let (slot, rs) = match (layout, columns_in_h.as_mut()) {
+                            (Some((base, rs, cs)), _) => (base + cc * cs, rs),
+                            (None, Some(slots)) => (slots.next().expect("a slot per column"), 1),
+                            (None, None) => unreachable!("one of the two layouts"),
+                        };
                         // Entry (jcols[p] + r, jcols[q] + cc) of the dense product.
                         let column = (jcols[q] + cc) * columns + jcols[p];
                         let first = if a == b { cc } else { 0 };
                         plan.entries.extend(
-                            (first..self.dims[a]).map(|r| (index(slot + r), index(column + r))),
+                            (first..self.dims[a])
+                                .map(|r| (index(slot + r * rs), index(column + r))),
                         );
                     }
                 }
@@ -341,8 +489,57 @@ impl NormalEquations {
     }
 
     /// `H`, lower triangle.
-    pub fn hessian(&self) -> &SparseColMat<usize, f64> {
-        &self.h
+    pub fn hessian(&self) -> SparseColMatRef<'_, usize, f64> {
+        SparseColMatRef::new(self.symbolic.as_ref(), &self.values[..self.csc_len])
+    }
+
+    /// Entries of the lower triangle of `H`, eliminated variables' blocks included (and the
+    /// pattern's fill for them excluded).
+    pub fn hessian_nonzeros(&self) -> usize {
+        self.hessian_nonzeros
+    }
+
+    /// The variables stored as dense blocks ([`NormalEquations::with_eliminated`]).
+    pub fn eliminated(&self) -> &[EliminatedBlock] {
+        &self.eliminated
+    }
+
+    /// `(kept neighbour, its first row in H_{·l})` for each kept neighbour of `block`.
+    pub fn eliminated_neighbours(&self, block: &EliminatedBlock) -> &[(usize, usize)] {
+        &self.eliminated_neighbours[block.neighbours.0..block.neighbours.1]
+    }
+
+    /// All stored values: the CSC values of [`NormalEquations::hessian`], then the eliminated
+    /// variables' blocks at [`EliminatedBlock::start`].
+    pub fn values(&self) -> &[f64] {
+        &self.values
+    }
+
+    /// Where block `H[a, b]` (`a ≥ b`, one of them eliminated; `a == b` for `H_ll`) is in
+    /// the dense blocks: entry (row `r` of `a`, column `c` of `b`) is at `base + r·rs + c·cs`,
+    /// returned as `(base, rs, cs)`.
+    fn block_layout(&self, a: usize, b: usize) -> (usize, usize, usize) {
+        let (la, lb) = (self.eliminated_index[a], self.eliminated_index[b]);
+        let (block, kept, landmark_rows) = if la != NOT_ELIMINATED {
+            (&self.eliminated[la], b, true)
+        } else {
+            (&self.eliminated[lb], a, false)
+        };
+        let d = block.dim;
+        if a == b {
+            return (block.start, 1, d);
+        }
+        let neighbours = self.eliminated_neighbours(block);
+        let pos = neighbours
+            .binary_search_by_key(&kept, |&(p, _)| p)
+            .expect("kept neighbour of the eliminated variable");
+        // H_{·l} is row-major over the kept rows: entry (kept row, landmark column).
+        let base = block.start + d * d + neighbours[pos].1 * d;
+        if landmark_rows {
+            (base, 1, d)
+        } else {
+            (base, d, 1)
+        }
     }
 
     /// `g`.
@@ -350,12 +547,16 @@ impl NormalEquations {
         &self.g
     }
 
-    /// Free variables `i > j` sharing a factor with `j` (the block graph's lower pattern).
+    /// Free variables `i > j` sharing a factor with `j` (the block graph's lower pattern), for
+    /// every free `j`; with eliminated variables, the kept ones only, with the fill of their
+    /// elimination.
     pub fn block_neighbours(&self) -> impl Iterator<Item = (usize, &[usize])> {
         self.neighbours
             .iter()
             .enumerate()
-            .filter(|(v, _)| self.offsets[*v].is_some())
+            .filter(|(v, _)| {
+                self.offsets[*v].is_some() && self.eliminated_index[*v] == NOT_ELIMINATED
+            })
             .map(|(v, n)| (v, n.as_slice()))
     }
 
@@ -366,12 +567,12 @@ impl NormalEquations {
 
     /// The values of `H`'s lower triangle, for the Schur reduction that writes them directly.
     pub(super) fn values_mut(&mut self) -> &mut [f64] {
-        self.h.val_mut()
+        &mut self.values[..self.csc_len]
     }
 
     /// Zeroes `H` and `g`, keeping the pattern.
     pub fn clear(&mut self) {
-        self.h.val_mut().fill(0.0);
+        self.values.fill(0.0);
         self.g.fill(0.0);
     }
 
@@ -422,7 +623,7 @@ impl NormalEquations {
     /// Adds factor `k`'s dense `h = Jᵀ Ω J` (C×C column-major) and `g = Jᵀ Ω r` at the
     /// entries of its plan.
     fn scatter(&mut self, plan: &AssemblyPlan, k: usize, h: &[f64], g: &[f64]) {
-        let val = self.h.val_mut();
+        let val = &mut self.values;
         for &(slot, entry) in &plan.entries[plan.factor_entries[k]..plan.factor_entries[k + 1]] {
             val[slot as usize] += h[entry as usize];
         }
@@ -431,10 +632,11 @@ impl NormalEquations {
         }
     }
 
-    /// `xᵀ H x` from the stored lower triangle (off-diagonal entries count twice).
+    /// `xᵀ H x` from the stored lower triangle (off-diagonal entries count twice) and the
+    /// eliminated variables' blocks.
     pub fn quadratic_form(&self, x: &[f64]) -> f64 {
-        let sym = self.h.symbolic();
-        let (col_ptr, row_idx, val) = (sym.col_ptr(), sym.row_idx(), self.h.val());
+        let sym = &self.symbolic;
+        let (col_ptr, row_idx, val) = (sym.col_ptr(), sym.row_idx(), &self.values);
         let mut total = 0.0;
         for (col, &xc) in x.iter().enumerate() {
             let (start, end) = (col_ptr[col], col_ptr[col + 1]);
@@ -443,12 +645,29 @@ impl NormalEquations {
                 total += if row == col { term } else { 2.0 * term };
             }
         }
+        for block in &self.eliminated {
+            let (d, xl) = (block.dim, &x[block.offset..block.offset + block.dim]);
+            for c in 0..d {
+                for r in c..d {
+                    let term = val[block.start + c * d + r] * xl[r] * xl[c];
+                    total += if r == c { term } else { 2.0 * term };
+                }
+            }
+            let stacked = &val[block.start + d * d..block.start + d * d + block.rows * d];
+            for &(p, row) in self.eliminated_neighbours(block) {
+                let op = self.offsets[p].expect("kept neighbours are free");
+                for (r, &xp) in x[op..op + self.dims[p]].iter().enumerate() {
+                    let h = &stacked[(row + r) * d..(row + r + 1) * d];
+                    total += 2.0 * xp * h.iter().zip(xl).map(|(h, x)| h * x).sum::<f64>();
+                }
+            }
+        }
         total
     }
 
     /// The diagonal of `H`, in scalar order.
     pub fn diagonal(&self, out: &mut [f64]) {
-        let val = self.h.val();
+        let val = &self.values;
         for (o, &s) in out.iter_mut().zip(&self.diagonal_slots) {
             *o = val[s];
         }
@@ -457,7 +676,7 @@ impl NormalEquations {
     /// Overwrites the diagonal of `H` (used for the LM damping `H + λ D`).
     pub fn set_diagonal(&mut self, diagonal: &[f64]) {
         let slots = &self.diagonal_slots;
-        let val = self.h.val_mut();
+        let val = &mut self.values;
         for (&s, &d) in slots.iter().zip(diagonal) {
             val[s] = d;
         }

@@ -8,9 +8,12 @@
 //! * factor `S` (sparse Cholesky, symbolic analysis once) and solve `S x_p = b̃`;
 //! * back-substitute `x_l = H_ll⁻¹ (b_l − H_lp x_p)`, one landmark at a time.
 //!
-//! `S` is the information matrix of the poses with the landmarks marginalised out, so its
-//! inverse blocks are the pose covariances. Every slot (where an entry of `H` is read, where a
-//! product is subtracted in `S`) is computed once; a factorisation only does arithmetic.
+//! The factors are assembled straight into this layout
+//! ([`NormalEquations::with_eliminated`]): `H_pp` into a CSC pattern that is already `S`'s,
+//! and each landmark's `H_ll` and stacked `H_{·l}` into one dense run. Reducing is then a copy
+//! of `H_pp` and, per landmark, dense products written to slots computed once. `S` is the
+//! information matrix of the poses with the landmarks marginalised out, so its inverse blocks
+//! are the pose covariances.
 
 use super::cholesky::{LinearError, SparseCholesky};
 use super::normal_equations::NormalEquations;
@@ -27,11 +30,12 @@ pub struct SchurReport {
 }
 
 /// One eliminated variable.
-struct Eliminated {
+struct Landmark {
+    /// Scalar offset in the full system, dimension, and where its `H_ll` (then `H_{·l}`)
+    /// starts in the normal equations' values.
     offset: usize,
     dim: usize,
-    /// `dim²` value slots of `H_ll` in the full `H` (column-major) start here in `diag_slots`.
-    diag_slots: usize,
+    start: usize,
     /// Its edges are `edges[edges.0..edges.1]`, its edge pairs `pairs[pairs.0..pairs.1]`.
     edges: (usize, usize),
     pairs: (usize, usize),
@@ -50,12 +54,6 @@ struct Eliminated {
 struct Edge {
     reduced_offset: usize,
     dim: usize,
-    /// Where `H_pl` is in the full `H`'s lower storage, from `slots` in `edge_slots`: when
-    /// `transposed` (the kept variable comes first, so `H_lp` is stored), the value index of
-    /// `H_pl[r, 0]` for each row `r`, the row's `dim_l` entries following it; otherwise that of
-    /// `H_pl[0, k]` for each column `k`, its `dim` entries following it.
-    slots: usize,
-    transposed: bool,
     /// First row of this edge in its landmark's stacked `H_{·l}` and `W`.
     row: usize,
 }
@@ -73,38 +71,57 @@ struct EdgePair {
 pub struct SchurComplement {
     reduced: NormalEquations,
     cholesky: SparseCholesky,
-    /// `(full value index, reduced value index)` of every kept–kept entry of `H`.
-    copy: Vec<(usize, usize)>,
     /// `(full offset, reduced offset, dim)` of every kept variable.
     kept: Vec<(usize, usize, usize)>,
-    eliminated: Vec<Eliminated>,
+    landmarks: Vec<Landmark>,
     edges: Vec<Edge>,
     pairs: Vec<EdgePair>,
-    diag_slots: Vec<usize>,
-    edge_slots: Vec<usize>,
     pair_slots: Vec<usize>,
     inverses: Vec<f64>,
     products: Vec<f64>,
-    /// Scratch for one landmark's stacked `H_{·l}`.
-    stacked: Vec<f64>,
     reduced_rhs: Vec<f64>,
 }
 
 /// The largest block eliminated (points are 2 or 3; a 6 leaves room for oriented landmarks).
 const MAX_ELIMINATED_DIM: usize = 6;
 
-/// Value indices of the full `dim × dim` diagonal block `H[v, v]` (column-major), its upper
-/// entries read from their lower mirror.
-fn diagonal_block_slots(ne: &NormalEquations, v: usize, out: &mut Vec<usize>) {
-    let columns: Vec<usize> = ne.column_slots(v, v).collect();
-    for (c, &column) in columns.iter().enumerate() {
-        out.extend(
-            columns
-                .iter()
-                .enumerate()
-                .map(|(r, &row_column)| if r >= c { column + r } else { row_column + c }),
-        );
+/// The variables to eliminate: the free ones with `eliminable[v]` (and a dimension up to 6)
+/// that share no factor with another eliminated one, chosen greedily in index order. Empty
+/// when nothing can be eliminated or nothing would be left to factor.
+pub fn choose_eliminated<'a>(
+    dims: &[usize],
+    free: &[bool],
+    eliminable: &[bool],
+    factor_vars: impl Iterator<Item = &'a [usize]>,
+) -> Vec<bool> {
+    let nv = dims.len();
+    let candidate = |v: usize| {
+        free[v] && eliminable.get(v).copied().unwrap_or(false) && dims[v] <= MAX_ELIMINATED_DIM
+    };
+    if !(0..nv).any(candidate) {
+        return Vec::new();
     }
+    let mut adjacent: Vec<Vec<usize>> = vec![Vec::new(); nv];
+    for vars in factor_vars {
+        for &a in vars.iter().filter(|&&a| free[a]) {
+            for &b in vars.iter().filter(|&&b| free[b] && b != a) {
+                if candidate(a) {
+                    adjacent[a].push(b);
+                }
+            }
+        }
+    }
+    let mut eliminate = vec![false; nv];
+    for v in 0..nv {
+        if candidate(v) && adjacent[v].iter().all(|&u| !eliminate[u]) {
+            eliminate[v] = true;
+        }
+    }
+    let kept_left = (0..nv).any(|v| free[v] && !eliminate[v]);
+    if !kept_left || !eliminate.iter().any(|&e| e) {
+        return Vec::new();
+    }
+    eliminate
 }
 
 /// `a⁻¹` in place for a symmetric positive definite `n × n` column-major `a`, by Cholesky;
@@ -141,43 +158,23 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Where one landmark's blocks are read and written: its edges, their pairs, the edges' slots
-/// in `H` and the pairs' slots in `S`.
-type LandmarkPlan<'a> = (&'a [Edge], &'a [EdgePair], &'a [usize], &'a [usize]);
+/// Where one landmark's products are written: its edges, their pairs and the pairs' slots in `S`.
+type LandmarkPlan<'a> = (&'a [Edge], &'a [EdgePair], &'a [usize]);
 
-/// Subtracts landmark `lm`'s `H_pl H_ll⁻¹ H_lp` from the reduced values `sv`, given
-/// `inverse = H_ll⁻¹` (`dl × dl`), and leaves `W = H_{·l} H_ll⁻¹` in `w` (`D × dl`, row-major,
-/// for the back-substitution). `DL` is the landmark's dimension and `DP` that of all its
-/// neighbours when known at compile time, so that the block products unroll (0: any).
+/// Subtracts landmark `lm`'s `H_pl H_ll⁻¹ H_lp` from the reduced values `sv`, given its
+/// stacked `H_{·l}` (`D × dl`, row-major) and `inverse = H_ll⁻¹` (`dl × dl`), and leaves
+/// `W = H_{·l} H_ll⁻¹` in `w` (`D × dl`, row-major, for the back-substitution). `DL` is the
+/// landmark's dimension and `DP` that of all its neighbours when known at compile time, so
+/// that the block products unroll (0: any).
 fn reduce_landmark<const DL: usize, const DP: usize>(
-    (edges, pairs, edge_slots, pair_slots): LandmarkPlan,
-    lm: &Eliminated,
-    hv: &[f64],
+    (edges, pairs, pair_slots): LandmarkPlan,
+    lm: &Landmark,
+    stacked: &[f64],
     inverse: &[f64],
-    stacked: &mut [f64],
     w: &mut [f64],
     sv: &mut [f64],
 ) {
     let dl = if DL == 0 { lm.dim } else { DL };
-    let d = lm.rows;
-    // Stack H_{·l} (D × dl, row-major), then W = H_{·l} H_ll⁻¹ row by row.
-    let stacked = &mut stacked[..d * dl];
-    for e in &edges[lm.edges.0..lm.edges.1] {
-        let rows = &mut stacked[e.row * dl..(e.row + e.dim) * dl];
-        if e.transposed {
-            let starts = &edge_slots[e.slots..e.slots + e.dim];
-            for (row, &start) in rows.chunks_exact_mut(dl).zip(starts) {
-                row.copy_from_slice(&hv[start..start + dl]);
-            }
-        } else {
-            let starts = &edge_slots[e.slots..e.slots + dl];
-            for (k, &start) in starts.iter().enumerate() {
-                for (row, &h) in rows.chunks_exact_mut(dl).zip(&hv[start..start + e.dim]) {
-                    row[k] = h;
-                }
-            }
-        }
-    }
     for (wrow, hrow) in w.chunks_exact_mut(dl).zip(stacked.chunks_exact(dl)) {
         for (wk, column) in wrow.iter_mut().zip(inverse.chunks_exact(dl)) {
             *wk = dot(hrow, column);
@@ -187,19 +184,32 @@ fn reduce_landmark<const DL: usize, const DP: usize>(
     for pair in &pairs[lm.pairs.0..lm.pairs.1] {
         let (ea, eb) = (&edges[pair.a], &edges[pair.b]);
         if DL > 0 && DP > 0 {
-            // The DP × DP block in registers: row r, column c is W_a[r] · H_b[c].
-            let rows = |m: &[f64], first: usize| -> [[f64; DL]; DP] {
+            // The DP × DP block in registers, column c = Σ_k H_b[c][k] Wₐᵀ[k]: with Wₐ
+            // transposed each term is a DP-vector operation.
+            fn rows<const DL: usize, const DP: usize>(m: &[f64], first: usize) -> &[[f64; DL]; DP] {
                 let (rows, _) = m[first * DL..(first + DP) * DL].as_chunks::<DL>();
-                std::array::from_fn(|r| rows[r])
-            };
-            let (wa, hb) = (rows(w, ea.row), rows(stacked, eb.row));
-            for (c, h) in hb.iter().enumerate() {
-                let first = if pair.diagonal { c } else { 0 };
-                let column: [f64; DP] =
-                    std::array::from_fn(|r| (0..DL).map(|k| wa[r][k] * h[k]).sum());
+                rows.try_into().expect("DP rows")
+            }
+            let wa = rows::<DL, DP>(w, ea.row);
+            let wt: [[f64; DP]; DL] = std::array::from_fn(|k| std::array::from_fn(|r| wa[r][k]));
+            for (c, h) in rows::<DL, DP>(stacked, eb.row).iter().enumerate() {
+                let mut column = [0.0; DP];
+                for (wk, &hk) in wt.iter().zip(h) {
+                    for (x, &wkr) in column.iter_mut().zip(wk) {
+                        *x += wkr * hk;
+                    }
+                }
                 let base = pair_slots[pair.slots + c];
-                for (s, x) in sv[base + first..base + DP].iter_mut().zip(&column[first..]) {
-                    *s -= x;
+                if pair.diagonal {
+                    for (s, x) in sv[base + c..base + DP].iter_mut().zip(&column[c..]) {
+                        *s -= x;
+                    }
+                } else {
+                    let block: &mut [f64; DP] =
+                        (&mut sv[base..base + DP]).try_into().expect("DP rows");
+                    for (s, x) in block.iter_mut().zip(&column) {
+                        *s -= x;
+                    }
                 }
             }
             continue;
@@ -217,128 +227,77 @@ fn reduce_landmark<const DL: usize, const DP: usize>(
 }
 
 impl SchurComplement {
-    /// The elimination plan for `ne`: the free variables with `eliminable[v]` that share no
-    /// factor with another eliminated one (chosen greedily in index order) are eliminated.
-    /// `None` when nothing can be eliminated or nothing would be left to factor.
-    pub fn analyse(ne: &NormalEquations, eliminable: &[bool]) -> Result<Option<Self>, LinearError> {
-        let nv = ne.dims().len();
-        let mut adjacent: Vec<Vec<usize>> = vec![Vec::new(); nv];
-        for (j, neighbours) in ne.block_neighbours() {
-            for &i in neighbours {
-                adjacent[j].push(i);
-                adjacent[i].push(j);
-            }
-        }
-        let mut eliminate = vec![false; nv];
-        for v in 0..nv {
-            let free = ne.offset(v).is_some();
-            if free && eliminable[v] && adjacent[v].iter().all(|&u| !eliminate[u]) {
-                eliminate[v] = true;
-            }
-        }
-        let mut reduced_index = vec![usize::MAX; nv];
-        let mut reduced_dims = Vec::new();
-        for v in 0..nv {
-            if ne.offset(v).is_some() && !eliminate[v] {
-                reduced_index[v] = reduced_dims.len();
-                reduced_dims.push(ne.dims()[v]);
-            }
-        }
-        if reduced_dims.is_empty() || !eliminate.iter().any(|&e| e) {
+    /// The elimination plan for `ne`'s eliminated variables
+    /// ([`NormalEquations::with_eliminated`]); `None` when it has none.
+    pub fn analyse(ne: &NormalEquations) -> Result<Option<Self>, LinearError> {
+        if ne.eliminated().is_empty() {
             return Ok(None);
         }
-        // The reduced pattern: kept–kept blocks of H plus every pair of a landmark's neighbours.
-        let mut connections: Vec<Vec<usize>> = Vec::new();
-        for (j, neighbours) in ne.block_neighbours() {
-            if eliminate[j] {
-                let kept: Vec<usize> = adjacent[j].iter().map(|&u| reduced_index[u]).collect();
-                connections.push(kept);
-            } else {
-                for &i in neighbours.iter().filter(|&&i| !eliminate[i]) {
-                    connections.push(vec![reduced_index[j], reduced_index[i]]);
-                }
-            }
+        let nv = ne.dims().len();
+        let mut reduced_index = vec![usize::MAX; nv];
+        let mut reduced_dims = Vec::new();
+        for (v, _) in ne.block_neighbours() {
+            reduced_index[v] = reduced_dims.len();
+            reduced_dims.push(ne.dims()[v]);
         }
+        // `ne`'s kept pattern already holds the fill, so the reduced system has the same
+        // CSC layout and its values are a copy of `ne`'s.
+        let index = &reduced_index;
+        let connections: Vec<[usize; 2]> = ne
+            .block_neighbours()
+            .flat_map(|(j, neighbours)| neighbours.iter().map(move |&i| [index[j], index[i]]))
+            .collect();
         let all_free = vec![true; reduced_dims.len()];
         let reduced = NormalEquations::pattern(
             &reduced_dims,
             &all_free,
-            connections.iter().map(Vec::as_slice),
+            &[],
+            connections.iter().map(|c| c.as_slice()),
         );
+        debug_assert_eq!(reduced.hessian().val().len(), ne.hessian().val().len());
         let cholesky = SparseCholesky::analyse(&reduced)?;
 
-        // The plan's sizes, so that it is allocated once: per eliminated variable of dimension
-        // d with kept neighbours of total dimension D, ≤ D edge slots, ≤ D pair slots per
-        // neighbour, D·d products and d² diagonal slots.
-        let dims = ne.dims();
-        let (mut eliminated, mut edges, mut pairs, mut edge_slots, mut pair_slots) =
-            (0, 0, 0, 0, 0);
-        let (mut products, mut diagonal) = (0, 0);
-        for v in (0..nv).filter(|&v| eliminate[v]) {
-            let (n, d) = (adjacent[v].len(), dims[v]);
-            let rows: usize = adjacent[v].iter().map(|&p| dims[p]).sum();
-            eliminated += 1;
+        let blocks = ne.eliminated();
+        let (mut edges, mut pairs, mut pair_slots, mut products, mut inverses) = (0, 0, 0, 0, 0);
+        for block in blocks {
+            let n = ne.eliminated_neighbours(block).len();
             edges += n;
             pairs += n * (n + 1) / 2;
-            edge_slots += rows.max(n * d);
-            pair_slots += n * rows;
-            products += rows * d;
-            diagonal += d * d;
+            pair_slots += n * block.rows;
+            products += block.rows * block.dim;
+            inverses += block.dim * block.dim;
         }
         let mut this = Self {
-            copy: Vec::with_capacity(ne.hessian().val().len().min(reduced.hessian().val().len())),
             kept: Vec::with_capacity(reduced_dims.len()),
-            eliminated: Vec::with_capacity(eliminated),
+            landmarks: Vec::with_capacity(blocks.len()),
             edges: Vec::with_capacity(edges),
             pairs: Vec::with_capacity(pairs),
-            diag_slots: Vec::with_capacity(diagonal),
-            edge_slots: Vec::with_capacity(edge_slots),
             pair_slots: Vec::with_capacity(pair_slots),
-            inverses: Vec::with_capacity(diagonal),
-            products: Vec::with_capacity(products),
-            stacked: Vec::new(),
+            inverses: vec![0.0; inverses],
+            products: vec![0.0; products],
             reduced_rhs: vec![0.0; reduced.dim()],
             reduced,
             cholesky,
         };
-        for v in 0..nv {
-            let Some(offset) = ne.offset(v) else { continue };
-            let dim = ne.dims()[v];
-            if !eliminate[v] {
-                let ro = this.reduced.offset(reduced_index[v]).expect("kept is free");
-                this.kept.push((offset, ro, dim));
-                continue;
-            }
-            if dim > MAX_ELIMINATED_DIM {
-                return Ok(None);
-            }
+        for (v, _) in ne.block_neighbours() {
+            let ro = this.reduced.offset(reduced_index[v]).expect("kept is free");
+            let fo = ne.offset(v).expect("kept is free");
+            this.kept.push((fo, ro, ne.dims()[v]));
+        }
+        let (mut inverse, mut product) = (0, 0);
+        for block in blocks {
+            let neighbours = ne.eliminated_neighbours(block);
             let edge_start = this.edges.len();
-            let mut kept_neighbours = adjacent[v].clone();
-            kept_neighbours.sort_unstable();
-            let mut rows = 0;
-            for &p in &kept_neighbours {
-                let slots = this.edge_slots.len();
-                let transposed = p < v;
-                if transposed {
-                    this.edge_slots.extend(ne.column_slots(v, p));
-                } else {
-                    this.edge_slots.extend(ne.column_slots(p, v));
-                }
+            for &(p, row) in neighbours {
                 this.edges.push(Edge {
                     reduced_offset: this.reduced.offset(reduced_index[p]).expect("kept"),
                     dim: ne.dims()[p],
-                    slots,
-                    transposed,
-                    row: rows,
+                    row,
                 });
-                rows += ne.dims()[p];
             }
-            let product = this.products.len();
-            this.products.resize(product + rows * dim, 0.0);
-            this.stacked.resize(this.stacked.len().max(rows * dim), 0.0);
             let pair_start = this.pairs.len();
-            for (ia, &pa) in kept_neighbours.iter().enumerate() {
-                for (ib, &pb) in kept_neighbours.iter().enumerate().take(ia + 1) {
+            for (ia, &(pa, _)) in neighbours.iter().enumerate() {
+                for (ib, &(pb, _)) in neighbours.iter().enumerate().take(ia + 1) {
                     let (ra, rb) = (reduced_index[pa], reduced_index[pb]);
                     let slots = this.pair_slots.len();
                     this.pair_slots.extend(this.reduced.column_slots(ra, rb));
@@ -350,43 +309,26 @@ impl SchurComplement {
                     });
                 }
             }
-            let diag_slots = this.diag_slots.len();
-            diagonal_block_slots(ne, v, &mut this.diag_slots);
-            let neighbours = &this.edges[edge_start..];
-            let kept_dim = neighbours.first().map_or(0, |e| e.dim);
-            let kept_dim = if neighbours.iter().all(|e| e.dim == kept_dim) {
+            let own = &this.edges[edge_start..];
+            let kept_dim = own.first().map_or(0, |e| e.dim);
+            let kept_dim = if own.iter().all(|e| e.dim == kept_dim) {
                 kept_dim
             } else {
                 0
             };
-            this.eliminated.push(Eliminated {
-                offset,
-                dim,
-                diag_slots,
+            this.landmarks.push(Landmark {
+                offset: block.offset,
+                dim: block.dim,
+                start: block.start,
                 edges: (edge_start, this.edges.len()),
                 pairs: (pair_start, this.pairs.len()),
-                inverse: this.inverses.len(),
-                rows,
+                inverse,
+                rows: block.rows,
                 product,
                 kept_dim,
             });
-            this.inverses.resize(this.inverses.len() + dim * dim, 0.0);
-        }
-        // Kept–kept entries of H, block by block of the full lower storage.
-        for (j, neighbours) in ne.block_neighbours() {
-            if eliminate[j] {
-                continue;
-            }
-            let rj = reduced_index[j];
-            let kept = std::iter::once(j).chain(neighbours.iter().copied());
-            for i in kept.filter(|&i| !eliminate[i]) {
-                let (ri, di) = (reduced_index[i], ne.dims()[i]);
-                let columns = ne.column_slots(i, j).zip(this.reduced.column_slots(ri, rj));
-                for (c, (src, dst)) in columns.enumerate() {
-                    let first = if i == j { c } else { 0 };
-                    this.copy.extend((first..di).map(|r| (src + r, dst + r)));
-                }
-            }
+            inverse += block.dim * block.dim;
+            product += block.rows * block.dim;
         }
         Ok(Some(this))
     }
@@ -411,8 +353,8 @@ impl SchurComplement {
     /// What was eliminated, for the summary.
     pub fn report(&self) -> SchurReport {
         SchurReport {
-            eliminated_variables: self.eliminated.len(),
-            eliminated_unknowns: self.eliminated.iter().map(|e| e.dim).sum(),
+            eliminated_variables: self.landmarks.len(),
+            eliminated_unknowns: self.landmarks.iter().map(|e| e.dim).sum(),
             reduced_unknowns: self.reduced.dim(),
         }
     }
@@ -427,7 +369,7 @@ impl SchurComplement {
     /// reduction's `Σ_pairs d_a d_b d_l`.
     pub fn cost_estimate(&self) -> f64 {
         let reduction: usize = self
-            .eliminated
+            .landmarks
             .iter()
             .map(|l| {
                 self.pairs[l.pairs.0..l.pairs.1]
@@ -454,41 +396,40 @@ impl SchurComplement {
         self.cholesky.factor_len()
     }
 
-    /// Forms `S` from the current values of `ne`'s `H` and factors it. A failed pivot is
-    /// reported at its scalar column in `ne`'s order.
+    /// Forms `S` from the current values of `ne` (the normal equations this plan was
+    /// analysed for) and factors it. A failed pivot is reported at its scalar column in `ne`'s
+    /// order.
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
-        let hv = ne.hessian().val();
-        self.reduced.clear();
+        let hv = ne.values();
         let sv = self.reduced.values_mut();
-        for &(src, dst) in &self.copy {
-            sv[dst] = hv[src];
-        }
-        for lm in &self.eliminated {
+        sv.copy_from_slice(&hv[..sv.len()]);
+        for lm in &self.landmarks {
             let dl = lm.dim;
             let inverse = &mut self.inverses[lm.inverse..lm.inverse + dl * dl];
-            for (a, &s) in inverse
-                .iter_mut()
-                .zip(&self.diag_slots[lm.diag_slots..lm.diag_slots + dl * dl])
-            {
-                *a = hv[s];
+            // H_ll from its assembled lower triangle.
+            let h_ll = &hv[lm.start..lm.start + dl * dl];
+            for c in 0..dl {
+                for r in 0..dl {
+                    inverse[c * dl + r] = if r >= c {
+                        h_ll[c * dl + r]
+                    } else {
+                        h_ll[r * dl + c]
+                    };
+                }
             }
             if !invert_spd(inverse, dl) {
                 return Err(LinearError::NotPositiveDefinite { column: lm.offset });
             }
+            let stacked_start = lm.start + dl * dl;
+            let stacked = &hv[stacked_start..stacked_start + lm.rows * dl];
             let w = &mut self.products[lm.product..lm.product + lm.rows * dl];
-            let plan = (
-                &self.edges[..],
-                &self.pairs[..],
-                &self.edge_slots[..],
-                &self.pair_slots[..],
-            );
-            let stacked = &mut self.stacked;
+            let plan = (&self.edges[..], &self.pairs[..], &self.pair_slots[..]);
             match (dl, lm.kept_dim) {
-                (2, 3) => reduce_landmark::<2, 3>(plan, lm, hv, inverse, stacked, w, sv),
-                (3, 6) => reduce_landmark::<3, 6>(plan, lm, hv, inverse, stacked, w, sv),
-                (2, _) => reduce_landmark::<2, 0>(plan, lm, hv, inverse, stacked, w, sv),
-                (3, _) => reduce_landmark::<3, 0>(plan, lm, hv, inverse, stacked, w, sv),
-                _ => reduce_landmark::<0, 0>(plan, lm, hv, inverse, stacked, w, sv),
+                (2, 3) => reduce_landmark::<2, 3>(plan, lm, stacked, inverse, w, sv),
+                (3, 6) => reduce_landmark::<3, 6>(plan, lm, stacked, inverse, w, sv),
+                (2, _) => reduce_landmark::<2, 0>(plan, lm, stacked, inverse, w, sv),
+                (3, _) => reduce_landmark::<3, 0>(plan, lm, stacked, inverse, w, sv),
+                _ => reduce_landmark::<0, 0>(plan, lm, stacked, inverse, w, sv),
             }
         }
         self.cholesky.factorize(&self.reduced).map_err(|e| match e {
@@ -510,7 +451,7 @@ impl SchurComplement {
         for &(fo, ro, d) in &self.kept {
             b[ro..ro + d].copy_from_slice(&rhs[fo..fo + d]);
         }
-        for lm in &self.eliminated {
+        for lm in &self.landmarks {
             let bl = &rhs[lm.offset..lm.offset + lm.dim];
             let w = &self.products[lm.product..lm.product + lm.rows * lm.dim];
             for e in &self.edges[lm.edges.0..lm.edges.1] {
@@ -528,7 +469,7 @@ impl SchurComplement {
             rhs[fo..fo + d].copy_from_slice(&b[ro..ro + d]);
         }
         // x_l = H_ll⁻¹ b_l − Σ_p Wᵀ x_p.
-        for lm in &self.eliminated {
+        for lm in &self.landmarks {
             let dl = lm.dim;
             let inverse = &self.inverses[lm.inverse..lm.inverse + dl * dl];
             let bl = &rhs[lm.offset..lm.offset + dl];
@@ -564,5 +505,87 @@ mod tests {
         assert!((product - nalgebra::Matrix3::identity()).norm() < 1e-14);
         let mut b = [1.0, 2.0, 2.0, 1.0];
         assert!(!invert_spd(&mut b, 2));
+    }
+
+    /// The same random factors assembled with landmarks as dense blocks and into the full
+    /// pattern: equal gradient, diagonal and `xᵀHx`, and, with a pose scalar and a landmark
+    /// scalar pinned, the Schur solve equals the full factorisation's to 1e-10.
+    #[test]
+    fn eliminated_blocks_assemble_and_solve_as_the_full_system() {
+        // Poses 0, 2, 5 (3D tangent, 5 fixed) and points 1, 3, 4 (2D): 4 sees only a fixed
+        // pose, and 3 comes before one of its poses, so both block orientations occur.
+        let dims = [3, 2, 3, 2, 2, 3];
+        let free = [true, true, true, true, true, false];
+        let factors: Vec<Vec<usize>> = vec![
+            vec![0],
+            vec![0, 2],
+            vec![0, 1],
+            vec![2, 1],
+            vec![3, 0],
+            vec![3, 2],
+            vec![5, 4],
+            vec![4],
+            vec![2, 5],
+        ];
+        let eliminable = [false, true, false, true, true, false];
+        let vars = || factors.iter().map(Vec::as_slice);
+        let eliminated = choose_eliminated(&dims, &free, &eliminable, vars());
+        assert_eq!(eliminated, [false, true, false, true, true, false]);
+        let (mut full, full_plan) = NormalEquations::new(&dims, &free, vars());
+        let (mut split, split_plan) =
+            NormalEquations::with_eliminated(&dims, &free, &eliminated, vars());
+        assert_eq!(split.hessian_nonzeros(), full.hessian_nonzeros());
+        let mut next = crate::test_support::unit_sequence(0.3);
+        for (k, f) in factors.iter().enumerate() {
+            let (d, cols) = (3, f.iter().map(|&v| dims[v]).sum::<usize>());
+            let j = nalgebra::DMatrix::<f64>::from_fn(d, cols, |_, _| next());
+            let a = nalgebra::DMatrix::<f64>::from_fn(d, d, |_, _| next());
+            let omega = &a * a.transpose() + nalgebra::DMatrix::identity(d, d);
+            let r = nalgebra::DVector::<f64>::from_fn(d, |_, _| next());
+            let mut w = vec![0.0; NormalEquations::scratch_len(d, cols)];
+            let (r, j, o) = (r.as_slice(), j.as_slice(), omega.as_slice());
+            full.accumulate(&full_plan, k, r, j, o, &mut w);
+            split.accumulate(&split_plan, k, r, j, o, &mut w);
+        }
+        let n = full.dim();
+        let x: Vec<f64> = (0..n).map(|_| next()).collect();
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + a.abs());
+        assert!(close(full.quadratic_form(&x), split.quadratic_form(&x)));
+        let (mut d_full, mut d_split) = (vec![0.0; n], vec![0.0; n]);
+        full.diagonal(&mut d_full);
+        split.diagonal(&mut d_split);
+        assert_eq!(d_full, d_split);
+        assert_eq!(full.gradient(), split.gradient());
+
+        // Pin the second scalar of pose 2 and the first of point 3; damp both alike.
+        let pins = [full.offset(2).unwrap() + 1, full.offset(3).unwrap()];
+        for ne in [&mut full, &mut split] {
+            ne.pin(&pins);
+            ne.apply_pins();
+            let mut diagonal = vec![0.0; n];
+            ne.diagonal(&mut diagonal);
+            diagonal.iter_mut().for_each(|h| *h += 0.5);
+            ne.set_diagonal(&diagonal);
+        }
+        assert!(close(full.quadratic_form(&x), split.quadratic_form(&x)));
+        let mut cholesky = SparseCholesky::analyse(&full).unwrap();
+        cholesky.factorize(&full).unwrap();
+        let mut expected = x.clone();
+        cholesky.solve_in_place(&mut expected);
+        let mut schur = SchurComplement::analyse(&split)
+            .unwrap()
+            .expect("points eliminated");
+        assert_eq!(schur.report().eliminated_variables, 3);
+        schur.factorize(&split).unwrap();
+        let mut solved = x.clone();
+        schur.solve_in_place(&mut solved);
+        for (e, s) in expected.iter().zip(&solved) {
+            assert!((e - s).abs() < 1e-10, "{expected:?} against {solved:?}");
+        }
+        // A pinned row is the identity's, damped: the solution there is the right-hand side
+        // over 1.5.
+        for p in pins {
+            assert!((solved[p] - x[p] / 1.5).abs() < 1e-12);
+        }
     }
 }

@@ -34,43 +34,36 @@ pub enum LinearSolver {
 }
 
 impl LinearSolver {
-    /// Symbolic analysis of `ne`'s pattern; `eliminable[v]` marks the variables (landmarks)
-    /// that may be eliminated. With [`Elimination::Auto`] both factorisations are analysed and
-    /// the one with the smaller flop estimate (factorisation, plus the reduction's products) is
-    /// kept; the reduction is not even planned when its products alone cost more.
+    /// Symbolic analysis of `ne`'s pattern: the Schur complement when `ne` stores eliminated
+    /// variables ([`NormalEquations::with_eliminated`]), the full factorisation otherwise.
     pub fn analyse(
         ne: &NormalEquations,
-        eliminable: &[bool],
-        elimination: Elimination,
         ordering: Ordering,
         factorisation: Factorisation,
     ) -> Result<Self, LinearError> {
-        let full =
-            || SparseCholesky::analyse_ordered(ne, ordering, factorisation).map(Self::Cholesky);
-        let any_eliminable = (0..eliminable.len()).any(|v| eliminable[v] && ne.offset(v).is_some());
-        if !any_eliminable {
-            return full();
-        }
-        match elimination {
-            Elimination::Off => full(),
-            Elimination::On => match SchurComplement::analyse(ne, eliminable)? {
-                Some(schur) => Ok(Self::Schur(schur)),
-                None => full(),
-            },
-            Elimination::Auto => {
-                let direct = SparseCholesky::analyse_ordered(ne, ordering, factorisation)?;
-                // Skip planning the reduction when its writes alone outweigh the full factor.
-                if SchurComplement::reduction_flops_bound(ne, eliminable) >= direct.flop_estimate()
-                {
-                    return Ok(Self::Cholesky(direct));
-                }
-                Ok(match SchurComplement::analyse(ne, eliminable)? {
-                    Some(schur) if schur.cost_estimate() < direct.flop_estimate() => {
-                        Self::Schur(schur)
-                    }
-                    _ => Self::Cholesky(direct),
-                })
+        match SchurComplement::analyse(ne)? {
+            Some(schur) => Ok(Self::Schur(schur)),
+            None => {
+                SparseCholesky::analyse_ordered(ne, ordering, factorisation).map(Self::Cholesky)
             }
+        }
+    }
+
+    /// With [`Elimination::Auto`], whether eliminating the `eliminable` variables of the full
+    /// system `ne` may beat this full factorisation: false when the reduction's products alone
+    /// ([`SchurComplement::reduction_flops_bound`]) cost more than it, so that the reduction
+    /// is not even planned.
+    pub fn elimination_may_pay(&self, ne: &NormalEquations, eliminable: &[bool]) -> bool {
+        let any = (0..eliminable.len()).any(|v| eliminable[v] && ne.offset(v).is_some());
+        any && SchurComplement::reduction_flops_bound(ne, eliminable) < self.cost_estimate()
+    }
+
+    /// A flop estimate of one factorisation ([`SparseCholesky::flop_estimate`],
+    /// [`SchurComplement::cost_estimate`]), to choose between the two.
+    pub fn cost_estimate(&self) -> f64 {
+        match self {
+            Self::Cholesky(c) => c.flop_estimate(),
+            Self::Schur(s) => s.cost_estimate(),
         }
     }
 

@@ -49,7 +49,7 @@ impl LinearSystem {
             pinned: Vec::new(),
             ..choose_gauge(graph, values, fixed, gauge)
         };
-        let mut ws = Workspace::new(graph, values, &choice)?;
+        let mut ws = Workspace::new(graph, values, &choice, &[])?;
         ws.linearize(graph, values.variables())?;
         ws.assemble(graph, false)?;
         let dims: Vec<usize> = values.variables().iter().map(Variable::dim).collect();

@@ -54,7 +54,7 @@ impl Marginals {
     /// removed) and computes its selected inverse.
     pub fn new(graph: &FactorGraph, values: &Values, fixed: &[Key]) -> Result<Self, SolveError> {
         let gauge = choose_gauge(graph, values, fixed, &Gauge::Auto);
-        let mut ws = Workspace::new(graph, values, &gauge)?;
+        let mut ws = Workspace::new(graph, values, &gauge, &[])?;
         ws.linearize(graph, values.variables())?;
         ws.assemble(graph, false)?;
         let inverse = SelectedInverse::new(&ws.normal)?;

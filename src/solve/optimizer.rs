@@ -18,7 +18,7 @@ use super::summary::{
     DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings,
 };
 use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
-use crate::linear::{AssemblyPlan, LinearError, LinearSolver, NormalEquations};
+use crate::linear::{AssemblyPlan, Elimination, LinearError, LinearSolver, NormalEquations, schur};
 
 /// Why a solve (or a marginal) could not be computed.
 #[derive(Debug, Error)]
@@ -151,10 +151,14 @@ pub(super) struct Workspace {
 }
 
 impl Workspace {
+    /// The workspace of `graph` at `values` under `gauge`, with the `eliminable` variables
+    /// that [`schur::choose_eliminated`] picks stored for the Schur complement (none for an
+    /// empty slice).
     pub(super) fn new(
         graph: &FactorGraph,
         values: &Values,
         gauge: &GaugeChoice,
+        eliminable: &[bool],
     ) -> Result<Self, SolveError> {
         let fixed = &gauge.fixed;
         let mut var_indices = Vec::new();
@@ -219,7 +223,9 @@ impl Workspace {
             indices: &var_indices,
             graph,
         };
-        let (mut normal, plan) = NormalEquations::new(&dims, &free, factor_vars.iter());
+        let eliminated = schur::choose_eliminated(&dims, &free, eliminable, factor_vars.iter());
+        let (mut normal, plan) =
+            NormalEquations::with_eliminated(&dims, &free, &eliminated, factor_vars.iter());
         if normal.dim() == 0 {
             return Err(SolveError::NothingToOptimise);
         }
@@ -707,19 +713,37 @@ impl Solver {
         options.validate()?;
         let start = Instant::now();
         let gauge = choose_gauge(graph, values, fixed, &options.gauge);
-        let ws = Workspace::new(graph, values, &gauge)?;
         let eliminable: Vec<bool> = values
             .variables()
             .iter()
             .map(|v| matches!(v, Variable::Point2(_) | Variable::Point3(_)))
             .collect();
-        let mut chol = LinearSolver::analyse(
-            &ws.normal,
-            &eliminable,
-            options.elimination,
-            options.ordering,
-            options.factorisation,
-        )?;
+        let analyse = |eliminable: &[bool]| -> Result<(Workspace, LinearSolver), SolveError> {
+            let ws = Workspace::new(graph, values, &gauge, eliminable)?;
+            let chol = LinearSolver::analyse(&ws.normal, options.ordering, options.factorisation)?;
+            Ok((ws, chol))
+        };
+        let (ws, mut chol) = match options.elimination {
+            Elimination::Off => analyse(&[])?,
+            Elimination::On => analyse(&eliminable)?,
+            // Both analysed when the bound leaves elimination a chance; the cheaper is kept.
+            Elimination::Auto => {
+                let full = analyse(&[])?;
+                if full.1.elimination_may_pay(&full.0.normal, &eliminable) {
+                    let reduced = analyse(&eliminable)?;
+                    match reduced.1 {
+                        LinearSolver::Schur(_)
+                            if reduced.1.cost_estimate() < full.1.cost_estimate() =>
+                        {
+                            reduced
+                        }
+                        _ => full,
+                    }
+                } else {
+                    full
+                }
+            }
+        };
         chol.set_threads(options.threads);
         chol.set_memory_limit(options.memory_limit_bytes);
         Ok(Self {
@@ -965,7 +989,7 @@ fn iterate(
         variables: values.len(),
         factors: graph.len(),
         unknowns: n,
-        hessian_nonzeros: ws.normal.hessian().val().len(),
+        hessian_nonzeros: ws.normal.hessian_nonzeros(),
         factor_nonzeros: chol.factor_len(),
         ordering: chol.ordering().map(|(used, candidates)| OrderingReport {
             used,
