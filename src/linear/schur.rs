@@ -124,32 +124,55 @@ pub fn choose_eliminated<'a>(
     eliminate
 }
 
-/// `a⁻¹` in place for a symmetric positive definite `n × n` column-major `a`, by Cholesky;
-/// `false` (and `a` unspecified) if `a` is not positive definite.
+/// `a⁻¹` in place for a symmetric positive definite `n × n` column-major `a` (`n ≤ 6`), by
+/// Cholesky `a = L Lᵀ` and `a⁻¹ = L⁻ᵀ L⁻¹`: `n` square roots and `n` divisions, the rest
+/// products; `false` (and `a` unspecified) if `a` is not positive definite.
 fn invert_spd(a: &mut [f64], n: usize) -> bool {
-    let mut l = [0.0f64; MAX_ELIMINATED_DIM * MAX_ELIMINATED_DIM];
-    for j in 0..n {
-        let d = a[j * n + j] - (0..j).map(|k| l[j + k * n].powi(2)).sum::<f64>();
+    match n {
+        1 => invert_spd_fixed::<1>(a),
+        2 => invert_spd_fixed::<2>(a),
+        3 => invert_spd_fixed::<3>(a),
+        4 => invert_spd_fixed::<4>(a),
+        5 => invert_spd_fixed::<5>(a),
+        6 => invert_spd_fixed::<6>(a),
+        _ => unreachable!("eliminated variables have at most {MAX_ELIMINATED_DIM} dimensions"),
+    }
+}
+
+/// [`invert_spd`] for `N` known at compile time.
+fn invert_spd_fixed<const N: usize>(a: &mut [f64]) -> bool {
+    // L (lower, column-major) and the reciprocals of its diagonal.
+    let mut l = [[0.0f64; N]; N];
+    let mut inv_diag = [0.0f64; N];
+    for j in 0..N {
+        let d = a[j * N + j] - (0..j).map(|k| l[k][j] * l[k][j]).sum::<f64>();
         if !(d > 0.0 && d.is_finite()) {
             return false;
         }
-        l[j + j * n] = d.sqrt();
-        for i in j + 1..n {
-            let s = a[i + j * n] - (0..j).map(|k| l[i + k * n] * l[j + k * n]).sum::<f64>();
-            l[i + j * n] = s / l[j + j * n];
+        let ljj = d.sqrt();
+        l[j][j] = ljj;
+        inv_diag[j] = 1.0 / ljj;
+        for i in j + 1..N {
+            let s = a[j * N + i] - (0..j).map(|k| l[k][i] * l[k][j]).sum::<f64>();
+            l[j][i] = s * inv_diag[j];
         }
     }
-    for col in 0..n {
-        // L y = e_col, then Lᵀ x = y.
-        let mut x = [0.0; MAX_ELIMINATED_DIM];
-        for i in 0..n {
-            let e = if i == col { 1.0 } else { 0.0 };
-            x[i] = (e - (0..i).map(|k| l[i + k * n] * x[k]).sum::<f64>()) / l[i + i * n];
+    // M = L⁻¹ (lower) by forward substitution, column by column of the identity.
+    let mut m = [[0.0f64; N]; N];
+    for (c, column) in m.iter_mut().enumerate() {
+        for i in c..N {
+            let e = if i == c { 1.0 } else { 0.0 };
+            let s = e - (c..i).map(|k| l[k][i] * column[k]).sum::<f64>();
+            column[i] = s * inv_diag[i];
         }
-        for i in (0..n).rev() {
-            x[i] = (x[i] - (i + 1..n).map(|k| l[k + i * n] * x[k]).sum::<f64>()) / l[i + i * n];
+    }
+    // a⁻¹ = Mᵀ M: entry (r, c) = Σ_{k ≥ max(r, c)} M[k, r] M[k, c].
+    for c in 0..N {
+        for r in c..N {
+            let v = (r..N).map(|k| m[r][k] * m[c][k]).sum::<f64>();
+            a[c * N + r] = v;
+            a[r * N + c] = v;
         }
-        a[col * n..col * n + n].copy_from_slice(&x[..n]);
     }
     true
 }
@@ -184,33 +207,18 @@ fn reduce_landmark<const DL: usize, const DP: usize>(
     for pair in &pairs[lm.pairs.0..lm.pairs.1] {
         let (ea, eb) = (&edges[pair.a], &edges[pair.b]);
         if DL > 0 && DP > 0 {
-            // The DP × DP block in registers, column c = Σ_k H_b[c][k] Wₐᵀ[k]: with Wₐ
-            // transposed each term is a DP-vector operation.
             fn rows<const DL: usize, const DP: usize>(m: &[f64], first: usize) -> &[[f64; DL]; DP] {
                 let (rows, _) = m[first * DL..(first + DP) * DL].as_chunks::<DL>();
                 rows.try_into().expect("DP rows")
             }
             let wa = rows::<DL, DP>(w, ea.row);
             let wt: [[f64; DP]; DL] = std::array::from_fn(|k| std::array::from_fn(|r| wa[r][k]));
-            for (c, h) in rows::<DL, DP>(stacked, eb.row).iter().enumerate() {
-                let mut column = [0.0; DP];
-                for (wk, &hk) in wt.iter().zip(h) {
-                    for (x, &wkr) in column.iter_mut().zip(wk) {
-                        *x += wkr * hk;
-                    }
-                }
-                let base = pair_slots[pair.slots + c];
-                if pair.diagonal {
-                    for (s, x) in sv[base + c..base + DP].iter_mut().zip(&column[c..]) {
-                        *s -= x;
-                    }
-                } else {
-                    let block: &mut [f64; DP] =
-                        (&mut sv[base..base + DP]).try_into().expect("DP rows");
-                    for (s, x) in block.iter_mut().zip(&column) {
-                        *s -= x;
-                    }
-                }
+            let hb = rows::<DL, DP>(stacked, eb.row);
+            let slots = &pair_slots[pair.slots..pair.slots + DP];
+            if pair.diagonal {
+                subtract_block::<DL, DP, true>(&wt, hb, slots, sv);
+            } else {
+                subtract_block::<DL, DP, false>(&wt, hb, slots, sv);
             }
             continue;
         }
@@ -221,6 +229,34 @@ fn reduce_landmark<const DL: usize, const DP: usize>(
             let w_rows = w[(ea.row + first) * dl..(ea.row + ea.dim) * dl].chunks_exact(dl);
             for (s, wrow) in sv[base + first..base + ea.dim].iter_mut().zip(w_rows) {
                 *s -= dot(wrow, h);
+            }
+        }
+    }
+}
+
+/// `S[a, b] −= W_a H_bᵀ` for one pair of a landmark's `DP`-dimensional edges, given `Wₐᵀ`
+/// (`DL × DP`) and `H_b` (`DP × DL`), with `slots[c]` the value index of row 0 of column `c`
+/// of the block in `S`. Column `c` is `Σ_k H_b[c][k] Wₐᵀ[k]`, a `DP`-vector operation per
+/// term; a `DIAGONAL` block (`a == b`) writes its lower triangle only.
+#[inline(always)]
+fn subtract_block<const DL: usize, const DP: usize, const DIAGONAL: bool>(
+    wt: &[[f64; DP]; DL],
+    hb: &[[f64; DL]; DP],
+    slots: &[usize],
+    sv: &mut [f64],
+) {
+    for (c, (h, &base)) in hb.iter().zip(slots).enumerate() {
+        let mut column = [0.0; DP];
+        for (wk, &hk) in wt.iter().zip(h) {
+            for (x, &wkr) in column.iter_mut().zip(wk) {
+                *x += wkr * hk;
+            }
+        }
+        // In a diagonal block, rows above `c` of this window belong to the previous column.
+        let window: &mut [f64; DP] = (&mut sv[base..base + DP]).try_into().expect("DP rows");
+        for (r, (s, x)) in window.iter_mut().zip(&column).enumerate() {
+            if !DIAGONAL || r >= c {
+                *s -= x;
             }
         }
     }
