@@ -440,25 +440,29 @@ impl NormalEquations {
                     {
                         continue;
                     }
-                    // Kept blocks through the CSC columns, an eliminated variable's through
-                    // its dense layout.
-                    let eliminated = self.eliminated_index[a] != NOT_ELIMINATED
-                        || self.eliminated_index[b] != NOT_ELIMINATED;
-                    let layout = eliminated.then(|| self.block_layout(a, b));
-                    let mut columns_in_h = (!eliminated).then(|| self.column_slots(a, b));
-                    for cc in 0..self.dims[b] {
-                        let (slot, rs) = match (layout, columns_in_h.as_mut()) {
-                            (Some((base, rs, cs)), _) => (base + cc * cs, rs),
-                            (None, Some(slots)) => (slots.next().expect("a slot per column"), 1),
-                            (None, None) => unreachable!("one of the two layouts"),
-                        };
-                        // Entry (jcols[p] + r, jcols[q] + cc) of the dense product.
-                        let column = (jcols[q] + cc) * columns + jcols[p];
-                        let first = if a == b { cc } else { 0 };
-                        plan.entries.extend(
-                            (first..self.dims[a])
-                                .map(|r| (index(slot + r * rs), index(column + r))),
-                        );
+                    let first = |cc: usize| if a == b { cc } else { 0 };
+                    // Entry (jcols[p] + r, jcols[q] + cc) of the dense product is at
+                    // `column(cc) + r`.
+                    let column = |cc: usize| (jcols[q] + cc) * columns + jcols[p];
+                    if self.eliminated_index[a] == NOT_ELIMINATED
+                        && self.eliminated_index[b] == NOT_ELIMINATED
+                    {
+                        for (cc, slot) in self.column_slots(a, b).enumerate() {
+                            let column = column(cc);
+                            plan.entries.extend(
+                                (first(cc)..self.dims[a])
+                                    .map(|r| (index(slot + r), index(column + r))),
+                            );
+                        }
+                    } else {
+                        let (base, rs, cs) = self.block_layout(a, b);
+                        for cc in 0..self.dims[b] {
+                            let (slot, column) = (base + cc * cs, column(cc));
+                            plan.entries.extend(
+                                (first(cc)..self.dims[a])
+                                    .map(|r| (index(slot + r * rs), index(column + r))),
+                            );
+                        }
                     }
                 }
             }

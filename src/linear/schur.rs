@@ -198,9 +198,13 @@ fn reduce_landmark<const DL: usize, const DP: usize>(
     sv: &mut [f64],
 ) {
     let dl = if DL == 0 { lm.dim } else { DL };
-    for (wrow, hrow) in w.chunks_exact_mut(dl).zip(stacked.chunks_exact(dl)) {
-        for (wk, column) in wrow.iter_mut().zip(inverse.chunks_exact(dl)) {
-            *wk = dot(hrow, column);
+    if DL > 0 {
+        products_with_inverse::<DL>(stacked, inverse, w);
+    } else {
+        for (wrow, hrow) in w.chunks_exact_mut(dl).zip(stacked.chunks_exact(dl)) {
+            for (wk, column) in wrow.iter_mut().zip(inverse.chunks_exact(dl)) {
+                *wk = dot(hrow, column);
+            }
         }
     }
     // S[a, b] −= W_a H_bᵀ, column by column of the lower block.
@@ -238,25 +242,50 @@ fn reduce_landmark<const DL: usize, const DP: usize>(
 /// (`DL × DP`) and `H_b` (`DP × DL`), with `slots[c]` the value index of row 0 of column `c`
 /// of the block in `S`. Column `c` is `Σ_k H_b[c][k] Wₐᵀ[k]`, a `DP`-vector operation per
 /// term; a `DIAGONAL` block (`a == b`) writes its lower triangle only.
+/// `W = H_{·l} H_ll⁻¹` row by row, for `DL` known at compile time: `stacked` and `w` are
+/// `D × DL` row-major, `inverse` `DL × DL` column-major (symmetric).
 #[inline(always)]
+// Index loops with constant bounds: they unroll completely, the iterator chains did not.
+#[allow(clippy::needless_range_loop)]
+fn products_with_inverse<const DL: usize>(stacked: &[f64], inverse: &[f64], w: &mut [f64]) {
+    let inverse: &[[f64; DL]; DL] = inverse.as_chunks::<DL>().0.try_into().expect("DL × DL");
+    let (w_rows, _) = w.as_chunks_mut::<DL>();
+    let (h_rows, _) = stacked.as_chunks::<DL>();
+    for (wr, hr) in w_rows.iter_mut().zip(h_rows) {
+        for k in 0..DL {
+            let mut x = 0.0;
+            for m in 0..DL {
+                x += hr[m] * inverse[k][m];
+            }
+            wr[k] = x;
+        }
+    }
+}
+
+#[inline(always)]
+// Index loops with constant bounds: they unroll completely, the iterator chains did not.
+#[allow(clippy::needless_range_loop)]
 fn subtract_block<const DL: usize, const DP: usize, const DIAGONAL: bool>(
     wt: &[[f64; DP]; DL],
     hb: &[[f64; DL]; DP],
     slots: &[usize],
     sv: &mut [f64],
 ) {
-    for (c, (h, &base)) in hb.iter().zip(slots).enumerate() {
+    let slots: &[usize; DP] = slots.try_into().expect("a slot per column");
+    for c in 0..DP {
         let mut column = [0.0; DP];
-        for (wk, &hk) in wt.iter().zip(h) {
-            for (x, &wkr) in column.iter_mut().zip(wk) {
-                *x += wkr * hk;
+        for k in 0..DL {
+            for r in 0..DP {
+                column[r] += wt[k][r] * hb[c][k];
             }
         }
         // In a diagonal block, rows above `c` of this window belong to the previous column.
-        let window: &mut [f64; DP] = (&mut sv[base..base + DP]).try_into().expect("DP rows");
-        for (r, (s, x)) in window.iter_mut().zip(&column).enumerate() {
+        let window: &mut [f64; DP] = (&mut sv[slots[c]..slots[c] + DP])
+            .try_into()
+            .expect("DP rows");
+        for r in 0..DP {
             if !DIAGONAL || r >= c {
-                *s -= x;
+                window[r] -= column[r];
             }
         }
     }

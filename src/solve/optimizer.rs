@@ -223,7 +223,10 @@ impl Workspace {
             indices: &var_indices,
             graph,
         };
-        let eliminated = schur::choose_eliminated(&dims, &free, eliminable, factor_vars.iter());
+        let eliminated = match eliminable.is_empty() {
+            true => Vec::new(),
+            false => schur::choose_eliminated(&dims, &free, eliminable, factor_vars.iter()),
+        };
         let (mut normal, plan) =
             NormalEquations::with_eliminated(&dims, &free, &eliminated, factor_vars.iter());
         if normal.dim() == 0 {
