@@ -187,30 +187,24 @@ type LandmarkPlan<'a> = (&'a [Edge], &'a [EdgePair], &'a [usize]);
 /// Subtracts landmark `lm`'s `H_pl H_ll⁻¹ H_lp` from the reduced values `sv`, given its
 /// stacked `H_{·l}` (`D × dl`, row-major) and `inverse = H_ll⁻¹` (`dl × dl`), and leaves
 /// `W = H_{·l} H_ll⁻¹` in `w` (`D × dl`, row-major, for the back-substitution). `DL` is the
-/// landmark's dimension and `DP` that of all its neighbours when known at compile time, so
-/// that the block products unroll (0: any).
+/// landmark's dimension and `DP` that of all its neighbours when they share one known at
+/// compile time (0: any), so that the block products unroll.
 fn reduce_landmark<const DL: usize, const DP: usize>(
-    (edges, pairs, pair_slots): LandmarkPlan,
-    lm: &Landmark,
-    stacked: &[f64],
-    inverse: &[f64],
-    w: &mut [f64],
-    sv: &mut [f64],
+    ((edges, pairs, pair_slots), lm, stacked, inverse, w, sv): (
+        LandmarkPlan,
+        &Landmark,
+        &[f64],
+        &[f64],
+        &mut [f64],
+        &mut [f64],
+    ),
 ) {
-    let dl = if DL == 0 { lm.dim } else { DL };
-    if DL > 0 {
-        products_with_inverse::<DL>(stacked, inverse, w);
-    } else {
-        for (wrow, hrow) in w.chunks_exact_mut(dl).zip(stacked.chunks_exact(dl)) {
-            for (wk, column) in wrow.iter_mut().zip(inverse.chunks_exact(dl)) {
-                *wk = dot(hrow, column);
-            }
-        }
-    }
+    let dl = DL;
+    products_with_inverse::<DL>(stacked, inverse, w);
     // S[a, b] −= W_a H_bᵀ, column by column of the lower block.
     for pair in &pairs[lm.pairs.0..lm.pairs.1] {
         let (ea, eb) = (&edges[pair.a], &edges[pair.b]);
-        if DL > 0 && DP > 0 {
+        if DP > 0 {
             fn rows<const DL: usize, const DP: usize>(m: &[f64], first: usize) -> &[[f64; DL]; DP] {
                 let (rows, _) = m[first * DL..(first + DP) * DL].as_chunks::<DL>();
                 rows.try_into().expect("DP rows")
@@ -489,12 +483,17 @@ impl SchurComplement {
             let stacked = &hv[stacked_start..stacked_start + lm.rows * dl];
             let w = &mut self.products[lm.product..lm.product + lm.rows * dl];
             let plan = (&self.edges[..], &self.pairs[..], &self.pair_slots[..]);
+            let args = (plan, lm, stacked, &*inverse, w, &mut *sv);
             match (dl, lm.kept_dim) {
-                (2, 3) => reduce_landmark::<2, 3>(plan, lm, stacked, inverse, w, sv),
-                (3, 6) => reduce_landmark::<3, 6>(plan, lm, stacked, inverse, w, sv),
-                (2, _) => reduce_landmark::<2, 0>(plan, lm, stacked, inverse, w, sv),
-                (3, _) => reduce_landmark::<3, 0>(plan, lm, stacked, inverse, w, sv),
-                _ => reduce_landmark::<0, 0>(plan, lm, stacked, inverse, w, sv),
+                // 2D points seen from SE(2) poses, 3D points from SE(3) poses.
+                (2, 3) => reduce_landmark::<2, 3>(args),
+                (3, 6) => reduce_landmark::<3, 6>(args),
+                (1, _) => reduce_landmark::<1, 0>(args),
+                (2, _) => reduce_landmark::<2, 0>(args),
+                (3, _) => reduce_landmark::<3, 0>(args),
+                (4, _) => reduce_landmark::<4, 0>(args),
+                (5, _) => reduce_landmark::<5, 0>(args),
+                _ => reduce_landmark::<6, 0>(args),
             }
         }
         self.cholesky.factorize(&self.reduced).map_err(|e| match e {
@@ -512,49 +511,110 @@ impl SchurComplement {
 
     /// Solves `H x = b` in place (`rhs` in `ne`'s scalar order) with the last factorisation.
     pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
-        let b = &mut self.reduced_rhs;
+        let b = &mut self.reduced_rhs[..];
         for &(fo, ro, d) in &self.kept {
             b[ro..ro + d].copy_from_slice(&rhs[fo..fo + d]);
         }
+        let stored = (&self.edges[..], &self.products[..], &self.inverses[..]);
         for lm in &self.landmarks {
-            let bl = &rhs[lm.offset..lm.offset + lm.dim];
-            let w = &self.products[lm.product..lm.product + lm.rows * lm.dim];
-            for e in &self.edges[lm.edges.0..lm.edges.1] {
-                let rows = w[e.row * lm.dim..(e.row + e.dim) * lm.dim].chunks_exact(lm.dim);
-                for (bp, wrow) in b[e.reduced_offset..e.reduced_offset + e.dim]
-                    .iter_mut()
-                    .zip(rows)
-                {
-                    *bp -= dot(wrow, bl);
-                }
+            let args = (lm.parts(stored), &*rhs, &mut *b);
+            match lm.dim {
+                1 => reduce_rhs::<1>(args),
+                2 => reduce_rhs::<2>(args),
+                3 => reduce_rhs::<3>(args),
+                4 => reduce_rhs::<4>(args),
+                5 => reduce_rhs::<5>(args),
+                _ => reduce_rhs::<6>(args),
             }
         }
         self.cholesky.solve_in_place(b);
         for &(fo, ro, d) in &self.kept {
             rhs[fo..fo + d].copy_from_slice(&b[ro..ro + d]);
         }
-        // x_l = H_ll⁻¹ b_l − Σ_p Wᵀ x_p.
         for lm in &self.landmarks {
-            let dl = lm.dim;
-            let inverse = &self.inverses[lm.inverse..lm.inverse + dl * dl];
-            let bl = &rhs[lm.offset..lm.offset + dl];
-            let mut x = [0.0; MAX_ELIMINATED_DIM];
-            for (k, xk) in x.iter_mut().enumerate().take(dl) {
-                *xk = (0..dl).map(|m| inverse[k + m * dl] * bl[m]).sum();
+            let args = (lm.parts(stored), &*b, &mut *rhs);
+            match lm.dim {
+                1 => back_substitute::<1>(args),
+                2 => back_substitute::<2>(args),
+                3 => back_substitute::<3>(args),
+                4 => back_substitute::<4>(args),
+                5 => back_substitute::<5>(args),
+                _ => back_substitute::<6>(args),
             }
-            let w = &self.products[lm.product..lm.product + lm.rows * dl];
-            for e in &self.edges[lm.edges.0..lm.edges.1] {
-                let xp = &b[e.reduced_offset..e.reduced_offset + e.dim];
-                let rows = w[e.row * dl..(e.row + e.dim) * dl].chunks_exact(dl);
-                for (&xr, wrow) in xp.iter().zip(rows) {
-                    for (xk, wk) in x.iter_mut().zip(wrow) {
-                        *xk -= wk * xr;
-                    }
-                }
-            }
-            rhs[lm.offset..lm.offset + dl].copy_from_slice(&x[..dl]);
         }
     }
+}
+
+/// A landmark's scalar offset, edges, `W` (`D × dl`, row-major) and `H_ll⁻¹`.
+type LandmarkParts<'a> = (usize, &'a [Edge], &'a [f64], &'a [f64]);
+
+impl Landmark {
+    /// Its offset, edges, `W` and `H_ll⁻¹`, from the plan's `(edges, products, inverses)`.
+    fn parts<'a>(
+        &self,
+        (edges, products, inverses): (&'a [Edge], &'a [f64], &'a [f64]),
+    ) -> LandmarkParts<'a> {
+        let dl = self.dim;
+        (
+            self.offset,
+            &edges[self.edges.0..self.edges.1],
+            &products[self.product..self.product + self.rows * dl],
+            &inverses[self.inverse..self.inverse + dl * dl],
+        )
+    }
+}
+
+/// `b̃_p −= W_p b_l` for each kept neighbour `p` of a `DL`-dimensional landmark; `rhs` is the
+/// full right-hand side, `b` the reduced one.
+#[allow(clippy::needless_range_loop)] // constant bounds unroll
+fn reduce_rhs<const DL: usize>(
+    ((offset, edges, w, _), rhs, b): (LandmarkParts, &[f64], &mut [f64]),
+) {
+    let bl: &[f64; DL] = rhs[offset..offset + DL].try_into().expect("DL entries");
+    let (w_rows, _) = w.as_chunks::<DL>();
+    for e in edges {
+        let rows = &w_rows[e.row..e.row + e.dim];
+        for (bp, wr) in b[e.reduced_offset..e.reduced_offset + e.dim]
+            .iter_mut()
+            .zip(rows)
+        {
+            let mut x = 0.0;
+            for k in 0..DL {
+                x += wr[k] * bl[k];
+            }
+            *bp -= x;
+        }
+    }
+}
+
+/// `x_l = H_ll⁻¹ b_l − Σ_p W_pᵀ x_p` for a `DL`-dimensional landmark, given the reduced
+/// solution `xp`, written over `b_l` in `rhs`.
+#[allow(clippy::needless_range_loop)] // constant bounds unroll
+fn back_substitute<const DL: usize>(
+    ((offset, edges, w, inverse), xp, rhs): (LandmarkParts, &[f64], &mut [f64]),
+) {
+    let bl: &mut [f64; DL] = (&mut rhs[offset..offset + DL])
+        .try_into()
+        .expect("DL entries");
+    let mut x = [0.0; DL];
+    for k in 0..DL {
+        for m in 0..DL {
+            x[k] += inverse[k + m * DL] * bl[m];
+        }
+    }
+    let (w_rows, _) = w.as_chunks::<DL>();
+    for e in edges {
+        let rows = &w_rows[e.row..e.row + e.dim];
+        for (&xr, wr) in xp[e.reduced_offset..e.reduced_offset + e.dim]
+            .iter()
+            .zip(rows)
+        {
+            for k in 0..DL {
+                x[k] -= wr[k] * xr;
+            }
+        }
+    }
+    *bl = x;
 }
 
 #[cfg(test)]
