@@ -184,20 +184,23 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// Where one landmark's products are written: its edges, their pairs and the pairs' slots in `S`.
 type LandmarkPlan<'a> = (&'a [Edge], &'a [EdgePair], &'a [usize]);
 
+/// [`reduce_landmark`]'s plan, landmark, `H_{·l}`, `H_ll⁻¹`, `W` and `S` values.
+type ReduceArgs<'a> = (
+    LandmarkPlan<'a>,
+    &'a Landmark,
+    &'a [f64],
+    &'a [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+);
+
 /// Subtracts landmark `lm`'s `H_pl H_ll⁻¹ H_lp` from the reduced values `sv`, given its
 /// stacked `H_{·l}` (`D × dl`, row-major) and `inverse = H_ll⁻¹` (`dl × dl`), and leaves
 /// `W = H_{·l} H_ll⁻¹` in `w` (`D × dl`, row-major, for the back-substitution). `DL` is the
 /// landmark's dimension and `DP` that of all its neighbours when they share one known at
 /// compile time (0: any), so that the block products unroll.
 fn reduce_landmark<const DL: usize, const DP: usize>(
-    ((edges, pairs, pair_slots), lm, stacked, inverse, w, sv): (
-        LandmarkPlan,
-        &Landmark,
-        &[f64],
-        &[f64],
-        &mut [f64],
-        &mut [f64],
-    ),
+    ((edges, pairs, pair_slots), lm, stacked, inverse, w, sv): ReduceArgs,
 ) {
     let dl = DL;
     products_with_inverse::<DL>(stacked, inverse, w);
