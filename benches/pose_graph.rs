@@ -150,14 +150,18 @@ fn bench_elimination(c: &mut Criterion) {
     for (name, graph, values, fixed) in problems {
         // `full_faer`: the full system by faer's scalar supernodal Cholesky, the kind of
         // factorisation peers' full solves use, beside the block factorisation `auto` picks.
-        for (label, elimination, factorisation) in [
-            ("full", Elimination::Off, Factorisation::Auto),
-            ("full_faer", Elimination::Off, Factorisation::Faer),
-            ("schur", Elimination::On, Factorisation::Auto),
+        // `schur_2_threads`: the reduction split over two threads (the others run on one).
+        let two = tether::linear::available_cores().min(2);
+        for (label, elimination, factorisation, threads) in [
+            ("full", Elimination::Off, Factorisation::Auto, 1),
+            ("full_faer", Elimination::Off, Factorisation::Faer, 1),
+            ("schur", Elimination::On, Factorisation::Auto, 1),
+            ("schur_2_threads", Elimination::On, Factorisation::Auto, two),
         ] {
             let options = Options {
                 elimination,
                 factorisation,
+                threads,
                 ..Options::default()
             };
             group.bench_function(format!("{name}/{label}"), |b| {

@@ -683,3 +683,42 @@ fn factor_evaluation_on_two_threads_matches_one() {
         );
     }
 }
+
+/// The Schur reduction split over two threads (each half of the landmarks into its own copy of
+/// `S`, summed) reaches the one-thread solve's optimum: 3000 points, above the split's minimum.
+#[test]
+fn landmark_reduction_on_two_threads_matches_one() {
+    use tether::linear::Elimination;
+    let threads = tether::linear::available_cores().min(2);
+    let tracks = io::build_problem(
+        &tether::sim::generate_point_tracks(100, 3000, 3, 1),
+        ResidualConvention::G2o,
+    )
+    .unwrap();
+    let solve = |threads| {
+        let mut values = tracks.values.clone();
+        let options = Options {
+            threads,
+            elimination: Elimination::On,
+            ..Options::default()
+        };
+        let summary = optimize(&tracks.graph, &mut values, &tracks.fixed, &options).unwrap();
+        (summary, values)
+    };
+    let ((one, v1), (two, v2)) = (solve(1), solve(threads));
+    assert!(one.schur.is_some() && two.schur.is_some());
+    assert_eq!(one.iterations, two.iterations);
+    let relative = (one.final_chi2 - two.final_chi2).abs() / one.final_chi2;
+    assert!(relative < 1e-12, "{} vs {}", one.final_chi2, two.final_chi2);
+    let moved = v1
+        .variables()
+        .iter()
+        .zip(v2.variables())
+        .map(|(a, b)| match (a, b) {
+            (Variable::Point3(a), Variable::Point3(b)) => (a - b).amax(),
+            (Variable::Pose3(a), Variable::Pose3(b)) => (a.log() - b.log()).amax(),
+            _ => unreachable!("point tracks hold 3D poses and points"),
+        })
+        .fold(0.0, f64::max);
+    assert!(moved < 1e-9, "estimates differ by {moved}");
+}

@@ -80,6 +80,9 @@ pub struct SchurComplement {
     inverses: Vec<f64>,
     products: Vec<f64>,
     reduced_rhs: Vec<f64>,
+    /// Threads of the reduction, and the half of `S` the second one accumulates.
+    threads: usize,
+    partial_s: Vec<f64>,
 }
 
 /// The largest block eliminated (points are 2 or 3; a 6 leaves room for oriented landmarks).
@@ -288,6 +291,60 @@ fn subtract_block<const DL: usize, const DP: usize, const DIAGONAL: bool>(
     }
 }
 
+/// Fewest landmarks for which [`SchurComplement::factorize`] splits the reduction over two
+/// threads: below it, spawning costs more than half the products.
+const PARALLEL_MIN_LANDMARKS: usize = 2000;
+
+/// Inverts each landmark's `H_ll` from the values `hv` and subtracts its products from the
+/// reduced values `sv`. `inverses` and `products` start at the first landmark's.
+fn reduce_landmarks(
+    plan: LandmarkPlan,
+    landmarks: &[Landmark],
+    hv: &[f64],
+    inverses: &mut [f64],
+    products: &mut [f64],
+    sv: &mut [f64],
+) -> Result<(), LinearError> {
+    let Some(first) = landmarks.first() else {
+        return Ok(());
+    };
+    let (inverse_base, product_base) = (first.inverse, first.product);
+    for lm in landmarks {
+        let dl = lm.dim;
+        let inverse = &mut inverses[lm.inverse - inverse_base..][..dl * dl];
+        // H_ll from its assembled lower triangle.
+        let h_ll = &hv[lm.start..lm.start + dl * dl];
+        for c in 0..dl {
+            for r in 0..dl {
+                inverse[c * dl + r] = if r >= c {
+                    h_ll[c * dl + r]
+                } else {
+                    h_ll[r * dl + c]
+                };
+            }
+        }
+        if !invert_spd(inverse, dl) {
+            return Err(LinearError::NotPositiveDefinite { column: lm.offset });
+        }
+        let stacked_start = lm.start + dl * dl;
+        let stacked = &hv[stacked_start..stacked_start + lm.rows * dl];
+        let w = &mut products[lm.product - product_base..][..lm.rows * dl];
+        let args = (plan, lm, stacked, &*inverse, w, &mut *sv);
+        match (dl, lm.kept_dim) {
+            // 2D points seen from SE(2) poses, 3D points from SE(3) poses.
+            (2, 3) => reduce_landmark::<2, 3>(args),
+            (3, 6) => reduce_landmark::<3, 6>(args),
+            (1, _) => reduce_landmark::<1, 0>(args),
+            (2, _) => reduce_landmark::<2, 0>(args),
+            (3, _) => reduce_landmark::<3, 0>(args),
+            (4, _) => reduce_landmark::<4, 0>(args),
+            (5, _) => reduce_landmark::<5, 0>(args),
+            _ => reduce_landmark::<6, 0>(args),
+        }
+    }
+    Ok(())
+}
+
 impl SchurComplement {
     /// The elimination plan for `ne`'s eliminated variables
     /// ([`NormalEquations::with_eliminated`]); `None` when it has none.
@@ -338,6 +395,8 @@ impl SchurComplement {
             inverses: vec![0.0; inverses],
             products: vec![0.0; products],
             reduced_rhs: vec![0.0; reduced.dim()],
+            threads: 1,
+            partial_s: Vec::new(),
             reduced,
             cholesky,
         };
@@ -443,9 +502,20 @@ impl SchurComplement {
         self.cholesky.flop_estimate() + reduction as f64
     }
 
-    /// Factorises the reduced system on `threads` threads.
+    /// Reduces (on two threads when there are many landmarks) and factorises the reduced
+    /// system on `threads` threads.
     pub fn set_threads(&mut self, threads: usize) {
         self.cholesky.set_threads(threads);
+        self.threads = threads;
+        let parallel = threads > 1 && self.landmarks.len() >= PARALLEL_MIN_LANDMARKS;
+        self.partial_s = vec![
+            0.0;
+            if parallel {
+                self.reduced.values_mut().len()
+            } else {
+                0
+            }
+        ];
     }
 
     /// Refuses a reduced factor larger than `bytes`.
@@ -465,38 +535,33 @@ impl SchurComplement {
         let hv = ne.values();
         let sv = self.reduced.values_mut();
         sv.copy_from_slice(&hv[..sv.len()]);
-        for lm in &self.landmarks {
-            let dl = lm.dim;
-            let inverse = &mut self.inverses[lm.inverse..lm.inverse + dl * dl];
-            // H_ll from its assembled lower triangle.
-            let h_ll = &hv[lm.start..lm.start + dl * dl];
-            for c in 0..dl {
-                for r in 0..dl {
-                    inverse[c * dl + r] = if r >= c {
-                        h_ll[c * dl + r]
-                    } else {
-                        h_ll[r * dl + c]
-                    };
-                }
-            }
-            if !invert_spd(inverse, dl) {
-                return Err(LinearError::NotPositiveDefinite { column: lm.offset });
-            }
-            let stacked_start = lm.start + dl * dl;
-            let stacked = &hv[stacked_start..stacked_start + lm.rows * dl];
-            let w = &mut self.products[lm.product..lm.product + lm.rows * dl];
-            let plan = (&self.edges[..], &self.pairs[..], &self.pair_slots[..]);
-            let args = (plan, lm, stacked, &*inverse, w, &mut *sv);
-            match (dl, lm.kept_dim) {
-                // 2D points seen from SE(2) poses, 3D points from SE(3) poses.
-                (2, 3) => reduce_landmark::<2, 3>(args),
-                (3, 6) => reduce_landmark::<3, 6>(args),
-                (1, _) => reduce_landmark::<1, 0>(args),
-                (2, _) => reduce_landmark::<2, 0>(args),
-                (3, _) => reduce_landmark::<3, 0>(args),
-                (4, _) => reduce_landmark::<4, 0>(args),
-                (5, _) => reduce_landmark::<5, 0>(args),
-                _ => reduce_landmark::<6, 0>(args),
+        let plan = (&self.edges[..], &self.pairs[..], &self.pair_slots[..]);
+        let landmarks = &self.landmarks[..];
+        if self.threads < 2 || landmarks.len() < PARALLEL_MIN_LANDMARKS {
+            reduce_landmarks(
+                plan,
+                landmarks,
+                hv,
+                &mut self.inverses,
+                &mut self.products,
+                sv,
+            )?;
+        } else {
+            // Two halves of the landmarks, the first into a zeroed copy of S added at the end.
+            let (first, second) = landmarks.split_at(landmarks.len() / 2);
+            let (inverses_a, inverses_b) = self.inverses.split_at_mut(second[0].inverse);
+            let (products_a, products_b) = self.products.split_at_mut(second[0].product);
+            let partial = &mut self.partial_s;
+            partial.fill(0.0);
+            let (a, b) = super::join(
+                true,
+                || reduce_landmarks(plan, first, hv, inverses_a, products_a, partial),
+                || reduce_landmarks(plan, second, hv, inverses_b, products_b, sv),
+            );
+            a?;
+            b?;
+            for (s, p) in sv.iter_mut().zip(&self.partial_s) {
+                *s += p;
             }
         }
         self.cholesky.factorize(&self.reduced).map_err(|e| match e {
