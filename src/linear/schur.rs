@@ -41,10 +41,8 @@ struct Landmark {
     pairs: (usize, usize),
     /// Start of `H_ll⁻¹` in `inverses`.
     inverse: usize,
-    /// Scalar size `D` of its kept neighbours, and the start of `W = H_{·l} H_ll⁻¹`
-    /// (`D × dim`, row-major, the edges' rows stacked) in `products`.
+    /// Scalar size `D` of its kept neighbours (the rows of its stacked `H_{·l}`).
     rows: usize,
-    product: usize,
     /// The dimension its kept neighbours share, 0 when they differ (picks the unrolled
     /// reduction).
     kept_dim: usize,
@@ -78,7 +76,8 @@ pub struct SchurComplement {
     pairs: Vec<EdgePair>,
     pair_slots: Vec<usize>,
     inverses: Vec<f64>,
-    products: Vec<f64>,
+    /// Room for one landmark's `W = H_{·l} H_ll⁻¹` per reducing thread.
+    products: [Vec<f64>; 2],
     reduced_rhs: Vec<f64>,
     /// Threads of the reduction, and the half of `S` the second one accumulates.
     threads: usize,
@@ -296,7 +295,8 @@ fn subtract_block<const DL: usize, const DP: usize, const DIAGONAL: bool>(
 const PARALLEL_MIN_LANDMARKS: usize = 2000;
 
 /// Inverts each landmark's `H_ll` from the values `hv` and subtracts its products from the
-/// reduced values `sv`. `inverses` and `products` start at the first landmark's.
+/// reduced values `sv`, with `products` room for one landmark's `W`. `inverses` starts at the
+/// first landmark's.
 fn reduce_landmarks(
     plan: LandmarkPlan,
     landmarks: &[Landmark],
@@ -308,7 +308,7 @@ fn reduce_landmarks(
     let Some(first) = landmarks.first() else {
         return Ok(());
     };
-    let (inverse_base, product_base) = (first.inverse, first.product);
+    let inverse_base = first.inverse;
     for lm in landmarks {
         let dl = lm.dim;
         let inverse = &mut inverses[lm.inverse - inverse_base..][..dl * dl];
@@ -328,7 +328,7 @@ fn reduce_landmarks(
         }
         let stacked_start = lm.start + dl * dl;
         let stacked = &hv[stacked_start..stacked_start + lm.rows * dl];
-        let w = &mut products[lm.product - product_base..][..lm.rows * dl];
+        let w = &mut products[..lm.rows * dl];
         let args = (plan, lm, stacked, &*inverse, w, &mut *sv);
         match (dl, lm.kept_dim) {
             // 2D points seen from SE(2) poses, 3D points from SE(3) poses.
@@ -383,7 +383,7 @@ impl SchurComplement {
             edges += n;
             pairs += n * (n + 1) / 2;
             pair_slots += n * block.rows;
-            products += block.rows * block.dim;
+            products = usize::max(products, block.rows * block.dim);
             inverses += block.dim * block.dim;
         }
         let mut this = Self {
@@ -393,7 +393,7 @@ impl SchurComplement {
             pairs: Vec::with_capacity(pairs),
             pair_slots: Vec::with_capacity(pair_slots),
             inverses: vec![0.0; inverses],
-            products: vec![0.0; products],
+            products: [vec![0.0; products], vec![0.0; products]],
             reduced_rhs: vec![0.0; reduced.dim()],
             threads: 1,
             partial_s: Vec::new(),
@@ -405,7 +405,7 @@ impl SchurComplement {
             let fo = ne.offset(v).expect("kept is free");
             this.kept.push((fo, ro, ne.dims()[v]));
         }
-        let (mut inverse, mut product) = (0, 0);
+        let mut inverse = 0;
         for block in blocks {
             let neighbours = ne.eliminated_neighbours(block);
             let edge_start = this.edges.len();
@@ -445,11 +445,9 @@ impl SchurComplement {
                 pairs: (pair_start, this.pairs.len()),
                 inverse,
                 rows: block.rows,
-                product,
                 kept_dim,
             });
             inverse += block.dim * block.dim;
-            product += block.rows * block.dim;
         }
         Ok(Some(this))
     }
@@ -538,19 +536,13 @@ impl SchurComplement {
         let plan = (&self.edges[..], &self.pairs[..], &self.pair_slots[..]);
         let landmarks = &self.landmarks[..];
         if self.threads < 2 || landmarks.len() < PARALLEL_MIN_LANDMARKS {
-            reduce_landmarks(
-                plan,
-                landmarks,
-                hv,
-                &mut self.inverses,
-                &mut self.products,
-                sv,
-            )?;
+            let w = &mut self.products[0];
+            reduce_landmarks(plan, landmarks, hv, &mut self.inverses, w, sv)?;
         } else {
             // Two halves of the landmarks, the first into a zeroed copy of S added at the end.
             let (first, second) = landmarks.split_at(landmarks.len() / 2);
             let (inverses_a, inverses_b) = self.inverses.split_at_mut(second[0].inverse);
-            let (products_a, products_b) = self.products.split_at_mut(second[0].product);
+            let [products_a, products_b] = &mut self.products;
             let partial = &mut self.partial_s;
             partial.fill(0.0);
             let (a, b) = super::join(
@@ -577,13 +569,14 @@ impl SchurComplement {
         })
     }
 
-    /// Solves `H x = b` in place (`rhs` in `ne`'s scalar order) with the last factorisation.
-    pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
+    /// Solves `H x = b` in place (`rhs` in `ne`'s scalar order) with the last factorisation of
+    /// `ne`, whose values must not have changed since.
+    pub fn solve_in_place(&mut self, ne: &NormalEquations, rhs: &mut [f64]) {
         let b = &mut self.reduced_rhs[..];
         for &(fo, ro, d) in &self.kept {
             b[ro..ro + d].copy_from_slice(&rhs[fo..fo + d]);
         }
-        let stored = (&self.edges[..], &self.products[..], &self.inverses[..]);
+        let stored = (&self.edges[..], ne.values(), &self.inverses[..]);
         for lm in &self.landmarks {
             let args = (lm.parts(stored), &*rhs, &mut *b);
             match lm.dim {
@@ -613,76 +606,84 @@ impl SchurComplement {
     }
 }
 
-/// A landmark's scalar offset, edges, `W` (`D × dl`, row-major) and `H_ll⁻¹`.
+/// A landmark's scalar offset, edges, stacked `H_{·l}` (`D × dl`, row-major) and `H_ll⁻¹`.
 type LandmarkParts<'a> = (usize, &'a [Edge], &'a [f64], &'a [f64]);
 
 impl Landmark {
-    /// Its offset, edges, `W` and `H_ll⁻¹`, from the plan's `(edges, products, inverses)`.
+    /// Its offset, edges, `H_{·l}` and `H_ll⁻¹`, from the plan's edges, the normal equations'
+    /// values and the plan's inverses.
     fn parts<'a>(
         &self,
-        (edges, products, inverses): (&'a [Edge], &'a [f64], &'a [f64]),
+        (edges, values, inverses): (&'a [Edge], &'a [f64], &'a [f64]),
     ) -> LandmarkParts<'a> {
         let dl = self.dim;
+        let stacked = self.start + dl * dl;
         (
             self.offset,
             &edges[self.edges.0..self.edges.1],
-            &products[self.product..self.product + self.rows * dl],
+            &values[stacked..stacked + self.rows * dl],
             &inverses[self.inverse..self.inverse + dl * dl],
         )
     }
 }
 
-/// `b̃_p −= W_p b_l` for each kept neighbour `p` of a `DL`-dimensional landmark; `rhs` is the
-/// full right-hand side, `b` the reduced one.
+/// `b̃_p −= H_pl H_ll⁻¹ b_l` for each kept neighbour `p` of a `DL`-dimensional landmark;
+/// `rhs` is the full right-hand side, `b` the reduced one.
 #[allow(clippy::needless_range_loop)] // constant bounds unroll
 fn reduce_rhs<const DL: usize>(
-    ((offset, edges, w, _), rhs, b): (LandmarkParts, &[f64], &mut [f64]),
+    ((offset, edges, stacked, inverse), rhs, b): (LandmarkParts, &[f64], &mut [f64]),
 ) {
-    let bl: &[f64; DL] = rhs[offset..offset + DL].try_into().expect("DL entries");
-    let (w_rows, _) = w.as_chunks::<DL>();
+    let y = inverse_times::<DL>(inverse, &rhs[offset..offset + DL]);
+    let (h_rows, _) = stacked.as_chunks::<DL>();
     for e in edges {
-        let rows = &w_rows[e.row..e.row + e.dim];
-        for (bp, wr) in b[e.reduced_offset..e.reduced_offset + e.dim]
+        let rows = &h_rows[e.row..e.row + e.dim];
+        for (bp, hr) in b[e.reduced_offset..e.reduced_offset + e.dim]
             .iter_mut()
             .zip(rows)
         {
             let mut x = 0.0;
             for k in 0..DL {
-                x += wr[k] * bl[k];
+                x += hr[k] * y[k];
             }
             *bp -= x;
         }
     }
 }
 
-/// `x_l = H_ll⁻¹ b_l − Σ_p W_pᵀ x_p` for a `DL`-dimensional landmark, given the reduced
+/// `x_l = H_ll⁻¹ (b_l − Σ_p H_lp x_p)` for a `DL`-dimensional landmark, given the reduced
 /// solution `xp`, written over `b_l` in `rhs`.
 #[allow(clippy::needless_range_loop)] // constant bounds unroll
 fn back_substitute<const DL: usize>(
-    ((offset, edges, w, inverse), xp, rhs): (LandmarkParts, &[f64], &mut [f64]),
+    ((offset, edges, stacked, inverse), xp, rhs): (LandmarkParts, &[f64], &mut [f64]),
 ) {
     let bl: &mut [f64; DL] = (&mut rhs[offset..offset + DL])
         .try_into()
         .expect("DL entries");
-    let mut x = [0.0; DL];
-    for k in 0..DL {
-        for m in 0..DL {
-            x[k] += inverse[k + m * DL] * bl[m];
-        }
-    }
-    let (w_rows, _) = w.as_chunks::<DL>();
+    let (h_rows, _) = stacked.as_chunks::<DL>();
     for e in edges {
-        let rows = &w_rows[e.row..e.row + e.dim];
-        for (&xr, wr) in xp[e.reduced_offset..e.reduced_offset + e.dim]
+        let rows = &h_rows[e.row..e.row + e.dim];
+        for (&xr, hr) in xp[e.reduced_offset..e.reduced_offset + e.dim]
             .iter()
             .zip(rows)
         {
             for k in 0..DL {
-                x[k] -= wr[k] * xr;
+                bl[k] -= hr[k] * xr;
             }
         }
     }
-    *bl = x;
+    *bl = inverse_times::<DL>(inverse, &bl[..]);
+}
+
+/// `H_ll⁻¹ v` for a `DL × DL` column-major (symmetric) inverse.
+#[allow(clippy::needless_range_loop)] // constant bounds unroll
+fn inverse_times<const DL: usize>(inverse: &[f64], v: &[f64]) -> [f64; DL] {
+    let mut x = [0.0; DL];
+    for k in 0..DL {
+        for m in 0..DL {
+            x[k] += inverse[k + m * DL] * v[m];
+        }
+    }
+    x
 }
 
 #[cfg(test)]
@@ -771,7 +772,7 @@ mod tests {
         assert_eq!(schur.report().eliminated_variables, 3);
         schur.factorize(&split).unwrap();
         let mut solved = x.clone();
-        schur.solve_in_place(&mut solved);
+        schur.solve_in_place(&split, &mut solved);
         for (e, s) in expected.iter().zip(&solved) {
             assert!((e - s).abs() < 1e-10, "{expected:?} against {solved:?}");
         }

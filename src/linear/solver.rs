@@ -91,11 +91,11 @@ impl LinearSolver {
         }
     }
 
-    /// Solves `H x = b` in place with the last factorisation.
-    pub fn solve_in_place(&mut self, rhs: &mut [f64]) {
+    /// Solves `H x = b` in place with the last factorisation of `ne`.
+    pub fn solve_in_place(&mut self, ne: &NormalEquations, rhs: &mut [f64]) {
         match self {
             Self::Cholesky(c) => c.solve_in_place(rhs),
-            Self::Schur(s) => s.solve_in_place(rhs),
+            Self::Schur(s) => s.solve_in_place(ne, rhs),
         }
     }
 

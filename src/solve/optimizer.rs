@@ -927,7 +927,7 @@ fn iterate(
             for (s, g) in newton.iter_mut().zip(ws.normal.gradient()) {
                 *s = -g;
             }
-            chol.solve_in_place(&mut newton);
+            chol.solve_in_place(&ws.normal, &mut newton);
             factored = true;
             record.time.solve = t0.elapsed().as_secs_f64();
         }
