@@ -8,7 +8,7 @@ mod cholesky;
 mod marginals;
 mod normal_equations;
 mod ordering;
-pub mod schur;
+mod schur;
 mod solver;
 mod threads;
 
@@ -17,6 +17,7 @@ pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, EliminatedBlock, NormalEquations};
 pub use ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate};
+pub(crate) use schur::choose_eliminated;
 pub use schur::{SchurComplement, SchurReport};
 pub use solver::{Elimination, LinearSolver};
 pub(crate) use threads::join;

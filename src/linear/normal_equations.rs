@@ -16,8 +16,6 @@ use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 /// `H_{·l}`: the blocks `H_pl` of its kept neighbours `p`, stacked in variable order (`rows ×
 /// dim`, row-major), at `values[start + dim²..]`.
 pub struct EliminatedBlock {
-    /// Its variable index.
-    pub var: usize,
     /// Its scalar offset in `δ`.
     pub offset: usize,
     /// Its tangent dimension.
@@ -61,6 +59,7 @@ pub struct NormalEquations {
     pinned_slots: Vec<usize>,
 }
 
+/// `eliminated_index` of a kept variable.
 const NOT_ELIMINATED: usize = usize::MAX;
 
 /// Where each factor's `Jᵀ Ω J` and `Jᵀ Ω r` entries go, computed once per pattern.
@@ -141,8 +140,12 @@ impl NormalEquations {
     }
 
     /// [`NormalEquations::new`] with the free variables `eliminated[v]` stored as dense
-    /// blocks for the Schur complement (module docs). No factor may join two eliminated
-    /// variables; an empty `eliminated` eliminates nothing.
+    /// blocks for the Schur complement (module docs); an empty `eliminated` eliminates
+    /// nothing.
+    ///
+    /// # Panics
+    ///
+    /// If a factor joins two eliminated variables (`choose_eliminated` never picks such).
     pub fn with_eliminated<'a>(
         dims: &[usize],
         free: &[bool],
@@ -246,7 +249,6 @@ impl NormalEquations {
             let dim = dims[v];
             eliminated_index[v] = blocks.len();
             blocks.push(EliminatedBlock {
-                var: v,
                 offset: offsets[v].expect("free"),
                 dim,
                 start: len,

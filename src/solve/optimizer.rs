@@ -18,7 +18,9 @@ use super::summary::{
     DroppedFactor, IterationRecord, OrderingReport, StopReason, Summary, Timings,
 };
 use crate::graph::{FactorError, FactorGraph, Key, RobustKernel, Values, Variable, squared_error};
-use crate::linear::{AssemblyPlan, Elimination, LinearError, LinearSolver, NormalEquations, schur};
+use crate::linear::{
+    AssemblyPlan, Elimination, LinearError, LinearSolver, NormalEquations, choose_eliminated,
+};
 
 /// Why a solve (or a marginal) could not be computed.
 #[derive(Debug, Error)]
@@ -152,7 +154,7 @@ pub(super) struct Workspace {
 
 impl Workspace {
     /// The workspace of `graph` at `values` under `gauge`, with the `eliminable` variables
-    /// that [`schur::choose_eliminated`] picks stored for the Schur complement (none for an
+    /// that [`choose_eliminated`] picks stored for the Schur complement (none for an
     /// empty slice).
     pub(super) fn new(
         graph: &FactorGraph,
@@ -225,7 +227,7 @@ impl Workspace {
         };
         let eliminated = match eliminable.is_empty() {
             true => Vec::new(),
-            false => schur::choose_eliminated(&dims, &free, eliminable, factor_vars.iter()),
+            false => choose_eliminated(&dims, &free, eliminable, factor_vars.iter()),
         };
         let (mut normal, plan) =
             NormalEquations::with_eliminated(&dims, &free, &eliminated, factor_vars.iter());
