@@ -65,14 +65,24 @@ const NOT_ELIMINATED: usize = usize::MAX;
 /// Where each factor's `Jᵀ Ω J` and `Jᵀ Ω r` entries go, computed once per pattern.
 #[derive(Default)]
 pub struct AssemblyPlan {
-    /// For every stored entry of `H` a factor adds to, factor after factor: its index in
-    /// `H`'s values and its index in the factor's dense column-major `C×C` product.
-    entries: Vec<(u32, u32)>,
-    /// Per factor (and one past the last), its first entry in `entries` / `gradient`.
-    factor_entries: Vec<usize>,
+    /// The runs of stored entries of `H` each factor adds to, factor after factor.
+    runs: Vec<Run>,
+    /// Per factor (and one past the last), its first run in `runs` / entry in `gradient`.
+    factor_runs: Vec<usize>,
     factor_gradient: Vec<usize>,
     /// `(scalar row of g, Jacobian column)` of each free column of each factor.
     gradient: Vec<(u32, u32)>,
+}
+
+/// `len` consecutive values of `H` from index `slot`, which receive as many consecutive
+/// entries of a factor's dense column-major `C×C` product from index `entry`: a column of a
+/// block (or, where the block is stored by rows, a row, read from the product's symmetric
+/// counterpart).
+#[derive(Clone, Copy)]
+struct Run {
+    slot: u32,
+    entry: u32,
+    len: u32,
 }
 
 /// One factor's dense `h = Jᵀ (Ω J)` (C×C, both triangles) and `g = (Ω J)ᵀ r`, for `D`
@@ -385,9 +395,20 @@ impl NormalEquations {
         (0..self.dims[j]).map(move |c| col_ptr[oj + c] + below_diagonal - c)
     }
 
+    /// How many runs block `H[a, b]` (`a ≥ b`) takes in the plan: one per column, or one per
+    /// row where it is stored by rows (a kept `a`, an eliminated `b` of more than one
+    /// dimension: [`NormalEquations::block_layout`]'s row stride is then not 1).
+    fn block_runs(&self, a: usize, b: usize) -> usize {
+        let by_rows = a != b
+            && self.eliminated_index[a] == NOT_ELIMINATED
+            && self.eliminated_index[b] != NOT_ELIMINATED
+            && self.dims[b] > 1;
+        if by_rows { self.dims[a] } else { self.dims[b] }
+    }
+
     fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]> + Clone) -> AssemblyPlan {
         // Sized exactly in a first pass: the plan is the largest structure built per pattern.
-        let (mut factors, mut entries, mut gradient, mut widest) = (0, 0, 0, 0);
+        let (mut factors, mut runs, mut gradient, mut widest) = (0, 0, 0, 0);
         for vars in factor_vars.clone() {
             factors += 1;
             widest = widest.max(vars.iter().map(|&v| self.dims[v]).sum::<usize>());
@@ -397,11 +418,7 @@ impl NormalEquations {
                 }
                 gradient += self.dims[a];
                 for &b in vars[..=p].iter().filter(|&&b| self.offsets[b].is_some()) {
-                    entries += if a == b {
-                        self.dims[a] * (self.dims[a] + 1) / 2
-                    } else {
-                        self.dims[a] * self.dims[b]
-                    };
+                    runs += self.block_runs(a.max(b), a.min(b));
                 }
             }
         }
@@ -413,14 +430,14 @@ impl NormalEquations {
         );
         let index = |i: usize| i as u32;
         let mut plan = AssemblyPlan {
-            entries: Vec::with_capacity(entries),
-            factor_entries: Vec::with_capacity(factors + 1),
+            runs: Vec::with_capacity(runs),
+            factor_runs: Vec::with_capacity(factors + 1),
             factor_gradient: Vec::with_capacity(factors + 1),
             gradient: Vec::with_capacity(gradient),
         };
         let mut jcols = Vec::new();
         for vars in factor_vars {
-            plan.factor_entries.push(plan.entries.len());
+            plan.factor_runs.push(plan.runs.len());
             plan.factor_gradient.push(plan.gradient.len());
             jcols.clear();
             jcols.extend(vars.iter().scan(0, |acc, &v| {
@@ -446,35 +463,48 @@ impl NormalEquations {
                     // Entry (jcols[p] + r, jcols[q] + cc) of the dense product is at
                     // `column(cc) + r`.
                     let column = |cc: usize| (jcols[q] + cc) * columns + jcols[p];
+                    let run = |slot: usize, entry: usize, len: usize| Run {
+                        slot: index(slot),
+                        entry: index(entry),
+                        len: index(len),
+                    };
                     if self.eliminated_index[a] == NOT_ELIMINATED
                         && self.eliminated_index[b] == NOT_ELIMINATED
                     {
                         for (cc, slot) in self.column_slots(a, b).enumerate() {
-                            let column = column(cc);
-                            plan.entries.extend(
-                                (first(cc)..self.dims[a])
-                                    .map(|r| (index(slot + r), index(column + r))),
-                            );
+                            let f = first(cc);
+                            plan.runs
+                                .push(run(slot + f, column(cc) + f, self.dims[a] - f));
                         }
-                    } else {
-                        let (base, rs, cs) = self.block_layout(a, b);
-                        for cc in 0..self.dims[b] {
-                            let (slot, column) = (base + cc * cs, column(cc));
-                            plan.entries.extend(
-                                (first(cc)..self.dims[a])
-                                    .map(|r| (index(slot + r * rs), index(column + r))),
-                            );
+                        continue;
+                    }
+                    match self.block_layout(a, b) {
+                        // Rows contiguous: a run per column.
+                        (base, 1, cs) => {
+                            for cc in 0..self.dims[b] {
+                                let f = first(cc);
+                                plan.runs.push(run(
+                                    base + cc * cs + f,
+                                    column(cc) + f,
+                                    self.dims[a] - f,
+                                ));
+                            }
+                        }
+                        // Stored by rows (a kept row variable, an eliminated column one): a run
+                        // per row, read from the product's row, its transposed counterpart.
+                        (base, rs, _) => {
+                            for r in 0..self.dims[a] {
+                                let entry = (jcols[p] + r) * columns + jcols[q];
+                                plan.runs.push(run(base + r * rs, entry, self.dims[b]));
+                            }
                         }
                     }
                 }
             }
         }
-        plan.factor_entries.push(plan.entries.len());
+        plan.factor_runs.push(plan.runs.len());
         plan.factor_gradient.push(plan.gradient.len());
-        debug_assert_eq!(
-            (plan.entries.len(), plan.gradient.len()),
-            (entries, gradient)
-        );
+        debug_assert_eq!((plan.runs.len(), plan.gradient.len()), (runs, gradient));
         plan
     }
 
@@ -630,8 +660,11 @@ impl NormalEquations {
     /// entries of its plan.
     fn scatter(&mut self, plan: &AssemblyPlan, k: usize, h: &[f64], g: &[f64]) {
         let val = &mut self.values;
-        for &(slot, entry) in &plan.entries[plan.factor_entries[k]..plan.factor_entries[k + 1]] {
-            val[slot as usize] += h[entry as usize];
+        for run in &plan.runs[plan.factor_runs[k]..plan.factor_runs[k + 1]] {
+            let (slot, entry, len) = (run.slot as usize, run.entry as usize, run.len as usize);
+            for (v, x) in val[slot..slot + len].iter_mut().zip(&h[entry..entry + len]) {
+                *v += x;
+            }
         }
         for &(row, column) in &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]] {
             self.g[row as usize] += g[column as usize];
