@@ -9,7 +9,7 @@
 
 use nalgebra::{Matrix2, Matrix3, Matrix6, Vector3, Vector6};
 
-use super::convention::{ResidualConvention, se2_error, se3_error};
+use super::convention::{ResidualConvention, se2_error, se2_residual, se3_error, se3_residual};
 use crate::dataset::{Measurement, upper_from_symmetric};
 use crate::geometry::{LieGroup, SE2, SE3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
@@ -32,6 +32,8 @@ pub trait PoseGroup: LieGroup {
     const PRIOR_NAME: &'static str;
     /// The group element a variable holds, if it is of this kind.
     fn of(var: &Variable) -> Option<&Self>;
+    /// `f(E)` under `convention`.
+    fn residual(convention: ResidualConvention, e: &Self) -> Self::Tangent;
     /// `f(E)` and `∂f(E Exp ξ)/∂ξ` under `convention`.
     fn error(convention: ResidualConvention, e: &Self) -> (Self::Tangent, Self::Matrix);
     /// The file record of a relative measurement `z` with `information`.
@@ -62,6 +64,9 @@ impl PoseGroup for SE2 {
     const PRIOR_NAME: &'static str = "PriorSE2";
     fn of(var: &Variable) -> Option<&Self> {
         var.as_pose2()
+    }
+    fn residual(convention: ResidualConvention, e: &Self) -> Vector3<f64> {
+        se2_residual(convention, e)
     }
     fn error(convention: ResidualConvention, e: &Self) -> (Vector3<f64>, Matrix3<f64>) {
         se2_error(convention, e)
@@ -97,6 +102,9 @@ impl PoseGroup for SE3 {
     const PRIOR_NAME: &'static str = "PriorSE3";
     fn of(var: &Variable) -> Option<&Self> {
         var.as_pose3()
+    }
+    fn residual(convention: ResidualConvention, e: &Self) -> Vector6<f64> {
+        se3_residual(convention, e)
     }
     fn error(convention: ResidualConvention, e: &Self) -> (Vector6<f64>, Matrix6<f64>) {
         se3_error(convention, e)
@@ -177,7 +185,7 @@ impl<G: PoseGroup> Factor for Between<G> {
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let t = G::expect(vars, 0)?.between(G::expect(vars, 1)?);
         let e = G::compose_left(&self.measurement_inverse, &t);
-        r.copy_from_slice(G::tangent_slice(&G::error(self.convention, &e).0));
+        r.copy_from_slice(G::tangent_slice(&G::residual(self.convention, &e)));
         Ok(())
     }
     fn linearize(
@@ -276,7 +284,7 @@ impl<G: PoseGroup> Factor for Prior<G> {
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let e = self.error_of(vars)?;
-        r.copy_from_slice(G::tangent_slice(&G::error(self.convention, &e).0));
+        r.copy_from_slice(G::tangent_slice(&G::residual(self.convention, &e)));
         Ok(())
     }
     fn linearize(

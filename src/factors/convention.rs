@@ -21,38 +21,52 @@ pub enum ResidualConvention {
     Chordal,
 }
 
+/// `f(E)` for SE(2): the residual alone, without the Jacobian [`se2_error`] adds (a cost
+/// evaluation needs no Jacobian, and the g2o one costs a sine and cosine).
+pub fn se2_residual(convention: ResidualConvention, e: &SE2) -> Vector3<f64> {
+    match convention {
+        ResidualConvention::Lie => e.log(),
+        ResidualConvention::G2o | ResidualConvention::Chordal => e.to_vector(),
+    }
+}
+
 /// `f(E)` and `∂f(E Exp ξ)/∂ξ` for SE(2). `Chordal` is not a function of `E`; it falls back to `G2o`.
 pub fn se2_error(convention: ResidualConvention, e: &SE2) -> (Vector3<f64>, Matrix3<f64>) {
+    let r = se2_residual(convention, e);
+    let jacobian = match convention {
+        ResidualConvention::Lie => SE2::right_jacobian_inverse(&r),
+        // (t, θ) of E · Exp(ξ) ≈ (t + R ρ, θ + φ).
+        ResidualConvention::G2o | ResidualConvention::Chordal => e.coordinates_jacobian(),
+    };
+    (r, jacobian)
+}
+
+/// `f(E)` for SE(3), tangent order `[ρ, φ]`: the residual alone (see [`se2_residual`]).
+pub fn se3_residual(convention: ResidualConvention, e: &SE3) -> Vector6<f64> {
     match convention {
-        ResidualConvention::Lie => {
-            let xi = e.log();
-            (xi, SE2::right_jacobian_inverse(&xi))
-        }
+        ResidualConvention::Lie => e.log(),
         ResidualConvention::G2o | ResidualConvention::Chordal => {
-            // (t, θ) of E · Exp(ξ) ≈ (t + R ρ, θ + φ).
-            (e.to_vector(), e.coordinates_jacobian())
+            let (t, v) = (e.translation, so3::canonical(&e.rotation).imag());
+            Vector6::new(t.x, t.y, t.z, v.x, v.y, v.z)
         }
     }
 }
 
 /// `f(E)` and `∂f(E Exp ξ)/∂ξ` for SE(3), tangent order `[ρ, φ]`.
 pub fn se3_error(convention: ResidualConvention, e: &SE3) -> (Vector6<f64>, Matrix6<f64>) {
-    match convention {
-        ResidualConvention::Lie => {
-            let xi = e.log();
-            (xi, SE3::right_jacobian_inverse(&xi))
-        }
+    let r = se3_residual(convention, e);
+    let jacobian = match convention {
+        ResidualConvention::Lie => SE3::right_jacobian_inverse(&r),
         ResidualConvention::G2o | ResidualConvention::Chordal => {
             // E · Exp(ξ) ≈ (t + R ρ, q ⊗ (1, φ/2)); the vector part moves by ½(w I + [v]ₓ) φ.
             let q = so3::canonical(&e.rotation);
-            let v = q.imag();
-            let t = e.translation;
             let mut j = Matrix6::zeros();
             j.fixed_view_mut::<3, 3>(0, 0)
                 .copy_from(&e.rotation_matrix());
             j.fixed_view_mut::<3, 3>(3, 3)
-                .copy_from(&((Matrix3::identity() * q.w + so3::hat(&v)) * 0.5));
-            (Vector6::new(t.x, t.y, t.z, v.x, v.y, v.z), j)
+                .copy_from(&((Matrix3::identity() * q.w + so3::hat(&q.imag())) * 0.5));
+            j
         }
-    }
+    };
+    (r, jacobian)
 }
