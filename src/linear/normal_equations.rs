@@ -67,17 +67,19 @@ const NOT_ELIMINATED: usize = usize::MAX;
 pub struct AssemblyPlan {
     /// The runs of stored entries of `H` each factor adds to, factor after factor.
     runs: Vec<Run>,
-    /// Per factor (and one past the last), its first run in `runs` / entry in `gradient`.
+    /// Per factor (and one past the last), its first run in `runs` / in `gradient`.
     factor_runs: Vec<usize>,
     factor_gradient: Vec<usize>,
-    /// `(scalar row of g, Jacobian column)` of each free column of each factor.
-    gradient: Vec<(u32, u32)>,
+    /// The runs of `g` each factor adds to: one per free variable of the factor, its rows of
+    /// `g` from the factor's first Jacobian column of it.
+    gradient: Vec<Run>,
 }
 
 /// `len` consecutive values of `H` from index `slot`, which receive as many consecutive
 /// entries of a factor's dense column-major `C×C` product from index `entry`: a column of a
 /// block (or, where the block is stored by rows, a row, read from the product's symmetric
-/// counterpart).
+/// counterpart). In the gradient's plan: `len` rows of `g` from `slot`, receiving the
+/// factor's `Jᵀ Ω r` from its row `entry`.
 #[derive(Clone, Copy)]
 struct Run {
     slot: u32,
@@ -380,19 +382,24 @@ impl NormalEquations {
     /// For `i == j` each points `c` entries before the diagonal, so that row `r ≥ c` is at `+ r`.
     pub(super) fn column_slots(&self, i: usize, j: usize) -> impl Iterator<Item = usize> + '_ {
         let oj = self.offsets[j].expect("free variable");
-        // Column c stores the diagonal block's dims[j] − c rows first, then the neighbours'
-        // blocks in order: the block starts dims[j] − c + (rows of the neighbours before it)
-        // entries after the column's diagonal.
-        let below_diagonal = if i == j {
-            0
-        } else {
-            let pos = self.neighbours[j]
-                .binary_search(&i)
-                .expect("block is in the pattern");
-            self.dims[j] + self.neighbour_rows[j][pos]
-        };
+        let below_diagonal = self.below_diagonal(i, j);
         let col_ptr = self.symbolic.col_ptr();
         (0..self.dims[j]).map(move |c| col_ptr[oj + c] + below_diagonal - c)
+    }
+
+    /// Where block `(i, j)` (`i ≥ j`, both kept) starts in each column `c` of `j`, counted from
+    /// that column's diagonal entry plus `c`: row 0 of the block in column `c` is at
+    /// `col_ptr[o_j + c] + below − c` ([`NormalEquations::column_slots`]). Column `c` stores the
+    /// diagonal block's `d_j − c` rows first, then the neighbours' blocks in order, so `below`
+    /// is `d_j` plus the rows of the neighbours before `i` (0 for `i == j`).
+    pub(super) fn below_diagonal(&self, i: usize, j: usize) -> usize {
+        if i == j {
+            return 0;
+        }
+        let pos = self.neighbours[j]
+            .binary_search(&i)
+            .expect("block is in the pattern");
+        self.dims[j] + self.neighbour_rows[j][pos]
     }
 
     /// How many runs block `H[a, b]` (`a ≥ b`) takes in the plan: one per column, or one per
@@ -416,7 +423,7 @@ impl NormalEquations {
                 if self.offsets[a].is_none() {
                     continue;
                 }
-                gradient += self.dims[a];
+                gradient += 1;
                 for &b in vars[..=p].iter().filter(|&&b| self.offsets[b].is_some()) {
                     runs += self.block_runs(a.max(b), a.min(b));
                 }
@@ -448,8 +455,11 @@ impl NormalEquations {
             let columns: usize = vars.iter().map(|&v| self.dims[v]).sum();
             for (p, &a) in vars.iter().enumerate() {
                 let Some(oa) = self.offsets[a] else { continue };
-                plan.gradient
-                    .extend((0..self.dims[a]).map(|r| (index(oa + r), index(jcols[p] + r))));
+                plan.gradient.push(Run {
+                    slot: index(oa),
+                    entry: index(jcols[p]),
+                    len: index(self.dims[a]),
+                });
                 for (q, &b) in vars.iter().enumerate() {
                     // Store each unordered pair once, as the lower block (row var index ≥ col var index).
                     if self.offsets[b].is_none()
@@ -601,9 +611,10 @@ impl NormalEquations {
         &self.dims
     }
 
-    /// The values of `H`'s lower triangle, for the Schur reduction that writes them directly.
-    pub(super) fn values_mut(&mut self) -> &mut [f64] {
-        &mut self.values[..self.csc_len]
+    /// The values of `H`'s lower triangle, for the Schur reduction that writes them directly,
+    /// with the column pointers that locate them.
+    pub(super) fn values_mut(&mut self) -> (&[usize], &mut [f64]) {
+        (self.symbolic.col_ptr(), &mut self.values[..self.csc_len])
     }
 
     /// Zeroes `H` and `g`, keeping the pattern.
@@ -666,8 +677,14 @@ impl NormalEquations {
                 *v += x;
             }
         }
-        for &(row, column) in &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]] {
-            self.g[row as usize] += g[column as usize];
+        for run in &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]] {
+            let (row, column, len) = (run.slot as usize, run.entry as usize, run.len as usize);
+            for (v, x) in self.g[row..row + len]
+                .iter_mut()
+                .zip(&g[column..column + len])
+            {
+                *v += x;
+            }
         }
     }
 

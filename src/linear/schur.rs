@@ -58,11 +58,21 @@ struct Edge {
 
 /// `S[a, b] −= W_a H_bᵀ` for two edges of one landmark, stored as the lower block.
 struct EdgePair {
-    a: usize,
-    b: usize,
-    /// Per column of the block, the value index in `S` of its row 0.
-    slots: usize,
+    a: u32,
+    b: u32,
+    /// Where the block starts below each column's diagonal in `S`: row 0 of column `c` is at
+    /// `col_ptr[o_b + c] + below − c` ([`NormalEquations::below_diagonal`]). Computed from
+    /// `S`'s column pointers per column rather than stored per column: a landmark seen `n`
+    /// times has `n (n + 1) / 2` pairs.
+    below: u32,
     diagonal: bool,
+}
+
+impl EdgePair {
+    /// The value index in `S` of row 0 of column `c` of the block, `col_ptr` being `S`'s.
+    fn slot(&self, col_ptr: &[usize], column_offset: usize, c: usize) -> usize {
+        col_ptr[column_offset + c] + self.below as usize - c
+    }
 }
 
 /// The landmarks eliminated by Schur complement, planned once per pattern (module docs).
@@ -74,7 +84,6 @@ pub struct SchurComplement {
     landmarks: Vec<Landmark>,
     edges: Vec<Edge>,
     pairs: Vec<EdgePair>,
-    pair_slots: Vec<usize>,
     inverses: Vec<f64>,
     /// Room for one landmark's `W = H_{·l} H_ll⁻¹` per reducing thread.
     products: [Vec<f64>; 2],
@@ -183,7 +192,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Where one landmark's products are written: its edges, their pairs and the pairs' slots in `S`.
+/// Where one landmark's products are written: its edges, their pairs and `S`'s column pointers.
 type LandmarkPlan<'a> = (&'a [Edge], &'a [EdgePair], &'a [usize]);
 
 /// [`reduce_landmark`]'s plan, landmark, `H_{·l}`, `H_ll⁻¹`, `W` and `S` values.
@@ -202,13 +211,13 @@ type ReduceArgs<'a> = (
 /// landmark's dimension and `DP` that of all its neighbours when they share one known at
 /// compile time (0: any), so that the block products unroll.
 fn reduce_landmark<const DL: usize, const DP: usize>(
-    ((edges, pairs, pair_slots), lm, stacked, inverse, w, sv): ReduceArgs,
+    ((edges, pairs, col_ptr), lm, stacked, inverse, w, sv): ReduceArgs,
 ) {
     let dl = DL;
     products_with_inverse::<DL>(stacked, inverse, w);
     // S[a, b] −= W_a H_bᵀ, column by column of the lower block.
     for pair in &pairs[lm.pairs.0..lm.pairs.1] {
-        let (ea, eb) = (&edges[pair.a], &edges[pair.b]);
+        let (ea, eb) = (&edges[pair.a as usize], &edges[pair.b as usize]);
         if DP > 0 {
             fn rows<const DL: usize, const DP: usize>(m: &[f64], first: usize) -> &[[f64; DL]; DP] {
                 let (rows, _) = m[first * DL..(first + DP) * DL].as_chunks::<DL>();
@@ -217,16 +226,17 @@ fn reduce_landmark<const DL: usize, const DP: usize>(
             let wa = rows::<DL, DP>(w, ea.row);
             let wt: [[f64; DP]; DL] = std::array::from_fn(|k| std::array::from_fn(|r| wa[r][k]));
             let hb = rows::<DL, DP>(stacked, eb.row);
-            let slots = &pair_slots[pair.slots..pair.slots + DP];
+            let slots: [usize; DP] =
+                std::array::from_fn(|c| pair.slot(col_ptr, eb.reduced_offset, c));
             if pair.diagonal {
-                subtract_block::<DL, DP, true>(&wt, hb, slots, sv);
+                subtract_block::<DL, DP, true>(&wt, hb, &slots, sv);
             } else {
-                subtract_block::<DL, DP, false>(&wt, hb, slots, sv);
+                subtract_block::<DL, DP, false>(&wt, hb, &slots, sv);
             }
             continue;
         }
         for c in 0..eb.dim {
-            let base = pair_slots[pair.slots + c];
+            let base = pair.slot(col_ptr, eb.reduced_offset, c);
             let first = if pair.diagonal { c } else { 0 };
             let h = &stacked[(eb.row + c) * dl..(eb.row + c + 1) * dl];
             let w_rows = w[(ea.row + first) * dl..(ea.row + ea.dim) * dl].chunks_exact(dl);
@@ -377,12 +387,11 @@ impl SchurComplement {
         let cholesky = SparseCholesky::analyse(&reduced)?;
 
         let blocks = ne.eliminated();
-        let (mut edges, mut pairs, mut pair_slots, mut products, mut inverses) = (0, 0, 0, 0, 0);
+        let (mut edges, mut pairs, mut products, mut inverses) = (0, 0, 0, 0);
         for block in blocks {
             let n = ne.eliminated_neighbours(block).len();
             edges += n;
             pairs += n * (n + 1) / 2;
-            pair_slots += n * block.rows;
             products = usize::max(products, block.rows * block.dim);
             inverses += block.dim * block.dim;
         }
@@ -391,7 +400,6 @@ impl SchurComplement {
             landmarks: Vec::with_capacity(blocks.len()),
             edges: Vec::with_capacity(edges),
             pairs: Vec::with_capacity(pairs),
-            pair_slots: Vec::with_capacity(pair_slots),
             inverses: vec![0.0; inverses],
             products: [vec![0.0; products], vec![0.0; products]],
             reduced_rhs: vec![0.0; reduced.dim()],
@@ -405,6 +413,8 @@ impl SchurComplement {
             let fo = ne.offset(v).expect("kept is free");
             this.kept.push((fo, ro, ne.dims()[v]));
         }
+        // Pair indices fit in u32: every value index of `ne` does (its assembly plan checks).
+        let to_u32 = |i: usize| u32::try_from(i).expect("fewer than 2³² edges and rows");
         let mut inverse = 0;
         for block in blocks {
             let neighbours = ne.eliminated_neighbours(block);
@@ -420,12 +430,10 @@ impl SchurComplement {
             for (ia, &(pa, _)) in neighbours.iter().enumerate() {
                 for (ib, &(pb, _)) in neighbours.iter().enumerate().take(ia + 1) {
                     let (ra, rb) = (reduced_index[pa], reduced_index[pb]);
-                    let slots = this.pair_slots.len();
-                    this.pair_slots.extend(this.reduced.column_slots(ra, rb));
                     this.pairs.push(EdgePair {
-                        a: edge_start + ia,
-                        b: edge_start + ib,
-                        slots,
+                        a: to_u32(edge_start + ia),
+                        b: to_u32(edge_start + ib),
+                        below: to_u32(this.reduced.below_diagonal(ra, rb)),
                         diagonal: ia == ib,
                     });
                 }
@@ -493,7 +501,7 @@ impl SchurComplement {
             .map(|l| {
                 self.pairs[l.pairs.0..l.pairs.1]
                     .iter()
-                    .map(|p| self.edges[p.a].dim * self.edges[p.b].dim * l.dim)
+                    .map(|p| self.edges[p.a as usize].dim * self.edges[p.b as usize].dim * l.dim)
                     .sum::<usize>()
             })
             .sum();
@@ -509,7 +517,7 @@ impl SchurComplement {
         self.partial_s = vec![
             0.0;
             if parallel {
-                self.reduced.values_mut().len()
+                self.reduced.values_mut().1.len()
             } else {
                 0
             }
@@ -531,9 +539,9 @@ impl SchurComplement {
     /// order.
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
         let hv = ne.values();
-        let sv = self.reduced.values_mut();
+        let (col_ptr, sv) = self.reduced.values_mut();
         sv.copy_from_slice(&hv[..sv.len()]);
-        let plan = (&self.edges[..], &self.pairs[..], &self.pair_slots[..]);
+        let plan = (&self.edges[..], &self.pairs[..], col_ptr);
         let landmarks = &self.landmarks[..];
         if self.threads < 2 || landmarks.len() < PARALLEL_MIN_LANDMARKS {
             let w = &mut self.products[0];
