@@ -3,6 +3,12 @@
 //! ../shared/datasets, and landmark elimination against the full factorisation on generated
 //! landmark graphs. Run with `cargo bench --bench pose_graph` (`-- elimination` for the last).
 
+/// The CLI's allocator (`Cargo.toml`), so that a sample's solve finds the previous sample's
+/// freed memory as the CLI's second solve would, not glibc's trimmed heap: with glibc, every
+/// `schur` sample faulted its ~50 MB in again while `full`'s larger blocks kept the heap.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 

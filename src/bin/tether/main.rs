@@ -1,5 +1,9 @@
 //! The `tether` command line: optimise, inspect, convert and generate pose graphs.
 
+/// See `Cargo.toml`: freed memory stays with the process for the next allocation.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
