@@ -58,6 +58,9 @@ const MAX_DIM: usize = 6;
 /// `None` at full rank. nalgebra's symmetric eigensolver runs on the stack for the usual
 /// sizes, and nothing is allocated unless a direction is free.
 fn null_directions(block: &[f64], n: usize) -> Option<(usize, Vec<f64>)> {
+    if certainly_full_rank(block, n) {
+        return None;
+    }
     fn of(values: &[f64], vector: impl Fn(usize) -> Vec<f64>) -> Option<(usize, Vec<f64>)> {
         let largest = values.iter().copied().fold(0.0, f64::max);
         let is_zero = |v: &f64| *v <= RANK_TOLERANCE * largest.max(f64::MIN_POSITIVE);
@@ -83,6 +86,45 @@ fn null_directions(block: &[f64], n: usize) -> Option<(usize, Vec<f64>)> {
             })
         }
     }
+}
+
+/// Whether the symmetric `n × n` block `A` (`n ≤ MAX_DIM`, column-major) is of full rank
+/// under [`RANK_TOLERANCE`], proven without its eigenvalues; `false` means not proven, and
+/// the eigensolver decides. With `A = L Lᵀ`, `trace(A⁻¹) = ‖L⁻¹‖²_F ≥ 1/λ_min` and
+/// `trace(A) ≥ λ_max`, so `1 / (trace(A⁻¹) trace(A)) ≤ λ_min/λ_max`: when it exceeds
+/// `2 · RANK_TOLERANCE` (twice, for the bound's own rounding), no eigenvalue is zero relative
+/// to the largest. Both traces are within a factor `n` of the eigenvalues they bound, so only
+/// blocks with `λ_min/λ_max` below about `2 n² · RANK_TOLERANCE` go to the eigensolver, at
+/// `O(n³/3)` flops for the rest.
+fn certainly_full_rank(block: &[f64], n: usize) -> bool {
+    // L, column-major, then X = L⁻¹ (lower) by forward substitution.
+    let mut l = [0.0f64; MAX_DIM * MAX_DIM];
+    let mut trace = 0.0f64;
+    for j in 0..n {
+        trace += block[j + n * j];
+        let pivot = block[j + n * j] - (0..j).map(|k| l[j + n * k].powi(2)).sum::<f64>();
+        if !(pivot > 0.0 && pivot.is_finite()) {
+            return false;
+        }
+        let root = pivot.sqrt();
+        l[j + n * j] = root;
+        for i in j + 1..n {
+            let dot: f64 = (0..j).map(|k| l[i + n * k] * l[j + n * k]).sum();
+            l[i + n * j] = (block[i + n * j] - dot) / root;
+        }
+    }
+    let mut x = [0.0f64; MAX_DIM * MAX_DIM];
+    let mut inverse_trace = 0.0f64;
+    for c in 0..n {
+        for i in c..n {
+            let known: f64 = (c..i).map(|k| l[i + n * k] * x[k + n * c]).sum();
+            let identity = if i == c { 1.0 } else { 0.0 };
+            x[i + n * c] = (identity - known) / l[i + n * i];
+            inverse_trace += x[i + n * c].powi(2);
+        }
+    }
+    let ratio_bound = 1.0 / (inverse_trace * trace);
+    ratio_bound.is_finite() && ratio_bound > 2.0 * RANK_TOLERANCE
 }
 
 /// The variables (not in `fixed`) whose own information block is rank deficient at `values`.
@@ -180,4 +222,66 @@ pub fn free_directions(
         }
     }
     Ok(out.into_iter().map(|(_, free)| free).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    /// `Q diag(eigenvalues) Qᵀ` for a rotation `Q` from a fixed random matrix's QR.
+    fn block_with(eigenvalues: &[f64], seed: u64) -> Vec<f64> {
+        let n = eigenvalues.len();
+        let mut x = seed;
+        let random = DMatrix::from_fn(n, n, |_, _| {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        });
+        let q = random.qr().q();
+        let m =
+            &q * DMatrix::from_diagonal(&DVector::from_column_slice(eigenvalues)) * q.transpose();
+        m.as_slice().to_vec()
+    }
+
+    #[test]
+    fn the_full_rank_proof_never_contradicts_the_eigenvalues() {
+        let spectra: [&[f64]; 8] = [
+            &[1.0, 2.0, 3.0],
+            &[1e4, 1e4, 1e-2],
+            &[1.0, 1.0, 1e-9],
+            &[1.0, 1.0, 1e-11],
+            &[1.0, 1.0, 0.0],
+            &[2.0, 5.0],
+            &[1.0, 1e-10],
+            &[1e6, 1e6, 1e6, 1.0, 1.0, 1e-3],
+        ];
+        let mut proven = 0;
+        for (s, spectrum) in spectra.iter().enumerate() {
+            for seed in 0..20 {
+                let block = block_with(spectrum, seed * 31 + s as u64);
+                let n = spectrum.len();
+                let eig = SymmetricEigen::new(DMatrix::from_column_slice(n, n, &block));
+                let largest = eig.eigenvalues.max();
+                let deficient = eig
+                    .eigenvalues
+                    .iter()
+                    .any(|&v| v <= RANK_TOLERANCE * largest);
+                if certainly_full_rank(&block, n) {
+                    proven += 1;
+                    assert!(
+                        !deficient,
+                        "spectrum {spectrum:?}: proven full rank, but it is not"
+                    );
+                }
+            }
+        }
+        // Every spectrum with λ_min/λ_max above 2 n² · RANK_TOLERANCE is proven: all but
+        // [1, 1, 1e-11], [1, 1, 0] and [1, 1e-10].
+        assert_eq!(proven, 5 * 20);
+        // And the rank-deficient ones are left to the eigensolver, which finds them.
+        let singular = block_with(&[1.0, 1.0, 0.0], 3);
+        assert_eq!(null_directions(&singular, 3).map(|(free, _)| free), Some(1));
+    }
 }
