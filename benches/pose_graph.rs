@@ -191,21 +191,40 @@ fn bench_scale(c: &mut Criterion) {
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(20));
-    let dataset =
-        tether::sim::generate_pose_graph(tether::sim::PoseGraphWorld::Manhattan, 100_000, 1);
-    let mut problem = io::build_problem(&dataset, ResidualConvention::G2o).expect("problem");
+    // Built on first use: criterion calls a routine only when its name passes the filter, so
+    // `cargo bench -- elimination` does not generate the graph and its chordal start (~10 s).
+    let graph = std::cell::OnceCell::new();
+    let graph = || {
+        graph.get_or_init(|| {
+            let dataset = tether::sim::generate_pose_graph(
+                tether::sim::PoseGraphWorld::Manhattan,
+                100_000,
+                1,
+            );
+            let problem = io::build_problem(&dataset, ResidualConvention::G2o).expect("problem");
+            (dataset, problem)
+        })
+    };
+    let start = std::cell::OnceCell::new();
+    let start = || {
+        start.get_or_init(|| {
+            let (dataset, problem) = graph();
+            tether::pipeline::chordal_start(dataset, problem).expect("chordal")
+        })
+    };
     group.bench_function("manhattan_1e5/chordal_init", |b| {
-        b.iter(|| tether::pipeline::chordal_start(&dataset, &problem).expect("chordal"))
+        let (dataset, problem) = graph();
+        b.iter(|| tether::pipeline::chordal_start(dataset, problem).expect("chordal"))
     });
-    problem.values = tether::pipeline::chordal_start(&dataset, &problem).expect("chordal");
     for ordering in [Ordering::Auto, Ordering::Amd, Ordering::NestedDissection] {
         let options = Options {
             ordering,
             ..Options::default()
         };
         group.bench_function(format!("manhattan_1e5/lm_{ordering:?}"), |b| {
+            let (_, problem) = graph();
             b.iter_batched(
-                || problem.values.clone(),
+                || start().clone(),
                 |mut values| {
                     optimize(&problem.graph, &mut values, &problem.fixed, &options).expect("solve")
                 },
