@@ -4,8 +4,9 @@
 //! landmark graphs. Run with `cargo bench --bench pose_graph` (`-- elimination` for the last).
 
 /// The CLI's allocator (`Cargo.toml`), so that a sample's solve finds the previous sample's
-/// freed memory as the CLI's second solve would, not glibc's trimmed heap: with glibc, every
-/// `schur` sample faulted its ~50 MB in again while `full`'s larger blocks kept the heap.
+/// freed memory as a program's second solve would. With glibc's malloc the heap was often
+/// trimmed between `schur` samples (`strace -e brk`: 18 shrinks of up to 70 MB in a 3-s run),
+/// which then faulted their ~50 MB in again; `full`'s heap shrank 3 times, by at most 5 MB.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -192,7 +193,7 @@ fn bench_scale(c: &mut Criterion) {
         .sample_size(10)
         .measurement_time(Duration::from_secs(20));
     // Built on first use: criterion calls a routine only when its name passes the filter, so
-    // `cargo bench -- elimination` does not generate the graph and its chordal start (~10 s).
+    // `cargo bench -- elimination` does not generate the graph and its chordal start.
     let graph = std::cell::OnceCell::new();
     let graph = || {
         graph.get_or_init(|| {

@@ -517,7 +517,7 @@ impl SchurComplement {
         self.partial_s = vec![
             0.0;
             if parallel {
-                self.reduced.values_mut().1.len()
+                self.reduced.hessian().val().len()
             } else {
                 0
             }

@@ -94,37 +94,32 @@ fn null_directions(block: &[f64], n: usize) -> Option<(usize, Vec<f64>)> {
 /// `trace(A) ≥ λ_max`, so `1 / (trace(A⁻¹) trace(A)) ≤ λ_min/λ_max`: when it exceeds
 /// `2 · RANK_TOLERANCE` (twice, for the bound's own rounding), no eigenvalue is zero relative
 /// to the largest. Both traces are within a factor `n` of the eigenvalues they bound, so only
-/// blocks with `λ_min/λ_max` below about `2 n² · RANK_TOLERANCE` go to the eigensolver, at
-/// `O(n³/3)` flops for the rest.
+/// blocks with `λ_min/λ_max` below about `2 n² · RANK_TOLERANCE` go to the eigensolver; the
+/// rest cost a Cholesky factorisation and its inverse (nalgebra's, on the stack for 2, 3 and 6).
 fn certainly_full_rank(block: &[f64], n: usize) -> bool {
-    // L, column-major, then X = L⁻¹ (lower) by forward substitution.
-    let mut l = [0.0f64; MAX_DIM * MAX_DIM];
-    let mut trace = 0.0f64;
-    for j in 0..n {
-        trace += block[j + n * j];
-        let pivot = block[j + n * j] - (0..j).map(|k| l[j + n * k].powi(2)).sum::<f64>();
-        if !(pivot > 0.0 && pivot.is_finite()) {
-            return false;
-        }
-        let root = pivot.sqrt();
-        l[j + n * j] = root;
-        for i in j + 1..n {
-            let dot: f64 = (0..j).map(|k| l[i + n * k] * l[j + n * k]).sum();
-            l[i + n * j] = (block[i + n * j] - dot) / root;
+    let proven = |trace: f64, inverse_trace: f64| {
+        let ratio_bound = 1.0 / (inverse_trace * trace);
+        ratio_bound.is_finite() && ratio_bound > 2.0 * RANK_TOLERANCE
+    };
+    macro_rules! fixed {
+        ($m:ty) => {{
+            let a = <$m>::from_column_slice(block);
+            let trace = a.trace();
+            a.cholesky()
+                .is_some_and(|c| proven(trace, c.inverse().trace()))
+        }};
+    }
+    match n {
+        2 => fixed!(nalgebra::Matrix2<f64>),
+        3 => fixed!(nalgebra::Matrix3<f64>),
+        6 => fixed!(nalgebra::Matrix6<f64>),
+        _ => {
+            let a = DMatrix::from_column_slice(n, n, block);
+            let trace = a.trace();
+            a.cholesky()
+                .is_some_and(|c| proven(trace, c.inverse().trace()))
         }
     }
-    let mut x = [0.0f64; MAX_DIM * MAX_DIM];
-    let mut inverse_trace = 0.0f64;
-    for c in 0..n {
-        for i in c..n {
-            let known: f64 = (c..i).map(|k| l[i + n * k] * x[k + n * c]).sum();
-            let identity = if i == c { 1.0 } else { 0.0 };
-            x[i + n * c] = (identity - known) / l[i + n * i];
-            inverse_trace += x[i + n * c].powi(2);
-        }
-    }
-    let ratio_bound = 1.0 / (inverse_trace * trace);
-    ratio_bound.is_finite() && ratio_bound > 2.0 * RANK_TOLERANCE
 }
 
 /// The variables (not in `fixed`) whose own information block is rank deficient at `values`.
