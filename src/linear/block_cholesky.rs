@@ -12,6 +12,7 @@
 
 use super::cholesky::LinearError;
 use super::normal_equations::NormalEquations;
+use super::vectorize::vectorized;
 
 /// No column (the end of a linked list).
 const NONE: usize = usize::MAX;
@@ -239,24 +240,38 @@ impl BlockCholesky {
 
     /// Factorises `H` (its current values in `ne`).
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
+        self.load(ne);
+        // AVX2 pays for 6×6 blocks and for mixed ones (smallGrid3D's factorisations 5.4 →
+        // 3.7 ms), not for blocks of 1 to 3 (M3500's 8.7 → 9.4 ms).
+        match self.uniform_dim {
+            1 => self.factorize_baseline::<1>(),
+            2 => self.factorize_baseline::<2>(),
+            3 => self.factorize_baseline::<3>(),
+            6 => vectorized(Factorize::<6>(self)),
+            _ => vectorized(Factorize::<0>(self)),
+        }?;
+        self.factored = true;
+        Ok(())
+    }
+
+    /// `H`'s values into the panels, the fill zero.
+    fn load(&mut self, ne: &NormalEquations) {
         self.factored = false;
         self.values.fill(0.0);
         let h = ne.hessian().val();
         for &(to, from) in &self.load {
             self.values[to as usize] = h[from as usize];
         }
-        match self.uniform_dim {
-            1 => self.factorize_with::<1>(),
-            2 => self.factorize_with::<2>(),
-            3 => self.factorize_with::<3>(),
-            6 => self.factorize_with::<6>(),
-            _ => self.factorize_with::<0>(),
-        }?;
-        self.factored = true;
-        Ok(())
+    }
+
+    /// [`BlockCholesky::factorize_with`] compiled for baseline x86-64 only.
+    #[inline(never)]
+    fn factorize_baseline<const D: usize>(&mut self) -> Result<(), LinearError> {
+        self.factorize_with::<D>()
     }
 
     /// The left-looking factorisation, with every block `D × D` when `D > 0`.
+    #[inline(always)]
     fn factorize_with<const D: usize>(&mut self) -> Result<(), LinearError> {
         let n = self.dims.len();
         self.head.fill(NONE);
@@ -373,12 +388,13 @@ impl BlockCholesky {
             let (d, s, o) = (self.dims[p], self.starts[p], self.offsets[p]);
             work[s..s + d].copy_from_slice(&rhs[o..o + d]);
         }
+        // As in `factorize`: AVX2 for 6×6 and mixed blocks only.
         match self.uniform_dim {
-            1 => self.substitute::<1>(&mut work),
-            2 => self.substitute::<2>(&mut work),
-            3 => self.substitute::<3>(&mut work),
-            6 => self.substitute::<6>(&mut work),
-            _ => self.substitute::<0>(&mut work),
+            1 => self.substitute_baseline::<1>(&mut work),
+            2 => self.substitute_baseline::<2>(&mut work),
+            3 => self.substitute_baseline::<3>(&mut work),
+            6 => vectorized(Substitute::<6>(self, &mut work)),
+            _ => vectorized(Substitute::<0>(self, &mut work)),
         }
         for p in 0..self.dims.len() {
             let (d, s, o) = (self.dims[p], self.starts[p], self.offsets[p]);
@@ -387,7 +403,14 @@ impl BlockCholesky {
         self.work = work;
     }
 
+    /// [`BlockCholesky::substitute`] compiled for baseline x86-64 only.
+    #[inline(never)]
+    fn substitute_baseline<const D: usize>(&self, work: &mut [f64]) {
+        self.substitute::<D>(work)
+    }
+
     /// `L Lᵀ x = b` in the elimination order, every block `D × D` when `D > 0`.
+    #[inline(always)]
     fn substitute<const D: usize>(&self, work: &mut [f64]) {
         let n = self.dims.len();
         // L y = b, column by column: y_j = L_jj⁻¹ b_j, then b_i −= L_ij y_j below.
@@ -443,6 +466,28 @@ impl BlockCholesky {
     }
 }
 
+/// [`BlockCholesky::factorize_with`] as a vectorised kernel.
+struct Factorize<'a, const D: usize>(&'a mut BlockCholesky);
+
+impl<const D: usize> pulp::WithSimd for Factorize<'_, D> {
+    type Output = Result<(), LinearError>;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> Self::Output {
+        self.0.factorize_with::<D>()
+    }
+}
+
+/// [`BlockCholesky::substitute`] as a vectorised kernel.
+struct Substitute<'a, const D: usize>(&'a BlockCholesky, &'a mut [f64]);
+
+impl<const D: usize> pulp::WithSimd for Substitute<'_, D> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        self.0.substitute::<D>(self.1)
+    }
+}
+
 /// `C −= A Bᵀ` for one block with its sizes known at compile time, all column-major: `C`
 /// (`DI × DJ`) in `target`, `A` (`DI × DK`) in `a`, `B` (`DJ × DK`) given by its `DK` columns;
 /// each column of `C` accumulated in registers.
@@ -470,6 +515,7 @@ fn subtract_product<const DI: usize, const DJ: usize, const DK: usize>(
 /// [`subtract_product`] for blocks of mixed sizes (`C` is `di × dj`, `A` `di × dk`, `B`
 /// `dj × dk`): the shapes of 2D landmark graphs (poses 3, landmarks 2) and of 3D point graphs
 /// (poses 6, points 3) compiled with their sizes, any other by a plain loop.
+#[inline(always)]
 fn subtract_product_any(target: &mut [f64], a: &[f64], b: &[f64], dims: (usize, usize, usize)) {
     macro_rules! sized {
         ($(($di:literal, $dj:literal, $dk:literal)),*) => {
@@ -577,6 +623,45 @@ mod tests {
         let dims = [3, 2, 3, 1, 2, 3, 6, 2];
         check(&dims, &loop_factors(8), &[7, 3, 0, 5, 1, 6, 4]);
         check(&dims, &loop_factors(8), &[0, 1, 3, 4, 5, 6, 7]);
+    }
+
+    /// The dispatched factorisation and substitution (AVX2 where the CPU has it) against the
+    /// baseline build of the same loops; they differ only in optimised builds
+    /// (`cargo test --release`), where the loops are vectorised.
+    #[test]
+    fn the_vectorised_factor_and_solve_equal_the_baseline_bit_for_bit() {
+        use pulp::WithSimd;
+        let dims = vec![6; 8];
+        let (ne, _) = system(&dims, &loop_factors(8));
+        let order = [5, 0, 7, 3, 1, 6, 4];
+        let mut chol = BlockCholesky::analyse(&ne, &order);
+        chol.allocate();
+        chol.factorize(&ne).unwrap();
+        let mut x = ne.gradient().to_vec();
+        chol.solve_in_place(&mut x);
+        let (values, solution) = (chol.values.clone(), x);
+        chol.load(&ne);
+        Factorize::<6>(&mut chol)
+            .with_simd(pulp::Scalar::new())
+            .unwrap();
+        assert!(
+            values
+                .iter()
+                .zip(&chol.values)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+        // The substitution by itself works in the elimination order.
+        let (b, mut work) = (ne.gradient(), vec![0.0; ne.dim()]);
+        for p in 0..chol.dims.len() {
+            let (d, s, o) = (chol.dims[p], chol.starts[p], chol.offsets[p]);
+            work[s..s + d].copy_from_slice(&b[o..o + d]);
+        }
+        Substitute::<6>(&chol, &mut work).with_simd(pulp::Scalar::new());
+        for p in 0..chol.dims.len() {
+            let (d, s, o) = (chol.dims[p], chol.starts[p], chol.offsets[p]);
+            let same = (0..d).all(|r| work[s + r].to_bits() == solution[o + r].to_bits());
+            assert!(same, "block {p}");
+        }
     }
 
     #[test]

@@ -11,6 +11,7 @@ mod ordering;
 mod schur;
 mod solver;
 mod threads;
+mod vectorize;
 
 pub(crate) use cholesky::amd_order;
 pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError, SparseCholesky};

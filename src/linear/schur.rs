@@ -17,6 +17,7 @@
 
 use super::cholesky::{LinearError, SparseCholesky};
 use super::normal_equations::NormalEquations;
+use super::vectorize::vectorized;
 
 /// What the elimination removed, for reports.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -138,6 +139,7 @@ pub fn choose_eliminated<'a>(
 /// `a⁻¹` in place for a symmetric positive definite `n × n` column-major `a` (`n ≤ 6`), by
 /// Cholesky `a = L Lᵀ` and `a⁻¹ = L⁻ᵀ L⁻¹`: `n` square roots and `n` divisions, the rest
 /// products; `false` (and `a` unspecified) if `a` is not positive definite.
+#[inline(always)]
 fn invert_spd(a: &mut [f64], n: usize) -> bool {
     match n {
         1 => invert_spd_fixed::<1>(a),
@@ -151,6 +153,7 @@ fn invert_spd(a: &mut [f64], n: usize) -> bool {
 }
 
 /// [`invert_spd`] for `N` known at compile time.
+#[inline(always)]
 fn invert_spd_fixed<const N: usize>(a: &mut [f64]) -> bool {
     // L (lower, column-major) and the reciprocals of its diagonal.
     let mut l = [[0.0f64; N]; N];
@@ -210,6 +213,7 @@ type ReduceArgs<'a> = (
 /// `W = H_{·l} H_ll⁻¹` in `w` (`D × dl`, row-major, for the back-substitution). `DL` is the
 /// landmark's dimension and `DP` that of all its neighbours when they share one known at
 /// compile time (0: any), so that the block products unroll.
+#[inline(always)]
 fn reduce_landmark<const DL: usize, const DP: usize>(
     ((edges, pairs, col_ptr), lm, stacked, inverse, w, sv): ReduceArgs,
 ) {
@@ -315,44 +319,77 @@ fn reduce_landmarks(
     products: &mut [f64],
     sv: &mut [f64],
 ) -> Result<(), LinearError> {
-    let Some(first) = landmarks.first() else {
-        return Ok(());
-    };
-    let inverse_base = first.inverse;
-    for lm in landmarks {
-        let dl = lm.dim;
-        let inverse = &mut inverses[lm.inverse - inverse_base..][..dl * dl];
-        // H_ll from its assembled lower triangle.
-        let h_ll = &hv[lm.start..lm.start + dl * dl];
-        for c in 0..dl {
-            for r in 0..dl {
-                inverse[c * dl + r] = if r >= c {
-                    h_ll[c * dl + r]
-                } else {
-                    h_ll[r * dl + c]
-                };
+    vectorized(ReduceLandmarks {
+        plan,
+        landmarks,
+        hv,
+        inverses,
+        products,
+        sv,
+    })
+}
+
+/// [`reduce_landmarks`]' arguments, as a vectorised kernel.
+struct ReduceLandmarks<'a> {
+    plan: LandmarkPlan<'a>,
+    landmarks: &'a [Landmark],
+    hv: &'a [f64],
+    inverses: &'a mut [f64],
+    products: &'a mut [f64],
+    sv: &'a mut [f64],
+}
+
+impl pulp::WithSimd for ReduceLandmarks<'_> {
+    type Output = Result<(), LinearError>;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> Self::Output {
+        let Self {
+            plan,
+            landmarks,
+            hv,
+            inverses,
+            products,
+            sv,
+        } = self;
+        let Some(first) = landmarks.first() else {
+            return Ok(());
+        };
+        let inverse_base = first.inverse;
+        for lm in landmarks {
+            let dl = lm.dim;
+            let inverse = &mut inverses[lm.inverse - inverse_base..][..dl * dl];
+            // H_ll from its assembled lower triangle.
+            let h_ll = &hv[lm.start..lm.start + dl * dl];
+            for c in 0..dl {
+                for r in 0..dl {
+                    inverse[c * dl + r] = if r >= c {
+                        h_ll[c * dl + r]
+                    } else {
+                        h_ll[r * dl + c]
+                    };
+                }
+            }
+            if !invert_spd(inverse, dl) {
+                return Err(LinearError::NotPositiveDefinite { column: lm.offset });
+            }
+            let stacked_start = lm.start + dl * dl;
+            let stacked = &hv[stacked_start..stacked_start + lm.rows * dl];
+            let w = &mut products[..lm.rows * dl];
+            let args = (plan, lm, stacked, &*inverse, w, &mut *sv);
+            match (dl, lm.kept_dim) {
+                // 2D points seen from SE(2) poses, 3D points from SE(3) poses.
+                (2, 3) => reduce_landmark::<2, 3>(args),
+                (3, 6) => reduce_landmark::<3, 6>(args),
+                (1, _) => reduce_landmark::<1, 0>(args),
+                (2, _) => reduce_landmark::<2, 0>(args),
+                (3, _) => reduce_landmark::<3, 0>(args),
+                (4, _) => reduce_landmark::<4, 0>(args),
+                (5, _) => reduce_landmark::<5, 0>(args),
+                _ => reduce_landmark::<6, 0>(args),
             }
         }
-        if !invert_spd(inverse, dl) {
-            return Err(LinearError::NotPositiveDefinite { column: lm.offset });
-        }
-        let stacked_start = lm.start + dl * dl;
-        let stacked = &hv[stacked_start..stacked_start + lm.rows * dl];
-        let w = &mut products[..lm.rows * dl];
-        let args = (plan, lm, stacked, &*inverse, w, &mut *sv);
-        match (dl, lm.kept_dim) {
-            // 2D points seen from SE(2) poses, 3D points from SE(3) poses.
-            (2, 3) => reduce_landmark::<2, 3>(args),
-            (3, 6) => reduce_landmark::<3, 6>(args),
-            (1, _) => reduce_landmark::<1, 0>(args),
-            (2, _) => reduce_landmark::<2, 0>(args),
-            (3, _) => reduce_landmark::<3, 0>(args),
-            (4, _) => reduce_landmark::<4, 0>(args),
-            (5, _) => reduce_landmark::<5, 0>(args),
-            _ => reduce_landmark::<6, 0>(args),
-        }
+        Ok(())
     }
-    Ok(())
 }
 
 impl SchurComplement {
