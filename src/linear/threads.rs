@@ -7,9 +7,13 @@ static THREAD_LIMIT: std::sync::atomic::AtomicUsize =
     std::sync::atomic::AtomicUsize::new(usize::MAX);
 
 /// The cores this process may use: `std::thread::available_parallelism` (1 if unknown),
-/// capped by [`limit_threads`].
+/// capped by [`limit_threads`]. The first is asked once per process: on Linux it reads the
+/// cgroup quota files and the affinity mask each time (about 0.3 ms of a 6-ms solve of
+/// SE-Sync's intel, whose ordering asks it).
 pub fn available_cores() -> usize {
-    let hardware = std::thread::available_parallelism().map_or(1, |n| n.get());
+    static HARDWARE: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    let hardware =
+        *HARDWARE.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     hardware.min(THREAD_LIMIT.load(std::sync::atomic::Ordering::Relaxed))
 }
 
