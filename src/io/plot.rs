@@ -247,8 +247,8 @@ fn draw_chart<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, chart: &Chart) 
         draw_lines(
             &data,
             chart,
-            (x0..x1).log_scale(),
-            (y0..y1).log_scale(),
+            (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
+            (y0..y1).log_scale().with_key_points(log_ticks(y0, y1)),
             Ticks::Logarithmic,
         )?;
     } else {
@@ -283,6 +283,33 @@ enum Ticks {
     IntegerX(usize),
     /// Log axes: values from 1 up without decimals (`200`), below 1 as `1e-4`.
     Logarithmic,
+}
+
+/// Most ticks on a log axis.
+const MAX_LOG_TICKS: usize = 10;
+
+/// The ticks of a log axis over `lo..=hi`: `m·10ᵏ` for the mantissas 1 to 9, else 1, 2 and 5,
+/// else 1 alone on every `s`-th decade — the first that gives at most [`MAX_LOG_TICKS`], each
+/// value once. (plotters' own log ticks end a decade with its next power as a minor tick and
+/// then print that power again: `… 900, 1000, 1000, 2000`.)
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let (first, last) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+    let ticks = |mantissas: &[f64], step: usize| -> Vec<f64> {
+        (first..=last)
+            .step_by(step)
+            .flat_map(|k| mantissas.iter().map(move |m| m * 10f64.powi(k)))
+            .filter(|v| (lo..=hi).contains(v))
+            .collect()
+    };
+    let all: [f64; 9] = std::array::from_fn(|m| (m + 1) as f64);
+    for mantissas in [&all[..], &[1.0, 2.0, 5.0]] {
+        let candidate = ticks(mantissas, 1);
+        if candidate.len() <= MAX_LOG_TICKS {
+            return candidate;
+        }
+    }
+    let decades = (last - first + 1) as usize;
+    ticks(&[1.0], decades.div_ceil(MAX_LOG_TICKS))
 }
 
 /// A label on a log axis: [`Ticks::Logarithmic`].
@@ -448,6 +475,24 @@ mod tests {
             "{texts:?}"
         );
         assert!(!texts.iter().any(|t| t.ends_with(".0")), "{texts:?}");
+        let mut sorted = texts.clone();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted.len(), texts.len(), "a label twice: {texts:?}");
+    }
+
+    #[test]
+    fn log_ticks_thin_out_by_mantissa_then_by_decade() {
+        let labels = |lo, hi| log_ticks(lo, hi).iter().map(log_label).collect::<Vec<_>>();
+        assert_eq!(
+            labels(50.0, 2000.0),
+            ["50", "100", "200", "500", "1000", "2000"]
+        );
+        assert_eq!(labels(2.0, 9.5), ["2", "3", "4", "5", "6", "7", "8", "9"]);
+        assert_eq!(labels(1e-4, 0.5), ["1e-4", "1e-3", "1e-2", "1e-1"]);
+        // 300 decades: one power of ten every 31.
+        let sparse = log_ticks(1e-300, 1.0);
+        assert!((8..=MAX_LOG_TICKS).contains(&sparse.len()), "{sparse:?}");
     }
 
     #[test]
