@@ -19,8 +19,9 @@ const NONE: usize = usize::MAX;
 
 /// The symbolic structure of `L` by blocks and its values.
 pub(super) struct BlockCholesky {
-    /// Per pivot block `p`: its dimension, its unknowns' offset in the normal equations and
-    /// in the elimination order.
+    /// Per pivot block `p`: its variable, its dimension, its unknowns' offset in the normal
+    /// equations and in the elimination order.
+    order: Vec<usize>,
     dims: Vec<usize>,
     offsets: Vec<usize>,
     starts: Vec<usize>,
@@ -33,7 +34,8 @@ pub(super) struct BlockCholesky {
     /// `values[panel_ptr[p]..panel_ptr[p + 1]]`.
     panel_ptr: Vec<usize>,
     values: Vec<f64>,
-    /// `(index in values, index in H's values)` of every stored entry of `H`'s lower triangle.
+    /// `(index in values, index in H's values)` of every stored entry of `H`'s lower triangle
+    /// (planned with the values, at the first factorisation).
     load: Vec<(u32, u32)>,
     /// All blocks of one dimension (the unrolled kernels apply), or 0.
     uniform_dim: usize,
@@ -136,12 +138,13 @@ impl BlockCholesky {
             }
         }
         panel_ptr.push(next_value);
-        let mut this = Self {
+        Self {
             uniform_dim: if dims.windows(2).all(|w| w[0] == w[1]) {
                 dims.first().copied().unwrap_or(0)
             } else {
                 0
             },
+            order: blocks.to_vec(),
             dims,
             offsets,
             starts,
@@ -157,9 +160,7 @@ impl BlockCholesky {
             work: Vec::new(),
             factored: false,
             panel_ptr,
-        };
-        this.load = this.load_plan(ne, &position);
-        this
+        }
     }
 
     /// Where each stored entry of `H` goes in the panels: block `(a, v)` of `H` (`a ≥ v` as
@@ -222,9 +223,15 @@ impl BlockCholesky {
             .sum()
     }
 
-    /// Allocates the values (at the first factorisation, so that an analysis not kept never
-    /// holds them).
-    pub fn allocate(&mut self) {
+    /// Allocates the values and plans where `ne`'s entries go in them (at the first
+    /// factorisation, so that an analysis not kept — the sparse Cholesky analyses the blocks'
+    /// structure to choose between it and faer's — never pays for either).
+    pub fn allocate(&mut self, ne: &NormalEquations) {
+        let mut position = vec![NONE; ne.dims().len()];
+        for (p, &v) in self.order.iter().enumerate() {
+            position[v] = p;
+        }
+        self.load = self.load_plan(ne, &position);
         self.values = vec![0.0; self.len()];
     }
 
@@ -593,7 +600,7 @@ mod tests {
     fn check(dims: &[usize], factors: &[Vec<usize>], order: &[usize]) {
         let (ne, dense) = system(dims, factors);
         let mut chol = BlockCholesky::analyse(&ne, order);
-        chol.allocate();
+        chol.allocate(&ne);
         chol.factorize(&ne).unwrap();
         let b = DVector::from_column_slice(ne.gradient());
         let mut x = b.as_slice().to_vec();
@@ -635,7 +642,7 @@ mod tests {
         let (ne, _) = system(&dims, &loop_factors(8));
         let order = [5, 0, 7, 3, 1, 6, 4];
         let mut chol = BlockCholesky::analyse(&ne, &order);
-        chol.allocate();
+        chol.allocate(&ne);
         chol.factorize(&ne).unwrap();
         let mut x = ne.gradient().to_vec();
         chol.solve_in_place(&mut x);
@@ -669,7 +676,7 @@ mod tests {
         let dims = vec![3; 8];
         let (mut ne, _) = system(&dims, &loop_factors(8));
         let mut chol = BlockCholesky::analyse(&ne, &[5, 0, 7, 3, 1, 6, 4]);
-        chol.allocate();
+        chol.allocate(&ne);
         let mut diagonal = vec![0.0; ne.dim()];
         ne.diagonal(&mut diagonal);
         // Scalar column 10 is coordinate 1 of variable 4 (variable 2 is fixed).

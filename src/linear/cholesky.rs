@@ -355,7 +355,7 @@ impl SparseCholesky {
         match &mut self.factor {
             Factor::Blocks(blocks) => {
                 if !allocated {
-                    blocks.allocate();
+                    blocks.allocate(ne);
                 }
                 blocks.factorize(ne)
             }
