@@ -247,9 +247,9 @@ impl BlockCholesky {
 
     /// Factorises `H` (its current values in `ne`).
     pub fn factorize(&mut self, ne: &NormalEquations) -> Result<(), LinearError> {
-        self.load(ne);
+        self.load_values(ne);
         // AVX2 pays for 6×6 blocks and for mixed ones (smallGrid3D's factorisations 5.4 →
-        // 3.7 ms), not for blocks of 1 to 3 (M3500's 8.7 → 9.4 ms).
+        // 3.8 ms), not for blocks of 1 to 3 (M3500's 8.7 → 9.4 ms).
         match self.uniform_dim {
             1 => self.factorize_baseline::<1>(),
             2 => self.factorize_baseline::<2>(),
@@ -262,7 +262,7 @@ impl BlockCholesky {
     }
 
     /// `H`'s values into the panels, the fill zero.
-    fn load(&mut self, ne: &NormalEquations) {
+    fn load_values(&mut self, ne: &NormalEquations) {
         self.factored = false;
         self.values.fill(0.0);
         let h = ne.hessian().val();
@@ -647,7 +647,7 @@ mod tests {
         let mut x = ne.gradient().to_vec();
         chol.solve_in_place(&mut x);
         let (values, solution) = (chol.values.clone(), x);
-        chol.load(&ne);
+        chol.load_values(&ne);
         Factorize::<6>(&mut chol)
             .with_simd(pulp::Scalar::new())
             .unwrap();

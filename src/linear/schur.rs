@@ -310,47 +310,21 @@ const PARALLEL_MIN_LANDMARKS: usize = 2000;
 
 /// Inverts each landmark's `H_ll` from the values `hv` and subtracts its products from the
 /// reduced values `sv`, with `products` room for one landmark's `W`. `inverses` starts at the
-/// first landmark's.
-fn reduce_landmarks(
-    plan: LandmarkPlan,
-    landmarks: &[Landmark],
-    hv: &[f64],
-    inverses: &mut [f64],
-    products: &mut [f64],
-    sv: &mut [f64],
-) -> Result<(), LinearError> {
-    vectorized(ReduceLandmarks {
-        plan,
-        landmarks,
-        hv,
-        inverses,
-        products,
-        sv,
-    })
-}
-
-/// [`reduce_landmarks`]' arguments, as a vectorised kernel.
-struct ReduceLandmarks<'a> {
-    plan: LandmarkPlan<'a>,
-    landmarks: &'a [Landmark],
-    hv: &'a [f64],
-    inverses: &'a mut [f64],
-    products: &'a mut [f64],
-    sv: &'a mut [f64],
-}
+/// first landmark's. A vectorised kernel: run it through [`vectorized`].
+struct ReduceLandmarks<'a>(
+    LandmarkPlan<'a>,
+    &'a [Landmark],
+    &'a [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+);
 
 impl pulp::WithSimd for ReduceLandmarks<'_> {
     type Output = Result<(), LinearError>;
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) -> Self::Output {
-        let Self {
-            plan,
-            landmarks,
-            hv,
-            inverses,
-            products,
-            sv,
-        } = self;
+        let Self(plan, landmarks, hv, inverses, products, sv) = self;
         let Some(first) = landmarks.first() else {
             return Ok(());
         };
@@ -582,7 +556,14 @@ impl SchurComplement {
         let landmarks = &self.landmarks[..];
         if self.threads < 2 || landmarks.len() < PARALLEL_MIN_LANDMARKS {
             let w = &mut self.products[0];
-            reduce_landmarks(plan, landmarks, hv, &mut self.inverses, w, sv)?;
+            vectorized(ReduceLandmarks(
+                plan,
+                landmarks,
+                hv,
+                &mut self.inverses,
+                w,
+                sv,
+            ))?;
         } else {
             // Two halves of the landmarks, the first into a zeroed copy of S added at the end.
             let (first, second) = landmarks.split_at(landmarks.len() / 2);
@@ -592,8 +573,16 @@ impl SchurComplement {
             partial.fill(0.0);
             let (a, b) = super::join(
                 true,
-                || reduce_landmarks(plan, first, hv, inverses_a, products_a, partial),
-                || reduce_landmarks(plan, second, hv, inverses_b, products_b, sv),
+                || {
+                    vectorized(ReduceLandmarks(
+                        plan, first, hv, inverses_a, products_a, partial,
+                    ))
+                },
+                || {
+                    vectorized(ReduceLandmarks(
+                        plan, second, hv, inverses_b, products_b, sv,
+                    ))
+                },
             );
             a?;
             b?;
