@@ -10,8 +10,8 @@ use faer::perm::PermRef;
 use faer::sparse::SymbolicSparseColMat;
 use faer::sparse::linalg::amd;
 use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
-    factorize_symbolic_cholesky, supernodal,
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
 };
 use faer::{Conj, MatMut, Par, Side, Spec};
 use thiserror::Error;
@@ -105,12 +105,6 @@ enum Factor {
         symbolic: SymbolicCholesky<usize>,
         /// The fill-reducing order: pivot k eliminates scalar unknown `forward[k]`.
         forward: Vec<usize>,
-        /// The same order by variables.
-        blocks: Vec<usize>,
-        /// Whether `H` is assembled in the elimination order
-        /// ([`SparseCholesky::use_elimination_layout`]): then the supernodal factorisation
-        /// reads it as it is, where faer would otherwise permute it at every factorisation.
-        laid_out: bool,
         l_values: Vec<f64>,
         mem: MemBuffer,
         par: Par,
@@ -164,10 +158,7 @@ pub(crate) fn amd_order<'a>(
     let mut row_idx = Vec::new();
     col_ptr.push(0usize);
     for list in adjacency {
-        let start = row_idx.len();
         row_idx.extend(list.iter().map(|&i| node(i)));
-        // Sorted by node, whatever the order of the lists (a layout's order).
-        row_idx[start..].sort_unstable();
         col_ptr.push(row_idx.len());
     }
     let nnz = row_idx.len();
@@ -263,8 +254,6 @@ impl SparseCholesky {
             Factor::Faer {
                 symbolic,
                 forward,
-                blocks: order.blocks().to_vec(),
-                laid_out: false,
                 l_values: Vec::new(),
                 mem: MemBuffer::new(StackReq::EMPTY),
                 par: Par::Seq,
@@ -283,46 +272,6 @@ impl SparseCholesky {
             flops: cholesky.factor_flops(),
         }];
         Ok(cholesky)
-    }
-
-    /// The variables in elimination order when faer's supernodal factorisation would permute
-    /// `H` at every factorisation: normal equations laid out in this order
-    /// ([`NormalEquations::with_layout`]) and handed to
-    /// [`SparseCholesky::use_elimination_layout`] spare it that.
-    pub fn elimination_layout(&self) -> Option<&[usize]> {
-        match &self.factor {
-            Factor::Faer {
-                symbolic,
-                blocks,
-                laid_out: false,
-                ..
-            } if matches!(symbolic.raw(), SymbolicCholeskyRaw::Supernodal(_)) => Some(blocks),
-            _ => None,
-        }
-    }
-
-    /// Factorises `ne`, laid out in [`SparseCholesky::elimination_layout`], as it is from now
-    /// on (its pattern is the analysed one, permuted).
-    ///
-    /// # Panics
-    ///
-    /// If `ne` is not laid out in that order.
-    pub fn use_elimination_layout(&mut self, ne: &NormalEquations) {
-        if let Factor::Faer {
-            blocks, laid_out, ..
-        } = &mut self.factor
-        {
-            let mut next = 0;
-            for &v in blocks.iter() {
-                assert_eq!(
-                    ne.offset(v),
-                    Some(next),
-                    "H is laid out in the elimination order"
-                );
-                next += ne.dims()[v];
-            }
-            *laid_out = true;
-        }
     }
 
     /// Runs the numeric factorisation and the solves on `threads` threads (rayon; 1:
@@ -413,56 +362,33 @@ impl SparseCholesky {
             Factor::Faer {
                 symbolic,
                 forward,
-                laid_out,
                 l_values,
                 mem,
                 par,
                 factored,
-                ..
             } => {
                 *factored = false;
                 if !allocated {
                     *l_values = vec![0.0; entries];
                     *mem = faer_scratch(symbolic, *par);
                 }
-                let stack = MemStack::new(mem);
-                let h = ne.hessian();
-                let result = match (symbolic.raw(), *laid_out) {
-                    // H is P H Pᵀ already: the supernodal factorisation takes it as it is.
-                    (SymbolicCholeskyRaw::Supernodal(supernodal), true) => {
-                        supernodal::factorize_supernodal_numeric_llt(
-                            l_values,
-                            h,
-                            LltRegularization::default(),
-                            supernodal,
-                            *par,
-                            stack,
-                            Spec::default(),
-                        )
-                        .map(drop)
-                    }
-                    _ => symbolic
-                        .factorize_numeric_llt::<f64>(
-                            l_values,
-                            h,
-                            Side::Lower,
-                            LltRegularization::default(),
-                            *par,
-                            stack,
-                            Spec::default(),
-                        )
-                        .map(drop),
-                };
-                result.map_err(|e| match e {
-                    faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
-                        LinearError::NotPositiveDefinite {
-                            column: match *laid_out {
-                                true => index,
-                                false => forward.get(index).copied().unwrap_or(index),
-                            },
-                        }
-                    }
-                })?;
+                symbolic
+                    .factorize_numeric_llt::<f64>(
+                        l_values,
+                        ne.hessian().as_ref(),
+                        Side::Lower,
+                        LltRegularization::default(),
+                        *par,
+                        MemStack::new(mem),
+                        Spec::default(),
+                    )
+                    .map_err(|e| match e {
+                        faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot {
+                            index,
+                        } => LinearError::NotPositiveDefinite {
+                            column: forward.get(index).copied().unwrap_or(index),
+                        },
+                    })?;
                 *factored = true;
                 Ok(())
             }
@@ -475,7 +401,6 @@ impl SparseCholesky {
             Factor::Blocks(blocks) => blocks.solve_in_place(rhs),
             Factor::Faer {
                 symbolic,
-                laid_out,
                 l_values,
                 mem,
                 par,
@@ -487,16 +412,13 @@ impl SparseCholesky {
                     "solve_in_place called before a successful factorize"
                 );
                 let n = rhs.len();
-                let rhs = MatMut::from_column_major_slice_mut(rhs, n, 1);
-                let stack = MemStack::new(mem);
-                match (symbolic.raw(), *laid_out) {
-                    (SymbolicCholeskyRaw::Supernodal(supernodal), true) => {
-                        supernodal::SupernodalLltRef::<'_, usize, f64>::new(supernodal, l_values)
-                            .solve_in_place_with_conj(Conj::No, rhs, *par, stack)
-                    }
-                    _ => LltRef::<'_, usize, f64>::new(symbolic, l_values)
-                        .solve_in_place_with_conj(Conj::No, rhs, *par, stack),
-                }
+                let llt = LltRef::<'_, usize, f64>::new(symbolic, l_values);
+                llt.solve_in_place_with_conj(
+                    Conj::No,
+                    MatMut::from_column_major_slice_mut(rhs, n, 1),
+                    *par,
+                    MemStack::new(mem),
+                );
             }
         }
     }
@@ -523,6 +445,7 @@ impl SparseCholesky {
     /// columns' entry counts `c_j`: what the choice of ordering compares (two factors of the
     /// same size can differ several times in cost).
     pub fn factor_flops(&self) -> f64 {
+        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
         let square = |c: usize| (c as f64).powi(2);
         let symbolic = match &self.factor {
             Factor::Faer { symbolic, .. } => symbolic,
@@ -554,103 +477,6 @@ fn faer_scratch(symbolic: &SymbolicCholesky<usize>, par: Par) -> MemBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::DMatrix;
-
-    /// `H` and `g` of the same random 6-row factors on `dims` (variable 2 fixed), with the
-    /// unknowns by variable index or in `layout`; and `H` dense.
-    fn assembled(
-        dims: &[usize],
-        factors: &[Vec<usize>],
-        layout: Option<&[usize]>,
-    ) -> (NormalEquations, DMatrix<f64>) {
-        let free: Vec<bool> = (0..dims.len()).map(|v| v != 2).collect();
-        let vars = factors.iter().map(|f| f.as_slice());
-        let (mut ne, plan) = match layout {
-            Some(layout) => NormalEquations::with_layout(dims, &free, layout, vars),
-            None => NormalEquations::new(dims, &free, vars),
-        };
-        let mut next = crate::test_support::unit_sequence(0.3);
-        for (k, vars) in factors.iter().enumerate() {
-            let cols: usize = vars.iter().map(|&v| dims[v]).sum();
-            let j: Vec<f64> = (0..6 * cols).map(|_| next()).collect();
-            let r: Vec<f64> = (0..6).map(|_| next()).collect();
-            let mut w = vec![0.0; NormalEquations::scratch_len(6, cols)];
-            let omega = DMatrix::<f64>::identity(6, 6);
-            ne.accumulate(&plan, k, &r, &j, omega.as_slice(), &mut w);
-        }
-        let (n, h) = (ne.dim(), ne.hessian());
-        let mut dense = DMatrix::<f64>::zeros(n, n);
-        for c in 0..n {
-            for p in h.symbolic().col_ptr()[c]..h.symbolic().col_ptr()[c + 1] {
-                let r = h.symbolic().row_idx()[p];
-                dense[(r, c)] = h.val()[p];
-                dense[(c, r)] = h.val()[p];
-            }
-        }
-        (ne, dense)
-    }
-
-    #[test]
-    fn normal_equations_laid_out_in_the_elimination_order_factor_without_a_permutation() {
-        // 30 variables of dimension 6, each joined to the next 15: faer goes supernodal.
-        let dims = vec![6; 30];
-        let factors: Vec<Vec<usize>> = (0..30)
-            .flat_map(|i| (i + 1..(i + 16).min(30)).map(move |k| vec![i, k]))
-            .chain([vec![0, 29], vec![7]])
-            .collect();
-        let (by_index, h) = assembled(&dims, &factors, None);
-        let analyse = |ne: &NormalEquations| {
-            SparseCholesky::analyse_ordered(ne, Ordering::Amd, Factorisation::Faer).unwrap()
-        };
-        let mut permuting = analyse(&by_index);
-        let layout = permuting
-            .elimination_layout()
-            .expect("a supernodal factor")
-            .to_vec();
-        assert_ne!(layout, (0..30).filter(|&v| v != 2).collect::<Vec<_>>());
-        let (mut laid_out, h_laid_out) = assembled(&dims, &factors, Some(&layout));
-        // The same H and g, entry for entry, at the laid-out unknowns.
-        let scalar = |ne: &NormalEquations, v: usize, c: usize| ne.offset(v).unwrap() + c;
-        let free: Vec<usize> = (0..30).filter(|&v| v != 2).collect();
-        for (&a, &b) in free.iter().flat_map(|a| free.iter().map(move |b| (a, b))) {
-            for (r, c) in (0..6).flat_map(|r| (0..6).map(move |c| (r, c))) {
-                let here = h[(scalar(&by_index, a, r), scalar(&by_index, b, c))];
-                let there = h_laid_out[(scalar(&laid_out, a, r), scalar(&laid_out, b, c))];
-                assert_eq!(here.to_bits(), there.to_bits(), "H[{a}.{r}, {b}.{c}]");
-            }
-        }
-        // The same solution, bit for bit: the factor sees the same matrix.
-        let mut direct = analyse(&by_index);
-        direct.use_elimination_layout(&laid_out);
-        assert!(direct.elimination_layout().is_none());
-        permuting.factorize(&by_index).unwrap();
-        direct.factorize(&laid_out).unwrap();
-        let mut x = by_index.gradient().to_vec();
-        let mut y = laid_out.gradient().to_vec();
-        permuting.solve_in_place(&mut x);
-        direct.solve_in_place(&mut y);
-        for (&v, c) in free.iter().flat_map(|v| (0..6).map(move |c| (v, c))) {
-            let (xv, yv) = (x[scalar(&by_index, v, c)], y[scalar(&laid_out, v, c)]);
-            assert_eq!(xv.to_bits(), yv.to_bits(), "x[{v}.{c}]");
-        }
-        // A failed pivot names the laid-out unknown.
-        let mut diag = vec![0.0; laid_out.dim()];
-        laid_out.diagonal(&mut diag);
-        diag[scalar(&laid_out, 11, 4)] = -1.0;
-        laid_out.set_diagonal(&diag);
-        assert_eq!(
-            direct.factorize(&laid_out),
-            Err(LinearError::NotPositiveDefinite {
-                column: scalar(&laid_out, 11, 4)
-            })
-        );
-    }
-
-    #[test]
-    #[should_panic(expected = "a layout holds every free variable")]
-    fn a_layout_missing_a_free_variable_is_refused() {
-        assembled(&[3, 3, 3, 3], &[vec![0, 1], vec![1, 3]], Some(&[3, 0]));
-    }
 
     #[test]
     fn solves_a_block_tridiagonal_system_and_reports_indefinite() {

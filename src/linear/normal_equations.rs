@@ -7,18 +7,13 @@
 //! and its kept neighbours' `H_pl` stacked — so that the reduction reads one contiguous run
 //! per landmark, and the CSC pattern is already that of the reduced system (the fill the
 //! landmarks cause included).
-//!
-//! The unknowns are laid out variable after variable, in index order or in a given *layout*
-//! ([`NormalEquations::with_layout`]): laid out in the elimination order, `H` is already the
-//! permuted matrix `P H Pᵀ` the factorisation needs, so no factorisation permutes it.
-//! "Below" and "lower" always mean later in the layout.
 
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 
 /// A variable whose blocks are stored densely for the Schur complement.
 ///
 /// `H_ll` (`dim × dim`, column-major, lower triangle assembled) is at `values[start..]`, then
-/// `H_{·l}`: the blocks `H_pl` of its kept neighbours `p`, stacked in layout order (`rows ×
+/// `H_{·l}`: the blocks `H_pl` of its kept neighbours `p`, stacked in variable order (`rows ×
 /// dim`, row-major), at `values[start + dim²..]`.
 pub struct EliminatedBlock {
     /// Its scalar offset in `δ`.
@@ -37,10 +32,8 @@ pub struct NormalEquations {
     /// Scalar offset of each variable, `None` for a fixed one.
     offsets: Vec<Option<usize>>,
     dims: Vec<usize>,
-    /// Each variable's position in the layout (`usize::MAX` for a fixed one).
-    rank: Vec<usize>,
-    /// For each kept variable `j`, the free kept variables after it in the layout that share a
-    /// factor or an eliminated neighbour with it (in layout order).
+    /// For each kept variable `j`, the free kept variables `i > j` that share a factor or an
+    /// eliminated neighbour with it (sorted).
     neighbours: Vec<Vec<usize>>,
     /// For each variable `j` and its `k`-th neighbour, the scalar rows of the neighbours
     /// before it: where that neighbour's rows start below `j`'s diagonal block in each column.
@@ -158,23 +151,6 @@ impl NormalEquations {
         Self::with_eliminated(dims, free, &[], factor_vars)
     }
 
-    /// [`NormalEquations::new`] with the free variables' unknowns laid out in the order
-    /// `layout` (each free variable once) instead of by index.
-    ///
-    /// # Panics
-    ///
-    /// If `layout` does not hold every free variable exactly once.
-    pub fn with_layout<'a>(
-        dims: &[usize],
-        free: &[bool],
-        layout: &[usize],
-        factor_vars: impl Iterator<Item = &'a [usize]> + Clone,
-    ) -> (Self, AssemblyPlan) {
-        let this = Self::pattern_in(dims, free, &[], Some(layout), factor_vars.clone());
-        let plan = this.plan(factor_vars);
-        (this, plan)
-    }
-
     /// [`NormalEquations::new`] with the free variables `eliminated[v]` stored as dense
     /// blocks for the Schur complement (module docs); an empty `eliminated` eliminates
     /// nothing.
@@ -201,46 +177,22 @@ impl NormalEquations {
         eliminated: &[bool],
         factor_vars: impl Iterator<Item = &'a [usize]>,
     ) -> Self {
-        Self::pattern_in(dims, free, eliminated, None, factor_vars)
-    }
-
-    /// [`NormalEquations::pattern`] in the layout `layout` (`None`: index order).
-    fn pattern_in<'a>(
-        dims: &[usize],
-        free: &[bool],
-        eliminated: &[bool],
-        layout: Option<&[usize]>,
-        factor_vars: impl Iterator<Item = &'a [usize]>,
-    ) -> Self {
         let nv = dims.len();
         let is_eliminated = |v: usize| eliminated.get(v).copied().unwrap_or(false);
-        let order: Vec<usize> = match layout {
-            Some(layout) => layout.to_vec(),
-            None => (0..nv).filter(|&v| free[v]).collect(),
-        };
-        let mut rank = vec![usize::MAX; nv];
         let mut offsets = vec![None; nv];
         let mut n = 0;
-        for (position, &v) in order.iter().enumerate() {
-            assert!(
-                free[v] && rank[v] == usize::MAX,
-                "a layout holds free variables once"
-            );
-            rank[v] = position;
-            offsets[v] = Some(n);
-            n += dims[v];
+        for v in 0..nv {
+            if free[v] {
+                offsets[v] = Some(n);
+                n += dims[v];
+            }
         }
-        assert_eq!(
-            order.len(),
-            free.iter().filter(|&&f| f).count(),
-            "a layout holds every free variable"
-        );
         let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); nv];
         let mut eliminated_adjacent: Vec<Vec<usize>> = vec![Vec::new(); nv];
         for vars in factor_vars {
             for &a in vars {
                 for &b in vars {
-                    if !free[a] || !free[b] || rank[a] <= rank[b] {
+                    if a <= b || !free[a] || !free[b] {
                         continue;
                     }
                     match (is_eliminated(a), is_eliminated(b)) {
@@ -263,7 +215,7 @@ impl NormalEquations {
                 .sum()
         };
         for list in neighbours.iter_mut().chain(&mut eliminated_adjacent) {
-            list.sort_unstable_by_key(|&i| rank[i]);
+            list.sort_unstable();
             list.dedup();
         }
         let mut hessian_nonzeros = lower_entries(&neighbours);
@@ -276,7 +228,7 @@ impl NormalEquations {
                 }
             }
             for list in &mut neighbours {
-                list.sort_unstable_by_key(|&i| rank[i]);
+                list.sort_unstable();
                 list.dedup();
             }
         }
@@ -322,8 +274,8 @@ impl NormalEquations {
         let mut row_idx = Vec::with_capacity(csc_len);
         let mut diagonal_slots = Vec::with_capacity(n);
         col_ptr.push(0usize);
-        for &j in &order {
-            let oj = offsets[j].expect("laid out variables are free");
+        for j in 0..nv {
+            let Some(oj) = offsets[j] else { continue };
             if let Some(block) = blocks.get(eliminated_index[j]) {
                 let d = block.dim;
                 diagonal_slots.extend((0..d).map(|c| block.start + c * d + c));
@@ -345,7 +297,6 @@ impl NormalEquations {
         Self {
             offsets,
             dims: dims.to_vec(),
-            rank,
             neighbours,
             neighbour_rows,
             symbolic,
@@ -446,18 +397,9 @@ impl NormalEquations {
             return 0;
         }
         let pos = self.neighbours[j]
-            .binary_search_by_key(&self.rank[i], |&n| self.rank[n])
+            .binary_search(&i)
             .expect("block is in the pattern");
         self.dims[j] + self.neighbour_rows[j][pos]
-    }
-
-    /// `(a, b)` or `(b, a)`: the later variable in the layout first.
-    fn lower_first(&self, a: usize, b: usize) -> (usize, usize) {
-        if self.rank[a] >= self.rank[b] {
-            (a, b)
-        } else {
-            (b, a)
-        }
     }
 
     /// How many runs block `H[a, b]` (`a ≥ b`) takes in the plan: one per column, or one per
@@ -483,8 +425,7 @@ impl NormalEquations {
                 }
                 gradient += 1;
                 for &b in vars[..=p].iter().filter(|&&b| self.offsets[b].is_some()) {
-                    let (lower, upper) = self.lower_first(a, b);
-                    runs += self.block_runs(lower, upper);
+                    runs += self.block_runs(a.max(b), a.min(b));
                 }
             }
         }
@@ -520,9 +461,9 @@ impl NormalEquations {
                     len: index(self.dims[a]),
                 });
                 for (q, &b) in vars.iter().enumerate() {
-                    // Store each unordered pair once, as the lower block (the row variable later).
+                    // Store each unordered pair once, as the lower block (row var index ≥ col var index).
                     if self.offsets[b].is_none()
-                        || self.rank[a] < self.rank[b]
+                        || a < b
                         || (a == b && p != q)
                         || (a != b && p == q)
                     {
@@ -636,7 +577,7 @@ impl NormalEquations {
         }
         let neighbours = self.eliminated_neighbours(block);
         let pos = neighbours
-            .binary_search_by_key(&self.rank[kept], |&(p, _)| self.rank[p])
+            .binary_search_by_key(&kept, |&(p, _)| p)
             .expect("kept neighbour of the eliminated variable");
         // H_{·l} is row-major over the kept rows: entry (kept row, landmark column).
         let base = block.start + d * d + neighbours[pos].1 * d;
@@ -652,9 +593,9 @@ impl NormalEquations {
         &self.g
     }
 
-    /// Free variables `i` after `j` in the layout sharing a factor with `j` (the block graph's
-    /// lower pattern, in layout order), for every free `j`; with eliminated variables, the kept
-    /// ones only, with the fill of their elimination.
+    /// Free variables `i > j` sharing a factor with `j` (the block graph's lower pattern), for
+    /// every free `j`; with eliminated variables, the kept ones only, with the fill of their
+    /// elimination.
     pub fn block_neighbours(&self) -> impl Iterator<Item = (usize, &[usize])> {
         self.neighbours
             .iter()

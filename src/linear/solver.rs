@@ -67,23 +67,6 @@ impl LinearSolver {
         }
     }
 
-    /// The order of the variables the full system's normal equations should be laid out in
-    /// ([`SparseCholesky::elimination_layout`]); `None` under elimination.
-    pub fn elimination_layout(&self) -> Option<&[usize]> {
-        match self {
-            Self::Cholesky(c) => c.elimination_layout(),
-            Self::Schur(_) => None,
-        }
-    }
-
-    /// Factorises `ne`, laid out in [`LinearSolver::elimination_layout`], as it is
-    /// ([`SparseCholesky::use_elimination_layout`]).
-    pub fn use_elimination_layout(&mut self, ne: &NormalEquations) {
-        if let Self::Cholesky(c) = self {
-            c.use_elimination_layout(ne);
-        }
-    }
-
     /// Factorises on `threads` threads ([`SparseCholesky::set_threads`]).
     pub fn set_threads(&mut self, threads: usize) {
         match self {

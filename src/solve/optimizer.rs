@@ -162,6 +162,7 @@ impl Workspace {
         gauge: &GaugeChoice,
         eliminable: &[bool],
     ) -> Result<Self, SolveError> {
+        let fixed = &gauge.fixed;
         let mut var_indices = Vec::new();
         let mut block_starts = Vec::new();
         let mut slots = Vec::with_capacity(graph.len());
@@ -213,16 +214,36 @@ impl Workspace {
                 factor += 1;
             }
         }
-        let (normal, plan) = normal_equations(
+        let dims: Vec<usize> = values.variables().iter().map(Variable::dim).collect();
+        let mut free = vec![true; values.len()];
+        for k in fixed {
+            if let Some(i) = values.index_of(*k) {
+                free[i] = false;
+            }
+        }
+        let factor_vars = FactorVars {
+            indices: &var_indices,
             graph,
-            values,
-            gauge,
-            &var_indices,
-            Unknowns::Eliminable(eliminable),
-        );
+        };
+        let eliminated = match eliminable.is_empty() {
+            true => Vec::new(),
+            false => choose_eliminated(&dims, &free, eliminable, factor_vars.iter()),
+        };
+        let (mut normal, plan) =
+            NormalEquations::with_eliminated(&dims, &free, &eliminated, factor_vars.iter());
         if normal.dim() == 0 {
             return Err(SolveError::NothingToOptimise);
         }
+        let pinned: Vec<usize> = gauge
+            .pinned
+            .iter()
+            .filter_map(|p| {
+                let offset = normal.offset(values.index_of(p.key)?)?;
+                Some(p.directions.iter().map(move |d| offset + d))
+            })
+            .flatten()
+            .collect();
+        normal.pin(&pinned);
         let mut var_starts = Vec::with_capacity(arities.len() + 1);
         var_starts.push(0);
         for a in &arities {
@@ -246,24 +267,6 @@ impl Workspace {
             plan,
             dropped: vec![false; graph.len()],
         })
-    }
-
-    /// Lays the unknowns out variable by variable in `layout` (each free variable once; no
-    /// variable eliminated): the normal equations and their assembly plan are rebuilt.
-    fn relayout(
-        &mut self,
-        graph: &FactorGraph,
-        values: &Values,
-        gauge: &GaugeChoice,
-        layout: &[usize],
-    ) {
-        (self.normal, self.plan) = normal_equations(
-            graph,
-            values,
-            gauge,
-            &self.var_indices,
-            Unknowns::Layout(layout),
-        );
     }
 
     /// Whether `graph` and `values` have the structure this workspace was built for: the same
@@ -579,61 +582,6 @@ impl Workspace {
     }
 }
 
-/// How [`normal_equations`] arranges the unknowns.
-enum Unknowns<'a> {
-    /// By variable index, with the variables [`choose_eliminated`] picks of these stored for
-    /// the Schur complement (none for an empty slice).
-    Eliminable(&'a [bool]),
-    /// In this order of the variables, none eliminated.
-    Layout(&'a [usize]),
-}
-
-/// The normal equations of `graph`'s factors (their variables' indices in `var_indices`, factor
-/// after factor) with `gauge`'s variables fixed and its directions pinned, and their assembly
-/// plan.
-fn normal_equations(
-    graph: &FactorGraph,
-    values: &Values,
-    gauge: &GaugeChoice,
-    var_indices: &[usize],
-    unknowns: Unknowns,
-) -> (NormalEquations, AssemblyPlan) {
-    let dims: Vec<usize> = values.variables().iter().map(Variable::dim).collect();
-    let mut free = vec![true; values.len()];
-    for k in &gauge.fixed {
-        if let Some(i) = values.index_of(*k) {
-            free[i] = false;
-        }
-    }
-    let factor_vars = FactorVars {
-        indices: var_indices,
-        graph,
-    };
-    let (mut normal, plan) = match unknowns {
-        Unknowns::Eliminable(eliminable) => {
-            let eliminated = match eliminable.is_empty() {
-                true => Vec::new(),
-                false => choose_eliminated(&dims, &free, eliminable, factor_vars.iter()),
-            };
-            NormalEquations::with_eliminated(&dims, &free, &eliminated, factor_vars.iter())
-        }
-        Unknowns::Layout(layout) => {
-            NormalEquations::with_layout(&dims, &free, layout, factor_vars.iter())
-        }
-    };
-    let pinned: Vec<usize> = gauge
-        .pinned
-        .iter()
-        .filter_map(|p| {
-            let offset = normal.offset(values.index_of(p.key)?)?;
-            Some(p.directions.iter().map(move |d| offset + d))
-        })
-        .flatten()
-        .collect();
-    normal.pin(&pinned);
-    (normal, plan)
-}
-
 /// Iterates the dense variable indices of each factor (block order), for the pattern.
 struct FactorVars<'a> {
     indices: &'a [usize],
@@ -801,12 +749,6 @@ impl Solver {
                 }
             }
         };
-        // faer's supernodal factor reads H laid out in its elimination order as it is.
-        let mut ws = ws;
-        if let Some(layout) = chol.elimination_layout() {
-            ws.relayout(graph, values, &gauge, layout);
-            chol.use_elimination_layout(&ws.normal);
-        }
         chol.set_threads(options.threads);
         chol.set_memory_limit(options.memory_limit_bytes);
         Ok(Self {
