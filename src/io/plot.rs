@@ -290,14 +290,15 @@ const MAX_LOG_TICKS: usize = 10;
 
 /// The ticks of a log axis over `lo..=hi`: `m·10ᵏ` for the mantissas 1 to 9, else 1, 2 and 5,
 /// else 1 alone on every `s`-th decade — the first that gives at most [`MAX_LOG_TICKS`], each
-/// value once. (plotters' own log ticks end a decade with its next power as a minor tick and
-/// then print that power again: `… 900, 1000, 1000, 2000`.)
+/// value once. A range that holds no `m·10ᵏ` (2.5 to 2.9) gets the multiples of `10ᵏ⁻¹` in it
+/// instead. (plotters' own log ticks end a decade with
+/// its next power as a minor tick and then print that power again: `… 900, 1000, 1000, 2000`.)
 fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     let (first, last) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
     let ticks = |mantissas: &[f64], step: usize| -> Vec<f64> {
         (first..=last)
             .step_by(step)
-            .flat_map(|k| mantissas.iter().map(move |m| m * 10f64.powi(k)))
+            .flat_map(|k| mantissas.iter().map(move |&m| times_power_of_ten(m, k)))
             .filter(|v| (lo..=hi).contains(v))
             .collect()
     };
@@ -305,19 +306,45 @@ fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     for mantissas in [&all[..], &[1.0, 2.0, 5.0]] {
         let candidate = ticks(mantissas, 1);
         if candidate.len() <= MAX_LOG_TICKS {
-            return candidate;
+            return match candidate.is_empty() {
+                true => finer_ticks(lo, hi),
+                false => candidate,
+            };
         }
     }
     let decades = (last - first + 1) as usize;
     ticks(&[1.0], decades.div_ceil(MAX_LOG_TICKS))
 }
 
-/// A label on a log axis: [`Ticks::Logarithmic`].
-fn log_label(v: &f64) -> String {
-    if *v >= 1.0 {
-        format!("{v:.0}")
+/// [`log_ticks`] for a range between two consecutive `m·10ᵏ`: the multiples `i·10ᵏ⁻¹` in it,
+/// at most nine.
+fn finer_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let k = lo.log10().floor() as i32 - 1;
+    // Rounding may put an end just off its integer; the filter keeps exactly lo..=hi.
+    let first = (times_power_of_ten(lo, -k) - 1e-9).ceil() as i64;
+    let last = (times_power_of_ten(hi, -k) + 1e-9).floor() as i64;
+    (first..=last)
+        .map(|i| times_power_of_ten(i as f64, k))
+        .filter(|v| (lo..=hi).contains(v))
+        .collect()
+}
+
+/// `x·10ᵏ`, a division for `k < 0`, so that `3·10⁻¹` is the double nearest 0.3 (a tick's label
+/// prints it in full).
+fn times_power_of_ten(x: f64, k: i32) -> f64 {
+    if k < 0 {
+        x / 10f64.powi(-k)
     } else {
-        format!("{v:.0e}")
+        x * 10f64.powi(k)
+    }
+}
+
+/// A label on a log axis: [`Ticks::Logarithmic`]. From 1 up without decimals (`200`) or as few
+/// as the value needs (`2.5`), below 1 as `1e-4` or `3.2e-3`.
+fn log_label(v: &f64) -> String {
+    match *v >= 1.0 {
+        true => format!("{v}"),
+        false => format!("{v:e}"),
     }
 }
 
@@ -493,6 +520,16 @@ mod tests {
         // 300 decades: one power of ten every 31.
         let sparse = log_ticks(1e-300, 1.0);
         assert!((8..=MAX_LOG_TICKS).contains(&sparse.len()), "{sparse:?}");
+        // Between two m·10ᵏ: the multiples of 10ᵏ⁻¹.
+        assert_eq!(labels(2.5, 2.9), ["2.5", "2.6", "2.7", "2.8", "2.9"]);
+        assert_eq!(
+            labels(21.0, 29.5),
+            ["21", "22", "23", "24", "25", "26", "27", "28", "29"]
+        );
+        assert_eq!(
+            labels(0.0032, 0.0035),
+            ["3.2e-3", "3.3e-3", "3.4e-3", "3.5e-3"]
+        );
     }
 
     #[test]
