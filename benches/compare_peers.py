@@ -6,7 +6,8 @@ usage: python3 benches/compare_peers.py [--repeat 3] [--algo gn|lm] [--rust] SPE
   SPEC is FILE[:residual[:init]], e.g. ../shared/datasets/se-sync/sphere2500.g2o:lie
   tether runs `target/release/tether optimize FILE --solver ALGO --residual R --init I`
   (build it first with `cargo build --release`); the time compared is optimisation only
-  (tether: initialisation + symbolic analysis + iterations; peers: time_opt_s), best of --repeat.
+  (tether: initialisation + symbolic analysis + iterations; peers: time_opt_s), best of --repeat
+  runs in one process for every library (tether's `optimize --repeat`, the peers' own loops).
   tether also runs with --threads 2 (beside, not in the ratios: the peers run single-threaded).
 
   --rust: instead of g2o and GTSAM, the Rust crates factrs, apex-solver and tiny-solver
@@ -32,22 +33,19 @@ TETHER = os.path.join(ROOT, "target", "release", "tether")
 
 
 def run_tether(path, algo, residual, init, repeat, estimate=None, threads=1):
-    best = None
+    """Best of `repeat` solves in one process (`--repeat`), as the peers' harnesses repeat theirs."""
     with tempfile.TemporaryDirectory() as tmp:
         report = os.path.join(tmp, "r.json")
-        for _ in range(repeat):
-            cmd = [TETHER, "optimize", path, "--solver", algo, "--residual", residual, "--init", init, "--report", report,
-                   "--threads", str(threads)]
-            if estimate:
-                cmd += ["-o", estimate]
-            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-            with open(report) as f:
-                r = json.load(f)
-            t = r["summary"]["total_s"] + r["time_s"]["init"]
-            if best is None or t < best["time"]:
-                best = {"chi2": r["final_chi2"], "F": r["sesync_f"], "iterations": r["iterations"], "time": t,
-                        "converged": r["converged"], "init_s": r["time_s"]["init"]}
-    return best
+        cmd = [TETHER, "optimize", path, "--solver", algo, "--residual", residual, "--init", init, "--report", report,
+               "--threads", str(threads), "--repeat", str(repeat)]
+        if estimate:
+            cmd += ["-o", estimate]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        with open(report) as f:
+            r = json.load(f)
+    return {"chi2": r["final_chi2"], "F": r["sesync_f"], "iterations": r["iterations"],
+            "time": r["summary"]["total_s"] + r["time_s"]["init"], "converged": r["converged"],
+            "init_s": r["time_s"]["init"]}
 
 
 def run_peers(path, algo, repeat):

@@ -179,6 +179,50 @@ fn ordering_and_threads_are_named_in_the_summary_and_bad_thread_counts_refused()
 }
 
 #[test]
+fn repeated_solves_end_at_the_same_estimate_and_zero_repeats_are_refused() {
+    let input = repo("datasets/manhattan1000.g2o");
+    let dir = temp_dir("repeat");
+    let run = |repeat: &str| {
+        let (out, report) = (
+            dir.join(format!("out{repeat}.g2o")),
+            dir.join(format!("r{repeat}.json")),
+        );
+        let args = ["optimize", &input, "--init", "none", "--repeat", repeat];
+        let paths = [
+            "-o",
+            out.to_str().unwrap(),
+            "--report",
+            report.to_str().unwrap(),
+        ];
+        let run = tether(&[&args[..], &paths[..]].concat());
+        let json: serde_json::Value = match run.status.success() {
+            true => serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap(),
+            false => serde_json::Value::Null,
+        };
+        (run, std::fs::read(&out).ok(), json)
+    };
+    let (once, once_estimate, once_report) = run("1");
+    let (thrice, thrice_estimate, thrice_report) = run("3");
+    assert!(once.status.success() && thrice.status.success());
+    assert!(
+        String::from_utf8_lossy(&thrice.stdout)
+            .contains("repeat             3 solves in this process, the fastest reported")
+    );
+    assert_eq!(once_estimate.unwrap(), thrice_estimate.unwrap());
+    for key in ["final_chi2", "iterations"] {
+        assert_eq!(once_report[key], thrice_report[key], "{key}");
+    }
+    let (zero, estimate, _) = run("0");
+    let stderr = String::from_utf8_lossy(&zero.stderr);
+    assert_eq!(zero.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("--repeat: expected at least 1 solve, found 0"),
+        "{stderr}"
+    );
+    assert!(estimate.is_none());
+}
+
+#[test]
 fn disconnected_graph_warns_and_fixes_one_vertex_per_component() {
     let dir = temp_dir("components");
     let input = dir.join("two.g2o");

@@ -17,7 +17,9 @@ pub(crate) use cholesky::amd_order;
 pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError, SparseCholesky};
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, EliminatedBlock, NormalEquations};
-pub use ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate};
+pub use ordering::{
+    ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, forget_remembered_orderings,
+};
 pub(crate) use schur::choose_eliminated;
 pub use schur::{SchurComplement, SchurReport};
 pub use solver::{Elimination, LinearSolver};

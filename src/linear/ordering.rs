@@ -150,6 +150,14 @@ fn graph_key(ne: &NormalEquations) -> u64 {
     hasher.finish()
 }
 
+/// Forgets every remembered ordering choice, so that the next analysis of any graph orders it
+/// anew: for timing repeated solves of one graph (`tether optimize --repeat`) as first solves.
+pub fn forget_remembered_orderings() {
+    if let Ok(mut choices) = CHOICES.lock() {
+        choices.clear();
+    }
+}
+
 /// The block order `ordering` gives `ne` and the candidates weighed for it, computed by
 /// `choose` unless [`CHOICES`] remembers the graph.
 pub(super) fn remembered_choice(

@@ -121,6 +121,12 @@ pub(crate) struct OptimizeArgs {
     /// closures rejected (weight below ½).
     #[arg(long, value_enum)]
     gnc: Option<GncChoice>,
+    /// Solve this many times from the same start in this process and report the fastest: the
+    /// time of a warm process (a back end that runs on), as the peers' harnesses time their
+    /// repeats. Each solve analyses the problem anew (no ordering remembered from the one
+    /// before); all end at the same estimate.
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -236,7 +242,8 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
         .map(|choice| run_gnc(choice, &dataset, &mut problem, &options, input, &progress))
         .transpose()?;
     let edges = problem.graph.len();
-    let summary = optimize_with(
+    let start_values = (args.repeat > 1).then(|| problem.values.clone());
+    let mut summary = optimize_with(
         &problem.graph,
         &mut problem.values,
         &problem.fixed,
@@ -244,6 +251,29 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
         &mut iteration_logger(edges, args.verbose, &progress),
     )
     .map_err(in_file(input))?;
+    for _ in 1..args.repeat {
+        tether::linear::forget_remembered_orderings();
+        let mut values = start_values.clone().expect("kept for the repeats");
+        let again = optimize_with(
+            &problem.graph,
+            &mut values,
+            &problem.fixed,
+            &options,
+            &mut |_| std::ops::ControlFlow::Continue(()),
+        )
+        .map_err(in_file(input))?;
+        if again.total_s < summary.total_s {
+            summary = again;
+        }
+    }
+    if args.repeat > 1 {
+        progress.suspend(|| {
+            say!(
+                "repeat             {} solves in this process, the fastest reported",
+                args.repeat
+            )
+        });
+    }
     progress.suspend(|| {
         warn_about_summary(input, &summary);
         say!("{}", summary.to_string().trim_end());
@@ -349,6 +379,9 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
 /// The argument checks that need no input: before any work (the solver's own check of the
 /// options comes after loading and initialising).
 fn check_arguments(args: &OptimizeArgs) -> Result<(), String> {
+    if args.repeat == 0 {
+        return Err("--repeat: expected at least 1 solve, found 0".into());
+    }
     if let Some(gib) = args.memory_limit.filter(|g| !(g.is_finite() && *g > 0.0)) {
         return Err(format!(
             "--memory-limit: expected a positive size in GiB, found {gib}"
