@@ -15,6 +15,9 @@ use tether::sim::{SimConfig, simulate};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("tether-logs-{name}-{}", std::process::id()));
+    // Emptied first: a process id comes round again, and a file an earlier run left would
+    // pass for this run's output.
+    let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
