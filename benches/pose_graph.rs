@@ -158,12 +158,28 @@ fn bench_elimination(c: &mut Criterion) {
         // `full_faer`: the full system by faer's scalar supernodal Cholesky, the kind of
         // factorisation peers' full solves use, beside the block factorisation `auto` picks.
         // `schur_2_threads`: the reduction split over two threads (the others run on one).
+        // Every sample is a first solve, as one `tether optimize` is: the ordering chosen by
+        // the sample before is forgotten (outside the timing). `full_ordering_remembered`
+        // keeps it, as a second solve of the same graph in one process would.
         let two = tether::linear::available_cores().min(2);
-        for (label, elimination, factorisation, threads) in [
-            ("full", Elimination::Off, Factorisation::Auto, 1),
-            ("full_faer", Elimination::Off, Factorisation::Faer, 1),
-            ("schur", Elimination::On, Factorisation::Auto, 1),
-            ("schur_2_threads", Elimination::On, Factorisation::Auto, two),
+        for (label, elimination, factorisation, threads, forget) in [
+            ("full", Elimination::Off, Factorisation::Auto, 1, true),
+            (
+                "full_ordering_remembered",
+                Elimination::Off,
+                Factorisation::Auto,
+                1,
+                false,
+            ),
+            ("full_faer", Elimination::Off, Factorisation::Faer, 1, true),
+            ("schur", Elimination::On, Factorisation::Auto, 1, true),
+            (
+                "schur_2_threads",
+                Elimination::On,
+                Factorisation::Auto,
+                two,
+                true,
+            ),
         ] {
             let options = Options {
                 elimination,
@@ -173,7 +189,12 @@ fn bench_elimination(c: &mut Criterion) {
             };
             group.bench_function(format!("{name}/{label}"), |b| {
                 b.iter_batched(
-                    || values.clone(),
+                    || {
+                        if forget {
+                            tether::linear::forget_remembered_orderings();
+                        }
+                        values.clone()
+                    },
                     |mut v| optimize(graph, &mut v, fixed, &options).expect("solve"),
                     BatchSize::LargeInput,
                 )
