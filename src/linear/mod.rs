@@ -5,6 +5,7 @@
 
 mod block_cholesky;
 mod cholesky;
+mod compressed_lists;
 mod marginals;
 mod normal_equations;
 mod ordering;

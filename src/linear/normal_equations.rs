@@ -10,6 +10,8 @@
 
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 
+use super::compressed_lists::CompressedLists;
+
 /// A variable whose blocks are stored densely for the Schur complement.
 ///
 /// `H_ll` (`dim × dim`, column-major, lower triangle assembled) is at `values[start..]`, then
@@ -34,10 +36,11 @@ pub struct NormalEquations {
     dims: Vec<usize>,
     /// For each kept variable `j`, the free kept variables `i > j` that share a factor or an
     /// eliminated neighbour with it (sorted).
-    neighbours: Vec<Vec<usize>>,
-    /// For each variable `j` and its `k`-th neighbour, the scalar rows of the neighbours
-    /// before it: where that neighbour's rows start below `j`'s diagonal block in each column.
-    neighbour_rows: Vec<Vec<usize>>,
+    neighbours: CompressedLists,
+    /// For each variable `j` and its `k`-th neighbour (at `neighbours.start(j) + k`), the
+    /// scalar rows of the neighbours before it: where that neighbour's rows start below `j`'s
+    /// diagonal block in each column.
+    neighbour_rows: Vec<usize>,
     /// The CSC pattern of the kept variables (eliminated ones have empty columns).
     symbolic: SymbolicSparseColMat<usize>,
     /// The CSC values (`csc_len` of them), then the eliminated variables' dense blocks.
@@ -187,8 +190,9 @@ impl NormalEquations {
                 n += dims[v];
             }
         }
-        let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); nv];
-        let mut eliminated_adjacent: Vec<Vec<usize>> = vec![Vec::new(); nv];
+        // Kept pairs `(j, i > j)` and each eliminated variable's kept neighbours, from every
+        // factor's pairs of free variables.
+        let (mut kept_pairs, mut eliminated_pairs) = (Vec::new(), Vec::new());
         for vars in factor_vars {
             for &a in vars {
                 for &b in vars {
@@ -196,54 +200,56 @@ impl NormalEquations {
                         continue;
                     }
                     match (is_eliminated(a), is_eliminated(b)) {
-                        (false, false) => neighbours[b].push(a),
-                        (true, false) => eliminated_adjacent[a].push(b),
-                        (false, true) => eliminated_adjacent[b].push(a),
+                        (false, false) => kept_pairs.push((b, a)),
+                        (true, false) => eliminated_pairs.push((a, b)),
+                        (false, true) => eliminated_pairs.push((b, a)),
                         (true, true) => panic!("a factor joins two eliminated variables"),
                     }
                 }
             }
         }
+        let mut neighbours = CompressedLists::from_pairs(nv, &kept_pairs);
+        let mut eliminated_adjacent = CompressedLists::from_pairs(nv, &eliminated_pairs);
+        neighbours.sort_and_dedup();
+        eliminated_adjacent.sort_and_dedup();
         let kept = |j: usize| offsets[j].is_some() && !is_eliminated(j);
-        let lower_entries = |neighbours: &[Vec<usize>]| -> usize {
+        let lower_entries = |neighbours: &CompressedLists| -> usize {
             (0..nv)
                 .filter(|&j| kept(j))
                 .map(|j| {
-                    let below: usize = neighbours[j].iter().map(|&i| dims[i]).sum();
+                    let below: usize = neighbours.list(j).iter().map(|&i| dims[i]).sum();
                     dims[j] * (dims[j] + 1) / 2 + dims[j] * below
                 })
                 .sum()
         };
-        for list in neighbours.iter_mut().chain(&mut eliminated_adjacent) {
-            list.sort_unstable();
-            list.dedup();
-        }
         let mut hessian_nonzeros = lower_entries(&neighbours);
         if eliminated.iter().any(|&e| e) {
             // The fill of the reduction: every pair of an eliminated variable's kept neighbours.
-            for (v, adjacent) in eliminated_adjacent.iter().enumerate() {
-                for (k, &p) in adjacent.iter().enumerate() {
+            for v in 0..nv {
+                for &p in eliminated_adjacent.list(v) {
                     hessian_nonzeros += dims[v] * dims[p];
-                    neighbours[p].extend_from_slice(&adjacent[k + 1..]);
                 }
             }
-            for list in &mut neighbours {
-                list.sort_unstable();
-                list.dedup();
+            kept_pairs.clear();
+            kept_pairs.extend(neighbours.pairs());
+            for v in 0..nv {
+                let list = eliminated_adjacent.list(v);
+                for (k, &p) in list.iter().enumerate() {
+                    kept_pairs.extend(list[k + 1..].iter().map(|&q| (p, q)));
+                }
+            }
+            neighbours = CompressedLists::from_pairs(nv, &kept_pairs);
+            neighbours.sort_and_dedup();
+        }
+        // Per neighbour, the scalar rows of its list's neighbours before it.
+        let mut neighbour_rows = Vec::with_capacity(neighbours.items().len());
+        for j in 0..nv {
+            let mut rows = 0;
+            for &i in neighbours.list(j) {
+                neighbour_rows.push(rows);
+                rows += dims[i];
             }
         }
-        let neighbour_rows = neighbours
-            .iter()
-            .map(|list| {
-                list.iter()
-                    .scan(0, |rows, &i| {
-                        let before = *rows;
-                        *rows += dims[i];
-                        Some(before)
-                    })
-                    .collect()
-            })
-            .collect();
         // Column pointers and row indices of the lower triangle, variable by variable.
         let csc_len = lower_entries(&neighbours);
         // The eliminated variables' blocks follow the CSC values.
@@ -254,7 +260,7 @@ impl NormalEquations {
         for v in (0..nv).filter(|&v| offsets[v].is_some() && is_eliminated(v)) {
             let first = eliminated_neighbours.len();
             let mut rows = 0;
-            for &p in &eliminated_adjacent[v] {
+            for &p in eliminated_adjacent.list(v) {
                 eliminated_neighbours.push((p, rows));
                 rows += dims[p];
             }
@@ -285,7 +291,7 @@ impl NormalEquations {
             for c in 0..dims[j] {
                 diagonal_slots.push(row_idx.len());
                 row_idx.extend(oj + c..oj + dims[j]);
-                for &i in &neighbours[j] {
+                for &i in neighbours.list(j) {
                     let oi = offsets[i].expect("neighbours are free");
                     row_idx.extend(oi..oi + dims[i]);
                 }
@@ -396,10 +402,12 @@ impl NormalEquations {
         if i == j {
             return 0;
         }
-        let pos = self.neighbours[j]
+        let pos = self
+            .neighbours
+            .list(j)
             .binary_search(&i)
             .expect("block is in the pattern");
-        self.dims[j] + self.neighbour_rows[j][pos]
+        self.dims[j] + self.neighbour_rows[self.neighbours.start(j) + pos]
     }
 
     /// How many runs block `H[a, b]` (`a ≥ b`) takes in the plan: one per column, or one per
@@ -597,13 +605,9 @@ impl NormalEquations {
     /// every free `j`; with eliminated variables, the kept ones only, with the fill of their
     /// elimination.
     pub fn block_neighbours(&self) -> impl Iterator<Item = (usize, &[usize])> {
-        self.neighbours
-            .iter()
-            .enumerate()
-            .filter(|(v, _)| {
-                self.offsets[*v].is_some() && self.eliminated_index[*v] == NOT_ELIMINATED
-            })
-            .map(|(v, n)| (v, n.as_slice()))
+        (0..self.neighbours.len())
+            .filter(|&v| self.offsets[v].is_some() && self.eliminated_index[v] == NOT_ELIMINATED)
+            .map(|v| (v, self.neighbours.list(v)))
     }
 
     /// The tangent dimension of every variable.

@@ -16,6 +16,7 @@
 //! are the pose covariances.
 
 use super::cholesky::{LinearError, SparseCholesky};
+use super::compressed_lists::CompressedLists;
 use super::normal_equations::NormalEquations;
 use super::vectorize::vectorized;
 
@@ -113,19 +114,17 @@ pub fn choose_eliminated<'a>(
     if !(0..nv).any(candidate) {
         return Vec::new();
     }
-    let mut adjacent: Vec<Vec<usize>> = vec![Vec::new(); nv];
+    // Each candidate's free neighbours (repeats do no harm).
+    let mut pairs = Vec::new();
     for vars in factor_vars {
-        for &a in vars.iter().filter(|&&a| free[a]) {
-            for &b in vars.iter().filter(|&&b| free[b] && b != a) {
-                if candidate(a) {
-                    adjacent[a].push(b);
-                }
-            }
+        for &a in vars.iter().filter(|&&a| candidate(a)) {
+            pairs.extend(vars.iter().filter(|&&b| free[b] && b != a).map(|&b| (a, b)));
         }
     }
+    let adjacent = CompressedLists::from_pairs(nv, &pairs);
     let mut eliminate = vec![false; nv];
     for v in 0..nv {
-        if candidate(v) && adjacent[v].iter().all(|&u| !eliminate[u]) {
+        if candidate(v) && adjacent.list(v).iter().all(|&u| !eliminate[u]) {
             eliminate[v] = true;
         }
     }

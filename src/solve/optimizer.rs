@@ -221,9 +221,14 @@ impl Workspace {
                 free[i] = false;
             }
         }
+        let mut var_starts = Vec::with_capacity(arities.len() + 1);
+        var_starts.push(0);
+        for a in &arities {
+            var_starts.push(var_starts.last().expect("non-empty") + a);
+        }
         let factor_vars = FactorVars {
             indices: &var_indices,
-            graph,
+            starts: &var_starts,
         };
         let eliminated = match eliminable.is_empty() {
             true => Vec::new(),
@@ -244,11 +249,6 @@ impl Workspace {
             .flatten()
             .collect();
         normal.pin(&pinned);
-        let mut var_starts = Vec::with_capacity(arities.len() + 1);
-        var_starts.push(0);
-        for a in &arities {
-            var_starts.push(var_starts.last().expect("non-empty") + a);
-        }
         Ok(Self {
             var_indices,
             block_starts,
@@ -585,23 +585,14 @@ impl Workspace {
 /// Iterates the dense variable indices of each factor (block order), for the pattern.
 struct FactorVars<'a> {
     indices: &'a [usize],
-    graph: &'a FactorGraph,
+    /// Where each factor's variables start in `indices` (and one past the last factor's).
+    starts: &'a [usize],
 }
 
 impl<'a> FactorVars<'a> {
     fn iter(&self) -> impl Iterator<Item = &'a [usize]> + Clone + 'a {
         let indices = self.indices;
-        let arities: Vec<usize> = self.graph.factors().map(|f| f.keys().len()).collect();
-        let mut starts = Vec::with_capacity(arities.len());
-        let mut acc = 0;
-        for a in &arities {
-            starts.push(acc);
-            acc += a;
-        }
-        starts
-            .into_iter()
-            .zip(arities)
-            .map(move |(s, a)| &indices[s..s + a])
+        self.starts.windows(2).map(move |w| &indices[w[0]..w[1]])
     }
 }
 
