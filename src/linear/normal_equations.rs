@@ -68,21 +68,80 @@ const NOT_ELIMINATED: usize = usize::MAX;
 /// Where each factor's `Jᵀ Ω J` and `Jᵀ Ω r` entries go, computed once per pattern.
 #[derive(Default)]
 pub struct AssemblyPlan {
-    /// The runs of stored entries of `H` each factor adds to, factor after factor.
-    runs: Vec<Run>,
-    /// Per factor (and one past the last), its first run in `runs` / in `gradient`.
-    factor_runs: Vec<usize>,
-    factor_gradient: Vec<usize>,
+    /// The blocks of `H` each factor adds to, factor after factor.
+    blocks: Vec<BlockRuns>,
+    /// Per factor (and one past the last), its first block in `blocks` / run in `gradient`.
+    factor_blocks: Vec<u32>,
+    factor_gradient: Vec<u32>,
     /// The runs of `g` each factor adds to: one per free variable of the factor, its rows of
     /// `g` from the factor's first Jacobian column of it.
     gradient: Vec<Run>,
 }
 
-/// `len` consecutive values of `H` from index `slot`, which receive as many consecutive
-/// entries of a factor's dense column-major `C×C` product from index `entry`: a column of a
-/// block (or, where the block is stored by rows, a row, read from the product's symmetric
-/// counterpart). In the gradient's plan: `len` rows of `g` from `slot`, receiving the
-/// factor's `Jᵀ Ω r` from its row `entry`.
+/// One block of a factor's dense column-major `C×C` product, added to `H` as `runs` runs of
+/// consecutive entries: run `t` adds `len − f` entries from `entry + t·entry_step + f` to
+/// as many consecutive values of `H` from `slot + t·slot_step − s·t(t−1)/2 + f`, where
+/// `f = t` in a `diagonal` block (its lower triangle) and 0 otherwise, and `s` is 1 where
+/// the block's columns `shrink` (the CSC columns of a variable: each holds one entry fewer
+/// than the one before) and 0 in the dense landmark blocks. A run is a column of the block,
+/// or, where the block is stored by rows, a row, read from the product's symmetric
+/// counterpart.
+#[derive(Clone, Copy)]
+struct BlockRuns {
+    slot: u32,
+    slot_step: u32,
+    entry: u32,
+    entry_step: u16,
+    runs: u16,
+    len: u16,
+    diagonal: bool,
+    shrink: bool,
+}
+
+impl BlockRuns {
+    /// Adds the block's runs of the product `h` to `H`'s values `val`, for `LEN`, `RUNS` and
+    /// `DIAGONAL` equal to the block's `len`, `runs` and `diagonal`.
+    #[inline(always)]
+    fn add<const LEN: usize, const RUNS: usize, const DIAGONAL: bool>(
+        &self,
+        val: &mut [f64],
+        h: &[f64],
+    ) {
+        let (mut slot, mut entry) = (self.slot as usize, self.entry as usize);
+        for t in 0..RUNS {
+            let to: &mut [f64; LEN] = (&mut val[slot..slot + LEN]).try_into().expect("LEN");
+            let from: &[f64; LEN] = h[entry..entry + LEN].try_into().expect("LEN");
+            // In a diagonal block, rows above `t` of this window belong to the column before.
+            for r in 0..LEN {
+                if !DIAGONAL || r >= t {
+                    to[r] += from[r];
+                }
+            }
+            slot += self.slot_step as usize - if self.shrink { t } else { 0 };
+            entry += self.entry_step as usize;
+        }
+    }
+
+    /// [`BlockRuns::add`] for any shape.
+    fn add_any(&self, val: &mut [f64], h: &[f64]) {
+        let (mut slot, mut entry) = (self.slot as usize, self.entry as usize);
+        let len = self.len as usize;
+        for t in 0..self.runs as usize {
+            let f = if self.diagonal { t } else { 0 };
+            for (v, x) in val[slot + f..slot + len]
+                .iter_mut()
+                .zip(&h[entry + f..entry + len])
+            {
+                *v += x;
+            }
+            slot += self.slot_step as usize - if self.shrink { t } else { 0 };
+            entry += self.entry_step as usize;
+        }
+    }
+}
+
+/// `len` rows of `g` from `slot`, receiving as many entries of a factor's `Jᵀ Ω r` from its
+/// row `entry`.
 #[derive(Clone, Copy)]
 struct Run {
     slot: u32,
@@ -102,18 +161,30 @@ fn dense_normal<const D: usize, const C: usize>(
     let j: &[[f64; D]; C] = jacobian.as_chunks().0.try_into().expect(shape);
     let omega: &[[f64; D]; D] = information.as_chunks().0.try_into().expect(shape);
     let r: &[f64; D] = residual.try_into().expect(shape);
-    let dot = |a: &[f64; D], b: &[f64; D]| (0..D).map(|i| a[i] * b[i]).sum::<f64>();
-    // Ω J, column by column (Ω is symmetric, so its columns are its rows).
-    let weighted: [[f64; D]; C] =
-        std::array::from_fn(|c| std::array::from_fn(|i| dot(&omega[i], &j[c])));
+    #[inline(always)]
+    fn dot<const D: usize>(a: &[f64; D], b: &[f64; D]) -> f64 {
+        (0..D).map(|i| a[i] * b[i]).sum::<f64>()
+    }
+    // Ω J, column by column (Ω is symmetric, so its columns are its rows). Plain loops: the
+    // closures of `array::from_fn` were not always inlined.
+    let mut weighted = [[0.0; D]; C];
+    for c in 0..C {
+        for i in 0..D {
+            weighted[c][i] = dot(&omega[i], &j[c]);
+        }
+    }
     let mut h = [[0.0; C]; C];
+    let mut g = [0.0; C];
     for c in 0..C {
         for i in c..C {
             h[c][i] = dot(&j[i], &weighted[c]);
             h[i][c] = h[c][i];
         }
     }
-    (h, std::array::from_fn(|c| dot(&weighted[c], r)))
+    for c in 0..C {
+        g[c] = dot(&weighted[c], r);
+    }
+    (h, g)
 }
 
 /// [`dense_normal`] for any shape, in `scratch` (`Ω J`, then `h`, then `g`, which are
@@ -410,119 +481,102 @@ impl NormalEquations {
         self.dims[j] + self.neighbour_rows[self.neighbours.start(j) + pos]
     }
 
-    /// How many runs block `H[a, b]` (`a ≥ b`) takes in the plan: one per column, or one per
-    /// row where it is stored by rows (a kept `a`, an eliminated `b` of more than one
-    /// dimension: [`NormalEquations::block_layout`]'s row stride is then not 1).
-    fn block_runs(&self, a: usize, b: usize) -> usize {
-        let by_rows = a != b
-            && self.eliminated_index[a] == NOT_ELIMINATED
-            && self.eliminated_index[b] != NOT_ELIMINATED
-            && self.dims[b] > 1;
-        if by_rows { self.dims[a] } else { self.dims[b] }
-    }
-
     fn plan<'a>(&self, factor_vars: impl Iterator<Item = &'a [usize]> + Clone) -> AssemblyPlan {
         // Sized exactly in a first pass: the plan is the largest structure built per pattern.
-        let (mut factors, mut runs, mut gradient, mut widest) = (0, 0, 0, 0);
+        let (mut factors, mut blocks, mut gradient, mut widest) = (0, 0, 0, 0);
         for vars in factor_vars.clone() {
             factors += 1;
             widest = widest.max(vars.iter().map(|&v| self.dims[v]).sum::<usize>());
-            for (p, &a) in vars.iter().enumerate() {
-                if self.offsets[a].is_none() {
-                    continue;
-                }
-                gradient += 1;
-                for &b in vars[..=p].iter().filter(|&&b| self.offsets[b].is_some()) {
-                    runs += self.block_runs(a.max(b), a.min(b));
+            let mut free = 0;
+            for &a in vars {
+                if self.offsets[a].is_some() {
+                    free += 1;
+                    blocks += free;
                 }
             }
+            gradient += free;
         }
-        // The plan stores its indices as u32 to halve its size: into H's values and into a
-        // factor's dense C×C product.
+        // The plan stores its indices as u32 to shrink it: into H's values and into a factor's
+        // dense C×C product.
         assert!(
             self.values.len().max(widest * widest) <= u32::MAX as usize,
             "H has fewer than 2³² stored entries (checked against memory first)"
         );
-        let index = |i: usize| i as u32;
+        let index =
+            |i: usize| u32::try_from(i).expect("under 2³² values, product entries and blocks");
+        let small = |i: usize| u16::try_from(i).expect("a factor has under 2¹⁶ columns");
         let mut plan = AssemblyPlan {
-            runs: Vec::with_capacity(runs),
-            factor_runs: Vec::with_capacity(factors + 1),
+            blocks: Vec::with_capacity(blocks),
+            factor_blocks: Vec::with_capacity(factors + 1),
             factor_gradient: Vec::with_capacity(factors + 1),
             gradient: Vec::with_capacity(gradient),
         };
+        let col_ptr = self.symbolic.col_ptr();
         let mut jcols = Vec::new();
         for vars in factor_vars {
-            plan.factor_runs.push(plan.runs.len());
-            plan.factor_gradient.push(plan.gradient.len());
+            plan.factor_blocks.push(index(plan.blocks.len()));
+            plan.factor_gradient.push(index(plan.gradient.len()));
             jcols.clear();
-            jcols.extend(vars.iter().scan(0, |acc, &v| {
-                let c = *acc;
-                *acc += self.dims[v];
-                Some(c)
-            }));
-            let columns: usize = vars.iter().map(|&v| self.dims[v]).sum();
+            let mut columns = 0;
+            for &v in vars {
+                jcols.push(columns);
+                columns += self.dims[v];
+            }
             for (p, &a) in vars.iter().enumerate() {
                 let Some(oa) = self.offsets[a] else { continue };
+                let da = self.dims[a];
                 plan.gradient.push(Run {
                     slot: index(oa),
                     entry: index(jcols[p]),
-                    len: index(self.dims[a]),
+                    len: index(da),
                 });
                 for (q, &b) in vars.iter().enumerate() {
-                    // Store each unordered pair once, as the lower block (row var index ≥ col var index).
-                    if self.offsets[b].is_none()
-                        || a < b
-                        || (a == b && p != q)
-                        || (a != b && p == q)
-                    {
+                    // Each unordered pair once, as the lower block (row variable ≥ column one).
+                    let Some(ob) = self.offsets[b] else { continue };
+                    if a < b || (a == b && p != q) {
                         continue;
                     }
-                    let first = |cc: usize| if a == b { cc } else { 0 };
-                    // Entry (jcols[p] + r, jcols[q] + cc) of the dense product is at
-                    // `column(cc) + r`.
-                    let column = |cc: usize| (jcols[q] + cc) * columns + jcols[p];
-                    let run = |slot: usize, entry: usize, len: usize| Run {
-                        slot: index(slot),
-                        entry: index(entry),
-                        len: index(len),
+                    let db = self.dims[b];
+                    // A run per column of the block: entry (jcols[p] + r, jcols[q] + c) of the
+                    // product is at `(jcols[q] + c)·columns + jcols[p] + r`.
+                    let mut block = BlockRuns {
+                        slot: 0,
+                        slot_step: 0,
+                        entry: index(jcols[q] * columns + jcols[p]),
+                        entry_step: small(columns),
+                        runs: small(db),
+                        len: small(da),
+                        diagonal: a == b,
+                        shrink: false,
                     };
                     if self.eliminated_index[a] == NOT_ELIMINATED
                         && self.eliminated_index[b] == NOT_ELIMINATED
                     {
-                        for (cc, slot) in self.column_slots(a, b).enumerate() {
-                            let f = first(cc);
-                            plan.runs
-                                .push(run(slot + f, column(cc) + f, self.dims[a] - f));
-                        }
-                        continue;
-                    }
-                    match self.block_layout(a, b) {
-                        // Rows contiguous: a run per column.
-                        (base, 1, cs) => {
-                            for cc in 0..self.dims[b] {
-                                let f = first(cc);
-                                plan.runs.push(run(
-                                    base + cc * cs + f,
-                                    column(cc) + f,
-                                    self.dims[a] - f,
-                                ));
-                            }
-                        }
-                        // Stored by rows (a kept row variable, an eliminated column one): a run
-                        // per row, read from the product's row, its transposed counterpart.
-                        (base, rs, _) => {
-                            for r in 0..self.dims[a] {
-                                let entry = (jcols[p] + r) * columns + jcols[q];
-                                plan.runs.push(run(base + r * rs, entry, self.dims[b]));
-                            }
+                        // Column c of `b` holds `L₀ − c` entries, `L₀` its first's.
+                        block.slot = index(col_ptr[ob] + self.below_diagonal(a, b));
+                        block.slot_step = index(col_ptr[ob + 1] - col_ptr[ob] - 1);
+                        block.shrink = true;
+                    } else {
+                        let (base, rs, cs) = self.block_layout(a, b);
+                        block.slot = index(base);
+                        if rs == 1 {
+                            block.slot_step = index(cs);
+                        } else {
+                            // Stored by rows (a kept row variable, an eliminated column one):
+                            // a run per row, read from the product's row, its transposed
+                            // counterpart.
+                            block.slot_step = index(rs);
+                            block.entry = index(jcols[p] * columns + jcols[q]);
+                            (block.runs, block.len) = (small(da), small(db));
                         }
                     }
+                    plan.blocks.push(block);
                 }
             }
         }
-        plan.factor_runs.push(plan.runs.len());
-        plan.factor_gradient.push(plan.gradient.len());
-        debug_assert_eq!((plan.runs.len(), plan.gradient.len()), (runs, gradient));
+        plan.factor_blocks.push(index(plan.blocks.len()));
+        plan.factor_gradient.push(index(plan.gradient.len()));
+        debug_assert_eq!((plan.blocks.len(), plan.gradient.len()), (blocks, gradient));
         plan
     }
 
@@ -675,13 +729,22 @@ impl NormalEquations {
     /// entries of its plan.
     fn scatter(&mut self, plan: &AssemblyPlan, k: usize, h: &[f64], g: &[f64]) {
         let val = &mut self.values;
-        for run in &plan.runs[plan.factor_runs[k]..plan.factor_runs[k + 1]] {
-            let (slot, entry, len) = (run.slot as usize, run.entry as usize, run.len as usize);
-            for (v, x) in val[slot..slot + len].iter_mut().zip(&h[entry..entry + len]) {
-                *v += x;
+        let (first, end) = (plan.factor_blocks[k], plan.factor_blocks[k + 1]);
+        for block in &plan.blocks[first as usize..end as usize] {
+            // The common shapes with their sizes known, so that the runs unroll.
+            match (block.len, block.runs, block.diagonal) {
+                (3, 3, true) => block.add::<3, 3, true>(val, h),
+                (3, 3, false) => block.add::<3, 3, false>(val, h),
+                (6, 6, true) => block.add::<6, 6, true>(val, h),
+                (6, 6, false) => block.add::<6, 6, false>(val, h),
+                (2, 2, true) => block.add::<2, 2, true>(val, h),
+                (2, 3, false) => block.add::<2, 3, false>(val, h),
+                (3, 6, false) => block.add::<3, 6, false>(val, h),
+                _ => block.add_any(val, h),
             }
         }
-        for run in &plan.gradient[plan.factor_gradient[k]..plan.factor_gradient[k + 1]] {
+        let (first, end) = (plan.factor_gradient[k], plan.factor_gradient[k + 1]);
+        for run in &plan.gradient[first as usize..end as usize] {
             let (row, column, len) = (run.slot as usize, run.entry as usize, run.len as usize);
             for (v, x) in self.g[row..row + len]
                 .iter_mut()
