@@ -2,12 +2,15 @@
 """Side-by-side run of tether and the peers (g2o, GTSAM via ../shared/peers/run.sh) on the same
 files, on the same machine, one after the other; prints a Markdown table.
 
-usage: python3 benches/compare_peers.py [--repeat 3] [--algo gn|lm] [--rust] SPEC...
+usage: python3 benches/compare_peers.py [--repeat 3] [--rounds 1] [--algo gn|lm] [--rust] SPEC...
   SPEC is FILE[:residual[:init]], e.g. ../shared/datasets/se-sync/sphere2500.g2o:lie
   tether runs `target/release/tether optimize FILE --solver ALGO --residual R --init I`
   (build it first with `cargo build --release`); the time compared is optimisation only
   (tether: initialisation + symbolic analysis + iterations; peers: time_opt_s), best of --repeat
   runs in one process for every library (tether's `optimize --repeat`, the peers' own loops).
+  --rounds K runs that K times per file, the libraries taking turns (tether, tether on 2
+  threads, the peers, then again), and keeps each library's best round: a slow period of the
+  machine then has to span every round of one library to bias its time.
   tether also runs with --threads 2 (beside, not in the ratios: the peers run single-threaded).
 
   --rust: instead of g2o and GTSAM, the Rust crates factrs, apex-solver and tiny-solver
@@ -126,6 +129,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("specs", nargs="+")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=1, help="interleaved rounds per file; each library's best is kept")
     ap.add_argument("--algo", default="gn", choices=["gn", "lm"])
     ap.add_argument("--rust", action="store_true", help="the Rust crates (benches/peers-rs) instead of g2o and GTSAM")
     args = ap.parse_args()
@@ -137,9 +141,16 @@ def main():
     for spec in args.specs:
         parts = spec.split(":")
         path, residual, init = parts[0], (parts[1] if len(parts) > 1 else "g2o"), (parts[2] if len(parts) > 2 else "none")
-        t = run_tether(path, args.algo, residual, init, args.repeat)
-        t2 = run_tether(path, args.algo, residual, init, args.repeat, threads=2) if (os.cpu_count() or 1) >= 2 else None
-        peers = run_peers(path, args.algo, args.repeat) if init == "none" else {}
+        t = t2 = None
+        peers = {}
+        faster = lambda a, b, key: b if a is None or (b is not None and b[key] < a[key]) else a
+        for _ in range(max(args.rounds, 1)):
+            t = faster(t, run_tether(path, args.algo, residual, init, args.repeat), "time")
+            if (os.cpu_count() or 1) >= 2:
+                t2 = faster(t2, run_tether(path, args.algo, residual, init, args.repeat, threads=2), "time")
+            if init == "none":
+                for lib, r in run_peers(path, args.algo, args.repeat).items():
+                    peers[lib] = faster(peers.get(lib), r, "time_opt_s") if r else peers.get(lib)
         name = os.path.splitext(os.path.basename(path))[0]
 
         def cell(lib):
