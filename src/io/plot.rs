@@ -281,7 +281,8 @@ enum Ticks {
     Linear,
     /// At most this many x ticks, on integers, printed without decimals (steps).
     IntegerX(usize),
-    /// Log axes: values from 1 up without decimals (`200`), below 1 as `1e-4`.
+    /// Log axes: values from 1 up with the decimals they need (`200`, `2.5`), below 1 in
+    /// exponent form (`1e-4`, `3.2e-3`).
     Logarithmic,
 }
 
@@ -291,8 +292,8 @@ const MAX_LOG_TICKS: usize = 10;
 /// The ticks of a log axis over `lo..=hi`: `m·10ᵏ` for the mantissas 1 to 9, else 1, 2 and 5,
 /// else 1 alone on every `s`-th decade — the first that gives at most [`MAX_LOG_TICKS`], each
 /// value once. A range that holds no `m·10ᵏ` (2.5 to 2.9) gets the multiples of `10ᵏ⁻¹` in it
-/// instead. (plotters' own log ticks end a decade with
-/// its next power as a minor tick and then print that power again: `… 900, 1000, 1000, 2000`.)
+/// instead. (plotters' own log ticks end a decade with its next power as a minor tick and
+/// then print that power again: `… 900, 1000, 1000, 2000`.)
 fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     let (first, last) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
     let ticks = |mantissas: &[f64], step: usize| -> Vec<f64> {
