@@ -104,6 +104,8 @@ def rust_table(args):
     heads = " | ".join(f"{c} chi2 g2o / log map · it · s" for c in RUST_CRATES)
     print(f"| dataset | residual | tether chi2 g2o / log map · it · s | {heads} | " + " | ".join(f"{c}/tether" for c in RUST_CRATES) + " |")
     print("|---" * (3 + 2 * len(RUST_CRATES)) + "|")
+    # The better of two results of one library (either may be missing), by the time under `key`.
+    faster = lambda a, b, key: b if a is None or (b is not None and b[key] < a[key]) else a
     for spec in args.specs:
         parts = spec.split(":")
         path, residual = parts[0], (parts[1] if len(parts) > 1 else "g2o")
@@ -138,19 +140,20 @@ def main():
         return
     print("| dataset | residual / init | tether chi2 (F) | it | s | s, 2 threads | g2o chi2 | it | s | GTSAM chi2 | it | s | g2o/tether | GTSAM/tether |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    # The better of two results of one library (either may be missing), by the time under `key`.
+    faster = lambda a, b, key: b if a is None or (b is not None and b[key] < a[key]) else a
     for spec in args.specs:
         parts = spec.split(":")
         path, residual, init = parts[0], (parts[1] if len(parts) > 1 else "g2o"), (parts[2] if len(parts) > 2 else "none")
         t = t2 = None
         peers = {}
-        faster = lambda a, b, key: b if a is None or (b is not None and b[key] < a[key]) else a
         for _ in range(max(args.rounds, 1)):
             t = faster(t, run_tether(path, args.algo, residual, init, args.repeat), "time")
             if (os.cpu_count() or 1) >= 2:
                 t2 = faster(t2, run_tether(path, args.algo, residual, init, args.repeat, threads=2), "time")
             if init == "none":
                 for lib, r in run_peers(path, args.algo, args.repeat).items():
-                    peers[lib] = faster(peers.get(lib), r, "time_opt_s") if r else peers.get(lib)
+                    peers[lib] = faster(peers.get(lib), r, "time_opt_s")
         name = os.path.splitext(os.path.basename(path))[0]
 
         def cell(lib):

@@ -36,14 +36,16 @@ impl CompressedLists {
     /// Sorts every list and removes its repeated items, compacting the buffer.
     pub(super) fn sort_and_dedup(&mut self) {
         let mut kept = 0;
-        for v in 0..self.starts.len() - 1 {
+        for v in 0..self.len() {
+            // `starts[v + 1]` is still list v's old end: it is rewritten in the next round.
             let (start, end) = (self.starts[v], self.starts[v + 1]);
             self.starts[v] = kept;
-            let list = &mut self.items[start..end];
-            list.sort_unstable();
-            for k in 0..list.len() {
-                if k == 0 || self.items[start + k] != self.items[start + k - 1] {
-                    self.items[kept] = self.items[start + k];
+            self.items[start..end].sort_unstable();
+            // Each item moves down to `kept ≤ k`, unless it repeats the last one kept.
+            for k in start..end {
+                let item = self.items[k];
+                if kept == self.starts[v] || self.items[kept - 1] != item {
+                    self.items[kept] = item;
                     kept += 1;
                 }
             }

@@ -1,6 +1,7 @@
 //! Block-sparse normal equations `H = Σ Jᵀ Ω J`, `g = Σ Jᵀ Ω r`, stored as the lower triangle
-//! of a CSC matrix whose pattern never changes. Every factor gets, once, the value index of
-//! each entry it adds to, so assembly is a dense product per factor and a scatter-add.
+//! of a CSC matrix whose pattern never changes. Every block of every factor gets, once, where
+//! its entries go (a start and a step per column, [`AssemblyPlan`]), so assembly is a dense
+//! product per factor and a scatter-add.
 //!
 //! Variables to be eliminated by Schur complement (landmarks, [`NormalEquations::with_eliminated`])
 //! are not in the CSC pattern: each has its own dense blocks after the CSC values — `H_ll`
