@@ -10,7 +10,7 @@ use faer::perm::PermRef;
 use faer::sparse::SymbolicSparseColMat;
 use faer::sparse::linalg::amd;
 use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
     factorize_symbolic_cholesky,
 };
 use faer::{Conj, MatMut, Par, Side, Spec};
@@ -22,6 +22,7 @@ use super::ordering::{
     BlockOrder, ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order,
     candidate_orders, remembered_choice,
 };
+use super::supernodal::SupernodalNumeric;
 
 /// Why a factorisation failed.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -105,6 +106,9 @@ enum Factor {
         symbolic: SymbolicCholesky<usize>,
         /// The fill-reducing order: pivot k eliminates scalar unknown `forward[k]`.
         forward: Vec<usize>,
+        /// tether's numeric factorisation on faer's supernodal structure (`None`: faer's
+        /// simplicial one, or an index beyond the plan's 32 bits).
+        numeric: Option<SupernodalNumeric>,
         l_values: Vec<f64>,
         mem: MemBuffer,
         par: Par,
@@ -249,11 +253,18 @@ impl SparseCholesky {
                 CholeskySymbolicParams::default(),
             )
             .map_err(LinearError::Symbolic)?;
+            let numeric = match symbolic.raw() {
+                SymbolicCholeskyRaw::Supernodal(supernodal) => {
+                    SupernodalNumeric::analyse(supernodal, ne.hessian().symbolic(), &inverse)
+                }
+                SymbolicCholeskyRaw::Simplicial(_) => None,
+            };
             // The factor's values and the scratch are allocated at the first factorisation,
             // so that an analysis not kept never holds them.
             Factor::Faer {
                 symbolic,
                 forward,
+                numeric,
                 l_values: Vec::new(),
                 mem: MemBuffer::new(StackReq::EMPTY),
                 par: Par::Seq,
@@ -362,6 +373,7 @@ impl SparseCholesky {
             Factor::Faer {
                 symbolic,
                 forward,
+                numeric,
                 l_values,
                 mem,
                 par,
@@ -371,6 +383,21 @@ impl SparseCholesky {
                 if !allocated {
                     *l_values = vec![0.0; entries];
                     *mem = faer_scratch(symbolic, *par);
+                }
+                if let (Some(numeric), SymbolicCholeskyRaw::Supernodal(supernodal)) =
+                    (numeric, symbolic.raw())
+                {
+                    let threads = match *par {
+                        Par::Seq => 1,
+                        Par::Rayon(n) => n.get(),
+                    };
+                    numeric
+                        .factorize(supernodal, ne.hessian().val(), l_values, threads)
+                        .map_err(|index| LinearError::NotPositiveDefinite {
+                            column: forward[index],
+                        })?;
+                    *factored = true;
+                    return Ok(());
                 }
                 symbolic
                     .factorize_numeric_llt::<f64>(
@@ -445,7 +472,6 @@ impl SparseCholesky {
     /// columns' entry counts `c_j`: what the choice of ordering compares (two factors of the
     /// same size can differ several times in cost).
     pub fn factor_flops(&self) -> f64 {
-        use faer::sparse::linalg::cholesky::SymbolicCholeskyRaw;
         let square = |c: usize| (c as f64).powi(2);
         let symbolic = match &self.factor {
             Factor::Faer { symbolic, .. } => symbolic,

@@ -11,6 +11,7 @@ mod normal_equations;
 mod ordering;
 mod schur;
 mod solver;
+mod supernodal;
 mod threads;
 mod vectorize;
 

@@ -86,13 +86,18 @@ pub(super) fn block_order(
         }
         Ordering::NestedDissection => nested_dissection(free_vars.len(), &lower, |i| block_of[i])?,
     };
-    Ok(BlockOrder {
+    let order = BlockOrder {
         ordering: match ordering {
             Ordering::Auto => Ordering::Amd,
             other => other,
         },
         blocks: perm.into_iter().map(|b| free_vars[b]).collect(),
         mean_dim: mean_dim(ne),
+    };
+    // AMD's order is a postorder already.
+    Ok(match order.ordering {
+        Ordering::NestedDissection => order.postordered(ne),
+        _ => order,
     })
 }
 
@@ -225,6 +230,26 @@ impl BlockOrder {
     /// `c_j` blocks stands for `d_j` scalar columns of about `d̄ c_j` entries each (`d̄` the
     /// mean variable dimension), so entries `≈ Σ d_j d̄ c_j` and flops `≈ Σ d_j (d̄ c_j)²`.
     pub(super) fn estimate(&self, ne: &NormalEquations) -> Result<OrderingCandidate, LinearError> {
+        let dims = ne.dims();
+        let (_, counts) = self.elimination_tree(ne);
+        let mean_dim = mean_dim(ne);
+        let (mut entries, mut flops) = (0.0, 0.0);
+        for (&v, &c) in self.blocks.iter().zip(&counts) {
+            let column = mean_dim * c as f64;
+            entries += dims[v] as f64 * column;
+            flops += dims[v] as f64 * column * column;
+        }
+        Ok(OrderingCandidate {
+            ordering: self.ordering,
+            factor_entries: entries.round() as usize,
+            flops,
+        })
+    }
+
+    /// The elimination tree of the block graph in this order (`parent[k]` of position `k`,
+    /// −1 at a root) and the block column counts of its factor (faer's, nearly linear in the
+    /// graph).
+    fn elimination_tree(&self, ne: &NormalEquations) -> (Vec<isize>, Vec<usize>) {
         use faer::dyn_stack::{MemBuffer, MemStack};
         use faer::sparse::SymbolicSparseColMat;
         use faer::sparse::linalg::cholesky::simplicial;
@@ -265,18 +290,46 @@ impl BlockOrder {
             pattern.as_ref(),
             MemStack::new(&mut mem),
         );
-        let mean_dim = mean_dim(ne);
-        let (mut entries, mut flops) = (0.0, 0.0);
-        for (&v, &c) in self.blocks.iter().zip(&counts) {
-            let column = mean_dim * c as f64;
-            entries += dims[v] as f64 * column;
-            flops += dims[v] as f64 * column * column;
+        (etree, counts)
+    }
+
+    /// The same elimination, renumbered in a postorder of its elimination tree (children in
+    /// increasing order before their parent): every subtree becomes a range of consecutive
+    /// positions, as the supernodal factorisation's two threads need, with the same factor
+    /// and flops. METIS's nested dissection is not one where a part it bisects is
+    /// disconnected.
+    fn postordered(self, ne: &NormalEquations) -> Self {
+        let (etree, _) = self.elimination_tree(ne);
+        let n = etree.len();
+        // Children lists: first child and next sibling, built from the last node down so that
+        // each list is increasing.
+        let (mut first_child, mut next_sibling) = (vec![usize::MAX; n], vec![usize::MAX; n]);
+        for k in (0..n).rev() {
+            if let Ok(p) = usize::try_from(etree[k]) {
+                next_sibling[k] = first_child[p];
+                first_child[p] = k;
+            }
         }
-        Ok(OrderingCandidate {
-            ordering: self.ordering,
-            factor_entries: entries.round() as usize,
-            flops,
-        })
+        let mut order = Vec::with_capacity(n);
+        let mut stack = Vec::new();
+        for root in (0..n).filter(|&k| etree[k] < 0) {
+            stack.push(root);
+            while let Some(&top) = stack.last() {
+                let child = first_child[top];
+                if child == usize::MAX {
+                    order.push(top);
+                    stack.pop();
+                } else {
+                    // Descend into the next unvisited child, unlinking it.
+                    first_child[top] = next_sibling[child];
+                    stack.push(child);
+                }
+            }
+        }
+        Self {
+            blocks: order.into_iter().map(|k| self.blocks[k]).collect(),
+            ..self
+        }
     }
 }
 
