@@ -1,4 +1,7 @@
-//! faer's supernodal sparse Cholesky `P H Pᵀ = L Lᵀ` with the symbolic analysis done once.
+//! The sparse Cholesky `P H Pᵀ = L Lᵀ` with the symbolic analysis done once: by variable
+//! blocks where `L` is sparse ([`super::block_cholesky`]), else on faer's supernodal structure
+//! with tether's numeric factorisation ([`super::supernodal`]; faer's simplicial one where
+//! faer finds no supernodes worth it).
 //!
 //! The fill-reducing ordering is computed on the *block* graph (one node per free variable),
 //! expanded to scalars: a smaller graph than the scalar one and blocks kept contiguous
@@ -101,7 +104,7 @@ pub struct SparseCholesky {
 // One per solve: the size difference of the variants costs nothing.
 #[allow(clippy::large_enum_variant)]
 enum Factor {
-    /// faer's simplicial or supernodal factor, for factors with dense parts.
+    /// faer's simplicial or supernodal structure, for factors with dense parts.
     Faer {
         symbolic: SymbolicCholesky<usize>,
         /// The fill-reducing order: pivot k eliminates scalar unknown `forward[k]`.
@@ -129,7 +132,8 @@ pub enum Factorisation {
     Auto,
     /// Always the left-looking factorisation by variable blocks.
     Blocks,
-    /// Always faer's (simplicial or supernodal, as faer chooses).
+    /// Always faer's structure (simplicial or supernodal, as faer chooses; the supernodal one
+    /// factored by [`super::supernodal`]).
     Faer,
 }
 

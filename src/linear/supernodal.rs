@@ -36,8 +36,11 @@ const NONE: usize = usize::MAX;
 const BALANCE: f64 = 0.05;
 const MAX_REFINEMENTS: usize = 256;
 
-/// Dense work below this many flops (`rows · columns · depth`) stays on one thread.
-const PARALLEL_MIN_FLOPS: usize = 1 << 22;
+/// Dense work below this many flops (`rows · columns · depth`) stays on one thread: on
+/// sphere2500, whose top supernodes run products of about 3e7, faer's parallel kernels from
+/// 4e6 flops made two threads as slow as one (`tether optimize sphere2500.g2o --solver gn
+/// --init none --threads 2`, 2026-12-18), from 1.3e8 they gain on the 1e6-pose graph's.
+const PARALLEL_MIN_FLOPS: usize = 1 << 27;
 
 /// Where `H`'s entries go in `L`, which descendants update which supernode, and the subtrees
 /// factored side by side.

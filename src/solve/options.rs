@@ -70,12 +70,14 @@ pub struct Options {
     /// The fill-reducing ordering of the sparse Cholesky.
     pub ordering: Ordering,
     /// The sparse Cholesky's numeric factorisation of the full system: by variable blocks for
-    /// sparse factors and faer's for dense ones (`Auto`), or one of them always.
+    /// sparse factors and supernodal on faer's structure for dense ones (`Auto`), or one of
+    /// them always.
     pub factorisation: Factorisation,
     /// Threads of the factors' evaluation (residuals and Jacobians, in contiguous ranges of at
-    /// least 4096 factors per thread) and of the numeric factorisation (faer's parallel
-    /// supernodal Cholesky); 1, the default, is sequential and the basis of every peer
-    /// comparison. At most the machine's cores.
+    /// least 4096 factors per thread) and of the supernodal factorisation (two subtrees of its
+    /// elimination tree side by side, then faer's parallel dense kernels above them); 1, the
+    /// default, is sequential and the basis of every peer comparison (the CLI's default is
+    /// every core). At most the machine's cores.
     pub threads: usize,
     /// Refuse a problem whose Cholesky factor's values need more bytes than this, after the
     /// symbolic analysis and before allocating them; `None`, the default, takes the machine's

@@ -96,15 +96,16 @@ pub(crate) struct OptimizeArgs {
     #[arg(long, value_enum, default_value_t = Ordering::Auto)]
     ordering: Ordering,
     /// The numeric factorisation of the full system: auto factors by variable blocks where the
-    /// factor is sparse (pose graphs up to city10000) and with faer's supernodal Cholesky where
-    /// it is dense; blocks or faer force one (the summary's `linear solver` line says which ran).
+    /// factor is sparse (pose graphs up to city10000) and supernodal on faer's symbolic
+    /// structure where it is dense; blocks or faer force one (the summary's `linear solver`
+    /// line says which ran).
     #[arg(long, value_enum, default_value_t = Factorisation::Auto)]
     factorisation: Factorisation,
-    /// Threads of the numeric factorisation (faer's parallel supernodal Cholesky; default 1:
-    /// on this project's 2-core machine 2 threads factor 1.4–1.7× slower, on 1e5 and 3e5 poses).
-    /// Given, it also caps the one-off work that otherwise uses every core on large graphs
-    /// (the orderings weighed side by side, the chordal start's overlapped factorisations):
-    /// `--threads 1` runs on one thread throughout.
+    /// Threads of the factors' evaluation and of the supernodal factorisation, which splits its
+    /// elimination tree between two threads (default: every core; the standard files' results
+    /// are the same on one and two). Given, it also caps the one-off work that otherwise uses every core on
+    /// large graphs (the orderings weighed side by side, the chordal start's overlapped
+    /// factorisations): `--threads 1` runs on one thread throughout.
     #[arg(long)]
     threads: Option<usize>,
     /// Refuse, before allocating it, a Cholesky factor larger than this many GiB (default: the
@@ -430,7 +431,7 @@ fn solver_options(args: &OptimizeArgs) -> Options {
         elimination: args.schur,
         ordering: args.ordering,
         factorisation: args.factorisation,
-        threads: args.threads.unwrap_or(1),
+        threads: args.threads.unwrap_or_else(tether::linear::available_cores),
         memory_limit_bytes: args
             .memory_limit
             .map(|gib| (gib * (1u64 << 30) as f64) as u64),
