@@ -133,7 +133,7 @@ pub enum Factorisation {
     /// Always the left-looking factorisation by variable blocks.
     Blocks,
     /// Always faer's structure (simplicial or supernodal, as faer chooses; the supernodal one
-    /// factored by [`super::supernodal`]).
+    /// factored by tether's `linear/supernodal.rs`).
     Faer,
 }
 
