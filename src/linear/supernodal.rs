@@ -11,9 +11,11 @@
 //! `L_{SS} = chol(·)` and `L_{RS} ← L_{RS} L_{SS}⁻ᵀ`.
 //!
 //! Two subtrees of the elimination tree share no supernode and read only their own
-//! descendants, so with two threads the largest two disjoint subtrees (the two halves of the
-//! top separator under nested dissection) are factored side by side, and the supernodes above
-//! them with faer's parallel dense kernels.
+//! descendants, so with two threads two sets of whole subtrees of equal work (under nested
+//! dissection, about the two halves below the top separators) are factored side by side, and
+//! the supernodes above them after, with faer's parallel dense kernels where they are large.
+//! The supernodes must be in a postorder, so that a subtree is a range of them: AMD's are,
+//! and nested dissection's block order is renumbered into one ([`super::ordering`]).
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{
@@ -324,6 +326,7 @@ impl SupernodalNumeric {
             let mid = d_pattern[first..].partition_point(|&r| r < s_end);
             let m = d_pattern.len() - first;
             let below = l_d.subrows(d_width + first, m);
+            // The whole m × mid product, the unused upper part of its top mid × mid block too.
             let product = &mut worker.product[..m * mid];
             let flops = m * mid * d_width;
             matmul(
