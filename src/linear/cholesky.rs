@@ -294,6 +294,7 @@ impl SparseCholesky {
     pub fn set_threads(&mut self, threads: usize) {
         if let Factor::Faer {
             symbolic,
+            numeric,
             l_values,
             mem,
             par,
@@ -307,7 +308,7 @@ impl SparseCholesky {
             };
             // The scratch depends on the parallelism; the factor's values stay.
             if !l_values.is_empty() {
-                *mem = faer_scratch(symbolic, *par);
+                *mem = faer_scratch(symbolic, *par, numeric.is_some());
             }
         }
     }
@@ -386,7 +387,7 @@ impl SparseCholesky {
                 *factored = false;
                 if !allocated {
                     *l_values = vec![0.0; entries];
-                    *mem = faer_scratch(symbolic, *par);
+                    *mem = faer_scratch(symbolic, *par, numeric.is_some());
                 }
                 if let (Some(numeric), SymbolicCholeskyRaw::Supernodal(supernodal)) =
                     (numeric, symbolic.raw())
@@ -497,11 +498,18 @@ impl SparseCholesky {
 }
 
 /// The workspace of one of faer's factorisations and of a solve at parallelism `par`.
-fn faer_scratch(symbolic: &SymbolicCholesky<usize>, par: Par) -> MemBuffer {
-    MemBuffer::new(StackReq::any_of(&[
-        symbolic.factorize_numeric_llt_scratch::<f64>(par, Spec::default()),
-        symbolic.solve_in_place_scratch::<f64>(1, par),
-    ]))
+/// With tether's numeric factorisation (`own_numeric`) only the solve's: faer's numeric one
+/// holds a permuted copy of `H`, values and row indices (16 bytes per entry: about 300 MB for
+/// the 18.4 M entries of the 1e6-pose graph).
+fn faer_scratch(symbolic: &SymbolicCholesky<usize>, par: Par, own_numeric: bool) -> MemBuffer {
+    let solve = symbolic.solve_in_place_scratch::<f64>(1, par);
+    MemBuffer::new(match own_numeric {
+        true => solve,
+        false => StackReq::any_of(&[
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Spec::default()),
+            solve,
+        ]),
+    })
 }
 
 #[cfg(test)]

@@ -41,7 +41,8 @@ const MAX_REFINEMENTS: usize = 256;
 /// Dense work below this many flops (`rows · columns · depth`) stays on one thread: on
 /// sphere2500, whose top supernodes run products of about 3e7, faer's parallel kernels from
 /// 4e6 flops made two threads as slow as one (`tether optimize sphere2500.g2o --solver gn
-/// --init none --threads 2`, 2026-12-18), from 1.3e8 they gain on the 1e6-pose graph's.
+/// --init none --threads 2`, 2026-12-18). On the 1e6-pose graph two threads factor in 26.8 s
+/// with this bound, 24.5 s with 4e6 and 47.7 s on one (one run each).
 const PARALLEL_MIN_FLOPS: usize = 1 << 27;
 
 /// Where `H`'s entries go in `L`, which descendants update which supernode, and the subtrees
@@ -254,20 +255,12 @@ impl SupernodalNumeric {
             Par::Seq
         };
         let deferred = (0..first).filter(|&s| self.deferred[s]);
-        for s in deferred.chain(first..symbolic.n_supernodes()) {
-            let (head, tail) = l_values.split_at_mut(col_ptr_val[s]);
-            let values = &mut tail[..col_ptr_val[s + 1] - col_ptr_val[s]];
-            let done = Shifted {
-                values: head,
-                offset: 0,
-            };
-            self.factor_supernode(symbolic, h_values, done, values, s, worker, par)?;
-        }
-        Ok(())
+        let rest = deferred.chain(first..symbolic.n_supernodes());
+        self.factor_supernodes(symbolic, h_values, l_values, 0, rest, worker, par)
     }
 
-    /// Factors the supernodes `range` but the deferred ones, on one thread, into `values`:
-    /// the part of `L`'s values from `offset` that holds them and their descendants.
+    /// Factors the supernodes of `range` but the deferred ones, on one thread, into
+    /// `values`: the part of `L`'s values from `offset` that holds them and their descendants.
     fn factor_range(
         &self,
         symbolic: &SymbolicSupernodalCholesky<usize>,
@@ -277,15 +270,32 @@ impl SupernodalNumeric {
         range: std::ops::Range<usize>,
         worker: &mut Worker,
     ) -> Result<(), usize> {
+        let own = range.filter(|&s| !self.deferred[s]);
+        self.factor_supernodes(symbolic, h_values, values, offset, own, worker, Par::Seq)
+    }
+
+    /// Factors `supernodes` in turn into `values` (`L`'s values from `offset`), each after
+    /// the ones it reads.
+    #[allow(clippy::too_many_arguments)]
+    fn factor_supernodes(
+        &self,
+        symbolic: &SymbolicSupernodalCholesky<usize>,
+        h_values: &[f64],
+        values: &mut [f64],
+        offset: usize,
+        supernodes: impl Iterator<Item = usize>,
+        worker: &mut Worker,
+        par: Par,
+    ) -> Result<(), usize> {
         let col_ptr_val = symbolic.col_ptr_for_val();
-        for s in range.filter(|&s| !self.deferred[s]) {
+        for s in supernodes {
             let (head, tail) = values.split_at_mut(col_ptr_val[s] - offset);
             let own = &mut tail[..col_ptr_val[s + 1] - col_ptr_val[s]];
             let done = Shifted {
                 values: head,
                 offset,
             };
-            self.factor_supernode(symbolic, h_values, done, own, s, worker, Par::Seq)?;
+            self.factor_supernode(symbolic, h_values, done, own, s, worker, par)?;
         }
         Ok(())
     }
@@ -434,16 +444,18 @@ fn two_subtrees(
             (rows * rows * w) as f64
         })
         .collect();
-    let mut children = vec![Vec::new(); n_super];
+    let mut child_pairs = Vec::with_capacity(n_super);
     for s in 0..n_super {
         let p = parent[s];
         if p != NONE {
             first[p] = first[p].min(first[s]);
             size[p] += size[s];
             work[p] += work[s];
-            children[p].push(s);
+            child_pairs.push((p, s));
         }
     }
+    // In increasing order, as the pairs are.
+    let children = CompressedLists::from_pairs(n_super, &child_pairs);
     if (0..n_super).any(|s| s + 1 - first[s] != size[s]) {
         return None;
     }
@@ -451,7 +463,7 @@ fn two_subtrees(
     let mut tops: Vec<usize> = (0..n_super).filter(|&s| parent[s] == NONE).collect();
     while tops.len() == 1 {
         deferred[tops[0]] = true;
-        tops = std::mem::take(&mut children[tops[0]]);
+        tops = children.list(tops[0]).to_vec();
     }
     // The cut between two consecutive subtrees closest to half their work, and how far from
     // it: `(|left − right|, total, first subtree on the right)`.
@@ -475,7 +487,7 @@ fn two_subtrees(
             .iter()
             .copied()
             .max_by(|&a, &b| work[a].total_cmp(&work[b]));
-        let Some(largest) = largest.filter(|&l| !children[l].is_empty()) else {
+        let Some(largest) = largest.filter(|&l| !children.list(l).is_empty()) else {
             break;
         };
         if tops.len() >= 2 && imbalance <= BALANCE * total {
@@ -484,8 +496,7 @@ fn two_subtrees(
         // Its children take its place, in order, and it waits for both threads.
         deferred[largest] = true;
         let at = tops.iter().position(|&t| t == largest).expect("in tops");
-        let replaced = std::mem::take(&mut children[largest]);
-        tops.splice(at..=at, replaced);
+        tops.splice(at..=at, children.list(largest).iter().copied());
         cut = best_cut(&tops);
     }
     if tops.len() < 2 {
