@@ -35,6 +35,11 @@ RUST_CRATES = ["factrs", "apex-solver", "tiny-solver"]
 TETHER = os.path.join(ROOT, "target", "release", "tether")
 
 
+def faster(a, b, key):
+    """The better of two results of one library (either may be None), by the time under `key`."""
+    return b if a is None or (b is not None and b[key] < a[key]) else a
+
+
 def run_tether(path, algo, residual, init, repeat, estimate=None, threads=1):
     """Best of `repeat` solves in one process (`--repeat`), as the peers' harnesses repeat theirs."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -104,8 +109,6 @@ def rust_table(args):
     heads = " | ".join(f"{c} chi2 g2o / log map · it · s" for c in RUST_CRATES)
     print(f"| dataset | residual | tether chi2 g2o / log map · it · s | {heads} | " + " | ".join(f"{c}/tether" for c in RUST_CRATES) + " |")
     print("|---" * (3 + 2 * len(RUST_CRATES)) + "|")
-    # The better of two results of one library (either may be missing), by the time under `key`.
-    faster = lambda a, b, key: b if a is None or (b is not None and b[key] < a[key]) else a
     for spec in args.specs:
         parts = spec.split(":")
         path, residual = parts[0], (parts[1] if len(parts) > 1 else "g2o")
@@ -140,8 +143,6 @@ def main():
         return
     print("| dataset | residual / init | tether chi2 (F) | it | s | s, 2 threads | g2o chi2 | it | s | GTSAM chi2 | it | s | g2o/tether | GTSAM/tether |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    # The better of two results of one library (either may be missing), by the time under `key`.
-    faster = lambda a, b, key: b if a is None or (b is not None and b[key] < a[key]) else a
     for spec in args.specs:
         parts = spec.split(":")
         path, residual, init = parts[0], (parts[1] if len(parts) > 1 else "g2o"), (parts[2] if len(parts) > 2 else "none")
