@@ -3,6 +3,7 @@
 //! certificate refutes, and refuses graphs too large for it.
 #![cfg(feature = "sdp")]
 
+#[path = "suite/common/mod.rs"]
 mod common;
 
 use common::{load, problem, shared_dataset};

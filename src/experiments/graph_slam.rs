@@ -143,12 +143,14 @@ pub fn graph_slam_incremental(
     let mut smoother = Smoother::new(*options);
     let mut first = crate::graph::FactorGraph::new();
     let known = Matrix3::from_diagonal(&nalgebra::Vector3::new(1e12, 1e12, 1e12));
-    first.add(PriorSE2::new(
-        Key(0),
-        run.true_poses[0],
-        known,
-        ResidualConvention::Lie,
-    ));
+    first
+        .add(PriorSE2::new(
+            Key(0),
+            run.true_poses[0],
+            known,
+            ResidualConvention::Lie,
+        ))
+        .expect("a diagonal of 1e12 is positive definite");
     smoother.update(first, g.values.clone(), &[])?;
     let pose = |s: &Smoother, k: usize| {
         *s.value(Key(k as u64))

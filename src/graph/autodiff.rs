@@ -263,7 +263,7 @@ impl Real for Dual {
 /// assert!(check_jacobians(&on_pose3, &[Variable::Pose3(pose3)]).unwrap().passes(1e-8));
 /// assert!(check_jacobians(&on_pose2, &[Variable::Pose2(SE2::new(0.5, 1.0, 2.0))]).unwrap().passes(1e-8));
 /// let mut graph = FactorGraph::new();
-/// let id = graph.add(on_pose3);
+/// let id = graph.add(on_pose3).unwrap();
 /// assert_eq!(graph.robust_kernel_of(id), Ok(Some(RobustKernel::Huber(1.0))));
 /// ```
 pub trait AutoDiffResidual: Send + Sync + 'static {

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::factor::{Factor, FactorError, squared_error};
+use super::information::{InformationProblem, check_information};
 use super::robust::RobustKernel;
 use super::values::{Key, Values, Variable};
 
@@ -35,6 +36,24 @@ pub enum GraphError {
     /// No variable has this key.
     #[error("variable {0} has no value")]
     UnknownVariable(Key),
+    /// A factor's information matrix is not finite, symmetric and positive definite.
+    #[error(
+        "the information matrix of a {factor_type} on {} is refused: {problem}",
+        key_list(keys)
+    )]
+    InvalidInformation {
+        /// The factor's type name.
+        factor_type: &'static str,
+        /// The factor's keys.
+        keys: Vec<Key>,
+        /// What is wrong.
+        problem: InformationProblem,
+    },
+}
+
+fn key_list(keys: &[Key]) -> String {
+    let names: Vec<String> = keys.iter().map(Key::to_string).collect();
+    names.join(", ")
 }
 
 /// A factor's own kernel setting, which wins over its type's and the graph's.
@@ -272,9 +291,9 @@ pub struct FactorResidual {
 ///
 /// let mut graph = FactorGraph::new();
 /// let info = Matrix3::identity();
-/// graph.add(PriorSE2::new(Key(0), SE2::identity(), info, ResidualConvention::G2o));
-/// graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.0), info, ResidualConvention::G2o));
-/// let closure = graph.add(BetweenSE2::new(Key(1), Key(0), SE2::new(-1.0, 0.0, 0.0), info, ResidualConvention::G2o));
+/// graph.add(PriorSE2::new(Key(0), SE2::identity(), info, ResidualConvention::G2o)).unwrap();
+/// graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.0), info, ResidualConvention::G2o)).unwrap();
+/// let closure = graph.add(BetweenSE2::new(Key(1), Key(0), SE2::new(-1.0, 0.0, 0.0), info, ResidualConvention::G2o)).unwrap();
 /// graph.set_factor_kernel(closure, Some(RobustKernel::Dcs(1.0))).unwrap();
 /// assert_eq!(graph.robust_kernel_of(closure), Ok(Some(RobustKernel::Dcs(1.0))));
 /// graph.remove(closure).unwrap();
@@ -300,12 +319,40 @@ impl FactorGraph {
     }
 
     /// Adds a factor to the block of its type (creating the block on first use); returns its id.
-    pub fn add<F: Factor>(&mut self, factor: F) -> FactorId {
+    ///
+    /// The factor's information must be finite, symmetric and positive definite
+    /// ([`check_information`]); otherwise [`GraphError::InvalidInformation`] names the factor
+    /// and the graph is unchanged.
+    ///
+    /// ```
+    /// use tether::factors::{PriorSE2, ResidualConvention};
+    /// use tether::geometry::SE2;
+    /// use tether::graph::{FactorGraph, GraphError, InformationProblem, Key};
+    /// use nalgebra::Matrix3;
+    ///
+    /// let mut graph = FactorGraph::new();
+    /// let indefinite = Matrix3::from_diagonal(&[100.0, 100.0, -1.0].into());
+    /// let prior = PriorSE2::new(Key(0), SE2::identity(), indefinite, ResidualConvention::G2o);
+    /// let err = graph.add(prior).unwrap_err();
+    /// assert!(matches!(
+    ///     err,
+    ///     GraphError::InvalidInformation { problem: InformationProblem::NotPositiveDefinite { pivot: 2 }, .. }
+    /// ));
+    /// assert!(graph.is_empty());
+    /// ```
+    pub fn add<F: Factor>(&mut self, factor: F) -> Result<FactorId, GraphError> {
+        check_information(factor.information(), factor.residual_dim()).map_err(|problem| {
+            GraphError::InvalidInformation {
+                factor_type: factor.type_name(),
+                keys: factor.keys().to_vec(),
+                problem,
+            }
+        })?;
         let choice = match factor.robust_kernel() {
             Some(kernel) => KernelChoice::Set(Some(kernel)),
             None => KernelChoice::Inherit,
         };
-        self.add_with_choice(factor, choice)
+        Ok(self.add_with_choice(factor, choice))
     }
 
     /// Moves every factor of `other` into this graph, each with a new id and its own kernel
@@ -323,10 +370,10 @@ impl FactorGraph {
     ///     BetweenSE2::new(Key(i), Key(i + 1), z, Matrix3::identity(), ResidualConvention::G2o)
     /// };
     /// let mut graph = FactorGraph::new();
-    /// graph.add(odometry(0));
+    /// graph.add(odometry(0)).unwrap();
     /// let mut more = FactorGraph::new();
-    /// more.add(odometry(1));
-    /// more.add(odometry(2));
+    /// more.add(odometry(1)).unwrap();
+    /// more.add(odometry(2)).unwrap();
     /// let ids = graph.append(more);
     /// assert_eq!(graph.len(), 3);
     /// assert_eq!(graph.get(ids[1]).unwrap().keys(), &[Key(2), Key(3)]);

@@ -3,6 +3,7 @@
 mod autodiff;
 mod factor;
 mod factor_graph;
+mod information;
 mod robust;
 mod values;
 
@@ -11,5 +12,6 @@ pub use factor::{
     Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian, squared_error,
 };
 pub use factor_graph::{FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError};
+pub use information::{InformationProblem, check_information};
 pub use robust::{ParseKernelError, RobustKernel};
 pub use values::{Key, MAX_VECTOR_DIM, Values, Variable, VariableKind, VectorValue};

@@ -186,11 +186,15 @@ impl<'a> Replay<'a> {
                 Variable::Pose3(x) => {
                     let variances = Vector6::new(1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6);
                     let info = Matrix6::from_diagonal(&variances.map(|v| 1.0 / v));
-                    factors.add(PriorSE3::new(Key(step.pose), x, info, self.convention));
+                    factors
+                        .add(PriorSE3::new(Key(step.pose), x, info, self.convention))
+                        .expect("a positive diagonal is positive definite");
                 }
                 Variable::Pose2(x) => {
                     let info = Matrix3::from_diagonal(&nalgebra::Vector3::new(1e6, 1e6, 1e8));
-                    factors.add(PriorSE2::new(Key(step.pose), x, info, self.convention));
+                    factors
+                        .add(PriorSE2::new(Key(step.pose), x, info, self.convention))
+                        .expect("a positive diagonal is positive definite");
                 }
                 _ => unreachable!("initial_pose returns a pose"),
             }

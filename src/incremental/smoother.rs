@@ -90,13 +90,13 @@ pub struct TreeStats {
 /// let step = SE2::new(1.0, 0.0, 0.1);
 /// let mut smoother = Smoother::new(SmootherOptions::default());
 /// let mut factors = FactorGraph::new();
-/// factors.add(PriorSE2::new(Key(0), SE2::identity(), info, Lie));
+/// factors.add(PriorSE2::new(Key(0), SE2::identity(), info, Lie)).unwrap();
 /// let mut values = Values::new();
 /// values.insert(Key(0), Variable::Pose2(SE2::identity()));
 /// smoother.update(factors, values, &[]).unwrap();
 /// for i in 1..20u64 {
 ///     let mut factors = FactorGraph::new();
-///     factors.add(BetweenSE2::new(Key(i - 1), Key(i), step, info, Lie));
+///     factors.add(BetweenSE2::new(Key(i - 1), Key(i), step, info, Lie)).unwrap();
 ///     let guess = smoother.value(Key(i - 1)).unwrap().as_pose2().unwrap().compose(&step);
 ///     let mut values = Values::new();
 ///     values.insert(Key(i), Variable::Pose2(guess));

@@ -19,8 +19,10 @@ use crate::models::{RangeBearing, inverse_range_bearing};
 
 /// A pose-graph optimisation problem.
 pub struct Problem {
-    /// The factors, one or more per edge.
+    /// The factors, one per edge of the file (and any a user adds).
     pub graph: FactorGraph,
+    /// The residual convention the edges' factors were built under.
+    pub convention: ResidualConvention,
     /// Initial values (from the file, or from odometry when the file has no vertices).
     pub values: Values,
     /// Variables named by `FIX`.
@@ -73,6 +75,15 @@ pub enum ProblemError {
     /// A factor could not be evaluated.
     #[error("cannot evaluate the objective: {0}")]
     Evaluation(crate::graph::FactorError),
+    /// The graph refused an edge's factor (its information matrix, after the file's
+    /// information policy and the convention's weighting).
+    #[error("line {line}: {source}")]
+    Refused {
+        /// The edge's line in the file.
+        line: usize,
+        /// Why the graph refused it.
+        source: crate::graph::GraphError,
+    },
 }
 
 /// An SE(2) pose from a file's `x y θ`.
@@ -169,6 +180,7 @@ pub fn build_problem(
     );
     Ok(Problem {
         graph: factors.graph,
+        convention,
         values,
         fixed,
         relative_poses: factors.relative_poses,
@@ -343,6 +355,10 @@ pub fn add_edge_factor(
             }
         }
     };
+    let id = id.map_err(|source| ProblemError::Refused {
+        line: e.line,
+        source,
+    })?;
     Ok((id, relative))
 }
 

@@ -101,7 +101,9 @@ impl RunGraph {
         let mut graph = FactorGraph::new();
         let mut values = Values::new();
         values.insert(next_key, Variable::Pose2(SE2::new(next.x, next.y, next.z)));
-        graph.add(VelocityFactor::new(pose, next_key, step.control, info));
+        graph
+            .add(VelocityFactor::new(pose, next_key, step.control, info))
+            .expect("the inverse of the floored motion covariance is positive definite");
         for s in &step.sightings {
             let Some(id) = s.landmark else { continue };
             let key = self.landmark_key(id);
@@ -109,12 +111,14 @@ impl RunGraph {
                 let m = inverse_range_bearing(&next, &s.z).0;
                 values.insert(key, Variable::Point2(m));
             }
-            graph.add(RangeBearingFactor::new(
-                next_key,
-                key,
-                s.z,
-                self.measurement_information,
-            ));
+            graph
+                .add(RangeBearingFactor::new(
+                    next_key,
+                    key,
+                    s.z,
+                    self.measurement_information,
+                ))
+                .expect("the inverse of the measurement covariance is positive definite");
         }
         (graph, values)
     }

@@ -17,8 +17,8 @@
 //!
 //! let mut graph = FactorGraph::new();
 //! let info = Matrix3::identity() * 100.0; // σ = 0.1 on each coordinate
-//! graph.add(PriorSE2::new(Key(0), SE2::identity(), info, ResidualConvention::G2o));
-//! graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.0), info, ResidualConvention::G2o));
+//! graph.add(PriorSE2::new(Key(0), SE2::identity(), info, ResidualConvention::G2o)).unwrap();
+//! graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.0), info, ResidualConvention::G2o)).unwrap();
 //! let mut values = Values::new();
 //! values.insert(Key(0), Variable::Pose2(SE2::identity()));
 //! values.insert(Key(1), Variable::Pose2(SE2::new(1.0, 0.0, 0.0)));

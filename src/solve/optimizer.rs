@@ -631,8 +631,8 @@ fn retract(normal: &NormalEquations, current: &[Variable], step: &[f64], out: &m
 /// use tether::graph::{FactorGraph, Key, Values, Variable};
 ///
 /// let mut graph = FactorGraph::new();
-/// graph.add(PriorSE2::new(Key(0), SE2::new(0.0, 0.0, 0.0), Matrix3::identity(), Lie));
-/// graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.5), Matrix3::identity(), Lie));
+/// graph.add(PriorSE2::new(Key(0), SE2::new(0.0, 0.0, 0.0), Matrix3::identity(), Lie)).unwrap();
+/// graph.add(BetweenSE2::new(Key(0), Key(1), SE2::new(1.0, 0.0, 0.5), Matrix3::identity(), Lie)).unwrap();
 /// let mut values = Values::new();
 /// values.insert(Key(0), Variable::Pose2(SE2::new(0.2, -0.1, 0.1)));
 /// values.insert(Key(1), Variable::Pose2(SE2::new(0.0, 1.0, 0.0)));

@@ -440,11 +440,9 @@ fn simulate_and_filter_end_to_end_and_bad_run_files() {
 
 #[test]
 fn ekf_on_the_recorded_course_log_maps_all_landmarks() {
-    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/slam-course");
-    if !base.exists() {
-        eprintln!("skipped: {} is absent", base.display());
+    let Some(base) = crate::common::shared_dataset("slam-course") else {
         return;
-    }
+    };
     let (log, world) = (base.join("sensor_data.dat"), base.join("world.dat"));
     for unknown in [false, true] {
         let mut args = vec![

@@ -1,11 +1,9 @@
 //! The exported linear system: `H = JᵀΩJ` computed independently from the exported `J` and
 //! `Ω`, symmetric, Matrix Market round trips, and the marginals against a dense inverse of `H`.
 
-mod common;
-
 use std::path::PathBuf;
 
-use common::{load, problem};
+use crate::common::{load, problem};
 use nalgebra::DMatrix;
 use sprs::CsMat;
 use tether::factors::ResidualConvention;

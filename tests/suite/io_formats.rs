@@ -255,12 +255,9 @@ fn non_positive_definite_policies_repair_or_drop() {
 
 #[test]
 fn reads_city10000_with_its_published_counts() {
-    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/datasets/se-sync/city10000.g2o");
-    if !path.exists() {
-        eprintln!("skipped: {} is absent", path.display());
+    let Some(path) = crate::common::shared_dataset("se-sync/city10000.g2o") else {
         return;
-    }
+    };
     let (d, _) = io::load(&path, &LoadOptions::default()).unwrap();
     assert_eq!((d.vertices.len(), d.edges.len()), (10000, 20687));
 }

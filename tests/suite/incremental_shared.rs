@@ -1,9 +1,7 @@
 //! The smoother with default thresholds on the public datasets: the replay's final chi2 within
 //! 0.1 % of the batch optimum. intel and M3500 run by default; the heavy files are ignored
-//! (`cargo test --release --test incremental_shared -- --ignored --nocapture`). Rows skip when
+//! (`cargo test --release --test suite incremental_shared:: -- --ignored --nocapture`). Rows skip when
 //! `../shared/datasets` is absent.
-
-mod common;
 
 use tether::factors::ResidualConvention;
 use tether::incremental::{Replay, Smoother, SmootherOptions};
@@ -11,10 +9,10 @@ use tether::io;
 use tether::solve::{Options, optimize};
 
 fn replay_is_near_the_optimum(rel: &str, convention: ResidualConvention) {
-    let Some(path) = common::shared_dataset(rel) else {
+    let Some(path) = crate::common::shared_dataset(rel) else {
         return;
     };
-    let dataset = common::load(&path);
+    let dataset = crate::common::load(&path);
     let replay = Replay::new(&dataset, convention).unwrap();
     let mut smoother = Smoother::new(SmootherOptions::default());
     replay.stream(&mut smoother).unwrap();

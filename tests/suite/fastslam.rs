@@ -336,7 +336,7 @@ fn settings_it_cannot_run_with_are_refused_before_the_run() {
 
 /// The README's table beside the default-world test: FastSLAM 2.0 against EKF-SLAM with the
 /// sampling seeds offset, and with 1000 particles, with the cloud's NEES at steps 100, 200,
-/// 400 (about a minute in a release build): `cargo test --release --test fastslam --
+/// 400 (about a minute in a release build): `cargo test --release --test suite fastslam:: --
 /// --ignored --nocapture`.
 #[test]
 #[ignore]

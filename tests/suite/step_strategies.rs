@@ -1,12 +1,10 @@
 //! Gauss-Newton, Levenberg-Marquardt and Powell's dogleg over one workspace; the callback
 //! that can stop a solve; options validated before any work.
 
-mod common;
-
 use std::ops::ControlFlow;
 use std::path::PathBuf;
 
-use common::{load, problem, relative_difference, shared_dataset};
+use crate::common::{load, problem, relative_difference, shared_dataset};
 use tether::factors::ResidualConvention;
 use tether::solve::{
     Algorithm, IterationRecord, Options, OptionsError, SolveError, StopReason, optimize,

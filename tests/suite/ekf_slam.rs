@@ -1,8 +1,6 @@
 //! EKF-SLAM: exactness on a linear-Gaussian problem, consistency over Monte Carlo runs, data
 //! association with clutter, and the lazy (graph) versus proactive (filter) comparison.
 
-mod common;
-
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
 use tether::eval::{accuracy, average_chi_square_band};
 use tether::filter::{AssociationOptions, Correspondence, EkfSlam, run_ekf};
@@ -88,7 +86,7 @@ fn small_world(seed: u64) -> SimConfig {
 fn robot_pose_nees_is_consistent_over_monte_carlo_runs() {
     let checkpoints = [50, 100, 150, 200];
     let (averages, (lo, hi)) =
-        common::average_pose_nees(100..130, &checkpoints, small_world, |run| {
+        crate::common::average_pose_nees(100..130, &checkpoints, small_world, |run| {
             run_ekf(run, Correspondence::Known)
         });
     for (&t, &avg) in checkpoints.iter().zip(&averages) {
@@ -150,7 +148,7 @@ fn unknown_correspondences_with_clutter_associate_reliably() {
 
 /// The figures of the issue: 200 landmarks, 2000 steps, known correspondences; the same world
 /// with 5 % clutter and unknown correspondences; and the graph solution of the clean run.
-/// `cargo test --release --test ekf_slam -- --ignored --nocapture`
+/// `cargo test --release --test suite ekf_slam:: -- --ignored --nocapture`
 #[test]
 #[ignore]
 fn large_run_figures() {

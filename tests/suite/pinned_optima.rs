@@ -3,11 +3,9 @@
 //! factors or the graph must keep every row; a row changes only with a reason in the commit.
 //! The shared rows skip with a message when the folder is absent.
 
-mod common;
-
 use std::path::PathBuf;
 
-use common::{load, problem, relative_difference, shared_dataset};
+use crate::common::{load, problem, relative_difference, shared_dataset};
 use tether::factors::ResidualConvention;
 use tether::solve::{Algorithm, Options, optimize};
 

@@ -80,20 +80,16 @@ fn a_robust_kernel_recovers_the_trajectory_from_ten_percent_false_closures() {
     );
 }
 
-/// The figures for the public graphs (`cargo test --release --test robust -- --ignored --nocapture`):
+/// The figures for the public graphs (`cargo test --release --test suite robust:: -- --ignored --nocapture`):
 /// M3500 and sphere2500 with 10 % false closures. Both solves hold vertex 0 at the same value,
 /// so positions compare without alignment.
 #[test]
 #[ignore]
 fn corrupted_public_graph_figures() {
     for rel in ["carlone/input_M3500_g2o.g2o", "se-sync/sphere2500.g2o"] {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/datasets")
-            .join(rel);
-        if !path.exists() {
-            eprintln!("skipped: {} is absent", path.display());
+        let Some(path) = crate::common::shared_dataset(rel) else {
             return;
-        }
+        };
         let (clean, _) = io::load(&path, &LoadOptions::default()).unwrap();
         let position = |v: &tether::graph::Variable| match v {
             tether::graph::Variable::Pose2(p) => nalgebra::Vector3::new(p.t.x, p.t.y, 0.0),

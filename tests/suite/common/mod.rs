@@ -8,21 +8,39 @@ use std::path::PathBuf;
 use tether::factors::ResidualConvention;
 use tether::io::{self, Dataset, LoadOptions, Problem};
 
-/// `../shared/datasets/<rel>` if the shared folder is present; otherwise prints why the test
-/// is skipped and returns `None`.
+/// Set (to anything) by `.ci/run` when `../shared/datasets` is present: a test that would skip
+/// for want of a shared file then fails instead.
+pub const REQUIRE_SHARED_DATASETS: &str = "TETHER_REQUIRE_SHARED_DATASETS";
+
+/// `../shared/datasets/<rel>` if it is there. Otherwise the test is skipped: `None`, and a line
+/// on the process's own stderr (written past the test harness's capture, so the skip shows in
+/// `cargo test`'s output even when the test reports `ok`). A file missing from a folder that is
+/// present, or any skip under [`REQUIRE_SHARED_DATASETS`], fails the test instead.
 pub fn shared_dataset(rel: &str) -> Option<PathBuf> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/datasets")
-        .join(rel);
+    let folder = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets");
+    let path = folder.join(rel);
     if path.exists() {
-        Some(path)
-    } else {
-        eprintln!(
-            "skipped: {} is absent (the shared datasets folder is not next to the repository)",
-            path.display()
-        );
-        None
+        return Some(path);
     }
+    assert!(
+        !folder.exists(),
+        "{} is missing from the shared datasets folder",
+        path.display()
+    );
+    assert!(
+        std::env::var_os(REQUIRE_SHARED_DATASETS).is_none(),
+        "{REQUIRE_SHARED_DATASETS} is set but {} is absent",
+        folder.display()
+    );
+    use std::io::Write;
+    // Not `eprintln!`: the harness captures that for passing tests.
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIPPED (shared data absent): {} needs {}",
+        std::thread::current().name().unwrap_or("a test"),
+        path.display()
+    );
+    None
 }
 
 pub fn load(path: &std::path::Path) -> Dataset {

@@ -1,9 +1,7 @@
 //! `--init auto`: the policy's choices on files where the defaults used to fail, and that it
 //! keeps a good guess.
 
-mod common;
-
-use common::shared_dataset;
+use crate::common::shared_dataset;
 use tether::factors::ResidualConvention;
 use tether::init::Initialisation;
 use tether::io::{self, LoadOptions};

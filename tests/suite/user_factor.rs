@@ -125,32 +125,40 @@ fn user_factors_optimise_with_built_in_ones() {
     for analytic in [true, false] {
         let info = Matrix3::identity() * 100.0;
         let mut graph = FactorGraph::new();
-        graph.add(PriorSE2::new(
-            Key(0),
-            SE2::identity(),
-            info,
-            ResidualConvention::G2o,
-        ));
-        graph.add(BetweenSE2::new(
-            Key(0),
-            Key(1),
-            SE2::new(1.0, 0.0, 0.0),
-            info,
-            ResidualConvention::G2o,
-        ));
-        graph.add(BetweenSE2::new(
-            Key(1),
-            Key(2),
-            SE2::new(1.0, 0.0, 0.0),
-            Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, 100.0)),
-            ResidualConvention::G2o,
-        ));
-        graph.add(Range {
-            keys: [Key(0), Key(2)],
-            z: 2.5,
-            information: [100.0],
-            analytic,
-        });
+        graph
+            .add(PriorSE2::new(
+                Key(0),
+                SE2::identity(),
+                info,
+                ResidualConvention::G2o,
+            ))
+            .unwrap();
+        graph
+            .add(BetweenSE2::new(
+                Key(0),
+                Key(1),
+                SE2::new(1.0, 0.0, 0.0),
+                info,
+                ResidualConvention::G2o,
+            ))
+            .unwrap();
+        graph
+            .add(BetweenSE2::new(
+                Key(1),
+                Key(2),
+                SE2::new(1.0, 0.0, 0.0),
+                Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, 100.0)),
+                ResidualConvention::G2o,
+            ))
+            .unwrap();
+        graph
+            .add(Range {
+                keys: [Key(0), Key(2)],
+                z: 2.5,
+                information: [100.0],
+                analytic,
+            })
+            .unwrap();
         let mut values = Values::new();
         for k in 0..3u64 {
             values.insert(Key(k), Variable::Pose2(SE2::new(k as f64 * 0.9, 0.1, 0.05)));

@@ -1,10 +1,8 @@
 //! The editable graph: factor ids, removal, per-factor and per-type kernels, per-factor errors.
 
-mod common;
-
 use std::path::PathBuf;
 
-use common::{load, problem};
+use crate::common::{load, problem};
 use nalgebra::Matrix3;
 use tether::factors::{BetweenSE2, ResidualConvention};
 use tether::geometry::SE2;
@@ -109,13 +107,15 @@ fn a_variable_is_removed_with_the_factors_that_use_it() {
 #[test]
 fn a_factor_on_a_key_without_value_is_an_error_naming_the_key() {
     let mut p = problem(&manhattan(), ResidualConvention::G2o);
-    p.graph.add(BetweenSE2::new(
-        Key(0),
-        Key(5000),
-        SE2::identity(),
-        Matrix3::identity(),
-        ResidualConvention::G2o,
-    ));
+    p.graph
+        .add(BetweenSE2::new(
+            Key(0),
+            Key(5000),
+            SE2::identity(),
+            Matrix3::identity(),
+            ResidualConvention::G2o,
+        ))
+        .unwrap();
     let err = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap_err();
     assert!(matches!(
         err,
@@ -132,13 +132,15 @@ fn kernels_per_factor_win_over_per_type_settings_that_also_cover_later_factors()
     // A type setting made before any factor of that type exists still applies to it.
     let mut graph = tether::graph::FactorGraph::new();
     assert!(!graph.set_robust_kernel::<BetweenSE2>(Some(huber)));
-    let id = graph.add(BetweenSE2::new(
-        Key(0),
-        Key(1),
-        SE2::identity(),
-        Matrix3::identity(),
-        ResidualConvention::G2o,
-    ));
+    let id = graph
+        .add(BetweenSE2::new(
+            Key(0),
+            Key(1),
+            SE2::identity(),
+            Matrix3::identity(),
+            ResidualConvention::G2o,
+        ))
+        .unwrap();
     assert_eq!(graph.robust_kernel_of(id), Ok(Some(huber)));
     // On the file: DCS on the loop closures only, odometry untouched.
     for &id in &p.loop_closures {
@@ -264,11 +266,13 @@ fn a_graph_with_factors_that_have_no_record_is_refused_by_type() {
     }
     let mut p = problem(&manhattan(), ResidualConvention::G2o);
     for k in [3u64, 30] {
-        p.graph.add(tether::graph::Measured::new(
-            Gps([1.0, 2.0]),
-            [Key(k)],
-            &[1.0, 0.0, 0.0, 1.0],
-        ));
+        p.graph
+            .add(tether::graph::Measured::new(
+                Gps([1.0, 2.0]),
+                [Key(k)],
+                &[1.0, 0.0, 0.0, 1.0],
+            ))
+            .unwrap();
     }
     let path = std::env::temp_dir().join(format!("tether-unwritable-{}.g2o", std::process::id()));
     let err = io::save_graph(&path, &p.graph, &p.values).unwrap_err();
@@ -277,4 +281,58 @@ fn a_graph_with_factors_that_have_no_record_is_refused_by_type() {
         "{err}"
     );
     assert!(err.to_string().contains("Gps") && !path.exists());
+}
+
+/// A graph refuses a factor whose information is not finite, symmetric and positive definite,
+/// names the problem, and is left exactly as it was.
+#[test]
+fn an_invalid_information_matrix_is_refused_and_the_graph_is_unchanged() {
+    use tether::graph::{FactorGraph, InformationProblem};
+    let z = SE2::new(1.0, 0.0, 0.1);
+    let between =
+        |info: Matrix3<f64>| BetweenSE2::new(Key(0), Key(1), z, info, ResidualConvention::G2o);
+    let mut graph = FactorGraph::new();
+    let kept = graph.add(between(Matrix3::identity())).unwrap();
+    let before = format!("{:?}", graph.ids().collect::<Vec<_>>());
+    let mut asymmetric = Matrix3::identity();
+    asymmetric[(0, 1)] = 0.5;
+    let mut not_a_number = Matrix3::identity();
+    not_a_number[(2, 1)] = f64::NAN;
+    let cases = [
+        (
+            Matrix3::from_diagonal(&[100.0, 100.0, -1.0].into()),
+            InformationProblem::NotPositiveDefinite { pivot: 2 },
+        ),
+        (
+            // Semidefinite: the heading costs nothing.
+            Matrix3::from_diagonal(&[1.0, 1.0, 0.0].into()),
+            InformationProblem::NotPositiveDefinite { pivot: 2 },
+        ),
+        (Matrix3::zeros(), InformationProblem::Zero),
+        (
+            asymmetric,
+            InformationProblem::Asymmetric { row: 1, col: 0 },
+        ),
+        (
+            not_a_number,
+            InformationProblem::NonFinite { row: 2, col: 1 },
+        ),
+    ];
+    for (info, expected) in cases {
+        match graph.add(between(info)) {
+            Err(GraphError::InvalidInformation {
+                factor_type,
+                keys,
+                problem,
+            }) => {
+                assert_eq!(problem, expected, "{info}");
+                assert_eq!(keys, vec![Key(0), Key(1)]);
+                assert!(!factor_type.is_empty());
+            }
+            other => panic!("{info} gave {other:?}"),
+        }
+        assert_eq!(graph.len(), 1);
+        assert_eq!(format!("{:?}", graph.ids().collect::<Vec<_>>()), before);
+    }
+    assert!(graph.contains(kept));
 }

@@ -3,9 +3,7 @@
 //! (printed to 10 significant digits), and optimisation reaches the peers' optima.
 //! Each test skips with a message when the shared folder is absent.
 
-mod common;
-
-use common::{load, problem, relative_difference, shared_dataset};
+use crate::common::{load, problem, relative_difference, shared_dataset};
 use tether::factors::ResidualConvention;
 use tether::init::chordal_initialisation;
 use tether::io;

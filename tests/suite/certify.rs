@@ -2,9 +2,7 @@
 //! minimum refuted with a negative eigenvalue, the data matrix's quadratic form equal to the
 //! factor graph's F, and graphs the certificate does not cover refused with a reason.
 
-mod common;
-
-use common::{load, problem, shared_dataset};
+use crate::common::{load, problem, shared_dataset};
 use tether::certify::{CertifyError, CertifyOptions, certify};
 use tether::factors::ResidualConvention;
 use tether::init::chordal_initialisation_with_points;

@@ -3,11 +3,9 @@
 //! leaves the rotation about it (its pose's heading pinned), none leaves everything (the first
 //! pose fixed). Each case ends at the pose-graph optimum moved into the priors' frame.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 
-use common::{load, problem, relative_difference, shared_dataset};
+use crate::common::{load, problem, relative_difference, shared_dataset};
 use nalgebra::Matrix2;
 use tether::factors::{PositionPriorSE2, ResidualConvention};
 use tether::geometry::SE2;
@@ -46,7 +44,8 @@ fn solve_with_position_priors(
     for &k in prior_keys {
         let at = motion.act(&pose(optimum, k).t);
         p.graph
-            .add(PositionPriorSE2::new(k, at, Matrix2::identity()));
+            .add(PositionPriorSE2::new(k, at, Matrix2::identity()))
+            .unwrap();
     }
     // Converged tightly, so that positions can be compared and not only the cost.
     let options = Options {

@@ -10,8 +10,6 @@
 //! is large) and, once accepted, make later true closures fail it: a marginal gate alone cannot
 //! catch those, whatever the solver.
 
-mod common;
-
 use nalgebra::{DMatrix, DVector};
 use tether::dataset::Dataset;
 use tether::eval::chi_square_quantile;
@@ -50,16 +48,22 @@ fn batch_optimum(dataset: &Dataset, start: &Values) -> Values {
         graph.append(replay.step(n, &empty).unwrap().0);
     }
     let mut values = start.clone();
-    solve::optimize(&graph, &mut values, &[], &common::tight_gauss_newton()).unwrap();
+    solve::optimize(
+        &graph,
+        &mut values,
+        &[],
+        &crate::common::tight_gauss_newton(),
+    )
+    .unwrap();
     values
 }
 
 #[test]
 fn m3500_with_false_closures_gated_by_joint_marginals() {
-    let Some(path) = common::shared_dataset("carlone/input_M3500_g2o.g2o") else {
+    let Some(path) = crate::common::shared_dataset("carlone/input_M3500_g2o.g2o") else {
         return;
     };
-    let clean = common::load(&path);
+    let clean = crate::common::load(&path);
     let mut corrupted = clean.clone();
     let fraction = 20.0 / corrupted.edges.len() as f64;
     let seed = std::env::var("SEED").map_or(2, |s| s.parse().unwrap());

@@ -1,7 +1,5 @@
 //! The incremental smoother against the batch optimum, factor removal, and refused updates.
 
-mod common;
-
 use nalgebra::{Matrix3, Vector2, Vector3};
 use tether::dataset::{Dataset, Edge, Measurement};
 use tether::factors::{BetweenSE2, PointInPoseSE2, PriorSE2, ResidualConvention};
@@ -18,7 +16,7 @@ fn datasets_dir() -> std::path::PathBuf {
 /// The first `poses` poses of a shipped file and their edges, plus landmark sightings
 /// (every third pose sees the landmark of its stretch of ten) when `landmarks`.
 fn truncated(file: &str, poses: u64, landmarks: bool) -> Dataset {
-    let mut d = common::load(&datasets_dir().join(file));
+    let mut d = crate::common::load(&datasets_dir().join(file));
     d.vertices.retain(|v| v.id < poses);
     d.edges.retain(|e| e.from < poses && e.to < poses);
     if landmarks {
@@ -82,7 +80,13 @@ fn exact_equals_batch(dataset: &Dataset, convention: ResidualConvention) {
         smoother.update(factors, values, &[]).unwrap();
         let estimate = smoother.estimate();
         let mut batch = estimate.clone();
-        solve::optimize(&batch_graph, &mut batch, &[], &common::tight_gauss_newton()).unwrap();
+        solve::optimize(
+            &batch_graph,
+            &mut batch,
+            &[],
+            &crate::common::tight_gauss_newton(),
+        )
+        .unwrap();
         let diff = max_difference(&estimate, &batch);
         assert!(
             diff < 1e-8,
@@ -153,16 +157,22 @@ fn square() -> (FactorGraph, Values) {
     let mut graph = FactorGraph::new();
     let mut values = Values::new();
     let conv = ResidualConvention::Lie;
-    graph.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv));
+    graph
+        .add(PriorSE2::new(Key(0), SE2::identity(), info(), conv))
+        .unwrap();
     let step = SE2::new(1.0, 0.0, std::f64::consts::FRAC_PI_2);
     let mut x = SE2::identity();
     values.insert(Key(0), Variable::Pose2(x));
     for i in 1..4u64 {
-        graph.add(BetweenSE2::new(Key(i - 1), Key(i), step, info(), conv));
+        graph
+            .add(BetweenSE2::new(Key(i - 1), Key(i), step, info(), conv))
+            .unwrap();
         x = x.compose(&SE2::new(1.05, 0.02, 1.5));
         values.insert(Key(i), Variable::Pose2(x));
     }
-    graph.add(BetweenSE2::new(Key(3), Key(0), step, info(), conv));
+    graph
+        .add(BetweenSE2::new(Key(3), Key(0), step, info(), conv))
+        .unwrap();
     (graph, values)
 }
 
@@ -173,13 +183,15 @@ fn removing_a_factor_gives_the_optimum_without_it() {
     let report = smoother.update(graph, values.clone(), &[]).unwrap();
     // A wrong closure, then its removal.
     let mut wrong = FactorGraph::new();
-    wrong.add(BetweenSE2::new(
-        Key(0),
-        Key(2),
-        SE2::new(5.0, 5.0, 1.0),
-        info(),
-        ResidualConvention::Lie,
-    ));
+    wrong
+        .add(BetweenSE2::new(
+            Key(0),
+            Key(2),
+            SE2::new(5.0, 5.0, 1.0),
+            info(),
+            ResidualConvention::Lie,
+        ))
+        .unwrap();
     let wrong_id = smoother
         .update(wrong, Values::new(), &[])
         .unwrap()
@@ -190,7 +202,13 @@ fn removing_a_factor_gives_the_optimum_without_it() {
         .unwrap();
     let (clean, _) = square();
     let mut batch = values;
-    solve::optimize(&clean, &mut batch, &[], &common::tight_gauss_newton()).unwrap();
+    solve::optimize(
+        &clean,
+        &mut batch,
+        &[],
+        &crate::common::tight_gauss_newton(),
+    )
+    .unwrap();
     let diff = max_difference(&smoother.estimate(), &batch);
     assert!(
         diff < 1e-8,
@@ -248,7 +266,8 @@ fn refused_updates_leave_the_smoother_unchanged() {
         SE2::identity(),
         info(),
         conv,
-    ));
+    ))
+    .unwrap();
     assert_eq!(
         smoother.update(f, Values::new(), &[]).unwrap_err(),
         SmootherError::MissingValue { key: Key(9) }
@@ -275,7 +294,8 @@ fn refused_updates_leave_the_smoother_unchanged() {
         SE2::new(f64::NAN, 0.0, 0.0),
         info(),
         conv,
-    ));
+    ))
+    .unwrap();
     let mut v = Values::new();
     v.insert(Key(4), Variable::Pose2(SE2::identity()));
     assert!(matches!(
@@ -292,7 +312,8 @@ fn refused_updates_leave_the_smoother_unchanged() {
         Key(2),
         Vector2::new(1.0, 0.0),
         nalgebra::Matrix2::identity(),
-    ));
+    ))
+    .unwrap();
     assert!(matches!(
         smoother.update(f, Values::new(), &[]).unwrap_err(),
         SmootherError::Factor {
@@ -321,7 +342,8 @@ fn refused_updates_leave_the_smoother_unchanged() {
         SE2::new(1.0, 0.0, 0.0),
         info(),
         conv,
-    ));
+    ))
+    .unwrap();
     let mut v = Values::new();
     v.insert(Key(4), Variable::Pose2(SE2::identity()));
     smoother.update(f, v, &[]).unwrap();
@@ -475,8 +497,8 @@ proptest::proptest! {
         let mut smoother = Smoother::new(linear_only());
         let mut batch = FactorGraph::new();
         let mut prior = FactorGraph::new();
-        prior.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv));
-        batch.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv));
+        prior.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv)).unwrap();
+        batch.add(PriorSE2::new(Key(0), SE2::identity(), info(), conv)).unwrap();
         let mut v0 = Values::new();
         v0.insert(Key(0), Variable::Pose2(SE2::identity()));
         smoother.update(prior, v0, &[]).unwrap();
@@ -498,8 +520,8 @@ proptest::proptest! {
                     let x = truth[newest as usize].compose(&step);
                     truth.push(x);
                     let z = step.compose(&SE2::new(dx * 0.1, dy * 0.1, dth * 0.1));
-                    f.add(BetweenSE2::new(Key(newest), Key(newest + 1), z, info(), conv));
-                    b.add(BetweenSE2::new(Key(newest), Key(newest + 1), z, info(), conv));
+                    f.add(BetweenSE2::new(Key(newest), Key(newest + 1), z, info(), conv)).unwrap();
+                    b.add(BetweenSE2::new(Key(newest), Key(newest + 1), z, info(), conv)).unwrap();
                     let guess = smoother.value(Key(newest)).unwrap().as_pose2().unwrap().compose(&z)
                         .compose(&SE2::new(dx, dy, dth));
                     v.insert(Key(newest + 1), Variable::Pose2(guess));
@@ -510,15 +532,15 @@ proptest::proptest! {
                     }
                     let i = newest - back as u64;
                     let z = truth[i as usize].between(&truth[newest as usize]);
-                    f.add(BetweenSE2::new(Key(i), Key(newest), z, info(), conv));
-                    b.add(BetweenSE2::new(Key(i), Key(newest), z, info(), conv));
+                    f.add(BetweenSE2::new(Key(i), Key(newest), z, info(), conv)).unwrap();
+                    b.add(BetweenSE2::new(Key(i), Key(newest), z, info(), conv)).unwrap();
                     removable = true;
                 }
                 Op::Sighting { id } => {
                     let z = truth[newest as usize].inverse().act(&world(id));
                     let m = nalgebra::Matrix2::identity() * 50.0;
-                    f.add(PointInPoseSE2::new(Key(newest), landmark(id), z, m));
-                    b.add(PointInPoseSE2::new(Key(newest), landmark(id), z, m));
+                    f.add(PointInPoseSE2::new(Key(newest), landmark(id), z, m)).unwrap();
+                    b.add(PointInPoseSE2::new(Key(newest), landmark(id), z, m)).unwrap();
                     if !smoother.linearization_point().contains(landmark(id)) {
                         let x = smoother.value(Key(newest)).unwrap();
                         let guess = x.as_pose2().unwrap().act(&(z + Vector2::new(0.3, -0.2)));
@@ -565,8 +587,11 @@ fn two_anchored_components_joined_by_a_later_factor() {
     for (base, origin) in [(0u64, SE2::identity()), (100, SE2::new(0.0, 5.0, 0.0))] {
         let mut f = FactorGraph::new();
         let mut v = Values::new();
-        f.add(PriorSE2::new(Key(base), origin, info(), conv));
-        batch.add(PriorSE2::new(Key(base), origin, info(), conv));
+        f.add(PriorSE2::new(Key(base), origin, info(), conv))
+            .unwrap();
+        batch
+            .add(PriorSE2::new(Key(base), origin, info(), conv))
+            .unwrap();
         let mut x = origin;
         v.insert(Key(base), Variable::Pose2(x));
         for i in 1..6 {
@@ -576,14 +601,17 @@ fn two_anchored_components_joined_by_a_later_factor() {
                 step,
                 info(),
                 conv,
-            ));
-            batch.add(BetweenSE2::new(
-                Key(base + i - 1),
-                Key(base + i),
-                step,
-                info(),
-                conv,
-            ));
+            ))
+            .unwrap();
+            batch
+                .add(BetweenSE2::new(
+                    Key(base + i - 1),
+                    Key(base + i),
+                    step,
+                    info(),
+                    conv,
+                ))
+                .unwrap();
             x = x.compose(&SE2::new(1.1, 0.05, 0.15));
             v.insert(Key(base + i), Variable::Pose2(x));
         }
@@ -592,8 +620,11 @@ fn two_anchored_components_joined_by_a_later_factor() {
     // Join them, then solve the linear system at the linearisation point in batch.
     let z = SE2::new(0.0, 5.0, 0.0);
     let mut f = FactorGraph::new();
-    f.add(BetweenSE2::new(Key(3), Key(103), z, info(), conv));
-    batch.add(BetweenSE2::new(Key(3), Key(103), z, info(), conv));
+    f.add(BetweenSE2::new(Key(3), Key(103), z, info(), conv))
+        .unwrap();
+    batch
+        .add(BetweenSE2::new(Key(3), Key(103), z, info(), conv))
+        .unwrap();
     let report = smoother.update(f, Values::new(), &[]).unwrap();
     assert!(
         report.variables_reeliminated < 12,

@@ -2,11 +2,9 @@
 //! 10 % false loop closures, from the file's values: the estimate stays within 1 % of the
 //! extent of the clean optimum, and the rejected set is scored against the planted outliers.
 
-mod common;
-
 use std::collections::HashSet;
 
-use common::{load, problem, shared_dataset};
+use crate::common::{load, problem, shared_dataset};
 use tether::factors::ResidualConvention;
 use tether::graph::{Key, Values, Variable};
 use tether::io::Dataset;

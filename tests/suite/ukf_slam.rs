@@ -1,8 +1,6 @@
 //! UKF-SLAM: consistent over Monte Carlo runs (robot-pose NEES in its 95 % band), as accurate
 //! as EKF-SLAM on the same runs, and refusing sigma-point parameters that cannot work.
 
-mod common;
-
 use tether::eval::accuracy;
 use tether::filter::{Correspondence, UnscentedParams, run_ekf, run_ukf_steps, simulated_steps};
 use tether::sim::{SimConfig, SimRun, simulate};
@@ -29,7 +27,7 @@ fn ukf(run: &SimRun) -> tether::filter::FilterTrace {
 #[test]
 fn robot_pose_nees_is_consistent_over_monte_carlo_runs() {
     let checkpoints = [50, 100, 150, 200];
-    let (averages, (lo, hi)) = common::average_pose_nees(100..130, &checkpoints, world, ukf);
+    let (averages, (lo, hi)) = crate::common::average_pose_nees(100..130, &checkpoints, world, ukf);
     for (&t, &avg) in checkpoints.iter().zip(&averages) {
         eprintln!("UKF step {t}: average NEES {avg:.3} (95 % band [{lo:.3}, {hi:.3}])");
         assert!(

@@ -1,8 +1,6 @@
 //! Solver behaviour on generated graphs: both algorithms agree, LM never raises the cost,
 //! fixed variables stay put, bad systems are reported rather than turned into NaN.
 
-mod common;
-
 use std::path::Path;
 
 use nalgebra::Matrix3;
@@ -122,13 +120,15 @@ fn fixed_vertices_stay_put_and_the_gauge_is_reported() {
 
 fn two_pose_graph() -> (FactorGraph, Values) {
     let mut graph = FactorGraph::new();
-    graph.add(BetweenSE2::new(
-        Key(0),
-        Key(1),
-        SE2::new(1.0, 0.0, 0.0),
-        Matrix3::identity(),
-        ResidualConvention::G2o,
-    ));
+    graph
+        .add(BetweenSE2::new(
+            Key(0),
+            Key(1),
+            SE2::new(1.0, 0.0, 0.0),
+            Matrix3::identity(),
+            ResidualConvention::G2o,
+        ))
+        .unwrap();
     let mut values = Values::new();
     values.insert(Key(0), Variable::Pose2(SE2::identity()));
     values.insert(Key(1), Variable::Pose2(SE2::new(0.5, 0.2, 0.1)));
@@ -139,13 +139,15 @@ fn two_pose_graph() -> (FactorGraph, Values) {
 fn problems_that_cannot_be_solved_are_errors_not_nan() {
     // A factor naming a variable without a value.
     let (mut graph, mut values) = two_pose_graph();
-    graph.add(BetweenSE2::new(
-        Key(1),
-        Key(9),
-        SE2::identity(),
-        Matrix3::identity(),
-        ResidualConvention::G2o,
-    ));
+    graph
+        .add(BetweenSE2::new(
+            Key(1),
+            Key(9),
+            SE2::identity(),
+            Matrix3::identity(),
+            ResidualConvention::G2o,
+        ))
+        .unwrap();
     assert!(matches!(
         optimize(&graph, &mut values, &[], &Options::default()),
         Err(SolveError::MissingVariable { key: Key(9), .. })
@@ -161,33 +163,39 @@ fn problems_that_cannot_be_solved_are_errors_not_nan() {
     values.insert(Key(1), Variable::Point2(nalgebra::Vector2::zeros()));
     let err = optimize(&graph, &mut values, &[], &Options::default()).unwrap_err();
     assert!(err.to_string().contains("must be a Pose2"), "{err}");
-    // A rank-deficient system: a zero information matrix on the only edge.
+    // A rank-deficient system: pose 1 held by a position prior alone, its heading free (a
+    // zero information matrix, the old way to build one, is now refused by `add`).
     let mut graph = FactorGraph::new();
-    graph.add(BetweenSE2::new(
-        Key(0),
-        Key(1),
-        SE2::new(1.0, 0.0, 0.0),
-        Matrix3::zeros(),
-        ResidualConvention::G2o,
+    graph
+        .add(tether::factors::PositionPriorSE2::new(
+            Key(1),
+            nalgebra::Vector2::new(1.0, 0.0),
+            nalgebra::Matrix2::identity(),
+        ))
+        .unwrap();
+    assert!(matches!(
+        graph.add(BetweenSE2::new(
+            Key(0),
+            Key(1),
+            SE2::new(1.0, 0.0, 0.0),
+            Matrix3::zeros(),
+            ResidualConvention::G2o,
+        )),
+        Err(tether::graph::GraphError::InvalidInformation { .. })
     ));
     let (_, mut values) = two_pose_graph();
     let gn = optimize(
         &graph,
         &mut values,
-        &[],
+        &[Key(0)],
         &Options {
             algorithm: Algorithm::GaussNewton,
             ..Options::default()
         },
     );
+    // The gauge pins the free heading instead of factoring a singular system.
     match gn {
-        Ok(s) => assert!(
-            matches!(
-                s.stop_reason,
-                StopReason::IndefiniteSystem | StopReason::ZeroCost
-            ),
-            "{s}"
-        ),
+        Ok(s) => assert!(s.pinned.len() == 1 && s.final_chi2 < 1e-20, "{s}"),
         Err(e) => panic!("{e}"),
     }
     assert!(values.variables().iter().all(|v| {
@@ -243,7 +251,7 @@ fn block_and_faer_factorisations_agree() {
         .iter()
         .map(|file| {
             let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
-            let p = common::problem(&common::load(&path), ResidualConvention::G2o);
+            let p = crate::common::problem(&crate::common::load(&path), ResidualConvention::G2o);
             (file.to_string(), p)
         })
         .collect();
@@ -269,7 +277,7 @@ fn block_and_faer_factorisations_agree() {
         assert!(blocks.blockwise_factor && !faer.blockwise_factor, "{name}");
         assert_eq!(blocks.iterations, faer.iterations, "{name}");
         assert!(
-            common::relative_difference(blocks.final_chi2, faer.final_chi2) < 1e-9,
+            crate::common::relative_difference(blocks.final_chi2, faer.final_chi2) < 1e-9,
             "{name}: {} against {}",
             blocks.final_chi2,
             faer.final_chi2
@@ -433,18 +441,22 @@ fn non_finite_factors_are_errors_or_dropped_on_request() {
     for broken in ["residual", "jacobian"] {
         let mut graph = generated(PoseGraphWorld::Manhattan, 100, ResidualConvention::G2o).graph;
         if broken == "residual" {
-            graph.add(BetweenSE2::new(
-                keys[3],
-                keys[7],
-                SE2::new(f64::NAN, 0.0, 0.0),
-                Matrix3::identity(),
-                ResidualConvention::G2o,
-            ));
+            graph
+                .add(BetweenSE2::new(
+                    keys[3],
+                    keys[7],
+                    SE2::new(f64::NAN, 0.0, 0.0),
+                    Matrix3::identity(),
+                    ResidualConvention::G2o,
+                ))
+                .unwrap();
         } else {
-            graph.add(BrokenJacobian {
-                keys: [keys[5]],
-                information: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            });
+            graph
+                .add(BrokenJacobian {
+                    keys: [keys[5]],
+                    information: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                })
+                .unwrap();
         }
         let broken_index = graph.len() - 1;
         let mut values = p.values.clone();
@@ -549,13 +561,15 @@ fn solver_reuses_its_analysis_while_the_structure_stays() {
     // Another structure: one more edge.
     let mut grown = generated(PoseGraphWorld::Manhattan, 300, ResidualConvention::G2o).graph;
     let keys = p.values.keys().to_vec();
-    grown.add(BetweenSE2::new(
-        keys[0],
-        keys[9],
-        SE2::identity(),
-        Matrix3::identity(),
-        ResidualConvention::G2o,
-    ));
+    grown
+        .add(BetweenSE2::new(
+            keys[0],
+            keys[9],
+            SE2::identity(),
+            Matrix3::identity(),
+            ResidualConvention::G2o,
+        ))
+        .unwrap();
     assert!(matches!(
         solver.solve(&grown, &mut second, &options, &mut |_| {
             ControlFlow::Continue(())
@@ -667,13 +681,15 @@ fn factor_evaluation_on_two_threads_matches_one() {
     // A 3D point factor on two 2D poses fails when evaluated: the last factor, in the second half.
     let mut graph = generated(PoseGraphWorld::Manhattan, 10_000, ResidualConvention::G2o).graph;
     let keys = p.values.keys();
-    graph.add(tether::factors::PointInPoseSE3::new(
-        keys[10],
-        keys[20],
-        nalgebra::Vector3::zeros(),
-        tether::geometry::SE3::identity(),
-        Matrix3::identity(),
-    ));
+    graph
+        .add(tether::factors::PointInPoseSE3::new(
+            keys[10],
+            keys[20],
+            nalgebra::Vector3::zeros(),
+            tether::geometry::SE3::identity(),
+            Matrix3::identity(),
+        ))
+        .unwrap();
     let last = graph.len() - 1;
     for threads in [1, threads] {
         let err = solve(&graph, threads).unwrap_err();

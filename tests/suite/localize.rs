@@ -175,7 +175,7 @@ fn monte_carlo_and_grid_localisation_find_the_robot_from_nowhere_and_an_ekf_star
 }
 
 /// The ten seeds of the issue (about a minute in a debug build):
-/// `cargo test --release --test localize -- --ignored`.
+/// `cargo test --release --test suite localize:: -- --ignored`.
 #[test]
 #[ignore]
 fn global_localisation_on_ten_seeds() {
@@ -498,7 +498,7 @@ fn tempered_monte_carlo_localisation_finds_the_robot_in_a_floor_of_rooms_by_its_
 }
 
 /// Six seeds, and the same 20000 particles without tempering on the first three (about a
-/// minute in a release build): `cargo test --release --test localize -- --ignored`.
+/// minute in a release build): `cargo test --release --test suite localize:: -- --ignored`.
 #[test]
 #[ignore]
 fn tempered_monte_carlo_localisation_in_rooms_on_six_seeds() {

@@ -61,31 +61,37 @@ fn biased_range_problem(prior_on_first_pose: bool) -> (FactorGraph, Values, Vec<
         );
         if k > 0 {
             let odometry = truth[k - 1].between(pose);
-            graph.add(BetweenSE2::new(
-                Key(k as u64 - 1),
-                key,
-                odometry,
-                Matrix3::identity() * 1e4,
-                ResidualConvention::Lie,
-            ));
+            graph
+                .add(BetweenSE2::new(
+                    Key(k as u64 - 1),
+                    key,
+                    odometry,
+                    Matrix3::identity() * 1e4,
+                    ResidualConvention::Lie,
+                ))
+                .unwrap();
         }
         for beacon in BEACONS {
             let range = ((beacon[0] - pose.t.x).powi(2) + (beacon[1] - pose.t.y).powi(2)).sqrt();
             let z = range + TRUE_BIAS + noise.sample(&mut rng);
-            graph.add(Measured::new(
-                BiasedRange { beacon, z },
-                [key, BIAS],
-                &[1.0 / (SIGMA * SIGMA)],
-            ));
+            graph
+                .add(Measured::new(
+                    BiasedRange { beacon, z },
+                    [key, BIAS],
+                    &[1.0 / (SIGMA * SIGMA)],
+                ))
+                .unwrap();
         }
     }
     if prior_on_first_pose {
-        graph.add(PriorSE2::new(
-            Key(0),
-            truth[0],
-            Matrix3::identity() * 1e6,
-            ResidualConvention::Lie,
-        ));
+        graph
+            .add(PriorSE2::new(
+                Key(0),
+                truth[0],
+                Matrix3::identity() * 1e6,
+                ResidualConvention::Lie,
+            ))
+            .unwrap();
     }
     (graph, values, truth)
 }
@@ -153,7 +159,9 @@ impl AutoDiffResidual for BiasPrior {
 #[test]
 fn a_prior_on_the_bias_does_not_anchor_the_poses_and_the_gauge_is_held_on_a_pose() {
     let (mut graph, mut values, _) = biased_range_problem(false);
-    graph.add(Measured::new(BiasPrior { b0: 0.2 }, [BIAS], &[1.0]));
+    graph
+        .add(Measured::new(BiasPrior { b0: 0.2 }, [BIAS], &[1.0]))
+        .unwrap();
     let summary = optimize(&graph, &mut values, &[], &Options::default()).unwrap();
     // The bias was inserted first and has the component's only unary factor, which says
     // nothing about where the poses are: the automatic gauge still holds a pose.

@@ -1,11 +1,9 @@
 //! Replays every input the fuzzers kept (fuzz/corpus/TARGET and any fuzz/artifacts/TARGET) through
 //! the same checks as the fuzz targets, so CI runs each past crash without running a fuzzer.
 
-mod common;
-
 use std::path::Path;
 
-use common::fuzz_checks::{
+use crate::common::fuzz_checks::{
     check_course_log_reader, check_optimizer, check_pose_graph_reader, check_run_reader,
 };
 

@@ -1,0 +1,142 @@
+//! The check every information matrix passes on its way into a [`FactorGraph`](super::FactorGraph):
+//! `Ω` must be finite, symmetric and positive definite, so that the cost `rᵀ Ω r` is a squared
+//! norm (an indefinite `Ω` makes chi2 negative along some direction and the "minimum" a saddle).
+
+use thiserror::Error;
+
+/// What is wrong with an information matrix (rows and columns count from 0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+pub enum InformationProblem {
+    /// The slice does not hold `D × D` entries for the factor's `D` residual rows.
+    #[error("it has {found} entries where a {dim}×{dim} matrix has {}", dim * dim)]
+    WrongSize {
+        /// The factor's residual dimension.
+        dim: usize,
+        /// The number of entries given.
+        found: usize,
+    },
+    /// An entry is NaN or infinite.
+    #[error("entry ({row}, {col}) is not finite")]
+    NonFinite {
+        /// Row of the entry.
+        row: usize,
+        /// Column of the entry.
+        col: usize,
+    },
+    /// `Ω[row, col] ≠ Ω[col, row]` beyond rounding (relative 1e-9 of the largest entry).
+    #[error("it is not symmetric: entries ({row}, {col}) and ({col}, {row}) differ")]
+    Asymmetric {
+        /// Row of the entry below the diagonal.
+        row: usize,
+        /// Column of the entry.
+        col: usize,
+    },
+    /// Every entry is zero: the measurement carries no information.
+    #[error("it is zero: the measurement carries no information")]
+    Zero,
+    /// The Cholesky factorisation `Ω = L Lᵀ` meets a pivot that is not positive: `Ω` is
+    /// indefinite or semidefinite (some direction costs nothing or less than nothing).
+    #[error("it is not positive definite (Cholesky pivot {pivot} is not positive)")]
+    NotPositiveDefinite {
+        /// The failing pivot.
+        pivot: usize,
+    },
+}
+
+/// Checks that `information` (column-major `dim × dim`) is finite, symmetric and positive
+/// definite, by a Cholesky factorisation `Ω = L Lᵀ` whose every pivot must be positive.
+///
+/// ```
+/// use tether::graph::{InformationProblem, check_information};
+///
+/// assert_eq!(check_information(&[4.0, 1.0, 1.0, 3.0], 2), Ok(()));
+/// assert_eq!(
+///     check_information(&[100.0, 0.0, 0.0, -1.0], 2),
+///     Err(InformationProblem::NotPositiveDefinite { pivot: 1 })
+/// );
+/// ```
+pub fn check_information(information: &[f64], dim: usize) -> Result<(), InformationProblem> {
+    if information.len() != dim * dim {
+        return Err(InformationProblem::WrongSize {
+            dim,
+            found: information.len(),
+        });
+    }
+    let at = |row: usize, col: usize| information[col * dim + row];
+    let mut largest = 0.0f64;
+    for col in 0..dim {
+        for row in 0..dim {
+            let v = at(row, col);
+            if !v.is_finite() {
+                return Err(InformationProblem::NonFinite { row, col });
+            }
+            largest = largest.max(v.abs());
+        }
+    }
+    if largest == 0.0 {
+        return Err(InformationProblem::Zero);
+    }
+    for col in 0..dim {
+        for row in col + 1..dim {
+            if (at(row, col) - at(col, row)).abs() > 1e-9 * largest {
+                return Err(InformationProblem::Asymmetric { row, col });
+            }
+        }
+    }
+    // Cholesky of the lower triangle, in place in a copy (on the stack up to 12 × 12).
+    let mut stack = [0.0f64; 144];
+    let mut heap = Vec::new();
+    let l: &mut [f64] = if dim * dim <= stack.len() {
+        &mut stack[..dim * dim]
+    } else {
+        heap.resize(dim * dim, 0.0);
+        &mut heap
+    };
+    l.copy_from_slice(information);
+    for j in 0..dim {
+        let mut pivot = l[j * dim + j];
+        for k in 0..j {
+            pivot -= l[k * dim + j] * l[k * dim + j];
+        }
+        // Relative to its own diagonal entry (D ε Ωⱼⱼ), so that the rounding left of a zero
+        // pivot in a semidefinite matrix does not pass for information, while a well-defined
+        // but badly scaled Ω (diag(1e300, 1)) does.
+        if pivot <= f64::EPSILON * dim as f64 * information[j * dim + j].abs() {
+            return Err(InformationProblem::NotPositiveDefinite { pivot: j });
+        }
+        let d = pivot.sqrt();
+        l[j * dim + j] = d;
+        for i in j + 1..dim {
+            let mut v = l[j * dim + i];
+            for k in 0..j {
+                v -= l[k * dim + i] * l[k * dim + j];
+            }
+            l[j * dim + i] = v / d;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn semidefinite_and_rounding_are_refused() {
+        // rank 1: [1 1; 1 1]
+        assert_eq!(
+            check_information(&[1.0, 1.0, 1.0, 1.0], 2),
+            Err(InformationProblem::NotPositiveDefinite { pivot: 1 })
+        );
+        assert_eq!(
+            check_information(&[1.0; 3], 2),
+            Err(InformationProblem::WrongSize { dim: 2, found: 3 })
+        );
+        let big: Vec<f64> = (0..400)
+            .map(|i| if i % 21 == 0 { 2.0 } else { 0.0 })
+            .collect();
+        assert_eq!(check_information(&big, 20), Ok(()));
+        // Badly scaled but positive definite.
+        assert_eq!(check_information(&[1e300, 0.0, 0.0, 1.0], 2), Ok(()));
+    }
+}
