@@ -255,6 +255,16 @@ impl<G: PoseGroup> Prior<G> {
         }
     }
 
+    /// The measured pose `Z` (of the sensor at [`offset`](Self::offset) on the pose).
+    pub fn measurement(&self) -> &G {
+        &self.measurement
+    }
+
+    /// The sensor's offset `O` on the pose (the identity for a prior on the pose itself).
+    pub fn offset(&self) -> &G {
+        &self.offset
+    }
+
     fn error_of(&self, vars: &[Variable]) -> Result<G, FactorError> {
         Ok(G::compose_left(
             &self.measurement_inverse,

@@ -105,6 +105,11 @@ impl PositionPriorSE2 {
             information,
         }
     }
+
+    /// The measured world position `z`.
+    pub fn measurement(&self) -> &Vector2<f64> {
+        &self.measurement
+    }
 }
 
 impl Factor for PositionPriorSE2 {

@@ -6,7 +6,6 @@ use thiserror::Error;
 use super::{IncrementalError, IncrementalReport, auto_initialisation, incremental_initialisation};
 use super::{chordal_start, with_initialised_poses};
 use crate::dataset::{Dataset, LoadReport};
-use crate::factors::ResidualConvention;
 use crate::init::{InitError, Initialisation, odometry_initialisation};
 use crate::io::Problem;
 use crate::solve::{Algorithm, Options};
@@ -14,8 +13,6 @@ use crate::solve::{Algorithm, Options};
 /// The settings of [`initialise`] that only some initialisations use.
 #[derive(Clone, Debug)]
 pub struct InitialiseOptions {
-    /// The residual the incremental stages optimise.
-    pub residual: ResidualConvention,
     /// The step strategy of the incremental stages.
     pub algorithm: Algorithm,
     /// Poses added between the incremental re-optimisations.
@@ -25,7 +22,6 @@ pub struct InitialiseOptions {
 impl Default for InitialiseOptions {
     fn default() -> Self {
         InitialiseOptions {
-            residual: ResidualConvention::G2o,
             algorithm: Algorithm::LevenbergMarquardt,
             incremental_every: 200,
         }
@@ -108,7 +104,7 @@ pub fn initialise(
             };
             let (solved, stages) = incremental_initialisation(
                 dataset,
-                options.residual,
+                problem.convention,
                 &stage_options,
                 options.incremental_every,
             )?;

@@ -1,15 +1,20 @@
-//! The recipe the CLI and the tests share, from a loaded graph to a starting point:
-//! [`initialise`] (every `--init` choice), the `--init auto` policy, the incremental
-//! initialisation it chooses for recorded landmark graphs, and graduated non-convexity — all of
-//! which run the solver, so they live above `io/` and `solve/`.
+//! The recipe the CLI, the tests and library users share, from a loaded graph to the answer:
+//! [`optimize`] runs it whole; its steps are [`initialise`] (every `--init` choice), the
+//! `--init auto` policy, the incremental initialisation it chooses for recorded landmark
+//! graphs, and graduated non-convexity — all of which run the solver, so they live above
+//! `io/` and `solve/`.
 
+mod anchor;
 mod gnc;
 mod incremental;
 mod initialise;
+mod optimize;
 
+pub use anchor::align_to_absolute_positions;
 pub use gnc::{GncError, GncLoss, GncOptions, GncSummary, graduated_non_convexity};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use initialise::{InitialiseError, InitialiseOptions, Initialised, initialise};
+pub use optimize::{Outcome, PipelineError, PipelineOptions, Stage, optimize, optimize_observed};
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};
@@ -47,7 +52,8 @@ pub fn with_initialised_poses(dataset: &Dataset, values: &Values, solved: &Value
 }
 
 /// SE-Sync's chordal start of `problem` ([`chordal_initialisation_with_points`]), merged by
-/// [`with_initialised_poses`].
+/// [`with_initialised_poses`] and, without `FIX`ed variables, moved onto the graph's absolute
+/// positions ([`align_to_absolute_positions`]).
 pub fn chordal_start(dataset: &Dataset, problem: &Problem) -> Result<Values, InitError> {
     let solved = chordal_initialisation_with_points(
         &problem.relative_poses,
@@ -55,7 +61,12 @@ pub fn chordal_start(dataset: &Dataset, problem: &Problem) -> Result<Values, Ini
         &problem.values,
         &problem.fixed,
     )?;
-    Ok(with_initialised_poses(dataset, &problem.values, &solved))
+    let mut start = with_initialised_poses(dataset, &problem.values, &solved);
+    // The relaxation holds the first pose; `FIX`ed variables already anchor the frame.
+    if problem.fixed.is_empty() {
+        align_to_absolute_positions(&problem.graph, &mut start);
+    }
+    Ok(start)
 }
 
 /// The largest angle (radians) by which a relative-pose measurement's rotation disagrees with

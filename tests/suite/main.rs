@@ -25,6 +25,7 @@ mod loop_closure_backend;
 mod observability;
 mod ordering;
 mod pinned_optima;
+mod pipeline;
 mod properties;
 mod recorded_logs;
 mod robust;

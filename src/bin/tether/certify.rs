@@ -180,7 +180,7 @@ pub fn certify_or_escape(
 }
 
 /// Prints what the staircase did: each rank's solve and verdict, and the bound it proved.
-fn print_staircase(result: &Staircase) {
+pub fn print_staircase(result: &Staircase) {
     for level in &result.levels {
         say!(
             "staircase          rank {}: F = {:.10e} after {} trust-region iterations ({} inner), stationarity {:.1e}, {}{} in {:.3} s",

@@ -7,15 +7,12 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use tether::certify::{Certificate, Staircase};
 use tether::factors::ResidualConvention;
 use tether::init::Initialisation;
 use tether::io::{self, Format, InformationPolicy, Objectives};
 use tether::linear::{Elimination, Factorisation, Ordering};
-use tether::pipeline::{GncLoss, InitialiseOptions};
-use tether::solve::{
-    Algorithm, IterationRecord, NonFinitePolicy, Options, StopReason, Summary, optimize_with,
-};
+use tether::pipeline::{GncLoss, GncSummary, InitialiseOptions, Outcome, PipelineOptions, Stage};
+use tether::solve::{Algorithm, IterationRecord, NonFinitePolicy, Options, StopReason, Summary};
 
 use crate::progress::Progress;
 use crate::{certify, format_for, load, log_tools, max_rss_bytes, robust};
@@ -171,7 +168,7 @@ struct Report<'a> {
     /// Residual dimensions minus free variable dimensions.
     degrees_of_freedom: usize,
     /// Variables whose own information block is singular (directions no factor constrains).
-    free_directions: Vec<tether::solve::FreeDirection>,
+    free_directions: &'a [tether::solve::FreeDirection],
     /// `--certify`: the verdict at the top level, the details in `certificate`.
     certified: Option<bool>,
     lambda_min: Option<f64>,
@@ -189,7 +186,7 @@ struct Report<'a> {
     converged: bool,
     stop_reason: StopReason,
     sesync_f: f64,
-    objectives: Objectives,
+    objectives: &'a Objectives,
     time_s: TimeReport,
     load_warnings: &'a [String],
     summary: &'a Summary,
@@ -229,90 +226,35 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
         )
     });
 
-    let t_init = Instant::now();
     progress.set(format!("initialising ({:?})", args.init));
-    let init = initialise(args, &dataset, &load_report, &mut problem, &progress)?;
-    let init_s = t_init.elapsed().as_secs_f64();
-    if init != Initialisation::None {
-        progress.suspend(|| say!("initialisation: {init:?} in {init_s:.3} s"));
-    }
-
-    let options = solver_options(args);
-    let gnc_rejected = args
-        .gnc
-        .map(|choice| run_gnc(choice, &dataset, &mut problem, &options, input, &progress))
-        .transpose()?;
     let edges = problem.graph.len();
-    let start_values = (args.repeat > 1).then(|| problem.values.clone());
-    let mut summary = optimize_with(
-        &problem.graph,
-        &mut problem.values,
-        &problem.fixed,
+    let closures = problem.loop_closures.len();
+    let options = pipeline_options(args);
+    let mut log_iteration = iteration_logger(edges, args.verbose, &progress);
+    let outcome = tether::pipeline::optimize_observed(
+        &dataset,
+        &load_report,
+        &mut problem,
         &options,
-        &mut iteration_logger(edges, args.verbose, &progress),
+        &mut |stage| {
+            match stage {
+                Stage::Iteration(r) => return log_iteration(r),
+                stage => say_stage(&stage, args, closures, &progress),
+            }
+            std::ops::ControlFlow::Continue(())
+        },
     )
     .map_err(in_file(input))?;
-    for _ in 1..args.repeat {
-        tether::linear::forget_remembered_orderings();
-        let mut values = start_values.clone().expect("kept for the repeats");
-        let again = optimize_with(
-            &problem.graph,
-            &mut values,
-            &problem.fixed,
-            &options,
-            &mut |_| std::ops::ControlFlow::Continue(()),
-        )
-        .map_err(in_file(input))?;
-        if again.total_s < summary.total_s {
-            summary = again;
-        }
-    }
-    if args.repeat > 1 {
-        progress.suspend(|| {
-            say!(
-                "repeat             {} solves in this process, the fastest reported",
-                args.repeat
-            )
-        });
-    }
-    progress.suspend(|| {
-        warn_about_summary(input, &summary);
-        say!("{}", summary.to_string().trim_end());
-    });
-    let (certificate, staircase) = if args.certify {
-        let (c, s) = certify_result(args, &mut problem, &progress)?;
-        (Some(c), s)
-    } else {
-        (None, None)
-    };
-    // The staircase replaces the estimate: the chi2 reported is the final estimate's.
-    let final_chi2 = if staircase.is_some() {
-        problem
-            .graph
-            .chi2(&problem.values)
-            .map_err(in_file(input))?
-    } else {
-        summary.final_chi2
-    };
-
-    // The solve's chi2 is the plain objective of its residual unless kernels weighted it or
-    // edges were dropped.
-    let plain = args.robust.is_empty() && args.gnc.is_none() && summary.dropped.is_empty();
-    let known = plain.then_some((args.residual, final_chi2));
-    progress.set("evaluating the objectives");
-    let objectives =
-        io::objectives_knowing(&dataset, &problem.values, known).map_err(in_file(input))?;
-    let dof = tether::pipeline::degrees_of_freedom(&problem, &summary.fixed);
-    let free = tether::solve::free_directions(&problem.graph, &problem.values, &summary.fixed)
-        .map_err(in_file(input))?;
+    drop(log_iteration);
     drop(progress);
-    warn_about_estimate(input, &free, final_chi2, dof);
+    warn_about_estimate(input, &outcome);
     if let Some(bytes) = max_rss_bytes() {
         say!(
             "peak memory        {:.1} MiB resident",
             bytes as f64 / (1024.0 * 1024.0)
         );
     }
+    let objectives = &outcome.objectives;
     say!(
         "objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}",
         objectives.chi2_g2o,
@@ -322,59 +264,173 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
     );
     write_estimates(args, &dataset, &problem)?;
     if let Some(path) = &args.covariances {
-        write_covariances(path, input, &problem, &summary.fixed)?;
+        write_covariances(path, input, &problem, &outcome.summary.fixed)?;
     }
     if let Some(path) = &args.report {
-        let t = &summary.time;
-        let report = Report {
-            input: input.display().to_string(),
-            format: dataset.format,
-            residual: args.residual,
-            init,
-            vertices: problem.values.len(),
+        let loaded = Loaded {
+            dataset: &dataset,
+            warnings: &load_report.warnings,
+            problem: &problem,
             edges,
-            initial_chi2: summary.initial_chi2,
-            final_chi2,
-            degrees_of_freedom: dof,
-            free_directions: free,
-            certified: certificate.as_ref().map(|c| c.certified),
-            lambda_min: certificate.as_ref().and_then(|c| c.lambda_min),
-            suboptimality_bound: certificate.as_ref().and_then(|c| c.suboptimality_bound),
-            certificate: certificate.as_ref(),
-            staircase: staircase.as_ref(),
-            gnc_rejected,
-            final_half_chi2: final_chi2 / 2.0,
-            iterations: summary.iterations,
-            converged: summary.converged,
-            stop_reason: summary.stop_reason,
-            sesync_f: objectives.sesync_f,
-            objectives,
-            time_s: TimeReport {
-                load: load_s,
-                init: init_s,
-                symbolic: summary.symbolic_s,
-                linearize: t.linearize,
-                assemble: t.assemble,
-                factor: t.factor,
-                solve: t.solve,
-                retract: t.retract,
-                total: start.elapsed().as_secs_f64(),
-            },
-            load_warnings: &load_report.warnings,
-            summary: &summary,
-            max_rss_bytes: max_rss_bytes(),
+            load_s,
         };
-        io::write_json(path, &report)
-            .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+        write_report(path, args, &loaded, &outcome, start)?;
     }
-    if !summary.converged {
+    if !outcome.summary.converged {
         eprintln!(
             "warning: {}: stopped without converging ({:?})",
             input.display(),
-            summary.stop_reason
+            outcome.summary.stop_reason
         );
     }
     Ok(())
+}
+
+/// What the report needs of the loading, beside the outcome.
+struct Loaded<'a> {
+    dataset: &'a io::Dataset,
+    warnings: &'a [String],
+    problem: &'a io::Problem,
+    /// Factors in the graph.
+    edges: usize,
+    load_s: f64,
+}
+
+/// `--report`: counts, costs, iterations and timings as JSON.
+fn write_report(
+    path: &Path,
+    args: &OptimizeArgs,
+    loaded: &Loaded,
+    outcome: &Outcome,
+    start: Instant,
+) -> Result<(), String> {
+    let (summary, certificate) = (&outcome.summary, outcome.certificate.as_ref());
+    let t = &summary.time;
+    let report = Report {
+        input: args.input.display().to_string(),
+        format: loaded.dataset.format,
+        residual: args.residual,
+        init: outcome.initialised.chosen,
+        vertices: loaded.problem.values.len(),
+        edges: loaded.edges,
+        initial_chi2: summary.initial_chi2,
+        final_chi2: outcome.final_chi2,
+        degrees_of_freedom: outcome.degrees_of_freedom,
+        free_directions: &outcome.free_directions,
+        certified: certificate.map(|c| c.certified),
+        lambda_min: certificate.and_then(|c| c.lambda_min),
+        suboptimality_bound: certificate.and_then(|c| c.suboptimality_bound),
+        certificate,
+        staircase: outcome.staircase.as_ref(),
+        gnc_rejected: outcome
+            .gnc
+            .as_ref()
+            .map(|gnc| rejected_edges(gnc, loaded.dataset, loaded.problem)),
+        final_half_chi2: outcome.final_chi2 / 2.0,
+        iterations: summary.iterations,
+        converged: summary.converged,
+        stop_reason: summary.stop_reason,
+        sesync_f: outcome.objectives.sesync_f,
+        objectives: &outcome.objectives,
+        time_s: TimeReport {
+            load: loaded.load_s,
+            init: outcome.init_s,
+            symbolic: summary.symbolic_s,
+            linearize: t.linearize,
+            assemble: t.assemble,
+            factor: t.factor,
+            solve: t.solve,
+            retract: t.retract,
+            total: start.elapsed().as_secs_f64(),
+        },
+        load_warnings: loaded.warnings,
+        summary,
+        max_rss_bytes: max_rss_bytes(),
+    };
+    io::write_json(path, &report).map_err(|e| format!("{}: cannot write: {e}", path.display()))
+}
+
+/// Prints what a step of the pipeline did (the iterations print through
+/// [`iteration_logger`]), and names the next step on the progress line.
+fn say_stage(stage: &Stage, args: &OptimizeArgs, closures: usize, progress: &Progress) {
+    match stage {
+        Stage::Initialised { done, seconds } => {
+            progress.suspend(|| {
+                if let Some(reason) = &done.auto_reason {
+                    say!("init auto: {:?}: {reason}", done.chosen);
+                }
+                if let Some(stages) = &done.incremental {
+                    say!(
+                        "incremental initialisation: {} stages of {} poses, {} iterations",
+                        stages.stages,
+                        args.init_every,
+                        stages.iterations
+                    );
+                }
+                if done.chosen != Initialisation::None {
+                    say!("initialisation: {:?} in {seconds:.3} s", done.chosen);
+                }
+            });
+            progress.set(if args.gnc.is_some() {
+                "graduated non-convexity"
+            } else {
+                "solving"
+            });
+        }
+        Stage::Gnc { summary, seconds } => progress.suspend(|| {
+            say!(
+                "gnc: {:?}, {} iterations{}, rejected {} of {closures} loop closures (weight < ½) in {seconds:.3} s",
+                gnc_loss(args.gnc).expect("GNC ran because --gnc was given"),
+                summary.iterations,
+                if summary.converged {
+                    ""
+                } else {
+                    " (weights not yet binary)"
+                },
+                summary.rejected_count,
+            )
+        }),
+        Stage::Solved(summary) => {
+            progress.suspend(|| {
+                if args.repeat > 1 {
+                    say!(
+                        "repeat             {} solves in this process, the fastest reported",
+                        args.repeat
+                    );
+                }
+                warn_about_summary(&args.input, summary);
+                say!("{}", summary.to_string().trim_end());
+            });
+            if args.certify {
+                if args.residual != ResidualConvention::Chordal {
+                    progress.suspend(|| eprintln!(
+                        "warning: {}: the certificate tests SE-Sync's F, which --residual {:?} does not optimise; expect `NOT certified` unless the optima coincide (use --residual chordal, which also escapes a refuted estimate by the staircase)",
+                        args.input.display(),
+                        args.residual
+                    ));
+                }
+                progress.set("certifying: factorisation of S + ηD, Lanczos if it fails");
+            } else {
+                progress.set("evaluating the objectives");
+            }
+        }
+        Stage::Certified(c) => {
+            progress.suspend(|| certify::print(c));
+            let escapes = args.residual == ResidualConvention::Chordal;
+            if !c.certified && !escapes {
+                progress.suspend(|| say!(
+                    "                   (tether certify without --estimate-only or --no-staircase escapes by the Riemannian staircase)"
+                ));
+            }
+            progress.set(if c.certified || !escapes {
+                "evaluating the objectives".to_string()
+            } else {
+                format!("Riemannian staircase from F = {:.6e} (refuted)", c.sesync_f)
+            });
+        }
+        Stage::Escaped(staircase) => progress.suspend(|| certify::print_staircase(staircase)),
+        Stage::Iteration(_) => {}
+    }
 }
 
 /// The argument checks that need no input: before any work (the solver's own check of the
@@ -391,54 +447,33 @@ fn check_arguments(args: &OptimizeArgs) -> Result<(), String> {
     crate::limit_threads(args.threads)
 }
 
-/// Runs `--init` through [`tether::pipeline::initialise`] and says what it did.
-fn initialise(
-    args: &OptimizeArgs,
-    dataset: &io::Dataset,
-    load_report: &io::LoadReport,
-    problem: &mut io::Problem,
-    progress: &Progress,
-) -> Result<Initialisation, String> {
-    let options = InitialiseOptions {
-        residual: args.residual,
-        algorithm: args.solver,
-        incremental_every: args.init_every,
-    };
-    let done = tether::pipeline::initialise(dataset, load_report, problem, args.init, &options)
-        .map_err(in_file(&args.input))?;
-    progress.suspend(|| {
-        if let Some(reason) = &done.auto_reason {
-            say!("init auto: {:?}: {reason}", done.chosen);
-        }
-        if let Some(stages) = &done.incremental {
-            say!(
-                "incremental initialisation: {} stages of {} poses, {} iterations",
-                stages.stages,
-                args.init_every,
-                stages.iterations
-            );
-        }
-    });
-    Ok(done.chosen)
-}
-
-/// The solver's options from the flags.
-fn solver_options(args: &OptimizeArgs) -> Options {
-    Options {
-        algorithm: args.solver,
-        max_iterations: args.max_iterations,
-        time_limit_s: args.time_limit,
-        elimination: args.schur,
-        ordering: args.ordering,
-        factorisation: args.factorisation,
-        threads: args.threads.unwrap_or_else(tether::linear::available_cores),
-        memory_limit_bytes: args
-            .memory_limit
-            .map(|gib| (gib * (1u64 << 30) as f64) as u64),
-        initial_lambda: args.initial_lambda,
-        initial_trust_radius: args.initial_trust_radius,
-        non_finite: args.non_finite,
-        ..Options::default()
+/// The pipeline's options from the flags.
+fn pipeline_options(args: &OptimizeArgs) -> PipelineOptions {
+    PipelineOptions {
+        init: args.init,
+        initialise: InitialiseOptions {
+            algorithm: args.solver,
+            incremental_every: args.init_every,
+        },
+        gnc: gnc_loss(args.gnc),
+        solve: Options {
+            algorithm: args.solver,
+            max_iterations: args.max_iterations,
+            time_limit_s: args.time_limit,
+            elimination: args.schur,
+            ordering: args.ordering,
+            factorisation: args.factorisation,
+            threads: args.threads.unwrap_or_else(tether::linear::available_cores),
+            memory_limit_bytes: args
+                .memory_limit
+                .map(|gib| (gib * (1u64 << 30) as f64) as u64),
+            initial_lambda: args.initial_lambda,
+            initial_trust_radius: args.initial_trust_radius,
+            non_finite: args.non_finite,
+            ..Options::default()
+        },
+        certify: args.certify,
+        repeat: args.repeat,
     }
 }
 
@@ -481,55 +516,27 @@ fn iteration_logger(
     }
 }
 
-/// `--gnc`: graduated non-convexity over the loop closures; its final weights stay on the
-/// problem as kernels. Returns the closures it rejected, as the file names them.
-fn run_gnc(
-    choice: GncChoice,
-    dataset: &io::Dataset,
-    problem: &mut io::Problem,
-    options: &Options,
-    input: &Path,
-    progress: &Progress,
-) -> Result<Vec<RejectedEdge>, String> {
-    progress.set("graduated non-convexity");
-    let loss = match choice {
+/// The loss `--gnc` names (`None` without `--gnc`).
+fn gnc_loss(choice: Option<GncChoice>) -> Option<GncLoss> {
+    choice.map(|c| match c {
         GncChoice::Tls => GncLoss::TruncatedLeastSquares,
         GncChoice::GemanMcclure => GncLoss::GemanMcClure,
-    };
-    let t0 = Instant::now();
-    let gnc = tether::pipeline::graduated_non_convexity(
-        dataset,
-        problem,
-        &tether::pipeline::GncOptions {
-            loss,
-            inner: options.clone(),
-            ..Default::default()
-        },
-    )
-    .map_err(in_file(input))?;
-    progress.suspend(|| {
-        say!(
-            "gnc: {:?}, {} iterations{}, rejected {} of {} loop closures (weight < ½) in {:.3} s",
-            loss,
-            gnc.iterations,
-            if gnc.converged {
-                ""
-            } else {
-                " (weights not yet binary)"
-            },
-            gnc.rejected_count,
-            problem.loop_closures.len(),
-            t0.elapsed().as_secs_f64()
-        )
-    });
+    })
+}
+
+/// The loop closures GNC rejected (weight below ½), as the file names them.
+fn rejected_edges(
+    gnc: &GncSummary,
+    dataset: &io::Dataset,
+    problem: &io::Problem,
+) -> Vec<RejectedEdge> {
     let edge_of: std::collections::HashMap<tether::graph::FactorId, &io::Edge> = problem
         .edge_factors
         .iter()
         .copied()
         .zip(&dataset.edges)
         .collect();
-    Ok(gnc
-        .weights
+    gnc.weights
         .iter()
         .filter(|(_, w)| *w < 0.5)
         .map(|(id, w)| {
@@ -541,7 +548,7 @@ fn run_gnc(
                 weight: *w,
             }
         })
-        .collect())
+        .collect()
 }
 
 /// Warnings about the solve: dropped non-finite edges, priors that leave directions free, and
@@ -585,40 +592,10 @@ fn warn_about_summary(input: &Path, summary: &Summary) {
     }
 }
 
-/// `--certify`: SE-Sync's certificate of the estimate; under `--residual chordal` a refuted
-/// estimate is replaced by the staircase's certified one.
-fn certify_result(
-    args: &OptimizeArgs,
-    problem: &mut io::Problem,
-    progress: &Progress,
-) -> Result<(Certificate, Option<Staircase>), String> {
-    let chordal = args.residual == ResidualConvention::Chordal;
-    if !chordal {
-        progress.suspend(|| eprintln!(
-            "warning: {}: the certificate tests SE-Sync's F, which --residual {:?} does not optimise; expect `NOT certified` unless the optima coincide (use --residual chordal, which also escapes a refuted estimate by the staircase)",
-            args.input.display(),
-            args.residual
-        ));
-    }
-    certify::certify_or_escape(
-        &problem.relative_poses,
-        &problem.point_sightings,
-        &mut problem.values,
-        &tether::certify::CertifyOptions::default(),
-        chordal,
-        progress,
-    )
-    .map_err(in_file(&args.input))
-}
-
 /// Warnings about the estimate: directions no factor constrains, and a chi2 that says
 /// "local minimum".
-fn warn_about_estimate(
-    input: &Path,
-    free: &[tether::solve::FreeDirection],
-    final_chi2: f64,
-    dof: usize,
-) {
+fn warn_about_estimate(input: &Path, outcome: &Outcome) {
+    let free = &outcome.free_directions;
     for f in free.iter().take(10) {
         eprintln!(
             "warning: {}: {}; the solver's damping picked an arbitrary value along it",
@@ -633,8 +610,13 @@ fn warn_about_estimate(
             free.len() - 10
         );
     }
-    if let Some(warning) = local_minimum_warning(final_chi2, dof) {
-        eprintln!("warning: {}: {warning}", input.display());
+    if let Some(ratio) = outcome.likely_local_minimum() {
+        eprintln!(
+            "warning: {}: the final chi2 {:.6e} is {ratio:.1}× its {} degrees of freedom: likely a local minimum, or noise set too small. Try --init chordal (pose graphs), --init incremental (landmark graphs from odometry), a robust kernel (--robust cauchy) if some measurements are wrong, or larger noise (tether graph --motion-noise/--range-sigma/--bearing-sigma)",
+            input.display(),
+            outcome.final_chi2,
+            outcome.degrees_of_freedom
+        );
     }
 }
 
@@ -715,16 +697,4 @@ fn write_covariances(
         t0.elapsed().as_secs_f64()
     );
     Ok(())
-}
-
-/// A final chi2 far above its degrees of freedom (more than 2× and beyond the χ² 99.9 %
-/// quantile) says the optimiser stopped in a local minimum or the noise is set too small.
-fn local_minimum_warning(chi2: f64, dof: usize) -> Option<String> {
-    let bound = tether::eval::chi_square_quantile(0.999, dof as f64);
-    (dof > 0 && chi2 > 2.0 * dof as f64 && chi2 > bound).then(|| {
-        format!(
-            "the final chi2 {chi2:.6e} is {:.1}× its {dof} degrees of freedom: likely a local minimum, or noise set too small. Try --init chordal (pose graphs), --init incremental (landmark graphs from odometry), a robust kernel (--robust cauchy) if some measurements are wrong, or larger noise (tether graph --motion-noise/--range-sigma/--bearing-sigma)",
-            chi2 / dof as f64
-        )
-    })
 }
