@@ -62,11 +62,31 @@ pub fn check_information(information: &[f64], dim: usize) -> Result<(), Informat
             found: information.len(),
         });
     }
-    let at = |row: usize, col: usize| information[col * dim + row];
+    // The usual sizes on the stack with their loops unrolled (every edge of a file passes here).
+    match dim {
+        1 => check_fixed::<1>(information),
+        2 => check_fixed::<2>(information),
+        3 => check_fixed::<3>(information),
+        6 => check_fixed::<6>(information),
+        _ => check_in_place(&mut information.to_vec(), dim),
+    }
+}
+
+/// [`check_in_place`] on a `D × D` copy on the stack.
+fn check_fixed<const D: usize>(information: &[f64]) -> Result<(), InformationProblem> {
+    let mut copy = [[0.0f64; D]; D];
+    copy.as_flattened_mut().copy_from_slice(information);
+    check_in_place(copy.as_flattened_mut(), D)
+}
+
+/// The checks of [`check_information`] on `l`, a copy of `Ω` (column-major) that the
+/// Cholesky factorisation overwrites with `L`.
+#[inline(always)]
+fn check_in_place(l: &mut [f64], dim: usize) -> Result<(), InformationProblem> {
     let mut largest = 0.0f64;
     for col in 0..dim {
         for row in 0..dim {
-            let v = at(row, col);
+            let v = l[col * dim + row];
             if !v.is_finite() {
                 return Err(InformationProblem::NonFinite { row, col });
             }
@@ -78,30 +98,22 @@ pub fn check_information(information: &[f64], dim: usize) -> Result<(), Informat
     }
     for col in 0..dim {
         for row in col + 1..dim {
-            if (at(row, col) - at(col, row)).abs() > 1e-9 * largest {
+            if (l[col * dim + row] - l[row * dim + col]).abs() > 1e-9 * largest {
                 return Err(InformationProblem::Asymmetric { row, col });
             }
         }
     }
-    // Cholesky of the lower triangle, in place in a copy (on the stack up to 12 × 12).
-    let mut stack = [0.0f64; 144];
-    let mut heap = Vec::new();
-    let l: &mut [f64] = if dim * dim <= stack.len() {
-        &mut stack[..dim * dim]
-    } else {
-        heap.resize(dim * dim, 0.0);
-        &mut heap
-    };
-    l.copy_from_slice(information);
     for j in 0..dim {
-        let mut pivot = l[j * dim + j];
+        // Column j is still Ω's when step j reads it.
+        let diagonal = l[j * dim + j];
+        let mut pivot = diagonal;
         for k in 0..j {
             pivot -= l[k * dim + j] * l[k * dim + j];
         }
         // Relative to its own diagonal entry (D ε Ωⱼⱼ), so that the rounding left of a zero
         // pivot in a semidefinite matrix does not pass for information, while a well-defined
         // but badly scaled Ω (diag(1e300, 1)) does.
-        if pivot <= f64::EPSILON * dim as f64 * information[j * dim + j].abs() {
+        if pivot <= f64::EPSILON * dim as f64 * diagonal.abs() {
             return Err(InformationProblem::NotPositiveDefinite { pivot: j });
         }
         let d = pivot.sqrt();
