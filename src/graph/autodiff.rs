@@ -10,7 +10,9 @@ use super::factor::{Factor, FactorError};
 use super::robust::RobustKernel;
 use super::values::{Key, Variable};
 
-/// Partial derivatives a [`Dual`] carries: the total coordinates of one factor's variables.
+/// Partial derivatives a [`Dual`] carries. A factor whose variables have more tangent
+/// coordinates in total is evaluated once per block of this many (Ceres' stride): an inertial
+/// factor over two `Pose3`, two velocities and two biases (30) takes two evaluations.
 pub const MAX_DERIVATIVES: usize = 16;
 
 /// A dual number `a + Σ bₖ εₖ` with `εₖ εⱼ = 0`: arithmetic on it carries exact first derivatives.
@@ -414,28 +416,29 @@ impl<R: AutoDiffResidual> Factor for Measured<R> {
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
         let total: usize = vars.iter().map(Variable::dim).sum();
-        if total > MAX_DERIVATIVES {
-            return Err(FactorError::Unsupported {
-                slot: 0,
-                what: "more than 16 tangent coordinates in one auto-differentiated factor",
-            });
-        }
-        let mut first = 0;
-        let duals: Vec<Vec<Dual>> = vars
-            .iter()
-            .map(|v| {
-                let coords = perturbed(v, |k| Dual::variable(0.0, first + k));
-                first += v.dim();
-                coords
-            })
-            .collect();
-        let views: Vec<&[Dual]> = duals.iter().map(Vec::as_slice).collect();
         let mut out = vec![Dual::constant(0.0); R::DIM];
-        self.residual.evaluate(&views, &mut out);
-        // Column-major D × total: ∂r/∂δ directly.
-        for col in 0..total {
-            for (row, o) in out.iter().enumerate() {
-                jacobian[col * R::DIM + row] = o.derivatives[col];
+        // Tangent columns seeded `MAX_DERIVATIVES` at a time; the others are constants.
+        for block in (0..total.max(1)).step_by(MAX_DERIVATIVES) {
+            let seeded = block..(block + MAX_DERIVATIVES).min(total);
+            let mut first = 0;
+            let duals: Vec<Vec<Dual>> = vars
+                .iter()
+                .map(|v| {
+                    let base = first;
+                    first += v.dim();
+                    perturbed(v, |k| match base + k {
+                        col if seeded.contains(&col) => Dual::variable(0.0, col - block),
+                        _ => Dual::constant(0.0),
+                    })
+                })
+                .collect();
+            let views: Vec<&[Dual]> = duals.iter().map(Vec::as_slice).collect();
+            self.residual.evaluate(&views, &mut out);
+            // Column-major D × total: ∂r/∂δ directly.
+            for col in seeded {
+                for (row, o) in out.iter().enumerate() {
+                    jacobian[col * R::DIM + row] = o.derivatives[col - block];
+                }
             }
         }
         for (ri, o) in r.iter_mut().zip(&out) {

@@ -4,6 +4,7 @@ mod autodiff;
 mod factor;
 mod factor_graph;
 mod information;
+mod key;
 mod robust;
 mod values;
 
@@ -13,5 +14,6 @@ pub use factor::{
 };
 pub use factor_graph::{FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError};
 pub use information::{InformationProblem, check_information};
+pub use key::{Key, KeyError, MAX_SYMBOL_INDEX};
 pub use robust::{ParseKernelError, RobustKernel};
-pub use values::{Key, MAX_VECTOR_DIM, Values, Variable, VariableKind, VectorValue};
+pub use values::{MAX_VECTOR_DIM, ValueError, Values, Variable, VariableKind, VectorValue};

@@ -1,22 +1,13 @@
 //! Typed storage of the variables of a problem, addressed by [`Key`].
 
 use rustc_hash::FxHashMap as HashMap;
-use std::fmt;
 
 use nalgebra::{Vector2, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{SE2, SE3};
 
-/// The identifier of a variable (a g2o vertex id).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-pub struct Key(pub u64);
-
-impl fmt::Display for Key {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.0)
-    }
-}
+pub use super::key::Key;
 
 /// What a variable is; decides its tangent dimension.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -305,4 +296,69 @@ impl Values {
     pub fn iter(&self) -> impl Iterator<Item = (Key, &Variable)> {
         self.keys.iter().copied().zip(self.variables.iter())
     }
+
+    /// The SE(2) pose at `key`.
+    ///
+    /// ```
+    /// use tether::geometry::SE2;
+    /// use tether::graph::{Key, ValueError, Values, Variable, VariableKind};
+    ///
+    /// let x1 = Key::symbol('x', 1).unwrap();
+    /// let mut values = Values::new();
+    /// values.insert(x1, Variable::Pose2(SE2::new(1.0, 2.0, 0.5)));
+    /// assert_eq!(values.pose2(x1).unwrap().theta, 0.5);
+    /// assert!(matches!(values.pose3(x1), Err(ValueError::WrongKind { found: VariableKind::Pose2, .. })));
+    /// assert_eq!(values.point2(Key(7)).unwrap_err().to_string(), "variable 7 has no value");
+    /// ```
+    pub fn pose2(&self, key: Key) -> Result<&SE2, ValueError> {
+        self.typed(key, VariableKind::Pose2, Variable::as_pose2)
+    }
+
+    /// The SE(3) pose at `key` (see [`pose2`](Self::pose2)).
+    pub fn pose3(&self, key: Key) -> Result<&SE3, ValueError> {
+        self.typed(key, VariableKind::Pose3, Variable::as_pose3)
+    }
+
+    /// The 2D point at `key` (see [`pose2`](Self::pose2)).
+    pub fn point2(&self, key: Key) -> Result<&Vector2<f64>, ValueError> {
+        self.typed(key, VariableKind::Point2, Variable::as_point2)
+    }
+
+    /// The 3D point at `key` (see [`pose2`](Self::pose2)).
+    pub fn point3(&self, key: Key) -> Result<&Vector3<f64>, ValueError> {
+        self.typed(key, VariableKind::Point3, Variable::as_point3)
+    }
+
+    /// The variable at `key` as `expected`, by `extract`.
+    fn typed<'a, T: ?Sized>(
+        &'a self,
+        key: Key,
+        expected: VariableKind,
+        extract: fn(&'a Variable) -> Option<&'a T>,
+    ) -> Result<&'a T, ValueError> {
+        let value = self.get(key).ok_or(ValueError::Missing(key))?;
+        extract(value).ok_or(ValueError::WrongKind {
+            key,
+            expected,
+            found: value.kind(),
+        })
+    }
+}
+
+/// Why a typed accessor of [`Values`] has no answer.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ValueError {
+    /// No variable has this key.
+    #[error("variable {0} has no value")]
+    Missing(Key),
+    /// The variable is of another kind.
+    #[error("variable {key} is a {found:?}, not a {expected:?}")]
+    WrongKind {
+        /// The variable.
+        key: Key,
+        /// The kind asked for.
+        expected: VariableKind,
+        /// The kind it is.
+        found: VariableKind,
+    },
 }

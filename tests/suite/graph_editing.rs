@@ -336,3 +336,43 @@ fn an_invalid_information_matrix_is_refused_and_the_graph_is_unchanged() {
     }
     assert!(graph.contains(kept));
 }
+
+/// Symbol keys name variables as GTSAM's do: a square of poses `x0..x3` with a loop closure
+/// solves, the typed accessors read the answer, and errors name the variable as `x9`.
+#[test]
+fn symbol_keys_solve_print_and_read_back_typed() {
+    use tether::graph::{FactorGraph, ValueError, Values, Variable};
+    let x = |i| Key::symbol('x', i).unwrap();
+    let conv = ResidualConvention::G2o;
+    let info = Matrix3::identity() * 100.0;
+    let step = SE2::new(1.0, 0.0, std::f64::consts::FRAC_PI_2);
+    let mut graph = FactorGraph::new();
+    let mut values = Values::new();
+    let corners = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)];
+    for i in 0..4 {
+        let (cx, cy) = corners[i as usize];
+        let heading = i as f64 * std::f64::consts::FRAC_PI_2 + 0.1;
+        let (next, guess) = ((i + 1) % 4, SE2::new(cx + 0.1, cy - 0.05, heading));
+        graph
+            .add(BetweenSE2::new(x(i), x(next), step, info, conv))
+            .unwrap();
+        values.insert(x(i), Variable::Pose2(guess));
+    }
+    let summary = optimize(&graph, &mut values, &[x(0)], &Options::default()).unwrap();
+    assert!(summary.final_chi2 < 1e-12, "{summary}");
+    // x0 held, so x2 is two sides of the unit square away from it.
+    let x0 = *values.pose2(x(0)).unwrap();
+    let x2 = values.pose2(x(2)).unwrap();
+    assert!((x0.between(x2).t - nalgebra::Vector2::new(1.0, 1.0)).norm() < 1e-6);
+    assert!(matches!(
+        values.point2(x(2)),
+        Err(ValueError::WrongKind { .. })
+    ));
+
+    graph
+        .add(BetweenSE2::new(x(3), x(9), step, info, conv))
+        .unwrap();
+    let err = optimize(&graph, &mut values, &[x(0)], &Options::default()).unwrap_err();
+    assert!(matches!(err, SolveError::MissingVariable { .. }));
+    assert!(err.to_string().contains("x9"), "{err}");
+}

@@ -277,3 +277,71 @@ fn automatic_differentiation_covers_pose3() {
         assert!((Vector3::from(r) - expected).norm() < 1e-12);
     }
 }
+
+/// An inertial-like residual over two `Pose3`, two velocities and two IMU biases: 30 tangent
+/// coordinates, more than a [`tether::graph::Dual`] carries at once, so the factor is
+/// differentiated in two seeded blocks; every column must match central differences.
+#[test]
+fn an_auto_differentiated_factor_over_thirty_tangent_coordinates_has_exact_jacobians() {
+    use nalgebra::{UnitQuaternion, Vector3, Vector6};
+    use tether::geometry::SE3;
+    use tether::graph::{AutoDiffResidual, MAX_DERIVATIVES, Measured, Real, VectorValue, rotate};
+
+    struct Inertial {
+        dt: f64,
+    }
+    impl AutoDiffResidual for Inertial {
+        const DIM: usize = 9;
+        fn evaluate<T: Real>(&self, x: &[&[T]], r: &mut [T]) {
+            let (pi, pj, vi, vj, bi, bj) = (x[0], x[1], x[2], x[3], x[4], x[5]);
+            let dt = T::constant(self.dt);
+            // Rᵢᵀ p through the conjugate quaternion.
+            let qi_inv = [-pi[3], -pi[4], -pi[5], pi[6]];
+            let dp = [0, 1, 2].map(|k| pj[k] - pi[k] - vi[k] * dt);
+            let dv = [0, 1, 2].map(|k| vj[k] - vi[k]);
+            let (p, v) = (rotate(&qi_inv, dp), rotate(&qi_inv, dv));
+            let spun = rotate(&pj[3..7], [bi[3], bi[4], bi[5]]);
+            for k in 0..3 {
+                r[k] = p[k] - bi[k] * dt * dt * 0.5;
+                r[3 + k] = v[k] - bi[k] * dt;
+                r[6 + k] = spun[k] - bj[3 + k] + (bj[k] - bi[k]) * bj[k].sin();
+            }
+        }
+    }
+    let keys: Vec<Key> = (0..6).map(Key).collect();
+    let information: Vec<f64> = (0..81)
+        .map(|i| if i % 10 == 0 { 2.0 } else { 0.0 })
+        .collect();
+    let factor = Measured::new(Inertial { dt: 0.3 }, keys, &information);
+    let pose = |a: f64| {
+        let q = UnitQuaternion::from_euler_angles(0.3 * a, -0.7, 1.1 * a);
+        Variable::Pose3(SE3::new(q, Vector3::new(a, 2.0 * a, -a)))
+    };
+    let vector = |c: &[f64]| Variable::Vector(VectorValue::new(c).unwrap());
+    let bias = |a: f64| Vector6::from_fn(|k, _| a * (k as f64 - 2.5));
+    let vars = [
+        pose(0.4),
+        pose(-1.2),
+        vector(&[0.5, -0.1, 0.8]),
+        vector(&[0.2, 0.9, -0.4]),
+        vector(bias(0.1).as_slice()),
+        vector(bias(-0.3).as_slice()),
+    ];
+    let coordinates: usize = vars.iter().map(Variable::dim).sum();
+    assert_eq!(coordinates, 30);
+    assert!(coordinates > MAX_DERIVATIVES);
+    let check = check_jacobians(&factor, &vars).unwrap();
+    assert!(
+        check.passes(1e-7),
+        "relative error {}",
+        check.relative_error
+    );
+    // The second block (columns 16..30) is not left at zero.
+    let column_norm = |c: usize| {
+        check.analytic[c * 9..(c + 1) * 9]
+            .iter()
+            .map(|v| v.abs())
+            .sum::<f64>()
+    };
+    assert!((MAX_DERIVATIVES..30).all(|c| column_norm(c) > 0.0));
+}
