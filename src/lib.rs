@@ -12,6 +12,7 @@ pub mod factors;
 pub mod filter;
 pub mod geometry;
 pub mod graph;
+pub mod guide;
 pub mod incremental;
 pub mod init;
 pub mod io;
