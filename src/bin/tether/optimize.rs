@@ -210,22 +210,7 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
     let mut problem = io::build_problem(&dataset, args.residual).map_err(in_file(input))?;
     robust::apply(&mut problem, &args.robust).map_err(in_file(input))?;
     let load_s = start.elapsed().as_secs_f64();
-    progress.suspend(|| {
-        say!(
-            "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
-            input.display(),
-            dataset.format,
-            problem.values.len(),
-            dataset.edges.len(),
-            if load_report.vertices_from_odometry {
-                ", no vertex lines: initial values from odometry"
-            } else {
-                ""
-            },
-            load_s
-        )
-    });
-
+    progress.suspend(|| say_loaded(input, &dataset, &load_report, &problem, load_s));
     progress.set(format!("initialising ({:?})", args.init));
     let edges = problem.graph.len();
     let closures = problem.loop_closures.len();
@@ -248,20 +233,7 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
     drop(log_iteration);
     drop(progress);
     warn_about_estimate(input, &outcome);
-    if let Some(bytes) = max_rss_bytes() {
-        say!(
-            "peak memory        {:.1} MiB resident",
-            bytes as f64 / (1024.0 * 1024.0)
-        );
-    }
-    let objectives = &outcome.objectives;
-    say!(
-        "objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}",
-        objectives.chi2_g2o,
-        objectives.chi2_lie,
-        objectives.chi2_lie / 2.0,
-        objectives.sesync_f
-    );
+    say_objectives(&outcome.objectives);
     write_estimates(args, &dataset, &problem)?;
     if let Some(path) = &args.covariances {
         write_covariances(path, input, &problem, &outcome.summary.fixed)?;
@@ -284,6 +256,46 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+/// The line that says what was read.
+fn say_loaded(
+    input: &Path,
+    dataset: &io::Dataset,
+    report: &io::LoadReport,
+    problem: &io::Problem,
+    load_s: f64,
+) {
+    say!(
+        "{}: {:?}, {} vertices, {} edges{} (read in {:.3} s)",
+        input.display(),
+        dataset.format,
+        problem.values.len(),
+        dataset.edges.len(),
+        if report.vertices_from_odometry {
+            ", no vertex lines: initial values from odometry"
+        } else {
+            ""
+        },
+        load_s
+    )
+}
+
+/// The peak memory and the estimate's objectives under every convention.
+fn say_objectives(objectives: &Objectives) {
+    if let Some(bytes) = max_rss_bytes() {
+        say!(
+            "peak memory        {:.1} MiB resident",
+            bytes as f64 / (1024.0 * 1024.0)
+        );
+    }
+    say!(
+        "objectives         chi2 (g2o) {:.10e}, chi2 (lie) {:.10e} [GTSAM error {:.10e}], SE-Sync F {:.10e}",
+        objectives.chi2_g2o,
+        objectives.chi2_lie,
+        objectives.chi2_lie / 2.0,
+        objectives.sesync_f
+    );
 }
 
 /// What the report needs of the loading, beside the outcome.
