@@ -1,0 +1,55 @@
+"""tether for Python: factor-graph SLAM on tether's Rust solvers.
+
+>>> import numpy as np, tether
+>>> graph, values = tether.FactorGraph(), tether.Values()
+>>> _ = graph.add_prior_pose2(0, tether.Pose2(), tether.noise.Diagonal.sigmas([0.1, 0.1, 0.05]))
+>>> _ = graph.add_between_pose2(0, 1, tether.Pose2(1, 0, 0), np.eye(3))
+>>> values.insert(0, tether.Pose2(0.2, 0.1, 0.1)); values.insert(1, tether.Pose2(0.9, -0.2, 0))
+>>> result, summary = tether.optimize(graph, values)
+>>> round(result.at(1).x, 6), summary.converged
+(1.0, True)
+
+Keys are integers (``symbol('x', 1)`` gives GTSAM's layout). Noise models are information
+matrices (numpy) or the models of :mod:`tether.noise`. SE(3) tangent vectors and information
+matrices are ordered ``(translation, rotation)``, as in g2o (GTSAM puts the rotation first).
+"""
+
+from . import noise
+from ._tether import (
+    FactorGraph,
+    LoadError,
+    Marginals,
+    Options,
+    Pose2,
+    Pose3,
+    Smoother,
+    SolveError,
+    Summary,
+    UpdateReport,
+    Values,
+    key_name,
+    load,
+    optimize,
+    save,
+    symbol,
+)
+
+__all__ = [
+    "FactorGraph",
+    "LoadError",
+    "Marginals",
+    "Options",
+    "Pose2",
+    "Pose3",
+    "Smoother",
+    "SolveError",
+    "Summary",
+    "UpdateReport",
+    "Values",
+    "key_name",
+    "load",
+    "noise",
+    "optimize",
+    "save",
+    "symbol",
+]

@@ -1,0 +1,48 @@
+//! `load` and `save`: g2o, TORO and iSAM files (the format from the file's tags, as the CLI).
+
+use crate::errors::load_error;
+use crate::graph::FactorGraph;
+use crate::values::Values;
+use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::prelude::*;
+use std::path::PathBuf;
+use tether::factors::ResidualConvention;
+use tether::io;
+
+/// Reads a graph file: `(graph, initial values)`, the file's `FIX`ed variables in
+/// `graph.fixed` (GTSAM's `readG2o`). `residual` is `"g2o"` (the file's information is over
+/// g2o's error, the default) or `"lie"` (GTSAM's log-map residual).
+#[pyfunction]
+#[pyo3(signature = (path, residual = "g2o"))]
+pub fn load(py: Python<'_>, path: PathBuf, residual: &str) -> PyResult<(FactorGraph, Values)> {
+    let convention = match residual {
+        "g2o" => ResidualConvention::G2o,
+        "lie" => ResidualConvention::Lie,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "`residual`: expected \"g2o\" or \"lie\", got {other:?}"
+            )));
+        }
+    };
+    let problem = py.detach(|| -> PyResult<io::Problem> {
+        let (dataset, _report) =
+            io::load(&path, &io::LoadOptions::default()).map_err(load_error)?;
+        io::build_problem(&dataset, convention)
+            .map_err(|e| crate::errors::LoadError::new_err(format!("{}: {e}", path.display())))
+    })?;
+    let graph = FactorGraph {
+        graph: problem.graph,
+        fixed: problem.fixed.iter().map(|k| k.0).collect(),
+    };
+    Ok((graph, Values(problem.values)))
+}
+
+/// Writes `graph` and `values` as a g2o file, atomically (a temporary file renamed).
+/// A `ValueError` names a factor or variable g2o has no record for.
+#[pyfunction]
+pub fn save(path: PathBuf, graph: &FactorGraph, values: &Values) -> PyResult<()> {
+    io::save_graph(&path, &graph.graph, &values.0).map_err(|e| match e {
+        io::SaveGraphError::Io { .. } => PyOSError::new_err(e.to_string()),
+        _ => PyValueError::new_err(e.to_string()),
+    })
+}

@@ -1,0 +1,52 @@
+//! tether for Python: the module `tether._tether`, re-exported by `tether/__init__.py`.
+//!
+//! One file per job: [`arrays`] (numpy in and out), [`geometry`] (`Pose2`, `Pose3`),
+//! [`values`], [`graph`] (`FactorGraph`), [`solve`] (`Options`, `Summary`, `optimize`,
+//! `Marginals`), [`smoother`] (`Smoother`), [`files`] (`load`, `save`), [`errors`].
+
+use pyo3::prelude::*;
+
+mod arrays;
+mod errors;
+mod files;
+mod geometry;
+mod graph;
+mod smoother;
+mod solve;
+mod values;
+
+/// `symbol('x', 17)`: GTSAM's key layout, the letter in the top 8 bits.
+#[pyfunction]
+fn symbol(letter: char, index: u64) -> PyResult<u64> {
+    tether::graph::Key::symbol(letter, index)
+        .map(|k| k.0)
+        .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))
+}
+
+/// The key's name: `x17` for a symbol key, the number otherwise.
+#[pyfunction]
+fn key_name(key: u64) -> String {
+    tether::graph::Key(key).to_string()
+}
+
+#[pymodule]
+fn _tether(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add_class::<geometry::Pose2>()?;
+    m.add_class::<geometry::Pose3>()?;
+    m.add_class::<values::Values>()?;
+    m.add_class::<graph::FactorGraph>()?;
+    m.add_class::<solve::Options>()?;
+    m.add_class::<solve::Summary>()?;
+    m.add_class::<solve::Marginals>()?;
+    m.add_class::<smoother::Smoother>()?;
+    m.add_class::<smoother::UpdateReport>()?;
+    m.add_function(wrap_pyfunction!(symbol, m)?)?;
+    m.add_function(wrap_pyfunction!(key_name, m)?)?;
+    m.add_function(wrap_pyfunction!(solve::optimize, m)?)?;
+    m.add_function(wrap_pyfunction!(files::load, m)?)?;
+    m.add_function(wrap_pyfunction!(files::save, m)?)?;
+    m.add("SolveError", py.get_type::<errors::SolveError>())?;
+    m.add("LoadError", py.get_type::<errors::LoadError>())?;
+    Ok(())
+}
