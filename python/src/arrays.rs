@@ -94,17 +94,17 @@ pub fn matrix<const R: usize, const C: usize>(
 }
 
 /// `N` matrices of `R × C` (or vectors of `R` when `C` is `None`) from an `(N, R, C)` array,
-/// or one `(R, C)` matrix for all `N` when `shareable`.
-pub struct Stack<'py> {
-    array: PyReadonlyArrayDyn<'py, f64>,
+/// or one `(R, C)` matrix for all `N` when `shareable`; held row-major and contiguous (a
+/// strided array is copied once).
+pub struct Stack {
+    data: Vec<f64>,
     shared: bool,
-    vector: bool,
 }
 
-impl<'py> Stack<'py> {
+impl Stack {
     /// Checks the shape and that every entry is finite.
     pub fn new(
-        obj: &Bound<'py, PyAny>,
+        obj: &Bound<'_, PyAny>,
         n: usize,
         rows: usize,
         cols: Option<usize>,
@@ -121,23 +121,29 @@ impl<'py> Stack<'py> {
             let all: Vec<Option<usize>> = std::iter::once(Some(n)).chain(per_row).collect();
             check_shape(&array, &all, name)?;
         }
-        check_finite(&array, name)?;
-        Ok(Self {
-            array,
-            shared,
-            vector: cols.is_none(),
-        })
+        let data = match array.as_slice() {
+            Ok(contiguous) => contiguous.to_vec(),
+            Err(_) => array.as_array().iter().copied().collect(),
+        };
+        if let Some(k) = data.iter().position(|v| !v.is_finite()) {
+            let width = rows * cols.unwrap_or(1);
+            let index = if shared {
+                format!("{k}")
+            } else {
+                format!("row {}, entry {}", k / width, k % width)
+            };
+            return Err(PyValueError::new_err(format!(
+                "`{name}`: {index} is {}, not a finite number",
+                data[k]
+            )));
+        }
+        Ok(Self { data, shared })
     }
 
     /// The `R × C` matrix of row `i` (the shared one when there is one).
     pub fn row<const R: usize, const C: usize>(&self, i: usize) -> SMatrix<f64, R, C> {
-        let view = self.array.as_array();
-        SMatrix::<f64, R, C>::from_fn(|r, c| match (self.shared, self.vector) {
-            (true, true) => view[&[r][..]],
-            (true, false) => view[&[r, c][..]],
-            (false, true) => view[&[i, r][..]],
-            (false, false) => view[&[i, r, c][..]],
-        })
+        let start = if self.shared { 0 } else { i * R * C };
+        SMatrix::<f64, R, C>::from_row_slice(&self.data[start..start + R * C])
     }
 }
 
@@ -171,4 +177,17 @@ pub fn keys(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<u64>> {
     let as_u64 = array.call_method1("astype", (numpy.getattr("uint64")?,))?;
     let as_u64 = as_u64.cast::<PyArrayDyn<u64>>()?.readonly();
     Ok(as_u64.as_array().iter().copied().collect())
+}
+
+/// A finite square matrix of any size: `(D, column-major entries)`.
+pub fn square(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(usize, Vec<f64>)> {
+    let array = f64_array(obj, name)?;
+    let d = array.shape().first().copied().unwrap_or(0);
+    check_shape(&array, &[Some(d), Some(d)], name)?;
+    if d == 0 {
+        return Err(PyValueError::new_err(format!("`{name}`: empty")));
+    }
+    check_finite(&array, name)?;
+    let view = array.as_array();
+    Ok((d, (0..d * d).map(|k| view[&[k % d, k / d][..]]).collect()))
 }

@@ -4,14 +4,16 @@
 //! `information` attribute and, for a robust one, a `kernel` string (`tether.noise`).
 //! Every `Ω` is checked where it enters: finite, symmetric and positive definite.
 
-use crate::arrays::{Stack, keys, matrix};
+use crate::arrays::{Stack, keys, matrix, square};
+use crate::custom::{Callback, PythonFactor};
 use crate::errors::graph_error;
 use crate::geometry::{Pose2, Pose3};
 use crate::values::{Values, pose3_of_row};
 use nalgebra::SMatrix;
-use numpy::{IntoPyArray, PyArray1};
+use numpy::{IntoPyArray, PyArray1, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use std::sync::Arc;
 use tether::factors::{
     BetweenSE2, BetweenSE3, PointInPoseSE2, PointInPoseSE3, PositionPriorSE2, PriorSE2, PriorSE3,
     RangeBearingFactor, ResidualConvention,
@@ -57,6 +59,38 @@ fn noise<const D: usize>(noise: &Bound<'_, PyAny>) -> PyResult<Noise<D>> {
         information: matrix::<D, D>(noise, "noise")?,
         kernel: None,
     })
+}
+
+/// `noise` of any size: `((D, Ω column-major), kernel)`.
+#[allow(clippy::type_complexity)]
+fn noise_any(noise: &Bound<'_, PyAny>) -> PyResult<((usize, Vec<f64>), Option<RobustKernel>)> {
+    if let Ok(information) = noise.getattr("information") {
+        let kernel = match noise.getattr("kernel") {
+            Ok(k) if !k.is_none() => Some(kernel_of(&k.extract::<String>()?)?),
+            _ => None,
+        };
+        return Ok((square(&information, "noise.information")?, kernel));
+    }
+    Ok((square(noise, "noise")?, None))
+}
+
+/// A Python callable as a factor's residual.
+fn callback(function: &Bound<'_, PyAny>, vectorised: bool) -> PyResult<Arc<Callback>> {
+    if !function.is_callable() {
+        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "`residual`: expected a function, got {}",
+            crate::arrays::type_name(function)
+        )));
+    }
+    let name = function
+        .getattr("__name__")
+        .and_then(|n| n.extract::<String>())
+        .unwrap_or_else(|_| "residual".into());
+    Ok(Arc::new(Callback {
+        function: function.clone().unbind(),
+        vectorised,
+        name,
+    }))
 }
 
 /// `"g2o"` or `"lie"`.
@@ -328,6 +362,82 @@ impl FactorGraph {
                 omega.row::<6, 6>(r),
                 convention,
             )
+        })
+    }
+
+    /// A factor whose residual is the Python function `residual(values) -> (D,)`, called with
+    /// the list of the factors' values (`Pose2`, `Pose3`, numpy points) in `keys`' order;
+    /// Jacobians by central differences. `noise` is `D × D`.
+    fn add_custom(
+        &mut self,
+        keys: Vec<u64>,
+        residual: &Bound<'_, PyAny>,
+        noise: &Bound<'_, PyAny>,
+    ) -> PyResult<u64> {
+        let callback = callback(residual, false)?;
+        let (information, kernel) = noise_any(noise)?;
+        let factor = PythonFactor {
+            keys: keys.into_iter().map(Key).collect(),
+            dim: information.0,
+            information: information.1,
+            callback,
+            row: 0,
+        };
+        self.push(factor, kernel)
+    }
+
+    /// `N` factors of one vectorised residual `residual(arrays, rows) -> (n, D)`, called for
+    /// `n` of them with one `(n, w)` array per key slot (rows `(x, y, θ)` for `Pose2`,
+    /// `(x, y, z, qx, qy, qz, qw)` for `Pose3`, coordinates for points) and `rows` (n,), their
+    /// rows in this batch (to index their measurements): `keys` (N, K), `information`
+    /// (N, D, D) or (D, D). A linearisation calls it `1 + 2 Σ dᵢ` times for all of them at
+    /// once. All or none are added.
+    #[pyo3(signature = (keys, residual, information, kernel = None))]
+    fn add_custom_many(
+        &mut self,
+        py: Python<'_>,
+        keys: &Bound<'_, PyAny>,
+        residual: &Bound<'_, PyAny>,
+        information: &Bound<'_, PyAny>,
+        kernel: Option<&str>,
+    ) -> PyResult<Py<PyArray1<u64>>> {
+        let callback = callback(residual, true)?;
+        let table = crate::arrays::f64_array(keys, "keys")?;
+        let (n, arity) = match table.shape() {
+            [n, k] if *k > 0 => (*n, *k),
+            shape => {
+                return Err(PyValueError::new_err(format!(
+                    "`keys`: expected shape (N, K), got {shape:?}"
+                )));
+            }
+        };
+        let flat = crate::arrays::keys(&keys.call_method0("ravel")?, "keys")?;
+        let info = crate::arrays::f64_array(information, "information")?;
+        let d = info.shape().last().copied().unwrap_or(0);
+        let blocks: Vec<Vec<f64>> = match info.shape() {
+            [a, b] if a == b => vec![crate::arrays::square(information, "information")?.1],
+            [m, a, b] if a == b && *m == n => {
+                crate::arrays::check_finite(&info, "information")?;
+                let view = info.as_array();
+                (0..n)
+                    .map(|i| (0..d * d).map(|k| view[&[i, k % d, k / d][..]]).collect())
+                    .collect()
+            }
+            shape => {
+                return Err(PyValueError::new_err(format!(
+                    "`information`: expected shape ({n}, D, D) or (D, D), got {shape:?}"
+                )));
+            }
+        };
+        self.push_all(py, n, kernel, |i| PythonFactor {
+            keys: flat[i * arity..(i + 1) * arity]
+                .iter()
+                .map(|&k| Key(k))
+                .collect(),
+            dim: d,
+            information: blocks[if blocks.len() == 1 { 0 } else { i }].clone(),
+            callback: callback.clone(),
+            row: i,
         })
     }
 

@@ -1,12 +1,17 @@
 //! tether for Python: the module `tether._tether`, re-exported by `tether/__init__.py`.
 //!
 //! One file per job: [`arrays`] (numpy in and out), [`geometry`] (`Pose2`, `Pose3`),
-//! [`values`], [`graph`] (`FactorGraph`), [`solve`] (`Options`, `Summary`, `optimize`,
+//! [`values`], [`graph`] (`FactorGraph`), [`custom`] (factors written in Python), [`solve`] (`Options`, `Summary`, `optimize`,
 //! `Marginals`), [`smoother`] (`Smoother`), [`files`] (`load`, `save`), [`errors`].
 
 use pyo3::prelude::*;
 
+/// Rust's allocations in the extension (Python's own are untouched).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod arrays;
+mod custom;
 mod errors;
 mod files;
 mod geometry;

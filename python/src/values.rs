@@ -1,6 +1,6 @@
 //! `Values`: the variables' values by key, with bulk access as numpy tables.
 
-use crate::arrays::{Stack, keys, matrix};
+use crate::arrays::{Stack, matrix};
 use crate::errors::key_error;
 use crate::geometry::{Pose2, Pose3};
 use nalgebra::Vector3;
@@ -118,12 +118,8 @@ impl Values {
     }
 
     /// Inserts `N` SE(2) poses from `keys (N,)` and `poses (N, 3)` of `(x, y, θ)`.
-    fn insert_poses2(
-        &mut self,
-        keys_: &Bound<'_, PyAny>,
-        poses: &Bound<'_, PyAny>,
-    ) -> PyResult<()> {
-        let ks = keys(keys_, "keys")?;
+    fn insert_poses2(&mut self, keys: &Bound<'_, PyAny>, poses: &Bound<'_, PyAny>) -> PyResult<()> {
+        let ks = crate::arrays::keys(keys, "keys")?;
         let table = Stack::new(poses, ks.len(), 3, None, false, "poses")?;
         self.insert_all(&ks, |i| {
             let v = table.row::<3, 1>(i);
@@ -133,12 +129,8 @@ impl Values {
 
     /// Inserts `N` SE(3) poses from `keys (N,)` and `poses (N, 7)` of
     /// `(x, y, z, qx, qy, qz, qw)` (g2o's and TUM's order; quaternions normalised).
-    fn insert_poses3(
-        &mut self,
-        keys_: &Bound<'_, PyAny>,
-        poses: &Bound<'_, PyAny>,
-    ) -> PyResult<()> {
-        let ks = keys(keys_, "keys")?;
+    fn insert_poses3(&mut self, keys: &Bound<'_, PyAny>, poses: &Bound<'_, PyAny>) -> PyResult<()> {
+        let ks = crate::arrays::keys(keys, "keys")?;
         let table = Stack::new(poses, ks.len(), 7, None, false, "poses")?;
         for i in 0..ks.len() {
             let v = table.row::<7, 1>(i);
@@ -156,10 +148,10 @@ impl Values {
     /// Inserts `N` points from `keys (N,)` and `points (N, 2)` or `(N, 3)`.
     fn insert_points(
         &mut self,
-        keys_: &Bound<'_, PyAny>,
+        keys: &Bound<'_, PyAny>,
         points: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
-        let ks = keys(keys_, "keys")?;
+        let ks = crate::arrays::keys(keys, "keys")?;
         let array = crate::arrays::f64_array(points, "points")?;
         let dim = array.shape().get(1).copied().unwrap_or(0);
         if dim == 2 {

@@ -84,7 +84,7 @@ def test_refused_input_names_the_parameter_and_adds_nothing():
         g.add_between_pose2_many(edges[:, 0], edges[:, 1], z, bad)
     nan = z.copy()
     nan[4, 1] = np.nan
-    with pytest.raises(ValueError, match=r"`measurements`: entry \[4, 1\] is NaN"):
+    with pytest.raises(ValueError, match=r"`measurements`: row 4, entry 1 is NaN"):
         g.add_between_pose2_many(edges[:, 0], edges[:, 1], nan, np.eye(3))
     assert len(g) == 0
     with pytest.raises(ValueError, match="refused"):

@@ -99,3 +99,12 @@ def test_the_readme_example_runs(monkeypatch):
     block = text.split("```python\n", 1)[1].split("```\n", 1)[0]
     monkeypatch.chdir(REPO)
     exec(compile(block, "README.md", "exec"), {})
+
+
+def test_the_examples_run():
+    import runpy
+
+    from conftest import REPO
+
+    for example in sorted((REPO / "python" / "examples").glob("*.py")):
+        runpy.run_path(str(example), run_name="__main__")

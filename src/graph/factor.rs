@@ -34,6 +34,10 @@ pub enum FactorError {
         /// What is not supported.
         what: &'static str,
     },
+    /// The factor's own code failed (a user factor's callback raised an exception, or
+    /// returned a residual of the wrong size).
+    #[error("{0}")]
+    Failed(String),
 }
 
 /// A soft constraint: residual `r(x) ∈ ℝᴰ` with information `Ω` (D×D), cost `rᵀ Ω r`.
@@ -113,6 +117,79 @@ pub trait Factor: Send + Sync + 'static {
     ) -> Result<(), FactorError> {
         numeric_jacobian(self, vars, r, jacobian)
     }
+
+    /// Linearises consecutive factors of this type at once, as
+    /// [`FactorBlock::linearize_all`](super::FactorBlock::linearize_all) lays them out:
+    /// `var_indices` holds each factor's dense variable indices back to back, `residuals` and
+    /// `jacobians` receive the outputs back to back; on failure, the index in `factors`.
+    /// The default calls [`linearize`](Self::linearize) on each; a type whose factors are
+    /// cheaper evaluated together (a Python callback over arrays) overrides it.
+    fn linearize_many(
+        factors: &[Self],
+        variables: &[Variable],
+        var_indices: &[usize],
+        residuals: &mut [f64],
+        jacobians: &mut [f64],
+        scratch: &mut Vec<Variable>,
+    ) -> Result<(), (usize, FactorError)>
+    where
+        Self: Sized,
+    {
+        let (mut vi, mut ri, mut ji) = (0, 0, 0);
+        for (i, f) in factors.iter().enumerate() {
+            let arity = f.keys().len();
+            let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
+            let d = f.residual_dim();
+            let cols: usize = vars.iter().map(Variable::dim).sum();
+            f.linearize(
+                vars,
+                &mut residuals[ri..ri + d],
+                &mut jacobians[ji..ji + d * cols],
+            )
+            .map_err(|e| (i, e))?;
+            vi += arity;
+            ri += d;
+            ji += d * cols;
+        }
+        Ok(())
+    }
+
+    /// The residuals alone of consecutive factors, laid out as in
+    /// [`linearize_many`](Self::linearize_many); the default calls
+    /// [`residual`](Self::residual) on each.
+    fn residual_many(
+        factors: &[Self],
+        variables: &[Variable],
+        var_indices: &[usize],
+        residuals: &mut [f64],
+        scratch: &mut Vec<Variable>,
+    ) -> Result<(), (usize, FactorError)>
+    where
+        Self: Sized,
+    {
+        let (mut vi, mut ri) = (0, 0);
+        for (i, f) in factors.iter().enumerate() {
+            let arity = f.keys().len();
+            let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
+            let d = f.residual_dim();
+            f.residual(vars, &mut residuals[ri..ri + d])
+                .map_err(|e| (i, e))?;
+            vi += arity;
+            ri += d;
+        }
+        Ok(())
+    }
+}
+
+/// The variables at `indices`, copied into `scratch`.
+fn gather<'a>(
+    variables: &[Variable],
+    indices: &[usize],
+    scratch: &'a mut Vec<Variable>,
+) -> &'a [Variable] {
+    scratch.clear();
+    scratch.extend(indices.iter().map(|&i| variables[i]));
+    scratch
 }
 
 /// The squared Mahalanobis error `rᵀ Ω r` (`Ω` column-major, `r.len()` rows).

@@ -127,16 +127,6 @@ struct Block<F: Factor> {
     kernels: Vec<KernelChoice>,
 }
 
-fn gather<'a>(
-    variables: &[Variable],
-    indices: &[usize],
-    scratch: &'a mut Vec<Variable>,
-) -> &'a [Variable] {
-    scratch.clear();
-    scratch.extend(indices.iter().map(|&i| variables[i]));
-    scratch
-}
-
 impl<F: Factor> FactorBlock for Block<F> {
     fn type_name(&self) -> &'static str {
         self.name
@@ -170,25 +160,16 @@ impl<F: Factor> FactorBlock for Block<F> {
         jacobians: &mut [f64],
         scratch: &mut Vec<Variable>,
     ) -> Result<(), (usize, FactorError)> {
-        let (mut vi, mut ri, mut ji) = (0, 0, 0);
         let first = factors.start;
-        for (i, f) in self.factors[factors].iter().enumerate() {
-            let i = first + i;
-            let arity = f.keys().len();
-            let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
-            let d = f.residual_dim();
-            let cols: usize = vars.iter().map(Variable::dim).sum();
-            f.linearize(
-                vars,
-                &mut residuals[ri..ri + d],
-                &mut jacobians[ji..ji + d * cols],
-            )
-            .map_err(|e| (i, e))?;
-            vi += arity;
-            ri += d;
-            ji += d * cols;
-        }
-        Ok(())
+        F::linearize_many(
+            &self.factors[factors],
+            variables,
+            var_indices,
+            residuals,
+            jacobians,
+            scratch,
+        )
+        .map_err(|(i, e)| (first + i, e))
     }
 
     fn residual_all(
@@ -199,19 +180,15 @@ impl<F: Factor> FactorBlock for Block<F> {
         residuals: &mut [f64],
         scratch: &mut Vec<Variable>,
     ) -> Result<(), (usize, FactorError)> {
-        let (mut vi, mut ri) = (0, 0);
         let first = factors.start;
-        for (i, f) in self.factors[factors].iter().enumerate() {
-            let i = first + i;
-            let arity = f.keys().len();
-            let vars = gather(variables, &var_indices[vi..vi + arity], scratch);
-            let d = f.residual_dim();
-            f.residual(vars, &mut residuals[ri..ri + d])
-                .map_err(|e| (i, e))?;
-            vi += arity;
-            ri += d;
-        }
-        Ok(())
+        F::residual_many(
+            &self.factors[factors],
+            variables,
+            var_indices,
+            residuals,
+            scratch,
+        )
+        .map_err(|(i, e)| (first + i, e))
     }
 }
 
