@@ -2,7 +2,7 @@
 //!
 //! One file per job: [`arrays`] (numpy in and out), [`geometry`] (`Pose2`, `Pose3`),
 //! [`values`], [`graph`] (`FactorGraph`), [`custom`] (factors written in Python), [`solve`] (`Options`, `Summary`, `optimize`,
-//! `Marginals`), [`smoother`] (`Smoother`), [`files`] (`load`, `save`), [`errors`].
+//! `Marginals`), [`smoother`] (`Smoother`), [`pipeline`] (`optimize_file`, the CLI's recipe), [`files`] (`load`, `save`), [`errors`].
 
 use pyo3::prelude::*;
 
@@ -16,6 +16,7 @@ mod errors;
 mod files;
 mod geometry;
 mod graph;
+mod pipeline;
 mod smoother;
 mod solve;
 mod values;
@@ -50,6 +51,8 @@ fn _tether(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(key_name, m)?)?;
     m.add_function(wrap_pyfunction!(solve::optimize, m)?)?;
     m.add_function(wrap_pyfunction!(files::load, m)?)?;
+    m.add_function(wrap_pyfunction!(pipeline::optimize_file, m)?)?;
+    m.add_class::<pipeline::PipelineResult>()?;
     m.add_function(wrap_pyfunction!(files::save, m)?)?;
     m.add("SolveError", py.get_type::<errors::SolveError>())?;
     m.add("LoadError", py.get_type::<errors::LoadError>())?;

@@ -108,3 +108,22 @@ def test_the_examples_run():
 
     for example in sorted((REPO / "python" / "examples").glob("*.py")):
         runpy.run_path(str(example), run_name="__main__")
+
+
+def test_optimize_file_runs_the_cli_recipe(manhattan):
+    graph, estimate, result = tether.optimize_file(manhattan, certify=True)
+    assert result.init in ("none", "chordal") and result.init_reason
+    assert result.summary.converged and result.certified is True
+    assert result.final_chi2 == pytest.approx(graph.chi2(estimate), rel=1e-12)
+    assert result.objectives["chi2_g2o"] == pytest.approx(result.final_chi2, rel=1e-12)
+    assert result.likely_local_minimum is None
+    # from the file's own guess the pipeline's solve is tether.optimize's
+    _, none_estimate, none_result = tether.optimize_file(manhattan, init="none")
+    g, v = tether.load(manhattan)
+    direct, summary = tether.optimize(g, v)
+    assert none_result.summary.final_chi2 == summary.final_chi2
+    np.testing.assert_array_equal(none_estimate.poses2()[1], direct.poses2()[1])
+    with pytest.raises(ValueError, match="`init`"):
+        tether.optimize_file(manhattan, init="best")
+    with pytest.raises(ValueError, match="`gnc`"):
+        tether.optimize_file(manhattan, gnc="huber")

@@ -20,6 +20,7 @@ from ._tether import (
     LoadError,
     Marginals,
     Options,
+    PipelineResult,
     Pose2,
     Pose3,
     Smoother,
@@ -30,6 +31,7 @@ from ._tether import (
     key_name,
     load,
     optimize,
+    optimize_file,
     save,
     symbol,
 )
@@ -39,6 +41,7 @@ __all__ = [
     "LoadError",
     "Marginals",
     "Options",
+    "PipelineResult",
     "Pose2",
     "Pose3",
     "Smoother",
@@ -50,6 +53,7 @@ __all__ = [
     "load",
     "noise",
     "optimize",
+    "optimize_file",
     "save",
     "symbol",
 ]

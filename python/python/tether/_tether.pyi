@@ -166,3 +166,20 @@ class Smoother:
 
 def load(path: Union[str, PathLike[str]], residual: str = "g2o") -> tuple[FactorGraph, Values]: ...
 def save(path: Union[str, PathLike[str]], graph: FactorGraph, values: Values) -> None: ...
+
+class PipelineResult:
+    init: str
+    init_reason: Optional[str]
+    init_time: float
+    summary: Summary
+    final_chi2: float
+    objectives: dict[str, float]
+    degrees_of_freedom: int
+    likely_local_minimum: Optional[float]
+    gnc_rejected: Optional[int]
+    certified: Optional[bool]
+    certificate_json: Optional[str]
+
+def optimize_file(path: Union[str, PathLike[str]], options: Optional[Options] = None, init: str = "auto",
+                  gnc: Optional[str] = None, certify: bool = False,
+                  residual: str = "g2o") -> tuple[FactorGraph, Values, PipelineResult]: ...
