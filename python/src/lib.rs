@@ -2,7 +2,7 @@
 //!
 //! One file per job: [`arrays`] (numpy in and out), [`geometry`] (`Pose2`, `Pose3`),
 //! [`values`], [`graph`] (`FactorGraph`), [`custom`] (factors written in Python), [`solve`] (`Options`, `Summary`, `optimize`,
-//! `Marginals`), [`smoother`] (`Smoother`), [`pipeline`] (`optimize_file`, the CLI's recipe), [`files`] (`load`, `save`), [`errors`].
+//! `Marginals`), [`smoother`] (`Smoother`), [`pipeline`] (`optimize_file`, the CLI's recipe), [`files`] (`load`, `save`), [`filters`] (`simulate`, `compare_methods`: the filters beside GraphSLAM), [`errors`].
 
 use pyo3::prelude::*;
 
@@ -14,6 +14,7 @@ mod arrays;
 mod custom;
 mod errors;
 mod files;
+mod filters;
 mod geometry;
 mod graph;
 mod pipeline;
@@ -52,6 +53,10 @@ fn _tether(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(solve::optimize, m)?)?;
     m.add_function(wrap_pyfunction!(files::load, m)?)?;
     m.add_function(wrap_pyfunction!(pipeline::optimize_file, m)?)?;
+    m.add_function(wrap_pyfunction!(filters::simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(filters::compare_methods, m)?)?;
+    m.add_class::<filters::Run>()?;
+    m.add_class::<filters::MethodResult>()?;
     m.add_class::<pipeline::PipelineResult>()?;
     m.add_function(wrap_pyfunction!(files::save, m)?)?;
     m.add("SolveError", py.get_type::<errors::SolveError>())?;

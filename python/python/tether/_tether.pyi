@@ -183,3 +183,26 @@ class PipelineResult:
 def optimize_file(path: Union[str, PathLike[str]], options: Optional[Options] = None, init: str = "auto",
                   gnc: Optional[str] = None, certify: bool = False,
                   residual: str = "g2o") -> tuple[FactorGraph, Values, PipelineResult]: ...
+
+class Run:
+    def true_poses(self) -> np.ndarray: ...
+    def landmarks(self) -> np.ndarray: ...
+    def __len__(self) -> int: ...
+    def to_json(self) -> str: ...
+
+def simulate(landmarks: Optional[int] = None, steps: Optional[int] = None, seed: Optional[int] = None,
+             clutter: Optional[float] = None, detection: Optional[float] = None) -> Run: ...
+
+class MethodResult:
+    method: str
+    ate: float
+    landmark_rmse: float
+    final_position_error: float
+    average_nees: Optional[float]
+    total_time: float
+    step_median: float
+    step_max: float
+    poses: np.ndarray
+    position_errors: np.ndarray
+
+def compare_methods(run: Run, methods: Sequence[str] = ..., unknown_correspondences: bool = False) -> list[MethodResult]: ...
