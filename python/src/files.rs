@@ -1,4 +1,5 @@
-//! `load` and `save`: g2o, TORO and iSAM files (the format from the file's tags, as the CLI).
+//! `load` and `save`: g2o, TORO and iSAM files (read: the format from the file's tags, as the
+//! CLI; written: the format asked for or the extension's).
 
 use crate::errors::load_error;
 use crate::graph::FactorGraph;
@@ -37,12 +38,31 @@ pub fn load(py: Python<'_>, path: PathBuf, residual: &str) -> PyResult<(FactorGr
     Ok((graph, Values(problem.values)))
 }
 
-/// Writes `graph` and `values` as a g2o file, atomically (a temporary file renamed).
-/// A `ValueError` names a factor or variable g2o has no record for.
+/// Writes `graph` and `values` atomically (a temporary file renamed) as `format`: `"g2o"`,
+/// `"toro"` or `"isam"`, by default from the extension (`.graph` TORO, otherwise g2o).
+/// A `ValueError` names a factor or variable the format has no record for.
 #[pyfunction]
-pub fn save(path: PathBuf, graph: &FactorGraph, values: &Values) -> PyResult<()> {
-    io::save_graph(&path, &graph.graph, &values.0).map_err(|e| match e {
-        io::SaveGraphError::Io { .. } => PyOSError::new_err(e.to_string()),
-        _ => PyValueError::new_err(e.to_string()),
-    })
+#[pyo3(signature = (path, graph, values, format = None))]
+pub fn save(
+    path: PathBuf,
+    graph: &FactorGraph,
+    values: &Values,
+    format: Option<&str>,
+) -> PyResult<()> {
+    let format = match format {
+        Some("g2o") => io::Format::G2o,
+        Some("toro") => io::Format::Toro,
+        Some("isam") => io::Format::Isam,
+        Some(other) => {
+            return Err(PyValueError::new_err(format!(
+                "`format`: expected \"g2o\", \"toro\" or \"isam\", got {other:?}"
+            )));
+        }
+        None if path.extension().is_some_and(|e| e == "graph") => io::Format::Toro,
+        None => io::Format::G2o,
+    };
+    let dataset = io::graph_dataset(&graph.graph, &values.0)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    io::save(&path, &dataset, None, format)
+        .map_err(|e| PyOSError::new_err(format!("{}: {e}", path.display())))
 }

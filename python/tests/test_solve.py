@@ -66,6 +66,13 @@ def test_save_and_load_round_trip(manhattan, tmp_path):
     assert g2.chi2(v2) == pytest.approx(summary.final_chi2, rel=1e-6)
     tether.save(tmp_path / "again.g2o", g2, v2)
     assert (tmp_path / "again.g2o").read_bytes() == out.read_bytes()
+    for name, fmt in (("out.graph", None), ("out.isam", "isam")):
+        tether.save(tmp_path / name, g, result, format=fmt)
+        g3, v3 = tether.load(tmp_path / name)
+        assert len(g3) == len(g)
+        assert g3.chi2(result) == pytest.approx(summary.final_chi2, rel=1e-6)
+    with pytest.raises(ValueError, match="`format`"):
+        tether.save(tmp_path / "x.g2o", g, result, format="csv")
 
 
 def test_bad_files_and_options_are_refused(tmp_path):
