@@ -183,3 +183,35 @@ def test_pose3_slam_example_g2o_on_sphere2500():
     # the gauges differ (GTSAM's prior vs tether's fixed first pose): compare relative poses
     ours_rel = rows[:, :3] - rows[0, :3]
     np.testing.assert_allclose(ours_rel, t - t[0], atol=1e-4)
+
+
+def test_pose3_marginals_match_gtsams_with_the_tangent_halves_swapped():
+    """A 3D loop of four poses: GTSAM orders Pose3's tangent (rotation, translation), tether
+    (translation, rotation); the covariances agree once the halves are swapped."""
+    rng = np.random.default_rng(5)
+    rot_sigma, t_sigma = np.array([0.05, 0.05, 0.1]), np.array([0.2, 0.2, 0.1])
+    swap = np.block([[np.zeros((3, 3)), np.eye(3)], [np.eye(3), np.zeros((3, 3))]])
+    truth = [tether.Pose3.exp(np.r_[2.0 * k, 0.5 * k, 0.1 * k, 0.1, -0.2, 0.3 * k]) for k in range(4)]
+    edges = [(0, 1), (1, 2), (2, 3), (3, 0), (0, 2)]
+
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    tg, tv = tether.FactorGraph(), tether.Values()
+    prior_g = gtsam.noiseModel.Diagonal.Sigmas(np.r_[rot_sigma, t_sigma] / 10)
+    g.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(truth[0].matrix()), prior_g))
+    tg.add_prior_pose3(0, truth[0], noise.Diagonal.sigmas(np.r_[t_sigma, rot_sigma] / 10), residual="lie")
+    for i, j in edges:
+        z = truth[i].between(truth[j]) * tether.Pose3.exp(rng.normal(scale=0.02, size=6))
+        g.add(gtsam.BetweenFactorPose3(i, j, gtsam.Pose3(z.matrix()), gtsam.noiseModel.Diagonal.Sigmas(np.r_[rot_sigma, t_sigma])))
+        tg.add_between_pose3(i, j, z, noise.Diagonal.sigmas(np.r_[t_sigma, rot_sigma]), residual="lie")
+    for k, p in enumerate(truth):
+        guess = p * tether.Pose3.exp(rng.normal(scale=0.05, size=6))
+        v.insert(k, gtsam.Pose3(guess.matrix()))
+        tv.insert(k, guess)
+    theirs = gtsam_lm(g, v)
+    ours, summary = tether.optimize(tg, tv, TIGHT)
+    assert summary.final_error == pytest.approx(g.error(theirs), rel=1e-6)
+    their_marginals, marginals = gtsam.Marginals(g, theirs), tether.Marginals(tg, ours)
+    for k in range(4):
+        np.testing.assert_allclose(ours.at(k).matrix(), theirs.atPose3(k).matrix(), atol=1e-6)
+        np.testing.assert_allclose(swap @ marginals.marginal(k) @ swap, their_marginals.marginalCovariance(k),
+                                   rtol=1e-5, atol=1e-10)
