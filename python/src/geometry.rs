@@ -1,14 +1,15 @@
-//! `Pose2` and `Pose3`: tether's SE(2) and SE(3) with GTSAM's operations.
+//! `Rot2`, `Rot3`, `Pose2` and `Pose3`: tether's SO(2), SO(3), SE(2) and SE(3) with GTSAM's
+//! operations.
 //!
 //! Tangent vectors are tether's (and g2o's): `(x, y, θ)` on SE(2) and `(ρ, φ)` — translation
 //! first, then rotation — on SE(3), where GTSAM's `Pose3.Logmap` puts the rotation first.
 
 use crate::arrays::matrix;
-use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix2, Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector2, Vector3, Vector6};
 use numpy::{IntoPyArray, PyArray1, PyArray2, ToPyArray};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use tether::geometry::{SE2, SE3};
+use tether::geometry::{SE2, SE3, wrap_angle};
 
 /// A rigid motion in the plane, `(x, y, θ)`.
 #[pyclass(module = "tether", frozen, from_py_object)]
@@ -65,6 +66,10 @@ impl Pose2 {
     /// `t`, shape (2,).
     fn translation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         self.0.t.as_slice().to_pyarray(py)
+    }
+    /// The heading as a `Rot2`.
+    fn rotation(&self) -> Rot2 {
+        Rot2(self.0.theta)
     }
     /// The homogeneous 3 × 3 matrix.
     fn matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
@@ -192,9 +197,9 @@ impl Pose3 {
         Ok(Self(SE3::exp(&xi)))
     }
 
-    /// The 3 × 3 rotation matrix.
-    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        self.0.rotation_matrix().to_pyarray(py)
+    /// The rotation as a `Rot3`.
+    fn rotation(&self) -> Rot3 {
+        Rot3(self.0.rotation)
     }
     /// `(qx, qy, qz, qw)`, `qw ≥ 0`.
     fn quaternion<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
@@ -251,5 +256,147 @@ impl Pose3 {
             "Pose3(t=[{}, {}, {}], q=[{}, {}, {}, {}])",
             t.x, t.y, t.z, q.i, q.j, q.k, q.w
         )
+    }
+}
+
+/// A rotation in the plane, by its angle in (−π, π].
+#[pyclass(module = "tether", frozen, from_py_object)]
+#[derive(Clone, Copy)]
+pub struct Rot2(pub f64);
+
+#[pymethods]
+impl Rot2 {
+    #[new]
+    #[pyo3(signature = (theta = 0.0))]
+    fn new(theta: f64) -> PyResult<Self> {
+        if !theta.is_finite() {
+            return Err(PyValueError::new_err(format!("Rot2({theta}): not finite")));
+        }
+        Ok(Self(wrap_angle(theta)))
+    }
+    #[staticmethod]
+    fn from_degrees(degrees: f64) -> PyResult<Self> {
+        Self::new(degrees.to_radians())
+    }
+    /// `Exp(θ)` (GTSAM's `Expmap`).
+    #[staticmethod]
+    fn exp(theta: f64) -> PyResult<Self> {
+        Self::new(theta)
+    }
+    #[getter]
+    fn theta(&self) -> f64 {
+        self.0
+    }
+    /// `Log(self)`: the angle.
+    fn log(&self) -> f64 {
+        self.0
+    }
+    fn matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let (s, c) = self.0.sin_cos();
+        Matrix2::new(c, -s, s, c).to_pyarray(py)
+    }
+    fn compose(&self, other: &Rot2) -> Rot2 {
+        Rot2(wrap_angle(self.0 + other.0))
+    }
+    fn __mul__(&self, other: &Rot2) -> Rot2 {
+        self.compose(other)
+    }
+    fn inverse(&self) -> Rot2 {
+        Rot2(wrap_angle(-self.0))
+    }
+    fn between(&self, other: &Rot2) -> Rot2 {
+        Rot2(wrap_angle(other.0 - self.0))
+    }
+    /// `R p`.
+    fn rotate<'py>(
+        &self,
+        py: Python<'py>,
+        point: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let p: Vector2<f64> = matrix::<2, 1>(point, "point")?;
+        let (s, c) = self.0.sin_cos();
+        Ok(vec![c * p.x - s * p.y, s * p.x + c * p.y].into_pyarray(py))
+    }
+    fn __eq__(&self, other: &Rot2) -> bool {
+        self.0 == other.0
+    }
+    fn __repr__(&self) -> String {
+        format!("Rot2(theta={})", self.0)
+    }
+}
+
+/// A rotation in space (a unit quaternion).
+#[pyclass(module = "tether", frozen, from_py_object)]
+#[derive(Clone, Copy)]
+pub struct Rot3(pub UnitQuaternion<f64>);
+
+#[pymethods]
+impl Rot3 {
+    /// `Rot3(matrix=I)`: from a 3 × 3 rotation matrix.
+    #[new]
+    #[pyo3(signature = (matrix = None))]
+    fn new(matrix: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+        match matrix {
+            Some(m) => Ok(Self(rotation_of(self::matrix::<3, 3>(m, "matrix")?)?)),
+            None => Ok(Self(UnitQuaternion::identity())),
+        }
+    }
+    /// From `(qx, qy, qz, qw)` (normalised).
+    #[staticmethod]
+    fn from_quaternion(quaternion: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let q = self::matrix::<4, 1>(quaternion, "quaternion")?;
+        if q.norm() < 1e-9 {
+            return Err(PyValueError::new_err("`quaternion`: zero"));
+        }
+        Ok(Self(UnitQuaternion::from_quaternion(
+            nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]),
+        )))
+    }
+    /// `Exp(ω)` of a rotation vector `ω` (3,).
+    #[staticmethod]
+    fn exp(omega: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let w: Vector3<f64> = self::matrix::<3, 1>(omega, "omega")?;
+        Ok(Self(UnitQuaternion::from_scaled_axis(w)))
+    }
+    /// `Log(self)`: the rotation vector, shape (3,).
+    fn log<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.0.scaled_axis().as_slice().to_pyarray(py)
+    }
+    fn matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        self.0.to_rotation_matrix().into_inner().to_pyarray(py)
+    }
+    /// `(qx, qy, qz, qw)`, `qw ≥ 0`.
+    fn quaternion<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let q = self.0.quaternion();
+        let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+        vec![s * q.i, s * q.j, s * q.k, s * q.w].into_pyarray(py)
+    }
+    fn compose(&self, other: &Rot3) -> Rot3 {
+        Rot3(self.0 * other.0)
+    }
+    fn __mul__(&self, other: &Rot3) -> Rot3 {
+        self.compose(other)
+    }
+    fn inverse(&self) -> Rot3 {
+        Rot3(self.0.inverse())
+    }
+    fn between(&self, other: &Rot3) -> Rot3 {
+        Rot3(self.0.inverse() * other.0)
+    }
+    /// `R p`.
+    fn rotate<'py>(
+        &self,
+        py: Python<'py>,
+        point: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let p = self::matrix::<3, 1>(point, "point")?;
+        Ok((self.0 * p).as_slice().to_pyarray(py))
+    }
+    fn __eq__(&self, other: &Rot3) -> bool {
+        self.0 == other.0
+    }
+    fn __repr__(&self) -> String {
+        let q = self.0.quaternion();
+        format!("Rot3(q=[{}, {}, {}, {}])", q.i, q.j, q.k, q.w)
     }
 }

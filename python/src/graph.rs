@@ -15,8 +15,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::sync::Arc;
 use tether::factors::{
-    BetweenSE2, BetweenSE3, PointInPoseSE2, PointInPoseSE3, PositionPriorSE2, PriorSE2, PriorSE3,
-    RangeBearingFactor, ResidualConvention,
+    BearingFactor, BetweenSE2, BetweenSE3, PointInPoseSE2, PointInPoseSE3, PositionPriorSE2,
+    PriorSE2, PriorSE3, RangeBearingFactor, ResidualConvention,
 };
 use tether::geometry::{SE2, SE3};
 use tether::graph::{self, Factor, FactorId, Key, RobustKernel};
@@ -292,6 +292,27 @@ impl FactorGraph {
                 RangeBearing { range, bearing },
                 n.information,
             ),
+            n.kernel,
+        )
+    }
+
+    /// Landmark `landmark` seen from pose `pose` at `bearing` (rad, from the heading), with
+    /// scalar noise (a 1 × 1 information or a model of dimension 1).
+    fn add_bearing(
+        &mut self,
+        pose: u64,
+        landmark: u64,
+        bearing: f64,
+        noise: &Bound<'_, PyAny>,
+    ) -> PyResult<u64> {
+        if !bearing.is_finite() {
+            return Err(PyValueError::new_err(format!(
+                "bearing {bearing}: not finite"
+            )));
+        }
+        let n = self::noise::<1>(noise)?;
+        self.push(
+            BearingFactor::new(Key(pose), Key(landmark), bearing, n.information[(0, 0)]),
             n.kernel,
         )
     }

@@ -1,6 +1,6 @@
 //! tether for Python: the module `tether._tether`, re-exported by `tether/__init__.py`.
 //!
-//! One file per job: [`arrays`] (numpy in and out), [`geometry`] (`Pose2`, `Pose3`),
+//! One file per job: [`arrays`] (numpy in and out), [`geometry`] (`Rot2`, `Rot3`, `Pose2`, `Pose3`), [`evaluate`] (`ate`),
 //! [`values`], [`graph`] (`FactorGraph`), [`custom`] (factors written in Python), [`solve`] (`Options`, `Summary`, `optimize`,
 //! `Marginals`), [`smoother`] (`Smoother`), [`pipeline`] (`optimize_file`, the CLI's recipe), [`files`] (`load`, `save`), [`filters`] (`simulate`, `compare_methods`: the filters beside GraphSLAM), [`errors`].
 
@@ -13,6 +13,7 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 mod arrays;
 mod custom;
 mod errors;
+mod evaluate;
 mod files;
 mod filters;
 mod geometry;
@@ -39,6 +40,8 @@ fn key_name(key: u64) -> String {
 #[pymodule]
 fn _tether(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
+    m.add_class::<geometry::Rot2>()?;
+    m.add_class::<geometry::Rot3>()?;
     m.add_class::<geometry::Pose2>()?;
     m.add_class::<geometry::Pose3>()?;
     m.add_class::<values::Values>()?;
@@ -54,6 +57,7 @@ fn _tether(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(files::load, m)?)?;
     m.add_function(wrap_pyfunction!(pipeline::optimize_file, m)?)?;
     m.add_function(wrap_pyfunction!(filters::simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate::ate, m)?)?;
     m.add_function(wrap_pyfunction!(filters::compare_methods, m)?)?;
     m.add_class::<filters::Run>()?;
     m.add_class::<filters::MethodResult>()?;

@@ -32,6 +32,8 @@ def test_every_family_on_the_same_run():
         assert r.ate == pytest.approx(aligned_rmse(r.poses[:, :2], truth[:, :2]), rel=1e-6), name
         np.testing.assert_allclose(r.position_errors, np.linalg.norm(r.poses[:, :2] - truth[:, :2], axis=1), atol=1e-12)
         assert r.ate < 0.5, name
+        # tether.ate on the returned poses is the comparison's own score
+        assert tether.ate(r.poses, truth)["ate_rmse"] == pytest.approx(r.ate, rel=1e-9), name
     # the incremental smoother tracks the batch GraphSLAM solution
     assert results["isam"].ate == pytest.approx(results["graph"].ate, rel=0.1)
 
@@ -42,5 +44,9 @@ def test_bad_arguments_are_refused():
         tether.compare_methods(run, ["kalman"])
     with pytest.raises(ValueError, match="at least 1"):
         tether.simulate(steps=0)
+    with pytest.raises(ValueError, match=r"`truth`: expected shape \(N, 3\)"):
+        tether.ate(np.zeros((5, 3)), np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="`align`"):
+        tether.ate(np.zeros((5, 3)), np.zeros((5, 3)), align="affine")
     with pytest.raises(ValueError, match="detection"):
         tether.simulate(detection=1.5)

@@ -63,3 +63,23 @@ def test_symbol_keys_follow_gtsam_layout():
     assert tether.key_name(tether.symbol("l", 3)) == "l3"
     with pytest.raises(ValueError):
         tether.symbol("x", 1 << 60)
+
+
+@pytest.mark.parametrize("make", [lambda: tether.Rot2(rng.uniform(-4, 4)), lambda: tether.Rot3.exp(rng.normal(size=3))])
+def test_rotations_are_matrix_products(make):
+    for _ in range(20):
+        a, b = make(), make()
+        np.testing.assert_allclose((a * b).matrix(), a.matrix() @ b.matrix(), atol=1e-12)
+        np.testing.assert_allclose(a.inverse().matrix(), a.matrix().T, atol=1e-12)
+        np.testing.assert_allclose(a.between(b).matrix(), a.matrix().T @ b.matrix(), atol=1e-12)
+        np.testing.assert_allclose(type(a).exp(a.log()).matrix(), a.matrix(), atol=1e-12)
+        p = rng.normal(size=a.matrix().shape[0])
+        np.testing.assert_allclose(a.rotate(p), a.matrix() @ p, atol=1e-12)
+
+
+def test_poses_give_their_rotations():
+    p2, p3 = random_pose2(), random_pose3()
+    np.testing.assert_allclose(p2.rotation().matrix(), p2.matrix()[:2, :2], atol=1e-15)
+    np.testing.assert_allclose(p3.rotation().matrix(), p3.matrix()[:3, :3], atol=1e-15)
+    np.testing.assert_allclose(tether.Rot3(p3.rotation().matrix()).quaternion(), p3.quaternion(), atol=1e-12)
+    assert tether.Rot2.from_degrees(90).theta == pytest.approx(np.pi / 2)

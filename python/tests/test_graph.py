@@ -113,3 +113,18 @@ def test_values_refuse_repeats_and_wrong_kinds():
     v.insert(7, [1.0, 2.0, 3.0])
     np.testing.assert_array_equal(v.at(7), [1.0, 2.0, 3.0])
     assert list(v.keys()) == [1, 7]
+
+
+def test_bearing_and_range_bearing_residuals():
+    # a pose at (1, 0) heading 0.3 sees a landmark at (2, 1): range √2, bearing π/4 − 0.3
+    v = tether.Values()
+    v.insert(0, tether.Pose2(1, 0, 0.3))
+    v.insert(1, [2.0, 1.0])
+    g = tether.FactorGraph()
+    g.add_bearing(0, 1, 0.4, [[100.0]])
+    assert g.chi2(v) == pytest.approx(100 * (np.pi / 4 - 0.3 - 0.4) ** 2, rel=1e-12)
+    g = tether.FactorGraph()
+    g.add_range_bearing(0, 1, 1.5, 0.4, np.diag([4.0, 100.0]))
+    assert g.chi2(v) == pytest.approx(4 * (np.sqrt(2) - 1.5) ** 2 + 100 * (np.pi / 4 - 0.7) ** 2, rel=1e-12)
+    with pytest.raises(ValueError, match=r"`noise`: expected shape \(1, 1\)"):
+        g.add_bearing(0, 1, 0.4, np.eye(2))
