@@ -17,7 +17,8 @@ use tether::pipeline::{self, GncLoss, PipelineOptions};
 /// What the pipeline did, beside the solve's `summary`.
 #[pyclass(module = "tether", frozen, get_all)]
 pub struct PipelineResult {
-    /// The initialisation that ran: `"none"`, `"odometry"`, `"chordal"` or `"incremental"`.
+    /// The initialisation that ran: `"none"`, `"odometry"`, `"chain"`, `"chordal"` or
+    /// `"incremental"`.
     pub init: String,
     /// Why `auto` chose it (when it chose).
     pub init_reason: Option<String>,
@@ -63,11 +64,12 @@ fn initialisation(init: &str) -> PyResult<Initialisation> {
         "auto" => Initialisation::Auto,
         "none" => Initialisation::None,
         "odometry" => Initialisation::Odometry,
+        "chain" => Initialisation::Chain,
         "chordal" => Initialisation::Chordal,
         "incremental" => Initialisation::Incremental,
         other => {
             return Err(PyValueError::new_err(format!(
-                "`init`: expected \"auto\", \"none\", \"odometry\", \"chordal\" or \"incremental\", got {other:?}"
+                "`init`: expected \"auto\", \"none\", \"odometry\", \"chain\", \"chordal\" or \"incremental\", got {other:?}"
             )));
         }
     })

@@ -6,7 +6,7 @@ mod chordal;
 mod odometry;
 
 pub use chordal::{InitError, chordal_initialisation, chordal_initialisation_with_points};
-pub use odometry::{component_roots, odometry_initialisation};
+pub use odometry::{chain_initialisation, component_roots, odometry_initialisation};
 
 use serde::{Deserialize, Serialize};
 
@@ -55,6 +55,9 @@ pub enum Initialisation {
     None,
     /// Compose measurements along a breadth-first spanning tree from each component's root.
     Odometry,
+    /// Compose the sequential odometry only (edges between consecutive ids): a start no loop
+    /// closure can corrupt ([`chain_initialisation`]).
+    Chain,
     /// Chordal rotation initialisation, then translations.
     Chordal,
     /// Grow the graph in pose-id order and re-optimise every `--init-every` poses

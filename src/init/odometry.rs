@@ -146,6 +146,19 @@ pub fn odometry_initialisation(edges: &[RelativePose], existing: &Values, fixed:
     values
 }
 
+/// The sequential odometry chain: [`odometry_initialisation`] over the edges between
+/// consecutive ids only (`|i − j| = 1`), so that no loop closure, true or false, enters the
+/// start. The first pose of each chain (and every pose no sequential edge reaches) keeps its
+/// value in `existing`.
+pub fn chain_initialisation(edges: &[RelativePose], existing: &Values, fixed: &[Key]) -> Values {
+    let sequential: Vec<RelativePose> = edges
+        .iter()
+        .filter(|e| e.from.0.abs_diff(e.to.0) == 1)
+        .copied()
+        .collect();
+    odometry_initialisation(&sequential, existing, fixed)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -6,7 +6,7 @@ use thiserror::Error;
 use super::{IncrementalError, IncrementalReport, auto_initialisation, incremental_initialisation};
 use super::{chordal_start, with_initialised_poses};
 use crate::dataset::{Dataset, LoadReport};
-use crate::init::{InitError, Initialisation, odometry_initialisation};
+use crate::init::{InitError, Initialisation, chain_initialisation, odometry_initialisation};
 use crate::io::Problem;
 use crate::solve::{Algorithm, Options};
 
@@ -17,6 +17,10 @@ pub struct InitialiseOptions {
     pub algorithm: Algorithm,
     /// Poses added between the incremental re-optimisations.
     pub incremental_every: usize,
+    /// The loop closures may be false (GNC will run): `auto` then starts from the sequential
+    /// odometry chain rather than a non-robust one (see [`auto_initialisation`]). A kernel on
+    /// the loop closures implies it.
+    pub suspect_closures: bool,
 }
 
 impl Default for InitialiseOptions {
@@ -24,6 +28,7 @@ impl Default for InitialiseOptions {
         InitialiseOptions {
             algorithm: Algorithm::LevenbergMarquardt,
             incremental_every: 200,
+            suspect_closures: false,
         }
     }
 }
@@ -81,7 +86,7 @@ pub fn initialise(
         incremental: None,
     };
     if init == Initialisation::Auto {
-        let choice = auto_initialisation(dataset, report, problem);
+        let choice = auto_initialisation(dataset, report, problem, options.suspect_closures);
         done.chosen = choice.chosen;
         done.auto_reason = Some(choice.reason);
         if let Some(values) = choice.values {
@@ -94,6 +99,11 @@ pub fn initialise(
         Initialisation::Odometry => {
             let solved =
                 odometry_initialisation(&problem.relative_poses, &problem.values, &problem.fixed);
+            problem.values = with_initialised_poses(dataset, &problem.values, &solved);
+        }
+        Initialisation::Chain => {
+            let solved =
+                chain_initialisation(&problem.relative_poses, &problem.values, &problem.fixed);
             problem.values = with_initialised_poses(dataset, &problem.values, &solved);
         }
         Initialisation::Chordal => problem.values = chordal_start(dataset, problem)?,

@@ -120,13 +120,17 @@ pub const CONSISTENT_ROTATION_RESIDUAL: f64 = 0.5;
 /// `--init auto`: a landmark graph whose values came from odometry (no vertex lines, as
 /// iSAM's files) grows incrementally; a guess whose chi2 is within
 /// [`GOOD_GUESS_CHI2_PER_DOF`] × its degrees of freedom, or whose rotations all agree with the
-/// measurements to [`CONSISTENT_ROTATION_RESIDUAL`], is kept; otherwise the chordal
-/// initialisation replaces the file's values when it starts at a lower cost under the graph's
-/// own residual.
+/// measurements to [`CONSISTENT_ROTATION_RESIDUAL`], is kept. Otherwise, when the loop
+/// closures are suspect (`suspect_closures`, as under GNC, or a robust kernel on one of them),
+/// the sequential odometry chain ([`Initialisation::Chain`]): the chordal relaxation is a
+/// non-robust least squares that false closures corrupt, and a lower chi2 is no test when
+/// some measurements are wrong. Else the chordal initialisation replaces the file's values
+/// when it starts at a lower cost under the graph's own residual.
 pub fn auto_initialisation(
     dataset: &Dataset,
     report: &LoadReport,
     problem: &Problem,
+    suspect_closures: bool,
 ) -> AutoChoice {
     let has_points = problem
         .values
@@ -164,6 +168,29 @@ pub fn auto_initialisation(
             chosen: Initialisation::None,
             reason: format!(
                 "the file's rotations agree with every measurement to {worst:.3} rad (at most {CONSISTENT_ROTATION_RESIDUAL}): only the translations are off, and they are a convex problem"
+            ),
+            values: None,
+        };
+    }
+    let kernel_on_closures = problem
+        .loop_closures
+        .iter()
+        .any(|&id| matches!(problem.graph.robust_kernel_of(id), Ok(Some(_))));
+    let sequential = problem
+        .relative_poses
+        .iter()
+        .any(|e| e.from.0.abs_diff(e.to.0) == 1);
+    if (suspect_closures || kernel_on_closures) && !problem.loop_closures.is_empty() && sequential {
+        return AutoChoice {
+            chosen: Initialisation::Chain,
+            reason: format!(
+                "the {} loop closures are suspect ({}): the sequential odometry chain, which none of them can corrupt",
+                problem.loop_closures.len(),
+                if kernel_on_closures {
+                    "a robust kernel is on them"
+                } else {
+                    "GNC will weigh them"
+                }
             ),
             values: None,
         };

@@ -196,7 +196,11 @@ pub fn optimize_observed(
         return Err(PipelineError::EmptyGraph);
     }
     let t_init = Instant::now();
-    let initialised = initialise(dataset, report, problem, options.init, &options.initialise)?;
+    let init_options = InitialiseOptions {
+        suspect_closures: options.initialise.suspect_closures || options.gnc.is_some(),
+        ..options.initialise.clone()
+    };
+    let initialised = initialise(dataset, report, problem, options.init, &init_options)?;
     let init_s = t_init.elapsed().as_secs_f64();
     let _ = observe(Stage::Initialised {
         done: &initialised,

@@ -14,7 +14,10 @@ fn choice(
     let path = shared_dataset(rel)?;
     let (dataset, report) = io::load(&path, &LoadOptions::default()).unwrap();
     let problem = io::build_problem(&dataset, residual).unwrap();
-    Some((auto_initialisation(&dataset, &report, &problem), problem))
+    Some((
+        auto_initialisation(&dataset, &report, &problem, false),
+        problem,
+    ))
 }
 
 #[test]
@@ -91,5 +94,51 @@ fn an_odometry_guess_with_consistent_rotations_is_kept_without_the_chordal_solve
             assert!(worst > 3.0, "{file}: {worst}");
             assert_eq!(c.chosen, Initialisation::Chordal, "{file}: {}", c.reason);
         }
+    }
+}
+
+/// With the loop closures suspect (GNC will run, or a kernel is on them) `auto` picks the
+/// sequential odometry chain, which composes only edges between consecutive ids: every pose
+/// of manhattan1000 is then its predecessor composed with the odometry between them.
+#[test]
+fn suspect_closures_start_from_the_odometry_chain() {
+    use tether::init::Initialisation;
+    use tether::pipeline::{InitialiseOptions, initialise};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
+    let (mut dataset, report) = tether::io::load(&path, &Default::default()).unwrap();
+    tether::sim::add_false_loop_closures(&mut dataset, 0.2, 5);
+    let mut problem = tether::io::build_problem(&dataset, Default::default()).unwrap();
+    let untouched = auto_initialisation(&dataset, &report, &problem, false);
+    assert_ne!(untouched.chosen, Initialisation::Chain);
+    let options = InitialiseOptions {
+        suspect_closures: true,
+        ..Default::default()
+    };
+    let done = initialise(
+        &dataset,
+        &report,
+        &mut problem,
+        Initialisation::Auto,
+        &options,
+    )
+    .unwrap();
+    assert_eq!(done.chosen, Initialisation::Chain, "{:?}", done.auto_reason);
+    for e in problem
+        .relative_poses
+        .iter()
+        .filter(|e| e.to.0 == e.from.0 + 1)
+    {
+        let (a, b) = (
+            problem.values.pose2(e.from).unwrap(),
+            problem.values.pose2(e.to).unwrap(),
+        );
+        let z = e.measurement.as_pose2().unwrap();
+        let d = a.compose(z).between(b);
+        assert!(
+            d.t.norm() < 1e-9 && d.theta.abs() < 1e-9,
+            "{:?} → {:?}",
+            e.from,
+            e.to
+        );
     }
 }

@@ -148,3 +148,51 @@ fn corrupted_public_graph_figures() {
         println!("{line}");
     }
 }
+
+/// The default pipeline with a kernel on the loop closures (`tether optimize --robust
+/// loop-closures=dcs:1`) on M3500 with 10 % false closures: `auto` starts from the sequential
+/// odometry chain — not the chordal relaxation, which the false closures corrupt (33.5 m off
+/// before this policy) — and DCS ends at the clean optimum.
+#[test]
+fn the_default_pipeline_with_a_kernel_survives_false_closures_on_m3500() {
+    use tether::init::Initialisation;
+    use tether::pipeline::{self, PipelineOptions};
+    let Some(path) = crate::common::shared_dataset("carlone/input_M3500_g2o.g2o") else {
+        return;
+    };
+    let (clean, report) = io::load(&path, &LoadOptions::default()).unwrap();
+    let n = clean.vertices.len();
+    let mut reference = io::build_problem(&clean, ResidualConvention::G2o).unwrap();
+    let options = PipelineOptions::default();
+    pipeline::optimize(&clean, &report, &mut reference, &options).unwrap();
+    let mut corrupted = clean.clone();
+    assert_eq!(
+        tether::sim::add_false_loop_closures(&mut corrupted, 0.1, 3),
+        545
+    );
+    let mut problem = io::build_problem(&corrupted, ResidualConvention::G2o).unwrap();
+    for &id in &problem.loop_closures.clone() {
+        problem
+            .graph
+            .set_factor_kernel(id, Some(RobustKernel::Dcs(1.0)))
+            .unwrap();
+    }
+    let outcome = pipeline::optimize(&corrupted, &report, &mut problem, &options).unwrap();
+    assert_eq!(outcome.initialised.chosen, Initialisation::Chain);
+    assert!(outcome.summary.converged, "{}", outcome.summary);
+    let (a, b) = (
+        positions(&problem.values, n),
+        positions(&reference.values, n),
+    );
+    let rms = (a
+        .iter()
+        .zip(&b)
+        .map(|(p, q)| (p - q).norm_squared())
+        .sum::<f64>()
+        / n as f64)
+        .sqrt();
+    eprintln!(
+        "M3500 + 545 false closures, DCS from the chain: {rms:.4} m RMS from the clean optimum"
+    );
+    assert!(rms < 0.05, "{rms} m from the clean optimum");
+}

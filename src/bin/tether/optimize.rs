@@ -466,6 +466,7 @@ fn pipeline_options(args: &OptimizeArgs) -> PipelineOptions {
         initialise: InitialiseOptions {
             algorithm: args.solver,
             incremental_every: args.init_every,
+            suspect_closures: false,
         },
         gnc: gnc_loss(args.gnc),
         solve: Options {
