@@ -81,15 +81,102 @@ def pose2_example(lib):
     return lambda: tether.optimize(g, v)
 
 
+def planar_example(lib):
+    sightings = [(1, 1, 45.0, math.sqrt(8.0)), (2, 1, 90.0, 2.0), (3, 2, 90.0, 2.0)]
+    poses = {1: (-0.25, 0.2, 0.15), 2: (2.3, 0.1, -0.2), 3: (4.1, 0.1, 0.1)}
+    points = {1: (1.8, 2.1), 2: (4.1, 1.8)}
+    x, l = (lambda i: tether.symbol("x", i)), (lambda i: tether.symbol("l", i))
+    if lib == "gtsam":
+        import gtsam
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        g.add(gtsam.PriorFactorPose2(x(1), gtsam.Pose2(0, 0, 0), gtsam.noiseModel.Diagonal.Sigmas(np.array([0.3, 0.3, 0.1]))))
+        for i in (1, 2):
+            g.add(gtsam.BetweenFactorPose2(x(i), x(i + 1), gtsam.Pose2(2, 0, 0), gtsam.noiseModel.Diagonal.Sigmas(np.array([0.2, 0.2, 0.1]))))
+        for i, j, deg, r in sightings:
+            g.add(gtsam.BearingRangeFactor2D(x(i), l(j), gtsam.Rot2.fromDegrees(deg), r,
+                                             gtsam.noiseModel.Diagonal.Sigmas(np.array([0.1, 0.2]))))
+        for k, p in poses.items():
+            v.insert(x(k), gtsam.Pose2(*p))
+        for k, p in points.items():
+            v.insert(l(k), np.array(p))
+        return lambda: gtsam.LevenbergMarquardtOptimizer(g, v, gtsam.LevenbergMarquardtParams()).optimize()
+    g, v = tether.FactorGraph(), tether.Values()
+    g.add_prior_pose2(x(1), tether.Pose2(), noise.Diagonal.sigmas([0.3, 0.3, 0.1]), residual="lie")
+    for i in (1, 2):
+        g.add_between_pose2(x(i), x(i + 1), tether.Pose2(2, 0, 0), noise.Diagonal.sigmas([0.2, 0.2, 0.1]), residual="lie")
+    for i, j, deg, r in sightings:
+        g.add_range_bearing(x(i), l(j), r, math.radians(deg), noise.Diagonal.sigmas([0.2, 0.1]))
+    for k, p in poses.items():
+        v.insert(x(k), tether.Pose2(*p))
+    for k, p in points.items():
+        v.insert(l(k), p)
+    return lambda: tether.optimize(g, v)
+
+
+def manhattan_edges():
+    """manhattan1000's EDGE_SE2 lines by their larger pose id: (i, j, (x, y, θ), Ω)."""
+    edges = {}
+    for line in (REPO / "datasets" / "manhattan1000.g2o").read_text().splitlines():
+        f = line.split()
+        if f and f[0] == "EDGE_SE2":
+            i, j = int(f[1]), int(f[2])
+            info = np.array([[float(f[6]), float(f[7]), float(f[8])], [float(f[7]), float(f[9]), float(f[10])],
+                             [float(f[8]), float(f[10]), float(f[11])]])
+            edges.setdefault(max(i, j), []).append((i, j, tuple(map(float, f[3:6])), info))
+    return edges
+
+
+def streaming_example(lib):
+    """Pose2ISAM2Example's protocol on manhattan1000: one update per pose with its odometry
+    and loop closures (ISAM2's relinearizeThreshold 0.1, relinearizeSkip 1 on both sides)."""
+    edges = manhattan_edges()
+    if lib == "gtsam":
+        import gtsam
+
+        def run():
+            params = gtsam.ISAM2Params()
+            params.setRelinearizeThreshold(0.1)
+            params.relinearizeSkip = 1
+            isam = gtsam.ISAM2(params)
+            for k in range(1000):
+                g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+                if k == 0:
+                    g.add(gtsam.PriorFactorPose2(0, gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
+                    v.insert(0, gtsam.Pose2())
+                for i, j, z, info in edges.get(k, []):
+                    g.add(gtsam.BetweenFactorPose2(i, j, gtsam.Pose2(*z), gtsam.noiseModel.Gaussian.Information(info)))
+                    if j == k and i == k - 1:
+                        v.insert(k, isam.calculateEstimatePose2(i).compose(gtsam.Pose2(*z)))
+                isam.update(g, v)
+        return run
+
+    def run():
+        s = tether.Smoother(relinearize_threshold=0.1, relinearize_skip=1)
+        for k in range(1000):
+            g, v = tether.FactorGraph(), tether.Values()
+            if k == 0:
+                g.add_prior_pose2(0, tether.Pose2(), np.eye(3) * 1e6, residual="lie")
+                v.insert(0, tether.Pose2())
+            for i, j, z, info in edges.get(k, []):
+                g.add_between_pose2(i, j, tether.Pose2(*z), info, residual="lie")
+                if j == k and i == k - 1:
+                    v.insert(k, s.at(i) * tether.Pose2(*z))
+            s.update(g, v)
+    return run
+
+
 def examples(args):
     try:
         import gtsam  # noqa: F401
     except ImportError:
         print("SKIPPED examples: gtsam not installed")
         return
-    ours, _ = best(pose2_example("tether"), args.repeat * 100)
-    theirs, _ = best(pose2_example("gtsam"), args.repeat * 100)
-    print(f"Pose2SLAMExample solve: tether {ours * 1e6:.1f} µs, GTSAM {theirs * 1e6:.1f} µs, ratio {ours / theirs:.2f}")
+    for name, make, repeat in (("Pose2SLAMExample solve", pose2_example, 100),
+                               ("PlanarSLAMExample solve", planar_example, 100),
+                               ("Pose2ISAM2Example protocol on manhattan1000 (1000 updates)", streaming_example, 1)):
+        ours, _ = best(make("tether"), args.repeat * repeat)
+        theirs, _ = best(make("gtsam"), args.repeat * repeat)
+        print(f"{name}: tether {ours * 1e6:.1f} µs, GTSAM {theirs * 1e6:.1f} µs, ratio {ours / theirs:.2f}")
 
 
 def bulk(args):
@@ -104,14 +191,7 @@ def gating(args):
     """manhattan1000 streamed pose by pose into the smoother (its edges parsed here), then one
     candidate closure between two poses gated by the Mahalanobis distance of its error under
     their joint marginal."""
-    edges = {}
-    for line in (REPO / "datasets" / "manhattan1000.g2o").read_text().splitlines():
-        f = line.split()
-        if f and f[0] == "EDGE_SE2":
-            i, j = int(f[1]), int(f[2])
-            info = np.array([[float(f[6]), float(f[7]), float(f[8])], [float(f[7]), float(f[9]), float(f[10])],
-                             [float(f[8]), float(f[10]), float(f[11])]])
-            edges.setdefault(max(i, j), []).append((i, j, tether.Pose2(*map(float, f[3:6])), info))
+    edges = manhattan_edges()
     s = tether.Smoother()
     for k in range(1000):
         g, v = tether.FactorGraph(), tether.Values()
@@ -119,9 +199,9 @@ def gating(args):
             g.add_prior_pose2(0, tether.Pose2(), np.eye(3) * 1e6)
             v.insert(0, tether.Pose2())
         for i, j, z, info in edges.get(k, []):
-            g.add_between_pose2(i, j, z, info)
+            g.add_between_pose2(i, j, tether.Pose2(*z), info)
             if j == k and i == k - 1:
-                v.insert(k, s.at(i) * z)
+                v.insert(k, s.at(i) * tether.Pose2(*z))
         s.update(g, v)
     a_key, b_key = 120, 870
     candidate = s.at(a_key).between(s.at(b_key)) * tether.Pose2(0.05, -0.02, 0.01)
