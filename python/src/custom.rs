@@ -9,7 +9,7 @@
 //! The Jacobian column `k` of slot `s` is `(r(x_s ⊞ h eₖ) − r(x_s ⊞ −h eₖ)) / 2h`, `h = 1e-6`,
 //! the library's numeric Jacobian.
 
-use crate::values::to_python;
+use crate::values::{pose3_row, to_python};
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods, ToPyArray};
 use pyo3::prelude::*;
 use pyo3::types::PyList;
@@ -43,12 +43,7 @@ pub struct PythonFactor {
 fn row(v: &Variable) -> Vec<f64> {
     match v {
         Variable::Pose2(p) => vec![p.t.x, p.t.y, p.theta],
-        Variable::Pose3(p) => {
-            let q = p.rotation.quaternion();
-            let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-            let t = p.translation;
-            vec![t.x, t.y, t.z, s * q.i, s * q.j, s * q.k, s * q.w]
-        }
+        Variable::Pose3(p) => pose3_row(p).to_vec(),
         Variable::Point2(p) => p.as_slice().to_vec(),
         Variable::Point3(p) => p.as_slice().to_vec(),
         Variable::Vector(v) => v.as_slice().to_vec(),

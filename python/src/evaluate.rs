@@ -1,12 +1,12 @@
 //! `ate`: an estimated trajectory against the truth (tether's `eval::trajectory_errors`).
 
 use crate::arrays::f64_array;
+use crate::values::pose3_of_row;
 use numpy::PyUntypedArrayMethods;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::collections::HashMap;
 use tether::eval::{Alignment, StampedPose, planar_pose, trajectory_errors};
-use tether::geometry::SE3;
 
 /// Rows `(x, y, θ)` (N, 3) or `(x, y, z, qx, qy, qz, qw)` (N, 7) as poses stamped by row.
 fn stamped(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<StampedPose>> {
@@ -27,11 +27,7 @@ fn stamped(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<StampedPose>> {
             let pose = if width == 3 {
                 planar_pose(v(0), v(1), v(2))
             } else {
-                let q = nalgebra::Quaternion::new(v(6), v(3), v(4), v(5));
-                SE3::new(
-                    nalgebra::UnitQuaternion::from_quaternion(q),
-                    nalgebra::Vector3::new(v(0), v(1), v(2)),
-                )
+                pose3_of_row(&nalgebra::SVector::<f64, 7>::from_fn(|r, _| v(r)))
             };
             StampedPose { t: i as f64, pose }
         })

@@ -7,7 +7,6 @@ use crate::values::Values;
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use std::path::PathBuf;
-use tether::factors::ResidualConvention;
 use tether::io;
 
 /// Reads a graph file: `(graph, initial values)`, the file's `FIX`ed variables in
@@ -16,15 +15,7 @@ use tether::io;
 #[pyfunction]
 #[pyo3(signature = (path, residual = "g2o"))]
 pub fn load(py: Python<'_>, path: PathBuf, residual: &str) -> PyResult<(FactorGraph, Values)> {
-    let convention = match residual {
-        "g2o" => ResidualConvention::G2o,
-        "lie" => ResidualConvention::Lie,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "`residual`: expected \"g2o\" or \"lie\", got {other:?}"
-            )));
-        }
-    };
+    let convention = crate::graph::convention(residual)?;
     let problem = py.detach(|| -> PyResult<io::Problem> {
         let (dataset, _report) =
             io::load(&path, &io::LoadOptions::default()).map_err(load_error)?;

@@ -130,6 +130,23 @@ impl Pose2 {
 #[derive(Clone, Copy)]
 pub struct Pose3(pub SE3);
 
+/// `(qx, qy, qz, qw)` of `q` with `qw ≥ 0` (g2o's and TUM's order and sign).
+pub fn quaternion_xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+    [s * q.i, s * q.j, s * q.k, s * q.w]
+}
+
+/// The rotation of `(qx, qy, qz, qw)` (normalised), refused when it is zero.
+fn unit_quaternion(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<UnitQuaternion<f64>> {
+    let q = matrix::<4, 1>(obj, name)?;
+    if q.norm() < 1e-9 {
+        return Err(PyValueError::new_err(format!("`{name}`: zero")));
+    }
+    Ok(UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        q[3], q[0], q[1], q[2],
+    )))
+}
+
 /// The unit quaternion of a rotation matrix, refused when `R` is not one to 1e-6.
 fn rotation_of(m: Matrix3<f64>) -> PyResult<UnitQuaternion<f64>> {
     let orthogonality = (m.transpose() * m - Matrix3::identity()).abs().max();
@@ -170,14 +187,8 @@ impl Pose3 {
         quaternion: &Bound<'_, PyAny>,
         translation: &Bound<'_, PyAny>,
     ) -> PyResult<Self> {
-        let q = matrix::<4, 1>(quaternion, "quaternion")?;
-        let norm = q.norm();
-        if norm < 1e-9 {
-            return Err(PyValueError::new_err("`quaternion`: zero"));
-        }
-        let q = nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]);
         Ok(Self(SE3::new(
-            UnitQuaternion::from_quaternion(q),
+            unit_quaternion(quaternion, "quaternion")?,
             matrix::<3, 1>(translation, "translation")?,
         )))
     }
@@ -203,9 +214,7 @@ impl Pose3 {
     }
     /// `(qx, qy, qz, qw)`, `qw ≥ 0`.
     fn quaternion<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        let q = self.0.rotation.quaternion();
-        let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-        vec![s * q.i, s * q.j, s * q.k, s * q.w].into_pyarray(py)
+        quaternion_xyzw(&self.0.rotation).to_vec().into_pyarray(py)
     }
     /// `t`, shape (3,).
     fn translation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
@@ -344,13 +353,7 @@ impl Rot3 {
     /// From `(qx, qy, qz, qw)` (normalised).
     #[staticmethod]
     fn from_quaternion(quaternion: &Bound<'_, PyAny>) -> PyResult<Self> {
-        let q = self::matrix::<4, 1>(quaternion, "quaternion")?;
-        if q.norm() < 1e-9 {
-            return Err(PyValueError::new_err("`quaternion`: zero"));
-        }
-        Ok(Self(UnitQuaternion::from_quaternion(
-            nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]),
-        )))
+        Ok(Self(unit_quaternion(quaternion, "quaternion")?))
     }
     /// `Exp(ω)` of a rotation vector `ω` (3,).
     #[staticmethod]
@@ -367,9 +370,7 @@ impl Rot3 {
     }
     /// `(qx, qy, qz, qw)`, `qw ≥ 0`.
     fn quaternion<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        let q = self.0.quaternion();
-        let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-        vec![s * q.i, s * q.j, s * q.k, s * q.w].into_pyarray(py)
+        quaternion_xyzw(&self.0).to_vec().into_pyarray(py)
     }
     fn compose(&self, other: &Rot3) -> Rot3 {
         Rot3(self.0 * other.0)

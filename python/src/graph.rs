@@ -93,8 +93,8 @@ fn callback(function: &Bound<'_, PyAny>, vectorised: bool) -> PyResult<Arc<Callb
     }))
 }
 
-/// `"g2o"` or `"lie"`.
-fn convention(residual: &str) -> PyResult<ResidualConvention> {
+/// `"g2o"` or `"lie"`: the residual of the pose factors (and of a file's edges).
+pub fn convention(residual: &str) -> PyResult<ResidualConvention> {
     match residual {
         "g2o" => Ok(ResidualConvention::G2o),
         "lie" => Ok(ResidualConvention::Lie),

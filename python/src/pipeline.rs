@@ -90,14 +90,12 @@ pub fn optimize_file(
     residual: &str,
 ) -> PyResult<(FactorGraph, Values, PipelineResult)> {
     let convention = match residual {
-        "g2o" => ResidualConvention::G2o,
-        "lie" => ResidualConvention::Lie,
         "chordal" => ResidualConvention::Chordal,
-        other => {
-            return Err(PyValueError::new_err(format!(
+        other => crate::graph::convention(other).map_err(|_| {
+            PyValueError::new_err(format!(
                 "`residual`: expected \"g2o\", \"lie\" or \"chordal\", got {other:?}"
-            )));
-        }
+            ))
+        })?,
     };
     let gnc = match gnc {
         None => None,

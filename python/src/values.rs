@@ -175,11 +175,7 @@ impl Values {
     /// The SE(3) poses: `(keys (N,), poses (N, 7))` of `(x, y, z, qx, qy, qz, qw)`, `qw ≥ 0`.
     fn poses3<'py>(&self, py: Python<'py>) -> PyResult<KeyedTable<'py>> {
         self.table(py, 7, |v, row| {
-            let p = v.as_pose3()?;
-            let q = p.rotation.quaternion();
-            let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-            let t = p.translation;
-            row.copy_from_slice(&[t.x, t.y, t.z, s * q.i, s * q.j, s * q.k, s * q.w]);
+            row.copy_from_slice(&pose3_row(v.as_pose3()?));
             Some(())
         })
     }
@@ -203,6 +199,13 @@ impl Values {
     fn __repr__(&self) -> String {
         format!("Values({} variables)", self.0.len())
     }
+}
+
+/// The row `(x, y, z, qx, qy, qz, qw)` of an SE(3) pose, `qw ≥ 0`.
+pub fn pose3_row(p: &SE3) -> [f64; 7] {
+    let [qx, qy, qz, qw] = crate::geometry::quaternion_xyzw(&p.rotation);
+    let t = p.translation;
+    [t.x, t.y, t.z, qx, qy, qz, qw]
 }
 
 /// The SE(3) pose of a row `(x, y, z, qx, qy, qz, qw)`.
