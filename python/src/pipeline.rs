@@ -26,13 +26,15 @@ pub struct PipelineResult {
     pub init_time: f64,
     /// The solve's summary.
     pub summary: Py<Summary>,
-    /// chi2 of the estimate under the graph's residuals (and kernels).
+    /// chi2 of the estimate under the graph's residuals (without kernels).
     pub final_chi2: f64,
+    /// The objective minimised at the estimate: `Σ ρ(rᵀ Ω r)` with kernels, else the chi2.
+    pub final_cost: f64,
     /// The file's objectives at the estimate: `chi2_g2o`, `chi2_lie`, `sesync_f`.
     pub objectives: std::collections::HashMap<String, f64>,
     /// `Σ residual dimensions − Σ free variable dimensions`.
     pub degrees_of_freedom: usize,
-    /// `final_chi2 / degrees_of_freedom` when that says "likely a local minimum".
+    /// `final_cost / degrees_of_freedom` when that says "likely a local minimum".
     pub likely_local_minimum: Option<f64>,
     /// Loop closures GNC rejected (when it ran).
     pub gnc_rejected: Option<usize>,
@@ -138,6 +140,7 @@ pub fn optimize_file(
         init_reason: outcome.initialised.auto_reason.clone(),
         init_time: outcome.init_s,
         final_chi2: outcome.final_chi2,
+        final_cost: outcome.final_cost(),
         objectives,
         degrees_of_freedom: outcome.degrees_of_freedom,
         likely_local_minimum: outcome.likely_local_minimum(),

@@ -123,7 +123,7 @@ def test_optimize_file_runs_the_cli_recipe(manhattan):
     assert result.summary.converged and result.certified is True
     assert result.final_chi2 == pytest.approx(graph.chi2(estimate), rel=1e-12)
     assert result.objectives["chi2_g2o"] == pytest.approx(result.final_chi2, rel=1e-12)
-    assert result.likely_local_minimum is None
+    assert result.likely_local_minimum is None and result.final_cost == result.final_chi2
     # from the file's own guess the pipeline's solve is tether.optimize's
     _, none_estimate, none_result = tether.optimize_file(manhattan, init="none")
     g, v = tether.load(manhattan)

@@ -99,7 +99,8 @@ pub struct Outcome {
     pub certificate: Option<Certificate>,
     /// The staircase, when the first certificate refuted the estimate and it escaped.
     pub staircase: Option<Staircase>,
-    /// chi2 of the final estimate under the graph's residuals (and kernels).
+    /// chi2 of the final estimate under the graph's residuals, without kernels (the robust
+    /// objective is [`final_cost`](Self::final_cost)).
     pub final_chi2: f64,
     /// The dataset's objectives at the estimate (its edges only, without kernels).
     pub objectives: Objectives,
@@ -110,13 +111,25 @@ pub struct Outcome {
 }
 
 impl Outcome {
-    /// `final_chi2 / degrees_of_freedom` when it says "local minimum": above 2 and beyond the
+    /// The objective the solve minimised, at the estimate: `Σ ρ(rᵀ Ω r)` when robust kernels
+    /// (or GNC's final weights) were on, else the chi2.
+    pub fn final_cost(&self) -> f64 {
+        if self.staircase.is_some() {
+            self.final_chi2
+        } else {
+            self.summary.final_cost
+        }
+    }
+
+    /// `final_cost / degrees_of_freedom` when it says "local minimum": above 2 and beyond the
     /// χ² 99.9 % quantile of the degrees of freedom (or the noise models are too tight).
+    /// Judged on the robust cost, so that a run whose kernels rightly down-weighted its false
+    /// measurements is not flagged for their residuals.
     pub fn likely_local_minimum(&self) -> Option<f64> {
         let dof = self.degrees_of_freedom;
         let bound = crate::eval::chi_square_quantile(0.999, dof as f64);
-        let chi2 = self.final_chi2;
-        (dof > 0 && chi2 > 2.0 * dof as f64 && chi2 > bound).then(|| chi2 / dof as f64)
+        let cost = self.final_cost();
+        (dof > 0 && cost > 2.0 * dof as f64 && cost > bound).then(|| cost / dof as f64)
     }
 }
 

@@ -152,7 +152,8 @@ fn corrupted_public_graph_figures() {
 /// The default pipeline with a kernel on the loop closures (`tether optimize --robust
 /// loop-closures=dcs:1`) on M3500 with 10 % false closures: `auto` starts from the sequential
 /// odometry chain — not the chordal relaxation, which the false closures corrupt (33.5 m off
-/// before this policy) — and DCS ends at the clean optimum.
+/// before this policy) — and DCS ends at the clean optimum, with no "likely a local minimum"
+/// warning.
 #[test]
 fn the_default_pipeline_with_a_kernel_survives_false_closures_on_m3500() {
     use tether::init::Initialisation;
@@ -180,6 +181,14 @@ fn the_default_pipeline_with_a_kernel_survives_false_closures_on_m3500() {
     let outcome = pipeline::optimize(&corrupted, &report, &mut problem, &options).unwrap();
     assert_eq!(outcome.initialised.chosen, Initialisation::Chain);
     assert!(outcome.summary.converged, "{}", outcome.summary);
+    // the warning reads the robust cost, not the false closures' unweighted chi2
+    assert!(outcome.final_cost() < 0.01 * outcome.final_chi2);
+    assert_eq!(
+        outcome.likely_local_minimum(),
+        None,
+        "cost {}",
+        outcome.final_cost()
+    );
     let (a, b) = (
         positions(&problem.values, n),
         positions(&reference.values, n),

@@ -206,6 +206,7 @@ class PipelineResult:
     init_time: float
     summary: Summary
     final_chi2: float
+    final_cost: float
     objectives: dict[str, float]
     degrees_of_freedom: int
     likely_local_minimum: Optional[float]

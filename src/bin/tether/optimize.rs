@@ -624,10 +624,15 @@ fn warn_about_estimate(input: &Path, outcome: &Outcome) {
         );
     }
     if let Some(ratio) = outcome.likely_local_minimum() {
+        let cost = outcome.final_cost();
+        let what = if cost == outcome.final_chi2 {
+            "chi2"
+        } else {
+            "robust cost"
+        };
         eprintln!(
-            "warning: {}: the final chi2 {:.6e} is {ratio:.1}× its {} degrees of freedom: likely a local minimum, or noise set too small. Try --init chordal (pose graphs), --init incremental (landmark graphs from odometry), a robust kernel (--robust cauchy) if some measurements are wrong, or larger noise (tether graph --motion-noise/--range-sigma/--bearing-sigma)",
+            "warning: {}: the final {what} {cost:.6e} is {ratio:.1}× its {} degrees of freedom: likely a local minimum, or noise set too small. Try --init chordal (pose graphs), --init incremental (landmark graphs from odometry), a robust kernel (--robust cauchy) if some measurements are wrong, or larger noise (tether graph --motion-noise/--range-sigma/--bearing-sigma)",
             input.display(),
-            outcome.final_chi2,
             outcome.degrees_of_freedom
         );
     }
