@@ -38,6 +38,19 @@ def test_every_family_on_the_same_run():
     assert results["isam"].ate == pytest.approx(results["graph"].ate, rel=0.1)
 
 
+def test_one_method_at_a_time_is_the_comparison_s_own_run():
+    run = tether.simulate(seed=2, steps=150)
+    together = {r.method: r for r in tether.compare_methods(run, ["ekf", "ukf", "seif", "fastslam1", "graph", "isam"])}
+    alone = {"ekf": tether.ekf_slam(run), "ukf": tether.ukf_slam(run), "seif": tether.seif(run),
+             "fastslam1": tether.fastslam(run, version=1), "graph": tether.graph_slam(run),
+             "isam": tether.graph_slam(run, incremental=True)}
+    for name, r in alone.items():
+        assert r.method == name
+        np.testing.assert_array_equal(r.poses, together[name].poses)
+    with pytest.raises(ValueError, match="`version`"):
+        tether.fastslam(run, version=3)
+
+
 def test_bad_arguments_are_refused():
     run = tether.simulate(steps=10)
     with pytest.raises(ValueError, match='no method "kalman"'):

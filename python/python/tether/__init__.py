@@ -43,6 +43,35 @@ from ._tether import (
     symbol,
 )
 
+
+
+def ekf_slam(run, unknown_correspondences=False):
+    """EKF-SLAM on a simulated `run` (see :func:`compare_methods`)."""
+    return compare_methods(run, ["ekf"], unknown_correspondences)[0]
+
+
+def ukf_slam(run):
+    """UKF-SLAM on `run` (known correspondences)."""
+    return compare_methods(run, ["ukf"])[0]
+
+
+def seif(run, unknown_correspondences=False):
+    """The sparse extended information filter on `run`."""
+    return compare_methods(run, ["seif"], unknown_correspondences)[0]
+
+
+def fastslam(run, version=2, unknown_correspondences=False):
+    """FastSLAM 1.0 or 2.0 on `run`."""
+    if version not in (1, 2):
+        raise ValueError(f"`version`: expected 1 or 2, got {version!r}")
+    return compare_methods(run, [f"fastslam{version}"], unknown_correspondences)[0]
+
+
+def graph_slam(run, incremental=False):
+    """GraphSLAM on `run`: batch, or kept current step by step by the incremental smoother."""
+    return compare_methods(run, ["isam" if incremental else "graph"])[0]
+
+
 __all__ = [
     "FactorGraph",
     "LoadError",
@@ -62,12 +91,17 @@ __all__ = [
     "Values",
     "ate",
     "compare_methods",
+    "ekf_slam",
+    "fastslam",
+    "graph_slam",
     "key_name",
     "load",
     "noise",
     "optimize",
     "optimize_file",
     "save",
+    "seif",
     "simulate",
     "symbol",
+    "ukf_slam",
 ]
