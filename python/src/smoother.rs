@@ -41,6 +41,40 @@ impl UpdateReport {
 #[pyclass(module = "tether")]
 pub struct Smoother(incremental::Smoother);
 
+impl Smoother {
+    /// The smoother's own checks of an update that need no solve, made before the factors
+    /// move out of `graph`.
+    fn check(&self, graph: &FactorGraph, values: &Values, remove: &[u64]) -> PyResult<()> {
+        let known = self.0.linearization_point();
+        for (key, _) in values.0.iter() {
+            if known.contains(key) {
+                return Err(key_error(key.0, "already has a value in the smoother"));
+            }
+        }
+        for factor in graph.graph.factors() {
+            if let Some(key) = factor
+                .keys()
+                .iter()
+                .find(|&&k| !known.contains(k) && !values.0.contains(k))
+            {
+                return Err(key_error(
+                    key.0,
+                    "has no value (in the smoother or the update)",
+                ));
+            }
+        }
+        match remove
+            .iter()
+            .find(|&&id| !self.0.graph().contains(FactorId(id)))
+        {
+            Some(id) => Err(pyo3::exceptions::PyKeyError::new_err(format!(
+                "factor {id} is not in the smoother"
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
 #[pymethods]
 impl Smoother {
     #[new]
@@ -69,8 +103,10 @@ impl Smoother {
 
     /// Adds `graph`'s factors and `values`' variables and removes the factors `remove`.
     /// The factors move into the smoother: `graph` is left empty (ready for the next
-    /// update's factors), also when the update is refused. A refused update (`SolveError`,
-    /// `KeyError`) leaves the smoother as it was.
+    /// update's factors). A refused update leaves the smoother as it was: a value for a
+    /// known variable, a factor on a variable without a value or an unknown factor id is a
+    /// `KeyError` before anything moves (`graph` keeps its factors); a system that cannot be
+    /// solved is a `SolveError` after they moved (`graph` is then empty).
     #[pyo3(signature = (graph, values, remove = Vec::new()))]
     fn update(
         &mut self,
@@ -79,6 +115,7 @@ impl Smoother {
         values: &Values,
         remove: Vec<u64>,
     ) -> PyResult<UpdateReport> {
+        self.check(graph, values, &remove)?;
         let factors = std::mem::take(&mut graph.graph);
         let values = values.0.clone();
         let remove: Vec<FactorId> = remove.into_iter().map(FactorId).collect();

@@ -74,9 +74,14 @@ def test_a_refused_update_leaves_the_smoother_as_it_was():
     before = s.estimate().poses2()[1]
     g = tether.FactorGraph()
     g.add_between_pose2(3, 999, tether.Pose2(), INFO)  # 999 has no value
-    with pytest.raises(tether.SolveError, match="999"):
+    with pytest.raises(KeyError, match="999 has no value"):
         s.update(g, tether.Values())
-    with pytest.raises(tether.SolveError):
+    assert len(g) == 1  # refused before the factors moved
+    with pytest.raises(KeyError, match="factor 123456 is not in the smoother"):
         s.update(tether.FactorGraph(), tether.Values(), remove=[123456])
+    again = tether.Values()
+    again.insert(5, tether.Pose2())
+    with pytest.raises(KeyError, match="5 already has a value"):
+        s.update(tether.FactorGraph(), again)
     np.testing.assert_array_equal(s.estimate().poses2()[1], before)
     assert len(s) == 30
