@@ -27,6 +27,14 @@ pub struct RelativePose {
     pub tau: f64,
 }
 
+impl RelativePose {
+    /// Whether the edge joins consecutive ids: sequential odometry, not a loop closure (the
+    /// rule `io::build_problem` sorts the file's edges by).
+    pub fn is_sequential(&self) -> bool {
+        self.from.0.abs_diff(self.to.0) == 1
+    }
+}
+
 /// A landmark seen from a pose as a relative position `p̃` (g2o `EDGE_SE2_XY` and
 /// `EDGE_SE3_TRACKXYZ`, iSAM `LANDMARK` and `POINT3`), with an isotropic weight
 /// (`d / tr(Ω⁻¹)`, as SE-Sync's τ), for the chordal initialisation (2D) and the certificate.

@@ -153,7 +153,7 @@ pub fn odometry_initialisation(edges: &[RelativePose], existing: &Values, fixed:
 pub fn chain_initialisation(edges: &[RelativePose], existing: &Values, fixed: &[Key]) -> Values {
     let sequential: Vec<RelativePose> = edges
         .iter()
-        .filter(|e| e.from.0.abs_diff(e.to.0) == 1)
+        .filter(|e| e.is_sequential())
         .copied()
         .collect();
     odometry_initialisation(&sequential, existing, fixed)

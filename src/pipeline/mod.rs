@@ -18,7 +18,7 @@ pub use optimize::{Outcome, PipelineError, PipelineOptions, Stage, optimize, opt
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};
-use crate::init::{InitError, Initialisation, chordal_initialisation_with_points};
+use crate::init::{InitError, Initialisation, RelativePose, chordal_initialisation_with_points};
 use crate::io::{Problem, place_landmarks_at_first_sightings};
 
 /// What `--init auto` chose and why.
@@ -179,7 +179,7 @@ pub fn auto_initialisation(
     let sequential = problem
         .relative_poses
         .iter()
-        .any(|e| e.from.0.abs_diff(e.to.0) == 1);
+        .any(RelativePose::is_sequential);
     if (suspect_closures || kernel_on_closures) && !problem.loop_closures.is_empty() && sequential {
         return AutoChoice {
             chosen: Initialisation::Chain,
