@@ -9,8 +9,10 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use tether::factors::ResidualConvention;
-use tether::incremental::{Replay, Smoother, SmootherOptions};
+use tether::incremental::{Smoother, SmootherOptions};
 use tether::io::{self, Dataset, LoadOptions};
+use tether::pipeline;
+use tether::pipeline::Replay;
 use tether::solve::{Options, optimize};
 
 /// (name, path relative to the repository, residual convention).
@@ -68,7 +70,7 @@ fn benches(c: &mut Criterion) {
         group.bench_function(format!("replay/{name}"), |b| {
             b.iter(|| replay(&dataset, convention))
         });
-        let problem = io::build_problem(&dataset, convention).expect("problem");
+        let problem = pipeline::build_problem(&dataset, convention).expect("problem");
         group.bench_function(format!("batch/{name}"), |b| {
             b.iter(|| {
                 let mut values = problem.values.clone();

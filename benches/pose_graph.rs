@@ -17,6 +17,7 @@ use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use tether::factors::ResidualConvention;
 use tether::io::{self, LoadOptions};
 use tether::linear::{Elimination, Factorisation, Ordering};
+use tether::pipeline;
 use tether::solve::{Algorithm, Options, optimize};
 
 /// (name, path relative to the repository, residual convention).
@@ -94,7 +95,7 @@ fn bench_optimize(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(5));
     for (name, path, conv) in available() {
         let (dataset, _) = io::load(&path, &LoadOptions::default()).expect("load");
-        let problem = io::build_problem(&dataset, conv).expect("problem");
+        let problem = pipeline::build_problem(&dataset, conv).expect("problem");
         for algorithm in [Algorithm::GaussNewton, Algorithm::LevenbergMarquardt] {
             let options = Options {
                 algorithm,
@@ -132,7 +133,7 @@ fn bench_elimination(c: &mut Criterion) {
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(8));
-    let tracks = io::build_problem(
+    let tracks = pipeline::build_problem(
         &tether::sim::generate_point_tracks(300, 20_000, 3, 1),
         ResidualConvention::G2o,
     )
@@ -223,7 +224,8 @@ fn bench_scale(c: &mut Criterion) {
                 100_000,
                 1,
             );
-            let problem = io::build_problem(&dataset, ResidualConvention::G2o).expect("problem");
+            let problem =
+                pipeline::build_problem(&dataset, ResidualConvention::G2o).expect("problem");
             (dataset, problem)
         })
     };

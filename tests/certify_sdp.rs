@@ -14,7 +14,8 @@ use tether::certify::{
 use tether::factors::ResidualConvention;
 use tether::graph::Variable;
 use tether::init::chordal_initialisation_with_points;
-use tether::io::{Dataset, Problem};
+use tether::io::Dataset;
+use tether::pipeline::Problem;
 
 /// The first `poses` vertices of `rel` and the edges among them.
 fn prefix(rel: &str, poses: u64) -> Option<Dataset> {

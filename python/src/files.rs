@@ -16,10 +16,10 @@ use tether::io;
 #[pyo3(signature = (path, residual = "g2o"))]
 pub fn load(py: Python<'_>, path: PathBuf, residual: &str) -> PyResult<(FactorGraph, Values)> {
     let convention = crate::graph::convention(residual)?;
-    let problem = py.detach(|| -> PyResult<io::Problem> {
+    let problem = py.detach(|| -> PyResult<tether::pipeline::Problem> {
         let (dataset, _report) =
             io::load(&path, &io::LoadOptions::default()).map_err(load_error)?;
-        io::build_problem(&dataset, convention)
+        tether::pipeline::build_problem(&dataset, convention)
             .map_err(|e| crate::errors::LoadError::new_err(format!("{}: {e}", path.display())))
     })?;
     let graph = FactorGraph {

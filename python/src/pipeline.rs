@@ -121,7 +121,7 @@ pub fn optimize_file(
     };
     let (problem, outcome) = py.detach(|| -> PyResult<_> {
         let (dataset, report) = io::load(&path, &io::LoadOptions::default()).map_err(load_error)?;
-        let mut problem = io::build_problem(&dataset, convention)
+        let mut problem = pipeline::build_problem(&dataset, convention)
             .map_err(|e| crate::errors::LoadError::new_err(format!("{}: {e}", path.display())))?;
         let outcome =
             pipeline::optimize(&dataset, &report, &mut problem, &options).map_err(solve_error)?;

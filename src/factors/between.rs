@@ -10,7 +10,6 @@
 use nalgebra::{Matrix2, Matrix3, Matrix6, Vector3, Vector6};
 
 use super::convention::{ResidualConvention, se2_error, se2_residual, se3_error, se3_residual};
-use crate::dataset::{Measurement, upper_from_symmetric};
 use crate::geometry::{LieGroup, SE2, SE3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 
@@ -36,10 +35,6 @@ pub trait PoseGroup: LieGroup {
     fn residual(convention: ResidualConvention, e: &Self) -> Self::Tangent;
     /// `f(E)` and `∂f(E Exp ξ)/∂ξ` under `convention`.
     fn error(convention: ResidualConvention, e: &Self) -> (Self::Tangent, Self::Matrix);
-    /// The file record of a relative measurement `z` with `information`.
-    fn between_record(z: &Self, information: &Self::Matrix) -> Measurement;
-    /// The file record of a prior `z` on the pose itself (`None`: the format has none).
-    fn prior_record(z: &Self, information: &Self::Matrix) -> Option<Measurement>;
     /// A fixed element prepared for composing on the left many times, `Z · x` (SE(2): with
     /// its rotation matrix, so that each evaluation saves a sine and cosine).
     type Left: Copy + std::fmt::Debug + Send + Sync;
@@ -78,22 +73,6 @@ impl PoseGroup for SE2 {
     fn compose_left((z, rotation): &Self::Left, x: &Self) -> Self {
         z.compose_rotated(rotation, x)
     }
-    fn between_record(z: &Self, information: &Matrix3<f64>) -> Measurement {
-        let mut upper = [0.0; 6];
-        upper_from_symmetric(information, &mut upper);
-        Measurement::SE2 {
-            pose: [z.t.x, z.t.y, z.theta],
-            information: upper,
-        }
-    }
-    fn prior_record(z: &Self, information: &Matrix3<f64>) -> Option<Measurement> {
-        let mut upper = [0.0; 6];
-        upper_from_symmetric(information, &mut upper);
-        Some(Measurement::PriorSE2 {
-            pose: [z.t.x, z.t.y, z.theta],
-            information: upper,
-        })
-    }
 }
 
 impl PoseGroup for SE3 {
@@ -115,20 +94,6 @@ impl PoseGroup for SE3 {
     }
     fn compose_left(z: &Self, x: &Self) -> Self {
         z.compose(x)
-    }
-    fn between_record(z: &Self, information: &Matrix6<f64>) -> Measurement {
-        let mut upper = [0.0; 21];
-        upper_from_symmetric(information, &mut upper);
-        let (t, q) = (z.translation, z.rotation);
-        Measurement::SE3 {
-            pose: [t.x, t.y, t.z, q.i, q.j, q.k, q.w],
-            information: upper,
-        }
-    }
-    /// g2o's SE3 prior names a sensor offset (`PARAMS_SE3OFFSET`), which a graph built in code
-    /// does not have.
-    fn prior_record(_: &Self, _: &Matrix6<f64>) -> Option<Measurement> {
-        None
     }
 }
 
@@ -164,6 +129,11 @@ impl<G: PoseGroup> Between<G> {
             convention,
         }
     }
+
+    /// The measured relative pose `Z` of `j` in the frame of `i`.
+    pub fn measurement(&self) -> &G {
+        &self.measurement
+    }
 }
 
 impl<G: PoseGroup> Factor for Between<G> {
@@ -178,9 +148,6 @@ impl<G: PoseGroup> Factor for Between<G> {
     }
     fn type_name(&self) -> &'static str {
         G::BETWEEN_NAME
-    }
-    fn record(&self) -> Option<Measurement> {
-        Some(G::between_record(&self.measurement, &self.information))
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let t = G::expect(vars, 0)?.between(G::expect(vars, 1)?);
@@ -285,12 +252,6 @@ impl<G: PoseGroup> Factor for Prior<G> {
     }
     fn type_name(&self) -> &'static str {
         G::PRIOR_NAME
-    }
-    fn record(&self) -> Option<Measurement> {
-        // A sensor offset has no place in the record.
-        (self.offset == G::identity())
-            .then(|| G::prior_record(&self.measurement, &self.information))
-            .flatten()
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let e = self.error_of(vars)?;

@@ -250,6 +250,11 @@ impl BearingFactor {
             information: [information],
         }
     }
+
+    /// The measured bearing (radians, in the pose's frame).
+    pub fn bearing(&self) -> f64 {
+        self.bearing
+    }
 }
 
 impl Factor for BearingFactor {
@@ -261,12 +266,6 @@ impl Factor for BearingFactor {
     }
     fn information(&self) -> &[f64] {
         &self.information
-    }
-    fn record(&self) -> Option<crate::dataset::Measurement> {
-        Some(crate::dataset::Measurement::BearingSE2XY {
-            bearing: self.bearing,
-            information: self.information[0],
-        })
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let (z, _, _) = predicted_sighting(vars)?;

@@ -7,7 +7,6 @@
 use nalgebra::{Matrix2, Matrix3, Matrix3x6, Matrix6, Vector2, Vector3};
 
 use super::between::expect_pose2;
-use crate::dataset::{Measurement, upper_from_symmetric};
 use crate::geometry::{SE3, so3};
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
 
@@ -33,6 +32,11 @@ impl PointInPoseSE2 {
             information,
         }
     }
+
+    /// The measured position `z` of the point in the pose's frame.
+    pub fn measurement(&self) -> &Vector2<f64> {
+        &self.measurement
+    }
 }
 
 fn point(vars: &[Variable], slot: usize) -> Result<Vector2<f64>, FactorError> {
@@ -55,14 +59,6 @@ impl Factor for PointInPoseSE2 {
     }
     fn information(&self) -> &[f64] {
         self.information.as_slice()
-    }
-    fn record(&self) -> Option<Measurement> {
-        let mut information = [0.0; 3];
-        upper_from_symmetric(&self.information, &mut information);
-        Some(Measurement::SE2XY {
-            point: [self.measurement.x, self.measurement.y],
-            information,
-        })
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let (x, l) = (expect_pose2(vars, 0)?, point(vars, 1)?);
@@ -121,14 +117,6 @@ impl Factor for PositionPriorSE2 {
     }
     fn information(&self) -> &[f64] {
         self.information.as_slice()
-    }
-    fn record(&self) -> Option<Measurement> {
-        let mut information = [0.0; 3];
-        upper_from_symmetric(&self.information, &mut information);
-        Some(Measurement::PriorSE2XY {
-            point: [self.measurement.x, self.measurement.y],
-            information,
-        })
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
         let x = expect_pose2(vars, 0)?;

@@ -75,7 +75,7 @@ pub enum FactorError {
 /// assert_eq!(r, [0.5]);
 /// assert!(check_jacobians(&f, &vars).unwrap().passes(1e-8));
 /// ```
-pub trait Factor: Send + Sync + 'static {
+pub trait Factor: std::any::Any + Send + Sync {
     /// The variables this factor connects.
     fn keys(&self) -> &[Key];
 
@@ -96,12 +96,6 @@ pub trait Factor: Send + Sync + 'static {
     /// [`Measured::with_kernel`](super::Measured::with_kernel)); it counts as the factor's own
     /// setting in [`FactorGraph`](super::FactorGraph).
     fn robust_kernel(&self) -> Option<super::RobustKernel> {
-        None
-    }
-
-    /// The factor as a file record (a g2o edge between its keys), for
-    /// [`crate::io::save_graph`]; `None` (the default): it cannot be written.
-    fn record(&self) -> Option<crate::dataset::Measurement> {
         None
     }
 

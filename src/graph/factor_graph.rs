@@ -580,21 +580,9 @@ impl FactorGraph {
     /// `Σ rᵀ Ω r` at `values` (keys looked up by hash: for reports, not the hot path).
     pub fn chi2(&self, values: &Values) -> Result<f64, FactorError> {
         let mut total = 0.0;
-        let mut vars = Vec::new();
-        let mut r = Vec::new();
+        let (mut vars, mut r) = (Vec::new(), Vec::new());
         for f in self.factors() {
-            vars.clear();
-            for k in f.keys() {
-                vars.push(
-                    *values
-                        .get(*k)
-                        .ok_or(FactorError::MissingVariable { key: *k })?,
-                );
-            }
-            let d = f.residual_dim();
-            r.resize(d, 0.0);
-            f.residual(&vars, &mut r)?;
-            total += squared_error(&r, f.information());
+            total += squared_error_at(f, values, &mut vars, &mut r)?;
         }
         Ok(total)
     }
@@ -627,4 +615,24 @@ impl FactorGraph {
         }
         Ok(out)
     }
+}
+
+/// `rᵀ Ω r` of `factor` at `values` (`vars` and `r` are scratch, reused between calls).
+pub fn squared_error_at<F: Factor + ?Sized>(
+    factor: &F,
+    values: &Values,
+    vars: &mut Vec<Variable>,
+    r: &mut Vec<f64>,
+) -> Result<f64, FactorError> {
+    vars.clear();
+    for k in factor.keys() {
+        vars.push(
+            *values
+                .get(*k)
+                .ok_or(FactorError::MissingVariable { key: *k })?,
+        );
+    }
+    r.resize(factor.residual_dim(), 0.0);
+    factor.residual(vars, r)?;
+    Ok(squared_error(r, factor.information()))
 }

@@ -12,7 +12,9 @@ pub use autodiff::{AutoDiffResidual, Dual, MAX_DERIVATIVES, Measured, Real, rota
 pub use factor::{
     Factor, FactorError, JacobianCheck, check_jacobians, numeric_jacobian, squared_error,
 };
-pub use factor_graph::{FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError};
+pub use factor_graph::{
+    FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError, squared_error_at,
+};
 pub use information::{InformationProblem, check_information};
 pub use key::{Key, KeyError, MAX_SYMBOL_INDEX};
 pub use robust::{ParseKernelError, RobustKernel};

@@ -13,9 +13,7 @@
 mod bayes_tree;
 mod options;
 mod ordering;
-mod replay;
 mod smoother;
 
 pub use options::{SmootherOptions, UpdateReport, UpdateTiming};
-pub use replay::{Replay, ReplayError, ReplayStep};
 pub use smoother::{Smoother, SmootherError, TreeStats};

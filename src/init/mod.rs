@@ -29,7 +29,7 @@ pub struct RelativePose {
 
 impl RelativePose {
     /// Whether the edge joins consecutive ids: sequential odometry, not a loop closure (the
-    /// rule `io::build_problem` sorts the file's edges by).
+    /// rule `pipeline::build_problem` sorts the file's edges by).
     pub fn is_sequential(&self) -> bool {
         self.from.0.abs_diff(self.to.0) == 1
     }

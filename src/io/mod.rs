@@ -13,6 +13,7 @@ mod course_log;
 
 mod error;
 mod estimates;
+mod factor_records;
 mod g2o;
 mod isam;
 mod lexer;
@@ -21,7 +22,6 @@ mod log_steps;
 mod mrclam;
 mod occupancy_map;
 mod plot;
-mod problem;
 mod reader;
 mod records;
 mod toro;
@@ -42,18 +42,9 @@ pub use log::{
     ControlRecords, LOG_HEADER, Log, TimedBearing, TimedControl, TimedPose, TimedScan,
     TimedSighting, arc_between, interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
 };
-pub use log_steps::{
-    DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogGraph, LogGraphOptions, LogStep, log_steps,
-    log_to_graph,
-};
+pub use log_steps::{DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogStep, log_steps};
 pub use mrclam::{MrclamImport, load_mrclam};
 pub use occupancy_map::{load_occupancy_map, write_occupancy_map};
 pub use plot::{Chart, SvgPlot, write_chart, write_svg};
-pub use problem::{
-    Objectives, Problem, ProblemError, add_edge_factor, build_problem,
-    initial_values_from_vertices, landmark_from_sighting, objectives, objectives_knowing,
-    place_landmarks_at_first_sightings,
-};
-pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
 pub use reader::{load, parse};
 pub use writer::{SaveGraphError, graph_dataset, save, save_graph, write_dataset};

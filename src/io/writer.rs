@@ -386,7 +386,7 @@ pub fn save(
 /// Why a graph built in code cannot be written as a file.
 #[derive(Debug, thiserror::Error)]
 pub enum SaveGraphError {
-    /// Factors that have no file record ([`crate::graph::Factor::record`] is `None`).
+    /// Factors whose type has no g2o record.
     #[error(
         "{count} factor(s) have no g2o record and cannot be written (types: {})",
         types.join(", ")
@@ -414,14 +414,13 @@ pub enum SaveGraphError {
 }
 
 /// The file model of a graph built in code: a vertex for every value, an edge for every
-/// factor (through [`crate::graph::Factor::record`]); refused, naming the types, if a factor
-/// has no record.
+/// factor of a type g2o has a record for; refused, naming the types, if a factor has none.
 pub fn graph_dataset(graph: &FactorGraph, values: &Values) -> Result<Dataset, SaveGraphError> {
     let mut types: Vec<&'static str> = Vec::new();
     let mut count = 0;
     let mut edges = Vec::with_capacity(graph.len());
     for f in graph.factors() {
-        match f.record() {
+        match super::factor_records::record_of(f) {
             Some(measurement) => {
                 let keys = f.keys();
                 edges.push(Edge {

@@ -19,11 +19,11 @@ use std::collections::HashMap;
 
 use serde::Serialize;
 
+use super::Problem;
 use crate::dataset::Dataset;
 use crate::eval::chi_square_quantile;
 use crate::graph::{FactorId, RobustKernel};
 use crate::init::{InitError, chordal_initialisation};
-use crate::io::Problem;
 use crate::solve::{Options, SolveError};
 
 use super::with_initialised_poses;

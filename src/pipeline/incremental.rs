@@ -11,10 +11,10 @@ use std::collections::HashMap;
 
 use thiserror::Error;
 
+use super::{ProblemError, build_problem};
 use crate::dataset::{Dataset, Edge};
 use crate::factors::ResidualConvention;
 use crate::graph::{Key, Values, Variable};
-use crate::io::{ProblemError, build_problem};
 use crate::solve::{Options, SolveError, optimize};
 
 /// Why the incremental initialisation stopped.

@@ -3,11 +3,11 @@
 
 use thiserror::Error;
 
+use super::Problem;
 use super::{IncrementalError, IncrementalReport, auto_initialisation, incremental_initialisation};
 use super::{chordal_start, with_initialised_poses};
 use crate::dataset::{Dataset, LoadReport};
 use crate::init::{InitError, Initialisation, chain_initialisation, odometry_initialisation};
-use crate::io::Problem;
 use crate::solve::{Algorithm, Options};
 
 /// The settings of [`initialise`] that only some initialisations use.
@@ -68,7 +68,7 @@ pub enum InitialiseError {
 ///
 /// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
 /// let (dataset, report) = tether::io::load(&path, &Default::default()).unwrap();
-/// let mut problem = tether::io::build_problem(&dataset, Default::default()).unwrap();
+/// let mut problem = tether::pipeline::build_problem(&dataset, Default::default()).unwrap();
 /// let done = initialise(&dataset, &report, &mut problem, Initialisation::Chordal,
 ///     &InitialiseOptions::default()).unwrap();
 /// assert_eq!(done.chosen, Initialisation::Chordal);

@@ -2,24 +2,36 @@
 //! [`optimize`] runs it whole; its steps are [`initialise`] (every `--init` choice), the
 //! `--init auto` policy, the incremental initialisation it chooses for recorded landmark
 //! graphs, and graduated non-convexity — all of which run the solver, so they live above
-//! `io/` and `solve/`.
+//! `io/` and `solve/`. Problem building lives here too: a file's [`Dataset`] becomes a
+//! [`Problem`] ([`build_problem`], [`objectives`]), a log becomes a graph ([`log_to_graph`]),
+//! and a file streams into the smoother ([`Replay`]); `io/` only reads and writes formats.
 
 mod anchor;
 mod gnc;
 mod incremental;
 mod initialise;
+mod log_graph;
 mod optimize;
+mod problem;
+mod replay;
 
 pub use anchor::align_to_absolute_positions;
 pub use gnc::{GncError, GncLoss, GncOptions, GncSummary, graduated_non_convexity};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use initialise::{InitialiseError, InitialiseOptions, Initialised, initialise};
+pub use log_graph::{LogGraph, LogGraphOptions, log_to_graph};
 pub use optimize::{Outcome, PipelineError, PipelineOptions, Stage, optimize, optimize_observed};
+pub use problem::{
+    Objectives, Problem, ProblemError, add_edge_factor, build_problem,
+    initial_values_from_vertices, landmark_from_sighting, objectives, objectives_knowing,
+    place_landmarks_at_first_sightings,
+};
+pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
+pub use replay::{Replay, ReplayError, ReplayStep};
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};
 use crate::init::{InitError, Initialisation, RelativePose, chordal_initialisation_with_points};
-use crate::io::{Problem, place_landmarks_at_first_sightings};
 
 /// What `--init auto` chose and why.
 #[derive(Clone, Debug)]

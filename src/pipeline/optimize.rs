@@ -10,12 +10,12 @@ use thiserror::Error;
 
 use super::{GncError, GncLoss, GncOptions, GncSummary, InitialiseError, Initialised};
 use super::{InitialiseOptions, degrees_of_freedom, graduated_non_convexity, initialise};
+use super::{Objectives, Problem, ProblemError, objectives_knowing};
 use crate::certify::{Certificate, CertifyError, CertifyOptions, Staircase, StaircaseOptions};
 use crate::dataset::{Dataset, LoadReport};
 use crate::factors::ResidualConvention;
 use crate::graph::FactorError;
 use crate::init::Initialisation;
-use crate::io::{Objectives, Problem, ProblemError, objectives_knowing};
 use crate::solve::{
     FreeDirection, IterationRecord, Options, OptionsError, SolveError, Summary, free_directions,
     optimize_with,
@@ -173,11 +173,11 @@ pub enum PipelineError {
 ///
 /// ```
 /// use tether::io;
-/// use tether::pipeline::{PipelineOptions, optimize};
+/// use tether::pipeline::{self, PipelineOptions, optimize};
 ///
 /// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
 /// let (dataset, report) = io::load(&path, &io::LoadOptions::default()).unwrap();
-/// let mut problem = io::build_problem(&dataset, Default::default()).unwrap();
+/// let mut problem = pipeline::build_problem(&dataset, Default::default()).unwrap();
 /// let outcome = optimize(&dataset, &report, &mut problem, &PipelineOptions::default()).unwrap();
 /// assert!(outcome.summary.converged);
 /// assert!(outcome.likely_local_minimum().is_none());

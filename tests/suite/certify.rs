@@ -20,7 +20,7 @@ fn tight() -> Options {
 }
 
 /// Poses and landmarks from SE-Sync's chordal initialisation (landmarks in the same solve).
-fn chordal_start(p: &mut tether::io::Problem) {
+fn chordal_start(p: &mut tether::pipeline::Problem) {
     let solved = chordal_initialisation_with_points(
         &p.relative_poses,
         &p.point_sightings,
@@ -51,7 +51,7 @@ fn certify_optimum(rel: &str) -> Option<tether::certify::Certificate> {
 }
 
 /// The staircase with default options from the problem's values.
-fn staircase_from(p: &tether::io::Problem) -> tether::certify::Staircase {
+fn staircase_from(p: &tether::pipeline::Problem) -> tether::certify::Staircase {
     tether::certify::staircase(
         &p.relative_poses,
         &p.point_sightings,
@@ -62,7 +62,7 @@ fn staircase_from(p: &tether::io::Problem) -> tether::certify::Staircase {
 }
 
 /// MIT with LM on F from the file's guess, where it stops in a local minimum (F ≈ 1298).
-fn mit_local_minimum() -> Option<(tether::io::Problem, tether::solve::Summary)> {
+fn mit_local_minimum() -> Option<(tether::pipeline::Problem, tether::solve::Summary)> {
     let path = shared_dataset("se-sync/MIT.g2o")?;
     let mut p = problem(&load(&path), ResidualConvention::Chordal);
     let summary = p
@@ -121,7 +121,7 @@ fn the_data_matrix_form_is_the_factor_graphs_f() {
             &CertifyOptions::default(),
         )
         .unwrap();
-        let f = tether::io::objectives(&dataset, &p.values)
+        let f = tether::pipeline::objectives(&dataset, &p.values)
             .unwrap()
             .sesync_f;
         assert!(

@@ -819,7 +819,8 @@ fn replay_streams_a_file_and_reports_the_documented_fields() {
         .unwrap()
         .0;
     let problem =
-        tether::io::build_problem(&written, tether::factors::ResidualConvention::G2o).unwrap();
+        tether::pipeline::build_problem(&written, tether::factors::ResidualConvention::G2o)
+            .unwrap();
     let rechecked = problem.graph.chi2(&problem.values).unwrap();
     assert!(
         (rechecked / chi2 - 1.0).abs() < 1e-6,

@@ -5,8 +5,9 @@ use tether::dataset::{Dataset, Edge, Measurement};
 use tether::factors::{BetweenSE2, PointInPoseSE2, PriorSE2, ResidualConvention};
 use tether::geometry::SE2;
 use tether::graph::{FactorError, FactorGraph, FactorId, Key, Values, Variable};
-use tether::incremental::{Replay, Smoother, SmootherError, SmootherOptions};
-use tether::io;
+use tether::incremental::{Smoother, SmootherError, SmootherOptions};
+use tether::pipeline;
+use tether::pipeline::Replay;
 use tether::solve::{self, Options};
 
 fn datasets_dir() -> std::path::PathBuf {
@@ -20,7 +21,7 @@ fn truncated(file: &str, poses: u64, landmarks: bool) -> Dataset {
     d.vertices.retain(|v| v.id < poses);
     d.edges.retain(|e| e.from < poses && e.to < poses);
     if landmarks {
-        let values = io::initial_values_from_vertices(&d);
+        let values = pipeline::initial_values_from_vertices(&d);
         let base = 1_000_000;
         for i in (0..poses).step_by(3) {
             let l = base + i / 10;
@@ -126,7 +127,7 @@ fn default_thresholds_stay_close_to_the_batch_optimum() {
         let (f, v) = replay.step(n, &smoother).unwrap();
         refactored += smoother.update(f, v, &[]).unwrap().variables_reeliminated;
     }
-    let problem = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let problem = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
     let chi2 = problem.graph.chi2(&smoother.estimate()).unwrap();
     let mut batch = problem.values.clone();
     solve::optimize(&problem.graph, &mut batch, &[Key(0)], &Options::default()).unwrap();

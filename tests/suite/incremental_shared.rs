@@ -4,8 +4,9 @@
 //! `../shared/datasets` is absent.
 
 use tether::factors::ResidualConvention;
-use tether::incremental::{Replay, Smoother, SmootherOptions};
-use tether::io;
+use tether::incremental::{Smoother, SmootherOptions};
+use tether::pipeline;
+use tether::pipeline::Replay;
 use tether::solve::{Options, optimize};
 
 fn replay_is_near_the_optimum(rel: &str, convention: ResidualConvention) {
@@ -16,7 +17,7 @@ fn replay_is_near_the_optimum(rel: &str, convention: ResidualConvention) {
     let replay = Replay::new(&dataset, convention).unwrap();
     let mut smoother = Smoother::new(SmootherOptions::default());
     replay.stream(&mut smoother).unwrap();
-    let problem = io::build_problem(&dataset, convention).unwrap();
+    let problem = pipeline::build_problem(&dataset, convention).unwrap();
     let estimate = smoother.estimate();
     let chi2 = problem.graph.chi2(&estimate).unwrap();
     // The optimum of the basin the replay ended in (from the file's values LM stops in a worse

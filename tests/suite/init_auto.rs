@@ -5,15 +5,16 @@ use crate::common::shared_dataset;
 use tether::factors::ResidualConvention;
 use tether::init::Initialisation;
 use tether::io::{self, LoadOptions};
+use tether::pipeline;
 use tether::pipeline::{auto_initialisation, worst_rotation_residual};
 
 fn choice(
     rel: &str,
     residual: ResidualConvention,
-) -> Option<(tether::pipeline::AutoChoice, io::Problem)> {
+) -> Option<(tether::pipeline::AutoChoice, pipeline::Problem)> {
     let path = shared_dataset(rel)?;
     let (dataset, report) = io::load(&path, &LoadOptions::default()).unwrap();
-    let problem = io::build_problem(&dataset, residual).unwrap();
+    let problem = pipeline::build_problem(&dataset, residual).unwrap();
     Some((
         auto_initialisation(&dataset, &report, &problem, false),
         problem,
@@ -28,7 +29,7 @@ fn a_poor_guess_is_replaced_by_the_chordal_start_and_reaches_the_optimum() {
         return;
     };
     let (dataset, report) = io::load(&path, &LoadOptions::default()).unwrap();
-    let mut p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let mut p = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
     let done = tether::pipeline::initialise(
         &dataset,
         &report,
@@ -107,7 +108,7 @@ fn suspect_closures_start_from_the_odometry_chain() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
     let (mut dataset, report) = tether::io::load(&path, &Default::default()).unwrap();
     tether::sim::add_false_loop_closures(&mut dataset, 0.2, 5);
-    let mut problem = tether::io::build_problem(&dataset, Default::default()).unwrap();
+    let mut problem = tether::pipeline::build_problem(&dataset, Default::default()).unwrap();
     let untouched = auto_initialisation(&dataset, &report, &problem, false);
     assert_ne!(untouched.chosen, Initialisation::Chain);
     let options = InitialiseOptions {

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use tether::io::{self, Format, InformationPolicy, LoadError, LoadOptions, Measurement};
+use tether::pipeline;
 
 fn parse(text: &str) -> Result<(io::Dataset, io::LoadReport), LoadError> {
     io::parse(text, Path::new("input.g2o"), &LoadOptions::default())
@@ -141,7 +142,7 @@ fn edges_without_vertices_are_initialised_from_odometry() {
         parse("EDGE_SE2 0 1 1 0 1.5707963267948966 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n")
             .unwrap();
     assert!(report.vertices_from_odometry);
-    let p = io::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
+    let p = pipeline::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
     let x2 = p
         .values
         .get(tether::graph::Key(2))
@@ -315,7 +316,7 @@ fn isam_square_root_information_and_landmarks() {
     // vertex one past the poses (0, 1) plus 7.
     assert_eq!((d.edges[1].from, d.edges[1].to), (1, 2 + 7));
     // Landmarks are initialised from their first sighting: pose 1 is at (1, 0), so l = (3, 0.5).
-    let p = io::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
+    let p = pipeline::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
     assert_eq!(
         p.values
             .get(tether::graph::Key(9))
@@ -335,7 +336,7 @@ fn isam_square_root_information_and_landmarks() {
     let same =
         "ODOMETRY 0 1 1 0 0 2 1 0 3 0 4\nLANDMARK 1 1 2 0.5 1.5 0.5 2\nLANDMARK 0 0 1 1 1 0 1\n";
     let (d, _) = io::parse(same, Path::new("s.txt"), &LoadOptions::default()).unwrap();
-    let p = io::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
+    let p = pipeline::build_problem(&d, tether::factors::ResidualConvention::G2o).unwrap();
     assert_eq!(p.values.len(), 4, "two poses and two landmarks");
     assert!(
         p.values
@@ -402,7 +403,8 @@ fn gtsam_bearing_range_lines() {
         text,
         "round trip byte for byte"
     );
-    let mut p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    let mut p =
+        pipeline::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
     let start = p
         .values
         .get(tether::graph::Key(7))
@@ -460,7 +462,8 @@ EDGE_BEARING_SE2_XY 2 9 2.356194490161863 400\n";
         text,
         "round trip byte for byte"
     );
-    let mut p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    let mut p =
+        pipeline::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
     let s =
         tether::solve::optimize(&p.graph, &mut p.values, &p.fixed, &Default::default()).unwrap();
     assert!(s.gauge_fixed.is_empty(), "the prior is the gauge: {s}");
@@ -547,7 +550,7 @@ fn g2o_3d_points_priors_and_sensor_offsets() {
         tether::factors::ResidualConvention::G2o,
         tether::factors::ResidualConvention::Lie,
     ] {
-        let mut p = io::build_problem(&dataset, conv).unwrap();
+        let mut p = pipeline::build_problem(&dataset, conv).unwrap();
         let s = tether::solve::optimize(&p.graph, &mut p.values, &p.fixed, &Default::default())
             .unwrap();
         assert!(s.gauge_fixed.is_empty(), "the prior anchors the graph");
@@ -594,7 +597,8 @@ fn isam_point3_has_its_own_numbering() {
         dataset.edges[1..].iter().all(|e| e.to == 3),
         "point 1 is vertex 3"
     );
-    let mut p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    let mut p =
+        pipeline::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
     assert_eq!(p.values.len(), 3);
     tether::solve::optimize(&p.graph, &mut p.values, &p.fixed, &Default::default()).unwrap();
     let isam = write(&dataset, Format::Isam);
@@ -614,7 +618,7 @@ fn isam_point3_has_its_own_numbering() {
         "{g2o}"
     );
     let (from_g2o, _) = parse(&g2o).unwrap();
-    let q = io::build_problem(&from_g2o, tether::factors::ResidualConvention::G2o).unwrap();
+    let q = pipeline::build_problem(&from_g2o, tether::factors::ResidualConvention::G2o).unwrap();
     let (a, b) = (
         p.graph.chi2(&p.values).unwrap(),
         q.graph.chi2(&p.values).unwrap(),

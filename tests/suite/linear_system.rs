@@ -9,6 +9,7 @@ use sprs::CsMat;
 use tether::factors::ResidualConvention;
 use tether::graph::{Key, RobustKernel};
 use tether::io;
+use tether::pipeline;
 use tether::sim::{PoseGraphWorld, generate_pose_graph};
 use tether::solve::{
     Gauge, LinearSystem, Marginals, Options, column_matrix, optimize, write_matrix_market,
@@ -26,7 +27,7 @@ fn max_abs(m: &DMatrix<f64>) -> f64 {
     m.iter().fold(0.0f64, |a, v| a.max(v.abs()))
 }
 
-fn check_system(p: &io::Problem) {
+fn check_system(p: &pipeline::Problem) {
     let s = LinearSystem::at(&p.graph, &p.values, &p.fixed, &Gauge::Auto).unwrap();
     let rows: usize = p.graph.factors().map(|f| f.residual_dim()).sum();
     assert_eq!(s.residuals.len(), rows);

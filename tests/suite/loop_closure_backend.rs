@@ -15,8 +15,9 @@ use tether::dataset::Dataset;
 use tether::eval::chi_square_quantile;
 use tether::factors::ResidualConvention;
 use tether::graph::{FactorGraph, FactorId, Values};
-use tether::incremental::{Replay, Smoother, SmootherOptions};
-use tether::io;
+use tether::incremental::{Smoother, SmootherOptions};
+use tether::pipeline;
+use tether::pipeline::Replay;
 use tether::solve;
 
 /// `d² = rᵀ (J Σ Jᵀ + Ω⁻¹)⁻¹ r` of a between factor at the smoother's estimate, with `Σ` the
@@ -89,7 +90,7 @@ fn m3500_with_false_closures_gated_by_joint_marginals() {
                     .remove(FactorId((k + usize::from(n == 0)) as u64))
                     .unwrap();
                 let (id, _) =
-                    io::add_edge_factor(&mut closures, e, ResidualConvention::G2o, &identity)
+                    pipeline::add_edge_factor(&mut closures, e, ResidualConvention::G2o, &identity)
                         .unwrap();
                 candidates.push((id, is_false(edge), edge));
             }
@@ -110,7 +111,8 @@ fn m3500_with_false_closures_gated_by_joint_marginals() {
                 }
             } else {
                 let e = &corrupted.edges[edge];
-                io::add_edge_factor(&mut accepted, e, ResidualConvention::G2o, &identity).unwrap();
+                pipeline::add_edge_factor(&mut accepted, e, ResidualConvention::G2o, &identity)
+                    .unwrap();
             }
         }
         smoother.update(accepted, Values::new(), &[]).unwrap();

@@ -5,11 +5,12 @@ use std::path::Path;
 
 use tether::factors::ResidualConvention;
 use tether::io::{self, LoadOptions};
+use tether::pipeline;
 use tether::solve::free_directions;
 
 fn free(text: &str) -> Vec<tether::solve::FreeDirection> {
     let (dataset, _) = io::parse(text, Path::new("t.g2o"), &LoadOptions::default()).unwrap();
-    let p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let p = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
     free_directions(
         &p.graph,
         &p.values,

@@ -2,8 +2,8 @@
 //! and `Ordering::Auto` analyses both on a large graph and keeps the cheaper factor.
 
 use tether::factors::ResidualConvention;
-use tether::io::build_problem;
 use tether::linear::{ND_MIN_BLOCKS, Ordering};
+use tether::pipeline::build_problem;
 use tether::sim::{PoseGraphWorld, generate_pose_graph};
 use tether::solve::{Options, Summary, optimize};
 

@@ -8,6 +8,7 @@ use tether::geometry::SE2;
 use tether::graph::Key;
 use tether::init::Initialisation;
 use tether::io::{self, LoadOptions};
+use tether::pipeline;
 use tether::pipeline::{PipelineError, PipelineOptions, optimize};
 use tether::solve::{Options, OptionsError, SolveError};
 
@@ -22,13 +23,13 @@ fn the_pipeline_reaches_the_optimum_of_m3500_with_rotated_position_priors_from_t
         return;
     };
     let (dataset, report) = io::load(&path, &LoadOptions::default()).unwrap();
-    let mut plain = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let mut plain = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
     let reference = optimize(&dataset, &report, &mut plain, &PipelineOptions::default()).unwrap();
     assert!(reference.summary.converged);
 
     let turn = Rotation2::new(2.5);
     let shift = Vector2::new(40.0, -25.0);
-    let mut problem = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let mut problem = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
     let keys: Vec<Key> = plain.values.keys().to_vec();
     for &key in keys.iter().step_by(100) {
         let optimum = plain.values.get(key).unwrap().as_pose2().unwrap().t;
@@ -64,7 +65,7 @@ fn the_pipeline_reaches_the_optimum_of_m3500_with_rotated_position_priors_from_t
 fn the_pipeline_refuses_an_empty_graph_a_missing_variable_and_invalid_options() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
     let (dataset, report) = io::load(&path, &LoadOptions::default()).unwrap();
-    let build = || io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let build = || pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
 
     let mut empty = build();
     empty.graph = tether::graph::FactorGraph::new();

@@ -8,6 +8,7 @@ use tether::factors::ResidualConvention;
 use tether::geometry::SE2;
 use tether::graph::{Key, Values};
 use tether::io::{self, Dataset, Edge, Format, LoadOptions, Measurement, Vertex, VertexValue};
+use tether::pipeline;
 use tether::sim::{PoseGraphWorld, generate_pose_graph};
 use tether::solve::{Options, optimize};
 
@@ -98,7 +99,7 @@ fn random_graph() -> impl Strategy<Value = Dataset> {
 }
 
 fn solved(d: &Dataset) -> (f64, Values) {
-    let mut p = io::build_problem(d, ResidualConvention::G2o).unwrap();
+    let mut p = pipeline::build_problem(d, ResidualConvention::G2o).unwrap();
     let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
     (s.final_chi2, p.values)
 }

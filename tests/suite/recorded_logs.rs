@@ -9,8 +9,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 use tether::eval::{Alignment, StampedPose, map_rmse, planar_pose, trajectory_errors};
 use tether::filter::{Correspondence, FilterStep, Motion, run_ekf_steps};
 use tether::geometry::SE3;
-use tether::io::{self, LogGraphOptions};
+use tether::io;
 use tether::models::{VelocityControl, VelocityNoiseDensity, velocity_motion};
+use tether::pipeline;
+use tether::pipeline::LogGraphOptions;
 use tether::sim::{SimConfig, simulate};
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -159,9 +161,9 @@ fn the_estimate_does_not_depend_on_the_control_rate() {
             measurement_noise: slow.measurement_noise.unwrap(),
         };
         let chi2 = |log: &io::Log| {
-            let graph = io::log_to_graph(log, &options);
+            let graph = pipeline::log_to_graph(log, &options);
             let mut problem =
-                io::build_problem(&graph.dataset, tether::factors::ResidualConvention::G2o)
+                pipeline::build_problem(&graph.dataset, tether::factors::ResidualConvention::G2o)
                     .unwrap();
             problem
                 .optimize(&tether::solve::Options::default())
@@ -327,7 +329,7 @@ fn odometry_poses_become_the_arcs_that_join_them() {
 fn bearing_only_sightings_become_bearing_edges() {
     let text = "tether-log 1\nnoise range-bearing 0.1 0.01\nvelocity 0 1 0\nbearing 1 7 0.7853981633974483\nbearing 2 7 1.5707963267948966\nbearing 2.5 ? 0.3\nvelocity 3 0 0\n";
     let log = io::parse_log(text, Path::new("b.log")).unwrap();
-    let graph = io::log_to_graph(
+    let graph = pipeline::log_to_graph(
         &log,
         &LogGraphOptions {
             max_pose_spacing: 1.0,
@@ -355,7 +357,7 @@ fn bearing_only_sightings_become_bearing_edges() {
     assert_eq!(graph.unlabelled_sightings, 1);
     // Two bearings from poses 1 m apart cross at (2, 1): the optimum puts the landmark there.
     let mut p =
-        io::build_problem(&graph.dataset, tether::factors::ResidualConvention::G2o).unwrap();
+        pipeline::build_problem(&graph.dataset, tether::factors::ResidualConvention::G2o).unwrap();
     p.optimize(&tether::solve::Options::default()).unwrap();
     let m = p
         .values
@@ -373,7 +375,7 @@ fn the_graph_keeps_the_logs_landmark_ids_and_times() {
     for s in &mut log.sightings {
         s.landmark = s.landmark.map(|id| id + 6); // MRCLAM-like subject numbers
     }
-    let graph = io::log_to_graph(
+    let graph = pipeline::log_to_graph(
         &log,
         &LogGraphOptions {
             max_pose_spacing: 0.5,
@@ -750,7 +752,7 @@ fn the_chordal_start_solves_landmarks_jointly_with_the_poses() {
         ..SimConfig::default()
     });
     let dataset = tether::sim::run_to_dataset(&sim);
-    let p = io::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
+    let p = pipeline::build_problem(&dataset, tether::factors::ResidualConvention::G2o).unwrap();
     assert!(!p.point_sightings.is_empty());
     let values = tether::init::chordal_initialisation_with_points(
         &p.relative_poses,

@@ -9,6 +9,7 @@ use tether::eval::align_se2;
 use tether::factors::{ResidualConvention, RobustKernel};
 use tether::graph::{Key, Values};
 use tether::io::{self, LoadOptions};
+use tether::pipeline;
 use tether::solve::{Options, optimize};
 
 fn positions(values: &Values, n: usize) -> Vec<Vector2<f64>> {
@@ -32,7 +33,7 @@ fn a_robust_kernel_recovers_the_trajectory_from_ten_percent_false_closures() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
     let (clean, _) = io::load(&path, &LoadOptions::default()).unwrap();
     let n = clean.vertices.len();
-    let mut reference = io::build_problem(&clean, ResidualConvention::G2o).unwrap();
+    let mut reference = pipeline::build_problem(&clean, ResidualConvention::G2o).unwrap();
     optimize(
         &reference.graph,
         &mut reference.values,
@@ -54,7 +55,7 @@ fn a_robust_kernel_recovers_the_trajectory_from_ten_percent_false_closures() {
     let added = tether::sim::add_false_loop_closures(&mut corrupted, 0.1, 3);
     assert_eq!(added, 136);
     let solve = |kernel: Option<RobustKernel>| {
-        let mut p = io::build_problem(&corrupted, ResidualConvention::G2o).unwrap();
+        let mut p = pipeline::build_problem(&corrupted, ResidualConvention::G2o).unwrap();
         p.graph.set_robust_kernel_all(kernel);
         optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
         ate(&positions(&p.values, n), &truth)
@@ -97,7 +98,7 @@ fn corrupted_public_graph_figures() {
             _ => nalgebra::Vector3::zeros(),
         };
         let solve = |d: &io::Dataset, kernel: Option<RobustKernel>| {
-            let mut p = io::build_problem(d, ResidualConvention::G2o).unwrap();
+            let mut p = pipeline::build_problem(d, ResidualConvention::G2o).unwrap();
             p.graph.set_robust_kernel_all(kernel);
             let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
             (
@@ -163,7 +164,7 @@ fn the_default_pipeline_with_a_kernel_survives_false_closures_on_m3500() {
     };
     let (clean, report) = io::load(&path, &LoadOptions::default()).unwrap();
     let n = clean.vertices.len();
-    let mut reference = io::build_problem(&clean, ResidualConvention::G2o).unwrap();
+    let mut reference = pipeline::build_problem(&clean, ResidualConvention::G2o).unwrap();
     let options = PipelineOptions::default();
     pipeline::optimize(&clean, &report, &mut reference, &options).unwrap();
     let mut corrupted = clean.clone();
@@ -171,7 +172,7 @@ fn the_default_pipeline_with_a_kernel_survives_false_closures_on_m3500() {
         tether::sim::add_false_loop_closures(&mut corrupted, 0.1, 3),
         545
     );
-    let mut problem = io::build_problem(&corrupted, ResidualConvention::G2o).unwrap();
+    let mut problem = pipeline::build_problem(&corrupted, ResidualConvention::G2o).unwrap();
     for &id in &problem.loop_closures.clone() {
         problem
             .graph

@@ -7,6 +7,7 @@ use crate::common::{load, problem, relative_difference, shared_dataset};
 use tether::factors::ResidualConvention;
 use tether::init::chordal_initialisation;
 use tether::io;
+use tether::pipeline;
 use tether::solve::{Algorithm, Options, optimize};
 
 /// (file, chi2 g2o, chi2 log-map, SE-Sync F) at the file's vertices, from objectives.py.
@@ -132,8 +133,8 @@ fn initial_chi2_matches_the_independent_evaluator_on_every_pose_graph() {
             return;
         };
         let dataset = load(&path);
-        let values = io::initial_values_from_vertices(&dataset);
-        let o = io::objectives(&dataset, &values).unwrap();
+        let values = pipeline::initial_values_from_vertices(&dataset);
+        let o = pipeline::objectives(&dataset, &values).unwrap();
         for (name, ours, reference) in [
             ("g2o", o.chi2_g2o, g2o),
             ("lie", o.chi2_lie, lie),

@@ -9,12 +9,13 @@ use tether::factors::{BetweenSE2, ResidualConvention};
 use tether::geometry::SE2;
 use tether::graph::{FactorGraph, Key, Values, Variable};
 use tether::io::{self, LoadOptions};
+use tether::pipeline;
 use tether::sim::{PoseGraphWorld, generate_pose_graph};
 
 use tether::solve::{Algorithm, Options, SolveError, StopReason, optimize, optimize_with};
 
-fn generated(world: PoseGraphWorld, poses: usize, conv: ResidualConvention) -> io::Problem {
-    io::build_problem(&generate_pose_graph(world, poses, 3), conv).unwrap()
+fn generated(world: PoseGraphWorld, poses: usize, conv: ResidualConvention) -> pipeline::Problem {
+    pipeline::build_problem(&generate_pose_graph(world, poses, 3), conv).unwrap()
 }
 
 #[test]
@@ -229,7 +230,7 @@ fn shipped_datasets_optimise() {
     for file in ["datasets/manhattan1000.g2o", "datasets/sphere400.g2o"] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
         let (d, _) = io::load(&path, &LoadOptions::default()).unwrap();
-        let mut p = io::build_problem(&d, ResidualConvention::G2o).unwrap();
+        let mut p = pipeline::build_problem(&d, ResidualConvention::G2o).unwrap();
         let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
         let rows: usize = p.graph.factors().map(|f| f.residual_dim()).sum();
         let dof = (rows - s.unknowns) as f64;
@@ -257,7 +258,7 @@ fn block_and_faer_factorisations_agree() {
         .collect();
     problems.push((
         "point tracks".to_string(),
-        io::build_problem(
+        pipeline::build_problem(
             &tether::sim::generate_point_tracks(30, 600, 3, 1),
             ResidualConvention::G2o,
         )
@@ -496,7 +497,7 @@ fn incremental_initialisation_reaches_the_batch_optimum() {
     });
     let dataset = tether::sim::run_to_dataset(&run);
     let batch = {
-        let mut p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+        let mut p = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
         optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap()
     };
     for every in [25, 100, 1000] {
@@ -509,7 +510,7 @@ fn incremental_initialisation_reaches_the_batch_optimum() {
         .unwrap();
         // Stages end at every, 2·every, … before the last of the 301 poses.
         assert_eq!(report.stages, 300 / every, "every {every}");
-        let mut p = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+        let mut p = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
         p.values = values;
         let s = optimize(&p.graph, &mut p.values, &p.fixed, &Options::default()).unwrap();
         assert!(
@@ -595,7 +596,7 @@ fn automatic_elimination_picks_the_cheaper_factorisation() {
     };
     // Bundle-adjustment-like: short tracks of 3D points along a chain of poses.
     let points = 3000;
-    let tracks = io::build_problem(
+    let tracks = pipeline::build_problem(
         &tether::sim::generate_point_tracks(100, points, 3, 1),
         ResidualConvention::G2o,
     )
@@ -706,7 +707,7 @@ fn factor_evaluation_on_two_threads_matches_one() {
 fn landmark_reduction_on_two_threads_matches_one() {
     use tether::linear::Elimination;
     let threads = tether::linear::available_cores().min(2);
-    let tracks = io::build_problem(
+    let tracks = pipeline::build_problem(
         &tether::sim::generate_point_tracks(100, 3000, 3, 1),
         ResidualConvention::G2o,
     )

@@ -13,6 +13,7 @@ use tether::factors::ResidualConvention;
 use tether::graph::Values;
 use tether::init::{PointSighting, RelativePose};
 use tether::io::{self, Format, InformationPolicy};
+use tether::pipeline;
 use tether::solve::{Algorithm, Options};
 
 use crate::progress::Progress;
@@ -234,7 +235,7 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
         },
     )
     .map_err(|e| e.to_string())?;
-    let mut problem = io::build_problem(&dataset, ResidualConvention::Chordal)
+    let mut problem = pipeline::build_problem(&dataset, ResidualConvention::Chordal)
         .map_err(|e| format!("{}: {e}", input.display()))?;
     if let Some(edge) = dataset.edges.iter().find(|e| {
         !matches!(

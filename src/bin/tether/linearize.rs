@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use tether::factors::ResidualConvention;
 use tether::io::{self, Format, InformationPolicy};
+use tether::pipeline;
 use tether::solve::{Gauge, LinearSystem, Options, column_matrix, optimize, write_matrix_market};
 
 use crate::load;
@@ -45,7 +46,7 @@ pub fn run(args: &LinearizeArgs) -> Result<(), String> {
     let input = args.input.as_path();
     let at = |e: &dyn std::fmt::Display| format!("{}: {e}", input.display());
     let (dataset, _) = load(input, args.information, args.format)?;
-    let mut problem = io::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
+    let mut problem = pipeline::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
     if args.at_optimum {
         let s = optimize(
             &problem.graph,

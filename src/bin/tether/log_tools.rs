@@ -3,8 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
-use tether::io::{self, Format, LogGraphOptions};
+use tether::io::{self, Format};
 use tether::models::{RangeBearingNoise, VelocityNoiseDensity};
+use tether::pipeline;
+use tether::pipeline::LogGraphOptions;
 
 #[derive(clap::Subcommand)]
 pub enum ImportCommand {
@@ -118,7 +120,7 @@ pub fn run_graph(args: &GraphArgs) -> Result<(), String> {
         log.measurement_noise
             .unwrap_or(io::DEFAULT_MEASUREMENT_NOISE),
     )?;
-    let graph = io::log_to_graph(
+    let graph = pipeline::log_to_graph(
         &log,
         &LogGraphOptions {
             max_pose_spacing: args.max_pose_spacing,

@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 
 use tether::factors::ResidualConvention;
 use tether::io::{self, Format, InformationPolicy, LoadOptions};
+use tether::pipeline;
 use tether::sim::{
     LandmarkLayout, PoseGraphWorld, SimConfig, TrajectoryShape, generate_pose_graph, simulate,
 };
@@ -244,7 +245,7 @@ fn run_info(
 ) -> Result<(), String> {
     let (dataset, report) = load(input, information, format)?;
     let problem =
-        io::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
+        pipeline::build_problem(&dataset, ResidualConvention::G2o).map_err(|e| e.to_string())?;
     let choice = tether::solve::choose_gauge(
         &problem.graph,
         &problem.values,
@@ -291,7 +292,7 @@ fn run_info(
             gauge.join(" ")
         );
     }
-    let o = io::objectives(&dataset, &problem.values).map_err(|e| e.to_string())?;
+    let o = pipeline::objectives(&dataset, &problem.values).map_err(|e| e.to_string())?;
     say!(
         "chi2        g2o {:.10e}  lie {:.10e}  SE-Sync F {:.10e}",
         o.chi2_g2o,
@@ -327,7 +328,7 @@ fn run_convert(
     let (dataset, _) = load(input, information, format)?;
     let values = if dataset.vertices.is_empty() {
         Some(
-            io::build_problem(&dataset, ResidualConvention::G2o)
+            pipeline::build_problem(&dataset, ResidualConvention::G2o)
                 .map_err(|e| e.to_string())?
                 .values,
         )

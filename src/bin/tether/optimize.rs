@@ -9,8 +9,10 @@ use serde::Serialize;
 
 use tether::factors::ResidualConvention;
 use tether::init::Initialisation;
-use tether::io::{self, Format, InformationPolicy, Objectives};
+use tether::io::{self, Format, InformationPolicy};
 use tether::linear::{Elimination, Factorisation, Ordering};
+use tether::pipeline;
+use tether::pipeline::Objectives;
 use tether::pipeline::{GncLoss, GncSummary, InitialiseOptions, Outcome, PipelineOptions, Stage};
 use tether::solve::{Algorithm, IterationRecord, NonFinitePolicy, Options, StopReason, Summary};
 
@@ -207,7 +209,7 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
     let progress = Progress::start();
     progress.set(format!("reading {}", input.display()));
     let (dataset, load_report) = load(input, args.information, args.format)?;
-    let mut problem = io::build_problem(&dataset, args.residual).map_err(in_file(input))?;
+    let mut problem = pipeline::build_problem(&dataset, args.residual).map_err(in_file(input))?;
     robust::apply(&mut problem, &args.robust).map_err(in_file(input))?;
     let load_s = start.elapsed().as_secs_f64();
     progress.suspend(|| say_loaded(input, &dataset, &load_report, &problem, load_s));
@@ -263,7 +265,7 @@ fn say_loaded(
     input: &Path,
     dataset: &io::Dataset,
     report: &io::LoadReport,
-    problem: &io::Problem,
+    problem: &pipeline::Problem,
     load_s: f64,
 ) {
     say!(
@@ -302,7 +304,7 @@ fn say_objectives(objectives: &Objectives) {
 struct Loaded<'a> {
     dataset: &'a io::Dataset,
     warnings: &'a [String],
-    problem: &'a io::Problem,
+    problem: &'a pipeline::Problem,
     /// Factors in the graph.
     edges: usize,
     load_s: f64,
@@ -541,7 +543,7 @@ fn gnc_loss(choice: Option<GncChoice>) -> Option<GncLoss> {
 fn rejected_edges(
     gnc: &GncSummary,
     dataset: &io::Dataset,
-    problem: &io::Problem,
+    problem: &pipeline::Problem,
 ) -> Vec<RejectedEdge> {
     let edge_of: std::collections::HashMap<tether::graph::FactorId, &io::Edge> = problem
         .edge_factors
@@ -642,7 +644,7 @@ fn warn_about_estimate(input: &Path, outcome: &Outcome) {
 fn write_estimates(
     args: &OptimizeArgs,
     dataset: &io::Dataset,
-    problem: &io::Problem,
+    problem: &pipeline::Problem,
 ) -> Result<(), String> {
     if let Some(out) = &args.output {
         io::save(
@@ -679,7 +681,7 @@ fn write_estimates(
 fn write_covariances(
     path: &Path,
     input: &Path,
-    problem: &io::Problem,
+    problem: &pipeline::Problem,
     fixed: &[tether::graph::Key],
 ) -> Result<(), String> {
     let t0 = Instant::now();

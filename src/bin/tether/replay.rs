@@ -6,8 +6,10 @@ use std::time::Instant;
 
 use serde::Serialize;
 use tether::factors::ResidualConvention;
-use tether::incremental::{Replay, Smoother, SmootherOptions};
+use tether::incremental::{Smoother, SmootherOptions};
 use tether::io::{self, Format, InformationPolicy};
+use tether::pipeline;
+use tether::pipeline::Replay;
 use tether::solve::{Options, optimize};
 
 use crate::{format_for, load};
@@ -136,7 +138,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
     }
     let extra_s = t0.elapsed().as_secs_f64();
     let estimate = smoother.estimate();
-    let problem = io::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
+    let problem = pipeline::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
     let final_chi2 = problem.graph.chi2(&estimate).map_err(|e| at(&e))?;
     // The batch optimum from the file's values (what `tether optimize` reaches), and from the
     // replay's estimate (the optimum of the basin the replay ended in).

@@ -7,7 +7,7 @@ use std::str::FromStr;
 
 use tether::factors::RobustKernel;
 use tether::graph::FactorGraph;
-use tether::io::Problem;
+use tether::pipeline::Problem;
 
 /// The selector of the loop closures.
 const LOOP_CLOSURES: &str = "loop-closures";

@@ -7,6 +7,7 @@ use std::path::Path;
 use tether::factors::ResidualConvention;
 use tether::graph::Variable;
 use tether::io::{self, Format, LoadOptions};
+use tether::pipeline;
 use tether::solve::{Options, optimize};
 
 /// Any bytes: the reader returns a value or an error, and what it accepts survives a round trip.
@@ -78,7 +79,7 @@ pub fn check_optimizer(bytes: &[u8]) {
     let Ok((dataset, _)) = io::parse(&text, Path::new("fuzz.g2o"), &LoadOptions::default()) else {
         return;
     };
-    let Ok(mut p) = io::build_problem(&dataset, ResidualConvention::G2o) else {
+    let Ok(mut p) = pipeline::build_problem(&dataset, ResidualConvention::G2o) else {
         return;
     };
     if let Ok(summary) = optimize(

@@ -6,7 +6,9 @@ pub mod fuzz_checks;
 use std::path::PathBuf;
 
 use tether::factors::ResidualConvention;
-use tether::io::{self, Dataset, LoadOptions, Problem};
+use tether::io::{self, Dataset, LoadOptions};
+use tether::pipeline;
+use tether::pipeline::Problem;
 
 /// Set (to anything) by `.ci/run` when `../shared/datasets` is present: a test that would skip
 /// for want of a shared file then fails instead.
@@ -50,7 +52,7 @@ pub fn load(path: &std::path::Path) -> Dataset {
 }
 
 pub fn problem(dataset: &Dataset, convention: ResidualConvention) -> Problem {
-    io::build_problem(dataset, convention).expect("problem")
+    pipeline::build_problem(dataset, convention).expect("problem")
 }
 
 pub fn relative_difference(a: f64, b: f64) -> f64 {

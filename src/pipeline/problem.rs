@@ -13,7 +13,7 @@ use crate::factors::{
     sesync_weights_se2, sesync_weights_se3,
 };
 use crate::geometry::{SE2, SE3, so3};
-use crate::graph::{FactorGraph, FactorId, Key, Values, Variable};
+use crate::graph::{Factor, FactorGraph, FactorId, Key, Values, Variable, squared_error_at};
 use crate::init::{PointSighting, RelativePose, odometry_initialisation};
 use crate::models::{RangeBearing, inverse_range_bearing};
 
@@ -49,7 +49,7 @@ impl Problem {
     ///
     /// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
     /// let (dataset, _) = io::load(&path, &io::LoadOptions::default()).unwrap();
-    /// let mut problem = io::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    /// let mut problem = tether::pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
     /// let summary = problem.optimize(&tether::solve::Options::default()).unwrap();
     /// assert!(summary.final_chi2 < summary.initial_chi2);
     /// ```
@@ -245,6 +245,51 @@ pub fn add_edge_factor(
     convention: ResidualConvention,
     offset_of: &dyn Fn(u64) -> SE3,
 ) -> Result<(FactorId, Option<RelativePose>), ProblemError> {
+    edge_factor_into(graph, e, convention, offset_of)
+}
+
+/// Where the factor of a file edge goes: into a graph (validated and kept), or straight into a
+/// running cost (the objectives, which need no graph).
+trait FactorSink {
+    type Taken;
+    /// Takes the factor of the edge at `line`.
+    fn take<F: Factor>(&mut self, factor: F, line: usize) -> Result<Self::Taken, ProblemError>;
+}
+
+impl FactorSink for FactorGraph {
+    type Taken = FactorId;
+    fn take<F: Factor>(&mut self, factor: F, line: usize) -> Result<FactorId, ProblemError> {
+        self.add(factor)
+            .map_err(|source| ProblemError::Refused { line, source })
+    }
+}
+
+/// `Σ rᵀ Ω r` of the factors taken, at `values`.
+struct Cost<'a> {
+    values: &'a Values,
+    total: f64,
+    vars: Vec<Variable>,
+    r: Vec<f64>,
+}
+
+impl FactorSink for Cost<'_> {
+    type Taken = ();
+    fn take<F: Factor>(&mut self, factor: F, _line: usize) -> Result<(), ProblemError> {
+        self.total += squared_error_at(&factor, self.values, &mut self.vars, &mut self.r)
+            .map_err(ProblemError::Evaluation)?;
+        Ok(())
+    }
+}
+
+/// The factor of file edge `e` under `convention`, into `sink`; with, for a relative-pose
+/// edge, the edge as a [`RelativePose`].
+fn edge_factor_into<S: FactorSink>(
+    sink: &mut S,
+    e: &Edge,
+    convention: ResidualConvention,
+    offset_of: &dyn Fn(u64) -> SE3,
+) -> Result<(S::Taken, Option<RelativePose>), ProblemError> {
+    let line = e.line;
     let (i, j) = (Key(e.from), Key(e.to));
     let mut relative = None;
     let id = match &e.measurement {
@@ -261,8 +306,10 @@ pub fn add_edge_factor(
                 tau,
             });
             match convention {
-                ResidualConvention::Chordal => graph.add(ChordalSE2::new(i, j, z, kappa, tau)),
-                _ => graph.add(BetweenSE2::new(i, j, z, info, convention)),
+                ResidualConvention::Chordal => {
+                    sink.take(ChordalSE2::new(i, j, z, kappa, tau), line)
+                }
+                _ => sink.take(BetweenSE2::new(i, j, z, info, convention), line),
             }
         }
         Measurement::SE2XY { point, .. } => {
@@ -270,72 +317,72 @@ pub fn add_edge_factor(
                 e.measurement.information2().expect("SE2XY measurement"),
                 convention,
             );
-            graph.add(PointInPoseSE2::new(
-                i,
-                j,
-                nalgebra::Vector2::new(point[0], point[1]),
-                info,
-            ))
+            sink.take(
+                PointInPoseSE2::new(i, j, nalgebra::Vector2::new(point[0], point[1]), info),
+                line,
+            )
         }
         Measurement::PriorSE2 { pose, .. } => {
             let info = e.measurement.information3().expect("SE2 prior");
-            graph.add(PriorSE2::new(i, se2_of(pose), info, convention))
+            sink.take(PriorSE2::new(i, se2_of(pose), info, convention), line)
         }
         Measurement::SE3XYZ { offset, point, .. } => {
             let info = chordal_isotropic(
                 e.measurement.information3().expect("SE3 point measurement"),
                 convention,
             );
-            graph.add(PointInPoseSE3::new(
-                i,
-                j,
-                Vector3::new(point[0], point[1], point[2]),
-                offset_of(*offset),
-                info,
-            ))
+            sink.take(
+                PointInPoseSE3::new(
+                    i,
+                    j,
+                    Vector3::new(point[0], point[1], point[2]),
+                    offset_of(*offset),
+                    info,
+                ),
+                line,
+            )
         }
         Measurement::PointInPose3 { point, .. } => {
             let info = chordal_isotropic(
                 e.measurement.information3().expect("3D point measurement"),
                 convention,
             );
-            graph.add(PointInPoseSE3::new(
-                i,
-                j,
-                Vector3::new(point[0], point[1], point[2]),
-                SE3::identity(),
-                info,
-            ))
+            sink.take(
+                PointInPoseSE3::new(
+                    i,
+                    j,
+                    Vector3::new(point[0], point[1], point[2]),
+                    SE3::identity(),
+                    info,
+                ),
+                line,
+            )
         }
         Measurement::PriorSE3 { offset, pose, .. } => {
             let info = e.measurement.information6().expect("SE3 prior");
-            graph.add(PriorSE3::with_offset(
-                i,
-                se3_of(pose),
-                offset_of(*offset),
-                info,
-                convention,
-            ))
+            sink.take(
+                PriorSE3::with_offset(i, se3_of(pose), offset_of(*offset), info, convention),
+                line,
+            )
         }
         Measurement::PriorSE2XY { point, .. } => {
             let info = e.measurement.information2().expect("SE2 position prior");
-            graph.add(PositionPriorSE2::new(
-                i,
-                nalgebra::Vector2::new(point[0], point[1]),
-                info,
-            ))
+            sink.take(
+                PositionPriorSE2::new(i, nalgebra::Vector2::new(point[0], point[1]), info),
+                line,
+            )
         }
         Measurement::BearingSE2XY {
             bearing,
             information,
-        } => graph.add(BearingFactor::new(i, j, *bearing, *information)),
+        } => sink.take(BearingFactor::new(i, j, *bearing, *information), line),
         Measurement::BearingRange { bearing, range, .. } => {
             let info = e.measurement.information2().expect("BR measurement");
             let z = RangeBearing {
                 range: *range,
                 bearing: *bearing,
             };
-            graph.add(RangeBearingFactor::new(i, j, z, info))
+            sink.take(RangeBearingFactor::new(i, j, z, info), line)
         }
         Measurement::SE3 { pose, .. } => {
             let z = se3_of(pose);
@@ -350,16 +397,14 @@ pub fn add_edge_factor(
                 tau,
             });
             match convention {
-                ResidualConvention::Chordal => graph.add(ChordalSE3::new(i, j, z, kappa, tau)),
-                _ => graph.add(BetweenSE3::new(i, j, z, info, convention)),
+                ResidualConvention::Chordal => {
+                    sink.take(ChordalSE3::new(i, j, z, kappa, tau), line)
+                }
+                _ => sink.take(BetweenSE3::new(i, j, z, info, convention), line),
             }
         }
     };
-    let id = id.map_err(|source| ProblemError::Refused {
-        line: e.line,
-        source,
-    })?;
-    Ok((id, relative))
+    Ok((id?, relative))
 }
 
 /// The sensor offsets (`PARAMS_SE3OFFSET`) of a dataset by id.
@@ -476,14 +521,34 @@ pub struct Objectives {
     pub sesync_f: f64,
 }
 
+/// `Σ rᵀ Ω r` of `dataset`'s edges at `values` under `convention`.
+fn edges_cost(
+    dataset: &Dataset,
+    convention: ResidualConvention,
+    values: &Values,
+) -> Result<f64, ProblemError> {
+    let offsets = SensorOffsets::of(dataset);
+    let mut cost = Cost {
+        values,
+        total: 0.0,
+        vars: Vec::new(),
+        r: Vec::new(),
+    };
+    for e in &dataset.edges {
+        edge_factor_into(&mut cost, e, convention, &|id| offsets.get(id))?;
+    }
+    Ok(cost.total)
+}
+
 /// Evaluates [`Objectives`] of `values` for the edges of `dataset`.
 pub fn objectives(dataset: &Dataset, values: &Values) -> Result<Objectives, ProblemError> {
     objectives_knowing(dataset, values, None)
 }
 
 /// [`objectives`] when the cost under one convention is known already (a solve's final
-/// chi2 at `values`): only the others are evaluated, each building its own graph, on two
-/// threads when the machine has two cores.
+/// chi2 at `values`): only the others are evaluated, each edge's factor built and evaluated
+/// without a graph (the problem's graph validated them), on two threads when the machine has
+/// two cores.
 pub fn objectives_knowing(
     dataset: &Dataset,
     values: &Values,
@@ -492,10 +557,7 @@ pub fn objectives_knowing(
     let cost = |c: ResidualConvention| -> Result<f64, ProblemError> {
         match known {
             Some((k, chi2)) if k == c => Ok(chi2),
-            _ => edge_factors(dataset, c)?
-                .graph
-                .chi2(values)
-                .map_err(ProblemError::Evaluation),
+            _ => edges_cost(dataset, c, values),
         }
     };
     use ResidualConvention::{Chordal, G2o, Lie};

@@ -15,15 +15,15 @@ use std::collections::HashMap;
 use nalgebra::{Matrix3, Matrix6, Vector6};
 use thiserror::Error;
 
-use super::Smoother;
+use super::{
+    ProblemError, SensorOffsets, add_edge_factor, initial_values_from_vertices,
+    landmark_from_sighting, se2_of, se3_of,
+};
 use crate::dataset::{Dataset, Edge, Measurement};
 use crate::factors::{PriorSE2, PriorSE3, ResidualConvention};
 use crate::geometry::{SE2, SE3};
 use crate::graph::{FactorGraph, Key, Values, Variable};
-use crate::io::{
-    ProblemError, SensorOffsets, add_edge_factor, initial_values_from_vertices,
-    landmark_from_sighting, se2_of, se3_of,
-};
+use crate::incremental::Smoother;
 
 /// Why a dataset cannot be replayed.
 #[derive(Debug, Error)]
@@ -62,7 +62,7 @@ pub enum ReplayError {
         /// The pose it brings.
         pose: u64,
         /// Why the smoother refused it.
-        source: super::SmootherError,
+        source: crate::incremental::SmootherError,
     },
 }
 
