@@ -10,7 +10,9 @@ use thiserror::Error;
 use super::bayes_tree::{BayesTree, LinearFactor, NONE, Top};
 use super::options::{SmootherOptions, UpdateReport, UpdateTiming};
 use super::ordering::constrained_order;
-use crate::graph::{FactorError, FactorGraph, FactorId, Key, Values, Variable, squared_error};
+use crate::graph::{FactorError, FactorGraph, FactorId, Key, Values, Variable};
+use crate::linear::NormalEquations;
+use crate::solve::WeightedLinearization;
 
 /// Why an update or a query was refused. A refused update leaves the smoother unchanged.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -438,16 +440,22 @@ impl Smoother {
         factor
             .linearize(&values, &mut r, &mut jacobian)
             .map_err(fail)?;
-        if !r.iter().chain(&jacobian).all(|x| x.is_finite()) {
-            return Err(fail(FactorError::NonFinite));
-        }
-        let omega = factor.information();
         let kernel = self
             .graph
             .robust_kernel_of(id)
             .expect("factor in the graph");
-        let w = kernel.map_or(1.0, |k| k.evaluate(squared_error(&r, omega)).1);
-        Ok(weighted_normal_equations(&jacobian, &r, omega, w, vars))
+        let mut weighted = vec![0.0; d * d];
+        let linearization =
+            WeightedLinearization::new(&r, &jacobian, factor.information(), kernel, &mut weighted)
+                .map_err(fail)?;
+        let mut scratch = vec![0.0; NormalEquations::scratch_len(d, n)];
+        let (hessian, gradient) =
+            linearization.normal_equations(&mut scratch, |h, g| (h.to_vec(), g.to_vec()));
+        Ok(LinearFactor {
+            vars,
+            hessian,
+            gradient,
+        })
     }
 
     /// The estimate `θ ⊞ δ` of every variable.
@@ -503,47 +511,5 @@ impl Smoother {
             factor_entries: self.tree.entries,
             bytes: self.tree.iter().map(|c| c.bytes()).sum(),
         }
-    }
-}
-
-/// `H = w Jᵀ Ω J` and `g = w Jᵀ Ω r` of a factor with Jacobian `J` (D×n, column-major).
-fn weighted_normal_equations(
-    jacobian: &[f64],
-    r: &[f64],
-    omega: &[f64],
-    w: f64,
-    vars: Vec<usize>,
-) -> LinearFactor {
-    let d = r.len();
-    let n = jacobian.len() / d.max(1);
-    // ΩJ, column by column, and Ωr.
-    let mut omega_j = vec![0.0; d * n];
-    for c in 0..n {
-        for (k, &jk) in jacobian[c * d..(c + 1) * d].iter().enumerate() {
-            for i in 0..d {
-                omega_j[c * d + i] += omega[k * d + i] * jk;
-            }
-        }
-    }
-    let mut omega_r = vec![0.0; d];
-    for (k, &rk) in r.iter().enumerate() {
-        for i in 0..d {
-            omega_r[i] += omega[k * d + i] * rk;
-        }
-    }
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-    let mut hessian = vec![0.0; n * n];
-    let mut gradient = vec![0.0; n];
-    for a in 0..n {
-        let ja = &jacobian[a * d..(a + 1) * d];
-        gradient[a] = w * dot(ja, &omega_r);
-        for b in 0..n {
-            hessian[a + b * n] = w * dot(ja, &omega_j[b * d..(b + 1) * d]);
-        }
-    }
-    LinearFactor {
-        vars,
-        hessian,
-        gradient,
     }
 }

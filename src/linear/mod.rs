@@ -6,6 +6,7 @@
 mod block_cholesky;
 mod cholesky;
 mod compressed_lists;
+mod dense_normal;
 mod marginals;
 mod normal_equations;
 mod ordering;
@@ -17,6 +18,7 @@ mod vectorize;
 
 pub(crate) use cholesky::amd_order;
 pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError, SparseCholesky};
+pub use dense_normal::factor_normal;
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, EliminatedBlock, NormalEquations};
 pub use ordering::{

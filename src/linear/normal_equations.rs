@@ -12,6 +12,7 @@
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 
 use super::compressed_lists::CompressedLists;
+use super::dense_normal::factor_normal;
 
 /// A variable whose blocks are stored densely for the Schur complement.
 ///
@@ -148,70 +149,6 @@ struct Run {
     slot: u32,
     entry: u32,
     len: u32,
-}
-
-/// One factor's dense `h = Jᵀ (Ω J)` (C×C, both triangles) and `g = (Ω J)ᵀ r`, for `D`
-/// residual rows and `C` Jacobian columns known at compile time: on the stack, unrolled.
-#[inline(always)]
-fn dense_normal<const D: usize, const C: usize>(
-    residual: &[f64],
-    jacobian: &[f64],
-    information: &[f64],
-) -> ([[f64; C]; C], [f64; C]) {
-    let shape = "factor shape matches the dispatch";
-    let j: &[[f64; D]; C] = jacobian.as_chunks().0.try_into().expect(shape);
-    let omega: &[[f64; D]; D] = information.as_chunks().0.try_into().expect(shape);
-    let r: &[f64; D] = residual.try_into().expect(shape);
-    #[inline(always)]
-    fn dot<const D: usize>(a: &[f64; D], b: &[f64; D]) -> f64 {
-        (0..D).map(|i| a[i] * b[i]).sum::<f64>()
-    }
-    // Ω J, column by column (Ω is symmetric, so its columns are its rows). Plain loops: the
-    // closures of `array::from_fn` were not always inlined.
-    let mut weighted = [[0.0; D]; C];
-    for c in 0..C {
-        for i in 0..D {
-            weighted[c][i] = dot(&omega[i], &j[c]);
-        }
-    }
-    let mut h = [[0.0; C]; C];
-    let mut g = [0.0; C];
-    for c in 0..C {
-        for i in c..C {
-            h[c][i] = dot(&j[i], &weighted[c]);
-            h[i][c] = h[c][i];
-        }
-    }
-    for c in 0..C {
-        g[c] = dot(&weighted[c], r);
-    }
-    (h, g)
-}
-
-/// [`dense_normal`] for any shape, in `scratch` (`Ω J`, then `h`, then `g`, which are
-/// returned).
-fn dense_normal_any<'s>(
-    residual: &[f64],
-    jacobian: &[f64],
-    information: &[f64],
-    scratch: &'s mut [f64],
-) -> (&'s [f64], &'s [f64]) {
-    let (d, c) = (residual.len(), jacobian.len() / residual.len().max(1));
-    let j = nalgebra::DMatrixView::from_slice(jacobian, d, c);
-    let omega = nalgebra::DMatrixView::from_slice(information, d, d);
-    let (weighted, rest) = scratch.split_at_mut(d * c);
-    let (h, rest) = rest.split_at_mut(c * c);
-    let g = &mut rest[..c];
-    let mut weighted = nalgebra::DMatrixViewMut::from_slice(weighted, d, c);
-    weighted.gemm(1.0, &omega, &j, 0.0);
-    nalgebra::DMatrixViewMut::from_slice(h, c, c).gemm_tr(1.0, &j, &weighted, 0.0);
-    nalgebra::DVectorViewMut::from_slice(g, c).gemv_tr(
-        1.0,
-        &weighted,
-        &nalgebra::DVectorView::from_slice(residual, d),
-        0.0,
-    );
-    (h, g)
 }
 
 impl NormalEquations {
@@ -691,9 +628,8 @@ impl NormalEquations {
     /// Adds factor `k`'s `Jᵀ Ω J` and `Jᵀ Ω r`. `jacobian` is D×C column-major, `information`
     /// D×D column-major, `scratch` at least [`NormalEquations::scratch_len`]`(D, C)` long.
     ///
-    /// The factor's whole `C×C` product is formed densely first (for the common shapes (D, C)
-    /// on the stack with both sizes known, so the products unroll) and then added entry by
-    /// entry through the plan.
+    /// The factor's whole `C×C` product is formed densely first ([`factor_normal`]) and then
+    /// added entry by entry through the plan.
     pub fn accumulate(
         &mut self,
         plan: &AssemblyPlan,
@@ -703,27 +639,9 @@ impl NormalEquations {
         information: &[f64],
         scratch: &mut [f64],
     ) {
-        macro_rules! fixed {
-            ($d:literal, $c:literal) => {{
-                let (h, g) = dense_normal::<$d, $c>(residual, jacobian, information);
-                self.scatter(plan, k, h.as_flattened(), &g)
-            }};
-        }
-        match (residual.len(), jacobian.len() / residual.len().max(1)) {
-            // Chordal translations and 2D rotations, then the measurement factors.
-            (1, 2) => fixed!(1, 2),
-            (2, 4) => fixed!(2, 4),
-            (2, 5) => fixed!(2, 5),
-            (3, 3) => fixed!(3, 3),
-            (3, 6) => fixed!(3, 6),
-            (3, 9) => fixed!(3, 9),
-            (6, 6) => fixed!(6, 6),
-            (6, 12) => fixed!(6, 12),
-            _ => {
-                let (h, g) = dense_normal_any(residual, jacobian, information, scratch);
-                self.scatter(plan, k, h, g)
-            }
-        }
+        factor_normal(residual, jacobian, information, scratch, |h, g| {
+            self.scatter(plan, k, h, g)
+        })
     }
 
     /// Adds factor `k`'s dense `h = Jᵀ Ω J` (C×C column-major) and `g = Jᵀ Ω r` at the

@@ -4,6 +4,7 @@
 
 mod export;
 mod gauge;
+mod linearization;
 mod marginals;
 mod observability;
 mod optimizer;
@@ -14,6 +15,7 @@ mod summary;
 pub use crate::linear::available_cores;
 pub use export::{LinearSystem, column_matrix, write_matrix_market};
 pub use gauge::{Gauge, GaugeChoice, PinnedDirections, choose_gauge};
+pub use linearization::WeightedLinearization;
 pub use marginals::{Marginals, marginal_covariances};
 pub use observability::{FreeDirection, free_directions};
 pub use optimizer::{SolveError, Solver, optimize, optimize_with};

@@ -11,6 +11,7 @@ use std::time::Instant;
 use thiserror::Error;
 
 use super::gauge::{GaugeChoice, choose_gauge};
+use super::linearization::WeightedLinearization;
 use super::options::NonFinitePolicy;
 use super::options::Options;
 use super::step::StepStrategy;
@@ -544,36 +545,35 @@ impl Workspace {
             } else {
                 self.jacobians.len()
             };
-            let jac = &self.jacobians[s.jacobian..jend];
-            if jac.iter().any(|v| !v.is_finite()) {
-                if drop {
+            let linearization = WeightedLinearization::new(
+                &self.residuals[s.residual..s.residual + s.dim],
+                &self.jacobians[s.jacobian..jend],
+                f.information(),
+                self.kernels[k],
+                &mut self.scaled_information,
+            );
+            let linearization = match linearization {
+                Ok(l) => l,
+                Err(_) if drop => {
                     self.dropped[k] = true;
                     newly_dropped.push(k);
                     continue;
                 }
-                return Err(SolveError::Factor {
-                    factor: k,
-                    kind: self.kinds[k],
-                    keys: f.keys().to_vec(),
-                    source: FactorError::NonFinite,
-                });
-            }
-            // Iteratively reweighted least squares: Ω scaled by ρ′(s).
-            let mut information = f.information();
-            if self.kernels[k].is_some() {
-                let weight = self.robust_weight(k, information);
-                let scaled = &mut self.scaled_information[..information.len()];
-                for (o, i) in scaled.iter_mut().zip(information) {
-                    *o = weight * i;
+                Err(source) => {
+                    return Err(SolveError::Factor {
+                        factor: k,
+                        kind: self.kinds[k],
+                        keys: f.keys().to_vec(),
+                        source,
+                    });
                 }
-                information = scaled;
-            }
+            };
             self.normal.accumulate(
                 &self.plan,
                 k,
-                &self.residuals[s.residual..s.residual + s.dim],
-                jac,
-                information,
+                linearization.residual,
+                linearization.jacobian,
+                linearization.information,
                 &mut self.assembly_scratch,
             );
         }
@@ -677,7 +677,7 @@ pub fn optimize_with(
 ///
 /// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
 /// let (dataset, _) = tether::io::load(&path, &Default::default()).unwrap();
-/// let mut p = tether::io::build_problem(&dataset, Default::default()).unwrap();
+/// let mut p = tether::pipeline::build_problem(&dataset, Default::default()).unwrap();
 /// let options = Options::default();
 /// let mut solver = Solver::new(&p.graph, &p.values, &p.fixed, &options).unwrap();
 /// // Stop after the first iteration, then go on from there with the same symbolic analysis.
