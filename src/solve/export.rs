@@ -17,8 +17,9 @@ use std::io::{self, Write};
 use sprs::{CsMat, TriMat};
 
 use super::Gauge;
+use super::error::SolveError;
 use super::gauge::{GaugeChoice, choose_gauge};
-use super::optimizer::{SolveError, Workspace};
+use super::workspace::Workspace;
 use crate::graph::{FactorGraph, Key, Values, Variable};
 
 /// `J`, `Ω`, `r`, `H` and `g` at some values.

@@ -34,8 +34,9 @@
 use nalgebra::{DMatrix, Matrix2, Matrix3, Matrix6};
 
 use super::Gauge;
+use super::error::SolveError;
 use super::gauge::{GaugeChoice, choose_gauge};
-use super::optimizer::{SolveError, Workspace};
+use super::workspace::Workspace;
 use crate::graph::{FactorGraph, Key, Values, Variable, VariableKind};
 use crate::linear::SelectedInverse;
 
