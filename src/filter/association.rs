@@ -10,8 +10,7 @@
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::wrap_angle;
-use crate::models::{RangeBearing, inverse_range_bearing, range_bearing};
+use crate::models::{RangeBearing, innovation, inverse_range_bearing, range_bearing};
 
 /// Data association settings for unknown correspondences.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -174,14 +173,6 @@ pub fn score_associations(
         }
     }
     stats
-}
-
-/// `z − ẑ` with the bearing wrapped.
-pub(super) fn innovation(z: &RangeBearing, predicted: &RangeBearing) -> Vector2<f64> {
-    Vector2::new(
-        z.range - predicted.range,
-        wrap_angle(z.bearing - predicted.bearing),
-    )
 }
 
 /// `νᵀ S⁻¹ ν`, `None` if `S` is singular.

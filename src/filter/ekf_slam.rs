@@ -18,10 +18,12 @@ use serde::{Deserialize, Serialize};
 
 use super::association::{
     Association, AssociationOptions, Correspondence, Observation, ProvisionalList,
-    ProvisionalOutcome, innovation, nearest,
+    ProvisionalOutcome, nearest,
 };
 use crate::geometry::{SE2, wrap_angle};
-use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
+use crate::models::{
+    RangeBearing, RangeBearingNoise, innovation, inverse_range_bearing, range_bearing,
+};
 
 /// A landmark in the state.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]

@@ -38,16 +38,17 @@ use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::association::{
-    Association, AssociationOptions, Correspondence, Observation, innovation,
-};
+use super::association::{Association, AssociationOptions, Correspondence, Observation};
 use super::landmark_tree::LandmarkTree;
 use super::online::{Motion, OnlineSlam};
 use super::sampling::{
     effective_sample_size, low_variance_indices, mixture, normalised_weights, sample_gaussian,
 };
 use crate::geometry::{SE2, wrap_angle};
-use crate::models::{RangeBearing, RangeBearingNoise, inverse_range_bearing, range_bearing};
+use crate::models::{
+    RangeBearing, RangeBearingNoise, innovation, inverse_range_bearing, log_gaussian2,
+    range_bearing,
+};
 
 /// Which proposal the particles are drawn from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -194,19 +195,6 @@ pub struct FastSlam {
     effective_sample_sizes: Vec<f64>,
     resamplings: usize,
     degeneracies: Vec<Degeneracy>,
-}
-
-/// `ln N(ν; 0, S)` and the Mahalanobis distance `νᵀ S⁻¹ ν`; `None` if `S` is singular.
-fn log_gaussian(nu: &Vector2<f64>, s: &Matrix2<f64>) -> Option<(f64, f64)> {
-    let det = s.determinant();
-    if det.is_nan() || det <= 0.0 {
-        return None;
-    }
-    let d2 = (nu.transpose() * s.try_inverse()? * nu)[(0, 0)];
-    if !d2.is_finite() {
-        return None;
-    }
-    Some((-0.5 * d2 - std::f64::consts::TAU.ln() - 0.5 * det.ln(), d2))
 }
 
 impl FastSlam {
@@ -485,7 +473,7 @@ impl FastSlam {
             }
             let l = hx * cov * hx.transpose() + hm * m.covariance * hm.transpose() + q;
             let nu = innovation(z, &zp);
-            let (ll, d2) = log_gaussian(&nu, &l)?;
+            let (ll, d2) = log_gaussian2(&nu, &l)?;
             Some((ll, d2, nu, hx, l))
         };
         let mut plans = Vec::with_capacity(observations.len());

@@ -6,10 +6,11 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
-use super::{LandmarkMap, Localizer, innovation, log_gaussian2};
+use super::{LandmarkMap, Localizer};
 use crate::filter::{Motion, Observation};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::{RangeBearing, RangeBearingNoise, range_bearing};
+use crate::models::{innovation, log_gaussian2};
 
 /// The EKF localiser.
 #[derive(Clone, Debug)]

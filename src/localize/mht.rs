@@ -14,10 +14,11 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use super::ekf::{kalman_update, linearise};
-use super::{LandmarkMap, Localizer, innovation, log_gaussian2};
+use super::{LandmarkMap, Localizer};
 use crate::filter::{Motion, Observation};
 use crate::geometry::{SE2, wrap_angle};
 use crate::models::RangeBearingNoise;
+use crate::models::{innovation, log_gaussian2};
 
 /// Multi-hypothesis localisation's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -39,8 +39,8 @@ pub use ukf::UkfLocalizer;
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::filter::{Motion, Observation};
-use crate::geometry::{SE2, wrap_angle};
-use crate::models::{RangeBearing, RangeBearingNoise, range_bearing};
+use crate::geometry::SE2;
+use crate::models::{RangeBearingNoise, innovation, range_bearing};
 
 /// Settings a localiser cannot run with.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -165,26 +165,6 @@ pub trait Localizer<Z: ?Sized = [Observation]> {
     fn recoveries(&self) -> usize {
         0
     }
-}
-
-/// `ln N(ν; 0, S)` and `νᵀ S⁻¹ ν` for a 2-vector; `None` if `S` is not positive definite or
-/// the distance is not finite.
-pub(crate) fn log_gaussian2(nu: &Vector2<f64>, s: &Matrix2<f64>) -> Option<(f64, f64)> {
-    let det = s.determinant();
-    if det.is_nan() || det <= 0.0 {
-        return None;
-    }
-    let d2 = (nu.transpose() * s.try_inverse()? * nu)[(0, 0)];
-    d2.is_finite()
-        .then(|| (-0.5 * d2 - std::f64::consts::TAU.ln() - 0.5 * det.ln(), d2))
-}
-
-/// `z − ẑ` with the bearing wrapped.
-pub(crate) fn innovation(z: &RangeBearing, predicted: &RangeBearing) -> Vector2<f64> {
-    Vector2::new(
-        z.range - predicted.range,
-        wrap_angle(z.bearing - predicted.bearing),
-    )
 }
 
 /// The likelihood model of one sighting from a pose known exactly (particles and grid

@@ -88,6 +88,27 @@ pub fn inverse_range_bearing(
     (m, jx, jz)
 }
 
+/// The innovation `ν = z − ẑ` of a range-bearing sighting, the bearing wrapped to (−π, π].
+pub fn innovation(z: &RangeBearing, predicted: &RangeBearing) -> Vector2<f64> {
+    Vector2::new(
+        z.range - predicted.range,
+        wrap_angle(z.bearing - predicted.bearing),
+    )
+}
+
+/// `ln N(ν; 0, S) = −½ νᵀ S⁻¹ ν − ln 2π − ½ ln det S` and the Mahalanobis distance
+/// `νᵀ S⁻¹ ν` of a 2-vector innovation; `None` if `S` is not positive definite or the distance
+/// is not finite.
+pub fn log_gaussian2(nu: &Vector2<f64>, s: &Matrix2<f64>) -> Option<(f64, f64)> {
+    let det = s.determinant();
+    if det.is_nan() || det <= 0.0 {
+        return None;
+    }
+    let d2 = (nu.transpose() * s.try_inverse()? * nu)[(0, 0)];
+    d2.is_finite()
+        .then(|| (-0.5 * d2 - std::f64::consts::TAU.ln() - 0.5 * det.ln(), d2))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
