@@ -10,7 +10,7 @@
 //! `L_ij ← L_ij L_jj⁻ᵀ` below it. The columns `k` that update `j` are found with the classic
 //! linked lists: each finished column waits in the list of its next row.
 
-use super::cholesky::LinearError;
+use super::error::LinearError;
 use super::normal_equations::NormalEquations;
 use super::vectorize::vectorized;
 

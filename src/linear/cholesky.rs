@@ -10,74 +10,20 @@
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::perm::PermRef;
-use faer::sparse::SymbolicSparseColMat;
-use faer::sparse::linalg::amd;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
     factorize_symbolic_cholesky,
 };
 use faer::{Conj, MatMut, Par, Side, Spec};
-use thiserror::Error;
 
 use super::block_cholesky::BlockCholesky;
+use super::error::LinearError;
 use super::normal_equations::NormalEquations;
 use super::ordering::{
     BlockOrder, ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order,
     candidate_orders, remembered_choice,
 };
 use super::supernodal::SupernodalNumeric;
-
-/// Why a factorisation failed.
-#[derive(Debug, Error, Clone, PartialEq)]
-pub enum LinearError {
-    /// `column` is the scalar unknown (in the normal equations' order) whose pivot failed.
-    /// A pivot was not positive: `H` is not positive definite there (column in the original order).
-    #[error("the system matrix is not positive definite (pivot at scalar column {column})")]
-    NotPositiveDefinite {
-        /// The scalar unknown, in the original order.
-        column: usize,
-    },
-    /// faer's ordering or symbolic factorisation failed (an index overflow or an allocation).
-    #[error("symbolic analysis failed: {0}")]
-    Symbolic(faer::sparse::FaerError),
-    /// METIS indexes with 32 bits: a graph beyond that cannot be ordered by it.
-    #[error("a graph of {nodes} nodes is too large for METIS's 32-bit indices")]
-    TooLargeForMetis {
-        /// The block graph's node count.
-        nodes: usize,
-    },
-    /// `METIS_NodeND` returned an error status.
-    #[error("METIS_NodeND failed with status {status}")]
-    Metis {
-        /// METIS's `rstatus_et` code.
-        status: i32,
-    },
-    /// A marginal was asked of a variable held fixed (it has none).
-    #[error("variable {variable} is fixed: it has no marginal")]
-    FixedVariable {
-        /// The variable's index in the normal equations.
-        variable: usize,
-    },
-    /// The factor's values would not fit in the memory available: found after the symbolic
-    /// analysis, before they are allocated.
-    #[error(
-        "the Cholesky factor needs {factor_bytes} bytes ({:.2} GiB; {entries} entries), more than the {available_bytes} bytes ({:.2} GiB) available",
-        *factor_bytes as f64 / GIB,
-        *available_bytes as f64 / GIB
-    )]
-    FactorTooLarge {
-        /// Entries of the factor.
-        entries: usize,
-        /// Its values' size.
-        factor_bytes: u64,
-        /// The limit set ([`SparseCholesky::set_memory_limit`]), or the machine's available
-        /// memory.
-        available_bytes: u64,
-    },
-}
-
-/// Bytes in a GiB.
-const GIB: f64 = (1u64 << 30) as f64;
 
 /// Factors smaller than this (64 MiB) are allocated without reading the available memory.
 const UNCHECKED_BYTES: u64 = 64 << 20;
@@ -152,36 +98,6 @@ pub const BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM: f64 = 50.0;
 fn block_max_flops_per_entry(ne: &NormalEquations) -> f64 {
     let blocks = ne.block_neighbours().count().max(1);
     BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM * (ne.dim() as f64 / blocks as f64).min(3.0)
-}
-
-/// faer's AMD on a graph of `n` nodes given as adjacency lists (node `k`'s list is the
-/// `k`-th item, its entries mapped to node numbers by `node`); returns the elimination order
-/// (`perm[k]` = the node eliminated `k`-th).
-pub(crate) fn amd_order<'a>(
-    n: usize,
-    adjacency: impl Iterator<Item = &'a [usize]>,
-    node: impl Fn(usize) -> usize,
-) -> Result<Vec<usize>, faer::sparse::FaerError> {
-    let mut col_ptr = Vec::with_capacity(n + 1);
-    let mut row_idx = Vec::new();
-    col_ptr.push(0usize);
-    for list in adjacency {
-        row_idx.extend(list.iter().map(|&i| node(i)));
-        col_ptr.push(row_idx.len());
-    }
-    let nnz = row_idx.len();
-    let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
-    let mut perm = vec![0usize; n];
-    let mut perm_inv = vec![0usize; n];
-    let mut mem = MemBuffer::new(amd::order_scratch::<usize>(n, nnz));
-    amd::order(
-        &mut perm,
-        &mut perm_inv,
-        pattern.as_ref(),
-        amd::Control::default(),
-        MemStack::new(&mut mem),
-    )?;
-    Ok(perm)
 }
 
 impl SparseCholesky {

@@ -17,7 +17,7 @@ use faer::sparse::linalg::cholesky::{
 use faer::{Par, Side, Spec};
 use nalgebra::DMatrix;
 
-use super::cholesky::LinearError;
+use super::error::LinearError;
 use super::normal_equations::NormalEquations;
 use super::ordering::{Ordering, block_order};
 

@@ -7,6 +7,7 @@ mod block_cholesky;
 mod cholesky;
 mod compressed_lists;
 mod dense_normal;
+mod error;
 mod marginals;
 mod normal_equations;
 mod ordering;
@@ -16,11 +17,12 @@ mod supernodal;
 mod threads;
 mod vectorize;
 
-pub(crate) use cholesky::amd_order;
-pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, LinearError, SparseCholesky};
+pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, SparseCholesky};
 pub use dense_normal::factor_normal;
+pub use error::LinearError;
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{AssemblyPlan, EliminatedBlock, NormalEquations};
+pub(crate) use ordering::amd_order;
 pub use ordering::{
     ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, forget_remembered_orderings,
 };

@@ -14,9 +14,12 @@
 //!   on city10000 it needs 0.77× AMD's flops and takes 2.4× as long; on a generated
 //!   40000-pose Manhattan graph 0.15× and 0.32×.
 
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::SymbolicSparseColMat;
+use faer::sparse::linalg::amd;
 use serde::{Deserialize, Serialize};
 
-use super::cholesky::LinearError;
+use super::error::LinearError;
 use super::normal_equations::NormalEquations;
 
 /// Which fill-reducing ordering the sparse Cholesky uses.
@@ -81,7 +84,7 @@ pub(super) fn block_order(
     let lower: Vec<&[usize]> = ne.block_neighbours().map(|(_, n)| n).collect();
     let perm = match ordering {
         Ordering::Auto | Ordering::Amd => {
-            super::cholesky::amd_order(free_vars.len(), lower.into_iter(), |i| block_of[i])
+            amd_order(free_vars.len(), lower.into_iter(), |i| block_of[i])
                 .map_err(LinearError::Symbolic)?
         }
         Ordering::NestedDissection => nested_dissection(free_vars.len(), &lower, |i| block_of[i])?,
@@ -402,4 +405,34 @@ fn nested_dissection(
     }
     // METIS's manual: row k of the permuted matrix is row perm[k] of the original.
     Ok(perm.into_iter().map(|p| p as usize).collect())
+}
+
+/// faer's AMD on a graph of `n` nodes given as adjacency lists (node `k`'s list is the
+/// `k`-th item, its entries mapped to node numbers by `node`); returns the elimination order
+/// (`perm[k]` = the node eliminated `k`-th).
+pub(crate) fn amd_order<'a>(
+    n: usize,
+    adjacency: impl Iterator<Item = &'a [usize]>,
+    node: impl Fn(usize) -> usize,
+) -> Result<Vec<usize>, faer::sparse::FaerError> {
+    let mut col_ptr = Vec::with_capacity(n + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0usize);
+    for list in adjacency {
+        row_idx.extend(list.iter().map(|&i| node(i)));
+        col_ptr.push(row_idx.len());
+    }
+    let nnz = row_idx.len();
+    let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+    let mut perm = vec![0usize; n];
+    let mut perm_inv = vec![0usize; n];
+    let mut mem = MemBuffer::new(amd::order_scratch::<usize>(n, nnz));
+    amd::order(
+        &mut perm,
+        &mut perm_inv,
+        pattern.as_ref(),
+        amd::Control::default(),
+        MemStack::new(&mut mem),
+    )?;
+    Ok(perm)
 }

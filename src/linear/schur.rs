@@ -15,8 +15,9 @@
 //! information matrix of the poses with the landmarks marginalised out, so its inverse blocks
 //! are the pose covariances.
 
-use super::cholesky::{LinearError, SparseCholesky};
+use super::cholesky::SparseCholesky;
 use super::compressed_lists::CompressedLists;
+use super::error::LinearError;
 use super::normal_equations::NormalEquations;
 use super::vectorize::vectorized;
 

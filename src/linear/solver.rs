@@ -4,7 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::cholesky::{Factorisation, LinearError, SparseCholesky};
+use super::cholesky::{Factorisation, SparseCholesky};
+use super::error::LinearError;
 use super::normal_equations::NormalEquations;
 use super::ordering::{Ordering, OrderingCandidate};
 use super::schur::{SchurComplement, SchurReport};
