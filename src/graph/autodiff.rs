@@ -273,6 +273,16 @@ pub trait AutoDiffResidual: Send + Sync + 'static {
     const DIM: usize;
     /// `r` from the variables' coordinates (`x[k]` belongs to the factor's `k`-th key).
     fn evaluate<T: Real>(&self, x: &[&[T]], r: &mut [T]);
+    /// Refuses variables the residual cannot take (default: any are taken).
+    fn check_variables(&self, _vars: &[Variable]) -> Result<(), FactorError> {
+        Ok(())
+    }
+    /// The factor type's short name, for reports (default: the type's name without its
+    /// module path).
+    fn type_name(&self) -> &'static str {
+        let full = std::any::type_name::<Self>();
+        full.rsplit("::").next().unwrap_or(full)
+    }
 }
 
 /// `q ⊗ p ⊗ q⁻¹` for a quaternion `q = [qx, qy, qz, qw]` (normalised here) and a vector `p`:
@@ -397,13 +407,13 @@ impl<R: AutoDiffResidual> Factor for Measured<R> {
         &self.information
     }
     fn type_name(&self) -> &'static str {
-        let full = std::any::type_name::<R>();
-        full.rsplit("::").next().unwrap_or(full)
+        self.residual.type_name()
     }
     fn robust_kernel(&self) -> Option<RobustKernel> {
         self.kernel
     }
     fn residual(&self, vars: &[Variable], r: &mut [f64]) -> Result<(), FactorError> {
+        self.residual.check_variables(vars)?;
         let coords: Vec<Vec<f64>> = vars.iter().map(|v| perturbed(v, |_| 0.0)).collect();
         let views: Vec<&[f64]> = coords.iter().map(Vec::as_slice).collect();
         self.residual.evaluate(&views, r);
@@ -415,6 +425,7 @@ impl<R: AutoDiffResidual> Factor for Measured<R> {
         r: &mut [f64],
         jacobian: &mut [f64],
     ) -> Result<(), FactorError> {
+        self.residual.check_variables(vars)?;
         let total: usize = vars.iter().map(Variable::dim).sum();
         let mut out = vec![Dual::constant(0.0); R::DIM];
         // Tangent columns seeded `MAX_DERIVATIVES` at a time; the others are constants.

@@ -6,6 +6,7 @@ mod factor_graph;
 mod information;
 mod key;
 mod robust;
+mod typed;
 mod values;
 
 pub use autodiff::{AutoDiffResidual, Dual, MAX_DERIVATIVES, Measured, Real, rotate};
@@ -18,4 +19,5 @@ pub use factor_graph::{
 pub use information::{InformationProblem, check_information};
 pub use key::{Key, KeyError, MAX_SYMBOL_INDEX};
 pub use robust::{ParseKernelError, RobustKernel};
+pub use typed::{Kind, Kinds, Pose2Of, Pose3Of, Typed, TypedResidual, VectorOf};
 pub use values::{MAX_VECTOR_DIM, ValueError, Values, Variable, VariableKind, VectorValue};

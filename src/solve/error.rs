@@ -71,7 +71,7 @@ pub enum SolveError {
         /// Its kind.
         found: crate::graph::VariableKind,
     },
-    /// [`Solver::solve`] on a graph of another structure.
+    /// [`Solver::solve`](super::Solver::solve) on a graph of another structure.
     #[error(
         "the graph's structure (factors, their variables or the variables) is not the one the solver was built for"
     )]

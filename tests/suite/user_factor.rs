@@ -278,29 +278,39 @@ fn automatic_differentiation_covers_pose3() {
     }
 }
 
-/// An inertial-like residual over two `Pose3`, two velocities and two IMU biases: 30 tangent
+/// An inertial-like residual, typed, over two `Pose3`, two velocities and two IMU biases: 30 tangent
 /// coordinates, more than a [`tether::graph::Dual`] carries at once, so the factor is
 /// differentiated in two seeded blocks; every column must match central differences.
 #[test]
 fn an_auto_differentiated_factor_over_thirty_tangent_coordinates_has_exact_jacobians() {
     use nalgebra::{UnitQuaternion, Vector3, Vector6};
     use tether::geometry::SE3;
-    use tether::graph::{AutoDiffResidual, MAX_DERIVATIVES, Measured, Real, VectorValue, rotate};
+    use tether::graph::{
+        MAX_DERIVATIVES, Measured, Pose3Of, Real, TypedResidual, VectorOf, VectorValue,
+    };
 
     struct Inertial {
         dt: f64,
     }
-    impl AutoDiffResidual for Inertial {
+    impl TypedResidual for Inertial {
+        type Variables = (SE3, SE3, VectorOf<3>, VectorOf<3>, VectorOf<6>, VectorOf<6>);
         const DIM: usize = 9;
-        fn evaluate<T: Real>(&self, x: &[&[T]], r: &mut [T]) {
-            let (pi, pj, vi, vj, bi, bj) = (x[0], x[1], x[2], x[3], x[4], x[5]);
+        fn evaluate<T: Real>(
+            &self,
+            (pi, pj, vi, vj, bi, bj): (Pose3Of<T>, Pose3Of<T>, [T; 3], [T; 3], [T; 6], [T; 6]),
+            r: &mut [T],
+        ) {
             let dt = T::constant(self.dt);
             // Rᵢᵀ p through the conjugate quaternion.
-            let qi_inv = [-pi[3], -pi[4], -pi[5], pi[6]];
-            let dp = [0, 1, 2].map(|k| pj[k] - pi[k] - vi[k] * dt);
+            let qi = pi.rotation;
+            let inverse = Pose3Of {
+                translation: [T::constant(0.0); 3],
+                rotation: [-qi[0], -qi[1], -qi[2], qi[3]],
+            };
+            let dp = [0, 1, 2].map(|k| pj.translation[k] - pi.translation[k] - vi[k] * dt);
             let dv = [0, 1, 2].map(|k| vj[k] - vi[k]);
-            let (p, v) = (rotate(&qi_inv, dp), rotate(&qi_inv, dv));
-            let spun = rotate(&pj[3..7], [bi[3], bi[4], bi[5]]);
+            let (p, v) = (inverse.rotate(dp), inverse.rotate(dv));
+            let spun = pj.rotate([bi[3], bi[4], bi[5]]);
             for k in 0..3 {
                 r[k] = p[k] - bi[k] * dt * dt * 0.5;
                 r[3 + k] = v[k] - bi[k] * dt;
@@ -312,7 +322,7 @@ fn an_auto_differentiated_factor_over_thirty_tangent_coordinates_has_exact_jacob
     let information: Vec<f64> = (0..81)
         .map(|i| if i % 10 == 0 { 2.0 } else { 0.0 })
         .collect();
-    let factor = Measured::new(Inertial { dt: 0.3 }, keys, &information);
+    let factor = Measured::typed(Inertial { dt: 0.3 }, keys, &information);
     let pose = |a: f64| {
         let q = UnitQuaternion::from_euler_angles(0.3 * a, -0.7, 1.1 * a);
         Variable::Pose3(SE3::new(q, Vector3::new(a, 2.0 * a, -a)))
@@ -344,4 +354,17 @@ fn an_auto_differentiated_factor_over_thirty_tangent_coordinates_has_exact_jacob
             .sum::<f64>()
     };
     assert!((MAX_DERIVATIVES..30).all(|c| column_norm(c) > 0.0));
+    assert_eq!(factor.type_name(), "Inertial");
+    // A velocity where the bias belongs: the kind is checked before any evaluation.
+    let mut swapped = vars;
+    swapped.swap(3, 4);
+    let mut r = [0.0; 9];
+    assert_eq!(
+        factor.residual(&swapped, &mut r),
+        Err(FactorError::WrongVariable {
+            slot: 3,
+            expected: VariableKind::Vector(3),
+            found: VariableKind::Vector(6),
+        })
+    );
 }
