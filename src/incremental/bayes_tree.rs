@@ -22,18 +22,9 @@
 
 use rustc_hash::{FxHashMap as HashMap, FxHashSet as HashSet};
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::cholesky::llt::factor::{
-    LltError, LltRegularization, cholesky_in_place, cholesky_in_place_scratch,
-};
-use faer::linalg::matmul::matmul;
-use faer::linalg::matmul::triangular::{self, BlockStructure};
-use faer::linalg::triangular_solve::{
-    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
-};
-use faer::reborrow::{Reborrow, ReborrowMut};
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Mat, MatRef};
 
+use super::front::Front;
 use crate::graph::FactorId;
 
 /// The fraction of explicit zeros a relaxed supernode may hold.
@@ -71,40 +62,40 @@ pub(super) struct Clique {
     /// The factors whose first-eliminated variable is frontal here.
     pub factors: Vec<FactorId>,
     /// The factored front `[L₁₁ ·; L₂₁ U]` (the upper right block is not used).
-    front: Mat<f64>,
+    pub(super) front: Mat<f64>,
     /// `[y; u]`.
-    rhs: Mat<f64>,
+    pub(super) rhs: Mat<f64>,
     /// Frontal dimension.
-    f: usize,
+    pub(super) f: usize,
     /// The separator's `δ` this clique was last back-substituted with (for wildfire).
-    solved_at: Vec<f64>,
+    pub(super) solved_at: Vec<f64>,
 }
 
 impl Clique {
-    fn frontal_dim(&self) -> usize {
+    pub(super) fn frontal_dim(&self) -> usize {
         self.f
     }
 
-    fn separator_dim(&self) -> usize {
+    pub(super) fn separator_dim(&self) -> usize {
         self.front.nrows() - self.f
     }
 
-    fn l11(&self) -> MatRef<'_, f64> {
+    pub(super) fn l11(&self) -> MatRef<'_, f64> {
         self.front.as_ref().submatrix(0, 0, self.f, self.f)
     }
 
-    fn l21(&self) -> MatRef<'_, f64> {
+    pub(super) fn l21(&self) -> MatRef<'_, f64> {
         self.front
             .as_ref()
             .submatrix(self.f, 0, self.separator_dim(), self.f)
     }
 
-    fn update(&self) -> MatRef<'_, f64> {
+    pub(super) fn update(&self) -> MatRef<'_, f64> {
         let s = self.separator_dim();
         self.front.as_ref().submatrix(self.f, self.f, s, s)
     }
 
-    fn update_rhs(&self) -> MatRef<'_, f64> {
+    pub(super) fn update_rhs(&self) -> MatRef<'_, f64> {
         self.rhs.as_ref().subrows(self.f, self.separator_dim())
     }
 
@@ -169,7 +160,7 @@ pub(super) struct BayesTree {
 }
 
 impl BayesTree {
-    fn clique(&self, c: usize) -> &Clique {
+    pub(super) fn clique(&self, c: usize) -> &Clique {
         self.cliques[c].as_ref().expect("live clique")
     }
 
@@ -534,366 +525,6 @@ impl BayesTree {
         }
         solved
     }
-
-    /// Columns `Σ E` of the covariance `Σ = (L Lᵀ)⁻¹` restricted to the rows of `wanted`, for
-    /// the unit columns `E` of the variables `columns`: forward substitution along the path from
-    /// each column's clique to the root, then back-substitution along the paths to `wanted`.
-    /// Only those paths are touched. Returns a `Σdims(wanted) × Σdims(columns)` matrix.
-    pub fn covariance_block(
-        &self,
-        wanted: &[usize],
-        columns: &[usize],
-        layout: &Layout,
-    ) -> Mat<f64> {
-        let ncols: usize = columns.iter().map(|&v| layout.dims[v]).sum();
-        let mut z: HashMap<usize, Mat<f64>> = HashMap::default();
-        let zero = |v: usize| Mat::<f64>::zeros(layout.dims[v], ncols);
-        let mut col = 0;
-        for &v in columns {
-            let e = z.entry(v).or_insert_with(|| zero(v));
-            for i in 0..layout.dims[v] {
-                e[(i, col + i)] = 1.0;
-            }
-            col += layout.dims[v];
-        }
-        // Forward: L z = e, clique by clique up every path (children before parents).
-        let up = self.paths_bottom_up(columns);
-        for &c in &up {
-            let clique = self.clique(c);
-            let f = clique.frontal_dim();
-            let mut zf = Mat::<f64>::zeros(f, ncols);
-            stack_rows(&clique.frontal, &mut z, layout, ncols, &mut zf);
-            solve_lower_triangular_in_place(clique.l11(), zf.as_mut(), Par::Seq);
-            unstack_rows(&clique.frontal, zf.as_ref(), layout, &mut z);
-            if !clique.separator.is_empty() {
-                let s = clique.l21().nrows();
-                let mut zs = Mat::<f64>::zeros(s, ncols);
-                matmul(
-                    zs.as_mut(),
-                    Accum::Replace,
-                    clique.l21(),
-                    zf.as_ref(),
-                    1.0,
-                    Par::Seq,
-                );
-                let mut row = 0;
-                for &v in &clique.separator {
-                    let d = layout.dims[v];
-                    let e = z.entry(v).or_insert_with(|| zero(v));
-                    for j in 0..ncols {
-                        for i in 0..d {
-                            e[(i, j)] -= zs[(row + i, j)];
-                        }
-                    }
-                    row += d;
-                }
-            }
-        }
-        // Backward: Lᵀ x = z along the paths to the wanted variables, parents first.
-        let mut down = self.paths_bottom_up(wanted);
-        down.reverse();
-        let mut x: HashMap<usize, Mat<f64>> = HashMap::default();
-        for &c in &down {
-            let clique = self.clique(c);
-            let f = clique.frontal_dim();
-            let mut xf = Mat::<f64>::zeros(f, ncols);
-            stack_rows(&clique.frontal, &mut z, layout, ncols, &mut xf);
-            if !clique.separator.is_empty() {
-                let s = clique.l21().nrows();
-                let mut xs = Mat::<f64>::zeros(s, ncols);
-                stack_rows(&clique.separator, &mut x, layout, ncols, &mut xs);
-                matmul(
-                    xf.as_mut(),
-                    Accum::Add,
-                    clique.l21().transpose(),
-                    xs.as_ref(),
-                    -1.0,
-                    Par::Seq,
-                );
-            }
-            solve_upper_triangular_in_place(clique.l11().transpose(), xf.as_mut(), Par::Seq);
-            unstack_rows(&clique.frontal, xf.as_ref(), layout, &mut x);
-        }
-        let nrows: usize = wanted.iter().map(|&v| layout.dims[v]).sum();
-        let mut out = Mat::<f64>::zeros(nrows, ncols);
-        stack_rows(wanted, &mut x, layout, ncols, &mut out);
-        out
-    }
-
-    /// The cliques on the paths from the cliques of `vars` to their roots, each once, ordered
-    /// so that every clique comes before its parent.
-    fn paths_bottom_up(&self, vars: &[usize]) -> Vec<usize> {
-        let mut depth: HashMap<usize, usize> = HashMap::default();
-        for &v in vars {
-            let mut path = Vec::new();
-            let mut c = self.clique_of[v];
-            let base = loop {
-                if let Some(&d) = depth.get(&c) {
-                    break d + 1;
-                }
-                path.push(c);
-                match self.clique(c).parent {
-                    Some(p) => c = p,
-                    None => break 0,
-                }
-            };
-            for (k, &q) in path.iter().rev().enumerate() {
-                depth.insert(q, base + k);
-            }
-        }
-        let mut out: Vec<(usize, usize)> = depth.into_iter().map(|(c, d)| (d, c)).collect();
-        out.sort_unstable_by(|a, b| b.cmp(a));
-        out.into_iter().map(|(_, c)| c).collect()
-    }
-}
-
-/// A clique's front before factorisation: `[H_FF H_FS; H_SF H_SS]` and `[b_F; b_S]`.
-struct Front {
-    frontal: Vec<usize>,
-    separator: Vec<usize>,
-    frontal_dim: usize,
-    matrix: Mat<f64>,
-    rhs: Mat<f64>,
-}
-
-impl Front {
-    /// Sums the clique's own factors (`b = −g`) and its children's marginal factors.
-    fn assemble<'a>(
-        frontal: &[usize],
-        separator: &[usize],
-        factors: impl Iterator<Item = &'a LinearFactor>,
-        children: impl Iterator<Item = &'a Clique>,
-        layout: &Layout,
-        local: &mut HashMap<usize, usize>,
-    ) -> Front {
-        local.clear();
-        let mut n = 0;
-        let mut frontal_dim = 0;
-        for (k, &v) in frontal.iter().chain(separator).enumerate() {
-            local.insert(v, n);
-            n += layout.dims[v];
-            if k + 1 == frontal.len() {
-                frontal_dim = n;
-            }
-        }
-        let mut matrix = Mat::<f64>::zeros(n, n);
-        let mut rhs = Mat::<f64>::zeros(n, 1);
-        for f in factors {
-            let nf = f.gradient.len();
-            let mut fa = 0;
-            for &va in &f.vars {
-                let (la, da) = (local[&va], layout.dims[va]);
-                let mut fc = 0;
-                for &vc in &f.vars {
-                    let (lc, dc) = (local[&vc], layout.dims[vc]);
-                    // Only the lower triangle of the front is read.
-                    if la >= lc {
-                        for j in 0..dc {
-                            let src = &f.hessian[fa + (fc + j) * nf..][..da];
-                            let dst = &mut matrix.col_as_slice_mut(lc + j)[la..la + da];
-                            for (d, s) in dst.iter_mut().zip(src) {
-                                *d += s;
-                            }
-                        }
-                    }
-                    fc += dc;
-                }
-                for i in 0..da {
-                    rhs[(la + i, 0)] -= f.gradient[fa + i];
-                }
-                fa += da;
-            }
-        }
-        for child in children {
-            extend_add(&mut matrix, &mut rhs, child, layout, local);
-        }
-        Front {
-            frontal: frontal.to_vec(),
-            separator: separator.to_vec(),
-            frontal_dim,
-            matrix,
-            rhs,
-        }
-    }
-
-    /// Partial Cholesky of the front: the conditional and the marginal factor on `S`.
-    fn factor(mut self, layout: &Layout) -> Result<Clique, usize> {
-        let f = self.frontal_dim;
-        if self.matrix.nrows() <= SMALL_FRONT {
-            return match partial_cholesky_small(&mut self.matrix, &mut self.rhs, f) {
-                Ok(()) => Ok(self.into_clique()),
-                Err(index) => Err(self.variable_at(index, layout)),
-            };
-        }
-        let par = Par::Seq;
-        let mut mem = MemBuffer::new(cholesky_in_place_scratch::<f64>(f, par, Default::default()));
-        let (mut a11, _, mut a21, mut a22) = self.matrix.as_mut().split_at_mut(f, f);
-        if let Err(LltError::NonPositivePivot { index }) = cholesky_in_place(
-            a11.rb_mut(),
-            LltRegularization::default(),
-            par,
-            MemStack::new(&mut mem),
-            Default::default(),
-        ) {
-            return Err(self.variable_at(index, layout));
-        }
-        let (mut b1, mut b2) = self.rhs.as_mut().split_at_row_mut(f);
-        solve_lower_triangular_in_place(a11.rb(), b1.rb_mut(), par);
-        if a21.nrows() > 0 {
-            solve_lower_triangular_in_place(a11.rb(), a21.rb_mut().transpose_mut(), par);
-            // U = F₂₂ − L₂₁ L₂₁ᵀ, lower triangle only (half the flops of the full product).
-            triangular::matmul(
-                a22.rb_mut(),
-                BlockStructure::TriangularLower,
-                Accum::Add,
-                a21.rb(),
-                BlockStructure::Rectangular,
-                a21.rb().transpose(),
-                BlockStructure::Rectangular,
-                -1.0,
-                par,
-            );
-            matmul(b2.rb_mut(), Accum::Add, a21.rb(), b1.rb(), -1.0, par);
-        }
-        Ok(self.into_clique())
-    }
-
-    /// The frontal variable of scalar column `index`.
-    fn variable_at(&self, index: usize, layout: &Layout) -> usize {
-        let mut row = 0;
-        for &v in &self.frontal {
-            row += layout.dims[v];
-            if index < row {
-                return v;
-            }
-        }
-        *self.frontal.last().expect("non-empty")
-    }
-
-    fn into_clique(self) -> Clique {
-        let f = self.frontal_dim;
-        Clique {
-            front: self.matrix,
-            rhs: self.rhs,
-            f,
-            solved_at: Vec::new(),
-            frontal: self.frontal,
-            separator: self.separator,
-            parent: None,
-            children: Vec::new(),
-            factors: Vec::new(),
-        }
-    }
-}
-
-/// Fronts up to this size are factored by [`partial_cholesky_small`]: for them the set-up of
-/// faer's blocked kernels costs more than the arithmetic.
-const SMALL_FRONT: usize = 48;
-
-/// Left-looking partial Cholesky of the first `f` columns of an `n × n` front (`L₁₁`, `L₂₁`),
-/// the lower triangle of `U = F₂₂ − L₂₁ L₂₁ᵀ` and the right-hand side (`L₁₁ y = b₁`,
-/// `u = b₂ − L₂₁ y`), with loops over contiguous columns. Returns the column of a pivot that is
-/// not positive.
-fn partial_cholesky_small(m: &mut Mat<f64>, rhs: &mut Mat<f64>, f: usize) -> Result<(), usize> {
-    let n = m.nrows();
-    for j in 0..n {
-        let (left, mut right) = m.as_mut().split_at_col_mut(j);
-        let col_j = right
-            .rb_mut()
-            .col_mut(0)
-            .try_as_col_major_mut()
-            .expect("contiguous column")
-            .as_slice_mut();
-        for k in 0..j.min(f) {
-            let col_k = left
-                .rb()
-                .col(k)
-                .try_as_col_major()
-                .expect("contiguous column")
-                .as_slice();
-            let ljk = col_k[j];
-            if ljk != 0.0 {
-                for (d, s) in col_j[j..].iter_mut().zip(&col_k[j..]) {
-                    *d -= ljk * s;
-                }
-            }
-        }
-        if j < f {
-            let pivot = col_j[j];
-            if !(pivot > 0.0 && pivot.is_finite()) {
-                return Err(j);
-            }
-            let d = pivot.sqrt();
-            for x in &mut col_j[j..] {
-                *x /= d;
-            }
-        }
-    }
-    let b = rhs.col_as_slice_mut(0);
-    for j in 0..f {
-        let col_j = m.col_as_slice(j);
-        b[j] /= col_j[j];
-        let bj = b[j];
-        for (d, s) in b[j + 1..].iter_mut().zip(&col_j[j + 1..]) {
-            *d -= bj * s;
-        }
-    }
-    Ok(())
-}
-
-/// Adds a child's marginal factor `(U, u)` into its parent's front. Only the lower triangle
-/// of `U` is valid and only the lower triangle of the front is read; an orphan's separator may
-/// come in another order than the new front's, so a block that lands above the diagonal is
-/// added transposed below it.
-fn extend_add(
-    matrix: &mut Mat<f64>,
-    rhs: &mut Mat<f64>,
-    child: &Clique,
-    layout: &Layout,
-    local: &HashMap<usize, usize>,
-) {
-    let update = child.update();
-    let u_rhs = child.update_rhs();
-    let sep = &child.separator;
-    let mut offsets = Vec::with_capacity(sep.len());
-    let mut o = 0;
-    for &v in sep {
-        offsets.push(o);
-        o += layout.dims[v];
-    }
-    for (ia, &va) in sep.iter().enumerate() {
-        let (ua, da, la) = (offsets[ia], layout.dims[va], local[&va]);
-        for i in 0..da {
-            rhs[(la + i, 0)] += u_rhs[(ua + i, 0)];
-        }
-        for j in 0..da {
-            let col = update.col(ua + j).try_as_col_major().expect("contiguous");
-            let src = &col.as_slice()[ua + j..ua + da];
-            let dst = &mut matrix.col_as_slice_mut(la + j)[la + j..la + da];
-            for (d, s) in dst.iter_mut().zip(src) {
-                *d += s;
-            }
-        }
-        for (ic, &vc) in sep[..ia].iter().enumerate() {
-            let (uc, dc, lc) = (offsets[ic], layout.dims[vc], local[&vc]);
-            if la > lc {
-                for j in 0..dc {
-                    let col = update.col(uc + j).try_as_col_major().expect("contiguous");
-                    let src = &col.as_slice()[ua..ua + da];
-                    let dst = &mut matrix.col_as_slice_mut(lc + j)[la..la + da];
-                    for (d, s) in dst.iter_mut().zip(src) {
-                        *d += s;
-                    }
-                }
-            } else {
-                for j in 0..dc {
-                    for i in 0..da {
-                        matrix[(lc + j, la + i)] += update[(ua + i, uc + j)];
-                    }
-                }
-            }
-        }
-    }
 }
 
 /// `out` ← the stacked `δ` of `vars` (one column).
@@ -907,42 +538,5 @@ fn gather(vars: &[usize], delta: &[f64], layout: &Layout, out: &mut Mat<f64>) {
             out[(row + i, 0)] = delta[o + i];
         }
         row += layout.dims[v];
-    }
-}
-
-/// `out` ← the rows of `vars` in `rows` (zero where a variable has none).
-fn stack_rows(
-    vars: &[usize],
-    rows: &mut HashMap<usize, Mat<f64>>,
-    layout: &Layout,
-    ncols: usize,
-    out: &mut Mat<f64>,
-) {
-    let mut row = 0;
-    for &v in vars {
-        let d = layout.dims[v];
-        if let Some(m) = rows.get(&v) {
-            for j in 0..ncols {
-                for i in 0..d {
-                    out[(row + i, j)] = m[(i, j)];
-                }
-            }
-        }
-        row += d;
-    }
-}
-
-/// The inverse of [`stack_rows`]: stores the row blocks of `m` under `vars`.
-fn unstack_rows(
-    vars: &[usize],
-    m: MatRef<'_, f64>,
-    layout: &Layout,
-    rows: &mut HashMap<usize, Mat<f64>>,
-) {
-    let mut row = 0;
-    for &v in vars {
-        let d = layout.dims[v];
-        rows.insert(v, m.subrows(row, d).to_owned());
-        row += d;
     }
 }

@@ -11,9 +11,11 @@
 //!   went.
 
 mod bayes_tree;
+mod front;
 mod options;
 mod ordering;
 mod smoother;
+mod tree_covariance;
 
 pub use options::{SmootherOptions, UpdateReport, UpdateTiming};
 pub use smoother::{Smoother, SmootherError, TreeStats};
