@@ -1,11 +1,11 @@
 //! `tether optimize`: load → initialise → (GNC) → solve → (certify) → write, each step its
 //! own function; the library steps are `tether::pipeline`'s.
 
+mod output;
+
 use std::fmt::Display;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-use serde::Serialize;
 
 use tether::factors::ResidualConvention;
 use tether::init::Initialisation;
@@ -13,11 +13,13 @@ use tether::io::{self, Format, InformationPolicy};
 use tether::linear::{Elimination, Factorisation, Ordering};
 use tether::pipeline;
 use tether::pipeline::Objectives;
-use tether::pipeline::{GncLoss, GncSummary, InitialiseOptions, Outcome, PipelineOptions, Stage};
-use tether::solve::{Algorithm, IterationRecord, NonFinitePolicy, Options, StopReason, Summary};
+use tether::pipeline::{GncLoss, InitialiseOptions, Outcome, PipelineOptions, Stage};
+use tether::solve::{Algorithm, IterationRecord, NonFinitePolicy, Options, Summary};
 
 use crate::progress::Progress;
-use crate::{certify, format_for, load, log_tools, max_rss_bytes, robust};
+use crate::{certify, load, max_rss_bytes, robust};
+
+use output::{Loaded, write_covariances, write_estimates, write_report};
 
 #[derive(clap::Args)]
 pub(crate) struct OptimizeArgs {
@@ -135,67 +137,6 @@ enum GncChoice {
     GemanMcclure,
 }
 
-/// A loop closure GNC rejected, as the file names it.
-#[derive(Serialize)]
-struct RejectedEdge {
-    from: u64,
-    to: u64,
-    line: usize,
-    weight: f64,
-}
-
-#[derive(Serialize)]
-struct TimeReport {
-    load: f64,
-    init: f64,
-    symbolic: f64,
-    linearize: f64,
-    assemble: f64,
-    factor: f64,
-    solve: f64,
-    retract: f64,
-    total: f64,
-}
-
-#[derive(Serialize)]
-struct Report<'a> {
-    input: String,
-    format: Format,
-    residual: ResidualConvention,
-    init: Initialisation,
-    vertices: usize,
-    edges: usize,
-    initial_chi2: f64,
-    final_chi2: f64,
-    /// Residual dimensions minus free variable dimensions.
-    degrees_of_freedom: usize,
-    /// Variables whose own information block is singular (directions no factor constrains).
-    free_directions: &'a [tether::solve::FreeDirection],
-    /// `--certify`: the verdict at the top level, the details in `certificate`.
-    certified: Option<bool>,
-    lambda_min: Option<f64>,
-    suboptimality_bound: Option<f64>,
-    certificate: Option<&'a tether::certify::Certificate>,
-    /// The staircase's levels when `--certify` refuted the estimate and escaped from it.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    staircase: Option<&'a tether::certify::Staircase>,
-    /// `--gnc`: the loop closures it rejected.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    gnc_rejected: Option<Vec<RejectedEdge>>,
-    /// GTSAM's "error": half the chi2.
-    final_half_chi2: f64,
-    iterations: usize,
-    converged: bool,
-    stop_reason: StopReason,
-    sesync_f: f64,
-    objectives: &'a Objectives,
-    time_s: TimeReport,
-    load_warnings: &'a [String],
-    summary: &'a Summary,
-    /// The process's peak resident memory (Linux `VmHWM`), when the system reports it.
-    max_rss_bytes: Option<u64>,
-}
-
 /// `error` prefixed with the input's name.
 fn in_file<E: Display>(input: &Path) -> impl Fn(E) -> String + '_ {
     move |e| format!("{}: {e}", input.display())
@@ -298,70 +239,6 @@ fn say_objectives(objectives: &Objectives) {
         objectives.chi2_lie / 2.0,
         objectives.sesync_f
     );
-}
-
-/// What the report needs of the loading, beside the outcome.
-struct Loaded<'a> {
-    dataset: &'a io::Dataset,
-    warnings: &'a [String],
-    problem: &'a pipeline::Problem,
-    /// Factors in the graph.
-    edges: usize,
-    load_s: f64,
-}
-
-/// `--report`: counts, costs, iterations and timings as JSON.
-fn write_report(
-    path: &Path,
-    args: &OptimizeArgs,
-    loaded: &Loaded,
-    outcome: &Outcome,
-    start: Instant,
-) -> Result<(), String> {
-    let (summary, certificate) = (&outcome.summary, outcome.certificate.as_ref());
-    let t = &summary.time;
-    let report = Report {
-        input: args.input.display().to_string(),
-        format: loaded.dataset.format,
-        residual: args.residual,
-        init: outcome.initialised.chosen,
-        vertices: loaded.problem.values.len(),
-        edges: loaded.edges,
-        initial_chi2: summary.initial_chi2,
-        final_chi2: outcome.final_chi2,
-        degrees_of_freedom: outcome.degrees_of_freedom,
-        free_directions: &outcome.free_directions,
-        certified: certificate.map(|c| c.certified),
-        lambda_min: certificate.and_then(|c| c.lambda_min),
-        suboptimality_bound: certificate.and_then(|c| c.suboptimality_bound),
-        certificate,
-        staircase: outcome.staircase.as_ref(),
-        gnc_rejected: outcome
-            .gnc
-            .as_ref()
-            .map(|gnc| rejected_edges(gnc, loaded.dataset, loaded.problem)),
-        final_half_chi2: outcome.final_chi2 / 2.0,
-        iterations: summary.iterations,
-        converged: summary.converged,
-        stop_reason: summary.stop_reason,
-        sesync_f: outcome.objectives.sesync_f,
-        objectives: &outcome.objectives,
-        time_s: TimeReport {
-            load: loaded.load_s,
-            init: outcome.init_s,
-            symbolic: summary.symbolic_s,
-            linearize: t.linearize,
-            assemble: t.assemble,
-            factor: t.factor,
-            solve: t.solve,
-            retract: t.retract,
-            total: start.elapsed().as_secs_f64(),
-        },
-        load_warnings: loaded.warnings,
-        summary,
-        max_rss_bytes: max_rss_bytes(),
-    };
-    io::write_json(path, &report).map_err(|e| format!("{}: cannot write: {e}", path.display()))
 }
 
 /// Prints what a step of the pipeline did (the iterations print through
@@ -539,33 +416,6 @@ fn gnc_loss(choice: Option<GncChoice>) -> Option<GncLoss> {
     })
 }
 
-/// The loop closures GNC rejected (weight below ½), as the file names them.
-fn rejected_edges(
-    gnc: &GncSummary,
-    dataset: &io::Dataset,
-    problem: &pipeline::Problem,
-) -> Vec<RejectedEdge> {
-    let edge_of: std::collections::HashMap<tether::graph::FactorId, &io::Edge> = problem
-        .edge_factors
-        .iter()
-        .copied()
-        .zip(&dataset.edges)
-        .collect();
-    gnc.weights
-        .iter()
-        .filter(|(_, w)| *w < 0.5)
-        .map(|(id, w)| {
-            let e = edge_of[id];
-            RejectedEdge {
-                from: e.from,
-                to: e.to,
-                line: e.line,
-                weight: *w,
-            }
-        })
-        .collect()
-}
-
 /// Warnings about the solve: dropped non-finite edges, priors that leave directions free, and
 /// the gauge the solver chose.
 fn warn_about_summary(input: &Path, summary: &Summary) {
@@ -638,83 +488,4 @@ fn warn_about_estimate(input: &Path, outcome: &Outcome) {
             outcome.degrees_of_freedom
         );
     }
-}
-
-/// `-o`, `--export-trajectory`, `--export-map` and `--plot`.
-fn write_estimates(
-    args: &OptimizeArgs,
-    dataset: &io::Dataset,
-    problem: &pipeline::Problem,
-) -> Result<(), String> {
-    if let Some(out) = &args.output {
-        io::save(
-            out,
-            dataset,
-            Some(&problem.values),
-            format_for(out, dataset.format),
-        )
-        .map_err(|e| format!("{}: cannot write: {e}", out.display()))?;
-        say!("wrote {}", out.display());
-    }
-    let times = args.times.clone().or_else(|| {
-        Some(log_tools::times_path(&args.input))
-            .filter(|p| args.export_trajectory.is_some() && p.exists())
-    });
-    log_tools::export_graph_estimate(
-        &problem.values,
-        times.as_deref(),
-        args.export_trajectory.as_deref(),
-        args.export_map.as_deref(),
-    )?;
-    if let Some(path) = &args.plot {
-        log_tools::plot_graph_estimate(
-            &problem.values,
-            format!("tether optimize {}", args.input.display()),
-            path,
-        )?;
-    }
-    Ok(())
-}
-
-/// `--covariances`: the marginal covariance of every free variable (JSON, tangent
-/// coordinates), from one selected inverse.
-fn write_covariances(
-    path: &Path,
-    input: &Path,
-    problem: &pipeline::Problem,
-    fixed: &[tether::graph::Key],
-) -> Result<(), String> {
-    let t0 = Instant::now();
-    let keys: Vec<tether::graph::Key> = problem
-        .values
-        .keys()
-        .iter()
-        .copied()
-        .filter(|k| !fixed.contains(k))
-        .collect();
-    let blocks = tether::solve::marginal_covariances(&problem.graph, &problem.values, fixed, &keys)
-        .map_err(in_file(input))?;
-    #[derive(Serialize)]
-    struct Marginal {
-        key: u64,
-        covariance: Vec<Vec<f64>>,
-    }
-    let out: Vec<Marginal> = keys
-        .iter()
-        .zip(&blocks)
-        .map(|(k, m)| Marginal {
-            key: k.0,
-            covariance: m.row_iter().map(|r| r.iter().copied().collect()).collect(),
-        })
-        .collect();
-    let json = serde_json::to_string(&out).map_err(|e| e.to_string())?;
-    io::write_atomically(path, |w| w.write_all(json.as_bytes()))
-        .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
-    say!(
-        "wrote {} marginal covariances to {} in {:.3} s (selected inverse)",
-        out.len(),
-        path.display(),
-        t0.elapsed().as_secs_f64()
-    );
-    Ok(())
 }
