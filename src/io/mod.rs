@@ -19,6 +19,7 @@ mod isam;
 mod lexer;
 mod log;
 mod log_steps;
+mod log_writer;
 mod mrclam;
 mod occupancy_map;
 mod plot;
@@ -40,9 +41,10 @@ pub use estimates::{
 };
 pub use log::{
     ControlRecords, LOG_HEADER, Log, TimedBearing, TimedControl, TimedPose, TimedScan,
-    TimedSighting, arc_between, interpolate_pose, is_log, load_log, log_text, parse_log, write_log,
+    TimedSighting, arc_between, interpolate_pose, is_log, load_log, parse_log,
 };
 pub use log_steps::{DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogStep, log_steps};
+pub use log_writer::{log_text, write_log};
 pub use mrclam::{MrclamImport, load_mrclam};
 pub use occupancy_map::{load_occupancy_map, write_occupancy_map};
 pub use plot::{Chart, SvgPlot, write_chart, write_svg};
