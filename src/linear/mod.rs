@@ -12,6 +12,7 @@ mod marginals;
 mod normal_equations;
 mod ordering;
 mod schur;
+mod small_inverse;
 mod solver;
 mod supernodal;
 mod threads;

@@ -19,6 +19,7 @@ use super::cholesky::SparseCholesky;
 use super::compressed_lists::CompressedLists;
 use super::error::LinearError;
 use super::normal_equations::NormalEquations;
+use super::small_inverse::{inverse_times, invert_spd};
 use super::vectorize::vectorized;
 
 /// What the elimination removed, for reports.
@@ -97,7 +98,7 @@ pub struct SchurComplement {
 }
 
 /// The largest block eliminated (points are 2 or 3; a 6 leaves room for oriented landmarks).
-const MAX_ELIMINATED_DIM: usize = 6;
+pub(super) const MAX_ELIMINATED_DIM: usize = 6;
 
 /// The variables to eliminate: the free ones with `eliminable[v]` (and a dimension up to 6)
 /// that share no factor with another eliminated one, chosen greedily in index order. Empty
@@ -134,61 +135,6 @@ pub fn choose_eliminated<'a>(
         return Vec::new();
     }
     eliminate
-}
-
-/// `a⁻¹` in place for a symmetric positive definite `n × n` column-major `a` (`n ≤ 6`), by
-/// Cholesky `a = L Lᵀ` and `a⁻¹ = L⁻ᵀ L⁻¹`: `n` square roots and `n` divisions, the rest
-/// products; `false` (and `a` unspecified) if `a` is not positive definite.
-#[inline(always)]
-fn invert_spd(a: &mut [f64], n: usize) -> bool {
-    match n {
-        1 => invert_spd_fixed::<1>(a),
-        2 => invert_spd_fixed::<2>(a),
-        3 => invert_spd_fixed::<3>(a),
-        4 => invert_spd_fixed::<4>(a),
-        5 => invert_spd_fixed::<5>(a),
-        6 => invert_spd_fixed::<6>(a),
-        _ => unreachable!("eliminated variables have at most {MAX_ELIMINATED_DIM} dimensions"),
-    }
-}
-
-/// [`invert_spd`] for `N` known at compile time.
-#[inline(always)]
-fn invert_spd_fixed<const N: usize>(a: &mut [f64]) -> bool {
-    // L (lower, column-major) and the reciprocals of its diagonal.
-    let mut l = [[0.0f64; N]; N];
-    let mut inv_diag = [0.0f64; N];
-    for j in 0..N {
-        let d = a[j * N + j] - (0..j).map(|k| l[k][j] * l[k][j]).sum::<f64>();
-        if !(d > 0.0 && d.is_finite()) {
-            return false;
-        }
-        let ljj = d.sqrt();
-        l[j][j] = ljj;
-        inv_diag[j] = 1.0 / ljj;
-        for i in j + 1..N {
-            let s = a[j * N + i] - (0..j).map(|k| l[k][i] * l[k][j]).sum::<f64>();
-            l[j][i] = s * inv_diag[j];
-        }
-    }
-    // M = L⁻¹ (lower) by forward substitution, column by column of the identity.
-    let mut m = [[0.0f64; N]; N];
-    for (c, column) in m.iter_mut().enumerate() {
-        for i in c..N {
-            let e = if i == c { 1.0 } else { 0.0 };
-            let s = e - (c..i).map(|k| l[k][i] * column[k]).sum::<f64>();
-            column[i] = s * inv_diag[i];
-        }
-    }
-    // a⁻¹ = Mᵀ M: entry (r, c) = Σ_{k ≥ max(r, c)} M[k, r] M[k, c].
-    for c in 0..N {
-        for r in c..N {
-            let v = (r..N).map(|k| m[r][k] * m[c][k]).sum::<f64>();
-            a[c * N + r] = v;
-            a[r * N + c] = v;
-        }
-    }
-    true
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -708,112 +654,5 @@ fn back_substitute<const DL: usize>(
     *bl = inverse_times::<DL>(inverse, &bl[..]);
 }
 
-/// `H_ll⁻¹ v` for a `DL × DL` column-major (symmetric) inverse.
-#[allow(clippy::needless_range_loop)] // constant bounds unroll
-fn inverse_times<const DL: usize>(inverse: &[f64], v: &[f64]) -> [f64; DL] {
-    let mut x = [0.0; DL];
-    for k in 0..DL {
-        for m in 0..DL {
-            x[k] += inverse[k + m * DL] * v[m];
-        }
-    }
-    x
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn small_inverse_is_exact_and_indefinite_is_refused() {
-        let mut a = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0];
-        let m = nalgebra::Matrix3::from_column_slice(&a);
-        assert!(invert_spd(&mut a, 3));
-        let product = m * nalgebra::Matrix3::from_column_slice(&a);
-        assert!((product - nalgebra::Matrix3::identity()).norm() < 1e-14);
-        let mut b = [1.0, 2.0, 2.0, 1.0];
-        assert!(!invert_spd(&mut b, 2));
-    }
-
-    /// The same random factors assembled with landmarks as dense blocks and into the full
-    /// pattern: equal gradient, diagonal and `xᵀHx`, and, with a pose scalar and a landmark
-    /// scalar pinned, the Schur solve equals the full factorisation's to 1e-10.
-    #[test]
-    fn eliminated_blocks_assemble_and_solve_as_the_full_system() {
-        // Poses 0, 2, 5 (3D tangent, 5 fixed) and points 1, 3, 4 (2D): 4 sees only a fixed
-        // pose, and 3 comes before one of its poses, so both block orientations occur.
-        let dims = [3, 2, 3, 2, 2, 3];
-        let free = [true, true, true, true, true, false];
-        let factors: Vec<Vec<usize>> = vec![
-            vec![0],
-            vec![0, 2],
-            vec![0, 1],
-            vec![2, 1],
-            vec![3, 0],
-            vec![3, 2],
-            vec![5, 4],
-            vec![4],
-            vec![2, 5],
-        ];
-        let eliminable = [false, true, false, true, true, false];
-        let vars = || factors.iter().map(Vec::as_slice);
-        let eliminated = choose_eliminated(&dims, &free, &eliminable, vars());
-        assert_eq!(eliminated, [false, true, false, true, true, false]);
-        let (mut full, full_plan) = NormalEquations::new(&dims, &free, vars());
-        let (mut split, split_plan) =
-            NormalEquations::with_eliminated(&dims, &free, &eliminated, vars());
-        assert_eq!(split.hessian_nonzeros(), full.hessian_nonzeros());
-        let mut next = crate::test_support::unit_sequence(0.3);
-        for (k, f) in factors.iter().enumerate() {
-            let (d, cols) = (3, f.iter().map(|&v| dims[v]).sum::<usize>());
-            let j = nalgebra::DMatrix::<f64>::from_fn(d, cols, |_, _| next());
-            let a = nalgebra::DMatrix::<f64>::from_fn(d, d, |_, _| next());
-            let omega = &a * a.transpose() + nalgebra::DMatrix::identity(d, d);
-            let r = nalgebra::DVector::<f64>::from_fn(d, |_, _| next());
-            let mut w = vec![0.0; NormalEquations::scratch_len(d, cols)];
-            let (r, j, o) = (r.as_slice(), j.as_slice(), omega.as_slice());
-            full.accumulate(&full_plan, k, r, j, o, &mut w);
-            split.accumulate(&split_plan, k, r, j, o, &mut w);
-        }
-        let n = full.dim();
-        let x: Vec<f64> = (0..n).map(|_| next()).collect();
-        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + a.abs());
-        assert!(close(full.quadratic_form(&x), split.quadratic_form(&x)));
-        let (mut d_full, mut d_split) = (vec![0.0; n], vec![0.0; n]);
-        full.diagonal(&mut d_full);
-        split.diagonal(&mut d_split);
-        assert_eq!(d_full, d_split);
-        assert_eq!(full.gradient(), split.gradient());
-
-        // Pin the second scalar of pose 2 and the first of point 3; damp both alike.
-        let pins = [full.offset(2).unwrap() + 1, full.offset(3).unwrap()];
-        for ne in [&mut full, &mut split] {
-            ne.pin(&pins);
-            ne.apply_pins();
-            let mut diagonal = vec![0.0; n];
-            ne.diagonal(&mut diagonal);
-            diagonal.iter_mut().for_each(|h| *h += 0.5);
-            ne.set_diagonal(&diagonal);
-        }
-        assert!(close(full.quadratic_form(&x), split.quadratic_form(&x)));
-        let mut cholesky = SparseCholesky::analyse(&full).unwrap();
-        cholesky.factorize(&full).unwrap();
-        let mut expected = x.clone();
-        cholesky.solve_in_place(&mut expected);
-        let mut schur = SchurComplement::analyse(&split)
-            .unwrap()
-            .expect("points eliminated");
-        assert_eq!(schur.report().eliminated_variables, 3);
-        schur.factorize(&split).unwrap();
-        let mut solved = x.clone();
-        schur.solve_in_place(&split, &mut solved);
-        for (e, s) in expected.iter().zip(&solved) {
-            assert!((e - s).abs() < 1e-10, "{expected:?} against {solved:?}");
-        }
-        // A pinned row is the identity's, damped: the solution there is the right-hand side
-        // over 1.5.
-        for p in pins {
-            assert!((solved[p] - x[p] / 1.5).abs() < 1e-12);
-        }
-    }
-}
+mod tests;
