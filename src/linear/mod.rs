@@ -3,6 +3,7 @@
 //! symbolic analysis (block AMD or nested dissection ordering) done once and a numeric
 //! refactorisation per step, and the Schur elimination of landmarks in front of it.
 
+mod assembly;
 mod block_cholesky;
 mod cholesky;
 mod compressed_lists;
@@ -18,11 +19,12 @@ mod supernodal;
 mod threads;
 mod vectorize;
 
+pub use assembly::AssemblyPlan;
 pub use cholesky::{BLOCK_MAX_FLOPS_PER_ENTRY_PER_DIM, Factorisation, SparseCholesky};
 pub use dense_normal::factor_normal;
 pub use error::LinearError;
 pub use marginals::{SelectedInverse, marginal_blocks};
-pub use normal_equations::{AssemblyPlan, EliminatedBlock, NormalEquations};
+pub use normal_equations::{EliminatedBlock, NormalEquations};
 pub(crate) use ordering::amd_order;
 pub use ordering::{
     ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, forget_remembered_orderings,
