@@ -10,15 +10,16 @@
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use tether::factors::ResidualConvention;
 use tether::io::{self, LoadOptions};
-use tether::linear::{Elimination, Factorisation, Ordering};
+use tether::linear::{Elimination, Factorisation, Ordering, OrderingMemory};
 use tether::pipeline;
-use tether::solve::{Algorithm, Options, optimize};
+use tether::solve::{Algorithm, Options, Solver, optimize};
 
 /// (name, path relative to the repository, residual convention).
 const DATASETS: &[(&str, &str, ResidualConvention)] = &[
@@ -188,15 +189,14 @@ fn bench_elimination(c: &mut Criterion) {
                 threads,
                 ..Options::default()
             };
+            // `forget`: every sample orders the graph anew; otherwise the samples share the
+            // first one's ordering, as the solves of one `tether optimize` do.
+            let memory = OrderingMemory::new();
+            let memory = (!forget).then_some(&memory);
             group.bench_function(format!("{name}/{label}"), |b| {
                 b.iter_batched(
-                    || {
-                        if forget {
-                            tether::linear::forget_remembered_orderings();
-                        }
-                        values.clone()
-                    },
-                    |mut v| optimize(graph, &mut v, fixed, &options).expect("solve"),
+                    || values.clone(),
+                    |mut v| solve_remembering(graph, &mut v, fixed, &options, memory),
                     BatchSize::LargeInput,
                 )
             });
@@ -250,13 +250,33 @@ fn bench_scale(c: &mut Criterion) {
             b.iter_batched(
                 || start().clone(),
                 |mut values| {
-                    optimize(&problem.graph, &mut values, &problem.fixed, &options).expect("solve")
+                    let memory = Some(&problem.orderings);
+                    solve_remembering(
+                        &problem.graph,
+                        &mut values,
+                        &problem.fixed,
+                        &options,
+                        memory,
+                    )
                 },
                 BatchSize::LargeInput,
             )
         });
     }
     group.finish();
+}
+
+/// One solve whose ordering comes from `memory` when it has seen the graph.
+fn solve_remembering(
+    graph: &tether::graph::FactorGraph,
+    values: &mut tether::graph::Values,
+    fixed: &[tether::graph::Key],
+    options: &Options,
+    memory: Option<&OrderingMemory>,
+) -> tether::solve::Summary {
+    Solver::remembering(graph, values, fixed, options, memory)
+        .and_then(|mut s| s.solve(graph, values, options, &mut |_| ControlFlow::Continue(())))
+        .expect("solve")
 }
 
 criterion_group!(

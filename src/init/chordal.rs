@@ -19,7 +19,10 @@ use super::odometry::PoseGraph;
 use super::{PointSighting, RelativePose};
 use crate::geometry::{SE2, SE3};
 use crate::graph::{Key, Values, Variable};
-use crate::linear::{LinearError, ND_MIN_BLOCKS, NormalEquations, SparseCholesky};
+use crate::linear::{
+    Factorisation, LinearError, ND_MIN_BLOCKS, NormalEquations, Ordering, OrderingMemory,
+    SparseCholesky,
+};
 
 /// Why an initialisation failed.
 #[derive(Debug, Error)]
@@ -64,7 +67,7 @@ struct LinearSystem {
 impl LinearSystem {
     /// Assembles `H = Σ w AᵀA` of `terms` and analyses its pattern (the ordering is chosen
     /// once per block graph and remembered, so two systems on one graph share it).
-    fn analyse(problem: &LinearProblem) -> Result<Self, LinearError> {
+    fn analyse(problem: &LinearProblem, memory: &OrderingMemory) -> Result<Self, LinearError> {
         let LinearProblem {
             n_vars,
             dim,
@@ -89,7 +92,12 @@ impl LinearSystem {
                 &mut scratch,
             );
         }
-        let chol = SparseCholesky::analyse(&ne)?;
+        let chol = SparseCholesky::analyse_ordered(
+            &ne,
+            Ordering::Auto,
+            Factorisation::Auto,
+            Some(memory),
+        )?;
         Ok(Self {
             ne,
             chol,
@@ -148,12 +156,13 @@ fn factor_both(
     residuals: &[f64],
     rhs: usize,
     translations: &LinearProblem,
+    memory: &OrderingMemory,
 ) -> Result<(Vec<f64>, LinearSystem), LinearError> {
-    let mut rotation = LinearSystem::analyse(rotations)?;
+    let mut rotation = LinearSystem::analyse(rotations, memory)?;
     let (translation, rotation_step) = crate::linear::join(
         rotations.n_vars >= ND_MIN_BLOCKS,
         || {
-            let mut translation = LinearSystem::analyse(translations)?;
+            let mut translation = LinearSystem::analyse(translations, memory)?;
             translation.factorize()?;
             Ok::<_, LinearError>(translation)
         },
@@ -194,6 +203,19 @@ pub fn chordal_initialisation_with_points(
     existing: &Values,
     fixed: &[Key],
 ) -> Result<Values, InitError> {
+    chordal_initialisation_remembering(edges, points, existing, fixed, &OrderingMemory::new())
+}
+
+/// [`chordal_initialisation_with_points`] whose linear systems take their ordering from
+/// `memory`, or leave it there: a solve of the same graph analysed with the same memory
+/// ([`crate::solve::Solver::remembering`]) then orders it once for all three.
+pub fn chordal_initialisation_remembering(
+    edges: &[RelativePose],
+    points: &[PointSighting],
+    existing: &Values,
+    fixed: &[Key],
+    memory: &OrderingMemory,
+) -> Result<Values, InitError> {
     let graph = PoseGraph::new(edges, existing);
     let mut free = vec![true; graph.order.len()];
     for r in graph.roots(fixed) {
@@ -211,9 +233,9 @@ pub fn chordal_initialisation_with_points(
         return Err(InitError::MixedKinds);
     }
     if three_d {
-        chordal_3d(edges, existing, &order, &index, &free)
+        chordal_3d(edges, existing, &order, &index, &free, memory)
     } else {
-        chordal_2d(edges, points, existing, &order, &index, &free)
+        chordal_2d(edges, points, existing, &order, &index, &free, memory)
     }
 }
 
@@ -224,6 +246,7 @@ fn chordal_2d(
     order: &[Key],
     index: &HashMap<Key, usize>,
     free: &[bool],
+    memory: &OrderingMemory,
 ) -> Result<Values, InitError> {
     let n = order.len();
     let root_pose = |v: usize| {
@@ -309,6 +332,7 @@ fn chordal_2d(
             free: &all_free,
             terms: &translation_terms,
         },
+        memory,
     )?;
     let theta: Vec<f64> = (0..n)
         .map(|v| (x0[2 * v + 1] + step[2 * v + 1]).atan2(x0[2 * v] + step[2 * v]))
@@ -351,6 +375,7 @@ fn chordal_3d(
     order: &[Key],
     index: &HashMap<Key, usize>,
     free: &[bool],
+    memory: &OrderingMemory,
 ) -> Result<Values, InitError> {
     let n = order.len();
     let root_pose = |v: usize| {
@@ -411,6 +436,7 @@ fn chordal_3d(
         &rotation_residuals,
         3,
         &problem(1, &translation_terms),
+        memory,
     )?;
     let rotations: Vec<Matrix3<f64>> = (0..n)
         .map(|v| {

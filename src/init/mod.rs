@@ -5,7 +5,10 @@
 mod chordal;
 mod odometry;
 
-pub use chordal::{InitError, chordal_initialisation, chordal_initialisation_with_points};
+pub use chordal::{
+    InitError, chordal_initialisation, chordal_initialisation_remembering,
+    chordal_initialisation_with_points,
+};
 pub use odometry::{chain_initialisation, component_roots, odometry_initialisation};
 
 use serde::{Deserialize, Serialize};

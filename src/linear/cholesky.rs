@@ -20,8 +20,8 @@ use super::block_cholesky::BlockCholesky;
 use super::error::LinearError;
 use super::normal_equations::NormalEquations;
 use super::ordering::{
-    BlockOrder, ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, block_order,
-    candidate_orders, remembered_choice,
+    BlockOrder, ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, OrderingMemory,
+    block_order, candidate_orders, remembered_choice,
 };
 use super::supernodal::SupernodalNumeric;
 
@@ -103,24 +103,26 @@ fn block_max_flops_per_entry(ne: &NormalEquations) -> f64 {
 impl SparseCholesky {
     /// Symbolic analysis of the pattern of `ne`'s Hessian with [`Ordering::Auto`].
     pub fn analyse(ne: &NormalEquations) -> Result<Self, LinearError> {
-        Self::analyse_ordered(ne, Ordering::Auto, Factorisation::Auto)
+        Self::analyse_ordered(ne, Ordering::Auto, Factorisation::Auto, None)
     }
 
     /// Symbolic analysis of the pattern of `ne`'s Hessian (supernodal when it pays) under
     /// `ordering`; `Auto`, on large problems, estimates both orderings' costs from the block
     /// graph and keeps nested dissection when its factor needs under [`ND_FLOP_RATIO`] of
     /// AMD's flops ([`Ordering`]).
-    /// The numeric factorisation is the one `factorisation` asks for.
+    /// The numeric factorisation is the one `factorisation` asks for. With a `memory`, a
+    /// graph it has seen takes the order chosen then, and a new one is remembered there.
     pub fn analyse_ordered(
         ne: &NormalEquations,
         ordering: Ordering,
         factorisation: Factorisation,
+        memory: Option<&OrderingMemory>,
     ) -> Result<Self, LinearError> {
         // Remembered even when small: the chordal initialisation's two systems and the solve
         // after it would otherwise each order the same graph (three AMD runs, 21M of the
         // 547M instructions of `tether optimize` on SE-Sync's manhattan).
         let small = ne.block_neighbours().count() < ND_MIN_BLOCKS;
-        let (order, candidates) = remembered_choice(ne, ordering, || {
+        let (order, candidates) = remembered_choice(ne, ordering, memory, || {
             if small || ordering != Ordering::Auto {
                 // Nothing to weigh: the symbolic factor below gives the one candidate.
                 return Ok((block_order(ne, ordering)?, Vec::new()));

@@ -26,9 +26,7 @@ pub use error::LinearError;
 pub use marginals::{SelectedInverse, marginal_blocks};
 pub use normal_equations::{EliminatedBlock, NormalEquations};
 pub(crate) use ordering::amd_order;
-pub use ordering::{
-    ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, forget_remembered_orderings,
-};
+pub use ordering::{ND_FLOP_RATIO, ND_MIN_BLOCKS, Ordering, OrderingCandidate, OrderingMemory};
 pub(crate) use schur::choose_eliminated;
 pub use schur::{SchurComplement, SchurReport};
 pub use solver::{Elimination, LinearSolver};

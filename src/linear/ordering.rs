@@ -123,15 +123,36 @@ pub(super) fn candidate_orders(
     Ok([amd?, nd?])
 }
 
-/// The orderings chosen for the last graphs, by a hash of their block adjacency and the
-/// ordering asked for. The chordal initialisation's two systems and the solve after it share
-/// one block graph, and choosing (AMD, METIS and both estimates: seconds on a million poses)
-/// would otherwise be paid three times. The choice is a pure function of the graph, so a
-/// remembered one is the one that would be made again.
+/// A block order and the candidates weighed for it.
 type Choice = (BlockOrder, Vec<OrderingCandidate>);
-static CHOICES: std::sync::Mutex<Vec<(u64, Ordering, Choice)>> = std::sync::Mutex::new(Vec::new());
 
-/// How many graphs' choices [`CHOICES`] keeps.
+/// The orderings chosen for the last graphs analysed with it, by a hash of their block
+/// adjacency and the ordering asked for. Whoever analyses one graph several times holds one and
+/// hands it to each analysis: a [`Problem`](crate::pipeline::Problem) does, so that the chordal
+/// initialisation's two systems and the solve after it, which share one block graph, choose
+/// once (AMD, METIS and both estimates: seconds on a million poses). The choice is a pure
+/// function of the graph, so a remembered one is the one that would be made again. No
+/// process-wide state: an analysis without a memory chooses afresh.
+#[derive(Default)]
+pub struct OrderingMemory {
+    choices: std::sync::Mutex<Vec<(u64, Ordering, Choice)>>,
+}
+
+impl OrderingMemory {
+    /// An empty memory.
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for OrderingMemory {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let remembered = self.choices.lock().map_or(0, |c| c.len());
+        write!(f, "OrderingMemory {{ {remembered} graph(s) remembered }}")
+    }
+}
+
+/// How many graphs' choices an [`OrderingMemory`] keeps.
 const REMEMBERED_GRAPHS: usize = 2;
 
 /// The mean dimension of `ne`'s free variables.
@@ -158,24 +179,20 @@ fn graph_key(ne: &NormalEquations) -> u64 {
     hasher.finish()
 }
 
-/// Forgets every remembered ordering choice, so that the next analysis of any graph orders it
-/// anew: for timing repeated solves of one graph (`tether optimize --repeat`) as first solves.
-pub fn forget_remembered_orderings() {
-    if let Ok(mut choices) = CHOICES.lock() {
-        choices.clear();
-    }
-}
-
 /// The block order `ordering` gives `ne` and the candidates weighed for it, computed by
-/// `choose` unless [`CHOICES`] remembers the graph.
+/// `choose` unless `memory` remembers the graph (and then remembered there).
 pub(super) fn remembered_choice(
     ne: &NormalEquations,
     ordering: Ordering,
+    memory: Option<&OrderingMemory>,
     choose: impl FnOnce() -> Result<Choice, LinearError>,
 ) -> Result<Choice, LinearError> {
+    let Some(memory) = memory else {
+        return choose();
+    };
     let key = graph_key(ne);
     let blocks = ne.block_neighbours().count();
-    let remembered = CHOICES.lock().ok().and_then(|choices| {
+    let remembered = memory.choices.lock().ok().and_then(|choices| {
         choices
             .iter()
             .find(|(k, o, (order, _))| *k == key && *o == ordering && order.blocks.len() == blocks)
@@ -192,7 +209,7 @@ pub(super) fn remembered_choice(
         return Ok((order, candidates));
     }
     let choice = choose()?;
-    if let Ok(mut choices) = CHOICES.lock() {
+    if let Ok(mut choices) = memory.choices.lock() {
         if choices.len() == REMEMBERED_GRAPHS {
             choices.remove(0);
         }

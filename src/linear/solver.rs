@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::cholesky::{Factorisation, SparseCholesky};
 use super::error::LinearError;
 use super::normal_equations::NormalEquations;
-use super::ordering::{Ordering, OrderingCandidate};
+use super::ordering::{Ordering, OrderingCandidate, OrderingMemory};
 use super::schur::{SchurComplement, SchurReport};
 
 /// Whether to eliminate landmarks (point variables) before factoring.
@@ -36,17 +36,18 @@ pub enum LinearSolver {
 
 impl LinearSolver {
     /// Symbolic analysis of `ne`'s pattern: the Schur complement when `ne` stores eliminated
-    /// variables ([`NormalEquations::with_eliminated`]), the full factorisation otherwise.
+    /// variables ([`NormalEquations::with_eliminated`]), the full factorisation otherwise
+    /// (its order remembered in, or taken from, `memory`).
     pub fn analyse(
         ne: &NormalEquations,
         ordering: Ordering,
         factorisation: Factorisation,
+        memory: Option<&OrderingMemory>,
     ) -> Result<Self, LinearError> {
         match SchurComplement::analyse(ne)? {
             Some(schur) => Ok(Self::Schur(schur)),
-            None => {
-                SparseCholesky::analyse_ordered(ne, ordering, factorisation).map(Self::Cholesky)
-            }
+            None => SparseCholesky::analyse_ordered(ne, ordering, factorisation, memory)
+                .map(Self::Cholesky),
         }
     }
 

@@ -23,7 +23,7 @@ use super::Problem;
 use crate::dataset::Dataset;
 use crate::eval::chi_square_quantile;
 use crate::graph::{FactorId, RobustKernel};
-use crate::init::{InitError, chordal_initialisation};
+use crate::init::{InitError, chordal_initialisation_remembering};
 use crate::solve::{Options, SolveError};
 
 use super::with_initialised_poses;
@@ -240,7 +240,13 @@ impl WeightedSolve<'_> {
                 .graph
                 .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))?;
         }
-        let solved = chordal_initialisation(&relative, &self.start, &problem.fixed)?;
+        let solved = chordal_initialisation_remembering(
+            &relative,
+            &[],
+            &self.start,
+            &problem.fixed,
+            &problem.orderings,
+        )?;
         problem.values = with_initialised_poses(self.dataset, &self.start, &solved);
         problem.optimize(&self.options.inner)?;
         Ok(())

@@ -31,7 +31,7 @@ pub use replay::{Replay, ReplayError, ReplayStep};
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};
-use crate::init::{InitError, Initialisation, RelativePose, chordal_initialisation_with_points};
+use crate::init::{InitError, Initialisation, RelativePose, chordal_initialisation_remembering};
 
 /// What `--init auto` chose and why.
 #[derive(Clone, Debug)]
@@ -63,15 +63,16 @@ pub fn with_initialised_poses(dataset: &Dataset, values: &Values, solved: &Value
     merged
 }
 
-/// SE-Sync's chordal start of `problem` ([`chordal_initialisation_with_points`]), merged by
+/// SE-Sync's chordal start of `problem` ([`chordal_initialisation_remembering`]), merged by
 /// [`with_initialised_poses`] and, without `FIX`ed variables, moved onto the graph's absolute
 /// positions ([`align_to_absolute_positions`]).
 pub fn chordal_start(dataset: &Dataset, problem: &Problem) -> Result<Values, InitError> {
-    let solved = chordal_initialisation_with_points(
+    let solved = chordal_initialisation_remembering(
         &problem.relative_poses,
         &problem.point_sightings,
         &problem.values,
         &problem.fixed,
+        &problem.orderings,
     )?;
     let mut start = with_initialised_poses(dataset, &problem.values, &solved);
     // The relaxation holds the first pose; `FIX`ed variables already anchor the frame.

@@ -17,8 +17,8 @@ use crate::factors::ResidualConvention;
 use crate::graph::FactorError;
 use crate::init::Initialisation;
 use crate::solve::{
-    FreeDirection, IterationRecord, Options, OptionsError, SolveError, Summary, free_directions,
-    optimize_with,
+    FreeDirection, IterationRecord, Options, OptionsError, SolveError, Solver, Summary,
+    free_directions, optimize_with,
 };
 
 /// What [`optimize`] runs, each step's settings in one place.
@@ -283,23 +283,30 @@ fn run_gnc(
     Ok(summary)
 }
 
-/// The solve, `options.repeat` times from the same start (each analysing the problem anew);
-/// the first reports its iterations, the fastest's summary is kept.
+/// The solve, `options.repeat` times from the same start; the first takes its ordering from
+/// the problem's [`Problem::orderings`] (chosen by the chordal initialisation, if it ran),
+/// each repeat analyses the problem anew. The first reports its iterations, the fastest's
+/// summary is kept.
 fn solve_repeatedly(
     problem: &mut Problem,
     options: &PipelineOptions,
     observe: &mut dyn FnMut(Stage<'_>) -> ControlFlow<()>,
 ) -> Result<Summary, PipelineError> {
     let start = (options.repeat > 1).then(|| problem.values.clone());
-    let mut summary = optimize_with(
+    let mut summary = Solver::remembering(
+        &problem.graph,
+        &problem.values,
+        &problem.fixed,
+        &options.solve,
+        Some(&problem.orderings),
+    )?
+    .solve(
         &problem.graph,
         &mut problem.values,
-        &problem.fixed,
         &options.solve,
         &mut |r| observe(Stage::Iteration(r)),
     )?;
     for _ in 1..options.repeat {
-        crate::linear::forget_remembered_orderings();
         let mut values = start.clone().expect("kept for the repeats");
         let again = optimize_with(
             &problem.graph,

@@ -15,6 +15,7 @@ use crate::factors::{
 use crate::geometry::{SE2, SE3, so3};
 use crate::graph::{Factor, FactorGraph, FactorId, Key, Values, Variable, squared_error_at};
 use crate::init::{PointSighting, RelativePose, odometry_initialisation};
+use crate::linear::OrderingMemory;
 use crate::models::{RangeBearing, inverse_range_bearing};
 
 /// A pose-graph optimisation problem.
@@ -37,11 +38,15 @@ pub struct Problem {
     /// The loop closures: relative-pose edges (SE2, SE3) between poses whose ids are not
     /// consecutive, i.e. every between-edge that is not sequential odometry.
     pub loop_closures: Vec<FactorId>,
+    /// The orderings chosen for this problem's block graph: the chordal initialisation's
+    /// linear systems and the solves after it analyse the same graph and order it once.
+    pub orderings: OrderingMemory,
 }
 
 impl Problem {
-    /// Optimises the problem in place from its current values, holding its `FIX`ed variables:
-    /// `solve::optimize(&self.graph, &mut self.values, &self.fixed, options)`.
+    /// Optimises the problem in place from its current values, holding its `FIX`ed variables
+    /// (`solve::optimize(&self.graph, &mut self.values, &self.fixed, options)`, ordered
+    /// through [`Problem::orderings`]).
     ///
     /// ```
     /// use tether::factors::ResidualConvention;
@@ -57,7 +62,16 @@ impl Problem {
         &mut self,
         options: &crate::solve::Options,
     ) -> Result<crate::solve::Summary, crate::solve::SolveError> {
-        crate::solve::optimize(&self.graph, &mut self.values, &self.fixed, options)
+        crate::solve::Solver::remembering(
+            &self.graph,
+            &self.values,
+            &self.fixed,
+            options,
+            Some(&self.orderings),
+        )?
+        .solve(&self.graph, &mut self.values, options, &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
     }
 }
 
@@ -187,6 +201,7 @@ pub fn build_problem(
         point_sightings: factors.point_sightings,
         edge_factors: factors.edge_factors,
         loop_closures: factors.loop_closures,
+        orderings: OrderingMemory::new(),
     })
 }
 

@@ -12,7 +12,7 @@ use super::options::Options;
 use super::summary::{IterationRecord, Summary};
 use super::workspace::Workspace;
 use crate::graph::{FactorGraph, Key, Values, Variable};
-use crate::linear::{Elimination, LinearSolver};
+use crate::linear::{Elimination, LinearSolver, OrderingMemory};
 
 /// Minimises `Σ rᵀΩr` over `values` (updated in place), holding `fixed` and a gauge fixed.
 ///
@@ -98,6 +98,19 @@ impl Solver {
         fixed: &[Key],
         options: &Options,
     ) -> Result<Self, SolveError> {
+        Self::remembering(graph, values, fixed, options, None)
+    }
+
+    /// [`Solver::new`] taking the ordering from `memory` when it has seen the graph's block
+    /// graph (a chordal initialisation of the same problem, say) and remembering it there
+    /// otherwise.
+    pub fn remembering(
+        graph: &FactorGraph,
+        values: &Values,
+        fixed: &[Key],
+        options: &Options,
+        memory: Option<&OrderingMemory>,
+    ) -> Result<Self, SolveError> {
         options.validate()?;
         let start = Instant::now();
         let gauge = choose_gauge(graph, values, fixed, &options.gauge);
@@ -108,7 +121,8 @@ impl Solver {
             .collect();
         let analyse = |eliminable: &[bool]| -> Result<(Workspace, LinearSolver), SolveError> {
             let ws = Workspace::new(graph, values, &gauge, eliminable)?;
-            let chol = LinearSolver::analyse(&ws.normal, options.ordering, options.factorisation)?;
+            let chol =
+                LinearSolver::analyse(&ws.normal, options.ordering, options.factorisation, memory)?;
             Ok((ws, chol))
         };
         let (ws, mut chol) = match options.elimination {
