@@ -117,168 +117,179 @@ impl Numbering {
 /// One edge as its `format`'s line; an edge kind the format has no line for is an
 /// `InvalidInput` error that names the format to write instead.
 fn write_edge(w: &mut dyn Write, format: Format, e: &Edge, ids: &Numbering) -> io::Result<()> {
+    match format {
+        Format::G2o => write_g2o_edge(w, e, ids),
+        Format::Toro => write_toro_edge(w, e),
+        Format::Isam => write_isam_edge(w, e, ids),
+    }
+}
+
+/// An `InvalidInput` error: `message` says which format to write instead.
+fn unwritable(message: &'static str) -> io::Error {
+    io::Error::new(io::ErrorKind::InvalidInput, message)
+}
+
+/// One edge as a g2o line (g2o has a line for every edge kind).
+fn write_g2o_edge(w: &mut dyn Write, e: &Edge, ids: &Numbering) -> io::Result<()> {
     let (a, b) = (e.from, e.to);
-    let (point_base, identity_offset) = (ids.point_base, ids.identity_offset);
-    let landmark_number = |id| ids.landmark_number(id);
-    match (format, &e.measurement) {
-        (Format::G2o, Measurement::SE2 { pose, information }) => {
-            writeln!(w, "EDGE_SE2 {a} {b} {} {}", join(pose), join(information))?
+    match &e.measurement {
+        Measurement::SE2 { pose, information } => {
+            writeln!(w, "EDGE_SE2 {a} {b} {} {}", join(pose), join(information))
         }
-        (Format::G2o, Measurement::SE3 { pose, information }) => writeln!(
+        Measurement::SE3 { pose, information } => writeln!(
             w,
             "EDGE_SE3:QUAT {a} {b} {} {}",
             join(pose),
             join(information)
-        )?,
-        (
-            Format::Toro,
-            Measurement::SE2 {
-                pose,
-                information: i,
-            },
-        ) => writeln!(
-            w,
-            "EDGE2 {a} {b} {} {}",
-            join(pose),
-            join(&[i[0], i[1], i[3], i[5], i[2], i[4]])
-        )?,
-        (Format::Toro, Measurement::SE3 { pose, information }) => writeln!(
-            w,
-            "EDGE3 {a} {b} {} {}",
-            join(&quaternion_pose_to_euler(pose)),
-            join(information)
-        )?,
-        (Format::G2o, Measurement::SE2XY { point, information }) => writeln!(
+        ),
+        Measurement::SE2XY { point, information } => writeln!(
             w,
             "EDGE_SE2_XY {a} {b} {} {}",
             join(point),
             join(information)
-        )?,
-        (Format::Isam, Measurement::SE2 { pose, information }) => writeln!(
-            w,
-            "ODOMETRY {a} {b} {} {}",
-            join(pose),
-            join(&sqrt_information::<3, 6>(information)?)
-        )?,
-        (Format::Isam, Measurement::SE2XY { point, information }) => writeln!(
-            w,
-            "LANDMARK {a} {} {} {}",
-            landmark_number(b),
-            join(point),
-            join(&sqrt_information::<2, 3>(information)?)
-        )?,
-        (Format::Isam, Measurement::SE3 { pose, information }) => writeln!(
-            w,
-            "EDGE3 {a} {b} {} {}",
-            join(&quaternion_pose_to_euler(pose)),
-            join(&sqrt_information::<6, 21>(information)?)
-        )?,
-        (
-            Format::G2o | Format::Toro,
-            Measurement::BearingRange {
-                bearing,
-                range,
-                sigma_bearing,
-                sigma_range,
-            },
-        ) => writeln!(
-            w,
-            "BR {a} {b} {}",
-            join(&[*bearing, *range, *sigma_bearing, *sigma_range])
-        )?,
-        (Format::G2o, Measurement::PriorSE2 { pose, information }) => {
-            writeln!(w, "EDGE_PRIOR_SE2 {a} {} {}", join(pose), join(information))?
+        ),
+        Measurement::BearingRange {
+            bearing,
+            range,
+            sigma_bearing,
+            sigma_range,
+        } => write_bearing_range(w, a, b, [*bearing, *range, *sigma_bearing, *sigma_range]),
+        Measurement::PriorSE2 { pose, information } => {
+            writeln!(w, "EDGE_PRIOR_SE2 {a} {} {}", join(pose), join(information))
         }
-        (Format::G2o, Measurement::PriorSE2XY { point, information }) => writeln!(
+        Measurement::PriorSE2XY { point, information } => writeln!(
             w,
             "EDGE_PRIOR_SE2_XY {a} {} {}",
             join(point),
             join(information)
-        )?,
-        (
-            Format::G2o,
-            Measurement::BearingSE2XY {
-                bearing,
-                information,
-            },
-        ) => writeln!(
+        ),
+        Measurement::BearingSE2XY {
+            bearing,
+            information,
+        } => writeln!(
             w,
             "EDGE_BEARING_SE2_XY {a} {b} {}",
             join(&[*bearing, *information])
-        )?,
-        (
-            Format::G2o,
-            Measurement::SE3XYZ {
-                offset,
-                point,
-                information,
-            },
-        ) => writeln!(
+        ),
+        Measurement::SE3XYZ {
+            offset,
+            point,
+            information,
+        } => writeln!(
             w,
             "EDGE_SE3_TRACKXYZ {a} {b} {offset} {} {}",
             join(point),
             join(information)
-        )?,
-        (
-            Format::G2o,
-            Measurement::PriorSE3 {
-                offset,
-                pose,
-                information,
-            },
-        ) => writeln!(
+        ),
+        Measurement::PriorSE3 {
+            offset,
+            pose,
+            information,
+        } => writeln!(
             w,
             "EDGE_SE3_PRIOR {a} {offset} {} {}",
             join(pose),
             join(information)
-        )?,
-        (Format::Isam, Measurement::PointInPose3 { point, information }) => writeln!(
-            w,
-            "POINT3 {a} {} {} {}",
-            b - point_base,
-            join(point),
-            join(&sqrt_information::<3, 6>(information)?)
-        )?,
-        (Format::G2o, Measurement::PointInPose3 { point, information }) => writeln!(
+        ),
+        Measurement::PointInPose3 { point, information } => writeln!(
             w,
             "EDGE_SE3_TRACKXYZ {a} {b} {} {} {}",
-            identity_offset.expect("set when the dataset has such points"),
+            ids.identity_offset
+                .expect("set when the dataset has such points"),
             join(point),
             join(information)
-        )?,
-        (Format::Toro, Measurement::PointInPose3 { .. }) => {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                "TORO has no 3D point edges (POINT3): write g2o or iSAM instead",
-            ));
-        }
-        (
-            Format::Toro | Format::Isam,
-            Measurement::PriorSE2 { .. }
-            | Measurement::PriorSE2XY { .. }
-            | Measurement::BearingSE2XY { .. }
-            | Measurement::SE3XYZ { .. }
-            | Measurement::PriorSE3 { .. },
-        ) => {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                "TORO and iSAM have no prior or bearing-only edges: write g2o instead",
-            ));
-        }
-        (Format::Isam, Measurement::BearingRange { .. }) => {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                "iSAM has no bearing-range lines (BR): write g2o or TORO instead",
-            ));
-        }
-        (Format::Toro, Measurement::SE2XY { .. }) => {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                "TORO has no landmark edges (EDGE_SE2_XY): write g2o instead",
-            ));
-        }
+        ),
     }
-    Ok(())
+}
+
+/// `BR a b bearing range σ_bearing σ_range` (g2o's and TORO's bearing-range line).
+fn write_bearing_range(w: &mut dyn Write, a: u64, b: u64, values: [f64; 4]) -> io::Result<()> {
+    writeln!(w, "BR {a} {b} {}", join(&values))
+}
+
+/// One edge as a TORO line: poses (`EDGE2`, `EDGE3`) and bearing-range sightings.
+fn write_toro_edge(w: &mut dyn Write, e: &Edge) -> io::Result<()> {
+    let (a, b) = (e.from, e.to);
+    match &e.measurement {
+        Measurement::SE2 {
+            pose,
+            information: i,
+        } => writeln!(
+            w,
+            "EDGE2 {a} {b} {} {}",
+            join(pose),
+            join(&[i[0], i[1], i[3], i[5], i[2], i[4]])
+        ),
+        Measurement::SE3 { pose, information } => writeln!(
+            w,
+            "EDGE3 {a} {b} {} {}",
+            join(&quaternion_pose_to_euler(pose)),
+            join(information)
+        ),
+        Measurement::BearingRange {
+            bearing,
+            range,
+            sigma_bearing,
+            sigma_range,
+        } => write_bearing_range(w, a, b, [*bearing, *range, *sigma_bearing, *sigma_range]),
+        Measurement::PointInPose3 { .. } => Err(unwritable(
+            "TORO has no 3D point edges (POINT3): write g2o or iSAM instead",
+        )),
+        Measurement::SE2XY { .. } => Err(unwritable(
+            "TORO has no landmark edges (EDGE_SE2_XY): write g2o instead",
+        )),
+        Measurement::PriorSE2 { .. }
+        | Measurement::PriorSE2XY { .. }
+        | Measurement::BearingSE2XY { .. }
+        | Measurement::SE3XYZ { .. }
+        | Measurement::PriorSE3 { .. } => Err(no_prior_or_bearing()),
+    }
+}
+
+/// TORO's and iSAM's refusal of the g2o-only edges.
+fn no_prior_or_bearing() -> io::Error {
+    unwritable("TORO and iSAM have no prior or bearing-only edges: write g2o instead")
+}
+
+/// One edge as an iSAM line, its information as the square-root information iSAM writes.
+fn write_isam_edge(w: &mut dyn Write, e: &Edge, ids: &Numbering) -> io::Result<()> {
+    let (a, b) = (e.from, e.to);
+    match &e.measurement {
+        Measurement::SE2 { pose, information } => writeln!(
+            w,
+            "ODOMETRY {a} {b} {} {}",
+            join(pose),
+            join(&sqrt_information::<3, 6>(information)?)
+        ),
+        Measurement::SE2XY { point, information } => writeln!(
+            w,
+            "LANDMARK {a} {} {} {}",
+            ids.landmark_number(b),
+            join(point),
+            join(&sqrt_information::<2, 3>(information)?)
+        ),
+        Measurement::SE3 { pose, information } => writeln!(
+            w,
+            "EDGE3 {a} {b} {} {}",
+            join(&quaternion_pose_to_euler(pose)),
+            join(&sqrt_information::<6, 21>(information)?)
+        ),
+        Measurement::PointInPose3 { point, information } => writeln!(
+            w,
+            "POINT3 {a} {} {} {}",
+            b - ids.point_base,
+            join(point),
+            join(&sqrt_information::<3, 6>(information)?)
+        ),
+        Measurement::BearingRange { .. } => Err(unwritable(
+            "iSAM has no bearing-range lines (BR): write g2o or TORO instead",
+        )),
+        Measurement::PriorSE2 { .. }
+        | Measurement::PriorSE2XY { .. }
+        | Measurement::BearingSE2XY { .. }
+        | Measurement::SE3XYZ { .. }
+        | Measurement::PriorSE3 { .. } => Err(no_prior_or_bearing()),
+    }
 }
 
 /// Writes `dataset` in `format`; vertices take their value from `values` where it has them.
