@@ -1,7 +1,9 @@
 //! A log as a pose + landmark graph: the odometry between poses preintegrated, each sighting an
 //! edge, each landmark placed at its first sighting.
 
-use nalgebra::{Matrix3, Vector3};
+use std::collections::BTreeSet;
+
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
 use crate::dataset::{
     Dataset, Edge, Format, Measurement, Vertex, VertexValue, upper_from_symmetric,
@@ -68,56 +70,9 @@ pub fn log_to_graph(log: &Log, options: &LogGraphOptions) -> LogGraph {
     let base = first_pose_id(log);
     let steps = log_steps(log, Some(options.max_pose_spacing));
     let t0 = log.start_time().unwrap_or(0.0);
-    let mut pose = log.start_pose();
-    let mut vertices = vec![Vertex {
-        id: base,
-        value: VertexValue::SE2([pose.t.x, pose.t.y, pose.theta]),
-        line: 0,
-    }];
-    let mut pose_times = vec![(base, t0)];
-    let mut edges = Vec::new();
-    let mut landmark_placed = std::collections::BTreeSet::new();
-    let mut unlabelled = 0;
-    let q = options.measurement_noise.covariance();
+    let mut graph = GraphBuilder::new(base, t0, log.start_pose(), options);
     let (mut rel, mut sigma) = (Vector3::zeros(), Matrix3::zeros());
     let mut since = 0.0;
-    // A landmark's vertex, at its first sighting.
-    let place = |placed: &mut std::collections::BTreeSet<u64>,
-                 vertices: &mut Vec<Vertex>,
-                 id: u64,
-                 world: nalgebra::Vector2<f64>| {
-        if placed.insert(id) {
-            vertices.push(Vertex {
-                id,
-                value: VertexValue::XY([world.x, world.y]),
-                line: 0,
-            });
-        }
-    };
-    let sight = |from: u64,
-                 id: u64,
-                 z: &RangeBearing,
-                 pose: &SE2,
-                 edges: &mut Vec<Edge>,
-                 vertices: &mut Vec<Vertex>,
-                 placed: &mut std::collections::BTreeSet<u64>| {
-        let (local, _, jz) = inverse_range_bearing(&Vector3::zeros(), z);
-        let Some(info) = (jz * q * jz.transpose()).try_inverse() else {
-            return; // a zero range has no direction
-        };
-        place(placed, vertices, id, pose.act(&local));
-        let mut information = [0.0; 3];
-        upper_from_symmetric::<2>(&info, &mut information);
-        edges.push(Edge {
-            from,
-            to: id,
-            measurement: Measurement::SE2XY {
-                point: [local.x, local.y],
-                information,
-            },
-            line: 0,
-        });
-    };
     for (k, step) in steps.iter().enumerate() {
         let (next, g, v) = velocity_motion(&rel, &step.control);
         sigma = g * sigma * g.transpose() + options.motion_noise.state_noise(&v, &step.control);
@@ -130,80 +85,161 @@ pub fn log_to_graph(log: &Log, options: &LogGraphOptions) -> LogGraph {
             continue;
         }
         if since > 0.0 {
-            let z = SE2::new(rel.x, rel.y, rel.z);
-            let j = z.coordinates_jacobian().transpose();
-            let from = pose_times.last().expect("the first pose").0;
-            let id = from + 1;
-            pose = pose.compose(&z);
-            vertices.push(Vertex {
-                id,
-                value: VertexValue::SE2([pose.t.x, pose.t.y, pose.theta]),
-                line: 0,
-            });
-            pose_times.push((id, step.t));
-            let info = (j * sigma * j.transpose())
-                .try_inverse()
-                .expect("preintegrated motion noise has a positive floor");
-            let mut information = [0.0; 6];
-            upper_from_symmetric::<3>(&info, &mut information);
-            edges.push(Edge {
-                from,
-                to: id,
-                measurement: Measurement::SE2 {
-                    pose: [z.t.x, z.t.y, z.theta],
-                    information,
-                },
-                line: 0,
-            });
+            graph.odometry(SE2::new(rel.x, rel.y, rel.z), &sigma, step.t);
             (rel, sigma, since) = (Vector3::zeros(), Matrix3::zeros(), 0.0);
         }
-        let at = pose_times.last().expect("the first pose").0;
         for (id, z) in &step.sightings {
-            match id {
-                Some(id) => sight(
-                    at,
-                    *id,
-                    z,
-                    &pose,
-                    &mut edges,
-                    &mut vertices,
-                    &mut landmark_placed,
-                ),
-                None => unlabelled += 1,
-            }
+            graph.sighting(*id, z);
         }
         for (id, bearing) in &step.bearings {
-            let Some(id) = id else {
-                unlabelled += 1;
-                continue;
-            };
-            let ray = RangeBearing {
-                range: 2.0,
-                bearing: *bearing,
-            };
-            let world = pose.act(&inverse_range_bearing(&Vector3::zeros(), &ray).0);
-            place(&mut landmark_placed, &mut vertices, *id, world);
-            edges.push(Edge {
-                from: at,
-                to: *id,
-                measurement: Measurement::BearingSE2XY {
-                    bearing: *bearing,
-                    information: 1.0 / (options.measurement_noise.sigma_bearing.powi(2)),
-                },
+            graph.bearing(*id, *bearing);
+        }
+    }
+    graph.finish()
+}
+
+/// The graph [`log_to_graph`] grows, pose after pose.
+struct GraphBuilder {
+    base: u64,
+    /// The dead-reckoned pose of the newest vertex.
+    pose: SE2,
+    vertices: Vec<Vertex>,
+    edges: Vec<Edge>,
+    pose_times: Vec<(u64, f64)>,
+    placed: BTreeSet<u64>,
+    unlabelled: usize,
+    /// The sightings' covariance `Q` and the bearings' information `1/σ_φ²`.
+    q: Matrix2<f64>,
+    bearing_information: f64,
+}
+
+impl GraphBuilder {
+    /// The graph with its first pose `base` at `pose`, time `t0`.
+    fn new(base: u64, t0: f64, pose: SE2, options: &LogGraphOptions) -> Self {
+        Self {
+            base,
+            pose,
+            vertices: vec![Vertex {
+                id: base,
+                value: VertexValue::SE2([pose.t.x, pose.t.y, pose.theta]),
+                line: 0,
+            }],
+            edges: Vec::new(),
+            pose_times: vec![(base, t0)],
+            placed: BTreeSet::new(),
+            unlabelled: 0,
+            q: options.measurement_noise.covariance(),
+            bearing_information: 1.0 / (options.measurement_noise.sigma_bearing.powi(2)),
+        }
+    }
+
+    /// The newest pose's id.
+    fn at(&self) -> u64 {
+        self.pose_times.last().expect("the first pose").0
+    }
+
+    /// A new pose at `z` from the newest one, reached at `t`, with the preintegrated
+    /// covariance `sigma` as its edge's information (in the frame of `z`).
+    fn odometry(&mut self, z: SE2, sigma: &Matrix3<f64>, t: f64) {
+        let j = z.coordinates_jacobian().transpose();
+        let from = self.at();
+        let id = from + 1;
+        self.pose = self.pose.compose(&z);
+        self.vertices.push(Vertex {
+            id,
+            value: VertexValue::SE2([self.pose.t.x, self.pose.t.y, self.pose.theta]),
+            line: 0,
+        });
+        self.pose_times.push((id, t));
+        let info = (j * sigma * j.transpose())
+            .try_inverse()
+            .expect("preintegrated motion noise has a positive floor");
+        let mut information = [0.0; 6];
+        upper_from_symmetric::<3>(&info, &mut information);
+        self.edges.push(Edge {
+            from,
+            to: id,
+            measurement: Measurement::SE2 {
+                pose: [z.t.x, z.t.y, z.theta],
+                information,
+            },
+            line: 0,
+        });
+    }
+
+    /// A landmark's vertex at `world`, at its first sighting.
+    fn place(&mut self, id: u64, world: Vector2<f64>) {
+        if self.placed.insert(id) {
+            self.vertices.push(Vertex {
+                id,
+                value: VertexValue::XY([world.x, world.y]),
                 line: 0,
             });
         }
     }
-    LogGraph {
-        dataset: Dataset {
-            offsets: Vec::new(),
-            format: Format::G2o,
-            vertices,
-            edges,
-            fixed: vec![base],
-        },
-        first_pose_id: base,
-        pose_times,
-        unlabelled_sightings: unlabelled,
+
+    /// A range-bearing sighting from the newest pose (counted and left out without an id).
+    fn sighting(&mut self, id: Option<u64>, z: &RangeBearing) {
+        let Some(id) = id else {
+            self.unlabelled += 1;
+            return;
+        };
+        let (local, _, jz) = inverse_range_bearing(&Vector3::zeros(), z);
+        let Some(info) = (jz * self.q * jz.transpose()).try_inverse() else {
+            return; // a zero range has no direction
+        };
+        self.place(id, self.pose.act(&local));
+        let mut information = [0.0; 3];
+        upper_from_symmetric::<2>(&info, &mut information);
+        self.edges.push(Edge {
+            from: self.at(),
+            to: id,
+            measurement: Measurement::SE2XY {
+                point: [local.x, local.y],
+                information,
+            },
+            line: 0,
+        });
+    }
+
+    /// A bearing-only sighting from the newest pose, its landmark placed two metres along the
+    /// ray (as g2o does).
+    fn bearing(&mut self, id: Option<u64>, bearing: f64) {
+        let Some(id) = id else {
+            self.unlabelled += 1;
+            return;
+        };
+        let ray = RangeBearing {
+            range: 2.0,
+            bearing,
+        };
+        let world = self
+            .pose
+            .act(&inverse_range_bearing(&Vector3::zeros(), &ray).0);
+        self.place(id, world);
+        self.edges.push(Edge {
+            from: self.at(),
+            to: id,
+            measurement: Measurement::BearingSE2XY {
+                bearing,
+                information: self.bearing_information,
+            },
+            line: 0,
+        });
+    }
+
+    fn finish(self) -> LogGraph {
+        LogGraph {
+            dataset: Dataset {
+                offsets: Vec::new(),
+                format: Format::G2o,
+                vertices: self.vertices,
+                edges: self.edges,
+                fixed: vec![self.base],
+            },
+            first_pose_id: self.base,
+            pose_times: self.pose_times,
+            unlabelled_sightings: self.unlabelled,
+        }
     }
 }
