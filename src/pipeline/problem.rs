@@ -6,7 +6,7 @@ use rustc_hash::FxHashMap as HashMap;
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::dataset::{Dataset, Edge, Measurement, VertexValue};
+use crate::dataset::{Dataset, Edge, Measurement, VertexValue, symmetric_from_upper};
 use crate::factors::{
     BearingFactor, BetweenSE2, BetweenSE3, ChordalSE2, ChordalSE3, PointInPoseSE2, PointInPoseSE3,
     PositionPriorSE2, PriorSE2, PriorSE3, RangeBearingFactor, ResidualConvention,
@@ -304,122 +304,130 @@ fn edge_factor_into<S: FactorSink>(
     convention: ResidualConvention,
     offset_of: &dyn Fn(u64) -> SE3,
 ) -> Result<(S::Taken, Option<RelativePose>), ProblemError> {
-    let line = e.line;
-    let (i, j) = (Key(e.from), Key(e.to));
-    let mut relative = None;
-    let id = match &e.measurement {
-        Measurement::SE2 { pose, .. } => {
-            let z = se2_of(pose);
-            let info = e.measurement.information3().expect("SE2 measurement");
-            let (kappa, tau) =
-                sesync_weights_se2(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
-            relative = Some(RelativePose {
-                from: i,
-                to: j,
-                measurement: Variable::Pose2(z),
-                kappa,
-                tau,
-            });
-            match convention {
+    let (i, j, line) = (Key(e.from), Key(e.to), e.line);
+    let singular = ProblemError::SingularWeights { line };
+    match &e.measurement {
+        Measurement::SE2 { pose, information } => {
+            let (z, info) = (se2_of(pose), symmetric_from_upper::<3>(information));
+            let (kappa, tau) = sesync_weights_se2(&info).ok_or(singular)?;
+            let taken = match convention {
                 ResidualConvention::Chordal => {
                     sink.take(ChordalSE2::new(i, j, z, kappa, tau), line)
                 }
                 _ => sink.take(BetweenSE2::new(i, j, z, info, convention), line),
-            }
+            }?;
+            let measurement = Variable::Pose2(z);
+            Ok((
+                taken,
+                Some(RelativePose {
+                    from: i,
+                    to: j,
+                    measurement,
+                    kappa,
+                    tau,
+                }),
+            ))
         }
-        Measurement::SE2XY { point, .. } => {
-            let info = chordal_isotropic(
-                e.measurement.information2().expect("SE2XY measurement"),
-                convention,
-            );
-            sink.take(
-                PointInPoseSE2::new(i, j, nalgebra::Vector2::new(point[0], point[1]), info),
-                line,
-            )
+        Measurement::SE3 { pose, information } => {
+            let (z, info) = (se3_of(pose), symmetric_from_upper::<6>(information));
+            let (kappa, tau) = sesync_weights_se3(&info).ok_or(singular)?;
+            let taken = match convention {
+                ResidualConvention::Chordal => {
+                    sink.take(ChordalSE3::new(i, j, z, kappa, tau), line)
+                }
+                _ => sink.take(BetweenSE3::new(i, j, z, info, convention), line),
+            }?;
+            let measurement = Variable::Pose3(z);
+            Ok((
+                taken,
+                Some(RelativePose {
+                    from: i,
+                    to: j,
+                    measurement,
+                    kappa,
+                    tau,
+                }),
+            ))
         }
-        Measurement::PriorSE2 { pose, .. } => {
-            let info = e.measurement.information3().expect("SE2 prior");
+        _ => Ok((other_factor_into(sink, e, convention, offset_of)?, None)),
+    }
+}
+
+/// [`edge_factor_into`] for the edges that are not relative poses: priors and sightings.
+fn other_factor_into<S: FactorSink>(
+    sink: &mut S,
+    e: &Edge,
+    convention: ResidualConvention,
+    offset_of: &dyn Fn(u64) -> SE3,
+) -> Result<S::Taken, ProblemError> {
+    let (i, j, line) = (Key(e.from), Key(e.to), e.line);
+    let point3 = |p: &[f64; 3]| Vector3::new(p[0], p[1], p[2]);
+    let point2 = |p: &[f64; 2]| nalgebra::Vector2::new(p[0], p[1]);
+    match &e.measurement {
+        Measurement::SE2 { .. } | Measurement::SE3 { .. } => {
+            unreachable!("relative poses are taken by edge_factor_into")
+        }
+        Measurement::SE2XY { point, information } => {
+            let info = chordal_isotropic(symmetric_from_upper::<2>(information), convention);
+            sink.take(PointInPoseSE2::new(i, j, point2(point), info), line)
+        }
+        Measurement::PriorSE2 { pose, information } => {
+            let info = symmetric_from_upper::<3>(information);
             sink.take(PriorSE2::new(i, se2_of(pose), info, convention), line)
         }
-        Measurement::SE3XYZ { offset, point, .. } => {
-            let info = chordal_isotropic(
-                e.measurement.information3().expect("SE3 point measurement"),
-                convention,
-            );
+        Measurement::SE3XYZ {
+            offset,
+            point,
+            information,
+        } => {
+            let info = chordal_isotropic(symmetric_from_upper::<3>(information), convention);
+            let factor = PointInPoseSE3::new(i, j, point3(point), offset_of(*offset), info);
+            sink.take(factor, line)
+        }
+        Measurement::PointInPose3 { point, information } => {
+            let info = chordal_isotropic(symmetric_from_upper::<3>(information), convention);
+            let factor = PointInPoseSE3::new(i, j, point3(point), SE3::identity(), info);
+            sink.take(factor, line)
+        }
+        Measurement::PriorSE3 {
+            offset,
+            pose,
+            information,
+        } => {
+            let info = symmetric_from_upper::<6>(information);
+            let z = se3_of(pose);
             sink.take(
-                PointInPoseSE3::new(
-                    i,
-                    j,
-                    Vector3::new(point[0], point[1], point[2]),
-                    offset_of(*offset),
-                    info,
-                ),
+                PriorSE3::with_offset(i, z, offset_of(*offset), info, convention),
                 line,
             )
         }
-        Measurement::PointInPose3 { point, .. } => {
-            let info = chordal_isotropic(
-                e.measurement.information3().expect("3D point measurement"),
-                convention,
-            );
-            sink.take(
-                PointInPoseSE3::new(
-                    i,
-                    j,
-                    Vector3::new(point[0], point[1], point[2]),
-                    SE3::identity(),
-                    info,
-                ),
-                line,
-            )
-        }
-        Measurement::PriorSE3 { offset, pose, .. } => {
-            let info = e.measurement.information6().expect("SE3 prior");
-            sink.take(
-                PriorSE3::with_offset(i, se3_of(pose), offset_of(*offset), info, convention),
-                line,
-            )
-        }
-        Measurement::PriorSE2XY { point, .. } => {
-            let info = e.measurement.information2().expect("SE2 position prior");
-            sink.take(
-                PositionPriorSE2::new(i, nalgebra::Vector2::new(point[0], point[1]), info),
-                line,
-            )
+        Measurement::PriorSE2XY { point, information } => {
+            let info = symmetric_from_upper::<2>(information);
+            sink.take(PositionPriorSE2::new(i, point2(point), info), line)
         }
         Measurement::BearingSE2XY {
             bearing,
             information,
         } => sink.take(BearingFactor::new(i, j, *bearing, *information), line),
-        Measurement::BearingRange { bearing, range, .. } => {
-            let info = e.measurement.information2().expect("BR measurement");
+        Measurement::BearingRange {
+            bearing,
+            range,
+            sigma_bearing,
+            sigma_range,
+        } => {
+            let info = nalgebra::Matrix2::new(
+                1.0 / (sigma_range * sigma_range),
+                0.0,
+                0.0,
+                1.0 / (sigma_bearing * sigma_bearing),
+            );
             let z = RangeBearing {
                 range: *range,
                 bearing: *bearing,
             };
             sink.take(RangeBearingFactor::new(i, j, z, info), line)
         }
-        Measurement::SE3 { pose, .. } => {
-            let z = se3_of(pose);
-            let info = e.measurement.information6().expect("SE3 measurement");
-            let (kappa, tau) =
-                sesync_weights_se3(&info).ok_or(ProblemError::SingularWeights { line: e.line })?;
-            relative = Some(RelativePose {
-                from: i,
-                to: j,
-                measurement: Variable::Pose3(z),
-                kappa,
-                tau,
-            });
-            match convention {
-                ResidualConvention::Chordal => {
-                    sink.take(ChordalSE3::new(i, j, z, kappa, tau), line)
-                }
-                _ => sink.take(BetweenSE3::new(i, j, z, info, convention), line),
-            }
-        }
-    };
-    Ok((id?, relative))
+    }
 }
 
 /// The sensor offsets (`PARAMS_SE3OFFSET`) of a dataset by id.
