@@ -280,38 +280,9 @@ impl Smoother {
     ) -> Result<(), SmootherError> {
         let mut timing = UpdateTiming::default();
         let clock = Instant::now();
-        // Fluid relinearisation: variables whose δ has grown past the threshold.
-        let threshold = self.options.relinearize_threshold;
-        let relinearized: Vec<usize> = if check_relinearization {
-            (0..self.theta.len())
-                .filter(|&v| {
-                    self.tree.clique_of[v] != NONE
-                        && (threshold == 0.0
-                            || self.variable_delta(v).iter().any(|d| d.abs() > threshold))
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
-        let moved: HashMap<usize, Variable> = relinearized
-            .iter()
-            .map(|&v| (v, self.theta.variables()[v].retract(self.variable_delta(v))))
-            .collect();
+        let (relinearized, moved) = self.to_relinearize(check_relinearization);
         let removed: HashSet<FactorId> = remove.iter().copied().collect();
-        let mut to_linearize: Vec<FactorId> = new_ids.to_vec();
-        let mut seen: HashSet<FactorId> = new_ids.iter().copied().collect();
-        for &v in &relinearized {
-            for &id in &self.var_factors[v] {
-                if !removed.contains(&id) && seen.insert(id) {
-                    to_linearize.push(id);
-                }
-            }
-        }
-        let mut fresh: HashMap<FactorId, LinearFactor> =
-            HashMap::with_capacity_and_hasher(to_linearize.len(), Default::default());
-        for &id in &to_linearize {
-            fresh.insert(id, self.linearize(id, &moved)?);
-        }
+        let fresh = self.linearize_affected(new_ids, &removed, &relinearized, &moved)?;
         timing.relinearize = clock.elapsed();
 
         // The top: cliques of the affected variables and their ancestors.
@@ -375,8 +346,75 @@ impl Smoother {
         report.iterations += 1;
         drop(factors);
 
-        // Commit.
         let clock = Instant::now();
+        report.cliques_solved += self.commit(moved, remove, new_ids, fresh, &top, eliminated, full);
+        timing.solve = clock.elapsed();
+        report.timing += &timing;
+        Ok(())
+    }
+
+    /// Fluid relinearisation: the variables whose `δ` has grown past the threshold (none
+    /// unless `check`), and their new linearisation points `θ ⊞ δ`.
+    fn to_relinearize(&self, check: bool) -> (Vec<usize>, HashMap<usize, Variable>) {
+        let threshold = self.options.relinearize_threshold;
+        let relinearized: Vec<usize> = if check {
+            (0..self.theta.len())
+                .filter(|&v| {
+                    self.tree.clique_of[v] != NONE
+                        && (threshold == 0.0
+                            || self.variable_delta(v).iter().any(|d| d.abs() > threshold))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let moved = relinearized
+            .iter()
+            .map(|&v| (v, self.theta.variables()[v].retract(self.variable_delta(v))))
+            .collect();
+        (relinearized, moved)
+    }
+
+    /// The new factors and every kept factor of a relinearised variable, linearised (the
+    /// variables in `moved` at their new values).
+    fn linearize_affected(
+        &self,
+        new_ids: &[FactorId],
+        removed: &HashSet<FactorId>,
+        relinearized: &[usize],
+        moved: &HashMap<usize, Variable>,
+    ) -> Result<HashMap<FactorId, LinearFactor>, SmootherError> {
+        let mut to_linearize: Vec<FactorId> = new_ids.to_vec();
+        let mut seen: HashSet<FactorId> = new_ids.iter().copied().collect();
+        for &v in relinearized {
+            for &id in &self.var_factors[v] {
+                if !removed.contains(&id) && seen.insert(id) {
+                    to_linearize.push(id);
+                }
+            }
+        }
+        let mut fresh: HashMap<FactorId, LinearFactor> =
+            HashMap::with_capacity_and_hasher(to_linearize.len(), Default::default());
+        for &id in &to_linearize {
+            fresh.insert(id, self.linearize(id, moved)?);
+        }
+        Ok(fresh)
+    }
+
+    /// Commits a pass: the new linearisation points, the removed and new factors, the new
+    /// top of the tree, and the back-substitution from it; returns the cliques solved.
+    #[allow(clippy::too_many_arguments)] // the pass's parts, handed over once
+    fn commit(
+        &mut self,
+        moved: HashMap<usize, Variable>,
+        remove: &[FactorId],
+        new_ids: &[FactorId],
+        fresh: HashMap<FactorId, LinearFactor>,
+        top: &Top,
+        eliminated: super::bayes_tree::Eliminated,
+        full: bool,
+    ) -> usize {
+        let n = self.theta.len() as f64;
         for (v, value) in moved {
             self.theta.variables_mut()[v] = value;
             let o = self.offsets[v];
@@ -395,7 +433,7 @@ impl Smoother {
             }
         }
         self.linear.extend(fresh);
-        let new_cliques = self.tree.replace_top(&top, eliminated);
+        let new_cliques = self.tree.replace_top(top, eliminated);
         if full || self.fill_baseline == 0.0 {
             self.fill_baseline = self.tree.entries as f64 / n;
         }
@@ -403,15 +441,12 @@ impl Smoother {
             dims: &self.dims,
             offsets: &self.offsets,
         };
-        report.cliques_solved += self.tree.back_substitute(
+        self.tree.back_substitute(
             &mut self.delta,
             &new_cliques,
             self.options.wildfire_threshold,
             &layout,
-        );
-        timing.solve = clock.elapsed();
-        report.timing += &timing;
-        Ok(())
+        )
     }
 
     /// Linearises factor `id` at `θ`, with the variables in `moved` at their new values.
