@@ -283,77 +283,14 @@ impl BayesTree {
         orphans: &[usize],
         layout: &Layout,
     ) -> Result<Eliminated, usize> {
-        let m = order.len();
-        let pos: HashMap<usize, usize> = order.iter().enumerate().map(|(p, &v)| (v, p)).collect();
-        // Symbolic: each factor and orphan goes to its first-eliminated variable.
-        let mut own_factors: Vec<Vec<usize>> = vec![Vec::new(); m];
-        let mut own_orphans: Vec<Vec<usize>> = vec![Vec::new(); m];
-        let first = |vars: &[usize]| vars.iter().map(|v| pos[v]).min().expect("non-empty");
-        for (k, (_, f)) in factors.iter().enumerate() {
-            own_factors[first(&f.vars)].push(k);
-        }
-        for (k, &o) in orphans.iter().enumerate() {
-            own_orphans[first(&self.clique(o).separator)].push(k);
-        }
-        // Row structure of each column of L (positions after it) and the elimination tree.
-        let mut structure: Vec<Vec<usize>> = Vec::with_capacity(m);
-        let mut etree_children: Vec<Vec<usize>> = vec![Vec::new(); m];
-        for p in 0..m {
-            let mut s: Vec<usize> = Vec::new();
-            for &k in &own_factors[p] {
-                s.extend(factors[k].1.vars.iter().map(|v| pos[v]));
-            }
-            for &k in &own_orphans[p] {
-                s.extend(self.clique(orphans[k]).separator.iter().map(|v| pos[v]));
-            }
-            for &c in &etree_children[p] {
-                s.extend_from_slice(&structure[c]);
-            }
-            s.retain(|&q| q > p);
-            s.sort_unstable();
-            s.dedup();
-            if let Some(&parent) = s.first() {
-                etree_children[parent].push(p);
-            }
-            structure.push(s);
-        }
-        // Supernodes: p joins the clique K of a child c (c last in K) when the rows this adds to
-        // K's columns, ({p} ∪ structure(p)) ∖ structure(c), are none (a fundamental supernode)
-        // or, for large separators, at most RELAXED_ZEROS of the merged front. Fewer, larger fronts save the copy of
-        // each one's marginal factor into the next.
-        let mut clique_at: Vec<usize> = vec![NONE; m];
-        let mut members: Vec<Vec<usize>> = Vec::new();
-        for p in 0..m {
-            let target = etree_children[p]
-                .iter()
-                .copied()
-                .filter(|&c| *members[clique_at[c]].last().expect("non-empty") == c)
-                .map(|c| (structure[p].len() + 1 - structure[c].len(), c))
-                .min()
-                .filter(|&(extra, c)| {
-                    let k = members[clique_at[c]].len();
-                    let (cols, rows) = (k + 1, k + 1 + structure[p].len());
-                    extra == 0
-                        || (structure[p]
-                            .iter()
-                            .map(|&q| layout.dims[order[q]])
-                            .sum::<usize>()
-                            >= RELAXED_MIN_SEPARATOR_DIM
-                            && (extra * k) as f64 <= RELAXED_ZEROS * (cols * rows) as f64)
-                })
-                .map(|(_, c)| c);
-            match target {
-                Some(c) => {
-                    let k = clique_at[c];
-                    members[k].push(p);
-                    clique_at[p] = k;
-                }
-                None => {
-                    clique_at[p] = members.len();
-                    members.push(vec![p]);
-                }
-            }
-        }
+        let symbolic = self.symbolic(order, factors, orphans);
+        let (clique_at, members) = supernodes(&symbolic, order, layout);
+        let Symbolic {
+            own_factors,
+            own_orphans,
+            structure,
+            ..
+        } = symbolic;
         // Children before parents: order the cliques by their last frontal position.
         let mut by_last: Vec<usize> = (0..members.len()).collect();
         by_last.sort_unstable_by_key(|&k| *members[k].last().expect("non-empty"));
@@ -413,6 +350,55 @@ impl BayesTree {
             cliques,
             orphan_parents,
         })
+    }
+
+    /// The symbolic elimination of `order`: each factor and orphan goes to its
+    /// first-eliminated variable; the row structure of each column of `L` (positions after
+    /// it) and the elimination tree follow.
+    fn symbolic(
+        &self,
+        order: &[usize],
+        factors: &[(FactorId, &LinearFactor)],
+        orphans: &[usize],
+    ) -> Symbolic {
+        let m = order.len();
+        let pos: HashMap<usize, usize> = order.iter().enumerate().map(|(p, &v)| (v, p)).collect();
+        let mut own_factors: Vec<Vec<usize>> = vec![Vec::new(); m];
+        let mut own_orphans: Vec<Vec<usize>> = vec![Vec::new(); m];
+        let first = |vars: &[usize]| vars.iter().map(|v| pos[v]).min().expect("non-empty");
+        for (k, (_, f)) in factors.iter().enumerate() {
+            own_factors[first(&f.vars)].push(k);
+        }
+        for (k, &o) in orphans.iter().enumerate() {
+            own_orphans[first(&self.clique(o).separator)].push(k);
+        }
+        let mut structure: Vec<Vec<usize>> = Vec::with_capacity(m);
+        let mut etree_children: Vec<Vec<usize>> = vec![Vec::new(); m];
+        for p in 0..m {
+            let mut s: Vec<usize> = Vec::new();
+            for &k in &own_factors[p] {
+                s.extend(factors[k].1.vars.iter().map(|v| pos[v]));
+            }
+            for &k in &own_orphans[p] {
+                s.extend(self.clique(orphans[k]).separator.iter().map(|v| pos[v]));
+            }
+            for &c in &etree_children[p] {
+                s.extend_from_slice(&structure[c]);
+            }
+            s.retain(|&q| q > p);
+            s.sort_unstable();
+            s.dedup();
+            if let Some(&parent) = s.first() {
+                etree_children[parent].push(p);
+            }
+            structure.push(s);
+        }
+        Symbolic {
+            own_factors,
+            own_orphans,
+            structure,
+            etree_children,
+        }
     }
 
     /// Replaces `top` by `new`; returns the ids of the new cliques.
@@ -539,4 +525,63 @@ fn gather(vars: &[usize], delta: &[f64], layout: &Layout, out: &mut Mat<f64>) {
         }
         row += layout.dims[v];
     }
+}
+
+/// The symbolic elimination of an ordered set of variables (positions in the order).
+struct Symbolic {
+    /// Per position, the factors and orphans that go to it (first eliminated of theirs).
+    own_factors: Vec<Vec<usize>>,
+    own_orphans: Vec<Vec<usize>>,
+    /// Per position, the positions after it in its column of `L`.
+    structure: Vec<Vec<usize>>,
+    /// The elimination tree's children of each position.
+    etree_children: Vec<Vec<usize>>,
+}
+
+/// The cliques of the elimination: `(clique of each position, each clique's positions)`.
+/// Position `p` joins the clique K of a child c (c last in K) when the rows this adds to K's
+/// columns, ({p} ∪ structure(p)) ∖ structure(c), are none (a fundamental supernode) or, for
+/// large separators, at most [`RELAXED_ZEROS`] of the merged front. Fewer, larger fronts save
+/// the copy of each one's marginal factor into the next.
+fn supernodes(
+    symbolic: &Symbolic,
+    order: &[usize],
+    layout: &Layout,
+) -> (Vec<usize>, Vec<Vec<usize>>) {
+    let (structure, etree_children) = (&symbolic.structure, &symbolic.etree_children);
+    let m = order.len();
+    let mut clique_at: Vec<usize> = vec![NONE; m];
+    let mut members: Vec<Vec<usize>> = Vec::new();
+    for p in 0..m {
+        let target = etree_children[p]
+            .iter()
+            .copied()
+            .filter(|&c| *members[clique_at[c]].last().expect("non-empty") == c)
+            .map(|c| (structure[p].len() + 1 - structure[c].len(), c))
+            .min()
+            .filter(|&(extra, c)| {
+                let k = members[clique_at[c]].len();
+                let (cols, rows) = (k + 1, k + 1 + structure[p].len());
+                extra == 0
+                    || (structure[p]
+                        .iter()
+                        .map(|&q| layout.dims[order[q]])
+                        .sum::<usize>()
+                        >= RELAXED_MIN_SEPARATOR_DIM
+                        && (extra * k) as f64 <= RELAXED_ZEROS * (cols * rows) as f64)
+            })
+            .map(|(_, c)| c);
+        match target {
+            Some(c) => {
+                let k = clique_at[c];
+                members[k].push(p);
+                clique_at[p] = k;
+            }
+            None => {
+                clique_at[p] = members.len();
+                members.push(vec![p]);
+            }
+        }
+    }
+    (clique_at, members)
 }
