@@ -115,28 +115,8 @@ impl NormalEquations {
                 n += dims[v];
             }
         }
-        // Kept pairs `(j, i > j)` and each eliminated variable's kept neighbours, from every
-        // factor's pairs of free variables.
-        let (mut kept_pairs, mut eliminated_pairs) = (Vec::new(), Vec::new());
-        for vars in factor_vars {
-            for &a in vars {
-                for &b in vars {
-                    if a <= b || !free[a] || !free[b] {
-                        continue;
-                    }
-                    match (is_eliminated(a), is_eliminated(b)) {
-                        (false, false) => kept_pairs.push((b, a)),
-                        (true, false) => eliminated_pairs.push((a, b)),
-                        (false, true) => eliminated_pairs.push((b, a)),
-                        (true, true) => panic!("a factor joins two eliminated variables"),
-                    }
-                }
-            }
-        }
-        let mut neighbours = CompressedLists::from_pairs(nv, &kept_pairs);
-        let mut eliminated_adjacent = CompressedLists::from_pairs(nv, &eliminated_pairs);
-        neighbours.sort_and_dedup();
-        eliminated_adjacent.sort_and_dedup();
+        let (mut neighbours, eliminated_adjacent) =
+            block_adjacency(nv, free, &is_eliminated, factor_vars);
         let kept = |j: usize| offsets[j].is_some() && !is_eliminated(j);
         let lower_entries = |neighbours: &CompressedLists| -> usize {
             (0..nv)
@@ -149,22 +129,12 @@ impl NormalEquations {
         };
         let mut hessian_nonzeros = lower_entries(&neighbours);
         if eliminated.iter().any(|&e| e) {
-            // The fill of the reduction: every pair of an eliminated variable's kept neighbours.
             for v in 0..nv {
                 for &p in eliminated_adjacent.list(v) {
                     hessian_nonzeros += dims[v] * dims[p];
                 }
             }
-            kept_pairs.clear();
-            kept_pairs.extend(neighbours.pairs());
-            for v in 0..nv {
-                let list = eliminated_adjacent.list(v);
-                for (k, &p) in list.iter().enumerate() {
-                    kept_pairs.extend(list[k + 1..].iter().map(|&q| (p, q)));
-                }
-            }
-            neighbours = CompressedLists::from_pairs(nv, &kept_pairs);
-            neighbours.sort_and_dedup();
+            neighbours = with_reduction_fill(&neighbours, &eliminated_adjacent);
         }
         // Per neighbour, the scalar rows of its list's neighbours before it.
         let mut neighbour_rows = Vec::with_capacity(neighbours.items().len());
@@ -201,30 +171,15 @@ impl NormalEquations {
             hessian_nonzeros += dim * (dim + 1) / 2;
             len += dim * dim + rows * dim;
         }
-        let mut col_ptr = Vec::with_capacity(n + 1);
-        let mut row_idx = Vec::with_capacity(csc_len);
-        let mut diagonal_slots = Vec::with_capacity(n);
-        col_ptr.push(0usize);
-        for j in 0..nv {
-            let Some(oj) = offsets[j] else { continue };
-            if let Some(block) = blocks.get(eliminated_index[j]) {
-                let d = block.dim;
-                diagonal_slots.extend((0..d).map(|c| block.start + c * d + c));
-                col_ptr.extend(std::iter::repeat_n(row_idx.len(), d));
-                continue;
-            }
-            for c in 0..dims[j] {
-                diagonal_slots.push(row_idx.len());
-                row_idx.extend(oj + c..oj + dims[j]);
-                for &i in neighbours.list(j) {
-                    let oi = offsets[i].expect("neighbours are free");
-                    row_idx.extend(oi..oi + dims[i]);
-                }
-                col_ptr.push(row_idx.len());
-            }
-        }
-        debug_assert_eq!(csc_len, row_idx.len());
-        let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+        let (symbolic, diagonal_slots) = lower_csc(
+            n,
+            csc_len,
+            dims,
+            &offsets,
+            &neighbours,
+            &blocks,
+            &eliminated_index,
+        );
         Self {
             offsets,
             dims: dims.to_vec(),
@@ -485,6 +440,100 @@ impl NormalEquations {
             val[s] = d;
         }
     }
+}
+
+/// Each kept variable's kept neighbours after it (`(j, i > j)` pairs) and each eliminated
+/// variable's kept neighbours, from every factor's pairs of free variables.
+///
+/// # Panics
+/// If a factor joins two eliminated variables.
+fn block_adjacency<'a>(
+    nv: usize,
+    free: &[bool],
+    is_eliminated: &dyn Fn(usize) -> bool,
+    factor_vars: impl Iterator<Item = &'a [usize]>,
+) -> (CompressedLists, CompressedLists) {
+    let (mut kept_pairs, mut eliminated_pairs) = (Vec::new(), Vec::new());
+    for vars in factor_vars {
+        for &a in vars {
+            for &b in vars {
+                if a <= b || !free[a] || !free[b] {
+                    continue;
+                }
+                match (is_eliminated(a), is_eliminated(b)) {
+                    (false, false) => kept_pairs.push((b, a)),
+                    (true, false) => eliminated_pairs.push((a, b)),
+                    (false, true) => eliminated_pairs.push((b, a)),
+                    (true, true) => panic!("a factor joins two eliminated variables"),
+                }
+            }
+        }
+    }
+    let mut neighbours = CompressedLists::from_pairs(nv, &kept_pairs);
+    let mut eliminated_adjacent = CompressedLists::from_pairs(nv, &eliminated_pairs);
+    neighbours.sort_and_dedup();
+    eliminated_adjacent.sort_and_dedup();
+    (neighbours, eliminated_adjacent)
+}
+
+/// `neighbours` with the fill of the reduction: every pair of an eliminated variable's kept
+/// neighbours.
+fn with_reduction_fill(
+    neighbours: &CompressedLists,
+    eliminated_adjacent: &CompressedLists,
+) -> CompressedLists {
+    let nv = eliminated_adjacent.len();
+    let mut kept_pairs: Vec<(usize, usize)> = neighbours.pairs().collect();
+    for v in 0..nv {
+        let list = eliminated_adjacent.list(v);
+        for (k, &p) in list.iter().enumerate() {
+            kept_pairs.extend(list[k + 1..].iter().map(|&q| (p, q)));
+        }
+    }
+    let mut filled = CompressedLists::from_pairs(nv, &kept_pairs);
+    filled.sort_and_dedup();
+    filled
+}
+
+/// The lower triangle's column pointers and row indices, variable by variable (an
+/// eliminated variable's columns are empty: its block is stored densely), and the value slot
+/// of each scalar unknown's diagonal entry.
+fn lower_csc(
+    n: usize,
+    csc_len: usize,
+    dims: &[usize],
+    offsets: &[Option<usize>],
+    neighbours: &CompressedLists,
+    blocks: &[EliminatedBlock],
+    eliminated_index: &[usize],
+) -> (SymbolicSparseColMat<usize>, Vec<usize>) {
+    let mut col_ptr = Vec::with_capacity(n + 1);
+    let mut row_idx = Vec::with_capacity(csc_len);
+    let mut diagonal_slots = Vec::with_capacity(n);
+    col_ptr.push(0usize);
+    for j in 0..dims.len() {
+        let Some(oj) = offsets[j] else { continue };
+        if let Some(block) = blocks.get(eliminated_index[j]) {
+            let d = block.dim;
+            diagonal_slots.extend((0..d).map(|c| block.start + c * d + c));
+            col_ptr.extend(std::iter::repeat_n(row_idx.len(), d));
+            continue;
+        }
+        for c in 0..dims[j] {
+            diagonal_slots.push(row_idx.len());
+            row_idx.extend(oj + c..oj + dims[j]);
+            for &i in neighbours.list(j) {
+                let oi = offsets[i].expect("neighbours are free");
+                row_idx.extend(oi..oi + dims[i]);
+            }
+            col_ptr.push(row_idx.len());
+        }
+    }
+    debug_assert_eq!(csc_len, row_idx.len());
+    (
+        SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx),
+        diagonal_slots,
+    )
 }
 
 #[cfg(test)]
