@@ -200,44 +200,16 @@ pub fn choose_gauge(
     fixed: &[Key],
     gauge: &Gauge,
 ) -> GaugeChoice {
-    let n = values.len();
-    let mut parent: Vec<usize> = (0..n).collect();
-    let mut unary: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for (f_index, f) in graph.factors().enumerate() {
-        // Each variable of the factor joined with the one before it (no list per factor).
-        let mut previous = None;
-        for i in f.keys().iter().filter_map(|k| values.index_of(*k)) {
-            if let Some(p) = previous {
-                let (a, b) = (find(&mut parent, p), find(&mut parent, i));
-                if a != b {
-                    parent[a] = b;
-                }
-            } else if f.keys().len() == 1 {
-                unary[i].push(f_index);
-            }
-            previous = Some(i);
-        }
-    }
+    let components = Components::of(graph, values);
     let mut choice = GaugeChoice {
         fixed: fixed
             .iter()
             .copied()
             .filter(|k| values.contains(*k))
             .collect(),
+        components: components.members.len(),
         ..GaugeChoice::default()
     };
-    // Per component (in order of first variable): its variables and the one a gauge would hold
-    // (the first of the largest dimension: a pose, not a landmark).
-    let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
-    let mut roots = Vec::new();
-    for i in 0..n {
-        let r = find(&mut parent, i);
-        if members[r].is_empty() {
-            roots.push(r);
-        }
-        members[r].push(i);
-    }
-    choice.components = roots.len();
     match gauge {
         Gauge::None => return choice,
         Gauge::Fixed(keys) => {
@@ -253,79 +225,133 @@ pub fn choose_gauge(
     }
     let is_fixed: Vec<bool> = values.keys().iter().map(|k| fixed.contains(k)).collect();
     let factors: Vec<_> = graph.factors().collect();
-    for r in roots {
-        let vars = &members[r];
-        if vars.iter().any(|&v| is_fixed[v]) {
-            continue;
-        }
-        // Only poses and points move with the world frame: the gauge is held on one of them,
-        // and only their priors can anchor it (a prior on a bias anchors nothing).
-        let moves = |v: usize| motion_centred_on(&values.variables()[v]).is_some();
-        let holder =
-            vars.iter()
-                .copied()
-                .filter(|&v| moves(v))
-                .fold(None, |best: Option<usize>, v| match best {
-                    Some(b) if values.variables()[v].dim() <= values.variables()[b].dim() => {
-                        Some(b)
-                    }
-                    _ => Some(v),
-                });
-        let Some(holder) = holder else {
-            continue;
-        };
-        let holder_key = values.keys()[holder];
-        let unary_factors: Vec<usize> = vars
-            .iter()
-            .filter(|&&v| moves(v))
-            .flat_map(|&v| unary[v].clone())
-            .collect();
-        if unary_factors.is_empty() {
-            choice.fixed.push(holder_key);
-            choice.added.push(holder_key);
-            continue;
-        }
-        // Where priors leave some directions free, they are pinned on a variable with a prior
-        // (a single position prior leaves exactly its pose's heading free).
-        let prior_holder = vars
-            .iter()
-            .copied()
-            .filter(|&v| moves(v) && !unary[v].is_empty())
-            .fold(None, |best: Option<usize>, v| match best {
-                Some(b) if values.variables()[b].dim() >= values.variables()[v].dim() => Some(b),
-                _ => Some(v),
-            })
-            .expect("the component has a unary factor");
-        match free_directions(&factors, &unary_factors, values, prior_holder) {
-            Some(FreeDirections::None) => {}
-            Some(FreeDirections::Some { holder_tangent }) => {
-                let directions = well_conditioned_rows(&holder_tangent);
-                choice.pinned.push(PinnedDirections {
-                    key: values.keys()[prior_holder],
-                    directions,
-                    motion_dim: motion_centred_on(&values.variables()[prior_holder])
-                        .map_or(0, Motion::dim),
-                    unary_factors: unary_factors.len(),
-                });
-            }
-            // Every direction free, or a component the rank test cannot describe (mixed
-            // dimensions, a user type): hold the first variable unless a unary factor
-            // constrains every direction of its own variable.
-            Some(FreeDirections::All) | None => {
-                let full_rank = unary_factors.iter().any(|&f| {
-                    let v = values
-                        .index_of(factors[f].keys()[0])
-                        .expect("unary key has a value");
-                    factors[f].residual_dim() >= values.variables()[v].dim()
-                });
-                if !full_rank {
-                    choice.fixed.push(holder_key);
-                    choice.added.push(holder_key);
-                }
-            }
+    for vars in &components.members {
+        if !vars.iter().any(|&v| is_fixed[v]) {
+            anchor_component(vars, &components.unary, &factors, values, &mut choice);
         }
     }
     choice
+}
+
+/// The connected components of the graph's variables.
+struct Components {
+    /// Each component's variables, components in order of their first variable.
+    members: Vec<Vec<usize>>,
+    /// Per variable, its unary factors (indices in graph order).
+    unary: Vec<Vec<usize>>,
+}
+
+impl Components {
+    fn of(graph: &FactorGraph, values: &Values) -> Self {
+        let n = values.len();
+        let mut parent: Vec<usize> = (0..n).collect();
+        let mut unary: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (f_index, f) in graph.factors().enumerate() {
+            // Each variable of the factor joined with the one before it (no list per factor).
+            let mut previous = None;
+            for i in f.keys().iter().filter_map(|k| values.index_of(*k)) {
+                if let Some(p) = previous {
+                    let (a, b) = (find(&mut parent, p), find(&mut parent, i));
+                    if a != b {
+                        parent[a] = b;
+                    }
+                } else if f.keys().len() == 1 {
+                    unary[i].push(f_index);
+                }
+                previous = Some(i);
+            }
+        }
+        let mut members: Vec<Vec<usize>> = vec![Vec::new(); n];
+        let mut roots = Vec::new();
+        for i in 0..n {
+            let r = find(&mut parent, i);
+            if members[r].is_empty() {
+                roots.push(r);
+            }
+            members[r].push(i);
+        }
+        let members = roots
+            .into_iter()
+            .map(|r| std::mem::take(&mut members[r]))
+            .collect();
+        Self { members, unary }
+    }
+}
+
+/// Anchors one component without a fixed variable: holds a variable (the first of the
+/// largest dimension: a pose, not a landmark) when no prior anchors it, pins the directions
+/// its priors leave free, or nothing when they constrain it fully.
+fn anchor_component(
+    vars: &[usize],
+    unary: &[Vec<usize>],
+    factors: &[&dyn crate::graph::Factor],
+    values: &Values,
+    choice: &mut GaugeChoice,
+) {
+    // Only poses and points move with the world frame: the gauge is held on one of them,
+    // and only their priors can anchor it (a prior on a bias anchors nothing).
+    let moves = |v: usize| motion_centred_on(&values.variables()[v]).is_some();
+    let holder = vars
+        .iter()
+        .copied()
+        .filter(|&v| moves(v))
+        .fold(None, |best: Option<usize>, v| match best {
+            Some(b) if values.variables()[v].dim() <= values.variables()[b].dim() => Some(b),
+            _ => Some(v),
+        });
+    let Some(holder) = holder else {
+        return;
+    };
+    let holder_key = values.keys()[holder];
+    let unary_factors: Vec<usize> = vars
+        .iter()
+        .filter(|&&v| moves(v))
+        .flat_map(|&v| unary[v].clone())
+        .collect();
+    if unary_factors.is_empty() {
+        choice.fixed.push(holder_key);
+        choice.added.push(holder_key);
+        return;
+    }
+    // Where priors leave some directions free, they are pinned on a variable with a prior
+    // (a single position prior leaves exactly its pose's heading free).
+    let prior_holder = vars
+        .iter()
+        .copied()
+        .filter(|&v| moves(v) && !unary[v].is_empty())
+        .fold(None, |best: Option<usize>, v| match best {
+            Some(b) if values.variables()[b].dim() >= values.variables()[v].dim() => Some(b),
+            _ => Some(v),
+        })
+        .expect("the component has a unary factor");
+    match free_directions(factors, &unary_factors, values, prior_holder) {
+        Some(FreeDirections::None) => {}
+        Some(FreeDirections::Some { holder_tangent }) => {
+            let directions = well_conditioned_rows(&holder_tangent);
+            choice.pinned.push(PinnedDirections {
+                key: values.keys()[prior_holder],
+                directions,
+                motion_dim: motion_centred_on(&values.variables()[prior_holder])
+                    .map_or(0, Motion::dim),
+                unary_factors: unary_factors.len(),
+            });
+        }
+        // Every direction free, or a component the rank test cannot describe (mixed
+        // dimensions, a user type): hold the first variable unless a unary factor
+        // constrains every direction of its own variable.
+        Some(FreeDirections::All) | None => {
+            let full_rank = unary_factors.iter().any(|&f| {
+                let v = values
+                    .index_of(factors[f].keys()[0])
+                    .expect("unary key has a value");
+                factors[f].residual_dim() >= values.variables()[v].dim()
+            });
+            if !full_rank {
+                choice.fixed.push(holder_key);
+                choice.added.push(holder_key);
+            }
+        }
+    }
 }
 
 enum FreeDirections {
