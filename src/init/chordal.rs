@@ -262,32 +262,10 @@ fn chordal_2d(
         x0[2 * v] = th.cos();
         x0[2 * v + 1] = th.sin();
     }
-    let mut rotation_terms = Vec::with_capacity(edges.len());
-    let mut rotation_residuals = Vec::with_capacity(2 * edges.len());
-    for e in edges {
-        let z = e.measurement.as_pose2().expect("checked kind");
-        let (i, j) = (index[&e.from], index[&e.to]);
-        let (s, c) = z.theta.sin_cos();
-        let (ci, si, cj, sj) = (x0[2 * i], x0[2 * i + 1], x0[2 * j], x0[2 * j + 1]);
-        rotation_residuals.extend([cj - (c * ci - s * si), sj - (s * ci + c * si)]);
-        // Column-major 2×4: [−A | I].
-        let jacobian = vec![-c, -s, s, -c, 1.0, 0.0, 0.0, 1.0];
-        rotation_terms.push(LinearTerm {
-            vars: [i, j],
-            jacobian,
-            weight: e.kappa,
-        });
-    }
+    let (rotation_terms, rotation_residuals) = rotation_terms_2d(edges, index, &x0);
     // Translations and points: t_j − t_i − R_i t̃ = 0 and l_k − t_i − R_i p̃ = 0; point k is
     // variable n + k (points seen from poses outside `index` are left out).
-    let mut point_index: HashMap<Key, usize> = HashMap::default();
-    let mut point_order: Vec<Key> = Vec::new();
-    for p in points.iter().filter(|p| index.contains_key(&p.pose)) {
-        point_index.entry(p.point).or_insert_with(|| {
-            point_order.push(p.point);
-            n + point_order.len() - 1
-        });
-    }
+    let (point_index, point_order) = point_variables(points, index, n);
     let total = n + point_order.len();
     let mut all_free = free.to_vec();
     all_free.resize(total, true);
@@ -367,6 +345,50 @@ fn chordal_2d(
         );
     }
     Ok(values)
+}
+
+/// The 2D rotation system's terms `x_j − A(θ̃) x_i = 0`, `A = [[c̃, −s̃], [s̃, c̃]]`, with
+/// their residuals at the rotations `x0 = (cos θ, sin θ)` per pose.
+fn rotation_terms_2d(
+    edges: &[RelativePose],
+    index: &HashMap<Key, usize>,
+    x0: &[f64],
+) -> (Vec<LinearTerm>, Vec<f64>) {
+    let mut terms = Vec::with_capacity(edges.len());
+    let mut residuals = Vec::with_capacity(2 * edges.len());
+    for e in edges {
+        let z = e.measurement.as_pose2().expect("checked kind");
+        let (i, j) = (index[&e.from], index[&e.to]);
+        let (s, c) = z.theta.sin_cos();
+        let (ci, si, cj, sj) = (x0[2 * i], x0[2 * i + 1], x0[2 * j], x0[2 * j + 1]);
+        residuals.extend([cj - (c * ci - s * si), sj - (s * ci + c * si)]);
+        // Column-major 2×4: [−A | I].
+        let jacobian = vec![-c, -s, s, -c, 1.0, 0.0, 0.0, 1.0];
+        terms.push(LinearTerm {
+            vars: [i, j],
+            jacobian,
+            weight: e.kappa,
+        });
+    }
+    (terms, residuals)
+}
+
+/// The points seen from poses of `index`, numbered `n, n + 1, …` in order of first sighting:
+/// their variable indices and their keys in that order.
+fn point_variables(
+    points: &[PointSighting],
+    index: &HashMap<Key, usize>,
+    n: usize,
+) -> (HashMap<Key, usize>, Vec<Key>) {
+    let mut point_index: HashMap<Key, usize> = HashMap::default();
+    let mut point_order: Vec<Key> = Vec::new();
+    for p in points.iter().filter(|p| index.contains_key(&p.pose)) {
+        point_index.entry(p.point).or_insert_with(|| {
+            point_order.push(p.point);
+            n + point_order.len() - 1
+        });
+    }
+    (point_index, point_order)
 }
 
 fn chordal_3d(
