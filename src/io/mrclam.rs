@@ -147,8 +147,36 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
     let first_time = controls[0].t;
     let truth_path = file(format!("Robot{robot}_Groundtruth.dat"));
     let last_time = controls.last().expect("non-empty").t;
+    let truth = read_truth(truth_path, (first_time, last_time), &mut report)?;
+    let measurement_path = file(format!("Robot{robot}_Measurement.dat"));
+    let sightings = read_sightings(&measurement_path, &by_barcode, first_time, &mut report)?;
+    report.sightings = sightings.len();
+    let start = super::log::interpolate_pose(&truth, first_time);
+    Ok((
+        Log {
+            motion_noise: None,
+            measurement_noise: None,
+            start,
+            controls: ControlRecords::Velocity(controls),
+            sightings,
+            bearings: Vec::new(),
+            truth,
+            landmarks,
+            ..Log::default()
+        },
+        report,
+    ))
+}
+
+/// The ground truth of `path` (a warning when the file is absent), which must overlap the
+/// odometry's time span `(first, last)`.
+fn read_truth(
+    truth_path: PathBuf,
+    (first_time, last_time): (f64, f64),
+    report: &mut MrclamImport,
+) -> Result<Vec<TimedPose>, LoadError> {
     let truth: Vec<TimedPose> = if truth_path.exists() {
-        increasing(&truth_path, rows(&truth_path, 4)?, &mut report)
+        increasing(&truth_path, rows(&truth_path, 4)?, report)
             .into_iter()
             .map(|(_, v)| TimedPose {
                 t: v[0],
@@ -181,12 +209,23 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
             ),
         });
     }
-    let measurement_path = file(format!("Robot{robot}_Measurement.dat"));
+    Ok(truth)
+}
+
+/// The landmark sightings of `measurement_path` with subject ids (from `by_barcode`); other
+/// robots, unknown barcodes and sightings before `first_time` are skipped and counted, each
+/// kind with a warning naming its first line.
+fn read_sightings(
+    measurement_path: &Path,
+    by_barcode: &BTreeMap<u64, u64>,
+    first_time: f64,
+    report: &mut MrclamImport,
+) -> Result<Vec<TimedSighting>, LoadError> {
     let mut sightings = Vec::new();
     let (mut first_robot, mut first_unknown, mut first_early) = (None, None, None);
     let mut early = 0;
-    for (line, v) in rows(&measurement_path, 4)? {
-        let barcode = subject(&measurement_path, line, v[1])?;
+    for (line, v) in rows(measurement_path, 4)? {
+        let barcode = subject(measurement_path, line, v[1])?;
         match by_barcode.get(&barcode) {
             None => {
                 report.unknown_barcodes_skipped += 1;
@@ -207,7 +246,7 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
                     .filter(|&t| v[0] < t)
                 {
                     return Err(LoadError::Parse {
-                        path: measurement_path.clone(),
+                        path: measurement_path.to_owned(),
                         line,
                         column: 1,
                         message: format!("sighting times must not decrease: {} after {last}", v[0]),
@@ -243,20 +282,5 @@ pub fn load_mrclam(dir: &Path, robot: u32) -> Result<(Log, MrclamImport), LoadEr
         ));
         report.before_odometry_skipped = early;
     }
-    report.sightings = sightings.len();
-    let start = super::log::interpolate_pose(&truth, first_time);
-    Ok((
-        Log {
-            motion_noise: None,
-            measurement_noise: None,
-            start,
-            controls: ControlRecords::Velocity(controls),
-            sightings,
-            bearings: Vec::new(),
-            truth,
-            landmarks,
-            ..Log::default()
-        },
-        report,
-    ))
+    Ok(sightings)
 }
