@@ -94,38 +94,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         ..SmootherOptions::default()
     };
     let mut smoother = Smoother::new(options);
-    let mut step_ms = Vec::with_capacity(replay.len());
-    let (mut relinearized, mut columns, mut full, mut solved) = (0, 0, 0, 0);
-    let mut split = tether::incremental::UpdateTiming::default();
-    let progress_every = (replay.len() / 10).max(1);
-    for n in 0..replay.len() {
-        let (factors, values) = replay
-            .step(n, &smoother)
-            .map_err(|e| at(&format!("step {n}: {e}")))?;
-        let pose = tether::graph::Key(replay.steps()[n].pose);
-        // As the peer: the update plus reading the newest pose's estimate.
-        let t0 = Instant::now();
-        let report = smoother
-            .update(factors, values, &[])
-            .map_err(|e| at(&format!("step {n} (pose {}): {e}", pose.0)))?;
-        let _ = std::hint::black_box(smoother.value(pose));
-        step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-        relinearized += report.variables_relinearized;
-        solved += report.cliques_solved;
-        split += &report.timing;
-        columns += report.columns_refactored;
-        full += usize::from(report.full_reorder);
-        if (n + 1) % progress_every == 0 || n + 1 == replay.len() {
-            let done = &step_ms[..];
-            say!(
-                "  step {:>7}/{}  mean {:.3} ms  last {:.3} ms",
-                n + 1,
-                replay.len(),
-                done.iter().sum::<f64>() / done.len() as f64,
-                done[done.len() - 1]
-            );
-        }
-    }
+    let streamed = stream(&replay, &mut smoother, &at)?;
     let t0 = Instant::now();
     for k in 0..args.extra_updates {
         smoother
@@ -140,27 +109,21 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
     let estimate = smoother.estimate();
     let problem = pipeline::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
     let final_chi2 = problem.graph.chi2(&estimate).map_err(|e| at(&e))?;
-    // The batch optimum from the file's values (what `tether optimize` reaches), and from the
-    // replay's estimate (the optimum of the basin the replay ended in).
-    let batch_from = |start: &tether::graph::Values| -> Result<f64, String> {
-        let mut values = start.clone();
-        optimize(
-            &problem.graph,
-            &mut values,
-            &problem.fixed,
-            &Options::default(),
-        )
-        .map_err(|e| at(&e))?;
-        problem.graph.chi2(&values).map_err(|e| at(&e))
+    let (batch_chi2, warm_batch_chi2) = match args.no_batch {
+        true => (None, None),
+        false => {
+            let (cold, warm) = batch_optima(&problem, &estimate).map_err(|e| at(&e))?;
+            (Some(cold), Some(warm))
+        }
     };
-    let (batch_chi2, warm_batch_chi2) = if args.no_batch {
-        (None, None)
-    } else {
-        (
-            Some(batch_from(&problem.values)?),
-            Some(batch_from(&estimate)?),
-        )
-    };
+    let Streamed {
+        step_ms,
+        relinearized,
+        columns,
+        full,
+        solved,
+        split,
+    } = streamed;
     let mut sorted = step_ms.clone();
     sorted.sort_unstable_by(f64::total_cmp);
     let total_s = step_ms.iter().sum::<f64>() / 1e3 + extra_s;
@@ -186,44 +149,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         max_rss_bytes: crate::max_rss_bytes(),
         step_ms,
     };
-    say!(
-        "{}: {} steps  mean {:.3} ms  median {:.3} ms  p99 {:.3} ms  max {:.3} ms  total {:.3} s",
-        input.display(),
-        report.steps,
-        report.mean_ms,
-        report.median_ms,
-        report.p99_ms,
-        report.max_ms,
-        report.total_s
-    );
-    match (batch_chi2, warm_batch_chi2) {
-        (Some(cold), Some(warm)) => say!(
-            "final chi2 {:.10e}  batch {:.10e} from the file's values ({:+.4} %), {:.10e} from the replay's estimate ({:+.4} %)",
-            final_chi2,
-            cold,
-            100.0 * (final_chi2 / cold - 1.0),
-            warm,
-            100.0 * (final_chi2 / warm - 1.0)
-        ),
-        _ => say!("final chi2 {final_chi2:.10e}"),
-    }
-    say!(
-        "tree: {} cliques, {} entries of L, {:.1} MiB (process peak {:.1} MiB); {} variables relinearised, {} columns refactored, {} full reorders",
-        stats.cliques,
-        stats.factor_entries,
-        stats.bytes as f64 / (1024.0 * 1024.0),
-        report.max_rss_bytes.unwrap_or(0) as f64 / (1024.0 * 1024.0),
-        relinearized,
-        columns,
-        full
-    );
-    say!(
-        "time split: relinearise {:.3} s, symbolic {:.3} s, factor {:.3} s, solve {:.3} s ({solved} cliques back-substituted)",
-        split.relinearize.as_secs_f64(),
-        split.symbolic.as_secs_f64(),
-        split.factor.as_secs_f64(),
-        split.solve.as_secs_f64()
-    );
+    say_replay(&report, &stats, &split, solved);
     if let Some(path) = &args.report {
         io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
@@ -240,4 +166,133 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         say!("wrote {}", out.display());
     }
     Ok(())
+}
+
+/// What streaming the file through the smoother measured.
+struct Streamed {
+    /// Each step's update (and reading of the newest pose), in milliseconds.
+    step_ms: Vec<f64>,
+    relinearized: usize,
+    columns: usize,
+    full: usize,
+    solved: usize,
+    split: tether::incremental::UpdateTiming,
+}
+
+/// Streams every step of `replay` into `smoother`, timing each update as the peer does (the
+/// update plus reading the newest pose's estimate), with a progress line every tenth.
+fn stream(
+    replay: &Replay,
+    smoother: &mut Smoother,
+    at: &dyn Fn(&dyn std::fmt::Display) -> String,
+) -> Result<Streamed, String> {
+    let mut step_ms = Vec::with_capacity(replay.len());
+    let (mut relinearized, mut columns, mut full, mut solved) = (0, 0, 0, 0);
+    let mut split = tether::incremental::UpdateTiming::default();
+    let progress_every = (replay.len() / 10).max(1);
+    for n in 0..replay.len() {
+        let (factors, values) = replay
+            .step(n, smoother)
+            .map_err(|e| at(&format!("step {n}: {e}")))?;
+        let pose = tether::graph::Key(replay.steps()[n].pose);
+        // As the peer: the update plus reading the newest pose's estimate.
+        let t0 = Instant::now();
+        let report = smoother
+            .update(factors, values, &[])
+            .map_err(|e| at(&format!("step {n} (pose {}): {e}", pose.0)))?;
+        let _ = std::hint::black_box(smoother.value(pose));
+        step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        relinearized += report.variables_relinearized;
+        solved += report.cliques_solved;
+        split += &report.timing;
+        columns += report.columns_refactored;
+        full += usize::from(report.full_reorder);
+        if (n + 1) % progress_every == 0 || n + 1 == replay.len() {
+            let done = &step_ms[..];
+            say!(
+                "  step {:>7}/{}  mean {:.3} ms  last {:.3} ms",
+                n + 1,
+                replay.len(),
+                done.iter().sum::<f64>() / done.len() as f64,
+                done[done.len() - 1]
+            );
+        }
+    }
+    Ok(Streamed {
+        step_ms,
+        relinearized,
+        columns,
+        full,
+        solved,
+        split,
+    })
+}
+
+/// The batch optimum's chi2 from the file's values (what `tether optimize` reaches) and from
+/// the replay's `estimate` (the optimum of the basin the replay ended in).
+fn batch_optima(
+    problem: &pipeline::Problem,
+    estimate: &tether::graph::Values,
+) -> Result<(f64, f64), String> {
+    let batch_from = |start: &tether::graph::Values| -> Result<f64, String> {
+        let mut values = start.clone();
+        optimize(
+            &problem.graph,
+            &mut values,
+            &problem.fixed,
+            &Options::default(),
+        )
+        .map_err(|e| e.to_string())?;
+        problem.graph.chi2(&values).map_err(|e| e.to_string())
+    };
+    Ok((batch_from(&problem.values)?, batch_from(estimate)?))
+}
+
+/// The replay's summary lines: step times, final chi2 against the batch optima, the tree and
+/// the time split.
+fn say_replay(
+    report: &ReplayReport,
+    stats: &tether::incremental::TreeStats,
+    split: &tether::incremental::UpdateTiming,
+    solved: usize,
+) {
+    say!(
+        "{}: {} steps  mean {:.3} ms  median {:.3} ms  p99 {:.3} ms  max {:.3} ms  total {:.3} s",
+        report.file,
+        report.steps,
+        report.mean_ms,
+        report.median_ms,
+        report.p99_ms,
+        report.max_ms,
+        report.total_s
+    );
+    let final_chi2 = report.final_chi2;
+    match (report.batch_chi2, report.warm_batch_chi2) {
+        (Some(cold), Some(warm)) => say!(
+            "final chi2 {:.10e}  batch {:.10e} from the file's values ({:+.4} %), {:.10e} from the replay's estimate ({:+.4} %)",
+            final_chi2,
+            cold,
+            100.0 * (final_chi2 / cold - 1.0),
+            warm,
+            100.0 * (final_chi2 / warm - 1.0)
+        ),
+        _ => say!("final chi2 {final_chi2:.10e}"),
+    }
+    say!(
+        "tree: {} cliques, {} entries of L, {:.1} MiB (process peak {:.1} MiB); {} variables relinearised, {} columns refactored, {} full reorders",
+        stats.cliques,
+        stats.factor_entries,
+        stats.bytes as f64 / (1024.0 * 1024.0),
+        report.max_rss_bytes.unwrap_or(0) as f64 / (1024.0 * 1024.0),
+        report.variables_relinearized,
+        report.columns_refactored,
+        report.full_reorders
+    );
+    say!(
+        "time split: relinearise {:.3} s, symbolic {:.3} s, factor {:.3} s, solve {:.3} s ({solved} cliques back-substituted)",
+        split.relinearize.as_secs_f64(),
+        split.symbolic.as_secs_f64(),
+        split.factor.as_secs_f64(),
+        split.solve.as_secs_f64()
+    );
 }
