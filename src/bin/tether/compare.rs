@@ -8,7 +8,7 @@ use tether::experiments::compare::{CompareOptions, Method, MethodResult, compare
 use tether::experiments::graph_slam::GraphSlamOptions;
 use tether::filter::{AssociationOptions, Correspondence, FastSlamVersion, SeifOptions};
 use tether::io::{self, Chart, SvgPlot};
-use tether::sim::{LandmarkLayout, SimConfig, TrajectoryShape, simulate};
+use tether::sim::{LandmarkLayout, SimConfig, SimRun, TrajectoryShape, simulate};
 
 #[derive(clap::Args)]
 pub struct CompareArgs {
@@ -151,6 +151,27 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
         },
     };
     let results = compare(&run, &args.methods, &options).map_err(|e| e.to_string())?;
+    print_table(args, &config, &results);
+    if let Some(dir) = &args.export_dir {
+        export(dir, &run, &results)?;
+    }
+    if let Some(path) = &args.report {
+        let report = Report {
+            config: &config,
+            options: &options,
+            results: &results,
+        };
+        io::write_json(path, &report).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        let plot = comparison_plot(&config, &run, &results);
+        io::write_svg(path, &plot).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The table of the methods side by side, with the settings above it and the notes below.
+fn print_table(args: &CompareArgs, config: &SimConfig, results: &[MethodResult]) {
     println!(
         "{} landmarks, {} steps, seed {} ({} correspondences for the filters; SEIF active set {}; GraphSLAM {})",
         config.landmarks,
@@ -180,7 +201,7 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
         "max [ms]",
         "state [KiB]"
     );
-    for r in &results {
+    for r in results {
         let a = &r.accuracy;
         println!(
             "{:<18} {:>9.4} {:>9.4} {:>10.5} {:>10.4} {:>8} {:>6} {:>9.3} {:>11.4} {:>11.3} {:>11.1}",
@@ -211,65 +232,56 @@ pub fn run(args: &CompareArgs) -> Result<(), String> {
             args.particles.particles
         );
     }
-    if let Some(dir) = &args.export_dir {
-        export(dir, &run, &results)?;
-    }
-    if let Some(path) = &args.report {
-        let report = Report {
-            config: &config,
-            options: &options,
-            results: &results,
-        };
-        io::write_json(path, &report).map_err(|e| format!("{}: {e}", path.display()))?;
-    }
-    if let Some(path) = &args.plot {
-        let mut plot = SvgPlot {
-            title: format!(
-                "{} landmarks, {} steps, seed {}",
-                config.landmarks, config.steps, config.seed
-            ),
-            ..Default::default()
-        };
+}
+
+/// The trajectories and maps of every method over the truth, and their position errors over
+/// time below.
+fn comparison_plot(config: &SimConfig, run: &SimRun, results: &[MethodResult]) -> SvgPlot {
+    let mut plot = SvgPlot {
+        title: format!(
+            "{} landmarks, {} steps, seed {}",
+            config.landmarks, config.steps, config.seed
+        ),
+        ..Default::default()
+    };
+    plot.paths.push((
+        "truth".into(),
+        "#999999".into(),
+        run.true_poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
+    ));
+    plot.points.push((
+        "true landmarks".into(),
+        "#000000".into(),
+        run.landmarks.clone(),
+    ));
+    let mut chart = Chart {
+        title: "position error over time".into(),
+        x_label: "step".into(),
+        y_label: "error [m]".into(),
+        ..Default::default()
+    };
+    for (r, colour) in results.iter().zip(COLOURS) {
+        let label = r.method.label();
         plot.paths.push((
-            "truth".into(),
-            "#999999".into(),
-            run.true_poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
+            label.into(),
+            colour.into(),
+            r.poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
         ));
         plot.points.push((
-            "true landmarks".into(),
-            "#000000".into(),
-            run.landmarks.clone(),
+            format!("{label} landmarks"),
+            colour.into(),
+            r.landmarks.iter().map(|(_, m)| [m.x, m.y]).collect(),
         ));
-        let mut chart = Chart {
-            title: "position error over time".into(),
-            x_label: "step".into(),
-            y_label: "error [m]".into(),
-            ..Default::default()
-        };
-        for (r, colour) in results.iter().zip(COLOURS) {
-            let label = r.method.label();
-            plot.paths.push((
-                label.into(),
-                colour.into(),
-                r.poses.iter().map(|p| [p.t.x, p.t.y]).collect(),
-            ));
-            plot.points.push((
-                format!("{label} landmarks"),
-                colour.into(),
-                r.landmarks.iter().map(|(_, m)| [m.x, m.y]).collect(),
-            ));
-            chart.lines.push((
-                label.into(),
-                colour.into(),
-                r.position_errors
-                    .iter()
-                    .enumerate()
-                    .map(|(k, e)| [k as f64, *e])
-                    .collect(),
-            ));
-        }
-        plot.chart = Some(chart);
-        io::write_svg(path, &plot).map_err(|e| format!("{}: {e}", path.display()))?;
+        chart.lines.push((
+            label.into(),
+            colour.into(),
+            r.position_errors
+                .iter()
+                .enumerate()
+                .map(|(k, e)| [k as f64, *e])
+                .collect(),
+        ));
     }
-    Ok(())
+    plot.chart = Some(chart);
+    plot
 }
