@@ -237,47 +237,10 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     .map_err(|e| e.to_string())?;
     let mut problem = pipeline::build_problem(&dataset, ResidualConvention::Chordal)
         .map_err(|e| format!("{}: {e}", input.display()))?;
-    if let Some(edge) = dataset.edges.iter().find(|e| {
-        !matches!(
-            e.measurement,
-            io::Measurement::SE2 { .. }
-                | io::Measurement::SE3 { .. }
-                | io::Measurement::SE2XY { .. }
-                | io::Measurement::SE3XYZ { .. }
-                | io::Measurement::PointInPose3 { .. }
-        )
-    }) {
-        return Err(format!(
-            "{}:{}: the certificate covers pose graphs (relative SE(2)/SE(3) measurements) and landmarks seen as relative positions (EDGE_SE2_XY, EDGE_SE3_TRACKXYZ, LANDMARK, POINT3); this edge is {}, which it does not support yet",
-            input.display(),
-            edge.line,
-            edge.measurement.kind_name()
-        ));
-    }
+    check_supported(&dataset, input)?;
     let t0 = Instant::now();
     if !args.estimate_only {
-        if args.start == Start::Chordal {
-            progress.set("chordal initialisation");
-            problem.values = tether::pipeline::chordal_start(&dataset, &problem)
-                .map_err(|e| format!("{}: {e}", input.display()))?;
-        }
-        progress.set("optimising F (Levenberg-Marquardt)");
-        let summary = problem
-            .optimize(&tight_options())
-            .map_err(|e| format!("{}: {e}", input.display()))?;
-        progress.suspend(|| {
-            say!(
-                "{}: F optimised from {}: {} iterations, F = {:.10e} ({:?})",
-                input.display(),
-                match args.start {
-                    Start::Chordal => "the chordal initialisation",
-                    Start::File => "the file's values",
-                },
-                summary.iterations,
-                summary.final_chi2,
-                summary.stop_reason
-            )
-        });
+        optimise_f(args, &dataset, &mut problem, &progress)?;
     }
     let optimisation_s = t0.elapsed().as_secs_f64();
     let options = CertifyOptions {
@@ -295,58 +258,10 @@ pub fn run(args: &CertifyArgs) -> Result<(), String> {
     )
     .map_err(|e| format!("{}: {e}", input.display()))?;
     #[cfg(feature = "sdp")]
-    let sdp = match args.sdp.then(|| {
-        progress.set("SDP oracle: clarabel's interior point");
-        tether::certify::sdp_dual_bound(
-            &problem.relative_poses,
-            &problem.point_sightings,
-            &problem.values,
-        )
-    }) {
-        None => None,
-        // The certificate stands; the oracle's refusal is reported, not fatal.
-        Some(Err(e)) => {
-            progress.suspend(|| eprintln!("warning: {}: {e}", input.display()));
-            None
-        }
-        Some(Ok(bound)) => {
-            let below_f =
-                |b: f64| format!("{b:.10e} (F − that = {:.3e})", certificate.sesync_f - b);
-            progress.suspend(|| {
-                match &bound.clarabel {
-                    Some(c) => say!(
-                        "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}",
-                        c.dual_value,
-                        c.status,
-                        c.iterations,
-                        c.solve_s,
-                        c.verified_lower_bound
-                            .map_or("(not verified)".to_string(), below_f),
-                    ),
-                    None => say!(
-                        "SDP oracle         clarabel: not run (chordal extension beyond {})",
-                        tether::certify::MAX_SDP_WORK
-                    ),
-                }
-                match &bound.refined {
-                    Some(r) => say!(
-                        "                   dense barrier path: Σ tr Λ = {:.10e}; verified F* ≥ {}; central-path gap {:.2e} ({} Newton steps, {:.3} s)",
-                        r.dual_value,
-                        r.lower.map_or("(not verified)".to_string(), below_f),
-                        r.gap,
-                        r.newton_steps,
-                        r.seconds
-                    ),
-                    None => say!(
-                        "                   dense barrier path: not run (side {} beyond {})",
-                        bound.side,
-                        tether::certify::MAX_REFINE_SIDE
-                    ),
-                }
-            });
-            Some(bound)
-        }
-    };
+    let sdp = args
+        .sdp
+        .then(|| sdp_oracle(&problem, certificate.sesync_f, input, &progress))
+        .flatten();
     if let Some(out) = &args.output {
         progress.set(format!("writing {}", out.display()));
         write_estimate(&dataset, &problem.values, out)?;
@@ -384,4 +299,119 @@ fn write_estimate(
     };
     io::save(out, dataset, Some(values), format)
         .map_err(|e| format!("{}: cannot write: {e}", out.display()))
+}
+
+/// Refuses a graph with an edge the certificate does not cover (priors, bearings, …).
+fn check_supported(dataset: &io::Dataset, input: &Path) -> Result<(), String> {
+    if let Some(edge) = dataset.edges.iter().find(|e| {
+        !matches!(
+            e.measurement,
+            io::Measurement::SE2 { .. }
+                | io::Measurement::SE3 { .. }
+                | io::Measurement::SE2XY { .. }
+                | io::Measurement::SE3XYZ { .. }
+                | io::Measurement::PointInPose3 { .. }
+        )
+    }) {
+        return Err(format!(
+            "{}:{}: the certificate covers pose graphs (relative SE(2)/SE(3) measurements) and landmarks seen as relative positions (EDGE_SE2_XY, EDGE_SE3_TRACKXYZ, LANDMARK, POINT3); this edge is {}, which it does not support yet",
+            input.display(),
+            edge.line,
+            edge.measurement.kind_name()
+        ));
+    }
+    Ok(())
+}
+
+/// Minimises F (SE-Sync's objective) from the chosen start, with a line saying how it went.
+fn optimise_f(
+    args: &CertifyArgs,
+    dataset: &io::Dataset,
+    problem: &mut pipeline::Problem,
+    progress: &Progress,
+) -> Result<(), String> {
+    let input = args.input.as_path();
+    if args.start == Start::Chordal {
+        progress.set("chordal initialisation");
+        problem.values = tether::pipeline::chordal_start(dataset, problem)
+            .map_err(|e| format!("{}: {e}", input.display()))?;
+    }
+    progress.set("optimising F (Levenberg-Marquardt)");
+    let summary = problem
+        .optimize(&tight_options())
+        .map_err(|e| format!("{}: {e}", input.display()))?;
+    progress.suspend(|| {
+        say!(
+            "{}: F optimised from {}: {} iterations, F = {:.10e} ({:?})",
+            input.display(),
+            match args.start {
+                Start::Chordal => "the chordal initialisation",
+                Start::File => "the file's values",
+            },
+            summary.iterations,
+            summary.final_chi2,
+            summary.stop_reason
+        )
+    });
+    Ok(())
+}
+
+/// The SDP oracle's dual bound at the estimate (clarabel, then the dense barrier path), with
+/// its lines; `None` (and a warning) when it refuses: the certificate stands without it.
+#[cfg(feature = "sdp")]
+fn sdp_oracle(
+    problem: &pipeline::Problem,
+    sesync_f: f64,
+    input: &Path,
+    progress: &Progress,
+) -> Option<tether::certify::SdpBound> {
+    progress.set("SDP oracle: clarabel's interior point");
+    let bound = tether::certify::sdp_dual_bound(
+        &problem.relative_poses,
+        &problem.point_sightings,
+        &problem.values,
+    );
+    match bound {
+        // The certificate stands; the oracle's refusal is reported, not fatal.
+        Err(e) => {
+            progress.suspend(|| eprintln!("warning: {}: {e}", input.display()));
+            None
+        }
+        Ok(bound) => {
+            let below_f = |b: f64| format!("{b:.10e} (F − that = {:.3e})", sesync_f - b);
+            progress.suspend(|| {
+                match &bound.clarabel {
+                    Some(c) => say!(
+                        "SDP oracle         clarabel: max Σ tr Λ = {:.10e} ({}, {} iterations, {:.3} s); verified by factorisation F* ≥ {}",
+                        c.dual_value,
+                        c.status,
+                        c.iterations,
+                        c.solve_s,
+                        c.verified_lower_bound
+                            .map_or("(not verified)".to_string(), below_f),
+                    ),
+                    None => say!(
+                        "SDP oracle         clarabel: not run (chordal extension beyond {})",
+                        tether::certify::MAX_SDP_WORK
+                    ),
+                }
+                match &bound.refined {
+                    Some(r) => say!(
+                        "                   dense barrier path: Σ tr Λ = {:.10e}; verified F* ≥ {}; central-path gap {:.2e} ({} Newton steps, {:.3} s)",
+                        r.dual_value,
+                        r.lower.map_or("(not verified)".to_string(), below_f),
+                        r.gap,
+                        r.newton_steps,
+                        r.seconds
+                    ),
+                    None => say!(
+                        "                   dense barrier path: not run (side {} beyond {})",
+                        bound.side,
+                        tether::certify::MAX_REFINE_SIDE
+                    ),
+                }
+            });
+            Some(bound)
+        }
+    }
 }
