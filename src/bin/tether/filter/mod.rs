@@ -303,44 +303,14 @@ pub fn run(args: &FilterArgs) -> Result<(), String> {
         min_effective_sample_size: None,
         warnings: trace.warnings.clone(),
     };
-    let ess = &trace.effective_sample_sizes;
-    if !ess.is_empty() {
-        let mean = ess.iter().sum::<f64>() / ess.len() as f64;
-        let min = ess.iter().copied().fold(f64::INFINITY, f64::min);
-        say!(
-            "particles {} particles, effective sample size mean {mean:.1}, smallest {min:.1} over {} corrections",
-            args.particles.particles,
-            ess.len()
-        );
-        report.mean_effective_sample_size = Some(mean);
-        report.min_effective_sample_size = Some(min);
-    }
+    say_particles(args, &trace, &mut report);
     let truth_poses = score_against_truth(args, &input, &trace, &estimate, &mapped, &mut report)?;
-    if !trace.nis.is_empty() {
-        let nis = trace.nis.iter().sum::<f64>() / trace.nis.len() as f64;
-        let nb = average_chi_square_band(2.0, trace.nis.len());
-        say!(
-            "NIS      average over {} corrections {nis:.3} (95 % band [{:.3}, {:.3}])",
-            trace.nis.len(),
-            nb.0,
-            nb.1
-        );
-    }
+    say_nis(&trace);
     if let Some(world) = &args.world {
         score_against_world(world, &mapped, &mut report)?;
     }
-    let s = trace.stats;
     if unknown {
-        say!(
-            "assoc    precision {:.4}, recall {:.4} ({} sightings, {} clutter, {} associated clutter, {} landmarks created, {} removed)",
-            s.precision(),
-            s.recall(),
-            s.real_sightings + s.clutter_sightings,
-            s.clutter_sightings,
-            s.clutter_associated,
-            s.landmarks_created,
-            s.landmarks_removed
-        );
+        say_associations(&trace);
     }
     say!(
         "time     {total_s:.3} s in all, per step median {:.1} µs, max {:.1} µs",
@@ -412,4 +382,49 @@ fn run_method(
                 .map_err(|e| format!("tether filter {}: {e}", method.key()))?
         }
     })
+}
+
+/// A particle filter's effective sample sizes, said and reported.
+fn say_particles(args: &FilterArgs, trace: &FilterTrace, report: &mut FilterReport) {
+    let ess = &trace.effective_sample_sizes;
+    if !ess.is_empty() {
+        let mean = ess.iter().sum::<f64>() / ess.len() as f64;
+        let min = ess.iter().copied().fold(f64::INFINITY, f64::min);
+        say!(
+            "particles {} particles, effective sample size mean {mean:.1}, smallest {min:.1} over {} corrections",
+            args.particles.particles,
+            ess.len()
+        );
+        report.mean_effective_sample_size = Some(mean);
+        report.min_effective_sample_size = Some(min);
+    }
+}
+
+/// The average normalised innovation squared, with its 95 % band.
+fn say_nis(trace: &FilterTrace) {
+    if !trace.nis.is_empty() {
+        let nis = trace.nis.iter().sum::<f64>() / trace.nis.len() as f64;
+        let nb = average_chi_square_band(2.0, trace.nis.len());
+        say!(
+            "NIS      average over {} corrections {nis:.3} (95 % band [{:.3}, {:.3}])",
+            trace.nis.len(),
+            nb.0,
+            nb.1
+        );
+    }
+}
+
+/// The data association's precision and recall, with its counts.
+fn say_associations(trace: &FilterTrace) {
+    let s = trace.stats;
+    say!(
+        "assoc    precision {:.4}, recall {:.4} ({} sightings, {} clutter, {} associated clutter, {} landmarks created, {} removed)",
+        s.precision(),
+        s.recall(),
+        s.real_sightings + s.clutter_sightings,
+        s.clutter_sightings,
+        s.clutter_associated,
+        s.landmarks_created,
+        s.landmarks_removed
+    );
 }
