@@ -594,17 +594,7 @@ impl FactorGraph {
         let mut vars = Vec::new();
         let mut r = Vec::new();
         for ((id, f), kernel) in self.iter().zip(self.robust_kernels()) {
-            vars.clear();
-            for k in f.keys() {
-                vars.push(
-                    *values
-                        .get(*k)
-                        .ok_or(FactorError::MissingVariable { key: *k })?,
-                );
-            }
-            r.resize(f.residual_dim(), 0.0);
-            f.residual(&vars, &mut r)?;
-            let s = squared_error(&r, f.information());
+            let s = squared_error_at(f, values, &mut vars, &mut r)?;
             let kind = self.blocks[self.locations[&id]].block.type_name();
             out.push(FactorResidual {
                 id,
