@@ -116,14 +116,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
             (Some(cold), Some(warm))
         }
     };
-    let Streamed {
-        step_ms,
-        relinearized,
-        columns,
-        full,
-        solved,
-        split,
-    } = streamed;
+    let step_ms = streamed.step_ms;
     let mut sorted = step_ms.clone();
     sorted.sort_unstable_by(f64::total_cmp);
     let total_s = step_ms.iter().sum::<f64>() / 1e3 + extra_s;
@@ -141,15 +134,15 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         warm_batch_chi2,
         relinearize_threshold: args.relinearize_threshold,
         relinearize_skip: args.relinearize_skip,
-        variables_relinearized: relinearized,
-        columns_refactored: columns,
-        full_reorders: full,
+        variables_relinearized: streamed.relinearized,
+        columns_refactored: streamed.columns,
+        full_reorders: streamed.full,
         tree_bytes: stats.bytes,
         factor_entries: stats.factor_entries,
         max_rss_bytes: crate::max_rss_bytes(),
         step_ms,
     };
-    say_replay(&report, &stats, &split, solved);
+    say_replay(&report, &stats, &streamed.split, streamed.solved);
     if let Some(path) = &args.report {
         io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
