@@ -7,6 +7,7 @@
 //! and a file streams into the smoother ([`Replay`]); `io/` only reads and writes formats.
 
 mod anchor;
+mod fusion;
 mod gnc;
 mod incremental;
 mod initialise;
@@ -16,6 +17,7 @@ mod problem;
 mod replay;
 
 pub use anchor::align_to_absolute_positions;
+pub use fusion::{FusionError, FusionOptions, InertialFusion, KeyframeEstimate, keyframe_keys};
 pub use gnc::{GncError, GncLoss, GncOptions, GncSummary, graduated_non_convexity};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use initialise::{InitialiseError, InitialiseOptions, Initialised, initialise};

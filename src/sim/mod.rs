@@ -2,6 +2,7 @@
 //! with their export as a graph or a log), which `sim` owns so that `io` does not depend on it.
 
 mod graph;
+mod inertial_run;
 mod laser_run;
 mod outliers;
 mod point_tracks;
@@ -11,6 +12,9 @@ mod run_file;
 mod slam_run;
 
 pub use graph::{RunGraph, factor_graph_from_run};
+pub use inertial_run::{
+    GpsFix, ImuSample, InertialRun, InertialRunConfig, TrueState, simulate_inertial_run,
+};
 pub use laser_run::{LaserRun, LaserRunConfig, World, simulate_laser_run};
 pub use outliers::add_false_loop_closures;
 pub use point_tracks::generate_point_tracks;

@@ -16,6 +16,7 @@ mod graph_editing;
 mod graph_slam;
 mod incremental;
 mod incremental_shared;
+mod inertial;
 mod init_auto;
 mod io_formats;
 mod linear_system;

@@ -212,6 +212,19 @@ fn covariances_match_monte_carlo() {
         e.fixed_rows_mut::<3>(12).copy_from(&bg);
         second_combined += e * e.transpose();
     }
+    let correlation =
+        |c: &dyn Fn(usize, usize) -> f64, i: usize, j: usize| c(i, j) / (c(i, i) * c(j, j)).sqrt();
+    let mut worst: f64 = 0.0;
+    for i in 0..15 {
+        for j in 0..15 {
+            let mc = correlation(&|a, b| second_combined[(a, b)], i, j);
+            let model = correlation(&|a, b| pim.combined_covariance()[(a, b)], i, j);
+            worst = worst.max((mc - model).abs());
+        }
+    }
+    // The cross terms too: every correlation within 0.05 (the Monte Carlo's own spread is
+    // about 0.01; measured 0.021 at worst).
+    assert!(worst < 0.05, "a correlation differs by {worst}");
     for k in 0..9 {
         let (mc, model) = (second[(k, k)] / runs as f64, pim.covariance()[(k, k)]);
         assert!(
