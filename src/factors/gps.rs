@@ -29,6 +29,33 @@ pub fn geodetic_to_ecef(latitude: f64, longitude: f64, height: f64) -> Vector3<f
     )
 }
 
+/// The WGS-84 latitude, longitude (degrees) and height (m) of earth-centred coordinates, the
+/// inverse of [`geodetic_to_ecef`], by fixed-point iteration on the latitude (converged to
+/// double precision in a few steps anywhere off the earth's centre).
+pub fn ecef_to_geodetic(ecef: &Vector3<f64>) -> (f64, f64, f64) {
+    let e2 = WGS84_F * (2.0 - WGS84_F);
+    let p = ecef.x.hypot(ecef.y);
+    let longitude = ecef.y.atan2(ecef.x);
+    let mut latitude = ecef.z.atan2(p * (1.0 - e2));
+    let mut height = 0.0;
+    for _ in 0..50 {
+        let n = WGS84_A / (1.0 - e2 * latitude.sin().powi(2)).sqrt();
+        // Near the poles the height from z, elsewhere from the distance to the axis.
+        height = if latitude.cos().abs() > 0.5 {
+            p / latitude.cos() - n
+        } else {
+            ecef.z / latitude.sin() - n * (1.0 - e2)
+        };
+        let next = ecef.z.atan2(p * (1.0 - e2 * n / (n + height)));
+        let done = (next - latitude).abs() < 1e-15;
+        latitude = next;
+        if done {
+            break;
+        }
+    }
+    (latitude.to_degrees(), longitude.to_degrees(), height)
+}
+
 /// A local east-north-up frame at a geodetic origin, for GPS fixes as positions in metres.
 ///
 /// ```
@@ -57,10 +84,27 @@ impl LocalTangentPlane {
         }
     }
 
+    /// The geodetic latitude, longitude (degrees) and height (m) of east, north, up
+    /// coordinates: the inverse of [`enu`](Self::enu).
+    pub fn geodetic(&self, enu: &Vector3<f64>) -> (f64, f64, f64) {
+        ecef_to_geodetic(&(self.origin + self.ecef_to_enu.transpose() * enu))
+    }
+
     /// The east, north, up coordinates (m) of a geodetic point.
     pub fn enu(&self, latitude: f64, longitude: f64, height: f64) -> Vector3<f64> {
         self.ecef_to_enu * (geodetic_to_ecef(latitude, longitude, height) - self.origin)
     }
+}
+
+/// A GPS position fix in the local navigation frame.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GpsFix {
+    /// Seconds.
+    pub t: f64,
+    /// The antenna's measured position (m).
+    pub position: Vector3<f64>,
+    /// Its standard deviation on each axis (m).
+    pub sigma: f64,
 }
 
 /// A position fix `z` of an antenna at lever arm `l` on a `Pose3` (GTSAM's `GPSFactor` with a
@@ -175,6 +219,30 @@ mod tests {
         assert!((geodetic_to_ecef(90.0, 0.0, 10.0).z - (b + 10.0)).abs() < 1e-6);
         let up = LocalTangentPlane::new(45.0, 10.0, 0.0).enu(45.0, 10.0, 25.0);
         assert!((up - Vector3::new(0.0, 0.0, 25.0)).norm() < 1e-8);
+    }
+
+    #[test]
+    fn geodetic_and_enu_round_trip() {
+        for (lat, lon, h) in [
+            (49.0, 8.4, 110.0),
+            (-33.9, 151.2, 20.0),
+            (89.9, -120.0, 3000.0),
+            (0.0, 180.0, -50.0),
+        ] {
+            let plane = LocalTangentPlane::new(lat, lon, h);
+            for enu in [
+                Vector3::new(120.0, -340.0, 15.0),
+                Vector3::new(-5000.0, 2500.0, -30.0),
+            ] {
+                let (la, lo, hh) = plane.geodetic(&enu);
+                assert!(
+                    (plane.enu(la, lo, hh) - enu).norm() < 1e-6,
+                    "{lat} {lon}: {enu}"
+                );
+            }
+            let (la, lo, hh) = ecef_to_geodetic(&geodetic_to_ecef(lat, lon, h));
+            assert!((la - lat).abs() < 1e-11 && (lo - lon).abs() < 1e-11 && (hh - h).abs() < 1e-6);
+        }
     }
 
     #[test]

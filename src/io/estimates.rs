@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use super::atomic::{write_atomically, write_json};
 use super::error::LoadError;
-use super::log::{is_log, parse_log};
+use super::inertial_log::parse_inertial_log;
+use super::log::{is_inertial_log, is_log, parse_log};
 use super::records::{error_at, finite, records};
 use crate::eval::StampedPose;
 use crate::geometry::SE3;
@@ -51,19 +52,28 @@ pub fn load_tum(path: &Path) -> Result<Vec<StampedPose>, LoadError> {
     parse_tum(&read(path)?, path)
 }
 
-/// Reads a trajectory: a TUM file, or a tether log's `truth` records (an error when it has
-/// none).
+/// Reads a trajectory: a TUM file, or a tether log's `truth` records (planar or, in an
+/// inertial log, 3D; an error when it has none).
 pub fn load_trajectory(path: &Path) -> Result<Vec<StampedPose>, LoadError> {
     let text = read(path)?;
     if !is_log(&text) {
         return parse_tum(&text, path);
     }
+    let no_truth = || LoadError::Invalid {
+        path: path.to_owned(),
+        message: "the log has no `truth` records to evaluate against".into(),
+    };
+    if is_inertial_log(&text) {
+        let log = parse_inertial_log(&text, path)?;
+        return if log.truth.is_empty() {
+            Err(no_truth())
+        } else {
+            Ok(log.truth)
+        };
+    }
     let log = parse_log(&text, path)?;
     if log.truth.is_empty() {
-        return Err(LoadError::Invalid {
-            path: path.to_owned(),
-            message: "the log has no `truth` records to evaluate against".into(),
-        });
+        return Err(no_truth());
     }
     Ok(log
         .truth

@@ -221,15 +221,28 @@ pub fn is_log(text: &str) -> bool {
     text.lines().next().map(str::trim) == Some(LOG_HEADER)
 }
 
-/// One line's fields and the error constructor for it.
-struct Fields<'a> {
-    path: &'a Path,
-    line: usize,
-    fields: Vec<&'a str>,
+/// Whether `text` is a tether log of an inertial run (its header, then an `imu` or
+/// `noise imu` record: [`parse_inertial_log`](super::parse_inertial_log) reads it).
+pub fn is_inertial_log(text: &str) -> bool {
+    is_log(text)
+        && text.lines().any(|l| {
+            let mut fields = l.split_ascii_whitespace();
+            match (fields.next(), fields.next()) {
+                (Some("imu"), _) | (Some("noise"), Some("imu")) => true,
+                _ => false,
+            }
+        })
+}
+
+/// One record's whitespace-separated fields, with where they are for errors.
+pub(super) struct Fields<'a> {
+    pub(super) path: &'a Path,
+    pub(super) line: usize,
+    pub(super) fields: Vec<&'a str>,
 }
 
 impl Fields<'_> {
-    fn error(&self, message: String) -> LoadError {
+    pub(super) fn error(&self, message: String) -> LoadError {
         LoadError::Parse {
             path: self.path.to_owned(),
             line: self.line,
@@ -239,7 +252,7 @@ impl Fields<'_> {
     }
 
     /// Checks that the record has exactly `names.len()` values after the tag.
-    fn arity(&self, skip: usize, names: &str) -> Result<(), LoadError> {
+    pub(super) fn arity(&self, skip: usize, names: &str) -> Result<(), LoadError> {
         let want = names.split_ascii_whitespace().count();
         if self.fields.len() != skip + want {
             return Err(self.error(format!(
@@ -251,7 +264,7 @@ impl Fields<'_> {
         Ok(())
     }
 
-    fn number(&self, i: usize, what: &str) -> Result<f64, LoadError> {
+    pub(super) fn number(&self, i: usize, what: &str) -> Result<f64, LoadError> {
         match self.fields[i].parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
             _ => Err(self.error(format!(
@@ -261,7 +274,7 @@ impl Fields<'_> {
         }
     }
 
-    fn positive(&self, i: usize, what: &str) -> Result<f64, LoadError> {
+    pub(super) fn positive(&self, i: usize, what: &str) -> Result<f64, LoadError> {
         let v = self.number(i, what)?;
         if v <= 0.0 {
             return Err(self.error(format!("expected a positive {what}, found {v}")));
@@ -296,7 +309,7 @@ impl Fields<'_> {
 }
 
 /// Checks that `t` comes after `last` (strictly when `strict`), for the record kind `what`.
-fn check_time(
+pub(super) fn check_time(
     f: &Fields,
     last: Option<f64>,
     t: f64,
@@ -331,6 +344,12 @@ impl LogReader {
         match (f.fields[0], f.fields.get(1).copied()) {
             ("noise", Some("velocity")) => self.noise_velocity(f),
             ("noise", Some("range-bearing")) => self.noise_range_bearing(f),
+            ("imu" | "gps" | "gravity" | "gps-antenna" | "gps-origin", _) | ("noise", Some("imu")) => {
+                Err(f.error(format!(
+                    "`{}` is a record of an inertial log (read by `tether fuse`), not of a planar robot's",
+                    f.fields[0]
+                )))
+            }
             ("noise", _) => Err(f.error(format!(
                 "expected `noise velocity` or `noise range-bearing`, found `{}`",
                 f.fields[..f.fields.len().min(2)].join(" ")
@@ -612,8 +631,13 @@ impl LogReader {
     }
 }
 
-/// Parses the text of a log; `path` names the file in errors.
-pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
+/// Checks the header line and hands each record's fields to `record`, skipping comments
+/// (from `#`) and blank lines: the line grammar every tether log shares.
+pub(super) fn read_records(
+    text: &str,
+    path: &Path,
+    mut record: impl FnMut(&Fields) -> Result<(), LoadError>,
+) -> Result<(), LoadError> {
     let mut lines = text.lines().enumerate();
     match lines.next() {
         Some((_, first)) if first.trim() == LOG_HEADER => {}
@@ -629,18 +653,24 @@ pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
             });
         }
     }
-    let mut reader = LogReader::default();
     for (idx, raw) in lines {
         let content = raw.split('#').next().unwrap_or("");
         let fields: Vec<&str> = content.split_ascii_whitespace().collect();
         if fields.is_empty() {
             continue;
         }
-        reader.record(&Fields {
+        record(&Fields {
             path,
             line: idx + 1,
             fields,
         })?;
     }
+    Ok(())
+}
+
+/// Parses the text of a log; `path` names the file in errors.
+pub fn parse_log(text: &str, path: &Path) -> Result<Log, LoadError> {
+    let mut reader = LogReader::default();
+    read_records(text, path, |f| reader.record(f))?;
     reader.finish(path)
 }

@@ -15,6 +15,7 @@ mod error;
 mod estimates;
 mod factor_records;
 mod g2o;
+mod inertial_log;
 mod isam;
 mod lexer;
 mod log;
@@ -39,9 +40,13 @@ pub use estimates::{
     MapFile, MapRecord, load_map, load_pose_times, load_trajectory, load_tum, parse_tum, tum_text,
     write_map, write_pose_times, write_tum,
 };
+pub use inertial_log::{
+    GeodeticFix, InertialLog, SampleRate, inertial_log_text, load_inertial_log, parse_inertial_log,
+    write_inertial_log,
+};
 pub use log::{
     ControlRecords, LOG_HEADER, Log, TimedBearing, TimedControl, TimedPose, TimedScan,
-    TimedSighting, arc_between, interpolate_pose, is_log, load_log, parse_log,
+    TimedSighting, arc_between, interpolate_pose, is_inertial_log, is_log, load_log, parse_log,
 };
 pub use log_steps::{DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogStep, log_steps};
 pub use log_writer::{log_text, write_log};

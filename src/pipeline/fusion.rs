@@ -29,12 +29,12 @@ use nalgebra::{Matrix3, Matrix6, Vector3};
 use thiserror::Error;
 
 use crate::factors::inertial::{
-    CombinedImuFactor, ImuBias, ImuError, ImuParams, NavState, PreintegratedImu, velocity_variable,
+    CombinedImuFactor, ImuBias, ImuError, ImuParams, ImuSample, NavState, PreintegratedImu,
+    velocity_variable,
 };
-use crate::factors::{GpsFactor, PriorSE3, ResidualConvention, VectorPrior};
+use crate::factors::{GpsFactor, GpsFix, PriorSE3, ResidualConvention, VectorPrior};
 use crate::graph::{FactorGraph, GraphError, Key, Values, Variable};
 use crate::incremental::{Smoother, SmootherError, SmootherOptions, UpdateReport};
-use crate::sim::{GpsFix, ImuSample};
 
 /// Why a sample or a fix was refused (the fusion is left as it was).
 #[derive(Debug, Error)]
@@ -431,6 +431,11 @@ impl InertialFusion {
             ),
             bias: ImuBias::from_slice(&vector(b)),
         }
+    }
+
+    /// How many keyframes there are.
+    pub fn keyframes_len(&self) -> usize {
+        self.times.len()
     }
 
     /// Every keyframe's current estimate, in time order.

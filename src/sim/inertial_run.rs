@@ -14,8 +14,11 @@ use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::factors::inertial::{ImuBias, ImuParams, NavState, PreintegratedImu};
+use crate::eval::StampedPose;
+use crate::factors::inertial::{ImuBias, ImuParams, ImuSample, NavState, PreintegratedImu};
+use crate::factors::{GpsFix, LocalTangentPlane};
 use crate::geometry::SE3;
+use crate::io::{GeodeticFix, InertialLog};
 
 /// Everything that defines an inertial run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -59,28 +62,6 @@ impl Default for InertialRunConfig {
             seed: 1,
         }
     }
-}
-
-/// One IMU sample, held from `t` to the next sample's time.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ImuSample {
-    /// Seconds.
-    pub t: f64,
-    /// Specific force (m/s², sensor frame).
-    pub accel: Vector3<f64>,
-    /// Angular rate (rad/s, sensor frame).
-    pub gyro: Vector3<f64>,
-}
-
-/// A GPS position fix in the local navigation frame.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct GpsFix {
-    /// Seconds.
-    pub t: f64,
-    /// The antenna's measured position (m).
-    pub position: Vector3<f64>,
-    /// Its standard deviation on each axis (m).
-    pub sigma: f64,
 }
 
 /// The true state at a time.
@@ -210,6 +191,57 @@ pub fn simulate_inertial_run(config: &InertialRunConfig) -> InertialRun {
     run
 }
 
+impl InertialRun {
+    /// The run as an inertial log: its samples, its fixes as WGS-84 coordinates about
+    /// `origin` (latitude, longitude in degrees, altitude in m), the truth at `truth_rate` Hz
+    /// (0: none) and the true start.
+    pub fn to_log(&self, origin: [f64; 3], truth_rate: f64) -> InertialLog {
+        let plane = LocalTangentPlane::new(origin[0], origin[1], origin[2]);
+        let p = &self.config.imu;
+        let every = if truth_rate > 0.0 {
+            ((self.config.imu_rate / truth_rate).round() as usize).max(1)
+        } else {
+            usize::MAX
+        };
+        InertialLog {
+            noise: [
+                p.accel_noise_density,
+                p.gyro_noise_density,
+                p.accel_bias_random_walk,
+                p.gyro_bias_random_walk,
+            ],
+            gravity: Some(-p.gravity.z),
+            antenna: Some(self.config.lever_arm),
+            origin: Some(origin),
+            start: (self.truth[0].t, self.truth[0].state),
+            imu: self.imu.clone(),
+            gps: self
+                .gps
+                .iter()
+                .map(|f| {
+                    let (latitude, longitude, altitude) = plane.geodetic(&f.position);
+                    GeodeticFix {
+                        t: f.t,
+                        latitude,
+                        longitude,
+                        altitude,
+                        sigma: f.sigma,
+                    }
+                })
+                .collect(),
+            truth: self
+                .truth
+                .iter()
+                .step_by(every)
+                .map(|s| StampedPose {
+                    t: s.t,
+                    pose: s.state.pose,
+                })
+                .collect(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -233,6 +265,17 @@ mod tests {
             (v_body.norm() - 8.0).abs() < 2.5 && v_body.y.abs() < 1e-2 && v_body.z.abs() < 1e-2
         );
         assert!(last.pose.translation.norm() > 50.0);
+        // As a log: written and read back byte for byte, the fixes back in place to 1e-6 m.
+        let log = run.to_log([49.0, 8.4, 110.0], 10.0);
+        let text = crate::io::inertial_log_text(&log);
+        let back = crate::io::parse_inertial_log(&text, std::path::Path::new("run.log")).unwrap();
+        let again = crate::io::inertial_log_text(&back);
+        let differs = again.lines().zip(text.lines()).find(|(a, b)| a != b);
+        assert!(again == text, "first difference: {differs:?}");
+        assert_eq!((back.imu.len(), back.truth.len()), (2000, 101));
+        for (fix, local) in run.gps.iter().zip(back.local_fixes()) {
+            assert!((fix.position - local.position).norm() < 1e-6);
+        }
         let other = simulate_inertial_run(&InertialRunConfig { seed: 2, ..config });
         assert_ne!(run.imu[0].accel, other.imu[0].accel);
     }

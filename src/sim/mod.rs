@@ -12,9 +12,7 @@ mod run_file;
 mod slam_run;
 
 pub use graph::{RunGraph, factor_graph_from_run};
-pub use inertial_run::{
-    GpsFix, ImuSample, InertialRun, InertialRunConfig, TrueState, simulate_inertial_run,
-};
+pub use inertial_run::{InertialRun, InertialRunConfig, TrueState, simulate_inertial_run};
 pub use laser_run::{LaserRun, LaserRunConfig, World, simulate_laser_run};
 pub use outliers::add_false_loop_closures;
 pub use point_tracks::generate_point_tracks;

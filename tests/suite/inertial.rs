@@ -6,13 +6,13 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use tether::eval::chi_square_quantile;
+use tether::factors::GpsFix;
+use tether::factors::inertial::ImuSample;
 use tether::factors::inertial::{ImuBias, NavState};
 use tether::geometry::SE3;
 use tether::graph::Variable;
 use tether::pipeline::{FusionError, FusionOptions, InertialFusion, keyframe_keys};
-use tether::sim::{
-    GpsFix, ImuSample, InertialRun, InertialRunConfig, TrueState, simulate_inertial_run,
-};
+use tether::sim::{InertialRun, InertialRunConfig, TrueState, simulate_inertial_run};
 use tether::solve;
 
 fn truth_at(run: &InertialRun, t: f64) -> &TrueState {

@@ -29,6 +29,7 @@ mod certify;
 mod compare;
 mod eval;
 mod filter;
+mod inertial;
 mod linearize;
 mod localize;
 mod log_tools;
@@ -128,9 +129,15 @@ enum Command {
         /// The kidnapping's displacement `X,Y,THETA` in the world frame (m, m, rad).
         #[arg(long, value_delimiter = ',', default_value = "4,-3,1.5")]
         kidnap_offset: Vec<f64>,
+        #[command(flatten)]
+        inertial: inertial::InertialSimArgs,
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Fuse an inertial log (IMU samples, GPS fixes) in the incremental smoother: keyframes
+    /// tied by preintegrated IMU factors, GPS factors on them; export the keyframes (TUM) and
+    /// evaluate against the log's truth.
+    Fuse(inertial::FuseArgs),
     /// Run an online SLAM filter over a simulated run (.json), a tether log or a SLAM-course
     /// log (sensor_data.dat); evaluate against the input's ground truth; export the estimate.
     Filter(filter::FilterArgs),
@@ -489,6 +496,12 @@ fn main() -> ExitCode {
             output,
         } => run_generate(*world, *poses, *seed, output),
         Command::Simulate {
+            inertial,
+            seed,
+            output,
+            ..
+        } if inertial.inertial => inertial::run_simulate(inertial, *seed, output),
+        Command::Simulate {
             world: Some(world),
             map_output,
             steps,
@@ -558,6 +571,7 @@ fn main() -> ExitCode {
             };
             run_simulate(&config, *log_rate, output)
         }
+        Command::Fuse(args) => inertial::run_fuse(args),
         Command::Filter(args) => filter::run(args),
         Command::Localize(args) => localize::run(args),
         Command::Eval(args) => eval::run(args),

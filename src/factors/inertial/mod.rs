@@ -17,7 +17,7 @@ mod step;
 
 pub use imu_factor::{CombinedImuFactor, ImuFactor};
 pub use nav_state::NavState;
-pub use params::{ImuBias, ImuError, ImuParams, velocity_variable};
+pub use params::{ImuBias, ImuError, ImuParams, ImuSample, velocity_variable};
 pub use preintegration::{BiasJacobians, Deltas, PreintegratedImu};
 
 #[cfg(test)]

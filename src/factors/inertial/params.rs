@@ -1,5 +1,5 @@
-//! The IMU's noise model and mounting ([`ImuParams`]), its bias ([`ImuBias`]) and the errors of
-//! preintegration ([`ImuError`]).
+//! The IMU's noise model and mounting ([`ImuParams`]), its bias ([`ImuBias`]), its samples
+//! ([`ImuSample`]) and the errors of preintegration ([`ImuError`]).
 
 use nalgebra::{Vector3, Vector6};
 use thiserror::Error;
@@ -146,6 +146,17 @@ impl ImuBias {
     pub fn variable(&self) -> Variable {
         Variable::Vector(VectorValue::new(self.to_vector().as_slice()).expect("6 coordinates"))
     }
+}
+
+/// One IMU sample, held from `t` to the next sample's time.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ImuSample {
+    /// Seconds.
+    pub t: f64,
+    /// Specific force (m/s², sensor frame).
+    pub accel: Vector3<f64>,
+    /// Angular rate (rad/s, sensor frame).
+    pub gyro: Vector3<f64>,
 }
 
 /// A velocity (or any 3-vector) as a graph variable ([`Variable::Vector`] of 3).
