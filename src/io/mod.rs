@@ -15,6 +15,7 @@ mod error;
 mod estimates;
 mod factor_records;
 mod g2o;
+mod gtsam_kitti;
 mod inertial_log;
 mod isam;
 mod lexer;
@@ -40,6 +41,7 @@ pub use estimates::{
     MapFile, MapRecord, load_map, load_pose_times, load_trajectory, load_tum, parse_tum, tum_text,
     write_map, write_pose_times, write_tum,
 };
+pub use gtsam_kitti::{KITTI_ORIGIN, KittiImport, load_gtsam_kitti};
 pub use inertial_log::{
     GeodeticFix, InertialLog, SampleRate, inertial_log_text, load_inertial_log, parse_inertial_log,
     write_inertial_log,

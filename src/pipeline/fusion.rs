@@ -173,6 +173,34 @@ pub struct KeyframeEstimate {
     pub bias: ImuBias,
 }
 
+/// What the smoother's updates did, summed over the run.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct FusionStats {
+    /// Smoother updates (one per keyframe, one per fix on an existing keyframe).
+    pub updates: usize,
+    /// Variables whose linearisation point moved.
+    pub variables_relinearized: usize,
+    /// Variables re-eliminated.
+    pub variables_reeliminated: usize,
+    /// Scalar columns of `L` refactored.
+    pub columns_refactored: usize,
+    /// Full reorders.
+    pub full_reorders: usize,
+    /// Time in the smoother's updates (s).
+    pub smoother_seconds: f64,
+}
+
+impl FusionStats {
+    fn add(&mut self, report: &UpdateReport, seconds: f64) {
+        self.updates += 1;
+        self.variables_relinearized += report.variables_relinearized;
+        self.variables_reeliminated += report.variables_reeliminated;
+        self.columns_refactored += report.columns_refactored;
+        self.full_reorders += usize::from(report.full_reorder);
+        self.smoother_seconds += seconds;
+    }
+}
+
 /// The keys of keyframe `k`: pose `x k`, velocity `v k`, bias `b k`.
 pub fn keyframe_keys(k: u64) -> [Key; 3] {
     ['x', 'v', 'b'].map(|c| Key::symbol(c, k).expect("letters and indices in range"))
@@ -190,6 +218,7 @@ pub struct InertialFusion {
     cursor: f64,
     /// The sample holding at `cursor` (accel, gyro) and its time.
     held: Option<(f64, Vector3<f64>, Vector3<f64>)>,
+    stats: FusionStats,
 }
 
 impl InertialFusion {
@@ -258,6 +287,7 @@ impl InertialFusion {
             times: vec![t0],
             cursor: t0,
             held: None,
+            stats: FusionStats::default(),
         })
     }
 
@@ -278,9 +308,13 @@ impl InertialFusion {
     }
 
     /// Adds a sample: the one held so far is integrated up to `sample.t` (with keyframes
-    /// where the interval falls), then `sample` holds.
+    /// where the interval falls), then `sample` holds. The first sample may come before the
+    /// start: it holds from the start.
     pub fn imu(&mut self, sample: &ImuSample) -> Result<(), FusionError> {
-        if sample.t < self.cursor || self.held.is_some_and(|(t, ..)| sample.t <= t) {
+        if self
+            .held
+            .is_some_and(|(t, ..)| sample.t <= t || sample.t < self.cursor)
+        {
             return Err(FusionError::OutOfOrder {
                 what: "IMU sample",
                 t: sample.t,
@@ -343,7 +377,7 @@ impl InertialFusion {
             let k = self.times.len() as u64 - 1;
             let mut factors = FactorGraph::new();
             factors.add(self.gps_factor(k, fix))?;
-            return Ok(Some(self.smoother.update(factors, Values::new(), &[])?));
+            return self.update(factors, Values::new()).map(Some);
         }
         self.transaction(|f| {
             f.advance_to(fix.t)?;
@@ -411,11 +445,28 @@ impl InertialFusion {
         values.insert(xj, Variable::Pose3(predicted.pose));
         values.insert(vj, velocity_variable(&predicted.velocity));
         values.insert(bj, last.bias.variable());
-        let report = self.smoother.update(factors, values, &[])?;
+        let report = self.update(factors, values)?;
         self.times.push(self.cursor);
         let newest = self.estimate_of(previous + 1).bias;
         self.preintegrated = PreintegratedImu::new(self.params, newest)?;
         Ok(report)
+    }
+
+    /// One smoother update, counted.
+    fn update(
+        &mut self,
+        factors: FactorGraph,
+        values: Values,
+    ) -> Result<UpdateReport, FusionError> {
+        let clock = std::time::Instant::now();
+        let report = self.smoother.update(factors, values, &[])?;
+        self.stats.add(&report, clock.elapsed().as_secs_f64());
+        Ok(report)
+    }
+
+    /// What the smoother's updates did so far.
+    pub fn stats(&self) -> &FusionStats {
+        &self.stats
     }
 
     /// Keyframe `k`'s current estimate.

@@ -17,7 +17,9 @@ mod problem;
 mod replay;
 
 pub use anchor::align_to_absolute_positions;
-pub use fusion::{FusionError, FusionOptions, InertialFusion, KeyframeEstimate, keyframe_keys};
+pub use fusion::{
+    FusionError, FusionOptions, FusionStats, InertialFusion, KeyframeEstimate, keyframe_keys,
+};
 pub use gnc::{GncError, GncLoss, GncOptions, GncSummary, graduated_non_convexity};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use initialise::{InitialiseError, InitialiseOptions, Initialised, initialise};

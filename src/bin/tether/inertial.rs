@@ -24,6 +24,34 @@ pub struct FuseArgs {
     /// The longest time between two IMU samples (s).
     #[arg(long, default_value_t = 0.5)]
     max_imu_gap: f64,
+    /// The start's prior standard deviations: rotation (rad), position (m), velocity (m/s),
+    /// accelerometer and gyro bias (default: those of the library's `FusionOptions`).
+    #[arg(long)]
+    prior_rotation_sigma: Option<f64>,
+    /// See --prior-rotation-sigma.
+    #[arg(long)]
+    prior_position_sigma: Option<f64>,
+    /// See --prior-rotation-sigma.
+    #[arg(long)]
+    prior_velocity_sigma: Option<f64>,
+    /// See --prior-rotation-sigma.
+    #[arg(long)]
+    prior_accel_bias_sigma: Option<f64>,
+    /// See --prior-rotation-sigma.
+    #[arg(long)]
+    prior_gyro_bias_sigma: Option<f64>,
+    /// Relinearise a variable when its |δ|∞ exceeds this (ISAM2's relinearizeThreshold).
+    #[arg(long)]
+    relinearize_threshold: Option<f64>,
+    /// Check relinearisation every K updates (ISAM2's relinearizeSkip).
+    #[arg(long)]
+    relinearize_skip: Option<usize>,
+    /// Back-substitution skips subtrees whose separator moved less than this (0: all).
+    #[arg(long)]
+    wildfire_threshold: Option<f64>,
+    /// Extra relinearise-and-solve passes after each keyframe.
+    #[arg(long)]
+    extra_iterations: Option<usize>,
     /// A JSON report of the run.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -42,6 +70,7 @@ struct FuseReport {
     total_s: f64,
     /// Against the log's truth, without alignment (the GPS fixes the frame).
     errors: Option<TrajectoryErrors>,
+    smoother: tether::pipeline::FusionStats,
 }
 
 pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
@@ -55,11 +84,42 @@ pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
             rate.longest
         );
     }
+    let defaults = FusionOptions::default();
     let options = FusionOptions {
         keyframe_interval: args.keyframe_interval,
         max_imu_gap: args.max_imu_gap,
         lever_arm: log.antenna.unwrap_or_default(),
-        ..FusionOptions::default()
+        prior_rotation_sigma: args
+            .prior_rotation_sigma
+            .unwrap_or(defaults.prior_rotation_sigma),
+        prior_position_sigma: args
+            .prior_position_sigma
+            .unwrap_or(defaults.prior_position_sigma),
+        prior_velocity_sigma: args
+            .prior_velocity_sigma
+            .unwrap_or(defaults.prior_velocity_sigma),
+        prior_accel_bias_sigma: args
+            .prior_accel_bias_sigma
+            .unwrap_or(defaults.prior_accel_bias_sigma),
+        prior_gyro_bias_sigma: args
+            .prior_gyro_bias_sigma
+            .unwrap_or(defaults.prior_gyro_bias_sigma),
+        smoother: tether::incremental::SmootherOptions {
+            relinearize_threshold: args
+                .relinearize_threshold
+                .unwrap_or(defaults.smoother.relinearize_threshold),
+            relinearize_skip: args
+                .relinearize_skip
+                .unwrap_or(defaults.smoother.relinearize_skip),
+            wildfire_threshold: args
+                .wildfire_threshold
+                .unwrap_or(defaults.smoother.wildfire_threshold),
+            extra_iterations: args
+                .extra_iterations
+                .unwrap_or(defaults.smoother.extra_iterations),
+            ..defaults.smoother
+        },
+        ..defaults
     };
     let (t0, start) = log.start;
     let started = Instant::now();
@@ -125,6 +185,7 @@ pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
         max_update_ms: 1e3 * longest,
         total_s: total,
         errors,
+        smoother: fusion.stats().clone(),
     };
     println!(
         "fused {} IMU samples and {} GPS fixes into {} keyframes in {:.3} s ({:.2} ms per keyframe, longest {:.2} ms); final chi2 {:.6}",
@@ -135,6 +196,17 @@ pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
         report.mean_update_ms,
         report.max_update_ms,
         report.final_chi2
+    );
+    let st = &report.smoother;
+    println!(
+        "smoother: {} updates in {:.3} s ({:.2} ms each), {} variables relinearised, {} re-eliminated, {} columns refactored, {} full reorders",
+        st.updates,
+        st.smoother_seconds,
+        1e3 * st.smoother_seconds / st.updates.max(1) as f64,
+        st.variables_relinearized,
+        st.variables_reeliminated,
+        st.columns_refactored,
+        st.full_reorders
     );
     if let Some(e) = &report.errors {
         println!(

@@ -20,6 +20,24 @@ pub enum ImportCommand {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// The KITTI IMU and GPS files GTSAM ships in `gtsam/Data/` (those of its
+    /// IMUKittiExampleGPS) as an inertial log for `tether fuse`.
+    GtsamKitti {
+        /// `KittiEquivBiasedImu.txt`.
+        imu: PathBuf,
+        /// `KittiGps_converted.txt`.
+        gps: PathBuf,
+        /// `KittiEquivBiasedImu_metadata.txt`.
+        metadata: PathBuf,
+        /// A fix's standard deviation per axis (m); the example's is √0.07.
+        #[arg(long, default_value_t = 0.07f64.sqrt())]
+        gps_sigma: f64,
+        /// The fix the run starts at (the example's `first_gps_pose`).
+        #[arg(long, default_value_t = 1)]
+        first_fix: usize,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
 }
 
 pub fn run_import(command: &ImportCommand) -> Result<(), String> {
@@ -45,6 +63,33 @@ pub fn run_import(command: &ImportCommand) -> Result<(), String> {
                 report.before_odometry_skipped,
                 report.robot_sightings_skipped,
                 report.unknown_barcodes_skipped
+            );
+            Ok(())
+        }
+        ImportCommand::GtsamKitti {
+            imu,
+            gps,
+            metadata,
+            gps_sigma,
+            first_fix,
+            output,
+        } => {
+            if !(gps_sigma.is_finite() && *gps_sigma > 0.0) {
+                return Err(format!(
+                    "--gps-sigma: expected a positive number, found {gps_sigma}"
+                ));
+            }
+            let (log, report) = io::load_gtsam_kitti(imu, gps, metadata, *gps_sigma, *first_fix)
+                .map_err(|e| e.to_string())?;
+            io::write_inertial_log(output, &log)
+                .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+            say!(
+                "wrote {} ({} IMU samples, {} GPS fixes; skipped {} samples and {} fixes before the start)",
+                output.display(),
+                log.imu.len(),
+                log.gps.len(),
+                report.samples_skipped,
+                report.fixes_skipped
             );
             Ok(())
         }
