@@ -227,10 +227,10 @@ pub fn is_inertial_log(text: &str) -> bool {
     is_log(text)
         && text.lines().any(|l| {
             let mut fields = l.split_ascii_whitespace();
-            match (fields.next(), fields.next()) {
-                (Some("imu"), _) | (Some("noise"), Some("imu")) => true,
-                _ => false,
-            }
+            matches!(
+                (fields.next(), fields.next()),
+                (Some("imu"), _) | (Some("noise"), Some("imu"))
+            )
         })
 }
 
@@ -347,7 +347,7 @@ impl LogReader {
             ("imu" | "gps" | "gravity" | "gps-antenna" | "gps-origin", _) | ("noise", Some("imu")) => {
                 Err(f.error(format!(
                     "`{}` is a record of an inertial log (read by `tether fuse`), not of a planar robot's",
-                    f.fields[0]
+                    if f.fields[0] == "noise" { "noise imu" } else { f.fields[0] }
                 )))
             }
             ("noise", _) => Err(f.error(format!(

@@ -1536,3 +1536,155 @@ fn certify_runs_on_the_threads_it_is_given_and_refuses_a_bad_count() {
     assert!(String::from_utf8_lossy(&out.stdout).is_empty());
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn simulate_inertial_fuse_and_eval_end_to_end() {
+    let dir = temp_dir("fuse");
+    let (log, est, report) = (
+        dir.join("run.log"),
+        dir.join("est.tum"),
+        dir.join("fuse.json"),
+    );
+    let (log_s, est_s, report_s) = (
+        log.to_str().unwrap(),
+        est.to_str().unwrap(),
+        report.to_str().unwrap(),
+    );
+    let sim = tether(&[
+        "simulate",
+        "--inertial",
+        "--duration",
+        "20",
+        "--seed",
+        "4",
+        "-o",
+        log_s,
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let fuse = tether(&["fuse", log_s, "-o", est_s, "--report", report_s]);
+    assert!(
+        fuse.status.success(),
+        "{}",
+        String::from_utf8_lossy(&fuse.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(json["keyframes"], 21);
+    assert_eq!(json["imu_samples"], 4000);
+    let ate = json["errors"]["ate_rmse"].as_f64().unwrap();
+    assert!(ate > 0.0 && ate < 0.5, "ATE {ate}");
+    // tether eval reads the inertial log's 3D truth and agrees with fuse's own figure.
+    let eval = tether(&["eval", est_s, log_s, "--align", "none"]);
+    let text = String::from_utf8_lossy(&eval.stdout);
+    assert!(text.contains(&format!("RMSE {ate:.6} m")), "{text}");
+
+    // A sample out of order: refused with its line, and no output written.
+    let bad = dir.join("bad.log");
+    let mut lines: Vec<String> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect();
+    let imu: Vec<usize> = (0..lines.len())
+        .filter(|&i| lines[i].starts_with("imu "))
+        .collect();
+    lines.swap(imu[10], imu[11]);
+    std::fs::write(&bad, lines.join("\n") + "\n").unwrap();
+    let out = dir.join("none.tum");
+    let run = tether(&["fuse", bad.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(
+        err.contains(&format!(
+            "bad.log:{}:1: IMU times must increase",
+            imu[11] + 1
+        )),
+        "{err}"
+    );
+    assert!(!out.exists());
+    // An inertial log is not a planar robot's.
+    let filter = tether(&["filter", "ekf", log_s]);
+    assert!(String::from_utf8_lossy(&filter.stderr).contains("is a record of an inertial log"));
+}
+
+#[test]
+fn import_gtsam_kitti_reads_the_example_files_format() {
+    let dir = temp_dir("kitti");
+    let (imu, gps, meta, out) = (
+        dir.join("imu.txt"),
+        dir.join("gps.txt"),
+        dir.join("meta.txt"),
+        dir.join("k.log"),
+    );
+    let mut imu_text =
+        String::from("Time dt accelX accelY accelZ omegaX omegaY omegaZ\n100 100 0 0 9.8 0 0 0\n");
+    for k in 1..=300 {
+        let t = 100.0 + 0.01 * k as f64;
+        imu_text.push_str(&format!("{t} 0.01 0.5 0 9.8 0 0 0.01\n"));
+    }
+    std::fs::write(&imu, imu_text).unwrap();
+    std::fs::write(
+        &gps,
+        "Time,X,Y,Z\n100,0,0,0\n101,1,0.5,0\n102,2,1,0\n103,3,1.5,0\n",
+    )
+    .unwrap();
+    let metadata = "BodyPtx BodyPty BodyPtz BodyPrx BodyPry BodyPrz AccelerometerSigma GyroscopeSigma IntegrationSigma AccelerometerBiasSigma GyroscopeBiasSigma AverageDeltaT\n";
+    std::fs::write(
+        &meta,
+        format!("{metadata}0 0 0 0 0 0 0.01 0.000175 0 0.000167 2.91e-006 0.01\n"),
+    )
+    .unwrap();
+    let paths = [&imu, &gps, &meta].map(|p| p.to_str().unwrap().to_string());
+    let run = tether(&[
+        "import",
+        "gtsam-kitti",
+        &paths[0],
+        &paths[1],
+        &paths[2],
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let said = String::from_utf8_lossy(&run.stdout);
+    // The first line (no sample period) and the 99 samples ending before the fix at 101 s;
+    // the one ending at 101 s starts before it (it holds from the start).
+    assert!(
+        said.contains("201 IMU samples, 3 GPS fixes; skipped 100 samples and 1 fixes"),
+        "{said}"
+    );
+    let log = tether::io::load_inertial_log(&out).unwrap();
+    let fixes = log.local_fixes();
+    assert!((fixes[1].position - nalgebra::Vector3::new(2.0, 1.0, 0.0)).norm() < 1e-6);
+    // The start: the fix at 101 s, heading along the next displacement, its velocity.
+    let (t0, start) = log.start;
+    assert_eq!(t0, 101.0);
+    assert!((start.velocity - nalgebra::Vector3::new(1.0, 0.5, 0.0)).norm() < 1e-12);
+    assert!((log.imu[0].t - 100.99).abs() < 1e-9 && (log.noise[2] - 0.00167).abs() < 1e-12);
+    // A body pose other than the identity is refused with its line.
+    std::fs::write(
+        &meta,
+        format!("{metadata}0 0 0.5 0 0 0 0.01 0.000175 0 0.000167 2.91e-006 0.01\n"),
+    )
+    .unwrap();
+    let run = tether(&[
+        "import",
+        "gtsam-kitti",
+        &paths[0],
+        &paths[1],
+        &paths[2],
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&run.stderr)
+            .contains("meta.txt:2:1: expected the IMU at the body's origin")
+    );
+}

@@ -119,7 +119,6 @@ pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
                 .unwrap_or(defaults.smoother.extra_iterations),
             ..defaults.smoother
         },
-        ..defaults
     };
     let (t0, start) = log.start;
     let started = Instant::now();
