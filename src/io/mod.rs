@@ -22,11 +22,15 @@ mod lexer;
 mod log;
 mod log_steps;
 mod log_writer;
+#[cfg(feature = "mcap")]
+mod mcap_import;
 mod mrclam;
 mod occupancy_map;
 mod plot;
 mod reader;
 mod records;
+#[cfg(feature = "mcap")]
+mod ros_cdr;
 mod toro;
 mod writer;
 
@@ -52,8 +56,15 @@ pub use log::{
 };
 pub use log_steps::{DEFAULT_MEASUREMENT_NOISE, DEFAULT_MOTION_NOISE, LogStep, log_steps};
 pub use log_writer::{log_text, write_log};
+#[cfg(feature = "mcap")]
+pub use mcap_import::{ImportedLog, McapReport, McapTopics, import_mcap};
 pub use mrclam::{MrclamImport, load_mrclam};
 pub use occupancy_map::{load_occupancy_map, write_occupancy_map};
 pub use plot::{Chart, SvgPlot, write_chart, write_svg};
 pub use reader::{load, parse};
+#[cfg(feature = "mcap")]
+pub use ros_cdr::{
+    CdrError, ImuMessage, NavSatFixMessage, OdometryMessage, decode_imu, decode_nav_sat_fix,
+    decode_odometry,
+};
 pub use writer::{SaveGraphError, graph_dataset, save, save_graph, write_dataset};

@@ -20,6 +20,31 @@ pub enum ImportCommand {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// A ROS 2 recording in MCAP (feature `mcap`): nav_msgs/Odometry into a planar log, or
+    /// sensor_msgs/Imu (and NavSatFix) into an inertial log.
+    #[cfg(feature = "mcap")]
+    Mcap {
+        input: PathBuf,
+        /// The nav_msgs/msg/Odometry topic (an inertial log takes its first pose as the start).
+        #[arg(long)]
+        odometry_topic: Option<String>,
+        /// The sensor_msgs/msg/Imu topic: the output is an inertial log.
+        #[arg(long)]
+        imu_topic: Option<String>,
+        /// The sensor_msgs/msg/NavSatFix topic (with --imu-topic).
+        #[arg(long, requires = "imu_topic")]
+        gps_topic: Option<String>,
+        /// With --imu-topic: the IMU's noise densities and bias random walks
+        /// `SIGMA_A,SIGMA_G,SIGMA_BA,SIGMA_BG` for the log's `noise imu` record.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "0.01,0.000175,0.00167,0.000029"
+        )]
+        imu_noise: Vec<f64>,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// The KITTI IMU and GPS files GTSAM ships in `gtsam/Data/` (those of its
     /// IMUKittiExampleGPS) as an inertial log for `tether fuse`.
     GtsamKitti {
@@ -66,6 +91,22 @@ pub fn run_import(command: &ImportCommand) -> Result<(), String> {
             );
             Ok(())
         }
+        #[cfg(feature = "mcap")]
+        ImportCommand::Mcap {
+            input,
+            odometry_topic,
+            imu_topic,
+            gps_topic,
+            imu_noise,
+            output,
+        } => run_import_mcap(
+            input,
+            odometry_topic,
+            imu_topic,
+            gps_topic,
+            imu_noise,
+            output,
+        ),
         ImportCommand::GtsamKitti {
             imu,
             gps,
@@ -94,6 +135,55 @@ pub fn run_import(command: &ImportCommand) -> Result<(), String> {
             Ok(())
         }
     }
+}
+
+#[cfg(feature = "mcap")]
+fn run_import_mcap(
+    input: &std::path::Path,
+    odometry_topic: &Option<String>,
+    imu_topic: &Option<String>,
+    gps_topic: &Option<String>,
+    imu_noise: &[f64],
+    output: &std::path::Path,
+) -> Result<(), String> {
+    let noise: [f64; 4] = imu_noise
+        .try_into()
+        .ok()
+        .filter(|n: &[f64; 4]| n.iter().all(|v| v.is_finite() && *v > 0.0))
+        .ok_or_else(|| {
+            format!("--imu-noise: expected four positive numbers, found {imu_noise:?}")
+        })?;
+    if odometry_topic.is_none() && imu_topic.is_none() {
+        return Err("expected --odometry-topic or --imu-topic (or both)".into());
+    }
+    let topics = io::McapTopics {
+        odometry: odometry_topic.clone(),
+        imu: imu_topic.clone(),
+        gps: gps_topic.clone(),
+    };
+    let (log, report) = io::import_mcap(input, &topics, noise).map_err(|e| e.to_string())?;
+    let counts: Vec<String> = report
+        .messages
+        .iter()
+        .map(|(t, n)| format!("{t} {n}"))
+        .collect();
+    let written = match &log {
+        io::ImportedLog::Planar(log) => io::write_log(output, log)
+            .map(|()| format!("{} odometry poses", log.velocity_controls().len())),
+        io::ImportedLog::Inertial(log) => io::write_inertial_log(output, log)
+            .map(|()| format!("{} IMU samples, {} GPS fixes", log.imu.len(), log.gps.len())),
+    }
+    .map_err(|e| format!("{}: cannot write: {e}", output.display()))?;
+    say!(
+        "wrote {} ({written}; skipped {} out-of-order messages and {} fixes without a fix or covariance; odometry at most {:.3} m off the plane, tilted {:.4} rad); messages per topic: {}",
+        output.display(),
+        report.out_of_order,
+        report.fixes_skipped,
+        report.largest_height,
+        report.largest_tilt,
+        counts.join(", ")
+    );
+    Ok(())
 }
 
 #[derive(clap::Args)]
