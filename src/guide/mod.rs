@@ -26,3 +26,6 @@ pub mod incremental {}
 
 #[doc = include_str!("robust.md")]
 pub mod robust {}
+
+#[doc = include_str!("inertial.md")]
+pub mod inertial {}
