@@ -24,7 +24,8 @@ for run in kitti sim; do
   echo "== $run"
   "$bin" fuse $run.log -o $run.tether.tum "${opts[@]}" "${fuse_extra[@]}" --report $run.tether.json | sed 's/^/tether (default):     /'
   "$bin" fuse $run.log -o $run.tether-isam2.tum "${opts[@]}" "${fuse_extra[@]}" "${isam2[@]}" --report $run.tether-isam2.json | sed 's/^/tether (ISAM2-like):  /'
-  "$py" "$here/gtsam_fuse.py" $run.log --output $run.gtsam.tum "${opts[@]}" --json | sed 's/^/gtsam:                /'
+  "$py" "$here/gtsam_fuse.py" $run.log --output $run.gtsam.tum "${opts[@]}" --json | sed 's/^/gtsam (ISAM2 0.1\/10): /'
+  "$py" "$here/gtsam_fuse.py" $run.log --output $run.gtsam-1e-2.tum "${opts[@]}" --relinearize-threshold 1e-2 --relinearize-skip 1 --json | sed 's/^/gtsam (1e-2\/1):      /'
   for est in tether tether-isam2; do
     for ref in gtsam gtsam.batch; do
       printf '%-28s' "$est vs $ref:"; "$bin" eval $run.$est.tum $run.$ref.tum --align none | grep ATE

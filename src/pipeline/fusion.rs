@@ -151,10 +151,14 @@ impl Default for FusionOptions {
             prior_gyro_bias_sigma: 5e-3,
             lever_arm: Vector3::new(0.2, 0.0, 1.0),
             max_imu_gap: 0.5,
+            // An IMU factor is stiff (a rotation 1e-2 rad off moves the predicted position by
+            // g Δt² 1e-2): ISAM2's 0.1 every 10 updates ends 13 % above the batch optimum on a
+            // simulated run, this within 0.03 % (benches/inertial/run.sh; 1e-3 and a full
+            // back-substitution: 0.001 %, at 3–5× the time).
             smoother: SmootherOptions {
-                relinearize_threshold: 1e-3,
+                relinearize_threshold: 1e-2,
                 relinearize_skip: 1,
-                wildfire_threshold: 0.0,
+                wildfire_threshold: 1e-4,
                 extra_iterations: 1,
                 ..SmootherOptions::default()
             },
