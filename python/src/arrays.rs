@@ -121,9 +121,11 @@ impl Stack {
             let all: Vec<Option<usize>> = std::iter::once(Some(n)).chain(per_row).collect();
             check_shape(&array, &all, name)?;
         }
+        // `as_slice` also accepts a Fortran-ordered array (a transpose, `asfortranarray`),
+        // whose memory is not in row order: only a C-ordered one is copied as it lies.
         let data = match array.as_slice() {
-            Ok(contiguous) => contiguous.to_vec(),
-            Err(_) => array.as_array().iter().copied().collect(),
+            Ok(contiguous) if array.is_c_contiguous() => contiguous.to_vec(),
+            _ => array.as_array().iter().copied().collect(),
         };
         if let Some(k) = data.iter().position(|v| !v.is_finite()) {
             let width = rows * cols.unwrap_or(1);

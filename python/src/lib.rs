@@ -18,6 +18,7 @@ mod files;
 mod filters;
 mod geometry;
 mod graph;
+mod inertial;
 mod pipeline;
 mod smoother;
 mod solve;
@@ -63,6 +64,11 @@ fn _tether(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<filters::MethodResult>()?;
     m.add_class::<pipeline::PipelineResult>()?;
     m.add_function(wrap_pyfunction!(files::save, m)?)?;
+    m.add_class::<inertial::PreintegratedImu>()?;
+    m.add_class::<inertial::FusedRun>()?;
+    m.add_class::<inertial::InertialRun>()?;
+    m.add_function(wrap_pyfunction!(inertial::fuse_inertial, m)?)?;
+    m.add_function(wrap_pyfunction!(inertial::simulate_inertial, m)?)?;
     m.add("SolveError", py.get_type::<errors::SolveError>())?;
     m.add("LoadError", py.get_type::<errors::LoadError>())?;
     Ok(())

@@ -17,6 +17,8 @@ matrices are ordered ``(translation, rotation)``, as in g2o (GTSAM puts the rota
 from . import noise
 from ._tether import (
     FactorGraph,
+    FusedRun,
+    InertialRun,
     LoadError,
     Marginals,
     MethodResult,
@@ -24,6 +26,7 @@ from ._tether import (
     PipelineResult,
     Pose2,
     Pose3,
+    PreintegratedImu,
     Rot2,
     Rot3,
     Run,
@@ -34,12 +37,14 @@ from ._tether import (
     Values,
     ate,
     compare_methods,
+    fuse_inertial,
     key_name,
     load,
     optimize,
     optimize_file,
     save,
     simulate,
+    simulate_inertial,
     symbol,
 )
 
@@ -74,6 +79,8 @@ def graph_slam(run, incremental=False):
 
 __all__ = [
     "FactorGraph",
+    "FusedRun",
+    "InertialRun",
     "LoadError",
     "Marginals",
     "MethodResult",
@@ -81,6 +88,7 @@ __all__ = [
     "PipelineResult",
     "Pose2",
     "Pose3",
+    "PreintegratedImu",
     "Rot2",
     "Rot3",
     "Run",
@@ -93,6 +101,7 @@ __all__ = [
     "compare_methods",
     "ekf_slam",
     "fastslam",
+    "fuse_inertial",
     "graph_slam",
     "key_name",
     "load",
@@ -102,6 +111,7 @@ __all__ = [
     "save",
     "seif",
     "simulate",
+    "simulate_inertial",
     "symbol",
     "ukf_slam",
 ]

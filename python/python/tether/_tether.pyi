@@ -242,3 +242,48 @@ class MethodResult:
 def compare_methods(run: Run, methods: Sequence[str] = ..., unknown_correspondences: bool = False) -> list[MethodResult]: ...
 
 def ate(estimate: ArrayLike, truth: ArrayLike, align: str = "se2") -> dict[str, float]: ...
+
+class PreintegratedImu:
+    def __init__(self, accel_noise_density: float, gyro_noise_density: float, accel_bias_random_walk: float = 0.0,
+                 gyro_bias_random_walk: float = 0.0, gravity: float = 9.81, bias: Optional[ArrayLike] = None) -> None: ...
+    def integrate(self, accel: ArrayLike, gyro: ArrayLike, dt: ArrayLike) -> None: ...
+    @property
+    def delta_t(self) -> float: ...
+    @property
+    def delta_rotation(self) -> Rot3: ...
+    @property
+    def delta_position(self) -> np.ndarray: ...
+    @property
+    def delta_velocity(self) -> np.ndarray: ...
+    @property
+    def covariance(self) -> np.ndarray: ...
+    @property
+    def combined_covariance(self) -> np.ndarray: ...
+    def predict(self, pose: Pose3, velocity: ArrayLike, bias: Optional[ArrayLike] = None) -> tuple[Pose3, np.ndarray]: ...
+
+class FusedRun:
+    times: np.ndarray
+    poses: np.ndarray
+    velocities: np.ndarray
+    biases: np.ndarray
+    chi2: float
+
+def fuse_inertial(imu: ArrayLike, gps: ArrayLike, start_pose: Pose3, start_velocity: ArrayLike, t0: float,
+                  accel_noise_density: float, gyro_noise_density: float, accel_bias_random_walk: float,
+                  gyro_bias_random_walk: float, gravity: float = 9.81, bias: Optional[ArrayLike] = None,
+                  lever_arm: Optional[ArrayLike] = None, keyframe_interval: float = 1.0,
+                  prior_rotation_sigma: float = 0.01, prior_position_sigma: float = 0.1,
+                  prior_velocity_sigma: float = 0.1) -> FusedRun: ...
+
+class InertialRun:
+    imu: np.ndarray
+    gps: np.ndarray
+    truth_times: np.ndarray
+    truth_poses: np.ndarray
+    truth_velocities: np.ndarray
+    truth_biases: np.ndarray
+    lever_arm: np.ndarray
+    noise: tuple[float, float, float, float]
+
+def simulate_inertial(duration: float = 120.0, imu_rate: float = 200.0, gps_rate: float = 1.0, gps_sigma: float = 0.5,
+                      seed: int = 1) -> InertialRun: ...
