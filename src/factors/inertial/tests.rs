@@ -407,3 +407,153 @@ fn a_lever_arm_turns_the_samples_into_the_body_frame() {
     let ratio = error(1.0) / error(0.1);
     assert!((80.0..125.0).contains(&ratio), "ratio {ratio}");
 }
+
+/// The navigation residual written a second time, generic over the scalar, so that autodiff
+/// differentiates it exactly: an independent check of the analytic Jacobian.
+mod autodiff_check {
+    use super::*;
+    use crate::graph::{Factor, Kinds, Measured, Pose3Of, Real, TypedResidual, VectorOf};
+
+    type Q<T> = [T; 4];
+
+    fn mul<T: Real>(a: &Q<T>, b: &Q<T>) -> Q<T> {
+        let ([ax, ay, az, aw], [bx, by, bz, bw]) = (*a, *b);
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    }
+
+    fn conj<T: Real>(q: &Q<T>) -> Q<T> {
+        [-q[0], -q[1], -q[2], q[3]]
+    }
+
+    fn normalised<T: Real>(q: &Q<T>) -> Q<T> {
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+    }
+
+    /// `Exp(φ)` as a quaternion (`φ` away from zero here).
+    fn exp<T: Real>(phi: [T; 3]) -> Q<T> {
+        let angle = (phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]).sqrt();
+        let s = (angle * 0.5).sin() / angle;
+        [phi[0] * s, phi[1] * s, phi[2] * s, (angle * 0.5).cos()]
+    }
+
+    /// `Log(q)` (`q` away from the identity and from a half turn here).
+    fn log<T: Real>(q: &Q<T>) -> [T; 3] {
+        let q = if q[3].value() < 0.0 {
+            [-q[0], -q[1], -q[2], -q[3]]
+        } else {
+            *q
+        };
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+        let scale = n.atan2(q[3]) * 2.0 / n;
+        [q[0] * scale, q[1] * scale, q[2] * scale]
+    }
+
+    /// `R p` for the matrix of a preintegration Jacobian times a scalar vector.
+    fn times<T: Real>(m: &Matrix3<f64>, v: &[T]) -> [T; 3] {
+        std::array::from_fn(|r| v[0] * m[(r, 0)] + v[1] * m[(r, 1)] + v[2] * m[(r, 2)])
+    }
+
+    struct Navigation(PreintegratedImu);
+
+    impl TypedResidual for Navigation {
+        type Variables = (SE3, VectorOf<3>, SE3, VectorOf<3>, VectorOf<6>);
+        const DIM: usize = 9;
+        fn evaluate<T: Real>(
+            &self,
+            (xi, vi, xj, vj, b): <Self::Variables as Kinds>::Of<T>,
+            r: &mut [T],
+        ) {
+            let pim = &self.0;
+            let (j, bar) = (pim.bias_jacobians(), pim.bias().to_vector());
+            let db: [T; 6] = std::array::from_fn(|k| b[k] - bar[k]);
+            let (da, dg) = (&db[..3], &db[3..]);
+            let d = pim.deltas();
+            let dq = d.rotation.quaternion();
+            let corrected = mul(
+                &[
+                    T::constant(dq.i),
+                    T::constant(dq.j),
+                    T::constant(dq.k),
+                    T::constant(dq.w),
+                ],
+                &exp(times(&j.rotation_gyro, dg)),
+            );
+            let (qi, qj) = (normalised(&xi.rotation), normalised(&xj.rotation));
+            let r_phi = log(&mul(&conj(&corrected), &mul(&conj(&qi), &qj)));
+            let (g, dt) = (pim.params().gravity, pim.delta_t());
+            let inv = conj(&qi);
+            let w_p = crate::graph::rotate(
+                &inv,
+                std::array::from_fn(|k| {
+                    xj.translation[k]
+                        - xi.translation[k]
+                        - vi[k] * dt
+                        - T::constant(0.5 * g[k] * dt * dt)
+                }),
+            );
+            let w_v = crate::graph::rotate(
+                &inv,
+                std::array::from_fn(|k| vj[k] - vi[k] - T::constant(g[k] * dt)),
+            );
+            let (pa, pg, va, vg) = (
+                times(&j.position_accel, da),
+                times(&j.position_gyro, dg),
+                times(&j.velocity_accel, da),
+                times(&j.velocity_gyro, dg),
+            );
+            for k in 0..3 {
+                r[k] = r_phi[k];
+                r[3 + k] = w_p[k] - (pa[k] + pg[k] + d.position[k]);
+                r[6 + k] = w_v[k] - (va[k] + vg[k] + d.velocity[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn the_analytic_jacobian_equals_autodiff() {
+        let (dt, n) = (0.01, 100);
+        let pim = preintegrate(
+            &samples(n, dt),
+            dt,
+            ImuBias::new(Vector3::new(0.05, 0.0, -0.02), Vector3::new(0.0, 0.01, 0.0)),
+        );
+        let bias = ImuBias::new(
+            Vector3::new(0.1, -0.05, 0.02),
+            Vector3::new(0.01, -0.02, 0.015),
+        );
+        let vars = states(&pim, &bias);
+        let keys = [Key(0), Key(1), Key(2), Key(3), Key(4)];
+        let analytic = ImuFactor::new(keys, pim.clone()).unwrap();
+        let automatic = Measured::typed(
+            Navigation(pim),
+            keys,
+            SMatrix::<f64, 9, 9>::identity().as_slice(),
+        );
+        let (mut ra, mut rb) = ([0.0; 9], [0.0; 9]);
+        let (mut ja, mut jb) = (vec![0.0; 9 * 24], vec![0.0; 9 * 24]);
+        analytic.linearize(&vars, &mut ra, &mut ja).unwrap();
+        automatic.linearize(&vars, &mut rb, &mut jb).unwrap();
+        let residual = ra
+            .iter()
+            .zip(&rb)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        let jacobian = ja
+            .iter()
+            .zip(&jb)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        let scale = ja.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        assert!(residual < 1e-12, "residuals differ by {residual:e}");
+        assert!(
+            jacobian < 1e-9 * scale,
+            "Jacobians differ by {jacobian:e} (largest entry {scale:e})"
+        );
+    }
+}
