@@ -412,7 +412,7 @@ fn a_lever_arm_turns_the_samples_into_the_body_frame() {
 /// differentiates it exactly: an independent check of the analytic Jacobian.
 mod autodiff_check {
     use super::*;
-    use crate::graph::{Factor, Kinds, Measured, Pose3Of, Real, TypedResidual, VectorOf};
+    use crate::graph::{Factor, Kinds, Measured, Real, TypedResidual, VectorOf};
 
     type Q<T> = [T; 4];
 
