@@ -145,6 +145,32 @@ struct StepMatrices {
     velocity_increment: Vector3<f64>,
 }
 
+impl StepMatrices {
+    /// `A x` for `A = [[Exp(θ)ᵀ, 0, 0], [∂δp'/∂δφ, I, Δt I], [∂δv'/∂δφ, 0, I]]` by blocks.
+    fn left<const N: usize>(&self, x: &SMatrix<f64, 9, N>, dt: f64) -> SMatrix<f64, 9, N> {
+        let e_t = self.exp_theta.to_rotation_matrix().into_inner().transpose();
+        let (phi, pos, vel) = (
+            x.fixed_rows::<3>(0),
+            x.fixed_rows::<3>(3),
+            x.fixed_rows::<3>(6),
+        );
+        let mut out = SMatrix::<f64, 9, N>::zeros();
+        out.fixed_rows_mut::<3>(0).copy_from(&(e_t * phi));
+        out.fixed_rows_mut::<3>(3)
+            .copy_from(&(self.p_phi * phi + pos + vel * dt));
+        out.fixed_rows_mut::<3>(6)
+            .copy_from(&(self.v_phi * phi + vel));
+        out
+    }
+
+    /// `A S Aᵀ = (A (A S)ᵀ)ᵀ` for a symmetric `S`.
+    fn sandwich(&self, s: &SMatrix<f64, 9, 9>, dt: f64) -> SMatrix<f64, 9, 9> {
+        let half = self.left(s, dt).transpose();
+        let out = self.left(&half, dt);
+        (out + out.transpose()) * 0.5
+    }
+}
+
 impl PreintegratedImu {
     /// No samples yet, to be integrated with the bias estimate `bias` (the linearisation
     /// point of the bias correction).
@@ -236,23 +262,17 @@ impl PreintegratedImu {
         }
     }
 
-    /// `Σ ← A Σ Aᵀ + B Q Bᵀ` for both covariances.
+    /// `Σ ← A Σ Aᵀ + B Q Bᵀ` for both covariances. The combined one, `[[S, C], [Cᵀ, P]]` with
+    /// `F = [[A, B], [0, I]]` (the bias errors enter as the sample's noise does), becomes
+    /// `[[A S Aᵀ + M Bᵀ + B (A C)ᵀ, M], [Mᵀ, P]]` with `M = A C + B P`; products with `A`
+    /// use its blocks ([`StepMatrices::left`]).
     fn propagate_covariances(&mut self, m: &StepMatrices, dt: f64) {
-        let mut f = SMatrix::<f64, 15, 15>::identity();
-        let e_t = m.exp_theta.to_rotation_matrix().into_inner().transpose();
-        f.fixed_view_mut::<3, 3>(0, 0).copy_from(&e_t);
-        f.fixed_view_mut::<3, 3>(3, 0).copy_from(&m.p_phi);
-        f.fixed_view_mut::<3, 3>(3, 6)
-            .copy_from(&(Matrix3::identity() * dt));
-        f.fixed_view_mut::<3, 3>(6, 0).copy_from(&m.v_phi);
-        // The bias errors enter as the sample's noise does.
         let mut b = SMatrix::<f64, 9, 6>::zeros();
         b.fixed_view_mut::<3, 3>(0, 3).copy_from(&m.phi_g);
         b.fixed_view_mut::<3, 3>(3, 0).copy_from(&m.p_a);
         b.fixed_view_mut::<3, 3>(3, 3).copy_from(&m.p_g);
         b.fixed_view_mut::<3, 3>(6, 0).copy_from(&m.v_a);
         b.fixed_view_mut::<3, 3>(6, 3).copy_from(&m.v_g);
-        f.fixed_view_mut::<9, 6>(0, 9).copy_from(&b);
 
         let p = &self.params;
         let (qa, qg) = (
@@ -264,21 +284,28 @@ impl PreintegratedImu {
         bq.columns_mut(3, 3).scale_mut(qg);
         let noise = bq * b.transpose();
 
-        let a = f.fixed_view::<9, 9>(0, 0).into_owned();
-        self.covariance = a * self.covariance * a.transpose() + noise;
+        self.covariance = m.sandwich(&self.covariance, dt) + noise;
 
-        let mut combined = f * self.combined_covariance * f.transpose();
-        let mut block = combined.fixed_view_mut::<9, 9>(0, 0);
-        block += noise;
+        let c = &mut self.combined_covariance;
+        let s = c.fixed_view::<9, 9>(0, 0).into_owned();
+        let cross = c.fixed_view::<9, 6>(0, 9).into_owned();
+        let bias = c.fixed_view::<6, 6>(9, 9).into_owned();
+        let a_cross = m.left(&cross, dt);
+        let top_right = a_cross + b * bias;
+        let top_left =
+            m.sandwich(&s, dt) + top_right * b.transpose() + b * a_cross.transpose() + noise;
+        c.fixed_view_mut::<9, 9>(0, 0).copy_from(&top_left);
+        c.fixed_view_mut::<9, 6>(0, 9).copy_from(&top_right);
+        c.fixed_view_mut::<6, 9>(9, 0)
+            .copy_from(&top_right.transpose());
         let (wa, wg) = (
             p.accel_bias_random_walk.powi(2) * dt,
             p.gyro_bias_random_walk.powi(2) * dt,
         );
         for k in 0..3 {
-            combined[(9 + k, 9 + k)] += wa;
-            combined[(12 + k, 12 + k)] += wg;
+            c[(9 + k, 9 + k)] += wa;
+            c[(12 + k, 12 + k)] += wg;
         }
-        self.combined_covariance = combined;
     }
 
     /// The deltas and the bias Jacobians after the sample.
