@@ -2,7 +2,7 @@
 //! the change between two, `r = xⱼ − xᵢ − z` (a bias random walk with `z = 0`). The Jacobians
 //! are `I` and `[−I, I]`.
 
-use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
+use crate::graph::{Factor, FactorError, Key, Variable, VariableKind, diagonal_information};
 
 /// The coordinates of the `dim`-vector variable in `slot`.
 fn coordinates(vars: &[Variable], slot: usize, dim: usize) -> Result<&[f64], FactorError> {
@@ -38,6 +38,16 @@ impl VectorPrior {
             measurement: measurement.to_vec(),
             information: information.to_vec(),
         }
+    }
+
+    /// The prior `measurement` on `key` with independent errors of standard deviations
+    /// `sigmas` (one per coordinate): `Ω = diag(1/σ²)`.
+    ///
+    /// # Panics
+    /// If `sigmas` and `measurement` differ in length (a programming error).
+    pub fn with_sigmas(key: Key, measurement: &[f64], sigmas: &[f64]) -> Self {
+        assert_eq!(sigmas.len(), measurement.len(), "one σ per coordinate");
+        Self::new(key, measurement, &diagonal_information(sigmas))
     }
 }
 
@@ -93,6 +103,16 @@ impl VectorBetween {
             measurement: measurement.to_vec(),
             information: information.to_vec(),
         }
+    }
+
+    /// The change `measurement` from `i` to `j` with independent errors of standard deviations
+    /// `sigmas`: `Ω = diag(1/σ²)`.
+    ///
+    /// # Panics
+    /// If `sigmas` and `measurement` differ in length (a programming error).
+    pub fn with_sigmas(i: Key, j: Key, measurement: &[f64], sigmas: &[f64]) -> Self {
+        assert_eq!(sigmas.len(), measurement.len(), "one σ per coordinate");
+        Self::new(i, j, measurement, &diagonal_information(sigmas))
     }
 }
 

@@ -129,6 +129,25 @@ fn check_in_place(l: &mut [f64], dim: usize) -> Result<(), InformationProblem> {
     Ok(())
 }
 
+/// `Ω = diag(1/σ₁², …, 1/σ_D²)`, column-major `D × D`: the information of independent
+/// measurement errors of standard deviations `sigmas` (GTSAM's `noiseModel.Diagonal.Sigmas`).
+///
+/// ```
+/// use tether::graph::{check_information, diagonal_information};
+///
+/// let omega = diagonal_information(&[0.5, 2.0]);
+/// assert_eq!(omega, vec![4.0, 0.0, 0.0, 0.25]);
+/// assert_eq!(check_information(&omega, 2), Ok(()));
+/// ```
+pub fn diagonal_information(sigmas: &[f64]) -> Vec<f64> {
+    let d = sigmas.len();
+    let mut omega = vec![0.0; d * d];
+    for (k, s) in sigmas.iter().enumerate() {
+        omega[k * d + k] = 1.0 / (s * s);
+    }
+    omega
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

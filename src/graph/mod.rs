@@ -16,7 +16,7 @@ pub use factor::{
 pub use factor_graph::{
     FactorBlock, FactorGraph, FactorId, FactorResidual, GraphError, squared_error_at,
 };
-pub use information::{InformationProblem, check_information};
+pub use information::{InformationProblem, check_information, diagonal_information};
 pub use key::{Key, KeyError, MAX_SYMBOL_INDEX};
 pub use robust::{ParseKernelError, RobustKernel};
 pub use typed::{Kind, Kinds, Pose2Of, Pose3Of, Typed, TypedResidual, VectorOf};

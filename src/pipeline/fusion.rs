@@ -25,7 +25,7 @@
 //! assert!((last.state.pose.translation - truth.state.pose.translation).norm() < 1.0);
 //! ```
 
-use nalgebra::{Matrix3, Matrix6, Vector3};
+use nalgebra::{Matrix6, Vector3};
 use thiserror::Error;
 
 use crate::factors::inertial::{
@@ -33,7 +33,7 @@ use crate::factors::inertial::{
     velocity_variable,
 };
 use crate::factors::{GpsFactor, GpsFix, PriorSE3, ResidualConvention, VectorPrior};
-use crate::graph::{FactorGraph, GraphError, Key, Values, Variable};
+use crate::graph::{FactorGraph, GraphError, Key, Values, Variable, diagonal_information};
 use crate::incremental::{Smoother, SmootherError, SmootherOptions, UpdateReport};
 
 /// Why a sample or a fix was refused (the fusion is left as it was).
@@ -240,42 +240,29 @@ impl InertialFusion {
         let [x, v, b] = keyframe_keys(0);
         let mut factors = FactorGraph::new();
         let (sr, sp) = (options.prior_rotation_sigma, options.prior_position_sigma);
-        let pose_information = Matrix6::from_diagonal(&nalgebra::Vector6::new(
-            sp.powi(-2),
-            sp.powi(-2),
-            sp.powi(-2),
-            sr.powi(-2),
-            sr.powi(-2),
-            sr.powi(-2),
-        ));
+        // `[ρ, φ]`: position, then rotation.
+        let pose_information =
+            Matrix6::from_column_slice(&diagonal_information(&[sp, sp, sp, sr, sr, sr]));
         factors.add(PriorSE3::new(
             x,
             start.pose,
             pose_information,
             ResidualConvention::Lie,
         ))?;
-        let velocity_information = Matrix3::identity() * options.prior_velocity_sigma.powi(-2);
-        factors.add(VectorPrior::new(
+        let sv = options.prior_velocity_sigma;
+        factors.add(VectorPrior::with_sigmas(
             v,
             start.velocity.as_slice(),
-            velocity_information.as_slice(),
+            &[sv; 3],
         ))?;
         let (sa, sg) = (
             options.prior_accel_bias_sigma,
             options.prior_gyro_bias_sigma,
         );
-        let bias_information = Matrix6::from_diagonal(&nalgebra::Vector6::new(
-            sa.powi(-2),
-            sa.powi(-2),
-            sa.powi(-2),
-            sg.powi(-2),
-            sg.powi(-2),
-            sg.powi(-2),
-        ));
-        factors.add(VectorPrior::new(
+        factors.add(VectorPrior::with_sigmas(
             b,
             bias.to_vector().as_slice(),
-            bias_information.as_slice(),
+            &[sa, sa, sa, sg, sg, sg],
         ))?;
         let mut values = Values::new();
         values.insert(x, Variable::Pose3(start.pose));
