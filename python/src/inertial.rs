@@ -173,9 +173,10 @@ pub struct FusedRun {
 /// IMU samples `imu` (N, 7: `t ax ay az gx gy gz`, each held to the next) and GPS fixes `gps`
 /// (M, 5: `t x y z σ` in the local frame) into the incremental smoother (tether's
 /// `pipeline::InertialFusion`, `tether fuse`'s recipe): keyframe 0 at `t0` at `start_pose`,
-/// `start_velocity`, `bias`; a keyframe at each fix and every `keyframe_interval` s.
+/// `start_velocity`, `bias`; a keyframe at each fix and every `keyframe_interval` s; a gap
+/// between samples longer than `max_imu_gap` s (below the interval) is refused.
 #[pyfunction]
-#[pyo3(signature = (imu, gps, start_pose, start_velocity, t0, accel_noise_density, gyro_noise_density, accel_bias_random_walk, gyro_bias_random_walk, gravity = 9.81, bias = None, lever_arm = None, keyframe_interval = 1.0, prior_rotation_sigma = 0.01, prior_position_sigma = 0.1, prior_velocity_sigma = 0.1))]
+#[pyo3(signature = (imu, gps, start_pose, start_velocity, t0, accel_noise_density, gyro_noise_density, accel_bias_random_walk, gyro_bias_random_walk, gravity = 9.81, bias = None, lever_arm = None, keyframe_interval = 1.0, max_imu_gap = 0.5, prior_rotation_sigma = 0.01, prior_position_sigma = 0.1, prior_velocity_sigma = 0.1))]
 #[allow(clippy::too_many_arguments)]
 pub fn fuse_inertial(
     py: Python<'_>,
@@ -192,6 +193,7 @@ pub fn fuse_inertial(
     bias: Option<&Bound<'_, PyAny>>,
     lever_arm: Option<&Bound<'_, PyAny>>,
     keyframe_interval: f64,
+    max_imu_gap: f64,
     prior_rotation_sigma: f64,
     prior_position_sigma: f64,
     prior_velocity_sigma: f64,
@@ -223,7 +225,7 @@ pub fn fuse_inertial(
         .collect();
     let options = FusionOptions {
         keyframe_interval,
-        max_imu_gap: keyframe_interval.min(0.5) * 0.999,
+        max_imu_gap,
         lever_arm: match lever_arm {
             Some(l) => matrix::<3, 1>(l, "lever_arm")?,
             None => Vector3::zeros(),

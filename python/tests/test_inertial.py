@@ -79,6 +79,9 @@ def test_bad_samples_are_refused_and_change_nothing():
     imu[[10, 11]] = imu[[11, 10]]
     with pytest.raises(ValueError, match="IMU sample at t = .* comes before"):
         tether.fuse_inertial(imu, run.gps, tether.Pose3(), run.truth_velocities[0], 0.0, *run.noise)
+    with pytest.raises(ValueError, match="max_imu_gap .* must be below keyframe_interval"):
+        tether.fuse_inertial(run.imu, run.gps, tether.Pose3(), run.truth_velocities[0], 0.0, *run.noise,
+                             keyframe_interval=0.4)
     gps = run.gps.copy()
     gps[1, 4] = 0.0
     with pytest.raises(ValueError, match="standard deviation 0 is not positive"):

@@ -272,7 +272,7 @@ def fuse_inertial(imu: ArrayLike, gps: ArrayLike, start_pose: Pose3, start_veloc
                   accel_noise_density: float, gyro_noise_density: float, accel_bias_random_walk: float,
                   gyro_bias_random_walk: float, gravity: float = 9.81, bias: Optional[ArrayLike] = None,
                   lever_arm: Optional[ArrayLike] = None, keyframe_interval: float = 1.0,
-                  prior_rotation_sigma: float = 0.01, prior_position_sigma: float = 0.1,
+                  max_imu_gap: float = 0.5, prior_rotation_sigma: float = 0.01, prior_position_sigma: float = 0.1,
                   prior_velocity_sigma: float = 0.1) -> FusedRun: ...
 
 class InertialRun:
