@@ -48,12 +48,7 @@ fn read(path: &Path) -> Result<String, LoadError> {
 }
 
 /// The numbers of each line after the header, split by `separator` (whitespace: `None`).
-fn rows(
-    text: &str,
-    path: &Path,
-    separator: Option<char>,
-    count: usize,
-) -> Result<Vec<(usize, Vec<f64>)>, LoadError> {
+fn rows(text: &str, path: &Path, separator: Option<char>, count: usize) -> Result<Rows, LoadError> {
     let mut out = Vec::new();
     for (idx, line) in text.lines().enumerate().skip(1) {
         if line.trim().is_empty() {
@@ -91,6 +86,9 @@ fn rows(
     Ok(out)
 }
 
+/// Rows of numbers with the line each is on.
+type Rows = Vec<(usize, Vec<f64>)>;
+
 /// The three files as an inertial log (module docs), with fixes of standard deviation
 /// `gps_sigma` (m) and the start at fix `first_fix`.
 pub fn load_gtsam_kitti(
@@ -100,37 +98,70 @@ pub fn load_gtsam_kitti(
     gps_sigma: f64,
     first_fix: usize,
 ) -> Result<(InertialLog, KittiImport), LoadError> {
-    let metadata = rows(&read(metadata_path)?, metadata_path, None, 12)?;
+    let noise = read_metadata(metadata_path)?;
+    let gps = rows(&read(gps_path)?, gps_path, Some(','), 4)?;
+    let (t0, start) = start_at(&gps, gps_path, first_fix)?;
+    let mut report = KittiImport {
+        fixes_skipped: first_fix,
+        ..KittiImport::default()
+    };
+    let imu = read_samples(imu_path, t0, &mut report)?;
+    let fixes = geodetic_fixes(&gps[first_fix..], gps_path, gps_sigma)?;
+    let log = InertialLog {
+        noise,
+        gravity: Some(9.8),
+        antenna: None,
+        origin: Some(KITTI_ORIGIN),
+        start: (t0, start),
+        imu,
+        gps: fixes,
+        truth: Vec::new(),
+    };
+    Ok((log, report))
+}
+
+/// The `noise imu` densities of the metadata file (module docs).
+fn read_metadata(path: &Path) -> Result<[f64; 4], LoadError> {
+    let metadata = rows(&read(path)?, path, None, 12)?;
     let Some((line, m)) = metadata.first() else {
         return Err(LoadError::Invalid {
-            path: metadata_path.to_owned(),
+            path: path.to_owned(),
             message: "expected a line of 12 numbers after the header, found none".into(),
         });
     };
+    let error = |column: usize, message: &str| LoadError::Parse {
+        path: path.to_owned(),
+        line: *line,
+        column,
+        message: message.into(),
+    };
     if m[..6].iter().any(|&v| v != 0.0) {
-        return Err(LoadError::Parse {
-            path: metadata_path.to_owned(),
-            line: *line,
-            column: 1,
-            message: "expected the IMU at the body's origin (the body pose all zeros), as GTSAM's example requires".into(),
-        });
+        return Err(error(
+            1,
+            "expected the IMU at the body's origin (the body pose all zeros), as GTSAM's example requires",
+        ));
     }
     let (accel, gyro, accel_bias, gyro_bias, average_dt) = (m[6], m[7], m[9], m[10], m[11]);
     if [accel, gyro, accel_bias, gyro_bias, average_dt]
         .iter()
         .any(|&v| v <= 0.0)
     {
-        return Err(LoadError::Parse {
-            path: metadata_path.to_owned(),
-            line: *line,
-            column: 7,
-            message: "expected positive sigmas and average Δt".into(),
-        });
+        return Err(error(7, "expected positive sigmas and average Δt"));
     }
-    let gps = rows(&read(gps_path)?, gps_path, Some(','), 4)?;
+    Ok([
+        accel,
+        gyro,
+        accel_bias / average_dt.sqrt(),
+        gyro_bias / average_dt.sqrt(),
+    ])
+}
+
+/// The start: fix `first_fix`'s time and position, the heading and velocity of the
+/// displacement to the next fix.
+fn start_at(gps: &Rows, path: &Path, first_fix: usize) -> Result<(f64, NavState), LoadError> {
     if gps.len() < first_fix + 2 {
         return Err(LoadError::Invalid {
-            path: gps_path.to_owned(),
+            path: path.to_owned(),
             message: format!(
                 "expected at least {} fixes (the start and the next), found {}",
                 first_fix + 2,
@@ -140,26 +171,27 @@ pub fn load_gtsam_kitti(
     }
     let position = |k: usize| Vector3::new(gps[k].1[1], gps[k].1[2], gps[k].1[3]);
     let (t0, t1) = (gps[first_fix].1[0], gps[first_fix + 1].1[0]);
-    let displacement = position(first_fix + 1) - position(first_fix);
     if t1 <= t0 {
         return Err(LoadError::Parse {
-            path: gps_path.to_owned(),
+            path: path.to_owned(),
             line: gps[first_fix + 1].0,
             column: 1,
             message: format!("fix times must increase: {t1} after {t0}"),
         });
     }
+    let displacement = position(first_fix + 1) - position(first_fix);
     let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, displacement.y.atan2(displacement.x));
-    let start = NavState::new(
-        SE3::new(heading, position(first_fix)),
-        displacement / (t1 - t0),
-    );
+    let pose = SE3::new(heading, position(first_fix));
+    Ok((t0, NavState::new(pose, displacement / (t1 - t0))))
+}
 
-    let mut report = KittiImport {
-        fixes_skipped: first_fix,
-        ..KittiImport::default()
-    };
-    let imu_rows = rows(&read(imu_path)?, imu_path, None, 8)?;
+/// The samples that end at or after `t0`, each at `time − dt`.
+fn read_samples(
+    path: &Path,
+    t0: f64,
+    report: &mut KittiImport,
+) -> Result<Vec<ImuSample>, LoadError> {
+    let imu_rows = rows(&read(path)?, path, None, 8)?;
     let mut imu: Vec<ImuSample> = Vec::with_capacity(imu_rows.len());
     for (line, r) in &imu_rows {
         let (time, dt) = (r[0], r[1]);
@@ -171,7 +203,7 @@ pub fn load_gtsam_kitti(
         let t = time - dt;
         if let Some(previous) = imu.last().filter(|s| t <= s.t) {
             return Err(LoadError::Parse {
-                path: imu_path.to_owned(),
+                path: path.to_owned(),
                 line: *line,
                 column: 1,
                 message: format!(
@@ -186,12 +218,21 @@ pub fn load_gtsam_kitti(
             gyro: Vector3::new(r[5], r[6], r[7]),
         });
     }
+    Ok(imu)
+}
+
+/// The local fixes as geodetic ones about [`KITTI_ORIGIN`].
+fn geodetic_fixes(
+    gps: &[(usize, Vec<f64>)],
+    path: &Path,
+    sigma: f64,
+) -> Result<Vec<GeodeticFix>, LoadError> {
     let plane = LocalTangentPlane::new(KITTI_ORIGIN[0], KITTI_ORIGIN[1], KITTI_ORIGIN[2]);
     let mut fixes: Vec<GeodeticFix> = Vec::with_capacity(gps.len());
-    for (line, r) in &gps[first_fix..] {
+    for (line, r) in gps {
         if let Some(previous) = fixes.last().filter(|f| r[0] <= f.t) {
             return Err(LoadError::Parse {
-                path: gps_path.to_owned(),
+                path: path.to_owned(),
                 line: *line,
                 column: 1,
                 message: format!("fix times must increase: {} after {}", r[0], previous.t),
@@ -203,23 +244,8 @@ pub fn load_gtsam_kitti(
             latitude,
             longitude,
             altitude,
-            sigma: gps_sigma,
+            sigma,
         });
     }
-    let log = InertialLog {
-        noise: [
-            accel,
-            gyro,
-            accel_bias / average_dt.sqrt(),
-            gyro_bias / average_dt.sqrt(),
-        ],
-        gravity: Some(9.8),
-        antenna: None,
-        origin: Some(KITTI_ORIGIN),
-        start: (t0, start),
-        imu,
-        gps: fixes,
-        truth: Vec::new(),
-    };
-    Ok((log, report))
+    Ok(fixes)
 }

@@ -18,7 +18,9 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use super::error::LoadError;
 use super::inertial_log::{GeodeticFix, InertialLog};
 use super::log::{ControlRecords, Log, TimedPose};
-use super::ros_cdr::{decode_imu, decode_nav_sat_fix, decode_odometry};
+use super::ros_cdr::{
+    CdrError, NavSatFixMessage, OdometryMessage, decode_imu, decode_nav_sat_fix, decode_odometry,
+};
 use crate::factors::inertial::{ImuSample, NavState};
 use crate::geometry::{SE2, SE3};
 
@@ -75,70 +77,17 @@ pub fn import_mcap(
     };
     let stream = mcap::MessageStream::new(&bytes)
         .map_err(|e| invalid(format!("not a readable MCAP file: {e}")))?;
-    let mut report = McapReport::default();
-    let mut odometry: Vec<TimedPose> = Vec::new();
-    let mut first_pose: Option<(f64, SE3)> = None;
-    let mut imu: Vec<ImuSample> = Vec::new();
-    let mut gps: Vec<GeodeticFix> = Vec::new();
-    let is = |wanted: &Option<String>, topic: &str| wanted.as_deref() == Some(topic);
+    let mut c = Collected::default();
     for (index, message) in stream.enumerate() {
         let message = message.map_err(|e| invalid(format!("message {index}: {e}")))?;
         let topic = message.channel.topic.as_str();
-        *report.messages.entry(topic.to_owned()).or_default() += 1;
-        let bad = |e: super::ros_cdr::CdrError| invalid(format!("message {index} on {topic}: {e}"));
-        if is(&topics.odometry, topic) {
-            let o = decode_odometry(&message.data).map_err(bad)?;
-            if odometry.last().is_some_and(|p| o.t <= p.t) {
-                report.out_of_order += 1;
-                continue;
-            }
-            let [x, y, z, w] = o.orientation;
-            let q = UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z));
-            let (roll, pitch, yaw) = q.euler_angles();
-            report.largest_height = report.largest_height.max(o.position[2].abs());
-            report.largest_tilt = report.largest_tilt.max(roll.abs().max(pitch.abs()));
-            first_pose.get_or_insert((o.t, SE3::new(q, Vector3::from(o.position))));
-            odometry.push(TimedPose {
-                t: o.t,
-                pose: SE2::new(o.position[0], o.position[1], yaw),
-            });
-        } else if is(&topics.imu, topic) {
-            let m = decode_imu(&message.data).map_err(bad)?;
-            if imu.last().is_some_and(|s| m.t <= s.t) {
-                report.out_of_order += 1;
-                continue;
-            }
-            imu.push(ImuSample {
-                t: m.t,
-                accel: Vector3::from(m.accel),
-                gyro: Vector3::from(m.gyro),
-            });
-        } else if is(&topics.gps, topic) {
-            let f = decode_nav_sat_fix(&message.data).map_err(bad)?;
-            if gps.last().is_some_and(|g| f.t <= g.t) {
-                report.out_of_order += 1;
-                continue;
-            }
-            let variance = [0, 4, 8]
-                .map(|k| f.position_covariance[k])
-                .into_iter()
-                .fold(0.0, f64::max);
-            if f.status < 0 || f.covariance_type == 0 || variance.is_nan() || variance <= 0.0 {
-                report.fixes_skipped += 1;
-                continue;
-            }
-            gps.push(GeodeticFix {
-                t: f.t,
-                latitude: f.latitude,
-                longitude: f.longitude,
-                altitude: f.altitude,
-                sigma: variance.sqrt(),
-            });
-        }
+        *c.report.messages.entry(topic.to_owned()).or_default() += 1;
+        c.message(topics, topic, &message.data)
+            .map_err(|e| invalid(format!("message {index} on {topic}: {e}")))?;
     }
     let count = |t: &Option<String>| {
         t.as_ref()
-            .map_or(0, |t| report.messages.get(t).copied().unwrap_or(0))
+            .map_or(0, |t| c.report.messages.get(t).copied().unwrap_or(0))
     };
     for (what, t) in [
         ("odometry", &topics.odometry),
@@ -148,7 +97,7 @@ pub fn import_mcap(
         if let Some(name) = t.as_ref().filter(|_| count(t) == 0) {
             return Err(invalid(format!(
                 "no messages on the {what} topic `{name}` (topics: {})",
-                report
+                c.report
                     .messages
                     .keys()
                     .cloned()
@@ -157,10 +106,94 @@ pub fn import_mcap(
             )));
         }
     }
-    if topics.imu.is_some() {
-        let start = match first_pose {
+    Ok(c.into_log(topics, imu_params))
+}
+
+/// The messages read so far.
+#[derive(Default)]
+struct Collected {
+    report: McapReport,
+    odometry: Vec<TimedPose>,
+    first_pose: Option<(f64, SE3)>,
+    imu: Vec<ImuSample>,
+    gps: Vec<GeodeticFix>,
+}
+
+impl Collected {
+    /// One message of `topic`, if it is one of `topics`.
+    fn message(&mut self, topics: &McapTopics, topic: &str, data: &[u8]) -> Result<(), CdrError> {
+        let is = |wanted: &Option<String>| wanted.as_deref() == Some(topic);
+        if is(&topics.odometry) {
+            self.odometry(decode_odometry(data)?);
+        } else if is(&topics.imu) {
+            let m = decode_imu(data)?;
+            if self.imu.last().is_some_and(|s| m.t <= s.t) {
+                self.report.out_of_order += 1;
+            } else {
+                self.imu.push(ImuSample {
+                    t: m.t,
+                    accel: Vector3::from(m.accel),
+                    gyro: Vector3::from(m.gyro),
+                });
+            }
+        } else if is(&topics.gps) {
+            self.fix(decode_nav_sat_fix(data)?);
+        }
+        Ok(())
+    }
+
+    fn odometry(&mut self, o: OdometryMessage) {
+        if self.odometry.last().is_some_and(|p| o.t <= p.t) {
+            self.report.out_of_order += 1;
+            return;
+        }
+        let [x, y, z, w] = o.orientation;
+        let q = UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z));
+        let (roll, pitch, yaw) = q.euler_angles();
+        let r = &mut self.report;
+        r.largest_height = r.largest_height.max(o.position[2].abs());
+        r.largest_tilt = r.largest_tilt.max(roll.abs().max(pitch.abs()));
+        self.first_pose
+            .get_or_insert((o.t, SE3::new(q, Vector3::from(o.position))));
+        self.odometry.push(TimedPose {
+            t: o.t,
+            pose: SE2::new(o.position[0], o.position[1], yaw),
+        });
+    }
+
+    fn fix(&mut self, f: NavSatFixMessage) {
+        if self.gps.last().is_some_and(|g| f.t <= g.t) {
+            self.report.out_of_order += 1;
+            return;
+        }
+        let variance = [0, 4, 8]
+            .map(|k| f.position_covariance[k])
+            .into_iter()
+            .fold(0.0, f64::max);
+        if f.status < 0 || f.covariance_type == 0 || variance.is_nan() || variance <= 0.0 {
+            self.report.fixes_skipped += 1;
+            return;
+        }
+        self.gps.push(GeodeticFix {
+            t: f.t,
+            latitude: f.latitude,
+            longitude: f.longitude,
+            altitude: f.altitude,
+            sigma: variance.sqrt(),
+        });
+    }
+
+    fn into_log(self, topics: &McapTopics, imu_params: [f64; 4]) -> (ImportedLog, McapReport) {
+        if topics.imu.is_none() {
+            let log = Log {
+                controls: ControlRecords::Odometry(self.odometry),
+                ..Log::default()
+            };
+            return (ImportedLog::Planar(log), self.report);
+        }
+        let start = match self.first_pose {
             Some((t, pose)) => (t, NavState::new(pose, Vector3::zeros())),
-            None => (imu[0].t, NavState::default()),
+            None => (self.imu[0].t, NavState::default()),
         };
         let log = InertialLog {
             noise: imu_params,
@@ -168,17 +201,12 @@ pub fn import_mcap(
             antenna: None,
             origin: None,
             start,
-            imu,
-            gps,
+            imu: self.imu,
+            gps: self.gps,
             truth: Vec::new(),
         };
-        return Ok((ImportedLog::Inertial(log), report));
+        (ImportedLog::Inertial(log), self.report)
     }
-    let log = Log {
-        controls: ControlRecords::Odometry(odometry),
-        ..Log::default()
-    };
-    Ok((ImportedLog::Planar(log), report))
 }
 
 #[cfg(test)]

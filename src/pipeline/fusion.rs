@@ -192,6 +192,8 @@ pub struct FusionStats {
     pub full_reorders: usize,
     /// Time in the smoother's updates (s).
     pub smoother_seconds: f64,
+    /// The longest update (s).
+    pub longest_update_seconds: f64,
 }
 
 impl FusionStats {
@@ -202,6 +204,7 @@ impl FusionStats {
         self.columns_refactored += report.columns_refactored;
         self.full_reorders += usize::from(report.full_reorder);
         self.smoother_seconds += seconds;
+        self.longest_update_seconds = self.longest_update_seconds.max(seconds);
     }
 }
 
@@ -473,11 +476,6 @@ impl InertialFusion {
             ),
             bias: ImuBias::from_slice(&vector(b)),
         }
-    }
-
-    /// How many keyframes there are.
-    pub fn keyframes_len(&self) -> usize {
-        self.times.len()
     }
 
     /// Every keyframe's current estimate, in time order.

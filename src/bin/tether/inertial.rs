@@ -65,8 +65,8 @@ struct FuseReport {
     keyframes: usize,
     irregular_intervals: usize,
     final_chi2: f64,
-    mean_update_ms: f64,
-    max_update_ms: f64,
+    /// The whole run (preintegration included) over the keyframes.
+    mean_keyframe_ms: f64,
     total_s: f64,
     /// Against the log's truth, without alignment (the GPS fixes the frame).
     errors: Option<TrajectoryErrors>,
@@ -84,83 +84,23 @@ pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
             rate.longest
         );
     }
-    let defaults = FusionOptions::default();
-    let options = FusionOptions {
-        keyframe_interval: args.keyframe_interval,
-        max_imu_gap: args.max_imu_gap,
-        lever_arm: log.antenna.unwrap_or_default(),
-        prior_rotation_sigma: args
-            .prior_rotation_sigma
-            .unwrap_or(defaults.prior_rotation_sigma),
-        prior_position_sigma: args
-            .prior_position_sigma
-            .unwrap_or(defaults.prior_position_sigma),
-        prior_velocity_sigma: args
-            .prior_velocity_sigma
-            .unwrap_or(defaults.prior_velocity_sigma),
-        prior_accel_bias_sigma: args
-            .prior_accel_bias_sigma
-            .unwrap_or(defaults.prior_accel_bias_sigma),
-        prior_gyro_bias_sigma: args
-            .prior_gyro_bias_sigma
-            .unwrap_or(defaults.prior_gyro_bias_sigma),
-        smoother: tether::incremental::SmootherOptions {
-            relinearize_threshold: args
-                .relinearize_threshold
-                .unwrap_or(defaults.smoother.relinearize_threshold),
-            relinearize_skip: args
-                .relinearize_skip
-                .unwrap_or(defaults.smoother.relinearize_skip),
-            wildfire_threshold: args
-                .wildfire_threshold
-                .unwrap_or(defaults.smoother.wildfire_threshold),
-            extra_iterations: args
-                .extra_iterations
-                .unwrap_or(defaults.smoother.extra_iterations),
-            ..defaults.smoother
-        },
-    };
     let (t0, start) = log.start;
-    let started = Instant::now();
-    let mut fusion = InertialFusion::new(log.params(), start, Default::default(), t0, options)
-        .map_err(|e| e.to_string())?;
     let fixes = log.local_fixes();
-    let (mut updates, mut longest) = (0usize, 0.0f64);
-    let mut next_fix = fixes.iter().peekable();
-    let mut timed = |fusion: &mut InertialFusion,
-                     step: &dyn Fn(&mut InertialFusion) -> Result<(), String>| {
-        let before = fusion.keyframes_len();
-        let clock = Instant::now();
-        step(fusion)?;
-        if fusion.keyframes_len() > before {
-            updates += 1;
-            longest = longest.max(clock.elapsed().as_secs_f64());
-        }
-        Ok::<(), String>(())
-    };
-    for sample in &log.imu {
-        while let Some(fix) = next_fix.next_if(|f| f.t <= sample.t) {
-            timed(&mut fusion, &|f| {
-                f.gps(fix)
-                    .map(|_| ())
-                    .map_err(|e| format!("{}: {e}", args.input.display()))
-            })?;
-        }
-        timed(&mut fusion, &|f| {
-            f.imu(sample)
-                .map_err(|e| format!("{}: {e}", args.input.display()))
-        })?;
-    }
-    for fix in next_fix {
-        timed(&mut fusion, &|f| {
-            f.gps(fix)
-                .map(|_| ())
-                .map_err(|e| format!("{}: {e}", args.input.display()))
-        })?;
-    }
+    let started = Instant::now();
+    let mut fusion = InertialFusion::new(
+        log.params(),
+        start,
+        Default::default(),
+        t0,
+        fusion_options(args, &log),
+    )
+    .map_err(|e| e.to_string())?;
+    fusion
+        .fuse(&log.imu, &fixes)
+        .map_err(|e| format!("{}: {e}", args.input.display()))?;
     let total = started.elapsed().as_secs_f64();
-    let keyframes = fusion.keyframes();
-    let trajectory: Vec<StampedPose> = keyframes
+    let trajectory: Vec<StampedPose> = fusion
+        .keyframes()
         .iter()
         .map(|k| StampedPose {
             t: k.t,
@@ -170,38 +110,76 @@ pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
     if let Some(path) = &args.output {
         io::write_tum(path, &trajectory).map_err(|e| format!("{}: {e}", path.display()))?;
     }
-    let errors = (!log.truth.is_empty())
-        .then(|| trajectory_errors(&trajectory, &log.truth, Alignment::None, 0.01).map(|(e, _)| e))
-        .flatten();
     let report = FuseReport {
         input: args.input.display().to_string(),
         imu_samples: log.imu.len(),
         gps_fixes: fixes.len(),
-        keyframes: keyframes.len(),
+        keyframes: trajectory.len(),
         irregular_intervals: log.sample_rate().map_or(0, |r| r.irregular),
         final_chi2: fusion.smoother().chi2().map_err(|e| e.to_string())?,
-        mean_update_ms: 1e3 * total / updates.max(1) as f64,
-        max_update_ms: 1e3 * longest,
+        mean_keyframe_ms: 1e3 * total / trajectory.len() as f64,
         total_s: total,
-        errors,
+        errors: (!log.truth.is_empty())
+            .then(|| {
+                trajectory_errors(&trajectory, &log.truth, Alignment::None, 0.01).map(|(e, _)| e)
+            })
+            .flatten(),
         smoother: fusion.stats().clone(),
     };
+    say_report(&report);
+    if let Some(path) = &args.report {
+        io::write_json(path, &report).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The library's defaults, with the options the arguments give.
+fn fusion_options(args: &FuseArgs, log: &io::InertialLog) -> FusionOptions {
+    let d = FusionOptions::default();
+    FusionOptions {
+        keyframe_interval: args.keyframe_interval,
+        max_imu_gap: args.max_imu_gap,
+        lever_arm: log.antenna.unwrap_or_default(),
+        prior_rotation_sigma: args.prior_rotation_sigma.unwrap_or(d.prior_rotation_sigma),
+        prior_position_sigma: args.prior_position_sigma.unwrap_or(d.prior_position_sigma),
+        prior_velocity_sigma: args.prior_velocity_sigma.unwrap_or(d.prior_velocity_sigma),
+        prior_accel_bias_sigma: args
+            .prior_accel_bias_sigma
+            .unwrap_or(d.prior_accel_bias_sigma),
+        prior_gyro_bias_sigma: args
+            .prior_gyro_bias_sigma
+            .unwrap_or(d.prior_gyro_bias_sigma),
+        smoother: tether::incremental::SmootherOptions {
+            relinearize_threshold: args
+                .relinearize_threshold
+                .unwrap_or(d.smoother.relinearize_threshold),
+            relinearize_skip: args.relinearize_skip.unwrap_or(d.smoother.relinearize_skip),
+            wildfire_threshold: args
+                .wildfire_threshold
+                .unwrap_or(d.smoother.wildfire_threshold),
+            extra_iterations: args.extra_iterations.unwrap_or(d.smoother.extra_iterations),
+            ..d.smoother
+        },
+    }
+}
+
+fn say_report(report: &FuseReport) {
     println!(
-        "fused {} IMU samples and {} GPS fixes into {} keyframes in {:.3} s ({:.2} ms per keyframe, longest {:.2} ms); final chi2 {:.6}",
+        "fused {} IMU samples and {} GPS fixes into {} keyframes in {:.3} s ({:.2} ms per keyframe); final chi2 {:.6}",
         report.imu_samples,
         report.gps_fixes,
         report.keyframes,
-        total,
-        report.mean_update_ms,
-        report.max_update_ms,
+        report.total_s,
+        report.mean_keyframe_ms,
         report.final_chi2
     );
     let st = &report.smoother;
     println!(
-        "smoother: {} updates in {:.3} s ({:.2} ms each), {} variables relinearised, {} re-eliminated, {} columns refactored, {} full reorders",
+        "smoother: {} updates in {:.3} s ({:.2} ms each, longest {:.2} ms), {} variables relinearised, {} re-eliminated, {} columns refactored, {} full reorders",
         st.updates,
         st.smoother_seconds,
         1e3 * st.smoother_seconds / st.updates.max(1) as f64,
+        1e3 * st.longest_update_seconds,
         st.variables_relinearized,
         st.variables_reeliminated,
         st.columns_refactored,
@@ -213,10 +191,6 @@ pub fn run_fuse(args: &FuseArgs) -> Result<(), String> {
             e.pairs, e.ate_rmse, e.rpe_rmse, e.rpe_rotation_rmse
         );
     }
-    if let Some(path) = &args.report {
-        io::write_json(path, &report).map_err(|e| format!("{}: {e}", path.display()))?;
-    }
-    Ok(())
 }
 
 #[derive(clap::Args)]
