@@ -1,16 +1,30 @@
 //! Output that is never half written: write to a temporary file beside the target, flush,
-//! then rename into place (atomic on POSIX file systems).
+//! then rename into place (atomic on POSIX file systems). A target that is a device or a pipe
+//! (`-o /dev/null`, `/dev/stdout`) is written directly: renaming over it would replace the
+//! device node with a regular file.
 
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
 
+/// Whether `path` exists and is neither a regular file nor a directory (a device, a pipe, a
+/// socket): a stream, not a file to replace.
+fn is_stream(path: &Path) -> bool {
+    fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir())
+}
+
 /// Calls `write` on a buffered temporary file next to `path` and renames it to `path` only if
 /// `write` and the flush succeed; otherwise the temporary file is removed and `path` untouched.
+/// A device or pipe at `path` is written directly.
 pub fn write_atomically(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
 ) -> io::Result<()> {
+    if is_stream(path) {
+        let mut w = BufWriter::new(fs::OpenOptions::new().write(true).open(path)?);
+        write(&mut w)?;
+        return w.flush();
+    }
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -61,6 +75,12 @@ mod tests {
         assert_eq!(fs::read_dir(&dir).unwrap().count(), 1);
         write_atomically(&target, |w| w.write_all(b"new")).unwrap();
         assert_eq!(fs::read_to_string(&target).unwrap(), "new");
+        // A regular file is replaced by renaming; a device is not (`tether … -o /dev/null`
+        // once turned the machine's /dev/null into a regular file).
+        assert!(!is_stream(&target) && !is_stream(&dir));
         fs::remove_dir_all(&dir).unwrap();
+        if Path::new("/dev/null").exists() {
+            assert!(is_stream(Path::new("/dev/null")));
+        }
     }
 }
