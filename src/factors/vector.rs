@@ -5,7 +5,11 @@
 use crate::graph::{Factor, FactorError, Key, Variable, VariableKind, diagonal_information};
 
 /// The coordinates of the `dim`-vector variable in `slot`.
-fn coordinates(vars: &[Variable], slot: usize, dim: usize) -> Result<&[f64], FactorError> {
+pub(crate) fn coordinates(
+    vars: &[Variable],
+    slot: usize,
+    dim: usize,
+) -> Result<&[f64], FactorError> {
     match vars[slot].as_vector() {
         Some(v) if v.len() == dim => Ok(v),
         _ => Err(FactorError::WrongVariable {

@@ -23,21 +23,14 @@ use super::preintegration::PreintegratedImu;
 use crate::factors::between::expect_pose3;
 use crate::geometry::SE3;
 use crate::geometry::so3::{self, hat};
-use crate::graph::{Factor, FactorError, Key, Variable, VariableKind};
+use crate::graph::{Factor, FactorError, Key, Variable};
 
 /// The `N` coordinates of the vector variable in `slot`.
 pub(crate) fn expect_vector<const N: usize>(
     vars: &[Variable],
     slot: usize,
 ) -> Result<SVector<f64, N>, FactorError> {
-    match vars[slot].as_vector() {
-        Some(v) if v.len() == N => Ok(SVector::from_column_slice(v)),
-        _ => Err(FactorError::WrongVariable {
-            slot,
-            expected: VariableKind::Vector(N),
-            found: vars[slot].kind(),
-        }),
-    }
+    crate::factors::vector::coordinates(vars, slot, N).map(SVector::from_column_slice)
 }
 
 /// The two states and the bias of the factor's first five variables.
