@@ -29,6 +29,14 @@ pub enum RobustKernel {
 }
 
 impl RobustKernel {
+    /// Whether the kernel switches its factor off: `Weighted(0)`, which contributes nothing
+    /// to the cost or the normal equations. The solver leaves such a factor out of the
+    /// pattern of `H` (its fill too), so switching a factor off or on changes the structure
+    /// a [`Solver`](crate::solve::Solver) was built for.
+    pub fn switches_off(&self) -> bool {
+        matches!(self, RobustKernel::Weighted(w) if *w == 0.0)
+    }
+
     /// `(ρ(s), ρ′(s))`.
     pub fn evaluate(&self, s: f64) -> (f64, f64) {
         match *self {

@@ -9,11 +9,19 @@
 //!   `sᵢ ≥ (μ+1) c̄²/μ`, else `c̄ √(μ(μ+1)/sᵢ) − μ`; μ₀ = c̄²/(2 s_max − c̄²), μ ← 1.4 μ;
 //! - Geman-McClure: `wᵢ = (μ c̄² / (sᵢ + μ c̄²))²`; μ₀ = 2 s_max / c̄², μ ← μ / 1.4 down to 1.
 //!
-//! The weighted solve is the chordal initialisation with every loop closure's κ and τ scaled by
-//! its weight, then Levenberg-Marquardt with the weights as fixed kernels: a solve that does not
-//! depend on the previous estimate, as Yang et al. use a global solver, so that early weights
-//! computed from a corrupted estimate cannot lock it in. Odometry (consecutive ids) keeps
-//! weight 1; the candidates are the problem's loop closures.
+//! The weighted solve is SE-Sync's chordal relaxation with every loop closure's κ and τ scaled
+//! by its weight: a global, linear solve (rotations, then translations) that does not depend
+//! on the previous estimate, as Yang et al. use a global solver, so that early weights computed
+//! from a corrupted estimate cannot lock it in (warm-started Levenberg-Marquardt does lock in:
+//! 35 m off on M3500 with 10 % false closures). A closure of weight 0 is left out of its
+//! systems, so each solve gets cheaper as closures are rejected. Odometry (consecutive ids)
+//! keeps weight 1; the candidates are the problem's loop closures.
+//!
+//! At the end every closure is in (weight ≥ ½: weight 1) or out (switched off by
+//! `RobustKernel::Weighted(0)`, outside the pattern of `H`), and one Levenberg-Marquardt solve
+//! from the inliers' chordal start gives the estimate: the inliers' optimum. On M3500 with
+//! 545 false closures that is 10 chordal solves and one LM solve, 0.3 s, where one DCS solve
+//! from the odometry chain takes 0.55 s (`benches/robust/run.sh`).
 
 use std::collections::HashMap;
 
@@ -23,7 +31,7 @@ use super::Problem;
 use crate::dataset::Dataset;
 use crate::eval::chi_square_quantile;
 use crate::graph::{FactorId, RobustKernel};
-use crate::init::{InitError, chordal_initialisation_remembering};
+use crate::init::{InitError, RelativePose, chordal_initialisation_remembering};
 use crate::solve::{Options, SolveError};
 
 use super::with_initialised_poses;
@@ -49,7 +57,7 @@ pub struct GncOptions {
     pub mu_step: f64,
     /// Outer iterations (weight updates) at most.
     pub max_iterations: usize,
-    /// The weighted solve's LM settings.
+    /// The final solve's LM settings (on the inliers, from their chordal start).
     pub inner: Options,
 }
 
@@ -76,6 +84,9 @@ pub struct GncSummary {
     pub rejected: Vec<FactorId>,
     /// `rejected.len()`.
     pub rejected_count: usize,
+    /// The loop closures weighed (the problem's [`loop_closures`](Problem::loop_closures));
+    /// without any, GNC is the plain solve and runs no outer iteration.
+    pub closures: usize,
     /// Outer iterations run.
     pub iterations: usize,
     /// Every weight within 10⁻³ of 0 or 1.
@@ -121,8 +132,23 @@ fn weight(loss: GncLoss, s: f64, mu: f64, c2: f64) -> f64 {
 }
 
 /// Runs GNC on `problem` (a pose graph; `dataset` places landmarks after each chordal solve),
-/// leaving the final weights as kernels on the loop closures and the estimate in
-/// `problem.values`.
+/// leaving the decision as kernels on the loop closures (`Weighted(1)` in, `Weighted(0)` out)
+/// and the inliers' optimum in `problem.values`; [`GncSummary::weights`] keeps the
+/// continuation's last weights. Without loop closures it is the plain solve.
+///
+/// ```
+/// use tether::pipeline::{GncOptions, build_problem, graduated_non_convexity};
+///
+/// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
+/// let (mut dataset, _) = tether::io::load(&path, &Default::default()).unwrap();
+/// let planted = tether::sim::add_false_loop_closures(&mut dataset, 0.1, 5);
+/// let mut problem = build_problem(&dataset, Default::default()).unwrap();
+/// let gnc = graduated_non_convexity(&dataset, &mut problem, &GncOptions::default()).unwrap();
+/// // The planted closures are the last edges; every one of them is rejected.
+/// let false_ones = &problem.edge_factors[dataset.edges.len() - planted..];
+/// assert!(false_ones.iter().all(|id| gnc.rejected.contains(id)));
+/// assert!(gnc.converged && gnc.rejected_count < planted + planted / 20);
+/// ```
 pub fn graduated_non_convexity(
     dataset: &Dataset,
     problem: &mut Problem,
@@ -149,19 +175,17 @@ pub fn graduated_non_convexity(
             chi_square_quantile(options.inlier_probability, dim as f64)
         })
         .collect();
-    let inner = WeightedSolve {
+    let inner = WeightedChordal {
         dataset,
         start: problem.values.clone(),
-        candidates: &candidates,
         relative_of,
-        options,
     };
     let mut weights = vec![1.0; candidates.len()];
     let mut mu = 0.0;
     let mut iterations = 0;
-    let mut converged;
-    loop {
-        inner.solve(problem, &weights)?;
+    let mut converged = true;
+    while !candidates.is_empty() {
+        inner.solve(problem, &candidates, &weights)?;
         let squared: HashMap<FactorId, f64> = problem
             .graph
             .factor_errors(&problem.values)?
@@ -199,7 +223,21 @@ pub fn graduated_non_convexity(
             GncLoss::GemanMcClure => (mu / options.mu_step).max(1.0),
         };
     }
-    inner.solve(problem, &weights)?;
+    // The decision: a closure is in (weight 1) or out (switched off, outside the pattern of
+    // H); the estimate is the inliers' optimum, from their chordal start.
+    let decided: Vec<f64> = weights
+        .iter()
+        .map(|&w| if w < 0.5 { 0.0 } else { 1.0 })
+        .collect();
+    for (&id, &w) in candidates.iter().zip(&decided) {
+        problem
+            .graph
+            .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))?;
+    }
+    if !candidates.is_empty() {
+        inner.solve(problem, &candidates, &decided)?;
+    }
+    problem.optimize(&options.inner)?;
     let final_chi2 = problem.graph.chi2(&problem.values)?;
     let rejected: Vec<FactorId> = candidates
         .iter()
@@ -210,6 +248,7 @@ pub fn graduated_non_convexity(
     Ok(GncSummary {
         weights: candidates.iter().copied().zip(weights).collect(),
         rejected_count: rejected.len(),
+        closures: candidates.len(),
         rejected,
         iterations,
         converged,
@@ -217,29 +256,41 @@ pub fn graduated_non_convexity(
     })
 }
 
-/// GNC's inner solve: the weighted chordal initialisation from `start`, then LM with the
-/// weights as fixed kernels on the `candidates`.
-struct WeightedSolve<'a> {
+/// GNC's weighted solve: SE-Sync's chordal relaxation of the relative poses with every
+/// loop closure's κ and τ scaled by its weight, from `start`; closures of weight 0 are left
+/// out of its systems, so that it gets cheaper as closures are rejected.
+struct WeightedChordal<'a> {
     dataset: &'a Dataset,
     start: crate::graph::Values,
-    candidates: &'a [FactorId],
     /// Each candidate's index among the problem's relative poses.
     relative_of: HashMap<FactorId, usize>,
-    options: &'a GncOptions,
 }
 
-impl WeightedSolve<'_> {
-    fn solve(&self, problem: &mut Problem, weights: &[f64]) -> Result<(), GncError> {
-        let mut relative = problem.relative_poses.clone();
-        for (&id, &w) in self.candidates.iter().zip(weights) {
-            if let Some(&k) = self.relative_of.get(&id) {
-                relative[k].kappa *= w;
-                relative[k].tau *= w;
+impl WeightedChordal<'_> {
+    /// `problem.values` ← the weighted chordal estimate (`weights` of the `candidates`).
+    fn solve(
+        &self,
+        problem: &mut Problem,
+        candidates: &[FactorId],
+        weights: &[f64],
+    ) -> Result<(), GncError> {
+        let mut scale = vec![1.0; problem.relative_poses.len()];
+        for (id, &w) in candidates.iter().zip(weights) {
+            if let Some(&k) = self.relative_of.get(id) {
+                scale[k] = w;
             }
-            problem
-                .graph
-                .set_factor_kernel(id, Some(RobustKernel::Weighted(w)))?;
         }
+        let relative: Vec<RelativePose> = problem
+            .relative_poses
+            .iter()
+            .zip(&scale)
+            .filter(|(_, w)| **w > 0.0)
+            .map(|(r, &w)| RelativePose {
+                kappa: r.kappa * w,
+                tau: r.tau * w,
+                ..r.clone()
+            })
+            .collect();
         let solved = chordal_initialisation_remembering(
             &relative,
             &[],
@@ -248,7 +299,6 @@ impl WeightedSolve<'_> {
             &problem.orderings,
         )?;
         problem.values = with_initialised_poses(self.dataset, &self.start, &solved);
-        problem.optimize(&self.options.inner)?;
         Ok(())
     }
 }

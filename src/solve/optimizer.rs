@@ -173,6 +173,7 @@ impl Solver {
         let (ws, chol) = (&mut self.ws, &mut self.chol);
         ws.threads = options.threads;
         ws.dropped.fill(false);
+        ws.refresh_kernels(graph);
         iterate(
             graph,
             values,

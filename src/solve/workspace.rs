@@ -60,6 +60,9 @@ pub(super) struct Workspace {
     plan: AssemblyPlan,
     /// Factors left out (non-finite under the drop policy).
     pub(super) dropped: Vec<bool>,
+    /// Factors switched off by their kernel ([`RobustKernel::switches_off`]): outside the
+    /// pattern of `H`, never assembled.
+    off: Vec<bool>,
 }
 
 impl Workspace {
@@ -136,9 +139,14 @@ impl Workspace {
         for a in &arities {
             var_starts.push(var_starts.last().expect("non-empty") + a);
         }
+        let off: Vec<bool> = kernels
+            .iter()
+            .map(|k| k.is_some_and(|k| k.switches_off()))
+            .collect();
         let factor_vars = FactorVars {
             indices: &var_indices,
             starts: &var_starts,
+            off: &off,
         };
         let eliminated = match eliminable.is_empty() {
             true => Vec::new(),
@@ -176,13 +184,27 @@ impl Workspace {
             normal,
             plan,
             dropped: vec![false; graph.len()],
+            off,
         })
     }
 
+    /// Takes the factors' current robust kernels from `graph` (a graph that
+    /// [`matches`](Self::matches) this workspace).
+    pub(super) fn refresh_kernels(&mut self, graph: &FactorGraph) {
+        for (mine, theirs) in self.kernels.iter_mut().zip(graph.robust_kernels()) {
+            *mine = theirs;
+        }
+    }
+
     /// Whether `graph` and `values` have the structure this workspace was built for: the same
-    /// variables (count and kinds) and factors naming the same variables in the same order.
+    /// variables (count and kinds), factors naming the same variables in the same order, and
+    /// the same factors switched off by their kernels.
     pub(super) fn matches(&self, graph: &FactorGraph, values: &Values) -> bool {
         if graph.len() != self.slots.len()
+            || graph
+                .robust_kernels()
+                .zip(&self.off)
+                .any(|(k, &off)| k.is_some_and(|k| k.switches_off()) != off)
             || values.len() != self.normal.dims().len()
             || values
                 .variables()
@@ -450,7 +472,7 @@ impl Workspace {
         let n = self.slots.len();
         let mut newly_dropped = Vec::new();
         for (k, f) in graph.factors().enumerate() {
-            if self.dropped[k] {
+            if self.dropped[k] || self.off[k] {
                 continue;
             }
             let s = self.slots[k];
@@ -496,16 +518,21 @@ impl Workspace {
     }
 }
 
-/// Iterates the dense variable indices of each factor (block order), for the pattern.
+/// Iterates the dense variable indices of each factor (block order), for the pattern; a
+/// factor switched off names none.
 struct FactorVars<'a> {
     indices: &'a [usize],
     /// Where each factor's variables start in `indices` (and one past the last factor's).
     starts: &'a [usize],
+    off: &'a [bool],
 }
 
 impl<'a> FactorVars<'a> {
     fn iter(&self) -> impl Iterator<Item = &'a [usize]> + Clone + 'a {
         let indices = self.indices;
-        self.starts.windows(2).map(move |w| &indices[w[0]..w[1]])
+        self.starts
+            .windows(2)
+            .zip(self.off)
+            .map(move |(w, &off)| if off { &[][..] } else { &indices[w[0]..w[1]] })
     }
 }

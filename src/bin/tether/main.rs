@@ -229,8 +229,10 @@ fn load(
 }
 
 fn run_corrupt(input: &Path, output: &Path, fraction: f64, seed: u64) -> Result<(), String> {
-    if !(fraction.is_finite() && fraction >= 0.0) {
-        return Err("--outliers must be a non-negative fraction".into());
+    if !(0.0..1.0).contains(&fraction) {
+        return Err(format!(
+            "--outliers {fraction}: expected a fraction of the edges in [0, 1)"
+        ));
     }
     let (mut dataset, _) = load(input, InformationPolicy::Reject, None)?;
     let added = tether::sim::add_false_loop_closures(&mut dataset, fraction, seed);

@@ -37,13 +37,22 @@ impl FromStr for RobustSpec {
     }
 }
 
-/// Applies the specs in order (a later one overrides an earlier one on the same factors).
-pub fn apply(problem: &mut Problem, specs: &[RobustSpec]) -> Result<(), String> {
+/// Applies the specs in order (a later one overrides an earlier one on the same factors);
+/// returns a warning for each spec that matched no factor (`loop-closures` on a graph without
+/// any). A type the graph does not have is an error.
+pub fn apply(problem: &mut Problem, specs: &[RobustSpec]) -> Result<Vec<String>, String> {
     let graph: &mut FactorGraph = &mut problem.graph;
+    let mut warnings = Vec::new();
     for spec in specs {
         match &spec.factor_type {
             None => graph.set_robust_kernel_all(Some(spec.kernel)),
             Some(name) if name == LOOP_CLOSURES => {
+                if problem.loop_closures.is_empty() {
+                    warnings.push(format!(
+                        "--robust {LOOP_CLOSURES}={}: the graph has no loop closures (relative-pose edges between non-consecutive ids): the kernel is on no factor",
+                        spec.kernel
+                    ));
+                }
                 for &id in &problem.loop_closures {
                     graph
                         .set_factor_kernel(id, Some(spec.kernel))
@@ -60,5 +69,5 @@ pub fn apply(problem: &mut Problem, specs: &[RobustSpec]) -> Result<(), String> 
             }
         }
     }
-    Ok(())
+    Ok(warnings)
 }

@@ -151,7 +151,9 @@ pub(crate) fn run(args: &OptimizeArgs) -> Result<(), String> {
     progress.set(format!("reading {}", input.display()));
     let (dataset, load_report) = load(input, args.information, args.format)?;
     let mut problem = pipeline::build_problem(&dataset, args.residual).map_err(in_file(input))?;
-    robust::apply(&mut problem, &args.robust).map_err(in_file(input))?;
+    for warning in robust::apply(&mut problem, &args.robust).map_err(in_file(input))? {
+        eprintln!("warning: {}: {warning}", input.display());
+    }
     let load_s = start.elapsed().as_secs_f64();
     progress.suspend(|| say_loaded(input, &dataset, &load_report, &problem, load_s));
     progress.set(format!("initialising ({:?})", args.init));
@@ -268,6 +270,11 @@ fn say_stage(stage: &Stage, args: &OptimizeArgs, closures: usize, progress: &Pro
                 "solving"
             });
         }
+        Stage::Gnc { summary, .. } if summary.closures == 0 => progress.suspend(|| {
+            say!(
+                "gnc: the graph has no loop closures to weigh (relative-pose edges between non-consecutive ids): the plain solve"
+            )
+        }),
         Stage::Gnc { summary, seconds } => progress.suspend(|| {
             say!(
                 "gnc: {:?}, {} iterations{}, rejected {} of {closures} loop closures (weight < ½) in {seconds:.3} s",
