@@ -153,3 +153,63 @@ fn optimize_gnc_reports_the_rejected_closures_by_line() {
         rejected.len()
     );
 }
+
+#[test]
+fn gnc_without_loop_closures_is_the_plain_solve_and_says_so() {
+    let mut dataset =
+        load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o"));
+    dataset.edges.retain(|e| e.from.abs_diff(e.to) == 1);
+    let mut plain = problem(&dataset, ResidualConvention::G2o);
+    plain.optimize(&Default::default()).unwrap();
+    let mut p = problem(&dataset, ResidualConvention::G2o);
+    let summary = graduated_non_convexity(&dataset, &mut p, &GncOptions::default()).unwrap();
+    assert_eq!(
+        (summary.closures, summary.iterations, summary.rejected_count),
+        (0, 0, 0)
+    );
+    let keys: Vec<Key> = plain.values.keys().to_vec();
+    assert!(deviation(&p.values, &plain.values, &keys) < 1e-9);
+    // The CLI says it ran the plain solve.
+    let dir = std::env::temp_dir().join(format!("tether-gnc-chain-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let graph = dir.join("chain.g2o");
+    tether::io::save(&graph, &dataset, None, tether::io::Format::G2o).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
+        .args(["optimize", graph.to_str().unwrap(), "--gnc", "tls"])
+        .args(["--robust", "loop-closures=dcs:1"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("gnc: the graph has no loop closures to weigh"),
+        "{stdout}"
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--robust loop-closures=") && stderr.contains("the kernel is on no factor"),
+        "{stderr}"
+    );
+    // `tether corrupt` takes a fraction of the edges in [0, 1).
+    for bad in ["1", "1.5", "-0.1", "NaN"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
+            .args(["corrupt", graph.to_str().unwrap()])
+            .arg(dir.join("out.g2o"))
+            .arg(format!("--outliers={bad}"))
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "--outliers {bad} accepted");
+        assert!(
+            String::from_utf8_lossy(&out.stderr)
+                .contains("expected a fraction of the edges in [0, 1)"),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(!dir.join("out.g2o").exists());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -739,3 +739,73 @@ fn landmark_reduction_on_two_threads_matches_one() {
         .fold(0.0, f64::max);
     assert!(moved < 1e-9, "estimates differ by {moved}");
 }
+
+/// A factor whose kernel is `Weighted(0)` is outside the pattern of `H`: the solve equals the
+/// solve without it, with the same nonzeros; switching it on changes the structure. And a
+/// `Solver` takes the kernels the graph has at each solve, not those it was built with.
+#[test]
+fn a_switched_off_factor_leaves_the_pattern_and_kernels_are_read_at_each_solve() {
+    use tether::graph::RobustKernel;
+    use tether::solve::Solver;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o");
+    let (dataset, _) = io::load(&path, &LoadOptions::default()).unwrap();
+    let clean = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+    let mut corrupted = dataset.clone();
+    let planted = tether::sim::add_false_loop_closures(&mut corrupted, 0.05, 4);
+    let mut p = pipeline::build_problem(&corrupted, ResidualConvention::G2o).unwrap();
+    let false_ones = p.edge_factors[corrupted.edges.len() - planted..].to_vec();
+    for &id in &false_ones {
+        p.graph
+            .set_factor_kernel(id, Some(RobustKernel::Weighted(0.0)))
+            .unwrap();
+    }
+    let options = Options::default();
+    let mut expected = clean.values.clone();
+    let plain = optimize(&clean.graph, &mut expected, &clean.fixed, &options).unwrap();
+    let mut values = p.values.clone();
+    let mut solver = Solver::new(&p.graph, &values, &p.fixed, &options).unwrap();
+    let off = solver
+        .solve(&p.graph, &mut values, &options, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+    assert_eq!(off.hessian_nonzeros, plain.hessian_nonzeros);
+    assert!((off.final_cost - plain.final_chi2).abs() < 1e-9 * plain.final_chi2);
+    for (key, v) in expected.iter() {
+        let w = values.get(key).unwrap().as_pose2().unwrap();
+        let v = v.as_pose2().unwrap();
+        assert!((w.t - v.t).norm() < 1e-7 && (w.theta - v.theta).abs() < 1e-7);
+    }
+    // Switched on again: a new structure for this solver.
+    p.graph
+        .set_factor_kernel(false_ones[0], Some(RobustKernel::Weighted(1.0)))
+        .unwrap();
+    assert!(matches!(
+        solver.solve(&p.graph, &mut values, &options, &mut |_| {
+            ControlFlow::Continue(())
+        }),
+        Err(SolveError::StructureChanged)
+    ));
+    // Same structure, another kernel: the solve minimises the new objective, as a fresh
+    // solver does.
+    p.graph
+        .set_factor_kernel(false_ones[0], Some(RobustKernel::Weighted(0.0)))
+        .unwrap();
+    p.graph
+        .set_robust_kernel_all(Some(RobustKernel::Cauchy(1.0)));
+    for &id in &false_ones {
+        p.graph
+            .set_factor_kernel(id, Some(RobustKernel::Weighted(0.0)))
+            .unwrap();
+    }
+    let mut fresh = p.values.clone();
+    let reference = optimize(&p.graph, &mut fresh, &p.fixed, &options).unwrap();
+    let mut reused = p.values.clone();
+    let again = solver
+        .solve(&p.graph, &mut reused, &options, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+    assert_eq!(again.final_cost, reference.final_cost);
+    assert_eq!(again.iterations, reference.iterations);
+}
