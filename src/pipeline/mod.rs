@@ -108,6 +108,51 @@ pub fn worst_rotation_residual(problem: &Problem) -> Option<f64> {
         .reduce(f64::max)
 }
 
+/// Levenberg-Marquardt from `problem.values` for up to [`ODOMETRY_TRIAL_ITERATIONS`]: its
+/// estimate when it converges to a cost the noise explains, else what went wrong.
+fn odometry_trial(problem: &Problem) -> Result<Values, String> {
+    let mut values = problem.values.clone();
+    let options = crate::solve::Options {
+        max_iterations: ODOMETRY_TRIAL_ITERATIONS,
+        ..Default::default()
+    };
+    // The ordering is remembered for the solve that follows.
+    let summary = crate::solve::Solver::remembering(
+        &problem.graph,
+        &values,
+        &problem.fixed,
+        &options,
+        Some(&problem.orderings),
+    )
+    .and_then(|mut solver| {
+        solver.solve(&problem.graph, &mut values, &options, &mut |_| {
+            std::ops::ControlFlow::Continue(())
+        })
+    })
+    .map_err(|e| format!("the solve failed ({e})"))?;
+    if !summary.converged {
+        return Err(format!(
+            "LM does not converge in {ODOMETRY_TRIAL_ITERATIONS} iterations"
+        ));
+    }
+    let dof = degrees_of_freedom(problem, &summary.fixed);
+    if likely_local_minimum(summary.final_cost, dof).is_some() {
+        return Err(format!(
+            "LM ends in a likely local minimum (cost {:.6e} over {dof} degrees of freedom)",
+            summary.final_cost
+        ));
+    }
+    Ok(values)
+}
+
+/// `cost / dof` when a final `cost` over `dof` degrees of freedom says "local minimum": above
+/// 2 per degree of freedom and beyond the χ² 99.9 % quantile (or the noise models are too
+/// tight).
+pub fn likely_local_minimum(cost: f64, dof: usize) -> Option<f64> {
+    let bound = crate::eval::chi_square_quantile(0.999, dof as f64);
+    (dof > 0 && cost > 2.0 * dof as f64 && cost > bound).then(|| cost / dof as f64)
+}
+
 /// `Σ residual dimensions − Σ free variable dimensions`: the expected chi2 at the optimum
 /// when the noise models are right.
 pub fn degrees_of_freedom(problem: &Problem, fixed: &[Key]) -> usize {
@@ -134,8 +179,15 @@ pub const GOOD_GUESS_CHI2_PER_DOF: f64 = 20.0;
 /// optimum from the file's values; MIT (3.02), torus3D (3.14) and M3500b (3.14) do not.
 pub const CONSISTENT_ROTATION_RESIDUAL: f64 = 0.5;
 
+/// Levenberg-Marquardt iterations `--init auto` gives a landmark graph's odometry guess before
+/// it grows the graph incrementally instead: a good guess converges in a few (4 on a simulated
+/// 10⁴-step run), a poor one does not in 100 (Victoria Park).
+pub const ODOMETRY_TRIAL_ITERATIONS: usize = 10;
+
 /// `--init auto`: a landmark graph whose values came from odometry (no vertex lines, as
-/// iSAM's files) grows incrementally; a guess whose chi2 is within
+/// iSAM's files) is first solved from that guess for up to [`ODOMETRY_TRIAL_ITERATIONS`];
+/// when that converges to a chi2 the noise explains (not a likely local minimum) its
+/// estimate is the start, else the graph grows incrementally. A guess whose chi2 is within
 /// [`GOOD_GUESS_CHI2_PER_DOF`] × its degrees of freedom, or whose rotations all agree with the
 /// measurements to [`CONSISTENT_ROTATION_RESIDUAL`], is kept. Otherwise, when the loop
 /// closures are suspect (`suspect_closures`, as under GNC, or a robust kernel on one of them),
@@ -154,11 +206,19 @@ pub fn auto_initialisation(
         .iter()
         .any(|(_, v)| matches!(v, Variable::Point2(_) | Variable::Point3(_)));
     if has_points && report.vertices_from_odometry {
-        return AutoChoice {
-            chosen: Initialisation::Incremental,
-            reason: "a landmark graph without vertex values: grown incrementally from odometry"
-                .into(),
-            values: None,
+        return match odometry_trial(problem) {
+            Ok(values) => AutoChoice {
+                chosen: Initialisation::None,
+                reason: "a landmark graph without vertex values whose odometry guess converges: solved from it".into(),
+                values: Some(values),
+            },
+            Err(why) => AutoChoice {
+                chosen: Initialisation::Incremental,
+                reason: format!(
+                    "a landmark graph without vertex values, {why} from its odometry guess: grown incrementally"
+                ),
+                values: None,
+            },
         };
     }
     let file = problem.graph.chi2(&problem.values);

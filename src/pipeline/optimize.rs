@@ -126,10 +126,7 @@ impl Outcome {
     /// Judged on the robust cost, so that a run whose kernels rightly down-weighted its false
     /// measurements is not flagged for their residuals.
     pub fn likely_local_minimum(&self) -> Option<f64> {
-        let dof = self.degrees_of_freedom;
-        let bound = crate::eval::chi_square_quantile(0.999, dof as f64);
-        let cost = self.final_cost();
-        (dof > 0 && cost > 2.0 * dof as f64 && cost > bound).then(|| cost / dof as f64)
+        super::likely_local_minimum(self.final_cost(), self.degrees_of_freedom)
     }
 }
 

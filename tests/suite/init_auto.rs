@@ -143,3 +143,55 @@ fn suspect_closures_start_from_the_odometry_chain() {
         );
     }
 }
+
+/// A landmark graph without vertex values whose odometry guess is good (a simulated run,
+/// written without its vertex lines): `auto` solves from the odometry guess instead of growing
+/// the graph incrementally, and reaches the incremental start's optimum.
+#[test]
+fn a_landmark_graph_from_a_good_odometry_guess_is_solved_from_it() {
+    let dir = std::env::temp_dir().join(format!("tether-auto-odometry-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (with, without) = (dir.join("run.g2o"), dir.join("run-no-vertices.g2o"));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
+        .args(["simulate", "--steps", "2000", "--seed", "2", "-o"])
+        .arg(&with)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text: String = std::fs::read_to_string(&with)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with("VERTEX"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&without, text).unwrap();
+    let (dataset, report) = io::load(&without, &LoadOptions::default()).unwrap();
+    assert!(report.vertices_from_odometry);
+    let run = |init| {
+        let mut p = pipeline::build_problem(&dataset, ResidualConvention::G2o).unwrap();
+        let options = pipeline::PipelineOptions {
+            init,
+            ..Default::default()
+        };
+        pipeline::optimize(&dataset, &report, &mut p, &options).unwrap()
+    };
+    let auto = run(Initialisation::Auto);
+    assert_eq!(auto.initialised.chosen, Initialisation::None);
+    assert!(
+        auto.initialised
+            .auto_reason
+            .as_deref()
+            .is_some_and(|r| r.contains("odometry guess converges")),
+        "{:?}",
+        auto.initialised.auto_reason
+    );
+    let grown = run(Initialisation::Incremental);
+    let rel = (auto.final_chi2 - grown.final_chi2).abs() / grown.final_chi2;
+    assert!(rel < 1e-8, "{} vs {}", auto.final_chi2, grown.final_chi2);
+    assert!(auto.summary.iterations <= 2 && auto.likely_local_minimum().is_none());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
