@@ -288,7 +288,7 @@ impl WeightedChordal<'_> {
             .map(|(r, &w)| RelativePose {
                 kappa: r.kappa * w,
                 tau: r.tau * w,
-                ..r.clone()
+                ..*r
             })
             .collect();
         let solved = chordal_initialisation_remembering(

@@ -8,6 +8,7 @@
 
 mod anchor;
 mod fusion;
+mod gate;
 mod gnc;
 mod incremental;
 mod initialise;
@@ -20,6 +21,9 @@ pub use anchor::align_to_absolute_positions;
 pub use fusion::{
     FusionError, FusionOptions, FusionStats, InertialFusion, KeyframeEstimate, keyframe_keys,
 };
+pub use gate::{
+    AdmittedKernel, ClosureGate, GateError, GateOptions, GateReport, innovation_distance,
+};
 pub use gnc::{GncError, GncLoss, GncOptions, GncSummary, graduated_non_convexity};
 pub use incremental::{IncrementalError, IncrementalReport, incremental_initialisation};
 pub use initialise::{InitialiseError, InitialiseOptions, Initialised, initialise};
@@ -31,7 +35,7 @@ pub use problem::{
     place_landmarks_at_first_sightings,
 };
 pub(crate) use problem::{SensorOffsets, se2_of, se3_of};
-pub use replay::{Replay, ReplayError, ReplayStep};
+pub use replay::{Replay, ReplayError, ReplayStep, StepParts};
 
 use crate::dataset::{Dataset, LoadReport};
 use crate::graph::{Key, Values, Variable};

@@ -75,6 +75,18 @@ pub struct ReplayStep {
     pub edges: Vec<usize>,
 }
 
+/// A step's new factors with its loop closures apart, for a caller that gates them
+/// ([`super::ClosureGate`]).
+pub struct StepParts {
+    /// The prior (first step), the odometry and the landmark sightings.
+    pub factors: FactorGraph,
+    /// The values of the step's new variables.
+    pub values: Values,
+    /// The step's other relative-pose edges (every one but the pose's odometry), each as a
+    /// graph of one factor, with its index among the dataset's edges.
+    pub closures: Vec<(usize, FactorGraph)>,
+}
+
 /// A dataset cut into the protocol's steps.
 pub struct Replay<'a> {
     dataset: &'a Dataset,
@@ -177,9 +189,26 @@ impl<'a> Replay<'a> {
         n: usize,
         smoother: &Smoother,
     ) -> Result<(FactorGraph, Values), ReplayError> {
+        let parts = self.build_step(n, smoother, false)?;
+        Ok((parts.factors, parts.values))
+    }
+
+    /// [`Replay::step`] with the loop closures apart: adding `factors` and `values` first gives
+    /// the new pose an estimate and a marginal against which the closures can be tested.
+    pub fn step_parts(&self, n: usize, smoother: &Smoother) -> Result<StepParts, ReplayError> {
+        self.build_step(n, smoother, true)
+    }
+
+    fn build_step(
+        &self,
+        n: usize,
+        smoother: &Smoother,
+        closures_apart: bool,
+    ) -> Result<StepParts, ReplayError> {
         let step = &self.steps[n];
         let mut factors = FactorGraph::new();
         let mut values = Values::new();
+        let mut closures = Vec::new();
         let pose = self.initial_pose(n, smoother)?;
         if n == 0 {
             match pose {
@@ -205,12 +234,26 @@ impl<'a> Replay<'a> {
         let offset_of = |id| self.offsets.get(id);
         for &i in &step.edges {
             let e = &self.dataset.edges[i];
+            let relative = matches!(
+                e.measurement,
+                Measurement::SE2 { .. } | Measurement::SE3 { .. }
+            );
+            if closures_apart && relative && self.odometry.get(&e.to) != Some(&i) {
+                let mut closure = FactorGraph::new();
+                add_edge_factor(&mut closure, e, self.convention, &offset_of)?;
+                closures.push((i, closure));
+                continue;
+            }
             add_edge_factor(&mut factors, e, self.convention, &offset_of)?;
             if e.measurement.is_landmark() {
                 self.place_landmark(e, smoother, &mut values, &offset_of)?;
             }
         }
-        Ok((factors, values))
+        Ok(StepParts {
+            factors,
+            values,
+            closures,
+        })
     }
 
     fn initial_pose(&self, n: usize, smoother: &Smoother) -> Result<Variable, ReplayError> {

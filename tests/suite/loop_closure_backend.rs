@@ -141,3 +141,249 @@ fn m3500_with_false_closures_gated_by_joint_marginals() {
         "the estimate is {worst:e} from the clean optimum"
     );
 }
+
+/// Streams `clean` with `false_closures` random false loop closures (`seed`) through the
+/// documented recipe — each step's odometry first, then its closures through a
+/// [`ClosureGate`](tether::pipeline::ClosureGate) (99.99 % gate, DCS on the admitted ones,
+/// held-back closures retested every 50 steps and at the end) — and returns the RMS position
+/// difference from the clean replay's estimate, with the gate's report and the number of
+/// planted closures admitted.
+fn gated_replay(clean: &Dataset, false_closures: usize, seed: u64) -> (f64, usize, usize, usize) {
+    use tether::pipeline::{ClosureGate, GateOptions};
+    let converge = |smoother: &mut Smoother| {
+        *smoother.options_mut() = SmootherOptions::exact(30, 1e-12);
+        smoother
+            .update(FactorGraph::new(), Values::new(), &[])
+            .unwrap();
+    };
+    let reference = {
+        let replay = Replay::new(clean, ResidualConvention::G2o).unwrap();
+        let mut smoother = Smoother::new(SmootherOptions::default());
+        replay.stream(&mut smoother).unwrap();
+        converge(&mut smoother);
+        smoother.estimate()
+    };
+    let mut corrupted = clean.clone();
+    let fraction = false_closures as f64 / corrupted.edges.len() as f64;
+    let added = tether::sim::add_false_loop_closures(&mut corrupted, fraction, seed);
+    assert_eq!(added, false_closures);
+    let replay = Replay::new(&corrupted, ResidualConvention::G2o).unwrap();
+    let mut smoother = Smoother::new(SmootherOptions::default());
+    let mut gate = ClosureGate::new(GateOptions::default()).unwrap();
+    for n in 0..replay.len() {
+        let step = replay.step_parts(n, &smoother).unwrap();
+        smoother.update(step.factors, step.values, &[]).unwrap();
+        for (edge, closure) in step.closures {
+            gate.offer(edge, closure);
+        }
+        gate.update(&mut smoother).unwrap();
+    }
+    let report = gate.finish(&mut smoother).unwrap();
+    converge(&mut smoother);
+    let estimate = smoother.estimate();
+    let position = |v: &tether::graph::Variable| match v {
+        tether::graph::Variable::Pose2(p) => nalgebra::Vector3::new(p.t.x, p.t.y, 0.0),
+        tether::graph::Variable::Pose3(p) => p.translation,
+        _ => unreachable!("pose graphs"),
+    };
+    let squares: f64 = reference
+        .iter()
+        .map(|(k, v)| (position(v) - position(estimate.get(k).unwrap())).norm_squared())
+        .sum();
+    let rms = (squares / reference.len() as f64).sqrt();
+    let false_admitted = report
+        .admitted
+        .iter()
+        .filter(|&&e| e >= clean.edges.len())
+        .count();
+    let true_held = report
+        .held_back
+        .iter()
+        .filter(|&&e| e < clean.edges.len())
+        .count();
+    eprintln!(
+        "seed {seed}: {rms:.2e} m RMS from the clean replay; {false_admitted} of {added} false closures admitted (with DCS), {true_held} true ones held back, {} readmitted, {} tests",
+        report.readmitted, report.tests
+    );
+    (rms, false_admitted, true_held, report.readmitted)
+}
+
+#[test]
+fn the_gate_then_dcs_recipe_streams_manhattan1000_with_false_closures() {
+    let clean = crate::common::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o"),
+    );
+    for seed in [1, 2, 3] {
+        let (rms, _, true_held, _) = gated_replay(&clean, 50, seed);
+        assert!(rms > 0.0, "DCS is on the admitted closures");
+        assert!(rms < 0.05, "seed {seed}: {rms} m from the clean replay");
+        assert!(
+            true_held <= 2,
+            "seed {seed}: {true_held} true closures held back"
+        );
+    }
+}
+
+/// Seeds 1 and 7 admit the most false closures (3 and 2) of seeds 1–10.
+#[test]
+fn the_gate_then_dcs_recipe_streams_m3500_with_false_closures() {
+    let Some(path) = crate::common::shared_dataset("carlone/input_M3500_g2o.g2o") else {
+        return;
+    };
+    let clean = crate::common::load(&path);
+    for seed in [1, 7] {
+        let (rms, ..) = gated_replay(&clean, 50, seed);
+        assert!(rms < 0.05, "seed {seed}: {rms} m from the clean replay");
+    }
+}
+
+#[test]
+#[ignore = "M3500 streamed over ten seeds (the table in guide::robust): cargo test --release --test suite -- --ignored the_gate_then_dcs_recipe_on_m3500 --nocapture"]
+fn the_gate_then_dcs_recipe_on_m3500_over_ten_seeds() {
+    let Some(path) = crate::common::shared_dataset("carlone/input_M3500_g2o.g2o") else {
+        return;
+    };
+    let clean = crate::common::load(&path);
+    for seed in 1..=10 {
+        let (rms, ..) = gated_replay(&clean, 50, seed);
+        assert!(rms < 0.05, "seed {seed}: {rms} m from the clean replay");
+    }
+}
+
+/// A true closure refused while the estimate is off is admitted on a retest once a later
+/// measurement corrects it; the gate's bad options are refused.
+#[test]
+fn a_held_back_closure_is_readmitted_when_the_evidence_agrees() {
+    use nalgebra::Matrix3;
+    use tether::factors::{BetweenSE2, PriorSE2};
+    use tether::geometry::SE2;
+    use tether::graph::{Key, Variable};
+    use tether::pipeline::{ClosureGate, GateError, GateOptions};
+    let conv = ResidualConvention::G2o;
+    let info = Matrix3::from_diagonal_element(100.0);
+    let mut smoother = Smoother::new(SmootherOptions::default());
+    let mut first = FactorGraph::new();
+    first
+        .add(PriorSE2::new(
+            Key(0),
+            SE2::identity(),
+            Matrix3::from_diagonal_element(1e6),
+            conv,
+        ))
+        .unwrap();
+    // Odometry that says 1 m where the robot drove 2 m.
+    first
+        .add(BetweenSE2::new(
+            Key(0),
+            Key(1),
+            SE2::new(1.0, 0.0, 0.0),
+            info,
+            conv,
+        ))
+        .unwrap();
+    let mut values = Values::new();
+    values.insert(Key(0), Variable::Pose2(SE2::identity()));
+    values.insert(Key(1), Variable::Pose2(SE2::new(1.0, 0.0, 0.0)));
+    smoother.update(first, values, &[]).unwrap();
+    let mut gate = ClosureGate::new(GateOptions {
+        retest_every: 2,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut closure = FactorGraph::new();
+    closure
+        .add(BetweenSE2::new(
+            Key(0),
+            Key(1),
+            SE2::new(2.0, 0.0, 0.0),
+            info,
+            conv,
+        ))
+        .unwrap();
+    let d2 = tether::pipeline::innovation_distance(&smoother, &closure).unwrap();
+    // r = 1 m against a variance of 0.01 (odometry) + 0.01 (closure): d² = 50.
+    assert!((d2 - 50.0).abs() < 1e-6, "{d2}");
+    gate.offer(7, closure);
+    gate.update(&mut smoother).unwrap();
+    assert!(gate.report().admitted.is_empty());
+    // A position fix at 2 m: the estimate now agrees with the held-back closure.
+    let mut fix = FactorGraph::new();
+    fix.add(PriorSE2::new(
+        Key(1),
+        SE2::new(2.0, 0.0, 0.0),
+        Matrix3::from_diagonal_element(1e4),
+        conv,
+    ))
+    .unwrap();
+    smoother.update(fix, Values::new(), &[]).unwrap();
+    gate.update(&mut smoother).unwrap();
+    let report = gate.finish(&mut smoother).unwrap();
+    assert_eq!(
+        (report.admitted, report.readmitted, report.held_back),
+        (vec![7], 1, vec![])
+    );
+    assert_eq!(report.tests, 2);
+    for p in [0.0, 1.0, f64::NAN] {
+        assert!(matches!(
+            ClosureGate::new(GateOptions {
+                probability: p,
+                ..Default::default()
+            }),
+            Err(GateError::Probability(_))
+        ));
+    }
+    let mut two = FactorGraph::new();
+    two.add(BetweenSE2::new(Key(0), Key(1), SE2::identity(), info, conv))
+        .unwrap();
+    two.add(BetweenSE2::new(Key(0), Key(1), SE2::identity(), info, conv))
+        .unwrap();
+    assert!(matches!(
+        tether::pipeline::innovation_distance(&smoother, &two),
+        Err(GateError::NotOneFactor(2))
+    ));
+}
+
+/// `tether replay --gate`: the held-back closures are the planted ones, by file line.
+#[test]
+fn replay_gate_holds_back_the_planted_closures() {
+    let mut dataset = crate::common::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o"),
+    );
+    let real = dataset.edges.len();
+    let added = tether::sim::add_false_loop_closures(&mut dataset, 0.03, 2);
+    let dir = std::env::temp_dir().join(format!("tether-replay-gate-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (graph, report) = (dir.join("corrupted.g2o"), dir.join("report.json"));
+    tether::io::save(&graph, &dataset, None, tether::io::Format::G2o).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
+        .args(["replay", graph.to_str().unwrap(), "--gate", "0.9999"])
+        .args(["--report", report.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains(&format!("{added} held back")), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let mut held: Vec<u64> = json["gate"]["held_back_lines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_u64().unwrap())
+        .collect();
+    held.sort_unstable();
+    let reread = crate::common::load(&graph);
+    let planted: Vec<u64> = reread.edges[real..].iter().map(|e| e.line as u64).collect();
+    assert_eq!(held, planted);
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
+        .args(["replay", graph.to_str().unwrap(), "--gate", "1.5"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected a value in (0, 1)"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

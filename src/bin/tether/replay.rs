@@ -46,6 +46,12 @@ pub struct ReplayArgs {
     /// The input's format when its content cannot tell (EDGE2 lines alone: TORO or iSAM).
     #[arg(long, value_enum)]
     format: Option<Format>,
+    /// Gate each loop closure by its innovation against the joint marginal of its poses (this
+    /// χ² probability, e.g. 0.9999) and admit it with DCS at the gate's bound; held-back
+    /// closures are retested every 50 steps and at the end (`tether::pipeline::ClosureGate`).
+    /// The final chi2 is then the admitted graph's, and the batch comparison is skipped.
+    #[arg(long)]
+    gate: Option<f64>,
 }
 
 /// What `--report` writes.
@@ -70,7 +76,19 @@ struct ReplayReport {
     factor_entries: usize,
     /// The process's peak resident memory, when the system reports it.
     max_rss_bytes: Option<u64>,
+    /// `--gate`: what it decided.
+    gate: Option<GateSummary>,
     step_ms: Vec<f64>,
+}
+
+/// What `--gate` decided, by file line.
+#[derive(Serialize)]
+struct GateSummary {
+    probability: f64,
+    admitted: usize,
+    held_back_lines: Vec<usize>,
+    readmitted: usize,
+    tests: usize,
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -94,7 +112,36 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         ..SmootherOptions::default()
     };
     let mut smoother = Smoother::new(options);
-    let streamed = stream(&replay, &mut smoother, &at)?;
+    let mut gate = match args.gate {
+        Some(probability) => Some(
+            pipeline::ClosureGate::new(pipeline::GateOptions {
+                probability,
+                ..Default::default()
+            })
+            .map_err(|e| format!("--gate: {e}"))?,
+        ),
+        None => None,
+    };
+    let streamed = stream(&replay, &mut smoother, gate.as_mut(), &at)?;
+    let gate = match gate {
+        Some(gate) => {
+            let decided = gate
+                .finish(&mut smoother)
+                .map_err(|e| at(&format!("the gate's final retest: {e}")))?;
+            Some(GateSummary {
+                probability: args.gate.expect("a gate was asked for"),
+                admitted: decided.admitted.len(),
+                held_back_lines: decided
+                    .held_back
+                    .iter()
+                    .map(|&e| dataset.edges[e].line)
+                    .collect(),
+                readmitted: decided.readmitted,
+                tests: decided.tests,
+            })
+        }
+        None => None,
+    };
     let t0 = Instant::now();
     for k in 0..args.extra_updates {
         smoother
@@ -108,8 +155,12 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
     let extra_s = t0.elapsed().as_secs_f64();
     let estimate = smoother.estimate();
     let problem = pipeline::build_problem(&dataset, args.residual).map_err(|e| at(&e))?;
-    let final_chi2 = problem.graph.chi2(&estimate).map_err(|e| at(&e))?;
-    let (batch_chi2, warm_batch_chi2) = match args.no_batch {
+    let final_chi2 = match gate {
+        Some(_) => smoother.chi2(),
+        None => problem.graph.chi2(&estimate),
+    }
+    .map_err(|e| at(&e))?;
+    let (batch_chi2, warm_batch_chi2) = match args.no_batch || gate.is_some() {
         true => (None, None),
         false => {
             let (cold, warm) = batch_optima(&problem, &estimate).map_err(|e| at(&e))?;
@@ -140,9 +191,20 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         tree_bytes: stats.bytes,
         factor_entries: stats.factor_entries,
         max_rss_bytes: crate::max_rss_bytes(),
+        gate,
         step_ms,
     };
     say_replay(&report, &stats, &streamed.split, streamed.solved);
+    if let Some(g) = &report.gate {
+        say!(
+            "gate {}: {} loop closures admitted ({} on a retest), {} held back, {} innovation tests",
+            g.probability,
+            g.admitted,
+            g.readmitted,
+            g.held_back_lines.len(),
+            g.tests
+        );
+    }
     if let Some(path) = &args.report {
         io::write_json(path, &report)
             .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
@@ -173,10 +235,12 @@ struct Streamed {
 }
 
 /// Streams every step of `replay` into `smoother`, timing each update as the peer does (the
-/// update plus reading the newest pose's estimate), with a progress line every tenth.
+/// update plus reading the newest pose's estimate; with a `gate`, the step's odometry, then
+/// its closures through the gate), with a progress line every tenth.
 fn stream(
     replay: &Replay,
     smoother: &mut Smoother,
+    mut gate: Option<&mut pipeline::ClosureGate>,
     at: &dyn Fn(&dyn std::fmt::Display) -> String,
 ) -> Result<Streamed, String> {
     let mut step_ms = Vec::with_capacity(replay.len());
@@ -184,15 +248,29 @@ fn stream(
     let mut split = tether::incremental::UpdateTiming::default();
     let progress_every = (replay.len() / 10).max(1);
     for n in 0..replay.len() {
-        let (factors, values) = replay
-            .step(n, smoother)
-            .map_err(|e| at(&format!("step {n}: {e}")))?;
         let pose = tether::graph::Key(replay.steps()[n].pose);
+        let failed = |e: &dyn std::fmt::Display| at(&format!("step {n} (pose {}): {e}", pose.0));
+        let (factors, values, closures) = match gate {
+            Some(_) => {
+                let parts = replay.step_parts(n, smoother).map_err(|e| failed(&e))?;
+                (parts.factors, parts.values, parts.closures)
+            }
+            None => {
+                let (factors, values) = replay.step(n, smoother).map_err(|e| failed(&e))?;
+                (factors, values, Vec::new())
+            }
+        };
         // As the peer: the update plus reading the newest pose's estimate.
         let t0 = Instant::now();
         let report = smoother
             .update(factors, values, &[])
-            .map_err(|e| at(&format!("step {n} (pose {}): {e}", pose.0)))?;
+            .map_err(|e| failed(&e))?;
+        if let Some(gate) = gate.as_deref_mut() {
+            for (edge, closure) in closures {
+                gate.offer(edge, closure);
+            }
+            gate.update(smoother).map_err(|e| failed(&e))?;
+        }
         let _ = std::hint::black_box(smoother.value(pose));
         step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         relinearized += report.variables_relinearized;

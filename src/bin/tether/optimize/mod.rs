@@ -118,9 +118,9 @@ pub(crate) struct OptimizeArgs {
     #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
     non_finite: NonFinitePolicy,
     /// Graduated non-convexity over the loop closures (truncated least squares or
-    /// Geman-McClure; pose graphs), each weighted solve from the weighted chordal start; the
-    /// final weights stay as kernels for the solve that follows, and the report lists the
-    /// closures rejected (weight below ½).
+    /// Geman-McClure; pose graphs), each weighted solve the weighted chordal relaxation; at
+    /// the end a closure is in (weight ≥ ½) or switched off, the solve that follows is on the
+    /// inliers, and the report lists the closures rejected (weight below ½).
     #[arg(long, value_enum)]
     gnc: Option<GncChoice>,
     /// Solve this many times from the same start in this process and report the fastest: the
