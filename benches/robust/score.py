@@ -5,7 +5,7 @@ usage: score.py CLEAN.g2o ESTIMATE.g2o CORRUPTED.g2o ADDED [REPORT.json]
 
 Prints `deviation precision recall`: the RMS position difference (m) of the estimate's
 vertices from the clean optimum's, and, when the report lists the rejected loop closures
-(`gnc_rejected`, by file line), their precision and recall against the ADDED planted ones
+(`gnc_rejected` for GNC, `down_weighted` for a kernel; by file line), their precision and recall against the ADDED planted ones
 (the corrupted file's last ADDED edge lines, where `tether corrupt` appends them); `-`
 where the run rejects nothing by name.
 """
@@ -40,7 +40,7 @@ def main():
     precision = recall = "-"
     if len(sys.argv) > 5:
         report = json.load(open(sys.argv[5]))
-        rejected = report.get("gnc_rejected")
+        rejected = report.get("gnc_rejected", report.get("down_weighted"))
         if rejected is not None:
             planted = set(edge_lines(corrupted)[-int(added):]) if int(added) else set()
             got = {e["line"] for e in rejected}

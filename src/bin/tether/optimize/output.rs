@@ -10,7 +10,7 @@ use tether::init::Initialisation;
 use tether::io::{self, Format};
 use tether::pipeline;
 use tether::pipeline::Objectives;
-use tether::pipeline::{GncSummary, Outcome};
+use tether::pipeline::Outcome;
 use tether::solve::{StopReason, Summary};
 
 use crate::{format_for, log_tools, max_rss_bytes};
@@ -64,6 +64,10 @@ struct Report<'a> {
     /// `--gnc`: the loop closures it rejected.
     #[serde(skip_serializing_if = "Option::is_none")]
     gnc_rejected: Option<Vec<RejectedEdge>>,
+    /// Without `--gnc`, when a `--robust` kernel is on a loop closure: the loop closures whose
+    /// final robust weight `ρ′(s)` is below ½ (the kernel's outliers).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    down_weighted: Option<Vec<RejectedEdge>>,
     /// GTSAM's "error": half the chi2.
     final_half_chi2: f64,
     iterations: usize,
@@ -117,7 +121,12 @@ pub(super) fn write_report(
         gnc_rejected: outcome
             .gnc
             .as_ref()
-            .map(|gnc| rejected_edges(gnc, loaded.dataset, loaded.problem)),
+            .map(|gnc| edges_below_half(&gnc.weights, loaded.dataset, loaded.problem)),
+        down_weighted: match outcome.gnc {
+            None => down_weighted_closures(loaded.problem)?
+                .map(|weights| edges_below_half(&weights, loaded.dataset, loaded.problem)),
+            Some(_) => None,
+        },
         final_half_chi2: outcome.final_chi2 / 2.0,
         iterations: summary.iterations,
         converged: summary.converged,
@@ -142,9 +151,9 @@ pub(super) fn write_report(
     io::write_json(path, &report).map_err(|e| format!("{}: cannot write: {e}", path.display()))
 }
 
-/// The loop closures GNC rejected (weight below ½), as the file names them.
-pub(super) fn rejected_edges(
-    gnc: &GncSummary,
+/// The factors of `weights` whose weight is below ½, as the file names their edges.
+pub(super) fn edges_below_half(
+    weights: &[(tether::graph::FactorId, f64)],
     dataset: &io::Dataset,
     problem: &pipeline::Problem,
 ) -> Vec<RejectedEdge> {
@@ -154,7 +163,7 @@ pub(super) fn rejected_edges(
         .copied()
         .zip(&dataset.edges)
         .collect();
-    gnc.weights
+    weights
         .iter()
         .filter(|(_, w)| *w < 0.5)
         .map(|(id, w)| {
@@ -167,6 +176,31 @@ pub(super) fn rejected_edges(
             }
         })
         .collect()
+}
+
+/// The loop closures' robust weights `ρ′(s)` at the estimate, when a kernel is on one of them.
+fn down_weighted_closures(
+    problem: &pipeline::Problem,
+) -> Result<Option<Vec<(tether::graph::FactorId, f64)>>, String> {
+    let robust = problem
+        .loop_closures
+        .iter()
+        .any(|&id| matches!(problem.graph.robust_kernel_of(id), Ok(Some(_))));
+    if !robust {
+        return Ok(None);
+    }
+    let closures: std::collections::HashSet<_> = problem.loop_closures.iter().copied().collect();
+    let errors = problem
+        .graph
+        .factor_errors(&problem.values)
+        .map_err(|e| format!("cannot evaluate the estimate: {e}"))?;
+    Ok(Some(
+        errors
+            .into_iter()
+            .filter(|r| closures.contains(&r.id))
+            .map(|r| (r.id, r.weight))
+            .collect(),
+    ))
 }
 
 /// `-o`, `--export-trajectory`, `--export-map` and `--plot`.
