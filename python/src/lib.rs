@@ -16,6 +16,7 @@ mod errors;
 mod evaluate;
 mod files;
 mod filters;
+mod gate;
 mod geometry;
 mod graph;
 mod inertial;
@@ -52,6 +53,9 @@ fn _tether(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<solve::Marginals>()?;
     m.add_class::<smoother::Smoother>()?;
     m.add_class::<smoother::UpdateReport>()?;
+    m.add_class::<gate::ClosureGate>()?;
+    m.add_class::<gate::GateReport>()?;
+    m.add_function(wrap_pyfunction!(gate::innovation_distance, m)?)?;
     m.add_function(wrap_pyfunction!(symbol, m)?)?;
     m.add_function(wrap_pyfunction!(key_name, m)?)?;
     m.add_function(wrap_pyfunction!(solve::optimize, m)?)?;

@@ -39,7 +39,7 @@ impl UpdateReport {
 /// The incremental smoother: each `update` adds factors and values (and removes factors) and
 /// refactors only the part of the Bayes tree they touch. Options have ISAM2's meanings.
 #[pyclass(module = "tether")]
-pub struct Smoother(incremental::Smoother);
+pub struct Smoother(pub(crate) incremental::Smoother);
 
 impl Smoother {
     /// The smoother's own checks of an update that need no solve, made before the factors

@@ -85,3 +85,38 @@ def test_a_refused_update_leaves_the_smoother_as_it_was():
         s.update(tether.FactorGraph(), again)
     np.testing.assert_array_equal(s.estimate().poses2()[1], before)
     assert len(s) == 30
+
+
+def test_a_closure_gate_holds_back_a_closure_until_the_evidence_agrees():
+    # Odometry says 1 m where the robot drove 2 m; the closure says 2 m.
+    s = tether.Smoother()
+    g, v = tether.FactorGraph(), tether.Values()
+    g.add_prior_pose2(0, tether.Pose2(), np.eye(3) * 1e6)
+    g.add_between_pose2(0, 1, tether.Pose2(1.0, 0.0, 0.0), np.eye(3) * 100.0)
+    v.insert(0, tether.Pose2())
+    v.insert(1, tether.Pose2(1.0, 0.0, 0.0))
+    s.update(g, v)
+    closure = tether.FactorGraph()
+    closure.add_between_pose2(0, 1, tether.Pose2(2.0, 0.0, 0.0), np.eye(3) * 100.0)
+    # r = 1 m against variances 0.01 (odometry) + 0.01 (closure).
+    assert tether.innovation_distance(s, closure) == pytest.approx(50.0, rel=1e-9)
+    gate = tether.ClosureGate(retest_every=2)
+    gate.offer(7, closure)
+    assert len(closure) == 0
+    gate.update(s)
+    fix = tether.FactorGraph()
+    fix.add_prior_pose2(1, tether.Pose2(2.0, 0.0, 0.0), np.eye(3) * 1e4)
+    s.update(fix, tether.Values())
+    gate.update(s)
+    report = gate.finish(s)
+    assert (report.admitted, report.held_back, report.readmitted, report.tests) == ([7], [], 1, 2)
+    with pytest.raises(ValueError, match="finished"):
+        gate.update(s)
+    with pytest.raises(ValueError, match=r"\(0, 1\)"):
+        tether.ClosureGate(probability=1.0)
+    two = tether.FactorGraph()
+    two.add_between_pose2(0, 1, tether.Pose2(), np.eye(3))
+    two.add_between_pose2(0, 1, tether.Pose2(), np.eye(3))
+    with pytest.raises(ValueError, match="one factor"):
+        tether.ClosureGate().offer(1, two)
+    assert len(two) == 2

@@ -178,8 +178,10 @@ impl ClosureGate {
     }
 
     /// Tests the closures offered since the last update (and, every `retest_every` updates,
-    /// the held-back ones) and adds the admitted ones to `smoother` in one update. An error
-    /// leaves the smoother as it was and the candidates queued.
+    /// the held-back ones) and adds the admitted ones to `smoother` in one update. A test that
+    /// fails (a candidate on a variable the smoother lacks, a singular innovation) changes
+    /// nothing and keeps every candidate queued; an update the smoother refuses leaves the
+    /// smoother as it was but drops this round's admitted closures (they moved into it).
     pub fn update(&mut self, smoother: &mut Smoother) -> Result<(), GateError> {
         self.updates += 1;
         let retest =
