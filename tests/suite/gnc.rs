@@ -4,7 +4,9 @@
 
 use std::collections::HashSet;
 
-use crate::common::{load, problem, shared_dataset};
+use crate::common::{
+    corrupted_manhattan1000, load, problem, scratch_dir, shared_dataset, tether_ok,
+};
 use tether::factors::ResidualConvention;
 use tether::graph::{Key, Values, Variable};
 use tether::io::Dataset;
@@ -106,52 +108,57 @@ fn gnc_on_m3500_and_sphere2500() {
     }
 }
 
+/// `--report` names the loop closures GNC rejected (`gnc_rejected`) and those a kernel
+/// down-weighted (`down_weighted`), by file line: each set holds every planted closure. GNC
+/// rejects few true ones; DCS at φ = 1 weighs 167 true closures of manhattan1000 below ½ too
+/// (its residuals are large for the noise model: φ = 1 is narrow there).
 #[test]
-fn optimize_gnc_reports_the_rejected_closures_by_line() {
-    let mut dataset =
-        load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o"));
-    let real_edges = dataset.edges.len();
-    let added = tether::sim::add_false_loop_closures(&mut dataset, 0.1, 2);
-    let dir = std::env::temp_dir().join(format!("tether-gnc-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (graph, report) = (dir.join("corrupted.g2o"), dir.join("report.json"));
-    tether::io::save(&graph, &dataset, None, tether::io::Format::G2o).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
-        .args(["optimize", graph.to_str().unwrap(), "--gnc", "tls"])
-        .args(["--report", report.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(String::from_utf8_lossy(&out.stdout).contains("gnc: TruncatedLeastSquares"));
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    let rejected: HashSet<u64> = json["gnc_rejected"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["line"].as_u64().unwrap())
-        .collect();
-    // The planted closures are the file's last `added` edge lines.
-    let reread = load(&graph);
-    let planted: HashSet<u64> = reread.edges[real_edges..]
+fn optimize_reports_the_rejected_and_down_weighted_closures_by_line() {
+    let dir = scratch_dir("gnc-report");
+    let (graph, _, real, added) = corrupted_manhattan1000(&dir, 0.1, 2);
+    let planted: HashSet<u64> = load(&graph).edges[real..]
         .iter()
         .map(|e| e.line as u64)
         .collect();
     assert_eq!(planted.len(), added);
-    assert!(
-        planted.is_subset(&rejected),
-        "{} of {added} planted rejected",
-        planted.intersection(&rejected).count()
-    );
-    assert!(
-        rejected.len() < added + added / 10,
-        "{} rejected",
-        rejected.len()
-    );
+    let report = dir.join("report.json");
+    for (method, key, at_most) in [
+        (["--gnc", "tls"], "gnc_rejected", added + added / 10),
+        (
+            ["--robust", "loop-closures=dcs:1"],
+            "down_weighted",
+            added + 170,
+        ),
+    ] {
+        let out = tether_ok(
+            [
+                "optimize",
+                graph.to_str().unwrap(),
+                "--report",
+                report.to_str().unwrap(),
+            ]
+            .into_iter()
+            .chain(method),
+        );
+        if key == "gnc_rejected" {
+            assert!(String::from_utf8_lossy(&out.stdout).contains("gnc: TruncatedLeastSquares"));
+        }
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        let rejected: HashSet<u64> = json[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key} in the report"))
+            .iter()
+            .map(|e| e["line"].as_u64().unwrap())
+            .collect();
+        assert!(
+            planted.is_subset(&rejected),
+            "{key}: {} of {added} planted",
+            planted.intersection(&rejected).count()
+        );
+        assert!(rejected.len() <= at_most, "{key}: {}", rejected.len());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

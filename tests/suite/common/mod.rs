@@ -96,3 +96,47 @@ pub fn average_pose_nees(
     let band = tether::eval::average_chi_square_band(3.0, runs as usize);
     (sums.iter().map(|s| s / runs as f64).collect(), band)
 }
+
+/// A fresh scratch folder for the test `name` (emptied if a previous run left it).
+pub fn scratch_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tether-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("a scratch folder");
+    dir
+}
+
+/// Runs the `tether` binary with `args` and returns its output, failing the test (with its
+/// stderr) when it does not succeed.
+pub fn tether_ok<I, S>(args: I) -> std::process::Output
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
+        .args(args)
+        .output()
+        .expect("the tether binary runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// The shipped manhattan1000 with `fraction` false loop closures (`seed`) written to
+/// `dir/corrupted.g2o`: the file, the dataset, the number of real edges (the planted ones are
+/// the edges after them) and the number planted.
+pub fn corrupted_manhattan1000(
+    dir: &std::path::Path,
+    fraction: f64,
+    seed: u64,
+) -> (PathBuf, Dataset, usize, usize) {
+    let mut dataset =
+        load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o"));
+    let real = dataset.edges.len();
+    let added = tether::sim::add_false_loop_closures(&mut dataset, fraction, seed);
+    let path = dir.join("corrupted.g2o");
+    io::save(&path, &dataset, None, io::Format::G2o).expect("the corrupted graph is written");
+    (path, dataset, real, added)
+}
