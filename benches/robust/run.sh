@@ -2,8 +2,9 @@
 # Robust back ends on false loop closures: Vertigo-style random outliers from `tether corrupt`
 # (seeded) on the shared files at 10/30/50 % of the edges; each method's RMS position
 # deviation from the clean optimum, the precision/recall of its rejected set (GNC), its own
-# wall time (load included) — one markdown row per run. GTSAM's GncLMOptimizer (TLS, the
-# odometry as known inliers) on the same corrupted files with PEERS=1.
+# wall time (load included) — one markdown row per run. With PEERS=1, on the same corrupted
+# files: GTSAM's GncLMOptimizer (TLS, the odometry as known inliers, from the file's values)
+# and g2o with DCS on the closures from its odometry guess (each under PEER_TIMEOUT s).
 # usage: benches/robust/run.sh [TETHER_BIN] [WORK_DIR]   (FILES, FRACTIONS, SEED override)
 set -eu
 here=$(cd "$(dirname "$0")" && pwd)
@@ -37,14 +38,17 @@ for f in $files; do
       echo "| $name | $x | tether $label | $dev | $p | $r | $t |"
     done
     if [ "${PEERS:-0}" = 1 ]; then
-      out=$name.$x.gtsam-gnc
-      if timeout "${PEER_TIMEOUT:-600}" "$py" "$here/gtsam_gnc.py" "$c" "$out.g2o" "$out.json" > "$out.log" 2>&1; then
-        t=$(python3 -c 'import json,sys; print("%.2f" % json.load(open(sys.argv[1]))["time_s"]["total"])' "$out.json")
-        read -r dev p r <<< "$(python3 "$here/score.py" "$name.clean.g2o" "$out.g2o" "$c" "$added" "$out.json")"
-      else
-        dev="failed or > ${PEER_TIMEOUT:-600} s"; p=-; r=-; t=-
-      fi
-      echo "| $name | $x | GTSAM GncLMOptimizer (TLS) | $dev | $p | $r | $t |"
+      for peer in "gtsam_gnc:GTSAM GncLMOptimizer (TLS)" "g2o_dcs:g2o DCS (odometry guess)"; do
+        script=${peer%%:*}; label=${peer#*:}
+        out=$name.$x.$script
+        if timeout "${PEER_TIMEOUT:-600}" "$py" "$here/$script.py" "$c" "$out.g2o" "$out.json" > "$out.log" 2>&1; then
+          t=$(python3 -c 'import json,sys; print("%.2f" % json.load(open(sys.argv[1]))["time_s"]["total"])' "$out.json")
+          read -r dev p r <<< "$(python3 "$here/score.py" "$name.clean.g2o" "$out.g2o" "$c" "$added" "$out.json")"
+        else
+          dev="failed or > ${PEER_TIMEOUT:-600} s"; p=-; r=-; t=-
+        fi
+        echo "| $name | $x | $label | $dev | $p | $r | $t |"
+      done
     fi
   done
 done

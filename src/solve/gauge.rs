@@ -233,7 +233,8 @@ pub fn choose_gauge(
     choice
 }
 
-/// The connected components of the graph's variables.
+/// The connected components of the graph's variables, through the factors that are not
+/// switched off ([`crate::graph::RobustKernel::switches_off`]: they are not in the system).
 struct Components {
     /// Each component's variables, components in order of their first variable.
     members: Vec<Vec<usize>>,
@@ -246,7 +247,11 @@ impl Components {
         let n = values.len();
         let mut parent: Vec<usize> = (0..n).collect();
         let mut unary: Vec<Vec<usize>> = vec![Vec::new(); n];
-        for (f_index, f) in graph.factors().enumerate() {
+        let kernels = graph.robust_kernels();
+        for ((f_index, f), kernel) in graph.factors().enumerate().zip(kernels) {
+            if kernel.is_some_and(|k| k.switches_off()) {
+                continue;
+            }
             // Each variable of the factor joined with the one before it (no list per factor).
             let mut previous = None;
             for i in f.keys().iter().filter_map(|k| values.index_of(*k)) {

@@ -809,3 +809,43 @@ fn a_switched_off_factor_leaves_the_pattern_and_kernels_are_read_at_each_solve()
     assert_eq!(again.final_cost, reference.final_cost);
     assert_eq!(again.iterations, reference.iterations);
 }
+
+/// Two chains joined by one factor that is switched off are two components to the gauge:
+/// each is held at a vertex and the solve succeeds, where the single gauge of the connected
+/// graph would leave the second chain free.
+#[test]
+fn a_switched_off_bridge_leaves_two_anchored_components() {
+    use tether::graph::RobustKernel;
+    let mut graph = FactorGraph::new();
+    let mut values = Values::new();
+    let info = Matrix3::identity();
+    for k in 0..6u64 {
+        values.insert(Key(k), Variable::Pose2(SE2::new(k as f64, 0.1, 0.0)));
+        if k != 0 && k != 3 {
+            graph
+                .add(BetweenSE2::new(
+                    Key(k - 1),
+                    Key(k),
+                    SE2::new(1.0, 0.0, 0.0),
+                    info,
+                    ResidualConvention::G2o,
+                ))
+                .unwrap();
+        }
+    }
+    let bridge = graph
+        .add(BetweenSE2::new(
+            Key(2),
+            Key(3),
+            SE2::new(1.0, 0.0, 0.0),
+            info,
+            ResidualConvention::G2o,
+        ))
+        .unwrap();
+    graph
+        .set_factor_kernel(bridge, Some(RobustKernel::Weighted(0.0)))
+        .unwrap();
+    let summary = optimize(&graph, &mut values, &[], &Options::default()).unwrap();
+    assert_eq!(summary.fixed.len(), 2, "{:?}", summary.fixed);
+    assert!(summary.converged && summary.final_cost < 1e-12);
+}
