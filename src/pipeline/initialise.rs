@@ -13,8 +13,10 @@ use crate::solve::{Algorithm, Options};
 /// The settings of [`initialise`] that only some initialisations use.
 #[derive(Clone, Debug)]
 pub struct InitialiseOptions {
-    /// The step strategy of the incremental stages.
+    /// The step strategy of the incremental stages and of `auto`'s odometry trial.
     pub algorithm: Algorithm,
+    /// Threads of `auto`'s odometry trial (a solve of the whole graph).
+    pub threads: usize,
     /// Poses added between the incremental re-optimisations.
     pub incremental_every: usize,
     /// The loop closures may be false (GNC will run): `auto` then starts from the sequential
@@ -27,6 +29,7 @@ impl Default for InitialiseOptions {
     fn default() -> Self {
         InitialiseOptions {
             algorithm: Algorithm::LevenbergMarquardt,
+            threads: Options::default().threads,
             incremental_every: 200,
             suspect_closures: false,
         }
@@ -86,7 +89,7 @@ pub fn initialise(
         incremental: None,
     };
     if init == Initialisation::Auto {
-        let choice = auto_initialisation(dataset, report, problem, options.suspect_closures);
+        let choice = auto_initialisation(dataset, report, problem, options);
         done.chosen = choice.chosen;
         done.auto_reason = Some(choice.reason);
         if let Some(values) = choice.values {

@@ -114,9 +114,11 @@ pub fn worst_rotation_residual(problem: &Problem) -> Option<f64> {
 
 /// Levenberg-Marquardt from `problem.values` for up to [`ODOMETRY_TRIAL_ITERATIONS`]: its
 /// estimate when it converges to a cost the noise explains, else what went wrong.
-fn odometry_trial(problem: &Problem) -> Result<Values, String> {
+fn odometry_trial(problem: &Problem, settings: &InitialiseOptions) -> Result<Values, String> {
     let mut values = problem.values.clone();
     let options = crate::solve::Options {
+        algorithm: settings.algorithm,
+        threads: settings.threads,
         max_iterations: ODOMETRY_TRIAL_ITERATIONS,
         ..Default::default()
     };
@@ -194,7 +196,7 @@ pub const ODOMETRY_TRIAL_ITERATIONS: usize = 10;
 /// estimate is the start, else the graph grows incrementally. A guess whose chi2 is within
 /// [`GOOD_GUESS_CHI2_PER_DOF`] × its degrees of freedom, or whose rotations all agree with the
 /// measurements to [`CONSISTENT_ROTATION_RESIDUAL`], is kept. Otherwise, when the loop
-/// closures are suspect (`suspect_closures`, as under GNC, or a robust kernel on one of them),
+/// closures are suspect (`options.suspect_closures`, as under GNC, or a robust kernel on one of them),
 /// the sequential odometry chain ([`Initialisation::Chain`]): the chordal relaxation is a
 /// non-robust least squares that false closures corrupt, and a lower chi2 is no test when
 /// some measurements are wrong. Else the chordal initialisation replaces the file's values
@@ -203,14 +205,15 @@ pub fn auto_initialisation(
     dataset: &Dataset,
     report: &LoadReport,
     problem: &Problem,
-    suspect_closures: bool,
+    options: &InitialiseOptions,
 ) -> AutoChoice {
+    let suspect_closures = options.suspect_closures;
     let has_points = problem
         .values
         .iter()
         .any(|(_, v)| matches!(v, Variable::Point2(_) | Variable::Point3(_)));
     if has_points && report.vertices_from_odometry {
-        return match odometry_trial(problem) {
+        return match odometry_trial(problem, options) {
             Ok(values) => AutoChoice {
                 chosen: Initialisation::None,
                 reason: "a landmark graph without vertex values whose odometry guess converges: solved from it".into(),

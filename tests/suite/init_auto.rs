@@ -16,7 +16,7 @@ fn choice(
     let (dataset, report) = io::load(&path, &LoadOptions::default()).unwrap();
     let problem = pipeline::build_problem(&dataset, residual).unwrap();
     Some((
-        auto_initialisation(&dataset, &report, &problem, false),
+        auto_initialisation(&dataset, &report, &problem, &Default::default()),
         problem,
     ))
 }
@@ -109,7 +109,7 @@ fn suspect_closures_start_from_the_odometry_chain() {
     let (mut dataset, report) = tether::io::load(&path, &Default::default()).unwrap();
     tether::sim::add_false_loop_closures(&mut dataset, 0.2, 5);
     let mut problem = tether::pipeline::build_problem(&dataset, Default::default()).unwrap();
-    let untouched = auto_initialisation(&dataset, &report, &problem, false);
+    let untouched = auto_initialisation(&dataset, &report, &problem, &Default::default());
     assert_ne!(untouched.chosen, Initialisation::Chain);
     let options = InitialiseOptions {
         suspect_closures: true,

@@ -351,6 +351,7 @@ fn pipeline_options(args: &OptimizeArgs) -> PipelineOptions {
         init: args.init,
         initialise: InitialiseOptions {
             algorithm: args.solver,
+            threads: args.threads.unwrap_or_else(tether::linear::available_cores),
             incremental_every: args.init_every,
             suspect_closures: false,
         },
