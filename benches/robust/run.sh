@@ -18,7 +18,7 @@ seed=${SEED:-3}
 methods=("dcs:--robust loop-closures=dcs:1" "gnc-tls:--gnc tls" "gnc-gm:--gnc geman-mcclure")
 [ "${PEERS:-0}" = 1 ] && py=$("$here/../../../shared/peers/setup.sh" | tail -n 1)
 cd "$work"
-echo "| file | outliers | method | deviation [m] | precision | recall | time [s] |"
+echo "| file | outliers | method | deviation (m) | precision | recall | time (s) |"
 echo "|---|---|---|---|---|---|---|"
 for f in $files; do
   name=$(basename "$f" .g2o)
