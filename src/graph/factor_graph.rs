@@ -587,6 +587,34 @@ impl FactorGraph {
         Ok(total)
     }
 
+    /// `Σ ρ(rᵀ Ω r)` at `values`, each factor under its robust kernel (its plain squared error
+    /// without one): the objective a robust solve minimises, for reports beside [`chi2`](Self::chi2).
+    ///
+    /// ```
+    /// use nalgebra::Matrix3;
+    /// use tether::factors::{PriorSE2, ResidualConvention::Lie};
+    /// use tether::geometry::SE2;
+    /// use tether::graph::{FactorGraph, Key, RobustKernel, Values, Variable};
+    ///
+    /// let mut graph = FactorGraph::new();
+    /// let prior = PriorSE2::new(Key(0), SE2::identity(), Matrix3::identity(), Lie);
+    /// let id = graph.add(prior).unwrap();
+    /// let mut values = Values::new();
+    /// values.insert(Key(0), Variable::Pose2(SE2::new(0.0, 0.0, 0.5)));
+    /// assert!((graph.chi2(&values).unwrap() - 0.25).abs() < 1e-12);
+    /// graph.set_factor_kernel(id, Some(RobustKernel::Weighted(0.5))).unwrap();
+    /// assert!((graph.robust_cost(&values).unwrap() - 0.125).abs() < 1e-12);
+    /// ```
+    pub fn robust_cost(&self, values: &Values) -> Result<f64, FactorError> {
+        let mut total = 0.0;
+        let (mut vars, mut r) = (Vec::new(), Vec::new());
+        for (f, kernel) in self.factors().zip(self.robust_kernels()) {
+            let s = squared_error_at(f, values, &mut vars, &mut r)?;
+            total += kernel.map_or(s, |k| k.evaluate(s).0);
+        }
+        Ok(total)
+    }
+
     /// Every factor's squared error `rᵀ Ω r` and robust weight `ρ′` at `values`, in the order
     /// of [`FactorGraph::factors`] (to find the factors a solve down-weighted).
     pub fn factor_errors(&self, values: &Values) -> Result<Vec<FactorResidual>, FactorError> {

@@ -367,6 +367,7 @@ fn replay_gate_holds_back_the_planted_closures() {
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains(&format!("{added} held back")), "{stdout}");
+    assert!(stdout.contains("robust cost"), "{stdout}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     let mut held: Vec<u64> = json["gate"]["held_back_lines"]
@@ -376,6 +377,11 @@ fn replay_gate_holds_back_the_planted_closures() {
         .map(|l| l.as_u64().unwrap())
         .collect();
     held.sort_unstable();
+    let (chi2, cost) = (
+        json["final_chi2"].as_f64().unwrap(),
+        json["final_robust_cost"].as_f64().unwrap(),
+    );
+    assert!(cost > 0.0 && cost <= chi2, "{cost} {chi2}");
     let reread = crate::common::load(&graph);
     let planted: Vec<u64> = reread.edges[real..].iter().map(|e| e.line as u64).collect();
     assert_eq!(held, planted);

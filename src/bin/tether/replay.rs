@@ -65,6 +65,8 @@ struct ReplayReport {
     max_ms: f64,
     total_s: f64,
     final_chi2: f64,
+    /// `--gate`: `Σ ρ(s)` of the admitted graph (DCS on the admitted closures).
+    final_robust_cost: Option<f64>,
     batch_chi2: Option<f64>,
     warm_batch_chi2: Option<f64>,
     relinearize_threshold: f64,
@@ -160,6 +162,15 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         None => problem.graph.chi2(&estimate),
     }
     .map_err(|e| at(&e))?;
+    let final_robust_cost = match gate {
+        Some(_) => Some(
+            smoother
+                .graph()
+                .robust_cost(&estimate)
+                .map_err(|e| at(&e))?,
+        ),
+        None => None,
+    };
     let (batch_chi2, warm_batch_chi2) = match args.no_batch || gate.is_some() {
         true => (None, None),
         false => {
@@ -181,6 +192,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), String> {
         max_ms: sorted.last().copied().unwrap_or(0.0),
         total_s,
         final_chi2,
+        final_robust_cost,
         batch_chi2,
         warm_batch_chi2,
         relinearize_threshold: args.relinearize_threshold,
@@ -347,7 +359,12 @@ fn say_replay(
             warm,
             100.0 * (final_chi2 / warm - 1.0)
         ),
-        _ => say!("final chi2 {final_chi2:.10e}"),
+        _ => match report.final_robust_cost {
+            Some(cost) => say!(
+                "final chi2 {final_chi2:.10e} of the admitted graph, robust cost {cost:.10e} (DCS on the admitted closures)"
+            ),
+            None => say!("final chi2 {final_chi2:.10e}"),
+        },
     }
     say!(
         "tree: {} cliques, {} entries of L, {:.1} MiB (process peak {:.1} MiB); {} variables relinearised, {} columns refactored, {} full reorders",
