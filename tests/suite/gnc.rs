@@ -177,20 +177,17 @@ fn gnc_without_loop_closures_is_the_plain_solve_and_says_so() {
     let keys: Vec<Key> = plain.values.keys().to_vec();
     assert!(deviation(&p.values, &plain.values, &keys) < 1e-9);
     // The CLI says it ran the plain solve.
-    let dir = std::env::temp_dir().join(format!("tether-gnc-chain-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch_dir("gnc-chain");
     let graph = dir.join("chain.g2o");
     tether::io::save(&graph, &dataset, None, tether::io::Format::G2o).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
-        .args(["optimize", graph.to_str().unwrap(), "--gnc", "tls"])
-        .args(["--robust", "loop-closures=dcs:1"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = tether_ok([
+        "optimize",
+        graph.to_str().unwrap(),
+        "--gnc",
+        "tls",
+        "--robust",
+        "loop-closures=dcs:1",
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("gnc: the graph has no loop closures to weigh"),

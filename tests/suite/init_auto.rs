@@ -149,19 +149,17 @@ fn suspect_closures_start_from_the_odometry_chain() {
 /// the graph incrementally, and reaches the incremental start's optimum.
 #[test]
 fn a_landmark_graph_from_a_good_odometry_guess_is_solved_from_it() {
-    let dir = std::env::temp_dir().join(format!("tether-auto-odometry-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::common::scratch_dir("auto-odometry");
     let (with, without) = (dir.join("run.g2o"), dir.join("run-no-vertices.g2o"));
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
-        .args(["simulate", "--steps", "2000", "--seed", "2", "-o"])
-        .arg(&with)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::common::tether_ok([
+        "simulate",
+        "--steps",
+        "2000",
+        "--seed",
+        "2",
+        "-o",
+        with.to_str().unwrap(),
+    ]);
     let text: String = std::fs::read_to_string(&with)
         .unwrap()
         .lines()

@@ -346,25 +346,17 @@ fn a_held_back_closure_is_readmitted_when_the_evidence_agrees() {
 /// `tether replay --gate`: the held-back closures are the planted ones, by file line.
 #[test]
 fn replay_gate_holds_back_the_planted_closures() {
-    let mut dataset = crate::common::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/manhattan1000.g2o"),
-    );
-    let real = dataset.edges.len();
-    let added = tether::sim::add_false_loop_closures(&mut dataset, 0.03, 2);
-    let dir = std::env::temp_dir().join(format!("tether-replay-gate-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (graph, report) = (dir.join("corrupted.g2o"), dir.join("report.json"));
-    tether::io::save(&graph, &dataset, None, tether::io::Format::G2o).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tether"))
-        .args(["replay", graph.to_str().unwrap(), "--gate", "0.9999"])
-        .args(["--report", report.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let dir = crate::common::scratch_dir("replay-gate");
+    let (graph, _, real, added) = crate::common::corrupted_manhattan1000(&dir, 0.03, 2);
+    let report = dir.join("report.json");
+    let out = crate::common::tether_ok([
+        "replay",
+        graph.to_str().unwrap(),
+        "--gate",
+        "0.9999",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains(&format!("{added} held back")), "{stdout}");
     assert!(stdout.contains("robust cost"), "{stdout}");
